@@ -1,0 +1,31 @@
+"""Exact analysis of multi-robot fence patrol (Agmon, Kraus & Kaminka).
+
+Pure functions over numpy arrays: the model and its validation (:mod:`analytic.model`), the
+ppd of every start state and segment (:mod:`analytic.ppd`), the paper's phantom-variable
+polynomials (:mod:`analytic.polynomial`), long-run objectives (:mod:`analytic.objectives`) and
+policy optimisation (:mod:`analytic.optimize`).
+"""
+
+from analytic.model import (
+    HEADINGS,
+    FenceModel,
+    SectionModel,
+    as_policy,
+    next_position_heading,
+    successor_indices,
+    transition_matrix,
+)
+from analytic.ppd import fence_ppd, first_arrival_table, ppd_table
+
+__all__ = [
+    "HEADINGS",
+    "FenceModel",
+    "SectionModel",
+    "as_policy",
+    "fence_ppd",
+    "first_arrival_table",
+    "next_position_heading",
+    "ppd_table",
+    "successor_indices",
+    "transition_matrix",
+]
