@@ -37,7 +37,7 @@ def check_int(name: str, value: object, minimum: int = 1) -> int:
             value = int(value)
         else:
             raise ValueError(f"{name} must be an integer >= {minimum}, got {value!r}")
-    ivalue = int(value)  # type: ignore[call-overload]
+    ivalue = int(value)
     if ivalue < minimum:
         raise ValueError(f"{name} must be an integer >= {minimum}, got {ivalue!r}")
     return ivalue
@@ -48,7 +48,7 @@ def check_probability(name: str, value: object, *, allow_zero: bool = True) -> f
     if isinstance(value, bool) or not isinstance(value, Real | np.floating | np.integer):
         raise ValueError(f"{name} must be a number in {'[0, 1]' if allow_zero else '(0, 1]'}, "
                          f"got {value!r}")
-    fvalue = float(value)  # type: ignore[arg-type]
+    fvalue = float(value)
     low_ok = fvalue >= 0.0 if allow_zero else fvalue > 0.0
     if math.isnan(fvalue) or not low_ok or fvalue > 1.0:
         raise ValueError(f"{name} must be in {'[0, 1]' if allow_zero else '(0, 1]'}, "
@@ -89,11 +89,9 @@ def as_policy(straight: ArrayLike, d: int, name: str = "straight") -> FloatArray
 
 def check_state(name: str, state: object, d: int, tau: int) -> tuple[int, int, int]:
     """Validate a robot state ``(pos, h, c)``."""
-    try:
-        raw_pos, raw_h, raw_c = state  # type: ignore[misc]
-    except (TypeError, ValueError):
-        raise ValueError(f"{name} must be a triple (pos, heading index, c), "
-                         f"got {state!r}") from None
+    if not isinstance(state, tuple | list | np.ndarray) or len(state) != 3:
+        raise ValueError(f"{name} must be a triple (pos, heading index, c), got {state!r}")
+    raw_pos, raw_h, raw_c = state[0], state[1], state[2]
     try:
         pos = check_int(f"{name}[0] (pos)", raw_pos, 0)
         h = check_int(f"{name}[1] (heading index)", raw_h, 0)
