@@ -8,16 +8,22 @@ Method: a backward recursion over time on ``G_r[s, j] = E[(1 - p_d) ** (visits t
 a turn decided at time ``r`` keeps the robot in place for ``tau`` steps (``tau`` visits of its
 own segment) and lands it free at ``r + tau``, so
 
-    G_r[pos, h] = A_pos ( p G_{r+1}[pos + dir(h), h] ) + A_pos^e ( q G_{r+tau}[pos, 1-h] )
+    G_r[h, pos] = A_pos ( p G_{r+1}[h, pos + dir(h)] ) + A_pos^e ( q G_{r+tau}[1-h, pos] )
 
-where ``A_pos`` multiplies the ``j = pos`` entry by ``1 - p_d`` and ``e = min(tau, t - r)``.
-Successors are neighbouring rows, so each step is a few whole-array slice operations over
-(2, d, d): no gathers, no per-state loop. Mid-turn states at time 0 follow from ``G_c`` of the
-free states.
+where ``A_pos`` multiplies the ``j = pos`` entry by ``1 - p_d`` and ``e = min(tau, t - r)``
+(an outward end of a line has ``p = 0``: its forced turn is the same formula).
+Each ``G_r`` is an array ``(2, d, d)`` (heading, position, target), and the ``tau + 1`` arrays the
+recursion needs live in one ring buffer. The hot loop is a compiled (numba) kernel over time
+steps that writes each row ``G_r[h, pos, :]`` in one fused pass over two contiguous rows of
+earlier steps, then fixes the one diagonal entry: O(t * 2d * d) work, no temporaries, no
+gathers, same floating-point operations as the formula. Mid-turn states at time 0 follow from
+``G_c`` of the free states: a robot in ``(pos, h, c)`` stays in ``pos`` for ``c`` steps and is
+free in ``(pos, h, 0)`` at time ``c``.
 """
 
 from __future__ import annotations
 
+import numba
 import numpy as np
 from numpy.typing import ArrayLike
 
@@ -29,6 +35,37 @@ from analytic.model import (
     check_state,
     check_topology,
 )
+
+
+def checked_policy(straight: ArrayLike, d: int, name: str = "straight") -> FloatArray:
+    """:func:`analytic.model.as_policy`, also rejecting booleans (``True`` is not a probability).
+
+    Parameters
+    ----------
+    straight : float or array_like, shape (d, 2)
+    d : int
+        Segments per section (already validated).
+
+    Returns
+    -------
+    ndarray, float64, shape (d, 2)
+    """
+    if straight is None:
+        raise ValueError(f"{name} must be a probability or an array of shape ({d}, 2), got None")
+    if isinstance(straight, bool | np.bool_):
+        raise ValueError(f"{name} must be a probability, got the boolean {straight!r}")
+    if isinstance(straight, np.ndarray) and straight.dtype == np.bool_:
+        raise ValueError(f"{name} must hold probabilities, got a boolean array {straight!r}")
+    if isinstance(straight, list | tuple):
+        try:
+            np.asarray(straight, dtype=np.float64)
+        except (TypeError, ValueError):
+            raise ValueError(f"{name} must be a number or an array of shape ({d}, 2), "
+                             f"got {straight!r}") from None
+        items = np.asarray(straight, dtype=object).ravel().tolist()
+        if any(isinstance(x, bool | np.bool_) for x in items):
+            raise ValueError(f"{name} must hold probabilities, got booleans in {straight!r}")
+    return as_policy(straight, d, name)
 
 
 def ppd_table(d: int, t: int, tau: int = 1, p_d: float = 1.0, straight: ArrayLike = 0.5,
@@ -55,9 +92,51 @@ def ppd_table(d: int, t: int, tau: int = 1, p_d: float = 1.0, straight: ArrayLik
         ``[pos, h, c, j]`` is ppd_j for the start state ``(pos, h, c)``.
     """
     model = SectionModel(d, t, tau, p_d, check_topology(topology))  # validates
-    policy = as_policy(straight, model.d)
+    policy = checked_policy(straight, model.d)
     g0 = _expected_miss(model, policy)
-    return 1.0 - g0
+    np.subtract(1.0, g0, out=g0)
+    return g0
+
+
+@numba.njit(cache=True, nogil=True)
+def _backward_kernel(p: FloatArray, miss: float, t: int, tau: int, ring: bool,
+                     history: FloatArray) -> None:  # pragma: no cover - compiled
+    """Run the recursion from ``G_t = 1`` down to ``G_0`` in place.
+
+    Parameters
+    ----------
+    p : float64 (2, d)
+        Straight-probability of free state ``(h, pos)``; 0 at the outward ends of a line.
+    history : float64 (tau + 1, 2, d, d), all ones on entry
+        Ring buffer: ``G_r`` is stored in slot ``r % (tau + 1)``. On exit slot ``c % (tau + 1)``
+        holds ``G_c`` for ``c = 0..tau-1`` (ones where ``c >= t``).
+    """
+    d = p.shape[1]
+    slots = tau + 1
+    for r in range(t - 1, -1, -1):
+        new = history[r % slots]
+        nxt = history[(r + 1) % slots]
+        back = history[(r + tau) % slots]
+        turn_miss = miss ** min(tau, t - r)
+        for h in range(2):
+            step = 1 if h == 0 else -1
+            for pos in range(d):
+                ps = p[h, pos]
+                qs = 1.0 - ps
+                row = new[h, pos]
+                turned = back[1 - h, pos]
+                npos = pos + step
+                if ring:
+                    npos = npos % d
+                if 0 <= npos < d and ps != 0.0:
+                    ahead = nxt[h, npos]
+                    for j in range(d):
+                        row[j] = ps * ahead[j] + qs * turned[j]
+                    row[pos] = miss * ps * ahead[pos] + turn_miss * qs * turned[pos]
+                else:  # no straight move (p = 0, or a forced turn at an outward end)
+                    for j in range(d):
+                        row[j] = qs * turned[j]
+                    row[pos] = turn_miss * qs * turned[pos]
 
 
 def _expected_miss(model: SectionModel, policy: FloatArray) -> FloatArray:
@@ -65,67 +144,31 @@ def _expected_miss(model: SectionModel, policy: FloatArray) -> FloatArray:
     d, t, tau = model.d, model.t, model.tau
     miss = 1.0 - model.p_d
     ring = model.topology == "ring"
-    p = policy.T.copy()  # (2, d): p[h, pos]
-    # Outward ends of a line always turn: set p = 0 there so one formula serves every state.
+    p = np.ascontiguousarray(policy.T)  # (2, d): p[h, pos]
+    # Outward ends of a line always turn: p = 0 there lets one formula serve every free state.
     if not ring:
         p[0, d - 1] = 0.0
         p[1, 0] = 0.0
-    q = 1.0 - p
-    p_col = p[:, :, None]
-    q_col = q[:, :, None]
-    # Straight successor rows of free state (h, pos): pos+1 for h=0, pos-1 for h=1.
-    up = np.roll(np.arange(d), -1)
-    down = np.roll(np.arange(d), 1)
-    diag = np.arange(d)
-
-    # history[k] holds G_{r+k} for k = 0..tau (G_r being computed into history[0]).
-    ones = np.ones((2, d, d))
-    history = [ones.copy() for _ in range(tau + 1)]
-    scratch = np.empty((2, d, d))
-    step_miss = np.ones(t + tau + 1)  # (1-p_d) ** min(tau, t - r) for each r
-    for r in range(t):
-        step_miss[r] = miss ** min(tau, t - r)
-
-    for r in range(t - 1, -1, -1):
-        nxt = history[1]          # G_{r+1}
-        back = history[tau]       # G_{r+tau}
-        new = history[0]
-        # Diagonal (own segment) terms before the bulk update overwrites nothing they need.
-        s_diag0 = nxt[0, up, diag] if ring else np.append(nxt[0, diag[1:], diag[:-1]], 0.0)
-        s_diag1 = nxt[1, down, diag] if ring else np.insert(nxt[1, diag[:-1], diag[1:]], 0, 0.0)
-        t_diag0 = back[1, diag, diag]
-        t_diag1 = back[0, diag, diag]
-        # Bulk: new = p * straight + q * turned, with straight a shifted view.
-        np.multiply(q_col[0], back[1], out=new[0])
-        np.multiply(q_col[1], back[0], out=new[1])
-        if ring:
-            new[0] += p_col[0] * nxt[0, up]
-            new[1] += p_col[1] * nxt[1, down]
-        else:
-            head, tail = scratch[0, : d - 1], scratch[1, : d - 1]
-            np.multiply(p_col[0, : d - 1], nxt[0, 1:], out=head)
-            np.add(new[0, : d - 1], head, out=new[0, : d - 1])
-            np.multiply(p_col[1, 1:], nxt[1, : d - 1], out=tail)
-            np.add(new[1, 1:], tail, out=new[1, 1:])
-        em = step_miss[r]
-        new[0, diag, diag] = miss * p[0] * s_diag0 + em * q[0] * t_diag0
-        new[1, diag, diag] = miss * p[1] * s_diag1 + em * q[1] * t_diag1
-        # rotate: G_r becomes history[0]; shift the others one slot later.
-        history = [history[tau], *history[:tau]]
-    # After the loop, G_0 is history[1], G_c is history[1 + c].
+    history = np.ones((tau + 1, 2, d, d))
+    _backward_kernel(p, miss, t, tau, ring, history)
     result = np.empty((d, 2, tau, d))
+    diag = np.arange(d)
     for c in range(tau):
-        g_c = history[1 + c] if c < t else ones
-        block = g_c.transpose(1, 0, 2).copy()  # (pos, h, j)
+        # G_c for c >= t stays all ones in its slot: nothing after time t - 1 counts.
+        result[:, :, c, :] = history[c % (tau + 1)].transpose(1, 0, 2)
         if c:
-            block[diag, :, diag] *= miss ** min(c, t)
-        result[:, :, c, :] = block
+            result[diag, :, c, diag] *= miss ** min(c, t)
     return result
 
 
 def first_arrival_table(d: int, t: int, tau: int = 1, straight: ArrayLike = 0.5,
                         topology: str = "line") -> FloatArray:
-    """Probability that the robot is in segment j at some time 0..t-1 (ppd with p_d = 1)."""
+    """Probability that the robot is in segment j at some time 0..t-1 (ppd with p_d = 1).
+
+    Returns
+    -------
+    ndarray, float64, shape (d, 2, tau, d), indexed like :func:`ppd_table`.
+    """
     return ppd_table(d, t, tau, 1.0, straight, topology)
 
 
@@ -147,11 +190,14 @@ def fence_ppd(model: FenceModel, straight: ArrayLike,
     -------
     ndarray, float64, shape (N,)
     """
+    if not isinstance(model, FenceModel):
+        raise ValueError(f"model must be a FenceModel, got {model!r}")
     sec = model.section
-    arr = np.asarray(states)
+    arr = np.asarray(states, dtype=object)
     if arr.shape != (model.num_robots, 3):
         raise ValueError(f"states must have shape ({model.num_robots}, 3), got {arr.shape}")
-    for r, row in enumerate(arr.tolist()):
+    rows = [tuple(row) for row in arr.tolist()]
+    for r, row in enumerate(rows):
         check_state(f"states[{r}]", row, sec.d, sec.tau)
     table = ppd_table(sec.d, sec.t, sec.tau, sec.p_d, straight, sec.topology)
-    return np.concatenate([table[p, h, c] for p, h, c in arr.tolist()])
+    return np.concatenate([table[int(p), int(h), int(c)] for p, h, c in rows])
