@@ -15,17 +15,29 @@ from analytic.model import (
     successor_indices,
     transition_matrix,
 )
+from analytic.objectives import (
+    OBJECTIVES,
+    long_run_frequencies,
+    policy_value,
+    recurrent_states,
+    state_values,
+)
 from analytic.ppd import fence_ppd, first_arrival_table, ppd_table
 
 __all__ = [
     "HEADINGS",
+    "OBJECTIVES",
     "FenceModel",
     "SectionModel",
     "as_policy",
     "fence_ppd",
     "first_arrival_table",
+    "long_run_frequencies",
     "next_position_heading",
+    "policy_value",
     "ppd_table",
+    "recurrent_states",
+    "state_values",
     "successor_indices",
     "transition_matrix",
 ]
