@@ -1,0 +1,605 @@
+"""Fast batch Monte Carlo simulation of one robot patrolling its section (numba kernels).
+
+This module is an *independent* implementation of the stepping rule of ``MODEL.md`` (it does not
+call :func:`analytic.model.next_position_heading` nor the ppd engine), so that agreement of its
+estimates with :func:`analytic.ppd.ppd_table` is evidence that both are right.
+
+Simulation conventions
+----------------------
+* A robot state is ``(pos, h, c)`` as in :mod:`analytic.model`; flat index
+  ``s = (pos * 2 + h) * tau + c``.
+* Random numbers come from a splitmix64 generator inlined in the kernels. Each independent stream
+  (one per start state, per segment in the cell-independent mode, or per long-run chain) is
+  seeded with a 64-bit word from ``numpy.random.SeedSequence(seed, spawn_key=...)``, so a run is
+  reproducible for a given ``seed``, and a start state's estimate does not depend on which other
+  states are simulated with it.
+* Uniform consumption (fixed, so that a reference stepper can replay it): in every *free* time
+  step the robot draws one uniform ``u`` and goes straight iff ``u < p_eff(pos, h)``, where
+  ``p_eff`` is the policy with 0 at the outward-facing ends of a line section (the forced turn);
+  mid-turn steps draw nothing.
+* Detection: an intruder in segment ``j`` during steps ``0..t-1`` with ``V_j`` robot visits is
+  detected with probability ``1 - (1 - p_d) ** V_j``; the kernel draws one uniform per
+  ``(patrol, j)`` after the patrol (none when ``p_d = 1``: detected iff ``V_j > 0``). Given the
+  trajectory, independent per-visit detections with probability ``p_d`` give exactly this law,
+  jointly over ``j``, so it is MODEL.md's model, with fewer draws.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+from numbers import Integral
+from typing import ClassVar
+
+import numpy as np
+from numba import njit
+from numpy.typing import ArrayLike, NDArray
+
+from analytic.model import (
+    FloatArray,
+    IntArray,
+    as_policy,
+    check_int,
+    check_probability,
+    check_state,
+    check_topology,
+)
+
+__all__ = [
+    "LongRunCounts",
+    "detection_counts",
+    "estimate_ppd",
+    "long_run_counts",
+    "replay_trajectory",
+    "step_tables",
+    "stream_seeds",
+]
+
+# splitmix64 constants (Steele, Lea & Flood 2014); 2**-53 maps the top 53 bits to [0, 1).
+_GOLDEN = np.uint64(0x9E3779B97F4A7C15)
+_MIX1 = np.uint64(0xBF58476D1CE4E5B9)
+_MIX2 = np.uint64(0x94D049BB133111EB)
+_SHIFT_30 = np.uint64(30)
+_SHIFT_27 = np.uint64(27)
+_SHIFT_31 = np.uint64(31)
+_SHIFT_11 = np.uint64(11)
+_UNIT = 1.0 / 9007199254740992.0
+
+# Stream families for SeedSequence spawn keys, so that no two uses share a stream.
+_FAMILY_CELLS = 0
+_FAMILY_SEGMENT = 1
+_FAMILY_LONG_RUN = 2
+
+
+# ----------------------------------------------------------------------------- seeding / inputs
+def stream_seeds(seed: int, family: int, indices: ArrayLike) -> NDArray[np.uint64]:
+    """64-bit splitmix seeds for independent streams, from ``numpy.random.SeedSequence``.
+
+    Parameters
+    ----------
+    seed : int
+        User seed, >= 0.
+    family : int
+        Which kind of stream (cells, per-segment cells, long-run chains).
+    indices : array_like of int, shape (m,) or (m, k)
+        One row of spawn-key entries per stream.
+
+    Returns
+    -------
+    ndarray of uint64, shape (m,)
+    """
+    rows = np.atleast_1d(np.asarray(indices, dtype=np.int64))
+    if rows.ndim == 1:
+        rows = rows[:, None]
+    out = np.empty(rows.shape[0], dtype=np.uint64)
+    for i, row in enumerate(rows.tolist()):
+        seq = np.random.SeedSequence(seed, spawn_key=(family, *row))
+        out[i] = seq.generate_state(1, dtype=np.uint64)[0]
+    return out
+
+
+def _check_seed(seed: object) -> int:
+    if isinstance(seed, bool) or not isinstance(seed, Integral | np.integer):
+        raise ValueError(f"seed must be an integer >= 0, got {seed!r}")
+    return check_int("seed", seed, 0)
+
+
+def step_tables(d: int, straight: ArrayLike, topology: str = "line"
+                ) -> tuple[FloatArray, IntArray]:
+    """The kernel's encoding of the stepping rule.
+
+    Parameters
+    ----------
+    d : int
+        Segments per section.
+    straight : float or array_like, shape (d, 2)
+        Straight-probability of each free state ``[pos, h]``.
+    topology : {"line", "ring"}
+
+    Returns
+    -------
+    p_eff : ndarray float64, shape (2, d)
+        ``[h, pos]``: probability of going straight from the free state; 0 at the outward ends of
+        a line section, where the turn is forced.
+    straight_pos : ndarray int64, shape (2, d)
+        ``[h, pos]``: the position after going straight (``pos + 1`` for ``h = 0``, ``pos - 1``
+        for ``h = 1``, modulo d on the ring; unused where ``p_eff`` is 0).
+    """
+    policy = as_policy(straight, d)
+    ring = check_topology(topology) == "ring"
+    p_eff = policy.T.copy()
+    pos = np.arange(d)
+    straight_pos = np.stack([pos + 1, pos - 1])
+    if ring:
+        straight_pos %= d
+    else:
+        p_eff[0, d - 1] = 0.0
+        p_eff[1, 0] = 0.0
+        straight_pos = np.clip(straight_pos, 0, d - 1)
+    return p_eff, straight_pos.astype(np.int64)
+
+
+def _detect_table(t: int, p_d: float) -> FloatArray:
+    """``1 - (1 - p_d) ** V`` for ``V = 0..t``, shape (t + 1,)."""
+    return 1.0 - (1.0 - p_d) ** np.arange(t + 1, dtype=np.float64)
+
+
+def _check_common(d: object, t: object, tau: object, p_d: object, topology: object
+                  ) -> tuple[int, int, int, float, str]:
+    return (check_int("d", d), check_int("t", t), check_int("tau", tau),
+            check_probability("p_d", p_d, allow_zero=False), check_topology(topology))
+
+
+# ----------------------------------------------------------------------------- kernels
+@njit(cache=True)
+def _uniform(state: np.uint64) -> tuple[np.uint64, float]:
+    """One splitmix64 step: the new generator state and a uniform in [0, 1)."""
+    state = state + _GOLDEN
+    z = state
+    z = (z ^ (z >> _SHIFT_30)) * _MIX1
+    z = (z ^ (z >> _SHIFT_27)) * _MIX2
+    z = z ^ (z >> _SHIFT_31)
+    return state, float(z >> _SHIFT_11) * _UNIT
+
+
+@njit(cache=True)
+def _free_step(pos: int, h: int, u: float, p_eff: FloatArray, straight_pos: IntArray,
+               tau: int) -> tuple[int, int, int]:
+    """Transition of a free state given its uniform: straight iff ``u < p_eff[h, pos]``.
+
+    Written as selects rather than branches so the compiled loop does not mispredict on the
+    random decision.
+    """
+    go = u < p_eff[h, pos]
+    new_pos = straight_pos[h, pos] if go else pos
+    new_h = h if go else 1 - h
+    new_c = 0 if go else tau - 1
+    return new_pos, new_h, new_c
+
+
+@njit(cache=True)
+def _replay_kernel(p_eff: FloatArray, straight_pos: IntArray, tau: int, pos: int, h: int,
+                   c: int, uniforms: FloatArray, steps: int) -> tuple[IntArray, int]:
+    """States at times 0..steps driven by a given uniform sequence; also uniforms consumed."""
+    out = np.empty((steps + 1, 3), dtype=np.int64)
+    out[0, 0], out[0, 1], out[0, 2] = pos, h, c
+    used = 0
+    for r in range(1, steps + 1):
+        if c > 0:
+            c -= 1
+        else:
+            pos, h, c = _free_step(pos, h, uniforms[used], p_eff, straight_pos, tau)
+            used += 1
+        out[r, 0], out[r, 1], out[r, 2] = pos, h, c
+    return out, used
+
+
+@njit(cache=True)
+def _patrol_kernel(p_eff: FloatArray, straight_pos: IntArray, d: int, t: int, tau: int,
+                   detect: FloatArray, certain: bool, pos0: int, h0: int, c0: int, n: int,
+                   rng: np.uint64, only_segment: int) -> tuple[IntArray, int, np.uint64]:
+    """Simulate ``n`` patrols of ``t`` time steps from one start state.
+
+    Returns
+    -------
+    detected : int64 (d,)
+        Patrols in which an intruder in segment j (steps 0..t-1) is detected; only entry
+        ``only_segment`` is filled when it is >= 0.
+    weak_detected : int
+        Patrols in which a random intruder (uniform over the unoccupied segments j != pos0) is
+        detected; counted only when ``only_segment < 0`` and d > 1.
+    rng : the generator state afterwards.
+    """
+    detected = np.zeros(d, dtype=np.int64)
+    visits = np.zeros(d, dtype=np.int64)
+    weak_detected = 0
+    seen = np.zeros(d, dtype=np.bool_)
+    for _ in range(n):
+        visits[:] = 0
+        pos, h, c = pos0, h0, c0
+        visits[pos] += 1
+        for _r in range(1, t):
+            if c > 0:
+                c -= 1
+            else:
+                rng, u = _uniform(rng)
+                pos, h, c = _free_step(pos, h, u, p_eff, straight_pos, tau)
+            visits[pos] += 1
+        if only_segment >= 0:
+            v = visits[only_segment]
+            if certain:
+                hit = v > 0
+            else:
+                rng, u = _uniform(rng)
+                hit = u < detect[v]
+            if hit:
+                detected[only_segment] += 1
+            continue
+        for j in range(d):
+            v = visits[j]
+            if certain:
+                hit = v > 0
+            else:
+                rng, u = _uniform(rng)
+                hit = u < detect[v]
+            seen[j] = hit
+            if hit:
+                detected[j] += 1
+        if d > 1:
+            rng, u = _uniform(rng)
+            target = int(u * (d - 1))
+            if target >= pos0:
+                target += 1
+            if seen[target]:
+                weak_detected += 1
+    return detected, weak_detected, rng
+
+
+@njit(cache=True)
+def _long_run_kernel(p_eff: FloatArray, straight_pos: IntArray, d: int, t: int, tau: int,
+                     detect: FloatArray, certain: bool, pos0: int, h0: int, c0: int,
+                     burn_in: int, steps: int, arrival_rate: float, tie_targets: IntArray,
+                     tie_count: IntArray, timed_states: NDArray[np.bool_], rng: np.uint64
+                     ) -> IntArray:
+    """One long patrol with intruders arriving at random moments after ``burn_in``.
+
+    At each time ``r`` in ``[burn_in, burn_in + steps)`` intruders arrive with probability
+    ``arrival_rate`` (every step when it is 1): one random (weak) intruder, uniform over the
+    unoccupied segments; one full-knowledge intruder, uniform over ``tie_targets[s, :tie_count[s]]``
+    (the argmin segments of the exact ppd in the current state s); and, when
+    ``timed_states[s]``, one timed full-knowledge intruder choosing the same way. They do not
+    interact with the robot. An intruder arriving at r is resolved after time r + t - 1 from the
+    robot's visits to its segment in r..r+t-1, using running visit counts (O(1) per intruder).
+
+    Returns
+    -------
+    int64 (6,): detected and arrived counts of the weak, full-knowledge and timed intruders.
+    """
+    cum = np.zeros(d, dtype=np.int64)
+    # ring buffers over arrival slots r % t, one row per intruder kind
+    target = np.zeros((3, t), dtype=np.int64)
+    snapshot = np.zeros((3, t), dtype=np.int64)
+    active = np.zeros((3, t), dtype=np.bool_)
+    totals = np.zeros(6, dtype=np.int64)
+    pos, h, c = pos0, h0, c0
+    end = burn_in + steps + t - 1
+    for r in range(end):
+        slot = r % t
+        if burn_in <= r < burn_in + steps:
+            arrive = True
+            if arrival_rate < 1.0:
+                rng, u = _uniform(rng)
+                arrive = u < arrival_rate
+            if arrive:
+                s = (pos * 2 + h) * tau + c
+                rng, u = _uniform(rng)
+                j = int(u * (d - 1))
+                if j >= pos:
+                    j += 1
+                target[0, slot] = j
+                snapshot[0, slot] = cum[j]
+                active[0, slot] = True
+                rng, u = _uniform(rng)
+                j = tie_targets[s, int(u * tie_count[s])]
+                target[1, slot] = j
+                snapshot[1, slot] = cum[j]
+                active[1, slot] = True
+                if timed_states[s]:
+                    rng, u = _uniform(rng)
+                    j = tie_targets[s, int(u * tie_count[s])]
+                    target[2, slot] = j
+                    snapshot[2, slot] = cum[j]
+                    active[2, slot] = True
+        cum[pos] += 1
+        # the intruders that arrived at r - t + 1 have now seen all their t steps
+        done = (r + 1) % t
+        for kind in range(3):
+            if active[kind, done]:
+                active[kind, done] = False
+                v = cum[target[kind, done]] - snapshot[kind, done]
+                if certain:
+                    hit = v > 0
+                else:
+                    rng, u = _uniform(rng)
+                    hit = u < detect[v]
+                totals[2 * kind + 1] += 1
+                if hit:
+                    totals[2 * kind] += 1
+        if c > 0:
+            c -= 1
+        else:
+            rng, u = _uniform(rng)
+            pos, h, c = _free_step(pos, h, u, p_eff, straight_pos, tau)
+    return totals
+
+
+# ----------------------------------------------------------------------------- public API
+def estimate_ppd(d: int, t: int, tau: int = 1, p_d: float = 1.0, straight: ArrayLike = 0.5,
+                 start: tuple[int, int, int] = (0, 0, 0), n: int = 100_000, seed: int = 0,
+                 topology: str = "line") -> FloatArray:
+    """Monte Carlo ppd of every segment for a robot starting in ``start``.
+
+    Parameters
+    ----------
+    d, t, tau : int
+        Section length, penetration time, turn cost (each >= 1).
+    p_d : float
+        Per-step detection probability, in (0, 1].
+    straight : float or array_like, shape (d, 2)
+        Policy: straight-probability of each free state ``[pos, h]``.
+    start : (pos, heading index, c)
+        The robot's state at time 0.
+    n : int
+        Simulated patrols, >= 1 (each gives one intruder per segment).
+    seed : int
+        Seed, >= 0; equal seeds give equal results.
+    topology : {"line", "ring"}
+
+    Returns
+    -------
+    ndarray float64, shape (d,)
+        Detected fraction of the n intruders at each segment j; an unbiased estimate of
+        ``ppd_table(...)[start][j]`` with standard error ``sqrt(ppd (1 - ppd) / n)``.
+    """
+    d, t, tau, p_d, topology = _check_common(d, t, tau, p_d, topology)
+    pos, h, c = check_state("start", start, d, tau)
+    n = check_int("n", n)
+    seed = _check_seed(seed)
+    counts = _counts_for_state(d, t, tau, p_d, straight, topology, (pos, h, c), n, seed, False)
+    return counts[0].astype(np.float64) / n
+
+
+def _counts_for_state(d: int, t: int, tau: int, p_d: float, straight: ArrayLike,
+                      topology: str, state: tuple[int, int, int], n: int, seed: int,
+                      independent_cells: bool) -> tuple[IntArray, int]:
+    """Detection counts (d,) and weak count for one validated start state."""
+    p_eff, straight_pos = step_tables(d, straight, topology)
+    detect = _detect_table(t, p_d)
+    certain = p_d == 1.0
+    pos, h, c = state
+    flat = (pos * 2 + h) * tau + c
+    if not independent_cells:
+        rng = stream_seeds(seed, _FAMILY_CELLS, [flat])[0]
+        counts, weak, _ = _patrol_kernel(p_eff, straight_pos, d, t, tau, detect, certain,
+                                         pos, h, c, n, rng, -1)
+        return counts, int(weak)
+    rngs = stream_seeds(seed, _FAMILY_SEGMENT, [[flat, j] for j in range(d)])
+    counts = np.zeros(d, dtype=np.int64)
+    for j in range(d):
+        one, _, _ = _patrol_kernel(p_eff, straight_pos, d, t, tau, detect, certain,
+                                   pos, h, c, n, rngs[j], j)
+        counts[j] = one[j]
+    return counts, -1
+
+
+def detection_counts(d: int, t: int, tau: int = 1, p_d: float = 1.0,
+                     straight: ArrayLike = 0.5, n: int = 100_000, seed: int = 0,
+                     topology: str = "line", independent_cells: bool = False,
+                     progress: bool = False) -> tuple[IntArray, IntArray]:
+    """Detection counts for every start state and segment, ``n`` patrols per start state.
+
+    Parameters
+    ----------
+    d, t, tau, p_d, straight, n, seed, topology
+        As in :func:`estimate_ppd`.
+    independent_cells : bool
+        False (default): the n patrols of a start state give one intruder per segment each, so
+        cells of one start state are correlated (each is still Binomial(n, ppd)). True: every
+        (start state, segment) cell gets its own n patrols, so all cells are independent (what a
+        chi-square over cells needs), at d times the cost.
+    progress : bool
+        Show a tqdm progress bar over start states.
+
+    Returns
+    -------
+    counts : ndarray int64, shape (d, 2, tau, d)
+        ``[pos, h, c, j]``: detected intruders among n; ``counts / n`` estimates ``ppd_table``,
+        and with the same seed ``counts[start] / n == estimate_ppd(..., start=start)``.
+    weak_counts : ndarray int64, shape (d, 2, tau)
+        Random intruders (one per patrol, uniform over j != pos) detected among n; estimates the
+        weak value at each state. -1 everywhere when ``independent_cells`` or d == 1.
+    """
+    d, t, tau, p_d, topology = _check_common(d, t, tau, p_d, topology)
+    n = check_int("n", n)
+    seed = _check_seed(seed)
+    as_policy(straight, d)
+    counts = np.zeros((d, 2, tau, d), dtype=np.int64)
+    weak = np.full((d, 2, tau), -1, dtype=np.int64)
+    states = [(pos, h, c) for pos in range(d) for h in range(2) for c in range(tau)]
+    iterator: object = states
+    if progress:
+        from tqdm import tqdm
+        iterator = tqdm(states, desc="ppd cells", unit="state")
+    for pos, h, c in iterator:  # type: ignore[attr-defined]
+        cell_counts, weak_count = _counts_for_state(d, t, tau, p_d, straight, topology,
+                                                    (pos, h, c), n, seed, independent_cells)
+        counts[pos, h, c] = cell_counts
+        if d > 1 and not independent_cells:
+            weak[pos, h, c] = weak_count
+    return counts, weak
+
+
+@dataclass(frozen=True)
+class LongRunCounts:
+    """Detected / arrived intruders of one long-run simulation, per chain.
+
+    Attributes
+    ----------
+    detected, arrived : ndarray int64, shape (3, chains)
+        Rows: ``weak`` (random intruder), ``strong_avg`` (full knowledge, random moment),
+        ``strong`` (full knowledge, only in the patrol's weakest states).
+    """
+
+    detected: IntArray
+    arrived: IntArray
+
+    KINDS: ClassVar[tuple[str, ...]] = ("weak", "strong_avg", "strong")
+
+    def share(self, kind: str) -> tuple[float, float]:
+        """Detected share of one intruder kind and its standard error.
+
+        The standard error is the ratio estimator's, from the spread between independent
+        chains (intruders within a chain are correlated through the shared trajectory).
+        """
+        row = self.KINDS.index(kind)
+        det = self.detected[row].astype(np.float64)
+        arr = self.arrived[row].astype(np.float64)
+        total = arr.sum()
+        if total == 0:
+            return float("nan"), float("nan")
+        share = det.sum() / total
+        chains = det.size
+        if chains < 2:
+            return float(share), float("nan")
+        resid = det - share * arr
+        se = np.sqrt((resid**2).sum() / (chains * (chains - 1))) / arr.mean()
+        return float(share), float(se)
+
+
+def _argmin_targets(exact: FloatArray, rel_tol: float = 1e-12) -> tuple[IntArray, IntArray,
+                                                                        FloatArray]:
+    """Unoccupied argmin segments of the exact ppd of every state.
+
+    Returns tie_targets (S, d) (the first tie_count[s] entries used), tie_count (S,), and the
+    strong value of each state (S,).
+    """
+    d, _, tau, _ = exact.shape
+    flat = exact.reshape(-1, d).copy()
+    pos = np.repeat(np.arange(d), 2 * tau)
+    flat[np.arange(flat.shape[0]), pos] = np.inf  # the occupied segment is not a choice
+    strong = flat.min(axis=1)
+    ties = flat <= strong[:, None] + rel_tol * np.maximum(1.0, np.abs(strong[:, None]))
+    targets = np.zeros_like(flat, dtype=np.int64)
+    count = ties.sum(axis=1).astype(np.int64)
+    for s in range(flat.shape[0]):
+        idx = np.flatnonzero(ties[s])
+        targets[s, : idx.size] = idx
+    return targets, count, strong
+
+
+def long_run_counts(d: int, t: int, tau: int = 1, p_d: float = 1.0, straight: ArrayLike = 0.5,
+                    exact_ppd: ArrayLike | None = None, strong_threshold: float | None = None,
+                    start: tuple[int, int, int] = (0, 0, 0), chains: int = 100,
+                    steps: int = 100_000, burn_in: int | None = None,
+                    arrival_rate: float = 1.0, seed: int = 0, topology: str = "line",
+                    progress: bool = False) -> LongRunCounts:
+    """Intruders arriving at random moments of long patrols: detected shares per intruder kind.
+
+    Parameters
+    ----------
+    d, t, tau, p_d, straight, topology
+        As in :func:`estimate_ppd`; d >= 2 (an intruder needs an unoccupied segment).
+    exact_ppd : array_like, shape (d, 2, tau, d), optional
+        The exact ppd table the full-knowledge intruders choose from (they know the policy and
+        see the state, MODEL.md "Intruders"); computed with :func:`analytic.ppd.ppd_table` when
+        omitted.
+    strong_threshold : float, optional
+        The timed intruder strikes in states whose strong value is <= this plus 1e-9 (MODEL.md
+        ``strong``: the minimum over recurrent states). Default: the minimum over all states.
+    start : (pos, heading index, c)
+        Start state of every chain.
+    chains : int
+        Independent patrols, >= 2 for a standard error.
+    steps : int
+        Arrival moments per chain after the burn-in.
+    burn_in : int, optional
+        Steps simulated before the first arrival; default ``100 * d * tau``.
+    arrival_rate : float
+        Probability that intruders arrive at a given step, in (0, 1]; 1 uses every step.
+    seed : int
+    progress : bool
+        Show a tqdm progress bar over chains.
+
+    Returns
+    -------
+    LongRunCounts
+        Its ``share("weak")`` / ``share("strong_avg")`` / ``share("strong")`` estimate
+        MODEL.md's long-run objectives of the same names.
+    """
+    d, t, tau, p_d, topology = _check_common(d, t, tau, p_d, topology)
+    if d < 2:
+        raise ValueError(f"d must be >= 2 for intruders (one segment is occupied), got {d}")
+    pos, h, c = check_state("start", start, d, tau)
+    chains = check_int("chains", chains)
+    steps = check_int("steps", steps)
+    burn_in = 100 * d * tau if burn_in is None else check_int("burn_in", burn_in, 0)
+    arrival_rate = check_probability("arrival_rate", arrival_rate, allow_zero=False)
+    seed = _check_seed(seed)
+    policy = as_policy(straight, d)
+    if exact_ppd is None:
+        from analytic.ppd import ppd_table
+        exact = ppd_table(d, t, tau, p_d, policy, topology)
+    else:
+        exact = np.asarray(exact_ppd, dtype=np.float64)
+        if exact.shape != (d, 2, tau, d):
+            raise ValueError(f"exact_ppd must have shape {(d, 2, tau, d)}, got {exact.shape}")
+    targets, count, strong = _argmin_targets(exact)
+    threshold = float(strong.min()) if strong_threshold is None else float(strong_threshold)
+    timed = strong <= threshold + 1e-9
+    p_eff, straight_pos = step_tables(d, policy, topology)
+    detect = _detect_table(t, p_d)
+    rngs = stream_seeds(seed, _FAMILY_LONG_RUN, np.arange(chains))
+    detected = np.zeros((3, chains), dtype=np.int64)
+    arrived = np.zeros((3, chains), dtype=np.int64)
+    iterator: object = range(chains)
+    if progress:
+        from tqdm import tqdm
+        iterator = tqdm(range(chains), desc="long-run chains", unit="chain")
+    for i in iterator:  # type: ignore[attr-defined]
+        totals = _long_run_kernel(p_eff, straight_pos, d, t, tau, detect, p_d == 1.0,
+                                  pos, h, c, burn_in, steps, arrival_rate, targets, count,
+                                  timed, rngs[i])
+        detected[:, i] = totals[0::2]
+        arrived[:, i] = totals[1::2]
+    return LongRunCounts(detected, arrived)
+
+
+def replay_trajectory(d: int, tau: int, straight: ArrayLike, start: tuple[int, int, int],
+                      uniforms: ArrayLike, steps: int, topology: str = "line"
+                      ) -> tuple[IntArray, int]:
+    """States of the kernel's stepping driven by given uniforms (for testing the kernel).
+
+    Parameters
+    ----------
+    uniforms : array_like of float, shape (m,)
+        Consumed one per free step, in order; must be at least as long as the free steps.
+    steps : int
+        Time steps to advance.
+
+    Returns
+    -------
+    states : ndarray int64, shape (steps + 1, 3)
+        ``(pos, h, c)`` at times 0..steps.
+    used : int
+        Uniforms consumed.
+    """
+    d = check_int("d", d)
+    tau = check_int("tau", tau)
+    steps = check_int("steps", steps, 0)
+    pos, h, c = check_state("start", start, d, tau)
+    u = np.asarray(uniforms, dtype=np.float64)
+    if u.ndim != 1 or u.size < steps:
+        raise ValueError(f"uniforms must be a 1-d array of at least steps={steps} values, "
+                         f"got shape {u.shape}")
+    p_eff, straight_pos = step_tables(d, straight, topology)
+    states, used = _replay_kernel(p_eff, straight_pos, tau, pos, h, c, u, steps)
+    return states, int(used)
