@@ -1,0 +1,426 @@
+"""The fence-patrol simulation engine, vectorised over B independent fences.
+
+The PettingZoo env runs it with ``num_envs = 1``; a training VecEnv runs many fences at once.
+Robots move by :func:`analytic.model.next_position_heading` (the one shared transition rule);
+intruders arrive, are checked and finish as follows.
+
+Event order (fixed). At :meth:`FenceEngine.reset` (time 0) and after every transition to time r:
+
+1. with probability ``attack_rate`` an intruder arrives (at most one per step; several may be
+   under way at once). Its model picks a segment given the robots' states at r (or declines, -1);
+   its time 0 is r;
+2. every active intruder whose window ``arrival .. arrival + t - 1`` includes r, the newcomer
+   included (MODEL.md counts time 0), is checked: a robot in its segment detects it with
+   probability ``p_d``, independently per step; an intruder still undetected at its last step
+   ``arrival + t - 1`` completes its penetration.
+
+Checking the newcomer in the same pass as the others is the same as checking the others first:
+the choice of a segment does not depend on the checks. An intruder stays at most t steps and
+at most one arrives per step, so it lives in slot ``arrival % t`` of an array of t slots.
+
+Rewards of a step are the events at the time it leads to: +1 per detection and -1 per completed
+penetration, to every robot (``reward_mode="team"``) or only to the robot owning the intruder's
+section (``"section"``). Events at time 0 are returned by :meth:`FenceEngine.reset`.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass, field
+from typing import Literal, TypedDict
+
+import numpy as np
+from numpy.typing import ArrayLike, NDArray
+
+from analytic.model import (
+    FenceModel,
+    FloatArray,
+    IntArray,
+    as_policy,
+    check_probability,
+    next_position_heading,
+)
+from analytic.ppd import ppd_table
+from fence_env.intruders import Intruder, make_intruder
+
+RewardMode = Literal["team", "section"]
+REWARD_MODES: tuple[str, ...] = ("team", "section")
+
+
+class IntruderRecord(TypedDict):
+    """One finished intruder (plain Python values, so records compare with ``==``)."""
+
+    arrival_time: int
+    segment: int          # global segment
+    robot: int            # the robot owning the segment's section
+    states: tuple[tuple[int, int, int], ...]  # every robot's (pos, h, c) at arrival
+    detected: bool
+    detection_time: int | None  # time of detection, None if it penetrated
+    end_time: int         # detection time, or arrival + t - 1 for a penetration
+
+
+@dataclass
+class EngineStep:
+    """Outcome of the events at one time step of every fence.
+
+    Attributes
+    ----------
+    rewards : ndarray, float64, shape (B, k)
+    detected : ndarray, int64, shape (B,)
+        Intruders detected at this step.
+    penetrated : ndarray, int64, shape (B,)
+        Intruders that completed their penetration at this step.
+    records : list of B lists of IntruderRecord, or None
+        Intruders finished at this step, per fence (only with ``record=True``).
+    """
+
+    rewards: FloatArray
+    detected: IntArray
+    penetrated: IntArray
+    records: list[list[IntruderRecord]] | None = field(default=None)
+
+
+def observation_size(d: int, tau: int) -> int:
+    """Length of an observation vector, ``d + 2 + tau``."""
+    return d + 2 + tau
+
+
+def encode_observation(pos: ArrayLike, h: ArrayLike, c: ArrayLike, d: int,
+                       tau: int) -> NDArray[np.float32]:
+    """One robot's state as a float32 vector (pure; vectorised over leading dimensions).
+
+    Layout, length ``d + 2 + tau``:
+
+    ======================  =============================================
+    index                   meaning
+    ======================  =============================================
+    ``0 .. d-1``            one-hot position in the robot's section
+    ``d, d+1``              one-hot heading index (``d``: +1, ``d+1``: -1)
+    ``d+2 .. d+2+tau-1``    one-hot turn phase c (``d+2``: free, c = 0)
+    ======================  =============================================
+
+    Parameters
+    ----------
+    pos, h, c : int array_like, same shape S
+        States (pos in 0..d-1, h in {0, 1}, c in 0..tau-1); not validated.
+    d, tau : int
+
+    Returns
+    -------
+    ndarray, float32, shape S + (d + 2 + tau,)
+    """
+    pos_a, h_a, c_a = np.broadcast_arrays(np.asarray(pos, dtype=np.int64),
+                                          np.asarray(h, dtype=np.int64),
+                                          np.asarray(c, dtype=np.int64))
+    out = np.zeros((*pos_a.shape, observation_size(d, tau)), dtype=np.float32)
+    np.put_along_axis(out, pos_a[..., None], 1.0, axis=-1)
+    np.put_along_axis(out, (d + h_a)[..., None], 1.0, axis=-1)
+    np.put_along_axis(out, (d + 2 + c_a)[..., None], 1.0, axis=-1)
+    return out
+
+
+class FenceEngine:
+    """B independent fences, each with k robots and its own intruders.
+
+    Parameters
+    ----------
+    model : FenceModel
+        N, k, tau, t, p_d and topology.
+    num_envs : int
+        B, the number of independent fences.
+    intruder : str or Intruder
+        ``"random"``, ``"full_knowledge"``, ``"full_knowledge_timed"``, ``"partial_knowledge"``,
+        or an object with ``bind`` and ``choose`` (see :mod:`fence_env.intruders`).
+    attack_rate : float
+        Probability that an intruder arrives at a time step, in [0, 1].
+    defender_policy : float or array_like, shape (d, 2)
+        Straight-probabilities the knowledge-based intruders assume (and :meth:`policy_turns`
+        samples from).
+    reward_mode : {"team", "section"}
+    record : bool
+        Keep each intruder's arrival states and return records of finished intruders.
+
+    Attributes
+    ----------
+    pos, heading, phase : ndarray, int64, shape (B, k)
+        Every robot's state; ``heading`` is the heading index (0: +1), ``phase`` is c.
+    time : ndarray, int64, shape (B,)
+        Time of each fence since its last reset.
+    intruder_active : ndarray, bool, shape (B, t)
+        Slot ``r % t`` holds the intruder that arrived at time r.
+    intruder_segment, intruder_arrival : ndarray, int64, shape (B, t)
+        Global segment and arrival time of each slot (stale where inactive).
+    last_detected, last_penetrated : ndarray, bool, shape (B, t)
+        Slots whose intruder was detected / completed at the last events.
+    """
+
+    def __init__(self, model: FenceModel, *, num_envs: int = 1,
+                 intruder: str | Intruder = "random", attack_rate: float = 0.1,
+                 defender_policy: ArrayLike = 0.5, reward_mode: str = "team",
+                 record: bool = False) -> None:
+        if not isinstance(model, FenceModel):
+            raise ValueError(f"model must be a FenceModel, got {model!r}")
+        if isinstance(num_envs, bool) or not isinstance(num_envs, int | np.integer) \
+                or num_envs < 1:
+            raise ValueError(f"num_envs must be an integer >= 1, got {num_envs!r}")
+        if reward_mode not in REWARD_MODES:
+            raise ValueError(f"reward_mode must be one of {REWARD_MODES}, got {reward_mode!r}")
+        self.model = model
+        self.num_envs = int(num_envs)
+        self.num_robots = model.num_robots
+        self.d = model.section_length
+        self.t = model.penetration_time
+        self.tau = model.tau
+        self.p_d = model.p_detect
+        self.topology = model.topology
+        self.attack_rate = check_probability("attack_rate", attack_rate)
+        self.reward_mode: RewardMode = reward_mode  # type: ignore[assignment]
+        self.record = bool(record)
+        self.intruder: Intruder = make_intruder(intruder)
+
+        b, k, t = self.num_envs, self.num_robots, self.t
+        self.pos: IntArray = np.zeros((b, k), dtype=np.int64)
+        self.heading: IntArray = np.zeros((b, k), dtype=np.int64)
+        self.phase: IntArray = np.zeros((b, k), dtype=np.int64)
+        self.time: IntArray = np.zeros(b, dtype=np.int64)
+        self.intruder_active = np.zeros((b, t), dtype=bool)
+        self.intruder_segment: IntArray = np.zeros((b, t), dtype=np.int64)
+        self.intruder_arrival: IntArray = np.zeros((b, t), dtype=np.int64)
+        self.intruder_states: IntArray = np.zeros((b, t, k, 3) if self.record else (0,),
+                                                  dtype=np.int64)
+        self.last_detected = np.zeros((b, t), dtype=bool)
+        self.last_penetrated = np.zeros((b, t), dtype=bool)
+        self._fences = np.arange(b)
+        self._robot_ids = np.arange(k)
+        # Observation of every flat state (pos * 2 + h) * tau + c, gathered in observations().
+        flat = np.arange(2 * self.d * self.tau)
+        pos_h, c = np.divmod(flat, self.tau)
+        p, h = np.divmod(pos_h, 2)
+        self._obs_table = encode_observation(p, h, c, self.d, self.tau)
+        self.defender_policy: FloatArray = np.full((self.d, 2), np.nan)
+        self.ppd: FloatArray = np.zeros((self.d, 2, self.tau, self.d))
+        self.set_defender_policy(defender_policy)
+
+    # ------------------------------------------------------------------ configuration
+    @property
+    def observation_size(self) -> int:
+        return observation_size(self.d, self.tau)
+
+    def set_defender_policy(self, straight: ArrayLike) -> None:
+        """Set the defenders' policy the intruders know; recompute its ppd table if it changed.
+
+        Parameters
+        ----------
+        straight : float or array_like, shape (d, 2)
+        """
+        policy = as_policy(straight, self.d, "defender_policy")
+        if np.array_equal(policy, self.defender_policy):
+            return
+        self.ppd = ppd_table(self.d, self.t, self.tau, self.p_d, policy, self.topology)
+        self.defender_policy = policy
+        self.intruder.bind(self.model, policy, self.ppd)
+
+    # ------------------------------------------------------------------ state
+    def states(self) -> IntArray:
+        """Joint states, int64 array (B, k, 3) of (pos, h, c)."""
+        return np.stack([self.pos, self.heading, self.phase], axis=-1)
+
+    def observations(self) -> NDArray[np.float32]:
+        """Every robot's observation, float32 array (B, k, d + 2 + tau) (a new array)."""
+        return self._obs_table[(self.pos * 2 + self.heading) * self.tau + self.phase]
+
+    def _start_states(self, start: ArrayLike | None, count: int) -> IntArray:
+        """Validated start states broadcast to (count, k, 3)."""
+        k = self.num_robots
+        if start is None:
+            return np.zeros((count, k, 3), dtype=np.int64)
+        arr = np.asarray(start)
+        integral = arr.dtype.kind in "iu" or (arr.dtype.kind == "f"
+                                              and bool(np.all(arr == np.round(arr))))
+        if not integral:
+            raise ValueError(f"start must hold integer states (pos, h, c), got {start!r}")
+        arr = arr.astype(np.int64)
+        if arr.shape not in ((3,), (k, 3), (count, k, 3)):
+            raise ValueError(f"start must have shape (3,), ({k}, 3) or ({count}, {k}, 3), "
+                             f"got shape {arr.shape}")
+        bad = ((arr[..., 0] < 0) | (arr[..., 0] >= self.d) | (arr[..., 1] < 0)
+               | (arr[..., 1] > 1) | (arr[..., 2] < 0) | (arr[..., 2] >= self.tau))
+        if np.any(bad):
+            row = arr.reshape(-1, 3)[np.flatnonzero(bad.reshape(-1))[0]]
+            raise ValueError(f"start states must satisfy 0 <= pos < {self.d}, heading index in "
+                             f"(0, 1), 0 <= c < {self.tau}; got {tuple(int(v) for v in row)}")
+        return np.broadcast_to(arr, (count, k, 3))
+
+    def reset(self, rng: np.random.Generator, start: ArrayLike | None = None,
+              envs: ArrayLike | None = None) -> EngineStep:
+        """Put robots in their start states at time 0, clear intruders, run the time-0 events.
+
+        Parameters
+        ----------
+        rng : numpy.random.Generator
+        start : array_like of int, shape (3,), (k, 3) or (m, k, 3), optional
+            One state for every robot, one per robot, or one per robot of each reset fence.
+            Default (0, 0, 0): each robot at the low end of its section facing in.
+        envs : array_like, optional
+            Indices (or a bool mask of shape (B,)) of the fences to reset; default all.
+
+        Returns
+        -------
+        EngineStep
+            Events at time 0 (rows of fences not reset are zero / empty).
+        """
+        rows = self._fences if envs is None else np.asarray(envs)
+        if rows.dtype == bool:
+            if rows.shape != (self.num_envs,):
+                raise ValueError(f"envs mask must have shape ({self.num_envs},), "
+                                 f"got {rows.shape}")
+            rows = np.flatnonzero(rows)
+        rows = rows.astype(np.int64).reshape(-1)
+        if rows.size and (rows.min() < 0 or rows.max() >= self.num_envs):
+            raise ValueError(f"envs must be fence indices in 0..{self.num_envs - 1}, got {envs!r}")
+        states = self._start_states(start, rows.size)
+        self.pos[rows] = states[..., 0]
+        self.heading[rows] = states[..., 1]
+        self.phase[rows] = states[..., 2]
+        self.time[rows] = 0
+        self.intruder_active[rows] = False
+        self.last_detected[rows] = False
+        self.last_penetrated[rows] = False
+        return self._events(rng, rows)
+
+    # ------------------------------------------------------------------ dynamics
+    def policy_turns(self, rng: np.random.Generator, coordinated: bool = False
+                     ) -> NDArray[np.bool_]:
+        """Sample turn decisions from the defender policy (for baselines and tests).
+
+        Parameters
+        ----------
+        rng : numpy.random.Generator
+        coordinated : bool
+            One shared uniform draw per fence compared with every robot's p (the paper's
+            coordinated team), instead of one draw per robot.
+
+        Returns
+        -------
+        ndarray, bool, shape (B, k)
+        """
+        shape = (self.num_envs, 1) if coordinated else (self.num_envs, self.num_robots)
+        straight = self.defender_policy[self.pos, self.heading]
+        return rng.random(shape) >= straight
+
+    def step(self, turn: ArrayLike, rng: np.random.Generator) -> EngineStep:
+        """Move every robot one time step, then run the events at the new time.
+
+        Parameters
+        ----------
+        turn : bool array_like, shape broadcastable to (B, k)
+            True: turn around (ignored mid-turn, forced at an outward end).
+        rng : numpy.random.Generator
+
+        Returns
+        -------
+        EngineStep
+        """
+        turn_arr = np.asarray(turn, dtype=bool)
+        if turn_arr.shape != self.pos.shape:
+            try:
+                turn_arr = np.broadcast_to(turn_arr, self.pos.shape)
+            except ValueError:
+                raise ValueError(f"turn must have a shape broadcastable to {self.pos.shape}, "
+                                 f"got {turn_arr.shape}") from None
+        self.pos, self.heading, self.phase = next_position_heading(
+            self.pos, self.heading, self.phase, turn_arr, self.d, self.tau, self.topology)
+        self.time += 1
+        return self._events(rng, None)
+
+    def _events(self, rng: np.random.Generator, rows: IntArray | None) -> EngineStep:
+        """Arrival, then detection checks and completions, at the current time of ``rows``."""
+        b, k, t, d = self.num_envs, self.num_robots, self.t, self.d
+        sel: slice | IntArray = slice(None) if rows is None else rows
+        row_ids = self._fences if rows is None else rows
+        m = row_ids.size
+
+        # (1) arrivals
+        if self.attack_rate > 0.0 and m:
+            if self.attack_rate >= 1.0:
+                arriving = row_ids
+            else:
+                arriving = row_ids[rng.random(m) < self.attack_rate]
+            if arriving.size:
+                states = np.stack([self.pos[arriving], self.heading[arriving],
+                                   self.phase[arriving]], axis=-1)
+                segment = np.asarray(self.intruder.choose(states, rng), dtype=np.int64)
+                if segment.shape != arriving.shape or np.any(segment < -1) \
+                        or np.any(segment >= self.model.num_segments):
+                    raise ValueError(f"intruder.choose must return {arriving.size} segments in "
+                                     f"-1..{self.model.num_segments - 1}, got {segment!r}")
+                strike = segment >= 0
+                fences = arriving[strike]
+                arrival = self.time[fences]
+                slot = arrival % t
+                self.intruder_active[fences, slot] = True
+                self.intruder_segment[fences, slot] = segment[strike]
+                self.intruder_arrival[fences, slot] = arrival
+                if self.record:
+                    self.intruder_states[fences, slot] = states[strike]
+
+        # (2) checks
+        active = self.intruder_active[sel]
+        segment_all = self.intruder_segment[sel]
+        robot = segment_all // d
+        local = segment_all - robot * d
+        present = active & (np.take_along_axis(self.pos[sel], robot, axis=1) == local)
+        if self.p_d < 1.0:
+            detected = present.copy()
+            detected[present] = rng.random(int(present.sum())) < self.p_d
+        else:
+            detected = present
+        now = self.time[sel]
+        penetrated = active & ~detected & (self.intruder_arrival[sel] + (t - 1) == now[:, None])
+        finished = detected | penetrated
+        self.intruder_active[sel] = active & ~finished
+        self.last_detected[sel] = detected
+        self.last_penetrated[sel] = penetrated
+
+        count_detected = detected.sum(axis=1)
+        count_penetrated = penetrated.sum(axis=1)
+        rewards_rows: FloatArray
+        if self.reward_mode == "team":
+            net = (count_detected - count_penetrated).astype(np.float64)
+            rewards_rows = np.repeat(net[:, None], k, axis=1)
+        else:
+            outcome = detected.astype(np.int64) - penetrated.astype(np.int64)  # (m, t)
+            owner = robot[:, :, None] == self._robot_ids  # (m, t, k)
+            rewards_rows = (outcome[:, :, None] * owner).sum(axis=1).astype(np.float64)
+        if rows is None:
+            rewards, n_det, n_pen = rewards_rows, count_detected, count_penetrated
+        else:
+            rewards = np.zeros((b, k))
+            n_det = np.zeros(b, dtype=np.int64)
+            n_pen = np.zeros(b, dtype=np.int64)
+            rewards[rows] = rewards_rows
+            n_det[rows] = count_detected
+            n_pen[rows] = count_penetrated
+        records = self._records(row_ids, finished, detected, now) if self.record else None
+        return EngineStep(rewards, n_det.astype(np.int64), n_pen.astype(np.int64), records)
+
+    def _records(self, row_ids: IntArray, finished: NDArray[np.bool_],
+                 detected: NDArray[np.bool_], now: IntArray) -> list[list[IntruderRecord]]:
+        out: list[list[IntruderRecord]] = [[] for _ in range(self.num_envs)]
+        for i, slot in zip(*np.nonzero(finished), strict=True):
+            fence = int(row_ids[i])
+            segment = int(self.intruder_segment[fence, slot])
+            hit = bool(detected[i, slot])
+            states = tuple((int(p), int(h), int(c))
+                           for p, h, c in self.intruder_states[fence, slot].tolist())
+            out[fence].append(IntruderRecord(
+                arrival_time=int(self.intruder_arrival[fence, slot]),
+                segment=segment,
+                robot=segment // self.d,
+                states=states,
+                detected=hit,
+                detection_time=int(now[i]) if hit else None,
+                end_time=int(now[i]),
+            ))
+        for fence_records in out:
+            fence_records.sort(key=lambda rec: rec["arrival_time"])
+        return out

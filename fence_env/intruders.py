@@ -1,0 +1,296 @@
+"""Intruder models: how an arriving intruder picks the segment it tries to cross.
+
+Every intruder chooses among the segments that no robot occupies at the moment it chooses
+(MODEL.md, Intruders). The engine calls :meth:`Intruder.bind` whenever the defenders' policy
+changes (with the exact ppd table of that policy) and :meth:`Intruder.choose` for every fence in
+which an intruder arrives at the current step.
+
+Segments are *global* indices ``0..N-1``; robot ``r`` owns ``r*d .. r*d + d - 1``. A joint state is
+an int array ``(k, 3)`` of ``(pos, h, c)`` rows, ``pos`` local to the robot's section.
+"""
+
+from __future__ import annotations
+
+from typing import Protocol, runtime_checkable
+
+import numpy as np
+
+from analytic.model import FenceModel, FloatArray, IntArray
+
+#: names accepted wherever an intruder can be given as a string
+INTRUDER_NAMES: tuple[str, ...] = ("random", "full_knowledge", "full_knowledge_timed",
+                                   "partial_knowledge")
+
+#: ppd values closer than this are treated as equal (ties are then broken uniformly)
+TIE_TOLERANCE = 1e-12
+
+
+@runtime_checkable
+class Intruder(Protocol):
+    """What the engine needs from an intruder model."""
+
+    def bind(self, model: FenceModel, policy: FloatArray, table: FloatArray) -> None:
+        """Learn the fence and the defenders' policy.
+
+        Parameters
+        ----------
+        model : FenceModel
+        policy : ndarray, float64, shape (d, 2)
+            Straight-probabilities of the defenders (every robot follows the same table).
+        table : ndarray, float64, shape (d, 2, tau, d)
+            ``analytic.ppd.ppd_table`` of that policy.
+        """
+        ...
+
+    def choose(self, states: IntArray, rng: np.random.Generator) -> IntArray:
+        """Pick a segment for each arriving intruder.
+
+        Parameters
+        ----------
+        states : ndarray, int64, shape (m, k, 3)
+            Joint state of the robots of each of the m fences where an intruder arrives.
+        rng : numpy.random.Generator
+
+        Returns
+        -------
+        ndarray, int64, shape (m,)
+            Global segment, or -1 where the intruder does not strike now.
+        """
+        ...
+
+
+class _BoundIntruder:
+    """Shared bookkeeping: the model, policy and table given by the last :meth:`bind`."""
+
+    name = "intruder"
+
+    def __init__(self) -> None:
+        self.model: FenceModel | None = None
+        self.policy: FloatArray | None = None
+        self.table: FloatArray | None = None
+
+    def bind(self, model: FenceModel, policy: FloatArray, table: FloatArray) -> None:
+        self.model = model
+        self.policy = np.array(policy, dtype=np.float64)
+        self.table = np.array(table, dtype=np.float64)
+        self._on_bind()
+
+    def _on_bind(self) -> None:
+        """Precompute what :meth:`choose` needs (subclasses)."""
+
+    def choose(self, states: IntArray, rng: np.random.Generator) -> IntArray:
+        raise NotImplementedError
+
+    def _require_model(self) -> FenceModel:
+        if self.model is None:
+            raise RuntimeError(f"{type(self).__name__}.choose called before bind()")
+        return self.model
+
+    def __repr__(self) -> str:
+        return f"{type(self).__name__}()"
+
+
+def _argmin_uniform(values: FloatArray, rng: np.random.Generator) -> IntArray:
+    """Index of a minimal entry of each row, ties broken uniformly at random.
+
+    Parameters
+    ----------
+    values : ndarray, shape (m, n)
+        ``inf`` marks entries that may not be chosen.
+
+    Returns
+    -------
+    ndarray, int64, shape (m,)
+        ``-1`` for rows without a finite entry.
+    """
+    m = values.shape[0]
+    if m == 0 or values.shape[1] == 0:
+        return np.full(m, -1, dtype=np.int64)
+    lowest = values.min(axis=1, keepdims=True)
+    candidate = values <= lowest + TIE_TOLERANCE
+    # A uniform key per entry; the largest key among the candidates is a uniform pick.
+    keys = np.where(candidate, rng.random(values.shape), -1.0)
+    choice = np.argmax(keys, axis=1).astype(np.int64)
+    choice[~np.isfinite(lowest[:, 0])] = -1
+    return choice
+
+
+def _masked_state_table(model: FenceModel, table: FloatArray) -> FloatArray:
+    """ppd row of every single-robot state with the robot's own segment set to ``inf``.
+
+    Returns
+    -------
+    ndarray, float64, shape (2 * d * tau, d)
+        Indexed by the flat state ``(pos * 2 + h) * tau + c``.
+    """
+    d, tau = model.section_length, model.tau
+    flat = np.array(table, dtype=np.float64).reshape(2 * d * tau, d)
+    own = np.arange(2 * d * tau) // (2 * tau)
+    flat[np.arange(2 * d * tau), own] = np.inf
+    return flat
+
+
+def _flat_states(states: IntArray, tau: int) -> IntArray:
+    """Flat state indices of joint states ``(m, k, 3)`` -> ``(m, k)``."""
+    return (states[..., 0] * 2 + states[..., 1]) * tau + states[..., 2]
+
+
+class RandomIntruder(_BoundIntruder):
+    """The paper's weak adversary: a segment uniformly at random among the unoccupied ones."""
+
+    name = "random"
+
+    def choose(self, states: IntArray, rng: np.random.Generator) -> IntArray:
+        model = self._require_model()
+        k, d = model.num_robots, model.section_length
+        m = states.shape[0]
+        if d == 1:  # every segment is occupied
+            return np.full(m, -1, dtype=np.int64)
+        # Every section has d - 1 free segments: a uniform section, then a uniform free one in it.
+        draw = rng.integers(0, k * (d - 1), size=m)
+        robot, rank = np.divmod(draw, d - 1)
+        occupied = states[np.arange(m), robot, 0]
+        local = rank + (rank >= occupied)
+        return (robot * d + local).astype(np.int64)
+
+
+class FullKnowledgeIntruder(_BoundIntruder):
+    """The paper's strong adversary: sees the joint state, picks a segment of minimal ppd.
+
+    ppd comes from the exact table of the defenders' policy; ties are broken uniformly at random.
+    """
+
+    name = "full_knowledge"
+
+    def _on_bind(self) -> None:
+        assert self.model is not None and self.table is not None
+        self._rows = _masked_state_table(self.model, self.table)
+
+    def fence_values(self, states: IntArray) -> FloatArray:
+        """ppd of every segment given each joint state, ``inf`` at occupied segments.
+
+        Parameters
+        ----------
+        states : ndarray, int, shape (m, k, 3)
+
+        Returns
+        -------
+        ndarray, float64, shape (m, N)
+        """
+        model = self._require_model()
+        flat = _flat_states(np.asarray(states, dtype=np.int64), model.tau)
+        return self._rows[flat].reshape(flat.shape[0], model.num_segments)
+
+    def choose(self, states: IntArray, rng: np.random.Generator) -> IntArray:
+        return _argmin_uniform(self.fence_values(states), rng)
+
+
+class FullKnowledgeTimedIntruder(FullKnowledgeIntruder):
+    """Full knowledge, and it picks its moment: it strikes only at the patrol's weakest states.
+
+    A joint state is weak when its strong value (min ppd over unoccupied segments) is within
+    ``tolerance`` of the minimum strong value over the recurrent states of the patrol from
+    ``start``; elsewhere :meth:`choose` returns -1 (the intruder waits, it does not arrive). When it
+    strikes it picks the argmin like :class:`FullKnowledgeIntruder`.
+
+    Parameters
+    ----------
+    tolerance : float
+        Absolute slack on the strong value, >= 0.
+    start : tuple of int
+        Start state ``(pos, h, c)`` of the patrol whose recurrent states are used.
+    """
+
+    name = "full_knowledge_timed"
+
+    def __init__(self, tolerance: float = 1e-9, start: tuple[int, int, int] = (0, 0, 0)) -> None:
+        super().__init__()
+        if not (isinstance(tolerance, int | float) and tolerance >= 0.0):
+            raise ValueError(f"tolerance must be a number >= 0, got {tolerance!r}")
+        self.tolerance = float(tolerance)
+        self.start: tuple[int, int, int] = (int(start[0]), int(start[1]), int(start[2]))
+        self.threshold = np.inf
+
+    def _on_bind(self) -> None:
+        super()._on_bind()
+        from analytic.objectives import recurrent_states, state_values
+
+        assert self.model is not None and self.policy is not None and self.table is not None
+        sec = self.model.section
+        strong, _ = state_values(self.table)
+        recurrent = np.asarray(recurrent_states(sec.d, sec.tau, self.policy, sec.topology,
+                                                self.start)).astype(bool)
+        values = np.asarray(strong, dtype=np.float64)[recurrent]
+        finite = values[np.isfinite(values)]
+        self.threshold = float(finite.min()) if finite.size else np.inf
+
+    def choose(self, states: IntArray, rng: np.random.Generator) -> IntArray:
+        values = self.fence_values(states)
+        choice = _argmin_uniform(values, rng)
+        strong = values.min(axis=1) if values.shape[1] else np.full(values.shape[0], np.inf)
+        choice[~(strong <= self.threshold + self.tolerance)] = -1
+        return choice
+
+    def __repr__(self) -> str:
+        return f"{type(self).__name__}(tolerance={self.tolerance!r}, start={self.start!r})"
+
+
+class PartialKnowledgeIntruder(_BoundIntruder):
+    """Knows the policy but not the state: the unoccupied segment of minimal long-run average ppd.
+
+    The average is over the long-run state frequencies of the patrol from ``start``
+    (``analytic.objectives.long_run_frequencies``); ties are broken uniformly at random.
+    """
+
+    name = "partial_knowledge"
+
+    def __init__(self, start: tuple[int, int, int] = (0, 0, 0)) -> None:
+        super().__init__()
+        self.start: tuple[int, int, int] = (int(start[0]), int(start[1]), int(start[2]))
+        self.average_ppd: FloatArray = np.zeros(0)
+
+    def _on_bind(self) -> None:
+        from analytic.objectives import long_run_frequencies
+
+        assert self.model is not None and self.policy is not None and self.table is not None
+        sec = self.model.section
+        freq = np.asarray(long_run_frequencies(sec.d, sec.tau, self.policy, sec.topology,
+                                               self.start), dtype=np.float64)
+        # (d, 2, tau) frequencies times (d, 2, tau, d) ppd, summed over states -> (d,)
+        self.average_ppd = np.tensordot(freq, self.table, axes=3)
+
+    def choose(self, states: IntArray, rng: np.random.Generator) -> IntArray:
+        model = self._require_model()
+        k, d = model.num_robots, model.section_length
+        m = states.shape[0]
+        values = np.broadcast_to(self.average_ppd, (m, k, d)).copy()
+        values[np.arange(m)[:, None], np.arange(k)[None, :], states[..., 0]] = np.inf
+        return _argmin_uniform(values.reshape(m, k * d), rng)
+
+    def __repr__(self) -> str:
+        return f"{type(self).__name__}(start={self.start!r})"
+
+
+def make_intruder(intruder: str | Intruder) -> Intruder:
+    """An intruder object from a name in :data:`INTRUDER_NAMES` (objects pass through).
+
+    Raises
+    ------
+    ValueError
+        For an unknown name or an object without ``bind`` and ``choose``.
+    """
+    if isinstance(intruder, str):
+        classes: dict[str, type[_BoundIntruder]] = {
+            "random": RandomIntruder,
+            "full_knowledge": FullKnowledgeIntruder,
+            "full_knowledge_timed": FullKnowledgeTimedIntruder,
+            "partial_knowledge": PartialKnowledgeIntruder,
+        }
+        if intruder not in classes:
+            raise ValueError(f"intruder must be one of {INTRUDER_NAMES} or an Intruder object, "
+                             f"got {intruder!r}")
+        return classes[intruder]()
+    if not isinstance(intruder, Intruder):
+        raise ValueError(f"intruder must be one of {INTRUDER_NAMES} or an object with bind() and "
+                         f"choose(), got {intruder!r}")
+    return intruder
