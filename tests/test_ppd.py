@@ -267,7 +267,7 @@ def cases(draw: st.DrawFn) -> tuple[int, int, int, float, np.ndarray, str]:
     return d, t, tau, p_d, policy, topology
 
 
-@settings(max_examples=60, deadline=None)
+@settings(max_examples=200, deadline=None)
 @given(cases())
 def test_properties(case: tuple[int, int, int, float, np.ndarray, str]) -> None:
     d, t, tau, p_d, policy, topology = case
