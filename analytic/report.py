@@ -1,0 +1,621 @@
+"""The analytic report: exact values and figures of one section's patrol, as Markdown + PNG.
+
+:func:`compute_report` does the analysis (pure, no I/O); :func:`render_markdown` and the
+``figure_*`` functions turn it into text and PNG bytes; :func:`write_report` writes them all
+atomically (each file goes to a temporary file in the same folder, then ``os.replace``; the
+Markdown last), so an interrupted run leaves no half-written file behind.
+
+What is compared: the deterministic sweep (p = 1), FindP's best constant p and the optimised
+per-state policy, for each objective of MODEL.md (``strong``, ``strong_avg``, ``weak``), and
+the same constant p on the open line versus the closed ring.
+"""
+
+from __future__ import annotations
+
+import io
+import json
+import math
+import os
+import uuid
+from collections.abc import Callable, Mapping
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+from tqdm import tqdm
+
+from analytic.model import FloatArray, SectionModel, as_policy
+from analytic.objectives import long_run_frequencies, policy_value, recurrent_states
+from analytic.optimize import find_p, optimize_policy
+from analytic.ppd import ppd_table
+
+OBJECTIVES: tuple[str, ...] = ("strong", "strong_avg", "weak")
+REPORT_SCHEMA_VERSION = 1
+#: figure key -> file name inside the report folder
+FIGURE_FILES: dict[str, str] = {
+    "heatmap": "report_heatmap.png",
+    "section": "report_section.png",
+    "findp": "report_findp.png",
+    "policy": "report_policy.png",
+    "line_ring": "report_line_ring.png",
+}
+MARKDOWN_FILE = "report.md"
+JSON_FILE = "report.json"
+#: constant straight-probabilities at which the FindP curves are drawn
+P_GRID_POINTS = 201
+
+OBJECTIVE_MEANING: dict[str, str] = {
+    "strong": "min over the patrol's recurrent states of the min ppd over unoccupied segments "
+              "(a full-knowledge intruder that waits for the weakest moment)",
+    "strong_avg": "long-run average of the min ppd over unoccupied segments (a full-knowledge "
+                  "intruder arriving at a random moment)",
+    "weak": "long-run average of the mean ppd over unoccupied segments (a random intruder)",
+}
+
+
+# ----------------------------------------------------------------------------- analysis
+def segment_worst_case(table: FloatArray, recurrent: np.ndarray) -> FloatArray:
+    """Per segment j, the least ppd_j over the recurrent states whose robot is not in j.
+
+    Parameters
+    ----------
+    table : ndarray, shape (d, 2, tau, d)
+        ``ppd_table`` of the policy.
+    recurrent : bool ndarray, shape (d, 2, tau)
+        The policy's recurrent states.
+
+    Returns
+    -------
+    ndarray, shape (d,)
+        NaN where no recurrent state leaves j unoccupied (d = 1). Its minimum over j is the
+        policy's ``strong`` value.
+    """
+    d = table.shape[0]
+    worst = np.full(d, np.nan)
+    for j in range(d):
+        allowed = recurrent.copy()
+        allowed[j] = False  # the robot stands in j: the intruder cannot pick it
+        if allowed.any():
+            worst[j] = float(table[..., j][allowed].min())
+    return worst
+
+
+def segment_long_run_average(table: FloatArray, frequencies: FloatArray) -> FloatArray:
+    """Per segment j, the long-run average ppd_j over the moments at which j is unoccupied.
+
+    Parameters
+    ----------
+    table : ndarray, shape (d, 2, tau, d)
+    frequencies : ndarray, shape (d, 2, tau)
+        Long-run state frequencies of the policy (summing to 1).
+
+    Returns
+    -------
+    ndarray, shape (d,)
+        ``sum_s pi(s) [pos(s) != j] ppd_j(s) / sum_s pi(s) [pos(s) != j]`` (NaN if j is
+        always occupied).
+    """
+    d = table.shape[0]
+    average = np.full(d, np.nan)
+    for j in range(d):
+        weights = frequencies.copy()
+        weights[j] = 0.0
+        total = float(weights.sum())
+        if total > 0.0:
+            average[j] = float((weights * table[..., j]).sum() / total)
+    return average
+
+
+def _recurrent_mask(section: SectionModel, straight: FloatArray) -> np.ndarray:
+    """Recurrent states of a policy from the default start, bool (d, 2, tau)."""
+    return np.asarray(recurrent_states(section.d, section.tau, straight, section.topology),
+                      dtype=bool)
+
+
+def _frequencies(section: SectionModel, straight: FloatArray) -> FloatArray:
+    raw = long_run_frequencies(section.d, section.tau, straight, section.topology)
+    return np.asarray(raw, dtype=np.float64).reshape(section.d, 2, section.tau)
+
+
+@dataclass(frozen=True)
+class PolicyProfile:
+    """One policy and what the figures show of it.
+
+    Attributes
+    ----------
+    label : str
+    straight : ndarray (d, 2)
+    table : ndarray (d, 2, tau, d), its ppd table
+    worst : ndarray (d,), :func:`segment_worst_case`
+    average : ndarray (d,), :func:`segment_long_run_average`
+    values : objective -> exact value
+    """
+
+    label: str
+    straight: FloatArray
+    table: FloatArray
+    worst: FloatArray
+    average: FloatArray
+    values: dict[str, float]
+
+
+@dataclass(frozen=True)
+class ReportData:
+    """Everything the report shows, computed by :func:`compute_report`.
+
+    Attributes
+    ----------
+    section : the model
+    objective : the objective whose FindP / optimised policies the figures feature
+    seed : seed of the optimiser
+    findp : objective -> (p, value) of FindP
+    optimised : objective -> (straight (d, 2), value) of ``optimize_policy``
+    profiles : label -> profile, for the sweep, every FindP and every optimised policy
+    p_grid : ndarray (P_GRID_POINTS,), constant p of the FindP curves
+    grid_values : objective -> ndarray (P_GRID_POINTS,), ``policy_value`` along p_grid
+    contrast_p : the constant p of the line-versus-ring contrast
+    contrast : topology -> profile of constant contrast_p on that topology
+    contrast_findp : topology -> (p, value) of FindP for ``objective`` on that topology
+    """
+
+    section: SectionModel
+    objective: str
+    seed: int
+    findp: dict[str, tuple[float, float]]
+    optimised: dict[str, tuple[FloatArray, float]]
+    profiles: dict[str, PolicyProfile]
+    p_grid: FloatArray
+    grid_values: dict[str, FloatArray]
+    contrast_p: float
+    contrast: dict[str, PolicyProfile]
+    contrast_findp: dict[str, tuple[float, float]] = field(default_factory=dict)
+
+    def featured(self) -> list[PolicyProfile]:
+        """The three policies of the ppd figures: sweep, FindP and optimised for objective."""
+        return [self.profiles["sweep"], self.profiles[f"findp_{self.objective}"],
+                self.profiles[f"optimised_{self.objective}"]]
+
+
+def _profile(section: SectionModel, label: str, straight: FloatArray) -> PolicyProfile:
+    table = ppd_table(section.d, section.t, section.tau, section.p_d, straight,
+                      section.topology)
+    values = {objective: float(policy_value(section.d, section.t, section.tau, section.p_d,
+                                            straight, objective, section.topology))
+              for objective in OBJECTIVES}
+    return PolicyProfile(label, straight, table,
+                         segment_worst_case(table, _recurrent_mask(section, straight)),
+                         segment_long_run_average(table, _frequencies(section, straight)),
+                         values)
+
+
+def compute_report(d: int, t: int, tau: int = 1, p_d: float = 1.0, topology: str = "line",
+                   objective: str = "strong", *, seed: int = 0,
+                   progress: bool = False) -> ReportData:
+    """Run the analysis the report shows.
+
+    Parameters
+    ----------
+    d, t, tau, p_d, topology
+        The section model (validated by :class:`~analytic.model.SectionModel`).
+    objective : {"strong", "strong_avg", "weak"}
+        Whose FindP / optimised policy the ppd figures and the contrast use.
+    seed : int
+        Seed of ``optimize_policy``.
+    progress : bool
+        Show a tqdm bar on stderr (the optimisations are the slow part).
+    """
+    section = SectionModel(d, t, tau, p_d, topology)  # type: ignore[arg-type]
+    if objective not in OBJECTIVES:
+        raise ValueError(f"objective must be one of {OBJECTIVES}, got {objective!r}")
+    findp: dict[str, tuple[float, float]] = {}
+    optimised: dict[str, tuple[FloatArray, float]] = {}
+    profiles: dict[str, PolicyProfile] = {}
+    grid_values: dict[str, FloatArray] = {}
+    p_grid = np.linspace(0.0, 1.0, P_GRID_POINTS)
+    args = (section.d, section.t, section.tau, section.p_d)
+
+    def run_findp(name: str) -> None:
+        p, value = find_p(*args, name, section.topology)
+        findp[name] = (float(p), float(value))
+
+    def run_optimise(name: str) -> None:
+        result = optimize_policy(*args, name, section.topology, seed=seed)
+        optimised[name] = (as_policy(result.straight, section.d), float(result.value))
+
+    def run_grid(name: str) -> None:
+        grid_values[name] = np.array([policy_value(*args, float(p), name, section.topology)
+                                      for p in p_grid])
+
+    steps: list[tuple[str, Callable[[], None]]] = []
+    for name in OBJECTIVES:
+        steps.append((f"FindP {name}", lambda name=name: run_findp(name)))  # type: ignore[misc]
+        steps.append((f"optimise {name}",
+                      lambda name=name: run_optimise(name)))  # type: ignore[misc]
+        steps.append((f"curve {name}", lambda name=name: run_grid(name)))  # type: ignore[misc]
+    with tqdm(steps, desc="report", unit="step", disable=not progress) as bar:
+        for description, step in bar:
+            bar.set_postfix_str(description)
+            step()
+
+    profiles["sweep"] = _profile(section, "sweep (p = 1)", np.ones((section.d, 2)))
+    for name in OBJECTIVES:
+        p = findp[name][0]
+        profiles[f"findp_{name}"] = _profile(section, f"FindP {name} (p = {p:.4f})",
+                                             np.full((section.d, 2), p))
+        profiles[f"optimised_{name}"] = _profile(section, f"optimised {name}",
+                                                 optimised[name][0])
+
+    contrast_p = findp[objective][0]
+    contrast: dict[str, PolicyProfile] = {}
+    contrast_findp: dict[str, tuple[float, float]] = {}
+    for other in ("line", "ring"):
+        other_section = SectionModel(section.d, section.t, section.tau, section.p_d, other)
+        contrast[other] = _profile(other_section, f"{other}, p = {contrast_p:.4f}",
+                                   np.full((section.d, 2), contrast_p))
+        if other == section.topology:
+            contrast_findp[other] = findp[objective]
+        else:
+            p, value = find_p(*args, objective, other)
+            contrast_findp[other] = (float(p), float(value))
+    return ReportData(section, objective, seed, findp, optimised, profiles, p_grid,
+                      grid_values, contrast_p, contrast, contrast_findp)
+
+
+def report_values(data: ReportData) -> dict[str, Any]:
+    """The report's numbers as plain JSON-ready data (the keys of ``report.json``)."""
+    return {
+        "sweep": {name: data.profiles["sweep"].values[name] for name in OBJECTIVES},
+        "findp": {name: {"p": p, "value": value} for name, (p, value) in data.findp.items()},
+        "optimised": {name: {"value": value, "straight": straight.tolist()}
+                      for name, (straight, value) in data.optimised.items()},
+        "cross": {key: dict(profile.values) for key, profile in data.profiles.items()},
+        "line_vs_ring": {
+            "p": data.contrast_p,
+            "values": {topo: dict(profile.values) for topo, profile in data.contrast.items()},
+            "findp": {topo: {"p": p, "value": value}
+                      for topo, (p, value) in data.contrast_findp.items()},
+        },
+    }
+
+
+# ----------------------------------------------------------------------------- figures
+def _new_figure(width: float, height: float) -> Any:
+    # A bare Figure on the Agg canvas: no pyplot global state, no GUI backend.
+    from matplotlib.backends.backend_agg import FigureCanvasAgg
+    from matplotlib.figure import Figure
+
+    figure = Figure(figsize=(width, height), dpi=110, layout="constrained")
+    FigureCanvasAgg(figure)
+    return figure
+
+
+def _png_bytes(figure: Any) -> bytes:
+    buffer = io.BytesIO()
+    figure.savefig(buffer, format="png")
+    return buffer.getvalue()
+
+
+def _model_title(section: SectionModel) -> str:
+    return (f"{section.topology}: d={section.d}, t={section.t}, tau={section.tau}, "
+            f"p_d={section.p_d:g}")
+
+
+def figure_heatmap(data: ReportData) -> bytes:
+    """ppd[pos, heading +1, free, j] of the sweep, FindP and optimised policies (PNG)."""
+    d = data.section.d
+    policies = data.featured()
+    figure = _new_figure(4.2 * len(policies) + 0.8, 4.0)
+    axes = figure.subplots(1, len(policies), sharey=True)
+    image = None
+    for axis, profile in zip(axes, policies, strict=True):
+        matrix = profile.table[:, 0, 0, :]
+        image = axis.imshow(matrix, vmin=0.0, vmax=1.0, cmap="viridis", origin="upper")
+        axis.set_title(profile.label, fontsize=10)
+        axis.set_xlabel("target segment j")
+        if d <= 12:
+            for pos in range(d):
+                for j in range(d):
+                    value = matrix[pos, j]
+                    axis.text(j, pos, f"{value:.2f}", ha="center", va="center", fontsize=6,
+                              color="black" if value > 0.6 else "white")
+        ticks = range(d) if d <= 16 else range(0, d, max(1, d // 8))
+        axis.set_xticks(list(ticks))
+        axis.set_yticks(list(ticks))
+    axes[0].set_ylabel("start position pos (heading +1, free)")
+    figure.colorbar(image, ax=list(axes), shrink=0.85, label="ppd")
+    figure.suptitle(f"ppd matrix, {_model_title(data.section)}", fontsize=11)
+    return _png_bytes(figure)
+
+
+def figure_section(data: ReportData) -> bytes:
+    """ppd along the section: worst case over recurrent states, and long-run average (PNG)."""
+    segments = np.arange(data.section.d)
+    figure = _new_figure(11.0, 4.0)
+    worst_axis, average_axis = figure.subplots(1, 2, sharey=True)
+    for profile, marker in zip(data.featured(), ("s", "o", "^"), strict=True):
+        worst_axis.plot(segments, profile.worst, marker=marker, label=profile.label)
+        average_axis.plot(segments, profile.average, marker=marker, label=profile.label)
+    worst_axis.set_title("worst case: min over recurrent states with j free", fontsize=10)
+    average_axis.set_title("long-run average over moments with j free", fontsize=10)
+    for axis in (worst_axis, average_axis):
+        axis.set_xlabel("segment j")
+        axis.set_ylim(-0.02, 1.02)
+        axis.grid(alpha=0.3)
+    worst_axis.set_ylabel("ppd")
+    worst_axis.legend(fontsize=8)
+    figure.suptitle(f"ppd along the section, {_model_title(data.section)}", fontsize=11)
+    return _png_bytes(figure)
+
+
+def figure_findp(data: ReportData) -> bytes:
+    """Value of the constant policy p for each objective; FindP's optimum and the optimised
+    per-state value marked (PNG)."""
+    figure = _new_figure(9.0, 4.2)
+    axis = figure.subplots()
+    for index, name in enumerate(OBJECTIVES):
+        colour = f"C{index}"
+        axis.plot(data.p_grid, data.grid_values[name], color=colour, label=f"{name}, constant p")
+        p, value = data.findp[name]
+        axis.plot([p], [value], "o", color=colour)
+        axis.axhline(data.optimised[name][1], color=colour, linestyle="--", linewidth=1,
+                     label=f"{name}, optimised per-state")
+    axis.set_xlabel("constant straight-probability p")
+    axis.set_ylabel("value")
+    axis.set_ylim(-0.02, 1.02)
+    axis.grid(alpha=0.3)
+    axis.legend(fontsize=8, loc="upper left", bbox_to_anchor=(1.01, 1.0))
+    axis.set_title(f"FindP (dots) and optimised policies, {_model_title(data.section)}",
+                   fontsize=10)
+    return _png_bytes(figure)
+
+
+def figure_policy(data: ReportData) -> bytes:
+    """The optimised per-state straight-probabilities of each objective (PNG)."""
+    d = data.section.d
+    positions = np.arange(d)
+    figure = _new_figure(12.0, 3.8)
+    axes = figure.subplots(1, len(OBJECTIVES), sharey=True)
+    for axis, name in zip(axes, OBJECTIVES, strict=True):
+        straight = data.optimised[name][0]
+        for h, (label, marker) in enumerate((("heading +1", ">"), ("heading -1", "<"))):
+            values = straight[:, h].copy()
+            if data.section.topology == "line":
+                values[d - 1 if h == 0 else 0] = np.nan  # outward end: forced turn
+            axis.plot(positions, values, marker=marker, label=label)
+        axis.axhline(data.findp[name][0], color="grey", linestyle="--", linewidth=1,
+                     label="FindP constant p")
+        axis.set_title(f"{name}: value {data.optimised[name][1]:.4f} "
+                       f"(FindP {data.findp[name][1]:.4f})", fontsize=9)
+        axis.set_xlabel("position pos")
+        axis.set_ylim(-0.02, 1.02)
+        axis.grid(alpha=0.3)
+    axes[0].set_ylabel("straight-probability p(pos, h)")
+    axes[0].legend(fontsize=8)
+    figure.suptitle(f"optimised per-state policies, {_model_title(data.section)}", fontsize=11)
+    return _png_bytes(figure)
+
+
+def figure_line_ring(data: ReportData) -> bytes:
+    """Worst-case ppd along the section for the same constant p on the line and the ring."""
+    segments = np.arange(data.section.d)
+    figure = _new_figure(9.5, 4.0)
+    axis = figure.subplots()
+    for (topology, profile), marker in zip(data.contrast.items(), ("o", "s"), strict=True):
+        axis.plot(segments, profile.worst, marker=marker,
+                  label=f"{topology}: worst case (strong {profile.values['strong']:.4f})")
+        axis.plot(segments, profile.average, marker=marker, linestyle=":",
+                  label=f"{topology}: long-run average")
+    axis.set_xlabel("segment j")
+    axis.set_ylabel("ppd")
+    axis.set_ylim(-0.02, 1.02)
+    axis.grid(alpha=0.3)
+    axis.legend(fontsize=8, loc="upper left", bbox_to_anchor=(1.01, 1.0))
+    section = data.section
+    axis.set_title(f"line vs ring, same p = {data.contrast_p:.4f}: d={section.d}, "
+                   f"t={section.t}, tau={section.tau}, p_d={section.p_d:g}", fontsize=10)
+    return _png_bytes(figure)
+
+
+FIGURE_MAKERS: dict[str, Callable[[ReportData], bytes]] = {
+    "heatmap": figure_heatmap,
+    "section": figure_section,
+    "findp": figure_findp,
+    "policy": figure_policy,
+    "line_ring": figure_line_ring,
+}
+
+
+# ----------------------------------------------------------------------------- markdown
+def _fmt(value: float) -> str:
+    return "n/a" if value is None or not math.isfinite(value) else f"{value:.6f}"
+
+
+def _md_table(header: list[str], rows: list[list[str]]) -> str:
+    lines = ["| " + " | ".join(header) + " |",
+             "|" + "|".join("---" for _ in header) + "|"]
+    lines += ["| " + " | ".join(row) + " |" for row in rows]
+    return "\n".join(lines)
+
+
+def _policy_md(straight: FloatArray, topology: str) -> str:
+    d = straight.shape[0]
+
+    def cell(pos: int, h: int) -> str:
+        outward = topology == "line" and ((h == 0 and pos == d - 1) or (h == 1 and pos == 0))
+        return "forced turn" if outward else f"{straight[pos, h]:.4f}"
+
+    return _md_table(["pos", "p(+1)", "p(-1)"],
+                     [[str(pos), cell(pos, 0), cell(pos, 1)] for pos in range(d)])
+
+
+def render_markdown(data: ReportData, figure_files: Mapping[str, str] = FIGURE_FILES) -> str:
+    """The report as Markdown, linking the figures by their file names."""
+    s = data.section
+    obj = data.objective
+    sweep = data.profiles["sweep"]
+    command = (f"fence-patrol report --d {s.d} --t {s.t} --tau {s.tau} --p-d {s.p_d:g} "
+               f"--topology {s.topology} --objective {obj} --seed {data.seed}")
+    values_rows = []
+    for name in OBJECTIVES:
+        p, findp_value = data.findp[name]
+        optimised_value = data.optimised[name][1]
+        values_rows.append([f"`{name}`", _fmt(sweep.values[name]), f"{p:.6f}",
+                            _fmt(findp_value), _fmt(optimised_value),
+                            f"{optimised_value - findp_value:+.6f}"])
+    cross_rows = [[profile.label, *(_fmt(profile.values[name]) for name in OBJECTIVES)]
+                  for profile in data.profiles.values()]
+    contrast_rows = [[topology, *(_fmt(profile.values[name]) for name in OBJECTIVES),
+                      f"{data.contrast_findp[topology][0]:.6f}",
+                      _fmt(data.contrast_findp[topology][1])]
+                     for topology, profile in data.contrast.items()]
+    featured = data.featured()
+    worst_rows = [[str(j), *(_fmt(profile.worst[j]) for profile in featured),
+                   *(_fmt(profile.average[j]) for profile in featured)] for j in range(s.d)]
+    meanings = "\n".join(f"- `{name}`: {text}." for name, text in OBJECTIVE_MEANING.items())
+    parts = [
+        "# Fence-patrol analytic report",
+        "",
+        f"Model: one robot in its section, **{s.topology}** topology, d = {s.d} segments, "
+        f"penetration time t = {s.t}, turn cost tau = {s.tau}, detection probability per step "
+        f"p_d = {s.p_d:g}. The patrol starts at (pos 0, heading +1, free). All numbers are "
+        "exact (the analytic engine, no sampling).",
+        "",
+        f"Reproduce with `{command}`.",
+        "",
+        "Objectives (MODEL.md):",
+        "",
+        meanings,
+        "",
+        "## Exact values",
+        "",
+        "Deterministic sweep (p = 1), FindP (best constant straight-probability p) and the "
+        f"optimised per-state policy (`optimize_policy`, seed {data.seed}), each for the "
+        "objective of its row; *gain* is optimised minus FindP.",
+        "",
+        _md_table(["objective", "sweep", "FindP p", "FindP value", "optimised", "gain"],
+                  values_rows),
+        "",
+        "Every policy under every objective (a policy tuned for one intruder, measured "
+        "against the others):",
+        "",
+        _md_table(["policy", *(f"`{name}`" for name in OBJECTIVES)], cross_rows),
+        "",
+        "## The ppd matrix",
+        "",
+        f"![ppd heatmap]({figure_files['heatmap']})",
+        "",
+        "Row pos, column j: the probability of detecting an intruder that starts its "
+        f"penetration of segment j when the robot is free at pos heading +1, for the sweep, "
+        f"FindP for `{obj}` and the optimised policy for `{obj}`. The diagonal (the robot "
+        "already in j) is at least p_d; ppd falls off with the distance the robot must cover "
+        "within t steps.",
+        "",
+        "## ppd along the section",
+        "",
+        f"![ppd along the section]({figure_files['section']})",
+        "",
+        "Left: for each segment j, the least ppd_j over the states the patrol keeps "
+        "returning to (its recurrent states from the start) in which j is free: what a "
+        "full-knowledge intruder that always attacks j gets if it waits for the worst moment. "
+        "The minimum of this curve over j is the policy's `strong` value. Right: the long-run "
+        "average of ppd_j over the moments at which j is free (an intruder arriving at a "
+        "random moment). The sweep covers the middle well on average but leaves, at some "
+        "moment, a segment the robot cannot reach in time; randomising the turns trades "
+        "average for that worst case.",
+        "",
+        _md_table(["j", *(f"worst: {p.label}" for p in featured),
+                   *(f"average: {p.label}" for p in featured)], worst_rows),
+        "",
+        "## FindP and the optimised per-state policies",
+        "",
+        f"![FindP curves]({figure_files['findp']})",
+        "",
+        "Curves: the value of the constant policy p for each objective; dots: FindP's "
+        "optimum; dashed lines: the optimised per-state policy's value. A dashed line above "
+        "its curve's peak is an improvement no constant p can reach.",
+        "",
+        f"![optimised policies]({figure_files['policy']})",
+        "",
+        "The optimised straight-probability of every free state (pos, heading); the outward "
+        "ends of a line section always turn and are left out. Grey: FindP's constant p.",
+        "",
+        f"Optimised policy for `{obj}` (value {_fmt(data.optimised[obj][1])}):",
+        "",
+        _policy_md(data.optimised[obj][0], s.topology),
+        "",
+        "## Line versus ring",
+        "",
+        f"![line vs ring]({figure_files['line_ring']})",
+        "",
+        f"The same d, t, tau, p_d and the same constant p = {data.contrast_p:.6f} (FindP for "
+        f"`{obj}` on the {s.topology}) on the open line (forced turns at the section ends) "
+        "and on the closed ring (a cycle of d positions, no ends). On the ring every position "
+        "is alike, so the worst case is flat; on the line the segments near the ends are "
+        "visited in bursts and the far end of the robot's sweep is the weak spot. The last "
+        f"two columns: FindP for `{obj}` on each topology (its own best p).",
+        "",
+        _md_table(["topology", *(f"`{name}` at p" for name in OBJECTIVES),
+                   f"FindP p (`{obj}`)", f"FindP value (`{obj}`)"], contrast_rows),
+        "",
+    ]
+    return "\n".join(parts)
+
+
+# ----------------------------------------------------------------------------- writing
+def _atomic_write(path: Path, data: bytes) -> None:
+    """Write ``data`` to ``path`` through a temporary file in the same folder."""
+    # A fresh name opened exclusively ("xb") gets the usual umask permissions, unlike mkstemp.
+    temporary = path.with_name(f".{path.name}.{os.getpid()}.{uuid.uuid4().hex}.tmp")
+    try:
+        with open(temporary, "xb") as stream:
+            stream.write(data)
+        os.replace(temporary, path)
+    except BaseException:
+        if os.path.exists(temporary):
+            os.unlink(temporary)
+        raise
+
+
+@dataclass(frozen=True)
+class WrittenReport:
+    """What :func:`write_report` wrote: the folder, the files (Markdown last), the numbers."""
+
+    out_dir: Path
+    files: list[Path]
+    values: dict[str, Any]
+    data: ReportData
+
+
+def write_report(out_dir: str | os.PathLike[str], d: int, t: int, tau: int = 1,
+                 p_d: float = 1.0, topology: str = "line", *, objective: str = "strong",
+                 seed: int = 0, progress: bool = True) -> WrittenReport:
+    """Compute the report and write ``report.md``, ``report.json`` and the PNGs to ``out_dir``.
+
+    Nothing is written before the analysis has finished; each file is replaced atomically and
+    ``report.md`` comes last.
+    """
+    data = compute_report(d, t, tau, p_d, topology, objective, seed=seed, progress=progress)
+    figures = {key: maker(data) for key, maker in FIGURE_MAKERS.items()}
+    values = report_values(data)
+    folder = Path(out_dir)
+    folder.mkdir(parents=True, exist_ok=True)
+    written: list[Path] = []
+    for key, png in figures.items():
+        path = folder / FIGURE_FILES[key]
+        _atomic_write(path, png)
+        written.append(path)
+    s = data.section
+    document = {"schema_version": REPORT_SCHEMA_VERSION,
+                "model": {"d": s.d, "t": s.t, "tau": s.tau, "p_d": s.p_d,
+                          "topology": s.topology},
+                "objective": objective, "seed": seed, "values": values,
+                "figures": dict(FIGURE_FILES)}
+    json_path = folder / JSON_FILE
+    _atomic_write(json_path, (json.dumps(document, indent=1, allow_nan=False) + "\n")
+                  .encode())
+    written.append(json_path)
+    markdown_path = folder / MARKDOWN_FILE
+    _atomic_write(markdown_path, render_markdown(data).encode())
+    written.append(markdown_path)
+    return WrittenReport(folder, written, values, data)
