@@ -1,0 +1,99 @@
+"""Exact long-run detected share of each intruder model against a policy (one section).
+
+For one robot in its section (or the coordinated team, whose robots share one state, so the
+fence is k copies of the section) the long-run share of intruders detected is:
+
+* ``random``: the ``weak`` objective of :func:`analytic.objectives.policy_value`;
+* ``full_knowledge``: ``strong_avg``;
+* ``full_knowledge_timed``: ``strong``;
+* ``partial_knowledge``: computed here. That intruder knows the policy, not the state, and picks
+  the unoccupied segment of minimal long-run average ppd ``a_j = sum_s pi(s) ppd_j(s)``. Which
+  segment that is depends on where the robot stands (it cannot pick the robot's own segment), so
+  its detected share is ``sum_s pi(s) * mean_{j in J(s)} ppd_j(s)`` with ``J(s)`` the tied
+  minimisers of ``a_j`` over ``j != pos(s)`` -- not ``min_j a_j``: when the robot stands on the
+  overall weakest segment the intruder must take another one, and the ppd it meets there is
+  the one *given* the robot's current state, not the average.
+"""
+
+from __future__ import annotations
+
+import numpy as np
+from numpy.typing import ArrayLike
+
+from analytic.model import SectionModel, as_policy
+
+INTRUDERS: tuple[str, ...] = ("random", "full_knowledge", "full_knowledge_timed",
+                              "partial_knowledge")
+#: the long-run objective of MODEL.md that each intruder model realises
+INTRUDER_OBJECTIVE: dict[str, str] = {
+    "random": "weak",
+    "full_knowledge": "strong_avg",
+    "full_knowledge_timed": "strong",
+}
+#: ties between average ppd values, as the environment's intruders break them
+TIE_TOLERANCE = 1e-12
+
+
+def check_intruder(intruder: object) -> str:
+    if not isinstance(intruder, str) or intruder not in INTRUDERS:
+        raise ValueError(f"intruder must be one of {INTRUDERS}, got {intruder!r}")
+    return intruder
+
+
+def partial_knowledge_value(section: SectionModel, straight: ArrayLike) -> float:
+    """Long-run detected share of the partial-knowledge intruder (see the module docstring).
+
+    Parameters
+    ----------
+    section : SectionModel
+    straight : float or array_like, shape (d, 2)
+
+    Returns
+    -------
+    float
+    """
+    from analytic.objectives import long_run_frequencies
+    from analytic.ppd import ppd_table
+
+    d, tau = section.d, section.tau
+    policy = as_policy(straight, d)
+    if d == 1:
+        return 1.0  # no free segment: nobody can enter (as analytic.objectives defines it)
+    freq = long_run_frequencies(d, tau, policy, section.topology)  # (d, 2, tau)
+    table = ppd_table(d, section.t, tau, section.p_d, policy, section.topology)  # (d,2,tau,d)
+    average = np.tensordot(freq, table, axes=3)  # (d,)
+    # a_j with the robot's own segment excluded, for every robot position: (d, d)
+    masked = np.where(np.eye(d, dtype=bool), np.inf, average[None, :])
+    lowest = masked.min(axis=1, keepdims=True)
+    chosen = masked <= lowest + TIE_TOLERANCE  # (pos, j): tied minimisers J(pos)
+    weights = chosen / chosen.sum(axis=1, keepdims=True)  # uniform over the ties
+    per_state = np.einsum("phcj,pj->phc", table, weights)
+    return float(np.sum(freq * per_state))
+
+
+def intruder_value(section: SectionModel, straight: ArrayLike, intruder: str) -> float:
+    """Exact long-run detected share of ``intruder`` against the policy ``straight``.
+
+    Parameters
+    ----------
+    section : SectionModel
+    straight : float or array_like, shape (d, 2)
+    intruder : {"random", "full_knowledge", "full_knowledge_timed", "partial_knowledge"}
+
+    Returns
+    -------
+    float
+        The share for one section; also the coordinated team's, whose robots share one state.
+    """
+    from analytic.objectives import policy_value
+
+    intruder = check_intruder(intruder)
+    if intruder == "partial_knowledge":
+        return partial_knowledge_value(section, straight)
+    return policy_value(section.d, section.t, section.tau, section.p_d, straight,
+                        INTRUDER_OBJECTIVE[intruder], section.topology)
+
+
+def all_intruder_values(section: SectionModel, straight: ArrayLike) -> dict[str, float]:
+    """:func:`intruder_value` for every intruder model, in :data:`INTRUDERS` order."""
+    return {name: intruder_value(section, straight, name) for name in INTRUDERS}

@@ -1,0 +1,235 @@
+"""A Stable-Baselines3 ``VecEnv`` over the vectorised fence engine: one sub-environment per robot.
+
+``B`` fences of ``k`` robots each are stepped together by :class:`fence_env.engine.FenceEngine`;
+sub-environment ``i = b * k + r`` is robot ``r`` of fence ``b``. All robots share one policy
+(the model sees a batch of ``B * k`` single-robot observations), and each robot decides on its
+own (independent robots). Every ``max_cycles`` steps all fences are truncated together: the
+step returns ``done = True`` for every sub-environment, ``infos[i]["terminal_observation"]``
+(the observation before the reset) and ``infos[i]["TimeLimit.truncated"] = True`` so that PPO
+bootstraps the value of the cut-off state instead of treating it as terminal, and then the
+first observation of the next episode. ``infos[i]["episode"]`` carries the episode's return
+and length for SB3's ``rollout/ep_rew_mean``.
+
+Seeding: ``seed(s)`` (called by ``PPO(..., seed=s)``) makes the next ``reset()`` restart the
+generator from ``s``; the whole run is then reproducible.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Iterable, Sequence
+from typing import Any
+
+import gymnasium as gym
+import numpy as np
+from gymnasium import spaces
+from numpy.typing import ArrayLike, NDArray
+from stable_baselines3.common.vec_env.base_vec_env import (
+    VecEnv,
+    VecEnvIndices,
+    VecEnvObs,
+    VecEnvStepReturn,
+)
+
+from agents.base import TURN
+from analytic.model import FenceModel, FloatArray, IntArray, check_int, check_probability
+
+SCOPES: tuple[str, ...] = ("section", "fence")
+
+
+class SectionIntruder:
+    """An intruder model played against one section at a time.
+
+    Each arriving intruder picks a section uniformly at random and then chooses a segment in
+    it by ``model`` (``"random"``, ``"full_knowledge"``, ...) from the state of that section's
+    robot alone. Every robot then faces exactly the one-section game that the analytic engine
+    solves (``policy_value``), at rate ``attack_rate / k``; for the random intruder this is the
+    same as choosing among all unoccupied segments of the fence (each section has d - 1).
+
+    Parameters
+    ----------
+    model : str
+        An intruder name of :data:`fence_env.intruders.INTRUDER_NAMES`.
+    """
+
+    def __init__(self, model: str) -> None:
+        from fence_env.intruders import make_intruder
+
+        self.name = f"section:{model}"
+        self.inner = make_intruder(model)
+        self.num_robots = 1
+        self.d = 1
+
+    def bind(self, model: FenceModel, policy: FloatArray, table: FloatArray) -> None:
+        section_model = FenceModel(model.section_length, 1, model.tau, model.penetration_time,
+                                   model.p_detect, model.topology)
+        self.num_robots, self.d = model.num_robots, model.section_length
+        self.inner.bind(section_model, policy, table)
+
+    def choose(self, states: IntArray, rng: np.random.Generator) -> IntArray:
+        m = states.shape[0]
+        section = rng.integers(0, self.num_robots, size=m)
+        local = np.asarray(self.inner.choose(states[np.arange(m), section][:, None, :], rng),
+                           dtype=np.int64)
+        return np.where(local >= 0, section * self.d + local, -1).astype(np.int64)
+
+
+class FenceVecEnv(VecEnv):
+    """SB3 vectorised environment: ``num_fences`` fences x ``num_robots`` robots.
+
+    Parameters
+    ----------
+    model : FenceModel
+        The fence (N, k, tau, t, p_d).
+    num_fences : int
+        Fences simulated in parallel (B); ``num_envs = B * k``.
+    intruder : str
+        ``"random"``, ``"full_knowledge"``, ``"full_knowledge_timed"`` or ``"partial_knowledge"``.
+    attack_rate : float
+        Probability that a new intruder arrives at a fence in one step.
+    max_cycles : int
+        Episode length; every episode is truncated (never terminated) after it.
+    defender_policy : float or array_like (d, 2)
+        The straight-probability table the knowledge-based intruders assume.
+    reward_mode : {"team", "section"}
+        Reward of every robot for every intruder, or only of the robot of its section.
+    intruder_scope : {"section", "fence"}
+        ``"section"``: each intruder plays its model against one uniformly chosen section
+        (:class:`SectionIntruder`, the game of the exact analysis); ``"fence"``: against the
+        whole fence of independent robots (a full-knowledge intruder then attacks the weakest).
+    seed : int or None
+        Initial seed of the generator (``seed()`` can set another before a reset).
+    """
+
+    def __init__(self, model: FenceModel, num_fences: int = 32, intruder: str = "random",
+                 attack_rate: float = 0.5, max_cycles: int = 512,
+                 defender_policy: ArrayLike = 0.5, reward_mode: str = "section",
+                 intruder_scope: str = "section", seed: int | None = None) -> None:
+        from fence_env.engine import FenceEngine
+
+        self.model = model
+        self.num_fences = check_int("num_fences", num_fences)
+        self.max_cycles = check_int("max_cycles", max_cycles)
+        check_probability("attack_rate", attack_rate)
+        if intruder_scope not in SCOPES:
+            raise ValueError(f"intruder_scope must be one of {SCOPES}, got {intruder_scope!r}")
+        self.intruder_scope = intruder_scope
+        intruder_model: Any = SectionIntruder(intruder) if intruder_scope == "section" \
+            else intruder
+        self.engine = FenceEngine(model, num_envs=self.num_fences, intruder=intruder_model,
+                                  attack_rate=attack_rate, defender_policy=defender_policy,
+                                  reward_mode=reward_mode, record=False)
+        self.render_mode: str | None = None
+        self._rng = np.random.default_rng(seed)
+        self._pending_seed: int | None = None
+        self._actions: NDArray[np.int64] | None = None
+        k = model.num_robots
+        n = self.num_fences * k
+        self.engine.reset(self._rng)
+        first = self._engine_observations()
+        obs_dim = int(first.shape[-1])
+        observation_space = spaces.Box(low=0.0, high=1.0, shape=(obs_dim,), dtype=np.float32)
+        action_space = spaces.Discrete(2)
+        super().__init__(n, observation_space, action_space)
+        self._elapsed = 0
+        self._episode_return = np.zeros(n, dtype=np.float64)
+        # Running sums for the training curve (read and cleared by ``pop_reward_stats``).
+        self._reward_sum = 0.0
+        self._reward_count = 0
+        self._detected = 0
+        self._penetrated = 0
+
+    # ------------------------------------------------------------------ engine glue
+    def _engine_observations(self) -> NDArray[np.float32]:
+        obs = np.asarray(self.engine.observations(), dtype=np.float32)
+        return obs.reshape(-1, obs.shape[-1])
+
+    def set_defender_policy(self, straight: ArrayLike) -> None:
+        """Tell the knowledge-based intruders the defenders' current (d, 2) table."""
+        self.engine.set_defender_policy(straight)
+
+    def pop_reward_stats(self) -> dict[str, float]:
+        """Mean reward per robot-step and intruder outcomes since the last call."""
+        mean = self._reward_sum / self._reward_count if self._reward_count else float("nan")
+        finished = self._detected + self._penetrated
+        stats = {
+            "mean_reward": mean,
+            "robot_steps": float(self._reward_count),
+            "intruders": float(finished),
+            "detected_share": self._detected / finished if finished else float("nan"),
+        }
+        self._reward_sum, self._reward_count = 0.0, 0
+        self._detected = self._penetrated = 0
+        return stats
+
+    # ------------------------------------------------------------------ VecEnv API
+    def seed(self, seed: int | None = None) -> Sequence[int | None]:
+        """Restart the generator from ``seed`` at the next :meth:`reset`."""
+        if seed is None:
+            seed = int(np.random.randint(0, np.iinfo(np.uint32).max, dtype=np.uint32))
+        self._pending_seed = int(seed)
+        return [int(seed) + i for i in range(self.num_envs)]
+
+    def reset(self) -> VecEnvObs:
+        if self._pending_seed is not None:
+            self._rng = np.random.default_rng(self._pending_seed)
+            self._pending_seed = None
+        self.engine.reset(self._rng)
+        self._elapsed = 0
+        self._episode_return[:] = 0.0
+        return self._engine_observations()
+
+    def step_async(self, actions: np.ndarray) -> None:
+        self._actions = np.asarray(actions).reshape(self.num_envs).astype(np.int64)
+
+    def step_wait(self) -> VecEnvStepReturn:
+        if self._actions is None:
+            raise RuntimeError("step_wait() called without step_async()")
+        turn = (self._actions == TURN).reshape(self.num_fences, self.model.num_robots)
+        self._actions = None
+        result = self.engine.step(turn, self._rng)
+        rewards = np.asarray(result.rewards, dtype=np.float32).reshape(self.num_envs)
+        self._reward_sum += float(rewards.sum())
+        self._reward_count += rewards.size
+        self._detected += int(np.sum(result.detected))
+        self._penetrated += int(np.sum(result.penetrated))
+        self._episode_return += rewards
+        self._elapsed += 1
+        obs = self._engine_observations()
+        infos: list[dict[str, Any]] = [{} for _ in range(self.num_envs)]
+        if self._elapsed >= self.max_cycles:
+            dones = np.ones(self.num_envs, dtype=bool)
+            for i, info in enumerate(infos):
+                info["terminal_observation"] = obs[i]
+                info["TimeLimit.truncated"] = True
+                info["episode"] = {"r": float(self._episode_return[i]), "l": self._elapsed}
+            obs = self.reset()
+        else:
+            dones = np.zeros(self.num_envs, dtype=bool)
+        return obs, rewards, dones, infos
+
+    def close(self) -> None:
+        pass
+
+    def _indices(self, indices: VecEnvIndices) -> list[int]:
+        if indices is None:
+            return list(range(self.num_envs))
+        if isinstance(indices, int):
+            return [indices]
+        assert isinstance(indices, Iterable)
+        return list(indices)
+
+    def get_attr(self, attr_name: str, indices: VecEnvIndices = None) -> list[Any]:
+        value = getattr(self, attr_name)
+        return [value for _ in self._indices(indices)]
+
+    def set_attr(self, attr_name: str, value: Any, indices: VecEnvIndices = None) -> None:
+        setattr(self, attr_name, value)
+
+    def env_method(self, method_name: str, *method_args: Any, indices: VecEnvIndices = None,
+                   **method_kwargs: Any) -> list[Any]:
+        result = getattr(self, method_name)(*method_args, **method_kwargs)
+        return [result for _ in self._indices(indices)]
+
+    def env_is_wrapped(self, wrapper_class: type[gym.Wrapper],
+                       indices: VecEnvIndices = None) -> list[bool]:
+        return [False for _ in self._indices(indices)]
