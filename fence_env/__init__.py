@@ -1,6 +1,9 @@
 """Fence-patrol environments: engine, intruder models, PettingZoo and Gymnasium envs."""
 
+import importlib
+
 from fence_env.engine import EngineStep, FenceEngine, IntruderRecord, encode_observation
+from fence_env.env import FencePatrolEnv, env, parallel_env, raw_env
 from fence_env.intruders import (
     INTRUDER_NAMES,
     FullKnowledgeIntruder,
@@ -11,10 +14,15 @@ from fence_env.intruders import (
     make_intruder,
 )
 
+#: the PettingZoo environment module under its versioned name, as PettingZoo names its envs
+#: (``from fence_env import fence_patrol_v0; fence_patrol_v0.parallel_env()``)
+fence_patrol_v0 = importlib.import_module("fence_env.env")
+
 __all__ = [
     "INTRUDER_NAMES",
     "EngineStep",
     "FenceEngine",
+    "FencePatrolEnv",
     "FullKnowledgeIntruder",
     "FullKnowledgeTimedIntruder",
     "Intruder",
@@ -22,5 +30,9 @@ __all__ = [
     "PartialKnowledgeIntruder",
     "RandomIntruder",
     "encode_observation",
+    "env",
+    "fence_patrol_v0",
     "make_intruder",
+    "parallel_env",
+    "raw_env",
 ]

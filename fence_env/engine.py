@@ -141,8 +141,10 @@ class FenceEngine:
 
     Attributes
     ----------
+    state : ndarray, int64, shape (B, k)
+        Every robot's flat state ``(pos * 2 + h) * tau + c``.
     pos, heading, phase : ndarray, int64, shape (B, k)
-        Every robot's state; ``heading`` is the heading index (0: +1), ``phase`` is c.
+        Read-only copies of its parts; ``heading`` is the heading index (0: +1), ``phase`` is c.
     time : ndarray, int64, shape (B,)
         Time of each fence since its last reset.
     intruder_active : ndarray, bool, shape (B, t)
@@ -178,9 +180,8 @@ class FenceEngine:
         self.intruder: Intruder = make_intruder(intruder)
 
         b, k, t = self.num_envs, self.num_robots, self.t
-        self.pos: IntArray = np.zeros((b, k), dtype=np.int64)
-        self.heading: IntArray = np.zeros((b, k), dtype=np.int64)
-        self.phase: IntArray = np.zeros((b, k), dtype=np.int64)
+        #: flat state (pos * 2 + h) * tau + c of every robot, shape (B, k)
+        self.state: IntArray = np.zeros((b, k), dtype=np.int64)
         self.time: IntArray = np.zeros(b, dtype=np.int64)
         self.intruder_active = np.zeros((b, t), dtype=bool)
         self.intruder_segment: IntArray = np.zeros((b, t), dtype=np.int64)
@@ -188,14 +189,27 @@ class FenceEngine:
         self.intruder_states: IntArray = np.zeros((b, t, k, 3) if self.record else (0,),
                                                   dtype=np.int64)
         self.last_detected = np.zeros((b, t), dtype=bool)
+        # Per slot: flat index fence * k + robot into pos, position in the section, last step.
+        self._slot_robot: IntArray = np.zeros((b, t), dtype=np.int64)
+        self._slot_local: IntArray = np.zeros((b, t), dtype=np.int64)
+        self._slot_last: IntArray = np.zeros((b, t), dtype=np.int64)
         self.last_penetrated = np.zeros((b, t), dtype=bool)
         self._fences = np.arange(b)
         self._robot_ids = np.arange(k)
-        # Observation of every flat state (pos * 2 + h) * tau + c, gathered in observations().
+        # Per flat state (pos * 2 + h) * tau + c: its parts, its observation, and its successor
+        # after going straight / turning, tabulated once from the shared transition rule.
         flat = np.arange(2 * self.d * self.tau)
         pos_h, c = np.divmod(flat, self.tau)
         p, h = np.divmod(pos_h, 2)
+        self._pos_of, self._heading_of, self._phase_of = p, h, c
         self._obs_table = encode_observation(p, h, c, self.d, self.tau)
+        successors = []
+        for turn in (False, True):
+            p2, h2, c2 = next_position_heading(p, h, c, np.full(flat.shape, turn), self.d,
+                                               self.tau, self.topology)
+            successors.append((p2 * 2 + h2) * self.tau + c2)
+        self._successor = np.stack(successors)  # (2, S): [turn, state]
+        self._straight_of = np.zeros(flat.shape)  # defender straight-probability per state
         self.defender_policy: FloatArray = np.full((self.d, 2), np.nan)
         self.ppd: FloatArray = np.zeros((self.d, 2, self.tau, self.d))
         self.set_defender_policy(defender_policy)
@@ -217,16 +231,41 @@ class FenceEngine:
             return
         self.ppd = ppd_table(self.d, self.t, self.tau, self.p_d, policy, self.topology)
         self.defender_policy = policy
+        self._straight_of = policy[self._pos_of, self._heading_of]
         self.intruder.bind(self.model, policy, self.ppd)
 
     # ------------------------------------------------------------------ state
+    @staticmethod
+    def _read_only(arr: IntArray) -> IntArray:
+        arr.flags.writeable = False
+        return arr
+
+    @property
+    def pos(self) -> IntArray:
+        """Position of every robot in its section, int64 (B, k) (a read-only copy)."""
+        return self._read_only(self._pos_of[self.state])
+
+    @property
+    def heading(self) -> IntArray:
+        """Heading index of every robot (0: +1, 1: -1), int64 (B, k) (a read-only copy)."""
+        return self._read_only(self._heading_of[self.state])
+
+    @property
+    def phase(self) -> IntArray:
+        """Turn phase c of every robot (0: free), int64 (B, k) (a read-only copy)."""
+        return self._read_only(self._phase_of[self.state])
+
     def states(self) -> IntArray:
         """Joint states, int64 array (B, k, 3) of (pos, h, c)."""
-        return np.stack([self.pos, self.heading, self.phase], axis=-1)
+        return self._states_of(self.state)
+
+    def _states_of(self, flat: IntArray) -> IntArray:
+        return np.stack([self._pos_of[flat], self._heading_of[flat], self._phase_of[flat]],
+                        axis=-1)
 
     def observations(self) -> NDArray[np.float32]:
         """Every robot's observation, float32 array (B, k, d + 2 + tau) (a new array)."""
-        return self._obs_table[(self.pos * 2 + self.heading) * self.tau + self.phase]
+        return self._obs_table[self.state]
 
     def _start_states(self, start: ArrayLike | None, count: int) -> IntArray:
         """Validated start states broadcast to (count, k, 3)."""
@@ -278,9 +317,7 @@ class FenceEngine:
         if rows.size and (rows.min() < 0 or rows.max() >= self.num_envs):
             raise ValueError(f"envs must be fence indices in 0..{self.num_envs - 1}, got {envs!r}")
         states = self._start_states(start, rows.size)
-        self.pos[rows] = states[..., 0]
-        self.heading[rows] = states[..., 1]
-        self.phase[rows] = states[..., 2]
+        self.state[rows] = (states[..., 0] * 2 + states[..., 1]) * self.tau + states[..., 2]
         self.time[rows] = 0
         self.intruder_active[rows] = False
         self.last_detected[rows] = False
@@ -304,8 +341,7 @@ class FenceEngine:
         ndarray, bool, shape (B, k)
         """
         shape = (self.num_envs, 1) if coordinated else (self.num_envs, self.num_robots)
-        straight = self.defender_policy[self.pos, self.heading]
-        return rng.random(shape) >= straight
+        return rng.random(shape) >= self._straight_of[self.state]
 
     def step(self, turn: ArrayLike, rng: np.random.Generator) -> EngineStep:
         """Move every robot one time step, then run the events at the new time.
@@ -321,76 +357,63 @@ class FenceEngine:
         EngineStep
         """
         turn_arr = np.asarray(turn, dtype=bool)
-        if turn_arr.shape != self.pos.shape:
+        if turn_arr.shape != self.state.shape:
             try:
-                turn_arr = np.broadcast_to(turn_arr, self.pos.shape)
+                turn_arr = np.broadcast_to(turn_arr, self.state.shape)
             except ValueError:
-                raise ValueError(f"turn must have a shape broadcastable to {self.pos.shape}, "
+                raise ValueError(f"turn must have a shape broadcastable to {self.state.shape}, "
                                  f"got {turn_arr.shape}") from None
-        self.pos, self.heading, self.phase = next_position_heading(
-            self.pos, self.heading, self.phase, turn_arr, self.d, self.tau, self.topology)
+        self.state = self._successor[turn_arr.view(np.uint8), self.state]
         self.time += 1
         return self._events(rng, None)
 
     def _events(self, rng: np.random.Generator, rows: IntArray | None) -> EngineStep:
         """Arrival, then detection checks and completions, at the current time of ``rows``."""
-        b, k, t, d = self.num_envs, self.num_robots, self.t, self.d
+        b, k = self.num_envs, self.num_robots
         sel: slice | IntArray = slice(None) if rows is None else rows
         row_ids = self._fences if rows is None else rows
         m = row_ids.size
 
-        # (1) arrivals
+        # (1) arrival
         if self.attack_rate > 0.0 and m:
             if self.attack_rate >= 1.0:
                 arriving = row_ids
             else:
                 arriving = row_ids[rng.random(m) < self.attack_rate]
             if arriving.size:
-                states = np.stack([self.pos[arriving], self.heading[arriving],
-                                   self.phase[arriving]], axis=-1)
-                segment = np.asarray(self.intruder.choose(states, rng), dtype=np.int64)
-                if segment.shape != arriving.shape or np.any(segment < -1) \
-                        or np.any(segment >= self.model.num_segments):
-                    raise ValueError(f"intruder.choose must return {arriving.size} segments in "
-                                     f"-1..{self.model.num_segments - 1}, got {segment!r}")
-                strike = segment >= 0
-                fences = arriving[strike]
-                arrival = self.time[fences]
-                slot = arrival % t
-                self.intruder_active[fences, slot] = True
-                self.intruder_segment[fences, slot] = segment[strike]
-                self.intruder_arrival[fences, slot] = arrival
-                if self.record:
-                    self.intruder_states[fences, slot] = states[strike]
+                self._arrive(arriving, rng)
 
-        # (2) checks
+        # (2) checks of every intruder present at the current time
         active = self.intruder_active[sel]
-        segment_all = self.intruder_segment[sel]
-        robot = segment_all // d
-        local = segment_all - robot * d
-        present = active & (np.take_along_axis(self.pos[sel], robot, axis=1) == local)
+        if not active.any():  # nothing to check: the common case with few intruders
+            return self._quiet(sel)
+        robot_pos = self._pos_of[self.state.reshape(-1)[self._slot_robot[sel]]]  # (m, t)
+        present = active & (robot_pos == self._slot_local[sel])
+        detected = present
         if self.p_d < 1.0:
-            detected = present.copy()
-            detected[present] = rng.random(int(present.sum())) < self.p_d
-        else:
-            detected = present
+            n_present = np.count_nonzero(present)
+            if n_present:
+                detected = present.copy()
+                detected[present] = rng.random(n_present) < self.p_d
         now = self.time[sel]
-        penetrated = active & ~detected & (self.intruder_arrival[sel] + (t - 1) == now[:, None])
+        penetrated = (self._slot_last[sel] == now[:, None]) & active & ~detected
         finished = detected | penetrated
+        if not finished.any():  # intruders under way, none finished
+            return self._quiet(sel)
         self.intruder_active[sel] = active & ~finished
         self.last_detected[sel] = detected
         self.last_penetrated[sel] = penetrated
 
         count_detected = detected.sum(axis=1)
         count_penetrated = penetrated.sum(axis=1)
-        rewards_rows: FloatArray
+        rewards_rows = np.empty((m, k))
         if self.reward_mode == "team":
-            net = (count_detected - count_penetrated).astype(np.float64)
-            rewards_rows = np.repeat(net[:, None], k, axis=1)
+            rewards_rows[:] = (count_detected - count_penetrated)[:, None]
         else:
-            outcome = detected.astype(np.int64) - penetrated.astype(np.int64)  # (m, t)
-            owner = robot[:, :, None] == self._robot_ids  # (m, t, k)
-            rewards_rows = (outcome[:, :, None] * owner).sum(axis=1).astype(np.float64)
+            outcome = detected.astype(np.int64) - penetrated  # (m, t)
+            owner = self.intruder_segment[sel] // self.d
+            rewards_rows[:] = (outcome[:, :, None] * (owner[:, :, None] == self._robot_ids)
+                               ).sum(axis=1)
         if rows is None:
             rewards, n_det, n_pen = rewards_rows, count_detected, count_penetrated
         else:
@@ -402,6 +425,40 @@ class FenceEngine:
             n_pen[rows] = count_penetrated
         records = self._records(row_ids, finished, detected, now) if self.record else None
         return EngineStep(rewards, n_det.astype(np.int64), n_pen.astype(np.int64), records)
+
+    def _quiet(self, sel: slice | IntArray) -> EngineStep:
+        """The outcome of events in which no intruder finished."""
+        b = self.num_envs
+        self.last_detected[sel] = False
+        self.last_penetrated[sel] = False
+        records: list[list[IntruderRecord]] | None = (
+            [[] for _ in range(b)] if self.record else None)
+        zeros = np.zeros(b, dtype=np.int64)
+        return EngineStep(np.zeros((b, self.num_robots)), zeros, zeros.copy(), records)
+
+    def _arrive(self, arriving: IntArray, rng: np.random.Generator) -> None:
+        """Ask the intruder model for a segment in each fence of ``arriving``; fill the slots."""
+        states = self._states_of(self.state[arriving])
+        segment = np.asarray(self.intruder.choose(states, rng))
+        n_seg = self.model.num_segments
+        if segment.shape != arriving.shape or segment.dtype.kind not in "iu" \
+                or np.any(segment < -1) or np.any(segment >= n_seg):
+            raise ValueError(f"intruder.choose must return {arriving.size} integer segments in "
+                             f"-1..{n_seg - 1}, got {segment!r}")
+        strike = segment >= 0
+        fences = arriving[strike]
+        chosen = segment[strike].astype(np.int64)
+        arrival = self.time[fences]
+        slot = arrival % self.t
+        robot, local = np.divmod(chosen, self.d)
+        self.intruder_active[fences, slot] = True
+        self.intruder_segment[fences, slot] = chosen
+        self.intruder_arrival[fences, slot] = arrival
+        self._slot_robot[fences, slot] = fences * self.num_robots + robot
+        self._slot_local[fences, slot] = local
+        self._slot_last[fences, slot] = arrival + (self.t - 1)
+        if self.record:
+            self.intruder_states[fences, slot] = states[strike]
 
     def _records(self, row_ids: IntArray, finished: NDArray[np.bool_],
                  detected: NDArray[np.bool_], now: IntArray) -> list[list[IntruderRecord]]:
