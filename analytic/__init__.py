@@ -22,18 +22,23 @@ from analytic.objectives import (
     recurrent_states,
     state_values,
 )
+from analytic.optimize import OptimizedPolicy, find_p, opp_table, optimize_policy
 from analytic.ppd import fence_ppd, first_arrival_table, ppd_table
 
 __all__ = [
     "HEADINGS",
     "OBJECTIVES",
     "FenceModel",
+    "OptimizedPolicy",
     "SectionModel",
     "as_policy",
     "fence_ppd",
+    "find_p",
     "first_arrival_table",
     "long_run_frequencies",
     "next_position_heading",
+    "opp_table",
+    "optimize_policy",
     "policy_value",
     "ppd_table",
     "recurrent_states",
