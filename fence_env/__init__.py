@@ -4,6 +4,7 @@ import importlib
 
 from fence_env.engine import EngineStep, FenceEngine, IntruderRecord, encode_observation
 from fence_env.env import FencePatrolEnv, env, parallel_env, raw_env
+from fence_env.gym_env import GYM_ENV_ID, FencePatrolGymEnv, register_gym_env
 from fence_env.intruders import (
     INTRUDER_NAMES,
     FullKnowledgeIntruder,
@@ -18,11 +19,15 @@ from fence_env.intruders import (
 #: (``from fence_env import fence_patrol_v0; fence_patrol_v0.parallel_env()``)
 fence_patrol_v0 = importlib.import_module("fence_env.env")
 
+register_gym_env()
+
 __all__ = [
+    "GYM_ENV_ID",
     "INTRUDER_NAMES",
     "EngineStep",
     "FenceEngine",
     "FencePatrolEnv",
+    "FencePatrolGymEnv",
     "FullKnowledgeIntruder",
     "FullKnowledgeTimedIntruder",
     "Intruder",
@@ -35,4 +40,5 @@ __all__ = [
     "make_intruder",
     "parallel_env",
     "raw_env",
+    "register_gym_env",
 ]
