@@ -104,7 +104,10 @@ def wilson_interval(successes: ArrayLike, n: ArrayLike, confidence: float = 0.95
     denom = 1.0 + z * z / trials
     centre = (share + z * z / (2.0 * trials)) / denom
     half = z / denom * np.sqrt(share * (1.0 - share) / trials + z * z / (4.0 * trials * trials))
-    return np.clip(centre - half, 0.0, 1.0), np.clip(centre + half, 0.0, 1.0)
+    # at x = 0 or x = n one end is exactly 0 or 1; avoid round-off just inside it
+    low = np.where(x <= 0, 0.0, np.clip(centre - half, 0.0, 1.0))
+    high = np.where(x >= trials, 1.0, np.clip(centre + half, 0.0, 1.0))
+    return low, high
 
 
 def score_z(estimate: ArrayLike, exact: ArrayLike, n: ArrayLike) -> FloatArray:
