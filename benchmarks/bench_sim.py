@@ -68,24 +68,28 @@ def numpy_estimate_ppd(d: int, t: int, tau: int, p_d: float, straight: float, n:
 
 
 def bench_env(num_robots: int, steps: int, repeats: int) -> dict[str, Any] | None:
-    """Parallel steps per second of ``fence_env.parallel_env`` with random actions."""
+    """Parallel steps per second of ``fence_env.parallel_env`` with random actions.
+
+    The model is the default one's section (d = 8, t = 12, tau = 1, p_d = 0.9) with
+    ``num_robots`` sections, random intruders arriving with probability 0.1 per step, and
+    episodes of 500 steps (their resets are part of the time). Actions are drawn beforehand.
+    """
     try:
         import fence_env
         make_env = fence_env.parallel_env
     except (ImportError, AttributeError):
         return None
-    kwargs = {"num_segments": 10 * num_robots, "num_robots": num_robots, "tau": 1,
-              "penetration_time": 50, "p_detect": 1.0, "intruder": "random",
-              "attack_rate": 0.1, "max_cycles": steps}
+    kwargs = {"num_segments": 8 * num_robots, "num_robots": num_robots, "tau": 1,
+              "penetration_time": 12, "p_detect": 0.9, "intruder": "random",
+              "attack_rate": 0.1, "max_cycles": 500}
     env = make_env(**kwargs)
-    action_rng = np.random.default_rng(0)
+    agents = list(env.possible_agents)
+    draws = np.random.default_rng(0).integers(0, 2, size=(steps, len(agents))).tolist()
+    action_dicts = [dict(zip(agents, row, strict=True)) for row in draws]
 
     def episode() -> None:
         env.reset(seed=0)
-        agents = list(env.possible_agents)
-        for _ in range(steps):
-            actions = {a: int(x) for a, x in zip(agents, action_rng.integers(0, 2, len(agents)),
-                                                  strict=True)}
+        for actions in action_dicts:
             _, _, terminations, truncations, _ = env.step(actions)
             if any(terminations.values()) or any(truncations.values()):
                 env.reset()
@@ -147,7 +151,7 @@ def main(argv: list[str] | None = None) -> int:
     if env_result is None:
         print("  PettingZoo env: fence_env.parallel_env not available")
     else:
-        print(f"  PettingZoo env, k=4, random actions: "
+        print(f"  PettingZoo env, k=4 (N=32, t=12, p_d=0.9, random intruders), random actions: "
               f"{env_result['parallel_steps_per_s']:,.0f} parallel steps/s "
               f"({env_result['steps']} steps, {env_result['seconds']:.3f} s)")
     return 0
