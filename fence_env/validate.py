@@ -33,7 +33,7 @@ import math
 import os
 import sys
 import tempfile
-from dataclasses import dataclass, field
+from dataclasses import dataclass
 from pathlib import Path
 from statistics import NormalDist
 from typing import Any
@@ -257,7 +257,6 @@ class ValidationResult:
     chi_square: float | None = None
     chi_square_df: int | None = None
     chi_square_p: float | None = None
-    extra: dict[str, Any] = field(default_factory=dict)
 
     @property
     def cells_covered(self) -> NDArray[np.bool_]:
@@ -318,7 +317,6 @@ class ValidationResult:
             "long_run": {"chains": self.chains, "chain_steps": self.chain_steps,
                          "burn_in": self.burn_in,
                          **{k: v.to_dict() for k, v in self.long_run.items()}},
-            **({"extra": self.extra} if self.extra else {}),
         }
 
     def to_json(self, indent: int | None = 2) -> str:
@@ -420,7 +418,8 @@ def validate(d: int = DEFAULT_D, t: int = DEFAULT_T, tau: int = DEFAULT_TAU,
     strong_low, strong_high = wilson_interval(strong_counts, n, confidence)
     strong_z = score_z(strong_estimate, strong_exact, n)
     if independent_cells:
-        # no random-intruder draw in this mode: use the mean of the (independent) cells
+        # No random-intruder draw in this mode: use the mean of the independent cells. Their
+        # sum has at most binomial variance, so the Wilson interval is slightly conservative.
         masked = np.where(occupied, 0, counts).sum(axis=3)
         weak_trials = n * (d - 1)
         weak_estimate = masked / weak_trials
