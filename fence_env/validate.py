@@ -623,6 +623,8 @@ def save_plot(result: ValidationResult, path: str | os.PathLike[str]) -> Path:
     ax.set(ylabel="MC - exact (policy_value)",
            title=f"long-run objectives, {pct} interval ({result.chains} patrols)")
 
+    for ax in axes.flat:
+        ax.title.set_fontsize(10)
     fig.suptitle(f"Monte Carlo vs exact: d={result.d}, t={result.t}, tau={result.tau}, "
                  f"p_d={result.p_d:g}, {result.topology}, {_policy_label(result.policy)}, "
                  f"n={result.n:,} per state, seed {result.seed}")
