@@ -72,9 +72,13 @@ def as_policy(straight: ArrayLike, d: int, name: str = "straight") -> FloatArray
     d : int
         Segments per section.
     """
-    arr = np.asarray(straight, dtype=np.float64) if not isinstance(straight, str) else None
-    if arr is None or arr.dtype.kind not in "fiu":
-        raise ValueError(f"{name} must be a number or an array of shape ({d}, 2), got {straight!r}")
+    d = check_int("d", d)
+    raw = None if isinstance(straight, str | bool | np.bool_) else np.asarray(straight)
+    if raw is None or raw.dtype.kind not in "fiu":
+        got = f"an array of dtype {raw.dtype}" if raw is not None and raw.ndim else repr(straight)
+        raise ValueError(f"{name} must be a number or an array of shape ({d}, 2) of "
+                         f"probabilities, got {got}")
+    arr = raw.astype(np.float64)
     if arr.ndim == 0:
         check_probability(name, float(arr))
         return np.full((d, 2), float(arr))
@@ -199,7 +203,14 @@ class FenceModel:
         return divmod(g, self.section_length)
 
     def to_global(self, robot: int, pos: int) -> int:
-        return robot * self.section_length + pos
+        """(robot, position inside its section) -> global segment."""
+        r = check_int("robot", robot, 0)
+        if r >= self.num_robots:
+            raise ValueError(f"robot must be < num_robots={self.num_robots}, got {r}")
+        p = check_int("pos", pos, 0)
+        if p >= self.section_length:
+            raise ValueError(f"pos must be < section length d={self.section_length}, got {p}")
+        return r * self.section_length + p
 
 
 # ----------------------------------------------------------------------------- transitions
@@ -220,10 +231,16 @@ def next_position_heading(pos: IntArray, h: IntArray, c: IntArray, turn: NDArray
     -------
     pos, h, c : the states one step later.
     """
+    d = check_int("d", d)
+    tau = check_int("tau", tau)
+    check_topology(topology)
     pos = np.asarray(pos, dtype=np.int64)
     h = np.asarray(h, dtype=np.int64)
     c = np.asarray(c, dtype=np.int64)
     turn = np.asarray(turn, dtype=bool)
+    for label, arr, top in (("pos", pos, d), ("h", h, 2), ("c", c, tau)):
+        if arr.size and (arr.min() < 0 or arr.max() >= top):
+            raise ValueError(f"{label} must lie in 0..{top - 1}, got values {arr.min()}..{arr.max()}")
     free = c == 0
     if topology == "line":
         outward = ((pos == d - 1) & (h == 0)) | ((pos == 0) & (h == 1))

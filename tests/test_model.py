@@ -230,11 +230,8 @@ def test_rejects_bad_input(call: object, pattern: str) -> None:
 
 # Gaps in analytic/model.py (not owned by this test's author; reported to the lead). Strict: once
 # fixed, these pass and pytest asks for the marker to be removed.
-MODEL_GAP = pytest.mark.xfail(strict=True, raises=(AssertionError, pytest.fail.Exception),
-                              reason="analytic/model.py does not validate this yet")
 
 
-@MODEL_GAP
 @pytest.mark.parametrize(("call", "pattern"), [
     (lambda: as_policy(True, 3), r"^straight .*True"),
     (lambda: as_policy(np.ones((3, 2), dtype=bool), 3), r"^straight .*bool"),
@@ -248,6 +245,6 @@ MODEL_GAP = pytest.mark.xfail(strict=True, raises=(AssertionError, pytest.fail.E
     (lambda: FenceModel(4, 2).to_global(2, 0), r"^robot .*2"),
     (lambda: FenceModel(4, 2).to_global(0, 2), r"^pos .*2"),
 ])
-def test_known_validation_gaps(call: object, pattern: str) -> None:
+def test_validation_of_model_helpers(call: object, pattern: str) -> None:
     with pytest.raises(ValueError, match=pattern):
         call()  # type: ignore[operator]
