@@ -240,7 +240,8 @@ def next_position_heading(pos: IntArray, h: IntArray, c: IntArray, turn: NDArray
     turn = np.asarray(turn, dtype=bool)
     for label, arr, top in (("pos", pos, d), ("h", h, 2), ("c", c, tau)):
         if arr.size and (arr.min() < 0 or arr.max() >= top):
-            raise ValueError(f"{label} must lie in 0..{top - 1}, got values {arr.min()}..{arr.max()}")
+            raise ValueError(f"{label} must lie in 0..{top - 1}, "
+                             f"got values {arr.min()}..{arr.max()}")
     free = c == 0
     if topology == "line":
         outward = ((pos == d - 1) & (h == 0)) | ((pos == 0) & (h == 1))
