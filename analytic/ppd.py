@@ -12,13 +12,15 @@ own segment) and lands it free at ``r + tau``, so
 
 where ``A_pos`` multiplies the ``j = pos`` entry by ``1 - p_d`` and ``e = min(tau, t - r)``
 (an outward end of a line has ``p = 0``: its forced turn is the same formula).
-Each ``G_r`` is an array ``(2, d, d)`` (heading, position, target), and the ``tau + 1`` arrays the
-recursion needs live in one ring buffer. The hot loop is a compiled (numba) kernel over time
-steps that writes each row ``G_r[h, pos, :]`` in one fused pass over two contiguous rows of
-earlier steps, then fixes the one diagonal entry: O(t * 2d * d) work, no temporaries, no
-gathers, same floating-point operations as the formula. Mid-turn states at time 0 follow from
-``G_c`` of the free states: a robot in ``(pos, h, c)`` stays in ``pos`` for ``c`` steps and is
-free in ``(pos, h, 0)`` at time ``c``.
+Each ``G_r`` is an array ``(2, d, d)`` (heading, position, target). Entry ``j`` of ``G_r`` depends
+only on entry ``j`` of ``G_{r+1}`` and ``G_{r+tau}``, so the targets are split into blocks of a
+few dozen columns and each block runs all ``t`` steps in a ring buffer of ``tau + 1`` arrays that
+stays in cache. The hot loop is a compiled (numba) kernel: each row ``G_r[h, pos, block]`` is one
+fused pass over two contiguous rows of earlier steps, then its one own-segment entry is fixed.
+O(t * 2d * d) work, no temporaries, no gathers, the same floating-point operations as the
+formula (no fast-math). Mid-turn states at time 0 follow from ``G_c`` of the free states: a robot
+in ``(pos, h, c)`` stays in ``pos`` for ``c`` steps and is free in ``(pos, h, 0)`` at time ``c``.
+The kernel is compiled on first use and cached on disk by numba (``cache=True``).
 """
 
 from __future__ import annotations
@@ -30,6 +32,7 @@ from numpy.typing import ArrayLike
 from analytic.model import (
     FenceModel,
     FloatArray,
+    IntArray,
     SectionModel,
     as_policy,
     check_state,
@@ -93,72 +96,102 @@ def ppd_table(d: int, t: int, tau: int = 1, p_d: float = 1.0, straight: ArrayLik
     """
     model = SectionModel(d, t, tau, p_d, check_topology(topology))  # validates
     policy = checked_policy(straight, model.d)
-    g0 = _expected_miss(model, policy)
-    np.subtract(1.0, g0, out=g0)
-    return g0
+    return _ppd(model, policy)
+
+
+#: bytes of the ring buffer for one block of targets: about half of a core's L2 cache, so that
+#: all t steps of a block run from cache (measured best on the development machine)
+_BLOCK_BYTES = 1 << 20
+
+
+def _target_block(d: int, tau: int) -> int:
+    """Targets per block: a power of two in 8..64 (whole SIMD rows) whose buffer fits."""
+    fits = _BLOCK_BYTES // ((tau + 1) * 2 * d * 8)
+    block = 8
+    while block * 2 <= min(fits, 64):
+        block *= 2
+    return min(block, d)
 
 
 @numba.njit(cache=True, nogil=True)
-def _backward_kernel(p: FloatArray, miss: float, t: int, tau: int, ring: bool,
-                     history: FloatArray) -> None:  # pragma: no cover - compiled
-    """Run the recursion from ``G_t = 1`` down to ``G_0`` in place.
+def _ppd_kernel(p: FloatArray, ahead: IntArray, miss: float, t: int, tau: int, block: int,
+                out: FloatArray) -> None:  # pragma: no cover - compiled
+    """Run the recursion from ``G_t = 1`` down to ``G_0`` and write ``1 - G`` into ``out``.
+
+    Targets evolve independently (entry ``j`` of ``G_r`` depends only on entry ``j`` of later
+    steps), so the targets are done in blocks of ``block`` columns: the ``tau + 1`` arrays a
+    block needs stay in cache for all ``t`` steps.
 
     Parameters
     ----------
     p : float64 (2, d)
         Straight-probability of free state ``(h, pos)``; 0 at the outward ends of a line.
-    history : float64 (tau + 1, 2, d, d), all ones on entry
-        Ring buffer: ``G_r`` is stored in slot ``r % (tau + 1)``. On exit slot ``c % (tau + 1)``
-        holds ``G_c`` for ``c = 0..tau-1`` (ones where ``c >= t``).
+    ahead : int64 (2, d)
+        Position after going straight from ``(h, pos)``; -1 where there is none.
+    out : float64 (d, 2, tau, d)
+        Receives ppd ``[pos, h, c, j]``.
     """
     d = p.shape[1]
     slots = tau + 1
-    for r in range(t - 1, -1, -1):
-        new = history[r % slots]
-        nxt = history[(r + 1) % slots]
-        back = history[(r + tau) % slots]
-        turn_miss = miss ** min(tau, t - r)
-        for h in range(2):
-            step = 1 if h == 0 else -1
+    # G_r of the current block lives in history[r % slots]: (h, pos, target in block)
+    history = np.empty((slots, 2, d, block))
+    for first in range(0, d, block):
+        width = min(block, d - first)
+        history[:] = 1.0
+        for r in range(t - 1, -1, -1):
+            now = r % slots
+            nxt = (r + 1) % slots
+            back = (r + tau) % slots
+            turn_miss = miss ** min(tau, t - r)
+            for h in range(2):
+                for pos in range(d):
+                    ps = p[h, pos]
+                    qs = 1.0 - ps
+                    k = pos - first  # the own-segment column, if it is in this block
+                    npos = ahead[h, pos]
+                    if npos >= 0 and ps != 0.0:
+                        for jj in range(width):
+                            history[now, h, pos, jj] = (ps * history[nxt, h, npos, jj]
+                                                        + qs * history[back, 1 - h, pos, jj])
+                        if 0 <= k < width:
+                            history[now, h, pos, k] = (
+                                miss * ps * history[nxt, h, npos, k]
+                                + turn_miss * qs * history[back, 1 - h, pos, k])
+                    else:  # no straight move: p = 0, or a forced turn at an outward end
+                        for jj in range(width):
+                            history[now, h, pos, jj] = qs * history[back, 1 - h, pos, jj]
+                        if 0 <= k < width:
+                            history[now, h, pos, k] = turn_miss * qs * history[back, 1 - h, pos, k]
+        # start states: (pos, h, c) is c steps in place, then free (pos, h, 0) at time c
+        for c in range(tau):
+            slot = c % slots  # G_c; still all ones when c >= t
+            own = miss ** min(c, t)
             for pos in range(d):
-                ps = p[h, pos]
-                qs = 1.0 - ps
-                row = new[h, pos]
-                turned = back[1 - h, pos]
-                npos = pos + step
-                if ring:
-                    npos = npos % d
-                if 0 <= npos < d and ps != 0.0:
-                    ahead = nxt[h, npos]
-                    for j in range(d):
-                        row[j] = ps * ahead[j] + qs * turned[j]
-                    row[pos] = miss * ps * ahead[pos] + turn_miss * qs * turned[pos]
-                else:  # no straight move (p = 0, or a forced turn at an outward end)
-                    for j in range(d):
-                        row[j] = qs * turned[j]
-                    row[pos] = turn_miss * qs * turned[pos]
+                k = pos - first
+                for h in range(2):
+                    for jj in range(width):
+                        out[pos, h, c, first + jj] = 1.0 - history[slot, h, pos, jj]
+                    if c > 0 and 0 <= k < width:
+                        out[pos, h, c, pos] = 1.0 - history[slot, h, pos, k] * own
 
 
-def _expected_miss(model: SectionModel, policy: FloatArray) -> FloatArray:
-    """``E[(1-p_d)^V_j]`` for every start state, shape (d, 2, tau, d)."""
-    d, t, tau = model.d, model.t, model.tau
-    miss = 1.0 - model.p_d
-    ring = model.topology == "ring"
+def _ppd(model: SectionModel, policy: FloatArray) -> FloatArray:
+    """ppd for every start state and target, shape (d, 2, tau, d)."""
+    d = model.d
     p = np.ascontiguousarray(policy.T)  # (2, d): p[h, pos]
-    # Outward ends of a line always turn: p = 0 there lets one formula serve every free state.
-    if not ring:
+    positions = np.arange(d)
+    ahead = np.stack([positions + 1, positions - 1])
+    if model.topology == "ring":
+        ahead %= d
+    else:
+        # Outward ends of a line always turn: p = 0 there lets one formula serve every state.
+        ahead[0, d - 1] = -1
+        ahead[1, 0] = -1
         p[0, d - 1] = 0.0
         p[1, 0] = 0.0
-    history = np.ones((tau + 1, 2, d, d))
-    _backward_kernel(p, miss, t, tau, ring, history)
-    result = np.empty((d, 2, tau, d))
-    diag = np.arange(d)
-    for c in range(tau):
-        # G_c for c >= t stays all ones in its slot: nothing after time t - 1 counts.
-        result[:, :, c, :] = history[c % (tau + 1)].transpose(1, 0, 2)
-        if c:
-            result[diag, :, c, diag] *= miss ** min(c, t)
-    return result
+    out = np.empty((d, 2, model.tau, d))
+    _ppd_kernel(p, ahead, 1.0 - model.p_d, model.t, model.tau, _target_block(d, model.tau), out)
+    return out
 
 
 def first_arrival_table(d: int, t: int, tau: int = 1, straight: ArrayLike = 0.5,

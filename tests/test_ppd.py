@@ -171,6 +171,29 @@ def test_large_table_matches_polynomial_path() -> None:
                                    rtol=0, atol=EXACT)
 
 
+def dense_recursion(d: int, t: int, tau: int, p_d: float, policy: np.ndarray,
+                    topology: str) -> np.ndarray:
+    """G_r = A (T G_{r+1}) over all states with the dense transition matrix: simple, slow."""
+    matrix = transition_matrix(d, tau, policy, topology)
+    pos_of = np.arange(2 * d * tau) // (2 * tau)
+    detect = np.where(pos_of[:, None] == np.arange(d)[None, :], 1.0 - p_d, 1.0)
+    g = np.ones((2 * d * tau, d))
+    for _ in range(t):
+        g = detect * (matrix @ g)
+    return (1.0 - g).reshape(d, 2, tau, d)
+
+
+@pytest.mark.parametrize(("d", "tau"), [(63, 1), (64, 2), (65, 1), (130, 2)])
+def test_target_blocks_against_dense_recursion(d: int, tau: int) -> None:
+    """Sizes around and above the kernel's block of targets (8..64 columns)."""
+    rng = np.random.default_rng(d)
+    for topology in ("line", "ring"):
+        policy = random_policy(rng, d)
+        np.testing.assert_allclose(ppd_table(d, 13, tau, 0.55, policy, topology),
+                                   dense_recursion(d, 13, tau, 0.55, policy, topology),
+                                   rtol=0, atol=EXACT)
+
+
 # ----------------------------------------------------------------------------- structure
 def mirror_policy(policy: np.ndarray) -> np.ndarray:
     """p'(pos, h) = p(d - 1 - pos, 1 - h): the policy seen in a mirror."""
