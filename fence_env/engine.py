@@ -442,9 +442,11 @@ class FenceEngine:
         segment = np.asarray(self.intruder.choose(states, rng))
         n_seg = self.model.num_segments
         if segment.shape != arriving.shape or segment.dtype.kind not in "iu" \
-                or np.any(segment < -1) or np.any(segment >= n_seg):
+                or segment.min() < -1 or segment.max() >= n_seg:
             raise ValueError(f"intruder.choose must return {arriving.size} integer segments in "
                              f"-1..{n_seg - 1}, got {segment!r}")
+        if segment.max() < 0:  # nobody strikes now
+            return
         strike = segment >= 0
         fences = arriving[strike]
         chosen = segment[strike].astype(np.int64)
