@@ -38,6 +38,7 @@ import platform  # noqa: E402
 import sys  # noqa: E402
 import time  # noqa: E402
 from collections.abc import Callable  # noqa: E402
+from functools import partial  # noqa: E402
 from pathlib import Path  # noqa: E402
 
 import numpy as np  # noqa: E402
@@ -49,8 +50,8 @@ from analytic.polynomial import polynomial_ppd_table  # noqa: E402
 from analytic.ppd import ppd_table  # noqa: E402
 
 Size = tuple[int, int, int]
-FULL_SIZES: list[Size] = [(8, 16, 1), (16, 32, 1), (32, 64, 1), (32, 64, 2), (64, 128, 1), (64, 128, 2),
-                          (128, 256, 2), (256, 512, 1), (256, 512, 2), (512, 512, 2),
+FULL_SIZES: list[Size] = [(8, 16, 1), (16, 32, 1), (32, 64, 1), (32, 64, 2), (64, 128, 1),
+                          (64, 128, 2), (128, 256, 2), (256, 512, 1), (256, 512, 2), (512, 512, 2),
                           (512, 1024, 1), (512, 1024, 2)]
 QUICK_SIZES: list[Size] = [(8, 16, 1), (32, 64, 2), (128, 256, 2), (256, 512, 2)]
 TARGET_SIZE: Size = (256, 512, 2)
@@ -207,8 +208,8 @@ def main(argv: list[str] | None = None) -> int:
     for d, t, tau in sizes:
         n = 2 * d * tau
         policy = as_policy(rng.uniform(0.05, 0.95, size=(d, 2)), d)
-        args_ = (d, t, tau, args.p_d, policy, args.topology)
-        engine_time, reference = best_time(lambda a=args_: engine_ppd(*a), min_time,
+        case = (d, t, tau, args.p_d, policy, args.topology)
+        engine_time, reference = best_time(partial(engine_ppd, *case), min_time,
                                            args.max_repeats)
         cells = [f"{engine_time:.4f}", f"{n * d * t / engine_time:.3g}"]
         worst = 0.0
@@ -219,7 +220,7 @@ def main(argv: list[str] | None = None) -> int:
             if work > cap:
                 cells += ["skipped", "-"]
                 continue
-            seconds, result = best_time(lambda f=func, a=args_: f(*a), min_time,  # type: ignore[misc]
+            seconds, result = best_time(partial(func, *case), min_time,
                                         args.max_repeats if name == "gather" else 1)
             worst = max(worst, float(np.abs(result - reference).max()))
             cells += [f"{seconds:.4f}", f"{seconds / engine_time:.1f}x"]
