@@ -12,7 +12,8 @@ Measures, on one core:
   k = 4 robots and random actions (target >= 20,000), when it is importable.
 
 Each figure is the best of ``--repeats`` timed runs after one untimed warm-up run (numba
-compilation / cache load). The machine may be shared, so the best run is the least disturbed.
+compilation / cache load), per wall-clock second and per CPU second of the process (on a shared
+machine the CPU figure is the fairer measure of one core's speed).
 """
 
 from __future__ import annotations
@@ -29,15 +30,26 @@ import numpy as np
 from fence_env.batch import estimate_ppd, long_run_counts
 
 
-def best_seconds(func: Callable[[], object], repeats: int) -> float:
-    """Best wall time of ``repeats`` calls of ``func`` after one warm-up call."""
+def best_seconds(func: Callable[[], object], repeats: int) -> tuple[float, float]:
+    """Best wall time and best CPU time of ``repeats`` calls of ``func`` after a warm-up call.
+
+    The CPU time (``time.process_time``) is what the process itself used; on a shared machine
+    it is the better measure of single-core speed, the wall time the one a user waits for.
+    """
     func()
-    best = float("inf")
+    best_wall = best_cpu = float("inf")
     for _ in range(repeats):
-        start = time.perf_counter()
+        wall, cpu = time.perf_counter(), time.process_time()
         func()
-        best = min(best, time.perf_counter() - start)
-    return best
+        best_wall = min(best_wall, time.perf_counter() - wall)
+        best_cpu = min(best_cpu, time.process_time() - cpu)
+    return best_wall, best_cpu
+
+
+def _rate(work: float, times: tuple[float, float]) -> dict[str, float]:
+    wall, cpu = times
+    return {"wall_s": wall, "cpu_s": cpu, "per_wall_s": work / wall,
+            "per_cpu_s": work / cpu if cpu > 0 else float("nan")}
 
 
 def numpy_estimate_ppd(d: int, t: int, tau: int, p_d: float, straight: float, n: int,
@@ -94,9 +106,8 @@ def bench_env(num_robots: int, steps: int, repeats: int) -> dict[str, Any] | Non
             if any(terminations.values()) or any(truncations.values()):
                 env.reset()
 
-    seconds = best_seconds(episode, repeats)
-    return {"kwargs": kwargs, "steps": steps, "seconds": seconds,
-            "parallel_steps_per_s": steps / seconds}
+    times = best_seconds(episode, repeats)
+    return {"kwargs": kwargs, "steps": steps, **_rate(steps, times)}
 
 
 def main(argv: list[str] | None = None) -> int:
@@ -112,48 +123,54 @@ def main(argv: list[str] | None = None) -> int:
     results: dict[str, Any] = {"d": d, "t": t, "tau": tau, "p": straight}
 
     for p_d in (1.0, 0.9):
-        seconds = best_seconds(lambda p_d=p_d: estimate_ppd(d, t, tau, p_d, straight,
-                                                            n=args.n, seed=1), args.repeats)
-        results[f"numba_p_d={p_d}"] = {"patrols": args.n, "seconds": seconds,
-                                       "robot_steps_per_s": args.n * t / seconds}
-        seconds = best_seconds(lambda p_d=p_d: numpy_estimate_ppd(d, t, tau, p_d, straight,
-                                                                  args.numpy_n, 1),
-                               args.repeats)
-        results[f"numpy_p_d={p_d}"] = {"patrols": args.numpy_n, "seconds": seconds,
-                                       "robot_steps_per_s": args.numpy_n * t / seconds}
+        def numba_run(p_d: float = p_d) -> object:
+            return estimate_ppd(d, t, tau, p_d, straight, n=args.n, seed=1)
+
+        def numpy_run(p_d: float = p_d) -> object:
+            return numpy_estimate_ppd(d, t, tau, p_d, straight, args.numpy_n, 1)
+
+        results[f"numba p_d={p_d}"] = {"patrols": args.n,
+                                       **_rate(args.n * t, best_seconds(numba_run,
+                                                                        args.repeats))}
+        results[f"numpy p_d={p_d}"] = {"patrols": args.numpy_n,
+                                       **_rate(args.numpy_n * t, best_seconds(numpy_run,
+                                                                              args.repeats))}
 
     chains, chain_steps = 10, 200_000
-    seconds = best_seconds(lambda: long_run_counts(d, t, tau, 0.9, straight, chains=chains,
-                                                   steps=chain_steps, burn_in=0, seed=1),
-                           args.repeats)
-    results["numba_long_run"] = {"chains": chains, "steps_per_chain": chain_steps,
-                                 "seconds": seconds,
-                                 "robot_steps_per_s": chains * (chain_steps + t - 1) / seconds,
-                                 "intruders_per_s": 3 * chains * chain_steps / seconds}
+    times = best_seconds(lambda: long_run_counts(d, t, tau, 0.9, straight, chains=chains,
+                                                 steps=chain_steps, burn_in=0, seed=1),
+                         args.repeats)
+    results["numba long run"] = {"chains": chains, "steps_per_chain": chain_steps,
+                                 **_rate(chains * (chain_steps + t - 1), times)}
     env_result = bench_env(4, args.env_steps, args.repeats)
-    results["env_k=4"] = env_result if env_result is not None else "fence_env.parallel_env "\
-                                                                   "not available"
+    results["env k=4"] = env_result if env_result is not None else "not available"
 
     if args.json:
         print(json.dumps(results, indent=2))
         return 0
-    print(f"batch simulator, d={d}, t={t}, tau={tau}, p={straight}, start (0, 0, 0), "
-          f"best of {args.repeats}")
-    for key in ("numba_p_d=1.0", "numpy_p_d=1.0", "numba_p_d=0.9", "numpy_p_d=0.9",
-                "numba_long_run"):
+    print(f"batch simulator: d={d}, t={t}, tau={tau}, p={straight}, start (0, 0, 0); "
+          f"best of {args.repeats} runs")
+    print(f"  {'':<16} {'million robot-steps per':>31}")
+    print(f"  {'':<16} {'wall s':>15} {'CPU s':>15}   work")
+    for key in ("numba p_d=1.0", "numpy p_d=1.0", "numba p_d=0.9", "numpy p_d=0.9",
+                "numba long run"):
         row = results[key]
-        print(f"  {key:<16} {row['robot_steps_per_s'] / 1e6:8.1f} million robot-steps/s "
-              f"({row.get('patrols', row.get('chains'))} "
-              f"{'patrols' if 'patrols' in row else 'chains'}, {row['seconds']:.3f} s)")
-    speedup = (results["numba_p_d=1.0"]["robot_steps_per_s"]
-               / results["numpy_p_d=1.0"]["robot_steps_per_s"])
-    print(f"  numba / numpy (p_d=1): {speedup:.1f}x")
+        work = (f"{row['patrols']:,} patrols" if "patrols" in row else
+                f"{row['chains']} chains x {row['steps_per_chain']:,} steps, "
+                "3 intruders per step")
+        print(f"  {key:<16} {row['per_wall_s'] / 1e6:15.1f} {row['per_cpu_s'] / 1e6:15.1f}   "
+              f"{work}")
+    for p_d in (1.0, 0.9):
+        ratio = (results[f"numba p_d={p_d}"]["per_cpu_s"]
+                 / results[f"numpy p_d={p_d}"]["per_cpu_s"])
+        print(f"  numba / numpy (p_d={p_d}, CPU time): {ratio:.1f}x")
     if env_result is None:
-        print("  PettingZoo env: fence_env.parallel_env not available")
+        print("PettingZoo env: fence_env.parallel_env not available")
     else:
-        print(f"  PettingZoo env, k=4 (N=32, t=12, p_d=0.9, random intruders), random actions: "
-              f"{env_result['parallel_steps_per_s']:,.0f} parallel steps/s "
-              f"({env_result['steps']} steps, {env_result['seconds']:.3f} s)")
+        print(f"PettingZoo parallel env, k=4 (N=32, t=12, p_d=0.9, random intruders, "
+              f"episodes of 500), random actions, {env_result['steps']:,} steps:")
+        print(f"  {env_result['per_wall_s']:,.0f} parallel steps per wall s, "
+              f"{env_result['per_cpu_s']:,.0f} per CPU s")
     return 0
 
 
