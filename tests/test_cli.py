@@ -1,0 +1,344 @@
+"""The ``fence-patrol`` command line: outputs agree with the library, bad input exits 2.
+
+Small models throughout (d = 4, t = 6) so that every subcommand runs in well under a second.
+"""
+
+from __future__ import annotations
+
+import json
+import os
+import subprocess
+import sys
+import types
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+import pytest
+
+from analytic import cli
+from analytic.objectives import policy_value, state_values
+from analytic.optimize import find_p, opp_table, optimize_policy
+from analytic.ppd import ppd_table
+
+D, T, TAU, P_D = 4, 6, 1, 0.8
+DEFAULT_P_D = cli.DEFAULT_P_D
+SMALL = ["--d", str(D), "--t", str(T), "--p-d", str(P_D)]
+#: an even smaller model for the report, which runs three optimisations
+TINY = ["--d", "2", "--t", "3"]
+MODEL_KEYS = {"d", "t", "tau", "p_d", "topology"}
+
+
+def quick_optimize_policy(*args: Any, **kwargs: Any) -> Any:
+    """``optimize_policy`` with a small search budget (the default takes seconds per call):
+    these tests check that the CLI shows what the library returns, not the optimiser."""
+    return optimize_policy(*args, restarts=2, iterations=40, polish_sweeps=1, **kwargs)
+
+
+@pytest.fixture
+def quick_optimizer(monkeypatch: pytest.MonkeyPatch) -> None:
+    import analytic.optimize
+    import analytic.report
+
+    monkeypatch.setattr(analytic.optimize, "optimize_policy", quick_optimize_policy)
+    monkeypatch.setattr(analytic.report, "optimize_policy", quick_optimize_policy)
+
+
+def run_cli(capsys: pytest.CaptureFixture[str], *argv: str) -> tuple[int, str, str]:
+    code = cli.main(list(argv))
+    captured = capsys.readouterr()
+    return code, captured.out, captured.err
+
+
+def run_json(capsys: pytest.CaptureFixture[str], *argv: str) -> dict[str, Any]:
+    code, out, err = run_cli(capsys, *argv, "--json")
+    assert code == 0, err
+    document = json.loads(out)
+    assert document["schema_version"] == cli.SCHEMA_VERSION
+    assert document["command"] == argv[0]
+    return document
+
+
+def console_script() -> list[str]:
+    """The installed ``fence-patrol`` next to this Python, else ``python -m analytic.cli``."""
+    script = Path(sys.executable).with_name("fence-patrol")
+    return [str(script)] if script.exists() else [sys.executable, "-m", "analytic.cli"]
+
+
+def run_process(*argv: str, cwd: Path | None = None) -> subprocess.CompletedProcess[str]:
+    return subprocess.run([*console_script(), *argv], capture_output=True, text=True,
+                          timeout=120, cwd=cwd, env={**os.environ, "PYTHONWARNINGS": "ignore"},
+                          check=False)
+
+
+# ----------------------------------------------------------------------------- ppd
+def test_ppd_json_every_free_state_matches_library(capsys: pytest.CaptureFixture[str]) -> None:
+    doc = run_json(capsys, "ppd", *SMALL, "--p", "0.3")
+    assert set(doc) == {"schema_version", "command", "model", "policy", "states", "ppd",
+                        "strong", "weak"}
+    assert doc["model"] == {"d": D, "t": T, "tau": TAU, "p_d": P_D, "topology": "line"}
+    assert doc["policy"] == {"kind": "constant", "straight": np.full((D, 2), 0.3).tolist()}
+    table = ppd_table(D, T, TAU, P_D, 0.3)
+    strong, weak = state_values(table)
+    expected_states = [[pos, h, 0] for pos in range(D) for h in (0, 1)]
+    assert doc["states"] == expected_states
+    for state, row, s_value, w_value in zip(doc["states"], doc["ppd"], doc["strong"],
+                                            doc["weak"], strict=True):
+        np.testing.assert_allclose(row, table[tuple(state)], rtol=0, atol=1e-15)
+        assert s_value == pytest.approx(strong[tuple(state)], abs=1e-15)
+        assert w_value == pytest.approx(weak[tuple(state)], abs=1e-15)
+
+
+def test_ppd_per_state_policy_ring_tau2_all_states(capsys: pytest.CaptureFixture[str]) -> None:
+    rng = np.random.default_rng(3)
+    policy = rng.uniform(0, 1, (D, 2))
+    values = ",".join(repr(float(v)) for v in policy.ravel())
+    doc = run_json(capsys, "ppd", *SMALL, "--tau", "2", "--topology", "ring", "--p", values,
+                   "--all-states")
+    assert doc["policy"]["kind"] == "per_state"
+    np.testing.assert_array_equal(doc["policy"]["straight"], policy)
+    table = ppd_table(D, T, 2, P_D, policy, "ring")
+    assert len(doc["states"]) == 2 * D * 2
+    assert {tuple(s) for s in doc["states"]} == {(p, h, c) for p in range(D) for h in (0, 1)
+                                                 for c in (0, 1)}
+    for state, row in zip(doc["states"], doc["ppd"], strict=True):
+        np.testing.assert_allclose(row, table[tuple(state)], rtol=0, atol=1e-15)
+
+
+def test_ppd_start_state_and_text_table(capsys: pytest.CaptureFixture[str]) -> None:
+    doc = run_json(capsys, "ppd", *SMALL, "--start", "2,1,0")
+    assert doc["states"] == [[2, 1, 0]]
+    table = ppd_table(D, T, TAU, P_D, cli.DEFAULT_P)
+    np.testing.assert_allclose(doc["ppd"][0], table[2, 1, 0], atol=1e-15)
+
+    code, out, _ = run_cli(capsys, "ppd", *SMALL, "--start", "2,1")
+    assert code == 0
+    lines = out.strip().splitlines()
+    header = next(line for line in lines if line.split()[:3] == ["pos", "head", "c"])
+    assert header.split()[3:] == [*(f"j={j}" for j in range(D)), "strong", "weak"]
+    row = lines[-1].split()
+    assert row[:3] == ["2", "-1", "0"]
+    assert [float(v) for v in row[3:3 + D]] == pytest.approx(table[2, 1, 0], abs=5e-5)
+
+
+def test_default_model_is_the_documented_one(capsys: pytest.CaptureFixture[str]) -> None:
+    doc = run_json(capsys, "ppd", "--start", "0,0,0")
+    assert doc["model"] == {"d": 8, "t": 12, "tau": 1, "p_d": 0.9, "topology": "line"}
+    code, out, _ = run_cli(capsys, "ppd", "--help")
+    assert code == 0
+    assert "d=8, t=12, tau=1, p_d=0.9" in out
+
+
+# ----------------------------------------------------------------------------- findp, optimize
+@pytest.mark.parametrize("objective", ["strong", "strong_avg", "weak"])
+def test_findp_json_matches_library(capsys: pytest.CaptureFixture[str], objective: str) -> None:
+    doc = run_json(capsys, "findp", *SMALL, "--objective", objective)
+    assert set(doc) == {"schema_version", "command", "model", "objective", "start", "p",
+                        "value"}
+    assert doc["start"] is None
+    p, value = find_p(D, T, TAU, P_D, objective)
+    assert (doc["p"], doc["value"]) == (p, value)
+
+
+def test_findp_start_and_opp(capsys: pytest.CaptureFixture[str]) -> None:
+    doc = run_json(capsys, "findp", *SMALL, "--start", "1,0,0", "--objective", "weak")
+    assert doc["start"] == [1, 0, 0]
+    assert (doc["p"], doc["value"]) == find_p(D, T, TAU, P_D, "weak", start=(1, 0, 0))
+
+    doc = run_json(capsys, "findp", *SMALL, "--opp")
+    best_p, value = opp_table(D, T, TAU, P_D, "strong")
+    np.testing.assert_array_equal(doc["opp"]["p"], best_p)
+    np.testing.assert_array_equal(doc["opp"]["value"], value)
+
+    code, out, err = run_cli(capsys, "findp", *SMALL)
+    assert code == 0 and not err
+    p, value = find_p(D, T, TAU, P_D, "strong")
+    assert out.strip().splitlines()[-1].split() == ["strong", f"{p:.6f}", f"{value:.6f}"]
+
+
+@pytest.mark.usefixtures("quick_optimizer")
+def test_optimize_json_matches_library(capsys: pytest.CaptureFixture[str]) -> None:
+    doc = run_json(capsys, "optimize", *SMALL, "--objective", "strong", "--seed", "1")
+    assert set(doc) == {"schema_version", "command", "model", "objective", "start", "seed",
+                        "straight", "value", "findp"}
+    result = quick_optimize_policy(D, T, TAU, P_D, "strong", seed=1)
+    np.testing.assert_array_equal(doc["straight"], result.straight)
+    assert doc["value"] == pytest.approx(float(result.value), abs=1e-12)
+    # The reported value is the exact value of the reported table.
+    assert doc["value"] == pytest.approx(
+        policy_value(D, T, TAU, P_D, np.array(doc["straight"]), "strong"), abs=1e-9)
+    p, value = find_p(D, T, TAU, P_D, "strong")
+    assert doc["findp"] == {"p": p, "value": value}
+    assert doc["value"] >= value - 1e-12
+
+
+@pytest.mark.usefixtures("quick_optimizer")
+def test_optimize_text_table(capsys: pytest.CaptureFixture[str]) -> None:
+    code, out, _ = run_cli(capsys, "optimize", *SMALL, "--objective", "weak")
+    assert code == 0
+    rows = [line.split() for line in out.splitlines() if line.split()[:1] in
+            [[str(pos)] for pos in range(D)]]
+    assert len(rows) == D
+    assert rows[D - 1][1] == "forced" and rows[0][2] == "forced"  # outward ends turn
+    assert "FindP constant p=" in out and "gain" in out
+
+
+# ----------------------------------------------------------------------------- report
+@pytest.mark.usefixtures("quick_optimizer")
+def test_report_subcommand_json(capsys: pytest.CaptureFixture[str], tmp_path: Path) -> None:
+    out_dir = tmp_path / "rep"
+    doc = run_json(capsys, "report", *TINY, "--out", str(out_dir), "--quiet")
+    assert set(doc) == {"schema_version", "command", "model", "objective", "out_dir", "files",
+                        "values"}
+    names = sorted(Path(f).name for f in doc["files"])
+    assert names == sorted(["report.md", "report.json", *cli_report_figures()])
+    for path in doc["files"]:
+        assert Path(path).stat().st_size > 0
+    assert doc["values"]["findp"]["strong"]["p"] == find_p(2, 3, 1, DEFAULT_P_D, "strong")[0]
+
+
+def cli_report_figures() -> list[str]:
+    from analytic.report import FIGURE_FILES
+
+    return list(FIGURE_FILES.values())
+
+
+# ----------------------------------------------------------------------------- bad input
+BAD_INPUTS: list[tuple[list[str], str]] = [
+    (["ppd", "--d", "0"], "--d"),
+    (["ppd", "--d", "two"], "--d"),
+    (["findp", "--t", "0"], "--t"),
+    (["findp", "--t", "1.5"], "--t"),
+    (["optimize", "--tau", "0"], "--tau"),
+    (["ppd", "--p-d", "0"], "--p-d"),
+    (["ppd", "--p-d", "1.5"], "--p-d"),
+    (["findp", "--p-d", "nan"], "--p-d"),
+    (["ppd", "--p", "-0.1"], "--p"),
+    (["ppd", "--p", "1.01"], "--p"),
+    (["ppd", "--p", "nan"], "--p"),
+    (["ppd", "--p", "inf"], "--p"),
+    (["ppd", "--d", "3", "--p", "0.1,0.2,0.3"], "--p"),
+    (["ppd", "--p", "0.5,,0.5"], "--p"),
+    (["ppd", "--start", "1,2,0"], "--start"),
+    (["ppd", "--start", "1;0;0"], "--start"),
+    (["ppd", "--start", "1,0,0,0"], "--start"),
+    (["ppd", "--start", "-1,0,0"], "--start"),
+    (["findp", "--d", "4", "--start", "4,0,0"], "--start"),
+    (["optimize", "--tau", "2", "--start", "0,0,2"], "--start"),
+    (["findp", "--objective", "average"], "--objective"),
+    (["ppd", "--topology", "circle"], "--topology"),
+    (["optimize", "--seed", "-3"], "--seed"),
+]
+
+
+@pytest.mark.parametrize(("argv", "argument"), BAD_INPUTS,
+                         ids=[" ".join(argv) for argv, _ in BAD_INPUTS])
+def test_bad_input_one_line_exit_2(capsys: pytest.CaptureFixture[str], argv: list[str],
+                                   argument: str) -> None:
+    code, out, err = run_cli(capsys, *argv)
+    assert code == 2
+    assert out == ""
+    assert err.count("\n") == 1, err
+    assert err.startswith(f"fence-patrol: error: argument {argument}: "), err
+
+
+def test_missing_command_and_unknown_flag(capsys: pytest.CaptureFixture[str]) -> None:
+    for argv in ([], ["ppd", "--bogus"], ["frobnicate"]):
+        code, _, err = run_cli(capsys, *argv)
+        assert code == 2 and err.count("\n") == 1 and err.startswith("fence-patrol: error: ")
+
+
+def test_library_value_error_is_one_line(capsys: pytest.CaptureFixture[str],
+                                         monkeypatch: pytest.MonkeyPatch) -> None:
+    import analytic.optimize
+
+    def failing_find_p(*args: object, **kwargs: object) -> tuple[float, float]:
+        raise ValueError("p_d must be in (0, 1], got\nsomething odd")
+
+    monkeypatch.setattr(analytic.optimize, "find_p", failing_find_p)
+    code, out, err = run_cli(capsys, "findp", *SMALL)
+    assert code == 2 and out == ""
+    assert err == "fence-patrol: error: argument --p-d: p_d must be in (0, 1], got something odd\n"
+
+
+# ----------------------------------------------------------------------------- delegation
+def test_validate_and_evaluate_are_delegated(capsys: pytest.CaptureFixture[str],
+                                             monkeypatch: pytest.MonkeyPatch) -> None:
+    seen: dict[str, Any] = {}
+    for name, module_name in (("validate", "fence_env.validate"),
+                              ("evaluate", "agents.evaluate")):
+        fake = types.ModuleType(module_name)
+
+        def add_arguments(parser: Any) -> None:
+            parser.add_argument("run_dir", nargs="?")
+            parser.add_argument("--n", type=int, default=1)
+
+        def run(args: Any, name: str = name) -> int:
+            seen[name] = vars(args)
+            return 7
+
+        fake.add_arguments = add_arguments  # type: ignore[attr-defined]
+        fake.run = run  # type: ignore[attr-defined]
+        monkeypatch.setitem(sys.modules, module_name, fake)
+    assert cli.main(["validate", "--n", "5"]) == 7
+    assert seen["validate"] == {"run_dir": None, "n": 5}
+    assert cli.main(["evaluate", "runs/x", "--n", "2"]) == 7
+    assert seen["evaluate"] == {"run_dir": "runs/x", "n": 2}
+    code, _, err = run_cli(capsys, "validate", "--n", "x")
+    assert code == 2 and err.startswith("fence-patrol: error: argument --n: ")
+
+
+def test_missing_delegate_is_one_line(capsys: pytest.CaptureFixture[str],
+                                      monkeypatch: pytest.MonkeyPatch) -> None:
+    monkeypatch.setitem(sys.modules, "agents.evaluate", None)  # import raises ImportError
+    code, _, err = run_cli(capsys, "evaluate", "runs/x")
+    assert code == 1
+    assert err.count("\n") == 1 and err.startswith("fence-patrol: error: evaluate: needs")
+
+
+# ----------------------------------------------------------------------------- subprocess
+def test_console_script_subcommands() -> None:
+    ppd = run_process("ppd", *SMALL, "--p", "0.6", "--start", "0,0,0", "--json")
+    assert ppd.returncode == 0, ppd.stderr
+    np.testing.assert_allclose(json.loads(ppd.stdout)["ppd"][0],
+                               ppd_table(D, T, TAU, P_D, 0.6)[0, 0, 0], atol=1e-15)
+    findp = run_process("findp", *SMALL, "--objective", "strong_avg", "--json")
+    assert findp.returncode == 0, findp.stderr
+    assert json.loads(findp.stdout)["p"] == find_p(D, T, TAU, P_D, "strong_avg")[0]
+    optimize = run_process("optimize", *TINY)
+    assert optimize.returncode == 0 and "optimised per-state" in optimize.stdout
+    help_text = run_process("--help")
+    assert help_text.returncode == 0
+    for command in ("ppd", "findp", "optimize", "report", "validate", "evaluate"):
+        assert command in help_text.stdout
+
+
+QUICK_MAIN = """
+import sys
+from functools import partial
+import analytic.optimize, analytic.report
+from analytic.cli import main
+quick = partial(analytic.optimize.optimize_policy, restarts=2, iterations=40, polish_sweeps=1)
+analytic.optimize.optimize_policy = analytic.report.optimize_policy = quick
+sys.exit(main(sys.argv[1:]))
+"""
+
+
+def test_report_in_a_subprocess_relative_out(tmp_path: Path) -> None:
+    # A separate process running main() (the optimiser's budget cut as in quick_optimizer:
+    # the default spends seconds per objective); --out is taken relative to the cwd.
+    report = subprocess.run([sys.executable, "-c", QUICK_MAIN, "report", *TINY, "--out", "rep"],
+                            capture_output=True, text=True, timeout=120, cwd=tmp_path,
+                            check=False)
+    assert report.returncode == 0, report.stderr
+    assert report.stdout.splitlines()[-1] == "wrote rep/report.md"
+    assert "report: 100%" in report.stderr  # the progress bar goes to stderr
+    assert (tmp_path / "rep" / "report.md").stat().st_size > 0
+
+
+def test_console_script_bad_input_no_traceback() -> None:
+    result = run_process("findp", "--d", "4", "--start", "9,0,0")
+    assert result.returncode == 2
+    assert result.stdout == ""
+    assert result.stderr.splitlines() == [
+        "fence-patrol: error: argument --start: position must be < d=4, got 9 in '9,0,0'"]
