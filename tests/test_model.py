@@ -228,10 +228,7 @@ def test_rejects_bad_input(call: object, pattern: str) -> None:
         call()  # type: ignore[operator]
 
 
-# Gaps in analytic/model.py (not owned by this test's author; reported to the lead). Strict: once
-# fixed, these pass and pytest asks for the marker to be removed.
-
-
+# Validation added to analytic/model.py after these were reported as gaps.
 @pytest.mark.parametrize(("call", "pattern"), [
     (lambda: as_policy(True, 3), r"^straight .*True"),
     (lambda: as_policy(np.ones((3, 2), dtype=bool), 3), r"^straight .*bool"),
@@ -241,7 +238,13 @@ def test_rejects_bad_input(call: object, pattern: str) -> None:
     (lambda: next_position_heading(np.array([0]), np.array([0]), np.array([0]),
                                    np.array([False]), 3, 1, "tri"), r"^topology .*'tri'"),
     (lambda: next_position_heading(np.array([5]), np.array([0]), np.array([0]),
-                                   np.array([False]), 3, 1), r"pos"),
+                                   np.array([False]), 3, 1), r"^pos .*5"),
+    (lambda: next_position_heading(np.array([0]), np.array([2]), np.array([0]),
+                                   np.array([False]), 3, 1), r"^h .*2"),
+    (lambda: next_position_heading(np.array([0]), np.array([0]), np.array([1]),
+                                   np.array([False]), 3, 1), r"^c .*1"),
+    (lambda: next_position_heading(np.array([0]), np.array([0]), np.array([0]),
+                                   np.array([False]), 3, 0), r"^tau .*0"),
     (lambda: FenceModel(4, 2).to_global(2, 0), r"^robot .*2"),
     (lambda: FenceModel(4, 2).to_global(0, 2), r"^pos .*2"),
 ])
