@@ -9,8 +9,9 @@ the generating function of ``V_j``, the number of time steps ``0..t-1`` the robo
 (MODEL.md: time 0 counts). So the coefficients of ``G_j`` are the distribution of ``V_j`` and, for
 any detection probability, ``ppd_j = 1 - G_j(1 - p_d)``.
 
-This module builds those coefficients the way Algorithm 1 fills its matrix ``M``: forward in time,
-starting from one state, over the *full* state space ``(pos, h, c)`` (mid-turn states included),
+This module builds those coefficients the way Algorithm 1 fills its matrix ``M``: forward in time
+from each start state separately (a few start states run side by side as a batch whose passes do
+not interact), over the *full* state space ``(pos, h, c)`` (mid-turn states included),
 pulling each state's mass from its predecessors (``M[r, s] = sum of weight * M[r - 1, s']``), with
 one extra axis per target segment for the power of ``f_j``. It shares only the transition rule
 (:func:`analytic.model.successor_indices`) with :mod:`analytic.ppd`, whose backward recursion on
