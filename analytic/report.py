@@ -401,11 +401,12 @@ def figure_line_ring(data: ReportData) -> bytes:
     segments = np.arange(data.section.d)
     figure = _new_figure(9.5, 4.0)
     axis = figure.subplots()
-    for (topology, profile), marker in zip(data.contrast.items(), ("o", "s"), strict=True):
-        axis.plot(segments, profile.worst, marker=marker,
+    for index, (topology, profile) in enumerate(data.contrast.items()):
+        marker, colour = ("o", "s")[index], f"C{index}"
+        axis.plot(segments, profile.worst, marker=marker, color=colour,
                   label=f"{topology}: worst case (strong {profile.values['strong']:.4f})")
-        axis.plot(segments, profile.average, marker=marker, linestyle=":",
-                  label=f"{topology}: long-run average")
+        axis.plot(segments, profile.average, marker=marker, linestyle=":", color=colour,
+                  markerfacecolor="white", label=f"{topology}: long-run average")
     axis.set_xlabel("segment j")
     axis.set_ylabel("ppd")
     axis.set_ylim(-0.02, 1.02)
@@ -449,6 +450,23 @@ def _policy_md(straight: FloatArray, topology: str) -> str:
                      [[str(pos), cell(pos, 0), cell(pos, 1)] for pos in range(d)])
 
 
+def _weakest_sentence(profile: PolicyProfile, name: bool = True) -> str:
+    """'<policy>: weakest segment(s) j = ... (worst case ...), best ... at j = ...'."""
+    worst = profile.worst
+    if not np.isfinite(worst).any():
+        return "no segment is ever free." if not name else f"{profile.label}: no segment is free."
+    low, high = float(np.nanmin(worst)), float(np.nanmax(worst))
+    if high - low <= 1e-9:
+        text = f"the worst case is {low:.4f} at every segment."
+    else:
+        weakest = [j for j in range(worst.size) if worst[j] <= low + 1e-9]
+        strongest = [j for j in range(worst.size) if worst[j] >= high - 1e-9]
+        text = (f"the worst case ranges from {low:.4f} (j = {', '.join(map(str, weakest))}) "
+                f"to {high:.4f} (j = {', '.join(map(str, strongest))}).")
+    label = profile.label[:1].upper() + profile.label[1:]
+    return f"{label}: {text}" if name else text
+
+
 def render_markdown(data: ReportData, figure_files: Mapping[str, str] = FIGURE_FILES) -> str:
     """The report as Markdown, linking the figures by their file names."""
     s = data.section
@@ -483,7 +501,7 @@ def render_markdown(data: ReportData, figure_files: Mapping[str, str] = FIGURE_F
         "",
         f"Reproduce with `{command}`.",
         "",
-        "Objectives (MODEL.md):",
+        "Objectives:",
         "",
         meanings,
         "",
@@ -508,8 +526,8 @@ def render_markdown(data: ReportData, figure_files: Mapping[str, str] = FIGURE_F
         "Row pos, column j: the probability of detecting an intruder that starts its "
         f"penetration of segment j when the robot is free at pos heading +1, for the sweep, "
         f"FindP for `{obj}` and the optimised policy for `{obj}`. The diagonal (the robot "
-        "already in j) is at least p_d; ppd falls off with the distance the robot must cover "
-        "within t steps.",
+        "already in j at time 0) is at least p_d; elsewhere ppd depends on how soon, and how "
+        "often, the robot can be in j within the t steps of the penetration.",
         "",
         "## ppd along the section",
         "",
@@ -520,9 +538,7 @@ def render_markdown(data: ReportData, figure_files: Mapping[str, str] = FIGURE_F
         "full-knowledge intruder that always attacks j gets if it waits for the worst moment. "
         "The minimum of this curve over j is the policy's `strong` value. Right: the long-run "
         "average of ppd_j over the moments at which j is free (an intruder arriving at a "
-        "random moment). The sweep covers the middle well on average but leaves, at some "
-        "moment, a segment the robot cannot reach in time; randomising the turns trades "
-        "average for that worst case.",
+        "random moment). " + " ".join(_weakest_sentence(profile) for profile in featured),
         "",
         _md_table(["j", *(f"worst: {p.label}" for p in featured),
                    *(f"average: {p.label}" for p in featured)], worst_rows),
@@ -550,10 +566,10 @@ def render_markdown(data: ReportData, figure_files: Mapping[str, str] = FIGURE_F
         "",
         f"The same d, t, tau, p_d and the same constant p = {data.contrast_p:.6f} (FindP for "
         f"`{obj}` on the {s.topology}) on the open line (forced turns at the section ends) "
-        "and on the closed ring (a cycle of d positions, no ends). On the ring every position "
-        "is alike, so the worst case is flat; on the line the segments near the ends are "
-        "visited in bursts and the far end of the robot's sweep is the weak spot. The last "
-        f"two columns: FindP for `{obj}` on each topology (its own best p).",
+        "and on the closed ring (a cycle of d positions, no ends). "
+        + " ".join(f"{topology.capitalize()}: {_weakest_sentence(profile, name=False)}"
+                   for topology, profile in data.contrast.items())
+        + f" The last two columns: FindP for `{obj}` on each topology (its own best p).",
         "",
         _md_table(["topology", *(f"`{name}` at p" for name in OBJECTIVES),
                    f"FindP p (`{obj}`)", f"FindP value (`{obj}`)"], contrast_rows),

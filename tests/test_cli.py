@@ -146,9 +146,9 @@ def test_findp_start_and_opp(capsys: pytest.CaptureFixture[str]) -> None:
     assert (doc["p"], doc["value"]) == find_p(D, T, TAU, P_D, "weak", start=(1, 0, 0))
 
     doc = run_json(capsys, "findp", *SMALL, "--opp")
-    best_p, value = opp_table(D, T, TAU, P_D, "strong")
+    best_p, best_value = opp_table(D, T, TAU, P_D, "strong")
     np.testing.assert_array_equal(doc["opp"]["p"], best_p)
-    np.testing.assert_array_equal(doc["opp"]["value"], value)
+    np.testing.assert_array_equal(doc["opp"]["value"], best_value)
 
     code, out, err = run_cli(capsys, "findp", *SMALL)
     assert code == 0 and not err
