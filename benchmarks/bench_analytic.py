@@ -198,6 +198,9 @@ def main(argv: list[str] | None = None) -> int:
     print(f"# bench_analytic: {platform.processor() or platform.machine()}, "
           f"python {platform.python_version()}, numpy {np.__version__}; {pinned}; "
           f"topology={args.topology}, p_d={args.p_d}, random per-state policy (seed 2024)")
+    load = ", ".join(f"{x:.2f}" for x in os.getloadavg()) if hasattr(os, "getloadavg") else "?"
+    print(f"# {os.cpu_count()} logical CPUs, load average {load} (other work on the machine "
+          f"slows every column alike only roughly: compare within one run)")
     print(f"# first ppd_table call (kernel compile / cache load): {first_call:.2f} s; "
           f"times: min over repeats; updates/s = (2 d tau) * d * t / time")
     print()
