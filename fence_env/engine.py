@@ -194,6 +194,7 @@ class FenceEngine:
         self._slot_local: IntArray = np.zeros((b, t), dtype=np.int64)
         self._slot_last: IntArray = np.zeros((b, t), dtype=np.int64)
         self.last_penetrated = np.zeros((b, t), dtype=bool)
+        self._last_marked = False  # whether last_detected / last_penetrated may hold a True
         self._fences = np.arange(b)
         self._robot_ids = np.arange(k)
         # Per flat state (pos * 2 + h) * tau + c: its parts, its observation, and its successor
@@ -403,6 +404,7 @@ class FenceEngine:
         self.intruder_active[sel] = active & ~finished
         self.last_detected[sel] = detected
         self.last_penetrated[sel] = penetrated
+        self._last_marked = True
 
         count_detected = detected.sum(axis=1)
         count_penetrated = penetrated.sum(axis=1)
@@ -429,8 +431,10 @@ class FenceEngine:
     def _quiet(self, sel: slice | IntArray) -> EngineStep:
         """The outcome of events in which no intruder finished."""
         b = self.num_envs
-        self.last_detected[sel] = False
-        self.last_penetrated[sel] = False
+        if self._last_marked:  # clear the marks of the last events only when there are some
+            self.last_detected[sel] = False
+            self.last_penetrated[sel] = False
+            self._last_marked = not isinstance(sel, slice)  # other fences may still be marked
         records: list[list[IntruderRecord]] | None = (
             [[] for _ in range(b)] if self.record else None)
         zeros = np.zeros(b, dtype=np.int64)

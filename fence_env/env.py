@@ -237,10 +237,12 @@ class FencePatrolEnv(ParallelEnv[AgentID, NDArray[np.float32], int]):
         return {agent: obs[r] for r, agent in enumerate(self.possible_agents)}
 
     def _infos(self, events: EngineStep) -> dict[AgentID, dict[str, Any]]:
+        finished = events.records[0] if events.records is not None else []
+        if not finished:
+            return {agent: {"intruders": []} for agent in self.possible_agents}
         per_robot: list[list[IntruderRecord]] = [[] for _ in self.possible_agents]
-        if events.records is not None:
-            for record in events.records[0]:
-                per_robot[record["robot"]].append(record)
+        for record in finished:
+            per_robot[record["robot"]].append(record)
         return {agent: {"intruders": per_robot[r]} for r, agent in enumerate(self.possible_agents)}
 
     def render(self) -> str | NDArray[np.uint8] | None:
