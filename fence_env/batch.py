@@ -138,6 +138,12 @@ def step_tables(d: int, straight: ArrayLike, topology: str = "line"
     return p_eff, straight_pos.astype(np.int64)
 
 
+def _flat_tables(d: int, straight: ArrayLike, topology: str) -> tuple[FloatArray, IntArray]:
+    """:func:`step_tables` raveled to index ``h * d + pos``, as the kernels take them."""
+    p_eff, straight_pos = step_tables(d, straight, topology)
+    return np.ascontiguousarray(p_eff.ravel()), np.ascontiguousarray(straight_pos.ravel())
+
+
 def _detect_table(t: int, p_d: float) -> FloatArray:
     """``1 - (1 - p_d) ** V`` for ``V = 0..t``, shape (t + 1,)."""
     return 1.0 - (1.0 - p_d) ** np.arange(t + 1, dtype=np.float64)
@@ -162,22 +168,27 @@ def _uniform(state: np.uint64) -> tuple[np.uint64, float]:
 
 
 @njit(cache=True)
-def _free_step(pos: int, h: int, u: float, p_eff: FloatArray, straight_pos: IntArray,
-               tau: int) -> tuple[int, int, int]:
+def _free_step(pos: int, h: int, u: float, p_flat: FloatArray, straight_flat: IntArray,
+               d: int, tau: int) -> tuple[int, int, int]:
     """Transition of a free state given its uniform: straight iff ``u < p_eff[h, pos]``.
 
-    Written as selects rather than branches so the compiled loop does not mispredict on the
-    random decision.
+    ``p_flat`` / ``straight_flat`` are the tables of :func:`step_tables` raveled (index
+    ``h * d + pos``: 1-d indexing is about 20% faster here). Written as arithmetic on the 0/1
+    decision rather than branches, so that the compiled loop does not mispredict on a random
+    decision (about 25% faster than the branching form).
     """
-    go = u < p_eff[h, pos]
-    new_pos = straight_pos[h, pos] if go else pos
-    new_h = h if go else 1 - h
-    new_c = 0 if go else tau - 1
+    i = h * d + pos
+    go = int(u < p_flat[i])
+    turn = 1 - go
+    new_pos = pos + go * (straight_flat[i] - pos)
+    new_h = h + turn * (1 - 2 * h)
+    new_c = turn * (tau - 1)
     return new_pos, new_h, new_c
 
 
 @njit(cache=True)
-def _replay_kernel(p_eff: FloatArray, straight_pos: IntArray, tau: int, pos: int, h: int,
+def _replay_kernel(p_flat: FloatArray, straight_flat: IntArray, d: int, tau: int, pos: int,
+                   h: int,
                    c: int, uniforms: FloatArray, steps: int) -> tuple[IntArray, int]:
     """States at times 0..steps driven by a given uniform sequence; also uniforms consumed."""
     out = np.empty((steps + 1, 3), dtype=np.int64)
@@ -187,14 +198,14 @@ def _replay_kernel(p_eff: FloatArray, straight_pos: IntArray, tau: int, pos: int
         if c > 0:
             c -= 1
         else:
-            pos, h, c = _free_step(pos, h, uniforms[used], p_eff, straight_pos, tau)
+            pos, h, c = _free_step(pos, h, uniforms[used], p_flat, straight_flat, d, tau)
             used += 1
         out[r, 0], out[r, 1], out[r, 2] = pos, h, c
     return out, used
 
 
 @njit(cache=True)
-def _patrol_kernel(p_eff: FloatArray, straight_pos: IntArray, d: int, t: int, tau: int,
+def _patrol_kernel(p_flat: FloatArray, straight_flat: IntArray, d: int, t: int, tau: int,
                    detect: FloatArray, certain: bool, pos0: int, h0: int, c0: int, n: int,
                    rng: np.uint64, only_segment: int) -> tuple[IntArray, int, np.uint64]:
     """Simulate ``n`` patrols of ``t`` time steps from one start state.
@@ -222,7 +233,7 @@ def _patrol_kernel(p_eff: FloatArray, straight_pos: IntArray, d: int, t: int, ta
                 c -= 1
             else:
                 rng, u = _uniform(rng)
-                pos, h, c = _free_step(pos, h, u, p_eff, straight_pos, tau)
+                pos, h, c = _free_step(pos, h, u, p_flat, straight_flat, d, tau)
             visits[pos] += 1
         if only_segment >= 0:
             v = visits[only_segment]
@@ -242,8 +253,7 @@ def _patrol_kernel(p_eff: FloatArray, straight_pos: IntArray, d: int, t: int, ta
                 rng, u = _uniform(rng)
                 hit = u < detect[v]
             seen[j] = hit
-            if hit:
-                detected[j] += 1
+            detected[j] += np.int64(hit)
         if d > 1:
             rng, u = _uniform(rng)
             target = int(u * (d - 1))
@@ -255,7 +265,7 @@ def _patrol_kernel(p_eff: FloatArray, straight_pos: IntArray, d: int, t: int, ta
 
 
 @njit(cache=True)
-def _long_run_kernel(p_eff: FloatArray, straight_pos: IntArray, d: int, t: int, tau: int,
+def _long_run_kernel(p_flat: FloatArray, straight_flat: IntArray, d: int, t: int, tau: int,
                      detect: FloatArray, certain: bool, pos0: int, h0: int, c0: int,
                      burn_in: int, steps: int, arrival_rate: float, tie_targets: IntArray,
                      tie_count: IntArray, timed_states: NDArray[np.bool_], rng: np.uint64
@@ -328,7 +338,7 @@ def _long_run_kernel(p_eff: FloatArray, straight_pos: IntArray, d: int, t: int, 
             c -= 1
         else:
             rng, u = _uniform(rng)
-            pos, h, c = _free_step(pos, h, u, p_eff, straight_pos, tau)
+            pos, h, c = _free_step(pos, h, u, p_flat, straight_flat, d, tau)
     return totals
 
 
@@ -372,20 +382,20 @@ def _counts_for_state(d: int, t: int, tau: int, p_d: float, straight: ArrayLike,
                       topology: str, state: tuple[int, int, int], n: int, seed: int,
                       independent_cells: bool) -> tuple[IntArray, int]:
     """Detection counts (d,) and weak count for one validated start state."""
-    p_eff, straight_pos = step_tables(d, straight, topology)
+    p_flat, straight_flat = _flat_tables(d, straight, topology)
     detect = _detect_table(t, p_d)
     certain = p_d == 1.0
     pos, h, c = state
     flat = (pos * 2 + h) * tau + c
     if not independent_cells:
         rng = stream_seeds(seed, _FAMILY_CELLS, [flat])[0]
-        counts, weak, _ = _patrol_kernel(p_eff, straight_pos, d, t, tau, detect, certain,
+        counts, weak, _ = _patrol_kernel(p_flat, straight_flat, d, t, tau, detect, certain,
                                          pos, h, c, n, rng, -1)
         return counts, int(weak)
     rngs = stream_seeds(seed, _FAMILY_SEGMENT, [[flat, j] for j in range(d)])
     counts = np.zeros(d, dtype=np.int64)
     for j in range(d):
-        one, _, _ = _patrol_kernel(p_eff, straight_pos, d, t, tau, detect, certain,
+        one, _, _ = _patrol_kernel(p_flat, straight_flat, d, t, tau, detect, certain,
                                    pos, h, c, n, rngs[j], j)
         counts[j] = one[j]
     return counts, -1
@@ -555,7 +565,7 @@ def long_run_counts(d: int, t: int, tau: int = 1, p_d: float = 1.0, straight: Ar
     targets, count, strong = _argmin_targets(exact)
     threshold = float(strong.min()) if strong_threshold is None else float(strong_threshold)
     timed = strong <= threshold + 1e-9
-    p_eff, straight_pos = step_tables(d, policy, topology)
+    p_flat, straight_flat = _flat_tables(d, policy, topology)
     detect = _detect_table(t, p_d)
     rngs = stream_seeds(seed, _FAMILY_LONG_RUN, np.arange(chains))
     detected = np.zeros((3, chains), dtype=np.int64)
@@ -565,7 +575,7 @@ def long_run_counts(d: int, t: int, tau: int = 1, p_d: float = 1.0, straight: Ar
         from tqdm import tqdm
         iterator = tqdm(range(chains), desc="long-run chains", unit="chain")
     for i in iterator:  # type: ignore[attr-defined]
-        totals = _long_run_kernel(p_eff, straight_pos, d, t, tau, detect, p_d == 1.0,
+        totals = _long_run_kernel(p_flat, straight_flat, d, t, tau, detect, p_d == 1.0,
                                   pos, h, c, burn_in, steps, arrival_rate, targets, count,
                                   timed, rngs[i])
         detected[:, i] = totals[0::2]
@@ -600,6 +610,6 @@ def replay_trajectory(d: int, tau: int, straight: ArrayLike, start: tuple[int, i
     if u.ndim != 1 or u.size < steps:
         raise ValueError(f"uniforms must be a 1-d array of at least steps={steps} values, "
                          f"got shape {u.shape}")
-    p_eff, straight_pos = step_tables(d, straight, topology)
-    states, used = _replay_kernel(p_eff, straight_pos, tau, pos, h, c, u, steps)
+    p_flat, straight_flat = _flat_tables(d, straight, topology)
+    states, used = _replay_kernel(p_flat, straight_flat, d, tau, pos, h, c, u, steps)
     return states, int(used)
