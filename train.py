@@ -89,7 +89,8 @@ class Args:
     ent_coef: float = field(default=0.0, metadata={"help": "entropy bonus coefficient"})
     vf_coef: float = field(default=0.5, metadata={"help": "value loss coefficient"})
     hidden_size: int = field(default=32, metadata={"help": "units per hidden layer (model size)"})
-    num_layers: int = field(default=1, metadata={"help": "hidden layers of the policy and value nets"})
+    num_layers: int = field(default=1, metadata={
+        "help": "hidden layers of the policy and value nets"})
     # --- bookkeeping
     refresh_every: int = field(default=1, metadata={
         "help": "PPO updates between refreshes of the intruders' knowledge of the policy "
@@ -104,10 +105,11 @@ class Args:
         "help": "continue the stopped run in this run folder (its config is used; "
                 "--total-timesteps may raise the budget)"})
     progress_bar: bool = field(default=True, metadata={"help": "show a progress bar"})
-    evaluate: bool = field(default=True, metadata={"help": "write the evaluation report at the end"})
-    mc_fences: int = field(default=2000, metadata={
+    evaluate: bool = field(default=True, metadata={
+        "help": "write the evaluation report at the end"})
+    mc_fences: int = field(default=1000, metadata={
         "help": "fences per Monte Carlo estimate in the report"})
-    mc_steps: int = field(default=200, metadata={
+    mc_steps: int = field(default=160, metadata={
         "help": "steps of intruder arrivals per Monte Carlo estimate (after a burn-in)"})
 
 
@@ -153,7 +155,8 @@ def check_args(args: Args) -> None:
                 "mc_steps"]
     for name in positive:
         if getattr(args, name) < 1:
-            raise ValueError(f"--{name.replace('_', '-')} must be >= 1, got {getattr(args, name)!r}")
+            flag = "--" + name.replace("_", "-")
+            raise ValueError(f"{flag} must be >= 1, got {getattr(args, name)!r}")
     if args.num_layers < 0:
         raise ValueError(f"--num-layers must be >= 0, got {args.num_layers!r}")
     if not args.learning_rate > 0.0:
@@ -202,7 +205,7 @@ def parse_args(argv: list[str] | None = None) -> Args:
 # ----------------------------------------------------------------------------- helpers
 def seed_everything(seed: int) -> None:
     random.seed(seed)
-    np.random.seed(seed % 2**32)
+    np.random.seed(seed % 2**32)  # noqa: NPY002 (SB3 and torch helpers use the legacy global)
     torch.manual_seed(seed)
 
 
@@ -254,7 +257,7 @@ def make_callbacks(args: Args, run_dir: Path, section: Any, history: list[dict[s
 
         def refresh(self) -> None:
             venv = self.model.get_env()
-            table = extract_straight_table(self.model.policy, section)
+            table = extract_straight_table(self.model.policy, section)  # type: ignore[arg-type]
             venv.set_defender_policy(table)  # type: ignore[union-attr]
             stats = venv.pop_reward_stats()  # type: ignore[union-attr]
             values = all_intruder_values(section, table)

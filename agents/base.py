@@ -68,7 +68,7 @@ def free_state_observations(section: SectionModel) -> NDArray[np.float32]:
 
 
 class ObservationDecoder:
-    """Map observations back to states by matching them against every state's encoding.
+    """Map observations back to states by looking them up among every state's encoding.
 
     Matching (rather than reading fixed offsets) keeps this independent of the observation
     layout, which :func:`fence_env.engine.encode_observation` alone defines.
@@ -77,6 +77,14 @@ class ObservationDecoder:
     def __init__(self, section: SectionModel) -> None:
         self.section = section
         self.codes = state_observations(section).astype(np.float64)  # (S, obs_dim)
+        # A generic linear key separates the codes; a lookup by key is O(obs_dim) per row.
+        weights = np.random.default_rng(12345).uniform(1.0, 2.0, self.codes.shape[1])
+        keys = self.codes @ weights
+        self._order = np.argsort(keys)
+        self._keys = keys[self._order]
+        self._weights = weights
+        if np.any(np.diff(self._keys) < 1e-6):
+            raise ValueError("observation encoding does not tell states apart")
 
     def __call__(self, observation: ArrayLike) -> NDArray[np.int64]:
         """Flat state indices of a batch of observations.
@@ -95,11 +103,17 @@ class ObservationDecoder:
             raise ValueError(f"observation must have shape (n, {dim}) or ({dim},), "
                              f"got shape {obs.shape}")
         flat = obs.reshape(-1, dim)
-        dist = ((flat[:, None, :] - self.codes[None, :, :]) ** 2).sum(axis=2)
-        best = np.argmin(dist, axis=1)
-        if np.any(dist[np.arange(len(flat)), best] > 1e-6):
+        where = np.clip(np.searchsorted(self._keys, flat @ self._weights), 0,
+                        len(self._keys) - 1)
+        # the nearest key may sit on either side of the insertion point
+        lower = np.clip(where - 1, 0, len(self._keys) - 1)
+        key = flat @ self._weights
+        pick = np.where(np.abs(self._keys[lower] - key) < np.abs(self._keys[where] - key),
+                        lower, where)
+        index = self._order[pick]
+        if not np.allclose(self.codes[index], flat, atol=1e-6):
             raise ValueError("observation does not encode any state of this section")
-        return best.reshape(obs.shape[:-1]).astype(np.int64)
+        return index.reshape(obs.shape[:-1]).astype(np.int64)
 
 
 class TablePolicy:
@@ -124,6 +138,10 @@ class TablePolicy:
         self.table = as_policy(straight, section.d)
         self.table.setflags(write=False)
         self._decoder: ObservationDecoder | None = None
+        self._rng = np.random.default_rng(seed)
+
+    def seed(self, seed: int | None) -> None:
+        """Restart the generator :meth:`predict` samples from."""
         self._rng = np.random.default_rng(seed)
 
     def straight_table(self) -> FloatArray:

@@ -11,9 +11,8 @@
 
 from __future__ import annotations
 
-from analytic.model import SectionModel
-
 from agents.base import TablePolicy
+from analytic.model import SectionModel
 
 OBJECTIVES: tuple[str, ...] = ("weak", "strong_avg", "strong")
 #: The objectives the paper's per-location table is defined for (a value *at one state*).
@@ -32,7 +31,7 @@ def sweep_policy(section: SectionModel) -> TablePolicy:
 
 
 def findp_policy(section: SectionModel, objective: str) -> TablePolicy:
-    """The constant policy ``p = FindP`` maximising ``objective`` (long-run, from the default start)."""
+    """The constant policy ``p = FindP`` maximising the long-run ``objective``."""
     from analytic.optimize import find_p
 
     _check_objective(objective)

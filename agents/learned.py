@@ -46,12 +46,12 @@ def extract_straight_table(policy: ActorCriticPolicy, section: SectionModel) -> 
     try:
         with th.no_grad():
             dist = policy.get_distribution(flat)
-            probs = dist.distribution.probs  # type: ignore[attr-defined]
+            probs = getattr(dist.distribution, "probs", None)
     finally:
         policy.set_training_mode(was_training)
-    if probs.shape != (flat.shape[0], 2):
-        raise ValueError(f"policy must have a Discrete(2) action distribution, got probs of "
-                         f"shape {tuple(probs.shape)}")
+    if probs is None or probs.shape != (flat.shape[0], 2):
+        raise ValueError(f"policy must have a Discrete(2) action distribution, got "
+                         f"{type(dist).__name__}")
     table = probs[:, STRAIGHT].detach().cpu().numpy().astype(np.float64)
     return np.clip(table.reshape(section.d, 2), 0.0, 1.0)
 
@@ -82,9 +82,14 @@ class LearnedPolicy:
 
         return cls(PPO.load(str(path), device="cpu"), section, name)
 
+    def seed(self, seed: int | None) -> None:
+        """Seed torch, which SB3's ``predict`` samples actions from."""
+        if seed is not None:
+            th.manual_seed(seed)
+
     def predict(self, observation: ArrayLike, state: Any = None, episode_start: Any = None,
                 deterministic: bool = False) -> tuple[NDArray[np.int64], None]:
-        """SB3's ``predict``; the table of :meth:`straight_table` is its ``deterministic=False`` form."""
+        """SB3's ``predict``; :meth:`straight_table` is its ``deterministic=False`` law."""
         actions, _ = self.model.predict(np.asarray(observation, dtype=np.float32),
                                         deterministic=deterministic)
         return np.asarray(actions, dtype=np.int64), None

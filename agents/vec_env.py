@@ -165,7 +165,7 @@ class FenceVecEnv(VecEnv):
     def seed(self, seed: int | None = None) -> Sequence[int | None]:
         """Restart the generator from ``seed`` at the next :meth:`reset`."""
         if seed is None:
-            seed = int(np.random.randint(0, np.iinfo(np.uint32).max, dtype=np.uint32))
+            seed = int(np.random.default_rng().integers(0, 2**32 - 1))
         self._pending_seed = int(seed)
         return [int(seed) + i for i in range(self.num_envs)]
 
@@ -202,7 +202,7 @@ class FenceVecEnv(VecEnv):
                 info["terminal_observation"] = obs[i]
                 info["TimeLimit.truncated"] = True
                 info["episode"] = {"r": float(self._episode_return[i]), "l": self._elapsed}
-            obs = self.reset()
+            obs = np.asarray(self.reset(), dtype=np.float32)
         else:
             dones = np.zeros(self.num_envs, dtype=bool)
         return obs, rewards, dones, infos

@@ -1,0 +1,655 @@
+"""Evaluation report of a training run: the learned policy next to the paper's and optimised ones.
+
+For every policy (learned, sweep, FindP, the paper's OpP, optimised) and every intruder model:
+
+* **exact** long-run detected share (:func:`agents.exact.intruder_value`): one section, which is
+  also the coordinated team (the paper's robots move in unison, so the fence is k copies of a
+  section): random -> ``weak``, full_knowledge -> ``strong_avg``, full_knowledge_timed ->
+  ``strong``, partial_knowledge -> computed from the long-run frequencies;
+* **Monte Carlo** through the environment's engine: ``fences`` fences of k robots, each policy
+  driven by its own ``predict`` on the robots' observations (so the learned policy is sampled
+  from its network, independently of the table extraction), intruders of the model arriving at
+  every step after a burn-in. Two team modes: *coordinated* (one decision shared by all robots,
+  comparable with the exact value) and *independent* robots (each decides on its own, as in
+  training; a full-knowledge intruder then attacks whichever robot is weakest, so no exact value
+  is given). The 95% interval is a normal interval with the standard error of the ratio
+  estimator computed from the spread between fences, because intruders of one fence are
+  correlated (they meet the same robot trajectory);
+* the learned policy's **share of the optimum**: its exact value over that of
+  ``optimize_policy`` for the intruder's objective (for partial_knowledge, which has no
+  optimiser, over the best baseline).
+
+Writes ``report.md``, ``report.html`` (self-contained, PNGs embedded), ``eval_*.png`` and the
+``evaluation`` entry of ``metrics.json`` in the run folder, each file atomically.
+Command line: ``fence-patrol evaluate RUN_DIR`` (:func:`add_arguments`, :func:`run`).
+"""
+
+from __future__ import annotations
+
+import argparse
+import base64
+import html
+import json
+import math
+import os
+import time
+from dataclasses import asdict, dataclass
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+from numpy.typing import NDArray
+
+from agents.base import TURN, PatrolPolicy, TablePolicy
+from agents.exact import INTRUDER_OBJECTIVE, INTRUDERS, intruder_value
+from analytic.model import FenceModel, FloatArray, SectionModel
+
+MODES: tuple[str, ...] = ("coordinated", "independent")
+#: normal quantile of a two-sided 95% interval
+Z95 = 1.959963984540054
+SCHEMA_VERSION = 1
+PLOTS = ("eval_ppd.png", "eval_tables.png", "eval_training.png", "eval_mc.png")
+
+
+# ----------------------------------------------------------------------------- Monte Carlo
+@dataclass
+class MonteCarloEstimate:
+    """Detected share of the intruders that arrived in the measuring window."""
+
+    estimate: float
+    low: float
+    high: float
+    intruders: int
+    detected: int
+    fences: int
+
+    def covers(self, value: float) -> bool:
+        return bool(self.low <= value <= self.high)
+
+
+def sweep_period(section: SectionModel) -> int:
+    """Length of the deterministic sweep's cycle, ``2 (d - 1) + 2 tau`` on the line."""
+    if section.topology == "ring":
+        return section.d
+    return 2 * (section.d - 1) + 2 * section.tau
+
+
+def monte_carlo_share(model: FenceModel, policy: PatrolPolicy, intruder: str, *,
+                      mode: str = "coordinated", fences: int = 2000, steps: int = 200,
+                      burn_in: int | None = None, seed: int = 0) -> MonteCarloEstimate:
+    """Estimate the long-run detected share of ``intruder`` against ``policy`` by simulation.
+
+    Parameters
+    ----------
+    model : FenceModel
+    policy : PatrolPolicy
+        Driven by its ``predict``; its ``straight_table()`` is what the knowledge-based
+        intruders know (required for them).
+    intruder : str
+        One of :data:`agents.exact.INTRUDERS`.
+    mode : {"coordinated", "independent"}
+        One decision for all robots of a fence (from robot 0's observation; all robots share
+        the start state, so they stay together), or one per robot.
+    fences : int
+        Independent fences simulated in parallel.
+    steps : int
+        Arrival window length (rounded up to a multiple of the sweep's period, so periodic
+        patrols are averaged over whole cycles).
+    burn_in : int, optional
+        Steps before the window (default ``max(64, 4 * period)``).
+    seed : int
+
+    Returns
+    -------
+    MonteCarloEstimate
+    """
+    from fence_env.engine import FenceEngine
+
+    if mode not in MODES:
+        raise ValueError(f"mode must be one of {MODES}, got {mode!r}")
+    table = policy.straight_table()
+    if table is None and intruder != "random":
+        raise ValueError(f"intruder {intruder!r} needs the policy's straight table")
+    section = model.section
+    period = sweep_period(section)
+    window = math.ceil(steps / period) * period
+    burn = max(64, 4 * period) if burn_in is None else int(burn_in)
+    rng = np.random.default_rng(seed)
+    seeder = getattr(policy, "seed", None)
+    if callable(seeder):
+        seeder(seed)
+    engine = FenceEngine(model, num_envs=fences, intruder=intruder, attack_rate=1.0,
+                         defender_policy=0.5 if table is None else table)
+    k = model.num_robots
+    detected = np.zeros(fences, dtype=np.int64)
+    finished = np.zeros(fences, dtype=np.int64)
+    engine.reset(rng)
+    end = burn + window + section.t  # every arrival before burn + window has finished by then
+    for _ in range(end):
+        obs = engine.observations()  # (B, k, obs_dim)
+        if mode == "coordinated":
+            actions, _ = policy.predict(obs[:, 0, :])
+            turn = np.repeat((np.asarray(actions) == TURN).reshape(fences, 1), k, axis=1)
+        else:
+            actions, _ = policy.predict(obs.reshape(fences * k, -1))
+            turn = (np.asarray(actions) == TURN).reshape(fences, k)
+        engine.step(turn, rng)
+        arrival = engine.intruder_arrival
+        counted = (arrival >= burn) & (arrival < burn + window)
+        detected += (engine.last_detected & counted).sum(axis=1)
+        finished += ((engine.last_detected | engine.last_penetrated) & counted).sum(axis=1)
+    return ratio_estimate(detected, finished)
+
+
+def ratio_estimate(detected: NDArray[np.int64], finished: NDArray[np.int64]) -> MonteCarloEstimate:
+    """Pooled share ``sum(detected) / sum(finished)`` with a between-fence 95% interval.
+
+    The standard error is the delta-method (cluster) one of a ratio estimator,
+    ``sqrt(B / (B - 1) * sum_b (D_b - R n_b)^2) / sum_b n_b``.
+    """
+    total = int(finished.sum())
+    hits = int(detected.sum())
+    fences = int(finished.size)
+    if total == 0:
+        return MonteCarloEstimate(float("nan"), float("nan"), float("nan"), 0, 0, fences)
+    share = hits / total
+    resid = detected - share * finished
+    scale = fences / (fences - 1) if fences > 1 else 1.0
+    se = math.sqrt(scale * float(np.sum(resid**2))) / total
+    return MonteCarloEstimate(share, max(0.0, share - Z95 * se), min(1.0, share + Z95 * se),
+                              total, hits, fences)
+
+
+# ----------------------------------------------------------------------------- evaluation
+def load_run(run_dir: str | os.PathLike[str]) -> tuple[Path, dict[str, Any], FenceModel]:
+    """The run folder, its config and its fence model (ValueError if it is not a run folder)."""
+    path = Path(run_dir)
+    config_path = path / "config.json"
+    if not config_path.is_file():
+        raise ValueError(f"run_dir must be a training run folder with config.json, got "
+                         f"{str(run_dir)!r}")
+    if not (path / "model.zip").is_file():
+        raise ValueError(f"run_dir {str(run_dir)!r} has no model.zip (training not finished? "
+                         f"resume it with train.py --resume)")
+    config = json.loads(config_path.read_text())
+    a = config["args"]
+    model = FenceModel(a["num_segments"], a["num_robots"], a["tau"], a["penetration_time"],
+                       a["p_detect"])
+    return path, config, model
+
+
+def _baselines(section: SectionModel, cached: dict[str, Any] | None, seed: int,
+               restarts: int, iterations: int) -> tuple[dict[str, TablePolicy], dict[str, Any]]:
+    """Baseline policies, reusing tables cached in ``metrics.json`` for the same settings."""
+    key = {"section": asdict(section), "seed": seed, "restarts": restarts,
+           "iterations": iterations}
+    if cached and cached.get("key") == key:
+        tables = cached["tables"]
+        return ({name: TablePolicy(name, section, np.asarray(tab)) for name, tab in tables.items()},
+                cached)
+    from agents.baselines import (
+        OBJECTIVES,
+        OPP_OBJECTIVES,
+        findp_policy,
+        paper_opp_policy,
+        sweep_policy,
+    )
+    from analytic.optimize import optimize_policy
+
+    policies: dict[str, TablePolicy] = {"sweep": sweep_policy(section)}
+    for objective in OBJECTIVES:
+        pol = findp_policy(section, objective)
+        policies[pol.name] = pol
+    for objective in OPP_OBJECTIVES:
+        pol = paper_opp_policy(section, objective)
+        policies[pol.name] = pol
+    for objective in OBJECTIVES:
+        result = optimize_policy(section.d, section.t, section.tau, section.p_d, objective,
+                                 section.topology, None, seed=seed, restarts=restarts,
+                                 iterations=iterations)
+        name = f"optimized[{objective}]"
+        policies[name] = TablePolicy(name, section, result.straight)
+    cache = {"key": key, "tables": {n: p.straight_table().tolist() for n, p in policies.items()}}
+    return policies, cache
+
+
+def long_run_average_ppd(section: SectionModel, straight: FloatArray) -> FloatArray:
+    """``a_j = sum_s pi(s) ppd_j(s)`` along one section, shape (d,)."""
+    from analytic.objectives import long_run_frequencies
+    from analytic.ppd import ppd_table
+
+    freq = long_run_frequencies(section.d, section.tau, straight, section.topology)
+    table = ppd_table(section.d, section.t, section.tau, section.p_d, straight, section.topology)
+    return np.asarray(np.tensordot(freq, table, axes=3))
+
+
+def reference_policy_name(intruder: str) -> str:
+    """The optimised policy whose value is the optimum for an intruder model."""
+    return f"optimized[{INTRUDER_OBJECTIVE.get(intruder, 'strong_avg')}]"
+
+
+def evaluate_run(run_dir: str | os.PathLike[str], *, mc_fences: int = 1000, mc_steps: int = 160,
+                 seed: int = 0, optimize_restarts: int = 16, optimize_iterations: int = 300,
+                 progress: bool = False) -> dict[str, Any]:
+    """Evaluate a run folder and write its report; return the ``evaluation`` dictionary.
+
+    Parameters
+    ----------
+    run_dir : path
+        A folder written by ``train.py`` (``config.json``, ``model.zip``, ``metrics.json``).
+    mc_fences, mc_steps : int
+        Monte Carlo size: fences per estimate and length of the arrival window.
+    seed : int
+        Seed of the Monte Carlo runs and of the optimiser's restarts.
+    optimize_restarts, optimize_iterations : int
+        Settings of ``optimize_policy`` (its tables are cached in ``metrics.json``).
+    progress : bool
+        Show a progress bar over the Monte Carlo runs.
+    """
+    from agents.learned import LearnedPolicy
+
+    path, config, model = load_run(run_dir)
+    section = model.section
+    metrics_path = path / "metrics.json"
+    metrics: dict[str, Any] = json.loads(metrics_path.read_text()) if metrics_path.is_file() \
+        else {}
+    started = time.time()
+    learned = LearnedPolicy.load(path / "model.zip", section)
+    cached = metrics.get("evaluation", {}).get("baseline_cache")
+    baselines, cache = _baselines(section, cached, seed, optimize_restarts, optimize_iterations)
+    policies: dict[str, PatrolPolicy] = {"learned": learned, **baselines}
+    tables = {name: np.asarray(pol.straight_table()) for name, pol in policies.items()}
+
+    exact = {name: {intr: intruder_value(section, tab, intr) for intr in INTRUDERS}
+             for name, tab in tables.items()}
+
+    jobs = [(name, intr, mode) for name in policies for intr in INTRUDERS for mode in MODES]
+    mc: dict[str, dict[str, dict[str, dict[str, Any]]]] = {
+        name: {mode: {} for mode in MODES} for name in policies}
+    done: dict[tuple[bytes, str, str], MonteCarloEstimate] = {}
+    bar = None
+    if progress:
+        from tqdm import tqdm
+
+        bar = tqdm(total=len(jobs), desc="Monte Carlo", unit="run", dynamic_ncols=True)
+    for index, (name, intr, mode) in enumerate(jobs):
+        # Baselines with equal tables are the same policy: simulate once.
+        key = (tables[name].tobytes(), intr, mode)
+        if name != "learned" and key in done:
+            est = done[key]
+        else:
+            est = monte_carlo_share(model, policies[name], intr, mode=mode, fences=mc_fences,
+                                    steps=mc_steps, seed=seed + index)
+            if name != "learned":
+                done[key] = est
+        mc[name][mode][intr] = asdict(est)
+        if bar is not None:
+            bar.update(1)
+    if bar is not None:
+        bar.close()
+
+    optimum: dict[str, dict[str, Any]] = {}
+    for intr in INTRUDERS:
+        if intr in INTRUDER_OBJECTIVE:
+            ref = reference_policy_name(intr)
+        else:  # no optimiser for the partial-knowledge intruder: the best baseline
+            ref = max(baselines, key=lambda n, i=intr: exact[n][i])  # type: ignore[misc]
+        optimum[intr] = {"policy": ref, "value": exact[ref][intr]}
+    share = {intr: (exact["learned"][intr] / optimum[intr]["value"]
+                    if optimum[intr]["value"] > 0 else float("nan")) for intr in INTRUDERS}
+    coverage = [mc[n]["coordinated"][i]["low"] <= exact[n][i] <= mc[n]["coordinated"][i]["high"]
+                for n in policies for i in INTRUDERS]
+    evaluation: dict[str, Any] = {
+        "schema_version": SCHEMA_VERSION,
+        "section": asdict(section),
+        "trained_against": config["args"]["intruder"],
+        "policies": {name: {"table": tables[name].tolist(), "exact": exact[name],
+                            "monte_carlo": mc[name]} for name in policies},
+        "optimum": optimum,
+        "learned_share_of_optimum": share,
+        "quality_bar": {intr: bool(share[intr] >= 0.95) for intr in ("random", "full_knowledge")},
+        "monte_carlo_settings": {"fences": mc_fences, "steps": mc_steps, "seed": seed,
+                                 "attack_rate": 1.0, "confidence": 0.95},
+        "monte_carlo_coverage": float(np.mean(coverage)),
+        "long_run_average_ppd": {name: long_run_average_ppd(section, tab).tolist()
+                                 for name, tab in tables.items()},
+        "wall_seconds": time.time() - started,
+        "baseline_cache": cache,
+    }
+    metrics["evaluation"] = evaluation
+    _write_json(metrics_path, metrics)
+    write_plots(path, model, metrics)
+    _write_text(path / "report.md", markdown_report(path, config, metrics))
+    _write_text(path / "report.html", html_report(path, config, metrics))
+    return evaluation
+
+
+# ----------------------------------------------------------------------------- files
+def _write_text(path: Path, text: str) -> None:
+    tmp = path.with_name(f".{path.name}.{os.getpid()}.tmp")
+    tmp.write_text(text)
+    os.replace(tmp, path)
+
+
+def _write_json(path: Path, data: Any) -> None:
+    _write_text(path, json.dumps(data, indent=2) + "\n")
+
+
+def _save_figure(fig: Any, path: Path) -> None:
+    tmp = path.with_name(f".{path.stem}.{os.getpid()}.tmp.png")
+    fig.savefig(tmp, dpi=110, bbox_inches="tight")
+    os.replace(tmp, path)
+
+
+# ----------------------------------------------------------------------------- plots
+SHOWN_BASELINES = ("sweep", "findp[{obj}]", "opp[strong]", "optimized[{obj}]")
+
+
+def _plot_objective(metrics: dict[str, Any]) -> str:
+    return INTRUDER_OBJECTIVE.get(metrics["evaluation"]["trained_against"], "strong_avg")
+
+
+def write_plots(run_dir: Path, model: FenceModel, metrics: dict[str, Any]) -> list[Path]:
+    """Write the four ``eval_*.png`` plots of a run; return their paths."""
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    ev = metrics["evaluation"]
+    section = model.section
+    d, k = section.d, model.num_robots
+    obj = _plot_objective(metrics)
+    shown = ["learned"] + [n.format(obj=obj) for n in SHOWN_BASELINES]
+    out: list[Path] = []
+
+    # 1. long-run average ppd along the fence (coordinated team: k copies of the section)
+    fig, ax = plt.subplots(figsize=(9, 3.6))
+    x = np.arange(model.num_segments)
+    for name in shown:
+        row = np.tile(np.asarray(ev["long_run_average_ppd"][name]), k)
+        ax.plot(x, row, marker="o", ms=3, lw=2.2 if name == "learned" else 1.2, label=name)
+    for r in range(1, k):
+        ax.axvline(r * d - 0.5, color="0.7", lw=0.8, ls=":")
+    ax.set_xlabel("segment along the fence")
+    ax.set_ylabel("long-run average ppd")
+    ax.set_title("ppd along the fence (average over the patrol's long-run states)")
+    ax.set_ylim(0, 1.02)
+    ax.legend(fontsize=8, ncol=3)
+    out.append(run_dir / "eval_ppd.png")
+    _save_figure(fig, out[-1])
+    plt.close(fig)
+
+    # 2. the learned table next to the optimised one
+    ref = f"optimized[{obj}]"
+    fig, axes = plt.subplots(1, 2, figsize=(10, 2.6), constrained_layout=True)
+    image = None
+    for ax, name in zip(axes, ("learned", ref), strict=True):
+        tab = np.asarray(ev["policies"][name]["table"], dtype=float).T.copy()  # (2, d)
+        if section.topology == "line":  # forced turns: the entry is ignored
+            tab[0, d - 1] = np.nan
+            tab[1, 0] = np.nan
+        image = ax.imshow(tab, vmin=0.0, vmax=1.0, cmap="viridis", aspect="auto")
+        for (h, pos), value in np.ndenumerate(tab):
+            label = "forced" if np.isnan(value) else f"{value:.2f}"
+            ax.text(pos, h, label, ha="center", va="center", fontsize=7,
+                    color="black" if np.isnan(value) or value > 0.6 else "white")
+        ax.set_yticks([0, 1], ["heading +1", "heading -1"])
+        ax.set_xticks(range(d))
+        ax.set_xlabel("position in section")
+        ax.set_title(f"{name}: straight-probability")
+    if image is not None:
+        fig.colorbar(image, ax=axes, shrink=0.9)
+    out.append(run_dir / "eval_tables.png")
+    _save_figure(fig, out[-1])
+    plt.close(fig)
+
+    # 3. training curve
+    history = metrics.get("training", {}).get("history", [])
+    fig, (ax1, ax2) = plt.subplots(1, 2, figsize=(11, 3.6), constrained_layout=True)
+    if history:
+        steps = np.array([h["timesteps"] for h in history], dtype=float)
+        reward = np.array([h["mean_reward"] for h in history], dtype=float)
+        ax1.plot(steps, reward, lw=1.2)
+        ax1.set_xlabel("robot-steps")
+        ax1.set_ylabel("mean reward per robot-step")
+        ax1.set_title("training reward")
+        trained = ev["trained_against"]
+        for intr in INTRUDERS:
+            values = np.array([h[f"exact_{intr}"] for h in history], dtype=float)
+            ax2.plot(steps, values, lw=2.0 if intr == trained else 1.0, label=intr)
+        ax2.axhline(ev["optimum"][trained]["value"], color="k", ls="--", lw=1,
+                    label=f"optimum vs {trained}")
+        ax2.set_xlabel("robot-steps")
+        ax2.set_ylabel("exact detected share")
+        ax2.set_title(f"exact value of the current policy (trained vs {trained})")
+        ax2.set_ylim(0, 1.02)
+        ax2.legend(fontsize=7)
+    out.append(run_dir / "eval_training.png")
+    _save_figure(fig, out[-1])
+    plt.close(fig)
+
+    # 4. Monte Carlo against exact (coordinated team)
+    fig, ax = plt.subplots(figsize=(5.5, 5))
+    markers = dict(zip(INTRUDERS, ("o", "s", "^", "D"), strict=True))
+    for intr in INTRUDERS:
+        xs, ys, lo, hi = [], [], [], []
+        for pol in ev["policies"].values():
+            est = pol["monte_carlo"]["coordinated"][intr]
+            if not np.isfinite(est["estimate"]):
+                continue
+            xs.append(pol["exact"][intr])
+            ys.append(est["estimate"])
+            lo.append(est["estimate"] - est["low"])
+            hi.append(est["high"] - est["estimate"])
+        ax.errorbar(xs, ys, yerr=[lo, hi], fmt=markers[intr], ms=4, capsize=2, label=intr)
+    ax.plot([0, 1], [0, 1], color="0.5", lw=0.8)
+    ax.set_xlabel("exact long-run detected share")
+    ax.set_ylabel("Monte Carlo estimate (95% interval)")
+    ax.set_title("Monte Carlo vs exact, coordinated team")
+    ax.legend(fontsize=8)
+    out.append(run_dir / "eval_mc.png")
+    _save_figure(fig, out[-1])
+    plt.close(fig)
+    return out
+
+
+# ----------------------------------------------------------------------------- reports
+def _fmt(value: float, digits: int = 4) -> str:
+    return "n/a" if value is None or not np.isfinite(value) else f"{value:.{digits}f}"
+
+
+def _interval(est: dict[str, Any]) -> str:
+    if not np.isfinite(est["estimate"]):
+        return "n/a"
+    return f"{est['estimate']:.3f} [{est['low']:.3f}, {est['high']:.3f}]"
+
+
+def report_tables(metrics: dict[str, Any]) -> list[tuple[str, list[str], list[list[str]]]]:
+    """The report's tables as (title, header, rows) of strings (shared by Markdown and HTML)."""
+    ev = metrics["evaluation"]
+    names = list(ev["policies"])
+    header = ["policy", *INTRUDERS]
+    rows = [[name, *(_fmt(ev["policies"][name]["exact"][i]) for i in INTRUDERS)]
+            for name in names]
+    rows.append(["optimum (policy)", *(f"{_fmt(ev['optimum'][i]['value'])} "
+                                       f"({ev['optimum'][i]['policy']})" for i in INTRUDERS)])
+    rows.append(["**learned / optimum**",
+                 *(f"**{100 * ev['learned_share_of_optimum'][i]:.1f}%**" for i in INTRUDERS)])
+    tables = [("Exact long-run detected share (one section = coordinated team)", header, rows)]
+    for intr in INTRUDERS:
+        opt = ev["optimum"][intr]["value"]
+        mc_rows = []
+        for name in names:
+            pol = ev["policies"][name]
+            mc_rows.append([name, _fmt(pol["exact"][intr]),
+                            _interval(pol["monte_carlo"]["coordinated"][intr]),
+                            _interval(pol["monte_carlo"]["independent"][intr]),
+                            f"{100 * pol['exact'][intr] / opt:.1f}%" if opt > 0 else "n/a"])
+        tables.append((f"Intruder `{intr}`", ["policy", "exact", "MC coordinated [95%]",
+                                              "MC independent robots [95%]", "share of optimum"],
+                       mc_rows))
+    return tables
+
+
+def _summary_lines(config: dict[str, Any], metrics: dict[str, Any]) -> list[str]:
+    a = config["args"]
+    ev = metrics["evaluation"]
+    train = metrics.get("training", {})
+    s = ev["section"]
+    settings = ev["monte_carlo_settings"]
+    lines = [
+        f"Fence: N = {a['num_segments']} segments, k = {a['num_robots']} robots "
+        f"(sections of d = {s['d']}), tau = {s['tau']}, t = {s['t']}, p_d = {s['p_d']}.",
+        f"Trained against the `{a['intruder']}` intruder (scope `{a['intruder_scope']}`, "
+        f"reward `{a['reward_mode']}`, attack rate {a['attack_rate']}) for "
+        f"{train.get('timesteps', 'n/a')} robot-steps, seed {a['seed']}.",
+        f"Monte Carlo: {settings['fences']} fences per estimate, intruders arriving at every step "
+        f"over a window of >= {settings['steps']} steps after a burn-in; "
+        f"{100 * ev['monte_carlo_coverage']:.0f}% of the coordinated-team intervals cover the "
+        "exact value.",
+    ]
+    share = ev["learned_share_of_optimum"]
+    lines.append("Learned policy's share of the optimum: " + ", ".join(
+        f"{i} {100 * share[i]:.1f}%" for i in INTRUDERS) + ".")
+    return lines
+
+
+READING = [
+    "*exact*: the long-run share of intruders detected, computed by the analytic engine from the "
+    "policy's straight-probability table (for the learned policy, read off the network exactly). "
+    "It holds for one section and for the coordinated team (robots deciding in unison), whose "
+    "fence is k copies of a section.",
+    "*MC coordinated*: the same quantity simulated in the environment (robots driven by the "
+    "policy's own `predict`); its 95% interval should cover the exact value in about 95% of rows.",
+    "*MC independent robots*: every robot decides on its own, as in training. Against the random "
+    "intruder this equals the exact value; a knowledge-based intruder sees all robots and attacks "
+    "the weakest one, so the share is lower and has no exact counterpart here.",
+    "*share of optimum*: exact value over the exact value of `optimize_policy`'s policy for that "
+    "intruder's objective (random: weak, full_knowledge: strong_avg, full_knowledge_timed: "
+    "strong); for partial_knowledge, over the best baseline.",
+    "Policies: `sweep` always goes straight; `findp[obj]` is the best constant p for an "
+    "objective; `opp[view]` is the paper's per-location table OpP (best constant p from each "
+    "state); `optimized[obj]` is the best per-state policy found for an objective.",
+]
+
+
+def markdown_report(run_dir: Path, config: dict[str, Any], metrics: dict[str, Any]) -> str:
+    """The Markdown report (plots linked as files next to it)."""
+    lines = [f"# Evaluation of `{run_dir.name}`", ""]
+    lines += [f"- {line}" for line in _summary_lines(config, metrics)]
+    for title, header, rows in report_tables(metrics):
+        lines += ["", f"## {title}", "", "| " + " | ".join(header) + " |",
+                  "|" + "|".join(["---"] * len(header)) + "|"]
+        lines += ["| " + " | ".join(row) + " |" for row in rows]
+    lines += ["", "## How to read it", ""] + [f"- {line}" for line in READING]
+    lines += ["", "## Plots", ""]
+    for name, caption in zip(PLOTS, ("ppd along the fence", "learned vs optimised table",
+                                     "training curve", "Monte Carlo vs exact"), strict=True):
+        lines += [f"![{caption}]({name})", ""]
+    return "\n".join(lines)
+
+
+def _md_inline(text: str) -> str:
+    """Escape for HTML, keeping the report's ``**bold**`` and backtick code."""
+    out = html.escape(text)
+    while out.count("**") >= 2:
+        out = out.replace("**", "<b>", 1).replace("**", "</b>", 1)
+    while out.count("`") >= 2:
+        out = out.replace("`", "<code>", 1).replace("`", "</code>", 1)
+    return out
+
+
+def html_report(run_dir: Path, config: dict[str, Any], metrics: dict[str, Any]) -> str:
+    """A self-contained HTML page: the same content, PNGs embedded as base64."""
+    parts = ["<!DOCTYPE html><html><head><meta charset='utf-8'>",
+             f"<title>Evaluation of {html.escape(run_dir.name)}</title>",
+             "<style>body{font-family:sans-serif;max-width:1100px;margin:2em auto;}"
+             "table{border-collapse:collapse;margin:1em 0;}td,th{border:1px solid #bbb;"
+             "padding:3px 8px;text-align:right;}td:first-child,th:first-child{text-align:left;}"
+             "img{max-width:100%;}</style></head><body>",
+             f"<h1>Evaluation of <code>{html.escape(run_dir.name)}</code></h1><ul>"]
+    parts += [f"<li>{_md_inline(line)}</li>" for line in _summary_lines(config, metrics)]
+    parts.append("</ul>")
+    for title, header, rows in report_tables(metrics):
+        parts.append(f"<h2>{_md_inline(title)}</h2><table><tr>"
+                     + "".join(f"<th>{html.escape(h)}</th>" for h in header) + "</tr>")
+        parts += ["<tr>" + "".join(f"<td>{_md_inline(c)}</td>" for c in row) + "</tr>"
+                  for row in rows]
+        parts.append("</table>")
+    parts.append("<h2>How to read it</h2><ul>")
+    parts += [f"<li>{_md_inline(line)}</li>" for line in READING]
+    parts.append("</ul><h2>Plots</h2>")
+    for name in PLOTS:
+        data = base64.b64encode((run_dir / name).read_bytes()).decode("ascii")
+        parts.append(f"<p><img alt='{name}' src='data:image/png;base64,{data}'></p>")
+    parts.append("</body></html>\n")
+    return "\n".join(parts)
+
+
+# ----------------------------------------------------------------------------- command line
+def _positive_int(text: str) -> int:
+    try:
+        value = int(text)
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"must be an integer >= 1, got {text!r}") from None
+    if value < 1:
+        raise argparse.ArgumentTypeError(f"must be an integer >= 1, got {text!r}")
+    return value
+
+
+def _non_negative_int(text: str) -> int:
+    try:
+        value = int(text)
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"must be an integer >= 0, got {text!r}") from None
+    if value < 0:
+        raise argparse.ArgumentTypeError(f"must be an integer >= 0, got {text!r}")
+    return value
+
+
+def add_arguments(parser: argparse.ArgumentParser) -> None:
+    """Arguments of ``fence-patrol evaluate``."""
+    parser.add_argument("run_dir", help="a run folder written by train.py")
+    parser.add_argument("--mc-fences", type=_positive_int, default=1000,
+                        help="fences per Monte Carlo estimate (default 1000)")
+    parser.add_argument("--mc-steps", type=_positive_int, default=160,
+                        help="arrival window in steps per estimate (default 160)")
+    parser.add_argument("--seed", type=_non_negative_int, default=0,
+                        help="seed of the Monte Carlo runs and the optimiser (default 0)")
+    parser.add_argument("--optimize-restarts", type=_positive_int, default=16,
+                        help="restarts of optimize_policy (default 16)")
+    parser.add_argument("--optimize-iterations", type=_positive_int, default=300,
+                        help="gradient iterations of optimize_policy (default 300)")
+    parser.add_argument("--quiet", action="store_true", help="no progress bar")
+
+
+def run(args: argparse.Namespace) -> int:
+    """Evaluate ``args.run_dir``; print where the report is and the headline numbers."""
+    evaluation = evaluate_run(args.run_dir, mc_fences=args.mc_fences, mc_steps=args.mc_steps,
+                              seed=args.seed, optimize_restarts=args.optimize_restarts,
+                              optimize_iterations=args.optimize_iterations,
+                              progress=not args.quiet)
+    path = Path(args.run_dir)
+    share = evaluation["learned_share_of_optimum"]
+    print(f"wrote {path / 'report.md'}, {path / 'report.html'}, {path / 'metrics.json'}")
+    for intr in INTRUDERS:
+        learned = evaluation["policies"]["learned"]["exact"][intr]
+        best = evaluation["optimum"][intr]
+        print(f"{intr:>22}: learned {learned:.4f} = {100 * share[intr]:.1f}% of "
+              f"{best['value']:.4f} ({best['policy']})")
+    return 0
+
+
+def main(argv: list[str] | None = None) -> int:
+    parser = argparse.ArgumentParser(prog="python -m agents.evaluate", description=__doc__)
+    add_arguments(parser)
+    args = parser.parse_args(argv)
+    try:
+        return run(args)
+    except ValueError as err:
+        parser.exit(2, f"{parser.prog}: error: {err}\n")
+
+
+if __name__ == "__main__":
+    raise SystemExit(main())
