@@ -15,8 +15,9 @@ The slow ones run only where their work (counted in element updates) is under a 
 say "skipped". Nothing is extrapolated. Every baseline's result is checked against ppd_table.
 
 "State updates per second" is ``(2 * d * tau) * d * t / seconds``: start states x targets x time
-steps of the table, per second of ppd_table. Times are the minimum over repeats (the machine may
-be shared; the minimum is the least disturbed run).
+steps of the table, per second of ppd_table (wall time). Times are the minimum wall time over
+repeats (the machine may be shared; the minimum is the least disturbed run); ppd_table's CPU time
+(process time) is printed as well. Ratios are wall time over wall time, measured in the same run.
 
 Usage::
 
@@ -130,15 +131,21 @@ def engine_ppd(d: int, t: int, tau: int, p_d: float, policy: np.ndarray,
 
 # ----------------------------------------------------------------------------- timing
 def best_time(run: Callable[[], np.ndarray], min_total: float,
-              max_repeats: int) -> tuple[float, np.ndarray]:
-    """Minimum wall time over repeats (at least one; more until ``min_total`` seconds)."""
+              max_repeats: int) -> tuple[float, np.ndarray, float]:
+    """Minimum wall time over repeats (at least one; more until ``min_total`` seconds).
+
+    Returns the minimum wall time, the last result and the minimum CPU time of this process
+    (time.process_time: the time it actually ran, not counting waits for a shared core).
+    """
     times: list[float] = []
+    cpu_times: list[float] = []
     result = np.empty(0)
     while len(times) < max_repeats and (not times or sum(times) < min_total):
-        start = time.perf_counter()
+        start, cpu_start = time.perf_counter(), time.process_time()
         result = run()
         times.append(time.perf_counter() - start)
-    return min(times), result
+        cpu_times.append(time.process_time() - cpu_start)
+    return min(times), result, min(cpu_times)
 
 
 def pin_to_one_core(core: int | None) -> str:
@@ -202,19 +209,21 @@ def main(argv: list[str] | None = None) -> int:
     print(f"# {os.cpu_count()} logical CPUs, load average {load} (other work on the machine "
           f"slows every column alike only roughly: compare within one run)")
     print(f"# first ppd_table call (kernel compile / cache load): {first_call:.2f} s; "
-          f"times: min over repeats; updates/s = (2 d tau) * d * t / time")
+          f"times: wall-clock min over repeats (CPU: process time); updates/s = (2 d tau) * d * t "
+          f"/ wall time; ratios: baseline wall time / ppd_table wall time")
     print()
-    print("| d | t | tau | ppd_table (s) | updates/s | gather (s) | gather/ppd | "
+    print("| d | t | tau | ppd_table (s) | ppd_table CPU (s) | updates/s | gather (s) | "
+          "gather/ppd | "
           "loop (s) | loop/ppd | polynomial (s) | poly/ppd | max abs diff |")
-    print("|---:|---:|---:|---:|---:|---:|---:|---:|---:|---:|---:|---:|")
+    print("|---:|---:|---:|---:|---:|---:|---:|---:|---:|---:|---:|---:|---:|")
     target_line = ""
     for d, t, tau in sizes:
         n = 2 * d * tau
         policy = as_policy(rng.uniform(0.05, 0.95, size=(d, 2)), d)
         case = (d, t, tau, args.p_d, policy, args.topology)
-        engine_time, reference = best_time(partial(engine_ppd, *case), min_time,
-                                           args.max_repeats)
-        cells = [f"{engine_time:.4f}", f"{n * d * t / engine_time:.3g}"]
+        engine_time, reference, engine_cpu = best_time(partial(engine_ppd, *case), min_time,
+                                                       args.max_repeats)
+        cells = [f"{engine_time:.4f}", f"{engine_cpu:.4f}", f"{n * d * t / engine_time:.3g}"]
         worst = 0.0
         for name, func, work, cap in (
                 ("gather", gather_ppd, n * d * t, args.gather_cap),
@@ -223,12 +232,13 @@ def main(argv: list[str] | None = None) -> int:
             if work > cap:
                 cells += ["skipped", "-"]
                 continue
-            seconds, result = best_time(partial(func, *case), min_time,
+            seconds, result, _ = best_time(partial(func, *case), min_time,
                                         args.max_repeats if name == "gather" else 1)
             worst = max(worst, float(np.abs(result - reference).max()))
             cells += [f"{seconds:.4f}", f"{seconds / engine_time:.1f}x"]
             if (d, t, tau) == TARGET_SIZE and name == "gather":
                 target_line = (f"# target d=256 t=512 tau=2: ppd_table {engine_time:.4f} s "
+                               f"(CPU {engine_cpu:.4f} s) "
                                f"(goal < 0.25 s), gather/ppd_table {seconds / engine_time:.1f}x "
                                f"(goal >= 4x)")
         print(f"| {d} | {t} | {tau} | " + " | ".join(cells) + f" | {worst:.1e} |", flush=True)
