@@ -18,6 +18,7 @@
 
 from __future__ import annotations
 
+import math
 from dataclasses import dataclass, field
 from typing import Any
 
@@ -226,6 +227,8 @@ def _certified_candidates(problem: _Problem, chain: _Chain, floor: float
         hi = np.concatenate([hi[~wide], mid, hi[wide]])
         f_lo = np.concatenate([f_lo[~wide], f_lo[wide], f_mid])
         f_hi = np.concatenate([f_hi[~wide], f_mid, f_hi[wide]])
+    if lo.size == 0:  # an end point beats every cell
+        return np.empty(0), np.empty(0)
     order = np.argsort(lo)
     lo, hi, f_lo, f_hi = lo[order], hi[order], f_lo[order], f_hi[order]
     # Runs of adjacent surviving cells; refine around the best sample of each.
@@ -334,12 +337,17 @@ def opp_table(d: int, t: int, tau: int = 1, p_d: float = 1.0, objective: str = "
 
 
 # ----------------------------------------------------------------------------- exact batches
-def _structure_key(chain: _Chain, policy: FloatArray) -> bytes:
-    """Which free choices are exactly 0, exactly 1 or strictly between (the chain's graph)."""
-    p = policy[chain.free_pos[chain.is_free], chain.free_h[chain.is_free]]
+def _structure_keys(chain: _Chain, policies: FloatArray) -> list[bytes]:
+    """Per policy (B, d, 2): which choices are exactly 0, exactly 1 or between (its graph)."""
+    p = policies[:, chain.free_pos[chain.is_free], chain.free_h[chain.is_free]]
     code = np.where(p <= 0.0, 0, np.where(p >= 1.0, 2, 1)).astype(np.int8)
-    code[chain.forced[chain.is_free]] = 3
-    return code.tobytes()
+    code[:, chain.forced[chain.is_free]] = 3
+    return [row.tobytes() for row in code]
+
+
+def _structure_key(chain: _Chain, policy: FloatArray) -> bytes:
+    """:func:`_structure_keys` of one policy (d, 2)."""
+    return _structure_keys(chain, policy[None])[0]
 
 
 def _exact_values(problem: _Problem, chain: _Chain, policies: FloatArray) -> FloatArray:
@@ -359,8 +367,8 @@ def _exact_values(problem: _Problem, chain: _Chain, policies: FloatArray) -> Flo
     values = weak if problem.objective == "weak" else strong
     out = np.empty(policies.shape[0])
     groups: dict[bytes, list[int]] = {}
-    for b in range(policies.shape[0]):
-        groups.setdefault(_structure_key(chain, policies[b]), []).append(b)
+    for b, key in enumerate(_structure_keys(chain, policies)):
+        groups.setdefault(key, []).append(b)
     for members in groups.values():
         idx = np.asarray(members)
         classes = reachable_closed_classes(model.d, model.tau, policies[members[0]],
@@ -539,16 +547,23 @@ def _gradient_ascent(engine: _TorchObjective, logits: FloatArray, frozen: NDArra
     fixed = torch.as_tensor(frozen)
     fixed_vals = torch.as_tensor(frozen_values, dtype=torch.float64)
     rec = torch.as_tensor(recurrent)
-    optimiser = torch.optim.Adam([theta], lr=learning_rate)
     hot, cold = temperatures
     limit = 12.0
+    # Adam, written out: torch.optim would import torch._dynamo (seconds) for nothing.
+    beta1, beta2, adam_eps = 0.9, 0.999, 1e-8
+    first = torch.zeros_like(theta)
+    second = torch.zeros_like(theta)
     for it in range(iterations):
         temperature = hot * (cold / hot) ** (it / max(1, iterations - 1))
         policies = torch.where(fixed, fixed_vals, torch.sigmoid(theta.clamp(-limit, limit)))
         loss = -engine(policies, temperature, rec).sum()
-        optimiser.zero_grad()
-        loss.backward()
-        optimiser.step()
+        (grad,) = torch.autograd.grad(loss, theta)
+        with torch.no_grad():
+            first.mul_(beta1).add_(grad, alpha=1.0 - beta1)
+            second.mul_(beta2).addcmul_(grad, grad, value=1.0 - beta2)
+            corr1 = 1.0 - beta1 ** (it + 1)
+            corr2 = 1.0 - beta2 ** (it + 1)
+            theta -= learning_rate * (first / corr1) / ((second / corr2).sqrt() + adam_eps)
     with torch.no_grad():
         policies = torch.where(fixed, fixed_vals, torch.sigmoid(theta.clamp(-limit, limit)))
     return np.asarray(policies.numpy(), dtype=np.float64)
@@ -602,6 +617,128 @@ def _coordinate_polish(problem: _Problem, chain: _Chain, policy: FloatArray, val
                 value = v
                 improved = True
         if not improved:
+            break
+    return policy, value, evaluations
+
+
+# ----------------------------------------------------------------------------- max-min polish
+def _project_simplex(w: FloatArray) -> FloatArray:
+    """Euclidean projection onto the probability simplex (sort-based)."""
+    u = np.sort(w)[::-1]
+    cumulative = np.cumsum(u) - 1.0
+    k = np.arange(1, w.size + 1)
+    rho = int(np.nonzero(u - cumulative / k > 0)[0][-1])
+    return np.maximum(w - cumulative[rho] / (rho + 1.0), 0.0)
+
+
+def _min_norm_in_hull(gradients: FloatArray, iterations: int = 80) -> FloatArray:
+    """The point of least norm in the convex hull of the rows of ``gradients`` (m, k).
+
+    It is the steepest common ascent direction of a max-min: moving along it raises every
+    function whose gradient is a row, at rate at least its squared norm. Accelerated projected
+    gradient on the simplex weights.
+    """
+    m = gradients.shape[0]
+    if m == 1:
+        return gradients[0].copy()
+    gram = gradients @ gradients.T
+    lipschitz = 2.0 * float(np.linalg.eigvalsh(gram)[-1]) + 1e-300
+    w = np.full(m, 1.0 / m)
+    y, momentum = w.copy(), 1.0
+    for _ in range(iterations):
+        w_next = _project_simplex(y - (2.0 * gram @ y) / lipschitz)
+        momentum_next = 0.5 * (1.0 + math.sqrt(1.0 + 4.0 * momentum * momentum))
+        y = w_next + ((momentum - 1.0) / momentum_next) * (w_next - w)
+        converged = float(np.abs(w_next - w).max()) < 1e-9
+        w, momentum = w_next, momentum_next
+        if converged:
+            break
+    return np.asarray(w @ gradients, dtype=np.float64)
+
+
+def _pieces(engine: _TorchObjective, policy: FloatArray, entries: list[tuple[int, int]],
+            recurrent: NDArray[np.bool_]) -> tuple[FloatArray, FloatArray]:
+    """The ppd polynomials whose minimum is the strong objective, and their Jacobian.
+
+    Returns
+    -------
+    values : (m,) ppd_j(s) for the counted states s (recurrent, or the start) and j != pos(s)
+    jacobian : (m, k) derivatives in the k choices ``entries``
+    """
+    torch = engine.torch
+    problem, chain = engine.problem, engine.chain
+    model = problem.model
+    base = torch.as_tensor(policy, dtype=torch.float64)
+    rows = torch.as_tensor([e[0] for e in entries])
+    cols = torch.as_tensor([e[1] for e in entries])
+    if problem.start is not None:
+        s = (problem.start[0] * 2 + problem.start[1]) * model.tau + problem.start[2]
+        states = np.asarray([s])
+    else:
+        states = np.nonzero(recurrent)[0]
+    keep = torch.as_tensor(~chain.occupied[states])
+
+    def pieces(x: Any) -> Any:
+        pol = base.index_put((rows, cols), x)[None]
+        p_col = engine.straight_probabilities(pol)[:, :, None]
+        g = engine.visit[None]
+        for _ in range(model.t - 1):
+            g = engine.visit * (p_col * g[:, engine.straight_next]
+                                + (1.0 - p_col) * g[:, engine.turn_next])
+        return (1.0 - g[0, torch.as_tensor(states)])[keep]
+
+    x0 = base[rows, cols].clone()
+    jac = torch.autograd.functional.jacobian(pieces, x0, vectorize=True,
+                                             strategy="forward-mode")
+    with torch.no_grad():
+        vals = pieces(x0)
+    return np.asarray(vals.numpy(), dtype=np.float64), np.asarray(jac.numpy(), dtype=np.float64)
+
+
+def _maxmin_polish(problem: _Problem, chain: _Chain, engine: _TorchObjective,
+                   policy: FloatArray, value: float, rounds: int = 60
+                   ) -> tuple[FloatArray, float, int]:
+    """Exact ascent of the strong objective (a minimum of polynomials) on its active set.
+
+    Each round takes the choices strictly between 0 and 1, the polynomials within ``eps`` of
+    the minimum (for several ``eps``), the least-norm point of the hull of their gradients (a
+    direction that raises them all), and a line search along it evaluated exactly; the best
+    step is kept. Joint moves of several choices pass the kinks where coordinate-wise search
+    stalls. Returns the policy, its exact value and the number of exact evaluations.
+    """
+    evaluations = 0
+    steps = 2.0 ** -np.arange(0, 36)
+    for _ in range(rounds):
+        entries = [(pos, h) for pos, h in _choice_entries(chain) if 0.0 < policy[pos, h] < 1.0]
+        if not entries:
+            break
+        recurrent, _ = _recurrent_masks(problem, chain, policy[None])
+        vals, jac = _pieces(engine, policy, entries, recurrent[0])
+        low = float(vals.min())
+        rows = np.asarray([e[0] for e in entries])
+        cols = np.asarray([e[1] for e in entries])
+        trials = []
+        for eps in (1e-2, 1e-4, 1e-7):
+            direction = _min_norm_in_hull(jac[vals <= low + eps])
+            norm = float(np.linalg.norm(direction))
+            if norm < 1e-12:
+                continue
+            unit = direction / norm
+            for step in steps:
+                trial = policy.copy()
+                trial[rows, cols] = np.clip(policy[rows, cols] + step * unit, 0.0, 1.0)
+                trials.append(trial)
+        if not trials:
+            break
+        batch = np.stack(trials)
+        trial_values = _exact_values(problem, chain, batch)
+        evaluations += batch.shape[0]
+        best = int(np.argmax(trial_values))
+        if trial_values[best] <= value + _VALUE_SLACK:
+            break
+        gain = float(trial_values[best]) - value
+        policy, value = batch[best], float(trial_values[best])
+        if gain < 1e-11:
             break
     return policy, value, evaluations
 
@@ -775,7 +912,7 @@ def _search(problem: _Problem, chain: _Chain, best_p: float,
     polished = 0
     done: list[FloatArray] = []
     for value, _, policy in ranked:
-        if polished == 3 or polish_sweeps == 0:
+        if polished == 2 or polish_sweeps == 0:
             break
         if any(np.array_equal(policy, other) for other in done):
             continue
@@ -783,6 +920,11 @@ def _search(problem: _Problem, chain: _Chain, best_p: float,
         new_policy, new_value, count = _coordinate_polish(problem, chain, policy, value,
                                                           polish_sweeps)
         evaluations += count
+        if problem.objective == "strong" or (problem.start is not None
+                                             and problem.objective == "strong_avg"):
+            new_policy, new_value, count = _maxmin_polish(problem, chain, engine, new_policy,
+                                                          new_value)
+            evaluations += count
         polished += 1
         if new_value > value:
             candidates.append((new_value, "polished", new_policy))
