@@ -12,7 +12,8 @@ Simulation conventions
   (one per start state, per segment in the cell-independent mode, or per long-run chain) is
   seeded with a 64-bit word from ``numpy.random.SeedSequence(seed, spawn_key=...)``, so a run is
   reproducible for a given ``seed``, and a start state's estimate does not depend on which other
-  states are simulated with it.
+  states are simulated with it. (splitmix64 walks a Weyl sequence, so two streams of m draws
+  overlap only if their random 64-bit starts fall within about m steps: probability ~ m / 2**64.)
 * Uniform consumption (fixed, so that a reference stepper can replay it): in every *free* time
   step the robot draws one uniform ``u`` and goes straight iff ``u < p_eff(pos, h)``, where
   ``p_eff`` is the policy with 0 at the outward-facing ends of a line section (the forced turn);
