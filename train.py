@@ -111,10 +111,15 @@ class Args:
         "help": "fences per Monte Carlo estimate in the report"})
     mc_steps: int = field(default=160, metadata={
         "help": "steps of intruder arrivals per Monte Carlo estimate (after a burn-in)"})
+    optimize_restarts: int = field(default=16, metadata={
+        "help": "restarts of analytic.optimize.optimize_policy for the report's optimum"})
+    optimize_iterations: int = field(default=300, metadata={
+        "help": "gradient iterations of optimize_policy per restart"})
 
 
 #: flags that may be given together with --resume (the rest come from the run's config.json)
-RESUME_FLAGS = {"resume", "total_timesteps", "progress_bar", "evaluate", "mc_fences", "mc_steps"}
+RESUME_FLAGS = {"resume", "total_timesteps", "progress_bar", "evaluate", "mc_fences", "mc_steps",
+                "optimize_restarts", "optimize_iterations"}
 
 
 # ----------------------------------------------------------------------------- arguments
@@ -152,11 +157,13 @@ def check_args(args: Args) -> None:
         raise ValueError(f"--attack-rate must be in (0, 1], got {args.attack_rate!r}")
     positive = ["num_fences", "max_cycles", "total_timesteps", "n_steps", "batch_size",
                 "n_epochs", "hidden_size", "refresh_every", "checkpoint_every", "mc_fences",
-                "mc_steps"]
+                "mc_steps", "optimize_iterations"]
     for name in positive:
         if getattr(args, name) < 1:
             flag = "--" + name.replace("_", "-")
             raise ValueError(f"{flag} must be >= 1, got {getattr(args, name)!r}")
+    if args.optimize_restarts < 2:
+        raise ValueError(f"--optimize-restarts must be >= 2, got {args.optimize_restarts!r}")
     if args.num_layers < 0:
         raise ValueError(f"--num-layers must be >= 0, got {args.num_layers!r}")
     if not args.learning_rate > 0.0:
@@ -402,7 +409,9 @@ def train(args: Args) -> Path:
     if args.evaluate:
         from agents.evaluate import evaluate_run
 
-        evaluate_run(run_dir, mc_fences=args.mc_fences, mc_steps=args.mc_steps, seed=args.seed)
+        evaluate_run(run_dir, mc_fences=args.mc_fences, mc_steps=args.mc_steps, seed=args.seed,
+                     optimize_restarts=args.optimize_restarts,
+                     optimize_iterations=args.optimize_iterations, progress=args.progress_bar)
     return run_dir
 
 

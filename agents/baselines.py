@@ -59,17 +59,20 @@ def paper_opp_policy(section: SectionModel, objective: str = "strong") -> TableP
     return TablePolicy(f"opp[{per_location}]", section, table)
 
 
-def optimized_policy(section: SectionModel, objective: str, seed: int = 0) -> TablePolicy:
+def optimized_policy(section: SectionModel, objective: str, seed: int = 0,
+                     restarts: int = 16, iterations: int = 300) -> TablePolicy:
     """The best per-state policy ``analytic.optimize.optimize_policy`` finds for ``objective``."""
     from analytic.optimize import optimize_policy
 
     _check_objective(objective)
     result = optimize_policy(section.d, section.t, section.tau, section.p_d, objective,
-                             section.topology, None, seed=seed)
+                             section.topology, None, seed=seed, restarts=restarts,
+                             iterations=iterations)
     return TablePolicy(f"optimized[{objective}]", section, result.straight)
 
 
-def baseline_policies(section: SectionModel, seed: int = 0) -> dict[str, TablePolicy]:
+def baseline_policies(section: SectionModel, seed: int = 0, restarts: int = 16,
+                      iterations: int = 300) -> dict[str, TablePolicy]:
     """Every baseline of the report: sweep, FindP and optimised per objective, OpP per view.
 
     Returns
@@ -87,6 +90,7 @@ def baseline_policies(section: SectionModel, seed: int = 0) -> dict[str, TablePo
         pol = paper_opp_policy(section, objective)
         policies[pol.name] = pol
     for objective in OBJECTIVES:
-        pol = optimized_policy(section, objective, seed=seed)
+        pol = optimized_policy(section, objective, seed=seed, restarts=restarts,
+                               iterations=iterations)
         policies[pol.name] = pol
     return policies

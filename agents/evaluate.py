@@ -187,28 +187,9 @@ def _baselines(section: SectionModel, cached: dict[str, Any] | None, seed: int,
         tables = cached["tables"]
         return ({name: TablePolicy(name, section, np.asarray(tab)) for name, tab in tables.items()},
                 cached)
-    from agents.baselines import (
-        OBJECTIVES,
-        OPP_OBJECTIVES,
-        findp_policy,
-        paper_opp_policy,
-        sweep_policy,
-    )
-    from analytic.optimize import optimize_policy
+    from agents.baselines import baseline_policies
 
-    policies: dict[str, TablePolicy] = {"sweep": sweep_policy(section)}
-    for objective in OBJECTIVES:
-        pol = findp_policy(section, objective)
-        policies[pol.name] = pol
-    for objective in OPP_OBJECTIVES:
-        pol = paper_opp_policy(section, objective)
-        policies[pol.name] = pol
-    for objective in OBJECTIVES:
-        result = optimize_policy(section.d, section.t, section.tau, section.p_d, objective,
-                                 section.topology, None, seed=seed, restarts=restarts,
-                                 iterations=iterations)
-        name = f"optimized[{objective}]"
-        policies[name] = TablePolicy(name, section, result.straight)
+    policies = baseline_policies(section, seed=seed, restarts=restarts, iterations=iterations)
     cache = {"key": key, "tables": {n: p.straight_table().tolist() for n, p in policies.items()}}
     return policies, cache
 
@@ -598,6 +579,13 @@ def _positive_int(text: str) -> int:
     return value
 
 
+def _at_least_two(text: str) -> int:
+    value = _positive_int(text)
+    if value < 2:
+        raise argparse.ArgumentTypeError(f"must be an integer >= 2, got {text!r}")
+    return value
+
+
 def _non_negative_int(text: str) -> int:
     try:
         value = int(text)
@@ -617,8 +605,8 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
                         help="arrival window in steps per estimate (default 160)")
     parser.add_argument("--seed", type=_non_negative_int, default=0,
                         help="seed of the Monte Carlo runs and the optimiser (default 0)")
-    parser.add_argument("--optimize-restarts", type=_positive_int, default=16,
-                        help="restarts of optimize_policy (default 16)")
+    parser.add_argument("--optimize-restarts", type=_at_least_two, default=16,
+                        help="restarts of optimize_policy, >= 2 (default 16)")
     parser.add_argument("--optimize-iterations", type=_positive_int, default=300,
                         help="gradient iterations of optimize_policy (default 300)")
     parser.add_argument("--quiet", action="store_true", help="no progress bar")

@@ -1,0 +1,140 @@
+"""End-to-end tests of train.py and the evaluation report on a tiny budget."""
+
+from __future__ import annotations
+
+import argparse
+import json
+import re
+import subprocess
+import sys
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+ROOT = Path(__file__).resolve().parents[1]
+sys.path.insert(0, str(ROOT))
+
+import train  # noqa: E402
+
+TINY = ["--num-segments", "8", "--num-robots", "2", "--penetration-time", "5",
+        "--p-detect", "0.8", "--num-fences", "4", "--n-steps", "16", "--batch-size", "64",
+        "--n-epochs", "1", "--max-cycles", "40", "--checkpoint-every", "256",
+        "--mc-fences", "40", "--mc-steps", "20", "--optimize-restarts", "2",
+        "--optimize-iterations", "5", "--no-progress-bar", "--seed", "3"]
+
+
+@pytest.fixture(scope="module")
+def tiny_run(tmp_path_factory: pytest.TempPathFactory) -> Path:
+    runs = tmp_path_factory.mktemp("runs")
+    assert train.main([*TINY, "--total-timesteps", "512", "--runs-dir", str(runs),
+                       "--run-name", "tiny", "--no-evaluate"]) == 0
+    run_dir = runs / "tiny"
+    first = json.loads((run_dir / "metrics.json").read_text())["training"]
+    assert first["timesteps"] >= 512
+    # resume: the step count continues in the same folder, then the report is written
+    assert train.main(["--resume", str(run_dir), "--total-timesteps", "1024",
+                       "--evaluate"]) == 0
+    return run_dir
+
+
+def test_run_folder_has_every_file(tiny_run: Path) -> None:
+    for name in ("config.json", "model.zip", "checkpoint.zip", "checkpoint.json",
+                 "metrics.json", "report.md", "report.html", "eval_ppd.png", "eval_tables.png",
+                 "eval_training.png", "eval_mc.png"):
+        assert (tiny_run / name).is_file(), name
+    assert list((tiny_run / "tb").rglob("events.out.tfevents.*"))
+    html = (tiny_run / "report.html").read_text()
+    assert html.count("data:image/png;base64,") == 4 and "<table>" in html
+
+
+def test_resume_continues_the_step_count(tiny_run: Path) -> None:
+    metrics = json.loads((tiny_run / "metrics.json").read_text())
+    training = metrics["training"]
+    assert training["resumed_from"] >= 512
+    assert training["timesteps"] >= 1024
+    steps = [point["timesteps"] for point in training["history"]]
+    assert steps == sorted(steps)
+    assert steps[0] == 0 and steps[-1] == training["timesteps"]
+    assert any(s > training["resumed_from"] for s in steps)
+    assert metrics["config"]["total_timesteps"] == 1024
+
+
+def test_report_numbers_match_metrics(tiny_run: Path) -> None:
+    from agents.exact import INTRUDERS, intruder_value
+    from agents.learned import LearnedPolicy
+    from analytic.model import SectionModel
+
+    metrics = json.loads((tiny_run / "metrics.json").read_text())
+    ev = metrics["evaluation"]
+    report = (tiny_run / "report.md").read_text()
+    for name, pol in ev["policies"].items():
+        row = re.search(r"^\| " + re.escape(name) + r" \| (.+) \|$", report, re.MULTILINE)
+        assert row is not None, name
+        cells = [c.strip() for c in row.group(1).split("|")]
+        assert cells == [f"{pol['exact'][i]:.4f}" for i in INTRUDERS]
+    share_row = re.search(r"^\| \*\*learned / optimum\*\* \| (.+) \|$", report, re.MULTILINE)
+    assert share_row is not None
+    shares = [float(c.strip().strip("*%")) for c in share_row.group(1).split("|")]
+    expected = [100 * ev["learned_share_of_optimum"][i] for i in INTRUDERS]
+    np.testing.assert_allclose(shares, expected, atol=0.051)
+    # the learned table and its exact values are those of the saved model
+    section = SectionModel(**ev["section"])
+    table = LearnedPolicy.load(tiny_run / "model.zip", section).straight_table()
+    np.testing.assert_allclose(ev["policies"]["learned"]["table"], table)
+    for intr in INTRUDERS:
+        assert ev["policies"]["learned"]["exact"][intr] == pytest.approx(
+            intruder_value(section, table, intr))
+    last = metrics["training"]["history"][-1]
+    assert last["exact_full_knowledge"] == pytest.approx(
+        ev["policies"]["learned"]["exact"]["full_knowledge"])
+
+
+def test_evaluate_command_entry_points(tiny_run: Path, capsys: pytest.CaptureFixture[str]) -> None:
+    from agents import evaluate
+
+    parser = argparse.ArgumentParser()
+    evaluate.add_arguments(parser)
+    args = parser.parse_args([str(tiny_run), "--mc-fences", "30", "--mc-steps", "10",
+                              "--optimize-restarts", "2", "--optimize-iterations", "5",
+                              "--quiet"])
+    assert evaluate.run(args) == 0
+    assert "report.md" in capsys.readouterr().out
+    ev = json.loads((tiny_run / "metrics.json").read_text())["evaluation"]
+    assert ev["monte_carlo_settings"]["fences"] == 30
+    with pytest.raises(ValueError, match="run_dir"):
+        evaluate.run(parser.parse_args([str(tiny_run / "missing"), "--quiet"]))
+
+
+@pytest.mark.parametrize(("flags", "message"), [
+    (["--intruder", "ghost"], "--intruder"),
+    (["--num-segments", "25", "--num-robots", "3"], "divisible"),
+    (["--p-detect", "0"], "p_detect"),
+    (["--attack-rate", "1.5"], "--attack-rate"),
+    (["--total-timesteps", "0"], "--total-timesteps"),
+    (["--gamma", "2"], "--gamma"),
+    (["--learning-rate", "abc"], "--learning-rate"),
+    (["--resume", "/nonexistent/run"], "config.json"),
+])
+def test_bad_flags_exit_2_with_a_clear_message(flags: list[str], message: str,
+                                               capsys: pytest.CaptureFixture[str]) -> None:
+    with pytest.raises(SystemExit) as stop:
+        train.parse_args(flags)
+    assert stop.value.code == 2
+    assert message in capsys.readouterr().err
+
+
+def test_resume_rejects_changed_settings(tiny_run: Path,
+                                         capsys: pytest.CaptureFixture[str]) -> None:
+    with pytest.raises(SystemExit) as stop:
+        train.parse_args(["--resume", str(tiny_run), "--gamma", "0.5"])
+    assert stop.value.code == 2
+    assert "--gamma" in capsys.readouterr().err
+
+
+def test_help_lists_every_flag() -> None:
+    out = subprocess.run([sys.executable, str(ROOT / "train.py"), "--help"], capture_output=True,
+                         text=True, check=True, cwd=ROOT).stdout
+    for flag in ("--total-timesteps", "--intruder", "--resume", "--hidden-size",
+                 "--learning-rate", "--num-segments", "--reward-mode", "--seed"):
+        assert flag in out
