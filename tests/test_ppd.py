@@ -317,7 +317,7 @@ def test_properties(case: tuple[int, int, int, float, np.ndarray, str]) -> None:
 @pytest.mark.parametrize("topology", ["line", "ring"])
 def test_fence_ppd_sections_are_independent(topology: str) -> None:
     model = FenceModel(num_segments=12, num_robots=3, tau=2, penetration_time=6,
-                       p_detect=0.7, topology=topology)
+                       p_detect=0.7, topology=topology)  # type: ignore[arg-type]
     policy = random_policy(np.random.default_rng(51), 4)
     states = np.array([[0, 0, 0], [3, 1, 1], [2, 0, 0]])
     along = fence_ppd(model, policy, states)
@@ -381,8 +381,8 @@ def test_ppd_table_rejects_bad_input(bad: dict[str, object], name: str) -> None:
 
 
 def test_ppd_table_accepts_integral_floats_and_numpy_scalars() -> None:
-    np.testing.assert_array_equal(ppd_table(4.0, np.int64(5), np.int32(2), np.float64(0.5), 1),
-                                  ppd_table(4, 5, 2, 0.5, 1.0))
+    loose = ppd_table(4.0, np.int64(5), np.int32(2), np.float64(0.5), 1)  # type: ignore[arg-type]
+    np.testing.assert_array_equal(loose, ppd_table(4, 5, 2, 0.5, 1.0))
 
 
 def test_fence_ppd_rejects_bad_input() -> None:
