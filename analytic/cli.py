@@ -316,6 +316,13 @@ def _heading_sign(h: int) -> str:
     return "+1" if h == 0 else "-1"
 
 
+def _where(start: tuple[int, int, int] | None) -> str:
+    if start is None:
+        return "long-run, patrol started at 0,0,0"
+    pos, h, c = start
+    return f"at start state {pos},{h},{c}: pos {pos}, heading {_heading_sign(h)}, c {c}"
+
+
 def format_table(header: Sequence[str], rows: Sequence[Sequence[str]],
                  left_columns: int = 0) -> str:
     """Aligned text table with a rule under the header.
@@ -415,7 +422,7 @@ def _run_findp(args: argparse.Namespace) -> int:
     payload = {"model": _model_json(args), "objective": args.objective,
                "start": list(start) if start is not None else None,
                "p": float(p), "value": float(value)}
-    where = (f"at start state {start}" if start is not None else "long-run")
+    where = _where(start)
     text = (f"FindP: best constant straight-probability, objective {args.objective} ({where})\n"
             f"{_model_line(args)}\n\n"
             + format_table(["objective", "p", "value"],
@@ -439,7 +446,7 @@ def _run_optimize(args: argparse.Namespace) -> int:
                "start": list(start) if start is not None else None, "seed": args.seed,
                "straight": straight.tolist(), "value": value,
                "findp": {"p": float(p), "value": float(findp_value)}}
-    where = (f"at start state {start}" if start is not None else "long-run")
+    where = _where(start)
     summary = format_table(
         ["policy", "value"],
         [["optimised per-state", f"{value:.6f}"],
@@ -504,6 +511,10 @@ def main(argv: Sequence[str] | None = None) -> int:
         # The reader of stdout went away (``| head``): stop quietly, as other CLI tools do.
         devnull = os.open(os.devnull, os.O_WRONLY)
         os.dup2(devnull, sys.stdout.fileno())
+        return 1
+    except OSError as err:
+        # A file that cannot be read or written (a missing run folder, a read-only --out).
+        _print_error(str(err))
         return 1
 
 

@@ -456,8 +456,8 @@ def _weakest_sentence(profile: PolicyProfile, name: bool = True) -> str:
     if not np.isfinite(worst).any():
         return "no segment is ever free." if not name else f"{profile.label}: no segment is free."
     low, high = float(np.nanmin(worst)), float(np.nanmax(worst))
-    if high - low <= 1e-9:
-        text = f"the worst case is {low:.4f} at every segment."
+    if f"{low:.4f}" == f"{high:.4f}":
+        text = f"the worst case is {low:.4f} at every segment (to 4 decimals)."
     else:
         weakest = [j for j in range(worst.size) if worst[j] <= low + 1e-9]
         strongest = [j for j in range(worst.size) if worst[j] >= high - 1e-9]

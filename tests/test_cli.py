@@ -261,6 +261,16 @@ def test_library_value_error_is_one_line(capsys: pytest.CaptureFixture[str],
     assert err == "fence-patrol: error: argument --p-d: p_d must be in (0, 1], got something odd\n"
 
 
+@pytest.mark.usefixtures("quick_optimizer")
+def test_unwritable_out_dir_is_one_line(capsys: pytest.CaptureFixture[str],
+                                        tmp_path: Path) -> None:
+    blocker = tmp_path / "a_file"
+    blocker.write_text("not a folder")
+    code, out, err = run_cli(capsys, "report", *TINY, "--quiet", "--out", str(blocker / "rep"))
+    assert code == 1 and out == ""
+    assert err.count("\n") == 1 and err.startswith("fence-patrol: error: "), err
+
+
 # ----------------------------------------------------------------------------- delegation
 def test_validate_and_evaluate_are_delegated(capsys: pytest.CaptureFixture[str],
                                              monkeypatch: pytest.MonkeyPatch) -> None:
