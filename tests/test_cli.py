@@ -228,6 +228,7 @@ BAD_INPUTS: list[tuple[list[str], str]] = [
     (["findp", "--objective", "average"], "--objective"),
     (["ppd", "--topology", "circle"], "--topology"),
     (["optimize", "--seed", "-3"], "--seed"),
+    (["findp", "--start", "0,0,0", "--opp"], "--opp"),
 ]
 
 
