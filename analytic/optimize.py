@@ -656,47 +656,46 @@ def _min_norm_in_hull(gradients: FloatArray, iterations: int = 80) -> FloatArray
     return np.asarray(w @ gradients, dtype=np.float64)
 
 
-def _pieces(engine: _TorchObjective, policy: FloatArray, entries: list[tuple[int, int]],
+def _pieces(problem: _Problem, chain: _Chain, policy: FloatArray, entries: list[tuple[int, int]],
             recurrent: NDArray[np.bool_]) -> tuple[FloatArray, FloatArray]:
-    """The ppd polynomials whose minimum is the strong objective, and their Jacobian.
+    """The ppd polynomials whose minimum is the strong objective, and their exact Jacobian.
+
+    Forward-mode differentiation of the backward recursion: alongside ``G`` it carries
+    ``dG / dx_e`` for every choice e, ``dG_r = visit * (dp (G[straight] - G[turn])
+    + p dG[straight] + (1 - p) dG[turn])``.
 
     Returns
     -------
     values : (m,) ppd_j(s) for the counted states s (recurrent, or the start) and j != pos(s)
     jacobian : (m, k) derivatives in the k choices ``entries``
     """
-    torch = engine.torch
-    problem, chain = engine.problem, engine.chain
     model = problem.model
-    base = torch.as_tensor(policy, dtype=torch.float64)
-    rows = torch.as_tensor([e[0] for e in entries])
-    cols = torch.as_tensor([e[1] for e in entries])
+    p = _straight_probabilities(chain, policy[None])[0]  # (n,)
+    flat_of_entry = np.asarray([(pos * 2 + h) * model.tau for pos, h in entries])
+    dp = np.zeros((len(entries), chain.n))
+    dp[np.arange(len(entries)), flat_of_entry] = 1.0
+    visit = np.where(chain.occupied, 1.0 - model.p_d, 1.0)
+    g = visit.copy()
+    dg = np.zeros((len(entries), chain.n, chain.d))
+    sn, tn = chain.straight_next, chain.turn_next
+    p_col = p[:, None]
+    for _ in range(model.t - 1):
+        g_s, g_t = g[sn], g[tn]
+        dg = visit * (dp[:, :, None] * (g_s - g_t) + p_col * dg[:, sn] + (1.0 - p_col) * dg[:, tn])
+        g = visit * (p_col * g_s + (1.0 - p_col) * g_t)
     if problem.start is not None:
         s = (problem.start[0] * 2 + problem.start[1]) * model.tau + problem.start[2]
         states = np.asarray([s])
     else:
         states = np.nonzero(recurrent)[0]
-    keep = torch.as_tensor(~chain.occupied[states])
-
-    def pieces(x: Any) -> Any:
-        pol = base.index_put((rows, cols), x)[None]
-        p_col = engine.straight_probabilities(pol)[:, :, None]
-        g = engine.visit[None]
-        for _ in range(model.t - 1):
-            g = engine.visit * (p_col * g[:, engine.straight_next]
-                                + (1.0 - p_col) * g[:, engine.turn_next])
-        return (1.0 - g[0, torch.as_tensor(states)])[keep]
-
-    x0 = base[rows, cols].clone()
-    jac = torch.autograd.functional.jacobian(pieces, x0, vectorize=True,
-                                             strategy="forward-mode")
-    with torch.no_grad():
-        vals = pieces(x0)
-    return np.asarray(vals.numpy(), dtype=np.float64), np.asarray(jac.numpy(), dtype=np.float64)
+    keep = ~chain.occupied[states]
+    values = (1.0 - g[states])[keep]
+    jacobian = -dg[:, states][:, keep].T
+    return values, jacobian
 
 
-def _maxmin_polish(problem: _Problem, chain: _Chain, engine: _TorchObjective,
-                   policy: FloatArray, value: float, rounds: int = 60
+def _maxmin_polish(problem: _Problem, chain: _Chain, policy: FloatArray, value: float,
+                   rounds: int = 60
                    ) -> tuple[FloatArray, float, int]:
     """Exact ascent of the strong objective (a minimum of polynomials) on its active set.
 
@@ -713,7 +712,7 @@ def _maxmin_polish(problem: _Problem, chain: _Chain, engine: _TorchObjective,
         if not entries:
             break
         recurrent, _ = _recurrent_masks(problem, chain, policy[None])
-        vals, jac = _pieces(engine, policy, entries, recurrent[0])
+        vals, jac = _pieces(problem, chain, policy, entries, recurrent[0])
         low = float(vals.min())
         rows = np.asarray([e[0] for e in entries])
         cols = np.asarray([e[1] for e in entries])
@@ -922,8 +921,7 @@ def _search(problem: _Problem, chain: _Chain, best_p: float,
         evaluations += count
         if problem.objective == "strong" or (problem.start is not None
                                              and problem.objective == "strong_avg"):
-            new_policy, new_value, count = _maxmin_polish(problem, chain, engine, new_policy,
-                                                          new_value)
+            new_policy, new_value, count = _maxmin_polish(problem, chain, new_policy, new_value)
             evaluations += count
         polished += 1
         if new_value > value:
