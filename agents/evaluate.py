@@ -9,10 +9,13 @@ For every policy (learned, sweep, FindP, the paper's OpP, optimised) and every i
 * **Monte Carlo** through the environment's engine: ``fences`` fences of k robots, each policy
   driven by its own ``predict`` on the robots' observations (so the learned policy is sampled
   from its network, independently of the table extraction), intruders of the model arriving at
-  every step after a burn-in. Two team modes: *coordinated* (one decision shared by all robots,
-  comparable with the exact value) and *independent* robots (each decides on its own, as in
-  training; a full-knowledge intruder then attacks whichever robot is weakest, so no exact value
-  is given). The 95% interval is a normal interval with the standard error of the ratio
+  every step of a window. Two team modes: *coordinated* (one decision shared by all robots,
+  comparable with the exact value; each fence starts in a state drawn from the policy's
+  long-run frequencies, so every arrival meets the long-run state law and no burn-in bias
+  remains) and *independent* robots (each decides on its own, as in training, all starting at
+  ``(0, 0, 0)`` and measured after a burn-in; a full-knowledge intruder then attacks whichever
+  robot is weakest, so no exact value is given). The 95% interval is a normal interval with
+  the standard error of the ratio
   estimator computed from the spread between fences, because intruders of one fence are
   correlated (they meet the same robot trajectory);
 * the learned policy's **share of the optimum**: its exact value over that of
@@ -96,7 +99,9 @@ def monte_carlo_share(model: FenceModel, policy: PatrolPolicy, intruder: str, *,
         Arrival window length (rounded up to a multiple of the sweep's period, so periodic
         patrols are averaged over whole cycles).
     burn_in : int, optional
-        Steps before the window (default ``max(64, 4 * period)``).
+        Steps before the window (default: 0 in coordinated mode, which starts from the
+        long-run state law; ``max(64, 4 * period)`` in independent mode, which starts every
+        robot at ``(0, 0, 0)``).
     seed : int
 
     Returns
@@ -113,17 +118,27 @@ def monte_carlo_share(model: FenceModel, policy: PatrolPolicy, intruder: str, *,
     section = model.section
     period = sweep_period(section)
     window = math.ceil(steps / period) * period
-    burn = max(64, 4 * period) if burn_in is None else int(burn_in)
     rng = np.random.default_rng(seed)
+    k = model.num_robots
+    start: NDArray[np.int64] | None = None
+    if mode == "coordinated" and table is not None:
+        burn = 0 if burn_in is None else int(burn_in)
+        start = np.repeat(_long_run_start(section, table, fences, rng)[:, None, :], k, axis=1)
+    else:
+        burn = max(64, 4 * period) if burn_in is None else int(burn_in)
     seeder = getattr(policy, "seed", None)
     if callable(seeder):
         seeder(seed)
     engine = FenceEngine(model, num_envs=fences, intruder=intruder, attack_rate=1.0,
                          defender_policy=0.5 if table is None else table)
-    k = model.num_robots
     detected = np.zeros(fences, dtype=np.int64)
     finished = np.zeros(fences, dtype=np.int64)
-    engine.reset(rng)
+    engine.reset(rng, start=start)
+    if burn == 0:  # arrivals at time 0 count too
+        counted = engine.intruder_active | engine.last_detected | engine.last_penetrated
+        counted &= engine.intruder_arrival == 0
+        detected += (engine.last_detected & counted).sum(axis=1)
+        finished += ((engine.last_detected | engine.last_penetrated) & counted).sum(axis=1)
     end = burn + window + section.t  # every arrival before burn + window has finished by then
     for _ in range(end):
         obs = engine.observations()  # (B, k, obs_dim)
@@ -139,6 +154,18 @@ def monte_carlo_share(model: FenceModel, policy: PatrolPolicy, intruder: str, *,
         detected += (engine.last_detected & counted).sum(axis=1)
         finished += ((engine.last_detected | engine.last_penetrated) & counted).sum(axis=1)
     return ratio_estimate(detected, finished)
+
+
+def _long_run_start(section: SectionModel, table: FloatArray, count: int,
+                    rng: np.random.Generator) -> NDArray[np.int64]:
+    """``count`` states ``(pos, h, c)`` drawn from the policy's long-run frequencies."""
+    from analytic.objectives import long_run_frequencies
+
+    freq = long_run_frequencies(section.d, section.tau, table, section.topology).reshape(-1)
+    index = rng.choice(freq.size, size=count, p=freq / freq.sum())
+    pos_h, c = np.divmod(index, section.tau)
+    pos, h = np.divmod(pos_h, 2)
+    return np.stack([pos, h, c], axis=-1).astype(np.int64)
 
 
 def ratio_estimate(detected: NDArray[np.int64], finished: NDArray[np.int64]) -> MonteCarloEstimate:
