@@ -60,7 +60,8 @@ class Args:
         "help": "p_d, detection probability of one step in the intruder's segment"})
     # --- the training environment
     intruder: str = field(default="full_knowledge", metadata={
-        "help": f"intruder model trained against, one of {', '.join(INTRUDERS)}"})
+        "help": f"intruder model trained against, one of {', '.join(INTRUDERS)}, or 'all' "
+                "(one run per model, in sequence)"})
     attack_rate: float = field(default=1.0, metadata={
         "help": "probability an intruder arrives at a fence per step (more arrivals, more "
                 "signal; arrivals do not depend on the state, so the objective is unchanged)"})
@@ -82,7 +83,7 @@ class Args:
         "help": "decay the learning rate linearly to 0 over the run"})
     n_steps: int = field(default=64, metadata={"help": "rollout steps per sub-environment"})
     batch_size: int = field(default=1536, metadata={"help": "minibatch size"})
-    n_epochs: int = field(default=4, metadata={"help": "passes over each rollout"})
+    n_epochs: int = field(default=10, metadata={"help": "passes over each rollout"})
     gamma: float = field(default=0.95, metadata={"help": "discount factor"})
     gae_lambda: float = field(default=0.9, metadata={"help": "GAE lambda"})
     clip_range: float = field(default=0.2, metadata={"help": "PPO clipping range"})
@@ -147,8 +148,11 @@ def check_args(args: Args) -> None:
 
     FenceModel(args.num_segments, args.num_robots, args.tau, args.penetration_time,
                args.p_detect)
-    if args.intruder not in INTRUDERS:
-        raise ValueError(f"--intruder must be one of {INTRUDERS}, got {args.intruder!r}")
+    if args.intruder not in (*INTRUDERS, "all"):
+        raise ValueError(f"--intruder must be one of {(*INTRUDERS, 'all')}, "
+                         f"got {args.intruder!r}")
+    if args.intruder == "all" and args.resume:
+        raise ValueError("--intruder all cannot be resumed: resume each run folder on its own")
     if args.reward_mode not in REWARD_MODES:
         raise ValueError(f"--reward-mode must be one of {REWARD_MODES}, got {args.reward_mode!r}")
     if args.intruder_scope not in SCOPES:
@@ -417,11 +421,23 @@ def train(args: Args) -> Path:
 
 def main(argv: list[str] | None = None) -> int:
     args = parse_args(argv)
-    run_dir = train(args)
-    print(f"run folder: {run_dir}")
-    report = run_dir / "report.md"
-    if report.is_file():
-        print(f"report: {report}")
+    if args.intruder != "all":
+        run_dir = train(args)
+        print(f"run folder: {run_dir}")
+        if (run_dir / "report.md").is_file():
+            print(f"report: {run_dir / 'report.md'}")
+        return 0
+    summary = []
+    for intruder in INTRUDERS:
+        name = f"{args.run_name}__{intruder}" if args.run_name else ""
+        run_dir = train(dataclasses.replace(args, intruder=intruder, run_name=name))
+        print(f"run folder: {run_dir}")
+        metrics = json.loads((run_dir / "metrics.json").read_text())
+        if "evaluation" in metrics:
+            share = metrics["evaluation"]["learned_share_of_optimum"][intruder]
+            summary.append(f"{intruder:>22}: learned policy at {100 * share:.1f}% of the optimum "
+                           f"({run_dir / 'report.md'})")
+    print("\n".join(summary))
     return 0
 
 

@@ -205,11 +205,17 @@ def load_run(run_dir: str | os.PathLike[str]) -> tuple[Path, dict[str, Any], Fen
     return path, config, model
 
 
+#: baseline tables computed in this process (``train.py --intruder all`` evaluates 4 runs)
+_BASELINE_MEMO: list[dict[str, Any]] = []
+
+
 def _baselines(section: SectionModel, cached: dict[str, Any] | None, seed: int,
                restarts: int, iterations: int) -> tuple[dict[str, TablePolicy], dict[str, Any]]:
     """Baseline policies, reusing tables cached in ``metrics.json`` for the same settings."""
     key = {"section": asdict(section), "seed": seed, "restarts": restarts,
            "iterations": iterations}
+    if not (cached and cached.get("key") == key):
+        cached = next((memo for memo in _BASELINE_MEMO if memo["key"] == key), None)
     if cached and cached.get("key") == key:
         tables = cached["tables"]
         return ({name: TablePolicy(name, section, np.asarray(tab)) for name, tab in tables.items()},
@@ -218,6 +224,7 @@ def _baselines(section: SectionModel, cached: dict[str, Any] | None, seed: int,
 
     policies = baseline_policies(section, seed=seed, restarts=restarts, iterations=iterations)
     cache = {"key": key, "tables": {n: p.straight_table().tolist() for n, p in policies.items()}}
+    _BASELINE_MEMO.append(cache)
     return policies, cache
 
 
