@@ -376,6 +376,8 @@ def write_plots(run_dir: Path, model: FenceModel, metrics: dict[str, Any]) -> li
     d, k = section.d, model.num_robots
     obj = _plot_objective(metrics)
     shown = ["learned"] + [n.format(obj=obj) for n in SHOWN_BASELINES]
+    if "optimized[strong]" not in shown:  # the max-min policy, for contrast
+        shown.append("optimized[strong]")
     out: list[Path] = []
 
     # 1. long-run average ppd along the fence (coordinated team: k copies of the section)
@@ -444,12 +446,14 @@ def write_plots(run_dir: Path, model: FenceModel, metrics: dict[str, Any]) -> li
     _save_figure(fig, out[-1])
     plt.close(fig)
 
-    # 4. Monte Carlo against exact (coordinated team)
-    fig, ax = plt.subplots(figsize=(5.5, 5))
+    # 4. Monte Carlo against exact (coordinated team): values, and deviations to see the bars
+    fig, (ax, dev) = plt.subplots(1, 2, figsize=(11, 4.6), constrained_layout=True)
     markers = dict(zip(INTRUDERS, ("o", "s", "^", "D"), strict=True))
-    for intr in INTRUDERS:
-        xs, ys, lo, hi = [], [], [], []
-        for pol in ev["policies"].values():
+    names = list(ev["policies"])
+    for offset, intr in enumerate(INTRUDERS):
+        xs, ys, lo, hi, rows = [], [], [], [], []
+        for index, name in enumerate(names):
+            pol = ev["policies"][name]
             est = pol["monte_carlo"]["coordinated"][intr]
             if not np.isfinite(est["estimate"]):
                 continue
@@ -457,12 +461,20 @@ def write_plots(run_dir: Path, model: FenceModel, metrics: dict[str, Any]) -> li
             ys.append(est["estimate"])
             lo.append(est["estimate"] - est["low"])
             hi.append(est["high"] - est["estimate"])
+            rows.append(index + (offset - 1.5) * 0.18)
         ax.errorbar(xs, ys, yerr=[lo, hi], fmt=markers[intr], ms=4, capsize=2, label=intr)
+        dev.errorbar(np.array(ys) - np.array(xs), rows, xerr=[lo, hi], fmt=markers[intr], ms=4,
+                     capsize=2, label=intr)
     ax.plot([0, 1], [0, 1], color="0.5", lw=0.8)
     ax.set_xlabel("exact long-run detected share")
     ax.set_ylabel("Monte Carlo estimate (95% interval)")
     ax.set_title("Monte Carlo vs exact, coordinated team")
     ax.legend(fontsize=8)
+    dev.axvline(0.0, color="0.5", lw=0.8)
+    dev.set_yticks(range(len(names)), names, fontsize=8)
+    dev.invert_yaxis()
+    dev.set_xlabel("Monte Carlo - exact (95% interval)")
+    dev.set_title("deviation from the exact value")
     out.append(run_dir / "eval_mc.png")
     _save_figure(fig, out[-1])
     plt.close(fig)
