@@ -244,8 +244,8 @@ def reference_policy_name(intruder: str) -> str:
 
 
 def evaluate_run(run_dir: str | os.PathLike[str], *, mc_fences: int = 1000, mc_steps: int = 160,
-                 seed: int = 0, optimize_restarts: int = 16, optimize_iterations: int = 300,
-                 progress: bool = False) -> dict[str, Any]:
+                 seed: int = 0, optimize_seed: int = 0, optimize_restarts: int = 16,
+                 optimize_iterations: int = 300, progress: bool = False) -> dict[str, Any]:
     """Evaluate a run folder and write its report; return the ``evaluation`` dictionary.
 
     Parameters
@@ -255,8 +255,8 @@ def evaluate_run(run_dir: str | os.PathLike[str], *, mc_fences: int = 1000, mc_s
     mc_fences, mc_steps : int
         Monte Carlo size: fences per estimate and length of the arrival window.
     seed : int
-        Seed of the Monte Carlo runs and of the optimiser's restarts.
-    optimize_restarts, optimize_iterations : int
+        Seed of the Monte Carlo runs.
+    optimize_seed, optimize_restarts, optimize_iterations : int
         Settings of ``optimize_policy`` (its tables are cached in ``metrics.json``).
     progress : bool
         Show a progress bar over the Monte Carlo runs.
@@ -271,7 +271,8 @@ def evaluate_run(run_dir: str | os.PathLike[str], *, mc_fences: int = 1000, mc_s
     started = time.time()
     learned = LearnedPolicy.load(path / "model.zip", section)
     cached = metrics.get("evaluation", {}).get("baseline_cache")
-    baselines, cache = _baselines(section, cached, seed, optimize_restarts, optimize_iterations)
+    baselines, cache = _baselines(section, cached, optimize_seed, optimize_restarts,
+                                  optimize_iterations)
     policies: dict[str, PatrolPolicy] = {"learned": learned, **baselines}
     tables = {name: np.asarray(pol.straight_table()) for name, pol in policies.items()}
 
@@ -650,7 +651,9 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--mc-steps", type=_positive_int, default=160,
                         help="arrival window in steps per estimate (default 160)")
     parser.add_argument("--seed", type=_non_negative_int, default=0,
-                        help="seed of the Monte Carlo runs and the optimiser (default 0)")
+                        help="seed of the Monte Carlo runs (default 0)")
+    parser.add_argument("--optimize-seed", type=_non_negative_int, default=0,
+                        help="seed of optimize_policy's restarts (default 0)")
     parser.add_argument("--optimize-restarts", type=_at_least_two, default=16,
                         help="restarts of optimize_policy, >= 2 (default 16)")
     parser.add_argument("--optimize-iterations", type=_positive_int, default=300,
@@ -661,7 +664,8 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
 def run(args: argparse.Namespace) -> int:
     """Evaluate ``args.run_dir``; print where the report is and the headline numbers."""
     evaluation = evaluate_run(args.run_dir, mc_fences=args.mc_fences, mc_steps=args.mc_steps,
-                              seed=args.seed, optimize_restarts=args.optimize_restarts,
+                              seed=args.seed, optimize_seed=args.optimize_seed,
+                              optimize_restarts=args.optimize_restarts,
                               optimize_iterations=args.optimize_iterations,
                               progress=not args.quiet)
     path = Path(args.run_dir)
