@@ -866,9 +866,23 @@ def _search(problem: _Problem, chain: _Chain, best_p: float,
             candidates: list[tuple[float, str, FloatArray]], seed: int, restarts: int,
             iterations: int, polish_sweeps: int) -> int:
     """Stages 2-4 of :func:`optimize_policy`; appends to ``candidates``, returns evaluations."""
+    import torch
+
+    # Small tensors: intra-op threads only add contention (measured 20x slower on 2 busy cores).
+    threads = torch.get_num_threads()
+    torch.set_num_threads(1)
+    try:
+        return _search_single_thread(problem, chain, best_p, candidates, seed, restarts,
+                                     iterations, polish_sweeps)
+    finally:
+        torch.set_num_threads(threads)
+
+
+def _search_single_thread(problem: _Problem, chain: _Chain, best_p: float,
+                          candidates: list[tuple[float, str, FloatArray]], seed: int,
+                          restarts: int, iterations: int, polish_sweeps: int) -> int:
     rng = np.random.default_rng(seed)
     engine = _TorchObjective(problem, chain)
-    model = problem.model
     hot = (0.05, 1e-3)
     logits = _initial_logits(problem, best_p, restarts, rng)
     everything = np.ones((logits.shape[0], chain.n), dtype=bool)
@@ -926,5 +940,4 @@ def _search(problem: _Problem, chain: _Chain, best_p: float,
         polished += 1
         if new_value > value:
             candidates.append((new_value, "polished", new_policy))
-    del model
     return evaluations
