@@ -451,8 +451,15 @@ class _TorchObjective:
         p = torch.where(self.is_free[None], p, torch.ones_like(p))
         return torch.where(self.forced[None], torch.zeros_like(p), p)
 
-    def __call__(self, policies: Any, temperature: float, recurrent: Any) -> Any:
-        """Smoothed objective (B,) of policies (B, d, 2); ``recurrent`` is bool (B, n)."""
+    def __call__(self, policies: Any, temperature: float, recurrent: Any,
+                 rare_fade: Any = None) -> Any:
+        """Smoothed objective (B,) of policies (B, d, 2); ``recurrent`` is bool (B, n).
+
+        ``rare_fade`` (bool (B,), "strong" only): let states fade out of the soft minimum as
+        their long-run frequency pi_s goes to 0 (log-weight log min(1, r pi_s), r the number
+        of counted states). A relaxation of "recurrent": it lets the gradient discover that a
+        weak state can be made transient, which only an exact 0/1 choice then achieves.
+        """
         torch = self.torch
         model = self.problem.model
         p = self.straight_probabilities(policies)
@@ -473,6 +480,12 @@ class _TorchObjective:
             return (weak if self.problem.objective == "weak" else soft_strong)[:, s]
         rec = torch.as_tensor(recurrent)
         if self.problem.objective == "strong":
+            if rare_fade is not None:
+                freq = self.frequencies(p, rec)
+                counted = rec.sum(dim=1, keepdim=True).to(torch.float64)
+                log_weight = torch.log((freq * counted).clamp(min=1e-300, max=1.0))
+                fade = torch.as_tensor(rare_fade)[:, None]
+                scaled = scaled + torch.where(fade, log_weight, 0.0)[:, :, None]
             flat = torch.where(rec[:, :, None] & unoccupied, scaled,
                                neg_inf).reshape(p_col.shape[0], -1)
             return -temperature * torch.logsumexp(flat, dim=1)
@@ -535,7 +548,8 @@ def _recurrent_masks(problem: _Problem, chain: _Chain, policies: FloatArray
 
 def _gradient_ascent(engine: _TorchObjective, logits: FloatArray, frozen: NDArray[np.bool_],
                      frozen_values: FloatArray, recurrent: NDArray[np.bool_], iterations: int,
-                     temperatures: tuple[float, float], learning_rate: float) -> FloatArray:
+                     temperatures: tuple[float, float], learning_rate: float,
+                     rare_fade: NDArray[np.bool_] | None = None) -> FloatArray:
     """Adam on the soft objective from a batch of logits (B, d, 2); returns policies (B, d, 2).
 
     Entries marked ``frozen`` keep ``frozen_values`` (exact 0/1 choices, which fix the graph);
@@ -547,6 +561,7 @@ def _gradient_ascent(engine: _TorchObjective, logits: FloatArray, frozen: NDArra
     fixed = torch.as_tensor(frozen)
     fixed_vals = torch.as_tensor(frozen_values, dtype=torch.float64)
     rec = torch.as_tensor(recurrent)
+    fade = None if rare_fade is None else torch.as_tensor(rare_fade)
     hot, cold = temperatures
     limit = 12.0
     # Adam, written out: torch.optim would import torch._dynamo (seconds) for nothing.
@@ -556,7 +571,7 @@ def _gradient_ascent(engine: _TorchObjective, logits: FloatArray, frozen: NDArra
     for it in range(iterations):
         temperature = hot * (cold / hot) ** (it / max(1, iterations - 1))
         policies = torch.where(fixed, fixed_vals, torch.sigmoid(theta.clamp(-limit, limit)))
-        loss = -engine(policies, temperature, rec).sum()
+        loss = -engine(policies, temperature, rec, fade).sum()
         (grad,) = torch.autograd.grad(loss, theta)
         with torch.no_grad():
             first.mul_(beta1).add_(grad, alpha=1.0 - beta1)
@@ -862,6 +877,28 @@ def optimize_policy(d: int, t: int, tau: int = 1, p_d: float = 1.0, objective: s
                            evaluations=evaluations)
 
 
+def _refine_graphs(problem: _Problem, chain: _Chain, engine: _TorchObjective,
+                   seeds: FloatArray, candidates: list[tuple[float, str, FloatArray]],
+                   iterations: int) -> int:
+    """Gradient ascent with each seed's exact 0/1 entries frozen and its recurrent states only.
+
+    Appends the results (and their snapped versions) to ``candidates``; returns evaluations.
+    """
+    frozen = (seeds <= 0.0) | (seeds >= 1.0)
+    masks, single = _recurrent_masks(problem, chain, seeds)
+    if problem.start is None and problem.objective != "strong":
+        seeds, frozen, masks = seeds[single], frozen[single], masks[single]
+    if not seeds.shape[0]:
+        return 0
+    refined = _gradient_ascent(engine, _logit(seeds), frozen, seeds, masks, iterations,
+                               (5e-3, 2e-4), 0.02)
+    refined = np.concatenate([refined] + [_snap(refined, th) for th in (0.01, 0.05)])
+    values = _exact_values(problem, chain, refined)
+    for v, pol in zip(values, refined, strict=True):
+        candidates.append((float(v), "gradient", pol))
+    return int(refined.shape[0])
+
+
 def _search(problem: _Problem, chain: _Chain, best_p: float,
             candidates: list[tuple[float, str, FloatArray]], seed: int, restarts: int,
             iterations: int, polish_sweeps: int) -> int:
@@ -887,8 +924,11 @@ def _search_single_thread(problem: _Problem, chain: _Chain, best_p: float,
     logits = _initial_logits(problem, best_p, restarts, rng)
     everything = np.ones((logits.shape[0], chain.n), dtype=bool)
     nothing = np.zeros(logits.shape, dtype=bool)
+    fading = None
+    if problem.start is None and problem.objective == "strong":
+        fading = np.arange(logits.shape[0]) % 2 == 1  # every other restart
     ascended = _gradient_ascent(engine, logits, nothing, np.zeros(logits.shape), everything,
-                                iterations, hot, 0.08)
+                                iterations, hot, 0.08, fading)
     pool = [ascended] + [_snap(ascended, th) for th in (0.01, 0.05, 0.15, 0.3)]
     batch = np.concatenate(pool)
     values = _exact_values(problem, chain, batch)
@@ -907,19 +947,8 @@ def _search_single_thread(problem: _Problem, chain: _Chain, best_p: float,
             chosen.append(int(i))
         if len(chosen) == max(2, restarts // 4):
             break
-    seeds = batch[chosen]
-    frozen = (seeds <= 0.0) | (seeds >= 1.0)
-    masks, single = _recurrent_masks(problem, chain, seeds)
-    if problem.start is None and problem.objective != "strong":
-        seeds, frozen, masks = seeds[single], frozen[single], masks[single]
-    if seeds.shape[0]:
-        refined = _gradient_ascent(engine, _logit(seeds), frozen, seeds, masks,
-                                   max(50, iterations // 2), (5e-3, 2e-4), 0.02)
-        refined = np.concatenate([refined] + [_snap(refined, th) for th in (0.01, 0.05)])
-        values2 = _exact_values(problem, chain, refined)
-        evaluations += refined.shape[0]
-        for v, pol in zip(values2, refined, strict=True):
-            candidates.append((float(v), "gradient", pol))
+    evaluations += _refine_graphs(problem, chain, engine, batch[chosen], candidates,
+                                  max(50, iterations // 2))
     # Stage 4: exact coordinate polish of the best few distinct candidates.
     ranked = sorted(candidates, key=lambda c: -c[0])
     polished = 0
