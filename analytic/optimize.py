@@ -947,26 +947,34 @@ def _search_single_thread(problem: _Problem, chain: _Chain, best_p: float,
             chosen.append(int(i))
         if len(chosen) == max(2, restarts // 4):
             break
-    evaluations += _refine_graphs(problem, chain, engine, batch[chosen], candidates,
-                                  max(50, iterations // 2))
-    # Stage 4: exact coordinate polish of the best few distinct candidates.
+    # The problem is mirror-symmetric (start aside): also try the symmetrised seeds.
+    seeds = batch[chosen]
+    symmetric = 0.5 * (seeds + _mirror(seeds, problem.model.topology))
+    evaluations += _refine_graphs(problem, chain, engine, np.concatenate([seeds, symmetric]),
+                                  candidates, max(50, iterations // 2))
+    # Stage 4: exact polish of the best candidates of distinct graphs: joint max-min steps
+    # (they pass kinks), coordinate-wise search (it reaches 0/1 choices), max-min again.
+    max_min = problem.objective == "strong" or (problem.start is not None
+                                                and problem.objective == "strong_avg")
     ranked = sorted(candidates, key=lambda c: -c[0])
-    polished = 0
-    done: list[FloatArray] = []
+    polished_graphs: set[bytes] = set()
     for value, _, policy in ranked:
-        if polished == 2 or polish_sweeps == 0:
+        if len(polished_graphs) == 3 or polish_sweeps == 0:
             break
-        if any(np.array_equal(policy, other) for other in done):
+        key = _structure_key(chain, policy)
+        if key in polished_graphs:
             continue
-        done.append(policy)
-        new_policy, new_value, count = _coordinate_polish(problem, chain, policy, value,
-                                                          polish_sweeps)
-        evaluations += count
-        if problem.objective == "strong" or (problem.start is not None
-                                             and problem.objective == "strong_avg"):
+        polished_graphs.add(key)
+        new_policy, new_value = policy, value
+        if max_min:
             new_policy, new_value, count = _maxmin_polish(problem, chain, new_policy, new_value)
             evaluations += count
-        polished += 1
+        new_policy, new_value, count = _coordinate_polish(problem, chain, new_policy, new_value,
+                                                          polish_sweeps)
+        evaluations += count
+        if max_min:
+            new_policy, new_value, count = _maxmin_polish(problem, chain, new_policy, new_value)
+            evaluations += count
         if new_value > value:
             candidates.append((new_value, "polished", new_policy))
     return evaluations
