@@ -275,9 +275,10 @@ def _find_p(problem: _Problem, chain: _Chain) -> tuple[float, float]:
     floor = max(v for _, v in ends)
     points, _ = _certified_candidates(problem, chain, floor)
     candidates = ends + [(float(p), exact(float(p))) for p in points]
-    # Highest value; ties go to the smaller p (deterministic).
-    best_p, best_v = max(candidates, key=lambda pv: (pv[1], -pv[0]))
-    return best_p, best_v
+    # Highest value; among values equal to rounding, an end point, else the smallest p.
+    top = max(v for _, v in candidates)
+    tied = [(p, v) for p, v in candidates if v >= top - _VALUE_SLACK]
+    return min(tied, key=lambda pv: (0.0 < pv[0] < 1.0, pv[0]))
 
 
 def find_p(d: int, t: int, tau: int = 1, p_d: float = 1.0, objective: str = "strong",
@@ -301,7 +302,8 @@ def find_p(d: int, t: int, tau: int = 1, p_d: float = 1.0, objective: str = "str
     Returns
     -------
     p : float
-        The maximiser, within 1e-6 of the true one (ties: the smallest).
+        The maximiser, within 1e-6 of the true one (values equal to 1e-12: an end point 0 or 1
+        if one of them is among them, else the smallest such p).
     value : float
         Its exact objective value (:func:`analytic.objectives.policy_value`).
     """
@@ -765,7 +767,8 @@ class OptimizedPolicy:
     Attributes
     ----------
     straight : ndarray, float64, shape (d, 2)
-        The per-state straight-probabilities (entries of forced turns are ignored by the model).
+        The per-state straight-probabilities. The model ignores the entries of forced turns
+        (outward-facing line ends); they are set to 0 here, since the robot always turns there.
     value : float
         Its exact value (:func:`analytic.objectives.policy_value`).
     objective : str
@@ -868,6 +871,8 @@ def optimize_policy(d: int, t: int, tau: int = 1, p_d: float = 1.0, objective: s
                                polish_sweeps)
     # Highest value first; among equal values keep the earlier (simpler) candidate.
     _, source, straight = max(candidates, key=lambda c: c[0])
+    straight = straight.copy()
+    straight[chain.free_pos[chain.forced], chain.free_h[chain.forced]] = 0.0  # ignored there
     exact = policy_value(model.d, model.t, model.tau, model.p_d, straight, problem.objective,
                          model.topology, problem.start)
     if exact < best_p_value:  # pragma: no cover - the batched and exact engines agree
