@@ -39,15 +39,20 @@ from analytic.objectives import (
     policy_value,
     reachable_closed_classes,
 )
+from analytic.ppd import ppd_table
 
 #: accuracy in p that find_p guarantees for the location of the maximum
 P_TOLERANCE = 1e-6
 #: cells narrower than this are not bisected further by the certified search
-_MIN_CELL = 2.0e-7
+_MIN_CELL = 0.2 * P_TOLERANCE
 #: rounding slack when comparing bounds with values (the values are exact to ~1e-15)
 _VALUE_SLACK = 1e-12
 #: most cells the certified search keeps before it hands over to local refinement
 _MAX_CELLS = 4096
+#: above this many state-target-steps per policy, batches go through ppd_table one by one
+#: (measured crossover: numpy gathers 9 us vs ppd_table 29 us per policy at d=8, t=12,
+#: 348 us vs 46 us at d=24, t=30)
+_GATHER_WORK_LIMIT = 2500
 #: budget of float64 entries per batch of the vectorised recursion (memory, ~32 MB)
 _BATCH_ENTRIES = 4_000_000
 
@@ -125,6 +130,11 @@ def _batched_ppd(model: SectionModel, chain: _Chain, policies: FloatArray) -> Fl
     ndarray, shape (B, n, d): ``[b, s, j]`` = ppd_j from flat state s under policy b.
     """
     batch = policies.shape[0]
+    if chain.n * chain.d * model.t > _GATHER_WORK_LIMIT:
+        # Large sections: the compiled single-policy engine beats whole-batch gathers.
+        return np.stack([ppd_table(model.d, model.t, model.tau, model.p_d, policy,
+                                   model.topology).reshape(chain.n, chain.d)
+                         for policy in policies]) if batch else np.empty((0, chain.n, chain.d))
     miss = 1.0 - model.p_d
     visit = np.where(chain.occupied, miss, 1.0)[None]  # (1, n, d)
     out = np.empty((batch, chain.n, chain.d))
@@ -825,16 +835,20 @@ def optimize_policy(d: int, t: int, tau: int = 1, p_d: float = 1.0, objective: s
     2. Gradient ascent (torch float64, exact gradients by autograd) on a soft minimum whose
        temperature is annealed, over the logits of the choices, from ``restarts`` starting
        points (FindP, near-sweep, random and their mirror images, FindP plus noise), with every
-       state counted as recurrent.
+       state counted as recurrent; for ``"strong"`` half of them let rarely visited states fade
+       out of the soft minimum (a relaxation of transience).
     3. Each result is snapped at several thresholds (entries near 0 or 1 set exactly), which can
-       make weak states transient; the best snapped graphs are optimised again by gradient
-       ascent at lower temperature with those entries frozen and only their recurrent states
-       counted.
-    4. The best few candidates get an exact coordinate-wise polish (0, 1 and a shrinking grid
-       for each choice), evaluated by the exact numpy engine.
+       make weak states transient; the best distinct graphs, and their mirror-symmetrised
+       versions, are optimised again at lower temperature with the 0/1 entries frozen and only
+       their recurrent states counted.
+    4. The best candidates of three distinct graphs get an exact polish: for ``"strong"``, ascent
+       along the least-norm point of the hull of the gradients of the nearly-active ppd
+       polynomials (joint moves that pass the kinks), and for every objective a coordinate-wise
+       search (0, 1 and a shrinking grid for each choice), evaluated by the exact numpy engine.
 
     Every candidate is evaluated exactly; the best is returned with its value recomputed by
-    :func:`analytic.objectives.policy_value`.
+    :func:`analytic.objectives.policy_value`. It is a heuristic: with ``tau > 1`` in particular
+    the result can depend on ``seed``.
 
     Parameters
     ----------
