@@ -533,7 +533,8 @@ def _summary_lines(config: dict[str, Any], metrics: dict[str, Any]) -> list[str]
         f"reward `{a['reward_mode']}`, attack rate {a['attack_rate']}) for "
         f"{train.get('timesteps', 'n/a')} robot-steps, seed {a['seed']}.",
         f"Monte Carlo: {settings['fences']} fences per estimate, intruders arriving at every step "
-        f"over a window of >= {settings['steps']} steps after a burn-in; "
+        f"of a window of >= {settings['steps']} steps (coordinated team: from the long-run state "
+        "law; independent robots: after a burn-in from (0, 0, 0)); "
         f"{100 * ev['monte_carlo_coverage']:.0f}% of the coordinated-team intervals cover the "
         "exact value.",
     ]
@@ -550,9 +551,11 @@ READING = [
     "fence is k copies of a section.",
     "*MC coordinated*: the same quantity simulated in the environment (robots driven by the "
     "policy's own `predict`); its 95% interval should cover the exact value in about 95% of rows.",
-    "*MC independent robots*: every robot decides on its own, as in training. Against the random "
-    "intruder this equals the exact value; a knowledge-based intruder sees all robots and attacks "
-    "the weakest one, so the share is lower and has no exact counterpart here.",
+    "*MC independent robots*: every robot decides on its own, as in training, all starting at "
+    "(0, 0, 0). Against the random intruder this equals the exact value; a knowledge-based "
+    "intruder sees all robots at once (a full-knowledge one attacks whichever is weakest), so the "
+    "share differs, mostly downwards, and has no exact counterpart here. Deterministic patrols "
+    "keep the robots in lockstep and score as the coordinated team.",
     "*share of optimum*: exact value over the exact value of `optimize_policy`'s policy for that "
     "intruder's objective (random: weak, full_knowledge: strong_avg, full_knowledge_timed: "
     "strong); for partial_knowledge, over the best baseline.",
