@@ -150,6 +150,16 @@ def test_several_closed_classes() -> None:
     assert freq[:2].sum() == pytest.approx(1 - 0.3 / 0.72, abs=EXACT)
 
 
+def test_two_classes_on_the_ring_from_the_default_start() -> None:
+    policy = np.full((4, 2), 0.5)
+    policy[[1, 3], :] = 0.0  # trapped at 1 or at 3
+    freq = long_run_frequencies(4, 1, policy, "ring")
+    # Into position 1 from (0, +1): x = 0.5 + 0.5 * (0.5 * x), so x = 2/3.
+    assert freq[1].sum() == pytest.approx(2.0 / 3.0, abs=EXACT)
+    assert freq[3].sum() == pytest.approx(1.0 / 3.0, abs=EXACT)
+    np.testing.assert_allclose(freq[1, :, 0], [1.0 / 3.0, 1.0 / 3.0], atol=EXACT)
+
+
 # ----------------------------------------------------------------------------- frequencies
 def left_eigenvector(d: int, tau: int, policy: np.ndarray, topology: str) -> np.ndarray:
     matrix = transition_matrix(d, tau, policy, topology)

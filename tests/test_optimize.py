@@ -194,6 +194,20 @@ def test_exact_batches_match_policy_value() -> None:
             np.testing.assert_allclose(batched, exact, atol=1e-11)
 
 
+def test_exact_batches_with_two_closed_classes() -> None:
+    # Ring of 4 that always turns at positions 1 and 3: from (0, 0, 0) the patrol ends up
+    # trapped at 1 or at 3, which takes the batched engine's general (Cesàro) path.
+    policies = np.full((3, 4, 2), 0.5)
+    policies[:, [1, 3], :] = 0.0
+    policies[1, 0, :] = [0.2, 0.9]
+    policies[2, 0, :] = [0.7, 0.1]
+    for objective in OBJECTIVES:
+        problem = _problem(4, 5, 1, 0.8, objective, "ring", None)
+        batched = _exact_values(problem, _chain(4, 1, "ring"), policies)
+        exact = [policy_value(4, 5, 1, 0.8, x, objective, "ring") for x in policies]
+        np.testing.assert_allclose(batched, exact, atol=1e-12)
+
+
 # ----------------------------------------------------------------------------- optimize_policy
 def test_optimize_policy_finds_the_model_md_improvement() -> None:
     result = optimize_policy(5, 8, 1, 1.0, "strong", seed=0)
