@@ -209,7 +209,12 @@ def parse_args(argv: list[str] | None = None) -> Args:
     try:
         check_args(args)
     except ValueError as err:
-        parser.error(str(err))
+        message = str(err)
+        # Library messages start with the parameter's name, which is also the field's name.
+        first = message.split(" ", 1)[0].split("=", 1)[0]
+        if first in {f.name for f in dataclasses.fields(Args)}:
+            message = f"argument --{first.replace('_', '-')}: {message}"
+        parser.error(message)
     return args
 
 

@@ -108,8 +108,8 @@ def test_evaluate_command_entry_points(tiny_run: Path, capsys: pytest.CaptureFix
 
 @pytest.mark.parametrize(("flags", "message"), [
     (["--intruder", "ghost"], "--intruder"),
-    (["--num-segments", "25", "--num-robots", "3"], "divisible"),
-    (["--p-detect", "0"], "p_detect"),
+    (["--num-segments", "25", "--num-robots", "3"], "--num-segments: num_segments=25 must be"),
+    (["--p-detect", "0"], "--p-detect"),
     (["--attack-rate", "1.5"], "--attack-rate"),
     (["--total-timesteps", "0"], "--total-timesteps"),
     (["--gamma", "2"], "--gamma"),
