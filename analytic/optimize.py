@@ -53,6 +53,8 @@ _MAX_CELLS = 4096
 #: (measured crossover: numpy gathers 9 us vs ppd_table 29 us per policy at d=8, t=12,
 #: 348 us vs 46 us at d=24, t=30)
 _GATHER_WORK_LIMIT = 2500
+#: distinct graphs whose best candidate gets the exact polish in optimize_policy
+_POLISHED_GRAPHS = 3
 #: budget of float64 entries per batch of the vectorised recursion (memory, ~32 MB)
 _BATCH_ENTRIES = 4_000_000
 
@@ -978,7 +980,7 @@ def _search_single_thread(problem: _Problem, chain: _Chain, best_p: float,
     ranked = sorted(candidates, key=lambda c: -c[0])
     polished_graphs: set[bytes] = set()
     for value, _, policy in ranked:
-        if len(polished_graphs) == 3 or polish_sweeps == 0:
+        if len(polished_graphs) == _POLISHED_GRAPHS or polish_sweeps == 0:
             break
         key = _structure_key(chain, policy)
         if key in polished_graphs:
