@@ -487,6 +487,10 @@ def _fmt(value: float, digits: int = 4) -> str:
     return "n/a" if value is None or not np.isfinite(value) else f"{value:.{digits}f}"
 
 
+def _percent(value: float) -> str:
+    return "n/a" if value is None or not np.isfinite(value) else f"{100 * value:.1f}%"
+
+
 def _interval(est: dict[str, Any]) -> str:
     if not np.isfinite(est["estimate"]):
         return "n/a"
@@ -503,7 +507,7 @@ def report_tables(metrics: dict[str, Any]) -> list[tuple[str, list[str], list[li
     rows.append(["optimum (policy)", *(f"{_fmt(ev['optimum'][i]['value'])} "
                                        f"({ev['optimum'][i]['policy']})" for i in INTRUDERS)])
     rows.append(["**learned / optimum**",
-                 *(f"**{100 * ev['learned_share_of_optimum'][i]:.1f}%**" for i in INTRUDERS)])
+                 *(f"**{_percent(ev['learned_share_of_optimum'][i])}**" for i in INTRUDERS)])
     tables = [("Exact long-run detected share (one section = coordinated team)", header, rows)]
     for intr in INTRUDERS:
         opt = ev["optimum"][intr]["value"]
@@ -513,7 +517,7 @@ def report_tables(metrics: dict[str, Any]) -> list[tuple[str, list[str], list[li
             mc_rows.append([name, _fmt(pol["exact"][intr]),
                             _interval(pol["monte_carlo"]["coordinated"][intr]),
                             _interval(pol["monte_carlo"]["independent"][intr]),
-                            f"{100 * pol['exact'][intr] / opt:.1f}%" if opt > 0 else "n/a"])
+                            _percent(pol["exact"][intr] / opt) if opt > 0 else "n/a"])
         tables.append((f"Intruder `{intr}`", ["policy", "exact", "MC coordinated [95%]",
                                               "MC independent robots [95%]", "share of optimum"],
                        mc_rows))
@@ -529,7 +533,8 @@ def _summary_lines(config: dict[str, Any], metrics: dict[str, Any]) -> list[str]
     lines = [
         f"Fence: N = {a['num_segments']} segments, k = {a['num_robots']} robots "
         f"(sections of d = {s['d']}), tau = {s['tau']}, t = {s['t']}, p_d = {s['p_d']}.",
-        f"Trained against the `{a['intruder']}` intruder (scope `{a['intruder_scope']}`, "
+        f"Trained against the `{a['intruder']}` intruder "
+        f"(scope `{a.get('intruder_scope', 'section')}`, "
         f"reward `{a['reward_mode']}`, attack rate {a['attack_rate']}) for "
         f"{train.get('timesteps', 'n/a')} robot-steps, seed {a['seed']}.",
         f"Monte Carlo: {settings['fences']} fences per estimate, intruders arriving at every step "
@@ -540,7 +545,7 @@ def _summary_lines(config: dict[str, Any], metrics: dict[str, Any]) -> list[str]
     ]
     share = ev["learned_share_of_optimum"]
     lines.append("Learned policy's share of the optimum: " + ", ".join(
-        f"{i} {100 * share[i]:.1f}%" for i in INTRUDERS) + ".")
+        f"{i} {_percent(share[i])}" for i in INTRUDERS) + ".")
     return lines
 
 
@@ -677,7 +682,7 @@ def run(args: argparse.Namespace) -> int:
     for intr in INTRUDERS:
         learned = evaluation["policies"]["learned"]["exact"][intr]
         best = evaluation["optimum"][intr]
-        print(f"{intr:>22}: learned {learned:.4f} = {100 * share[intr]:.1f}% of "
+        print(f"{intr:>22}: learned {learned:.4f} = {_percent(share[intr])} of "
               f"{best['value']:.4f} ({best['policy']})")
     return 0
 
