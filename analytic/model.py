@@ -73,7 +73,17 @@ def as_policy(straight: ArrayLike, d: int, name: str = "straight") -> FloatArray
         Segments per section.
     """
     d = check_int("d", d)
-    raw = None if isinstance(straight, str | bool | np.bool_) else np.asarray(straight)
+    raw = None
+    if straight is not None and not isinstance(straight, str | bool | np.bool_):
+        try:
+            raw = np.asarray(straight)
+        except ValueError:  # ragged nested lists
+            raw = None
+        # A list mixing booleans and numbers converts silently; True is not a probability.
+        if (raw is not None and isinstance(straight, list | tuple)
+                and any(isinstance(x, bool | np.bool_)
+                        for x in np.asarray(straight, dtype=object).ravel().tolist())):
+            raise ValueError(f"{name} must hold probabilities, got booleans in {straight!r}")
     if raw is None or raw.dtype.kind not in "fiu":
         got = f"an array of dtype {raw.dtype}" if raw is not None and raw.ndim else repr(straight)
         raise ValueError(f"{name} must be a number or an array of shape ({d}, 2) of "

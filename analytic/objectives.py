@@ -33,12 +33,13 @@ from numpy.typing import ArrayLike, NDArray
 from analytic.model import (
     FloatArray,
     SectionModel,
+    as_policy,
     check_int,
     check_state,
     check_topology,
     successor_indices,
 )
-from analytic.ppd import checked_policy, ppd_table
+from analytic.ppd import ppd_table
 
 OBJECTIVES: tuple[str, ...] = ("strong", "strong_avg", "weak")
 #: value of a state that leaves no segment unoccupied (d = 1)
@@ -227,7 +228,7 @@ def recurrent_states(d: int, tau: int = 1, straight: ArrayLike = 0.5, topology: 
         True for every recurrent state reachable from ``start``.
     """
     d, tau, topology, state = _check_chain_args(d, tau, topology, start)
-    policy = checked_policy(straight, d)
+    policy = as_policy(straight, d)
     straight_next, turn_next, p_straight = _edges(d, tau, policy, topology)
     adjacency = _adjacency(straight_next, turn_next, p_straight)
     start_index = (state[0] * 2 + state[1]) * tau + state[2]
@@ -258,7 +259,7 @@ def long_run_frequencies(d: int, tau: int = 1, straight: ArrayLike = 0.5,
         Non-negative, summing to 1; zero on transient and unreachable states.
     """
     d, tau, topology, state = _check_chain_args(d, tau, topology, start)
-    policy = checked_policy(straight, d)
+    policy = as_policy(straight, d)
     straight_next, turn_next, p_straight = _edges(d, tau, policy, topology)
     adjacency = _adjacency(straight_next, turn_next, p_straight)
     start_index = (state[0] * 2 + state[1]) * tau + state[2]
@@ -341,7 +342,7 @@ def policy_value(d: int, t: int, tau: int, p_d: float, straight: ArrayLike, obje
     """
     model = SectionModel(d, t, tau, p_d, check_topology(topology))
     objective = check_objective(objective)
-    policy = checked_policy(straight, model.d)
+    policy = as_policy(straight, model.d)
     state = None if start is None else check_state("start", start, model.d, model.tau)
     strong, weak = state_values(ppd_table(model.d, model.t, model.tau, model.p_d, policy,
                                           model.topology))

@@ -42,12 +42,12 @@ from analytic.model import (
     FloatArray,
     IntArray,
     SectionModel,
+    as_policy,
     check_probability,
     check_state,
     check_topology,
     successor_indices,
 )
-from analytic.ppd import checked_policy
 
 #: at most this many float64 entries in one forward block (start states x targets x states x counts)
 _BLOCK_ENTRIES = 1 << 21
@@ -121,7 +121,7 @@ def visit_distribution_table(d: int, t: int, tau: int = 1, straight: ArrayLike =
         coefficient of ``f_j ** m`` in the paper's polynomial for segment ``j``.
     """
     model = SectionModel(d, t, tau, 1.0, check_topology(topology))
-    policy = checked_policy(straight, model.d)
+    policy = as_policy(straight, model.d)
     d, t, tau = model.d, model.t, model.tau
     n = 2 * d * tau
     sources, weights = _predecessors(d, tau, model.topology,

@@ -40,37 +40,6 @@ from analytic.model import (
 )
 
 
-def checked_policy(straight: ArrayLike, d: int, name: str = "straight") -> FloatArray:
-    """:func:`analytic.model.as_policy`, also rejecting booleans (``True`` is not a probability).
-
-    Parameters
-    ----------
-    straight : float or array_like, shape (d, 2)
-    d : int
-        Segments per section (already validated).
-
-    Returns
-    -------
-    ndarray, float64, shape (d, 2)
-    """
-    if straight is None:
-        raise ValueError(f"{name} must be a probability or an array of shape ({d}, 2), got None")
-    if isinstance(straight, bool | np.bool_):
-        raise ValueError(f"{name} must be a probability, got the boolean {straight!r}")
-    if isinstance(straight, np.ndarray) and straight.dtype == np.bool_:
-        raise ValueError(f"{name} must hold probabilities, got a boolean array {straight!r}")
-    if isinstance(straight, list | tuple):
-        try:
-            np.asarray(straight, dtype=np.float64)
-        except (TypeError, ValueError):
-            raise ValueError(f"{name} must be a number or an array of shape ({d}, 2), "
-                             f"got {straight!r}") from None
-        items = np.asarray(straight, dtype=object).ravel().tolist()
-        if any(isinstance(x, bool | np.bool_) for x in items):
-            raise ValueError(f"{name} must hold probabilities, got booleans in {straight!r}")
-    return as_policy(straight, d, name)
-
-
 def ppd_table(d: int, t: int, tau: int = 1, p_d: float = 1.0, straight: ArrayLike = 0.5,
               topology: str = "line") -> FloatArray:
     """ppd of every segment for every start state of one robot in its section.
@@ -95,7 +64,7 @@ def ppd_table(d: int, t: int, tau: int = 1, p_d: float = 1.0, straight: ArrayLik
         ``[pos, h, c, j]`` is ppd_j for the start state ``(pos, h, c)``.
     """
     model = SectionModel(d, t, tau, p_d, check_topology(topology))  # validates
-    policy = checked_policy(straight, model.d)
+    policy = as_policy(straight, model.d)
     return _ppd(model, policy)
 
 
