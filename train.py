@@ -28,7 +28,6 @@ from __future__ import annotations
 import argparse
 import dataclasses
 import json
-import os
 import random
 import sys
 import time
@@ -38,6 +37,8 @@ from typing import Any
 
 import numpy as np
 import torch
+
+from analytic.files import atomic_path, write_json_atomic
 
 # On 2 shared cores torch's default thread pool slows PPO several-fold; set before any work.
 torch.set_num_threads(1)
@@ -227,16 +228,13 @@ def seed_everything(seed: int) -> None:
 
 def write_json(path: Path, data: Any) -> None:
     """Write JSON atomically (temporary file in the same folder, then rename)."""
-    tmp = path.with_name(f".{path.name}.{os.getpid()}.tmp")
-    tmp.write_text(json.dumps(data, indent=2, sort_keys=False, default=float) + "\n")
-    os.replace(tmp, path)
+    write_json_atomic(path, data, indent=2, default=float)
 
 
 def save_model_atomic(model: Any, path: Path) -> None:
     """``model.save`` to a temporary zip in the same folder, then rename over ``path``."""
-    tmp = path.with_name(f".{path.stem}.{os.getpid()}.tmp.zip")
-    model.save(str(tmp))
-    os.replace(tmp, path)
+    with atomic_path(path, suffix=".zip") as temporary:
+        model.save(str(temporary))
 
 
 def env_name(args: Args) -> str:

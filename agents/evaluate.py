@@ -45,6 +45,7 @@ from numpy.typing import NDArray
 
 from agents.base import TURN, PatrolPolicy, TablePolicy
 from agents.exact import INTRUDER_OBJECTIVE, INTRUDERS, intruder_value
+from analytic.files import save_figure_atomic, write_json_atomic, write_text_atomic
 from analytic.model import FenceModel, FloatArray, SectionModel
 
 MODES: tuple[str, ...] = ("coordinated", "independent")
@@ -333,31 +334,18 @@ def evaluate_run(run_dir: str | os.PathLike[str], *, mc_fences: int = 1000, mc_s
         "baseline_cache": cache,
     }
     metrics["evaluation"] = evaluation
-    _write_json(metrics_path, metrics)
+    write_json_atomic(metrics_path, metrics)
     write_plots(path, model, metrics)
-    _write_text(path / "report.md", markdown_report(path, config, metrics))
-    _write_text(path / "report.html", html_report(path, config, metrics))
+    write_text_atomic(path / "report.md", markdown_report(path, config, metrics))
+    write_text_atomic(path / "report.html", html_report(path, config, metrics))
     return evaluation
 
 
-# ----------------------------------------------------------------------------- files
-def _write_text(path: Path, text: str) -> None:
-    tmp = path.with_name(f".{path.name}.{os.getpid()}.tmp")
-    tmp.write_text(text)
-    os.replace(tmp, path)
-
-
-def _write_json(path: Path, data: Any) -> None:
-    _write_text(path, json.dumps(data, indent=2) + "\n")
-
-
-def _save_figure(fig: Any, path: Path) -> None:
-    tmp = path.with_name(f".{path.stem}.{os.getpid()}.tmp.png")
-    fig.savefig(tmp, dpi=110, bbox_inches="tight")
-    os.replace(tmp, path)
-
-
 # ----------------------------------------------------------------------------- plots
+def _save_figure(fig: Any, path: Path) -> None:
+    save_figure_atomic(fig, path, dpi=110, bbox_inches="tight")
+
+
 SHOWN_BASELINES = ("sweep", "findp[{obj}]", "opp[strong]", "optimized[{obj}]")
 
 

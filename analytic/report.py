@@ -2,8 +2,8 @@
 
 :func:`compute_report` does the analysis (pure, no I/O); :func:`render_markdown` and the
 ``figure_*`` functions turn it into text and PNG bytes; :func:`write_report` writes them all
-atomically (each file goes to a temporary file in the same folder, then ``os.replace``; the
-Markdown last), so an interrupted run leaves no half-written file behind.
+atomically (:mod:`analytic.files`: each file goes to a temporary file in the same folder, then
+``os.replace``; the Markdown last), so an interrupted run leaves no half-written file behind.
 
 What is compared: the deterministic sweep (p = 1), FindP's best constant p and the optimised
 per-state policy, for each objective of MODEL.md (``strong``, ``strong_avg``, ``weak``), and
@@ -16,7 +16,6 @@ import io
 import json
 import math
 import os
-import uuid
 from collections.abc import Callable, Mapping
 from dataclasses import dataclass, field
 from pathlib import Path
@@ -25,6 +24,8 @@ from typing import Any
 import numpy as np
 from tqdm import tqdm
 
+# Imported under this name so that tests can stand in for the writer (test_report).
+from analytic.files import write_bytes_atomic as _atomic_write
 from analytic.model import FloatArray, SectionModel, as_policy
 from analytic.objectives import long_run_frequencies, policy_value, recurrent_states
 from analytic.optimize import find_p, optimize_policy
@@ -579,20 +580,6 @@ def render_markdown(data: ReportData, figure_files: Mapping[str, str] = FIGURE_F
 
 
 # ----------------------------------------------------------------------------- writing
-def _atomic_write(path: Path, data: bytes) -> None:
-    """Write ``data`` to ``path`` through a temporary file in the same folder."""
-    # A fresh name opened exclusively ("xb") gets the usual umask permissions, unlike mkstemp.
-    temporary = path.with_name(f".{path.name}.{os.getpid()}.{uuid.uuid4().hex}.tmp")
-    try:
-        with open(temporary, "xb") as stream:
-            stream.write(data)
-        os.replace(temporary, path)
-    except BaseException:
-        if os.path.exists(temporary):
-            os.unlink(temporary)
-        raise
-
-
 @dataclass(frozen=True)
 class WrittenReport:
     """What :func:`write_report` wrote: the folder, the files (Markdown last), the numbers."""
