@@ -45,6 +45,7 @@ from numpy.typing import NDArray
 
 from agents.base import TURN, PatrolPolicy, TablePolicy
 from agents.exact import INTRUDER_OBJECTIVE, INTRUDERS, intruder_value
+from analytic.argtypes import int_at_least
 from analytic.files import save_figure_atomic, write_json_atomic, write_text_atomic
 from analytic.model import FenceModel, FloatArray, SectionModel
 
@@ -612,31 +613,8 @@ def html_report(run_dir: Path, config: dict[str, Any], metrics: dict[str, Any]) 
 
 
 # ----------------------------------------------------------------------------- command line
-def _positive_int(text: str) -> int:
-    try:
-        value = int(text)
-    except ValueError:
-        raise argparse.ArgumentTypeError(f"must be an integer >= 1, got {text!r}") from None
-    if value < 1:
-        raise argparse.ArgumentTypeError(f"must be an integer >= 1, got {text!r}")
-    return value
-
-
-def _at_least_two(text: str) -> int:
-    value = _positive_int(text)
-    if value < 2:
-        raise argparse.ArgumentTypeError(f"must be an integer >= 2, got {text!r}")
-    return value
-
-
-def _non_negative_int(text: str) -> int:
-    try:
-        value = int(text)
-    except ValueError:
-        raise argparse.ArgumentTypeError(f"must be an integer >= 0, got {text!r}") from None
-    if value < 0:
-        raise argparse.ArgumentTypeError(f"must be an integer >= 0, got {text!r}")
-    return value
+_positive_int = int_at_least(1)
+_non_negative_int = int_at_least(0)
 
 
 def add_arguments(parser: argparse.ArgumentParser) -> None:
@@ -650,7 +628,7 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
                         help="seed of the Monte Carlo runs (default 0)")
     parser.add_argument("--optimize-seed", type=_non_negative_int, default=0,
                         help="seed of optimize_policy's restarts (default 0)")
-    parser.add_argument("--optimize-restarts", type=_at_least_two, default=16,
+    parser.add_argument("--optimize-restarts", type=int_at_least(2), default=16,
                         help="restarts of optimize_policy, >= 2 (default 16)")
     parser.add_argument("--optimize-iterations", type=_positive_int, default=300,
                         help="gradient iterations of optimize_policy (default 300)")

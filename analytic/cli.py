@@ -20,15 +20,15 @@ from __future__ import annotations
 import argparse
 import importlib
 import json
-import math
 import os
 import re
 import sys
-from collections.abc import Callable, Sequence
+from collections.abc import Sequence
 from typing import Any, NoReturn
 
 import numpy as np
 
+from analytic.argtypes import int_at_least, probability, probability_list
 from analytic.model import SectionModel, check_state
 from analytic.ppd import ppd_table
 
@@ -85,51 +85,9 @@ class _Parser(argparse.ArgumentParser):
 
 
 # ----------------------------------------------------------------------------- argument types
-def _int_at_least(minimum: int) -> Callable[[str], int]:
-    def parse(text: str) -> int:
-        if not re.fullmatch(r"\s*[+-]?\d+\s*", text):
-            raise argparse.ArgumentTypeError(f"must be an integer >= {minimum}, got {text!r}")
-        value = int(text)
-        if value < minimum:
-            raise argparse.ArgumentTypeError(f"must be an integer >= {minimum}, got {text!r}")
-        return value
-
-    parse.__name__ = f"integer >= {minimum}"
-    return parse
-
-
-_positive_int = _int_at_least(1)
-_non_negative_int = _int_at_least(0)
-
-
-def _finite_float(text: str) -> float | None:
-    try:
-        value = float(text)
-    except ValueError:
-        return None
-    return value if math.isfinite(value) else None
-
-
-def _detection_probability(text: str) -> float:
-    """``--p-d``: a number in (0, 1]."""
-    value = _finite_float(text)
-    if value is None or not 0.0 < value <= 1.0:
-        raise argparse.ArgumentTypeError(f"must be a number in (0, 1], got {text!r}")
-    return value
-
-
-def _probability_list(text: str) -> tuple[float, ...]:
-    """``--p``: one probability, or a comma-separated list of them (each in [0, 1])."""
-    parts = text.split(",")
-    values: list[float] = []
-    for part in parts:
-        value = _finite_float(part)
-        if value is None or not 0.0 <= value <= 1.0:
-            raise argparse.ArgumentTypeError(
-                f"must be probabilities in [0, 1] separated by commas, got {part.strip()!r}"
-                + (f" in {text!r}" if len(parts) > 1 else ""))
-        values.append(value)
-    return tuple(values)
+_positive_int = int_at_least(1)
+_non_negative_int = int_at_least(0)
+_detection_probability = probability(low_open=True)  # --p-d: (0, 1]
 
 
 def _state_triple(text: str) -> tuple[int, int, int]:
@@ -199,7 +157,7 @@ def build_parser() -> argparse.ArgumentParser:
         description="ppd_j(s) for start states s and every segment j of the section, plus the "
                     "strong (min over unoccupied j) and weak (mean) value of each state.")
     _add_model_arguments(ppd)
-    ppd.add_argument("--p", type=_probability_list, default=(DEFAULT_P,), metavar="P",
+    ppd.add_argument("--p", type=probability_list, default=(DEFAULT_P,), metavar="P",
                      help=f"straight-probability: one number (constant policy, default "
                           f"{DEFAULT_P}) or 2*D comma-separated numbers, the per-state "
                           "policy p[pos, h] in the order p[0,+1], p[0,-1], p[1,+1], ...")

@@ -40,6 +40,7 @@ from typing import Any
 import numpy as np
 from numpy.typing import ArrayLike, NDArray
 
+from analytic.argtypes import int_at_least, probability, probability_list
 from analytic.files import save_figure_atomic
 from analytic.model import (
     FloatArray,
@@ -638,46 +639,8 @@ def save_plot(result: ValidationResult, path: str | os.PathLike[str]) -> Path:
 
 
 # ----------------------------------------------------------------------------- command line
-def _positive_int(text: str) -> int:
-    try:
-        value = int(text)
-    except ValueError:
-        raise argparse.ArgumentTypeError(f"must be an integer >= 1, got {text!r}") from None
-    if value < 1:
-        raise argparse.ArgumentTypeError(f"must be an integer >= 1, got {text!r}")
-    return value
-
-
-def _non_negative_int(text: str) -> int:
-    try:
-        value = int(text)
-    except ValueError:
-        raise argparse.ArgumentTypeError(f"must be an integer >= 0, got {text!r}") from None
-    if value < 0:
-        raise argparse.ArgumentTypeError(f"must be an integer >= 0, got {text!r}")
-    return value
-
-
-def _unit_float(low_open: bool, high_open: bool) -> Any:
-    interval = f"{'(' if low_open else '['}0, 1{')' if high_open else ']'}"
-
-    def parse(text: str) -> float:
-        try:
-            value = float(text)
-        except ValueError:
-            raise argparse.ArgumentTypeError(f"must be a number in {interval}, "
-                                             f"got {text!r}") from None
-        ok = (value > 0 if low_open else value >= 0) and (value < 1 if high_open else value <= 1)
-        if not ok:
-            raise argparse.ArgumentTypeError(f"must be a number in {interval}, got {text!r}")
-        return value
-
-    return parse
-
-
-def _probability_list(text: str) -> tuple[float, ...]:
-    parse = _unit_float(False, False)
-    return tuple(parse(part) for part in text.split(","))
+_positive_int = int_at_least(1)
+_non_negative_int = int_at_least(0)
 
 
 def add_arguments(parser: argparse.ArgumentParser) -> None:
@@ -692,10 +655,10 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
                        help=f"penetration time in steps (default {DEFAULT_T})")
     model.add_argument("--tau", type=_positive_int, default=DEFAULT_TAU,
                        help=f"steps a turn-around costs (default {DEFAULT_TAU})")
-    model.add_argument("--p-d", type=_unit_float(True, False), default=DEFAULT_P_D,
+    model.add_argument("--p-d", type=probability(low_open=True), default=DEFAULT_P_D,
                        help=f"detection probability per step, in (0, 1] (default {DEFAULT_P_D})")
     model.add_argument("--topology", choices=("line", "ring"), default="line")
-    parser.add_argument("--p", type=_probability_list, default=(DEFAULT_P,), metavar="P",
+    parser.add_argument("--p", type=probability_list, default=(DEFAULT_P,), metavar="P",
                         help=f"straight-probability: one number (default {DEFAULT_P}) or 2*D "
                              "comma-separated numbers p[pos, h] in the order p[0,+1], p[0,-1], "
                              "p[1,+1], ...")
@@ -703,7 +666,7 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     sim.add_argument("--n", type=_positive_int, default=DEFAULT_N,
                      help=f"patrols per start state (default {DEFAULT_N:,})")
     sim.add_argument("--seed", type=_non_negative_int, default=0, help="seed (default 0)")
-    sim.add_argument("--confidence", type=_unit_float(True, True), default=0.95,
+    sim.add_argument("--confidence", type=probability(low_open=True, high_open=True), default=0.95,
                      help="interval level (default 0.95)")
     sim.add_argument("--chains", type=_positive_int, default=DEFAULT_CHAINS,
                      help=f"long-run: independent patrols, >= 2 (default {DEFAULT_CHAINS})")

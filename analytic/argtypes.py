@@ -1,0 +1,83 @@
+"""argparse ``type=`` parsers shared by every command line of the project.
+
+Each parser takes the argument's text and returns the value, or raises
+``argparse.ArgumentTypeError`` with a message that ends in the offending text; argparse puts
+the flag in front, e.g. ``argument --d: must be an integer >= 1, got '0'``.
+"""
+
+from __future__ import annotations
+
+import argparse
+import math
+import re
+from collections.abc import Callable
+
+__all__ = ["int_at_least", "probability", "probability_list"]
+
+_INTEGER = re.compile(r"\s*[+-]?\d+\s*")
+
+
+def int_at_least(minimum: int) -> Callable[[str], int]:
+    """A parser of decimal integers ``>= minimum`` (optional sign, surrounding blanks allowed).
+
+    Anything else, ``"1.5"``, ``"1e3"`` or ``"1_000"`` included, gives
+    ``must be an integer >= {minimum}, got '{text}'``.
+    """
+
+    def parse(text: str) -> int:
+        if not _INTEGER.fullmatch(text) or int(text) < minimum:
+            raise argparse.ArgumentTypeError(f"must be an integer >= {minimum}, got {text!r}")
+        return int(text)
+
+    parse.__name__ = f"integer >= {minimum}"
+    return parse
+
+
+def _finite_float(text: str) -> float | None:
+    try:
+        value = float(text)
+    except ValueError:
+        return None
+    return value if math.isfinite(value) else None
+
+
+def _in_unit_interval(value: float, low_open: bool, high_open: bool) -> bool:
+    above = value > 0.0 if low_open else value >= 0.0
+    below = value < 1.0 if high_open else value <= 1.0
+    return above and below
+
+
+def probability(*, low_open: bool = False, high_open: bool = False) -> Callable[[str], float]:
+    """A parser of finite numbers in [0, 1], with 0 (``low_open``) or 1 (``high_open``) left out.
+
+    Anything else, NaN included, gives ``must be a number in (0, 1], got '{text}'`` (the
+    interval as configured).
+    """
+    interval = f"{'(' if low_open else '['}0, 1{')' if high_open else ']'}"
+
+    def parse(text: str) -> float:
+        value = _finite_float(text)
+        if value is None or not _in_unit_interval(value, low_open, high_open):
+            raise argparse.ArgumentTypeError(f"must be a number in {interval}, got {text!r}")
+        return value
+
+    parse.__name__ = f"number in {interval}"
+    return parse
+
+
+def probability_list(text: str) -> tuple[float, ...]:
+    """Parse one probability, or a comma-separated list of them, each a finite number in [0, 1].
+
+    A bad entry gives ``must be probabilities in [0, 1] separated by commas, got '{entry}'``,
+    followed by `` in '{text}'`` when there is more than one entry.
+    """
+    parts = text.split(",")
+    values: list[float] = []
+    for part in parts:
+        value = _finite_float(part)
+        if value is None or not _in_unit_interval(value, False, False):
+            raise argparse.ArgumentTypeError(
+                f"must be probabilities in [0, 1] separated by commas, got {part.strip()!r}"
+                + (f" in {text!r}" if len(parts) > 1 else ""))
+        values.append(value)
+    return tuple(values)
