@@ -9,7 +9,6 @@ from __future__ import annotations
 
 from typing import Any
 
-import gymnasium
 import numpy as np
 from gymnasium import spaces
 from gymnasium.utils import seeding
@@ -21,10 +20,18 @@ from pettingzoo.utils.conversions import parallel_to_aec_wrapper
 from analytic.model import FenceModel, FloatArray, check_int
 from fence_env.engine import EngineStep, FenceEngine, IntruderRecord
 from fence_env.intruders import Intruder
-from fence_env.render import render_ansi, render_rgb
+from fence_env.render import RENDER_MODES, check_render_mode, render_frame
 
 AgentID = str
-RENDER_MODES: tuple[str, ...] = ("human", "ansi", "rgb_array")
+
+
+def start_option(options: dict[str, Any] | None) -> Any:
+    """The ``"start"`` entry of ``reset(options=...)`` (None without one); other keys ignored."""
+    if options is None:
+        return None
+    if not isinstance(options, dict):
+        raise ValueError(f"options must be a dict or None, got {options!r}")
+    return options.get("start")
 
 
 class FencePatrolEnv(ParallelEnv[AgentID, NDArray[np.float32], int]):
@@ -136,10 +143,7 @@ class FencePatrolEnv(ParallelEnv[AgentID, NDArray[np.float32], int]):
                  topology: str = "line") -> None:
         model = FenceModel(num_segments, num_robots, tau, penetration_time, p_detect, topology)  # type: ignore[arg-type]
         self.max_cycles = check_int("max_cycles", max_cycles)
-        if render_mode is not None and render_mode not in RENDER_MODES:
-            raise ValueError(f"render_mode must be None or one of {RENDER_MODES}, "
-                             f"got {render_mode!r}")
-        self.render_mode = render_mode
+        self.render_mode = check_render_mode(render_mode)
         self.model = model
         self.engine = FenceEngine(model, num_envs=1, intruder=intruder, attack_rate=attack_rate,
                                   defender_policy=defender_policy, reward_mode=reward_mode,
@@ -187,12 +191,7 @@ class FencePatrolEnv(ParallelEnv[AgentID, NDArray[np.float32], int]):
               ) -> tuple[dict[AgentID, NDArray[np.float32]], dict[AgentID, dict[str, Any]]]:
         if seed is not None or self._rng is None:
             self._rng, _ = seeding.np_random(seed)
-        start = None
-        if options is not None:
-            if not isinstance(options, dict):
-                raise ValueError(f"options must be a dict or None, got {options!r}")
-            start = options.get("start")
-        events = self.engine.reset(self._rng, start=start)
+        events = self.engine.reset(self._rng, start=start_option(options))
         self.agents = self.possible_agents[:]
         self.num_cycles = 0
         if self.render_mode == "human":
@@ -246,17 +245,7 @@ class FencePatrolEnv(ParallelEnv[AgentID, NDArray[np.float32], int]):
         return {agent: {"intruders": per_robot[r]} for r, agent in enumerate(self.possible_agents)}
 
     def render(self) -> str | NDArray[np.uint8] | None:
-        if self.render_mode is None:
-            gymnasium.logger.warn("You are calling render method without specifying any "
-                                  "render mode.")
-            return None
-        if self.render_mode == "rgb_array":
-            return render_rgb(self.engine)
-        frame = render_ansi(self.engine)
-        if self.render_mode == "ansi":
-            return frame
-        print(frame)
-        return None
+        return render_frame(self.engine, self.render_mode)
 
     def close(self) -> None:
         """Nothing to release (no window)."""

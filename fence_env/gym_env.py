@@ -15,9 +15,9 @@ from numpy.typing import ArrayLike, NDArray
 
 from analytic.model import FenceModel, FloatArray, check_int
 from fence_env.engine import EngineStep, FenceEngine, IntruderRecord
-from fence_env.env import RENDER_MODES
+from fence_env.env import start_option
 from fence_env.intruders import Intruder
-from fence_env.render import render_ansi, render_rgb
+from fence_env.render import RENDER_MODES, check_render_mode, render_frame
 
 GYM_ENV_ID = "FencePatrol-v0"
 
@@ -88,10 +88,7 @@ class FencePatrolGymEnv(gymnasium.Env[NDArray[np.float32], np.int64]):
         model = FenceModel(num_segments, num_robots, tau, penetration_time, p_detect,
                            topology)  # type: ignore[arg-type]
         self.max_cycles = check_int("max_cycles", max_cycles)
-        if render_mode is not None and render_mode not in RENDER_MODES:
-            raise ValueError(f"render_mode must be None or one of {RENDER_MODES}, "
-                             f"got {render_mode!r}")
-        self.render_mode = render_mode
+        self.render_mode = check_render_mode(render_mode)
         self.model = model
         self.engine = FenceEngine(model, num_envs=1, intruder=intruder, attack_rate=attack_rate,
                                   defender_policy=defender_policy, reward_mode="team",
@@ -113,12 +110,7 @@ class FencePatrolGymEnv(gymnasium.Env[NDArray[np.float32], np.int64]):
     def reset(self, *, seed: int | None = None, options: dict[str, Any] | None = None
               ) -> tuple[NDArray[np.float32], dict[str, Any]]:
         super().reset(seed=seed)
-        start = None
-        if options is not None:
-            if not isinstance(options, dict):
-                raise ValueError(f"options must be a dict or None, got {options!r}")
-            start = options.get("start")
-        events = self.engine.reset(self.np_random, start=start)
+        events = self.engine.reset(self.np_random, start=start_option(options))
         self.num_cycles = 0
         if self.render_mode == "human":
             self.render()
@@ -151,17 +143,7 @@ class FencePatrolGymEnv(gymnasium.Env[NDArray[np.float32], np.int64]):
                 "penetrated": int(events.penetrated[0])}
 
     def render(self) -> str | NDArray[np.uint8] | None:
-        if self.render_mode is None:
-            gymnasium.logger.warn("You are calling render method without specifying any "
-                                  "render mode.")
-            return None
-        if self.render_mode == "rgb_array":
-            return render_rgb(self.engine)
-        frame = render_ansi(self.engine)
-        if self.render_mode == "ansi":
-            return frame
-        print(frame)
-        return None
+        return render_frame(self.engine, self.render_mode)
 
 
 def register_gym_env() -> None:

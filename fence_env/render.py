@@ -20,10 +20,14 @@ followed by the time and the detections / penetrations of the step.
 
 from __future__ import annotations
 
+import gymnasium
 import numpy as np
 from numpy.typing import NDArray
 
 from fence_env.engine import FenceEngine
+
+#: the render modes of both environments (``metadata["render_modes"]``)
+RENDER_MODES: tuple[str, ...] = ("human", "ansi", "rgb_array")
 
 ROBOT_CHARS = {(0, False): ">", (1, False): "<", (0, True): "}", (1, True): "{"}
 
@@ -125,3 +129,33 @@ def render_rgb(engine: FenceEngine, fence: int = 0) -> NDArray[np.uint8]:
         block = img[0:CELL, seg * CELL:(seg + 1) * CELL]
         block[_TRIANGLES[h]] = colour
     return img
+
+
+# ----------------------------------------------------------------------------- env helpers
+def check_render_mode(render_mode: str | None) -> str | None:
+    """``render_mode`` if it is None or one of :data:`RENDER_MODES`, else ``ValueError``."""
+    if render_mode is not None and render_mode not in RENDER_MODES:
+        raise ValueError(f"render_mode must be None or one of {RENDER_MODES}, "
+                         f"got {render_mode!r}")
+    return render_mode
+
+
+def render_frame(engine: FenceEngine, render_mode: str | None) -> str | NDArray[np.uint8] | None:
+    """An environment's ``render()`` for fence 0 of ``engine``.
+
+    ``"rgb_array"``: the :func:`render_rgb` image; ``"ansi"``: the :func:`render_ansi` text;
+    ``"human"``: prints the text and returns None; None: warns (as Gymnasium's envs do) and
+    returns None.
+    """
+    if render_mode is None:
+        gymnasium.logger.warn("You are calling render method without specifying any "
+                              "render mode.")
+        return None
+    if render_mode == "rgb_array":
+        return render_rgb(engine)
+    frame = render_ansi(engine)
+    if render_mode == "ansi":
+        return frame
+    print(frame)
+    return None
+
