@@ -185,6 +185,21 @@ def _stationary(matrix: FloatArray) -> FloatArray:
     return pi / pi.sum()
 
 
+def _chain_from(d: int, tau: int, policy: FloatArray, topology: str,
+                start: tuple[int, int, int]
+                ) -> tuple[tuple[NDArray[np.int64], NDArray[np.int64], FloatArray], int,
+                           list[int], list[list[int]]]:
+    """The chain of a validated policy seen from ``start``.
+
+    Returns its :func:`_edges`, the flat index of ``start``, the states reachable from it and
+    the closed classes among them (:func:`_closed_classes`).
+    """
+    edges = _edges(d, tau, policy, topology)
+    start_index = (start[0] * 2 + start[1]) * tau + start[2]
+    reachable, closed = _closed_classes(_adjacency(*edges), start_index)
+    return edges, start_index, reachable, closed
+
+
 def reachable_closed_classes(d: int, tau: int, policy: FloatArray, topology: str,
                              start: tuple[int, int, int] = (0, 0, 0)) -> list[NDArray[np.int64]]:
     """Closed classes (flat state indices, sorted) reachable from ``start``; inputs pre-validated.
@@ -198,10 +213,7 @@ def reachable_closed_classes(d: int, tau: int, policy: FloatArray, topology: str
     -------
     list of int arrays, one per closed class (at least one).
     """
-    straight_next, turn_next, p_straight = _edges(d, tau, policy, topology)
-    adjacency = _adjacency(straight_next, turn_next, p_straight)
-    start_index = (start[0] * 2 + start[1]) * tau + start[2]
-    _, closed = _closed_classes(adjacency, start_index)
+    _, _, _, closed = _chain_from(d, tau, policy, topology, start)
     return [np.asarray(comp, dtype=np.int64) for comp in closed]
 
 
@@ -229,12 +241,8 @@ def recurrent_states(d: int, tau: int = 1, straight: ArrayLike = 0.5, topology: 
     """
     d, tau, topology, state = _check_chain_args(d, tau, topology, start)
     policy = as_policy(straight, d)
-    straight_next, turn_next, p_straight = _edges(d, tau, policy, topology)
-    adjacency = _adjacency(straight_next, turn_next, p_straight)
-    start_index = (state[0] * 2 + state[1]) * tau + state[2]
-    _, closed = _closed_classes(adjacency, start_index)
     mask = np.zeros(2 * d * tau, dtype=bool)
-    for comp in closed:
+    for comp in reachable_closed_classes(d, tau, policy, topology, state):
         mask[comp] = True
     return mask.reshape(d, 2, tau)
 
@@ -260,11 +268,8 @@ def long_run_frequencies(d: int, tau: int = 1, straight: ArrayLike = 0.5,
     """
     d, tau, topology, state = _check_chain_args(d, tau, topology, start)
     policy = as_policy(straight, d)
-    straight_next, turn_next, p_straight = _edges(d, tau, policy, topology)
-    adjacency = _adjacency(straight_next, turn_next, p_straight)
-    start_index = (state[0] * 2 + state[1]) * tau + state[2]
-    reachable, closed = _closed_classes(adjacency, start_index)
-    matrix = _transition_matrix(straight_next, turn_next, p_straight)
+    edges, start_index, reachable, closed = _chain_from(d, tau, policy, topology, state)
+    matrix = _transition_matrix(*edges)
     n = matrix.shape[0]
     in_closed = np.zeros(n, dtype=bool)
     for comp in closed:
