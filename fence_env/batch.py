@@ -188,6 +188,20 @@ def _free_step(pos: int, h: int, u: float, p_flat: FloatArray, straight_flat: In
 
 
 @njit(cache=True)
+def _detection(rng: np.uint64, visits: int, certain: bool, detect: FloatArray
+               ) -> tuple[np.uint64, bool]:
+    """Whether an intruder whose segment the robot visited ``visits`` times is detected.
+
+    ``certain`` (p_d = 1): iff it was visited, drawing nothing; else one uniform against
+    ``detect[visits]`` (:func:`_detect_table`). Returns the new generator state too.
+    """
+    if certain:
+        return rng, visits > 0
+    rng, u = _uniform(rng)
+    return rng, u < detect[visits]
+
+
+@njit(cache=True)
 def _replay_kernel(p_flat: FloatArray, straight_flat: IntArray, d: int, tau: int, pos: int,
                    h: int,
                    c: int, uniforms: FloatArray, steps: int) -> tuple[IntArray, int]:
@@ -237,22 +251,12 @@ def _patrol_kernel(p_flat: FloatArray, straight_flat: IntArray, d: int, t: int, 
                 pos, h, c = _free_step(pos, h, u, p_flat, straight_flat, d, tau)
             visits[pos] += 1
         if only_segment >= 0:
-            v = visits[only_segment]
-            if certain:
-                hit = v > 0
-            else:
-                rng, u = _uniform(rng)
-                hit = u < detect[v]
+            rng, hit = _detection(rng, visits[only_segment], certain, detect)
             if hit:
                 detected[only_segment] += 1
             continue
         for j in range(d):
-            v = visits[j]
-            if certain:
-                hit = v > 0
-            else:
-                rng, u = _uniform(rng)
-                hit = u < detect[v]
+            rng, hit = _detection(rng, visits[j], certain, detect)
             seen[j] = hit
             detected[j] += np.int64(hit)
         if d > 1:
@@ -327,11 +331,7 @@ def _long_run_kernel(p_flat: FloatArray, straight_flat: IntArray, d: int, t: int
             if active[kind, done]:
                 active[kind, done] = False
                 v = cum[target[kind, done]] - snapshot[kind, done]
-                if certain:
-                    hit = v > 0
-                else:
-                    rng, u = _uniform(rng)
-                    hit = u < detect[v]
+                rng, hit = _detection(rng, v, certain, detect)
                 totals[2 * kind + 1] += 1
                 if hit:
                     totals[2 * kind] += 1
