@@ -11,7 +11,7 @@ Subcommands
 
 Every analytic subcommand prints an aligned table by default and, with ``--json``, one JSON
 object whose schema (``schema_version`` :data:`SCHEMA_VERSION`) is documented in
-``docs/readme/cli.md``. Bad input prints one line ``fence-patrol: error: argument ...: ...``
+the README (section "Command line"). Bad input prints one line ``fence-patrol: error: argument ...: ...``
 to stderr and exits with status 2, as argparse does, but without the usage block.
 """
 
@@ -123,7 +123,7 @@ def _add_model_arguments(parser: argparse.ArgumentParser) -> None:
 
 def _add_output_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--json", action="store_true",
-                        help="print one JSON object (schema in docs/readme/cli.md) instead of "
+                        help="print one JSON object (schema in the README) instead of "
                              "a table")
 
 
