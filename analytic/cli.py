@@ -10,9 +10,10 @@ Subcommands
 ``evaluate``  evaluation of a training run (delegated to :mod:`agents.evaluate`)
 
 Every analytic subcommand prints an aligned table by default and, with ``--json``, one JSON
-object whose schema (``schema_version`` :data:`SCHEMA_VERSION`) is documented in
-the README (section "Command line"). Bad input prints one line ``fence-patrol: error: argument ...: ...``
-to stderr and exits with status 2, as argparse does, but without the usage block.
+object whose schema (``schema_version`` :data:`SCHEMA_VERSION`) is documented in the README
+(section "Command line"). Bad input prints one line
+``fence-patrol: error: argument ...: ...`` to stderr and exits with status 2, as argparse
+does, but without the usage block.
 """
 
 from __future__ import annotations
