@@ -847,6 +847,8 @@ def optimize_policy(d: int, t: int, tau: int = 1, p_d: float = 1.0, objective: s
        along the least-norm point of the hull of the gradients of the nearly-active ppd
        polynomials (joint moves that pass the kinks), and for every objective a coordinate-wise
        search (0, 1 and a shrinking grid for each choice), evaluated by the exact numpy engine.
+    5. The best policy rounded to the grids of step 2^-1 .. 2^-10, kept where strictly better
+       (an optimum on a kink is often a simple fraction the polish only approaches).
 
     Every candidate is evaluated exactly; the best is returned with its value recomputed by
     :func:`analytic.objectives.policy_value`. It is a heuristic: with ``tau > 1`` in particular
@@ -998,4 +1000,13 @@ def _search_single_thread(problem: _Problem, chain: _Chain, best_p: float,
             evaluations += count
         if new_value > value:
             candidates.append((new_value, "polished", new_policy))
+    # Stage 5: a max-min optimum sits on a kink that the polish approaches but does not hit
+    # (0.5036 where 0.5 is exact); the best policy rounded to coarse dyadic grids often lands
+    # on it. A rounded policy replaces the best only if it is strictly better.
+    best_policy = max(candidates, key=lambda c: c[0])[2]
+    rounded = np.stack([np.round(best_policy * 2.0**k) / 2.0**k for k in range(1, 11)])
+    values = _exact_values(problem, chain, rounded)
+    evaluations += rounded.shape[0]
+    for v, pol in zip(values, rounded, strict=True):
+        candidates.append((float(v), "rounded", pol))
     return evaluations

@@ -213,7 +213,7 @@ def test_optimize_policy_finds_the_model_md_improvement() -> None:
     result = optimize_policy(5, 8, 1, 1.0, "strong", seed=0)
     assert result.straight.shape == (5, 2)
     assert result.find_p_value == pytest.approx(0.378, abs=1e-3)
-    assert result.value >= 0.5 - 1e-6
+    assert result.value >= 0.5 - 1e-12  # MODEL.md: per-state policies reach at least 0.5
     assert result.value == policy_value(5, 8, 1, 1.0, result.straight, "strong")
     assert result.improvement > 0.1
 
