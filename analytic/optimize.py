@@ -54,6 +54,7 @@ _MAX_CELLS = 4096
 #: 348 us vs 46 us at d=24, t=30)
 _GATHER_WORK_LIMIT = 2500
 #: distinct graphs whose best candidate gets the exact polish in optimize_policy
+_ROUNDING_GRIDS = 64  # stage 5 tries the grids 1/2 .. 1/64
 _POLISHED_GRAPHS = 3
 #: budget of float64 entries per batch of the vectorised recursion (memory, ~32 MB)
 _BATCH_ENTRIES = 4_000_000
@@ -847,7 +848,7 @@ def optimize_policy(d: int, t: int, tau: int = 1, p_d: float = 1.0, objective: s
        along the least-norm point of the hull of the gradients of the nearly-active ppd
        polynomials (joint moves that pass the kinks), and for every objective a coordinate-wise
        search (0, 1 and a shrinking grid for each choice), evaluated by the exact numpy engine.
-    5. The best policy rounded to the grids of step 2^-1 .. 2^-10, kept where strictly better
+    5. The best policy rounded to the grids of step 1/n, n = 2..64, kept where strictly better
        (an optimum on a kink is often a simple fraction the polish only approaches).
 
     Every candidate is evaluated exactly; the best is returned with its value recomputed by
@@ -1001,10 +1002,10 @@ def _search_single_thread(problem: _Problem, chain: _Chain, best_p: float,
         if new_value > value:
             candidates.append((new_value, "polished", new_policy))
     # Stage 5: a max-min optimum sits on a kink that the polish approaches but does not hit
-    # (0.5036 where 0.5 is exact); the best policy rounded to coarse dyadic grids often lands
-    # on it. A rounded policy replaces the best only if it is strictly better.
+    # (0.5036 where 0.5 is exact, 0.523810 where 11/21 is); the best policy rounded to the
+    # grids of step 1/n often lands on it. A rounding replaces the best only if strictly better.
     best_policy = max(candidates, key=lambda c: c[0])[2]
-    rounded = np.stack([np.round(best_policy * 2.0**k) / 2.0**k for k in range(1, 11)])
+    rounded = np.stack([np.round(best_policy * n) / n for n in range(2, _ROUNDING_GRIDS + 1)])
     values = _exact_values(problem, chain, rounded)
     evaluations += rounded.shape[0]
     for v, pol in zip(values, rounded, strict=True):
