@@ -292,3 +292,15 @@ def test_default_model_optimises_quickly(objective: str) -> None:
     assert time.process_time() - started < 30.0
     assert result.value >= result.find_p_value
     assert result.value == policy_value(8, 12, 1, 0.9, result.straight, objective)
+
+
+def test_figure_4_per_location_weak_needs_a_per_state_policy() -> None:
+    # The paper's Figure 4 (d = t = 5, robot at pos 3 heading +1): the best constant p is the
+    # sweep (mean ppd over the unoccupied segments rises on [0, 1], value 0.5 at p = 1), while
+    # turning once reaches segments 2, 1, 0: 3 of the 4 unoccupied ones, the most possible in
+    # 5 steps, since segment 4 lies the other way.
+    p, value = find_p(5, 5, 1, 1.0, "weak", start=(3, 0, 0))
+    assert (p, value) == (pytest.approx(1.0, abs=1e-6), pytest.approx(0.5, abs=1e-12))
+    best = optimize_policy(5, 5, 1, 1.0, "weak", start=(3, 0, 0), seed=0)
+    assert best.value == pytest.approx(0.75, abs=1e-12)
+    assert best.straight[3, 0] == 0.0  # it turns at the start state
