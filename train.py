@@ -38,14 +38,14 @@ from typing import Any
 import numpy as np
 import torch
 
+from agents.exact import INTRUDERS
+from agents.vec_env import SCOPES
 from analytic.files import atomic_path, write_json_atomic
+from fence_env.engine import REWARD_MODES
 
 # On 2 shared cores torch's default thread pool slows PPO several-fold; set before any work.
 torch.set_num_threads(1)
 
-INTRUDERS = ("random", "full_knowledge", "full_knowledge_timed", "partial_knowledge")
-REWARD_MODES = ("section", "team")
-SCOPES = ("section", "fence")
 
 
 @dataclass

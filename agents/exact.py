@@ -21,9 +21,9 @@ import numpy as np
 from numpy.typing import ArrayLike
 
 from analytic.model import SectionModel, as_policy
+from fence_env.intruders import INTRUDER_NAMES
 
-INTRUDERS: tuple[str, ...] = ("random", "full_knowledge", "full_knowledge_timed",
-                              "partial_knowledge")
+INTRUDERS: tuple[str, ...] = INTRUDER_NAMES
 #: the long-run objective of MODEL.md that each intruder model realises
 INTRUDER_OBJECTIVE: dict[str, str] = {
     "random": "weak",
