@@ -300,26 +300,28 @@ def state_values(table: ArrayLike) -> tuple[FloatArray, FloatArray]:
 
     Parameters
     ----------
-    table : array_like, shape (d, 2, tau, d)
+    table : array_like, shape (..., d, 2, tau, d)
         ``[pos, h, c, j]`` = ppd of segment j from start state (pos, h, c), as
-        :func:`analytic.ppd.ppd_table` returns.
+        :func:`analytic.ppd.ppd_table` returns; leading axes (e.g. a batch of policies) are
+        kept.
 
     Returns
     -------
-    strong, weak : ndarray, float64, shape (d, 2, tau)
+    strong, weak : ndarray, float64, shape (..., d, 2, tau)
         Minimum / mean of ppd over the unoccupied segments ``j != pos``. With ``d = 1`` there is
         none; both are then :data:`EMPTY_VALUE` (= 1: no intruder can enter).
     """
     arr = np.asarray(table, dtype=np.float64)
-    if arr.ndim != 4 or arr.shape[1] != 2 or arr.shape[3] != arr.shape[0] or arr.shape[0] < 1:
+    if (arr.ndim < 4 or arr.shape[-3] != 2 or arr.shape[-1] != arr.shape[-4]
+            or arr.shape[-4] < 1):
         raise ValueError(f"table must have shape (d, 2, tau, d), got shape {arr.shape}")
-    d = arr.shape[0]
+    d = arr.shape[-1]
     if d == 1:
-        ones = np.full(arr.shape[:3], EMPTY_VALUE)
+        ones = np.full(arr.shape[:-1], EMPTY_VALUE)
         return ones, ones.copy()
     occupied = np.eye(d, dtype=bool)[:, None, None, :]  # [pos, ., ., j]: j == pos
-    strong = np.where(occupied, np.inf, arr).min(axis=3)
-    weak = np.where(occupied, 0.0, arr).sum(axis=3) / (d - 1)
+    strong = np.where(occupied, np.inf, arr).min(axis=-1)
+    weak = np.where(occupied, 0.0, arr).sum(axis=-1) / (d - 1)
     return strong, weak
 
 

@@ -38,6 +38,7 @@ from analytic.objectives import (
     long_run_frequencies,
     policy_value,
     reachable_closed_classes,
+    state_values,
 )
 from analytic.ppd import ppd_table
 
@@ -153,13 +154,10 @@ def _batched_ppd(model: SectionModel, chain: _Chain, policies: FloatArray) -> Fl
 
 
 def _batched_state_values(chain: _Chain, ppd: FloatArray) -> tuple[FloatArray, FloatArray]:
-    """Strong and weak values (B, n) from batched ppd (B, n, d); both 1 when d = 1."""
-    if chain.d == 1:
-        ones = np.ones(ppd.shape[:2])
-        return ones, ones.copy()
-    strong = np.where(chain.occupied[None], np.inf, ppd).min(axis=2)
-    weak = np.where(chain.occupied[None], 0.0, ppd).sum(axis=2) / (chain.d - 1)
-    return strong, weak
+    """Strong and weak values (B, n) from batched ppd (B, n, d) (:func:`state_values`)."""
+    batch = ppd.shape[0]
+    strong, weak = state_values(ppd.reshape(batch, chain.d, 2, chain.tau, chain.d))
+    return strong.reshape(batch, chain.n), weak.reshape(batch, chain.n)
 
 
 def _constant_frequencies(chain: _Chain, p: FloatArray) -> FloatArray:
