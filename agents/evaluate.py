@@ -232,12 +232,12 @@ def _baselines(section: SectionModel, cached: dict[str, Any] | None, seed: int,
 
 def long_run_average_ppd(section: SectionModel, straight: FloatArray) -> FloatArray:
     """``a_j = sum_s pi(s) ppd_j(s)`` along one section, shape (d,)."""
-    from analytic.objectives import long_run_frequencies
+    from analytic.objectives import average_ppd, long_run_frequencies
     from analytic.ppd import ppd_table
 
     freq = long_run_frequencies(section.d, section.tau, straight, section.topology)
     table = ppd_table(section.d, section.t, section.tau, section.p_d, straight, section.topology)
-    return np.asarray(np.tensordot(freq, table, axes=3))
+    return average_ppd(freq, table)
 
 
 def reference_policy_name(intruder: str) -> str:

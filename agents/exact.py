@@ -21,7 +21,7 @@ import numpy as np
 from numpy.typing import ArrayLike
 
 from analytic.model import SectionModel, as_policy
-from fence_env.intruders import INTRUDER_NAMES
+from fence_env.intruders import INTRUDER_NAMES, TIE_TOLERANCE
 
 INTRUDERS: tuple[str, ...] = INTRUDER_NAMES
 #: the long-run objective of MODEL.md that each intruder model realises
@@ -30,8 +30,6 @@ INTRUDER_OBJECTIVE: dict[str, str] = {
     "full_knowledge": "strong_avg",
     "full_knowledge_timed": "strong",
 }
-#: ties between average ppd values, as the environment's intruders break them
-TIE_TOLERANCE = 1e-12
 
 
 def check_intruder(intruder: object) -> str:
@@ -52,7 +50,7 @@ def partial_knowledge_value(section: SectionModel, straight: ArrayLike) -> float
     -------
     float
     """
-    from analytic.objectives import long_run_frequencies
+    from analytic.objectives import average_ppd, long_run_frequencies
     from analytic.ppd import ppd_table
 
     d, tau = section.d, section.tau
@@ -61,7 +59,7 @@ def partial_knowledge_value(section: SectionModel, straight: ArrayLike) -> float
         return 1.0  # no free segment: nobody can enter (as analytic.objectives defines it)
     freq = long_run_frequencies(d, tau, policy, section.topology)  # (d, 2, tau)
     table = ppd_table(d, section.t, tau, section.p_d, policy, section.topology)  # (d,2,tau,d)
-    average = np.tensordot(freq, table, axes=3)  # (d,)
+    average = average_ppd(freq, table)  # (d,)
     # a_j with the robot's own segment excluded, for every robot position: (d, d)
     masked = np.where(np.eye(d, dtype=bool), np.inf, average[None, :])
     lowest = masked.min(axis=1, keepdims=True)

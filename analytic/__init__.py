@@ -17,6 +17,7 @@ from analytic.model import (
 )
 from analytic.objectives import (
     OBJECTIVES,
+    average_ppd,
     long_run_frequencies,
     policy_value,
     recurrent_states,
@@ -32,6 +33,7 @@ __all__ = [
     "OptimizedPolicy",
     "SectionModel",
     "as_policy",
+    "average_ppd",
     "fence_ppd",
     "find_p",
     "first_arrival_table",

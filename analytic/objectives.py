@@ -325,6 +325,28 @@ def state_values(table: ArrayLike) -> tuple[FloatArray, FloatArray]:
     return strong, weak
 
 
+def average_ppd(frequencies: ArrayLike, table: ArrayLike) -> FloatArray:
+    """Long-run average ppd of every segment, ``a_j = sum_s pi(s) ppd_j(s)``.
+
+    Parameters
+    ----------
+    frequencies : array_like, shape (d, 2, tau)
+        State frequencies, e.g. :func:`long_run_frequencies`.
+    table : array_like, shape (d, 2, tau, d)
+        A ppd table (:func:`analytic.ppd.ppd_table`) of the same policy.
+
+    Returns
+    -------
+    ndarray, float64, shape (d,)
+    """
+    freq = np.asarray(frequencies, dtype=np.float64)
+    arr = np.asarray(table, dtype=np.float64)
+    if arr.ndim != 4 or freq.shape != arr.shape[:3]:
+        raise ValueError(f"frequencies must have shape (d, 2, tau) matching table (d, 2, tau, d), "
+                         f"got {freq.shape} and {arr.shape}")
+    return np.tensordot(freq, arr, axes=3)
+
+
 def policy_value(d: int, t: int, tau: int, p_d: float, straight: ArrayLike, objective: str,
                  topology: str = "line", start: tuple[int, int, int] | None = None) -> float:
     """Value of a policy under one of the objectives of MODEL.md.

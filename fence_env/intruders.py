@@ -250,14 +250,12 @@ class PartialKnowledgeIntruder(_BoundIntruder):
         self.average_ppd: FloatArray = np.zeros(0)
 
     def _on_bind(self) -> None:
-        from analytic.objectives import long_run_frequencies
+        from analytic.objectives import average_ppd, long_run_frequencies
 
         assert self.model is not None and self.policy is not None and self.table is not None
         sec = self.model.section
-        freq = np.asarray(long_run_frequencies(sec.d, sec.tau, self.policy, sec.topology,
-                                               self.start), dtype=np.float64)
-        # (d, 2, tau) frequencies times (d, 2, tau, d) ppd, summed over states -> (d,)
-        self.average_ppd = np.tensordot(freq, self.table, axes=3)
+        freq = long_run_frequencies(sec.d, sec.tau, self.policy, sec.topology, self.start)
+        self.average_ppd = average_ppd(freq, self.table)
 
     def choose(self, states: IntArray, rng: np.random.Generator) -> IntArray:
         model = self._require_model()

@@ -14,6 +14,7 @@ import pytest
 
 from analytic.model import next_position_heading, transition_matrix
 from analytic.objectives import (
+    average_ppd,
     long_run_frequencies,
     policy_value,
     recurrent_states,
@@ -293,3 +294,13 @@ def test_bad_topology_and_policy_for_chain_functions() -> None:
         long_run_frequencies(4, 1, np.full((4, 2), -0.1))
     with pytest.raises(ValueError, match="d"):
         long_run_frequencies(0, 1, 0.5)
+
+
+def test_average_ppd_is_the_frequency_weighted_sum_and_checks_shapes() -> None:
+    policy = np.linspace(0.2, 0.9, 8).reshape(4, 2)
+    table = ppd_table(4, 5, 2, 0.8, policy)
+    freq = long_run_frequencies(4, 2, policy)
+    expected = [sum(freq[s] * table[s][j] for s in np.ndindex(4, 2, 2)) for j in range(4)]
+    np.testing.assert_allclose(average_ppd(freq, table), expected, atol=EXACT)
+    with pytest.raises(ValueError, match="frequencies"):
+        average_ppd(freq[:, :, :1], table)
