@@ -41,6 +41,7 @@ import torch
 from agents.exact import INTRUDERS
 from agents.vec_env import SCOPES
 from analytic.files import atomic_path, write_json_atomic
+from analytic.model import DEFAULT_FENCE
 from fence_env.engine import REWARD_MODES
 
 # On 2 shared cores torch's default thread pool slows PPO several-fold; set before any work.
@@ -53,11 +54,15 @@ class Args:
     """Settings of a training run (each field is a command-line flag)."""
 
     # --- the fence
-    num_segments: int = field(default=24, metadata={"help": "N, segments on the fence"})
-    num_robots: int = field(default=3, metadata={"help": "k, robots (sections of d = N/k)"})
-    tau: int = field(default=1, metadata={"help": "time steps a turn-around costs"})
-    penetration_time: int = field(default=12, metadata={"help": "t, steps a penetration takes"})
-    p_detect: float = field(default=0.9, metadata={
+    num_segments: int = field(default=DEFAULT_FENCE.num_segments, metadata={
+        "help": "N, segments on the fence"})
+    num_robots: int = field(default=DEFAULT_FENCE.num_robots, metadata={
+        "help": "k, robots (sections of d = N/k)"})
+    tau: int = field(default=DEFAULT_FENCE.tau, metadata={
+        "help": "time steps a turn-around costs"})
+    penetration_time: int = field(default=DEFAULT_FENCE.penetration_time, metadata={
+        "help": "t, steps a penetration takes"})
+    p_detect: float = field(default=DEFAULT_FENCE.p_detect, metadata={
         "help": "p_d, detection probability of one step in the intruder's segment"})
     # --- the training environment
     intruder: str = field(default="full_knowledge", metadata={

@@ -30,7 +30,7 @@ from typing import Any, NoReturn
 import numpy as np
 
 from analytic.argtypes import int_at_least, probability, probability_list
-from analytic.model import SectionModel, check_state
+from analytic.model import DEFAULT_FENCE, DEFAULT_STRAIGHT, SectionModel, check_state
 from analytic.ppd import ppd_table
 
 PROG = "fence-patrol"
@@ -38,12 +38,13 @@ PROG = "fence-patrol"
 SCHEMA_VERSION = 1
 OBJECTIVES: tuple[str, ...] = ("strong", "strong_avg", "weak")
 TOPOLOGY_CHOICES: tuple[str, ...] = ("line", "ring")
-#: the default model: one section of the fence N = 24, k = 3 (d = 8), t = 12, tau = 1, p_d = 0.9
-DEFAULT_D = 8
-DEFAULT_T = 12
-DEFAULT_TAU = 1
-DEFAULT_P_D = 0.9
-DEFAULT_P = 0.5
+#: the default model: one section of the default fence N = 24, k = 3 (d = 8), t = 12, tau = 1,
+#: p_d = 0.9 (analytic.model.DEFAULT_FENCE)
+DEFAULT_D = DEFAULT_FENCE.section_length
+DEFAULT_T = DEFAULT_FENCE.penetration_time
+DEFAULT_TAU = DEFAULT_FENCE.tau
+DEFAULT_P_D = DEFAULT_FENCE.p_detect
+DEFAULT_P = DEFAULT_STRAIGHT
 DEFAULT_REPORT_DIR = "reports/analytic"
 
 #: library argument name (as its ValueError messages start) -> the CLI flag it comes from

@@ -223,6 +223,13 @@ class FenceModel:
         return r * self.section_length + p
 
 
+#: The project's default fence (training default; one of its sections is the analytic default).
+DEFAULT_FENCE = FenceModel(num_segments=24, num_robots=3, tau=1, penetration_time=12,
+                           p_detect=0.9)
+#: The default constant straight-probability of the command-line tools.
+DEFAULT_STRAIGHT = 0.5
+
+
 # ----------------------------------------------------------------------------- transitions
 def next_position_heading(pos: IntArray, h: IntArray, c: IntArray, turn: NDArray[np.bool_],
                           d: int, tau: int, topology: str = "line"

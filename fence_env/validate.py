@@ -43,6 +43,8 @@ from numpy.typing import ArrayLike, NDArray
 from analytic.argtypes import int_at_least, probability, probability_list
 from analytic.files import save_figure_atomic
 from analytic.model import (
+    DEFAULT_FENCE,
+    DEFAULT_STRAIGHT,
     FloatArray,
     as_policy,
     check_int,
@@ -71,11 +73,11 @@ _DEGENERATE = 1e-12
 _PROGRESS_STEPS = 200_000_000
 
 # The CLI defaults: the project's default model (one section of N = 24, k = 3).
-DEFAULT_D = 8
-DEFAULT_T = 12
-DEFAULT_TAU = 1
-DEFAULT_P_D = 0.9
-DEFAULT_P = 0.5
+DEFAULT_D = DEFAULT_FENCE.section_length
+DEFAULT_T = DEFAULT_FENCE.penetration_time
+DEFAULT_TAU = DEFAULT_FENCE.tau
+DEFAULT_P_D = DEFAULT_FENCE.p_detect
+DEFAULT_P = DEFAULT_STRAIGHT
 DEFAULT_N = 100_000
 DEFAULT_CHAINS = 100
 DEFAULT_CHAIN_STEPS = 20_000
