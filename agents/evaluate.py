@@ -47,7 +47,7 @@ from agents.base import TURN, PatrolPolicy, TablePolicy
 from agents.exact import INTRUDER_OBJECTIVE, INTRUDERS, intruder_value
 from analytic.argtypes import int_at_least
 from analytic.files import save_figure_atomic, write_json_atomic, write_text_atomic
-from analytic.model import FenceModel, FloatArray, SectionModel
+from analytic.model import FenceModel, FloatArray, SectionModel, forced_turns
 
 MODES: tuple[str, ...] = ("coordinated", "independent")
 #: normal quantile of a two-sided 95% interval
@@ -393,9 +393,7 @@ def write_plots(run_dir: Path, model: FenceModel, metrics: dict[str, Any]) -> li
     image = None
     for ax, name in zip(axes, ("learned", ref), strict=True):
         tab = np.asarray(ev["policies"][name]["table"], dtype=float).T.copy()  # (2, d)
-        if section.topology == "line":  # forced turns: the entry is ignored
-            tab[0, d - 1] = np.nan
-            tab[1, 0] = np.nan
+        tab[forced_turns(d, section.topology).T] = np.nan  # forced turns ignore the entry
         image = ax.imshow(tab, vmin=0.0, vmax=1.0, cmap="viridis", aspect="auto")
         for (h, pos), value in np.ndenumerate(tab):
             label = "forced" if np.isnan(value) else f"{value:.2f}"

@@ -30,7 +30,13 @@ from typing import Any, NoReturn
 import numpy as np
 
 from analytic.argtypes import int_at_least, probability, probability_list
-from analytic.model import DEFAULT_FENCE, DEFAULT_STRAIGHT, SectionModel, check_state
+from analytic.model import (
+    DEFAULT_FENCE,
+    DEFAULT_STRAIGHT,
+    SectionModel,
+    check_state,
+    forced_turns,
+)
 from analytic.ppd import ppd_table
 
 PROG = "fence-patrol"
@@ -313,10 +319,10 @@ def _emit(args: argparse.Namespace, payload: dict[str, Any], text: str) -> None:
 def _policy_table_text(straight: np.ndarray, topology: str) -> str:
     """The (d, 2) policy as text; an outward end of a line section always turns: 'forced'."""
     d = straight.shape[0]
+    forced = forced_turns(d, topology)
 
     def cell(pos: int, h: int) -> str:
-        outward = topology == "line" and ((h == 0 and pos == d - 1) or (h == 1 and pos == 0))
-        return "forced" if outward else f"{straight[pos, h]:.6f}"
+        return "forced" if forced[pos, h] else f"{straight[pos, h]:.6f}"
 
     rows = [[str(pos), cell(pos, 0), cell(pos, 1)] for pos in range(d)]
     return format_table(["pos", "p(+1)", "p(-1)"], rows)

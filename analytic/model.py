@@ -231,6 +231,20 @@ DEFAULT_STRAIGHT = 0.5
 
 
 # ----------------------------------------------------------------------------- transitions
+def forced_turns(d: int, topology: str = "line") -> NDArray[np.bool_]:
+    """Free states whose move is a forced turn: facing out of a line section.
+
+    Returns
+    -------
+    ndarray, bool, shape (d, 2)
+        ``[pos, h]`` is True at ``(d-1, +1)`` and ``(0, -1)`` on the line; none on the ring.
+    """
+    mask = np.zeros((check_int("d", d), 2), dtype=bool)
+    if check_topology(topology) == "line":
+        mask[d - 1, 0] = mask[0, 1] = True
+    return mask
+
+
 def next_position_heading(pos: IntArray, h: IntArray, c: IntArray, turn: NDArray[np.bool_],
                           d: int, tau: int, topology: str = "line"
                           ) -> tuple[IntArray, IntArray, IntArray]:
@@ -260,10 +274,7 @@ def next_position_heading(pos: IntArray, h: IntArray, c: IntArray, turn: NDArray
             raise ValueError(f"{label} must lie in 0..{top - 1}, "
                              f"got values {arr.min()}..{arr.max()}")
     free = c == 0
-    if topology == "line":
-        outward = ((pos == d - 1) & (h == 0)) | ((pos == 0) & (h == 1))
-    else:
-        outward = np.zeros_like(free)
+    outward = forced_turns(d, topology)[pos, h]
     turning = free & (turn | outward)
     going = free & ~turning
     direction = 1 - 2 * h

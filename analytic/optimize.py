@@ -31,6 +31,7 @@ from analytic.model import (
     check_int,
     check_state,
     check_topology,
+    forced_turns,
     successor_indices,
 )
 from analytic.objectives import (
@@ -105,9 +106,7 @@ def _chain(d: int, tau: int, topology: str) -> _Chain:
     c = idx % tau
     pos, h = np.divmod(idx // tau, 2)
     free = c == 0
-    outward = np.zeros(idx.size, dtype=bool)
-    if topology == "line":
-        outward = free & (((pos == d - 1) & (h == 0)) | ((pos == 0) & (h == 1)))
+    outward = free & forced_turns(d, topology)[pos, h]
     # A mid-turn state (pos, h, c >= 1) comes from a turn of the free state (pos, 1 - h).
     source = (pos * 2 + (1 - h)) * tau
     optional_mid = (~free) & ~outward[source]

@@ -37,6 +37,7 @@ from analytic.model import (
     as_policy,
     check_state,
     check_topology,
+    forced_turns,
 )
 
 
@@ -154,10 +155,9 @@ def _ppd(model: SectionModel, policy: FloatArray) -> FloatArray:
         ahead %= d
     else:
         # Outward ends of a line always turn: p = 0 there lets one formula serve every state.
-        ahead[0, d - 1] = -1
-        ahead[1, 0] = -1
-        p[0, d - 1] = 0.0
-        p[1, 0] = 0.0
+        forced = forced_turns(d, model.topology).T  # (2, d)
+        ahead[forced] = -1
+        p[forced] = 0.0
     out = np.empty((d, 2, model.tau, d))
     _ppd_kernel(p, ahead, 1.0 - model.p_d, model.t, model.tau, _target_block(d, model.tau), out)
     return out

@@ -26,7 +26,7 @@ from tqdm import tqdm
 
 # Imported under this name so that tests can stand in for the writer (test_report).
 from analytic.files import write_bytes_atomic as _atomic_write
-from analytic.model import FloatArray, SectionModel, as_policy
+from analytic.model import FloatArray, SectionModel, as_policy, forced_turns
 from analytic.objectives import long_run_frequencies, policy_value, recurrent_states
 from analytic.optimize import find_p, optimize_policy
 from analytic.ppd import ppd_table
@@ -381,8 +381,7 @@ def figure_policy(data: ReportData) -> bytes:
         straight = data.optimised[name][0]
         for h, (label, marker) in enumerate((("heading +1", ">"), ("heading -1", "<"))):
             values = straight[:, h].copy()
-            if data.section.topology == "line":
-                values[d - 1 if h == 0 else 0] = np.nan  # outward end: forced turn
+            values[forced_turns(d, data.section.topology)[:, h]] = np.nan  # ignored entries
             axis.plot(positions, values, marker=marker, label=label)
         axis.axhline(data.findp[name][0], color="grey", linestyle="--", linewidth=1,
                      label="FindP constant p")
@@ -442,10 +441,10 @@ def _md_table(header: list[str], rows: list[list[str]]) -> str:
 
 def _policy_md(straight: FloatArray, topology: str) -> str:
     d = straight.shape[0]
+    forced = forced_turns(d, topology)
 
     def cell(pos: int, h: int) -> str:
-        outward = topology == "line" and ((h == 0 and pos == d - 1) or (h == 1 and pos == 0))
-        return "forced turn" if outward else f"{straight[pos, h]:.4f}"
+        return "forced turn" if forced[pos, h] else f"{straight[pos, h]:.4f}"
 
     return _md_table(["pos", "p(+1)", "p(-1)"],
                      [[str(pos), cell(pos, 0), cell(pos, 1)] for pos in range(d)])
