@@ -14,7 +14,7 @@ from typing import Any, Protocol, runtime_checkable
 import numpy as np
 from numpy.typing import ArrayLike, NDArray
 
-from analytic.model import FloatArray, SectionModel, as_policy
+from analytic.model import FloatArray, SectionModel, as_policy, state_parts
 
 #: Action indices of the environment (Discrete(2)).
 STRAIGHT = 0
@@ -55,9 +55,7 @@ def state_observations(section: SectionModel) -> NDArray[np.float32]:
     """
     from fence_env.engine import encode_observation  # the environment owns the layout
 
-    idx = np.arange(section.num_states)
-    c = idx % section.tau
-    pos, h = np.divmod(idx // section.tau, 2)
+    pos, h, c = state_parts(np.arange(section.num_states), section.tau)
     return np.asarray(encode_observation(pos, h, c, section.d, section.tau), dtype=np.float32)
 
 
@@ -158,9 +156,7 @@ class TablePolicy:
         if self._decoder is None:
             self._decoder = ObservationDecoder(self.section)
         index = self._decoder(observation)
-        tau = self.section.tau
-        c = index % tau
-        pos, h = np.divmod(index // tau, 2)
+        pos, h, c = state_parts(index, self.section.tau)
         p = self.table[pos, h]
         if deterministic:
             straight = p >= 0.5

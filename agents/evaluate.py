@@ -47,7 +47,7 @@ from agents.base import TURN, PatrolPolicy, TablePolicy
 from agents.exact import INTRUDER_OBJECTIVE, INTRUDERS, intruder_value
 from analytic.argtypes import int_at_least
 from analytic.files import save_figure_atomic, write_json_atomic, write_text_atomic
-from analytic.model import FenceModel, FloatArray, SectionModel, forced_turns
+from analytic.model import FenceModel, FloatArray, SectionModel, forced_turns, state_parts
 
 MODES: tuple[str, ...] = ("coordinated", "independent")
 #: normal quantile of a two-sided 95% interval
@@ -165,8 +165,7 @@ def _long_run_start(section: SectionModel, table: FloatArray, count: int,
 
     freq = long_run_frequencies(section.d, section.tau, table, section.topology).reshape(-1)
     index = rng.choice(freq.size, size=count, p=freq / freq.sum())
-    pos_h, c = np.divmod(index, section.tau)
-    pos, h = np.divmod(pos_h, 2)
+    pos, h, c = state_parts(index, section.tau)
     return np.stack([pos, h, c], axis=-1).astype(np.int64)
 
 

@@ -13,6 +13,8 @@ from analytic.model import (
     as_policy,
     forced_turns,
     next_position_heading,
+    state_parts,
+    state_straight_probabilities,
     successor_indices,
     transition_matrix,
 )
@@ -46,6 +48,8 @@ __all__ = [
     "policy_value",
     "ppd_table",
     "recurrent_states",
+    "state_parts",
+    "state_straight_probabilities",
     "state_values",
     "successor_indices",
     "transition_matrix",

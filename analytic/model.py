@@ -231,6 +231,26 @@ DEFAULT_STRAIGHT = 0.5
 
 
 # ----------------------------------------------------------------------------- transitions
+def state_parts(index: ArrayLike, tau: int) -> tuple[IntArray, IntArray, IntArray]:
+    """``(pos, h, c)`` of flat state indices ``(pos * 2 + h) * tau + c`` (vectorised)."""
+    pos_h, c = np.divmod(np.asarray(index, dtype=np.int64), tau)
+    pos, h = np.divmod(pos_h, 2)
+    return pos, h, c
+
+
+def state_straight_probabilities(d: int, tau: int, straight: ArrayLike) -> FloatArray:
+    """Straight-probability of every flat state: the policy's when free, 1 mid-turn.
+
+    Returns
+    -------
+    ndarray, float64, shape (2 * d * tau,)
+        (At a forced turn both successors coincide, so the value there does not matter.)
+    """
+    policy = as_policy(straight, d)
+    pos, h, c = state_parts(np.arange(2 * d * tau), tau)
+    return np.where(c == 0, policy[pos, h], 1.0)
+
+
 def forced_turns(d: int, topology: str = "line") -> NDArray[np.bool_]:
     """Free states whose move is a forced turn: facing out of a line section.
 
@@ -297,8 +317,7 @@ def successor_indices(d: int, tau: int, topology: str = "line") -> tuple[IntArra
     """
     model = SectionModel(d, 1, tau, 1.0, check_topology(topology))
     idx = np.arange(model.num_states)
-    c = idx % tau
-    pos, h = np.divmod(idx // tau, 2)
+    pos, h, c = state_parts(idx, tau)
     out = []
     for turn in (False, True):
         p2, h2, c2 = next_position_heading(pos, h, c, np.full(idx.shape, turn), d, tau, topology)
@@ -309,13 +328,10 @@ def successor_indices(d: int, tau: int, topology: str = "line") -> tuple[IntArra
 def transition_matrix(d: int, tau: int, straight: ArrayLike,
                       topology: str = "line") -> FloatArray:
     """Dense one-step transition matrix ``P[s, s']`` of a policy, shape (2dtau, 2dtau)."""
-    policy = as_policy(straight, d)
+    p = state_straight_probabilities(d, tau, straight)
     straight_next, turn_next = successor_indices(d, tau, topology)
     n = 2 * d * tau
     idx = np.arange(n)
-    c = idx % tau
-    pos, h = np.divmod(idx // tau, 2)
-    p = np.where(c == 0, policy[pos, h], 1.0)
     matrix = np.zeros((n, n))
     np.add.at(matrix, (idx, straight_next), p)
     np.add.at(matrix, (idx, turn_next), 1.0 - p)

@@ -37,6 +37,7 @@ from analytic.model import (
     check_int,
     check_state,
     check_topology,
+    state_straight_probabilities,
     successor_indices,
 )
 from analytic.ppd import ppd_table
@@ -70,10 +71,7 @@ def _edges(d: int, tau: int, policy: FloatArray, topology: str
            ) -> tuple[NDArray[np.int64], NDArray[np.int64], FloatArray]:
     """Successors and straight-probability of every flat state (1 where there is no choice)."""
     straight_next, turn_next = successor_indices(d, tau, topology)
-    idx = np.arange(2 * d * tau)
-    c = idx % tau
-    pos, h = np.divmod(idx // tau, 2)
-    p_straight = np.where(c == 0, policy[pos, h], 1.0)
+    p_straight = state_straight_probabilities(d, tau, policy)
     # A forced turn has both successors equal; its probability mass is 1 either way.
     return straight_next, turn_next, p_straight
 

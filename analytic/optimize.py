@@ -32,6 +32,7 @@ from analytic.model import (
     check_state,
     check_topology,
     forced_turns,
+    state_parts,
     successor_indices,
 )
 from analytic.objectives import (
@@ -103,8 +104,7 @@ class _Chain:
 def _chain(d: int, tau: int, topology: str) -> _Chain:
     straight_next, turn_next = successor_indices(d, tau, topology)
     idx = np.arange(2 * d * tau)
-    c = idx % tau
-    pos, h = np.divmod(idx // tau, 2)
+    pos, h, c = state_parts(idx, tau)
     free = c == 0
     outward = free & forced_turns(d, topology)[pos, h]
     # A mid-turn state (pos, h, c >= 1) comes from a turn of the free state (pos, 1 - h).

@@ -38,6 +38,7 @@ from analytic.model import (
     as_policy,
     check_probability,
     next_position_heading,
+    state_parts,
 )
 from analytic.ppd import ppd_table
 from fence_env.intruders import Intruder, make_intruder
@@ -200,8 +201,7 @@ class FenceEngine:
         # Per flat state (pos * 2 + h) * tau + c: its parts, its observation, and its successor
         # after going straight / turning, tabulated once from the shared transition rule.
         flat = np.arange(2 * self.d * self.tau)
-        pos_h, c = np.divmod(flat, self.tau)
-        p, h = np.divmod(pos_h, 2)
+        p, h, c = state_parts(flat, self.tau)
         self._pos_of, self._heading_of, self._phase_of = p, h, c
         self._obs_table = encode_observation(p, h, c, self.d, self.tau)
         successors = []

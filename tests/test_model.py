@@ -16,7 +16,10 @@ from analytic.model import (
     check_probability,
     check_state,
     check_topology,
+    forced_turns,
     next_position_heading,
+    state_parts,
+    state_straight_probabilities,
     successor_indices,
     transition_matrix,
 )
@@ -251,3 +254,20 @@ def test_rejects_bad_input(call: object, pattern: str) -> None:
 def test_validation_of_model_helpers(call: object, pattern: str) -> None:
     with pytest.raises(ValueError, match=pattern):
         call()  # type: ignore[operator]
+
+
+@pytest.mark.parametrize(("d", "tau"), SIZES)
+def test_state_parts_invert_the_flat_index(d: int, tau: int) -> None:
+    model = SectionModel(d, 1, tau)
+    pos, h, c = state_parts(np.arange(model.num_states), tau)
+    assert list(zip(pos.tolist(), h.tolist(), c.tolist(), strict=True)) == model.states()
+
+
+def test_state_straight_probabilities_and_forced_turns() -> None:
+    policy = np.array([[0.1, 0.2], [0.3, 0.4], [0.5, 0.6]])
+    p = state_straight_probabilities(3, 2, policy)
+    for s, (pos, h, c) in enumerate(SectionModel(3, 1, 2).states()):
+        assert p[s] == (policy[pos, h] if c == 0 else 1.0)
+    assert forced_turns(3, "line").tolist() == [[False, True], [False, False], [True, False]]
+    assert not forced_turns(3, "ring").any()
+    assert forced_turns(1, "line").all()
