@@ -48,6 +48,7 @@ from agents.exact import INTRUDER_OBJECTIVE, INTRUDERS, intruder_value
 from analytic.argtypes import int_at_least
 from analytic.files import save_figure_atomic, write_json_atomic, write_text_atomic
 from analytic.model import FenceModel, FloatArray, SectionModel, forced_turns, state_parts
+from analytic.report import format_number, markdown_table
 
 MODES: tuple[str, ...] = ("coordinated", "independent")
 #: normal quantile of a two-sided 95% interval
@@ -469,8 +470,8 @@ def write_plots(run_dir: Path, model: FenceModel, metrics: dict[str, Any]) -> li
 
 
 # ----------------------------------------------------------------------------- reports
-def _fmt(value: float, digits: int = 4) -> str:
-    return "n/a" if value is None or not np.isfinite(value) else f"{value:.{digits}f}"
+def _fmt4(value: float) -> str:
+    return format_number(value, 4)
 
 
 def _percent(value: float) -> str:
@@ -488,9 +489,9 @@ def report_tables(metrics: dict[str, Any]) -> list[tuple[str, list[str], list[li
     ev = metrics["evaluation"]
     names = list(ev["policies"])
     header = ["policy", *INTRUDERS]
-    rows = [[name, *(_fmt(ev["policies"][name]["exact"][i]) for i in INTRUDERS)]
+    rows = [[name, *(_fmt4(ev["policies"][name]["exact"][i]) for i in INTRUDERS)]
             for name in names]
-    rows.append(["optimum (policy)", *(f"{_fmt(ev['optimum'][i]['value'])} "
+    rows.append(["optimum (policy)", *(f"{_fmt4(ev['optimum'][i]['value'])} "
                                        f"({ev['optimum'][i]['policy']})" for i in INTRUDERS)])
     rows.append(["**learned / optimum**",
                  *(f"**{_percent(ev['learned_share_of_optimum'][i])}**" for i in INTRUDERS)])
@@ -500,7 +501,7 @@ def report_tables(metrics: dict[str, Any]) -> list[tuple[str, list[str], list[li
         mc_rows = []
         for name in names:
             pol = ev["policies"][name]
-            mc_rows.append([name, _fmt(pol["exact"][intr]),
+            mc_rows.append([name, _fmt4(pol["exact"][intr]),
                             _interval(pol["monte_carlo"]["coordinated"][intr]),
                             _interval(pol["monte_carlo"]["independent"][intr]),
                             _percent(pol["exact"][intr] / opt) if opt > 0 else "n/a"])
@@ -561,9 +562,7 @@ def markdown_report(run_dir: Path, config: dict[str, Any], metrics: dict[str, An
     lines = [f"# Evaluation of `{run_dir.name}`", ""]
     lines += [f"- {line}" for line in _summary_lines(config, metrics)]
     for title, header, rows in report_tables(metrics):
-        lines += ["", f"## {title}", "", "| " + " | ".join(header) + " |",
-                  "|" + "|".join(["---"] * len(header)) + "|"]
-        lines += ["| " + " | ".join(row) + " |" for row in rows]
+        lines += ["", f"## {title}", "", markdown_table(header, rows)]
     lines += ["", "## How to read it", ""] + [f"- {line}" for line in READING]
     lines += ["", "## Plots", ""]
     for name, caption in zip(PLOTS, ("ppd along the fence", "learned vs optimised table",

@@ -16,7 +16,7 @@ import io
 import json
 import math
 import os
-from collections.abc import Callable, Mapping
+from collections.abc import Callable, Mapping, Sequence
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
@@ -428,11 +428,13 @@ FIGURE_MAKERS: dict[str, Callable[[ReportData], bytes]] = {
 
 
 # ----------------------------------------------------------------------------- markdown
-def _fmt(value: float) -> str:
-    return "n/a" if value is None or not math.isfinite(value) else f"{value:.6f}"
+def format_number(value: float | None, digits: int = 6) -> str:
+    """``value`` with ``digits`` decimals, or ``n/a`` for None, NaN and infinities."""
+    return "n/a" if value is None or not math.isfinite(value) else f"{value:.{digits}f}"
 
 
-def _md_table(header: list[str], rows: list[list[str]]) -> str:
+def markdown_table(header: Sequence[str], rows: Sequence[Sequence[str]]) -> str:
+    """A Markdown table of already formatted cells."""
     lines = ["| " + " | ".join(header) + " |",
              "|" + "|".join("---" for _ in header) + "|"]
     lines += ["| " + " | ".join(row) + " |" for row in rows]
@@ -446,7 +448,7 @@ def _policy_md(straight: FloatArray, topology: str) -> str:
     def cell(pos: int, h: int) -> str:
         return "forced turn" if forced[pos, h] else f"{straight[pos, h]:.4f}"
 
-    return _md_table(["pos", "p(+1)", "p(-1)"],
+    return markdown_table(["pos", "p(+1)", "p(-1)"],
                      [[str(pos), cell(pos, 0), cell(pos, 1)] for pos in range(d)])
 
 
@@ -478,18 +480,19 @@ def render_markdown(data: ReportData, figure_files: Mapping[str, str] = FIGURE_F
     for name in OBJECTIVES:
         p, findp_value = data.findp[name]
         optimised_value = data.optimised[name][1]
-        values_rows.append([f"`{name}`", _fmt(sweep.values[name]), f"{p:.6f}",
-                            _fmt(findp_value), _fmt(optimised_value),
+        values_rows.append([f"`{name}`", format_number(sweep.values[name]), f"{p:.6f}",
+                            format_number(findp_value), format_number(optimised_value),
                             f"{optimised_value - findp_value:+.6f}"])
-    cross_rows = [[profile.label, *(_fmt(profile.values[name]) for name in OBJECTIVES)]
+    cross_rows = [[profile.label, *(format_number(profile.values[name]) for name in OBJECTIVES)]
                   for profile in data.profiles.values()]
-    contrast_rows = [[topology, *(_fmt(profile.values[name]) for name in OBJECTIVES),
+    contrast_rows = [[topology, *(format_number(profile.values[name]) for name in OBJECTIVES),
                       f"{data.contrast_findp[topology][0]:.6f}",
-                      _fmt(data.contrast_findp[topology][1])]
+                      format_number(data.contrast_findp[topology][1])]
                      for topology, profile in data.contrast.items()]
     featured = data.featured()
-    worst_rows = [[str(j), *(_fmt(profile.worst[j]) for profile in featured),
-                   *(_fmt(profile.average[j]) for profile in featured)] for j in range(s.d)]
+    worst_rows = [[str(j), *(format_number(profile.worst[j]) for profile in featured),
+                   *(format_number(profile.average[j]) for profile in featured)]
+                  for j in range(s.d)]
     meanings = "\n".join(f"- `{name}`: {text}." for name, text in OBJECTIVE_MEANING.items())
     parts = [
         "# Fence-patrol analytic report",
@@ -511,13 +514,13 @@ def render_markdown(data: ReportData, figure_files: Mapping[str, str] = FIGURE_F
         f"optimised per-state policy (`optimize_policy`, seed {data.seed}), each for the "
         "objective of its row; *gain* is optimised minus FindP.",
         "",
-        _md_table(["objective", "sweep", "FindP p", "FindP value", "optimised", "gain"],
+        markdown_table(["objective", "sweep", "FindP p", "FindP value", "optimised", "gain"],
                   values_rows),
         "",
         "Every policy under every objective (a policy tuned for one intruder, measured "
         "against the others):",
         "",
-        _md_table(["policy", *(f"`{name}`" for name in OBJECTIVES)], cross_rows),
+        markdown_table(["policy", *(f"`{name}`" for name in OBJECTIVES)], cross_rows),
         "",
         "## The ppd matrix",
         "",
@@ -540,7 +543,7 @@ def render_markdown(data: ReportData, figure_files: Mapping[str, str] = FIGURE_F
         "average of ppd_j over the moments at which j is free (an intruder arriving at a "
         "random moment). " + " ".join(_weakest_sentence(profile) for profile in featured),
         "",
-        _md_table(["j", *(f"worst: {p.label}" for p in featured),
+        markdown_table(["j", *(f"worst: {p.label}" for p in featured),
                    *(f"average: {p.label}" for p in featured)], worst_rows),
         "",
         "## FindP and the optimised per-state policies",
@@ -556,7 +559,7 @@ def render_markdown(data: ReportData, figure_files: Mapping[str, str] = FIGURE_F
         "The optimised straight-probability of every free state (pos, heading); the outward "
         "ends of a line section always turn and are left out. Grey: FindP's constant p.",
         "",
-        f"Optimised policy for `{obj}` (value {_fmt(data.optimised[obj][1])}):",
+        f"Optimised policy for `{obj}` (value {format_number(data.optimised[obj][1])}):",
         "",
         _policy_md(data.optimised[obj][0], s.topology),
         "",
@@ -571,7 +574,7 @@ def render_markdown(data: ReportData, figure_files: Mapping[str, str] = FIGURE_F
                    for topology, profile in data.contrast.items())
         + f" The last two columns: FindP for `{obj}` on each topology (its own best p).",
         "",
-        _md_table(["topology", *(f"`{name}` at p" for name in OBJECTIVES),
+        markdown_table(["topology", *(f"`{name}` at p" for name in OBJECTIVES),
                    f"FindP p (`{obj}`)", f"FindP value (`{obj}`)"], contrast_rows),
         "",
     ]
