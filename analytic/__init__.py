@@ -27,6 +27,12 @@ from analytic.objectives import (
     state_values,
 )
 from analytic.optimize import OptimizedPolicy, find_p, opp_table, optimize_policy
+from analytic.polynomial import (
+    polynomial_ppd_table,
+    ppd_from_visits,
+    ppd_polynomials,
+    visit_distribution_table,
+)
 from analytic.ppd import fence_ppd, first_arrival_table, ppd_table
 
 __all__ = [
@@ -46,6 +52,9 @@ __all__ = [
     "opp_table",
     "optimize_policy",
     "policy_value",
+    "polynomial_ppd_table",
+    "ppd_from_visits",
+    "ppd_polynomials",
     "ppd_table",
     "recurrent_states",
     "state_parts",
@@ -53,4 +62,5 @@ __all__ = [
     "state_values",
     "successor_indices",
     "transition_matrix",
+    "visit_distribution_table",
 ]
