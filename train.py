@@ -59,7 +59,7 @@ from agents.runs import (
     refuse_legacy_files,
     write_json,
 )
-from agents.training import SCOPES, UpdateInfo
+from agents.training import EPISODES, SCOPES, UpdateInfo
 from analytic.errors import ParameterError
 from analytic.model import DEFAULT_FENCE, TOPOLOGIES, FenceModel, SectionModel, check_topology
 from fence_env.engine import REWARD_MODES
@@ -105,10 +105,16 @@ class Args:
         "help": "experimental: reward each intruder's outcome minus the running mean outcome "
                 "per intruder, so that making intruders rare does not pay (it did not fix the "
                 "timed intruder with tau = 2, docs/training.md)"})
-    weak_starts: bool = field(default=False, metadata={
-        "help": "experimental, full_knowledge_timed only: start every episode in the "
-                "intruder's weak states (an intruder arrives at time 0) and end it after t + 1 "
-                "steps (it did not fix the timed intruder with tau = 2, docs/training.md)"})
+    timed_episodes: str = field(default="strike", metadata={
+        "help": "full_knowledge_timed only. strike: every episode is one intruder striking at "
+                "time 0 from a recurrent state drawn by a soft minimum of the states' strong "
+                "values (temperature --strike-temperature, annealed to 0 over the run); the "
+                "return is its outcome. arrivals: the intruder waits for the weakest state in "
+                "long episodes (the per-step reward then pays for making that state rare, "
+                "docs/training.md)"})
+    strike_temperature: float = field(default=0.05, metadata={
+        "help": "initial temperature of the strike starts (strong values are probabilities; "
+                "0: only the weakest states, as the timed intruder)"})
     intruder_scope: str = field(default="section", metadata={
         "help": "section: each intruder plays its model against one random section (each robot "
                 "faces the one-section game the exact analysis solves); fence: against the whole "
@@ -130,8 +136,12 @@ class Args:
     batch_size: int = field(default=1536, metadata={
         "help": "minibatch size (at most n_steps x sub-environments)"})
     n_epochs: int = field(default=10, metadata={"help": "passes over each rollout"})
-    gamma: float = field(default=0.95, metadata={"help": "discount factor"})
-    gae_lambda: float = field(default=0.9, metadata={"help": "GAE lambda"})
+    gamma: float = field(default=0.0, metadata={
+        "help": "discount factor; 0: automatic, 0.95, or 1 in strike episodes (whose return is "
+                "the one intruder's outcome)"})
+    gae_lambda: float = field(default=0.0, metadata={
+        "help": "GAE lambda; 0: automatic, 0.9, or 1 in strike episodes (the critic does not "
+                "see the intruder)"})
     clip_range: float = field(default=0.2, metadata={"help": "PPO clipping range"})
     ent_coef: float = field(default=0.0, metadata={"help": "entropy bonus coefficient"})
     vf_coef: float = field(default=0.5, metadata={"help": "value loss coefficient"})
@@ -225,6 +235,8 @@ RESUME_FLAGS = frozenset({"resume", "total_timesteps", "progress_bar", "evaluate
 #: 200,000 steps, 0.466 after 3,000,000), since the strong objective rewards small turn
 #: probabilities at a few states only.
 DEFAULT_BUDGET: dict[str, int] = {"full_knowledge_timed": 3_000_000}
+#: PPO's discount and GAE lambda in arrival episodes (``--gamma 0`` / ``--gae-lambda 0``)
+DEFAULT_GAMMA, DEFAULT_GAE_LAMBDA = 0.95, 0.9
 DEFAULT_TOTAL_TIMESTEPS = 200_000
 
 
@@ -249,6 +261,28 @@ def default_num_fences(num_robots: int) -> int:
 def default_budget(intruder: str) -> int:
     """The robot-steps ``--total-timesteps 0`` stands for when training against ``intruder``."""
     return DEFAULT_BUDGET.get(intruder, DEFAULT_TOTAL_TIMESTEPS)
+
+
+def episode_kind(args: Args) -> str:
+    """The training episodes of a run: ``"strike"`` or ``"arrivals"`` (:class:`FenceVecEnv`).
+
+    Strike episodes are for the timed intruder only (``--timed-episodes``); every other
+    intruder arrives during the episode whatever the intruder is likely to do.
+    """
+    return args.timed_episodes if args.intruder == "full_knowledge_timed" else "arrivals"
+
+
+def discounting(args: Args) -> tuple[float, float]:
+    """PPO's ``(gamma, gae_lambda)``: the flags, or for 0 the default of the episode kind.
+
+    A strike episode's return is the outcome of its one intruder, the quantity whose mean is
+    the objective: undiscounted (gamma 1), and with Monte Carlo returns (lambda 1) because the
+    critic sees the robot's state but neither the intruder's segment nor its time left.
+    """
+    strike = episode_kind(args) == "strike"
+    gamma = args.gamma or (1.0 if strike else DEFAULT_GAMMA)
+    gae_lambda = args.gae_lambda or (1.0 if strike else DEFAULT_GAE_LAMBDA)
+    return gamma, gae_lambda
 
 
 #: bounds of what train.py accepts (beyond the fence model's own checks): larger values would
@@ -346,12 +380,21 @@ def _check_type(name: str, value: object, where: str) -> Any:
     return value
 
 
+#: settings that are gone, with the value that means today's behaviour
+_REMOVED_SETTINGS: dict[str, object] = {"weak_starts": False}
+
+
 def _resume_args(given: dict[str, Any]) -> Args:
     """Settings of a resumed run: the saved config, with the flags of :data:`RESUME_FLAGS`."""
     run_dir = given["resume"]
     config = read_config(run_dir, "resume")
     where = str(Path(run_dir) / CONFIG)
-    saved = config["args"]
+    saved = dict(config["args"])
+    # Settings of earlier versions: dropped at their old defaults (the behaviour is kept).
+    for name, default in _REMOVED_SETTINGS.items():
+        if name in saved and saved[name] == default:
+            del saved[name]
+    saved.setdefault("timed_episodes", "arrivals")  # runs made before strike episodes
     unknown = sorted(set(saved) - set(_FIELDS))
     if unknown:
         raise ParameterError("resume", f"{where}: unknown settings {unknown[:3]}")
@@ -418,11 +461,15 @@ def check_args(args: Args) -> None:
     if args.reward_mode not in REWARD_MODES:
         raise ParameterError("reward_mode", f"reward_mode must be one of {REWARD_MODES}, "
                                             f"got {args.reward_mode!r}")
-    if args.weak_starts and (args.intruder != "full_knowledge_timed"
-                             or args.intruder_scope != "section"):
-        raise ParameterError("weak_starts", "--weak-starts needs --intruder "
-                             "full_knowledge_timed and --intruder-scope section, got "
-                             f"{args.intruder!r} and {args.intruder_scope!r}")
+    if args.timed_episodes not in EPISODES:
+        raise ParameterError("timed_episodes", f"timed_episodes must be one of {EPISODES}, "
+                                               f"got {args.timed_episodes!r}")
+    if args.intruder in ("full_knowledge_timed", "all") and args.timed_episodes == "strike" \
+            and args.intruder_scope != "section":
+        raise ParameterError("timed_episodes", (
+            "strike episodes (--timed-episodes strike, the default) need --intruder-scope "
+            f"section, got {args.intruder_scope!r}; pass --timed-episodes arrivals"))
+    _check_finite("strike_temperature", args.strike_temperature, 0.0, 1e3, open_low=False)
     if args.intruder_scope not in SCOPES:
         raise ParameterError("intruder_scope", f"intruder_scope must be one of {SCOPES}, "
                                                f"got {args.intruder_scope!r}")
@@ -605,7 +652,7 @@ def _train(plan: _Plan, on_update: Callable[[UpdateInfo], None] | None,
     from stable_baselines3 import PPO
     from stable_baselines3.common.utils import LinearSchedule
 
-    from agents.callbacks import Checkpointer, ProgressBar, UpdateReporter
+    from agents.callbacks import Checkpointer, ProgressBar, StrikeAnnealer, UpdateReporter
     from agents.exact import all_intruder_values
     from agents.learned import extract_straight_table, save_policy
     from agents.runs import apply_checkpoint, save_checkpoint
@@ -621,19 +668,20 @@ def _train(plan: _Plan, on_update: Callable[[UpdateInfo], None] | None,
     # A resumed part gets a fresh, reproducible stream.
     seed = (args.seed + done) % 2**32
     seed_everything(seed)
+    episodes = episode_kind(args)
     venv = FenceVecEnv(fence, num_fences=args.num_fences, intruder=args.intruder,
-                       attack_rate=args.attack_rate,
-                       max_cycles=fence.penetration_time + 1 if args.weak_starts
-                       else args.max_cycles,
+                       attack_rate=args.attack_rate, max_cycles=args.max_cycles,
                        defender_policy=0.5, reward_mode=args.reward_mode,
                        intruder_scope=args.intruder_scope, seed=seed,
-                       reward_centering=args.reward_centering, weak_starts=args.weak_starts)
+                       reward_centering=args.reward_centering, episodes=episodes,
+                       strike_temperature=args.strike_temperature)
+    gamma, gae_lambda = discounting(args)
     lr: Any = LinearSchedule(args.learning_rate, 0.0, 1.0) if args.anneal_lr \
         else args.learning_rate
     arch = [args.hidden_size] * args.num_layers
     model = PPO("MlpPolicy", venv, learning_rate=lr, n_steps=args.n_steps,
                 batch_size=min(args.batch_size, args.n_steps * venv.num_envs),
-                n_epochs=args.n_epochs, gamma=args.gamma, gae_lambda=args.gae_lambda,
+                n_epochs=args.n_epochs, gamma=gamma, gae_lambda=gae_lambda,
                 clip_range=args.clip_range, ent_coef=args.ent_coef, vf_coef=args.vf_coef,
                 policy_kwargs={"net_arch": {"pi": arch, "vf": list(arch)}}, seed=seed,
                 device="cpu", verbose=0)
@@ -662,6 +710,8 @@ def _train(plan: _Plan, on_update: Callable[[UpdateInfo], None] | None,
                               refresh_every=args.refresh_every, updates_done=updates,
                               on_update=on_update)
     callbacks: list[Any] = [reporter, Checkpointer(args.checkpoint_every, save)]
+    if episodes == "strike":
+        callbacks.insert(0, StrikeAnnealer(venv, args.strike_temperature, args.total_timesteps))
     if args.progress_bar:
         callbacks.append(ProgressBar(args.total_timesteps, f"PPO vs {args.intruder}", reporter))
     remaining = args.total_timesteps - model.num_timesteps

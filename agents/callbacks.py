@@ -25,7 +25,7 @@ from agents.training import UpdateInfo
 from agents.vec_env import FenceVecEnv
 from analytic.model import SectionModel
 
-__all__ = ["Checkpointer", "ProgressBar", "UpdateInfo", "UpdateReporter"]
+__all__ = ["Checkpointer", "ProgressBar", "StrikeAnnealer", "UpdateInfo", "UpdateReporter"]
 
 
 class UpdateReporter(BaseCallback):
@@ -103,6 +103,42 @@ class UpdateReporter(BaseCallback):
         if self.rollouts:  # the last rollout's update has run
             self.updates += 1
         self.point(refresh=True)
+
+    def _on_step(self) -> bool:
+        return True
+
+
+class StrikeAnnealer(BaseCallback):
+    """Anneal the strike starts' temperature linearly from ``initial`` to 0 over the run.
+
+    Set before every rollout from the steps done so far (a resumed run continues the schedule):
+    at the end the starts are the timed intruder's own states, the hard minimum.
+
+    Parameters
+    ----------
+    venv : FenceVecEnv
+        A training environment with ``episodes="strike"``.
+    initial : float
+        Temperature at step 0, >= 0.
+    total_timesteps : int
+        Steps of the whole run (the temperature reaches 0 there).
+    """
+
+    def __init__(self, venv: FenceVecEnv, initial: float, total_timesteps: int) -> None:
+        super().__init__()
+        self.venv = venv
+        self.initial = float(initial)
+        self.total_timesteps = max(1, int(total_timesteps))
+
+    def temperature(self, timesteps: int) -> float:
+        """The temperature after ``timesteps`` steps."""
+        return self.initial * max(0.0, 1.0 - timesteps / self.total_timesteps)
+
+    def _on_training_start(self) -> None:
+        self.venv.strike_temperature = self.temperature(int(self.model.num_timesteps))
+
+    def _on_rollout_start(self) -> None:
+        self.venv.strike_temperature = self.temperature(int(self.model.num_timesteps))
 
     def _on_step(self) -> bool:
         return True

@@ -9,10 +9,12 @@ from __future__ import annotations
 from dataclasses import dataclass, field
 from pathlib import Path
 
-__all__ = ["SCOPES", "UpdateInfo"]
+__all__ = ["EPISODES", "SCOPES", "UpdateInfo"]
 
 #: how an intruder of the training env plays: against one random section, or the whole fence
 SCOPES: tuple[str, ...] = ("section", "fence")
+#: the training env's episodes: intruders arriving along the way, or one strike at time 0
+EPISODES: tuple[str, ...] = ("arrivals", "strike")
 
 
 @dataclass(frozen=True)

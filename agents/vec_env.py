@@ -31,10 +31,20 @@ from stable_baselines3.common.vec_env.base_vec_env import (
 )
 
 from agents.base import TURN
-from agents.training import SCOPES
+from agents.training import EPISODES, SCOPES
 from analytic.errors import ParameterError
 from analytic.model import FenceModel, FloatArray, IntArray, check_int, check_probability
 from fence_env.patrol import check_seed
+
+#: Strong values this close to the least count as least (temperature 0).
+STRIKE_TIE = 1e-9
+
+
+def _check_temperature(value: object) -> float:
+    if isinstance(value, bool) or not isinstance(value, int | float) \
+            or not (np.isfinite(value) and value >= 0.0):
+        raise ValueError(f"strike_temperature must be a finite number >= 0, got {value!r}")
+    return float(value)
 
 
 class SectionIntruder:
@@ -110,14 +120,22 @@ class FenceVecEnv(VecEnv):
         subtracts a baseline. The statistics and episode returns stay uncentred.
     centering_window : int
         Intruders over which the running mean is taken (an exponential average).
-    weak_starts : bool
-        Only with ``intruder="full_knowledge_timed"`` and the section scope: every episode
-        starts each robot in a state drawn uniformly from the intruder's weak states (those it
-        strikes in, :attr:`FullKnowledgeTimedIntruder.weak_states`, recomputed whenever
-        :meth:`set_defender_policy` changes the policy), so that an intruder arrives at time 0;
-        use episodes of about ``t`` steps. The return then measures the detection of an intruder
-        that struck at the patrol's weakest moment, the ``strong`` objective at its current
-        minimum, however rarely the patrol itself visits those states.
+    episodes : {"arrivals", "strike"}
+        ``"arrivals"``: intruders arrive during long episodes as the intruder model says
+        (truncated after ``max_cycles``). ``"strike"`` (only with
+        ``intruder="full_knowledge_timed"`` and the section scope): every episode is one
+        intruder striking at time 0. Each robot starts in a recurrent state of the current
+        policy drawn with weight ``exp(-(v(s) - v_min) / strike_temperature)``, v the state's
+        strong value (the least ppd over the unoccupied segments; the timed intruder strikes at
+        the least, so temperature 0 draws only its states); the intruder attacks the segment
+        of least ppd; no other intruder arrives; the episode *ends* (terminal, not truncated)
+        at ``t - 1`` steps, when the intruder is through if it was not caught. The return of
+        an episode is then its intruder's outcome (+1 / -1), and the expected return is a soft
+        minimum of the strong values whose gradient is the weights' average of their
+        gradients. Each robot plays its own section: the engine runs ``num_fences x k``
+        one-robot fences (the same ``num_envs``); ``max_cycles`` is not used.
+    strike_temperature : float
+        Temperature of the strike starts, >= 0 (settable: :attr:`strike_temperature`).
     """
 
     def __init__(self, model: FenceModel, num_fences: int = 32, intruder: str = "random",
@@ -125,7 +143,7 @@ class FenceVecEnv(VecEnv):
                  defender_policy: ArrayLike = 0.5, reward_mode: str = "section",
                  intruder_scope: str = "section", seed: int | None = None,
                  reward_centering: bool = False, centering_window: int = 512,
-                 weak_starts: bool = False) -> None:
+                 episodes: str = "arrivals", strike_temperature: float = 0.05) -> None:
         from fence_env.engine import FenceEngine
 
         self.model = model
@@ -141,18 +159,34 @@ class FenceVecEnv(VecEnv):
         self.centering_window = check_int("centering_window", centering_window)
         #: running mean outcome per intruder (+1 / -1) that centred rewards subtract
         self.outcome_mean = 0.0
-        intruder_model: Any = SectionIntruder(intruder) if intruder_scope == "section" \
-            else intruder
-        self.engine = FenceEngine(model, num_envs=self.num_fences, intruder=intruder_model,
-                                  attack_rate=attack_rate, defender_policy=defender_policy,
-                                  reward_mode=reward_mode, record=False)
-        if not isinstance(weak_starts, bool):
-            raise ValueError(f"weak_starts must be a bool, got {weak_starts!r}")
-        if weak_starts and (intruder != "full_knowledge_timed" or intruder_scope != "section"):
-            raise ValueError("weak_starts needs intruder='full_knowledge_timed' and "
+        if episodes not in EPISODES:
+            raise ValueError(f"episodes must be one of {EPISODES}, got {episodes!r}")
+        if episodes == "strike" and (intruder != "full_knowledge_timed"
+                                     or intruder_scope != "section"):
+            raise ValueError("episodes='strike' needs intruder='full_knowledge_timed' and "
                              f"intruder_scope='section', got {intruder!r} and "
                              f"{intruder_scope!r}")
-        self.weak_starts = weak_starts
+        self.episodes = episodes
+        self._strike_temperature = _check_temperature(strike_temperature)
+        self._strike_states = np.zeros((0, 3), dtype=np.int64)
+        self._strike_values = np.zeros(0)
+        sim_model, sim_fences, sim_intruder = model, self.num_fences, intruder
+        if episodes == "strike":
+            # one section per simulated fence; the timed intruder's moment is the start state
+            sim_model = FenceModel(model.section_length, 1, model.tau, model.penetration_time,
+                                   model.p_detect, model.topology)
+            sim_fences, sim_intruder = self.num_fences * model.num_robots, "full_knowledge"
+            self.max_cycles = max(1, model.penetration_time - 1)
+            attack_rate = 0.0  # the one intruder arrives at reset
+        self._sim_model = sim_model
+        self._sim_fences = sim_fences
+        intruder_model: Any = SectionIntruder(sim_intruder) if intruder_scope == "section" \
+            else sim_intruder
+        self.engine = FenceEngine(sim_model, num_envs=sim_fences, intruder=intruder_model,
+                                  attack_rate=attack_rate, defender_policy=defender_policy,
+                                  reward_mode=reward_mode, record=False)
+        if episodes == "strike":
+            self._update_strike_states()
         self.render_mode: str | None = None
         self._rng = np.random.default_rng(check_seed(seed))
         self._pending_seed: int | None = None
@@ -181,6 +215,45 @@ class FenceVecEnv(VecEnv):
     def set_defender_policy(self, straight: ArrayLike) -> None:
         """Tell the knowledge-based intruders the defenders' current (d, 2) table."""
         self.engine.set_defender_policy(straight)
+        if self.episodes == "strike":
+            self._update_strike_states()
+
+    def _update_strike_states(self) -> None:
+        """The recurrent states of the current policy and their strong values."""
+        from analytic.objectives import recurrent_states, state_values
+
+        sec = self.model.section
+        strong, _ = state_values(self.engine.ppd)
+        recurrent = np.asarray(recurrent_states(sec.d, sec.tau, self.engine.defender_policy,
+                                                sec.topology, (0, 0, 0))).astype(bool)
+        recurrent &= np.isfinite(strong)  # (a section of one segment has no free segment)
+        self._strike_states = np.argwhere(recurrent).astype(np.int64)
+        self._strike_values = np.asarray(strong, dtype=np.float64)[recurrent]
+
+    @property
+    def strike_temperature(self) -> float:
+        """Temperature of the strike starts (the trainer anneals it to 0)."""
+        return self._strike_temperature
+
+    @strike_temperature.setter
+    def strike_temperature(self, value: float) -> None:
+        self._strike_temperature = _check_temperature(value)
+
+    def strike_weights(self) -> FloatArray:
+        """Probability of each strike start state (:meth:`strike_states`) at the next reset."""
+        values = self._strike_values
+        if values.size == 0:
+            return values
+        gap = values - values.min()
+        if self.strike_temperature > 0.0:
+            weights = np.exp(-gap / self.strike_temperature)
+        else:
+            weights = (gap <= STRIKE_TIE).astype(np.float64)
+        return weights / weights.sum()
+
+    def strike_states(self) -> IntArray:
+        """The section states ``(pos, h, c)`` strikes may start in, shape (n, 3) (a copy)."""
+        return self._strike_states.copy()
 
     def pop_reward_stats(self) -> dict[str, float]:
         """Mean reward per robot-step and intruder outcomes since the last call."""
@@ -210,17 +283,19 @@ class FenceVecEnv(VecEnv):
             self._rng = np.random.default_rng(self._pending_seed)
             self._pending_seed = None
         start = None
-        if self.weak_starts:
-            from fence_env.intruders import FullKnowledgeTimedIntruder
-
-            intruder = self.engine.intruder
-            # both checked in __init__
-            assert isinstance(intruder, SectionIntruder)
-            assert isinstance(intruder.inner, FullKnowledgeTimedIntruder)
-            weak = intruder.inner.weak_states
-            if len(weak):
-                shape = (self.num_fences, self.model.num_robots)
-                start = weak[self._rng.integers(0, len(weak), size=shape)]
+        if self.episodes == "strike":
+            weights = self.strike_weights()
+            if weights.size:
+                pick = self._rng.choice(weights.size, size=(self._sim_fences, 1), p=weights)
+                start = self._strike_states[pick]
+            self.engine.attack_rate = 1.0  # the episode's one intruder, at time 0
+            try:
+                self.engine.reset(self._rng, start=start)
+            finally:
+                self.engine.attack_rate = 0.0
+            self._elapsed = 0
+            self._episode_return[:] = 0.0
+            return self._engine_observations()
         self.engine.reset(self._rng, start=start)
         self._elapsed = 0
         self._episode_return[:] = 0.0
@@ -232,7 +307,7 @@ class FenceVecEnv(VecEnv):
     def step_wait(self) -> VecEnvStepReturn:
         if self._actions is None:
             raise RuntimeError("step_wait() called without step_async()")
-        turn = (self._actions == TURN).reshape(self.num_fences, self.model.num_robots)
+        turn = (self._actions == TURN).reshape(self._sim_fences, self._sim_model.num_robots)
         self._actions = None
         result = self.engine.step(turn, self._rng)
         rewards = np.asarray(result.rewards, dtype=np.float32).reshape(self.num_envs)
@@ -257,7 +332,8 @@ class FenceVecEnv(VecEnv):
             dones = np.ones(self.num_envs, dtype=bool)
             for i, info in enumerate(infos):
                 info["terminal_observation"] = obs[i]
-                info["TimeLimit.truncated"] = True
+                if self.episodes == "arrivals":  # a strike episode ends: nothing to bootstrap
+                    info["TimeLimit.truncated"] = True
                 info["episode"] = {"r": float(self._episode_return[i]), "l": self._elapsed}
             obs = np.asarray(self.reset(), dtype=np.float32)
         else:

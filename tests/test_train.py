@@ -147,9 +147,10 @@ def test_evaluate_command_entry_points(tiny_run: Path, capsys: pytest.CaptureFix
     (["--run-name", ".."], "--run-name: run_name must be"),
     (["--run-name", "a/b"], "--run-name: run_name must be"),
     (["--run-name", "."], "--run-name: run_name must be"),
-    (["--weak-starts", "--intruder", "random"], "--weak-starts: --weak-starts needs --intruder"),
-    (["--weak-starts", "--intruder", "full_knowledge_timed", "--intruder-scope", "fence"],
-     "--weak-starts: --weak-starts needs"),
+    (["--timed-episodes", "bursts"], "--timed-episodes: timed_episodes must be one of"),
+    (["--intruder", "full_knowledge_timed", "--intruder-scope", "fence"],
+     "--timed-episodes: strike episodes (--timed-episodes strike, the default) need"),
+    (["--strike-temperature", "-1"], "--strike-temperature: strike_temperature must be"),
 ])
 def test_bad_flags_exit_2_with_a_clear_message(flags: list[str], message: str,
                                                capsys: pytest.CaptureFixture[str]) -> None:
@@ -184,3 +185,52 @@ def test_default_num_fences_caps_the_sub_environments() -> None:
     plan = train.prepare(train.Args(num_segments=64, num_robots=8, num_fences=0))
     assert plan.args.num_fences == 12
     assert train.prepare(train.Args(num_fences=5)).args.num_fences == 5  # given: kept
+
+
+def test_strike_episodes_discount_and_schedule() -> None:
+    from agents.callbacks import StrikeAnnealer
+
+    timed = train.Args(intruder="full_knowledge_timed")
+    assert train.episode_kind(timed) == "strike"
+    assert train.discounting(timed) == (1.0, 1.0)  # the return is the one intruder's outcome
+    assert train.discounting(train.Args(intruder="full_knowledge_timed", gamma=0.9,
+                                        gae_lambda=0.8)) == (0.9, 0.8)  # given: kept
+    arrivals = train.Args(intruder="full_knowledge_timed", timed_episodes="arrivals")
+    assert train.episode_kind(arrivals) == "arrivals"
+    assert train.discounting(arrivals) == (train.DEFAULT_GAMMA, train.DEFAULT_GAE_LAMBDA)
+    # every other intruder arrives along the way, whatever --timed-episodes says
+    assert train.episode_kind(train.Args(intruder="random")) == "arrivals"
+    assert train.discounting(train.Args()) == (0.95, 0.9)
+    annealer = StrikeAnnealer(None, 0.05, 1000)  # type: ignore[arg-type]
+    assert [annealer.temperature(s) for s in (0, 500, 1000, 2000)] == [0.05, 0.025, 0.0, 0.0]
+
+
+def test_a_strike_run_trains_and_resumes_with_its_schedule(tmp_path: Path) -> None:
+    assert train.main([*TINY, "--intruder", "full_knowledge_timed", "--total-timesteps", "512",
+                       "--runs-dir", str(tmp_path), "--run-name", "strike",
+                       "--no-evaluate"]) == 0
+    run_dir = tmp_path / "strike"
+    metrics = json.loads((run_dir / "metrics.json").read_text())
+    assert metrics["config"]["timed_episodes"] == "strike"
+    points = metrics["training"]["history"][1:]
+    # 8 fences of one robot (4 fences x 2 robots), one strike each per 4-step episode
+    assert sum(p["intruders"] for p in points) == metrics["training"]["timesteps"] / 4
+    assert train.main(["--resume", str(run_dir), "--total-timesteps", "1024"]) == 0
+
+
+def test_resume_reads_a_config_of_an_earlier_version(tmp_path: Path) -> None:
+    assert train.main([*TINY, "--intruder", "full_knowledge_timed", "--total-timesteps", "256",
+                       "--runs-dir", str(tmp_path), "--run-name", "old", "--no-evaluate",
+                       "--timed-episodes", "arrivals", "--gamma", "0.95",
+                       "--gae-lambda", "0.9"]) == 0
+    config_path = tmp_path / "old" / "config.json"
+    config = json.loads(config_path.read_text())
+    del config["args"]["timed_episodes"], config["args"]["strike_temperature"]
+    config["args"]["weak_starts"] = False  # a setting that is gone, at its old default
+    config_path.write_text(json.dumps(config))
+    resumed = train.parse_args(["--resume", str(tmp_path / "old")])
+    assert resumed.timed_episodes == "arrivals"  # what that run was trained with
+    config["args"]["weak_starts"] = True  # not what today's trainer can do
+    config_path.write_text(json.dumps(config))
+    with pytest.raises(SystemExit):
+        train.parse_args(["--resume", str(tmp_path / "old")])
