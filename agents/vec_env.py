@@ -8,7 +8,9 @@ step returns ``done = True`` for every sub-environment, ``infos[i]["terminal_obs
 (the observation before the reset) and ``infos[i]["TimeLimit.truncated"] = True`` so that PPO
 bootstraps the value of the cut-off state instead of treating it as terminal, and then the
 first observation of the next episode. ``infos[i]["episode"]`` carries the episode's return
-and length for SB3's ``rollout/ep_rew_mean``.
+and length for SB3's ``rollout/ep_rew_mean``. Strike episodes (``episodes="strike"``, against
+the timed intruder) instead *end* after ``t - 1`` steps: one intruder per robot, struck at time
+0, and nothing to bootstrap.
 
 Seeding: ``seed(s)`` (called by ``PPO(..., seed=s)``) makes the next ``reset()`` restart the
 generator from ``s``; the whole run is then reproducible.
