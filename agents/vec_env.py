@@ -285,20 +285,18 @@ class FenceVecEnv(VecEnv):
             self._rng = np.random.default_rng(self._pending_seed)
             self._pending_seed = None
         start = None
-        if self.episodes == "strike":
+        strike = self.episodes == "strike"
+        if strike:
             weights = self.strike_weights()
             if weights.size:
                 pick = self._rng.choice(weights.size, size=(self._sim_fences, 1), p=weights)
                 start = self._strike_states[pick]
             self.engine.attack_rate = 1.0  # the episode's one intruder, at time 0
-            try:
-                self.engine.reset(self._rng, start=start)
-            finally:
+        try:
+            self.engine.reset(self._rng, start=start)
+        finally:
+            if strike:
                 self.engine.attack_rate = 0.0
-            self._elapsed = 0
-            self._episode_return[:] = 0.0
-            return self._engine_observations()
-        self.engine.reset(self._rng, start=start)
         self._elapsed = 0
         self._episode_return[:] = 0.0
         return self._engine_observations()
