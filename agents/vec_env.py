@@ -222,15 +222,13 @@ class FenceVecEnv(VecEnv):
 
     def _update_strike_states(self) -> None:
         """The recurrent states of the current policy and their strong values."""
-        from analytic.objectives import recurrent_states, state_values
+        from fence_env.intruders import recurrent_strong_values
 
-        sec = self.model.section
-        strong, _ = state_values(self.engine.ppd)
-        recurrent = np.asarray(recurrent_states(sec.d, sec.tau, self.engine.defender_policy,
-                                                sec.topology, (0, 0, 0))).astype(bool)
+        strong, recurrent = recurrent_strong_values(self.model.section,
+                                                    self.engine.defender_policy, self.engine.ppd)
         recurrent &= np.isfinite(strong)  # (a section of one segment has no free segment)
         self._strike_states = np.argwhere(recurrent).astype(np.int64)
-        self._strike_values = np.asarray(strong, dtype=np.float64)[recurrent]
+        self._strike_values = strong[recurrent]
 
     @property
     def strike_temperature(self) -> float:

@@ -16,8 +16,9 @@ from __future__ import annotations
 from typing import Protocol, runtime_checkable
 
 import numpy as np
+from numpy.typing import NDArray
 
-from analytic.model import FenceModel, FloatArray, IntArray, turn_axis
+from analytic.model import FenceModel, FloatArray, IntArray, SectionModel, turn_axis
 
 #: names accepted wherever an intruder can be given as a string
 INTRUDER_NAMES: tuple[str, ...] = ("random", "full_knowledge", "full_knowledge_timed",
@@ -190,6 +191,37 @@ class FullKnowledgeIntruder(_BoundIntruder):
         return _argmin_uniform(self.fence_values(states), rng)
 
 
+def recurrent_strong_values(section: SectionModel, policy: FloatArray, table: FloatArray,
+                            start: tuple[int, int, int] = (0, 0, 0)
+                            ) -> tuple[FloatArray, NDArray[np.bool_]]:
+    """Strong value of every section state, and which states are recurrent from ``start``.
+
+    The states the timed intruder chooses among (and the training env's strike starts).
+
+    Parameters
+    ----------
+    section : SectionModel
+    policy : ndarray, float64, shape (d, 2)
+        The patrol's straight-probabilities.
+    table : ndarray, float64, shape (d, 2, m, d)
+        Its ppd table (:func:`analytic.ppd.ppd_table`).
+    start : tuple of int
+        Start state ``(pos, h, c)`` of the patrol.
+
+    Returns
+    -------
+    strong : ndarray, float64, shape (d, 2, m)
+        ``inf`` where no segment is free (d = 1).
+    recurrent : ndarray, bool, shape (d, 2, m)
+    """
+    from analytic.objectives import recurrent_states, state_values
+
+    strong, _ = state_values(table)
+    recurrent = np.asarray(recurrent_states(section.d, section.tau, policy, section.topology,
+                                            start)).astype(bool)
+    return np.asarray(strong, dtype=np.float64), recurrent
+
+
 class FullKnowledgeTimedIntruder(FullKnowledgeIntruder):
     """Full knowledge, and it picks its moment: it strikes only at the patrol's weakest states.
 
@@ -220,17 +252,13 @@ class FullKnowledgeTimedIntruder(FullKnowledgeIntruder):
 
     def _on_bind(self) -> None:
         super()._on_bind()
-        from analytic.objectives import recurrent_states, state_values
-
         assert self.model is not None and self.policy is not None and self.table is not None
-        sec = self.model.section
-        strong, _ = state_values(self.table)
-        recurrent = np.asarray(recurrent_states(sec.d, sec.tau, self.policy, sec.topology,
-                                                self.start)).astype(bool)
-        values = np.asarray(strong, dtype=np.float64)[recurrent]
+        strong, recurrent = recurrent_strong_values(self.model.section, self.policy, self.table,
+                                                    self.start)
+        values = strong[recurrent]
         finite = values[np.isfinite(values)]
         self.threshold = float(finite.min()) if finite.size else np.inf
-        weak = recurrent & (np.asarray(strong) <= self.threshold + self.tolerance)
+        weak = recurrent & (strong <= self.threshold + self.tolerance)
         self.weak_states = np.argwhere(weak).astype(np.int64)
 
     def choose(self, states: IntArray, rng: np.random.Generator) -> IntArray:
