@@ -121,8 +121,8 @@ class Args:
                 "fence of independently moving robots"})
     num_fences: int = field(default=0, metadata={
         "help": "fence copies simulated in parallel (sub-environments = fences x robots); 0: "
-                "min(32, ceil(96 / k)), at most the default fence's 96 sub-environments, so "
-                "that a budget buys as many PPO updates with 8 robots as with 3"})
+                "automatic, ceil(96 / k) (about 96 sub-environments for every k), or "
+                "min(32, ceil(96 / k)) in strike episodes"})
     max_cycles: int = field(default=512, metadata={
         "help": "episode length in steps (episodes are truncated, never terminated)"})
     # --- PPO
@@ -143,7 +143,11 @@ class Args:
         "help": "GAE lambda; 0: automatic, 0.9, or 1 in strike episodes (the critic does not "
                 "see the intruder)"})
     clip_range: float = field(default=0.2, metadata={"help": "PPO clipping range"})
-    ent_coef: float = field(default=0.0, metadata={"help": "entropy bonus coefficient"})
+    ent_coef: float = field(default=-1.0, metadata={
+        "help": "entropy bonus coefficient; negative: automatic, 0.01, or 0 in strike episodes"})
+    init_straight: float = field(default=0.0, metadata={
+        "help": "straight-probability of the initial policy, the same at every state; 0: "
+                "automatic, 0.95, or 0.5 in strike episodes"})
     vf_coef: float = field(default=0.5, metadata={"help": "value loss coefficient"})
     hidden_size: int = field(default=32, metadata={"help": "units per hidden layer (model size)"})
     num_layers: int = field(default=1, metadata={
@@ -228,16 +232,19 @@ RESUME_FLAGS = frozenset({"resume", "total_timesteps", "progress_bar", "evaluate
                           "mc_steps", "optimize_restarts", "optimize_iterations", "overwrite",
                           "report_workers",
                           "torch_threads", "checkpoint_every"})
-#: robot-steps trained for by default (``--total-timesteps 0``). On the default fence the exact
-#: value against full_knowledge stops improving after about 80,000 steps (98.5% of the optimum),
-#: against random it reaches 98.3% at 100,000 and 99.8% at 200,000 (docs/training.md, Budget);
-#: against full_knowledge_timed it keeps rising until the learning rate has annealed (0.31 after
-#: 200,000 steps, 0.466 after 3,000,000), since the strong objective rewards small turn
-#: probabilities at a few states only.
+#: robot-steps trained for by default (``--total-timesteps 0``). Against full_knowledge on the
+#: default fence the policy reaches the sweep within about 80,000 steps (98.5% of the optimum)
+#: and leaves it for the optimum's two turn probabilities only in the second half of 1,000,000
+#: (with 500,000 it stays at the sweep, docs/training.md, Budget); against full_knowledge_timed
+#: (strike episodes) the value keeps rising until the learning rate has annealed, since the
+#: strong objective rewards small turn probabilities at a few states only.
 DEFAULT_BUDGET: dict[str, int] = {"full_knowledge_timed": 3_000_000}
 #: PPO's discount and GAE lambda in arrival episodes (``--gamma 0`` / ``--gae-lambda 0``)
-DEFAULT_GAMMA, DEFAULT_GAE_LAMBDA = 0.95, 0.9
-DEFAULT_TOTAL_TIMESTEPS = 200_000
+DEFAULT_GAMMA, DEFAULT_GAE_LAMBDA = 0.99, 0.95
+#: entropy bonus and initial straight-probability in arrival episodes (``--ent-coef -1`` /
+#: ``--init-straight 0``); strike episodes use 0 and 0.5
+DEFAULT_ENT_COEF, DEFAULT_INIT_STRAIGHT = 0.01, 0.95
+DEFAULT_TOTAL_TIMESTEPS = 1_000_000
 
 
 #: seed of the report's optimiser (its tables do not depend on the training seed)
@@ -247,15 +254,19 @@ REPORT_OPTIMIZE_SEED = 0
 DEFAULT_SUB_ENVIRONMENTS = 96
 
 
-def default_num_fences(num_robots: int) -> int:
-    """The fences ``--num-fences 0`` stands for: ``min(32, ceil(96 / k))``.
+def default_num_fences(num_robots: int, episodes: str = "arrivals") -> int:
+    """The fences ``--num-fences 0`` stands for: ``ceil(96 / k)``, in strike episodes capped at 32.
 
-    The budget counts robot-steps over all sub-environments, so with more robots per fence a
-    fixed number of fences would buy fewer PPO updates (8 robots x 32 fences: 6 updates of
-    100,000 steps, against 16 on the default fence); capping the sub-environments keeps the
-    updates per budget of the default fence for every k >= 3 (fewer robots keep 32 fences).
+    The budget counts robot-steps over all sub-environments, so a fixed number of fences would
+    buy fewer, larger PPO updates with more robots per fence (8 robots x 32 fences: 6 updates of
+    100,000 steps, against 16 on the default fence). About 96 sub-environments for every k keep
+    the default fence's updates per budget and its samples per update; with one robot and 32
+    fences an update had too few samples of the rare turns by which the optimum against the
+    full-knowledge intruder differs from the sweep (``k1`` stayed at the sweep, 96 fences beat
+    FindP). Strike episodes keep the cap of 32 fences they were measured with.
     """
-    return max(1, min(32, math.ceil(DEFAULT_SUB_ENVIRONMENTS / num_robots)))
+    fences = math.ceil(DEFAULT_SUB_ENVIRONMENTS / num_robots)
+    return max(1, min(32, fences) if episodes == "strike" else fences)
 
 
 def default_budget(intruder: str) -> int:
@@ -283,6 +294,21 @@ def discounting(args: Args) -> tuple[float, float]:
     gamma = args.gamma or (1.0 if strike else DEFAULT_GAMMA)
     gae_lambda = args.gae_lambda or (1.0 if strike else DEFAULT_GAE_LAMBDA)
     return gamma, gae_lambda
+
+
+def exploration(args: Args) -> tuple[float, float]:
+    """The entropy bonus and the initial straight-probability: the flags, or automatic.
+
+    In arrival episodes the policy starts as the constant patrol p = 0.95 and keeps an entropy
+    bonus of 0.01: started at p = 0.5 (16% of the optimum against the full-knowledge intruder
+    on the default fence), the first updates' large gradients saturated it at the sweep, where
+    the exact gradient still asks for turns at two states but no turns are sampled to show it.
+    Strike episodes (the strong objective, whose optima need certainties) keep 0 and 0.5.
+    """
+    strike = episode_kind(args) == "strike"
+    ent_coef = args.ent_coef if args.ent_coef >= 0 else (0.0 if strike else DEFAULT_ENT_COEF)
+    init = args.init_straight or (0.5 if strike else DEFAULT_INIT_STRAIGHT)
+    return ent_coef, init
 
 
 #: bounds of what train.py accepts (beyond the fence model's own checks): larger values would
@@ -395,6 +421,11 @@ def _resume_args(given: dict[str, Any]) -> Args:
         if name in saved and saved[name] == default:
             del saved[name]
     saved.setdefault("timed_episodes", "arrivals")  # runs made before strike episodes
+    if "init_straight" not in saved:  # runs made before the exploration defaults: theirs
+        saved["init_straight"] = 0.5
+        if saved.get("intruder") != "full_knowledge_timed" or saved["timed_episodes"] != "strike":
+            saved["gamma"] = saved.get("gamma") or 0.95
+            saved["gae_lambda"] = saved.get("gae_lambda") or 0.9
     unknown = sorted(set(saved) - set(_FIELDS))
     if unknown:
         raise ParameterError("resume", f"{where}: unknown settings {unknown[:3]}")
@@ -478,7 +509,13 @@ def check_args(args: Args) -> None:
     _check_finite("gamma", args.gamma, 0.0, 1.0, open_low=False)
     _check_finite("gae_lambda", args.gae_lambda, 0.0, 1.0, open_low=False)
     _check_finite("clip_range", args.clip_range, 0.0, 10.0, open_low=True)
-    _check_finite("ent_coef", args.ent_coef, 0.0, 1e3, open_low=False)
+    if args.ent_coef >= 0 or not math.isfinite(args.ent_coef):  # negative: automatic
+        _check_finite("ent_coef", args.ent_coef, 0.0, 1e3, open_low=False)
+    if args.init_straight != 0:
+        _check_finite("init_straight", args.init_straight, 0.0, 1.0, open_low=True)
+        if args.init_straight == 1:
+            raise ParameterError("init_straight", "init_straight must be below 1 (0: automatic), "
+                                                  "got 1.0")
     _check_finite("vf_coef", args.vf_coef, 0.0, 1e3, open_low=False)
     check_architecture(args.hidden_size, args.num_layers)
     obs_dim = model.section_length + 4
@@ -564,7 +601,8 @@ def prepare(args: Args) -> _Plan:
     """
     args = _resolve(args)
     if args.num_fences == 0 and isinstance(args.num_robots, int) and args.num_robots >= 1:
-        args = dataclasses.replace(args, num_fences=default_num_fences(args.num_robots))
+        args = dataclasses.replace(args, num_fences=default_num_fences(
+            args.num_robots, episode_kind(args)))
     check_args(args)
     if args.total_timesteps == 0 and args.intruder != "all":
         args = dataclasses.replace(args, total_timesteps=default_budget(args.intruder))
@@ -654,7 +692,7 @@ def _train(plan: _Plan, on_update: Callable[[UpdateInfo], None] | None,
 
     from agents.callbacks import Checkpointer, ProgressBar, StrikeAnnealer, UpdateReporter
     from agents.exact import all_intruder_values
-    from agents.learned import extract_straight_table, save_policy
+    from agents.learned import extract_straight_table, save_policy, set_initial_straight
     from agents.runs import apply_checkpoint, save_checkpoint
     from agents.vec_env import FenceVecEnv
 
@@ -676,18 +714,21 @@ def _train(plan: _Plan, on_update: Callable[[UpdateInfo], None] | None,
                        reward_centering=args.reward_centering, episodes=episodes,
                        strike_temperature=args.strike_temperature)
     gamma, gae_lambda = discounting(args)
+    ent_coef, init_straight = exploration(args)
     lr: Any = LinearSchedule(args.learning_rate, 0.0, 1.0) if args.anneal_lr \
         else args.learning_rate
     arch = [args.hidden_size] * args.num_layers
     model = PPO("MlpPolicy", venv, learning_rate=lr, n_steps=args.n_steps,
                 batch_size=min(args.batch_size, args.n_steps * venv.num_envs),
                 n_epochs=args.n_epochs, gamma=gamma, gae_lambda=gae_lambda,
-                clip_range=args.clip_range, ent_coef=args.ent_coef, vf_coef=args.vf_coef,
+                clip_range=args.clip_range, ent_coef=ent_coef, vf_coef=args.vf_coef,
                 policy_kwargs={"net_arch": {"pi": arch, "vf": list(arch)}}, seed=seed,
                 device="cpu", verbose=0)
     if checkpoint is not None:
         apply_checkpoint(checkpoint, model.policy)
         model.num_timesteps = done
+    else:
+        set_initial_straight(model.policy, init_straight)
     # Everything is checked and built: only now is anything written.
     created = plan.run_dir is None
     if plan.run_dir is None:

@@ -17,10 +17,11 @@ own zip archives are refused outright: their ``data`` entry may hold cloudpickle
 from __future__ import annotations
 
 import json
+import math
 import struct
 from collections.abc import Mapping
 from pathlib import Path
-from typing import TYPE_CHECKING, Any
+from typing import TYPE_CHECKING, Any, cast
 
 import numpy as np
 from numpy.typing import ArrayLike, NDArray
@@ -48,6 +49,7 @@ __all__ = [
     "safetensors_bytes",
     "save_policy",
     "section_metadata",
+    "set_initial_straight",
 ]
 
 #: the ``format`` metadata entry of a policy file written by :func:`save_policy`
@@ -95,6 +97,23 @@ def extract_straight_table(policy: ActorCriticPolicy, section: SectionModel) -> 
                          f"{type(dist).__name__}")
     table = probs[:, STRAIGHT].detach().cpu().numpy().astype(np.float64)
     return np.clip(table.reshape(section.d, 2), 0.0, 1.0)
+
+
+def set_initial_straight(policy: ActorCriticPolicy, straight: float) -> None:
+    """Make an untrained policy the constant patrol: straight-probability ``straight`` everywhere.
+
+    The actor's output layer gets zero weights and the bias ``(logit(straight), 0)``; the hidden
+    layers keep their random initialisation, so every state still has its own gradient.
+    """
+    if not 0.0 < straight < 1.0:
+        raise ValueError(f"straight must be in (0, 1), got {straight!r}")
+    import torch as th
+
+    layer = cast("th.nn.Linear", policy.action_net)
+    with th.no_grad():
+        layer.weight.zero_()
+        layer.bias.zero_()
+        layer.bias[STRAIGHT] = math.log(straight / (1.0 - straight))
 
 
 # ----------------------------------------------------------------------------- building

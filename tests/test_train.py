@@ -178,13 +178,52 @@ def test_help_lists_every_flag() -> None:
         assert flag in out
 
 
-def test_default_num_fences_caps_the_sub_environments() -> None:
-    # min(32, ceil(96 / k)): the default fence keeps 32 fences, 8 robots get 12 (96 envs)
+def test_default_num_fences_keeps_about_96_sub_environments() -> None:
+    # ceil(96 / k) fences in arrival episodes; strike episodes cap them at 32
     assert [train.default_num_fences(k) for k in (1, 2, 3, 4, 8, 96, 200)] == \
+        [96, 48, 32, 24, 12, 1, 1]
+    assert [train.default_num_fences(k, "strike") for k in (1, 2, 3, 4, 8, 96, 200)] == \
         [32, 32, 32, 24, 12, 1, 1]
     plan = train.prepare(train.Args(num_segments=64, num_robots=8, num_fences=0))
     assert plan.args.num_fences == 12
+    assert train.prepare(train.Args(num_segments=8, num_robots=1)).args.num_fences == 96
+    assert train.prepare(train.Args(num_segments=8, num_robots=1,
+                                    intruder="full_knowledge_timed")).args.num_fences == 32
     assert train.prepare(train.Args(num_fences=5)).args.num_fences == 5  # given: kept
+
+
+def test_exploration_defaults_by_episode_kind() -> None:
+    assert train.exploration(train.Args()) == (train.DEFAULT_ENT_COEF, train.DEFAULT_INIT_STRAIGHT)
+    assert train.exploration(train.Args()) == (0.01, 0.95)
+    assert train.exploration(train.Args(intruder="full_knowledge_timed")) == (0.0, 0.5)
+    given = train.Args(intruder="full_knowledge_timed", ent_coef=0.02, init_straight=0.7)
+    assert train.exploration(given) == (0.02, 0.7)
+    assert train.exploration(train.Args(ent_coef=0.0)) == (0.0, 0.95)  # 0 is a value, not auto
+
+
+@pytest.mark.parametrize(("name", "value"), [("init_straight", 1.0), ("init_straight", -0.1),
+                                             ("init_straight", float("nan")),
+                                             ("ent_coef", float("-inf"))])
+def test_bad_exploration_settings_are_refused(name: str, value: float) -> None:
+    with pytest.raises(ParameterError, match=name):
+        train.check_args(train.Args(**{name: value}))
+
+
+@pytest.mark.parametrize(("intruder", "straight"), [("full_knowledge", 0.95),
+                                                    ("full_knowledge_timed", 0.5),
+                                                    ("random", 0.8)])
+def test_the_untrained_policy_is_the_constant_patrol(tmp_path: Path, intruder: str,
+                                                     straight: float) -> None:
+    from agents.exact import intruder_value
+
+    flags = ["--init-straight", str(straight)] if intruder == "random" else []
+    seen: list[float] = []
+    args = train.parse_args([*TINY, "--intruder", intruder, "--total-timesteps", "256",
+                             "--runs-dir", str(tmp_path), "--no-evaluate", *flags])
+    section = train._fence(args).section
+    train.train(args, lambda info: seen.append(info.exact_value))
+    expected = intruder_value(section, np.full((section.d, 2), straight), intruder)
+    assert seen[0] == pytest.approx(expected, abs=1e-6)  # before the first update
 
 
 def test_strike_episodes_discount_and_schedule() -> None:
@@ -200,7 +239,7 @@ def test_strike_episodes_discount_and_schedule() -> None:
     assert train.discounting(arrivals) == (train.DEFAULT_GAMMA, train.DEFAULT_GAE_LAMBDA)
     # every other intruder arrives along the way, whatever --timed-episodes says
     assert train.episode_kind(train.Args(intruder="random")) == "arrivals"
-    assert train.discounting(train.Args()) == (0.95, 0.9)
+    assert train.discounting(train.Args()) == (0.99, 0.95)
     annealer = StrikeAnnealer(None, 0.05, 1000)  # type: ignore[arg-type]
     assert [annealer.temperature(s) for s in (0, 500, 1000, 2000)] == [0.05, 0.025, 0.0, 0.0]
 
@@ -234,3 +273,17 @@ def test_resume_reads_a_config_of_an_earlier_version(tmp_path: Path) -> None:
     config_path.write_text(json.dumps(config))
     with pytest.raises(SystemExit):
         train.parse_args(["--resume", str(tmp_path / "old")])
+
+
+def test_a_run_made_before_the_exploration_defaults_resumes_with_its_own(tmp_path: Path) -> None:
+    assert train.main([*TINY, "--total-timesteps", "256", "--runs-dir", str(tmp_path),
+                       "--run-name", "old", "--no-evaluate"]) == 0
+    config_path = tmp_path / "old" / "config.json"
+    config = json.loads(config_path.read_text())
+    del config["args"]["init_straight"]
+    config["args"].update(ent_coef=0.0, gamma=0.0, gae_lambda=0.0)  # that version's defaults
+    config_path.write_text(json.dumps(config))
+    resumed = train.parse_args(["--resume", str(tmp_path / "old")])
+    assert (resumed.gamma, resumed.gae_lambda) == (0.95, 0.9)
+    assert train.exploration(resumed) == (0.0, 0.5)
+    assert train.main(["--resume", str(tmp_path / "old"), "--total-timesteps", "512"]) == 0
