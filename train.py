@@ -137,17 +137,17 @@ class Args:
         "help": "minibatch size (at most n_steps x sub-environments)"})
     n_epochs: int = field(default=10, metadata={"help": "passes over each rollout"})
     gamma: float = field(default=0.0, metadata={
-        "help": "discount factor; 0: automatic, 0.95, or 1 in strike episodes (whose return is "
+        "help": "discount factor; 0: automatic, 0.99, or 1 in strike episodes (whose return is "
                 "the one intruder's outcome)"})
     gae_lambda: float = field(default=0.0, metadata={
-        "help": "GAE lambda; 0: automatic, 0.9, or 1 in strike episodes (the critic does not "
+        "help": "GAE lambda; 0: automatic, 0.95, or 1 in strike episodes (the critic does not "
                 "see the intruder)"})
     clip_range: float = field(default=0.2, metadata={"help": "PPO clipping range"})
     ent_coef: float = field(default=-1.0, metadata={
         "help": "entropy bonus coefficient; negative: automatic, 0.01, or 0 in strike episodes"})
     init_straight: float = field(default=0.0, metadata={
         "help": "straight-probability of the initial policy, the same at every state; 0: "
-                "automatic, 0.95, or 0.5 in strike episodes"})
+                "automatic, 0.95, or in strike episodes SB3's initialisation (about 0.5)"})
     vf_coef: float = field(default=0.5, metadata={"help": "value loss coefficient"})
     hidden_size: int = field(default=32, metadata={"help": "units per hidden layer (model size)"})
     num_layers: int = field(default=1, metadata={
@@ -296,18 +296,19 @@ def discounting(args: Args) -> tuple[float, float]:
     return gamma, gae_lambda
 
 
-def exploration(args: Args) -> tuple[float, float]:
+def exploration(args: Args) -> tuple[float, float | None]:
     """The entropy bonus and the initial straight-probability: the flags, or automatic.
 
     In arrival episodes the policy starts as the constant patrol p = 0.95 and keeps an entropy
     bonus of 0.01: started at p = 0.5 (16% of the optimum against the full-knowledge intruder
     on the default fence), the first updates' large gradients saturated it at the sweep, where
     the exact gradient still asks for turns at two states but no turns are sampled to show it.
-    Strike episodes (the strong objective, whose optima need certainties) keep 0 and 0.5.
+    Strike episodes (the strong objective, whose optima need certainties) keep no entropy bonus
+    and SB3's initialisation (``None``: a near-uniform policy, straight-probabilities about 0.5).
     """
     strike = episode_kind(args) == "strike"
     ent_coef = args.ent_coef if args.ent_coef >= 0 else (0.0 if strike else DEFAULT_ENT_COEF)
-    init = args.init_straight or (0.5 if strike else DEFAULT_INIT_STRAIGHT)
+    init = args.init_straight or (None if strike else DEFAULT_INIT_STRAIGHT)
     return ent_coef, init
 
 
@@ -727,7 +728,7 @@ def _train(plan: _Plan, on_update: Callable[[UpdateInfo], None] | None,
     if checkpoint is not None:
         apply_checkpoint(checkpoint, model.policy)
         model.num_timesteps = done
-    else:
+    elif init_straight is not None:
         set_initial_straight(model.policy, init_straight)
     # Everything is checked and built: only now is anything written.
     created = plan.run_dir is None

@@ -195,7 +195,8 @@ def test_default_num_fences_keeps_about_96_sub_environments() -> None:
 def test_exploration_defaults_by_episode_kind() -> None:
     assert train.exploration(train.Args()) == (train.DEFAULT_ENT_COEF, train.DEFAULT_INIT_STRAIGHT)
     assert train.exploration(train.Args()) == (0.01, 0.95)
-    assert train.exploration(train.Args(intruder="full_knowledge_timed")) == (0.0, 0.5)
+    # strike episodes: no bonus, and SB3's own initialisation (their sweep was measured so)
+    assert train.exploration(train.Args(intruder="full_knowledge_timed")) == (0.0, None)
     given = train.Args(intruder="full_knowledge_timed", ent_coef=0.02, init_straight=0.7)
     assert train.exploration(given) == (0.02, 0.7)
     assert train.exploration(train.Args(ent_coef=0.0)) == (0.0, 0.95)  # 0 is a value, not auto
@@ -209,14 +210,14 @@ def test_bad_exploration_settings_are_refused(name: str, value: float) -> None:
         train.check_args(train.Args(**{name: value}))
 
 
-@pytest.mark.parametrize(("intruder", "straight"), [("full_knowledge", 0.95),
-                                                    ("full_knowledge_timed", 0.5),
-                                                    ("random", 0.8)])
+@pytest.mark.parametrize(("intruder", "straight", "given"), [("full_knowledge", 0.95, False),
+                                                             ("full_knowledge_timed", 0.5, True),
+                                                             ("random", 0.8, True)])
 def test_the_untrained_policy_is_the_constant_patrol(tmp_path: Path, intruder: str,
-                                                     straight: float) -> None:
+                                                     straight: float, given: bool) -> None:
     from agents.exact import intruder_value
 
-    flags = ["--init-straight", str(straight)] if intruder == "random" else []
+    flags = ["--init-straight", str(straight)] if given else []
     seen: list[float] = []
     args = train.parse_args([*TINY, "--intruder", intruder, "--total-timesteps", "256",
                              "--runs-dir", str(tmp_path), "--no-evaluate", *flags])
