@@ -234,8 +234,9 @@ RESUME_FLAGS = frozenset({"resume", "total_timesteps", "progress_bar", "evaluate
                           "torch_threads", "checkpoint_every"})
 #: robot-steps trained for by default (``--total-timesteps 0``). Against full_knowledge on the
 #: default fence the policy reaches the sweep within about 80,000 steps (98.5% of the optimum)
-#: and leaves it for the optimum's two turn probabilities only in the second half of 1,000,000
-#: (with 500,000 it stays at the sweep, docs/training.md, Budget); against full_knowledge_timed
+#: and leaves it for the optimum's turns after 100,000 to 400,000 more, in 4 of 5 seeds of
+#: 1,000,000-step runs (with 500,000, whose learning rate anneals twice as fast, seeds 0 and 1
+#: stayed below FindP, docs/training.md, Budget); against full_knowledge_timed
 #: (strike episodes) the value keeps rising until the learning rate has annealed, since the
 #: strong objective rewards small turn probabilities at a few states only.
 DEFAULT_BUDGET: dict[str, int] = {"full_knowledge_timed": 3_000_000}
