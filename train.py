@@ -243,7 +243,7 @@ DEFAULT_BUDGET: dict[str, int] = {"full_knowledge_timed": 3_000_000}
 #: PPO's discount and GAE lambda in arrival episodes (``--gamma 0`` / ``--gae-lambda 0``)
 DEFAULT_GAMMA, DEFAULT_GAE_LAMBDA = 0.99, 0.95
 #: entropy bonus and initial straight-probability in arrival episodes (``--ent-coef -1`` /
-#: ``--init-straight 0``); strike episodes use 0 and 0.5
+#: ``--init-straight 0``); strike episodes use no bonus and SB3's initialisation
 DEFAULT_ENT_COEF, DEFAULT_INIT_STRAIGHT = 0.01, 0.95
 DEFAULT_TOTAL_TIMESTEPS = 1_000_000
 
