@@ -423,11 +423,7 @@ def _resume_args(given: dict[str, Any]) -> Args:
         if name in saved and saved[name] == default:
             del saved[name]
     saved.setdefault("timed_episodes", "arrivals")  # runs made before strike episodes
-    if "init_straight" not in saved:  # runs made before the exploration defaults: theirs
-        saved["init_straight"] = 0.5
-        if saved.get("intruder") != "full_knowledge_timed" or saved["timed_episodes"] != "strike":
-            saved["gamma"] = saved.get("gamma") or 0.95
-            saved["gae_lambda"] = saved.get("gae_lambda") or 0.9
+    before_exploration = "init_straight" not in saved  # a run of an earlier version
     unknown = sorted(set(saved) - set(_FIELDS))
     if unknown:
         raise ParameterError("resume", f"{where}: unknown settings {unknown[:3]}")
@@ -440,7 +436,13 @@ def _resume_args(given: dict[str, Any]) -> Args:
     if given.get("total_timesteps") == 0:  # "the default budget": the run's own
         given = {k: v for k, v in given.items() if k != "total_timesteps"}
     values.update(given)
-    return Args(**values)
+    args = Args(**values)
+    if before_exploration:  # that version's automatic settings, not today's
+        args = dataclasses.replace(args, init_straight=0.5)
+        if episode_kind(args) == "arrivals":
+            args = dataclasses.replace(args, gamma=args.gamma or 0.95,
+                                       gae_lambda=args.gae_lambda or 0.9)
+    return args
 
 
 def args_from_namespace(namespace: argparse.Namespace) -> Args:

@@ -10,11 +10,11 @@ that differences of a percent are visible. The sweep report's own curves show th
 from __future__ import annotations
 
 import argparse
-import json
-import os
 import sys
 from pathlib import Path
 
+from agents.runs import read_metrics
+from analytic.files import write_bytes_atomic
 from fence_patrol.experiments.scenarios import INTRUDER_OBJECTIVE, get_scenario, reference_values
 from fence_patrol.reports.common import new_figure, png_bytes
 
@@ -35,7 +35,9 @@ def main(argv: list[str] | None = None) -> int:
     runs = sorted((ns.sweep_dir / "runs").glob(f"{scenario.name}__{ns.intruder}__*"))
     curves = []
     for run in runs:
-        metrics = json.loads((run / "metrics.json").read_text())
+        metrics = read_metrics(run)
+        if metrics is None:
+            parser.error(f"{run}: no metrics.json")
         history = metrics["training"]["history"]
         curves.append((run.name.rsplit("__", 1)[1],
                        [p["timesteps"] for p in history],
@@ -60,9 +62,7 @@ def main(argv: list[str] | None = None) -> int:
     axes.set_ylabel(f"exact value ({objective})")
     axes.set_title(f"{scenario.name}: trained against {ns.intruder}")
     axes.legend(fontsize=7, ncol=2, loc="lower right")
-    partial = ns.out.with_name(ns.out.name + ".partial")
-    partial.write_bytes(png_bytes(figure))
-    os.replace(partial, ns.out)  # a reader never sees half a figure
+    write_bytes_atomic(ns.out, png_bytes(figure))
     return 0
 
 
