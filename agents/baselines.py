@@ -11,8 +11,31 @@
 
 from __future__ import annotations
 
+import re
+
 from agents.base import TablePolicy
 from analytic.model import SectionModel
+
+#: the policy families of every report and evaluation: name or name + "_" + objective
+#: (``optimized_strong``)
+POLICY_NAMES: tuple[str, ...] = ("sweep", "findp", "opp", "optimized", "learned")
+
+_OLD_POLICY_NAME = re.compile(r"^(findp|opp|optimi[sz]ed)\[(\w+)\]$|^(optimised)_(\w+)$")
+
+
+def policy_name(name: str) -> str:
+    """The one spelling of a policy name, also from older files.
+
+    ``findp[strong]`` -> ``findp_strong``, ``optimized[weak]`` and ``optimised_weak`` ->
+    ``optimized_weak``; names already spelled so are returned as they are.
+    """
+    match = _OLD_POLICY_NAME.match(name)
+    if match is None:
+        return name
+    family, objective = (match.group(1), match.group(2)) if match.group(1) else (
+        match.group(3), match.group(4))
+    return f"{'optimized' if family.startswith('optimi') else family}_{objective}"
+
 
 #: the long-run objectives a baseline is made for (FindP and the optimiser), one per intruder
 OBJECTIVES: tuple[str, ...] = ("weak", "strong_avg", "strong", "blind")

@@ -21,7 +21,7 @@ from stable_baselines3.common.callbacks import BaseCallback
 
 from agents.exact import all_intruder_values
 from agents.learned import extract_straight_table
-from agents.training import UpdateInfo
+from agents.training.base import UpdateInfo
 from agents.vec_env import FenceVecEnv
 from analytic.model import SectionModel
 

@@ -33,7 +33,7 @@ from stable_baselines3.common.vec_env.base_vec_env import (
 )
 
 from agents.base import TURN
-from agents.training import EPISODES, SCOPES
+from agents.training.base import EPISODES, SCOPES
 from analytic.errors import ParameterError
 from analytic.model import FenceModel, FloatArray, IntArray, check_int, check_probability
 from fence_env.patrol import check_seed

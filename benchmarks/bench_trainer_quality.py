@@ -1,10 +1,11 @@
 """Trainer quality on one scenario of the suite: the learned policy's share of the optimum.
 
 ``python benchmarks/bench_trainer_quality.py SCENARIO INTRUDER SEED [FIELD=VALUE ...]`` trains
-``train.train`` in-process (no evaluation report, run folder in a temporary folder) with the
-scenario's fence and any :class:`train.Args` fields given, and prints one JSON line: the final
-and the best (by exact value, over the updates) policy's share of the optimised policy's exact
-value, the sweep's, FindP's and OpP's shares, and the curve of shares (every few updates).
+``agents.training.patrol.train`` in-process (no evaluation report, run folder in a temporary
+folder) with the scenario's fence and any :class:`agents.training.patrol.Args` fields given, and
+prints one JSON line: the final and the best (by exact value, over the updates) policy's share
+of the optimised policy's exact value, the sweep's, FindP's and OpP's shares, and the curve of
+shares (every few updates).
 
 The optimum is :func:`fence_patrol.experiments.scenarios.compute_reference` (its settings), which
 takes minutes per scenario on a loaded machine; ``--refs DIR`` caches it there as
@@ -20,7 +21,7 @@ import time
 from pathlib import Path
 from typing import Any
 
-import train
+from agents.training import patrol as train
 from fence_patrol.experiments.scenarios import INTRUDER_OBJECTIVE, compute_reference, get_scenario
 
 
@@ -36,7 +37,8 @@ def main() -> None:
     parser.add_argument("scenario")
     parser.add_argument("intruder", choices=sorted(INTRUDER_OBJECTIVE))
     parser.add_argument("seed", type=int)
-    parser.add_argument("fields", nargs="*", help="train.Args fields, FIELD=VALUE")
+    parser.add_argument("fields", nargs="*", help="agents.training.patrol.Args fields, "
+                                                   "FIELD=VALUE")
     parser.add_argument("--refs", default=tempfile.gettempdir())
     ns = parser.parse_args()
     overrides = {k: _value(k, v) for k, v in (f.split("=", 1) for f in ns.fields)}

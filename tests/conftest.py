@@ -27,7 +27,7 @@ def _ray_token_outside_home(tmp_path_factory: pytest.TempPathFactory) -> Iterato
 
     Ray 2.60 writes ``~/.ray/auth_token`` for a new local cluster unless it is given a token;
     the project's own starters give one (``fence_patrol.experiments.sweep.ray_session``,
-    ``agents.rllib_trainer``), and tests that start ``ray.cluster_utils.Cluster`` themselves
+    ``agents.training.rllib``), and tests that start ``ray.cluster_utils.Cluster`` themselves
     get this one, so that the tests write nothing under the home folder.
     """
     if "RAY_AUTH_TOKEN_PATH" in os.environ or "RAY_AUTH_TOKEN" in os.environ:

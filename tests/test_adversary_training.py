@@ -6,10 +6,10 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
-from agents.attacker_training import AttackerConfig, train_attacker
 from agents.baselines import findp_policy
 from agents.best_response import measure_attacker
-from agents.self_play import SelfPlayConfig, SelfPlayResult, self_play
+from agents.training.attacker import AttackerConfig, train_attacker
+from agents.training.self_play import SelfPlayConfig, SelfPlayResult, self_play
 from analytic.model import DEFAULT_FENCE, FenceModel
 
 TINY = FenceModel(num_segments=6, num_robots=2, tau=1, penetration_time=4, p_detect=0.9)

@@ -15,6 +15,7 @@ from agents.baselines import (
     paper_opp_policy,
     sweep_policy,
 )
+from agents.evaluation import monte_carlo_share, ratio_estimate
 from agents.exact import intruder_value, partial_knowledge_value
 from agents.learned import LearnedPolicy, extract_straight_table
 from agents.vec_env import FenceVecEnv, SectionIntruder
@@ -23,7 +24,6 @@ from analytic.objectives import long_run_frequencies, policy_value
 from analytic.optimize import find_p, optimize_policy
 from analytic.ppd import ppd_table
 from fence_env.engine import encode_observation
-from fence_patrol.reports.evaluation import monte_carlo_share, ratio_estimate
 
 torch.set_num_threads(1)
 

@@ -15,6 +15,7 @@ from typing import Any
 import numpy as np
 import pytest
 
+from agents import evaluation as compute
 from agents.base import TablePolicy
 from agents.exact import INTRUDERS
 from analytic.model import FenceModel
@@ -84,23 +85,23 @@ def _policies() -> dict[str, TablePolicy]:
 
 
 @pytest.fixture(scope="module")
-def result() -> evaluation.Evaluation:
-    return evaluation.evaluate_policies(MODEL, _policies(), "full_knowledge_timed",
+def result() -> compute.Evaluation:
+    return compute.evaluate_policies(MODEL, _policies(), "full_knowledge_timed",
                                         mc_fences=20, mc_steps=12, seed=1)
 
 
-def test_worker_processes_give_the_same_numbers(result: evaluation.Evaluation) -> None:
-    executor = evaluation.report_executor(2)
+def test_worker_processes_give_the_same_numbers(result: compute.Evaluation) -> None:
+    executor = compute.report_executor(2)
     assert executor is not None
     with executor:
-        pooled = evaluation.evaluate_policies(MODEL, _policies(), "full_knowledge_timed",
+        pooled = compute.evaluate_policies(MODEL, _policies(), "full_knowledge_timed",
                                               mc_fences=20, mc_steps=12, seed=1,
                                               executor=executor)
     for name, pol in result.policies.items():
         assert pooled.policies[name].monte_carlo == pol.monte_carlo, name
-    assert evaluation.report_executor(1) is None
+    assert compute.report_executor(1) is None
     with pytest.raises(ValueError, match="workers"):
-        evaluation.report_executor(0)
+        compute.report_executor(0)
 
 
 def _later(policy: TablePolicy, seconds: float) -> TablePolicy:
@@ -109,7 +110,7 @@ def _later(policy: TablePolicy, seconds: float) -> TablePolicy:
 
 
 def test_baselines_that_arrive_late_give_the_same_numbers(
-        result: evaluation.Evaluation) -> None:
+        result: compute.Evaluation) -> None:
     # train.py hands the report baselines still being made; the report simulates the learned
     # policy and any queued run meanwhile. Same seeds per run, so the same numbers.
     policies = _policies()
@@ -117,9 +118,9 @@ def test_baselines_that_arrive_late_give_the_same_numbers(
     with ThreadPoolExecutor(2) as pool:
         slots = [pool.submit(_later, pol, 0.3 if i < 2 else 0.0)
                  for i, pol in enumerate(policies.values())]
-        pending = evaluation.PendingBaselines(MODEL.section, {}, slots)
+        pending = compute.PendingBaselines(MODEL.section, {}, slots)
         assert len(pending) == len(policies) and not pending.ready(0)
-        late = evaluation.evaluate_policies(MODEL, {"learned": learned}, "full_knowledge_timed",
+        late = compute.evaluate_policies(MODEL, {"learned": learned}, "full_knowledge_timed",
                                             mc_fences=20, mc_steps=12, seed=1, executor=pool,
                                             baselines=pending)
     assert list(late.policies) == list(result.policies)
@@ -131,15 +132,15 @@ def test_baselines_that_arrive_late_give_the_same_numbers(
 def test_evaluate_policies_refuses_a_missing_learned_policy() -> None:
     policies = _policies()
     with pytest.raises(ValueError, match="learned"):
-        evaluation.evaluate_policies(MODEL, {k: v for k, v in policies.items()
+        compute.evaluate_policies(MODEL, {k: v for k, v in policies.items()
                                              if k != "learned"}, "random")
-    pending = evaluation.PendingBaselines(MODEL.section, {}, [policies["sweep"]])
+    pending = compute.PendingBaselines(MODEL.section, {}, [policies["sweep"]])
     with pytest.raises(ValueError, match="only 'learned'"):
-        evaluation.evaluate_policies(MODEL, policies, "random", baselines=pending)
+        compute.evaluate_policies(MODEL, policies, "random", baselines=pending)
 
 
 def test_stop_executor_ends_running_jobs() -> None:
-    executor = evaluation.report_executor(2)
+    executor = compute.report_executor(2)
     assert executor is not None
     job = executor.submit(time.sleep, 120)
     deadline = time.monotonic() + 60
@@ -149,7 +150,7 @@ def test_stop_executor_ends_running_jobs() -> None:
     processes = list(getattr(executor, "_processes", {}).values())
     assert processes
     started = time.monotonic()
-    evaluation.stop_executor(executor)
+    compute.stop_executor(executor)
     # The pool's own thread may reap a worker first, after which is_alive() can still say True
     # for a moment; so a worker counts as ended once it is reaped, gone or a zombie.
     while not all(_ended(p) for p in processes) and time.monotonic() - started < 30:
@@ -169,18 +170,18 @@ def _ended(process: Any) -> bool:
     return stat.rsplit(")", 1)[-1].split()[0] == "Z"
 
 
-def test_evaluation_round_trips_through_json(result: evaluation.Evaluation) -> None:
-    document = result.to_json()
+def test_evaluation_round_trips_through_json(result: compute.Evaluation) -> None:
+    document = evaluation.evaluation_to_json(result)
     text = json.dumps(document, allow_nan=False)  # no NaN anywhere
-    back = evaluation.Evaluation.from_json(json.loads(text))
-    assert back.to_json() == document
+    back = evaluation.evaluation_from_json(json.loads(text))
+    assert evaluation.evaluation_to_json(back) == document
     assert list(back.policies) == list(result.policies)
     np.testing.assert_array_equal(back.policies["opp_strong"].table,
                                   result.policies["opp_strong"].table)
 
 
-def test_evaluation_reads_version_1_names(result: evaluation.Evaluation) -> None:
-    old = json.loads(json.dumps(result.to_json()))
+def test_evaluation_reads_version_1_names(result: compute.Evaluation) -> None:
+    old = json.loads(json.dumps(evaluation.evaluation_to_json(result)))
     rename = {"findp_strong": "findp[strong]", "opp_strong": "opp[strong]",
               **{f"optimized_{o}": f"optimized[{o}]" for o in ("weak", "strong_avg", "strong")}}
     old["schema_version"] = 1
@@ -189,13 +190,13 @@ def test_evaluation_reads_version_1_names(result: evaluation.Evaluation) -> None
                                    for n, v in old["long_run_average_ppd"].items()}
     for opt in old["optimum"].values():
         opt["policy"] = rename.get(opt["policy"], opt["policy"])
-    back = evaluation.Evaluation.from_json(old)
-    assert back.to_json() == result.to_json()
+    back = evaluation.evaluation_from_json(old)
+    assert evaluation.evaluation_to_json(back) == evaluation.evaluation_to_json(result)
     with pytest.raises(ValueError, match="evaluation"):
-        evaluation.Evaluation.from_json({"schema_version": 2, "policies": 3})
+        evaluation.evaluation_from_json({"schema_version": 2, "policies": 3})
 
 
-def test_headline_explains_a_zero_share(result: evaluation.Evaluation) -> None:
+def test_headline_explains_a_zero_share(result: compute.Evaluation) -> None:
     # the learned policy is the sweep: the timed full-knowledge intruder waits and always wins
     assert result.same_policy_as("learned") == "sweep"
     assert result.policies["learned"].exact["full_knowledge_timed"] == 0.0
@@ -214,7 +215,7 @@ def _overlaps(boxes: list[object]) -> bool:
     return any(a.overlaps(b) for i, a in enumerate(boxes) for b in boxes[i + 1:])  # type: ignore[attr-defined]
 
 
-def test_figures_keep_labels_apart_and_lines_visible(result: evaluation.Evaluation) -> None:
+def test_figures_keep_labels_apart_and_lines_visible(result: compute.Evaluation) -> None:
     figure = evaluation.figure_monte_carlo(result)
     figure.canvas.draw()
     renderer = figure.canvas.get_renderer()  # type: ignore[attr-defined]
@@ -237,3 +238,118 @@ def test_figures_keep_labels_apart_and_lines_visible(result: evaluation.Evaluati
 def test_percent_and_nan() -> None:
     assert evaluation.percent(float("nan")) == "n/a" and evaluation.percent(0.5) == "50.0%"
     assert math.isnan(common.finite_or_nan(None))
+
+
+# ----------------------------------------------------------------------------- the move
+GOLDEN = ROOT / "tests" / "data" / "evaluation_golden"
+
+
+def _without_images(page: str) -> str:
+    return re.sub(r"data:image/png;base64,[A-Za-z0-9+/=]+", "data:image/png;base64,", page)
+
+
+def test_the_evaluation_and_its_report_are_those_before_the_move(
+        result: compute.Evaluation) -> None:
+    # tests/data/evaluation_golden was written by fence_patrol.reports.evaluation before the
+    # computation moved to agents.evaluation (issue 20): the same numbers, the same bytes
+    golden = json.loads((GOLDEN / "evaluation.json").read_text())
+    document = evaluation.evaluation_to_json(result)
+    document["wall_seconds"] = 0.0
+    assert json.loads(json.dumps(document, sort_keys=True)) == golden
+    inputs = json.loads((GOLDEN / "inputs.json").read_text())
+    stored = result  # the golden's keys are sorted; the report follows the policies' order
+    markdown = evaluation.render_markdown(inputs["run_name"], inputs["config"],
+                                          inputs["training"], stored)
+    assert markdown == (GOLDEN / "report.md").read_text()
+    figures = evaluation.render_figures(stored, MODEL.num_robots, inputs["training"]["history"])
+    page = evaluation.render_html(inputs["run_name"], markdown, figures)
+    assert _without_images(page) == (GOLDEN / "report_no_images.html").read_text()
+    recorded = json.loads((GOLDEN / "figures.json").read_text())
+    import hashlib
+
+    import matplotlib
+
+    if matplotlib.__version__ == recorded["matplotlib"]:  # PNG bytes depend on its version
+        assert {name: hashlib.sha256(data).hexdigest() for name, data in figures.items()} \
+            == recorded["sha256"]
+
+
+def test_figures_render_without_a_pool(result: compute.Evaluation) -> None:
+    # `evaluate --workers 1` / `train.py --report-workers 1` failed here after the whole
+    # computation ("zip() argument 2 is shorter than argument 1")
+    figures = evaluation.render_figures(result, MODEL.num_robots, [])
+    assert list(figures) == list(evaluation.PLOTS)
+    assert all(data.startswith(b"\x89PNG") for data in figures.values())
+
+
+class _Bar:
+    """A progress bar that records its steps."""
+
+    def __init__(self) -> None:
+        self.total: float | None = 0
+        self.n = 0
+        self.steps: list[float] = []
+
+    def update(self, n: float | None = 1) -> bool | None:
+        self.steps.append(n or 0)
+        self.n += n or 0
+        return None
+
+    def refresh(self) -> None:
+        pass
+
+    def close(self) -> None:
+        pass
+
+
+def test_evaluation_progress_moves_in_unit_steps() -> None:
+    # The bar used to jump (37% -> 72% -> 100%): runs shared by equal baselines were never
+    # counted and the pool's results were read in submission order.
+    bar = _Bar()
+    with ThreadPoolExecutor(2) as pool:
+        compute.evaluate_policies(MODEL, _policies(), "random", mc_fences=10, mc_steps=6,
+                                  seed=1, executor=pool, progress=bar)
+    assert bar.steps and set(bar.steps) == {1}
+    assert bar.n == bar.total
+
+
+WATCHED = """
+import sys, time
+from agents.evaluation import report_executor
+pool = report_executor(2)
+jobs = [pool.submit(time.sleep, 120) for _ in range(2)]
+while not all(job.running() for job in jobs):
+    time.sleep(0.05)
+print(*[p.pid for p in pool._processes.values()], flush=True)
+time.sleep(120)
+"""
+
+
+def test_pool_workers_exit_when_their_parent_is_killed(tmp_path: Path) -> None:
+    # kill -9 of `fence-patrol evaluate` left its workers running their jobs
+    import signal
+    import subprocess
+    import sys
+
+    parent = subprocess.Popen([sys.executable, "-c", WATCHED], stdout=subprocess.PIPE,
+                              text=True, cwd=ROOT, env={**os.environ, "PYTHONPATH": str(ROOT)})
+    try:
+        assert parent.stdout is not None
+        workers = [int(pid) for pid in parent.stdout.readline().split()]
+        assert len(workers) == 2
+        os.kill(parent.pid, signal.SIGKILL)
+        parent.wait(timeout=30)
+        deadline = time.monotonic() + 30
+        while time.monotonic() < deadline and not all(_gone(pid) for pid in workers):
+            time.sleep(0.1)
+        assert all(_gone(pid) for pid in workers)
+    finally:
+        parent.kill()
+
+
+def _gone(pid: int) -> bool:
+    try:
+        stat = Path(f"/proc/{pid}/stat").read_text()
+    except FileNotFoundError:
+        return True
+    return stat.rsplit(")", 1)[-1].split()[0] == "Z"

@@ -14,7 +14,7 @@ if gymnasium.__version__ != "1.2.2":
     pytest.skip("RLlib 2.60 runs with gymnasium 1.2.2 (make test-rllib)", allow_module_level=True)
 pytest.importorskip("ray.rllib")
 
-from agents.rllib_trainer import make_env_class, train_rllib  # noqa: E402
+from agents.training.rllib import make_env_class, train_rllib  # noqa: E402
 
 
 def test_env_keeps_agent_order_renders_and_renames_the_mask_key() -> None:

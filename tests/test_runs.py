@@ -9,6 +9,7 @@ other test checks that this project's loaders refuse the same file and that no m
 from __future__ import annotations
 
 import base64
+import functools
 import json
 import os
 import pickle
@@ -23,7 +24,6 @@ from typing import Any
 
 import pytest
 
-import train
 from agents.learned import LearnedPolicy, build_policy, load_policy, read_safetensors
 from agents.runs import (
     CHECKPOINT,
@@ -32,10 +32,15 @@ from agents.runs import (
     load_checkpoint,
     read_config,
 )
+from agents.training import patrol as train
 from analytic import files
 from analytic.errors import ParameterError
 from analytic.model import FenceModel
 from fence_patrol import cli
+from fence_patrol.reports.evaluation import write_report
+
+#: train.py's command line: the patrol PPO with the report writer
+main = functools.partial(train.main, report=write_report)
 
 TINY = ["--num-segments", "8", "--num-robots", "2", "--penetration-time", "5",
         "--p-detect", "0.8", "--num-fences", "2", "--n-steps", "16", "--batch-size", "32",
@@ -68,7 +73,7 @@ def hostile_zip(path: Path, marker: Path) -> Path:
 @pytest.fixture(scope="module")
 def run_dir(tmp_path_factory: pytest.TempPathFactory) -> Path:
     runs = tmp_path_factory.mktemp("runs")
-    assert train.main([*TINY, "--total-timesteps", "128", "--runs-dir", str(runs),
+    assert main([*TINY, "--total-timesteps", "128", "--runs-dir", str(runs),
                        "--run-name", "ok"]) == 0
     return runs / "ok"
 
@@ -144,7 +149,7 @@ def test_resume_refuses_a_hostile_checkpoint_zip(run_dir: Path, tmp_path: Path,
     hostile_zip(folder / "checkpoint.zip", marker)
     before = _snapshot(folder)
     with pytest.raises(SystemExit) as stop:
-        train.main(["--resume", str(folder), "--total-timesteps", "256"])
+        main(["--resume", str(folder), "--total-timesteps", "256"])
     _one_line_exit_2(int(stop.value.code or 0), capsys.readouterr().err, "train.py",
                      "checkpoint.zip")
     # a zip put where the checkpoint belongs is refused as well, through fence-patrol train
@@ -161,7 +166,7 @@ def test_a_zip_beside_the_safetensors_is_never_opened(run_dir: Path, tmp_path: P
     folder = _copy(run_dir, tmp_path)
     hostile_zip(folder / "model.zip", marker)
     hostile_zip(folder / "checkpoint.zip", marker)
-    assert train.main(["--resume", str(folder), "--total-timesteps", "192"]) == 0
+    assert main(["--resume", str(folder), "--total-timesteps", "192"]) == 0
     assert LearnedPolicy.load(folder / "model.safetensors", FENCE.section).straight_table() \
         .shape == (4, 2)
     assert not marker.exists()
@@ -213,7 +218,7 @@ def test_resume_of_a_damaged_folder_is_one_line_and_writes_nothing(
     hurt(folder)
     before = _snapshot(folder) if folder.is_dir() else None
     with pytest.raises(SystemExit) as stop:
-        train.main(["--resume", str(folder), "--total-timesteps", "256"])
+        main(["--resume", str(folder), "--total-timesteps", "256"])
     _one_line_exit_2(int(stop.value.code or 0), capsys.readouterr().err, "train.py", needle)
     assert (_snapshot(folder) if folder.is_dir() else None) == before
 
@@ -256,7 +261,7 @@ def test_an_existing_run_is_never_reused_without_resume(run_dir: Path,
                                                         capsys: pytest.CaptureFixture[str]) -> None:
     before = _snapshot(run_dir)
     with pytest.raises(SystemExit) as stop:
-        train.main([*TINY, "--total-timesteps", "128", "--runs-dir", str(run_dir.parent),
+        main([*TINY, "--total-timesteps", "128", "--runs-dir", str(run_dir.parent),
                     "--run-name", run_dir.name])
     _one_line_exit_2(int(stop.value.code or 0), capsys.readouterr().err, "train.py",
                      "--resume")
@@ -267,7 +272,7 @@ def test_a_runs_dir_that_is_a_file_is_refused(tmp_path: Path,
                                               capsys: pytest.CaptureFixture[str]) -> None:
     (tmp_path / "file").write_text("x")
     with pytest.raises(SystemExit) as stop:
-        train.main([*TINY, "--runs-dir", str(tmp_path / "file")])
+        main([*TINY, "--runs-dir", str(tmp_path / "file")])
     _one_line_exit_2(int(stop.value.code or 0), capsys.readouterr().err, "train.py",
                      "--runs-dir")
 
@@ -310,7 +315,7 @@ def test_resume_requires_overwrite_to_replace_a_report(run_dir: Path, tmp_path: 
     (folder / "report.md").write_text("an earlier evaluation\n")
     before = _snapshot(folder)
     with pytest.raises(SystemExit) as stop:
-        train.main(["--resume", str(folder), "--total-timesteps", "256"])
+        main(["--resume", str(folder), "--total-timesteps", "256"])
     _one_line_exit_2(int(stop.value.code or 0), capsys.readouterr().err, "train.py",
                      "--overwrite")
     assert _snapshot(folder) == before
@@ -325,7 +330,7 @@ def test_temporaries_of_a_killed_writer_are_removed_on_the_next_start(run_dir: P
     stale.write_bytes(b"half")
     mine = folder / f".metrics.json.{os.getpid()}.{'1' * 32}.tmp"
     mine.write_bytes(b"in progress")
-    assert train.main(["--resume", str(folder), "--total-timesteps", "160"]) == 0
+    assert main(["--resume", str(folder), "--total-timesteps", "160"]) == 0
     assert not stale.exists() and mine.exists()
 
 

@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import argparse
+import functools
 import json
 import re
 import subprocess
@@ -12,8 +13,12 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-import train
+from agents.training import patrol as train
 from analytic.errors import ParameterError
+from fence_patrol.reports.evaluation import write_report
+
+#: train.py's command line: the patrol PPO with the report writer
+main = functools.partial(train.main, report=write_report)
 
 ROOT = Path(__file__).resolve().parents[1]
 
@@ -27,13 +32,13 @@ TINY = ["--num-segments", "8", "--num-robots", "2", "--penetration-time", "5",
 @pytest.fixture(scope="module")
 def tiny_run(tmp_path_factory: pytest.TempPathFactory) -> Path:
     runs = tmp_path_factory.mktemp("runs")
-    assert train.main([*TINY, "--total-timesteps", "512", "--runs-dir", str(runs),
+    assert main([*TINY, "--total-timesteps", "512", "--runs-dir", str(runs),
                        "--run-name", "tiny", "--no-evaluate"]) == 0
     run_dir = runs / "tiny"
     first = json.loads((run_dir / "metrics.json").read_text())["training"]
     assert first["timesteps"] >= 512
     # resume: the step count continues in the same folder, then the report is written
-    assert train.main(["--resume", str(run_dir), "--total-timesteps", "1024",
+    assert main(["--resume", str(run_dir), "--total-timesteps", "1024",
                        "--evaluate"]) == 0
     return run_dir
 
@@ -246,7 +251,7 @@ def test_strike_episodes_discount_and_schedule() -> None:
 
 
 def test_a_strike_run_trains_and_resumes_with_its_schedule(tmp_path: Path) -> None:
-    assert train.main([*TINY, "--intruder", "full_knowledge_timed", "--total-timesteps", "512",
+    assert main([*TINY, "--intruder", "full_knowledge_timed", "--total-timesteps", "512",
                        "--runs-dir", str(tmp_path), "--run-name", "strike",
                        "--no-evaluate"]) == 0
     run_dir = tmp_path / "strike"
@@ -255,11 +260,11 @@ def test_a_strike_run_trains_and_resumes_with_its_schedule(tmp_path: Path) -> No
     points = metrics["training"]["history"][1:]
     # 8 fences of one robot (4 fences x 2 robots), one strike each per 4-step episode
     assert sum(p["intruders"] for p in points) == metrics["training"]["timesteps"] / 4
-    assert train.main(["--resume", str(run_dir), "--total-timesteps", "1024"]) == 0
+    assert main(["--resume", str(run_dir), "--total-timesteps", "1024"]) == 0
 
 
 def test_resume_reads_a_config_of_an_earlier_version(tmp_path: Path) -> None:
-    assert train.main([*TINY, "--intruder", "full_knowledge_timed", "--total-timesteps", "256",
+    assert main([*TINY, "--intruder", "full_knowledge_timed", "--total-timesteps", "256",
                        "--runs-dir", str(tmp_path), "--run-name", "old", "--no-evaluate",
                        "--timed-episodes", "arrivals", "--gamma", "0.95",
                        "--gae-lambda", "0.9"]) == 0
@@ -277,7 +282,7 @@ def test_resume_reads_a_config_of_an_earlier_version(tmp_path: Path) -> None:
 
 
 def test_a_run_made_before_the_exploration_defaults_resumes_with_its_own(tmp_path: Path) -> None:
-    assert train.main([*TINY, "--total-timesteps", "256", "--runs-dir", str(tmp_path),
+    assert main([*TINY, "--total-timesteps", "256", "--runs-dir", str(tmp_path),
                        "--run-name", "old", "--no-evaluate"]) == 0
     config_path = tmp_path / "old" / "config.json"
     config = json.loads(config_path.read_text())
@@ -287,4 +292,4 @@ def test_a_run_made_before_the_exploration_defaults_resumes_with_its_own(tmp_pat
     resumed = train.parse_args(["--resume", str(tmp_path / "old")])
     assert (resumed.gamma, resumed.gae_lambda) == (0.95, 0.9)
     assert train.exploration(resumed) == (0.0, 0.5)
-    assert train.main(["--resume", str(tmp_path / "old"), "--total-timesteps", "512"]) == 0
+    assert main(["--resume", str(tmp_path / "old"), "--total-timesteps", "512"]) == 0

@@ -1,7 +1,7 @@
 """Property tests of train.py's argument checks (issue 7.3): success or one line, exit 2.
 
 Hypothesis draws arbitrary values for every flag (huge and negative integers, NaN, infinities,
-arbitrary text) and runs ``train.main([... , "--dry-run"])``, which checks everything and
+arbitrary text) and runs ``main([... , "--dry-run"])``, which checks everything and
 trains nothing. The outcome must be exit status 0 with the settings as JSON, or exit status 2
 with exactly one line ``train.py: error: ...`` on stderr; never a traceback, and nothing is
 written (the runs folder is not even created).
@@ -11,6 +11,7 @@ from __future__ import annotations
 
 import contextlib
 import dataclasses
+import functools
 import io
 import json
 import math
@@ -22,8 +23,12 @@ from typing import Any
 from hypothesis import HealthCheck, given, settings
 from hypothesis import strategies as st
 
-import train
+from agents.training import patrol as train
 from analytic.errors import ParameterError
+from fence_patrol.reports.evaluation import write_report
+
+#: train.py's command line: the patrol PPO with the report writer
+main = functools.partial(train.main, report=write_report)
 
 FIELDS = {f.name: f for f in dataclasses.fields(train.Args)}
 TYPES = typing.get_type_hints(train.Args)
@@ -65,7 +70,7 @@ def _run(argv: list[str]) -> tuple[int, str, str]:
     out, err = io.StringIO(), io.StringIO()
     with contextlib.redirect_stdout(out), contextlib.redirect_stderr(err):
         try:
-            code = train.main(argv)
+            code = main(argv)
         except SystemExit as stop:
             code = stop.code if isinstance(stop.code, int) else 1
     return code, out.getvalue(), err.getvalue()

@@ -67,7 +67,7 @@ def run(args: argparse.Namespace) -> int:
         try:
             import ray.rllib  # noqa: F401  (a clear error where RLlib is not installed)
 
-            from agents.rllib_trainer import train_rllib
+            from agents.training.rllib import train_rllib
         except ImportError as err:
             raise CliError("--rllib", f"RLlib is not installed in this environment ({err}); "
                                       f"use the venv of make test-rllib") from None
@@ -79,8 +79,8 @@ def run(args: argparse.Namespace) -> int:
         print(f"wrote {out.resolve() / 'rllib_result.json'}")
         return 0
 
-    from agents.attacker_training import AttackerConfig
-    from agents.self_play import SelfPlayConfig
+    from agents.training.attacker import AttackerConfig
+    from agents.training.self_play import SelfPlayConfig
     from fence_patrol.reports.exploitability import run_exploitability
 
     result = run_exploitability(out, fences=args.fences, patrols=args.patrols, views=args.views,

@@ -5,6 +5,7 @@ from __future__ import annotations
 import argparse
 from pathlib import Path
 
+from agents.evaluation import DEFAULT_MC_FENCES, DEFAULT_OPTIMIZE_SEED, DEFAULT_REPORT_WORKERS
 from agents.exact import INTRUDERS
 from fence_patrol.argtypes import int_at_least
 from fence_patrol.reports.evaluation import evaluate_run, percent
@@ -22,15 +23,16 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     """Options of ``fence-patrol evaluate``."""
     parser.add_argument("run_dir", help="a run folder written by train.py")
     parser.add_argument("--mc-fences", type=_positive_int, default=None,
-                        help="fences per Monte Carlo estimate (default: the run's, 1000 unless "
-                             "train.py was given another)")
+                        help="fences per Monte Carlo estimate (default: the run's, which is "
+                             f"{DEFAULT_MC_FENCES} unless train.py was given another)")
     parser.add_argument("--mc-steps", type=_positive_int, default=None,
                         help="arrival window in steps per estimate (default: the run's)")
     parser.add_argument("--seed", type=_non_negative_int, default=None,
                         help="seed of the Monte Carlo runs (default: the run's own seed, so "
                              "the numbers of its training report are repeated)")
-    parser.add_argument("--optimize-seed", type=_non_negative_int, default=0,
-                        help="seed of optimize_policy's restarts (default 0)")
+    parser.add_argument("--optimize-seed", type=_non_negative_int,
+                        default=DEFAULT_OPTIMIZE_SEED,
+                        help="seed of optimize_policy's restarts (default: %(default)s)")
     parser.add_argument("--optimize-restarts", type=int_at_least(2), default=None,
                         help="restarts of optimize_policy, >= 2 (default: the run's)")
     parser.add_argument("--optimize-iterations", type=_positive_int, default=None,
@@ -38,9 +40,10 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--overwrite", action="store_true",
                         help="replace the run's existing report (without it an evaluated run "
                              "is refused, so nothing measured earlier is lost)")
-    parser.add_argument("--workers", type=_positive_int, default=2,
+    parser.add_argument("--workers", type=_positive_int, default=DEFAULT_REPORT_WORKERS,
                         help="processes for the optimiser and the baselines' Monte Carlo runs "
-                             "(default 2; 1: none; the numbers do not depend on it)")
+                             "(1: none; the numbers do not depend on it) (default: "
+                             "%(default)s)")
     parser.add_argument("--quiet", action="store_true", help="no progress bar")
 
 

@@ -1,12 +1,13 @@
-"""``fence-patrol train``: train.py's training run from the installed package."""
+"""``fence-patrol train``: the patrol PPO of train.py (:mod:`agents.training.patrol`)."""
 
 from __future__ import annotations
 
 import argparse
 
-import train
+from agents.training import patrol
 from analytic.errors import ParameterError
 from fence_patrol.commands.common import CliError
+from fence_patrol.reports.evaluation import write_report
 
 HELP = "train a PPO patrol policy (the flags of train.py)"
 DESCRIPTION = ("Train one shared PPO policy for every robot of the fence against an intruder "
@@ -15,13 +16,13 @@ DESCRIPTION = ("Train one shared PPO policy for every robot of the fence against
 
 
 def add_arguments(parser: argparse.ArgumentParser) -> None:
-    """The flags of ``train.py`` (:func:`train.add_arguments`)."""
-    train.add_arguments(parser)
+    """The flags of ``train.py`` (:func:`agents.training.patrol.add_arguments`)."""
+    patrol.add_arguments(parser)
 
 
 def run(args: argparse.Namespace) -> int:
-    """Run :func:`train.run`; a bad setting is a :class:`CliError` naming its flag."""
+    """Train and write the report; a bad setting is a :class:`CliError` naming its flag."""
     try:
-        return train.run(args)
+        return patrol.run(args, report=write_report)
     except ParameterError as err:
-        raise CliError(train.error_flag(err), str(err)) from None
+        raise CliError(patrol.error_flag(err), str(err)) from None

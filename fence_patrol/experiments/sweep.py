@@ -47,7 +47,7 @@ from pathlib import Path
 from typing import Any, Protocol
 
 from agents.ray_token import token_file
-from agents.training import UpdateInfo
+from agents.training.base import UpdateInfo
 from analytic.errors import ParameterError
 from analytic.files import write_json_atomic
 from fence_patrol.experiments.scenarios import (
@@ -148,7 +148,7 @@ class TrialRequest:
 
 
 class UpdateLike(Protocol):
-    """What the sweep reads of ``train.UpdateInfo``."""
+    """What the sweep reads of :class:`agents.training.base.UpdateInfo`."""
 
     update: int
     timesteps: int
@@ -157,7 +157,7 @@ class UpdateLike(Protocol):
 
 
 class ResultLike(Protocol):
-    """What the sweep reads of ``train.TrainResult``."""
+    """What the sweep reads of :class:`agents.training.patrol.TrainResult`."""
 
     run_dir: Path
     exact_value: float
@@ -168,9 +168,8 @@ Trainer = Callable[[TrialRequest, Callable[[Any], None]], Any]
 
 
 def train_trainer(request: TrialRequest, on_update: Callable[[Any], None]) -> Any:
-    """Train with ``train.train`` (the project's PPO trainer) in ``request.run_dir``."""
-
-    import train as train_module
+    """Train with the patrol PPO (:mod:`agents.training.patrol`) in ``request.run_dir``."""
+    from agents.training import patrol as train_module
 
     scenario = request.scenario
     options: dict[str, Any] = dict(request.train_options)

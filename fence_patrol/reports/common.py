@@ -21,12 +21,12 @@ import base64
 import html
 import io
 import math
-import re
 from collections.abc import Mapping, Sequence
 from typing import TYPE_CHECKING, Any, Literal
 
 import numpy as np
 
+from agents.baselines import POLICY_NAMES, policy_name
 from analytic.errors import ParameterError
 
 if TYPE_CHECKING:
@@ -61,10 +61,6 @@ SCHEMA_VERSIONS: dict[str, int] = {
     "sweep": 1,
 }
 
-#: the policy families of every report: name or name + "_" + objective (``optimized_strong``)
-POLICY_NAMES: tuple[str, ...] = ("sweep", "findp", "opp", "optimized", "learned")
-
-_OLD_POLICY_NAME = re.compile(r"^(findp|opp|optimi[sz]ed)\[(\w+)\]$|^(optimised)_(\w+)$")
 
 
 def versioned(kind: str, payload: Mapping[str, Any]) -> dict[str, Any]:
@@ -87,20 +83,6 @@ def check_schema(kind: str, document: object, *, what: str = "document") -> int:
         raise ValueError(f"{what} has schema_version {version!r}; this code reads "
                          f"{kind} versions 1 to {known}")
     return version
-
-
-def policy_name(name: str) -> str:
-    """The one spelling of a policy name, also from older files.
-
-    ``findp[strong]`` -> ``findp_strong``, ``optimized[weak]`` and ``optimised_weak`` ->
-    ``optimized_weak``; names already spelled so are returned as they are.
-    """
-    match = _OLD_POLICY_NAME.match(name)
-    if match is None:
-        return name
-    family, objective = (match.group(1), match.group(2)) if match.group(1) else (
-        match.group(3), match.group(4))
-    return f"{'optimized' if family.startswith('optimi') else family}_{objective}"
 
 
 def json_safe(value: Any) -> Any:

@@ -1,0 +1,101 @@
+"""What every trainer shares, loaded without torch or Stable-Baselines3.
+
+``train.py``'s command line (and so ``fence-patrol --help``) needs these; the callbacks and the
+vectorised env that use torch import them from here. :class:`Trainer` is the protocol every
+patrol trainer meets (the SB3 PPO of :mod:`agents.training.patrol` today, IPPO / MAPPO next).
+"""
+
+from __future__ import annotations
+
+from collections.abc import Callable
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any, Protocol, TypeVar, runtime_checkable
+
+import numpy as np
+from numpy.typing import NDArray
+
+__all__ = ["EPISODES", "SCOPES", "Trainer", "TrainerResult", "UpdateInfo"]
+
+#: how an intruder of the training env plays: against one random section, or the whole fence
+SCOPES: tuple[str, ...] = ("section", "fence")
+#: the training env's episodes: intruders arriving along the way, or one strike at time 0
+EPISODES: tuple[str, ...] = ("arrivals", "strike")
+
+
+@dataclass(frozen=True)
+class UpdateInfo:
+    """One point of a training run, after a PPO update (``update = 0``: before the first).
+
+    Attributes
+    ----------
+    run_dir : Path
+        Absolute path of the run folder.
+    update : int
+        PPO updates done so far, counted over the whole run (a resumed run continues).
+    timesteps : int
+        Robot-steps done so far.
+    exact_value : float
+        Exact long-run detected share of the current policy against the intruder model trained
+        against (its objective: random -> weak, full_knowledge -> strong_avg, ...).
+    mean_reward : float
+        Mean reward per robot-step since the previous point (NaN if no step was taken).
+    straight_table : list of list of float
+        The current policy's straight-probabilities ``p[pos][h]``, d x 2.
+    intruder : str
+        The intruder model trained against.
+    exact : dict of str to float
+        Exact value against every intruder model.
+    """
+
+    run_dir: Path
+    update: int
+    timesteps: int
+    exact_value: float
+    mean_reward: float
+    straight_table: list[list[float]]
+    intruder: str
+    exact: dict[str, float] = field(default_factory=dict)
+
+
+class TrainerResult(Protocol):
+    """What every trainer's result holds (the sweep reads exactly these)."""
+
+    @property
+    def run_dir(self) -> Path: ...
+
+    @property
+    def exact_value(self) -> float: ...
+
+    @property
+    def straight_table(self) -> list[list[float]]: ...
+
+
+SettingsT = TypeVar("SettingsT", contravariant=True)
+
+
+@runtime_checkable
+class Trainer(Protocol[SettingsT]):
+    """A patrol trainer: one settings dataclass per trainer family, run folders of agents.runs.
+
+    ``train`` runs (``settings`` says everything, including the run folder) and ``resume``
+    continues a stopped run from its checkpoint, the step count going on; both call
+    ``on_update`` after every update. ``learned_table`` reads the exact straight-probability
+    table ``(d, 2)`` off a result, the quantity every report and sweep measures.
+    """
+
+    name: str
+
+    def train(self, settings: SettingsT,
+              on_update: Callable[[UpdateInfo], None] | None = None) -> TrainerResult: ...
+
+    def resume(self, run_dir: str | Path, settings: SettingsT | None = None,
+               on_update: Callable[[UpdateInfo], None] | None = None) -> TrainerResult: ...
+
+    def learned_table(self, result: TrainerResult) -> NDArray[np.float64]: ...
+
+
+def learned_table(result: TrainerResult) -> NDArray[np.float64]:
+    """The straight-probability table ``(d, 2)`` of a result (float64, a copy)."""
+    table: Any = result.straight_table
+    return np.array(table, dtype=np.float64)

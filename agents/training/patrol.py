@@ -1,0 +1,956 @@
+"""Train one shared patrol policy for every robot of the fence with PPO (Stable-Baselines3).
+
+The patrol PPO of ``train.py`` and ``fence-patrol train``. Every setting is a field of
+:class:`Args` (``python train.py --help`` lists them).
+What happens:
+
+1. ``num_fences`` copies of the fence (N segments, k robots) are simulated together by the
+   vectorised engine; each robot of each copy is one sub-environment of an SB3 ``VecEnv``
+   (:class:`agents.vec_env.FenceVecEnv`), and all of them share the one PPO policy. A robot
+   observes only its own state; it is rewarded +1 / -1 per intruder detected / penetrated in
+   its own section (``--reward-mode section``) or anywhere (``team``).
+2. After every PPO update the policy's exact straight-probability table is read off the network
+   (:func:`agents.learned.extract_straight_table`); every ``--refresh-every`` updates it is
+   handed to the knowledge-based intruders, and its exact value against every intruder model is
+   logged (TensorBoard and ``metrics.json``: the training curve) and passed to ``on_update``
+   (:mod:`agents.callbacks`).
+3. A checkpoint is written every ``--checkpoint-every`` steps (and on Ctrl-C); ``--resume
+   RUN_DIR`` continues a stopped run from it in the same run folder, the step count continuing.
+4. At the end the policy is saved and evaluated (:mod:`agents.evaluation`: exact values and
+   Monte Carlo estimates for the learned policy next to the paper's and the optimised
+   policies); a ``report`` writer given by the caller (``train.py`` hands it
+   :func:`fence_patrol.reports.evaluation.write_report`) writes the report.
+
+Python API: ``train(args, on_update=None, report=None) -> TrainResult``, ``main(argv,
+report=None) -> int`` and :data:`PATROL_PPO`, this trainer as a
+:class:`~agents.training.base.Trainer`. A run folder holds only data (JSON and
+``.safetensors``), see :mod:`agents.runs`.
+"""
+
+from __future__ import annotations
+
+import argparse
+import dataclasses
+import json
+import math
+import random
+import shutil
+import sys
+import time
+import typing
+from collections.abc import Callable, Sequence
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import TYPE_CHECKING, Any
+
+import numpy as np
+
+from agents.evaluation import (
+    DEFAULT_MC_FENCES,
+    DEFAULT_MC_STEPS,
+    DEFAULT_OPTIMIZE_SEED,
+    DEFAULT_REPORT_WORKERS,
+    Evaluation,
+    EvaluationSettings,
+    PendingBaselines,
+    ReportWriter,
+)
+from agents.exact import INTRUDERS
+from agents.learned import MAX_HIDDEN_SIZE, MAX_NUM_LAYERS, check_architecture
+from agents.runs import (
+    CHECKPOINT,
+    CONFIG,
+    METRICS,
+    MODEL,
+    REPORT_FILES,
+    TENSORBOARD,
+    check_run_name,
+    check_runs_dir,
+    clean_run_dir,
+    create_run_dir,
+    read_config,
+    read_metrics,
+    refuse_legacy_files,
+    write_json,
+)
+from agents.training.base import EPISODES, SCOPES, Trainer, UpdateInfo, learned_table
+from analytic.errors import ParameterError
+from analytic.model import DEFAULT_FENCE, TOPOLOGIES, FenceModel, SectionModel, check_topology
+from fence_env.engine import REWARD_MODES
+
+if TYPE_CHECKING:
+    from concurrent.futures import Executor
+
+    from numpy.typing import NDArray
+
+__all__ = ["DEFAULT_BUDGET", "DEFAULT_TOTAL_TIMESTEPS", "PATROL_PPO", "Args", "PatrolPPO",
+           "TrainResult", "TrainingInterrupted", "UpdateInfo", "add_arguments", "check_args",
+           "default_budget", "default_num_fences", "main", "parse_args", "run", "train"]
+
+#: the evaluation's defaults, one constant each (agents.evaluation), shown by --help once
+_EVALUATION_DEFAULTS = EvaluationSettings()
+
+
+@dataclass
+class Args:
+    """Settings of a training run (each field is a command-line flag)."""
+
+    # --- the fence
+    num_segments: int = field(default=DEFAULT_FENCE.num_segments, metadata={
+        "help": "N, segments on the fence"})
+    num_robots: int = field(default=DEFAULT_FENCE.num_robots, metadata={
+        "help": "k, robots (sections of d = N/k)"})
+    tau: int = field(default=DEFAULT_FENCE.tau, metadata={
+        "help": "time steps a turn-around costs"})
+    penetration_time: int = field(default=DEFAULT_FENCE.penetration_time, metadata={
+        "help": "t, steps a penetration takes"})
+    p_detect: float = field(default=DEFAULT_FENCE.p_detect, metadata={
+        "help": "p_d, detection probability of one step in the intruder's segment"})
+    topology: str = field(default="line", metadata={
+        "help": "line: an open fence, robots turn at its ends; ring: a closed fence, each "
+                "robot patrols a cycle of d segments"})
+    # --- the training environment
+    intruder: str = field(default="full_knowledge", metadata={
+        "help": f"intruder model trained against, one of {', '.join(INTRUDERS)}, or 'all' "
+                "(one run per model, in sequence; command line only)"})
+    attack_rate: float = field(default=1.0, metadata={
+        "help": "probability an intruder arrives at a fence per step (more arrivals, more "
+                "signal; arrivals do not depend on the state, so the objective is unchanged)"})
+    reward_mode: str = field(default="section", metadata={
+        "help": "section: a robot is rewarded for intruders in its own section; team: all"})
+    reward_centering: bool = field(default=False, metadata={
+        "help": "experimental: reward each intruder's outcome minus the running mean outcome "
+                "per intruder, so that making intruders rare does not pay (it did not fix the "
+                "timed intruder with tau = 2, docs/training.md)"})
+    timed_episodes: str = field(default="strike", metadata={
+        "help": "full_knowledge_timed only. strike: every episode is one intruder striking at "
+                "time 0 from a recurrent state drawn by a soft minimum of the states' strong "
+                "values (temperature --strike-temperature, annealed to 0 over the run); the "
+                "return is its outcome. arrivals: the intruder waits for the weakest state in "
+                "long episodes (the per-step reward then pays for making that state rare, "
+                "docs/training.md)"})
+    strike_temperature: float = field(default=0.05, metadata={
+        "help": "initial temperature of the strike starts (strong values are probabilities; "
+                "0: only the weakest states, as the timed intruder)"})
+    intruder_scope: str = field(default="section", metadata={
+        "help": "section: each intruder plays its model against one random section (each robot "
+                "faces the one-section game the exact analysis solves); fence: against the whole "
+                "fence of independently moving robots"})
+    num_fences: int = field(default=0, metadata={
+        "help": "fence copies simulated in parallel (sub-environments = fences x robots); 0: "
+                "automatic, ceil(96 / k) (about 96 sub-environments for every k), or "
+                "min(32, ceil(96 / k)) in strike episodes"})
+    max_cycles: int = field(default=512, metadata={
+        "help": "episode length in steps (episodes are truncated, never terminated)"})
+    # --- PPO
+    total_timesteps: int = field(default=0, metadata={
+        "help": "robot-steps to train for (summed over all sub-environments); 0: the default "
+                "budget of the intruder model (agents.training.patrol.DEFAULT_BUDGET)"})
+    learning_rate: float = field(default=1e-3, metadata={"help": "Adam learning rate"})
+    anneal_lr: bool = field(default=True, metadata={
+        "help": "decay the learning rate linearly to 0 over the run"})
+    n_steps: int = field(default=64, metadata={"help": "rollout steps per sub-environment"})
+    batch_size: int = field(default=1536, metadata={
+        "help": "minibatch size (at most n_steps x sub-environments)"})
+    n_epochs: int = field(default=10, metadata={"help": "passes over each rollout"})
+    gamma: float = field(default=0.0, metadata={
+        "help": "discount factor; 0: automatic, 0.99, or 1 in strike episodes (whose return is "
+                "the one intruder's outcome)"})
+    gae_lambda: float = field(default=0.0, metadata={
+        "help": "GAE lambda; 0: automatic, 0.95, or 1 in strike episodes (the critic does not "
+                "see the intruder)"})
+    clip_range: float = field(default=0.2, metadata={"help": "PPO clipping range"})
+    ent_coef: float = field(default=-1.0, metadata={
+        "help": "entropy bonus coefficient; negative: automatic, 0.01, or 0 in strike episodes"})
+    init_straight: float = field(default=0.0, metadata={
+        "help": "straight-probability of the initial policy, the same at every state; 0: "
+                "automatic, 0.95, or in strike episodes SB3's initialisation (about 0.5)"})
+    vf_coef: float = field(default=0.5, metadata={"help": "value loss coefficient"})
+    hidden_size: int = field(default=32, metadata={"help": "units per hidden layer (model size)"})
+    num_layers: int = field(default=1, metadata={
+        "help": "hidden layers of the policy and value nets"})
+    torch_threads: int = field(default=1, metadata={
+        "help": "torch threads during training (on 2 shared cores 1 is several times faster "
+                "than torch's default; restored afterwards)"})
+    # --- bookkeeping
+    refresh_every: int = field(default=1, metadata={
+        "help": "PPO updates between refreshes of the intruders' knowledge of the policy "
+                "(and exact-value log points)"})
+    checkpoint_every: int = field(default=100_000, metadata={
+        "help": "robot-steps between checkpoints"})
+    seed: int = field(default=1, metadata={"help": "seed of everything (numpy, torch, env)"})
+    runs_dir: str = field(default="runs", metadata={"help": "folder the run folder is made in"})
+    run_name: str = field(default="", metadata={
+        "help": "run folder name, a new one; empty: <env>__<intruder>__<seed>__<time>-<pid>-"
+                "<random>"})
+    resume: str = field(default="", metadata={
+        "help": "continue the stopped run in this run folder (its config is used; "
+                "--total-timesteps may raise the budget)"})
+    overwrite: bool = field(default=False, metadata={
+        "help": "with --resume: allow replacing the run's existing evaluation report"})
+    progress_bar: bool = field(default=True, metadata={"help": "show a progress bar"})
+    evaluate: bool = field(default=True, metadata={
+        "help": "write the evaluation report at the end"})
+    mc_fences: int = field(default=DEFAULT_MC_FENCES, metadata={
+        "help": "fences per Monte Carlo estimate in the report"})
+    mc_steps: int = field(default=DEFAULT_MC_STEPS, metadata={
+        "help": "steps of intruder arrivals per Monte Carlo estimate (after a burn-in)"})
+    optimize_restarts: int = field(default=_EVALUATION_DEFAULTS.optimize_restarts, metadata={
+        "help": "restarts of analytic.optimize.optimize_policy for the report's optimum"})
+    optimize_iterations: int = field(default=_EVALUATION_DEFAULTS.optimize_iterations, metadata={
+        "help": "gradient iterations of optimize_policy per restart"})
+    report_workers: int = field(default=DEFAULT_REPORT_WORKERS, metadata={
+        "help": "processes for the report's optimiser and baseline Monte Carlo runs (1: none; "
+                "the numbers do not depend on it)"})
+
+
+@dataclass(frozen=True)
+class TrainResult:
+    """What :func:`train` returns.
+
+    Attributes
+    ----------
+    run_dir : Path
+        Absolute path of the run folder.
+    exact_value : float
+        Exact value of the final policy against the intruder model trained against.
+    straight_table : list of list of float
+        The final policy's straight-probabilities, d x 2.
+    config : dict
+        Every setting of the run (``dataclasses.asdict(args)``, as saved in ``config.json``).
+    timesteps : int
+        Robot-steps trained, over the whole run.
+    exact : dict of str to float
+        Exact value of the final policy against every intruder model.
+    evaluation : Evaluation or None
+        The evaluation of the final policy (``args.evaluate``); its report is written by the
+        ``report`` writer given to :func:`train`.
+    """
+
+    run_dir: Path
+    exact_value: float
+    straight_table: list[list[float]]
+    config: dict[str, Any]
+    timesteps: int = 0
+    exact: dict[str, float] = field(default_factory=dict)
+    evaluation: Evaluation | None = None
+
+
+class TrainingInterrupted(KeyboardInterrupt):
+    """Ctrl-C during training; ``run_dir`` is the run folder, resumable if ``checkpointed``."""
+
+    def __init__(self, run_dir: Path, checkpointed: bool) -> None:
+        super().__init__(str(run_dir))
+        self.run_dir = run_dir
+        self.checkpointed = checkpointed
+
+
+#: flags that may be given together with --resume (the rest come from the run's config.json)
+RESUME_FLAGS = frozenset({"resume", "total_timesteps", "progress_bar", "evaluate", "mc_fences",
+                          "mc_steps", "optimize_restarts", "optimize_iterations", "overwrite",
+                          "report_workers",
+                          "torch_threads", "checkpoint_every"})
+#: robot-steps trained for by default (``--total-timesteps 0``). Against full_knowledge on the
+#: default fence the policy reaches the sweep within about 80,000 steps (98.5% of the optimum)
+#: and leaves it for the optimum's turns after 100,000 to 400,000 more, in 4 of 5 seeds of
+#: 1,000,000-step runs (with 500,000, whose learning rate anneals twice as fast, seeds 0 and 1
+#: stayed below FindP, docs/training.md, Budget); against full_knowledge_timed
+#: (strike episodes) the value keeps rising until the learning rate has annealed, since the
+#: strong objective rewards small turn probabilities at a few states only.
+DEFAULT_BUDGET: dict[str, int] = {"full_knowledge_timed": 3_000_000}
+#: PPO's discount and GAE lambda in arrival episodes (``--gamma 0`` / ``--gae-lambda 0``)
+DEFAULT_GAMMA, DEFAULT_GAE_LAMBDA = 0.99, 0.95
+#: entropy bonus and initial straight-probability in arrival episodes (``--ent-coef -1`` /
+#: ``--init-straight 0``); strike episodes use no bonus and SB3's initialisation
+DEFAULT_ENT_COEF, DEFAULT_INIT_STRAIGHT = 0.01, 0.95
+DEFAULT_TOTAL_TIMESTEPS = 1_000_000
+
+
+#: seed of the report's optimiser (its tables do not depend on the training seed)
+REPORT_OPTIMIZE_SEED = DEFAULT_OPTIMIZE_SEED
+
+#: sub-environments (fences x robots) of the default fence, the most ``--num-fences 0`` makes
+DEFAULT_SUB_ENVIRONMENTS = 96
+
+
+def default_num_fences(num_robots: int, episodes: str = "arrivals") -> int:
+    """The fences ``--num-fences 0`` stands for: ``ceil(96 / k)``, in strike episodes capped at 32.
+
+    The budget counts robot-steps over all sub-environments, so a fixed number of fences would
+    buy fewer, larger PPO updates with more robots per fence (8 robots x 32 fences: 6 updates of
+    100,000 steps, against 16 on the default fence). About 96 sub-environments for every k keep
+    the default fence's updates per budget and its samples per update; with one robot and 32
+    fences an update had too few samples of the rare turns by which the optimum against the
+    full-knowledge intruder differs from the sweep (``k1`` stayed at the sweep, 96 fences beat
+    FindP). Strike episodes keep the cap of 32 fences they were measured with.
+    """
+    fences = math.ceil(DEFAULT_SUB_ENVIRONMENTS / num_robots)
+    return max(1, min(32, fences) if episodes == "strike" else fences)
+
+
+def default_budget(intruder: str) -> int:
+    """The robot-steps ``--total-timesteps 0`` stands for when training against ``intruder``."""
+    return DEFAULT_BUDGET.get(intruder, DEFAULT_TOTAL_TIMESTEPS)
+
+
+def episode_kind(args: Args) -> str:
+    """The training episodes of a run: ``"strike"`` or ``"arrivals"`` (:class:`FenceVecEnv`).
+
+    Strike episodes are for the timed intruder only (``--timed-episodes``); every other
+    intruder arrives during the episode whatever the intruder is likely to do.
+    """
+    return args.timed_episodes if args.intruder == "full_knowledge_timed" else "arrivals"
+
+
+def discounting(args: Args) -> tuple[float, float]:
+    """PPO's ``(gamma, gae_lambda)``: the flags, or for 0 the default of the episode kind.
+
+    A strike episode's return is the outcome of its one intruder, the quantity whose mean is
+    the objective: undiscounted (gamma 1), and with Monte Carlo returns (lambda 1) because the
+    critic sees the robot's state but neither the intruder's segment nor its time left.
+    """
+    strike = episode_kind(args) == "strike"
+    gamma = args.gamma or (1.0 if strike else DEFAULT_GAMMA)
+    gae_lambda = args.gae_lambda or (1.0 if strike else DEFAULT_GAE_LAMBDA)
+    return gamma, gae_lambda
+
+
+def exploration(args: Args) -> tuple[float, float | None]:
+    """The entropy bonus and the initial straight-probability: the flags, or automatic.
+
+    In arrival episodes the policy starts as the constant patrol p = 0.95 and keeps an entropy
+    bonus of 0.01: started at p = 0.5 (16% of the optimum against the full-knowledge intruder
+    on the default fence), the first updates' large gradients saturated it at the sweep, where
+    the exact gradient still asks for turns at two states but no turns are sampled to show it.
+    Strike episodes (the strong objective, whose optima need certainties) keep no entropy bonus
+    and SB3's initialisation (``None``: a near-uniform policy, straight-probabilities about 0.5).
+    """
+    strike = episode_kind(args) == "strike"
+    ent_coef = args.ent_coef if args.ent_coef >= 0 else (0.0 if strike else DEFAULT_ENT_COEF)
+    init = args.init_straight or (None if strike else DEFAULT_INIT_STRAIGHT)
+    return ent_coef, init
+
+
+#: bounds of what train.py accepts (beyond the fence model's own checks): larger values would
+#: exhaust memory or take days; each is stated in docs/training.md
+LIMITS: dict[str, tuple[int, int]] = {
+    "num_segments": (1, 65_536), "num_robots": (1, 1024), "tau": (0, 64),
+    "penetration_time": (1, 1024), "num_fences": (0, 65_536), "max_cycles": (1, 10**9),
+    "total_timesteps": (0, 10**11), "n_steps": (1, 1 << 20), "batch_size": (1, 1 << 24),
+    "n_epochs": (1, 1000), "hidden_size": (1, MAX_HIDDEN_SIZE), "num_layers": (0, MAX_NUM_LAYERS),
+    "torch_threads": (1, 256), "refresh_every": (1, 10**9), "checkpoint_every": (1, 10**11),
+    "seed": (0, 2**32 - 1), "mc_fences": (1, 10**6), "mc_steps": (1, 10**6),
+    "optimize_restarts": (2, 4096), "optimize_iterations": (1, 10**6),
+    "report_workers": (1, 256),
+}
+#: section length and sub-environments x rollout length x observation size the trainer takes
+MAX_SECTION_LENGTH = 256
+MAX_ROLLOUT_FLOATS = 1 << 27  # 512 MiB of float32 observations in the rollout buffer
+MAX_MONTE_CARLO_STEPS = 10**9  # mc_fences x mc_steps: robot-steps per estimate
+_FIELDS: dict[str, dataclasses.Field[Any]] = {f.name: f for f in dataclasses.fields(Args)}
+_TYPES: dict[str, Any] = typing.get_type_hints(Args)
+
+
+def flag(name: str) -> str:
+    """The flag of an :class:`Args` field (``learning_rate`` -> ``--learning-rate``)."""
+    return "--" + name.replace("_", "-")
+
+
+def error_flag(err: ParameterError) -> str:
+    """The flag a :class:`ParameterError` of this module is about (its parameter is a field)."""
+    return flag(err.parameter) if err.parameter in _FIELDS else err.parameter
+
+
+# ----------------------------------------------------------------------------- arguments
+class _Parser(argparse.ArgumentParser):
+    """argparse with one-line errors: ``PROG: error: MESSAGE`` (no usage block), exit 2."""
+
+    def error(self, message: str) -> typing.NoReturn:
+        self.exit(2, f"{self.prog}: error: {' '.join(message.split())}\n")
+
+
+def _int(text: str) -> int:
+    try:
+        return int(text, 10)
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"not an integer: {text!r}") from None
+
+
+def _float(text: str) -> float:
+    try:
+        return float(text)
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"not a number: {text!r}") from None
+
+
+def add_arguments(parser: argparse.ArgumentParser) -> None:
+    """Add one flag per :class:`Args` field (``--snake-case``), plus ``--dry-run``.
+
+    Flags have no argparse default (``argparse.SUPPRESS``): the namespace holds exactly the
+    flags given, which is how ``--resume`` tells given flags from the run's saved ones. The
+    defaults are the dataclass's, shown in the help.
+    """
+    for f in dataclasses.fields(Args):
+        helptext = f"{f.metadata.get('help', '')} (default: {f.default!r})".replace("%", "%%")
+        kind = _TYPES[f.name]
+        if kind is bool:
+            parser.add_argument(flag(f.name), dest=f.name, action=argparse.BooleanOptionalAction,
+                                default=argparse.SUPPRESS, help=helptext)
+        else:
+            converters: dict[type, Callable[[str], Any]] = {int: _int, float: _float, str: str}
+            convert = converters[kind]
+            parser.add_argument(flag(f.name), dest=f.name, type=convert,
+                                default=argparse.SUPPRESS, help=helptext,
+                                metavar=f.name.upper())
+    parser.add_argument("--dry-run", dest="dry_run", action="store_true",
+                        default=argparse.SUPPRESS,
+                        help="check every setting (and the run folder of --resume), print them "
+                             "as JSON and stop without writing anything")
+
+
+def build_parser(prog: str = "train.py") -> argparse.ArgumentParser:
+    """The parser of ``train.py`` (one-line errors, exit status 2)."""
+    parser = _Parser(prog=prog, description=(__doc__ or "").split("\n\n")[0])
+    add_arguments(parser)
+    return parser
+
+
+def _check_type(name: str, value: object, where: str) -> Any:
+    """``value`` as the type of field ``name``, or :class:`ParameterError` naming ``where``."""
+    kind = _TYPES[name]
+    ok = isinstance(value, kind) and not (kind is not bool and isinstance(value, bool))
+    if kind is float and isinstance(value, int) and not isinstance(value, bool):
+        return float(value)
+    if not ok:
+        raise ParameterError(name, f"{where}: {name} must be {kind.__name__}, got {value!r}")
+    return value
+
+
+#: settings that are gone, with the value that means today's behaviour
+_REMOVED_SETTINGS: dict[str, object] = {"weak_starts": False}
+
+
+def _resume_args(given: dict[str, Any]) -> Args:
+    """Settings of a resumed run: the saved config, with the flags of :data:`RESUME_FLAGS`."""
+    run_dir = given["resume"]
+    config = read_config(run_dir, "resume")
+    where = str(Path(run_dir) / CONFIG)
+    saved = dict(config["args"])
+    # Settings of earlier versions: dropped at their old defaults (the behaviour is kept).
+    for name, default in _REMOVED_SETTINGS.items():
+        if name in saved and saved[name] == default:
+            del saved[name]
+    saved.setdefault("timed_episodes", "arrivals")  # runs made before strike episodes
+    before_exploration = "init_straight" not in saved  # a run of an earlier version
+    unknown = sorted(set(saved) - set(_FIELDS))
+    if unknown:
+        raise ParameterError("resume", f"{where}: unknown settings {unknown[:3]}")
+    values = {name: _check_type(name, value, where) for name, value in saved.items()}
+    clash = sorted(set(given) - RESUME_FLAGS)
+    if clash:
+        raise ParameterError(clash[0], (
+            f"with --resume only {', '.join(flag(n) for n in sorted(RESUME_FLAGS))} may be given "
+            f"(the rest come from {where}), got {', '.join(flag(n) for n in clash)}"))
+    if given.get("total_timesteps") == 0:  # "the default budget": the run's own
+        given = {k: v for k, v in given.items() if k != "total_timesteps"}
+    values.update(given)
+    args = Args(**values)
+    if before_exploration:  # that version's automatic settings, not today's
+        args = dataclasses.replace(args, init_straight=0.5)
+        if episode_kind(args) == "arrivals":
+            args = dataclasses.replace(args, gamma=args.gamma or 0.95,
+                                       gae_lambda=args.gae_lambda or 0.9)
+    return args
+
+
+def args_from_namespace(namespace: argparse.Namespace) -> Args:
+    """:class:`Args` from a namespace of :func:`add_arguments` (merging a resumed run's config)."""
+    given = {k: v for k, v in vars(namespace).items() if k in _FIELDS}
+    if given.get("resume"):
+        return _resume_args(given)
+    return Args(**given)
+
+
+def _check_finite(name: str, value: float, low: float, high: float, *, open_low: bool) -> None:
+    ok = math.isfinite(value) and (value > low if open_low else value >= low) and value <= high
+    if not ok:
+        bracket = "(" if open_low else "["
+        raise ParameterError(name, f"{name} must be a finite number in {bracket}{low:g}, "
+                                   f"{high:g}], got {value!r}")
+
+
+def check_args(args: Args) -> None:
+    """Check every setting; raise :class:`ParameterError` naming the first bad field.
+
+    Nothing is written. For a resumed run the run folder is checked by :func:`train` (and by
+    ``--dry-run``) before anything is written.
+    """
+    for name in _FIELDS:
+        _check_type(name, getattr(args, name), "Args")
+    for name, (low, high) in LIMITS.items():
+        value = getattr(args, name)
+        if not low <= value <= high:
+            raise ParameterError(name, f"{name} must be an integer in [{low}, {high}], "
+                                       f"got {value!r}")
+    if args.topology not in TOPOLOGIES:
+        raise ParameterError("topology", f"topology must be one of {TOPOLOGIES}, "
+                                         f"got {args.topology!r}")
+    try:
+        model = _fence(args)
+    except ParameterError:
+        raise
+    except ValueError as err:  # a rule between fields (N divisible by k): N is what to change
+        raise ParameterError("num_segments", str(err)) from None
+    if model.section_length > MAX_SECTION_LENGTH:
+        raise ParameterError("num_segments", (
+            f"num_segments / num_robots = {model.section_length} segments per section; the "
+            f"trainer takes at most {MAX_SECTION_LENGTH}"))
+    if args.intruder not in (*INTRUDERS, "all"):
+        raise ParameterError("intruder", f"intruder must be one of {(*INTRUDERS, 'all')}, "
+                                         f"got {args.intruder!r}")
+    if args.intruder == "all" and args.resume:
+        raise ParameterError("intruder", "--intruder all cannot be resumed: resume each run "
+                                         "folder on its own")
+    if args.reward_mode not in REWARD_MODES:
+        raise ParameterError("reward_mode", f"reward_mode must be one of {REWARD_MODES}, "
+                                            f"got {args.reward_mode!r}")
+    if args.timed_episodes not in EPISODES:
+        raise ParameterError("timed_episodes", f"timed_episodes must be one of {EPISODES}, "
+                                               f"got {args.timed_episodes!r}")
+    if args.intruder in ("full_knowledge_timed", "all") and args.timed_episodes == "strike" \
+            and args.intruder_scope != "section":
+        raise ParameterError("timed_episodes", (
+            "strike episodes (--timed-episodes strike, the default) need --intruder-scope "
+            f"section, got {args.intruder_scope!r}; pass --timed-episodes arrivals"))
+    _check_finite("strike_temperature", args.strike_temperature, 0.0, 1e3, open_low=False)
+    if args.intruder_scope not in SCOPES:
+        raise ParameterError("intruder_scope", f"intruder_scope must be one of {SCOPES}, "
+                                               f"got {args.intruder_scope!r}")
+    _check_finite("attack_rate", args.attack_rate, 0.0, 1.0, open_low=True)
+    _check_finite("learning_rate", args.learning_rate, 0.0, 1.0, open_low=True)
+    _check_finite("gamma", args.gamma, 0.0, 1.0, open_low=False)
+    _check_finite("gae_lambda", args.gae_lambda, 0.0, 1.0, open_low=False)
+    _check_finite("clip_range", args.clip_range, 0.0, 10.0, open_low=True)
+    if args.ent_coef >= 0 or not math.isfinite(args.ent_coef):  # negative: automatic
+        _check_finite("ent_coef", args.ent_coef, 0.0, 1e3, open_low=False)
+    if args.init_straight != 0:
+        _check_finite("init_straight", args.init_straight, 0.0, 1.0, open_low=True)
+        if args.init_straight == 1:
+            raise ParameterError("init_straight", "init_straight must be below 1 (0: automatic), "
+                                                  "got 1.0")
+    _check_finite("vf_coef", args.vf_coef, 0.0, 1e3, open_low=False)
+    check_architecture(args.hidden_size, args.num_layers)
+    obs_dim = model.section_length + 4
+    envs = args.num_fences * args.num_robots
+    if envs > 1 << 20:
+        raise ParameterError("num_fences", f"num_fences x num_robots = {envs} sub-environments; "
+                                           f"at most {1 << 20}")
+    if args.n_steps * envs * obs_dim > MAX_ROLLOUT_FLOATS:
+        raise ParameterError("n_steps", (
+            f"n_steps x sub-environments x observation size = {args.n_steps} x {envs} x "
+            f"{obs_dim} floats in the rollout buffer, more than {MAX_ROLLOUT_FLOATS}"))
+    if args.mc_fences * args.mc_steps > MAX_MONTE_CARLO_STEPS:
+        raise ParameterError("mc_steps", (
+            f"mc_fences x mc_steps = {args.mc_fences * args.mc_steps}; at most "
+            f"{MAX_MONTE_CARLO_STEPS}"))
+    check_runs_dir(args.runs_dir)
+    if args.run_name:
+        check_run_name(args.run_name)
+    if args.overwrite and not args.resume:
+        raise ParameterError("overwrite", "overwrite applies only with --resume (a new run gets "
+                                          "a new folder)")
+
+
+def parse_args(argv: Sequence[str] | None = None, prog: str = "train.py") -> Args:
+    """Parse and check the command line; a bad value exits with status 2 and one line."""
+    parser = build_parser(prog)
+    namespace = parser.parse_args(argv)
+    try:
+        args = args_from_namespace(namespace)
+        check_args(args)
+    except ParameterError as err:
+        parser.error(f"argument {error_flag(err)}: {err}")
+    except ValueError as err:
+        parser.error(str(err))
+    return args
+
+
+# ----------------------------------------------------------------------------- helpers
+def seed_everything(seed: int) -> None:
+    import torch
+
+    random.seed(seed)
+    np.random.seed(seed % 2**32)  # noqa: NPY002 (SB3 and torch helpers use the legacy global)
+    torch.manual_seed(seed)
+
+
+def env_name(args: Args) -> str:
+    ring = "-ring" if args.topology == "ring" else ""
+    return (f"fence-N{args.num_segments}-k{args.num_robots}-tau{args.tau}"
+            f"-t{args.penetration_time}-pd{args.p_detect:g}{ring}")
+
+
+def _fence(args: Args) -> FenceModel:
+    return FenceModel(args.num_segments, args.num_robots, args.tau, args.penetration_time,
+                      args.p_detect, topology=check_topology(args.topology))
+
+
+@dataclass
+class _Plan:
+    """What a (resumed) run starts from, every file already checked."""
+
+    args: Args
+    run_dir: Path | None  # None: a new folder is made once the model is built
+    checkpoint: Any = None
+    metrics: dict[str, Any] | None = None
+
+
+def _resolve(args: Args) -> Args:
+    """For a resume, the run's saved settings with ``args``' resume flags; else ``args``."""
+    if not args.resume:
+        return args
+    given = {name: getattr(args, name) for name in RESUME_FLAGS}
+    return _resume_args(given)
+
+
+def prepare(args: Args) -> _Plan:
+    """Check the settings and, for ``--resume``, every file that will be read; write nothing.
+
+    Raises
+    ------
+    ParameterError
+        Naming the setting (or ``resume`` for a bad run folder), one-line message.
+    """
+    args = _resolve(args)
+    if args.num_fences == 0 and isinstance(args.num_robots, int) and args.num_robots >= 1:
+        args = dataclasses.replace(args, num_fences=default_num_fences(
+            args.num_robots, episode_kind(args)))
+    check_args(args)
+    if args.total_timesteps == 0 and args.intruder != "all":
+        args = dataclasses.replace(args, total_timesteps=default_budget(args.intruder))
+    if args.intruder == "all":
+        raise ParameterError("intruder", "train() runs one intruder model; 'all' is the command "
+                                         "line's loop over them")
+    if not args.resume:
+        if args.run_name:
+            target = Path(args.runs_dir) / args.run_name
+            if target.exists():
+                raise ParameterError("run_name", (
+                    f"run folder {str(target)!r} exists; continue it with --resume {target} or "
+                    f"choose another --run-name"))
+        return _Plan(args, None)
+    from agents.learned import build_policy
+    from agents.runs import load_checkpoint
+
+    run_dir = Path(args.resume).resolve()
+    refuse_legacy_files(run_dir, CHECKPOINT, "resume")
+    metrics = read_metrics(run_dir, "resume")
+    existing = [name for name in REPORT_FILES if (run_dir / name).exists()]
+    if existing and not args.overwrite:
+        raise ParameterError("overwrite", (
+            f"{run_dir / existing[0]} exists: resuming replaces the model that report describes; "
+            f"pass --overwrite to let the resumed run replace (or, with --no-evaluate, remove) "
+            f"the report"))
+    section = _fence(args).section
+    fresh = build_policy(section, args.hidden_size, args.num_layers)
+    checkpoint = load_checkpoint(run_dir / CHECKPOINT, section, fresh,
+                                 hidden_size=args.hidden_size, num_layers=args.num_layers)
+    return _Plan(args, run_dir, checkpoint, metrics)
+
+
+# ----------------------------------------------------------------------------- training
+def train(args: Args, on_update: Callable[[UpdateInfo], None] | None = None,
+          report: ReportWriter | None = None) -> TrainResult:
+    """Run (or resume) one training run and return where it is and what it learned.
+
+    Parameters
+    ----------
+    args : Args
+        The settings. With ``args.resume`` set, the run folder's saved settings are used,
+        except the fields of :data:`RESUME_FLAGS`, which are taken from ``args``.
+    on_update : callable, optional
+        Called with an :class:`UpdateInfo` before the first PPO update and after every one.
+        An exception it raises stops training (a checkpoint is written first) and propagates.
+    report : ReportWriter, optional
+        Writes the evaluation's report into the run folder (``train.py`` and ``fence-patrol
+        train`` hand :func:`fence_patrol.reports.evaluation.write_report`); without it the
+        evaluation of ``args.evaluate`` is only returned.
+
+    Returns
+    -------
+    TrainResult
+
+    Raises
+    ------
+    ParameterError
+        For a bad setting or a bad run folder to resume, before anything is written.
+    """
+    return train_plan(prepare(args), on_update, report)
+
+
+def train_plan(plan: _Plan, on_update: Callable[[UpdateInfo], None] | None = None,
+               report: ReportWriter | None = None) -> TrainResult:
+    """:func:`train` of settings :func:`prepare` has checked (they are not checked again)."""
+    args = plan.args
+    # The report's baselines do not depend on the policy: its pool makes them while PPO trains
+    # (started before torch and SB3 are imported here, so the workers start up meanwhile).
+    pool, baselines = _start_report(args, _fence(args).section, plan.metrics) \
+        if args.evaluate else (None, None)
+    try:
+        import torch
+
+        threads = torch.get_num_threads()
+        torch.set_num_threads(args.torch_threads)
+        try:
+            return _train(plan, on_update, pool, baselines, report)
+        finally:
+            torch.set_num_threads(threads)
+    except BaseException:
+        if pool is not None:
+            from agents.evaluation import stop_executor
+
+            stop_executor(pool)  # a stopped run needs no report
+        raise
+    finally:
+        if pool is not None:
+            pool.shutdown(cancel_futures=True)
+
+
+def _train(plan: _Plan, on_update: Callable[[UpdateInfo], None] | None,
+           pool: Executor | None = None, baselines: PendingBaselines | None = None,
+           report: ReportWriter | None = None) -> TrainResult:
+    from stable_baselines3 import PPO
+    from stable_baselines3.common.utils import LinearSchedule
+
+    from agents.callbacks import Checkpointer, ProgressBar, StrikeAnnealer, UpdateReporter
+    from agents.exact import all_intruder_values
+    from agents.learned import extract_straight_table, save_policy, set_initial_straight
+    from agents.runs import apply_checkpoint, save_checkpoint
+    from agents.vec_env import FenceVecEnv
+
+    args = plan.args
+    fence = _fence(args)
+    section = fence.section
+    checkpoint = plan.checkpoint
+    done = checkpoint.timesteps if checkpoint is not None else 0
+    updates = checkpoint.updates if checkpoint is not None else 0
+    history: list[dict[str, Any]] = list(checkpoint.history) if checkpoint is not None else []
+    # A resumed part gets a fresh, reproducible stream.
+    seed = (args.seed + done) % 2**32
+    seed_everything(seed)
+    episodes = episode_kind(args)
+    venv = FenceVecEnv(fence, num_fences=args.num_fences, intruder=args.intruder,
+                       attack_rate=args.attack_rate, max_cycles=args.max_cycles,
+                       defender_policy=0.5, reward_mode=args.reward_mode,
+                       intruder_scope=args.intruder_scope, seed=seed,
+                       reward_centering=args.reward_centering, episodes=episodes,
+                       strike_temperature=args.strike_temperature)
+    gamma, gae_lambda = discounting(args)
+    ent_coef, init_straight = exploration(args)
+    lr: Any = LinearSchedule(args.learning_rate, 0.0, 1.0) if args.anneal_lr \
+        else args.learning_rate
+    arch = [args.hidden_size] * args.num_layers
+    model = PPO("MlpPolicy", venv, learning_rate=lr, n_steps=args.n_steps,
+                batch_size=min(args.batch_size, args.n_steps * venv.num_envs),
+                n_epochs=args.n_epochs, gamma=gamma, gae_lambda=gae_lambda,
+                clip_range=args.clip_range, ent_coef=ent_coef, vf_coef=args.vf_coef,
+                policy_kwargs={"net_arch": {"pi": arch, "vf": list(arch)}}, seed=seed,
+                device="cpu", verbose=0)
+    if checkpoint is not None:
+        apply_checkpoint(checkpoint, model.policy)
+        model.num_timesteps = done
+    elif init_straight is not None:
+        set_initial_straight(model.policy, init_straight)
+    # Everything is checked and built: only now is anything written.
+    created = plan.run_dir is None
+    if plan.run_dir is None:
+        run_dir = create_run_dir(args.runs_dir, args.run_name,
+                                 f"{env_name(args)}__{args.intruder}__{args.seed}")
+    else:
+        run_dir = plan.run_dir
+        clean_run_dir(run_dir)
+    model.tensorboard_log = str(run_dir / TENSORBOARD)
+    saved = {"count": 0}
+
+    def save(current: Any) -> None:
+        save_checkpoint(run_dir / CHECKPOINT, current.policy, section,
+                        hidden_size=args.hidden_size, num_layers=args.num_layers,
+                        timesteps=int(current.num_timesteps), updates=reporter.updates,
+                        history=history)
+        saved["count"] += 1
+
+    reporter = UpdateReporter(venv, section, args.intruder, run_dir, history,
+                              refresh_every=args.refresh_every, updates_done=updates,
+                              on_update=on_update)
+    callbacks: list[Any] = [reporter, Checkpointer(args.checkpoint_every, save)]
+    if episodes == "strike":
+        callbacks.insert(0, StrikeAnnealer(venv, args.strike_temperature, args.total_timesteps))
+    if args.progress_bar:
+        callbacks.append(ProgressBar(args.total_timesteps, f"PPO vs {args.intruder}", reporter))
+    remaining = args.total_timesteps - model.num_timesteps
+    start = time.time()
+    try:
+        write_json(run_dir / CONFIG, {"args": dataclasses.asdict(args), "env": env_name(args),
+                                      "section": dataclasses.asdict(section)})
+        if remaining > 0:
+            try:
+                model.learn(remaining, callback=callbacks, tb_log_name="PPO",
+                            reset_num_timesteps=checkpoint is None, progress_bar=False)
+            except BaseException as err:
+                if model.num_timesteps > done:  # keep what was learned: resumable
+                    save(model)
+                if isinstance(err, KeyboardInterrupt):
+                    raise TrainingInterrupted(run_dir, saved["count"] > 0) from err
+                raise
+    except BaseException:
+        if created and saved["count"] == 0:
+            shutil.rmtree(run_dir, ignore_errors=True)  # a start that failed leaves nothing
+        raise
+    elapsed = time.time() - start
+    save_policy(model.policy, run_dir / MODEL, section, hidden_size=args.hidden_size,
+                num_layers=args.num_layers)
+    save(model)
+    table = extract_straight_table(model.policy, section)
+    exact = all_intruder_values(section, table)
+    metrics = dict(plan.metrics or {})
+    # The report described the model this run has just replaced (allowed by --overwrite).
+    metrics.pop("evaluation", None)
+    for name in REPORT_FILES:
+        (run_dir / name).unlink(missing_ok=True)
+    metrics["config"] = dataclasses.asdict(args)
+    metrics["training"] = {"timesteps": int(model.num_timesteps), "resumed_from": done,
+                           "updates": reporter.updates, "wall_seconds_this_session": elapsed,
+                           "num_envs": venv.num_envs, "history": history}
+    write_json(run_dir / METRICS, metrics)
+    evaluation = None
+    if args.evaluate:
+        evaluation = _evaluate(run_dir, args, pool, baselines, report)
+    return TrainResult(run_dir=run_dir, exact_value=float(exact[args.intruder]),
+                       straight_table=table.tolist(), config=dataclasses.asdict(args),
+                       timesteps=int(model.num_timesteps), exact=dict(exact),
+                       evaluation=evaluation)
+
+
+def _start_report(args: Args, section: SectionModel, metrics: dict[str, Any] | None
+                  ) -> tuple[Executor | None, PendingBaselines | None]:
+    """The report's worker pool and its baselines, started (``(None, None)`` for 1 worker).
+
+    A resumed run's ``metrics`` may hold the baselines' tables from its earlier report; they
+    are reused when made with the same settings, as ``fence-patrol evaluate`` does.
+    """
+    from agents.evaluation import report_executor, start_baselines
+
+    pool = report_executor(args.report_workers)
+    if pool is None:  # no pool: the evaluation makes them itself, after training
+        return None, None
+    cached = ((metrics or {}).get("evaluation") or {}).get("baseline_cache")
+    return pool, start_baselines(section, REPORT_OPTIMIZE_SEED, args.optimize_restarts,
+                                 args.optimize_iterations, pool, cached)
+
+
+def _evaluate(run_dir: Path, args: Args, pool: Executor | None = None,
+              baselines: PendingBaselines | None = None,
+              report: ReportWriter | None = None) -> Evaluation:
+    """Evaluate the run just trained (:mod:`agents.evaluation`) and let ``report`` write it."""
+    from agents.evaluation import evaluate_open_run, open_run, progress_bar
+
+    run = open_run(run_dir, overwrite=True, mc_fences=args.mc_fences, mc_steps=args.mc_steps,
+                   seed=args.seed, optimize_seed=REPORT_OPTIMIZE_SEED,
+                   optimize_restarts=args.optimize_restarts,
+                   optimize_iterations=args.optimize_iterations)
+    bar = progress_bar("evaluate") if args.progress_bar else None
+    try:
+        result = evaluate_open_run(run, executor=pool, baselines=baselines, progress=bar)
+        if report is not None:
+            report(result, pool, bar)
+    finally:
+        if bar is not None:
+            bar.close()
+    return result.evaluation
+
+
+class PatrolPPO:
+    """This module's trainer as a :class:`~agents.training.base.Trainer` (settings: Args)."""
+
+    name = "ppo"
+
+    def __init__(self, report: ReportWriter | None = None) -> None:
+        self.report = report
+
+    def train(self, settings: Args,
+              on_update: Callable[[UpdateInfo], None] | None = None) -> TrainResult:
+        """:func:`train` with this trainer's report writer."""
+        return train(settings, on_update, self.report)
+
+    def resume(self, run_dir: str | Path, settings: Args | None = None,
+               on_update: Callable[[UpdateInfo], None] | None = None) -> TrainResult:
+        """Continue the run in ``run_dir``; of ``settings`` only :data:`RESUME_FLAGS` count."""
+        base = settings or Args(total_timesteps=0)
+        given = {name: getattr(base, name) for name in RESUME_FLAGS}
+        given["resume"] = str(run_dir)
+        return train(_resume_args(given), on_update, self.report)
+
+    def learned_table(self, result: TrainResult) -> NDArray[np.float64]:
+        """The final policy's straight-probabilities ``(d, 2)``."""
+        return learned_table(result)
+
+
+#: the patrol PPO without a report writer (``PatrolPPO(report=...)`` for one)
+PATROL_PPO: Trainer[Args] = PatrolPPO()
+
+
+# ----------------------------------------------------------------------------- command line
+def run(namespace: argparse.Namespace, report: ReportWriter | None = None) -> int:
+    """Run ``train.py`` (or ``fence-patrol train``) from parsed flags of :func:`add_arguments`.
+
+    Every run's settings are checked once, all before the first run starts; ``report`` writes
+    each run's evaluation report (see :func:`train`).
+
+    Raises
+    ------
+    ParameterError
+        Naming the setting, for a bad value or run folder (the caller prints it as one line).
+    """
+    args = args_from_namespace(namespace)
+    if args.intruder == "all":  # the loop's own rules; each run is checked by prepare
+        check_args(args)
+    intruders = INTRUDERS if args.intruder == "all" else (args.intruder,)
+    jobs = [dataclasses.replace(args, intruder=intruder,
+                                run_name=(f"{args.run_name}__{intruder}"
+                                          if args.run_name and args.intruder == "all"
+                                          else args.run_name))
+            for intruder in intruders]
+    plans = [prepare(job) for job in jobs]  # every run checked before the first starts
+    if getattr(namespace, "dry_run", False):
+        print(json.dumps([dataclasses.asdict(p.args) for p in plans], indent=2))
+        return 0
+    summary = []
+    for job, plan in zip(jobs, plans, strict=True):
+        try:
+            result = train_plan(plan, report=report)
+        except TrainingInterrupted as stop:
+            print(f"interrupted; continue with --resume {stop.run_dir}" if stop.checkpointed
+                  else "interrupted before anything was learned; no run folder kept",
+                  file=sys.stderr)
+            return 130
+        print(f"run folder: {result.run_dir}")
+        if (result.run_dir / "report.md").is_file():
+            print(f"report: {result.run_dir / 'report.md'}, {result.run_dir / 'report.html'}")
+        summary.append(f"{job.intruder:>22}: exact value {result.exact_value:.4f}")
+    if len(jobs) > 1:
+        print("\n".join(summary))
+    return 0
+
+
+def main(argv: Sequence[str] | None = None, prog: str = "train.py",
+         report: ReportWriter | None = None) -> int:
+    """``train.py``'s command line; return the exit status (2 and one line for bad input)."""
+    parser = build_parser(prog)
+    namespace = parser.parse_args(argv)
+    try:
+        return run(namespace, report)
+    except ParameterError as err:
+        parser.error(f"argument {error_flag(err)}: {err}")
+    except ValueError as err:
+        parser.error(str(err))
+
