@@ -7,6 +7,7 @@ from __future__ import annotations
 
 import json
 import os
+import re
 import subprocess
 import sys
 import types
@@ -357,3 +358,77 @@ def test_console_script_bad_input_no_traceback() -> None:
     assert result.stdout == ""
     assert result.stderr.splitlines() == [
         "fence-patrol: error: argument --start: position must be < d=4, got 9 in '9,0,0'"]
+
+
+# ----------------------------------------------------------------------------- help and defaults
+#: "default: X" or "default X" up to ")" or ";" (not "the default budget", "torch's default;")
+_DEFAULT_STATEMENT = re.compile(r"\bdefault(?::\s*|\s+(?!budget))([^);]*)")
+
+
+def _stated(value: str) -> str:
+    """A default as the help states it (up to a ';'), a number's thousands separators dropped."""
+    text = value.split(";")[0].strip().strip("'")
+    return text.replace(",", "") if re.fullmatch(r"\d{1,3}(,\d{3})+", text) else text
+
+
+def _as_stated(default: object) -> str:
+    if isinstance(default, list | tuple):
+        return ",".join(str(item) for item in default) if len(default) > 1 else str(default[0])
+    return str(default)
+
+
+def _help_texts() -> list[tuple[str, str, object, str]]:
+    """(command, flag, actual default, help with %(default)s expanded) of every option."""
+    import argparse
+    import dataclasses
+
+    from agents.training import patrol
+
+    train_defaults = {f.name: f.default for f in dataclasses.fields(patrol.Args)}
+    parsers = {"train.py": patrol.build_parser("train.py")}
+    sub = next(a for a in cli.build_parser()._actions
+               if isinstance(a, argparse._SubParsersAction))
+    parsers.update(sub.choices)
+    rows = []
+    for command, parser in parsers.items():
+        formatter = parser._get_formatter()
+        for action in parser._actions:
+            if not action.option_strings or action.help in (None, argparse.SUPPRESS) \
+                    or action.dest == "help":
+                continue
+            default = action.default
+            if default is argparse.SUPPRESS:  # train's flags: the dataclass holds the default
+                default = train_defaults.get(action.dest, argparse.SUPPRESS)
+            text = " ".join(formatter._expand_help(action).split())
+            rows.append((command, action.option_strings[0], default, text))
+    return rows
+
+
+def test_every_help_states_the_actual_default_once() -> None:
+    import argparse
+
+    from agents.training import patrol
+
+    train_defaults = {name: field.default for name, field in
+                      patrol.Args.__dataclass_fields__.items()}
+    rows = _help_texts()
+    assert len(rows) > 80 and {command for command, *_ in rows} >= {"train.py", "train",
+                                                                   "evaluate", "validate"}
+    for command, flag, default, text in rows:
+        statements = _DEFAULT_STATEMENT.findall(text)
+        where = f"{command} {flag}: {text!r}"
+        assert len(statements) <= 1, where  # each default printed once
+        if default in (None, False, argparse.SUPPRESS) or default == []:
+            # no value to state; a number said to be train.py's is the trainer's default
+            dest = flag.lstrip("-").replace("-", "_")
+            claims = " ".join(text for text in statements if "train.py" in text)
+            for number in re.findall(r"\b\d[\d,]*\b", claims):
+                assert dest in train_defaults, where
+                assert int(number.replace(",", "")) == train_defaults[dest], where
+            continue
+        assert len(statements) == 1, where
+        stated, actual = _stated(statements[0]), _as_stated(default)
+        if re.fullmatch(r"[\d.e+-]+", stated) and not isinstance(default, str):
+            assert float(stated) == float(actual), where
+        else:
+            assert stated == actual, where

@@ -5,6 +5,7 @@ from __future__ import annotations
 import argparse
 import functools
 import json
+import os
 import re
 import subprocess
 import sys
@@ -293,3 +294,38 @@ def test_a_run_made_before_the_exploration_defaults_resumes_with_its_own(tmp_pat
     assert (resumed.gamma, resumed.gae_lambda) == (0.95, 0.9)
     assert train.exploration(resumed) == (0.0, 0.5)
     assert main(["--resume", str(tmp_path / "old"), "--total-timesteps", "512"]) == 0
+
+
+def test_no_module_named_train_is_installed(tmp_path: Path) -> None:
+    # train.py is a script of the checkout: the distribution built from this checkout holds no
+    # top-level `train` (a name that would shadow every user's own train.py)
+    import shutil
+    import zipfile
+
+    source = tmp_path / "src"
+    source.mkdir()
+    for name in ("pyproject.toml", "README.md", "train.py"):
+        shutil.copy(ROOT / name, source / name)
+    for package in ("analytic", "fence_env", "agents", "fence_patrol"):
+        shutil.copytree(ROOT / package, source / package,
+                        ignore=shutil.ignore_patterns("__pycache__"))
+    env = {k: v for k, v in os.environ.items() if k != "PYTHONPATH"}
+    subprocess.run([sys.executable, "-m", "pip", "wheel", "--no-deps", "--no-build-isolation",
+                    "--no-index", "-q", "-w", str(tmp_path / "dist"), str(source)],
+                   check=True, capture_output=True, cwd=tmp_path, env=env)
+    (wheel,) = (tmp_path / "dist").glob("fence_patrol-*.whl")
+    with zipfile.ZipFile(wheel) as archive:
+        names = archive.namelist()
+        archive.extractall(tmp_path / "site")
+    assert "agents/training/patrol.py" in names and "train.py" not in names
+    top_level = {name.split("/")[0] for name in names if not name.endswith(".dist-info/")}
+    assert not {"train", "train.py"} & top_level
+    # Python started outside the repository with only the installed files on its path
+    # (-I: no PYTHONPATH, no cwd; -S: not the venv's editable install of another checkout)
+    probe = subprocess.run([sys.executable, "-I", "-S", "-c",
+                            f"import sys; sys.path.insert(0, {str(tmp_path / 'site')!r}); "
+                            "import importlib.util as u; "
+                            "assert u.find_spec('agents') and u.find_spec('fence_patrol'); "
+                            "import train"],
+                           capture_output=True, text=True, cwd=tmp_path, env=env)
+    assert probe.returncode == 1 and "No module named 'train'" in probe.stderr, probe.stderr

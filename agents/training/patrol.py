@@ -73,7 +73,14 @@ from agents.runs import (
     refuse_legacy_files,
     write_json,
 )
-from agents.training.base import EPISODES, SCOPES, Trainer, UpdateInfo, learned_table
+from agents.training.base import (
+    EPISODES,
+    SCOPES,
+    Trainer,
+    TrainerResult,
+    UpdateInfo,
+    learned_table,
+)
 from analytic.errors import ParameterError
 from analytic.model import DEFAULT_FENCE, TOPOLOGIES, FenceModel, SectionModel, check_topology
 from fence_env.engine import REWARD_MODES
@@ -890,7 +897,7 @@ class PatrolPPO:
         given["resume"] = str(run_dir)
         return train(_resume_args(given), on_update, self.report)
 
-    def learned_table(self, result: TrainResult) -> NDArray[np.float64]:
+    def learned_table(self, result: TrainerResult) -> NDArray[np.float64]:
         """The final policy's straight-probabilities ``(d, 2)``."""
         return learned_table(result)
 

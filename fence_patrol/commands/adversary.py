@@ -40,24 +40,26 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
 
     parser.add_argument("--out", required=True, help="output folder")
     parser.add_argument("--fences", type=_choices(tuple(FENCES), "fences"),
-                        default=tuple(FENCES), help=f"comma-separated, of {tuple(FENCES)}")
+                        default=tuple(FENCES),
+                        help=f"comma-separated, of {tuple(FENCES)} (default: {','.join(FENCES)})")
     parser.add_argument("--patrols", type=_choices(PATROLS, "patrols"), default=PATROLS,
-                        help=f"comma-separated, of {PATROLS}")
+                        help=f"comma-separated, of {PATROLS} (default: {','.join(PATROLS)})")
     parser.add_argument("--views", type=_choices(VIEWS, "views"), default=VIEWS,
-                        help=f"comma-separated, of {VIEWS}")
+                        help=f"comma-separated, of {VIEWS} (default: {','.join(VIEWS)})")
     parser.add_argument("--updates", type=_positive_int, default=40,
-                        help="PPO updates per attacker (default 40)")
+                        help="PPO updates per attacker (default: %(default)s)")
     parser.add_argument("--rounds", type=_positive_int, default=14,
-                        help="fictitious self-play rounds (default 14)")
+                        help="fictitious self-play rounds (default: %(default)s)")
     parser.add_argument("--mc-fences", type=_positive_int, default=256,
-                        help="fences per Monte Carlo estimate (default 256)")
+                        help="fences per Monte Carlo estimate (default: %(default)s)")
     parser.add_argument("--mc-steps", type=_positive_int, default=600,
-                        help="steps per Monte Carlo estimate (default 600)")
-    parser.add_argument("--seed", type=_non_negative_int, default=0, help="seed (default 0)")
+                        help="steps per Monte Carlo estimate (default: %(default)s)")
+    parser.add_argument("--seed", type=_non_negative_int, default=0,
+                        help="seed (default: %(default)s)")
     parser.add_argument("--rllib", choices=("two_sided", "robots"), default=None,
                         help="run RLlib PPO on this game instead (RLlib venv only)")
     parser.add_argument("--iterations", type=_positive_int, default=3,
-                        help="RLlib training iterations (default 3)")
+                        help="RLlib training iterations (default: %(default)s)")
 
 
 def run(args: argparse.Namespace) -> int:

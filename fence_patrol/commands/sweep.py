@@ -58,7 +58,7 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
                         help="CPUs of the local Ray (default: all); one trial per CPU")
     parser.add_argument("--trainer", choices=("train", "toy"), default="train",
                         help="train: PPO (train.py); toy: a stand-in that costs nothing "
-                             "(to try the machinery)")
+                             "(to try the machinery) (default: %(default)s)")
     parser.add_argument("--train-option", action="append", default=[], metavar="NAME=VALUE",
                         help="a train.py setting for every trial, e.g. num_fences=8 "
                              "(repeatable; VALUE is read as JSON, else as text)")
