@@ -329,3 +329,25 @@ def test_no_module_named_train_is_installed(tmp_path: Path) -> None:
                             "import train"],
                            capture_output=True, text=True, cwd=tmp_path, env=env)
     assert probe.returncode == 1 and "No module named 'train'" in probe.stderr, probe.stderr
+
+
+def test_evaluate_without_a_pool_gives_the_pools_numbers(tiny_run: Path, tmp_path: Path,
+                                                         capsys: pytest.CaptureFixture[str]
+                                                         ) -> None:
+    # `fence-patrol evaluate --workers 1` failed after the whole computation (the figures'
+    # zip() over no pool); the numbers do not depend on the pool
+    import shutil
+
+    from fence_patrol import cli
+
+    folder = tmp_path / "copy"
+    shutil.copytree(tiny_run, folder)
+    flags = ["evaluate", str(folder), "--mc-fences", "30", "--mc-steps", "10",
+             "--optimize-restarts", "2", "--optimize-iterations", "5", "--quiet", "--overwrite"]
+    assert cli.main([*flags, "--workers", "1"]) == 0
+    assert "report.html" in capsys.readouterr().out
+    alone = json.loads((folder / "metrics.json").read_text())["evaluation"]
+    assert (folder / "report.html").is_file() and (folder / "eval_mc.png").is_file()
+    assert cli.main([*flags, "--workers", "2"]) == 0
+    pooled = json.loads((folder / "metrics.json").read_text())["evaluation"]
+    assert alone["policies"] == pooled["policies"]
