@@ -83,4 +83,4 @@ nav:
       - fence_env: api/fence_env.md
       - agents: api/agents.md
       - fence_patrol: api/fence_patrol.md
-      - train: api/train.md
+      - agents.training: api/training.md

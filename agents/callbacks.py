@@ -1,10 +1,11 @@
-"""The SB3 callbacks of ``train.py``: intruder refresh and exact values, checkpoints, progress.
+"""The patrol PPO's SB3 callbacks: intruder refresh and exact values, checkpoints, progress.
 
 * :class:`UpdateReporter` runs after every PPO update (and once before the first): it reads the
   policy's exact straight-probability table off the network, hands it to the knowledge-based
   intruders every ``refresh_every`` updates, logs its exact value against every intruder model
   (TensorBoard and the training curve) and passes an :class:`UpdateInfo` to a user callback
-  (``train.train(args, on_update=...)``; the Ray Tune sweep reports each update through it).
+  (``agents.training.patrol.train(args, on_update=...)``; the Ray Tune sweep reports each
+  update through it).
 * :class:`Checkpointer` writes ``checkpoint.safetensors`` every ``checkpoint_every`` steps.
 * :class:`ProgressBar` is a tqdm bar over robot-steps.
 """

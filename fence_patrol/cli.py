@@ -8,7 +8,7 @@ Subcommands
 ``report``    a Markdown report with PNG figures (:mod:`fence_patrol.reports.analytic_report`)
 ``validate``  Monte Carlo validation (:mod:`fence_patrol.reports.validation`)
 ``evaluate``  evaluation of a training run (:mod:`fence_patrol.reports.evaluation`)
-``train``     a training run (the top-level module :mod:`train`, as ``train.py``)
+``train``     a training run (:mod:`agents.training.patrol`, as ``train.py``)
 ``adversary`` learned attackers vs exact best responses, self-play, RLlib
               (:mod:`fence_patrol.reports.exploitability`)
 ``game``      the game value V against the blind intruder, next to memoryless patrols

@@ -353,3 +353,10 @@ def _gone(pid: int) -> bool:
     except FileNotFoundError:
         return True
     return stat.rsplit(")", 1)[-1].split()[0] == "Z"
+
+
+def test_agents_never_import_the_report_layer() -> None:
+    # docs/development.md: the trainers compute and hand the result to a ReportWriter
+    for path in (ROOT / "agents").rglob("*.py"):
+        code = path.read_text(encoding="utf-8")
+        assert not re.search(r"^\s*(from|import) (fence_patrol|train)\b", code, re.M), path
