@@ -48,7 +48,7 @@ from numpy.typing import NDArray
 
 from agents.base import TURN, PatrolPolicy, TablePolicy
 from agents.baselines import policy_name
-from agents.exact import INTRUDER_OBJECTIVE, INTRUDERS, intruder_value
+from agents.exact import INTRUDER_OBJECTIVE, INTRUDERS, all_intruder_values, intruder_value
 from analytic.errors import ParameterError
 from analytic.model import FenceModel, FloatArray, SectionModel, forced_turns, state_parts
 
@@ -604,7 +604,7 @@ def evaluate_policies(model: FenceModel, policies: Mapping[str, PatrolPolicy],
     policies = {"learned": learned, **made}
     exact: dict[str, dict[str, float]] = {}
     for name, tab in tables.items():
-        exact[name] = {intr: intruder_value(section, tab, intr) for intr in INTRUDERS}
+        exact[name] = all_intruder_values(section, tab)
         advance(bar)
     mc: dict[str, dict[str, dict[str, MonteCarloEstimate]]] = {
         name: {mode: {} for mode in MODES} for name in names}

@@ -109,5 +109,9 @@ def intruder_value(section: SectionModel, straight: ArrayLike, intruder: str) ->
 
 
 def all_intruder_values(section: SectionModel, straight: ArrayLike) -> dict[str, float]:
-    """:func:`intruder_value` for every intruder model, in :data:`INTRUDERS` order."""
-    return {name: intruder_value(section, straight, name) for name in INTRUDERS}
+    """:func:`intruder_value` for every intruder model, in :data:`INTRUDERS` order.
+
+    The table is checked once, here, for all of them.
+    """
+    policy = as_policy(straight, section.d)
+    return {name: intruder_value(section, policy, name) for name in INTRUDERS}

@@ -99,11 +99,11 @@ def optimum_strong(model: FenceModel, seed: int = 0) -> tuple[float, FloatArray]
     """The optimised per-state policy's ``strong`` value and table (``optimize_policy``)."""
     from analytic.optimize import optimize_policy
 
-    sec = model.section
-    res = optimize_policy(sec.d, sec.t, sec.tau, sec.p_d, "strong", sec.topology, None,
-                          seed=seed, restarts=8, iterations=200)
+    section = model.section
+    res = optimize_policy(section.d, section.t, section.tau, section.p_d, "strong",
+                          section.topology, None, seed=seed, restarts=8, iterations=200)
     table = np.asarray(res.straight, dtype=np.float64)
-    return strong_value(sec, table), table
+    return strong_value(section, table), table
 
 
 def patrol_updates(model: FenceModel, logits: FloatArray, population: list[Attacker],
@@ -116,10 +116,10 @@ def patrol_updates(model: FenceModel, logits: FloatArray, population: list[Attac
     float
         Share of the attacks resolved during these updates that were detected.
     """
-    sec = model.section
-    d, k = sec.d, model.num_robots
+    section = model.section
+    d, k = section.d, model.num_robots
     b, steps = cfg.num_envs, cfg.rollout
-    forced = forced_turns(d, sec.topology)  # (d, 2): no choice there
+    forced = forced_turns(d, section.topology)  # (d, 2): no choice there
     detected_total = 0
     resolved_total = 0
     for _ in range(cfg.updates_per_round):
@@ -230,9 +230,9 @@ def self_play(model: FenceModel, config: SelfPlayConfig | None = None,
     cfg = config or SelfPlayConfig()
     for name in ("rounds", "updates_per_round", "num_envs", "rollout"):
         check_int(name, getattr(cfg, name))
-    sec = model.section
+    section = model.section
     rng = np.random.default_rng(cfg.seed)
-    start = as_policy(cfg.initial if initial is None else initial, sec.d)
+    start = as_policy(cfg.initial if initial is None else initial, section.d)
     logits = np.log(np.clip(start, 1e-3, 1 - 1e-3) / (1 - np.clip(start, 1e-3, 1 - 1e-3)))
     if optimum is None:
         optimum, _ = optimum_strong(model, cfg.seed)
@@ -250,5 +250,5 @@ def self_play(model: FenceModel, config: SelfPlayConfig | None = None,
             on_round(record)
     final = 1.0 / (1.0 + np.exp(-logits))
     result.final_table = final.tolist()
-    result.final_strong = strong_value(sec, final)
+    result.final_strong = strong_value(section, final)
     return result

@@ -438,11 +438,12 @@ def share_explanation(evaluation: Evaluation, intruder: str) -> str:
 def _summary_lines(config: Mapping[str, Any], training: Mapping[str, Any],
                    evaluation: Evaluation) -> list[str]:
     a = config["args"]
-    s = evaluation.section
+    section = evaluation.section
     settings = evaluation.monte_carlo_settings
     lines = [
         f"Fence: N = {a['num_segments']} segments, k = {a['num_robots']} robots "
-        f"(sections of d = {s.d}), tau = {s.tau}, t = {s.t}, p_d = {s.p_d}.",
+        f"(sections of d = {section.d}), tau = {section.tau}, t = {section.t}, "
+        f"p_d = {section.p_d}.",
         f"Trained against the `{a['intruder']}` intruder "
         f"(scope `{a.get('intruder_scope', 'section')}`, "
         f"reward `{a['reward_mode']}`, attack rate {a['attack_rate']}) for "
