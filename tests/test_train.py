@@ -351,3 +351,16 @@ def test_evaluate_without_a_pool_gives_the_pools_numbers(tiny_run: Path, tmp_pat
     assert cli.main([*flags, "--workers", "2"]) == 0
     pooled = json.loads((folder / "metrics.json").read_text())["evaluation"]
     assert alone["policies"] == pooled["policies"]
+
+
+def test_the_patrol_ppo_is_a_trainer(tiny_run: Path) -> None:
+    from agents.training import Trainer
+
+    assert isinstance(train.PATROL_PPO, Trainer)
+    metrics = json.loads((tiny_run / "metrics.json").read_text())
+    result = train.TrainResult(run_dir=tiny_run, exact_value=0.5,
+                               straight_table=metrics["evaluation"]["policies"]["learned"]
+                               ["table"], config={})
+    table = train.PATROL_PPO.learned_table(result)
+    assert table.shape == (4, 2) and table.dtype == np.float64
+    np.testing.assert_array_equal(table, result.straight_table)
