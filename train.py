@@ -25,12 +25,12 @@ import sys
 from collections.abc import Sequence
 
 from agents.training import patrol
-from fence_patrol.reports.evaluation import write_report
+from fence_patrol.reports.evaluation import REPORT_WRITER
 
 
 def main(argv: Sequence[str] | None = None) -> int:
     """Steps 1 to 4 for the flags ``argv``; the exit status (2 and one line for bad input)."""
-    return patrol.main(argv, prog="train.py", report=write_report)
+    return patrol.main(argv, prog="train.py", report=REPORT_WRITER)
 
 
 if __name__ == "__main__":

@@ -513,7 +513,8 @@ def evaluate_policies(model: FenceModel, policies: Mapping[str, PatrolPolicy],
         Stored with the result (so a later evaluation can reuse the baselines' tables).
     progress : bool or Progress
         Show a progress bar (True), or advance the one given by one unit per Monte Carlo run,
-        per policy's exact values and for the game value (it grows its ``total`` by them).
+        per policy's exact values and for the game value, :func:`policy_steps` in all (its
+        owner has counted them in its ``total``).
     executor : concurrent.futures.Executor, optional
         Runs the baselines' Monte Carlo estimates in worker processes
         (:func:`report_executor`) while the learned policy's run here; the numbers are the
@@ -535,8 +536,8 @@ def evaluate_policies(model: FenceModel, policies: Mapping[str, PatrolPolicy],
     learned = policies["learned"]
     own_bar = progress is True
     bar = progress_bar("evaluate") if progress is True else progress or None
-    # one unit per Monte Carlo run, per policy's exact values and for the game value
-    grow(bar, (len(grid) + 1) * (1 + len(baselines)) + 1)
+    if own_bar:  # a bar given was grown by its owner, so that its percentage never drops
+        grow(bar, policy_steps(len(baselines)))
     # Run j is policy j // len(grid) (learned first, then the baselines in order) against
     # grid[j % len(grid)], seeded seed + j: the numbers do not depend on where it runs.
     run_policy: dict[int, PatrolPolicy] = {}
@@ -645,12 +646,24 @@ class Progress(Protocol):
     def close(self) -> None: ...
 
 
-def progress_bar(description: str) -> Progress:
-    """A bar on stderr that starts at once; its total grows as the work becomes known."""
+def progress_bar(description: str, total: int = 0) -> Progress:
+    """A bar on stderr over ``total`` steps (:func:`grow` adds more), shown at once."""
     from tqdm import tqdm
 
-    bar: Progress = tqdm(total=0, desc=description, unit="step", dynamic_ncols=True)
+    bar: Progress = tqdm(total=total, desc=description, unit="step", dynamic_ncols=True)
     return bar
+
+
+def policy_steps(baselines: int) -> int:
+    """Progress units of :func:`evaluate_policies` with ``baselines`` baselines."""
+    return (len(INTRUDERS) * len(MODES) + 1) * (1 + baselines) + 1
+
+
+def run_steps() -> int:
+    """Progress units of :func:`evaluate_open_run`: loading the policy, then the evaluation."""
+    from agents.baselines import baseline_specs
+
+    return 1 + policy_steps(len(baseline_specs()))
 
 
 def grow(bar: Progress | None, steps: int) -> None:
@@ -704,6 +717,10 @@ class ReportWriter(Protocol):
     The trainers compute the evaluation (this layer) and hand it to a writer given by the
     command line above them, so that ``agents`` never imports the report layer.
     """
+
+    @property
+    def steps(self) -> int:
+        """Progress units the writer advances ``progress`` by (counted by its caller)."""
 
     def __call__(self, result: RunEvaluation, executor: Executor | None = None,
                  progress: Progress | None = None) -> list[Path]: ...
@@ -778,7 +795,7 @@ def evaluate_open_run(run: RunToEvaluate, *, executor: Executor | None = None,
         Baselines already started (:func:`start_baselines`, as ``train.py`` does while PPO
         trains); used when made for this run's section and optimiser settings, else ignored.
     progress : Progress, optional
-        A bar to advance (its total grows by this evaluation's steps).
+        A bar to advance by :func:`run_steps` units (counted by its owner in its total).
     """
     from agents.learned import LearnedPolicy
     from agents.runs import MODEL
@@ -791,7 +808,6 @@ def evaluate_open_run(run: RunToEvaluate, *, executor: Executor | None = None,
     if baselines is None or baselines.key != key:  # the pool makes them while torch loads
         baselines = start_baselines(section, settings.optimize_seed, settings.optimize_restarts,
                                     settings.optimize_iterations, executor, cached)
-    grow(progress, 1)
     learned = LearnedPolicy.load(run.run_dir / MODEL, section)
     advance(progress)
     evaluation = evaluate_policies(run.model, {"learned": learned}, run.config["args"]["intruder"],

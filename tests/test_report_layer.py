@@ -306,6 +306,7 @@ def test_evaluation_progress_moves_in_unit_steps() -> None:
     # The bar used to jump (37% -> 72% -> 100%): runs shared by equal baselines were never
     # counted and the pool's results were read in submission order.
     bar = _Bar()
+    bar.total = compute.policy_steps(len(_policies()) - 1)  # counted up front by its owner
     with ThreadPoolExecutor(2) as pool:
         compute.evaluate_policies(MODEL, _policies(), "random", mc_fences=10, mc_steps=6,
                                   seed=1, executor=pool, progress=bar)

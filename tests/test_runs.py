@@ -37,10 +37,10 @@ from analytic import files
 from analytic.errors import ParameterError
 from analytic.model import FenceModel
 from fence_patrol import cli
-from fence_patrol.reports.evaluation import write_report
+from fence_patrol.reports.evaluation import REPORT_WRITER
 
 #: train.py's command line: the patrol PPO with the report writer
-main = functools.partial(train.main, report=write_report)
+main = functools.partial(train.main, report=REPORT_WRITER)
 
 TINY = ["--num-segments", "8", "--num-robots", "2", "--penetration-time", "5",
         "--p-detect", "0.8", "--num-fences", "2", "--n-steps", "16", "--batch-size", "32",

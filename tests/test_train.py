@@ -16,10 +16,10 @@ import pytest
 
 from agents.training import patrol as train
 from analytic.errors import ParameterError
-from fence_patrol.reports.evaluation import write_report
+from fence_patrol.reports.evaluation import REPORT_WRITER
 
 #: train.py's command line: the patrol PPO with the report writer
-main = functools.partial(train.main, report=write_report)
+main = functools.partial(train.main, report=REPORT_WRITER)
 
 ROOT = Path(__file__).resolve().parents[1]
 
@@ -344,8 +344,14 @@ def test_evaluate_without_a_pool_gives_the_pools_numbers(tiny_run: Path, tmp_pat
     shutil.copytree(tiny_run, folder)
     flags = ["evaluate", str(folder), "--mc-fences", "30", "--mc-steps", "10",
              "--optimize-restarts", "2", "--optimize-iterations", "5", "--quiet", "--overwrite"]
-    assert cli.main([*flags, "--workers", "1"]) == 0
-    assert "report.html" in capsys.readouterr().out
+    assert cli.main([*[f for f in flags if f != "--quiet"], "--workers", "1"]) == 0
+    out, err = capsys.readouterr()
+    assert "report.html" in out
+    # one bar from the start to the end, whose total is known at once: it never goes back
+    counts = [(int(done), int(total)) for done, total in re.findall(r"\| *(\d+)/(\d+) \[", err)]
+    assert counts and len({total for _, total in counts}) == 1
+    assert counts[0][0] == 0 and counts[-1][0] == counts[-1][1]
+    assert [done for done, _ in counts] == sorted(done for done, _ in counts)
     alone = json.loads((folder / "metrics.json").read_text())["evaluation"]
     assert (folder / "report.html").is_file() and (folder / "eval_mc.png").is_file()
     assert cli.main([*flags, "--workers", "2"]) == 0

@@ -25,10 +25,10 @@ from hypothesis import strategies as st
 
 from agents.training import patrol as train
 from analytic.errors import ParameterError
-from fence_patrol.reports.evaluation import write_report
+from fence_patrol.reports.evaluation import REPORT_WRITER
 
 #: train.py's command line: the patrol PPO with the report writer
-main = functools.partial(train.main, report=write_report)
+main = functools.partial(train.main, report=REPORT_WRITER)
 
 FIELDS = {f.name: f for f in dataclasses.fields(train.Args)}
 TYPES = typing.get_type_hints(train.Args)

@@ -19,7 +19,7 @@ What happens:
 4. At the end the policy is saved and evaluated (:mod:`agents.evaluation`: exact values and
    Monte Carlo estimates for the learned policy next to the paper's and the optimised
    policies); a ``report`` writer given by the caller (``train.py`` hands it
-   :func:`fence_patrol.reports.evaluation.write_report`) writes the report.
+   :data:`fence_patrol.reports.evaluation.REPORT_WRITER`) writes the report.
 
 Python API: ``train(args, on_update=None, report=None) -> TrainResult``, ``main(argv,
 report=None) -> int`` and :data:`PATROL_PPO`, this trainer as a
@@ -680,7 +680,7 @@ def train(args: Args, on_update: Callable[[UpdateInfo], None] | None = None,
         An exception it raises stops training (a checkpoint is written first) and propagates.
     report : ReportWriter, optional
         Writes the evaluation's report into the run folder (``train.py`` and ``fence-patrol
-        train`` hand :func:`fence_patrol.reports.evaluation.write_report`); without it the
+        train`` hand :data:`fence_patrol.reports.evaluation.REPORT_WRITER`); without it the
         evaluation of ``args.evaluate`` is only returned.
 
     Returns
@@ -859,13 +859,14 @@ def _evaluate(run_dir: Path, args: Args, pool: Executor | None = None,
               baselines: PendingBaselines | None = None,
               report: ReportWriter | None = None) -> Evaluation:
     """Evaluate the run just trained (:mod:`agents.evaluation`) and let ``report`` write it."""
-    from agents.evaluation import evaluate_open_run, open_run, progress_bar
+    from agents.evaluation import evaluate_open_run, open_run, progress_bar, run_steps
 
     run = open_run(run_dir, overwrite=True, mc_fences=args.mc_fences, mc_steps=args.mc_steps,
                    seed=args.seed, optimize_seed=REPORT_OPTIMIZE_SEED,
                    optimize_restarts=args.optimize_restarts,
                    optimize_iterations=args.optimize_iterations)
-    bar = progress_bar("evaluate") if args.progress_bar else None
+    steps = run_steps() + (report.steps if report is not None else 0)
+    bar = progress_bar("evaluate", steps) if args.progress_bar else None
     try:
         result = evaluate_open_run(run, executor=pool, baselines=baselines, progress=bar)
         if report is not None:

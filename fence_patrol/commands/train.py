@@ -7,7 +7,7 @@ import argparse
 from agents.training import patrol
 from analytic.errors import ParameterError
 from fence_patrol.commands.common import CliError
-from fence_patrol.reports.evaluation import write_report
+from fence_patrol.reports.evaluation import REPORT_WRITER
 
 HELP = "train a PPO patrol policy (the flags of train.py)"
 DESCRIPTION = ("Train one shared PPO policy for every robot of the fence against an intruder "
@@ -23,6 +23,6 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
 def run(args: argparse.Namespace) -> int:
     """Train and write the report; a bad setting is a :class:`CliError` naming its flag."""
     try:
-        return patrol.run(args, report=write_report)
+        return patrol.run(args, report=REPORT_WRITER)
     except ParameterError as err:
         raise CliError(patrol.error_flag(err), str(err)) from None

@@ -34,10 +34,10 @@ from agents.evaluation import (
     RunEvaluation,
     advance,
     evaluate_open_run,
-    grow,
     open_run,
     progress_bar,
     report_executor,
+    run_steps,
     sweep_period,
 )
 from agents.exact import INTRUDER_OBJECTIVE, INTRUDERS
@@ -514,11 +514,11 @@ def write_report(result: RunEvaluation, executor: Executor | None = None,
     """Write ``metrics.json`` (with ``evaluation``), the plots, ``report.md``, ``report.html``.
 
     Everything is rendered (the plots partly in ``executor``'s workers, when given) before the
-    first file is written; each file is replaced atomically. This is the
-    :class:`agents.evaluation.ReportWriter` that ``train.py`` hands its trainer.
+    first file is written; each file is replaced atomically. ``progress`` advances by
+    :data:`REPORT_STEPS` (:data:`REPORT_WRITER` is this function as the
+    :class:`agents.evaluation.ReportWriter` that ``train.py`` hands its trainer).
     """
     run, evaluation = result.run, result.evaluation
-    grow(progress, len(PLOTS) + 1)
     metrics = dict(run.metrics)
     training = metrics.get("training", {})
     figures = render_figures(evaluation, run.model.num_robots, training.get("history", []),
@@ -533,6 +533,24 @@ def write_report(result: RunEvaluation, executor: Executor | None = None,
     written.append(write_text_atomic(run.run_dir / "report.html", page))
     advance(progress)
     return written
+
+
+#: progress units of :func:`write_report`: one per plot, one for the writing
+REPORT_STEPS = len(PLOTS) + 1
+
+
+class ReportFiles:
+    """:func:`write_report` as an :class:`agents.evaluation.ReportWriter` (with its steps)."""
+
+    steps = REPORT_STEPS
+
+    def __call__(self, result: RunEvaluation, executor: Executor | None = None,
+                 progress: Progress | None = None) -> list[Path]:
+        return write_report(result, executor, progress)
+
+
+#: the report writer of ``train.py`` and ``fence-patrol train``
+REPORT_WRITER = ReportFiles()
 
 
 def evaluate_run(run_dir: str | os.PathLike[str], *, mc_fences: int | None = None,
@@ -555,7 +573,8 @@ def evaluate_run(run_dir: str | os.PathLike[str], *, mc_fences: int | None = Non
         ``run_dir`` for a missing or damaged run folder, ``overwrite`` for one already
         evaluated, ``workers`` or the setting that is out of range.
     """
-    bar = progress_bar("evaluate") if progress else None
+    # one bar over the whole of it, its total known before the first step
+    bar = progress_bar("evaluate", run_steps() + REPORT_STEPS) if progress else None
     try:
         run = open_run(run_dir, overwrite=overwrite, mc_fences=mc_fences, mc_steps=mc_steps,
                        seed=seed, optimize_seed=optimize_seed,
