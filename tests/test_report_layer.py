@@ -332,8 +332,10 @@ def test_pool_workers_exit_when_their_parent_is_killed(tmp_path: Path) -> None:
     import subprocess
     import sys
 
+    # (its orphaned resource tracker reports the killed pool's semaphores: stderr discarded)
     parent = subprocess.Popen([sys.executable, "-c", WATCHED], stdout=subprocess.PIPE,
-                              text=True, cwd=ROOT, env={**os.environ, "PYTHONPATH": str(ROOT)})
+                              stderr=subprocess.DEVNULL, text=True, cwd=ROOT,
+                              env={**os.environ, "PYTHONPATH": str(ROOT)})
     try:
         assert parent.stdout is not None
         workers = [int(pid) for pid in parent.stdout.readline().split()]
