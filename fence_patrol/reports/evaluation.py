@@ -573,21 +573,19 @@ def evaluate_run(run_dir: str | os.PathLike[str], *, mc_fences: int | None = Non
         ``run_dir`` for a missing or damaged run folder, ``overwrite`` for one already
         evaluated, ``workers`` or the setting that is out of range.
     """
+    # checked first (reading a few JSON files), so that bad input is one line and no bar
+    run = open_run(run_dir, overwrite=overwrite, mc_fences=mc_fences, mc_steps=mc_steps,
+                   seed=seed, optimize_seed=optimize_seed, optimize_restarts=optimize_restarts,
+                   optimize_iterations=optimize_iterations)
+    pool = report_executor(workers)
     # one bar over the whole of it, its total known before the first step
     bar = progress_bar("evaluate", run_steps() + REPORT_STEPS) if progress else None
     try:
-        run = open_run(run_dir, overwrite=overwrite, mc_fences=mc_fences, mc_steps=mc_steps,
-                       seed=seed, optimize_seed=optimize_seed,
-                       optimize_restarts=optimize_restarts,
-                       optimize_iterations=optimize_iterations)
-        pool = report_executor(workers)
-        try:
-            result = evaluate_open_run(run, executor=pool, progress=bar)
-            write_report(result, pool, bar)
-        finally:
-            if pool is not None:
-                pool.shutdown(cancel_futures=True)
+        result = evaluate_open_run(run, executor=pool, progress=bar)
+        write_report(result, pool, bar)
     finally:
         if bar is not None:
             bar.close()
+        if pool is not None:
+            pool.shutdown(cancel_futures=True)
     return evaluation_to_json(result.evaluation)
