@@ -254,11 +254,22 @@ class FenceEngine:
         self._last_marked = False  # whether last_detected / last_penetrated may hold a True
         self._fences = np.arange(b)
         self._robot_ids = np.arange(k)
+        # One fence (the PettingZoo and Gymnasium envs): its events run on Python scalars
+        # (:meth:`_events_one`), with the same random draws as the vectorised path; ``_live``
+        # mirrors the fence's active slots, slot -> (robot, position in its section, last step).
+        self._scalar = b == 1
+        self._live: dict[int, tuple[int, int, int]] = {}
+        self._zeros = (np.zeros((1, k)), np.zeros(1, dtype=np.int64), np.zeros(1, dtype=np.int64),
+                       np.zeros((1, k), dtype=np.int64))
+        for arr in self._zeros:
+            arr.flags.writeable = False
         # Per flat state (pos * 2 + h) * width + c: its parts, its observation, and its successor
         # after going straight / turning, tabulated once from the shared transition rule.
         flat = np.arange(2 * self.d * self.width)
         p, h, c = state_parts(flat, self.tau)
         self._pos_of, self._heading_of, self._phase_of = p, h, c
+        self._pos_list: list[int] = p.tolist()
+        self._state_rows: IntArray = np.stack([p, h, c], axis=-1)  # (S, 3): (pos, h, c)
         # The table of every state's observation has S * (d + 2 + tau) entries; past
         # OBS_TABLE_ENTRIES the observations are encoded at each call instead.
         self._obs_table: NDArray[np.float32] | None = None
@@ -270,6 +281,7 @@ class FenceEngine:
                                                self.tau, self.topology)
             successors.append((p2 * 2 + h2) * self.width + c2)
         self._successor = np.stack(successors)  # (2, S): [turn, state]
+        self._successor_list: list[list[int]] = self._successor.tolist()
         self._straight_of = np.zeros(flat.shape)  # defender straight-probability per state
         self.defender_policy: FloatArray = np.full((self.d, 2), np.nan)
         self.ppd: FloatArray = np.zeros((0, 2, self.width, 0))  # built by set_defender_policy
@@ -393,6 +405,10 @@ class FenceEngine:
         self.intruder_active[rows] = False
         self.last_detected[rows] = False
         self.last_penetrated[rows] = False
+        if self._scalar:
+            if rows.size:
+                self._live.clear()
+                return self._events_one(rng)
         return self._events(rng, rows)
 
     # ------------------------------------------------------------------ dynamics
@@ -436,7 +452,80 @@ class FenceEngine:
                                  f"got {turn_arr.shape}") from None
         self.state = self._successor[turn_arr.view(np.uint8), self.state]
         self.time += 1
+        if self._scalar:
+            return self._events_one(rng)
         return self._events(rng, None)
+
+    def step_one(self, turn: list[bool], rng: np.random.Generator) -> EngineStep:
+        """:meth:`step` of a one-fence engine from a list of k Python bools (not validated).
+
+        The envs' step path: the same moves and draws as ``step(np.array([turn]), rng)``, on
+        Python scalars (a list in, no temporary arrays).
+        """
+        if not self._scalar:
+            raise RuntimeError("step_one needs an engine of one fence (num_envs=1)")
+        successor = self._successor_list
+        row = self.state[0].tolist()
+        self.state = np.array([[successor[go][s] for go, s in zip(turn, row, strict=True)]],
+                              dtype=np.int64)
+        self.time[0] += 1
+        return self._events_one(rng)
+
+    def _events_one(self, rng: np.random.Generator) -> EngineStep:
+        """:meth:`_events` of a one-fence engine, on Python scalars.
+
+        The same draws in the same order as the vectorised path (``rng.random()`` is the draw
+        of ``rng.random(1)``; the present intruders draw their detections one by one in slot
+        order, as ``rng.random(n_present)`` fills them), so a seed gives the same run.
+        """
+        rate = self.attack_rate
+        if rate > 0.0 and (rate >= 1.0 or rng.random() < rate):
+            self._arrive_one(rng)
+        live = self._live
+        if not live:
+            return self._quiet_one()
+        state = self.state[0].tolist()
+        pos_of = self._pos_list
+        now = int(self.time[0])
+        p_d = self.p_d
+        hits: list[int] = []
+        misses: list[int] = []
+        for slot in sorted(live):
+            robot, local, last = live[slot]
+            if pos_of[state[robot]] == local and (p_d >= 1.0 or rng.random() < p_d):
+                hits.append(slot)
+            elif last == now:
+                misses.append(slot)
+        if not hits and not misses:
+            return self._quiet_one()
+        t, k = self.t, self.num_robots
+        detected = np.zeros((1, t), dtype=bool)
+        penetrated = np.zeros((1, t), dtype=bool)
+        detected[0, hits] = True
+        penetrated[0, misses] = True
+        finished = detected | penetrated
+        self.intruder_active[0, hits] = False
+        self.intruder_active[0, misses] = False
+        self.last_detected[:] = detected
+        self.last_penetrated[:] = penetrated
+        self._last_marked = True
+        for slot in hits + misses:
+            del live[slot]
+        n_det, n_pen = len(hits), len(misses)
+        if self.reward_mode == "team":
+            rewards = np.full((1, k), float(n_det - n_pen))
+            credited = np.full((1, k), n_det + n_pen, dtype=np.int64)
+        else:
+            rewards = np.zeros((1, k))
+            credited = np.zeros((1, k), dtype=np.int64)
+            for slot, outcome in [(s, 1.0) for s in hits] + [(s, -1.0) for s in misses]:
+                robot = int(self.intruder_segment[0, slot]) // self.d
+                rewards[0, robot] += outcome
+                credited[0, robot] += 1
+        records = (self._records(self._fences, finished, detected, self.time)
+                   if self.record else None)
+        return EngineStep(rewards, np.array([n_det], dtype=np.int64),
+                          np.array([n_pen], dtype=np.int64), records, credited)
 
     def _events(self, rng: np.random.Generator, rows: IntArray | None) -> EngineStep:
         """Arrival, then detection checks and completions, at the current time of ``rows``."""
@@ -517,6 +606,15 @@ class FenceEngine:
         return EngineStep(np.zeros((b, self.num_robots)), zeros, zeros.copy(), records,
                           np.zeros((b, self.num_robots), dtype=np.int64))
 
+    def _quiet_one(self) -> EngineStep:
+        """:meth:`_quiet` of a one-fence engine: shared read-only zero arrays."""
+        if self._last_marked:
+            self.last_detected[:] = False
+            self.last_penetrated[:] = False
+            self._last_marked = False
+        zeros = self._zeros
+        return EngineStep(zeros[0], zeros[1], zeros[2], [[]] if self.record else None, zeros[3])
+
     def _arrive(self, arriving: IntArray, rng: np.random.Generator) -> None:
         """Ask the intruder model for a segment in each fence of ``arriving``; fill the slots."""
         states = self._states_of(self.state[arriving])
@@ -542,6 +640,31 @@ class FenceEngine:
         self._slot_last[fences, slot] = arrival + (self.t - 1)
         if self.record:
             self.intruder_states[fences, slot] = states[strike]
+
+    def _arrive_one(self, rng: np.random.Generator) -> None:
+        """:meth:`_arrive` of a one-fence engine, on Python scalars."""
+        states = self._state_rows[self.state]  # (1, k, 3)
+        segment = np.asarray(self.intruder.choose(states, rng))
+        n_seg = self.model.num_segments
+        chosen = int(segment[0]) if segment.shape == (1,) and segment.dtype.kind in "iu" else -2
+        if not -1 <= chosen < n_seg:
+            raise ValueError(f"intruder.choose must return 1 integer segments in "
+                             f"-1..{n_seg - 1}, got {segment!r}")
+        if chosen < 0:  # nobody strikes now
+            return
+        t = self.t
+        arrival = int(self.time[0])
+        slot = arrival % t
+        robot, local = divmod(chosen, self.d)
+        self.intruder_active[0, slot] = True
+        self.intruder_segment[0, slot] = chosen
+        self.intruder_arrival[0, slot] = arrival
+        self._slot_robot[0, slot] = robot
+        self._slot_local[0, slot] = local
+        self._slot_last[0, slot] = arrival + (t - 1)
+        if self.record:
+            self.intruder_states[0, slot] = states[0]
+        self._live[slot] = (robot, local, arrival + t - 1)
 
     def _records(self, row_ids: IntArray, finished: NDArray[np.bool_],
                  detected: NDArray[np.bool_], now: IntArray) -> list[list[IntruderRecord]]:

@@ -315,36 +315,55 @@ class FencePatrolEnv(ParallelEnv[AgentID, NDArray[np.float32], int]):
                                "call reset() first")
         turn = self._turns(actions)
         assert self._rng is not None  # set by reset
-        events = self.engine.step(turn, self._rng)
+        events = self.engine.step_one(turn, self._rng)
         self.num_cycles += 1
         truncated = self.num_cycles >= self.max_cycles
-        row = events.rewards[0].tolist()
         agents = self.agents
-        observations = self._observations()
-        rewards = {agent: row[r] for r, agent in enumerate(agents)}
+        row = events.rewards[0].tolist()
+        state = self.engine.state[0]
+        observations = self._observations(state)
+        rewards = dict(zip(agents, row, strict=True))
         terminations = dict.fromkeys(agents, False)
         truncations = dict.fromkeys(agents, truncated)
-        infos = self._infos(events, truncated)
+        infos = self._infos(events, truncated, state)
         if truncated:
             self.agents = []
         if self.render_mode == "human":
             self.render()
         return observations, rewards, terminations, truncations, infos
 
-    def _turns(self, actions: dict[AgentID, Any]) -> NDArray[np.bool_]:
-        """The (1, k) turn decisions of an action dict, validated."""
-        check_action_keys(actions, self.agents)
-        turn = [action_value(f"actions[{agent!r}]", actions[agent]) for agent in self.agents]
-        return np.array(turn, dtype=bool).reshape(1, -1)
+    def _turns(self, actions: dict[AgentID, Any]) -> list[bool]:
+        """The k turn decisions of an action dict, validated."""
+        agents = self.agents
+        # Fast path: a dict of exactly the live agents holding Python ints 0 / 1.
+        if type(actions) is dict and len(actions) == len(agents):
+            try:
+                values = [actions[agent] for agent in agents]
+            except KeyError:
+                values = None
+            if values is not None:
+                if all(type(v) is int and (v == 0 or v == 1) for v in values):
+                    return [v == 1 for v in values]
+                return [action_value(f"actions[{agent!r}]", v)
+                        for agent, v in zip(agents, values, strict=True)]
+        check_action_keys(actions, agents)
+        return [action_value(f"actions[{agent!r}]", actions[agent]) for agent in agents]
 
-    def _observations(self) -> dict[AgentID, NDArray[np.float32]]:
-        obs = self.engine.observations()[0]
-        return {agent: obs[r] for r, agent in enumerate(self.possible_agents)}
+    def _observations(self, state: NDArray[np.int64] | None = None
+                      ) -> dict[AgentID, NDArray[np.float32]]:
+        """Every robot's observation; ``state``: the fence's flat robot states, if at hand."""
+        table = self.engine._obs_table
+        if table is not None:
+            obs = table[self.engine.state[0] if state is None else state]
+        else:
+            obs = self.engine.observations()[0]
+        return dict(zip(self.possible_agents, obs, strict=True))
 
-    def _infos(self, events: EngineStep, truncated: bool) -> dict[AgentID, dict[str, Any]]:
+    def _infos(self, events: EngineStep, truncated: bool,
+               state: NDArray[np.int64] | None = None) -> dict[AgentID, dict[str, Any]]:
         engine = self.engine
         k = self.model.num_robots
-        if events.detected[0] or events.penetrated[0]:
+        if engine._last_marked and (events.detected[0] or events.penetrated[0]):
             # The slots marked at these events, counted by the robot owning their segment.
             owner = engine.intruder_segment[0] // self.d
             detected = np.bincount(owner[engine.last_detected[0]], minlength=k).tolist()
@@ -353,10 +372,11 @@ class FencePatrolEnv(ParallelEnv[AgentID, NDArray[np.float32], int]):
             detected = penetrated = [0] * k
         if self.record_intruders:
             self._finished = list(events.records[0]) if events.records is not None else []
-        masks = self._mask_of[engine.state[0]]
-        return {agent: {"detected": detected[r], "penetrated": penetrated[r],
-                        "TimeLimit.truncated": truncated, "action_mask": masks[r]}
-                for r, agent in enumerate(self.possible_agents)}
+        masks = self._mask_of[engine.state[0] if state is None else state]
+        return {agent: {"detected": det, "penetrated": pen, "TimeLimit.truncated": truncated,
+                        "action_mask": mask}
+                for agent, det, pen, mask in zip(self.possible_agents, detected, penetrated,
+                                                 masks, strict=True)}
 
     def render(self) -> str | NDArray[np.uint8] | None:
         return render_frame(self.engine, self.render_mode)
