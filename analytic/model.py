@@ -197,66 +197,296 @@ class SectionModel:
         return [self.state_of(s) for s in range(self.num_states)]
 
 
+Coupling = Literal["coordinated", "independent"]
+COUPLINGS: tuple[str, ...] = ("coordinated", "independent")
+
+
+class _DefaultProbability(float):
+    """The default ``p_detect`` (1.0), told apart from a 1.0 given explicitly.
+
+    A sensing profile sets ``p_detect`` to its offset-0 entry; only an explicit ``p_detect`` that
+    disagrees with it is an error, so the default must be recognisable.
+    """
+
+
+_P_DETECT_DEFAULT = _DefaultProbability(1.0)
+
+Territory = tuple[int, int]
+SensingProfile = tuple[tuple[int, float], ...]
+
+
+def equal_sections(num_segments: int, num_robots: int, overlap: int = 0) -> tuple[Territory, ...]:
+    """The equal sections ``[r*d, r*d + d - 1]``, each extended by ``overlap`` at its inner ends.
+
+    Parameters are validated by :class:`FenceModel`; ``num_segments`` must be divisible by
+    ``num_robots``.
+    """
+    d = num_segments // num_robots
+    out = []
+    for r in range(num_robots):
+        first = r * d - (overlap if r > 0 else 0)
+        last = r * d + d - 1 + (overlap if r < num_robots - 1 else 0)
+        out.append((first, last))
+    return tuple(out)
+
+
+def check_territories(value: object, num_segments: int, num_robots: int) -> tuple[Territory, ...]:
+    """Validate explicit territories: one ``(first, last)``, 0 <= first <= last < N, per robot."""
+    if isinstance(value, str | bytes) or not isinstance(value, tuple | list | np.ndarray):
+        raise ParameterError(
+            "territories", f"territories must be one (first, last) pair per robot, got {value!r}")
+    items = list(value)
+    if len(items) != num_robots:
+        raise ParameterError(
+            "territories", f"territories must give one (first, last) pair for each of the "
+                           f"num_robots={num_robots} robots, got {len(items)} in {value!r}")
+    out = []
+    for r, item in enumerate(items):
+        if isinstance(item, str | bytes) or not isinstance(item, tuple | list | np.ndarray) \
+                or len(item) != 2:
+            raise ParameterError(
+                "territories", f"territories[{r}] must be a pair (first, last), got {item!r}")
+        try:
+            first = check_int(f"territories[{r}] first", item[0], 0)
+            last = check_int(f"territories[{r}] last", item[1], 0)
+        except ValueError as err:
+            raise ParameterError("territories", f"territories: {err}") from None
+        if first > last:
+            raise ParameterError(
+                "territories", f"territories[{r}] must have first <= last, got {item!r}")
+        if last >= num_segments:
+            raise ParameterError(
+                "territories", f"territories[{r}]={item!r} leaves the fence of "
+                               f"num_segments={num_segments} (segments 0..{num_segments - 1})")
+        out.append((first, last))
+    return tuple(out)
+
+
+def check_sensing(value: object, num_segments: int, topology: str) -> SensingProfile:
+    """Validate a sensing profile ``{offset: probability}`` (a dict or pairs).
+
+    Returns the profile as a sorted tuple of ``(offset, probability)`` pairs without the zero
+    entries (they sense nothing), so equal profiles compare equal.
+    """
+    if isinstance(value, dict):
+        pairs = list(value.items())
+    elif isinstance(value, tuple | list) and not isinstance(value, str):
+        pairs = []
+        for item in value:
+            if isinstance(item, str | bytes) or not isinstance(item, tuple | list) \
+                    or len(item) != 2:
+                raise ParameterError(
+                    "sensing", f"sensing must be a dict {{offset: probability}} or "
+                               f"(offset, probability) pairs, got {item!r} in {value!r}")
+            pairs.append((item[0], item[1]))
+    else:
+        raise ParameterError(
+            "sensing", f"sensing must be a dict {{offset: probability}} or (offset, probability) "
+                       f"pairs, got {value!r}")
+    if topology == "ring":
+        low, high = -((num_segments - 1) // 2), num_segments // 2  # -N/2 < offset <= N/2
+    else:
+        low, high = -(num_segments - 1), num_segments - 1
+    profile: dict[int, float] = {}
+    for offset, probability in pairs:
+        if isinstance(offset, bool) or not isinstance(offset, Integral | np.integer):
+            raise ParameterError(
+                "sensing", f"sensing offsets must be integers, got {offset!r} in {value!r}")
+        off = int(offset)
+        if not low <= off <= high:
+            raise ParameterError(
+                "sensing", f"sensing offset {off} is outside the fence's {low}..{high} "
+                           f"({topology}, num_segments={num_segments})")
+        if off in profile:
+            raise ParameterError("sensing", f"sensing gives offset {off} twice in {value!r}")
+        try:
+            profile[off] = check_probability(f"sensing[{off}]", probability)
+        except ValueError as err:
+            raise ParameterError("sensing", f"sensing: {err}") from None
+    kept = tuple(sorted((off, prob) for off, prob in profile.items() if prob > 0.0))
+    if not kept:
+        raise ParameterError(
+            "sensing", f"sensing must give some offset a positive probability, got {value!r}")
+    return kept
+
+
 @dataclass(frozen=True)
 class FenceModel:
     """A fence of ``num_segments`` segments patrolled by ``num_robots`` robots.
 
-    Robot ``r`` owns section ``r``: global segments ``r*d .. r*d + d - 1`` with
-    ``d = num_segments // num_robots`` (an error unless it divides evenly). On the ring the
-    robots move in unison, so keeping each robot in "its" section of d positions taken as a
-    cycle is the same patrol up to relabelling the robots.
+    By default robot ``r`` owns section ``r``: global segments ``r*d .. r*d + d - 1`` with
+    ``d = num_segments // num_robots`` (an error unless it divides evenly), and detects only in
+    its own segment with probability ``p_detect``. On the ring the robots move in unison, so
+    keeping each robot in "its" section of d positions taken as a cycle is the same patrol up
+    to relabelling the robots.
+
+    The keyword fields generalise this (docs/model.md, "Segments watched by several robots"):
+
+    territories : one ``(first, last)`` pair of global segments (inclusive) per robot, or None
+        for the equal sections; after construction always the concrete tuple of pairs.
+        Explicit territories may differ in length, overlap and leave gaps, and need not divide
+        the fence evenly (line only).
+    overlap : int >= 0
+        Shorthand: the equal sections extended by ``overlap`` segments at each inner end.
+    sensing : dict ``{offset: probability}`` or pairs, or None (= ``{0: p_detect}``)
+        A robot at fence segment x with heading h senses segment j at offset ``(j - x) * h``.
+        Stored as a sorted tuple of ``(offset, probability)`` pairs (zero entries dropped);
+        ``p_detect`` becomes its offset-0 entry (0 when it has none), and an explicit
+        ``p_detect`` that disagrees is an error.
+    coupling : ``"coordinated"`` (one shared uniform per step) or ``"independent"``.
     """
 
     num_segments: int
     num_robots: int = 1
     tau: int = 1
     penetration_time: int = 1
-    p_detect: float = 1.0
+    p_detect: float = _P_DETECT_DEFAULT
     topology: Topology = "line"
+    # None (the equal sections) is accepted; after __post_init__ always the concrete pairs
+    territories: tuple[Territory, ...] = None  # type: ignore[assignment]
+    overlap: int = 0
+    sensing: SensingProfile | dict[int, float] | None = None
+    coupling: Coupling = "coordinated"
 
     def __post_init__(self) -> None:
         n = check_int("num_segments", self.num_segments)
         k = check_int("num_robots", self.num_robots)
         if k > n:
-            raise ValueError(f"num_robots must be <= num_segments={n}, got {k}")
-        if n % k:
-            raise ValueError(f"num_segments={n} must be divisible by num_robots={k} "
-                             f"(sections of equal length d = N / k)")
+            raise ParameterError("num_robots", f"num_robots must be <= num_segments={n}, got {k}")
+        topology = check_topology(self.topology)
+        overlap = check_int("overlap", self.overlap, 0)
+        if topology == "ring" and overlap:
+            raise ParameterError(
+                "overlap", f"overlap={overlap} on the ring: territories and overlap belong to "
+                           f"the line")
+        if self.territories is None:
+            if n % k:
+                raise ParameterError(
+                    "num_segments", f"num_segments={n} must be divisible by num_robots={k} "
+                                    f"(sections of equal length d = N / k; give territories "
+                                    f"explicitly otherwise)")
+            if overlap and k > 1 and overlap > n // k:
+                raise ParameterError(
+                    "overlap", f"overlap={overlap} makes a territory leave the fence: the "
+                               f"sections have d={n // k} segments, so overlap must be <= {n // k}")
+            territories = equal_sections(n, k, overlap)
+        else:
+            territories = check_territories(self.territories, n, k)
+            if overlap:
+                if n % k or territories != equal_sections(n, k, overlap):
+                    raise ParameterError(
+                        "overlap", f"overlap={overlap} with explicit territories {territories}: "
+                                   f"give one or the other (overlap extends the equal sections)")
+        if topology == "ring" and (n % k or territories != equal_sections(n, k)):
+            raise ParameterError(
+                "territories", f"territories {territories} on the ring: the ring keeps the "
+                               f"equal sections of robots moving in unison (territories and "
+                               f"overlap belong to the line)")
         object.__setattr__(self, "num_segments", n)
         object.__setattr__(self, "num_robots", k)
-        object.__setattr__(self, "tau", check_tau(self.tau, n // k))
+        object.__setattr__(self, "overlap", overlap)
+        object.__setattr__(self, "territories", territories)
+        object.__setattr__(self, "topology", topology)
+        object.__setattr__(self, "tau", check_tau(self.tau, min(self.territory_lengths)))
         object.__setattr__(self, "penetration_time",
                            check_int("penetration_time", self.penetration_time))
-        object.__setattr__(self, "p_detect",
-                           check_probability("p_detect", self.p_detect, allow_zero=False))
-        object.__setattr__(self, "topology", check_topology(self.topology))
+        explicit_p = not isinstance(self.p_detect, _DefaultProbability)
+        if self.sensing is None:
+            p_detect = check_probability("p_detect", self.p_detect, allow_zero=False)
+            sensing: SensingProfile = ((0, p_detect),)
+        else:
+            sensing = check_sensing(self.sensing, n, topology)
+            p_detect = dict(sensing).get(0, 0.0)
+            if explicit_p:
+                given = check_probability("p_detect", self.p_detect)
+                if given != p_detect:
+                    raise ParameterError(
+                        "p_detect", f"p_detect={given!r} disagrees with the sensing profile's "
+                                    f"offset-0 probability {p_detect!r} (p_detect is sensing[0]; "
+                                    f"give one or make them agree)")
+        object.__setattr__(self, "p_detect", float(p_detect))
+        object.__setattr__(self, "sensing", sensing)
+        if self.coupling not in COUPLINGS:
+            raise ParameterError(
+                "coupling", f"coupling must be one of {COUPLINGS}, got {self.coupling!r}")
+
+    # ------------------------------------------------------------------ territories
+    @property
+    def territory_lengths(self) -> tuple[int, ...]:
+        """d_r, the positions of each robot's territory."""
+        return tuple(last - first + 1 for first, last in self._territories)
+
+    @property
+    def _territories(self) -> tuple[Territory, ...]:
+        return self.territories
+
+    @property
+    def sensing_profile(self) -> dict[int, float]:
+        """The sensing profile as a dict ``{offset: probability}`` (zero entries left out)."""
+        return dict(self.sensing)  # type: ignore[arg-type]  # normalised by __post_init__
+
+    @property
+    def is_partition(self) -> bool:
+        """True for the paper's layout: equal disjoint sections, profile ``{0: p_detect}``."""
+        k, n = self.num_robots, self.num_segments
+        return (n % k == 0 and self._territories == equal_sections(n, k)
+                and self.sensing == ((0, self.p_detect),))
+
+    def robot_section(self, robot: int) -> SectionModel:
+        """The :class:`SectionModel` of robot ``robot``'s territory (its own ``d_r``; ``p_d`` is
+        ``p_detect``, or 1 when the profile has no offset 0: the section model then only
+        carries the moves)."""
+        r = self._check_robot(robot)
+        return SectionModel(self.territory_lengths[r], self.penetration_time, self.tau,
+                            self.p_detect if self.p_detect > 0 else 1.0, self.topology)
+
+    def _check_robot(self, robot: object) -> int:
+        r = check_int("robot", robot, 0)
+        if r >= self.num_robots:
+            raise ParameterError("robot", f"robot must be < num_robots={self.num_robots}, got {r}")
+        return r
 
     @property
     def section_length(self) -> int:
-        """d, segments per section."""
-        return self.num_segments // self.num_robots
+        """d, segments per section (territories of equal length only)."""
+        lengths = set(self.territory_lengths)
+        if len(lengths) != 1:
+            raise ParameterError(
+                "territories", f"the territories {self.territories} differ in length "
+                               f"{self.territory_lengths}: there is no one section length; "
+                               f"use territory_lengths or robot_section(r)")
+        return lengths.pop()
 
     @property
     def section(self) -> SectionModel:
+        """The :class:`SectionModel` shared by every robot (territories of equal length only)."""
         return SectionModel(self.section_length, self.penetration_time, self.tau,
-                            self.p_detect, self.topology)
+                            self.p_detect if self.p_detect > 0 else 1.0, self.topology)
 
     def to_local(self, segment: int) -> tuple[int, int]:
-        """Global segment -> (robot, position inside its section)."""
+        """Global segment -> (robot, position inside its territory); the owner must be unique."""
         g = check_int("segment", segment, 0)
         if g >= self.num_segments:
-            raise ValueError(f"segment must be < num_segments={self.num_segments}, got {g}")
-        return divmod(g, self.section_length)
+            raise ParameterError(
+                "segment", f"segment must be < num_segments={self.num_segments}, got {g}")
+        owners = [(r, g - first) for r, (first, last) in enumerate(self._territories)
+                  if first <= g <= last]
+        if len(owners) != 1:
+            raise ParameterError(
+                "segment", f"segment {g} lies in {len(owners)} territories of "
+                           f"{self.territories}: no unique (robot, position)")
+        return owners[0]
 
     def to_global(self, robot: int, pos: int) -> int:
-        """(robot, position inside its section) -> global segment."""
-        r = check_int("robot", robot, 0)
-        if r >= self.num_robots:
-            raise ValueError(f"robot must be < num_robots={self.num_robots}, got {r}")
+        """(robot, position inside its territory) -> global segment."""
+        r = self._check_robot(robot)
         p = check_int("pos", pos, 0)
-        if p >= self.section_length:
-            raise ValueError(f"pos must be < section length d={self.section_length}, got {p}")
-        return r * self.section_length + p
+        d_r = self.territory_lengths[r]
+        if p >= d_r:
+            if len(set(self.territory_lengths)) == 1:
+                raise ParameterError("pos", f"pos must be < section length d={d_r}, got {p}")
+            raise ParameterError("pos", f"pos must be < territory length d_{r}={d_r}, got {p}")
+        return self._territories[r][0] + p
 
 
 #: The project's default fence (training default; one of its sections is the analytic default).

@@ -12,7 +12,10 @@ import math
 import re
 from collections.abc import Callable
 
-__all__ = ["int_at_least", "probability", "probability_list", "state_triple"]
+from analytic.model import COUPLINGS
+
+__all__ = ["coupling", "int_at_least", "overlap", "probability", "probability_list",
+           "sensing_profile", "state_triple", "territories"]
 
 _INTEGER = re.compile(r"\s*[+-]?\d+\s*")
 
@@ -98,3 +101,66 @@ def state_triple(text: str) -> tuple[int, int, int]:
         raise argparse.ArgumentTypeError(
             f"heading index H must be 0 (+1) or 1 (-1), got {heading} in {text!r}")
     return pos, heading, c
+
+
+_RANGE = re.compile(r"\s*(\d+)\s*-\s*(\d+)\s*")
+_SENSE = re.compile(r"\s*([+-]?\d+)\s*:\s*(\S+)\s*")
+
+
+def territories(text: str) -> tuple[tuple[int, int], ...]:
+    """``--territories``: ``FIRST-LAST`` global segments per robot, comma-separated.
+
+    ``"0-9,6-15,12-23"`` gives ``((0, 9), (6, 15), (12, 23))``. Bounds that depend on the fence
+    (``LAST < N``, one pair per robot) are checked by :class:`analytic.model.FenceModel`.
+    """
+    parts = text.split(",")
+    out = []
+    for part in parts:
+        match = _RANGE.fullmatch(part)
+        if match is None:
+            raise argparse.ArgumentTypeError(
+                f"must be FIRST-LAST segment ranges separated by commas (one per robot, e.g. "
+                f"0-9,6-15,12-23), got {part.strip()!r}" + (f" in {text!r}" if len(parts) > 1
+                                                           else ""))
+        first, last = int(match.group(1)), int(match.group(2))
+        if first > last:
+            raise argparse.ArgumentTypeError(
+                f"each range must have FIRST <= LAST, got {part.strip()!r} in {text!r}")
+        out.append((first, last))
+    return tuple(out)
+
+
+def sensing_profile(text: str) -> tuple[tuple[int, float], ...]:
+    """``--sensing``: ``OFFSET:PROBABILITY`` pairs, comma-separated, offsets integers.
+
+    ``"0:0.9,1:0.5,-1:0.2"`` gives ``((-1, 0.2), (0, 0.9), (1, 0.5))`` (sorted by offset). An
+    offset given twice, a non-integer offset or a probability outside [0, 1] is an error.
+    """
+    parts = text.split(",")
+    profile: dict[int, float] = {}
+    for part in parts:
+        match = _SENSE.fullmatch(part)
+        value = _finite_float(match.group(2)) if match is not None else None
+        if match is None or value is None or not _in_unit_interval(value, False, False):
+            raise argparse.ArgumentTypeError(
+                f"must be OFFSET:PROBABILITY pairs separated by commas (integer offsets, "
+                f"probabilities in [0, 1], e.g. 0:0.9,1:0.5,-1:0.2), got {part.strip()!r}"
+                + (f" in {text!r}" if len(parts) > 1 else ""))
+        offset = int(match.group(1))
+        if offset in profile:
+            raise argparse.ArgumentTypeError(f"offset {offset} given twice in {text!r}")
+        profile[offset] = value
+    return tuple(sorted(profile.items()))
+
+
+#: ``--overlap``: segments each equal section is extended by at its inner ends
+overlap = int_at_least(0)
+
+
+def coupling(text: str) -> str:
+    """``--coupling``: ``coordinated`` (one shared draw per step) or ``independent``."""
+    value = text.strip()
+    if value not in COUPLINGS:
+        raise argparse.ArgumentTypeError(
+            f"must be one of {', '.join(COUPLINGS)}, got {text!r}")
+    return value

@@ -109,6 +109,10 @@ FLAG_OF_PARAMETER: dict[str, str] = {
     "trainer": "--trainer",
     "train_option": "--train-option",
     "address": "--address",
+    "territories": "--territories",
+    "overlap": "--overlap",
+    "sensing": "--sensing",
+    "coupling": "--coupling",
 }
 
 
