@@ -25,6 +25,7 @@ section (``"section"``). Events at time 0 are returned by :meth:`FenceEngine.res
 
 from __future__ import annotations
 
+from collections.abc import Sequence
 from dataclasses import dataclass, field
 from typing import Literal, TypedDict
 
@@ -103,10 +104,12 @@ def engine_bytes(model: FenceModel, num_envs: int, record: bool) -> dict[str, in
         ``"penetration_time"``: the B x t intruder slots; ``"num_segments"``: the per-state
         tables (2 d max(tau, 1) states) and one step's observations (B k (d + 2 + tau)).
     """
-    d, k, t = model.section_length, model.num_robots, model.penetration_time
+    d, k, t = max(model.territory_lengths), model.num_robots, model.penetration_time
     states = 2 * d * max(model.tau, 1)
     slots = num_envs * t * (5 * 8 + 3 + (k * 3 * 8 if record else 0))
     tables = states * 8 * 8 + num_envs * k * observation_size(d, model.tau) * 4 * 2
+    if not model.is_partition:  # the per-robot sensing table (k, S, N)
+        tables += k * states * model.num_segments * 8
     return {"penetration_time": slots, "num_segments": tables}
 
 
@@ -127,6 +130,34 @@ def check_engine_size(model: FenceModel, num_envs: int, record: bool) -> None:
                                    f"k = {model.num_robots}, tau = {model.tau}, "
                                    f"t = {model.penetration_time}, {num_envs} fences); "
                                    f"the limit is {ENGINE_BYTES / 2**30:.3g} GiB")
+
+
+def team_policies(straight: ArrayLike | Sequence[ArrayLike], lengths: Sequence[int],
+                  name: str = "straight") -> tuple[FloatArray, ...]:
+    """One validated (d_r, 2) straight-probability table per robot.
+
+    Parameters
+    ----------
+    straight : float, array_like of shape (d, 2), or a sequence of k arrays (d_r, 2)
+        A constant, one table for every robot (territories of equal length), or one per robot.
+    lengths : sequence of int
+        The territory lengths d_r.
+
+    Raises
+    ------
+    ParameterError
+        Naming ``name``, for a table of the wrong shape or a value outside [0, 1].
+    """
+    k = len(lengths)
+    if isinstance(straight, list | tuple) and len(straight) == k and all(
+            np.ndim(item) == 2 for item in straight):
+        return tuple(as_policy(item, d_r, f"{name}[{r}]")
+                     for r, (item, d_r) in enumerate(zip(straight, lengths, strict=True)))
+    arr = np.asarray(straight) if not isinstance(straight, list | tuple) else None
+    if (arr is None or arr.ndim != 0) and len(set(lengths)) != 1:
+        raise ParameterError(name, f"{name} must be a number or one (d_r, 2) table per robot "
+                                   f"for territories of lengths {tuple(lengths)}, got {straight!r}")
+    return tuple(as_policy(straight, d_r, name) for d_r in lengths)  # type: ignore[arg-type]
 
 
 def observation_size(d: int, tau: int) -> int:
@@ -223,7 +254,13 @@ class FenceEngine:
         self.model = model
         self.num_envs = int(num_envs)
         self.num_robots = model.num_robots
-        self.d = model.section_length
+        #: False for the paper's layout (equal disjoint sections, profile {0: p_d}): the
+        #: original code paths; True for territories / sensing (docs/model.md)
+        self.team = not model.is_partition
+        #: the robots' territory lengths d_r; ``d`` is the longest (the state tables' size)
+        self.lengths: tuple[int, ...] = model.territory_lengths
+        self.first: IntArray = np.array([a for a, _ in model.territories], dtype=np.int64)
+        self.d = max(self.lengths)
         self.t = model.penetration_time
         self.tau = model.tau
         #: length of the turn axis, max(tau, 1): tau = 0 (free turns) keeps one free phase
@@ -257,7 +294,7 @@ class FenceEngine:
         # One fence (the PettingZoo and Gymnasium envs): its events run on Python scalars
         # (:meth:`_events_one`), with the same random draws as the vectorised path; ``_live``
         # mirrors the fence's active slots, slot -> (robot, position in its section, last step).
-        self._scalar = b == 1
+        self._scalar = b == 1 and not self.team
         self._live: dict[int, tuple[int, int, int]] = {}
         self._zeros = (np.zeros((1, k)), np.zeros(1, dtype=np.int64), np.zeros(1, dtype=np.int64),
                        np.zeros((1, k), dtype=np.int64))
@@ -283,14 +320,62 @@ class FenceEngine:
         self._successor = np.stack(successors)  # (2, S): [turn, state]
         self._successor_list: list[list[int]] = self._successor.tolist()
         self._straight_of = np.zeros(flat.shape)  # defender straight-probability per state
+        if self.team:
+            self._team_tables(flat, p, h, c)
         self.defender_policy: FloatArray = np.full((self.d, 2), np.nan)
+        #: one (d_r, 2) straight-probability table per robot (the intruders' assumption)
+        self.defender_policies: tuple[FloatArray, ...] = ()
         self.ppd: FloatArray = np.zeros((0, 2, self.width, 0))  # built by set_defender_policy
         self.set_defender_policy(defender_policy)
+
+    def _team_tables(self, flat: IntArray, p: IntArray, h: IntArray, c: IntArray) -> None:
+        """Per-robot tables of a model with territories or sensing (``team``).
+
+        ``_successor_team[turn, r, s]``: robot r's next flat state on its own d_r positions
+        (states with pos >= d_r are never reached; they map to 0); ``_sense[r, s, j]``: the
+        probability that robot r in flat state s senses global segment j in one step;
+        ``_covers[j, r]``: segment j lies in robot r's territory; ``_global_pos[r, s]``: the
+        fence segment robot r stands on.
+        """
+        model, k, n = self.model, self.num_robots, self.model.num_segments
+        succ = np.zeros((2, k, flat.size), dtype=np.int64)
+        for r, d_r in enumerate(self.lengths):
+            valid = p < d_r
+            for turn in (False, True):
+                p2, h2, c2 = next_position_heading(p[valid], h[valid], c[valid],
+                                                   np.full(int(valid.sum()), turn), d_r,
+                                                   self.tau, self.topology)
+                succ[int(turn), r, valid] = (p2 * 2 + h2) * self.width + c2
+        self._successor_team = succ
+        self._global_pos: IntArray = self.first[:, None] + p[None, :]  # (k, S)
+        sign = np.where(h == 0, 1, -1)
+        delta = (np.arange(n)[None, None, :] - self._global_pos[:, :, None]) * sign[None, :, None]
+        if self.topology == "ring":  # -N/2 < delta <= N/2
+            half = (n - 1) // 2
+            delta = (delta + half) % n - half
+        sense = np.zeros(delta.shape)
+        for offset, probability in model.sensing_profile.items():
+            sense[delta == offset] = probability
+        self._sense: FloatArray = sense  # (k, S, N)
+        covers = np.zeros((n, k), dtype=bool)
+        for r, (a, b) in enumerate(model.territories):
+            covers[a:b + 1, r] = True
+        self._covers = covers
+        # the robot credited with a segment's intruder (records): the first whose territory
+        # holds it, -1 for a segment of no territory
+        self._owner_of: IntArray = np.where(covers.any(axis=1), covers.argmax(axis=1), -1)
 
     # ------------------------------------------------------------------ configuration
     @property
     def observation_size(self) -> int:
         return observation_size(self.d, self.tau)
+
+    def owner(self, segment: ArrayLike) -> IntArray:
+        """The robot credited with an intruder in each global segment: the owner of its
+        section (the paper's layout), else the first robot whose territory holds it (-1: none).
+        """
+        seg = np.asarray(segment, dtype=np.int64)
+        return self._owner_of[seg] if self.team else seg // self.d
 
     def set_defender_policy(self, straight: ArrayLike) -> None:
         """Set the defenders' policy the intruders know; recompute its ppd table if it changed
@@ -300,6 +385,9 @@ class FenceEngine:
         ----------
         straight : float or array_like, shape (d, 2)
         """
+        if self.team:
+            self._set_team_policy(straight)
+            return
         policy = as_policy(straight, self.d, "defender_policy")
         if np.array_equal(policy, self.defender_policy):
             return
@@ -310,8 +398,33 @@ class FenceEngine:
         else:
             self.ppd = np.zeros((0, 2, self.ppd.shape[2], 0))
         self.defender_policy = policy
+        self.defender_policies = (policy,) * self.num_robots
         self._straight_of = policy[self._pos_of, self._heading_of]
         self.intruder.bind(self.model, policy, self.ppd)
+
+    def _set_team_policy(self, straight: ArrayLike) -> None:
+        """:meth:`set_defender_policy` of a model with territories or sensing.
+
+        ``straight``: a constant, one (d, 2) table when the territories have equal length, or a
+        sequence of k tables of shape (d_r, 2). The intruder is bound with the tuple of tables
+        and an empty ppd table (it computes the team's ppd itself).
+        """
+        policies = team_policies(straight, self.lengths, "defender_policy")
+        if len(policies) == len(self.defender_policies) and all(
+                np.array_equal(a, b) for a, b in zip(policies, self.defender_policies,
+                                                     strict=True)):
+            return
+        self.defender_policies = policies
+        if len(set(self.lengths)) == 1:
+            self.defender_policy = policies[0] if all(
+                np.array_equal(policies[0], q) for q in policies) else np.stack(policies)
+        straight_of = np.zeros((self.num_robots, self._pos_of.size))
+        for r, (policy, d_r) in enumerate(zip(policies, self.lengths, strict=True)):
+            valid = self._pos_of < d_r
+            straight_of[r, valid] = policy[self._pos_of[valid], self._heading_of[valid]]
+        self._straight_of = straight_of
+        self.ppd = np.zeros((0, 2, self.width, 0))
+        self.intruder.bind(self.model, policies, self.ppd)  # type: ignore[arg-type]
 
     # ------------------------------------------------------------------ state
     @staticmethod
@@ -363,11 +476,15 @@ class FenceEngine:
         if arr.shape not in ((3,), (k, 3), (count, k, 3)):
             raise ValueError(f"start must have shape (3,), ({k}, 3) or ({count}, {k}, 3), "
                              f"got shape {arr.shape}")
-        bad = ((arr[..., 0] < 0) | (arr[..., 0] >= self.d) | (arr[..., 1] < 0)
+        limit = np.array(self.lengths, dtype=np.int64)
+        if arr.ndim == 1:  # one state for every robot: it must fit the shortest territory
+            limit = limit.min()
+        bad = ((arr[..., 0] < 0) | (arr[..., 0] >= limit) | (arr[..., 1] < 0)
                | (arr[..., 1] > 1) | (arr[..., 2] < 0) | (arr[..., 2] >= self.width))
         if np.any(bad):
             row = arr.reshape(-1, 3)[np.flatnonzero(bad.reshape(-1))[0]]
-            raise ValueError(f"start states must satisfy 0 <= pos < {self.d}, heading index in "
+            bound = self.d if not self.team else f"d_r {self.lengths}"
+            raise ValueError(f"start states must satisfy 0 <= pos < {bound}, heading index in "
                              f"(0, 1), 0 <= c < {self.width}; got "
                              f"{tuple(int(v) for v in row)}")
         return np.broadcast_to(arr, (count, k, 3))
@@ -412,22 +529,28 @@ class FenceEngine:
         return self._events(rng, rows)
 
     # ------------------------------------------------------------------ dynamics
-    def policy_turns(self, rng: np.random.Generator, coordinated: bool = False
+    def policy_turns(self, rng: np.random.Generator, coordinated: bool | None = None
                      ) -> NDArray[np.bool_]:
         """Sample turn decisions from the defender policy (for baselines and tests).
 
         Parameters
         ----------
         rng : numpy.random.Generator
-        coordinated : bool
+        coordinated : bool, optional
             One shared uniform draw per fence compared with every robot's p (the paper's
-            coordinated team), instead of one draw per robot.
+            coordinated team), instead of one draw per robot. Default: the model's
+            ``coupling`` for a model with territories or sensing; one draw per robot for the
+            paper's layout (as before the coupling existed: there it changes no robot's law).
 
         Returns
         -------
         ndarray, bool, shape (B, k)
         """
+        if coordinated is None:
+            coordinated = self.team and self.model.coupling == "coordinated"
         shape = (self.num_envs, 1) if coordinated else (self.num_envs, self.num_robots)
+        if self.team:
+            return rng.random(shape) >= self._straight_of[self._robot_ids, self.state]
         return rng.random(shape) >= self._straight_of[self.state]
 
     def step(self, turn: ArrayLike, rng: np.random.Generator) -> EngineStep:
@@ -450,7 +573,11 @@ class FenceEngine:
             except ValueError:
                 raise ValueError(f"turn must have a shape broadcastable to {self.state.shape}, "
                                  f"got {turn_arr.shape}") from None
-        self.state = self._successor[turn_arr.view(np.uint8), self.state]
+        if self.team:
+            self.state = self._successor_team[turn_arr.view(np.uint8), self._robot_ids,
+                                              self.state]
+        else:
+            self.state = self._successor[turn_arr.view(np.uint8), self.state]
         self.time += 1
         if self._scalar:
             return self._events_one(rng)
@@ -463,7 +590,9 @@ class FenceEngine:
         Python scalars (a list in, no temporary arrays).
         """
         if not self._scalar:
-            raise RuntimeError("step_one needs an engine of one fence (num_envs=1)")
+            if self.num_envs != 1:
+                raise RuntimeError("step_one needs an engine of one fence (num_envs=1)")
+            return self.step(np.array([turn], dtype=bool), rng)
         successor = self._successor_list
         row = self.state[0].tolist()
         self.state = np.array([[successor[go][s] for go, s in zip(turn, row, strict=True)]],
@@ -547,14 +676,17 @@ class FenceEngine:
         active = self.intruder_active[sel]
         if not active.any():  # nothing to check: the common case with few intruders
             return self._quiet(sel)
-        robot_pos = self._pos_of[self.state.reshape(-1)[self._slot_robot[sel]]]  # (m, t)
-        present = active & (robot_pos == self._slot_local[sel])
-        detected = present
-        if self.p_d < 1.0:
-            n_present = np.count_nonzero(present)
-            if n_present:
-                detected = present.copy()
-                detected[present] = rng.random(n_present) < self.p_d
+        if self.team:
+            detected = self._sensed(rng, sel, active)
+        else:
+            robot_pos = self._pos_of[self.state.reshape(-1)[self._slot_robot[sel]]]  # (m, t)
+            present = active & (robot_pos == self._slot_local[sel])
+            detected = present
+            if self.p_d < 1.0:
+                n_present = np.count_nonzero(present)
+                if n_present:
+                    detected = present.copy()
+                    detected[present] = rng.random(n_present) < self.p_d
         now = self.time[sel]
         penetrated = (self._slot_last[sel] == now[:, None]) & active & ~detected
         finished = detected | penetrated
@@ -574,7 +706,10 @@ class FenceEngine:
             credited_rows[:] = (count_detected + count_penetrated)[:, None]
         else:
             outcome = detected.astype(np.int64) - penetrated  # (m, t)
-            owned = self.intruder_segment[sel][:, :, None] // self.d == self._robot_ids
+            if self.team:
+                owned = self._covers[self.intruder_segment[sel]]  # (m, t, k)
+            else:
+                owned = self.intruder_segment[sel][:, :, None] // self.d == self._robot_ids
             rewards_rows[:] = (outcome[:, :, None] * owned).sum(axis=1)
             credited_rows[:] = (finished[:, :, None] & owned).sum(axis=1)
         if rows is None:
@@ -592,6 +727,26 @@ class FenceEngine:
         records = self._records(row_ids, finished, detected, now) if self.record else None
         return EngineStep(rewards, n_det.astype(np.int64), n_pen.astype(np.int64), records,
                           credited)
+
+    def _sensed(self, rng: np.random.Generator, sel: slice | IntArray,
+                active: NDArray[np.bool_]) -> NDArray[np.bool_]:
+        """Detections of a model with sensing: every (robot, intruder) pair with a positive
+        probability this step is one independent trial (drawn in (fence, slot, robot) order).
+
+        Returns
+        -------
+        ndarray, bool, shape (m, t)
+        """
+        states = self.state[sel]  # (m, k)
+        probability = self._sense[self._robot_ids[None, None, :], states[:, None, :],
+                                  self.intruder_segment[sel][:, :, None]]  # (m, t, k)
+        trial = active[:, :, None] & (probability > 0.0)
+        n_trials = np.count_nonzero(trial)
+        if not n_trials:
+            return np.zeros(active.shape, dtype=bool)
+        hit = np.zeros(trial.shape, dtype=bool)
+        hit[trial] = rng.random(n_trials) < probability[trial]
+        return hit.any(axis=2)
 
     def _quiet(self, sel: slice | IntArray) -> EngineStep:
         """The outcome of events in which no intruder finished."""
@@ -631,7 +786,10 @@ class FenceEngine:
         chosen = segment[strike].astype(np.int64)
         arrival = self.time[fences]
         slot = arrival % self.t
-        robot, local = np.divmod(chosen, self.d)
+        if self.team:  # the partition's (robot, position) has no meaning here
+            robot, local = np.zeros_like(chosen), np.zeros_like(chosen)
+        else:
+            robot, local = np.divmod(chosen, self.d)
         self.intruder_active[fences, slot] = True
         self.intruder_segment[fences, slot] = chosen
         self.intruder_arrival[fences, slot] = arrival
@@ -678,7 +836,7 @@ class FenceEngine:
             out[fence].append(IntruderRecord(
                 arrival_time=int(self.intruder_arrival[fence, slot]),
                 segment=segment,
-                robot=segment // self.d,
+                robot=int(self._owner_of[segment]) if self.team else segment // self.d,
                 states=states,
                 detected=hit,
                 detection_time=int(now[i]) if hit else None,

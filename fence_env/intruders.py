@@ -9,6 +9,14 @@ step.
 
 Segments are *global* indices ``0..N-1``; robot ``r`` owns ``r*d .. r*d + d - 1``. A joint state is
 an int array ``(k, 3)`` of ``(pos, h, c)`` rows, ``pos`` local to the robot's section.
+
+Territories and sensing (a model that is not the paper's partition, ``model.is_partition``
+False): ``bind`` receives a tuple of k policies ``(d_r, 2)`` and an empty table, ``pos`` is local
+to the robot's territory, and a segment is occupied when some robot stands on it. The random
+intruder picks uniformly among the unoccupied segments of the whole fence; the full-knowledge
+intruder picks by the team's exact ppd (:func:`analytic.team_ppd` of the joint state, computed
+once per joint state it meets). The timed, partial-knowledge and blind intruders are the
+paper's layout only (a clear error otherwise).
 """
 
 from __future__ import annotations
@@ -18,6 +26,7 @@ from typing import Protocol, runtime_checkable
 import numpy as np
 from numpy.typing import NDArray
 
+from analytic.errors import ParameterError
 from analytic.model import FenceModel, FloatArray, IntArray, SectionModel, turn_axis
 
 #: names accepted wherever an intruder can be given as a string
@@ -69,15 +78,41 @@ class _BoundIntruder:
     name = "intruder"
 
     def __init__(self) -> None:
+        self.team = False
         self.model: FenceModel | None = None
         self.policy: FloatArray | None = None
         self.table: FloatArray | None = None
 
+    #: whether this intruder handles territories and sensing (models that are no partition)
+    team_models = False
+
     def bind(self, model: FenceModel, policy: FloatArray, table: FloatArray) -> None:
         self.model = model
-        self.policy = np.array(policy, dtype=np.float64)
-        self.table = np.array(table, dtype=np.float64)
+        self.team = not model.is_partition
+        if self.team:
+            if not self.team_models:
+                raise ParameterError(
+                    "intruder", f"intruder={self.name!r} needs the paper's layout (equal "
+                                f"disjoint sections, sensing {{0: p_detect}}); with territories "
+                                f"or sensing use 'random' or 'full_knowledge'")
+            self.policies: tuple[FloatArray, ...] = tuple(
+                np.array(q, dtype=np.float64) for q in policy)
+            self.policy = None
+            self.table = np.zeros(0)
+            starts = np.array([a for a, _ in model.territories], dtype=np.int64)
+            self._territory_first = starts
+        else:
+            self.policy = np.array(policy, dtype=np.float64)
+            self.table = np.array(table, dtype=np.float64)
         self._on_bind()
+
+    def _occupied(self, states: IntArray) -> NDArray[np.bool_]:
+        """(m, N) mask of the segments some robot stands on (team models)."""
+        model = self._require_model()
+        m = states.shape[0]
+        occupied = np.zeros((m, model.num_segments), dtype=bool)
+        occupied[np.arange(m)[:, None], self._territory_first[None, :] + states[..., 0]] = True
+        return occupied
 
     def _on_bind(self) -> None:
         """Precompute what :meth:`choose` needs (subclasses)."""
@@ -145,9 +180,16 @@ class RandomIntruder(_BoundIntruder):
     name = "random"
     #: it never reads the ppd table, so the engine does not build one (it may be large)
     uses_ppd = False
+    team_models = True
 
     def choose(self, states: IntArray, rng: np.random.Generator) -> IntArray:
         model = self._require_model()
+        if self.team:  # uniform over the unoccupied segments of the fence
+            free = ~self._occupied(np.asarray(states, dtype=np.int64))
+            keys = np.where(free, rng.random(free.shape), -1.0)
+            choice = np.argmax(keys, axis=1).astype(np.int64)
+            choice[~free.any(axis=1)] = -1
+            return choice
         k, d = model.num_robots, model.section_length
         m = states.shape[0]
         if d == 1:  # every segment is occupied
@@ -167,9 +209,14 @@ class FullKnowledgeIntruder(_BoundIntruder):
     """
 
     name = "full_knowledge"
+    team_models = True
 
     def _on_bind(self) -> None:
         assert self.model is not None and self.table is not None
+        if getattr(self, "team", False):
+            #: joint state (flat tuple) -> the team's ppd of every segment
+            self._team_cache: dict[tuple[int, ...], FloatArray] = {}
+            return
         self._rows = _masked_state_table(self.model, self.table)
 
     def fence_values(self, states: IntArray) -> FloatArray:
@@ -184,8 +231,27 @@ class FullKnowledgeIntruder(_BoundIntruder):
         ndarray, float64, shape (m, N)
         """
         model = self._require_model()
+        if self.team:
+            return self._team_values(np.asarray(states, dtype=np.int64))
         flat = _flat_states(np.asarray(states, dtype=np.int64), model.tau)
         return self._rows[flat].reshape(flat.shape[0], model.num_segments)
+
+    def _team_values(self, states: IntArray) -> FloatArray:
+        """Team models: ``analytic.team_ppd`` of each joint state (cached), inf where occupied."""
+        from analytic.team import team_ppd
+
+        model = self._require_model()
+        out = np.empty((states.shape[0], model.num_segments))
+        for i, joint in enumerate(states.tolist()):
+            key = tuple(v for row in joint for v in row)
+            values = self._team_cache.get(key)
+            if values is None:
+                values = np.asarray(team_ppd(model, list(self.policies),
+                                             [tuple(row) for row in joint]), dtype=np.float64)
+                self._team_cache[key] = values
+            out[i] = values
+        out[self._occupied(states)] = np.inf
+        return out
 
     def choose(self, states: IntArray, rng: np.random.Generator) -> IntArray:
         return _argmin_uniform(self.fence_values(states), rng)
@@ -239,6 +305,7 @@ class FullKnowledgeTimedIntruder(FullKnowledgeIntruder):
     """
 
     name = "full_knowledge_timed"
+    team_models = False
 
     def __init__(self, tolerance: float = 1e-9, start: tuple[int, int, int] = (0, 0, 0)) -> None:
         super().__init__()

@@ -47,6 +47,47 @@ def check_seed(seed: object) -> int | None:
     return int(seed)
 
 
+#: what each robot observes: ``"own"`` its own state, ``"team"`` its own and every robot's
+OBSERVE_MODES: tuple[str, ...] = ("own", "team")
+
+#: ``p_detect`` of the envs when neither it nor a sensing profile is given
+DEFAULT_P_DETECT = 0.9
+
+
+def env_model(num_segments: int, num_robots: int, tau: int, penetration_time: int,
+              p_detect: float | None, topology: str, territories: Any = None, overlap: int = 0,
+              sensing: Any = None, coupling: str = "coordinated") -> FenceModel:
+    """The :class:`FenceModel` of the envs' arguments.
+
+    ``p_detect=None``: 0.9 without a sensing profile, the profile's offset-0 entry with one.
+    """
+    if p_detect is None and sensing is None:
+        p_detect = DEFAULT_P_DETECT
+    extra: dict[str, Any] = {}
+    if p_detect is not None:
+        extra["p_detect"] = p_detect
+    return FenceModel(num_segments, num_robots, tau, penetration_time, topology=topology,  # type: ignore[arg-type]
+                      territories=territories, overlap=overlap, sensing=sensing,
+                      coupling=coupling, **extra)  # type: ignore[arg-type]
+
+
+def robot_action_masks(model: FenceModel) -> NDArray[np.int8]:
+    """:func:`action_mask_table` of every robot on its own territory, padded to the longest.
+
+    Returns
+    -------
+    ndarray, int8, shape (k, 2 * max(d_r) * max(tau, 1), 2)
+        ``[r, s, a]``; rows of states robot r cannot be in (pos >= d_r) are ``[1, 1]``.
+    """
+    lengths = model.territory_lengths
+    width = max(model.tau, 1)
+    out = np.ones((model.num_robots, 2 * max(lengths) * width, 2), dtype=np.int8)
+    for r, d_r in enumerate(lengths):
+        section = FenceModel(d_r, 1, model.tau, topology=model.topology)
+        out[r, :2 * d_r * width] = action_mask_table(section)
+    return out
+
+
 def action_mask_table(model: FenceModel) -> NDArray[np.int8]:
     """The action mask of every flat robot state: which actions are worth choosing.
 
@@ -227,12 +268,19 @@ class FencePatrolEnv(ParallelEnv[AgentID, NDArray[np.float32], int]):
     }
 
     def __init__(self, num_segments: int = 24, num_robots: int = 3, tau: int = 1,
-                 penetration_time: int = 12, p_detect: float = 0.9,
+                 penetration_time: int = 12, p_detect: float | None = None,
                  intruder: str | Intruder = "random", attack_rate: float = 0.1,
                  max_cycles: int = 500, render_mode: str | None = None,
                  defender_policy: ArrayLike = 0.5, reward_mode: str = "team",
-                 topology: str = "line", record_intruders: bool = False) -> None:
-        model = FenceModel(num_segments, num_robots, tau, penetration_time, p_detect, topology)  # type: ignore[arg-type]
+                 topology: str = "line", record_intruders: bool = False, *,
+                 territories: Any = None, overlap: int = 0, sensing: Any = None,
+                 coupling: str = "coordinated", observe: str = "own") -> None:
+        model = env_model(num_segments, num_robots, tau, penetration_time, p_detect, topology,
+                          territories, overlap, sensing, coupling)
+        if observe not in OBSERVE_MODES:
+            raise ParameterError("observe", f"observe must be one of {OBSERVE_MODES}, "
+                                            f"got {observe!r}")
+        self.observe = observe
         self.max_cycles = check_int("max_cycles", max_cycles)
         self.render_mode = check_render_mode(render_mode)
         if not isinstance(record_intruders, bool | np.bool_):
@@ -243,18 +291,21 @@ class FencePatrolEnv(ParallelEnv[AgentID, NDArray[np.float32], int]):
         self.engine = FenceEngine(model, num_envs=1, intruder=intruder, attack_rate=attack_rate,
                                   defender_policy=defender_policy, reward_mode=reward_mode,
                                   record=self.record_intruders)
-        k, d = model.num_robots, model.section_length
+        k, d = model.num_robots, self.engine.d
         self.possible_agents: list[AgentID] = [f"robot_{r}" for r in range(k)]
         self.agents: list[AgentID] = []
         size = self.engine.observation_size
+        obs_size = size * (k + 1) if observe == "team" else size
         self.observation_spaces = {
-            agent: spaces.Box(0.0, 1.0, (size,), dtype=np.float32)
+            agent: spaces.Box(0.0, 1.0, (obs_size,), dtype=np.float32)
             for agent in self.possible_agents}
         self.action_spaces = {agent: spaces.Discrete(2) for agent in self.possible_agents}
         self.state_space = spaces.Box(0.0, 1.0, (k * size,), dtype=np.float32)
         self.num_cycles = 0
         self._rng: np.random.Generator | None = None
-        self._mask_of = action_mask_table(model)
+        self.team = self.engine.team
+        self._mask_of = robot_action_masks(model) if self.team else action_mask_table(model)
+        self._robot_ids = np.arange(k)
         self._finished: list[IntruderRecord] = []
         self.d = d
 
@@ -357,6 +408,10 @@ class FencePatrolEnv(ParallelEnv[AgentID, NDArray[np.float32], int]):
             obs = table[self.engine.state[0] if state is None else state]
         else:
             obs = self.engine.observations()[0]
+        if self.observe == "team":  # own block, then every robot's block
+            team = obs.reshape(-1)
+            return {agent: np.concatenate([obs[r], team])
+                    for r, agent in enumerate(self.possible_agents)}
         return dict(zip(self.possible_agents, obs, strict=True))
 
     def _infos(self, events: EngineStep, truncated: bool,
@@ -364,15 +419,22 @@ class FencePatrolEnv(ParallelEnv[AgentID, NDArray[np.float32], int]):
         engine = self.engine
         k = self.model.num_robots
         if engine._last_marked and (events.detected[0] or events.penetrated[0]):
-            # The slots marked at these events, counted by the robot owning their segment.
-            owner = engine.intruder_segment[0] // self.d
-            detected = np.bincount(owner[engine.last_detected[0]], minlength=k).tolist()
-            penetrated = np.bincount(owner[engine.last_penetrated[0]], minlength=k).tolist()
+            # The slots marked at these events, counted by the robot owning their segment
+            # (with territories: by every robot whose territory holds it).
+            if self.team:
+                covers = engine._covers[engine.intruder_segment[0]]  # (t, k)
+                detected = covers[engine.last_detected[0]].sum(axis=0).tolist()
+                penetrated = covers[engine.last_penetrated[0]].sum(axis=0).tolist()
+            else:
+                owner = engine.intruder_segment[0] // self.d
+                detected = np.bincount(owner[engine.last_detected[0]], minlength=k).tolist()
+                penetrated = np.bincount(owner[engine.last_penetrated[0]], minlength=k).tolist()
         else:
             detected = penetrated = [0] * k
         if self.record_intruders:
             self._finished = list(events.records[0]) if events.records is not None else []
-        masks = self._mask_of[engine.state[0] if state is None else state]
+        row = engine.state[0] if state is None else state
+        masks = self._mask_of[self._robot_ids, row] if self.team else self._mask_of[row]
         return {agent: {"detected": det, "penetrated": pen, "TimeLimit.truncated": truncated,
                         "action_mask": mask}
                 for agent, det, pen, mask in zip(self.possible_agents, detected, penetrated,
