@@ -18,10 +18,17 @@ from gymnasium.vector.utils import batch_space
 from numpy.typing import ArrayLike, NDArray
 
 from analytic.errors import ParameterError
-from analytic.model import FenceModel, FloatArray, check_int
+from analytic.model import FloatArray, check_int
 from fence_env.engine import EngineStep, FenceEngine, IntruderRecord
 from fence_env.intruders import Intruder
-from fence_env.patrol import action_mask_table, action_value, check_seed, start_option
+from fence_env.patrol import (
+    action_mask_table,
+    action_value,
+    check_seed,
+    env_model,
+    robot_action_masks,
+    start_option,
+)
 from fence_env.render import RENDER_MODES, check_render_mode, render_frame
 
 GYM_ENV_ID = "FencePatrol-v0"
@@ -104,13 +111,14 @@ class FencePatrolGymEnv(gymnasium.Env[NDArray[np.float32], np.int64]):
     }
 
     def __init__(self, num_segments: int = 24, num_robots: int = 3, tau: int = 1,
-                 penetration_time: int = 12, p_detect: float = 0.9,
+                 penetration_time: int = 12, p_detect: float | None = None,
                  intruder: str | Intruder = "random", attack_rate: float = 0.1,
                  max_cycles: int = 500, render_mode: str | None = None,
                  defender_policy: ArrayLike = 0.5, topology: str = "line",
-                 record_intruders: bool = False) -> None:
-        model = FenceModel(num_segments, num_robots, tau, penetration_time, p_detect,
-                           topology)  # type: ignore[arg-type]
+                 record_intruders: bool = False, *, territories: Any = None, overlap: int = 0,
+                 sensing: Any = None, coupling: str = "coordinated") -> None:
+        model = env_model(num_segments, num_robots, tau, penetration_time, p_detect, topology,
+                          territories, overlap, sensing, coupling)
         self.max_cycles = check_int("max_cycles", max_cycles)
         self.render_mode = check_render_mode(render_mode)
         self.record_intruders = check_bool("record_intruders", record_intruders)
@@ -123,7 +131,8 @@ class FencePatrolGymEnv(gymnasium.Env[NDArray[np.float32], np.int64]):
         self.action_space = spaces.Discrete(2)
         self.num_cycles = 0
         self._started = False
-        self._mask_of = action_mask_table(model)
+        self._team = self.engine.team
+        self._mask_of = robot_action_masks(model) if self._team else action_mask_table(model)
         self._finished: list[IntruderRecord] = []
 
     @property
@@ -178,7 +187,14 @@ class FencePatrolGymEnv(gymnasium.Env[NDArray[np.float32], np.int64]):
             self._finished = list(events.records[0]) if events.records is not None else []
         return {"detected": int(events.detected[0]), "penetrated": int(events.penetrated[0]),
                 "TimeLimit.truncated": truncated,
-                "action_mask": team_action_masks(self._mask_of[self.engine.state])[0]}
+                "action_mask": team_action_masks(self._robot_masks())[0]}
+
+    def _robot_masks(self) -> NDArray[np.int8]:
+        """Every robot's action mask, int8 (B, k, 2)."""
+        state = self.engine.state
+        if self._team:
+            return self._mask_of[self.engine._robot_ids[None, :], state]
+        return self._mask_of[state]
 
     def render(self) -> str | NDArray[np.uint8] | None:
         return render_frame(self.engine, self.render_mode)
@@ -212,15 +228,17 @@ class FencePatrolVectorEnv(VectorEnv[NDArray[np.float32], NDArray[np.int64], NDA
 
     def __init__(self, num_envs: int = 1, max_episode_steps: int | None = None,
                  num_segments: int = 24, num_robots: int = 3, tau: int = 1,
-                 penetration_time: int = 12, p_detect: float = 0.9,
+                 penetration_time: int = 12, p_detect: float | None = None,
                  intruder: str | Intruder = "random", attack_rate: float = 0.1,
                  max_cycles: int | None = None, render_mode: str | None = None,
-                 defender_policy: ArrayLike = 0.5, topology: str = "line") -> None:
+                 defender_policy: ArrayLike = 0.5, topology: str = "line", *,
+                 territories: Any = None, overlap: int = 0, sensing: Any = None,
+                 coupling: str = "coordinated") -> None:
         if render_mode is not None:
             raise ParameterError("render_mode", f"render_mode must be None for the vector env, "
                                                 f"got {render_mode!r}")
-        model = FenceModel(num_segments, num_robots, tau, penetration_time, p_detect,
-                           topology)  # type: ignore[arg-type]
+        model = env_model(num_segments, num_robots, tau, penetration_time, p_detect, topology,
+                          territories, overlap, sensing, coupling)
         self.num_envs = check_int("num_envs", num_envs)
         if max_cycles is None:
             max_cycles = 500 if max_episode_steps is None else max_episode_steps
@@ -238,7 +256,8 @@ class FencePatrolVectorEnv(VectorEnv[NDArray[np.float32], NDArray[np.int64], NDA
         self.num_cycles = np.zeros(self.num_envs, dtype=np.int64)
         self._autoreset = np.zeros(self.num_envs, dtype=bool)
         self._started = False
-        self._mask_of = action_mask_table(model)
+        self._team = self.engine.team
+        self._mask_of = robot_action_masks(model) if self._team else action_mask_table(model)
 
     def set_defender_policy(self, table: ArrayLike) -> None:
         """Tell the knowledge-based intruders the teams' policy, a (d, 2) table or a constant."""
@@ -290,12 +309,19 @@ class FencePatrolVectorEnv(VectorEnv[NDArray[np.float32], NDArray[np.int64], NDA
     def _observations(self) -> NDArray[np.float32]:
         return self.engine.observations().reshape(self.num_envs, -1)
 
+    def _robot_masks(self) -> NDArray[np.int8]:
+        """Every robot's action mask, int8 (B, k, 2)."""
+        state = self.engine.state
+        if self._team:
+            return self._mask_of[self.engine._robot_ids[None, :], state]
+        return self._mask_of[state]
+
     def _infos(self, events: EngineStep, truncated: NDArray[np.bool_]) -> dict[str, Any]:
         ones = np.ones(self.num_envs, dtype=bool)
         values = {"detected": events.detected.astype(np.int64),
                   "penetrated": events.penetrated.astype(np.int64),
                   "TimeLimit.truncated": truncated.copy(),
-                  "action_mask": team_action_masks(self._mask_of[self.engine.state])}
+                  "action_mask": team_action_masks(self._robot_masks())}
         infos: dict[str, Any] = {}
         for key, value in values.items():
             infos[key] = value
