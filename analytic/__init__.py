@@ -3,7 +3,8 @@
 Pure functions over numpy arrays: the model and its validation (:mod:`analytic.model`), the
 ppd of every start state and segment (:mod:`analytic.ppd`), the paper's phantom-variable
 polynomials (:mod:`analytic.polynomial`), long-run objectives (:mod:`analytic.objectives`) and
-policy optimisation (:mod:`analytic.optimize`).
+policy optimisation (:mod:`analytic.optimize`), and teams whose segments several robots
+watch: territories, sensing profiles, joint chains (:mod:`analytic.team`).
 """
 
 from analytic.game import GameBound, GameValue, game_value, game_value_bound
@@ -38,6 +39,7 @@ from analytic.polynomial import (
     visit_distribution_table,
 )
 from analytic.ppd import fence_ppd, first_arrival_table, ppd_row, ppd_table
+from analytic.team import robot_ppd_table, team_ppd, team_value
 
 __all__ = [
     "HEADINGS",
@@ -68,11 +70,14 @@ __all__ = [
     "ppd_row",
     "ppd_table",
     "recurrent_states",
+    "robot_ppd_table",
     "state_parts",
     "state_straight_probabilities",
     "state_values",
     "stationary_distribution",
     "successor_indices",
+    "team_ppd",
+    "team_value",
     "transition_matrix",
     "visit_distribution_table",
 ]

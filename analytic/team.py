@@ -1,0 +1,875 @@
+"""Exact ppd and long-run values of a team whose segments may be watched by several robots.
+
+docs/model.md, "Territories, sensing and teams": robot ``r`` patrols its territory
+``[a_r, b_r]`` with the one-robot moves; a robot at fence segment ``x`` with heading ``h``
+senses segment ``j`` at offset ``(j - x) * h`` with the probability its sensing profile gives;
+every (robot, step) is an independent trial, so for a joint start state ``S``
+
+    ppd_j(S) = 1 - E_S[ prod over steps 0..t-1 and robots r of (1 - sense_r(step, j)) ].
+
+Three layers, each built on the one below:
+
+:func:`robot_ppd_table`
+    one robot's ppd of every global segment from every one of its states: the backward
+    recursion of :mod:`analytic.ppd` with a *miss factor* per (heading, position, target) in
+    place of the one own-segment factor. A profile of a few offsets touches a few targets per
+    state, so each row of the recursion is the plain fused pass of the in-segment kernel plus a
+    handful of corrected entries (see :func:`_sensing_steps`).
+:func:`team_ppd`
+    ``ppd_j`` depends only on the robots that can sense ``j`` (its *sensers*). Independent draws:
+    the product formula ``1 - prod_r (1 - ppd^r_j(s_r))``. A shared uniform (coordinated): the
+    sensers' joint process is itself a Markov chain (each robot's move depends on its own state
+    and the shared ``u``), so the recursion runs on the sensers' product space only, with at
+    most ``K + 1`` outcomes per joint step (``K`` sensers: ``u`` falls between two of their
+    sorted thresholds).
+:func:`team_value`
+    the objectives over the joint chain reachable from the joint start. ``strong``, ``blind``
+    and (territories pairwise disjoint) ``weak`` are computed segment by segment on the chain of
+    the robots that can sense or occupy the segment (see :func:`team_value` for why that is
+    exact); ``strong_avg`` and ``weak`` with overlapping territories need the whole team's
+    joint chain. Every one-robot chain has period 2, so the joint recurrent states are those of
+    the closed classes reachable from the joint start, found on the joint graph itself (never a
+    product of one-robot classes); long-run frequencies are time averages (Cesàro limits).
+
+Sizes: product spaces over :data:`JOINT_STATES_LIMIT` states or estimates over
+:data:`JOINT_BYTES_LIMIT` bytes are refused up front with the estimate (``ParameterError``).
+"""
+
+from __future__ import annotations
+
+import itertools
+import math
+from collections.abc import Sequence
+from dataclasses import dataclass, field
+
+import numba
+import numpy as np
+import scipy.sparse as sp
+from numpy.typing import ArrayLike, NDArray
+from scipy.sparse.csgraph import connected_components
+from scipy.sparse.linalg import spsolve
+
+from analytic.errors import ParameterError
+from analytic.model import (
+    FenceModel,
+    FloatArray,
+    IntArray,
+    SectionModel,
+    as_policy,
+    check_state,
+    state_parts,
+    state_straight_probabilities,
+    successor_indices,
+)
+from analytic.objectives import (
+    EMPTY_VALUE,
+    Objective,
+    PolicyChain,
+    check_objective,
+    stationary_distribution,
+)
+from analytic.ppd import (
+    TABLE_BYTES_LIMIT,
+    WORK_LIMIT,
+    _format_bytes,
+    _kernel_inputs,
+    _target_block,
+)
+
+__all__ = ["JOINT_BYTES_LIMIT", "JOINT_STATES_LIMIT", "robot_ppd_table", "team_policies",
+           "team_ppd", "team_states", "team_value"]
+
+#: most joint states of a product space the team functions build (its chain or ppd table)
+JOINT_STATES_LIMIT = 10**7
+#: most bytes the arrays of one joint computation may take (estimated up front)
+JOINT_BYTES_LIMIT = 2 << 30
+#: classes up to this size get their stationary distribution by GTH (dense, no subtraction);
+#: larger ones by a sparse direct solve
+_DENSE_CLASS = 1500
+#: state-target updates per compiled call (Ctrl-C between calls, as in analytic.ppd)
+_CHUNK_WORK = 1 << 24
+_CHUNK_STEPS = 2048
+
+JointState = tuple[tuple[int, int, int], ...]
+
+
+# ----------------------------------------------------------------------------- validation
+def _check_model(model: object) -> FenceModel:
+    if not isinstance(model, FenceModel):
+        raise ParameterError("model", f"model must be a FenceModel, got {model!r}")
+    return model
+
+
+def team_policies(model: FenceModel, policies: ArrayLike | Sequence[ArrayLike]
+                  ) -> list[FloatArray]:
+    """Validate the team's policies: one ``(d_r, 2)`` array per robot.
+
+    Parameters
+    ----------
+    model : FenceModel
+    policies : float, array_like (d, 2), or a sequence of k of them
+        A scalar or one ``(d, 2)`` array is every robot's policy (an array only when the
+        territories have equal length); otherwise one per robot (a scalar each, or ``(d_r, 2)``).
+
+    Returns
+    -------
+    list of k float64 arrays, shape (d_r, 2)
+    """
+    model = _check_model(model)
+    lengths = model.territory_lengths
+    k = model.num_robots
+    if isinstance(policies, str) or policies is None:
+        raise ParameterError(
+            "policies", f"policies must be one (d_r, 2) array per robot ({k} robots, lengths "
+                        f"{lengths}), or one policy for all, got {policies!r}")
+    try:
+        arr: NDArray[np.float64] | None = np.asarray(policies, dtype=np.float64)
+    except (ValueError, TypeError):  # ragged: one array per robot of different lengths
+        arr = None
+    if arr is not None and arr.ndim in (0, 2):  # one policy for every robot
+        if arr.ndim == 2 and len(set(lengths)) != 1:
+            raise ParameterError(
+                "policies", f"policies: one (d, 2) array for every robot needs territories of "
+                            f"equal length, got lengths {lengths}; give one policy per robot")
+        return [as_policy(policies, d_r, name="policies") for d_r in lengths]  # type: ignore[arg-type]
+    if not isinstance(policies, Sequence | np.ndarray) or len(policies) != k:
+        raise ParameterError(
+            "policies", f"policies must be one (d_r, 2) array per robot ({k} robots, lengths "
+                        f"{lengths}), or one policy for all, got {policies!r}")
+    return [as_policy(policy, d_r, name=f"policies[{r}]")
+            for r, (policy, d_r) in enumerate(zip(policies, lengths, strict=True))]
+
+
+def team_states(model: FenceModel, states: object, name: str = "states") -> JointState:
+    """Validate a joint state: one ``(pos, h, c)`` per robot, ``pos`` within its territory."""
+    model = _check_model(model)
+    k = model.num_robots
+    if isinstance(states, str) or not isinstance(states, Sequence | np.ndarray) \
+            or len(states) != k:
+        raise ParameterError(
+            name, f"{name} must be one (pos, h, c) per robot ({k} robots), got {states!r}")
+    out = tuple(check_state(f"{name}[{r}]", state, d_r, model.tau)
+                for r, (state, d_r) in enumerate(zip(states, model.territory_lengths,
+                                                     strict=True)))
+    if model.topology == "ring" and len(set(out)) > 1:
+        raise ParameterError(
+            name, f"{name}: on the ring the robots move in unison, so every robot has the same "
+                  f"state; got {out}")
+    return out
+
+
+# ----------------------------------------------------------------------------- sensing
+def sensing_window(model: FenceModel, robot: int) -> tuple[int, int]:
+    """Global segments ``lo .. hi - 1`` robot ``robot`` can sense from its territory."""
+    if model.topology == "ring":
+        return 0, model.num_segments
+    first, last = model.territories[robot]
+    offsets = [off for off, _ in model.sensing_profile.items()]
+    reach = max(abs(off) for off in offsets)
+    return max(0, first - reach), min(model.num_segments, last + reach + 1)
+
+
+def _miss_factors(model: FenceModel, robot: int, lo: int, hi: int,
+                  team: bool = False) -> FloatArray:
+    """``miss[h, pos, j - lo]``: the probability that robot ``robot`` in free state
+    ``(pos, h)`` does not detect an intruder in global segment ``j`` in one step.
+
+    With ``team`` (the ring, whose robots move in unison, robot ``r`` at ``r * d + pos``) the
+    factor is the product over every robot: the chain of one robot then carries the team.
+    """
+    n = model.num_segments
+    d = model.territory_lengths[robot]
+    miss = np.ones((2, d, hi - lo))
+    for source in (range(model.num_robots) if team else [robot]):
+        base = model.territories[source][0]
+        for h, direction in ((0, 1), (1, -1)):
+            for pos in range(d):
+                x = base + pos
+                for offset, probability in model.sensing_profile.items():
+                    j = x + offset * direction
+                    if model.topology == "ring":
+                        j %= n
+                    if lo <= j < hi:
+                        miss[h, pos, j - lo] *= 1.0 - probability
+    return miss
+
+
+def _fix_lists(miss: FloatArray, tau: int) -> tuple[IntArray, IntArray, FloatArray, FloatArray]:
+    """The corrected entries of each kernel row (see :func:`_sensing_steps`).
+
+    Row ``(h, pos)`` needs a correction at every target its state senses (factor ``now``) and,
+    when a turn spends steps in place (``tau >= 2``), at every target the mid-turn state
+    ``(pos, 1 - h, c > 0)`` senses (factor ``turn``, raised to the number of mid-turn steps).
+    """
+    d = miss.shape[1]
+    rows = []
+    for h in range(2):
+        for pos in range(d):
+            sensed = miss[h, pos] < 1.0
+            if tau >= 2:
+                sensed = sensed | (miss[1 - h, pos] < 1.0)
+            rows.append(np.flatnonzero(sensed))
+    most = max(1, max(len(cols) for cols in rows))
+    count = np.zeros((2, d), dtype=np.int64)
+    cols = np.zeros((2, d, most), dtype=np.int64)
+    now = np.ones((2, d, most))
+    turn = np.ones((2, d, most))
+    for index, sensed_cols in enumerate(rows):
+        h, pos = divmod(index, d)
+        m = len(sensed_cols)
+        count[h, pos] = m
+        cols[h, pos, :m] = sensed_cols
+        now[h, pos, :m] = miss[h, pos, sensed_cols]
+        if tau >= 2:
+            turn[h, pos, :m] = miss[1 - h, pos, sensed_cols]
+    return count, cols, now, turn
+
+
+@numba.njit(cache=True, nogil=True)
+def _sensing_steps(p: FloatArray, ahead: IntArray, behind: IntArray, t: int, slots: int,
+                   first: int, width: int, r_high: int, r_low: int, history: FloatArray,
+                   fix_count: IntArray, fix_col: IntArray, fix_now: FloatArray,
+                   fix_turn: FloatArray) -> None:  # pragma: no cover - compiled
+    """One block of targets of the recursion with a sensing profile, ``G_{r_high}`` down to
+    ``G_{r_low}`` (ring buffer and inputs as :func:`analytic.ppd._ppd_steps`).
+
+    ``G_r[h, pos, j] = m_now (p G_{r+1}[h, ahead, j] + q m_turn^e G_{r+slots}[1-h, behind, j])``
+    with ``m_now`` the miss factor of ``(pos, h)`` at ``j``, ``m_turn`` that of the mid-turn
+    state ``(pos, 1-h, c > 0)`` and ``e = min(slots - 1, t - r - 1)`` its steps before time
+    ``t``. Each row is first the fused pass without factors (every target a state does not
+    sense), then its ``fix_count[h, pos]`` sensed targets ``fix_col`` are recomputed.
+    """
+    d = p.shape[1]
+    ring = slots + 1
+    for r in range(r_high - 1, r_low - 1, -1):
+        now = r % ring
+        nxt = (r + 1) % ring
+        back = (r + slots) % ring
+        e = min(slots - 1, t - r - 1)
+        for h in range(2):
+            for pos in range(d):
+                ps = p[h, pos]
+                qs = 1.0 - ps
+                npos = ahead[h, pos]
+                bpos = behind[h, pos]
+                straight = npos >= 0 and ps != 0.0
+                if straight:
+                    for jj in range(width):
+                        history[now, h, pos, jj] = (ps * history[nxt, h, npos, jj]
+                                                    + qs * history[back, 1 - h, bpos, jj])
+                else:
+                    for jj in range(width):
+                        history[now, h, pos, jj] = qs * history[back, 1 - h, bpos, jj]
+                for f in range(fix_count[h, pos]):
+                    k = fix_col[h, pos, f] - first
+                    if 0 <= k < width:
+                        turned = qs * fix_turn[h, pos, f] ** e * history[back, 1 - h, bpos, k]
+                        if straight:
+                            turned += ps * history[nxt, h, npos, k]
+                        history[now, h, pos, k] = fix_now[h, pos, f] * turned
+
+
+def _section_of(model: FenceModel, robot: int) -> SectionModel:
+    # the section model carries the moves only (its p_d is unused here)
+    return SectionModel(model.territory_lengths[robot], model.penetration_time, model.tau, 1.0,
+                        model.topology)
+
+
+def _robot_window_table(model: FenceModel, robot: int, policy: FloatArray,
+                        team: bool = False) -> tuple[FloatArray, int, int]:
+    """ppd of robot ``robot`` from each of its flat states for the targets it can sense.
+
+    Returns ``(table, lo, hi)``, ``table`` of shape (n_states_r, hi - lo) for the global
+    segments ``lo .. hi - 1`` (every other segment has ppd 0).
+    """
+    section = _section_of(model, robot)
+    d, t, slots = section.d, section.t, section.turn_axis
+    lo, hi = sensing_window(model, robot)
+    width_all = hi - lo
+    work = t * 2 * d * width_all
+    if work > WORK_LIMIT:
+        raise ParameterError(
+            "penetration_time", f"penetration_time={t}: robot {robot}'s ppd recursion would take "
+                                f"about {work:.2e} state-target updates, over the limit of "
+                                f"{WORK_LIMIT:.0e}")
+    miss = _miss_factors(model, robot, lo, hi, team)
+    fix_count, fix_col, fix_now, fix_turn = _fix_lists(miss, model.tau)
+    p, ahead, behind = _kernel_inputs(section, policy)
+    block = _target_block(d, slots)
+    history = np.empty((slots + 1, 2, d, block))
+    steps_per_call = max(1, min(_CHUNK_STEPS, _CHUNK_WORK // (2 * d * block)))
+    out = np.empty((d, 2, slots, width_all))
+    for first in range(0, width_all, block):
+        width = min(block, width_all - first)
+        history[:] = 1.0
+        r = t
+        while r > 0:
+            low = max(0, r - steps_per_call)
+            _sensing_steps(p, ahead, behind, t, slots, first, width, r, low, history,
+                           fix_count, fix_col, fix_now, fix_turn)
+            r = low
+        cols = slice(first, first + width)
+        for c in range(slots):
+            g = history[c % (slots + 1)][:, :, :width].transpose(1, 0, 2)  # (d, 2, width)
+            # (pos, h, c > 0): c steps in place sensing with heading h, then free at time c
+            factor = miss[:, :, cols].transpose(1, 0, 2) ** min(c, t)
+            out[:, :, c, cols] = 1.0 - factor * g
+    return out.reshape(d * 2 * slots, width_all), lo, hi
+
+
+def robot_ppd_table(model: FenceModel, robot: int, policy: ArrayLike) -> FloatArray:
+    """The single-robot ppd of every global segment from every state of robot ``robot``.
+
+    Robot ``robot`` alone, with its territory, its moves and the model's sensing profile
+    (targets are global segments; sensing crosses the territory's ends). On the ring the
+    robot is at ``r * d + pos`` of its section taken as a cycle (the team's relabelled view:
+    the robots move in unison, and :func:`team_ppd` combines them).
+
+    Parameters
+    ----------
+    model : FenceModel
+    robot : int
+        0 .. k-1.
+    policy : float or array_like, shape (d_r, 2)
+        The robot's straight-probabilities.
+
+    Returns
+    -------
+    ndarray, float64, shape (2 * d_r * max(tau, 1), N)
+        ``[s, j]``: ppd of global segment j from flat state ``s = (pos * 2 + h) * m + c``.
+        With the profile ``{0: p_d}`` this is ``analytic.ppd.ppd_table`` in the robot's own
+        territory and 0 elsewhere.
+    """
+    return _robot_table(model, robot, policy, team=False)
+
+
+def _robot_table(model: FenceModel, robot: int, policy: ArrayLike, team: bool) -> FloatArray:
+    """:func:`robot_ppd_table`; with ``team`` (the ring) the chain carries every robot's sensing."""
+    model = _check_model(model)
+    r = model._check_robot(robot)
+    d_r = model.territory_lengths[r]
+    n_states = 2 * d_r * max(model.tau, 1)
+    size = 8 * n_states * model.num_segments
+    if size > TABLE_BYTES_LIMIT:
+        raise ParameterError(
+            "num_segments", f"robot {r}'s ppd table ({n_states}, {model.num_segments}) would "
+                            f"take {_format_bytes(size)}, over the limit of "
+                            f"{_format_bytes(TABLE_BYTES_LIMIT)}")
+    window, lo, hi = _robot_window_table(model, r, as_policy(policy, d_r, name="policy"), team)
+    out = np.zeros((n_states, model.num_segments))
+    out[:, lo:hi] = window
+    return out
+
+
+# ----------------------------------------------------------------------------- joint chains
+@dataclass
+class _Robot:
+    """One robot's chain, as the joint computations need it (flat states)."""
+
+    n: int
+    straight_next: IntArray
+    turn_next: IntArray
+    threshold: FloatArray  # straight-probability; 1 mid-turn (forced moves: either is right)
+    segment: IntArray      # global segment of each state
+    miss: FloatArray       # (n, N) one-step miss factor of each state at each global segment
+    table: FloatArray      # (n, N) single-robot ppd
+
+
+def _robot_chains(model: FenceModel, policies: list[FloatArray]) -> list[_Robot]:
+    robots = []
+    n_seg = model.num_segments
+    for r, policy in enumerate(policies):
+        d_r = model.territory_lengths[r]
+        straight_next, turn_next = successor_indices(d_r, model.tau, model.topology)
+        threshold = state_straight_probabilities(d_r, model.tau, policy)
+        pos, h, _ = state_parts(np.arange(straight_next.size), model.tau)
+        window, lo, hi = _robot_window_table(model, r, policy)
+        miss_free = _miss_factors(model, r, lo, hi)  # (2, d, W)
+        miss = np.ones((straight_next.size, n_seg))
+        miss[:, lo:hi] = miss_free[h, pos]
+        table = np.zeros((straight_next.size, n_seg))
+        table[:, lo:hi] = window
+        robots.append(_Robot(straight_next.size, straight_next, turn_next, threshold,
+                             model.territories[r][0] + pos, miss, table))
+    return robots
+
+
+def _outcomes(robots: list[_Robot], states: IntArray, coupling: str
+              ) -> tuple[IntArray, FloatArray]:
+    """Successor states and probabilities of a batch of joint states.
+
+    Parameters
+    ----------
+    states : int array (B, K)
+        Each row one flat state per robot of ``robots``.
+
+    Returns
+    -------
+    successors : int array (B, O, K)
+    probabilities : float array (B, O)
+        ``O = K + 1`` with a shared uniform (``u`` falls between two sorted thresholds),
+        ``2 ** K`` with independent draws; outcomes of probability 0 are kept with weight 0.
+    """
+    batch, k = states.shape
+    theta = np.stack([robot.threshold[states[:, i]] for i, robot in enumerate(robots)], axis=1)
+    straight_next = np.stack([robot.straight_next[states[:, i]] for i, robot in enumerate(robots)],
+                             axis=1)
+    turn_next = np.stack([robot.turn_next[states[:, i]] for i, robot in enumerate(robots)], axis=1)
+    if coupling == "coordinated":
+        edges = np.sort(theta, axis=1)
+        lower = np.concatenate([np.zeros((batch, 1)), edges], axis=1)   # (B, K+1)
+        upper = np.concatenate([edges, np.ones((batch, 1))], axis=1)
+        prob = upper - lower
+        # u in [lower_i, upper_i): robot r goes straight iff u < theta_r, i.e. theta_r >= upper_i
+        goes = theta[:, None, :] >= upper[:, :, None]                   # (B, K+1, K)
+    else:
+        goes = np.array(list(itertools.product((True, False), repeat=k)), dtype=bool)
+        goes = np.broadcast_to(goes[None], (batch, 2 ** k, k))
+        prob = np.prod(np.where(goes, theta[:, None, :], 1.0 - theta[:, None, :]), axis=2)
+    succ = np.where(goes, straight_next[:, None, :], turn_next[:, None, :])
+    return succ, prob
+
+
+def _strides(sizes: Sequence[int]) -> IntArray:
+    strides = np.ones(len(sizes), dtype=np.int64)
+    for i in range(len(sizes) - 2, -1, -1):
+        strides[i] = strides[i + 1] * sizes[i + 1]
+    return strides
+
+
+def _decode(codes: IntArray, sizes: Sequence[int]) -> IntArray:
+    """Joint codes (C order over the robots) -> states (B, K)."""
+    strides = _strides(sizes)
+    return (codes[:, None] // strides[None, :]) % np.asarray(sizes)[None, :]
+
+
+def _check_joint_size(sizes: Sequence[int], outcomes: int, columns: int, what: str) -> int:
+    """Refuse a product space over the limits; returns its number of states."""
+    count = math.prod(sizes)
+    size = count * (outcomes * 16 + 8 * (columns + 4))
+    if count > JOINT_STATES_LIMIT or size > JOINT_BYTES_LIMIT:
+        raise ParameterError(
+            "num_robots", f"{what}: the joint chain of {len(sizes)} robots has up to {count:.3g} "
+                          f"states (product of {list(sizes)}) and would take about "
+                          f"{_format_bytes(size)}; the limits are {JOINT_STATES_LIMIT:.0e} "
+                          f"states and {_format_bytes(JOINT_BYTES_LIMIT)}")
+    return count
+
+
+def _joint_ppd(robots: list[_Robot], columns: IntArray, coupling: str, t: int) -> FloatArray:
+    """ppd of the given global segments from every joint state of ``robots`` (product space).
+
+    Coordinated draws: the backward recursion ``G_r = M * (P G_{r+1})`` on the product space,
+    ``P`` the sparse joint transition (at most K + 1 entries a row), ``M`` the joint one-step
+    miss factor. Independent draws: the product formula.
+
+    Returns
+    -------
+    ndarray (prod n_r, len(columns)), C order over the robots.
+    """
+    sizes = [robot.n for robot in robots]
+    count = math.prod(sizes)
+    if len(robots) == 1:
+        return robots[0].table[:, columns]
+    if coupling == "independent":
+        miss = np.ones((1, len(columns)))
+        for robot in robots:
+            miss = (miss[:, None, :] * (1.0 - robot.table[:, columns])[None, :, :]).reshape(
+                -1, len(columns))
+        return 1.0 - miss
+    states = _decode(np.arange(count, dtype=np.int64), sizes)
+    succ, prob = _outcomes(robots, states, coupling)
+    codes = succ @ _strides(sizes)                                    # (n, O)
+    rows = np.repeat(np.arange(count), codes.shape[1])
+    matrix = sp.csr_matrix((prob.ravel(), (rows, codes.ravel())), shape=(count, count))
+    step_miss = np.ones((count, len(columns)))
+    for i, robot in enumerate(robots):
+        step_miss *= robot.miss[states[:, i]][:, columns]
+    g = np.ones((count, len(columns)))
+    for _ in range(t):
+        g = step_miss * (matrix @ g)
+    result: FloatArray = 1.0 - g
+    return result
+
+
+@dataclass
+class _Chain:
+    """The joint chain of some robots reachable from a joint start (states as joint codes)."""
+
+    robots: list[_Robot]
+    members: list[int]
+    codes: IntArray          # reachable joint codes, sorted
+    matrix: sp.csr_matrix    # transitions among them
+    start: int               # row of the start
+    closed: list[IntArray] = field(default_factory=list)
+
+    @property
+    def states(self) -> IntArray:
+        return _decode(self.codes, [robot.n for robot in self.robots])
+
+    def recurrent(self) -> NDArray[np.bool_]:
+        mask = np.zeros(self.codes.size, dtype=bool)
+        for comp in self.closed:
+            mask[comp] = True
+        return mask
+
+    def frequencies(self) -> FloatArray:
+        """Time-average (Cesàro) frequencies from the start: each reachable closed class its
+        stationary distribution, weighted by the probability of being absorbed into it."""
+        n = self.codes.size
+        weights = np.zeros(len(self.closed))
+        label = np.full(n, -1)
+        for index, comp in enumerate(self.closed):
+            label[comp] = index
+        if len(self.closed) == 1:
+            weights[0] = 1.0
+        elif label[self.start] >= 0:
+            weights[label[self.start]] = 1.0
+        else:
+            transient = np.flatnonzero(label < 0)
+            q_block = self.matrix[transient][:, transient]
+            into = self.matrix[transient]
+            r_block = np.stack([np.asarray(into[:, comp].sum(axis=1)).ravel()
+                                for comp in self.closed], axis=1)
+            system = sp.identity(transient.size, format="csc") - q_block.tocsc()
+            absorb = spsolve(system, r_block)
+            absorb = np.asarray(absorb).reshape(transient.size, len(self.closed))
+            row = int(np.searchsorted(transient, self.start))
+            weights = np.clip(absorb[row], 0.0, None)
+            weights /= weights.sum()
+        freq = np.zeros(n)
+        for weight, comp in zip(weights, self.closed, strict=True):
+            if weight > 0.0:
+                freq[comp] += weight * _stationary(self.matrix[comp][:, comp])
+        return freq
+
+
+def _stationary(block: sp.csr_matrix) -> FloatArray:
+    """Stationary distribution of an irreducible (possibly periodic) sparse chain."""
+    n = block.shape[0]
+    if n <= _DENSE_CLASS:
+        return stationary_distribution(block.toarray())
+    # pi (I - P) = 0 with sum(pi) = 1: transpose, replace the last equation by the sum
+    system = (sp.identity(n, format="csr") - block).T.tolil()
+    system[n - 1, :] = np.ones(n)
+    rhs = np.zeros(n)
+    rhs[n - 1] = 1.0
+    pi = np.clip(np.asarray(spsolve(system.tocsc(), rhs)), 0.0, None)
+    result: FloatArray = pi / pi.sum()
+    return result
+
+
+def _explore(robots: list[_Robot], members: list[int], start: tuple[int, ...],
+             coupling: str) -> _Chain:
+    """Breadth-first search of the joint chain of ``robots`` from ``start`` (flat states)."""
+    sizes = [robot.n for robot in robots]
+    strides = _strides(sizes)
+    start_code = int(np.dot(np.asarray(start, dtype=np.int64), strides))
+    seen = np.array([start_code], dtype=np.int64)
+    frontier = seen
+    sources: list[IntArray] = []
+    targets: list[IntArray] = []
+    weights: list[FloatArray] = []
+    while frontier.size:
+        succ, prob = _outcomes(robots, _decode(frontier, sizes), coupling)
+        codes = succ @ strides                                         # (B, O)
+        keep = prob > 0.0
+        sources.append(np.repeat(frontier, codes.shape[1])[keep.ravel()])
+        targets.append(codes[keep])
+        weights.append(prob[keep])
+        new = np.setdiff1d(np.unique(codes[keep]), seen, assume_unique=True)
+        seen = np.union1d(seen, new)
+        frontier = new
+    src = np.concatenate(sources)
+    dst = np.concatenate(targets)
+    n = seen.size
+    matrix = sp.csr_matrix((np.concatenate(weights),
+                            (np.searchsorted(seen, src), np.searchsorted(seen, dst))),
+                           shape=(n, n))
+    matrix.sum_duplicates()
+    chain = _Chain(robots, members, seen, matrix, int(np.searchsorted(seen, start_code)))
+    count, labels = connected_components(matrix, directed=True, connection="strong")
+    coo = matrix.tocoo()
+    leaves = labels[coo.row] != labels[coo.col]
+    open_labels = np.zeros(count, dtype=bool)
+    open_labels[labels[coo.row[leaves]]] = True
+    chain.closed = [np.flatnonzero(labels == lab) for lab in range(count) if not open_labels[lab]]
+    return chain
+
+
+# ----------------------------------------------------------------------------- team structure
+def _sensers(robots: list[_Robot]) -> list[tuple[int, ...]]:
+    """For every global segment, the robots that can sense it from some state."""
+    can = np.stack([(robot.miss < 1.0).any(axis=0) for robot in robots])  # (k, N)
+    return [tuple(int(r) for r in np.flatnonzero(can[:, j])) for j in range(can.shape[1])]
+
+
+def _occupiers(model: FenceModel) -> list[tuple[int, ...]]:
+    """For every global segment, the robots whose territory holds it."""
+    return [tuple(r for r, (a, b) in enumerate(model.territories) if a <= j <= b)
+            for j in range(model.num_segments)]
+
+
+def _groups(keys: list[tuple[int, ...]]) -> dict[tuple[int, ...], IntArray]:
+    out: dict[tuple[int, ...], list[int]] = {}
+    for j, key in enumerate(keys):
+        out.setdefault(key, []).append(j)
+    return {key: np.asarray(cols, dtype=np.int64) for key, cols in out.items()}
+
+
+def _outcome_count(k: int, coupling: str) -> int:
+    return k + 1 if coupling == "coordinated" else 2 ** k
+
+
+def _segment_ppd(robots: list[_Robot], model: FenceModel, sensers: tuple[int, ...],
+                 columns: IntArray) -> FloatArray:
+    """ppd of ``columns`` over the product space of ``sensers`` (refused over the limits)."""
+    sub = [robots[r] for r in sensers]
+    _check_joint_size([robot.n for robot in sub], _outcome_count(len(sub), model.coupling),
+                      len(columns), f"the ppd of segments {columns.tolist()}")
+    return _joint_ppd(sub, columns, model.coupling, model.penetration_time)
+
+
+def team_ppd(model: FenceModel, policies: ArrayLike | Sequence[ArrayLike],
+             states: object) -> FloatArray:
+    """ppd of every global segment for the team in one joint state.
+
+    Parameters
+    ----------
+    model : FenceModel
+    policies : float, array_like (d, 2), or one (d_r, 2) per robot
+        See :func:`team_policies`.
+    states : sequence of k triples ``(pos, h, c)``
+        Each robot's state, ``pos`` within its territory (on the ring all equal: unison).
+
+    Returns
+    -------
+    ndarray, float64, shape (N,)
+        ``1 - prod_r (1 - ppd^r_j(s_r))`` with independent draws; with a shared uniform the
+        exact value on the joint chain of the robots that can sense ``j``.
+    """
+    model = _check_model(model)
+    pols = team_policies(model, policies)
+    joint = team_states(model, states)
+    if model.topology == "ring":
+        pols = _unison_policy(model, pols)
+        table = _robot_table(model, 0, pols[0], team=True)
+        section = _section_of(model, 0)
+        return np.array(table[section.state_index(*joint[0])])
+    robots = _robot_chains(model, pols)
+    flat = [_section_of(model, r).state_index(*s) for r, s in enumerate(joint)]
+    out = np.zeros(model.num_segments)
+    for sensers, columns in _groups(_sensers(robots)).items():
+        if not sensers:
+            continue
+        if len(sensers) == 1:
+            out[columns] = robots[sensers[0]].table[flat[sensers[0]], columns]
+            continue
+        if model.coupling == "independent":
+            miss = np.ones(len(columns))
+            for r in sensers:
+                miss *= 1.0 - robots[r].table[flat[r], columns]
+            out[columns] = 1.0 - miss
+            continue
+        table = _segment_ppd(robots, model, sensers, columns)
+        code = int(np.dot([flat[r] for r in sensers],
+                          _strides([robots[r].n for r in sensers])))
+        out[columns] = table[code]
+    return out
+
+
+def _unison_policy(model: FenceModel, policies: list[FloatArray]) -> list[FloatArray]:
+    if any(not np.array_equal(policies[0], policy) for policy in policies[1:]):
+        raise ParameterError(
+            "policies", "policies: on the ring the robots move in unison and follow one policy; "
+                        "got different policies")
+    return policies
+
+
+# ----------------------------------------------------------------------------- values
+def team_value(model: FenceModel, policies: ArrayLike | Sequence[ArrayLike],
+               objective: Objective | str, start: object = None) -> float:
+    """Long-run value of the team's policies under an objective of docs/model.md.
+
+    Parameters
+    ----------
+    model : FenceModel
+    policies : float, array_like (d, 2), or one (d_r, 2) per robot
+        See :func:`team_policies`.
+    objective : {"strong", "strong_avg", "weak", "blind"}
+    start : sequence of k triples, optional
+        The joint start; default every robot at ``(0, 0, 0)`` (its territory's lower end,
+        facing in). The value is the long-run one of the patrol started there.
+
+    Returns
+    -------
+    float
+
+    Notes
+    -----
+    How each objective is computed:
+
+    * the paper's layout (:attr:`FenceModel.is_partition`) with a shared uniform, one policy
+      and one start state for every robot: the robots move in lockstep, every section sees the
+      same state, and the value is the one-robot value of :class:`analytic.objectives.PolicyChain`
+      (so today's numbers, bit for bit);
+    * ``strong``: ``min over segments j of min over the recurrent states of the chain of the
+      robots that can sense or occupy j`` (its *sub-team*). Exact because the sub-team's chain is
+      Markov and the projection of the joint chain's reachable closed classes onto the sub-team
+      is the set of the sub-team's reachable closed classes (a closed class of the sub-team is
+      visited for ever once entered, and a joint closed class projects onto the one the sub-team
+      ends in);
+    * ``blind``: ``min_j sum_S pi(S) ppd_j(S)`` needs only the sub-team's long-run frequencies
+      (the marginal of the joint time average is the sub-team's time average);
+    * ``weak`` with pairwise disjoint territories: every joint state leaves ``N - k`` segments
+      unoccupied, so the mean is a sum over segments, each on its sub-team's chain;
+    * ``strong_avg``, and ``weak`` with overlapping territories: the whole team's joint chain
+      (refused over :data:`JOINT_STATES_LIMIT` states, with the estimate).
+    """
+    model = _check_model(model)
+    objective = check_objective(objective)
+    pols = team_policies(model, policies)
+    joint = team_states(model, [(0, 0, 0)] * model.num_robots if start is None else start,
+                        name="start")
+    return _team_value(model, pols, objective, joint, fast=True)
+
+
+def _team_value(model: FenceModel, pols: list[FloatArray], objective: Objective,
+                joint: JointState, fast: bool) -> float:
+    """:func:`team_value` on validated input; ``fast=False`` skips the lockstep shortcut
+    (tests use it to check the general path against the one-robot values)."""
+    lockstep = (model.is_partition and model.coupling == "coordinated"
+                and all(np.array_equal(pols[0], p) for p in pols[1:])
+                and len(set(joint)) == 1)
+    if model.topology == "ring":
+        pols = _unison_policy(model, pols)
+        if model.is_partition:
+            return PolicyChain(model.section, pols[0], joint[0]).value(objective)
+        return _ring_value(model, pols[0], objective, joint[0])
+    if fast and lockstep:
+        return PolicyChain(model.section, pols[0], joint[0]).value(objective)
+    robots = _robot_chains(model, pols)
+    flat = tuple(_section_of(model, r).state_index(*s) for r, s in enumerate(joint))
+    ordered = sorted(model.territories)
+    disjoint = all(ordered[i][1] < ordered[i + 1][0] for i in range(len(ordered) - 1))
+    if objective in ("strong", "blind") or (objective == "weak" and disjoint):
+        return _value_by_segments(model, robots, objective, flat)
+    return _value_on_team_chain(model, robots, objective, flat)
+
+
+def _value_by_segments(model: FenceModel, robots: list[_Robot], objective: Objective,
+                       flat: tuple[int, ...]) -> float:
+    """``strong``, ``blind`` and (disjoint territories) ``weak``, sub-team by sub-team."""
+    sensers = _sensers(robots)
+    occupiers = _occupiers(model)
+    keys = [tuple(sorted(set(s) | set(o))) for s, o in zip(sensers, occupiers, strict=True)]
+    best = math.inf
+    weak_sum = 0.0
+    for team, columns in _groups(keys).items():
+        if not team:  # nobody senses or enters these segments: ppd 0, never occupied
+            best = min(best, 0.0)
+            continue
+        sub = [robots[r] for r in team]
+        _check_joint_size([robot.n for robot in sub], _outcome_count(len(sub), model.coupling),
+                          len(columns), f"the {objective} value of segments {columns.tolist()}")
+        chain = _explore(sub, list(team), tuple(flat[r] for r in team), model.coupling)
+        ppd, unoccupied = _chain_ppd(model, robots, chain, columns, sensers)
+        if objective == "strong":
+            rec = chain.recurrent()
+            values = np.where(unoccupied[rec], ppd[rec], np.inf)
+            if values.size and np.isfinite(values).any():
+                best = min(best, float(values.min()))
+            continue
+        freq = chain.frequencies()
+        if objective == "blind":
+            best = min(best, float((freq @ ppd).min()))
+        else:
+            weak_sum += float(freq @ np.where(unoccupied, ppd, 0.0).sum(axis=1))
+    if objective == "weak":
+        free = model.num_segments - model.num_robots
+        return weak_sum / free if free > 0 else EMPTY_VALUE
+    return best if math.isfinite(best) else EMPTY_VALUE
+
+
+def _chain_ppd(model: FenceModel, robots: list[_Robot], chain: _Chain, columns: IntArray,
+               sensers: list[tuple[int, ...]]) -> tuple[FloatArray, NDArray[np.bool_]]:
+    """ppd of ``columns`` and their occupancy at every reachable state of ``chain``.
+
+    Each column's ppd comes from the product-space table of its sensers (a subset of the
+    chain's robots), indexed by the projection of the chain's states.
+    """
+    states = chain.states  # (n, K), columns in chain.members order
+    where = {r: i for i, r in enumerate(chain.members)}
+    ppd = np.zeros((chain.codes.size, len(columns)))
+    col_sensers = [sensers[int(j)] for j in columns]
+    for group, local in _groups(col_sensers).items():
+        if not group:
+            continue
+        table = _segment_ppd(robots, model, group, columns[local])
+        code = states[:, [where[r] for r in group]] @ _strides([robots[r].n for r in group])
+        ppd[:, local] = table[code]
+    segments = np.stack([robots[r].segment[states[:, i]] for i, r in enumerate(chain.members)],
+                        axis=1)  # (n, K)
+    occupied = (segments[:, :, None] == columns[None, None, :]).any(axis=1)
+    return ppd, ~occupied
+
+
+def _value_on_team_chain(model: FenceModel, robots: list[_Robot], objective: Objective,
+                         flat: tuple[int, ...]) -> float:
+    """Any objective on the whole team's joint chain (``strong_avg``; ``weak`` with overlap)."""
+    members = list(range(model.num_robots))
+    _check_joint_size([robot.n for robot in robots],
+                      _outcome_count(len(robots), model.coupling), 4,
+                      f"the {objective} value")
+    chain = _explore(robots, members, flat, model.coupling)
+    sensers = _sensers(robots)
+    n = chain.codes.size
+    strong = np.full(n, np.inf)
+    weak = np.zeros(n)
+    blind = np.zeros(model.num_segments)
+    freq = chain.frequencies()
+    all_columns = np.arange(model.num_segments)
+    # column groups one at a time keep the memory at a few arrays of n
+    for _, local in _groups(sensers).items():
+        columns = all_columns[local]
+        ppd, unoccupied = _chain_ppd(model, robots, chain, columns, sensers)
+        strong = np.minimum(strong, np.where(unoccupied, ppd, np.inf).min(axis=1))
+        weak += np.where(unoccupied, ppd, 0.0).sum(axis=1)
+        blind[columns] = freq @ ppd
+    if objective == "blind":
+        return float(blind.min())
+    states = chain.states
+    segments = np.stack([robots[r].segment[states[:, r]] for r in members], axis=1)
+    ordered = np.sort(segments, axis=1)
+    distinct = 1 + (np.diff(ordered, axis=1) != 0).sum(axis=1)
+    free = model.num_segments - distinct
+    strong = np.where(np.isfinite(strong), strong, EMPTY_VALUE)
+    weak = np.where(free > 0, weak / np.maximum(free, 1), EMPTY_VALUE)
+    if objective == "strong":
+        return float(strong[chain.recurrent()].min())
+    return float(freq @ (strong if objective == "strong_avg" else weak))
+
+
+def _ring_value(model: FenceModel, policy: FloatArray, objective: Objective,
+                start: tuple[int, int, int]) -> float:
+    """The ring with a sensing profile: one chain (the robots move in unison) whose miss
+    factors are the whole team's; robot ``r`` occupies ``r * d + pos``."""
+    section = _section_of(model, 0)
+    table = _robot_table(model, 0, policy, team=True)  # (n_states, N)
+    chain = PolicyChain(section, policy, start)
+    d = section.d
+    pos, _, _ = state_parts(np.arange(section.num_states), model.tau)
+    occupied = np.zeros((section.num_states, model.num_segments), dtype=bool)
+    for r in range(model.num_robots):
+        occupied[np.arange(section.num_states), r * d + pos] = True
+    free = model.num_segments - model.num_robots
+    values = np.where(occupied, np.inf, table)
+    strong = values.min(axis=1) if free > 0 else np.full(section.num_states, EMPTY_VALUE)
+    weak = (np.where(occupied, 0.0, table).sum(axis=1) / free if free > 0
+            else np.full(section.num_states, EMPTY_VALUE))
+    if objective == "strong":
+        return float(strong[chain.recurrent.ravel()].min())
+    freq = chain.frequencies.ravel()
+    if objective == "blind":
+        return float((freq @ table).min())
+    return float(freq @ (strong if objective == "strong_avg" else weak))
