@@ -139,7 +139,8 @@ def team_policies(straight: ArrayLike | Sequence[ArrayLike], lengths: Sequence[i
     Parameters
     ----------
     straight : float, array_like of shape (d, 2), or a sequence of k arrays (d_r, 2)
-        A constant, one table for every robot (territories of equal length), or one per robot.
+        A constant, one table for every robot (territories of equal length), or one per robot
+        (with territories of unequal length also one constant per robot).
     lengths : sequence of int
         The territory lengths d_r.
 
@@ -149,8 +150,10 @@ def team_policies(straight: ArrayLike | Sequence[ArrayLike], lengths: Sequence[i
         Naming ``name``, for a table of the wrong shape or a value outside [0, 1].
     """
     k = len(lengths)
-    if isinstance(straight, list | tuple) and len(straight) == k and all(
-            np.ndim(item) == 2 for item in straight):
+    per_robot = isinstance(straight, list | tuple) and len(straight) == k and (
+        all(np.ndim(item) == 2 for item in straight)
+        or (len(set(lengths)) != 1 and all(np.ndim(item) == 0 for item in straight)))
+    if per_robot:
         return tuple(as_policy(item, d_r, f"{name}[{r}]")
                      for r, (item, d_r) in enumerate(zip(straight, lengths, strict=True)))
     arr = np.asarray(straight) if not isinstance(straight, list | tuple) else None

@@ -145,3 +145,74 @@ def test_supersuit_pitfalls() -> None:
         dead.step(np.zeros(3, dtype=np.int64))
     with pytest.raises(RuntimeError, match="reset"):
         dead.step(np.zeros(3, dtype=np.int64))
+
+
+# ----------------------------------------------------------------------------- the team options
+#: territories, sensing and the team observation (issue 23), each through every client library
+TEAM_OPTIONS = [
+    pytest.param({"overlap": 1}, id="overlap"),
+    pytest.param({"sensing": {-1: 0.3, 0: 0.9, 1: 0.5}}, id="sensing"),
+    pytest.param({"observe": "team", "overlap": 1, "intruder": "full_knowledge",
+                  "coupling": "independent"}, id="observe-team"),
+]
+
+
+@pytest.mark.parametrize("options", TEAM_OPTIONS)
+def test_torchrl_with_team_options(options: dict[str, object]) -> None:
+    pytest.importorskip("torchrl", minversion="0.15")
+    from torchrl.envs import PettingZooWrapper
+    from torchrl.envs.utils import check_env_specs
+
+    env = PettingZooWrapper(fence_patrol_v0.parallel_env(max_cycles=60, **SMALL, **options),
+                            return_state=True, seed=0)
+    check_env_specs(env)
+    td = env.rollout(60, break_when_any_done=False)
+    size = env.observation_spec["robot", "observation"].shape[-1]
+    assert td["robot", "observation"].shape == (60, 3, size)
+    info = td["next", "robot", "info"]
+    # attack rate 0.3 for 60 steps: about 18 arrivals, most finished; 3 is far below
+    assert int((info["detected"] + info["penetrated"]).sum()) > 3
+
+
+@pytest.mark.parametrize("options", TEAM_OPTIONS)
+def test_tianshou_with_team_options(options: dict[str, object]) -> None:
+    pytest.importorskip("tianshou", minversion="2.1")
+    from tianshou.algorithm import (
+        MARLRandomDiscreteMaskedOffPolicyAlgorithm,
+        MultiAgentOffPolicyAlgorithm,
+    )
+    from tianshou.data import Collector, VectorReplayBuffer
+    from tianshou.env import DummyVectorEnv, PettingZooEnv
+
+    def make() -> PettingZooEnv:
+        return PettingZooEnv(fence_patrol_v0.env(max_cycles=20, **SMALL, **options))
+
+    envs = DummyVectorEnv([make, make])
+    probe = make()
+    algorithm = MultiAgentOffPolicyAlgorithm(
+        algorithms=[MARLRandomDiscreteMaskedOffPolicyAlgorithm(probe.action_space)
+                    for _ in probe.agents], env=probe)
+    collector = Collector(algorithm, envs, VectorReplayBuffer(500, len(envs)))
+    envs.seed([0, 1])
+    collector.reset()
+    stats = collector.collect(n_step=120)  # AEC steps: 3 per parallel step, episodes of 20
+    assert stats.n_collected_steps == 120 and stats.n_collected_episodes == 2
+
+
+@pytest.mark.parametrize("options", TEAM_OPTIONS)
+def test_supersuit_sb3_with_team_options(options: dict[str, object]) -> None:
+    pytest.importorskip("supersuit")
+    from stable_baselines3 import PPO
+
+    from agents.supersuit_sb3 import supersuit_vec_env
+
+    venv = supersuit_vec_env(2, max_cycles=10, **SMALL, **options)
+    model = PPO("MlpPolicy", venv, seed=0, n_steps=10, batch_size=30, n_epochs=1)
+    obs = venv.reset()
+    assert obs.shape == (6, venv.observation_space.shape[0])
+    dones = []
+    for _ in range(10):
+        action, _ = model.predict(obs)
+        obs, _, done, _ = venv.step(action)
+        dones.append(bool(done.all()))
+    assert dones == [False] * 9 + [True]

@@ -9,7 +9,15 @@ import numpy as np
 
 from analytic.errors import ParameterError
 from analytic.model import FloatArray
-from fence_patrol.argtypes import int_at_least, probability, probability_list
+from fence_patrol.argtypes import (
+    coupling,
+    int_at_least,
+    overlap,
+    probability,
+    probability_list,
+    sensing_profile,
+    territories,
+)
 from fence_patrol.reports.validation import (
     DEFAULT_CHAIN_STEPS,
     DEFAULT_CHAINS,
@@ -69,6 +77,28 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
                      help="print one JSON object instead of the table")
     out.add_argument("--cells", action="store_true", help="also print every cell")
     out.add_argument("--no-progress", action="store_true", help="never show a progress bar")
+    team = parser.add_argument_group(
+        "team (territories, sensing, couplings): given --num-robots, the whole fence of "
+        "--num-segments is validated against analytic.team_ppd / team_value, in both "
+        "simulators (the batch one and the env's engine), with scores in standard errors")
+    team.add_argument("--num-robots", type=_positive_int, default=None, metavar="K",
+                      help="robots; switches to the team validation")
+    team.add_argument("--num-segments", type=_positive_int, default=None, metavar="N",
+                      help="segments of the fence (default K * D)")
+    team.add_argument("--territories", type=territories, default=None,
+                      help="FIRST-LAST per robot, comma-separated (default: equal sections)")
+    team.add_argument("--overlap", type=overlap, default=0,
+                      help="extend the equal sections by this many segments at inner ends")
+    team.add_argument("--sensing", type=sensing_profile, default=None,
+                      help="OFFSET:PROBABILITY pairs (default 0:P_D)")
+    team.add_argument("--coupling", type=coupling, default="coordinated",
+                      help="coordinated (one shared draw per step) or independent")
+    team.add_argument("--samples", type=_positive_int, default=6,
+                      help="joint start states for the cells (default 6)")
+    team.add_argument("--engine-n", type=_positive_int, default=2_000,
+                      help="engine patrols per cell (default 2,000)")
+    team.add_argument("--z-limit", type=float, default=5.5,
+                      help="largest |z| that passes (default 5.5)")
     ray = parser.add_argument_group("distributed (Ray): the same result for the same seed")
     ray.add_argument("--address", default=None, metavar="ADDR",
                      help="run the shards as Ray tasks on this cluster (HOST:PORT or 'auto')")
@@ -81,6 +111,8 @@ def run(args: argparse.Namespace) -> int:
 
     Bad values raise ``ValueError`` naming the argument (the ``fence-patrol`` CLI reports them).
     """
+    if args.num_robots is not None:
+        return _run_team(args)
     values = tuple(args.p)
     if len(values) == 1:
         straight: float | FloatArray = float(values[0])
@@ -113,3 +145,28 @@ def run(args: argparse.Namespace) -> int:
         if args.plot:
             print(f"plot: {args.plot}")
     return 0
+
+
+def _run_team(args: argparse.Namespace) -> int:
+    """The team validation (``--num-robots`` given); exit status 1 when a check fails."""
+    from analytic.model import FenceModel
+    from fence_patrol.reports.team_validation import format_team_report, validate_team
+
+    extra = {} if args.sensing is not None else {"p_detect": args.p_d}
+    model = FenceModel(args.num_segments or args.num_robots * args.d, args.num_robots,
+                       args.tau, args.t, topology=args.topology, territories=args.territories,
+                       overlap=args.overlap, sensing=args.sensing, coupling=args.coupling,
+                       **extra)
+    values = tuple(args.p)
+    if len(values) != 1:
+        raise ParameterError("straight", f"straight (--p) takes one number in the team "
+                                         f"validation, got {len(values)}")
+    result = validate_team(model, float(values[0]), samples=args.samples, n=args.n,
+                           engine_n=args.engine_n, chains=args.chains,
+                           arrivals=args.chain_steps, burn_in=args.burn_in, seed=args.seed,
+                           z_limit=args.z_limit)
+    if args.json:
+        print(json.dumps(result.to_dict(), indent=2, allow_nan=False))
+    else:
+        print(format_team_report(result))
+    return 0 if result.passed else 1

@@ -291,8 +291,9 @@ def validate_team(model: FenceModel, policies: ArrayLike | list[ArrayLike] = 0.6
     n, engine_n : int
         Patrols per (start, segment) cell in the batch simulator / the engine.
     chains, arrivals, burn_in : int
-        Long-run patrols, arrival steps per patrol, steps before the first arrival (default
-        ``50 * max(d_r) * max(tau, 1)``).
+        Long-run patrols (>= 10: their spread gives the standard error, and fewer give too
+        rough an estimate of it), arrival steps per patrol, steps before the first arrival
+        (default ``50 * max(d_r) * max(tau, 1)``).
     seed : int
     z_limit : float
         Largest |z| that passes.
@@ -304,7 +305,7 @@ def validate_team(model: FenceModel, policies: ArrayLike | list[ArrayLike] = 0.6
     TeamValidation
     """
     for name, value, low in (("samples", samples, 1), ("n", n, 1), ("engine_n", engine_n, 1),
-                             ("chains", chains, 2), ("arrivals", arrivals, 1)):
+                             ("chains", chains, 10), ("arrivals", arrivals, 1)):
         if isinstance(value, bool) or not isinstance(value, int) or value < low:
             raise ParameterError(name, f"{name} must be an integer >= {low}, got {value!r}")
     pols = list(team_policies(policies, model.territory_lengths, "policies"))
