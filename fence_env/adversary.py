@@ -467,7 +467,7 @@ class AdversarialFenceEnv(FencePatrolEnv):
                          for p, h, c in self.core.start_states[0].tolist()),
             detected=det, detection_time=now if det else None, end_time=now)]
 
-    def _observations(self) -> dict[AgentID, Any]:
+    def _observations(self, state: NDArray[np.int64] | None = None) -> dict[AgentID, Any]:
         robots = self.engine.observations()[0]
         obs: dict[AgentID, Any] = {agent: robots[r] for r, agent in enumerate(self.robots)}
         obs[INTRUDER_AGENT] = {

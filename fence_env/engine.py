@@ -154,8 +154,9 @@ def team_policies(straight: ArrayLike | Sequence[ArrayLike], lengths: Sequence[i
         all(np.ndim(item) == 2 for item in straight)
         or (len(set(lengths)) != 1 and all(np.ndim(item) == 0 for item in straight)))
     if per_robot:
+        items = list(straight)  # type: ignore[arg-type]  # a list or tuple (per_robot)
         return tuple(as_policy(item, d_r, f"{name}[{r}]")
-                     for r, (item, d_r) in enumerate(zip(straight, lengths, strict=True)))
+                     for r, (item, d_r) in enumerate(zip(items, lengths, strict=True)))
     arr = np.asarray(straight) if not isinstance(straight, list | tuple) else None
     if (arr is None or arr.ndim != 0) and len(set(lengths)) != 1:
         raise ParameterError(name, f"{name} must be a number or one (d_r, 2) table per robot "
@@ -425,7 +426,7 @@ class FenceEngine:
         for r, (policy, d_r) in enumerate(zip(policies, self.lengths, strict=True)):
             valid = self._pos_of < d_r
             straight_of[r, valid] = policy[self._pos_of[valid], self._heading_of[valid]]
-        self._straight_of = straight_of
+        self._straight_of = straight_of  # type: ignore[assignment]  # (k, S) for team models
         self.ppd = np.zeros((0, 2, self.width, 0))
         self.intruder.bind(self.model, policies, self.ppd)  # type: ignore[arg-type]
 
@@ -749,7 +750,7 @@ class FenceEngine:
             return np.zeros(active.shape, dtype=bool)
         hit = np.zeros(trial.shape, dtype=bool)
         hit[trial] = rng.random(n_trials) < probability[trial]
-        return hit.any(axis=2)
+        return np.asarray(hit.any(axis=2), dtype=bool)
 
     def _quiet(self, sel: slice | IntArray) -> EngineStep:
         """The outcome of events in which no intruder finished."""

@@ -137,21 +137,20 @@ def _joint_chain(model: FenceModel, policies: list[FloatArray], start: IntArray)
         joint = order[head]
         moves: dict[tuple[int, ...], float] = {}
         theta = [robots[r][2][s] for r, s in enumerate(joint)]
+        outcomes: list[tuple[list[bool], float]] = []
         if coordinated:
             cuts = sorted(set([0.0, 1.0, *theta]))
-            outcomes = []
             for low, high in itertools.pairwise(cuts):
                 outcomes.append(([th >= high for th in theta], high - low))
         else:
-            outcomes = []
-            for goes in itertools.product((True, False), repeat=len(joint)):
-                prob = math.prod(th if g else 1.0 - th for g, th in zip(goes, theta, strict=True))
-                outcomes.append((list(goes), prob))
-        for goes, prob in outcomes:
+            for combo in itertools.product((True, False), repeat=len(joint)):
+                prob = math.prod(th if g else 1.0 - th for g, th in zip(combo, theta, strict=True))
+                outcomes.append((list(combo), prob))
+        for straight, prob in outcomes:
             if prob <= 0.0:
                 continue
             nxt = tuple(int(robots[r][0][s] if g else robots[r][1][s])
-                        for r, (s, g) in enumerate(zip(joint, goes, strict=True)))
+                        for r, (s, g) in enumerate(zip(joint, straight, strict=True)))
             moves[nxt] = moves.get(nxt, 0.0) + prob
         for nxt, prob in moves.items():
             if nxt not in index:
@@ -236,7 +235,7 @@ def _engine_cells(model: FenceModel, policies: list[FloatArray], starts: IntArra
     segments = np.tile(np.repeat(np.arange(big_n), n), m)
     start_rows = np.repeat(starts, big_n * n, axis=0)
     intruder = _TableIntruder("cells", turn_axis(model.tau), targets=segments)
-    engine = FenceEngine(model, num_envs=fences, intruder=intruder, attack_rate=1.0,  # type: ignore[arg-type]
+    engine = FenceEngine(model, num_envs=fences, intruder=intruder, attack_rate=1.0,
                          defender_policy=policies)
     rng = np.random.default_rng(np.random.SeedSequence(seed, spawn_key=(5,)))
     detected = engine.reset(rng, start=start_rows).detected.copy()
@@ -379,7 +378,7 @@ def validate_team(model: FenceModel, policies: ArrayLike | list[ArrayLike] = 0.6
     description = {"num_segments": big_n, "num_robots": k, "tau": model.tau,
                    "penetration_time": model.penetration_time, "topology": model.topology,
                    "territories": [list(p) for p in model.territories],
-                   "sensing": [list(p) for p in model.sensing],  # type: ignore[union-attr]
+                   "sensing": [[int(o), float(q)] for o, q in model.sensing_profile.items()],
                    "coupling": model.coupling,
                    "policies": [p.tolist() for p in pols], "start": joint_start.tolist(),
                    "seed": seed, "chains": chains, "arrivals": arrivals, "burn_in": burn_in}
