@@ -180,17 +180,17 @@ def _miss_factors(model: FenceModel, robot: int, lo: int, hi: int,
     n = model.num_segments
     d = model.territory_lengths[robot]
     miss = np.ones((2, d, hi - lo))
+    positions = np.arange(d)
     for source in (range(model.num_robots) if team else [robot]):
-        base = model.territories[source][0]
+        x = model.territories[source][0] + positions
         for h, direction in ((0, 1), (1, -1)):
-            for pos in range(d):
-                x = base + pos
-                for offset, probability in model.sensing_profile.items():
-                    j = x + offset * direction
-                    if model.topology == "ring":
-                        j %= n
-                    if lo <= j < hi:
-                        miss[h, pos, j - lo] *= 1.0 - probability
+            for offset, probability in model.sensing_profile.items():
+                j = x + offset * direction
+                if model.topology == "ring":
+                    j %= n
+                inside = (lo <= j) & (j < hi)
+                # one (source, offset, heading) hits each (pos, j) at most once
+                miss[h, positions[inside], j[inside] - lo] *= 1.0 - probability
     return miss
 
 
@@ -201,28 +201,15 @@ def _fix_lists(miss: FloatArray, tau: int) -> tuple[IntArray, IntArray, FloatArr
     when a turn spends steps in place (``tau >= 2``), at every target the mid-turn state
     ``(pos, 1 - h, c > 0)`` senses (factor ``turn``, raised to the number of mid-turn steps).
     """
-    d = miss.shape[1]
-    rows = []
-    for h in range(2):
-        for pos in range(d):
-            sensed = miss[h, pos] < 1.0
-            if tau >= 2:
-                sensed = sensed | (miss[1 - h, pos] < 1.0)
-            rows.append(np.flatnonzero(sensed))
-    most = max(1, max(len(cols) for cols in rows))
-    count = np.zeros((2, d), dtype=np.int64)
-    cols = np.zeros((2, d, most), dtype=np.int64)
-    now = np.ones((2, d, most))
-    turn = np.ones((2, d, most))
-    for index, sensed_cols in enumerate(rows):
-        h, pos = divmod(index, d)
-        m = len(sensed_cols)
-        count[h, pos] = m
-        cols[h, pos, :m] = sensed_cols
-        now[h, pos, :m] = miss[h, pos, sensed_cols]
-        if tau >= 2:
-            turn[h, pos, :m] = miss[1 - h, pos, sensed_cols]
-    return count, cols, now, turn
+    turned = miss[::-1] if tau >= 2 else np.ones_like(miss)  # [h] -> the factor of heading 1-h
+    sensed = (miss < 1.0) | (turned < 1.0)
+    count = sensed.sum(axis=2).astype(np.int64)
+    most = max(1, int(count.max()))
+    cols = np.argsort(~sensed, axis=2, kind="stable")[:, :, :most]  # sensed columns first
+    valid = np.arange(most)[None, None, :] < count[:, :, None]
+    now = np.where(valid, np.take_along_axis(miss, cols, axis=2), 1.0)
+    turn = np.where(valid, np.take_along_axis(turned, cols, axis=2), 1.0)
+    return count, np.ascontiguousarray(cols, dtype=np.int64), now, turn
 
 
 @numba.njit(cache=True, nogil=True)
@@ -311,6 +298,9 @@ def _robot_window_table(model: FenceModel, robot: int, policy: FloatArray,
         cols = slice(first, first + width)
         for c in range(slots):
             g = history[c % (slots + 1)][:, :, :width].transpose(1, 0, 2)  # (d, 2, width)
+            if c == 0:
+                out[:, :, 0, cols] = 1.0 - g
+                continue
             # (pos, h, c > 0): c steps in place sensing with heading h, then free at time c
             factor = miss[:, :, cols].transpose(1, 0, 2) ** min(c, t)
             out[:, :, c, cols] = 1.0 - factor * g

@@ -11,6 +11,12 @@ times, in the same run and on the same inputs:
   state, a forward pass over time of the not-yet-detected probability of every state and target;
 * ``polynomial``: analytic.polynomial.polynomial_ppd_table (the full visit-count distributions).
 
+A second table times ``analytic.team.robot_ppd_table`` (the kernel with a sensing profile) for
+one robot patrolling the whole fence of d segments, with the 3-offset profile
+``{-1: 0.2, 0: p_d, 1: 0.5}`` and with ``{0: p_d}``, against ``ppd_table`` (the in-segment
+kernel) on the same policy; goal: the 3-offset profile within 2x of ``ppd_table`` at the target
+size. Its ``{0: p_d}`` result is checked against ``ppd_table``.
+
 The slow ones run only where their work (counted in element updates) is under a cap; other cells
 say "skipped". Nothing is extrapolated. Every baseline's result is checked against ppd_table.
 
@@ -46,9 +52,10 @@ import numpy as np  # noqa: E402
 
 sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 
-from analytic.model import as_policy, successor_indices  # noqa: E402
+from analytic.model import FenceModel, as_policy, successor_indices  # noqa: E402
 from analytic.polynomial import polynomial_ppd_table  # noqa: E402
 from analytic.ppd import ppd_table  # noqa: E402
+from analytic.team import robot_ppd_table  # noqa: E402
 
 Size = tuple[int, int, int]
 FULL_SIZES: list[Size] = [(8, 16, 1), (16, 32, 1), (32, 64, 1), (32, 64, 2), (64, 128, 1),
@@ -245,7 +252,46 @@ def main(argv: list[str] | None = None) -> int:
     if target_line:
         print()
         print(target_line)
+    print()
+    sensing_table(sizes, args.p_d, args.topology, min_time, args.max_repeats, rng)
     return 0
+
+
+#: the 3-offset profile of the sensing benchmark (offset 0 is p_d)
+SENSING_AHEAD, SENSING_BEHIND = 0.5, 0.2
+
+
+def sensing_table(sizes: list[Size], p_d: float, topology: str, min_time: float,
+                  max_repeats: int, rng: np.random.Generator) -> None:
+    """robot_ppd_table with 1 and 3 sensing offsets against ppd_table (see the module doc)."""
+    robot_ppd_table(FenceModel(3, 1, 2, 3, sensing={0: 0.5, 1: 0.5}), 0, 0.5)  # compile
+    print("| d | t | tau | ppd_table (s) | robot_ppd_table {0} (s) | robot_ppd_table 3 offsets "
+          "(s) | 3 offsets / ppd_table | CPU: ppd_table, 3 offsets (s) | CPU ratio | "
+          "max abs diff {0} |")
+    print("|---:|---:|---:|---:|---:|---:|---:|---:|---:|---:|")
+    target_line = ""
+    for d, t, tau in sizes:
+        policy = as_policy(rng.uniform(0.05, 0.95, size=(d, 2)), d)
+        one = FenceModel(d, 1, tau, t, p_d, topology)  # type: ignore[arg-type]
+        three = FenceModel(d, 1, tau, t, topology=topology,  # type: ignore[arg-type]
+                           sensing={-1: SENSING_BEHIND, 0: p_d, 1: SENSING_AHEAD})
+        base, reference, base_cpu = best_time(
+            partial(ppd_table, d, t, tau, p_d, policy, topology), min_time, max_repeats)
+        single, result, _ = best_time(partial(robot_ppd_table, one, 0, policy), min_time,
+                                      max_repeats)
+        triple, _, triple_cpu = best_time(partial(robot_ppd_table, three, 0, policy), min_time,
+                                          max_repeats)
+        worst = float(np.abs(result - reference.reshape(-1, d)).max())
+        print(f"| {d} | {t} | {tau} | {base:.4f} | {single:.4f} | {triple:.4f} | "
+              f"{triple / base:.2f}x | {base_cpu:.4f}, {triple_cpu:.4f} | "
+              f"{triple_cpu / base_cpu:.2f}x | {worst:.1e} |", flush=True)
+        if (d, t, tau) == TARGET_SIZE:
+            target_line = (f"# target d=256 t=512 tau=2: 3-offset robot_ppd_table {triple:.4f} s, "
+                           f"{triple / base:.2f}x ppd_table wall, {triple_cpu / base_cpu:.2f}x "
+                           f"CPU (goal <= 2x)")
+    if target_line:
+        print()
+        print(target_line)
 
 
 if __name__ == "__main__":
