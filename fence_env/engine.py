@@ -598,13 +598,13 @@ class FenceEngine:
                 raise RuntimeError("step_one needs an engine of one fence (num_envs=1)")
             return self.step(np.array([turn], dtype=bool), rng)
         successor = self._successor_list
-        row = self.state[0].tolist()
-        self.state = np.array([[successor[go][s] for go, s in zip(turn, row, strict=True)]],
-                              dtype=np.int64)
+        row = [successor[go][s] for go, s in zip(turn, self.state[0].tolist(), strict=True)]
+        self.state = np.array([row], dtype=np.int64)
         self.time[0] += 1
-        return self._events_one(rng)
+        return self._events_one(rng, row)
 
-    def _events_one(self, rng: np.random.Generator) -> EngineStep:
+    def _events_one(self, rng: np.random.Generator, row: list[int] | None = None
+                    ) -> EngineStep:
         """:meth:`_events` of a one-fence engine, on Python scalars.
 
         The same draws in the same order as the vectorised path (``rng.random()`` is the draw
@@ -617,13 +617,13 @@ class FenceEngine:
         live = self._live
         if not live:
             return self._quiet_one()
-        state = self.state[0].tolist()
+        state = self.state[0].tolist() if row is None else row
         pos_of = self._pos_list
         now = int(self.time[0])
         p_d = self.p_d
         hits: list[int] = []
         misses: list[int] = []
-        for slot in sorted(live):
+        for slot in (live if len(live) == 1 else sorted(live)):
             robot, local, last = live[slot]
             if pos_of[state[robot]] == local and (p_d >= 1.0 or rng.random() < p_d):
                 hits.append(slot)

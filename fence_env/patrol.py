@@ -370,10 +370,12 @@ class FencePatrolEnv(ParallelEnv[AgentID, NDArray[np.float32], int]):
         self.num_cycles += 1
         truncated = self.num_cycles >= self.max_cycles
         agents = self.agents
-        row = events.rewards[0].tolist()
         state = self.engine.state[0]
         observations = self._observations(state)
-        rewards = dict(zip(agents, row, strict=True))
+        if self.engine._last_marked:  # some intruder finished: rewards may be non-zero
+            rewards = dict(zip(agents, events.rewards[0].tolist(), strict=True))
+        else:
+            rewards = dict.fromkeys(agents, 0.0)
         terminations = dict.fromkeys(agents, False)
         truncations = dict.fromkeys(agents, truncated)
         infos = self._infos(events, truncated, state)
@@ -393,8 +395,13 @@ class FencePatrolEnv(ParallelEnv[AgentID, NDArray[np.float32], int]):
             except KeyError:
                 values = None
             if values is not None:
-                if all(type(v) is int and (v == 0 or v == 1) for v in values):
-                    return [v == 1 for v in values]
+                turns = []
+                for v in values:
+                    if type(v) is not int or not (v == 0 or v == 1):
+                        break
+                    turns.append(v == 1)
+                else:
+                    return turns
                 return [action_value(f"actions[{agent!r}]", v)
                         for agent, v in zip(agents, values, strict=True)]
         check_action_keys(actions, agents)
@@ -405,7 +412,7 @@ class FencePatrolEnv(ParallelEnv[AgentID, NDArray[np.float32], int]):
         """Every robot's observation; ``state``: the fence's flat robot states, if at hand."""
         table = self.engine._obs_table
         if table is not None:
-            obs = table[self.engine.state[0] if state is None else state]
+            obs = table.take(self.engine.state[0] if state is None else state, axis=0)
         else:
             obs = self.engine.observations()[0]
         if self.observe == "team":  # own block, then every robot's block
@@ -434,7 +441,8 @@ class FencePatrolEnv(ParallelEnv[AgentID, NDArray[np.float32], int]):
         if self.record_intruders:
             self._finished = list(events.records[0]) if events.records is not None else []
         row = engine.state[0] if state is None else state
-        masks = self._mask_of[self._robot_ids, row] if self.team else self._mask_of[row]
+        masks = self._mask_of[self._robot_ids, row] if self.team else self._mask_of.take(row,
+                                                                                         axis=0)
         return {agent: {"detected": det, "penetrated": pen, "TimeLimit.truncated": truncated,
                         "action_mask": mask}
                 for agent, det, pen, mask in zip(self.possible_agents, detected, penetrated,
