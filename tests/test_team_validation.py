@@ -33,6 +33,9 @@ MODELS = [
     pytest.param((FenceModel(7, 2, 2, 4, territories=[(0, 2), (2, 6)],
                              sensing={0: 0.9, 2: 0.4}, coupling="independent"), [0.5, 0.7]),
                  id="unequal-independent"),
+    # the ring with free turns (tau = 0) and sensing behind and two ahead
+    pytest.param((FenceModel(8, 2, 0, 4, topology="ring", sensing={-1: 0.4, 0: 0.9, 2: 0.3}),
+                  0.6), id="ring-free-turns"),
 ]
 
 

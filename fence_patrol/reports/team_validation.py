@@ -410,6 +410,6 @@ def format_team_report(result: TeamValidation) -> str:
         lines.append(f"  {name:<11} {row['exact']:.6f}    {row['joint_chain']:.6f}    "
                      f"{row['batch']:.4f} ({row['batch_z']:+.2f})   "
                      f"{row['engine']:.4f} ({row['engine_z']:+.2f})")
-    lines.append(f"{'PASSED' if result.passed else 'FAILED'}: every |z| <= {result.z_limit} "
-                 f"({'yes' if result.passed else 'no'})")
+    lines.append(f"PASSED: every |z| <= {result.z_limit}" if result.passed
+                 else f"FAILED: some |z| > {result.z_limit}")
     return "\n".join(lines)
