@@ -97,7 +97,9 @@ class FencePatrolGymEnv(gymnasium.Env[NDArray[np.float32], np.int64]):
 
     ``num_segments``, ``num_robots``, ``tau``, ``penetration_time``, ``p_detect``, ``intruder``,
     ``attack_rate``, ``max_cycles``, ``render_mode``, ``defender_policy``, ``topology`` and
-    ``record_intruders`` as in :class:`fence_env.patrol.FencePatrolEnv`. The registered id
+    ``record_intruders``, and the keyword-only ``territories``, ``overlap``, ``sensing`` and
+    ``coupling``, as in :class:`fence_env.patrol.FencePatrolEnv` (with territories each
+    robot's block has the longest territory's length). The registered id
     also sets ``max_episode_steps`` = 500 (Gymnasium's ``TimeLimit``), the default
     ``max_cycles``: through ``gymnasium.make`` an episode ends at the smaller of the two, so
     for longer episodes pass both (``max_cycles=n, max_episode_steps=n``); the info's

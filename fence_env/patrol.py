@@ -189,6 +189,11 @@ class FencePatrolEnv(ParallelEnv[AgentID, NDArray[np.float32], int]):
     | d, d+1 | heading +1, heading -1 |
     | d+2 .. d+1+max(tau, 1) | turn phase c = 0 (free), 1, .., tau-1 (one entry if tau = 0) |
 
+    With territories, d is the longest territory's length D = max(d_r) (so every robot's space
+    is the same; a robot's position is within its own territory). With ``observe="team"`` each
+    robot observes ``Box(0, 1, ((k + 1) * (D + 2 + max(tau, 1)),), float32)``: its own block,
+    then robot 0's, robot 1's, ... (the blocks of :meth:`state`).
+
     ## Rewards
 
     | event | ``reward_mode="team"`` | ``reward_mode="section"`` |
@@ -254,7 +259,18 @@ class FencePatrolEnv(ParallelEnv[AgentID, NDArray[np.float32], int]):
       the knowledge-based intruders assume; change it between episodes with
       :meth:`set_defender_policy`;
     - ``reward_mode``: ``"team"`` or ``"section"``;
-    - ``record_intruders``: keep the per-intruder records (:attr:`finished_intruders`).
+    - ``record_intruders``: keep the per-intruder records (:attr:`finished_intruders`);
+    - keyword only, the model's extension (docs/model.md, segments watched by several robots):
+      ``territories`` (one ``(first, last)`` pair of global segments per robot; unequal,
+      overlapping, with gaps), ``overlap`` (the equal sections grown at their inner ends),
+      ``sensing`` (``{offset: probability}`` along the robot's heading; ``p_detect`` defaults
+      to its offset 0, else to 0.9), ``coupling`` (``"coordinated"``: one shared draw per
+      step in :meth:`fence_env.engine.FenceEngine.policy_turns`, or ``"independent"``) and
+      ``observe`` (``"own"`` or ``"team"``). Robots never block each other; every (robot,
+      step) is an independent sensing trial; an intruder counts in the infos and the
+      ``"section"`` rewards of every robot whose territory holds its segment. Only the
+      ``random`` and ``full_knowledge`` intruders handle these models (the latter by
+      :func:`analytic.team_ppd`).
 
     Seeding: only through ``reset(seed=...)``. Keys of ``options`` other than ``"start"`` are
     ignored. ``step`` takes a dict with an action for every live agent and no other key.
