@@ -1,5 +1,9 @@
 """Fast batch Monte Carlo simulation of one robot patrolling its section (numba kernels).
 
+A team on territories with sensing profiles and either coupling (the model's keyword
+arguments) is simulated by :mod:`fence_env.team_batch`, built on this module's generator and
+step tables.
+
 This module is an *independent* implementation of the stepping rule of ``docs/model.md`` (it
 does not call :func:`analytic.model.next_position_heading` nor the ppd engine), so that agreement
 of its estimates with :func:`analytic.ppd.ppd_table` is evidence that both are right.

@@ -20,6 +20,8 @@ followed by the time and the detections / penetrations of the step.
 
 from __future__ import annotations
 
+import itertools
+
 import gymnasium
 import numpy as np
 from numpy.typing import NDArray
@@ -51,6 +53,12 @@ def _segment_marks(engine: FenceEngine, fence: int) -> tuple[list[int], list[int
     return active, detected, penetrated
 
 
+def _boundaries(engine: FenceEngine) -> list[int]:
+    """Where a territory starts or ends (the section lines: 0, d, 2d, .. for the paper's)."""
+    ends = {a for a, _ in engine.model.territories} | {b + 1 for _, b in engine.model.territories}
+    return sorted(ends | {0, engine.model.num_segments})
+
+
 def render_ansi(engine: FenceEngine, fence: int = 0) -> str:
     """One-line text frame of fence ``fence`` (see the module docstring for the characters).
 
@@ -58,7 +66,7 @@ def render_ansi(engine: FenceEngine, fence: int = 0) -> str:
     -------
     str
     """
-    d, k = engine.d, engine.num_robots
+    k = engine.num_robots
     cells = ["."] * engine.model.num_segments
     active, detected, penetrated = _segment_marks(engine, fence)
     for seg in active:
@@ -66,12 +74,13 @@ def render_ansi(engine: FenceEngine, fence: int = 0) -> str:
     for seg in penetrated:
         cells[seg] = "#"
     for r in range(k):
-        seg = r * d + int(engine.pos[fence, r])
+        seg = int(engine.first[r]) + int(engine.pos[fence, r])
         h = int(engine.heading[fence, r])
         cells[seg] = ROBOT_CHARS[(h, bool(engine.phase[fence, r] > 0))]
     for seg in detected:
         cells[seg] = "*"
-    line = "|" + "|".join("".join(cells[r * d:(r + 1) * d]) for r in range(k)) + "|"
+    cuts = _boundaries(engine)
+    line = "|" + "|".join("".join(cells[a:b]) for a, b in itertools.pairwise(cuts)) + "|"
     return (f"{line} t={int(engine.time[fence])} detected={len(detected)} "
             f"penetrated={len(penetrated)}")
 
@@ -93,13 +102,14 @@ def render_rgb(engine: FenceEngine, fence: int = 0) -> NDArray[np.uint8]:
 
     Robots are triangles pointing along their heading (blue when free, orange mid-turn);
     intruders under way are red squares, a detection at this step is green, a completed
-    penetration black. Dark vertical lines separate the sections.
+    penetration black. Dark vertical lines separate the sections (territories: where one
+    starts or ends).
 
     Returns
     -------
     ndarray, uint8, shape (64, 24 * N, 3)
     """
-    n, d, k = engine.model.num_segments, engine.d, engine.num_robots
+    n, k = engine.model.num_segments, engine.num_robots
     img = np.empty((HEIGHT, CELL * n, 3), dtype=np.uint8)
     img[:] = BACKGROUND
     fence_row = CELL + 4
@@ -107,8 +117,8 @@ def render_rgb(engine: FenceEngine, fence: int = 0) -> NDArray[np.uint8]:
     for seg in range(n + 1):
         x = min(seg * CELL, CELL * n - 1)
         img[fence_row - 2:fence_row + 5, x] = FENCE
-    for r in range(k + 1):
-        x = min(r * d * CELL, CELL * n - 2)
+    for cut in _boundaries(engine):
+        x = min(cut * CELL, CELL * n - 2)
         img[:, x:x + 2] = SECTION_LINE
     active, detected, penetrated = _segment_marks(engine, fence)
     low = fence_row + 8
@@ -123,7 +133,7 @@ def render_rgb(engine: FenceEngine, fence: int = 0) -> NDArray[np.uint8]:
     for seg in detected:
         square(seg, DETECTED)
     for r in range(k):
-        seg = r * d + int(engine.pos[fence, r])
+        seg = int(engine.first[r]) + int(engine.pos[fence, r])
         h = int(engine.heading[fence, r])
         colour = ROBOT_TURNING if engine.phase[fence, r] > 0 else ROBOT_FREE
         block = img[0:CELL, seg * CELL:(seg + 1) * CELL]

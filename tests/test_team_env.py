@@ -11,7 +11,7 @@ import gymnasium
 import numpy as np
 import pytest
 from gymnasium.utils.env_checker import check_env
-from pettingzoo.test import api_test, parallel_api_test
+from pettingzoo.test import api_test, parallel_api_test, render_test
 
 import fence_env
 from analytic.errors import ParameterError
@@ -156,3 +156,19 @@ def test_bad_team_arguments_are_named() -> None:
         fence_env.parallel_env(sensing={0: 0.5}, p_detect=0.9)
     assert fence_env.parallel_env(sensing={0: 0.5, 1: 0.2}).model.p_detect == 0.5
     assert fence_env.parallel_env().model.p_detect == 0.9  # the envs' default is unchanged
+
+
+def test_render_places_robots_on_their_territories() -> None:
+    env = fence_env.parallel_env(num_segments=8, num_robots=2, territories=[(0, 4), (3, 7)],
+                                 render_mode="ansi", attack_rate=0.0)
+    env.reset(seed=0, options={"start": [[4, 1, 0], [0, 0, 0]]})
+    frame = env.render()
+    assert isinstance(frame, str)
+    # cuts at every territory start / end (0, 3, 5, 8): robot 0 at 4 facing -, robot 1 at 3
+    assert frame.startswith("|...|><|...|")
+    render_test(lambda render_mode=None: fence_env.env(num_segments=8, num_robots=2, overlap=1,
+                                                       render_mode=render_mode))
+    image = fence_env.parallel_env(num_segments=8, num_robots=2, overlap=1,
+                                   render_mode="rgb_array")
+    image.reset(seed=0)
+    assert image.render().shape == (64, 24 * 8, 3)
