@@ -155,6 +155,13 @@ class FenceVecEnv(VecEnv):
         if intruder_scope not in SCOPES:
             raise ValueError(f"intruder_scope must be one of {SCOPES}, got {intruder_scope!r}")
         self.intruder_scope = intruder_scope
+        if not model.is_partition and (intruder_scope == "section" or episodes == "strike"):
+            # a section's own intruder (and the strike episodes built on it) needs sections
+            raise ParameterError(
+                "intruder_scope", f"territories or sensing ({model.territories}, "
+                                  f"{model.sensing}) need intruder_scope='fence' and "
+                                  f"episodes='arrivals', got {intruder_scope!r} and "
+                                  f"{episodes!r}")
         if not isinstance(reward_centering, bool):
             raise ValueError(f"reward_centering must be a bool, got {reward_centering!r}")
         self.reward_centering = reward_centering

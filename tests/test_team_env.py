@@ -172,3 +172,18 @@ def test_render_places_robots_on_their_territories() -> None:
                                    render_mode="rgb_array")
     image.reset(seed=0)
     assert image.render().shape == (64, 24 * 8, 3)
+
+
+def test_sb3_vec_env_runs_team_models_with_fence_intruders() -> None:
+    pytest.importorskip("stable_baselines3")
+    from agents.vec_env import FenceVecEnv
+
+    model = FenceModel(12, 3, 1, 5, 0.9, overlap=1)
+    with pytest.raises(ParameterError, match="intruder_scope"):
+        FenceVecEnv(model, num_fences=2)  # the default scope is one intruder per section
+    env = FenceVecEnv(model, num_fences=2, intruder="full_knowledge", intruder_scope="fence",
+                      reward_mode="team", seed=0)
+    obs = env.reset()
+    assert obs.shape == (6, env.engine.observation_size)
+    obs, rewards, dones, _ = env.step(np.zeros(6, dtype=np.int64))
+    assert rewards.shape == dones.shape == (6,)
