@@ -213,7 +213,10 @@ class FenceEngine:
     Parameters
     ----------
     model : FenceModel
-        N, k, tau, t, p_d and topology.
+        N, k, tau, t, p_d and topology; with territories or sensing (``model.is_partition``
+        False) every robot moves on its own territory and every (robot, step) with a positive
+        sensing probability for an intruder's segment is an independent detection trial
+        (docs/model.md); ``model.coupling`` is how :meth:`policy_turns` draws.
     num_envs : int
         B, the number of independent fences.
     intruder : str or Intruder
@@ -223,7 +226,7 @@ class FenceEngine:
         Probability that an intruder arrives at a time step, in [0, 1].
     defender_policy : float or array_like, shape (d, 2)
         Straight-probabilities the knowledge-based intruders assume (and :meth:`policy_turns`
-        samples from).
+        samples from); with territories also one (d_r, 2) table (or constant) per robot.
     reward_mode : {"team", "section"}
     record : bool
         Keep each intruder's arrival states and return records of finished intruders.

@@ -335,8 +335,14 @@ class FencePatrolEnv(ParallelEnv[AgentID, NDArray[np.float32], int]):
     # ------------------------------------------------------------------ policy
     @property
     def defender_policy(self) -> FloatArray:
-        """The (d, 2) straight-probability table the intruders assume (a copy)."""
+        """The (d, 2) straight-probability table the intruders assume (a copy); with one table
+        per robot see :attr:`defender_policies`."""
         return self.engine.defender_policy.copy()
+
+    @property
+    def defender_policies(self) -> tuple[FloatArray, ...]:
+        """One (d_r, 2) straight-probability table per robot (copies)."""
+        return tuple(table.copy() for table in self.engine.defender_policies)
 
     def set_defender_policy(self, table: ArrayLike) -> None:
         """Tell the knowledge-based intruders the robots' policy (takes effect at the next
@@ -344,8 +350,9 @@ class FencePatrolEnv(ParallelEnv[AgentID, NDArray[np.float32], int]):
 
         Parameters
         ----------
-        table : float or array_like, shape (d, 2)
-            Straight-probability of every free state (pos, heading index).
+        table : float, array_like of shape (d, 2), or one (d_r, 2) table per robot
+            Straight-probability of every free state (pos, heading index); with territories
+            of unequal length one table (or constant) per robot.
         """
         self.engine.set_defender_policy(table)
 
