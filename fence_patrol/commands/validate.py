@@ -35,7 +35,8 @@ from fence_patrol.reports.validation import (
 HELP = "Monte Carlo validation against the exact ppd"
 DESCRIPTION = ("Monte Carlo validation: simulate the patrol (fence_env.batch) and compare "
                "every ppd cell, state value and long-run objective with the exact analysis, "
-               "with Wilson intervals.")
+               "with Wilson intervals. With --num-robots: a team on territories with sensing, "
+               "its ppd cells and four objectives against analytic.team in both simulators.")
 
 _positive_int = int_at_least(1)
 _non_negative_int = int_at_least(0)
@@ -78,9 +79,11 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     out.add_argument("--cells", action="store_true", help="also print every cell")
     out.add_argument("--no-progress", action="store_true", help="never show a progress bar")
     team = parser.add_argument_group(
-        "team (territories, sensing, couplings): given --num-robots, the whole fence of "
-        "--num-segments is validated against analytic.team_ppd / team_value, in both "
-        "simulators (the batch one and the env's engine), with scores in standard errors")
+        "team (territories, sensing, couplings)",
+        "given --num-robots, the whole fence of --num-segments is validated against "
+        "analytic.team_ppd / team_value in both simulators (the batch one and the env's "
+        "engine), with scores in standard errors; --n, --seed, --chains, --chain-steps and "
+        "--burn-in as above (--chains >= 10)")
     team.add_argument("--num-robots", type=_positive_int, default=None, metavar="K",
                       help="robots; switches to the team validation")
     team.add_argument("--num-segments", type=_positive_int, default=None, metavar="N",
