@@ -539,12 +539,14 @@ def _stationary(block: sp.csr_matrix) -> FloatArray:
     n = block.shape[0]
     if n <= _DENSE_CLASS:
         return stationary_distribution(block.toarray())
-    # pi (I - P) = 0 with sum(pi) = 1: transpose, replace the last equation by the sum
-    system = (sp.identity(n, format="csr") - block).T.tolil()
-    system[n - 1, :] = np.ones(n)
-    rhs = np.zeros(n)
-    rhs[n - 1] = 1.0
-    pi = np.clip(np.asarray(spsolve(system.tocsc(), rhs)), 0.0, None)
+    # pi (I - P) = 0: fix pi_0 = 1 and solve the other n - 1 balance equations. For an
+    # irreducible chain that principal block of (I - P)^T is a non-singular M-matrix, and it
+    # stays as sparse as P (no dense normalisation row, which would fill the factors in).
+    system = (sp.identity(n, format="csr") - block).T.tocsc()
+    rest = system[1:, 1:]
+    rhs = -system[1:, 0].toarray().ravel()
+    pi = np.concatenate([[1.0], np.asarray(spsolve(rest, rhs))])
+    pi = np.clip(pi, 0.0, None)
     result: FloatArray = pi / pi.sum()
     return result
 

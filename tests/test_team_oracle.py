@@ -318,3 +318,12 @@ def test_general_path_reproduces_the_one_robot_values() -> None:
                 got = _team_value(model, pols, objective, ((0, 0, 0), (0, 0, 0)),  # type: ignore[arg-type]
                                   fast=False)
                 assert abs(got - policy_value(4, 5, tau, 0.8, policy, objective)) <= EXACT
+
+
+def test_sparse_stationary_path_matches(monkeypatch: pytest.MonkeyPatch) -> None:
+    """Closed classes above the GTH size go through the sparse solve: force it on a small case."""
+    import analytic.team
+    monkeypatch.setattr(analytic.team, "_DENSE_CLASS", 0)
+    case = VALUE_CASES[1]
+    for coupling in ("coordinated", "independent"):
+        _check_values(case, coupling, _policies(case[1], 11), [(0, 0, 0)] * len(case[1]))
