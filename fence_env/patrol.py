@@ -47,6 +47,47 @@ def check_seed(seed: object) -> int | None:
     return int(seed)
 
 
+#: what each robot observes: ``"own"`` its own state, ``"team"`` its own and every robot's
+OBSERVE_MODES: tuple[str, ...] = ("own", "team")
+
+#: ``p_detect`` of the envs when neither it nor a sensing profile is given
+DEFAULT_P_DETECT = 0.9
+
+
+def env_model(num_segments: int, num_robots: int, tau: int, penetration_time: int,
+              p_detect: float | None, topology: str, territories: Any = None, overlap: int = 0,
+              sensing: Any = None, coupling: str = "coordinated") -> FenceModel:
+    """The :class:`FenceModel` of the envs' arguments.
+
+    ``p_detect=None``: 0.9 without a sensing profile, the profile's offset-0 entry with one.
+    """
+    if p_detect is None and sensing is None:
+        p_detect = DEFAULT_P_DETECT
+    extra: dict[str, Any] = {}
+    if p_detect is not None:
+        extra["p_detect"] = p_detect
+    return FenceModel(num_segments, num_robots, tau, penetration_time, topology=topology,  # type: ignore[arg-type]
+                      territories=territories, overlap=overlap, sensing=sensing,
+                      coupling=coupling, **extra)  # type: ignore[arg-type]
+
+
+def robot_action_masks(model: FenceModel) -> NDArray[np.int8]:
+    """:func:`action_mask_table` of every robot on its own territory, padded to the longest.
+
+    Returns
+    -------
+    ndarray, int8, shape (k, 2 * max(d_r) * max(tau, 1), 2)
+        ``[r, s, a]``; rows of states robot r cannot be in (pos >= d_r) are ``[1, 1]``.
+    """
+    lengths = model.territory_lengths
+    width = max(model.tau, 1)
+    out = np.ones((model.num_robots, 2 * max(lengths) * width, 2), dtype=np.int8)
+    for r, d_r in enumerate(lengths):
+        section = FenceModel(d_r, 1, model.tau, topology=model.topology)
+        out[r, :2 * d_r * width] = action_mask_table(section)
+    return out
+
+
 def action_mask_table(model: FenceModel) -> NDArray[np.int8]:
     """The action mask of every flat robot state: which actions are worth choosing.
 
@@ -148,6 +189,11 @@ class FencePatrolEnv(ParallelEnv[AgentID, NDArray[np.float32], int]):
     | d, d+1 | heading +1, heading -1 |
     | d+2 .. d+1+max(tau, 1) | turn phase c = 0 (free), 1, .., tau-1 (one entry if tau = 0) |
 
+    With territories, d is the longest territory's length D = max(d_r) (so every robot's space
+    is the same; a robot's position is within its own territory). With ``observe="team"`` each
+    robot observes ``Box(0, 1, ((k + 1) * (D + 2 + max(tau, 1)),), float32)``: its own block,
+    then robot 0's, robot 1's, ... (the blocks of :meth:`state`).
+
     ## Rewards
 
     | event | ``reward_mode="team"`` | ``reward_mode="section"`` |
@@ -213,7 +259,18 @@ class FencePatrolEnv(ParallelEnv[AgentID, NDArray[np.float32], int]):
       the knowledge-based intruders assume; change it between episodes with
       :meth:`set_defender_policy`;
     - ``reward_mode``: ``"team"`` or ``"section"``;
-    - ``record_intruders``: keep the per-intruder records (:attr:`finished_intruders`).
+    - ``record_intruders``: keep the per-intruder records (:attr:`finished_intruders`);
+    - keyword only, the model's extension (docs/model.md, segments watched by several robots):
+      ``territories`` (one ``(first, last)`` pair of global segments per robot; unequal,
+      overlapping, with gaps), ``overlap`` (the equal sections grown at their inner ends),
+      ``sensing`` (``{offset: probability}`` along the robot's heading; ``p_detect`` defaults
+      to its offset 0, else to 0.9), ``coupling`` (``"coordinated"``: one shared draw per
+      step in :meth:`fence_env.engine.FenceEngine.policy_turns`, or ``"independent"``) and
+      ``observe`` (``"own"`` or ``"team"``). Robots never block each other; every (robot,
+      step) is an independent sensing trial; an intruder counts in the infos and the
+      ``"section"`` rewards of every robot whose territory holds its segment. Only the
+      ``random`` and ``full_knowledge`` intruders handle these models (the latter by
+      :func:`analytic.team_ppd`).
 
     Seeding: only through ``reset(seed=...)``. Keys of ``options`` other than ``"start"`` are
     ignored. ``step`` takes a dict with an action for every live agent and no other key.
@@ -227,12 +284,19 @@ class FencePatrolEnv(ParallelEnv[AgentID, NDArray[np.float32], int]):
     }
 
     def __init__(self, num_segments: int = 24, num_robots: int = 3, tau: int = 1,
-                 penetration_time: int = 12, p_detect: float = 0.9,
+                 penetration_time: int = 12, p_detect: float | None = None,
                  intruder: str | Intruder = "random", attack_rate: float = 0.1,
                  max_cycles: int = 500, render_mode: str | None = None,
                  defender_policy: ArrayLike = 0.5, reward_mode: str = "team",
-                 topology: str = "line", record_intruders: bool = False) -> None:
-        model = FenceModel(num_segments, num_robots, tau, penetration_time, p_detect, topology)  # type: ignore[arg-type]
+                 topology: str = "line", record_intruders: bool = False, *,
+                 territories: Any = None, overlap: int = 0, sensing: Any = None,
+                 coupling: str = "coordinated", observe: str = "own") -> None:
+        model = env_model(num_segments, num_robots, tau, penetration_time, p_detect, topology,
+                          territories, overlap, sensing, coupling)
+        if observe not in OBSERVE_MODES:
+            raise ParameterError("observe", f"observe must be one of {OBSERVE_MODES}, "
+                                            f"got {observe!r}")
+        self.observe = observe
         self.max_cycles = check_int("max_cycles", max_cycles)
         self.render_mode = check_render_mode(render_mode)
         if not isinstance(record_intruders, bool | np.bool_):
@@ -243,18 +307,21 @@ class FencePatrolEnv(ParallelEnv[AgentID, NDArray[np.float32], int]):
         self.engine = FenceEngine(model, num_envs=1, intruder=intruder, attack_rate=attack_rate,
                                   defender_policy=defender_policy, reward_mode=reward_mode,
                                   record=self.record_intruders)
-        k, d = model.num_robots, model.section_length
+        k, d = model.num_robots, self.engine.d
         self.possible_agents: list[AgentID] = [f"robot_{r}" for r in range(k)]
         self.agents: list[AgentID] = []
         size = self.engine.observation_size
+        obs_size = size * (k + 1) if observe == "team" else size
         self.observation_spaces = {
-            agent: spaces.Box(0.0, 1.0, (size,), dtype=np.float32)
+            agent: spaces.Box(0.0, 1.0, (obs_size,), dtype=np.float32)
             for agent in self.possible_agents}
         self.action_spaces = {agent: spaces.Discrete(2) for agent in self.possible_agents}
         self.state_space = spaces.Box(0.0, 1.0, (k * size,), dtype=np.float32)
         self.num_cycles = 0
         self._rng: np.random.Generator | None = None
-        self._mask_of = action_mask_table(model)
+        self.team = self.engine.team
+        self._mask_of = robot_action_masks(model) if self.team else action_mask_table(model)
+        self._robot_ids = np.arange(k)
         self._finished: list[IntruderRecord] = []
         self.d = d
 
@@ -268,8 +335,14 @@ class FencePatrolEnv(ParallelEnv[AgentID, NDArray[np.float32], int]):
     # ------------------------------------------------------------------ policy
     @property
     def defender_policy(self) -> FloatArray:
-        """The (d, 2) straight-probability table the intruders assume (a copy)."""
+        """The (d, 2) straight-probability table the intruders assume (a copy); with one table
+        per robot see :attr:`defender_policies`."""
         return self.engine.defender_policy.copy()
+
+    @property
+    def defender_policies(self) -> tuple[FloatArray, ...]:
+        """One (d_r, 2) straight-probability table per robot (copies)."""
+        return tuple(table.copy() for table in self.engine.defender_policies)
 
     def set_defender_policy(self, table: ArrayLike) -> None:
         """Tell the knowledge-based intruders the robots' policy (takes effect at the next
@@ -277,8 +350,9 @@ class FencePatrolEnv(ParallelEnv[AgentID, NDArray[np.float32], int]):
 
         Parameters
         ----------
-        table : float or array_like, shape (d, 2)
-            Straight-probability of every free state (pos, heading index).
+        table : float, array_like of shape (d, 2), or one (d_r, 2) table per robot
+            Straight-probability of every free state (pos, heading index); with territories
+            of unequal length one table (or constant) per robot.
         """
         self.engine.set_defender_policy(table)
 
@@ -315,48 +389,87 @@ class FencePatrolEnv(ParallelEnv[AgentID, NDArray[np.float32], int]):
                                "call reset() first")
         turn = self._turns(actions)
         assert self._rng is not None  # set by reset
-        events = self.engine.step(turn, self._rng)
+        events = self.engine.step_one(turn, self._rng)
         self.num_cycles += 1
         truncated = self.num_cycles >= self.max_cycles
-        row = events.rewards[0].tolist()
         agents = self.agents
-        observations = self._observations()
-        rewards = {agent: row[r] for r, agent in enumerate(agents)}
+        state = self.engine.state[0]
+        observations = self._observations(state)
+        if self.engine._last_marked:  # some intruder finished: rewards may be non-zero
+            rewards = dict(zip(agents, events.rewards[0].tolist(), strict=True))
+        else:
+            rewards = dict.fromkeys(agents, 0.0)
         terminations = dict.fromkeys(agents, False)
         truncations = dict.fromkeys(agents, truncated)
-        infos = self._infos(events, truncated)
+        infos = self._infos(events, truncated, state)
         if truncated:
             self.agents = []
         if self.render_mode == "human":
             self.render()
         return observations, rewards, terminations, truncations, infos
 
-    def _turns(self, actions: dict[AgentID, Any]) -> NDArray[np.bool_]:
-        """The (1, k) turn decisions of an action dict, validated."""
-        check_action_keys(actions, self.agents)
-        turn = [action_value(f"actions[{agent!r}]", actions[agent]) for agent in self.agents]
-        return np.array(turn, dtype=bool).reshape(1, -1)
+    def _turns(self, actions: dict[AgentID, Any]) -> list[bool]:
+        """The k turn decisions of an action dict, validated."""
+        agents = self.agents
+        # Fast path: a dict of exactly the live agents holding Python ints 0 / 1.
+        if type(actions) is dict and len(actions) == len(agents):
+            try:
+                values = [actions[agent] for agent in agents]
+            except KeyError:
+                values = None
+            if values is not None:
+                turns = []
+                for v in values:
+                    if type(v) is not int or not (v == 0 or v == 1):
+                        break
+                    turns.append(v == 1)
+                else:
+                    return turns
+                return [action_value(f"actions[{agent!r}]", v)
+                        for agent, v in zip(agents, values, strict=True)]
+        check_action_keys(actions, agents)
+        return [action_value(f"actions[{agent!r}]", actions[agent]) for agent in agents]
 
-    def _observations(self) -> dict[AgentID, NDArray[np.float32]]:
-        obs = self.engine.observations()[0]
-        return {agent: obs[r] for r, agent in enumerate(self.possible_agents)}
+    def _observations(self, state: NDArray[np.int64] | None = None
+                      ) -> dict[AgentID, NDArray[np.float32]]:
+        """Every robot's observation; ``state``: the fence's flat robot states, if at hand."""
+        table = self.engine._obs_table
+        if table is not None:
+            obs = table.take(self.engine.state[0] if state is None else state, axis=0)
+        else:
+            obs = self.engine.observations()[0]
+        if self.observe == "team":  # own block, then every robot's block
+            team = obs.reshape(-1)
+            return {agent: np.concatenate([obs[r], team])
+                    for r, agent in enumerate(self.possible_agents)}
+        return dict(zip(self.possible_agents, obs, strict=True))
 
-    def _infos(self, events: EngineStep, truncated: bool) -> dict[AgentID, dict[str, Any]]:
+    def _infos(self, events: EngineStep, truncated: bool,
+               state: NDArray[np.int64] | None = None) -> dict[AgentID, dict[str, Any]]:
         engine = self.engine
         k = self.model.num_robots
-        if events.detected[0] or events.penetrated[0]:
-            # The slots marked at these events, counted by the robot owning their segment.
-            owner = engine.intruder_segment[0] // self.d
-            detected = np.bincount(owner[engine.last_detected[0]], minlength=k).tolist()
-            penetrated = np.bincount(owner[engine.last_penetrated[0]], minlength=k).tolist()
+        if engine._last_marked and (events.detected[0] or events.penetrated[0]):
+            # The slots marked at these events, counted by the robot owning their segment
+            # (with territories: by every robot whose territory holds it).
+            if self.team:
+                covers = engine._covers[engine.intruder_segment[0]]  # (t, k)
+                detected = covers[engine.last_detected[0]].sum(axis=0).tolist()
+                penetrated = covers[engine.last_penetrated[0]].sum(axis=0).tolist()
+            else:
+                owner = engine.intruder_segment[0] // self.d
+                detected = np.bincount(owner[engine.last_detected[0]], minlength=k).tolist()
+                penetrated = np.bincount(owner[engine.last_penetrated[0]], minlength=k).tolist()
         else:
             detected = penetrated = [0] * k
         if self.record_intruders:
             self._finished = list(events.records[0]) if events.records is not None else []
-        masks = self._mask_of[engine.state[0]]
-        return {agent: {"detected": detected[r], "penetrated": penetrated[r],
-                        "TimeLimit.truncated": truncated, "action_mask": masks[r]}
-                for r, agent in enumerate(self.possible_agents)}
+        row = engine.state[0] if state is None else state
+        masks = self._mask_of[self._robot_ids, row] if self.team else self._mask_of.take(row,
+                                                                                         axis=0)
+        return {agent: {"detected": det, "penetrated": pen, "TimeLimit.truncated": truncated,
+                        "action_mask": mask}
+                for agent, det, pen, mask in zip(self.possible_agents, detected, penetrated,
+                                                 masks, strict=True)}
 
     def render(self) -> str | NDArray[np.uint8] | None:
         return render_frame(self.engine, self.render_mode)
