@@ -39,7 +39,13 @@ from analytic.polynomial import (
     visit_distribution_table,
 )
 from analytic.ppd import fence_ppd, first_arrival_table, ppd_row, ppd_table
-from analytic.team import robot_ppd_table, team_ppd, team_value
+from analytic.team import (
+    joint_policy_ppd,
+    joint_policy_value,
+    robot_ppd_table,
+    team_ppd,
+    team_value,
+)
 
 __all__ = [
     "HEADINGS",
@@ -59,6 +65,8 @@ __all__ = [
     "forced_turns",
     "game_value",
     "game_value_bound",
+    "joint_policy_ppd",
+    "joint_policy_value",
     "long_run_frequencies",
     "next_position_heading",
     "opp_table",

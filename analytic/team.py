@@ -76,8 +76,8 @@ from analytic.ppd import (
     _target_block,
 )
 
-__all__ = ["JOINT_BYTES_LIMIT", "JOINT_STATES_LIMIT", "robot_ppd_table", "team_policies",
-           "team_ppd", "team_states", "team_value"]
+__all__ = ["JOINT_BYTES_LIMIT", "JOINT_STATES_LIMIT", "joint_policy_ppd", "joint_policy_value",
+           "robot_ppd_table", "team_policies", "team_ppd", "team_states", "team_value"]
 
 #: most joint states of a product space the team functions build (its chain or ppd table)
 JOINT_STATES_LIMIT = 10**7
@@ -384,8 +384,8 @@ def _robot_chains(model: FenceModel, policies: list[FloatArray]) -> list[_Robot]
     return robots
 
 
-def _outcomes(robots: list[_Robot], states: IntArray, coupling: str
-              ) -> tuple[IntArray, FloatArray]:
+def _outcomes(robots: list[_Robot], states: IntArray, coupling: str,
+              theta: FloatArray | None = None) -> tuple[IntArray, FloatArray]:
     """Successor states and probabilities of a batch of joint states.
 
     Parameters
@@ -401,7 +401,9 @@ def _outcomes(robots: list[_Robot], states: IntArray, coupling: str
         ``2 ** K`` with independent draws; outcomes of probability 0 are kept with weight 0.
     """
     batch, k = states.shape
-    theta = np.stack([robot.threshold[states[:, i]] for i, robot in enumerate(robots)], axis=1)
+    if theta is None:  # per-robot policies; a joint policy passes its own (B, K)
+        theta = np.stack([robot.threshold[states[:, i]] for i, robot in enumerate(robots)],
+                         axis=1)
     straight_next = np.stack([robot.straight_next[states[:, i]] for i, robot in enumerate(robots)],
                              axis=1)
     turn_next = np.stack([robot.turn_next[states[:, i]] for i, robot in enumerate(robots)], axis=1)
@@ -552,8 +554,12 @@ def _stationary(block: sp.csr_matrix) -> FloatArray:
 
 
 def _explore(robots: list[_Robot], members: list[int], start: tuple[int, ...],
-             coupling: str) -> _Chain:
-    """Breadth-first search of the joint chain of ``robots`` from ``start`` (flat states)."""
+             coupling: str, joint: FloatArray | None = None) -> _Chain:
+    """Breadth-first search of the joint chain of ``robots`` from ``start`` (flat states).
+
+    ``joint``: a joint policy, straight-probabilities ``(prod n_r, K)`` by joint code (then
+    ``coupling`` must be ``"independent"``: independent draws given the joint state).
+    """
     sizes = [robot.n for robot in robots]
     strides = _strides(sizes)
     start_code = int(np.dot(np.asarray(start, dtype=np.int64), strides))
@@ -563,7 +569,8 @@ def _explore(robots: list[_Robot], members: list[int], start: tuple[int, ...],
     targets: list[IntArray] = []
     weights: list[FloatArray] = []
     while frontier.size:
-        succ, prob = _outcomes(robots, _decode(frontier, sizes), coupling)
+        succ, prob = _outcomes(robots, _decode(frontier, sizes), coupling,
+                               None if joint is None else joint[frontier])
         codes = succ @ strides                                         # (B, O)
         keep = prob > 0.0
         sources.append(np.repeat(frontier, codes.shape[1])[keep.ravel()])
@@ -864,4 +871,121 @@ def _ring_value(model: FenceModel, policy: FloatArray, objective: Objective,
     freq = chain.frequencies.ravel()
     if objective == "blind":
         return float((freq @ table).min())
+    return float(freq @ (strong if objective == "strong_avg" else weak))
+
+
+# ----------------------------------------------------------------------------- joint policies
+def _check_joint_policy(model: FenceModel, joint_policy: ArrayLike) -> FloatArray:
+    """Validate a joint policy; returns it as ``(prod n_r, k)`` by joint code (C order)."""
+    sizes = tuple(2 * d * max(model.tau, 1) for d in model.territory_lengths)
+    shape = (*sizes, model.num_robots)
+    try:
+        arr = np.asarray(joint_policy, dtype=np.float64)
+    except (ValueError, TypeError):
+        raise ParameterError(
+            "joint_policy", f"joint_policy must be an array of shape {shape} of probabilities, "
+                            f"got {joint_policy!r}") from None
+    if arr.shape != shape:
+        raise ParameterError(
+            "joint_policy", f"joint_policy must have shape {shape} (each robot's flat state, "
+                            f"then the robot), got shape {arr.shape}")
+    bad = ~((arr >= 0.0) & (arr <= 1.0))
+    if bad.any():
+        idx = tuple(int(i) for i in np.argwhere(bad)[0])
+        raise ParameterError(
+            "joint_policy", f"joint_policy must hold probabilities in [0, 1], got "
+                            f"{float(arr[idx])!r} at {idx}")
+    _check_joint_size(sizes, 2 ** model.num_robots, model.num_segments, "the joint policy")
+    return np.ascontiguousarray(arr.reshape(-1, model.num_robots))
+
+
+def _joint_policy_table(model: FenceModel, robots: list[_Robot], joint: FloatArray
+                        ) -> FloatArray:
+    """ppd of every segment from every joint state under a joint policy, ``(prod n_r, N)``:
+    the backward recursion ``G_r = M * (P G_{r+1})`` on the whole product space."""
+    sizes = [robot.n for robot in robots]
+    count = math.prod(sizes)
+    states = _decode(np.arange(count, dtype=np.int64), sizes)
+    succ, prob = _outcomes(robots, states, "independent", joint)
+    codes = succ @ _strides(sizes)
+    rows = np.repeat(np.arange(count), codes.shape[1])
+    matrix = sp.csr_matrix((prob.ravel(), (rows, codes.ravel())), shape=(count, count))
+    step_miss = np.ones((count, model.num_segments))
+    for i, robot in enumerate(robots):
+        step_miss *= robot.miss[states[:, i]]
+    g = np.ones((count, model.num_segments))
+    for _ in range(model.penetration_time):
+        g = step_miss * (matrix @ g)
+    result: FloatArray = 1.0 - g
+    return result
+
+
+def _line_only(model: FenceModel) -> None:
+    if model.topology == "ring":
+        raise ParameterError(
+            "topology", "topology: joint policies are for the line (the ring's robots move in "
+                        "unison)")
+
+
+def joint_policy_ppd(model: FenceModel, joint_policy: ArrayLike, states: object) -> FloatArray:
+    """ppd of every global segment from one joint state under a joint policy.
+
+    A *joint policy* gives each robot a straight-probability that depends on the whole joint
+    state (robots that see each other); given the joint state the robots draw independently
+    (``model.coupling`` is not used).
+
+    Parameters
+    ----------
+    model : FenceModel
+        The line.
+    joint_policy : array_like, shape (n_0, ..., n_{k-1}, k)
+        ``[s_0, ..., s_{k-1}, r]``: robot r's straight-probability in the joint state of flat
+        states ``s_r = (pos * 2 + h) * max(tau, 1) + c`` (it matters only where robot r has a
+        choice).
+    states : sequence of k triples ``(pos, h, c)``
+
+    Returns
+    -------
+    ndarray, float64, shape (N,)
+    """
+    model = _check_model(model)
+    _line_only(model)
+    joint = _check_joint_policy(model, joint_policy)
+    start = team_states(model, states)
+    robots = _robot_chains(model, [np.full((d, 2), 0.5) for d in model.territory_lengths])
+    table = _joint_policy_table(model, robots, joint)
+    flat = [_section_of(model, r).state_index(*s) for r, s in enumerate(start)]
+    return np.array(table[int(np.dot(flat, _strides([robot.n for robot in robots])))])
+
+
+def joint_policy_value(model: FenceModel, joint_policy: ArrayLike, objective: Objective | str,
+                       start: object = None) -> float:
+    """Long-run value of a joint policy (see :func:`joint_policy_ppd`) on the team's joint
+    chain from ``start`` (default every robot at ``(0, 0, 0)``); the objectives of
+    :func:`team_value`. The whole joint chain is used (a robot's move depends on every
+    robot's state, so no sub-team is Markov on its own)."""
+    model = _check_model(model)
+    _line_only(model)
+    objective = check_objective(objective)
+    joint = _check_joint_policy(model, joint_policy)
+    first = team_states(model, [(0, 0, 0)] * model.num_robots if start is None else start,
+                        name="start")
+    robots = _robot_chains(model, [np.full((d, 2), 0.5) for d in model.territory_lengths])
+    table = _joint_policy_table(model, robots, joint)
+    flat = tuple(_section_of(model, r).state_index(*s) for r, s in enumerate(first))
+    chain = _explore(robots, list(range(model.num_robots)), flat, "independent", joint)
+    ppd = table[chain.codes]                                            # (n, N)
+    states = chain.states
+    segments = np.stack([robots[r].segment[states[:, r]] for r in range(model.num_robots)],
+                        axis=1)
+    occupied = (segments[:, :, None] == np.arange(model.num_segments)[None, None, :]).any(axis=1)
+    free = (~occupied).sum(axis=1)
+    strong = np.where(free > 0, np.where(occupied, np.inf, ppd).min(axis=1), EMPTY_VALUE)
+    weak = np.where(free > 0, np.where(occupied, 0.0, ppd).sum(axis=1) / np.maximum(free, 1),
+                    EMPTY_VALUE)
+    if objective == "strong":
+        return float(strong[chain.recurrent()].min())
+    freq = chain.frequencies()
+    if objective == "blind":
+        return float((freq @ ppd).min())
     return float(freq @ (strong if objective == "strong_avg" else weak))

@@ -11,6 +11,8 @@ from analytic.objectives import OBJECTIVES, policy_value
 from analytic.ppd import fence_ppd, ppd_table
 from analytic.team import (
     _team_value,
+    joint_policy_ppd,
+    joint_policy_value,
     robot_ppd_table,
     team_policies,
     team_ppd,
@@ -95,6 +97,11 @@ def test_eight_robots_with_overlap_are_exact_where_they_decompose() -> None:
     (lambda m: robot_ppd_table(m, 2, 0.5), "robot", r"robot must be < num_robots=2, got 2"),
     (lambda m: robot_ppd_table(m, 0, np.full((3, 2), 0.5)), "policy", r"\(4, 2\)"),
     (lambda m: team_ppd("m", 0.5, []), "model", r"FenceModel"),
+    (lambda m: joint_policy_ppd(m, np.full((8, 8, 2), 0.5), [(0, 0, 0)] * 2), "joint_policy",
+     r"shape \(8, 10, 2\)"),
+    (lambda m: joint_policy_value(m, np.full((8, 10, 2), 1.5), "weak"), "joint_policy",
+     r"1\.5 at \(0, 0, 0\)"),
+    (lambda m: joint_policy_value(m, np.full((8, 10, 2), 0.5), "x"), "objective", r"'x'"),
 ])
 def test_bad_input(call: object, parameter: str, pattern: str) -> None:
     model = FenceModel(9, 2, 1, 4, territories=((0, 3), (4, 8)))

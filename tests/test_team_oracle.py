@@ -29,6 +29,8 @@ from analytic.team import (
     _team_value,
     _value_by_segments,
     _value_on_team_chain,
+    joint_policy_ppd,
+    joint_policy_value,
     robot_ppd_table,
     team_policies,
     team_ppd,
@@ -71,7 +73,10 @@ def joint_moves(states: Sequence[Triple], policies: Sequence[np.ndarray],
                 ) -> list[tuple[float, tuple[Triple, ...]]]:
     """Every outcome of one joint step: (probability, next joint state)."""
     deciding = [r for r, s in enumerate(states) if decides(s, lengths[r], tau)]
-    p = {r: float(policies[r][states[r][0], states[r][1]]) for r in deciding}
+    if callable(policies):  # a joint policy: (robot, joint state) -> straight-probability
+        p = {r: float(policies(r, tuple(states))) for r in deciding}
+    else:
+        p = {r: float(policies[r][states[r][0], states[r][1]]) for r in deciding}
     outcomes: list[tuple[float, dict[int, bool]]] = []
     if coupling == "coordinated":
         cuts = sorted({0.0, 1.0, *p.values()})
@@ -327,3 +332,37 @@ def test_sparse_stationary_path_matches(monkeypatch: pytest.MonkeyPatch) -> None
     case = VALUE_CASES[1]
     for coupling in ("coordinated", "independent"):
         _check_values(case, coupling, _policies(case[1], 11), [(0, 0, 0)] * len(case[1]))
+
+
+def test_joint_policies_match_the_enumeration() -> None:
+    """A joint policy (each robot's straight-probability read from the joint state, independent
+    draws given it) against the oracle; and the product of per-robot policies is the
+    independent coupling."""
+    n, territories, tau, t, profile = 5, [(0, 2), (1, 4)], 1, 4, {0: 0.8, 1: 0.4}
+    sizes = [2 * (b - a + 1) * max(tau, 1) for a, b in territories]
+    rng = np.random.default_rng(9)
+    table = rng.uniform(0.1, 0.9, size=(*sizes, 2))
+
+    def straight(r: int, joint: tuple[Triple, ...]) -> float:
+        flat = [(pos * 2 + h) * max(tau, 1) + c for pos, h, c in joint]
+        return float(table[flat[0], flat[1], r])
+
+    model = _model(n, territories, tau, t, profile, "coordinated")  # coupling not used
+    for start in ([(0, 0, 0), (0, 0, 0)], [(2, 1, 0), (1, 0, 0)]):
+        expected = oracle_ppd(n, territories, tau, t, profile, "independent",
+                              straight, start)  # type: ignore[arg-type]
+        np.testing.assert_allclose(joint_policy_ppd(model, table, start), expected, rtol=0,
+                                   atol=EXACT)
+    expected_values = oracle_values(n, territories, tau, t, profile, "independent",
+                                    straight, [(0, 0, 0), (0, 0, 0)])  # type: ignore[arg-type]
+    for objective, value in expected_values.items():
+        assert abs(joint_policy_value(model, table, objective) - value) <= LONG_RUN
+    policies = _policies(territories, 8)
+    product = np.zeros((*sizes, 2))
+    for s0, s1 in itertools.product(range(sizes[0]), range(sizes[1])):
+        product[s0, s1, 0] = policies[0][s0 // 2, s0 % 2]
+        product[s0, s1, 1] = policies[1][s1 // 2, s1 % 2]
+    independent = _model(n, territories, tau, t, profile, "independent")
+    for objective in ("strong", "strong_avg", "weak", "blind"):
+        assert abs(joint_policy_value(model, product, objective)
+                   - team_value(independent, policies, objective)) <= EXACT
