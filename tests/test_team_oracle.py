@@ -366,3 +366,79 @@ def test_joint_policies_match_the_enumeration() -> None:
     for objective in ("strong", "strong_avg", "weak", "blind"):
         assert abs(joint_policy_value(model, product, objective)
                    - team_value(independent, policies, objective)) <= EXACT
+
+
+def test_ring_with_sensing_matches_enumeration() -> None:
+    """The ring: robots in unison on their sections taken as cycles, robot r at r*d + pos,
+    sensing by offset modulo N; one decision per step for the whole team."""
+    n, k, tau, t = 9, 3, 1, 4
+    d = n // k
+    profile = {-1: 0.3, 0: 0.8, 2: 0.4}
+    policy = _policies([(0, d - 1)], 6)[0]
+
+    def ring_step(state: Triple, turn: bool) -> Triple:
+        pos, h, c = state
+        direction = 1 if h == 0 else -1
+        if c > 0:
+            return pos, h, c - 1
+        if turn:
+            return (pos - direction) % d if tau == 0 else pos, 1 - h, max(tau - 1, 0)
+        return (pos + direction) % d, h, 0
+
+    def miss(state: Triple) -> np.ndarray:
+        pos, h, _ = state
+        direction = 1 if h == 0 else -1
+        out = np.ones(n)
+        for r in range(k):
+            x = r * d + pos
+            for j in range(n):
+                delta = ((j - x) * direction) % n
+                delta = delta - n if delta > n // 2 else delta
+                out[j] *= 1.0 - profile.get(delta, 0.0)
+        return out
+
+    def ppd(start: Triple) -> np.ndarray:
+        total = np.zeros(n)
+
+        def walk(state: Triple, prob: float, escaped: np.ndarray, time: int) -> None:
+            escaped = escaped * miss(state)
+            if time == t - 1:
+                total[:] += prob * escaped
+                return
+            if state[2] > 0:
+                walk(ring_step(state, False), prob, escaped, time + 1)
+                return
+            p = float(policy[state[0], state[1]])
+            walk(ring_step(state, False), prob * p, escaped, time + 1)
+            walk(ring_step(state, True), prob * (1.0 - p), escaped, time + 1)
+
+        walk(start, 1.0, np.ones(n), 0)
+        return 1.0 - total
+
+    model = FenceModel(n, k, tau, t, topology="ring", sensing=profile)
+    for start in ((0, 0, 0), (2, 1, 0), (1, 0, 0)):
+        np.testing.assert_allclose(team_ppd(model, policy, [start] * k), ppd(start), rtol=0,
+                                   atol=EXACT)
+    # the objectives on the ring's one chain, built here by brute force
+    singles = [(pos, h, 0) for pos in range(d) for h in range(2)]
+    index = {s: i for i, s in enumerate(singles)}
+    matrix = np.zeros((len(singles), len(singles)))
+    for i, s in enumerate(singles):
+        p = float(policy[s[0], s[1]])
+        matrix[i, index[ring_step(s, False)]] += p
+        matrix[i, index[ring_step(s, True)]] += 1.0 - p
+    lazy = 0.5 * (np.eye(len(singles)) + matrix)
+    for _ in range(60):
+        lazy = lazy @ lazy
+        lazy /= lazy.sum(axis=1, keepdims=True)
+    freq = lazy[index[(0, 0, 0)]]
+    table = np.array([ppd(s) for s in singles])
+    occupied = np.zeros_like(table, dtype=bool)
+    for i, (pos, _, _) in enumerate(singles):
+        occupied[i, [r * d + pos for r in range(k)]] = True
+    strong = np.where(occupied, np.inf, table).min(axis=1)
+    weak = np.where(occupied, 0.0, table).sum(axis=1) / (n - k)
+    expected = {"strong": strong.min(), "strong_avg": freq @ strong, "weak": freq @ weak,
+                "blind": (freq @ table).min()}  # every p in (0, 1): every state recurrent
+    for objective, value in expected.items():
+        assert abs(team_value(model, policy, objective) - value) <= LONG_RUN, objective
