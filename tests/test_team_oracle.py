@@ -284,6 +284,12 @@ def test_objectives_with_deterministic_states_and_periodic_classes(coupling: str
     mixed = [np.array([[1.0, 0.0], [0.0, 1.0], [0.5, 1.0]]),
              np.array([[1.0, 1.0], [0.3, 0.0], [1.0, 0.0]])]
     _check_values(case, coupling, mixed, [(1, 0, 0), (1, 1, 0)])
+    # robot 0 starts between two closed loops (positions 0-1 and 3-4) and falls into either
+    # with probability 1/2: two closed joint classes, weighted by absorption
+    split = [np.array([[1.0, 0.0], [0.0, 1.0], [0.5, 1.0], [1.0, 0.0], [0.0, 1.0]]),
+             _policies([(2, 4)], 12)[0]]
+    _check_values((5, [(0, 4), (2, 4)], 1, 3, {0: 0.7, -1: 0.4}), coupling, split,
+                  [(2, 0, 0), (0, 0, 0)])
 
 
 @pytest.mark.slow
