@@ -271,7 +271,7 @@ def _robot_window_table(model: FenceModel, robot: int, policy: FloatArray,
     """
     section = _section_of(model, robot)
     d, t, slots = section.d, section.t, section.turn_axis
-    lo, hi = sensing_window(model, robot)
+    lo, hi = (0, model.num_segments) if team else sensing_window(model, robot)
     width_all = hi - lo
     work = t * 2 * d * width_all
     if work > WORK_LIMIT:
@@ -747,6 +747,11 @@ def _team_value(model: FenceModel, pols: list[FloatArray], objective: Objective,
         return _ring_value(model, pols[0], objective, joint[0])
     if fast and lockstep:
         return PolicyChain(model.section, pols[0], joint[0]).value(objective)
+    if fast and (model.coupling == "coordinated" and len(set(model.territory_lengths)) == 1
+                 and all(np.array_equal(pols[0], p) for p in pols[1:]) and len(set(joint)) == 1):
+        # one shared draw, one policy, one local start, equal lengths: the robots keep the
+        # same local state for ever, so the team is one chain carrying every robot's sensing
+        return _lockstep_value(model, pols[0], objective, joint[0])
     robots = _robot_chains(model, pols)
     flat = tuple(_section_of(model, r).state_index(*s) for r, s in enumerate(joint))
     ordered = sorted(model.territories)
@@ -853,19 +858,25 @@ def _ring_value(model: FenceModel, policy: FloatArray, objective: Objective,
                 start: tuple[int, int, int]) -> float:
     """The ring with a sensing profile: one chain (the robots move in unison) whose miss
     factors are the whole team's; robot ``r`` occupies ``r * d + pos``."""
+    return _lockstep_value(model, policy, objective, start)
+
+
+def _lockstep_value(model: FenceModel, policy: FloatArray, objective: Objective,
+                    start: tuple[int, int, int]) -> float:
+    """A team whose robots keep one local state (the ring's unison; on the line a shared
+    draw with one policy, one local start and territories of equal length): one chain whose
+    miss factors are every robot's; robot ``r`` occupies its territory's ``a_r + pos``."""
     section = _section_of(model, 0)
     table = _robot_table(model, 0, policy, team=True)  # (n_states, N)
     chain = PolicyChain(section, policy, start)
-    d = section.d
     pos, _, _ = state_parts(np.arange(section.num_states), model.tau)
     occupied = np.zeros((section.num_states, model.num_segments), dtype=bool)
     for r in range(model.num_robots):
-        occupied[np.arange(section.num_states), r * d + pos] = True
-    free = model.num_segments - model.num_robots
-    values = np.where(occupied, np.inf, table)
-    strong = values.min(axis=1) if free > 0 else np.full(section.num_states, EMPTY_VALUE)
-    weak = (np.where(occupied, 0.0, table).sum(axis=1) / free if free > 0
-            else np.full(section.num_states, EMPTY_VALUE))
+        occupied[np.arange(section.num_states), model.territories[r][0] + pos] = True
+    free = (~occupied).sum(axis=1)  # robots of equal territories share their segment
+    strong = np.where(free > 0, np.where(occupied, np.inf, table).min(axis=1), EMPTY_VALUE)
+    weak = np.where(free > 0, np.where(occupied, 0.0, table).sum(axis=1) / np.maximum(free, 1),
+                    EMPTY_VALUE)
     if objective == "strong":
         return float(strong[chain.recurrent.ravel()].min())
     freq = chain.frequencies.ravel()

@@ -448,3 +448,22 @@ def test_ring_with_sensing_matches_enumeration() -> None:
                 "blind": (freq @ table).min()}  # every p in (0, 1): every state recurrent
     for objective, value in expected.items():
         assert abs(team_value(model, policy, objective) - value) <= LONG_RUN, objective
+
+
+@pytest.mark.parametrize("territories", [((0, 3), (2, 5), (5, 8)), ((0, 3), (0, 3))])
+def test_lockstep_path_equals_the_joint_chain(territories: tuple) -> None:
+    """One shared draw, one policy and one local start on territories of equal length: the
+    one-chain shortcut against the whole joint chain (and, for a pair, the oracle)."""
+    n = max(b for _, b in territories) + 1
+    model = FenceModel(n, len(territories), 1, 4, territories=territories,
+                       sensing={-1: 0.3, 0: 0.8, 1: 0.5})
+    policy = _policies([(0, 3)], 13)[0]
+    pols = team_policies(model, policy)
+    start = ((1, 1, 0),) * len(territories)
+    for objective in ("strong", "strong_avg", "weak", "blind"):
+        fast = team_value(model, policy, objective, start)
+        slow = _team_value(model, pols, objective, start, fast=False)  # type: ignore[arg-type]
+        assert abs(fast - slow) <= EXACT, (objective, fast, slow)
+    if len(territories) == 2:
+        _check_values((n, list(territories), 1, 4, {-1: 0.3, 0: 0.8, 1: 0.5}), "coordinated",
+                      [policy, policy], list(start))
