@@ -711,7 +711,8 @@ def team_value(model: FenceModel, policies: ArrayLike | Sequence[ArrayLike],
     * the paper's layout (:attr:`FenceModel.is_partition`) with a shared uniform, one policy
       and one start state for every robot: the robots move in lockstep, every section sees the
       same state, and the value is the one-robot value of :class:`analytic.objectives.PolicyChain`
-      (so today's numbers, bit for bit);
+      (so today's numbers, bit for bit); with territories of equal length (any layout) the
+      same lockstep makes the team one chain carrying every robot's sensing;
     * ``strong``: ``min over segments j of min over the recurrent states of the chain of the
       robots that can sense or occupy j`` (its *sub-team*). Exact because the sub-team's chain is
       Markov and the projection of the joint chain's reachable closed classes onto the sub-team
