@@ -29,6 +29,8 @@ from analytic.team import (
     _team_value,
     _value_by_segments,
     _value_on_team_chain,
+    joint_policy_ppd,
+    joint_policy_value,
     robot_ppd_table,
     team_policies,
     team_ppd,
@@ -71,7 +73,10 @@ def joint_moves(states: Sequence[Triple], policies: Sequence[np.ndarray],
                 ) -> list[tuple[float, tuple[Triple, ...]]]:
     """Every outcome of one joint step: (probability, next joint state)."""
     deciding = [r for r, s in enumerate(states) if decides(s, lengths[r], tau)]
-    p = {r: float(policies[r][states[r][0], states[r][1]]) for r in deciding}
+    if callable(policies):  # a joint policy: (robot, joint state) -> straight-probability
+        p = {r: float(policies(r, tuple(states))) for r in deciding}
+    else:
+        p = {r: float(policies[r][states[r][0], states[r][1]]) for r in deciding}
     outcomes: list[tuple[float, dict[int, bool]]] = []
     if coupling == "coordinated":
         cuts = sorted({0.0, 1.0, *p.values()})
@@ -279,6 +284,12 @@ def test_objectives_with_deterministic_states_and_periodic_classes(coupling: str
     mixed = [np.array([[1.0, 0.0], [0.0, 1.0], [0.5, 1.0]]),
              np.array([[1.0, 1.0], [0.3, 0.0], [1.0, 0.0]])]
     _check_values(case, coupling, mixed, [(1, 0, 0), (1, 1, 0)])
+    # robot 0 starts between two closed loops (positions 0-1 and 3-4) and falls into either
+    # with probability 1/2: two closed joint classes, weighted by absorption
+    split = [np.array([[1.0, 0.0], [0.0, 1.0], [0.5, 1.0], [1.0, 0.0], [0.0, 1.0]]),
+             _policies([(2, 4)], 12)[0]]
+    _check_values((5, [(0, 4), (2, 4)], 1, 3, {0: 0.7, -1: 0.4}), coupling, split,
+                  [(2, 0, 0), (0, 0, 0)])
 
 
 @pytest.mark.slow
@@ -327,3 +338,132 @@ def test_sparse_stationary_path_matches(monkeypatch: pytest.MonkeyPatch) -> None
     case = VALUE_CASES[1]
     for coupling in ("coordinated", "independent"):
         _check_values(case, coupling, _policies(case[1], 11), [(0, 0, 0)] * len(case[1]))
+
+
+def test_joint_policies_match_the_enumeration() -> None:
+    """A joint policy (each robot's straight-probability read from the joint state, independent
+    draws given it) against the oracle; and the product of per-robot policies is the
+    independent coupling."""
+    n, territories, tau, t, profile = 5, [(0, 2), (1, 4)], 1, 4, {0: 0.8, 1: 0.4}
+    sizes = [2 * (b - a + 1) * max(tau, 1) for a, b in territories]
+    rng = np.random.default_rng(9)
+    table = rng.uniform(0.1, 0.9, size=(*sizes, 2))
+
+    def straight(r: int, joint: tuple[Triple, ...]) -> float:
+        flat = [(pos * 2 + h) * max(tau, 1) + c for pos, h, c in joint]
+        return float(table[flat[0], flat[1], r])
+
+    model = _model(n, territories, tau, t, profile, "coordinated")  # coupling not used
+    for start in ([(0, 0, 0), (0, 0, 0)], [(2, 1, 0), (1, 0, 0)]):
+        expected = oracle_ppd(n, territories, tau, t, profile, "independent",
+                              straight, start)  # type: ignore[arg-type]
+        np.testing.assert_allclose(joint_policy_ppd(model, table, start), expected, rtol=0,
+                                   atol=EXACT)
+    expected_values = oracle_values(n, territories, tau, t, profile, "independent",
+                                    straight, [(0, 0, 0), (0, 0, 0)])  # type: ignore[arg-type]
+    for objective, value in expected_values.items():
+        assert abs(joint_policy_value(model, table, objective) - value) <= LONG_RUN
+    policies = _policies(territories, 8)
+    product = np.zeros((*sizes, 2))
+    for s0, s1 in itertools.product(range(sizes[0]), range(sizes[1])):
+        product[s0, s1, 0] = policies[0][s0 // 2, s0 % 2]
+        product[s0, s1, 1] = policies[1][s1 // 2, s1 % 2]
+    independent = _model(n, territories, tau, t, profile, "independent")
+    for objective in ("strong", "strong_avg", "weak", "blind"):
+        assert abs(joint_policy_value(model, product, objective)
+                   - team_value(independent, policies, objective)) <= EXACT
+
+
+def test_ring_with_sensing_matches_enumeration() -> None:
+    """The ring: robots in unison on their sections taken as cycles, robot r at r*d + pos,
+    sensing by offset modulo N; one decision per step for the whole team."""
+    n, k, tau, t = 9, 3, 1, 4
+    d = n // k
+    profile = {-1: 0.3, 0: 0.8, 2: 0.4}
+    policy = _policies([(0, d - 1)], 6)[0]
+
+    def ring_step(state: Triple, turn: bool) -> Triple:
+        pos, h, c = state
+        direction = 1 if h == 0 else -1
+        if c > 0:
+            return pos, h, c - 1
+        if turn:
+            return (pos - direction) % d if tau == 0 else pos, 1 - h, max(tau - 1, 0)
+        return (pos + direction) % d, h, 0
+
+    def miss(state: Triple) -> np.ndarray:
+        pos, h, _ = state
+        direction = 1 if h == 0 else -1
+        out = np.ones(n)
+        for r in range(k):
+            x = r * d + pos
+            for j in range(n):
+                delta = ((j - x) * direction) % n
+                delta = delta - n if delta > n // 2 else delta
+                out[j] *= 1.0 - profile.get(delta, 0.0)
+        return out
+
+    def ppd(start: Triple) -> np.ndarray:
+        total = np.zeros(n)
+
+        def walk(state: Triple, prob: float, escaped: np.ndarray, time: int) -> None:
+            escaped = escaped * miss(state)
+            if time == t - 1:
+                total[:] += prob * escaped
+                return
+            if state[2] > 0:
+                walk(ring_step(state, False), prob, escaped, time + 1)
+                return
+            p = float(policy[state[0], state[1]])
+            walk(ring_step(state, False), prob * p, escaped, time + 1)
+            walk(ring_step(state, True), prob * (1.0 - p), escaped, time + 1)
+
+        walk(start, 1.0, np.ones(n), 0)
+        return 1.0 - total
+
+    model = FenceModel(n, k, tau, t, topology="ring", sensing=profile)
+    for start in ((0, 0, 0), (2, 1, 0), (1, 0, 0)):
+        np.testing.assert_allclose(team_ppd(model, policy, [start] * k), ppd(start), rtol=0,
+                                   atol=EXACT)
+    # the objectives on the ring's one chain, built here by brute force
+    singles = [(pos, h, 0) for pos in range(d) for h in range(2)]
+    index = {s: i for i, s in enumerate(singles)}
+    matrix = np.zeros((len(singles), len(singles)))
+    for i, s in enumerate(singles):
+        p = float(policy[s[0], s[1]])
+        matrix[i, index[ring_step(s, False)]] += p
+        matrix[i, index[ring_step(s, True)]] += 1.0 - p
+    lazy = 0.5 * (np.eye(len(singles)) + matrix)
+    for _ in range(60):
+        lazy = lazy @ lazy
+        lazy /= lazy.sum(axis=1, keepdims=True)
+    freq = lazy[index[(0, 0, 0)]]
+    table = np.array([ppd(s) for s in singles])
+    occupied = np.zeros_like(table, dtype=bool)
+    for i, (pos, _, _) in enumerate(singles):
+        occupied[i, [r * d + pos for r in range(k)]] = True
+    strong = np.where(occupied, np.inf, table).min(axis=1)
+    weak = np.where(occupied, 0.0, table).sum(axis=1) / (n - k)
+    expected = {"strong": strong.min(), "strong_avg": freq @ strong, "weak": freq @ weak,
+                "blind": (freq @ table).min()}  # every p in (0, 1): every state recurrent
+    for objective, value in expected.items():
+        assert abs(team_value(model, policy, objective) - value) <= LONG_RUN, objective
+
+
+@pytest.mark.parametrize("territories", [((0, 3), (2, 5), (5, 8)), ((0, 3), (0, 3))])
+def test_lockstep_path_equals_the_joint_chain(territories: tuple) -> None:
+    """One shared draw, one policy and one local start on territories of equal length: the
+    one-chain shortcut against the whole joint chain (and, for a pair, the oracle)."""
+    n = max(b for _, b in territories) + 1
+    model = FenceModel(n, len(territories), 1, 4, territories=territories,
+                       sensing={-1: 0.3, 0: 0.8, 1: 0.5})
+    policy = _policies([(0, 3)], 13)[0]
+    pols = team_policies(model, policy)
+    start = ((1, 1, 0),) * len(territories)
+    for objective in ("strong", "strong_avg", "weak", "blind"):
+        fast = team_value(model, policy, objective, start)
+        slow = _team_value(model, pols, objective, start, fast=False)  # type: ignore[arg-type]
+        assert abs(fast - slow) <= EXACT, (objective, fast, slow)
+    if len(territories) == 2:
+        _check_values((n, list(territories), 1, 4, {-1: 0.3, 0: 0.8, 1: 0.5}), "coordinated",
+                      [policy, policy], list(start))
