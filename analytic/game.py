@@ -112,6 +112,78 @@ def _state_positions(d: int, tau: int) -> IntArray:
     return np.arange(2 * d * max(tau, 1), dtype=np.int64) // (2 * max(tau, 1))
 
 
+Profile = tuple[tuple[int, float], ...]
+
+
+def sensing_profile(sensing: object, p_d: float = 1.0) -> Profile:
+    """Validate a sensing profile ``{offset: probability}`` (or pairs) and normalise it.
+
+    ``None`` is the model's in-segment profile ``{0: p_d}``. Entries of probability 0 are
+    dropped; offsets are integers (positive: ahead in the robot's heading, negative: behind).
+
+    Returns
+    -------
+    tuple of (offset, probability) pairs, sorted by offset
+    """
+    if sensing is None:
+        return ((0, float(p_d)),)
+    items: object = sensing.items() if isinstance(sensing, dict) else sensing
+    try:
+        pairs = [(key, value) for key, value in items]  # type: ignore[attr-defined]
+    except (TypeError, ValueError):
+        raise ParameterError("sensing", f"sensing must be a dict {{offset: probability}} or "
+                                        f"(offset, probability) pairs, got {sensing!r}") from None
+    profile: dict[int, float] = {}
+    for key, value in pairs:
+        if isinstance(key, bool) or not isinstance(key, int | np.integer):
+            raise ParameterError("sensing", f"sensing offsets must be integers, got {key!r} "
+                                            f"in {sensing!r}")
+        if int(key) in profile:
+            raise ParameterError("sensing", f"sensing offset {int(key)} given twice in "
+                                            f"{sensing!r}")
+        profile[int(key)] = check_probability("sensing", value)
+    result = tuple(sorted((k, v) for k, v in profile.items() if v > 0.0))
+    if not result:
+        raise ParameterError("sensing", f"sensing must detect somewhere (some probability > 0), "
+                                        f"got {sensing!r}")
+    return result
+
+
+def _is_in_segment(profile: Profile) -> bool:
+    """True for the paper's profile ``{0: p_d}``: then visits are counted (today's numbers)."""
+    return len(profile) == 1 and profile[0][0] == 0
+
+
+def miss_table(d: int, tau: int, profile: Profile, topology: str = "line") -> FloatArray:
+    """Per-step miss probability of every segment from every state of one robot.
+
+    Parameters
+    ----------
+    d, tau : int
+    profile : sensing profile (:func:`sensing_profile`)
+    topology : {"line", "ring"}
+        On the ring the offset is taken modulo ``d`` into ``-d/2 < delta <= d/2``.
+
+    Returns
+    -------
+    ndarray, float64, shape (2 * d * max(tau, 1), d)
+        ``1 - sense[delta]`` with ``delta = (j - pos) * heading``.
+    """
+    width = max(tau, 1)
+    idx = np.arange(2 * d * width, dtype=np.int64)
+    pos_h = idx // width
+    pos, h = np.divmod(pos_h, 2)
+    direction = 1 - 2 * h
+    delta = (np.arange(d)[None, :] - pos[:, None]) * direction[:, None]
+    if topology == "ring":
+        delta = np.mod(delta, d)
+        delta = np.where(delta > d // 2, delta - d, delta)
+    miss = np.ones(delta.shape)
+    for offset, probability in profile:
+        miss[delta == offset] = 1.0 - probability
+    return miss
+
+
 @dataclass(frozen=True)
 class MoveGraph:
     """The moves as a graph: up to K successors per state, and the graph's symmetries.
@@ -288,7 +360,7 @@ def _chain_from_windows(windows: IntArray, probabilities: FloatArray) -> MemoryC
 
 
 def chain_coverage(chain: MemoryChain, positions: IntArray, num_segments: int, t: int,
-                   p_d: float) -> FloatArray:
+                   p_d: float, miss_per_state: FloatArray | None = None) -> FloatArray:
     """Exact detection probability of each segment for a blind attack of ``t`` steps.
 
     The attack starts at a random time of the stationary chain: the history at its time 0 holds
@@ -302,11 +374,16 @@ def chain_coverage(chain: MemoryChain, positions: IntArray, num_segments: int, t
     num_segments : int
     t : int
     p_d : float
+    miss_per_state : ndarray, float64, shape (S, num_segments), optional
+        With a sensing profile: the miss probability of each segment in one step from each
+        state (:func:`miss_table`); ``p_d`` and ``positions`` then only shape the arrays.
 
     Returns
     -------
     ndarray, float64, shape (num_segments,)
     """
+    if miss_per_state is not None:
+        return _sensed_chain_coverage(chain, np.asarray(miss_per_state, dtype=np.float64), t)
     positions = np.asarray(positions, dtype=np.int64)
     hist_pos = positions[chain.histories]  # (U, L-1)
     u, h_len = hist_pos.shape
@@ -325,6 +402,22 @@ def chain_coverage(chain: MemoryChain, positions: IntArray, num_segments: int, t
                         * g[chain.next_history[ok, slot]] * np.where(own, miss, 1.0))
         g = new
     return np.asarray(1.0 - chain.stationary @ ((miss ** visits) * g), dtype=np.float64)
+
+
+def _sensed_chain_coverage(chain: MemoryChain, miss: FloatArray, t: int) -> FloatArray:
+    """:func:`chain_coverage` with a per-state miss table (sensing profiles)."""
+    u, h_len = chain.histories.shape
+    covered = min(h_len, t)
+    seen = np.prod(miss[chain.histories[:, :covered]], axis=1)  # (U, segments)
+    g = np.ones((u, miss.shape[1]))
+    for _ in range(t - covered):
+        new = np.zeros_like(g)
+        for slot in range(chain.next_state.shape[1]):
+            ok = chain.next_history[:, slot] >= 0
+            new[ok] += (chain.next_probability[ok, slot, None]
+                        * g[chain.next_history[ok, slot]] * miss[chain.next_state[ok, slot]])
+        g = new
+    return np.asarray(1.0 - chain.stationary @ (seen * g), dtype=np.float64)
 
 
 @dataclass(frozen=True)
@@ -373,6 +466,8 @@ class GameValue:
     build_seconds: float
     solve_seconds: float
     solver: str = SOLVER
+    #: the sensing profile, (offset, probability) pairs; ((0, p_d),) is the paper's model
+    sensing: tuple[tuple[int, float], ...] = ()
 
     def memory_chain(self) -> MemoryChain:
         """The optimal patrol as a Markov chain on its last ``L - 1`` states."""
@@ -388,6 +483,7 @@ class GameValue:
             "num_windows": self.num_windows, "num_variables": self.num_variables,
             "num_constraints": self.num_constraints, "build_seconds": self.build_seconds,
             "solve_seconds": self.solve_seconds, "solver": self.solver,
+            "sensing": {str(k): v for k, v in (self.sensing or ((0, self.p_d),))},
         }
 
 
@@ -405,7 +501,7 @@ class _Lp:
 
 
 def _build(graph: MoveGraph, t: int, p_d: float, length: int, relaxed: bool,
-           max_windows: int) -> _Lp:
+           max_windows: int, miss_per_state: FloatArray | None = None) -> _Lp:
     succ = _recurrent(graph.successors)
     total = count_walks(graph, length)
     if total > max_windows:
@@ -442,6 +538,16 @@ def _build(graph: MoveGraph, t: int, p_d: float, length: int, relaxed: bool,
     rows = []
     miss = 1.0 - p_d
     for j in segment_reps:
+        if miss_per_state is not None:  # a sensing profile: products of per-step misses
+            step_miss = miss_per_state[windows, j]  # (W, L)
+            if not relaxed:
+                coef = 1.0 - np.prod(step_miss[:, :t], axis=1)
+            else:  # the same over-estimate with "detected at the last step" sensed
+                coef = (1.0 - np.prod(step_miss, axis=1)
+                        + (t - length) * (1.0 - step_miss[:, -1])
+                        * np.prod(step_miss[:, :-1], axis=1))
+            rows.append(np.bincount(orbit_of, weights=coef, minlength=num_orbits))
+            continue
         here = pos == j
         if not relaxed:
             coef = 1.0 - miss ** here[:, :t].sum(axis=1)
@@ -546,30 +652,39 @@ def _attack(lp: _Lp, duals: FloatArray, d: int) -> FloatArray:
 
 
 def _coverage(windows: IntArray, prob: FloatArray, positions: IntArray, d: int, t: int,
-              p_d: float) -> FloatArray:
+              p_d: float, miss_per_state: FloatArray | None = None) -> FloatArray:
+    if miss_per_state is not None:
+        seen = np.prod(miss_per_state[windows[:, :t]], axis=1)  # (W, d)
+        return np.asarray(prob @ (1.0 - seen), dtype=np.float64)
     pos = positions[windows[:, :t]]
     visits = (pos[:, :, None] == np.arange(d)).sum(axis=1)
     return np.asarray(prob @ (1.0 - (1.0 - p_d) ** visits), dtype=np.float64)
 
 
 def graph_game_value(graph: MoveGraph, t: int, p_d: float = 1.0,
-                     max_windows: int = MAX_WINDOWS
+                     max_windows: int = MAX_WINDOWS, miss_per_state: FloatArray | None = None
                      ) -> tuple[float, IntArray, FloatArray, FloatArray, FloatArray, _Lp,
                                 float, float]:
-    """The LP of :func:`game_value` for any move graph (used for the literature's lazy walk)."""
+    """The LP of :func:`game_value` for any move graph (used for the literature's lazy walk).
+
+    ``miss_per_state`` (shape (S, segments)): per-step miss probabilities of a sensing profile
+    (:func:`miss_table`); None counts visits with ``p_d``. It must be invariant under
+    ``graph.group`` (the model's profiles are).
+    """
     start = time.perf_counter()
     length = max(t, 2)
-    lp = _build(graph, t, p_d, length, False, max_windows)
+    lp = _build(graph, t, p_d, length, False, max_windows, miss_per_state)
     build = time.perf_counter() - start
     value, y, duals, solve = _solve(lp)
     windows, prob = _window_distribution(lp, y)
-    coverage = _coverage(windows, prob, graph.positions, graph.num_segments, t, p_d)
+    coverage = _coverage(windows, prob, graph.positions, graph.num_segments, t, p_d,
+                         miss_per_state)
     return value, windows, prob, coverage, _attack(lp, duals, graph.num_segments), lp, build, \
         solve
 
 
 def game_value(d: int, t: int, tau: int = 1, p_d: float = 1.0, topology: str = "line",
-               max_windows: int = MAX_WINDOWS) -> GameValue:
+               max_windows: int = MAX_WINDOWS, sensing: object = None) -> GameValue:
     """The game value V of docs/model.md by its linear programme, and an optimal patrol.
 
     Parameters
@@ -587,6 +702,11 @@ def game_value(d: int, t: int, tau: int = 1, p_d: float = 1.0, topology: str = "
         Refuse (:class:`~analytic.errors.ParameterError` naming ``t``) when the LP would have
         more windows than this (see :func:`count_windows`); :func:`game_value_bound` handles
         larger sizes.
+    sensing : dict {offset: probability} or pairs, optional
+        A sensing profile (docs/model.md, sensing): a window then detects segment ``j`` with
+        probability ``1 - prod over its steps of (1 - sense[delta(step, j)])``. None (or
+        ``{0: p_d}``) is the in-segment model, computed by counting visits as before. With a
+        profile, ``p_d`` must be left at 1.0 or equal ``sensing[0]``.
 
     Returns
     -------
@@ -599,13 +719,30 @@ def game_value(d: int, t: int, tau: int = 1, p_d: float = 1.0, topology: str = "
     """
     d, t, tau, p_d, topology = _check_args(d, t, tau, p_d, topology)
     max_windows = check_int("max_windows", max_windows)
+    profile, p_d, miss = _game_sensing(sensing, p_d, d, tau, topology)
     graph = model_graph(d, tau, topology)
     value, windows, prob, coverage, attack, lp, build, solve = graph_game_value(
-        graph, t, p_d, max_windows)
+        graph, t, p_d, max_windows, miss)
     binding = np.flatnonzero(coverage <= value + 1e-7).astype(np.int64)
     return GameValue(d, t, tau, p_d, topology, value, windows, prob, coverage, binding, attack,
                      int(lp.windows.shape[0]), lp.num_orbits + 1,
-                     lp.flow.shape[0] + 1 + lp.segment_reps.size, build, solve)
+                     lp.flow.shape[0] + 1 + lp.segment_reps.size, build, solve,
+                     sensing=profile)
+
+
+def _game_sensing(sensing: object, p_d: float, d: int, tau: int, topology: str
+                  ) -> tuple[Profile, float, FloatArray | None]:
+    """(profile, p_d to record, miss table or None for the in-segment count path)."""
+    if sensing is None:
+        return ((0, p_d),), p_d, None
+    profile = sensing_profile(sensing)
+    in_segment = dict(profile).get(0, 0.0)
+    if p_d != 1.0 and p_d != in_segment:
+        raise ParameterError("p_d", f"p_d={p_d} disagrees with sensing[0]={in_segment} of "
+                                    f"sensing={sensing!r}")
+    if _is_in_segment(profile):  # {0: p}: exactly the count path of p_d = p
+        return profile, in_segment, None
+    return profile, in_segment, miss_table(d, tau, profile, topology)
 
 
 @dataclass(frozen=True)
@@ -643,6 +780,8 @@ class GameBound:
     num_variables: int
     num_constraints: int
     seconds: float
+    #: the sensing profile, as in :class:`GameValue`
+    sensing: tuple[tuple[int, float], ...] = ()
 
     @property
     def gap(self) -> float:
@@ -651,7 +790,8 @@ class GameBound:
 
 
 def game_value_bound(d: int, t: int, tau: int = 1, p_d: float = 1.0, topology: str = "line",
-                     window: int | None = None, max_windows: int = BOUND_WINDOWS) -> GameBound:
+                     window: int | None = None, max_windows: int = BOUND_WINDOWS,
+                     sensing: object = None) -> GameBound:
     """Upper and lower bounds on V from an LP over windows of ``window <= t`` states.
 
     Why the relaxed value is an upper bound: take any stationary patrol and a segment j. The
@@ -675,9 +815,13 @@ def game_value_bound(d: int, t: int, tau: int = 1, p_d: float = 1.0, topology: s
     ----------
     window : int, optional
         L in ``2..max(t, 2)``; default: the largest whose LP fits ``max_windows``.
+    sensing : optional
+        A sensing profile, as in :func:`game_value` (the argument above holds with "detected
+        at step i" meaning sensed at step i).
     """
     d, t, tau, p_d, topology = _check_args(d, t, tau, p_d, topology)
     max_windows = check_int("max_windows", max_windows)
+    profile, p_d, miss = _game_sensing(sensing, p_d, d, tau, topology)
     graph = model_graph(d, tau, topology)
     top = max(t, 2)
     if window is None:
@@ -688,15 +832,15 @@ def game_value_bound(d: int, t: int, tau: int = 1, p_d: float = 1.0, topology: s
     if length > top:
         raise ParameterError("window", f"window must be in 2..{top}, got {length}")
     start = time.perf_counter()
-    lp = _build(graph, t, p_d, length, length < t, max_windows)
+    lp = _build(graph, t, p_d, length, length < t, max_windows, miss)
     value, y, _, _ = _solve(lp)
     windows, prob = _window_distribution(lp, y)
     chain = _chain_from_windows(windows, prob)
-    coverage = chain_coverage(chain, graph.positions, d, t, p_d)
+    coverage = chain_coverage(chain, graph.positions, d, t, p_d, miss)
     seconds = time.perf_counter() - start
     return GameBound(d, t, tau, p_d, topology, min(1.0, value), float(coverage.min()), length,
                      chain, coverage, int(lp.windows.shape[0]), lp.num_orbits + 1,
-                     lp.flow.shape[0] + 1 + lp.segment_reps.size, seconds)
+                     lp.flow.shape[0] + 1 + lp.segment_reps.size, seconds, sensing=profile)
 
 
 def published_line_value(n: int, m: int) -> float | None:
@@ -731,7 +875,9 @@ __all__ = [
     "game_value",
     "game_value_bound",
     "graph_game_value",
+    "miss_table",
     "model_graph",
     "moves",
     "published_line_value",
+    "sensing_profile",
 ]

@@ -285,3 +285,82 @@ def test_a_memoryless_policy_reaches_v_for_free_turns() -> None:
     blind = memoryless_blind_coverage(8, 5, 0, 1.0, policy, "line").min()
     assert blind == pytest.approx(5 / 12, abs=1e-9)
     assert blind == pytest.approx(game_value(8, 5, 0).value, abs=1e-9)
+
+
+# ----------------------------------------------------------------------------- sensing
+def brute_force_sensed_value(d: int, t: int, tau: int, profile: dict[int, float]) -> float:
+    """The game LP built naively: every state sequence of length L = max(t, 2) that the moves
+    allow is a window, shift-consistency over every (L-1)-sequence, detection straight from
+    the sensing definition (no pruning, no symmetry, no shared code but the moves)."""
+    from scipy.optimize import linprog
+
+    straight, turn = moves(d, tau)
+    width = max(tau, 1)
+    states = range(2 * d * width)
+    length = max(t, 2)
+    windows = [w for w in itertools.product(states, repeat=length)
+               if all(b in (straight[a], turn[a]) for a, b in itertools.pairwise(w))]
+
+    def sensed(state: int, j: int) -> float:
+        pos, h = divmod(state // width, 2)
+        return profile.get((j - pos) * (1 - 2 * h), 0.0)
+
+    coverage = np.array([[1.0 - np.prod([1.0 - sensed(s, j) for s in w[:t]]) for w in windows]
+                         for j in range(d)])
+    nodes = sorted({w[:-1] for w in windows} | {w[1:] for w in windows})
+    row = {u: i for i, u in enumerate(nodes)}
+    flow = np.zeros((len(nodes), len(windows)))
+    for i, w in enumerate(windows):
+        flow[row[w[:-1]], i] += 1.0
+        flow[row[w[1:]], i] -= 1.0
+    n = len(windows)
+    a_eq = np.vstack([np.hstack([flow, np.zeros((len(nodes), 1))]),
+                      np.concatenate([np.ones(n), [0.0]])[None, :]])
+    b_eq = np.concatenate([np.zeros(len(nodes)), [1.0]])
+    a_ub = np.hstack([-coverage, np.ones((d, 1))])
+    cost = np.concatenate([np.zeros(n), [-1.0]])
+    res = linprog(cost, A_ub=a_ub, b_ub=np.zeros(d), A_eq=a_eq, b_eq=b_eq,
+                  bounds=[(0, None)] * n + [(None, None)], method="highs")
+    assert res.status == 0
+    return float(-res.fun)
+
+
+@pytest.mark.parametrize(("d", "t", "tau"), [(3, 3, 1), (3, 2, 0), (4, 3, 1), (2, 3, 2)])
+def test_sensed_game_value_matches_a_brute_force(d: int, t: int, tau: int) -> None:
+    profile = {0: 0.7, 1: 0.4, -1: 0.2}
+    got = game_value(d, t, tau, sensing=profile)
+    assert got.value == pytest.approx(brute_force_sensed_value(d, t, tau, profile), abs=EXACT)
+    assert got.coverage.min() == pytest.approx(got.value, abs=1e-7)
+    assert got.p_d == 0.7 and dict(got.sensing) == profile
+
+
+def test_in_segment_profile_gives_todays_values_exactly() -> None:
+    for d, t, tau, p_d in [(8, 12, 1, 0.9), (5, 4, 0, 1.0), (4, 5, 2, 0.6)]:
+        plain = game_value(d, t, tau, p_d)
+        profiled = game_value(d, t, tau, sensing={0: p_d, 2: 0.0})
+        assert profiled.value == plain.value
+        np.testing.assert_array_equal(profiled.coverage, plain.coverage)
+        # the general product path, forced, agrees to rounding
+        from analytic.game import miss_table
+        forced = graph_game_value(model_graph(d, tau), t, p_d,
+                                  miss_per_state=miss_table(d, tau, ((0, p_d),)))[0]
+        assert forced == pytest.approx(plain.value, abs=1e-12)
+    bound = game_value_bound(8, 12, 1, 0.9, window=6)
+    assert game_value_bound(8, 12, 1, sensing={0: 0.9}, window=6).upper == bound.upper
+
+
+def test_sensing_ahead_helps_and_bounds_bracket() -> None:
+    d, t = 6, 6
+    plain = game_value(d, t, 1, 0.9).value
+    ahead = game_value(d, t, 1, sensing={0: 0.9, 1: 0.5})
+    assert ahead.value > plain + 1e-6
+    bound = game_value_bound(d, t, 1, sensing={0: 0.9, 1: 0.5}, window=4)
+    assert bound.lower - 1e-9 <= ahead.value <= bound.upper + 1e-9
+
+
+def test_bad_sensing_is_refused() -> None:
+    for bad in ({0: 1.5}, {"a": 0.5}, {0: 0.0}, 3):
+        with pytest.raises(ParameterError, match="sensing"):
+            game_value(4, 3, 1, sensing=bad)
+    with pytest.raises(ParameterError, match="p_d"):
+        game_value(4, 3, 1, 0.5, sensing={0: 0.9})
