@@ -1,0 +1,953 @@
+"""Optimising a team whose robots share segments: FindP per robot, per-robot and joint policies.
+
+docs/model.md, "Segments watched by several robots": with overlapping territories or sensing
+beyond the robot's own segment, the ppd of a segment depends on several robots, and the team's
+objective lives on the *joint* chain. This module optimises it.
+
+``team_find_p``
+    One constant straight-probability per robot (FindP per robot): a common grid, each robot's
+    own one-robot FindP on its territory, then coordinate search with shrinking steps.
+``optimize_team_policy``
+    A per-state policy per robot (both couplings, every objective), never worse than FindP per
+    robot, the sweep or each robot's one-robot optimum on its territory.
+``optimize_joint_policy``
+    Small teams (k = 2): each robot's straight-probability depends on the joint state (the
+    robots see each other), with independent draws given that state.
+
+How gradients are taken. The objective is differentiated exactly (torch float64, autograd)
+through the joint chain: the miss-product recursion of the ppd (``t`` steps, every joint outcome
+of a step weighted by its probability, which under the coordinated coupling is
+``max(0, min_{r in G} p_r - max_{r not in G} p_r)`` for the set G of robots going straight) and
+the long-run frequencies. Those come from a sparse LU solve with an adjoint solve for the
+gradient, of the chain *restarted at its start with probability* ``RESTART`` per step: for every
+policy that is a non-singular system whose solution is the Abel average of the frequencies from
+the start, so policies under which parts of the joint space become unreachable (common under
+the coordinated coupling, whose draws keep robots in step) need no special case. Minima are
+soft (annealed temperature), the minimum over states weighted by those frequencies, so states
+the policy does not reach fade out. Every candidate is then evaluated *exactly* (recurrent class
+reachable from the start, exact long-run frequencies) by :func:`joint_chain_value`.
+
+With the paper's layout (equal disjoint sections, in-segment sensing) the team decomposes and the
+one-robot tools are exact: :func:`team_find_p` and :func:`optimize_team_policy` then call
+:func:`analytic.optimize.find_p` and :func:`analytic.optimize.optimize_policy` for every robot
+(except ``strong_avg`` with independent robots, whose team value is not a one-robot value).
+"""
+
+from __future__ import annotations
+
+import itertools
+from collections.abc import Sequence
+from dataclasses import dataclass, field
+from typing import Any
+
+import numpy as np
+import scipy.sparse as sp
+from numpy.typing import NDArray
+from scipy.sparse.csgraph import connected_components
+from scipy.sparse.linalg import splu
+
+from analytic.errors import ParameterError
+from analytic.model import (
+    FenceModel,
+    FloatArray,
+    IntArray,
+    SectionModel,
+    as_policy,
+    check_int,
+    choice_states,
+    successor_indices,
+    turn_axis,
+)
+from analytic.objectives import Objective, check_objective
+
+__all__ = [
+    "MAX_JOINT_WORK",
+    "RESTART",
+    "JointPolicyResult",
+    "TeamFindP",
+    "TeamLayout",
+    "TeamPolicyResult",
+    "joint_chain_value",
+    "joint_policy_value",
+    "optimize_joint_policy",
+    "optimize_team_policy",
+    "team_coverage",
+    "team_find_p",
+    "team_layout",
+]
+
+#: most float64 entries of one differentiable evaluation (joint states x outcomes x segments
+#: x t): autograd keeps every step of the recursion (160 MB)
+MAX_JOINT_WORK = 20_000_000
+#: restart probability per step of the relaxed frequencies (the gradient stage only)
+RESTART = 1e-4
+
+Start = tuple[tuple[int, int, int], ...]
+
+
+# ----------------------------------------------------------------------------- the layout
+@dataclass(frozen=True)
+class TeamLayout:
+    """What the team optimisers read off a :class:`~analytic.model.FenceModel`.
+
+    Attributes
+    ----------
+    num_segments, tau, t, topology : the fence
+    territories : ((first, last), ...) global segments of each robot, inclusive
+    sensing : ((offset, probability), ...) the sensing profile
+    coupling : ``"coordinated"`` or ``"independent"``
+    is_partition : the paper's layout (equal disjoint sections, profile ``{0: p_d}``)
+    """
+
+    num_segments: int
+    tau: int
+    t: int
+    topology: str
+    territories: tuple[tuple[int, int], ...]
+    sensing: tuple[tuple[int, float], ...]
+    coupling: str
+    is_partition: bool
+
+    @property
+    def num_robots(self) -> int:
+        return len(self.territories)
+
+    @property
+    def lengths(self) -> tuple[int, ...]:
+        return tuple(b - a + 1 for a, b in self.territories)
+
+    def section(self, robot: int) -> SectionModel:
+        """The one-robot model of a territory (in-segment detection ``sensing[0]``)."""
+        p_d = dict(self.sensing).get(0, 0.0)
+        return SectionModel(self.lengths[robot], self.t, self.tau, p_d if p_d > 0 else 1.0,
+                            self.topology)  # type: ignore[arg-type]
+
+
+def team_layout(model: FenceModel) -> TeamLayout:
+    """Read territories, sensing and coupling off a model (defaults where it has none)."""
+    n, k = model.num_segments, model.num_robots
+    territories = getattr(model, "territories", None)
+    if territories is None:
+        d = n // k
+        territories = tuple((r * d, r * d + d - 1) for r in range(k))
+    territories = tuple((int(a), int(b)) for a, b in territories)
+    profile: Any = getattr(model, "sensing_profile", None)
+    if profile is None:
+        profile = {0: model.p_detect}
+    sensing = tuple(sorted((int(o), float(p)) for o, p in dict(profile).items() if p > 0))
+    coupling = str(getattr(model, "coupling", "coordinated"))
+    partition = getattr(model, "is_partition", None)
+    if partition is None:
+        d = n // k
+        partition = (territories == tuple((r * d, r * d + d - 1) for r in range(k))
+                     and len(sensing) == 1 and sensing[0][0] == 0)
+    return TeamLayout(n, model.tau, model.penetration_time, model.topology, territories,
+                      sensing, coupling, bool(partition))
+
+
+def _check_start(layout: TeamLayout, start: object) -> Start:
+    k = layout.num_robots
+    if start is None:
+        return ((0, 0, 0),) * k
+    if not isinstance(start, Sequence) or len(start) != k:
+        raise ParameterError("start", f"start must hold one (pos, h, c) per robot ({k}), "
+                                      f"got {start!r}")
+    out = []
+    for r, state in enumerate(start):
+        if not isinstance(state, Sequence) or len(state) != 3:
+            raise ParameterError("start", f"start[{r}] must be (pos, h, c), got {state!r}")
+        pos, h, c = (int(x) for x in state)
+        if not (0 <= pos < layout.lengths[r] and h in (0, 1)
+                and 0 <= c < turn_axis(layout.tau)):
+            raise ParameterError("start", f"start[{r}]={state!r} is not a state of robot {r} "
+                                          f"(territory of {layout.lengths[r]} segments)")
+        out.append((pos, h, c))
+    return tuple(out)
+
+
+def _policies(layout: TeamLayout, policies: object) -> tuple[FloatArray, ...]:
+    """One validated (d_r, 2) array per robot (a single array or number is shared)."""
+    k = layout.num_robots
+    if isinstance(policies, list | tuple) and len(policies) == k and all(
+            isinstance(p, np.ndarray | float | int) for p in policies):
+        return tuple(as_policy(p, d, f"policies[{r}]")
+                     for r, (p, d) in enumerate(zip(policies, layout.lengths, strict=True)))
+    if len(set(layout.lengths)) != 1 and np.ndim(policies) != 0:  # type: ignore[arg-type]
+        raise ParameterError("policies", f"territories of lengths {layout.lengths} need one "
+                                         f"policy per robot, got one array")
+    return tuple(as_policy(policies, d, "policies") for d in layout.lengths)  # type: ignore
+
+
+# ----------------------------------------------------------------------------- joint chain
+@dataclass
+class _Robot:
+    d: int
+    first: int
+    straight_next: IntArray
+    turn_next: IntArray
+    pos: IntArray
+    h: IntArray
+    choice: NDArray[np.bool_]   # (n,) free state with a real choice
+    miss: FloatArray            # (n, N) per-step miss of every global segment
+
+
+def _robot(layout: TeamLayout, r: int) -> _Robot:
+    a, b = layout.territories[r]
+    d = b - a + 1
+    m = turn_axis(layout.tau)
+    straight_next, turn_next = successor_indices(d, layout.tau, layout.topology)
+    idx = np.arange(2 * d * m)
+    pos_h, c = np.divmod(idx, m)
+    pos, h = np.divmod(pos_h, 2)
+    choice = (c == 0) & choice_states(d, layout.tau, layout.topology)[pos, h]
+    n_seg = layout.num_segments
+    delta = (np.arange(n_seg)[None, :] - (a + pos)[:, None]) * (1 - 2 * h)[:, None]
+    if layout.topology == "ring":
+        delta = np.mod(delta, n_seg)
+        delta = np.where(delta > n_seg // 2, delta - n_seg, delta)
+    miss = np.ones(delta.shape)
+    for offset, probability in layout.sensing:
+        miss[delta == offset] = 1.0 - probability
+    return _Robot(d, a, straight_next, turn_next, pos, h, choice, miss)
+
+
+@dataclass
+class _Joint:
+    """The joint states reachable from a start along every move any policy allows."""
+
+    layout: TeamLayout
+    robots: list[_Robot]
+    states: IntArray        # (n, k) local state of each robot
+    succ: IntArray          # (n, 2^k) joint successor for each set G (bit r: robot r straight)
+    start: int
+    miss: FloatArray        # (n, N) per-step joint miss (product over robots)
+    unoccupied: NDArray[np.bool_]  # (n, N)
+    in_g: NDArray[np.bool_] = field(repr=False)  # (2^k, k)
+
+    @property
+    def n(self) -> int:
+        return int(self.states.shape[0])
+
+
+def _joint(layout: TeamLayout, start: Start) -> _Joint:
+    robots = [_robot(layout, r) for r in range(layout.num_robots)]
+    k = len(robots)
+    sizes = np.array([rb.straight_next.size for rb in robots], dtype=np.int64)
+    strides = np.concatenate([np.cumprod(sizes[::-1])[::-1][1:], [1]]).astype(np.int64)
+    in_g = np.array([[(g >> r) & 1 == 1 for r in range(k)] for g in range(2 ** k)])
+    m = turn_axis(layout.tau)
+    first = sum(((p * 2 + h) * m + c) * int(strides[r]) for r, (p, h, c) in enumerate(start))
+
+    def successors(codes: IntArray) -> IntArray:
+        local = (codes[:, None] // strides[None, :]) % sizes[None, :]
+        out = np.zeros((codes.size, 2 ** k), dtype=np.int64)
+        for r, rb in enumerate(robots):
+            nxt = np.where(in_g[None, :, r], rb.straight_next[local[:, r]][:, None],
+                           rb.turn_next[local[:, r]][:, None])
+            out += nxt * strides[r]
+        return out
+
+    seen = np.array([first], dtype=np.int64)
+    frontier = seen
+    while frontier.size:
+        nxt = np.unique(successors(frontier))
+        frontier = np.setdiff1d(nxt, seen, assume_unique=True)
+        seen = np.union1d(seen, frontier)
+        if seen.size * 2 ** k * layout.num_segments * layout.t > 4 * MAX_JOINT_WORK:
+            break  # the caller refuses; no need to finish the enumeration
+    codes = seen
+    succ = np.searchsorted(codes, successors(codes))
+    local = (codes[:, None] // strides[None, :]) % sizes[None, :]
+    miss = np.ones((codes.size, layout.num_segments))
+    occupied = np.zeros((codes.size, layout.num_segments), dtype=bool)
+    rows = np.arange(codes.size)
+    for r, rb in enumerate(robots):
+        miss *= rb.miss[local[:, r]]
+        occupied[rows, rb.first + rb.pos[local[:, r]]] = True
+    start_index = int(np.searchsorted(codes, first))
+    return _Joint(layout, robots, local, succ, start_index, miss, ~occupied, in_g)
+
+
+def joint_work(model: FenceModel, start: object = None) -> tuple[int, int]:
+    """(joint states reachable along every allowed move, float64 entries of one evaluation).
+
+    Cheap next to an evaluation; the optimisers refuse above :data:`MAX_JOINT_WORK`.
+    """
+    layout = team_layout(model)
+    joint = _joint(layout, _check_start(layout, start))
+    return joint.n, joint.n * 2 ** layout.num_robots * layout.num_segments * layout.t
+
+
+def _check_work(joint: _Joint, what: str) -> None:
+    layout = joint.layout
+    work = joint.n * 2 ** layout.num_robots * layout.num_segments * layout.t
+    if work > MAX_JOINT_WORK:
+        raise ParameterError(
+            "num_robots", f"{what}: the joint chain of k={layout.num_robots} robots on "
+                          f"territories {list(layout.territories)} has at least {joint.n} "
+                          f"reachable joint states; one differentiable evaluation would hold "
+                          f"about {work:.2e} float64 entries (states x 2^k outcomes x N x t), "
+                          f"over the limit of {MAX_JOINT_WORK:.0e}; use a smaller team, "
+                          f"shorter territories or a shorter penetration time")
+
+
+def _straight_of(joint: _Joint, policies: Sequence[FloatArray]) -> FloatArray:
+    """(n, k) straight-probability of each robot in each joint state (1 without a choice)."""
+    out = np.ones((joint.n, len(joint.robots)))
+    for r, rb in enumerate(joint.robots):
+        s = joint.states[:, r]
+        out[:, r] = np.where(rb.choice[s], policies[r][rb.pos[s], rb.h[s]], 1.0)
+    return out
+
+
+def _outcome_probabilities(q: FloatArray, in_g: NDArray[np.bool_], coupling: str) -> FloatArray:
+    """(n, 2^k) probability that exactly the robots of G go straight (numpy, exact)."""
+    if coupling == "coordinated":
+        low = np.where(in_g[None], q[:, None, :], 1.0).min(axis=2)
+        high = np.where(in_g[None], 0.0, q[:, None, :]).max(axis=2)
+        return np.maximum(low - high, 0.0)
+    return np.prod(np.where(in_g[None], q[:, None, :], 1.0 - q[:, None, :]), axis=2)
+
+
+def _ppd(joint: _Joint, prob: FloatArray, rows: IntArray | None = None) -> FloatArray:
+    """(n, N) exact joint ppd by the miss-product recursion (rows: states to keep, closed)."""
+    succ = joint.succ
+    miss = joint.miss
+    if rows is not None:
+        remap = np.full(joint.n, -1, dtype=np.int64)
+        remap[rows] = np.arange(rows.size)
+        succ, prob, miss = remap[succ[rows]], prob[rows], miss[rows]
+        succ = np.where(prob > 0, succ, 0)
+    g = miss.copy()
+    for _ in range(joint.layout.t - 1):
+        g = miss * np.einsum("ng,ngj->nj", prob, g[succ])
+    return 1.0 - g
+
+
+def _closed_frequencies(joint: _Joint, prob: FloatArray
+                        ) -> tuple[IntArray, NDArray[np.bool_], FloatArray]:
+    """Reachable states, which of them are recurrent, and exact long-run frequencies."""
+    n = joint.n
+    rows = np.repeat(np.arange(n), prob.shape[1])
+    cols = joint.succ.ravel()
+    keep = prob.ravel() > 0
+    matrix = sp.csr_matrix((prob.ravel()[keep], (rows[keep], cols[keep])), shape=(n, n))
+    # reachable from the start
+    reach = np.zeros(n, dtype=bool)
+    reach[joint.start] = True
+    frontier = np.array([joint.start])
+    pattern = (matrix > 0).astype(np.int8).tocsr()
+    while frontier.size:
+        nxt = np.unique(pattern[frontier].indices)
+        nxt = nxt[~reach[nxt]]
+        reach[nxt] = True
+        frontier = nxt
+    reachable = np.flatnonzero(reach)
+    sub = matrix[reachable][:, reachable].tocsr()
+    _, label = connected_components(sub, directed=True, connection="strong")
+    coo = sub.tocoo()
+    leaves = np.unique(label[coo.row[label[coo.row] != label[coo.col]]])
+    closed = ~np.isin(label, leaves)
+    # long-run frequencies: each closed class's stationary law times its absorption probability
+    freq = np.zeros(reachable.size)
+    start_local = int(np.searchsorted(reachable, joint.start))
+    transient = np.flatnonzero(~closed)
+    classes = np.unique(label[closed])
+    absorb: dict[int, float] = {}
+    if closed[start_local]:
+        absorb[int(label[start_local])] = 1.0
+    else:
+        t_index = np.full(reachable.size, -1)
+        t_index[transient] = np.arange(transient.size)
+        q_tt = sub[transient][:, transient]
+        system = (sp.identity(transient.size, format="csc") - q_tt).tocsc()
+        lu = splu(system)
+        for c in classes:
+            members = label == c
+            rhs = np.asarray(sub[transient][:, np.flatnonzero(members)].sum(axis=1)).ravel()
+            absorb[int(c)] = float(lu.solve(rhs)[t_index[start_local]])
+    for c, weight in absorb.items():
+        members = np.flatnonzero(label == c)
+        if weight <= 0:
+            continue
+        block = sub[members][:, members]
+        size = members.size
+        system = (block.T - sp.identity(size)).tolil()
+        system[0, :] = np.ones(size)
+        rhs = np.zeros(size)
+        rhs[0] = 1.0
+        pi = splu(system.tocsc()).solve(rhs) if size > 1 else np.ones(1)
+        freq[members] = weight * np.clip(pi, 0.0, None)
+    return reachable, closed, freq / freq.sum()
+
+
+def _objective_value(joint: _Joint, prob: FloatArray, objective: Objective) -> float:
+    reachable, closed, freq = _closed_frequencies(joint, prob)
+    ppd = _ppd(joint, prob, reachable)
+    free = joint.unoccupied[reachable]
+    if objective == "blind":
+        return float((freq @ ppd).min())
+    strong = np.where(free, ppd, np.inf).min(axis=1)
+    strong = np.where(np.isfinite(strong), strong, 1.0)  # every segment occupied
+    if objective == "strong":
+        return float(strong[closed].min())
+    if objective == "strong_avg":
+        return float(freq @ strong)
+    count = free.sum(axis=1)
+    weak = np.where(count > 0, (ppd * free).sum(axis=1) / np.maximum(count, 1), 1.0)
+    return float(freq @ weak)
+
+
+def joint_chain_value(model: FenceModel, policies: object, objective: str,
+                      start: object = None) -> float:
+    """Exact team value of per-robot policies on the joint chain (this module's evaluator).
+
+    Parameters
+    ----------
+    model : FenceModel
+    policies : one (d_r, 2) array per robot, or one array (or number) for all
+    objective : {"strong", "strong_avg", "weak", "blind"}
+    start : one (pos, h, c) per robot, optional (default: every robot at (0, 0, 0))
+
+    Returns
+    -------
+    float
+        Over the recurrent class(es) reachable from the start, as docs/model.md defines it
+        (the same quantity as :func:`analytic.team.team_value`).
+    """
+    layout = team_layout(model)
+    objective = check_objective(objective)
+    joint = _joint(layout, _check_start(layout, start))
+    q = _straight_of(joint, _policies(layout, policies))
+    return _objective_value(joint, _outcome_probabilities(q, joint.in_g, layout.coupling),
+                            objective)
+
+
+def team_coverage(model: FenceModel, policies: object, start: object = None) -> FloatArray:
+    """Long-run average ppd of every global segment (what the blind intruder faces).
+
+    Returns
+    -------
+    ndarray, float64, shape (N,)
+        ``sum_S pi(S) ppd_j(S)`` over the joint chain from the start.
+    """
+    layout = team_layout(model)
+    joint = _joint(layout, _check_start(layout, start))
+    q = _straight_of(joint, _policies(layout, policies))
+    prob = _outcome_probabilities(q, joint.in_g, layout.coupling)
+    reachable, _, freq = _closed_frequencies(joint, prob)
+    return np.asarray(freq @ _ppd(joint, prob, reachable), dtype=np.float64)
+
+
+# ----------------------------------------------------------------------------- relaxation
+class _TorchTeam:
+    """The differentiable team objective on a fixed joint state set (see the module doc)."""
+
+    def __init__(self, joint: _Joint, objective: Objective) -> None:
+        import torch
+
+        self.torch = torch
+        self.joint = joint
+        self.objective = objective
+        self.succ = torch.from_numpy(joint.succ)
+        self.miss = torch.from_numpy(joint.miss)
+        self.free = torch.from_numpy(joint.unoccupied)
+        self.in_g = torch.from_numpy(joint.in_g)
+        self.rows = np.repeat(np.arange(joint.n), joint.succ.shape[1])
+        self.cols = joint.succ.ravel()
+
+    def outcome(self, q: Any, coupling: str) -> Any:
+        torch = self.torch
+        in_g = self.in_g[None]
+        qq = q[:, None, :]
+        if coupling == "coordinated":
+            low = torch.where(in_g, qq, torch.ones_like(qq)).amin(dim=2)
+            high = torch.where(in_g, torch.zeros_like(qq), qq).amax(dim=2)
+            return torch.relu(low - high)
+        return torch.where(in_g, qq, 1.0 - qq).prod(dim=2)
+
+    def value(self, prob: Any, temperature: float) -> Any:
+        torch = self.torch
+        g = self.miss
+        for _ in range(self.joint.layout.t - 1):
+            g = self.miss * torch.einsum("ng,ngj->nj", prob, g[self.succ])
+        ppd = 1.0 - g
+        pi = _Stationary.apply(prob.reshape(-1), self)
+        if self.objective == "blind":
+            return -temperature * torch.logsumexp(-(pi @ ppd) / temperature, dim=0)
+        masked = torch.where(self.free, ppd, torch.full_like(ppd, 10.0))
+        strong = -temperature * torch.logsumexp(-masked / temperature, dim=1)
+        if self.objective == "strong":
+            weights = pi.clamp_min(1e-300)
+            return -temperature * torch.logsumexp(-strong / temperature + torch.log(weights),
+                                                  dim=0)
+        if self.objective == "strong_avg":
+            return pi @ strong
+        count = self.free.sum(dim=1).clamp_min(1)
+        return pi @ ((ppd * self.free).sum(dim=1) / count)
+
+
+class _Stationary:
+    """Frequencies of the chain restarted at its start with probability RESTART per step.
+
+    ``(I - (1 - e) P^T) pi = e * 1_start``: a sparse LU solve forward, its adjoint backward.
+    """
+
+    @staticmethod
+    def apply(prob: Any, team: _TorchTeam) -> Any:
+        torch = team.torch
+
+        class _Fn(torch.autograd.Function):
+            @staticmethod
+            def forward(ctx: Any, p: Any) -> Any:
+                n = team.joint.n
+                values = p.detach().numpy()
+                matrix = sp.csr_matrix((values, (team.rows, team.cols)), shape=(n, n))
+                system = (sp.identity(n, format="csc") - (1 - RESTART) * matrix.T).tocsc()
+                lu = splu(system)
+                rhs = np.zeros(n)
+                rhs[team.joint.start] = RESTART
+                pi = lu.solve(rhs)
+                ctx.lu = lu
+                ctx.pi = pi
+                return torch.from_numpy(pi)
+
+            @staticmethod
+            def backward(ctx: Any, grad: Any) -> Any:
+                lam = ctx.lu.solve(grad.detach().numpy().astype(np.float64), trans="T")
+                return torch.from_numpy((1 - RESTART) * lam[team.cols] * ctx.pi[team.rows])
+
+        return _Fn.apply(prob)
+
+
+def _ascend(team: _TorchTeam, make_q: Any, logits: FloatArray, coupling: str,
+            iterations: int, learning_rate: float = 0.08) -> FloatArray:
+    """Adam on logits with an annealed temperature; returns the final probabilities."""
+    torch = team.torch
+    theta = torch.tensor(logits, dtype=torch.float64, requires_grad=True)
+    optimiser = torch.optim.Adam([theta], lr=learning_rate)
+    hot, cold = 0.05, 2e-3
+    for step in range(iterations):
+        temperature = hot * (cold / hot) ** (step / max(iterations - 1, 1))
+        optimiser.zero_grad()
+        loss = -team.value(team.outcome(make_q(torch.sigmoid(theta)), coupling), temperature)
+        loss.backward()
+        optimiser.step()
+    return torch.sigmoid(theta).detach().numpy().copy()
+
+
+def _logit(p: FloatArray) -> FloatArray:
+    clipped = np.clip(p, 0.02, 0.98)
+    return np.log(clipped / (1 - clipped))
+
+
+def _snaps(policy: FloatArray) -> list[FloatArray]:
+    out = []
+    for threshold in (0.02, 0.1, 0.25):
+        snapped = policy.copy()
+        snapped[snapped < threshold] = 0.0
+        snapped[snapped > 1 - threshold] = 1.0
+        out.append(snapped)
+    return out
+
+
+# ----------------------------------------------------------------------------- results
+@dataclass(frozen=True)
+class TeamFindP:
+    """FindP per robot: the best constant straight-probability of each robot.
+
+    Attributes
+    ----------
+    straight : tuple of float, one per robot
+    value : float, the exact team value
+    objective : str
+    evaluations : int, policies evaluated exactly
+    """
+
+    straight: tuple[float, ...]
+    value: float
+    objective: str
+    evaluations: int
+
+    def policies(self, lengths: Sequence[int]) -> tuple[FloatArray, ...]:
+        """The constant policies as (d_r, 2) arrays."""
+        return tuple(np.full((d, 2), p) for p, d in zip(self.straight, lengths, strict=True))
+
+
+@dataclass(frozen=True)
+class TeamPolicyResult:
+    """Result of :func:`optimize_team_policy`.
+
+    Attributes
+    ----------
+    policies : tuple of ndarray, float64, shape (d_r, 2), one per robot
+    value : float, the exact team value (``>= find_p.value``)
+    objective, coupling : str
+    find_p : TeamFindP, the baseline
+    source : str, which stage produced the winner
+    evaluations : int
+    """
+
+    policies: tuple[FloatArray, ...]
+    value: float
+    objective: str
+    coupling: str
+    find_p: TeamFindP
+    source: str
+    evaluations: int
+
+
+@dataclass(frozen=True)
+class JointPolicyResult:
+    """Result of :func:`optimize_joint_policy`.
+
+    Attributes
+    ----------
+    states : ndarray, int64, shape (n, k, 3)
+        The joint states the policy is defined on (every joint state reachable from the start
+        along any move), each a ``(pos, h, c)`` per robot.
+    straight : ndarray, float64, shape (n, k)
+        Each robot's straight-probability in each joint state (1 where it has no choice).
+    value : float, the exact team value
+    objective : str
+    per_robot_value : float, the independent per-robot optimum it started from
+    source : str
+    evaluations : int
+    """
+
+    states: IntArray
+    straight: FloatArray
+    value: float
+    objective: str
+    per_robot_value: float
+    source: str
+    evaluations: int
+
+
+# ----------------------------------------------------------------------------- FindP
+def team_find_p(model: FenceModel, objective: str = "strong", start: object = None
+                ) -> TeamFindP:
+    """FindP per robot: one constant straight-probability per robot maximising the team value.
+
+    The paper's layout decomposes: there :func:`analytic.optimize.find_p` of the section is
+    exact for every robot. Otherwise: a common p on a grid of step 1/20, each robot's one-robot
+    FindP on its own territory (in-segment detection), then coordinate search per robot with
+    steps 1/20, 1/80, 1/320 and 1/1280, every candidate evaluated exactly.
+    """
+    layout = team_layout(model)
+    objective = check_objective(objective)
+    state = _check_start(layout, start)
+    if _decomposes(layout, objective, start):
+        from analytic.optimize import find_p
+
+        sec = layout.section(0)
+        p, value = find_p(sec.d, sec.t, sec.tau, sec.p_d, objective, sec.topology)
+        return TeamFindP((p,) * layout.num_robots, value, objective, 1)
+    joint = _joint(layout, state)
+    _check_work(joint, "team_find_p")
+    lengths = layout.lengths
+    count = 0
+
+    def value_of(ps: Sequence[float]) -> float:
+        nonlocal count
+        count += 1
+        q = _straight_of(joint, [np.full((d, 2), p) for p, d in zip(ps, lengths, strict=True)])
+        return _objective_value(joint, _outcome_probabilities(q, joint.in_g, layout.coupling),
+                                objective)
+
+    k = layout.num_robots
+    candidates: list[tuple[float, tuple[float, ...]]] = []
+    for p in np.linspace(0.05, 1.0, 20):
+        ps = (float(p),) * k
+        candidates.append((value_of(ps), ps))
+    own = tuple(_own_find_p(layout, r, objective) for r in range(k))
+    candidates.append((value_of(own), own))
+    best_value, best = max(candidates, key=lambda c: c[0])
+    for step in (1 / 20, 1 / 80, 1 / 320, 1 / 1280):
+        improved = True
+        while improved:
+            improved = False
+            for r in range(k):
+                for delta in (-step, step):
+                    trial = list(best)
+                    trial[r] = float(np.clip(best[r] + delta, 0.0, 1.0))
+                    if trial[r] == best[r]:
+                        continue
+                    v = value_of(trial)
+                    if v > best_value + 1e-13:
+                        best_value, best, improved = v, tuple(trial), True
+    return TeamFindP(tuple(best), best_value, objective, count)
+
+
+def _own_find_p(layout: TeamLayout, robot: int, objective: Objective) -> float:
+    from analytic.optimize import find_p
+
+    sec = layout.section(robot)
+    if sec.tau == 0 and sec.d < 2:
+        return 1.0
+    return find_p(sec.d, sec.t, sec.tau, sec.p_d, objective, sec.topology)[0]
+
+
+def _decomposes(layout: TeamLayout, objective: str, start: object) -> bool:
+    """The paper's layout from the default start: the one-robot tools are exact for the team."""
+    return layout.is_partition and start is None and (
+        layout.coupling == "coordinated" or objective != "strong_avg")
+
+
+# ----------------------------------------------------------------------------- per robot
+def optimize_team_policy(model: FenceModel, objective: str = "strong", start: object = None,
+                         *, seed: int = 0, restarts: int = 4, iterations: int = 120
+                         ) -> TeamPolicyResult:
+    """The best per-robot per-state policies found for the team (never worse than FindP).
+
+    Candidates: FindP per robot, the sweep, each robot's one-robot optimum on its own
+    territory (:func:`analytic.optimize.optimize_policy`, in-segment detection), and gradient
+    ascent on the relaxed team objective (module doc) from ``restarts`` points (those
+    candidates and random ones), each result also snapped to exact 0/1 entries at three
+    thresholds. Every candidate is evaluated exactly; the best is returned. A heuristic: the
+    result can depend on ``seed``.
+
+    On the paper's layout (module doc) this is :func:`analytic.optimize.optimize_policy` of the
+    section for every robot.
+
+    Parameters
+    ----------
+    model : FenceModel
+    objective : {"strong", "strong_avg", "weak", "blind"}
+    start : one (pos, h, c) per robot, optional
+    seed, restarts, iterations : the gradient stage (restarts >= 1, iterations >= 1)
+
+    Returns
+    -------
+    TeamPolicyResult
+    """
+    layout = team_layout(model)
+    objective = check_objective(objective)
+    state = _check_start(layout, start)
+    seed = check_int("seed", seed, 0)
+    restarts = check_int("restarts", restarts, 1)
+    iterations = check_int("iterations", iterations, 1)
+    lengths = layout.lengths
+    if _decomposes(layout, objective, start):
+        from analytic.optimize import optimize_policy
+
+        sec = layout.section(0)
+        best = optimize_policy(sec.d, sec.t, sec.tau, sec.p_d, objective, sec.topology,
+                               seed=seed)
+        baseline = TeamFindP((best.find_p,) * layout.num_robots, best.find_p_value, objective, 1)
+        return TeamPolicyResult(tuple(best.straight.copy() for _ in lengths), best.value,
+                                objective, layout.coupling, baseline, best.source,
+                                best.evaluations)
+    joint = _joint(layout, state)
+    _check_work(joint, "optimize_team_policy")
+    baseline = team_find_p(model, objective, start)
+    evaluations = baseline.evaluations
+
+    def exact(pols: Sequence[FloatArray]) -> float:
+        nonlocal evaluations
+        evaluations += 1
+        q = _straight_of(joint, pols)
+        return _objective_value(joint, _outcome_probabilities(q, joint.in_g, layout.coupling),
+                                objective)
+
+    candidates: list[tuple[float, str, tuple[FloatArray, ...]]] = [
+        (baseline.value, "find_p", baseline.policies(lengths))]
+    sweep = tuple(np.ones((d, 2)) for d in lengths)
+    candidates.append((exact(sweep), "sweep", sweep))
+    by_length: dict[int, FloatArray] = {}
+    for r, d in enumerate(lengths):  # equal territories share their one-robot optimum
+        if d not in by_length:
+            by_length[d] = _own_optimum(layout, r, objective, seed)
+    own = tuple(by_length[d].copy() for d in lengths)
+    candidates.append((exact(own), "own_territory", own))
+    rng = np.random.default_rng(seed)
+    starts = [candidates[0][2], own]
+    while len(starts) < restarts:
+        starts.append(tuple(rng.uniform(0.1, 0.9, size=(d, 2)) for d in lengths))
+    team = _TorchTeam(joint, objective)
+    offsets = np.cumsum([0] + [2 * d for d in lengths])
+    torch = team.torch
+    states = [torch.from_numpy(joint.states[:, r]) for r in range(layout.num_robots)]
+    robots = joint.robots
+    pos_h = [torch.from_numpy(rb.pos * 2 + rb.h) for rb in robots]
+    choice = [torch.from_numpy(rb.choice) for rb in robots]
+
+    def make_q(flat: Any) -> Any:
+        cols = []
+        for r in range(layout.num_robots):
+            table = flat[offsets[r]:offsets[r + 1]]
+            s = states[r]
+            cols.append(torch.where(choice[r][s], table[pos_h[r][s]],
+                                    torch.ones(s.shape, dtype=torch.float64)))
+        return torch.stack(cols, dim=1)
+
+    threads = torch.get_num_threads()
+    torch.set_num_threads(1)
+    try:
+        for begin in starts[:restarts]:
+            flat = np.concatenate([p.reshape(-1) for p in begin])
+            result = _ascend(team, make_q, _logit(flat), layout.coupling, iterations)
+            for label, pol in [("gradient", result)] + [("snapped", s) for s in _snaps(result)]:
+                split = tuple(pol[offsets[r]:offsets[r + 1]].reshape(d, 2)
+                              for r, d in enumerate(lengths))
+                candidates.append((exact(split), label, split))
+    finally:
+        torch.set_num_threads(threads)
+    value, source, policies = max(candidates, key=lambda c: c[0])
+    return TeamPolicyResult(tuple(p.copy() for p in policies), value, objective,
+                            layout.coupling, baseline, source, evaluations)
+
+
+def _own_optimum(layout: TeamLayout, robot: int, objective: Objective, seed: int) -> FloatArray:
+    from analytic.optimize import optimize_policy
+
+    sec = layout.section(robot)
+    return optimize_policy(sec.d, sec.t, sec.tau, sec.p_d, objective, sec.topology,
+                           seed=seed, restarts=4, iterations=100, polish_sweeps=1).straight
+
+
+# ----------------------------------------------------------------------------- joint policy
+def joint_policy_value(model: FenceModel, joint_policy: JointPolicyResult | FloatArray,
+                       objective: str, start: object = None) -> float:
+    """Exact team value of a joint policy (straight-probabilities per joint state and robot).
+
+    ``joint_policy``: a :class:`JointPolicyResult` or an array (n, k) over the joint states of
+    :func:`joint_states` for the same start; draws are independent given the joint state.
+    """
+    layout = team_layout(model)
+    objective = check_objective(objective)
+    joint = _joint(layout, _check_start(layout, start))
+    table = joint_policy.straight if isinstance(joint_policy, JointPolicyResult) else \
+        np.asarray(joint_policy, dtype=np.float64)
+    if table.shape != (joint.n, layout.num_robots) or not ((table >= 0) & (table <= 1)).all():
+        raise ParameterError("joint_policy", f"joint_policy must be probabilities of shape "
+                                             f"({joint.n}, {layout.num_robots}), got "
+                                             f"{table.shape}")
+    q = _joint_q(joint, table)
+    return _objective_value(joint, _outcome_probabilities(q, joint.in_g, "independent"),
+                            objective)
+
+
+def _joint_q(joint: _Joint, table: FloatArray) -> FloatArray:
+    q = table.copy()
+    for r, rb in enumerate(joint.robots):
+        q[~rb.choice[joint.states[:, r]], r] = 1.0
+    return q
+
+
+def joint_states(model: FenceModel, start: object = None) -> IntArray:
+    """The joint states a joint policy is defined on: shape (n, k, 3), ``(pos, h, c)`` each."""
+    layout = team_layout(model)
+    return _joint_state_triples(_joint(layout, _check_start(layout, start)))
+
+
+def _joint_state_triples(joint: _Joint) -> IntArray:
+    m = turn_axis(joint.layout.tau)
+    pos_h, c = np.divmod(joint.states, m)
+    pos, h = np.divmod(pos_h, 2)
+    return np.stack([pos, h, c], axis=2).astype(np.int64)
+
+
+#: the joint-policy optimiser's team size limit (its parameters grow with the joint chain)
+MAX_JOINT_ROBOTS = 2
+
+
+def optimize_joint_policy(model: FenceModel, objective: str = "strong", start: object = None,
+                          *, seed: int = 0, restarts: int = 3, iterations: int = 150,
+                          per_robot: TeamPolicyResult | None = None) -> JointPolicyResult:
+    """The best joint policy found for a small team (k = 2; robots that see each other).
+
+    Each robot's straight-probability is a free parameter of every joint state; draws are
+    independent given the joint state. Candidates: the best per-robot policies under
+    independent draws (``per_robot``, computed when omitted) lifted to joint states, and
+    gradient ascent on the relaxed objective from it and from random points, snapped; every
+    candidate evaluated exactly. Never worse than ``per_robot``'s value when that was computed
+    with independent draws.
+    """
+    layout = team_layout(model)
+    objective = check_objective(objective)
+    if layout.num_robots > MAX_JOINT_ROBOTS:
+        raise ParameterError("num_robots", f"num_robots={layout.num_robots}: the joint-policy "
+                                           f"optimiser handles teams of at most "
+                                           f"{MAX_JOINT_ROBOTS} robots")
+    state = _check_start(layout, start)
+    seed = check_int("seed", seed, 0)
+    restarts = check_int("restarts", restarts, 1)
+    iterations = check_int("iterations", iterations, 1)
+    joint = _joint(layout, state)
+    _check_work(joint, "optimize_joint_policy")
+    if per_robot is None:
+        independent = _with_coupling(model, "independent")
+        per_robot = optimize_team_policy(independent, objective, start, seed=seed)
+    evaluations = 0
+
+    def exact(table: FloatArray) -> float:
+        nonlocal evaluations
+        evaluations += 1
+        q = _joint_q(joint, table)
+        return _objective_value(joint, _outcome_probabilities(q, joint.in_g, "independent"),
+                                objective)
+
+    lifted = _straight_of(joint, per_robot.policies)
+    candidates = [(exact(lifted), "per_robot", lifted)]
+    team = _TorchTeam(joint, objective)
+    torch = team.torch
+    fixed = torch.from_numpy(~np.stack([rb.choice[joint.states[:, r]]
+                                        for r, rb in enumerate(joint.robots)], axis=1))
+
+    def make_q(q: Any) -> Any:
+        return torch.where(fixed, torch.ones_like(q), q)
+
+    rng = np.random.default_rng(seed)
+    begins = [lifted] + [rng.uniform(0.1, 0.9, size=lifted.shape)
+                         for _ in range(restarts - 1)]
+    threads = torch.get_num_threads()
+    torch.set_num_threads(1)
+    try:
+        for begin in begins:
+            result = _ascend(team, make_q, _logit(begin), "independent", iterations)
+            for label, table in [("gradient", result)] + [("snapped", s) for s in _snaps(result)]:
+                candidates.append((exact(table), label, table))
+    finally:
+        torch.set_num_threads(threads)
+    value, source, table = max(candidates, key=lambda c: c[0])
+    return JointPolicyResult(_joint_state_triples(joint), _joint_q(joint, table), value,
+                             objective, per_robot.value, source, evaluations)
+
+
+def _with_coupling(model: FenceModel, coupling: str) -> FenceModel:
+    """The same model with another coupling (models without the field are coordinated)."""
+    import dataclasses
+
+    if getattr(model, "coupling", None) == coupling:
+        return model
+    return dataclasses.replace(model, coupling=coupling)  # type: ignore[call-arg]
+
+
+def brute_force_grid(model: FenceModel, objective: str, grid: Sequence[float],
+                     start: object = None) -> tuple[float, tuple[FloatArray, ...]]:
+    """Best per-robot policy over every policy whose choices lie on ``grid`` (tiny cases).
+
+    Enumerates ``len(grid) ** choices`` policies: for tests on tiny fences only.
+    """
+    layout = team_layout(model)
+    objective = check_objective(objective)
+    joint = _joint(layout, _check_start(layout, start))
+    slots = [(r, int(p), int(h)) for r, rb in enumerate(joint.robots)
+             for p in range(rb.d) for h in range(2) if _is_choice(rb, p, h)]
+    best_value, best = -1.0, tuple(np.ones((d, 2)) for d in layout.lengths)
+    for values in itertools.product(grid, repeat=len(slots)):
+        pols = [np.ones((d, 2)) for d in layout.lengths]
+        for (r, p, h), v in zip(slots, values, strict=True):
+            pols[r][p, h] = v
+        q = _straight_of(joint, pols)
+        v = _objective_value(joint, _outcome_probabilities(q, joint.in_g, layout.coupling),
+                             objective)
+        if v > best_value:
+            best_value, best = v, tuple(pols)
+    return best_value, best
+
+
+def _is_choice(rb: _Robot, pos: int, h: int) -> bool:
+    s = np.flatnonzero((rb.pos == pos) & (rb.h == h) & rb.choice)
+    return bool(s.size)
