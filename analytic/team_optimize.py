@@ -468,9 +468,7 @@ class _TorchTeam:
 
     def value(self, prob: Any, temperature: float) -> Any:
         torch = self.torch
-        g = self.miss
-        for _ in range(self.joint.layout.t - 1):
-            g = self.miss * torch.einsum("ng,ngj->nj", prob, g[self.succ])
+        g = _MissRecursion.apply(prob.reshape(-1), self)
         ppd = 1.0 - g
         pi = _Stationary.apply(prob.reshape(-1), self)
         if self.objective == "blind":
@@ -485,6 +483,48 @@ class _TorchTeam:
             return pi @ strong
         count = self.free.sum(dim=1).clamp_min(1)
         return pi @ ((ppd * self.free).sum(dim=1) / count)
+
+
+class _MissRecursion:
+    """E[product of per-step misses over t steps] of every joint state and segment, (n, N).
+
+    Forward: ``g_0 = miss``, ``g_{s+1} = miss * (P g_s)`` with sparse P; backward: the adjoint
+    recursion ``mu_s = P^T (miss * mu_{s+1})``, ``dL/dP_e += (miss * mu_{s+1})[row_e] .
+    g_s[col_e]`` (scipy sparse products; autograd through a gather was 10x slower).
+    """
+
+    @staticmethod
+    def apply(prob: Any, team: _TorchTeam) -> Any:
+        torch = team.torch
+
+        class _Fn(torch.autograd.Function):
+            @staticmethod
+            def forward(ctx: Any, p: Any) -> Any:
+                n = team.joint.n
+                values = p.detach().numpy()
+                matrix = sp.csr_matrix((values, (team.rows, team.cols)), shape=(n, n))
+                miss = team.joint.miss
+                history = [miss]
+                for _ in range(team.joint.layout.t - 1):
+                    history.append(miss * (matrix @ history[-1]))
+                ctx.matrix = matrix
+                ctx.history = history
+                return torch.from_numpy(history[-1].copy())
+
+            @staticmethod
+            def backward(ctx: Any, grad: Any) -> Any:
+                miss = team.joint.miss
+                mu = grad.detach().numpy()
+                succ = team.joint.succ
+                out = np.zeros(succ.shape)
+                transposed = ctx.matrix.T.tocsr()
+                for step in range(len(ctx.history) - 1, 0, -1):
+                    weighted = miss * mu
+                    out += np.einsum("nj,ngj->ng", weighted, ctx.history[step - 1][succ])
+                    mu = transposed @ weighted
+                return torch.from_numpy(out.reshape(-1))
+
+        return _Fn.apply(prob)
 
 
 class _Stationary:
