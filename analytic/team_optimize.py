@@ -67,8 +67,11 @@ __all__ = [
     "TeamFindP",
     "TeamLayout",
     "TeamPolicyResult",
+    "brute_force_grid",
+    "embed_policies",
     "joint_chain_value",
     "joint_policy_value",
+    "joint_states",
     "optimize_joint_policy",
     "optimize_team_policy",
     "team_coverage",
@@ -650,7 +653,9 @@ class JointPolicyResult:
         Each robot's straight-probability in each joint state (1 where it has no choice).
     value : float, the exact team value
     objective : str
-    per_robot_value : float, the independent per-robot optimum it started from
+    per_robot_value : float
+        The per-robot policies it started from, lifted to joint states, under independent
+        draws (their value under the coordinated coupling may differ)
     source : str
     evaluations : int
     """
@@ -735,9 +740,41 @@ def _decomposes(layout: TeamLayout, objective: str, start: object) -> bool:
 
 
 # ----------------------------------------------------------------------------- per robot
+def embed_policies(source: FenceModel, policies: Sequence[FloatArray], target: FenceModel
+                   ) -> tuple[FloatArray, ...]:
+    """Policies of ``source``'s territories carried over to ``target``'s larger ones.
+
+    Each robot plays its ``source`` policy inside its old territory, turns where the old
+    territory forced a turn, and outside it heads back (straight towards it, turn when facing
+    away), so once inside it never leaves: after a transient, the patrol of ``source`` (its
+    recurrent behaviour, not the phase between robots that its start gave it).
+
+    Raises ParameterError unless every old territory lies inside the new one.
+    """
+    old = team_layout(source).territories
+    new = team_layout(target).territories
+    if len(old) != len(new):
+        raise ParameterError("territories", f"cannot embed {len(old)} robots into {len(new)}")
+    out = []
+    for r, ((a, b), (lo, hi)) in enumerate(zip(old, new, strict=True)):
+        if not lo <= a <= b <= hi:
+            raise ParameterError("territories", f"territory {a}-{b} of robot {r} is not inside "
+                                                f"{lo}-{hi}")
+        pol = np.asarray(policies[r], dtype=np.float64)
+        x = np.arange(lo, hi + 1)
+        new_pol = np.empty((hi - lo + 1, 2))
+        new_pol[:, 0] = np.where(x < a, 1.0, 0.0)   # heading +: go on towards it, else turn
+        new_pol[:, 1] = np.where(x > b, 1.0, 0.0)
+        new_pol[a - lo:b - lo + 1] = pol
+        new_pol[b - lo, 0] = 0.0  # the old ends were forced turns
+        new_pol[a - lo, 1] = 0.0
+        out.append(new_pol)
+    return tuple(out)
+
+
 def optimize_team_policy(model: FenceModel, objective: str = "strong", start: object = None,
-                         *, seed: int = 0, restarts: int = 4, iterations: int = 120
-                         ) -> TeamPolicyResult:
+                         *, seed: int = 0, restarts: int = 4, iterations: int = 120,
+                         seeds: Sequence[Sequence[FloatArray]] = ()) -> TeamPolicyResult:
     """The best per-robot per-state policies found for the team (never worse than FindP).
 
     Candidates: FindP per robot, the sweep, each robot's one-robot optimum on its own
@@ -756,6 +793,9 @@ def optimize_team_policy(model: FenceModel, objective: str = "strong", start: ob
     objective : {"strong", "strong_avg", "weak", "blind"}
     start : one (pos, h, c) per robot, optional
     seed, restarts, iterations : the gradient stage (restarts >= 1, iterations >= 1)
+    seeds : more candidate policies (one (d_r, 2) per robot each), e.g. a smaller layout's
+        optimum carried over by :func:`embed_policies`; evaluated, and the best of them also
+        starts a gradient restart
 
     Returns
     -------
@@ -800,8 +840,15 @@ def optimize_team_policy(model: FenceModel, objective: str = "strong", start: ob
             by_length[d] = _own_optimum(layout, r, objective, seed)
     own = tuple(by_length[d].copy() for d in lengths)
     candidates.append((exact(own), "own_territory", own))
+    seeded = []
+    for extra in seeds:
+        pols = _policies(layout, list(extra))
+        seeded.append((exact(pols), "seeded", pols))
+    candidates.extend(seeded)
     rng = np.random.default_rng(seed)
     starts = [candidates[0][2], own]
+    if seeded:
+        starts.insert(1, max(seeded, key=lambda c: c[0])[2])
     while len(starts) < restarts:
         starts.append(tuple(rng.uniform(0.1, 0.9, size=(d, 2)) for d in lengths))
     team = _TorchTeam(joint, objective)
@@ -894,7 +941,8 @@ MAX_JOINT_ROBOTS = 2
 
 def optimize_joint_policy(model: FenceModel, objective: str = "strong", start: object = None,
                           *, seed: int = 0, restarts: int = 3, iterations: int = 150,
-                          per_robot: TeamPolicyResult | None = None) -> JointPolicyResult:
+                          per_robot: TeamPolicyResult | None = None,
+                          seeds: Sequence[Sequence[FloatArray]] = ()) -> JointPolicyResult:
     """The best joint policy found for a small team (k = 2; robots that see each other).
 
     Each robot's straight-probability is a free parameter of every joint state; draws are
@@ -930,6 +978,9 @@ def optimize_joint_policy(model: FenceModel, objective: str = "strong", start: o
 
     lifted = _straight_of(joint, per_robot.policies)
     candidates = [(exact(lifted), "per_robot", lifted)]
+    for extra in seeds:  # more per-robot policies, lifted to joint states
+        table = _straight_of(joint, _policies(layout, list(extra)))
+        candidates.append((exact(table), "seeded", table))
     team = _TorchTeam(joint, objective)
     torch = team.torch
     fixed = torch.from_numpy(~np.stack([rb.choice[joint.states[:, r]]
@@ -939,8 +990,8 @@ def optimize_joint_policy(model: FenceModel, objective: str = "strong", start: o
         return torch.where(fixed, torch.ones_like(q), q)
 
     rng = np.random.default_rng(seed)
-    begins = [lifted] + [rng.uniform(0.1, 0.9, size=lifted.shape)
-                         for _ in range(restarts - 1)]
+    begins = [max(candidates, key=lambda c: c[0])[2]] + [
+        rng.uniform(0.1, 0.9, size=lifted.shape) for _ in range(restarts - 1)]
     threads = torch.get_num_threads()
     torch.set_num_threads(1)
     try:
@@ -952,7 +1003,7 @@ def optimize_joint_policy(model: FenceModel, objective: str = "strong", start: o
         torch.set_num_threads(threads)
     value, source, table = max(candidates, key=lambda c: c[0])
     return JointPolicyResult(_joint_state_triples(joint), _joint_q(joint, table), value,
-                             objective, per_robot.value, source, evaluations)
+                             objective, candidates[0][0], source, evaluations)
 
 
 def _with_coupling(model: FenceModel, coupling: str) -> FenceModel:

@@ -12,6 +12,7 @@ Subcommands
 ``adversary`` learned attackers vs exact best responses, self-play, RLlib
               (:mod:`fence_patrol.reports.exploitability`)
 ``game``      the game value V against the blind intruder, next to memoryless patrols
+``partition`` the price of partition: equal sections vs overlapping territories, joint policies
 
 Each subcommand is a module of :mod:`fence_patrol.commands` with ``add_arguments(parser)`` and
 ``run(args) -> int``, imported here directly (as rl-baselines3-zoo's command line does). Every
@@ -37,6 +38,7 @@ from fence_patrol.commands import (
     findp,
     game,
     optimize,
+    partition,
     ppd,
     report,
     scenarios,
@@ -73,7 +75,7 @@ class Subcommand(Protocol):
 COMMANDS: dict[str, Subcommand] = {
     "ppd": ppd, "findp": findp, "optimize": optimize, "report": report,
     "validate": validate, "evaluate": evaluate, "train": train, "scenarios": scenarios,
-    "sweep": sweep, "adversary": adversary, "game": game,
+    "sweep": sweep, "adversary": adversary, "game": game, "partition": partition,
 }
 
 #: Python parameter name (``ParameterError.parameter``) -> the flag it comes from

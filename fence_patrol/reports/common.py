@@ -59,6 +59,8 @@ SCHEMA_VERSIONS: dict[str, int] = {
     "evaluation": 2,
     # the summary of a sweep (fence_patrol.experiments.sweep)
     "sweep": 1,
+    # partition.json of fence-patrol partition (fence_patrol.reports.partition)
+    "partition": 1,
 }
 
 #: the policy families of every report: name or name + "_" + objective (``optimized_strong``)

@@ -1,0 +1,151 @@
+"""``fence-patrol partition``: the price of partition (sections vs shared territories)."""
+
+from __future__ import annotations
+
+import argparse
+import shlex
+import sys
+from typing import Any
+
+from analytic.errors import ParameterError
+from analytic.model import DEFAULT_FENCE, FenceModel
+from fence_patrol import argtypes
+from fence_patrol.commands.common import (
+    CliError,
+    add_objective_argument,
+    add_output_arguments,
+    detection_probability,
+    emit,
+    format_table,
+    non_negative_int,
+    positive_int,
+)
+from fence_patrol.reports import partition as report
+
+HELP = "the price of partition: best team on equal sections vs overlapping territories"
+DESCRIPTION = ("For a fence and an intruder (objective): the best team found on the paper's "
+               "equal disjoint sections, on the sections extended by an overlap of 1, 2, ... "
+               "segments, with every robot on the whole fence, and for two robots the best "
+               "joint policy (robots that see each other), each with its policy. Values are "
+               "exact for the policies found. The work is estimated up front; a layout whose "
+               "joint chain is too large is reported as not computed.")
+
+#: library parameter -> this command's flag
+_FLAGS = {"num_segments": "--num-segments", "num_robots": "--num-robots",
+          "penetration_time": "--t", "p_detect": "--p-d", "tau": "--tau",
+          "territories": "--territories", "overlap": "--overlap", "sensing": "--sensing",
+          "coupling": "--coupling", "max_seconds": "--max-seconds", "topology": "--topology",
+          "objective": "--objective", "seed": "--seed", "restarts": "--restarts",
+          "iterations": "--iterations"}
+
+
+def add_arguments(parser: argparse.ArgumentParser) -> None:
+    """Options of ``fence-patrol partition``."""
+    fence = DEFAULT_FENCE
+    group = parser.add_argument_group(
+        "fence (default: N=24, k=3, t=12, tau=1, p_d=0.9, in-segment sensing, coordinated)")
+    group.add_argument("--num-segments", type=positive_int, default=fence.num_segments,
+                       metavar="N", help=f"segments of the fence (default {fence.num_segments})")
+    group.add_argument("--num-robots", type=positive_int, default=fence.num_robots,
+                       metavar="K", help=f"robots (default {fence.num_robots})")
+    group.add_argument("--t", type=positive_int, default=fence.penetration_time, metavar="T",
+                       help=f"penetration time in steps (default {fence.penetration_time})")
+    group.add_argument("--tau", type=non_negative_int, default=fence.tau, metavar="TAU",
+                       help=f"steps a turn-around costs (default {fence.tau})")
+    group.add_argument("--p-d", type=detection_probability, default=None, metavar="P_D",
+                       help=f"detection probability per step in the robot's segment (default "
+                            f"{fence.p_detect}, or sensing[0] with --sensing)")
+    group.add_argument("--sensing", type=argtypes.sensing_profile, default=None,
+                       metavar="OFF:P,...",
+                       help="sensing profile, e.g. 0:0.9,1:0.5 (offsets ahead in the heading "
+                            "positive; default 0:P_D)")
+    group.add_argument("--coupling", type=argtypes.coupling, default="coordinated",
+                       help="coordinated (one shared draw per step, default) or independent")
+    group.add_argument("--topology", choices=("line",), default="line",
+                       help="line only: territories belong to the line")
+    layouts = parser.add_argument_group("layouts")
+    layouts.add_argument("--max-overlap", type=non_negative_int, default=2, metavar="O",
+                         help="overlaps 1..O besides the sections (default 2)")
+    layouts.add_argument("--overlap", type=argtypes.overlap, default=None, metavar="O",
+                         help="only this overlap (instead of 1..--max-overlap)")
+    layouts.add_argument("--territories", type=argtypes.territories, default=None,
+                         metavar="A-B,...", help="one more layout: these territories")
+    layouts.add_argument("--no-whole", action="store_true",
+                         help="leave out every robot on the whole fence")
+    layouts.add_argument("--no-joint", action="store_true",
+                         help="leave out the joint-policy optimum (teams of two)")
+    add_objective_argument(parser, "what the team maximises (blind: least long-run average "
+                                   "ppd over segments)")
+    search = parser.add_argument_group("search")
+    search.add_argument("--seed", type=non_negative_int, default=0,
+                        help="seed of the optimisers' restarts (default 0)")
+    search.add_argument("--restarts", type=positive_int, default=3,
+                        help="gradient restarts per layout (default 3)")
+    search.add_argument("--iterations", type=positive_int, default=80,
+                        help="gradient steps per restart (default 80)")
+    search.add_argument("--max-seconds", type=positive_int, default=600, metavar="S",
+                        help="refuse up front when the estimated time is over S (default 600)")
+    parser.add_argument("--out", default=None, metavar="DIR",
+                        help="write DIR/partition.md, partition.json and partition.png")
+    parser.add_argument("--quiet", action="store_true", help="no progress lines on stderr")
+    add_output_arguments(parser)
+
+
+def _model(args: argparse.Namespace) -> FenceModel:
+    kwargs: dict[str, Any] = dict(num_segments=args.num_segments, num_robots=args.num_robots,
+                                  tau=args.tau, penetration_time=args.t,
+                                  coupling=args.coupling, topology=args.topology)
+    if args.sensing is not None:
+        kwargs["sensing"] = args.sensing
+        if args.p_d is not None:
+            kwargs["p_detect"] = args.p_d
+    else:
+        kwargs["p_detect"] = DEFAULT_FENCE.p_detect if args.p_d is None else args.p_d
+    if args.num_segments % args.num_robots:
+        kwargs["territories"] = args.territories  # sections need N divisible by k
+        if args.territories is None:
+            raise CliError("--num-segments", f"N={args.num_segments} is not divisible by "
+                                             f"k={args.num_robots}: the equal sections need "
+                                             f"it (give --territories for other layouts)")
+    return FenceModel(**kwargs)
+
+
+def _flagged(err: ParameterError) -> CliError:
+    name = err.parameter.split("[", 1)[0].strip()
+    return CliError(_FLAGS.get(name), str(err))
+
+
+def run(args: argparse.Namespace) -> int:
+    """Optimise every layout, print the table (or JSON), write --out; return 0."""
+    overlaps = [args.overlap] if args.overlap is not None else \
+        list(range(1, args.max_overlap + 1))
+    try:
+        model = _model(args)
+        if args.territories is not None:  # checked here, before any work
+            FenceModel(args.num_segments, args.num_robots, args.tau, args.t,
+                       territories=args.territories, sensing=model.sensing)
+        progress = None if args.quiet or args.json else (
+            lambda line: sys.stderr.write(f"partition: {line}\n"))
+        result = report.price_of_partition(
+            model, args.objective, overlaps=overlaps, whole=not args.no_whole,
+            joint=not args.no_joint, territories=args.territories, seed=args.seed,
+            restarts=args.restarts, iterations=args.iterations,
+            max_seconds=float(args.max_seconds), progress=progress)
+    except ParameterError as err:
+        raise _flagged(err) from None
+    command = "fence-patrol partition " + shlex.join(sys.argv[2:]) if sys.argv[1:2] == [
+        "partition"] else None
+    payload: dict[str, Any] = result.to_json()
+    if args.out is not None:
+        written = report.write_partition(args.out, result, command)
+        payload["files"] = [str(p) for p in written]
+    header, rows = report.partition_rows(result)
+    m = result.model
+    sensing = ",".join(f"{k}:{v:g}" for k, v in m.sensing_profile.items())
+    text = (f"Price of partition, objective {args.objective}\nline fence: N={m.num_segments} "
+            f"k={m.num_robots} t={m.penetration_time} tau={m.tau} sensing {sensing} "
+            f"{m.coupling}\n\n" + format_table(header, rows, left_columns=2))
+    if args.out is not None:
+        text += "\n\n" + "\n".join(f"wrote {p}" for p in payload["files"])
+    emit(args, payload, text)
+    return 0
