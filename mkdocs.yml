@@ -74,6 +74,7 @@ nav:
       - RLlib: marl/rllib.md
   - The intruder as an agent: adversary.md
   - The game value: game.md
+  - The price of partition: partition.md
   - Command line: cli.md
   - Benchmarks: benchmarks.md
   - Reliability: reliability.md

@@ -286,7 +286,7 @@ def _check_work(joint: _Joint, what: str) -> None:
     work = joint.n * 2 ** layout.num_robots * layout.num_segments * layout.t
     if work > MAX_JOINT_WORK:
         raise ParameterError(
-            "num_robots", f"{what}: the joint chain of k={layout.num_robots} robots on "
+            "num_robots", f"num_robots: {what}: the joint chain of k={layout.num_robots} robots on "
                           f"territories {list(layout.territories)} has at least {joint.n} "
                           f"reachable joint states; one differentiable evaluation would hold "
                           f"about {work:.2e} float64 entries (states x 2^k outcomes x N x t), "
@@ -498,7 +498,7 @@ class _MissRecursion:
 
     @staticmethod
     def apply(prob: Any, team: _TorchTeam) -> Any:
-        torch = team.torch
+        import torch
 
         class _Fn(torch.autograd.Function):
             @staticmethod
@@ -538,7 +538,7 @@ class _Stationary:
 
     @staticmethod
     def apply(prob: Any, team: _TorchTeam) -> Any:
-        torch = team.torch
+        import torch
 
         class _Fn(torch.autograd.Function):
             @staticmethod
@@ -564,7 +564,7 @@ class _Stationary:
 
 
 def _ascend(team: _TorchTeam, make_q: Any, logits: FloatArray, coupling: str,
-            iterations: int, learning_rate: float = 0.08) -> FloatArray:
+            iterations: int, learning_rate: float = 0.15) -> FloatArray:
     """Adam on logits with an annealed temperature; returns the final probabilities."""
     torch = team.torch
     theta = torch.tensor(logits, dtype=torch.float64, requires_grad=True)
@@ -754,12 +754,13 @@ def embed_policies(source: FenceModel, policies: Sequence[FloatArray], target: F
     old = team_layout(source).territories
     new = team_layout(target).territories
     if len(old) != len(new):
-        raise ParameterError("territories", f"cannot embed {len(old)} robots into {len(new)}")
+        raise ParameterError("territories", f"territories: cannot embed {len(old)} robots "
+                                            f"into {len(new)}")
     out = []
     for r, ((a, b), (lo, hi)) in enumerate(zip(old, new, strict=True)):
         if not lo <= a <= b <= hi:
-            raise ParameterError("territories", f"territory {a}-{b} of robot {r} is not inside "
-                                                f"{lo}-{hi}")
+            raise ParameterError("territories", f"territories: territory {a}-{b} of robot {r} "
+                                                f"is not inside {lo}-{hi}")
         pol = np.asarray(policies[r], dtype=np.float64)
         x = np.arange(lo, hi + 1)
         new_pol = np.empty((hi - lo + 1, 2))
@@ -773,7 +774,8 @@ def embed_policies(source: FenceModel, policies: Sequence[FloatArray], target: F
 
 
 def optimize_team_policy(model: FenceModel, objective: str = "strong", start: object = None,
-                         *, seed: int = 0, restarts: int = 4, iterations: int = 120,
+                         *, seed: int = 0, restarts: int = 4, iterations: int = 150,
+                         polish_sweeps: int = 1,
                          seeds: Sequence[Sequence[FloatArray]] = ()) -> TeamPolicyResult:
     """The best per-robot per-state policies found for the team (never worse than FindP).
 
@@ -781,7 +783,8 @@ def optimize_team_policy(model: FenceModel, objective: str = "strong", start: ob
     territory (:func:`analytic.optimize.optimize_policy`, in-segment detection), and gradient
     ascent on the relaxed team objective (module doc) from ``restarts`` points (those
     candidates and random ones), each result also snapped to exact 0/1 entries at three
-    thresholds. Every candidate is evaluated exactly; the best is returned. A heuristic: the
+    thresholds, then an exact coordinate polish of the best. Every candidate is evaluated
+    exactly; the best is returned. A heuristic: the
     result can depend on ``seed``.
 
     On the paper's layout (module doc) this is :func:`analytic.optimize.optimize_policy` of the
@@ -793,6 +796,8 @@ def optimize_team_policy(model: FenceModel, objective: str = "strong", start: ob
     objective : {"strong", "strong_avg", "weak", "blind"}
     start : one (pos, h, c) per robot, optional
     seed, restarts, iterations : the gradient stage (restarts >= 1, iterations >= 1)
+    polish_sweeps : passes of the exact coordinate polish of the best candidate (each choice
+        tried at 0, 0.5, 1 and its value +-0.1, +-0.02; kept where strictly better), >= 0
     seeds : more candidate policies (one (d_r, 2) per robot each), e.g. a smaller layout's
         optimum carried over by :func:`embed_policies`; evaluated, and the best of them also
         starts a gradient restart
@@ -881,8 +886,37 @@ def optimize_team_policy(model: FenceModel, objective: str = "strong", start: ob
     finally:
         torch.set_num_threads(threads)
     value, source, policies = max(candidates, key=lambda c: c[0])
+    polished = _coordinate_polish(joint, policies, value, exact,
+                                  check_int("polish_sweeps", polish_sweeps, 0))
+    if polished[1] > value:
+        policies, value, source = polished[0], polished[1], "polished"
     return TeamPolicyResult(tuple(p.copy() for p in policies), value, objective,
                             layout.coupling, baseline, source, evaluations)
+
+
+def _coordinate_polish(joint: _Joint, policies: Sequence[FloatArray], value: float,
+                       exact: Any, sweeps: int) -> tuple[tuple[FloatArray, ...], float]:
+    """Each choice in turn at 0, 0.5, 1, +-0.1, +-0.02 of its value, kept if strictly better."""
+    best = [p.copy() for p in policies]
+    slots = [(r, int(pos), int(h)) for r, rb in enumerate(joint.robots)
+             for pos in range(rb.d) for h in range(2) if _is_choice(rb, pos, h)]
+    for _ in range(sweeps):
+        improved = False
+        for r, pos, h in slots:
+            current = best[r][pos, h]
+            for trial in (0.0, 0.5, 1.0, current - 0.1, current + 0.1, current - 0.02,
+                          current + 0.02):
+                trial = float(np.clip(trial, 0.0, 1.0))
+                if trial == best[r][pos, h]:
+                    continue
+                candidate = [p.copy() for p in best]
+                candidate[r][pos, h] = trial
+                v = exact(candidate)
+                if v > value + 1e-13:
+                    best, value, improved = candidate, v, True
+        if not improved:
+            break
+    return tuple(best), value
 
 
 def _own_optimum(layout: TeamLayout, robot: int, objective: Objective, seed: int) -> FloatArray:
@@ -1012,7 +1046,7 @@ def _with_coupling(model: FenceModel, coupling: str) -> FenceModel:
 
     if getattr(model, "coupling", None) == coupling:
         return model
-    return dataclasses.replace(model, coupling=coupling)  # type: ignore[call-arg]
+    return dataclasses.replace(model, coupling=coupling)  # type: ignore[arg-type]
 
 
 def brute_force_grid(model: FenceModel, objective: str, grid: Sequence[float],

@@ -175,3 +175,28 @@ def test_bad_arguments_raise() -> None:
         report.compute_report(3, 4, objective="median")
     with pytest.raises(ValueError, match="p_d"):
         report.compute_report(3, 4, p_d=0.0)
+
+
+def test_report_shows_the_whole_fence_with_territories_and_sensing(
+        tmp_path: Path, monkeypatch: pytest.MonkeyPatch, written: report.WrittenReport) -> None:
+    from analytic.model import FenceModel
+    from analytic.team import team_value
+
+    monkeypatch.setattr(report, "compute_report", lambda *args, **kwargs: written.data)
+    fence = FenceModel(2 * D, 2, TAU, T, sensing={0: P_D, 1: 0.5}, overlap=1)
+    out = report.write_report(tmp_path / "fence", D, T, TAU, P_D, progress=False, fence=fence)
+    names = {p.name for p in out.files}
+    assert report.FENCE_FIGURE in names
+    png_size((tmp_path / "fence" / report.FENCE_FIGURE).read_bytes())
+    document = json.loads((tmp_path / "fence" / "report.json").read_text())
+    entry = document["fence"]
+    assert entry["territories"] == [[0, 5], [4, 9]] and entry["sensing"] == {"0": P_D, "1": 0.5}
+    assert entry["team_values"]["sweep"]["strong"] == pytest.approx(
+        team_value(fence, 1.0, "strong"), abs=1e-12)
+    markdown = (tmp_path / "fence" / "report.md").read_text()
+    assert "## The whole fence: territories and sensing" in markdown
+    assert "r0: 0-5, r1: 4-9" in markdown and f"]({report.FENCE_FIGURE})" in markdown
+    # the paper's layout adds nothing
+    plain = report.write_report(tmp_path / "plain", D, T, TAU, P_D, progress=False,
+                                fence=FenceModel(2 * D, 2, TAU, T, P_D))
+    assert report.FENCE_FIGURE not in {p.name for p in plain.files}

@@ -79,10 +79,10 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     search = parser.add_argument_group("search")
     search.add_argument("--seed", type=non_negative_int, default=0,
                         help="seed of the optimisers' restarts (default 0)")
-    search.add_argument("--restarts", type=positive_int, default=3,
-                        help="gradient restarts per layout (default 3)")
-    search.add_argument("--iterations", type=positive_int, default=80,
-                        help="gradient steps per restart (default 80)")
+    search.add_argument("--restarts", type=positive_int, default=4,
+                        help="gradient restarts per layout (default 4)")
+    search.add_argument("--iterations", type=positive_int, default=100,
+                        help="gradient steps per restart (default 100)")
     search.add_argument("--max-seconds", type=positive_int, default=600, metavar="S",
                         help="refuse up front when the estimated time is over S (default 600)")
     parser.add_argument("--out", default=None, metavar="DIR",
@@ -115,6 +115,10 @@ def _flagged(err: ParameterError) -> CliError:
     return CliError(_FLAGS.get(name), str(err))
 
 
+def _progress(line: str) -> None:
+    sys.stderr.write(f"partition: {line}\n")
+
+
 def run(args: argparse.Namespace) -> int:
     """Optimise every layout, print the table (or JSON), write --out; return 0."""
     overlaps = [args.overlap] if args.overlap is not None else \
@@ -124,8 +128,7 @@ def run(args: argparse.Namespace) -> int:
         if args.territories is not None:  # checked here, before any work
             FenceModel(args.num_segments, args.num_robots, args.tau, args.t,
                        territories=args.territories, sensing=model.sensing)
-        progress = None if args.quiet or args.json else (
-            lambda line: sys.stderr.write(f"partition: {line}\n"))
+        progress = None if args.quiet or args.json else _progress
         result = report.price_of_partition(
             model, args.objective, overlaps=overlaps, whole=not args.no_whole,
             joint=not args.no_joint, territories=args.territories, seed=args.seed,
@@ -145,6 +148,9 @@ def run(args: argparse.Namespace) -> int:
     text = (f"Price of partition, objective {args.objective}\nline fence: N={m.num_segments} "
             f"k={m.num_robots} t={m.penetration_time} tau={m.tau} sensing {sensing} "
             f"{m.coupling}\n\n" + format_table(header, rows, left_columns=2))
+    notes = report.partition_notes(result)
+    if notes:
+        text += "\n\n" + "\n".join(notes)
     if args.out is not None:
         text += "\n\n" + "\n".join(f"wrote {p}" for p in payload["files"])
     emit(args, payload, text)

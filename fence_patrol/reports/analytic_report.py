@@ -25,7 +25,7 @@ from tqdm import tqdm
 # Imported under this name so that tests can stand in for the writer (test_report).
 from analytic.errors import ParameterError
 from analytic.files import write_bytes_atomic as _atomic_write
-from analytic.model import FloatArray, SectionModel, as_policy, forced_turns
+from analytic.model import FenceModel, FloatArray, SectionModel, as_policy, forced_turns
 from analytic.objectives import OBJECTIVES as ALL_OBJECTIVES
 from analytic.objectives import PolicyChain
 from analytic.optimize import find_p, optimize_policy
@@ -627,20 +627,82 @@ class WrittenReport:
     data: ReportData
 
 
+#: the figure of the whole fence (a model with territories or sensing, :func:`fence_section`)
+FENCE_FIGURE = "report_fence.png"
+
+
+def fence_section(fence: FenceModel, objective: str) -> tuple[list[str], dict[str, Any], bytes]:
+    """The report's part on the whole fence: territories, sensing, team values, the figure.
+
+    For a model whose segments several robots watch (territories, sensing; not the paper's
+    layout): the sweep and FindP per robot (:func:`analytic.team_optimize.team_find_p`, for
+    ``objective``) as team values of every objective (:func:`analytic.team.team_value`), and
+    the ppd along the whole fence with the territories marked
+    (:mod:`fence_patrol.reports.fence_plot`).
+
+    Returns
+    -------
+    markdown lines, the JSON entry, the PNG
+    """
+    from analytic.team import team_value
+    from analytic.team_optimize import team_find_p
+    from fence_patrol.reports.fence_plot import fence_ppd_figure
+
+    lengths = fence.territory_lengths
+    findp = team_find_p(fence, objective)
+    policies: dict[str, list[FloatArray]] = {
+        "sweep": [np.ones((d, 2)) for d in lengths],
+        f"FindP per robot ({objective})": list(findp.policies(lengths))}
+    values = {name: {o: team_value(fence, pols, o) for o in ALL_OBJECTIVES}
+              for name, pols in policies.items()}
+    figure = fence_ppd_figure(fence, policies,
+                              title="long-run average ppd along the fence, territories below")
+    sensing = ", ".join(f"{k:+d}: {v:g}" for k, v in fence.sensing_profile.items())
+    rows = [[name, *(format_number(v[o]) for o in ALL_OBJECTIVES)] for name, v in values.items()]
+    lines = [
+        "## The whole fence: territories and sensing", "",
+        f"N = {fence.num_segments} segments, k = {fence.num_robots} robots, territories "
+        + ", ".join(f"r{r}: {a}-{b}" for r, (a, b) in enumerate(fence.territories))
+        + f"; sensing profile {{{sensing}}} (offset ahead in the heading: probability per "
+        f"step); coupling `{fence.coupling}`. FindP per robot for `{objective}`: p = "
+        + ", ".join(f"{p:.4f}" for p in findp.straight) + ". Team values (exact, joint chain):",
+        "", markdown_table(["policy", *(f"`{o}`" for o in ALL_OBJECTIVES)], rows), "",
+        f"![ppd along the fence]({FENCE_FIGURE})", "",
+        "The long-run average ppd of every segment of the fence (what the blind intruder "
+        "faces); the bars below the axis are the robots' territories.", ""]
+    entry = {"num_segments": fence.num_segments, "num_robots": fence.num_robots,
+             "territories": [list(t) for t in fence.territories],
+             "sensing": {str(k): v for k, v in fence.sensing_profile.items()},
+             "coupling": fence.coupling, "findp_per_robot": list(findp.straight),
+             "team_values": values}
+    return lines, entry, png_bytes(figure)
+
+
 def write_report(out_dir: str | os.PathLike[str], d: int, t: int, tau: int = 1,
                  p_d: float = 1.0, topology: str = "line", *, objective: str = "strong",
-                 seed: int = 0, progress: bool = True) -> WrittenReport:
+                 seed: int = 0, progress: bool = True,
+                 fence: FenceModel | None = None) -> WrittenReport:
     """Compute the report and write ``report.md``, ``report.json`` and the PNGs to ``out_dir``.
 
-    Nothing is written before the analysis has finished; each file is replaced atomically and
-    ``report.md`` comes last.
+    ``fence``: a model with territories or sensing (not the paper's layout) adds the part on
+    the whole fence (:func:`fence_section`; ``report.json`` key ``fence``). Nothing is written
+    before the analysis has finished; each file is replaced atomically and ``report.md`` comes
+    last.
     """
     data = compute_report(d, t, tau, p_d, topology, objective, seed=seed, progress=progress)
     # render everything, then write: a failure while rendering leaves the folder as it was
     figures = {FIGURE_FILES[key]: maker(data) for key, maker in FIGURE_MAKERS.items()}
     values = report_values(data)
-    json_text = json.dumps(report_document(data), indent=1, allow_nan=False) + "\n"
+    document = report_document(data)
     markdown_text = render_markdown(data)
+    if fence is not None and not fence.is_partition:
+        lines, entry, png = fence_section(fence, objective)
+        figures[FENCE_FIGURE] = png
+        document["fence"] = entry
+        values["fence"] = entry
+        head, sep, rest = markdown_text.partition("## Exact values")
+        markdown_text = head + "\n".join(lines) + "\n" + sep + rest
+    json_text = json.dumps(document, indent=1, allow_nan=False) + "\n"
     folder = Path(out_dir)
     folder.mkdir(parents=True, exist_ok=True)
     written: list[Path] = []

@@ -17,10 +17,11 @@ How a report calls it (the evaluation report, for a run's learned and reference 
 
 from __future__ import annotations
 
-from collections.abc import Mapping, Sequence
+from collections.abc import Mapping
 from typing import TYPE_CHECKING, Any
 
 import numpy as np
+from numpy.typing import ArrayLike
 
 from analytic.model import FenceModel, FloatArray
 
@@ -58,7 +59,7 @@ def fence_ppd_curves(model: FenceModel, policies: Any, start: object = None
             "worst": np.asarray(ppd[closed].min(axis=0), dtype=np.float64)}
 
 
-def draw_fence_ppd(ax: Axes, model: FenceModel, curves: Mapping[str, Sequence[float]],
+def draw_fence_ppd(ax: Axes, model: FenceModel, curves: Mapping[str, ArrayLike],
                    *, title: str | None = None, territories: bool = True) -> None:
     """Draw ppd curves along the fence on ``ax``, the territories as bars below 0.
 

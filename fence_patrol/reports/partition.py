@@ -142,10 +142,15 @@ def _work(model: FenceModel) -> tuple[int, int]:
     return states, work
 
 
-def estimate_seconds(work: int, restarts: int, iterations: int, joint: bool = False) -> float:
-    """Rough wall time of one layout's optimisation (gradient stage + exact evaluations)."""
+def estimate_seconds(work: int, restarts: int, iterations: int, joint: bool = False,
+                     choices: int = 0) -> float:
+    """Rough wall time of one layout's optimisation (gradient stage + exact evaluations).
+
+    ``choices``: free states with a choice, over all robots (the coordinate polish tries
+    about 7 values of each).
+    """
     gradient = restarts * iterations * work * SECONDS_PER_ENTRY
-    exact = _EXACT_EVALUATIONS * work * EXACT_SECONDS_PER_ENTRY
+    exact = (_EXACT_EVALUATIONS + 7 * choices) * work * EXACT_SECONDS_PER_ENTRY
     return gradient + exact + (0.0 if joint else _ONE_ROBOT_SECONDS)
 
 
@@ -153,7 +158,7 @@ def price_of_partition(model: FenceModel, objective: str = "strong", *,
                        overlaps: Sequence[int] = (1, 2), whole: bool = True,
                        joint: bool = True,
                        territories: tuple[tuple[int, int], ...] | None = None,
-                       seed: int = 0, restarts: int = 3, iterations: int = 80,
+                       seed: int = 0, restarts: int = 4, iterations: int = 100,
                        max_seconds: float = 600.0,
                        progress: Callable[[str], None] | None = None) -> PartitionResult:
     """Optimise the team on every layout (module doc); refuse up front what would not fit.
@@ -179,7 +184,8 @@ def price_of_partition(model: FenceModel, objective: str = "strong", *,
                                       f"{work:.1e} float64 entries per evaluation (limit "
                                       f"{to.MAX_JOINT_WORK:.0e})", states, work))
             continue
-        total += estimate_seconds(work, restarts, iterations) if work else 10.0
+        choices = 2 * sum(layout_model.territory_lengths)
+        total += estimate_seconds(work, restarts, iterations, choices=choices) if work else 10.0
         sized.append((name, layout_model, "", states, work))
     whole_model = next((m for n, m, _, _, _ in sized if n == "whole fence" and m), None)
     do_joint = joint and model.num_robots == 2 and whole_model is not None
@@ -275,12 +281,18 @@ def partition_rows(result: PartitionResult) -> tuple[list[str], list[list[str]]]
     rows = []
     for r in result.rows:
         if r.status != "ok":
-            rows.append([r.name, _territory_text(r.territories), "-", "-", "-", r.status, "-"])
+            rows.append([r.name, _territory_text(r.territories), "-", "-", "-",
+                         "not computed", "-"])
             continue
         gain = "" if sections is None or r.value is None else f"{r.value - sections:+.4f}"
         rows.append([r.name, _territory_text(r.territories), format_number(r.findp, 4),
                      format_number(r.value, 4), gain, str(r.source), f"{r.seconds:.0f}"])
     return header, rows
+
+
+def partition_notes(result: PartitionResult) -> list[str]:
+    """One line per layout not computed, saying why."""
+    return [f"- {r.name}: {r.status}" for r in result.rows if r.status != "ok"]
 
 
 def partition_markdown(result: PartitionResult, command: str | None = None) -> str:
@@ -294,7 +306,8 @@ def partition_markdown(result: PartitionResult, command: str | None = None) -> s
              "(the optimisers are heuristics; FindP per robot is their baseline).", ""]
     if command:
         lines += ["```", command, "```", ""]
-    lines += [markdown_table(header, rows), "", "![ppd along the fence](partition.png)", ""]
+    lines += [markdown_table(header, rows), "", *partition_notes(result), "",
+              "![ppd along the fence](partition.png)", ""]
     if any(r.name == "joint" for r in result.rows):
         lines += ["The joint row: robots that see each other (each straight-probability a "
                   "function of the joint state, independent draws), on the whole fence.", ""]
