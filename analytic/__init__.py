@@ -4,7 +4,8 @@ Pure functions over numpy arrays: the model and its validation (:mod:`analytic.m
 ppd of every start state and segment (:mod:`analytic.ppd`), the paper's phantom-variable
 polynomials (:mod:`analytic.polynomial`), long-run objectives (:mod:`analytic.objectives`) and
 policy optimisation (:mod:`analytic.optimize`), and teams whose segments several robots
-watch: territories, sensing profiles, joint chains (:mod:`analytic.team`).
+watch: territories, sensing profiles, joint chains (:mod:`analytic.team`) and their
+optimisers (:mod:`analytic.team_optimize`).
 """
 
 from analytic.game import GameBound, GameValue, game_value, game_value_bound
@@ -40,6 +41,18 @@ from analytic.polynomial import (
 )
 from analytic.ppd import fence_ppd, first_arrival_table, ppd_row, ppd_table
 from analytic.team import robot_ppd_table, team_ppd, team_value
+from analytic.team_optimize import (
+    JointPolicyResult,
+    TeamFindP,
+    TeamPolicyResult,
+    embed_policies,
+    joint_chain_value,
+    joint_policy_value,
+    optimize_joint_policy,
+    optimize_team_policy,
+    team_coverage,
+    team_find_p,
+)
 
 __all__ = [
     "HEADINGS",
@@ -47,22 +60,30 @@ __all__ = [
     "FenceModel",
     "GameBound",
     "GameValue",
+    "JointPolicyResult",
     "Objective",
     "OptimizedPolicy",
     "PolicyChain",
     "SectionModel",
+    "TeamFindP",
+    "TeamPolicyResult",
     "as_policy",
     "average_ppd",
+    "embed_policies",
     "fence_ppd",
     "find_p",
     "first_arrival_table",
     "forced_turns",
     "game_value",
     "game_value_bound",
+    "joint_chain_value",
+    "joint_policy_value",
     "long_run_frequencies",
     "next_position_heading",
     "opp_table",
+    "optimize_joint_policy",
     "optimize_policy",
+    "optimize_team_policy",
     "policy_value",
     "polynomial_ppd_table",
     "ppd_from_visits",
@@ -76,6 +97,8 @@ __all__ = [
     "state_values",
     "stationary_distribution",
     "successor_indices",
+    "team_coverage",
+    "team_find_p",
     "team_ppd",
     "team_value",
     "transition_matrix",

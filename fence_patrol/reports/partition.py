@@ -284,7 +284,8 @@ def partition_rows(result: PartitionResult) -> tuple[list[str], list[list[str]]]
             rows.append([r.name, _territory_text(r.territories), "-", "-", "-",
                          "not computed", "-"])
             continue
-        gain = "" if sections is None or r.value is None else f"{r.value - sections:+.4f}"
+        diff = None if sections is None or r.value is None else r.value - sections
+        gain = "" if diff is None else f"{0.0 if abs(diff) < 5e-5 else diff:+.4f}"
         rows.append([r.name, _territory_text(r.territories), format_number(r.findp, 4),
                      format_number(r.value, 4), gain, str(r.source), f"{r.seconds:.0f}"])
     return header, rows
