@@ -40,14 +40,19 @@ from analytic.polynomial import (
     visit_distribution_table,
 )
 from analytic.ppd import fence_ppd, first_arrival_table, ppd_row, ppd_table
-from analytic.team import robot_ppd_table, team_ppd, team_value
+from analytic.team import (
+    joint_policy_ppd,
+    joint_policy_value,
+    robot_ppd_table,
+    team_ppd,
+    team_value,
+)
 from analytic.team_optimize import (
     JointPolicyResult,
     TeamFindP,
     TeamPolicyResult,
     embed_policies,
     joint_chain_value,
-    joint_policy_value,
     optimize_joint_policy,
     optimize_team_policy,
     team_coverage,
@@ -77,6 +82,7 @@ __all__ = [
     "game_value",
     "game_value_bound",
     "joint_chain_value",
+    "joint_policy_ppd",
     "joint_policy_value",
     "long_run_frequencies",
     "next_position_heading",

@@ -667,6 +667,24 @@ class JointPolicyResult:
     per_robot_value: float
     source: str
     evaluations: int
+    tau: int = 1
+
+    def dense(self, lengths: Sequence[int]) -> FloatArray:
+        """The policy as :func:`analytic.team.joint_policy_value` takes it.
+
+        Returns
+        -------
+        ndarray, float64, shape (n_0, ..., n_{k-1}, k)
+            ``[s_0, ..., s_{k-1}, r]`` with flat robot states ``(pos * 2 + h) * max(tau, 1) + c``
+            (``lengths``: the territories' d_r); 1 at joint states the policy does not cover
+            (unreachable from its start).
+        """
+        m = turn_axis(self.tau)
+        sizes = [2 * d * m for d in lengths]
+        out = np.ones((*sizes, len(sizes)))
+        flat = (self.states[:, :, 0] * 2 + self.states[:, :, 1]) * m + self.states[:, :, 2]
+        out[tuple(flat.T)] = self.straight
+        return out
 
 
 # ----------------------------------------------------------------------------- FindP
@@ -1037,7 +1055,7 @@ def optimize_joint_policy(model: FenceModel, objective: str = "strong", start: o
         torch.set_num_threads(threads)
     value, source, table = max(candidates, key=lambda c: c[0])
     return JointPolicyResult(_joint_state_triples(joint), _joint_q(joint, table), value,
-                             objective, candidates[0][0], source, evaluations)
+                             objective, candidates[0][0], source, evaluations, layout.tau)
 
 
 def _with_coupling(model: FenceModel, coupling: str) -> FenceModel:

@@ -93,6 +93,10 @@ def test_joint_policy_beats_the_per_robot_start_and_is_evaluated_exactly() -> No
         assert joint.value == pytest.approx(to.joint_policy_value(model, joint, objective),
                                             abs=1e-12)
         assert joint.states.shape == (joint.straight.shape[0], 2, 3)
+        # analytic.team's own joint-policy evaluator agrees
+        from analytic.team import joint_policy_value
+        assert joint_policy_value(model, joint.dense(model.territory_lengths), objective) == \
+            pytest.approx(joint.value, abs=1e-12)
     with pytest.raises(ParameterError, match="num_robots"):
         to.optimize_joint_policy(FenceModel(6, 3, 1, 3, 0.9), "strong")
 
