@@ -49,6 +49,7 @@ def test_partition_every_layout(capsys: pytest.CaptureFixture[str], tmp_path: Pa
         assert min(row["average_ppd"]) == pytest.approx(row["value"], abs=1e-12)  # blind
     # larger layouts start from the smaller optima carried over: never worse here
     assert rows["whole fence"]["value"] >= rows["sections"]["value"] - 1e-12
+    assert rows["joint"]["team_value"] == pytest.approx(rows["joint"]["value"], abs=1e-12)
     assert rows["joint"]["value"] >= rows["whole fence"]["value"] - 1e-12 or \
         rows["joint"]["joint"]["start_value"] <= rows["joint"]["value"]
     written = sorted(p.name for p in out.iterdir())

@@ -26,7 +26,7 @@ from analytic import team_optimize as to
 from analytic.errors import ParameterError
 from analytic.files import save_figure_atomic, write_json_atomic, write_text_atomic
 from analytic.model import FenceModel
-from analytic.team import team_value
+from analytic.team import joint_policy_value, team_value
 from fence_patrol.reports.common import format_number, markdown_table, versioned
 from fence_patrol.reports.fence_plot import draw_fence_ppd, fence_ppd_curves
 
@@ -54,7 +54,8 @@ class LayoutResult:
     status : ``"ok"`` or why the row was not computed
     value : exact team value of the best policy found (None when not computed)
     findp, findp_straight : FindP per robot's value and constants (None for the joint row)
-    team_value : the same policies' value by :func:`analytic.team.team_value` (per-robot rows)
+    team_value : the same policies' value by :func:`analytic.team.team_value` (the joint row:
+        :func:`analytic.team.joint_policy_value`)
     source : which optimiser stage found the winner
     policies : one (d_r, 2) list per robot (per-robot rows)
     joint : for the joint row, ``{"states": (n, k, 3), "straight": (n, k)}``
@@ -231,8 +232,10 @@ def price_of_partition(model: FenceModel, objective: str = "strong", *,
                                               seeds=_embedded(found, whole_model))
         coverage = _joint_curves(whole_model, joint_best.straight)
         states, work = _work(whole_model)
+        checked = joint_policy_value(whole_model,
+                                     joint_best.dense(whole_model.territory_lengths), objective)
         result.rows.append(LayoutResult(
-            "joint", whole_model.territories, "ok", joint_best.value, None, None, None,
+            "joint", whole_model.territories, "ok", joint_best.value, None, None, checked,
             joint_best.source, None,
             {"states": joint_best.states.tolist(), "straight": joint_best.straight.tolist(),
              "start_value": joint_best.per_robot_value},
