@@ -232,7 +232,10 @@ class _Joint:
         return int(self.states.shape[0])
 
 
-def _joint(layout: TeamLayout, start: Start) -> _Joint:
+def _joint(layout: TeamLayout, start: Start, allow_partial: bool = False) -> _Joint:
+    """The joint chain from ``start``; refused (ParameterError) when the enumeration passes
+    4 x :data:`MAX_JOINT_WORK` entries, unless ``allow_partial`` (then its states are a lower
+    bound, for size estimates only)."""
     robots = [_robot(layout, r) for r in range(layout.num_robots)]
     k = len(robots)
     sizes = np.array([rb.straight_next.size for rb in robots], dtype=np.int64)
@@ -257,7 +260,14 @@ def _joint(layout: TeamLayout, start: Start) -> _Joint:
         frontier = np.setdiff1d(nxt, seen, assume_unique=True)
         seen = np.union1d(seen, frontier)
         if seen.size * 2 ** k * layout.num_segments * layout.t > 4 * MAX_JOINT_WORK:
-            break  # the caller refuses; no need to finish the enumeration
+            if not allow_partial:
+                raise ParameterError(
+                    "num_robots", f"num_robots: the joint chain of k={k} robots on territories "
+                                  f"{list(layout.territories)} has over {seen.size} reachable "
+                                  f"joint states, more than this module evaluates (about "
+                                  f"{4 * MAX_JOINT_WORK:.0e} float64 entries)")
+            frontier = frontier[:0]  # a lower bound is enough for an estimate
+            break
     codes = seen
     succ = np.searchsorted(codes, successors(codes))
     local = (codes[:, None] // strides[None, :]) % sizes[None, :]
@@ -277,7 +287,7 @@ def joint_work(model: FenceModel, start: object = None) -> tuple[int, int]:
     Cheap next to an evaluation; the optimisers refuse above :data:`MAX_JOINT_WORK`.
     """
     layout = team_layout(model)
-    joint = _joint(layout, _check_start(layout, start))
+    joint = _joint(layout, _check_start(layout, start), allow_partial=True)
     return joint.n, joint.n * 2 ** layout.num_robots * layout.num_segments * layout.t
 
 

@@ -141,6 +141,11 @@ def test_refusals() -> None:
     big = FenceModel(24, 3, 1, 12, 0.9, territories=((0, 23),) * 3)
     with pytest.raises(ParameterError, match="num_robots"):
         to.optimize_team_policy(big, "strong")
+    huge = FenceModel(32, 4, 1, 12, 0.9, territories=((0, 31),) * 4)
+    with pytest.raises(ParameterError, match="num_robots"):  # refused while enumerating
+        to.joint_chain_value(huge, 0.5, "blind")
+    states, work = to.joint_work(huge)  # a lower bound, for estimates
+    assert work > 4 * to.MAX_JOINT_WORK and states > 0
     with pytest.raises(ParameterError, match="start"):
         to.joint_chain_value(FenceModel(**TINY), 0.5, "strong", start=[(0, 0, 0)])
     with pytest.raises(ParameterError, match="objective"):
