@@ -40,7 +40,8 @@ def test_default_layout_agrees_with_the_one_robot_optimisers() -> None:
             policy_value(4, 5, 1, 0.9, one.straight, objective), abs=1e-12)
 
 
-@pytest.mark.parametrize("coupling", ["coordinated", "independent"])
+@pytest.mark.parametrize("coupling", [
+    "coordinated", pytest.param("independent", marks=pytest.mark.slow)])
 def test_evaluator_matches_team_value(coupling: str) -> None:
     rng = np.random.default_rng(0)
     for model in (FenceModel(**TINY, coupling=coupling),
