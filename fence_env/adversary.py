@@ -51,7 +51,7 @@ from gymnasium.utils import seeding
 from numpy.typing import ArrayLike, NDArray
 
 from analytic.errors import ParameterError
-from analytic.model import FloatArray, IntArray, check_int
+from analytic.model import FloatArray, IntArray, check_int, state_parts
 from analytic.objectives import long_run_frequencies
 from fence_env.engine import FenceEngine, IntruderRecord
 from fence_env.patrol import AgentID, FencePatrolEnv, check_action_keys
@@ -276,8 +276,7 @@ def stationary_starts(engine: FenceEngine, rng: np.random.Generator, count: int)
     sec = engine.model.section
     freq = long_run_frequencies(sec.d, sec.tau, engine.defender_policy, sec.topology)
     flat = rng.choice(freq.size, size=(count, engine.num_robots), p=freq.reshape(-1))
-    pos_h, c = np.divmod(flat, sec.tau)
-    pos, h = np.divmod(pos_h, 2)
+    pos, h, c = state_parts(flat, sec.tau)  # the turn axis has max(tau, 1) entries
     return np.stack([pos, h, c], axis=-1).astype(np.int64)
 
 

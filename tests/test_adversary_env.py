@@ -208,3 +208,37 @@ def test_unknown_or_missing_agents_are_errors(view: str) -> None:
     with pytest.raises(ValueError, match="missing: \\['robot_1'\\]"):
         env.step(actions)
     env.step(robots_straight(env))  # the refused calls changed nothing
+
+
+@pytest.mark.parametrize("tau", [0, 1, 2, 3])
+def test_stationary_start_law_matches_long_run_frequencies(tau: int) -> None:
+    # Issue 21: at tau = 0 every start was (0, +1, free). The start of each robot is drawn from
+    # the long-run frequencies of the patrol: a chi-square test of 20,000 draws (fixed seed) at
+    # the 0.999 quantile, and states of zero frequency never drawn.
+    from scipy.stats import chi2
+
+    from analytic.objectives import long_run_frequencies
+    from fence_env.adversary import stationary_starts
+
+    env = make("full", num_segments=8, num_robots=2, tau=tau, penetration_time=4,
+               defender_policy=0.6)
+    sec = env.model.section
+    freq = long_run_frequencies(sec.d, sec.tau, 0.6, sec.topology)
+    starts = stationary_starts(env.engine, np.random.default_rng(11), 10000).reshape(-1, 3)
+    counts = np.zeros_like(freq)
+    np.add.at(counts, (starts[:, 0], starts[:, 1], starts[:, 2]), 1)
+    n = starts.shape[0]
+    assert counts[freq == 0].sum() == 0
+    expected = n * freq[freq > 0]
+    assert expected.min() > 5  # the chi-square approximation holds
+    stat = float(((counts[freq > 0] - expected) ** 2 / expected).sum())
+    assert stat < chi2.ppf(0.999, expected.size - 1), stat
+    # ... and through the env's reset: the first robot's start over 300 seeds takes every state
+    # of the law (each has frequency >= 0.023 here, so each is missed in 300 draws with
+    # probability < 1e-3).
+    seen = set()
+    for seed in range(300):
+        env.reset(seed=seed)
+        seen.add(tuple(int(x) for x in env.engine.states()[0, 0]))
+    support = {tuple(int(i) for i in s) for s in np.argwhere(freq > 0)}
+    assert seen == support
