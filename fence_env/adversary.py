@@ -63,8 +63,17 @@ INTRUDER_AGENT: AgentID = "intruder_0"
 INTRUDER_VIEWS: tuple[str, ...] = ("full", "blind")
 #: how the robots start an episode of the intruder-agent env
 PATROL_STARTS: tuple[str, ...] = ("stationary", "fixed")
+#: the spaces of the intruder-agent env (see :class:`AdversarialFenceEnv`, "Layouts")
+LAYOUTS: tuple[str, ...] = ("dict", "box", "padded")
 #: action of the intruder agent that waits
 WAIT = 0
+
+
+def check_layout(layout: object) -> str:
+    """``layout`` if it is one of :data:`LAYOUTS`, else :class:`ParameterError`."""
+    if not isinstance(layout, str) or layout not in LAYOUTS:
+        raise ParameterError("layout", f"layout must be one of {LAYOUTS}, got {layout!r}")
+    return layout
 
 
 def check_view(view: object) -> str:
@@ -307,22 +316,52 @@ class AdversarialFenceEnv(FencePatrolEnv):
     ``Discrete(N + 1)``: 0 waits, ``1 + g`` starts a penetration of global segment g. A masked
     action is a no-op: the intruder waits and ``infos["intruder_0"]["refused"]`` is 1.
 
-    ## Intruder observation space
+    ## Intruder observation
 
-    ``Dict(observation=Box(0, 1, (L,), float32), action_mask=Box(0, 1, (N + 1,), int8))``:
+    A float32 vector of length L in [0, 1]:
 
-    | view | ``observation`` | L |
+    | view | vector | L |
     |---|---|---|
-    | ``"full"`` | every robot's one-hot state, robot by robot; the flag | k (d + 2 + tau) + 1 |
+    | ``"full"`` | every robot's one-hot state, robot by robot; the flag | k (d + 2 + m) + 1 |
     | ``"blind"`` | one-hot of min(steps since its last attack ended, t - 1); the flag | t + 1 |
 
-    The robots' states are encoded as they see their own; the flag is 1.0 while an attack is
-    under way (the blind clock is all zeros then); before its first attack the blind clock
-    counts from time 0.
+    with m = max(tau, 1). The robots' states are encoded as they see their own; the flag is 1.0
+    while an attack is under way (the blind clock is all zeros then); before its first attack
+    the blind clock counts from time 0.
 
-    ``action_mask``: 1 for allowed actions; waiting is always allowed; attacks are masked while
-    one is under way, when they could not finish before truncation, and (``"full"`` only) on
-    segments a robot occupies.
+    Its action mask, int8 (N + 1,): 1 for allowed actions; waiting is always allowed; attacks
+    are masked while one is under way, when they could not finish before truncation, and
+    (``"full"`` only) on segments a robot occupies.
+
+    ## Layouts (``layout``)
+
+    Where the observation and the masks go. Each mask is in exactly one place (a library that
+    reads masks from both the observation and the info, as TorchRL's ``PettingZooWrapper``
+    does, fails on a mask found in both).
+
+    ``"dict"`` (default)
+        the intruder observes ``Dict(observation=Box(L), action_mask=Box(N + 1, int8))``
+        (PettingZoo's mask convention; RLlib, TorchRL with a group per role or per agent);
+        a robot observes ``Box(d + 2 + max(tau, 1))``, acts in ``Discrete(2)`` and finds its
+        mask in its info.
+    ``"box"``
+        the intruder observes ``Box(L)`` and finds its mask in its info, as the robots do
+        (SuperSuit's ``pad_observations_v0`` and ``pad_action_space_v0``, which take only Box
+        and Discrete spaces; TorchRL).
+    ``"padded"``
+        identical spaces for every agent: ``Dict(observation=Box(M + 1),
+        action_mask=Box(N + 1, int8))`` and ``Discrete(N + 1)``, masks in the observations
+        (Tianshou's ``PettingZooEnv`` and TorchRL's ``ALL_IN_ONE_GROUP``, which need identical
+        spaces).
+
+    ``"padded"``: ``M = max(L, d + 2 + max(tau, 1))``; every agent's ``observation`` is its own
+    vector, zero-padded to M, then a role flag (1.0 for the intruder, 0.0 for a robot). A
+    robot's actions are 0 (straight) and 1 (turn); its mask is its 2-entry mask followed by
+    N - 1 zeros, and an action 2..N is a no-op (straight, as SuperSuit's ``pad_action_space``
+    treats padded actions) with ``refused = 1`` in its info. Every agent's info has the same
+    keys: ``detected``, ``penetrated``, ``TimeLimit.truncated``, ``started``, ``under_way``,
+    ``refused`` (a robot's ``started`` and ``under_way`` are always 0: the robots are not told
+    about attacks).
 
     ## Rewards (zero-sum)
 
@@ -342,20 +381,24 @@ class AdversarialFenceEnv(FencePatrolEnv):
 
     ## Infos
 
-    Fixed keys and shapes, as in the scripted-intruder env. ``infos["robot_r"]``:
-    ``detected`` and ``penetrated`` (the agent's attack in section r was detected / completed
-    at this step, 0 or 1), ``TimeLimit.truncated`` and the robot's ``action_mask``.
-    ``infos["intruder_0"]``: the same four keys (``detected``/``penetrated`` anywhere on the
-    fence; its own (N + 1,) mask), and ``started`` (an attack began), ``under_way`` (one is under
-    way after the step) and ``refused`` (its action was masked), each 0 or 1. The attack that
+    Fixed keys and shapes, as in the scripted-intruder env. Layouts ``"dict"`` and ``"box"``:
+    ``infos["robot_r"]``: ``detected`` and ``penetrated`` (the agent's attack in section r was
+    detected / completed at this step, 0 or 1), ``TimeLimit.truncated`` and the robot's
+    ``action_mask``. ``infos["intruder_0"]``: ``detected``/``penetrated`` anywhere on the
+    fence, ``TimeLimit.truncated``, ``started`` (an attack began), ``under_way`` (one is under
+    way after the step) and ``refused`` (its action was masked), each 0 or 1, and with
+    ``"box"`` its (N + 1,) ``action_mask``. ``"padded"``: see Layouts. The attack that
     finished at the last step, with the robots' states at its time 0, is in
-    :attr:`finished_intruders` (a list of :class:`~fence_env.engine.IntruderRecord`).
+    :attr:`finished_intruders` (a list of :class:`~fence_env.engine.IntruderRecord`);
+    :meth:`action_mask` gives any agent's mask in every layout.
     """
 
     def __init__(self, *, intruder_view: str = "full", patrol_start: str = "stationary",
-                 attack_rate: float | None = None, **kwargs: Any) -> None:
+                 layout: str = "dict", attack_rate: float | None = None,
+                 **kwargs: Any) -> None:
         del attack_rate  # the agent decides when to attack
         view = check_view(intruder_view)
+        self.layout = check_layout(layout)
         if patrol_start not in PATROL_STARTS:
             raise ParameterError("patrol_start", f"patrol_start must be one of {PATROL_STARTS}, "
                                                  f"got {patrol_start!r}")
@@ -366,14 +409,27 @@ class AdversarialFenceEnv(FencePatrolEnv):
         self.core = AttackCore(self.engine, view, self.max_cycles)
         n = self.model.num_segments
         self.possible_agents = [*self.possible_agents, INTRUDER_AGENT]
-        self.observation_spaces[INTRUDER_AGENT] = spaces.Dict({  # type: ignore[assignment]
-            "observation": spaces.Box(0.0, 1.0, (self.core.observation_size,), dtype=np.float32),
-            "action_mask": spaces.Box(0, 1, (n + 1,), dtype=np.int8),
-        })
-        self.action_spaces[INTRUDER_AGENT] = spaces.Discrete(n + 1)
+        size = self.core.observation_size
+        mask_space = spaces.Box(0, 1, (n + 1,), dtype=np.int8)
+        observation_spaces: dict[AgentID, spaces.Space[Any]] = dict(self.observation_spaces)
+        if self.layout == "padded":
+            self.padded_size = max(size, self.engine.observation_size)
+            padded = spaces.Dict({
+                "observation": spaces.Box(0.0, 1.0, (self.padded_size + 1,), dtype=np.float32),
+                "action_mask": mask_space})
+            observation_spaces = dict.fromkeys(self.possible_agents, padded)
+            self.action_spaces = dict.fromkeys(self.possible_agents, spaces.Discrete(n + 1))
+        else:
+            box = spaces.Box(0.0, 1.0, (size,), dtype=np.float32)
+            observation_spaces[INTRUDER_AGENT] = (
+                spaces.Dict({"observation": box, "action_mask": mask_space})
+                if self.layout == "dict" else box)
+            self.action_spaces[INTRUDER_AGENT] = spaces.Discrete(n + 1)
+        self.observation_spaces = observation_spaces  # type: ignore[assignment]
         robots_state = int(np.prod(self.state_space.shape))
         self.state_space = spaces.Box(0.0, 1.0, (robots_state + 1,), dtype=np.float32)
         self._last = self._no_outcome()
+        self._robots_refused = np.zeros(self.model.num_robots, dtype=bool)
         self.last_records: list[IntruderRecord] = []
 
     def _no_outcome(self) -> AttackOutcome:
@@ -397,6 +453,7 @@ class AdversarialFenceEnv(FencePatrolEnv):
         self.engine.reset(self._rng, start=start)
         self.core.reset()
         self._last = self._no_outcome()
+        self._robots_refused[:] = False
         self.agents = self.possible_agents[:]
         self.num_cycles = 0
         if self.render_mode == "human":
@@ -410,12 +467,18 @@ class AdversarialFenceEnv(FencePatrolEnv):
             raise RuntimeError("step() called on a finished episode; call reset() first")
         check_action_keys(actions, self.agents)
         raw = [actions[a] for a in self.robots]
+        # padded: a robot's actions 2..N (its action space is the intruder's) are no-ops
+        top = self.model.num_segments if self.layout == "padded" else 1
         try:
-            valid = all(a == 0 or a == 1 for a in raw)
+            valid = all(a == 0 or a == 1 or (top > 1 and int(a) == a and 1 < a <= top)
+                        for a in raw)
         except (ValueError, TypeError):
             valid = False
         if not valid:
-            raise ValueError(f"robot actions must be 0 (straight) or 1 (turn), got {actions!r}")
+            allowed = "0 (straight) or 1 (turn)" + (f", or 2..{top} (no-ops)" if top > 1 else "")
+            raise ValueError(f"robot actions must be {allowed}, got {actions!r}")
+        self._robots_refused = np.array([not (a == 0 or a == 1) for a in raw], dtype=bool)
+        turns = np.array([a == 1 for a in raw], dtype=bool).reshape(1, -1)
         attack = actions[INTRUDER_AGENT]
         try:
             attack_arr = np.asarray([attack]).reshape(1)
@@ -424,7 +487,7 @@ class AdversarialFenceEnv(FencePatrolEnv):
                              ) from None
         rng = cast(np.random.Generator, self._rng)
         first = self.core.begin(attack_arr, rng, strict=False)
-        self.engine.step(np.array(raw, dtype=bool).reshape(1, -1), rng)
+        self.engine.step(turns, rng)
         outcome = combine(first, self.core.advance(rng))
         self._last = outcome
         self.num_cycles += 1
@@ -468,12 +531,23 @@ class AdversarialFenceEnv(FencePatrolEnv):
 
     def _observations(self) -> dict[AgentID, Any]:
         robots = self.engine.observations()[0]
+        mine = self.core.observations()[0]
+        if self.layout == "padded":
+            return {agent: {"observation": self._padded(vector, agent == INTRUDER_AGENT),
+                            "action_mask": self.action_mask(agent)}
+                    for agent, vector in zip(self.possible_agents, [*robots, mine],
+                                             strict=True)}
         obs: dict[AgentID, Any] = {agent: robots[r] for r, agent in enumerate(self.robots)}
-        obs[INTRUDER_AGENT] = {
-            "observation": self.core.observations()[0],
-            "action_mask": self.core.masks()[0].astype(np.int8),
-        }
+        obs[INTRUDER_AGENT] = ({"observation": mine, "action_mask": self.action_mask()}
+                               if self.layout == "dict" else mine)
         return obs
+
+    def _padded(self, vector: NDArray[np.float32], intruder: bool) -> NDArray[np.float32]:
+        """``vector`` zero-padded to the padded length, then the role flag."""
+        out = np.zeros(self.padded_size + 1, dtype=np.float32)
+        out[:vector.size] = vector
+        out[-1] = float(intruder)
+        return out
 
     def _all_infos(self, outcome: AttackOutcome, truncated: bool
                    ) -> dict[AgentID, dict[str, Any]]:
@@ -481,19 +555,24 @@ class AdversarialFenceEnv(FencePatrolEnv):
         det, pen = int(outcome.detected[0]), int(outcome.penetrated[0])
         owner = int(outcome.segment[0]) // self.d
         masks = self._mask_of[self.engine.state[0]]
-        infos: dict[AgentID, dict[str, Any]] = {
-            agent: {"detected": det if r == owner else 0, "penetrated": pen if r == owner else 0,
-                    "TimeLimit.truncated": truncated, "action_mask": masks[r]}
-            for r, agent in enumerate(self.robots)}
-        infos[INTRUDER_AGENT] = {
-            "detected": det,
-            "penetrated": pen,
-            "TimeLimit.truncated": truncated,
-            "action_mask": self.core.masks()[0].astype(np.int8),
-            "started": int(outcome.started[0]),
-            "under_way": int(self.core.active[0]),
-            "refused": int(self.core.refused[0]),
-        }
+        padded = self.layout == "padded"
+        infos: dict[AgentID, dict[str, Any]] = {}
+        for r, agent in enumerate(self.robots):
+            info: dict[str, Any] = {"detected": det if r == owner else 0,
+                                    "penetrated": pen if r == owner else 0,
+                                    "TimeLimit.truncated": truncated}
+            if padded:  # the intruder's keys; the robots are not told about attacks
+                info.update(started=0, under_way=0, refused=int(self._robots_refused[r]))
+            else:
+                info["action_mask"] = masks[r]
+            infos[agent] = info
+        mine: dict[str, Any] = {"detected": det, "penetrated": pen,
+                                "TimeLimit.truncated": truncated}
+        if self.layout == "box":
+            mine["action_mask"] = self.action_mask()
+        mine.update(started=int(outcome.started[0]), under_way=int(self.core.active[0]),
+                    refused=int(self.core.refused[0]))
+        infos[INTRUDER_AGENT] = mine
         return infos
 
     @property
@@ -505,12 +584,20 @@ class AdversarialFenceEnv(FencePatrolEnv):
         return list(self.last_records)
 
     def action_mask(self, agent: AgentID = INTRUDER_AGENT) -> NDArray[np.int8]:
-        """The allowed actions of ``agent`` now (robots: both actions), int8."""
+        """The mask of ``agent`` now, int8, in every layout.
+
+        The intruder: its allowed actions (N + 1,). A robot: the mask of its info, (2,), where
+        1 marks an action worth choosing now (both are legal); with ``layout="padded"`` followed
+        by N - 1 zeros, (N + 1,).
+        """
         if agent == INTRUDER_AGENT:
             return self.core.masks()[0].astype(np.int8)
         if agent not in self.possible_agents:
             raise ValueError(f"agent must be one of {self.possible_agents}, got {agent!r}")
-        return np.ones(2, dtype=np.int8)
+        mask = self._mask_of[self.engine.state[0]][self.robots.index(agent)]
+        if self.layout == "padded":
+            mask = np.concatenate([mask, np.zeros(self.model.num_segments - 1, dtype=np.int8)])
+        return np.asarray(mask, dtype=np.int8)
 
     def render(self) -> str | NDArray[np.uint8] | None:
         view = _RenderView(self.engine, self.core, self._last)

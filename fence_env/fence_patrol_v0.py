@@ -38,13 +38,15 @@ MAX_CYCLES = 500
 def parallel_env(**kwargs: Any) -> FencePatrolEnv:
     """The native parallel environment; keyword arguments as in :class:`FencePatrolEnv`.
 
-    ``intruder="agent"`` (with ``intruder_view="full"`` or ``"blind"``) adds the intruder as the
-    agent ``intruder_0``: :class:`fence_env.adversary.AdversarialFenceEnv`.
+    ``intruder="agent"`` (with ``intruder_view="full"`` or ``"blind"``, and ``layout="dict"``,
+    ``"box"`` or ``"padded"``) adds the intruder as the agent ``intruder_0``:
+    :class:`fence_env.adversary.AdversarialFenceEnv`.
     """
     if kwargs.get("intruder") == "agent":
         return AdversarialFenceEnv(**kwargs)
-    if "intruder_view" in kwargs or "patrol_start" in kwargs:
-        raise ParameterError("intruder", "intruder_view and patrol_start need intruder='agent'")
+    if "intruder_view" in kwargs or "patrol_start" in kwargs or "layout" in kwargs:
+        raise ParameterError("intruder",
+                             "intruder_view, patrol_start and layout need intruder='agent'")
     return FencePatrolEnv(**kwargs)
 
 

@@ -29,6 +29,16 @@ def test_pettingzoo_parallel_api(view: str) -> None:
     parallel_api_test(make(view, max_cycles=80), num_cycles=300)
 
 
+@pytest.mark.parametrize("layout", ["box", "padded"])
+def test_pettingzoo_tests_pass_in_the_other_layouts(layout: str) -> None:
+    # the default layout ("dict") has the tests above, for both views
+    view = "full" if layout == "padded" else "blind"
+    parallel_api_test(make(view, layout=layout, max_cycles=60), num_cycles=120)
+    parallel_seed_test(lambda: make(view, layout=layout, max_cycles=60), num_cycles=100)
+    api_test(fence_env.env(intruder="agent", intruder_view=view, layout=layout,
+                           max_cycles=40), num_cycles=60)
+
+
 @pytest.mark.parametrize("view", VIEWS)
 def test_pettingzoo_seed(view: str) -> None:
     parallel_seed_test(lambda: make(view, max_cycles=80), num_cycles=200)
@@ -62,6 +72,78 @@ def test_view_needs_agent_and_bad_view() -> None:
         fence_env.parallel_env(intruder_view="full")
     with pytest.raises(ValueError, match="intruder_view"):
         make("sideways")
+    with pytest.raises(ValueError, match="layout"):
+        fence_env.parallel_env(layout="box")
+    with pytest.raises(ValueError, match=r"layout must be one of .* got 'flat'"):
+        make("full", layout="flat")
+
+
+@pytest.mark.parametrize("view", VIEWS)
+def test_each_layout_puts_each_mask_in_one_place(view: str) -> None:
+    # Issue 21: the intruder's mask was in its observation and in its info, and TorchRL's
+    # PettingZooWrapper fails on a mask found in both. Here every agent's mask is in exactly
+    # one of the two, and equals env.action_mask(agent).
+    rng = np.random.default_rng(5)
+    for layout in ("dict", "box", "padded"):
+        env = make(view, num_segments=8, num_robots=2, tau=1, penetration_time=3,
+                   layout=layout, max_cycles=40)
+        obs, infos = env.reset(seed=1)
+        for _ in range(40):
+            for agent in env.possible_agents:
+                space = env.observation_space(agent)
+                assert space.contains(obs[agent]), (layout, agent)
+                in_obs = isinstance(obs[agent], dict) and "action_mask" in obs[agent]
+                in_info = "action_mask" in infos[agent]
+                assert in_obs != in_info, (layout, agent)
+                mask = obs[agent]["action_mask"] if in_obs else infos[agent]["action_mask"]
+                np.testing.assert_array_equal(mask, env.action_mask(agent))
+                assert mask.dtype == np.int8
+                expect_in_obs = layout == "padded" or (layout == "dict"
+                                                        and agent == INTRUDER_AGENT)
+                assert in_obs == expect_in_obs, (layout, agent)
+            actions = {a: int(rng.choice(np.flatnonzero(env.action_mask(a))))
+                       for a in env.possible_agents}
+            obs, _, _, truncations, infos = env.step(actions)
+            assert infos[INTRUDER_AGENT]["refused"] == 0
+            if any(truncations.values()):
+                break
+
+
+def test_padded_layout_identical_spaces_role_flag_and_robot_no_ops() -> None:
+    env = make("full", num_segments=8, num_robots=2, tau=1, penetration_time=3,
+               layout="padded", patrol_start="fixed")
+    agents = env.possible_agents
+    assert all(env.observation_space(a) == env.observation_space(INTRUDER_AGENT)
+               for a in agents)
+    assert all(env.action_space(a) == env.action_space(INTRUDER_AGENT) for a in agents)
+    robot_size, intruder_size = env.engine.observation_size, env.core.observation_size
+    assert intruder_size > robot_size
+    assert env.observation_space("robot_0")["observation"].shape == (intruder_size + 1,)
+    obs, infos = env.reset(seed=0)
+    assert len({tuple(sorted(infos[a])) for a in agents}) == 1  # the same info keys
+    robot = obs["robot_0"]["observation"]
+    np.testing.assert_array_equal(robot[:robot_size], env.engine.observations()[0, 0])
+    assert not robot[robot_size:].any()  # padding and the role flag 0.0
+    mine = obs[INTRUDER_AGENT]["observation"]
+    np.testing.assert_array_equal(mine[:-1], env.core.observations()[0])
+    assert mine[-1] == 1.0
+    # (0, +1, free): both robot actions worth choosing, the padded ones masked
+    assert obs["robot_0"]["action_mask"].tolist() == [1, 1] + [0] * 7
+    # a robot's padded action (2..N) is a no-op: straight, with refused = 1
+    twin = make("full", num_segments=8, num_robots=2, tau=1, penetration_time=3,
+                layout="padded", patrol_start="fixed")
+    twin.reset(seed=0)
+    *_, infos = env.step({"robot_0": 5, "robot_1": 1, INTRUDER_AGENT: 0})
+    *_, twin_infos = twin.step({"robot_0": 0, "robot_1": 1, INTRUDER_AGENT: 0})
+    assert env.engine.states().tolist() == twin.engine.states().tolist()
+    assert (infos["robot_0"]["refused"], infos["robot_1"]["refused"]) == (1, 0)
+    assert twin_infos["robot_0"]["refused"] == 0
+    with pytest.raises(ValueError, match=r"robot actions must be .*2\.\.8"):
+        env.step({"robot_0": 9, "robot_1": 0, INTRUDER_AGENT: 0})
+    unpadded = make("full", num_segments=8, num_robots=2, tau=1, penetration_time=3)
+    unpadded.reset(seed=0)
+    with pytest.raises(ValueError, match="robot actions must be 0 \\(straight\\) or 1"):
+        unpadded.step({"robot_0": 2, "robot_1": 0, INTRUDER_AGENT: 0})
 
 
 def test_full_view_masks_occupied_segments_and_attacks_under_way() -> None:

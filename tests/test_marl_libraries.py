@@ -1,4 +1,5 @@
-"""The PettingZoo env in the MARL libraries of docs/marl/ (issue 12): each recipe, tested.
+"""The PettingZoo env in the MARL libraries of docs/marl/ (issue 12): each recipe, tested; the
+two-sided game (``intruder="agent"``) in TorchRL, Tianshou and SuperSuit (issue 21).
 
 Versions tested: TorchRL 0.15.0, Tianshou 2.1.0, SuperSuit 3.11 with Stable-Baselines3 2.9
 (BenchMARL 1.5.2 needs torchrl < 0.12 and runs in its own virtual environment:
@@ -8,12 +9,18 @@ skipped where it is not installed.
 
 from __future__ import annotations
 
+from typing import Any
+
 import numpy as np
 import pytest
 
 from fence_env import fence_patrol_v0
+from fence_env.adversary import INTRUDER_AGENT
 
 SMALL = {"num_segments": 12, "num_robots": 3, "penetration_time": 6, "attack_rate": 0.3}
+#: the two-sided game: robots and the intruder agent
+GAME = {"intruder": "agent", "num_segments": 8, "num_robots": 2, "penetration_time": 4,
+        "max_cycles": 40}
 
 
 # ----------------------------------------------------------------------------- TorchRL
@@ -59,6 +66,49 @@ def test_torchrl_serial_env() -> None:
     envs.close()
 
 
+# Every group map of TorchRL for the layout it needs: one group per role (the default: groups
+# "robot" and "intruder") and one per agent take the default layout or "box"; one group for all
+# (ALL_IN_ONE_GROUP) stacks the agents' specs, so it needs the identical spaces of "padded".
+TORCHRL_CASES = [("dict", None), ("dict", "ONE_GROUP_PER_AGENT"), ("box", None),
+                 ("box", "ONE_GROUP_PER_AGENT"), ("padded", None),
+                 ("padded", "ALL_IN_ONE_GROUP"), ("padded", "ONE_GROUP_PER_AGENT")]
+
+
+@pytest.mark.parametrize(("layout", "group_map"), TORCHRL_CASES)
+def test_torchrl_two_sided_game(layout: str, group_map: str | None) -> None:
+    pytest.importorskip("torchrl", minversion="0.15")
+    from torchrl.envs import PettingZooWrapper
+    from torchrl.envs.utils import MarlGroupMapType, check_env_specs
+
+    groups = None if group_map is None else getattr(MarlGroupMapType, group_map)
+    env = PettingZooWrapper(fence_patrol_v0.parallel_env(layout=layout, **GAME),
+                            group_map=groups, return_state=True, seed=0)
+    if group_map is None:
+        assert env.group_map == {"robot": ["robot_0", "robot_1"], "intruder": [INTRUDER_AGENT]}
+    check_env_specs(env)
+    td = env.rollout(40, break_when_any_done=False)
+    assert td.batch_size == (40,)
+    assert bool(td["next", "truncated"][-1]) and not bool(td["next", "truncated"][:-1].any())
+    group, index = next((g, agents.index(INTRUDER_AGENT))
+                        for g, agents in env.group_map.items() if INTRUDER_AGENT in agents)
+    # the intruder's mask reaches TorchRL's action spec: the random actions keep to it
+    mask = td[group, "action_mask"][:, index]
+    action = td[group, "action"][:, index]
+    assert mask.shape == (40, 9)
+    assert bool(mask.gather(-1, action.unsqueeze(-1)).all())
+    info = td["next", group, "info"]
+    assert int(info["refused"][:, index].sum()) == 0
+    assert int(info["started"][:, index].sum()) > 3  # random play attacks often
+    # attacks resolved, zero-sum: in team mode every robot gets minus the intruder's reward
+    intruder_reward = td["next", group, "reward"][:, index]
+    robot_group, robot_index = next((g, agents.index("robot_0"))
+                                    for g, agents in env.group_map.items()
+                                    if "robot_0" in agents)
+    robot_reward = td["next", robot_group, "reward"][:, robot_index]
+    assert bool((robot_reward == -intruder_reward).all())
+    assert int(intruder_reward.abs().sum()) > 0
+
+
 # ----------------------------------------------------------------------------- Tianshou
 def test_tianshou_collector_over_two_envs() -> None:
     pytest.importorskip("tianshou", minversion="2.1")
@@ -88,6 +138,44 @@ def test_tianshou_collector_over_two_envs() -> None:
     assert data.info.detected.shape == (600,)
     assert int(data.info.detected.sum() + data.info.penetrated.sum()) > 20
     assert int(data.info["TimeLimit.truncated"].sum()) > 0
+
+
+def test_tianshou_two_sided_game_padded_layout() -> None:
+    # Tianshou's PettingZooEnv needs identical spaces and reads masks from Dict observations:
+    # layout="padded".
+    pytest.importorskip("tianshou", minversion="2.1")
+    from tianshou.algorithm import (
+        MARLRandomDiscreteMaskedOffPolicyAlgorithm,
+        MultiAgentOffPolicyAlgorithm,
+    )
+    from tianshou.data import Collector, VectorReplayBuffer
+    from tianshou.env import DummyVectorEnv, PettingZooEnv
+
+    def make() -> PettingZooEnv:
+        return PettingZooEnv(fence_patrol_v0.env(layout="padded", **GAME))
+
+    envs = DummyVectorEnv([make, make])
+    probe = make()
+    assert probe.agents == ["robot_0", "robot_1", INTRUDER_AGENT]
+    algorithm = MultiAgentOffPolicyAlgorithm(
+        algorithms=[MARLRandomDiscreteMaskedOffPolicyAlgorithm(probe.action_space)
+                    for _ in probe.agents],
+        env=probe)
+    buffer = VectorReplayBuffer(1000, len(envs))
+    collector = Collector(algorithm, envs, buffer)
+    envs.seed([0, 1])
+    collector.reset()
+    stats = collector.collect(n_step=240)  # AEC steps: 3 per parallel step, 40 per episode
+    assert stats.n_collected_steps == 240 and stats.n_collected_episodes == 2
+    data, _ = buffer.sample(0)
+    # the random policy keeps to every agent's mask: no refused action, robots' included
+    assert int(data.info.refused.sum()) == 0
+    assert int(data.info.started.sum()) > 3
+    assert int(data.info.detected.sum() + data.info.penetrated.sum()) > 0
+    # the role flag: the last entry of every observation is 1.0 exactly for the intruder
+    flags = data.obs.obs[:, -1]
+    is_intruder = np.asarray(data.obs.agent_id) == INTRUDER_AGENT
+    np.testing.assert_array_equal(flags, is_intruder.astype(np.float32))
 
 
 # ----------------------------------------------------------------------------- SuperSuit + SB3
@@ -145,3 +233,52 @@ def test_supersuit_pitfalls() -> None:
         dead.step(np.zeros(3, dtype=np.int64))
     with pytest.raises(RuntimeError, match="reset"):
         dead.step(np.zeros(3, dtype=np.int64))
+
+
+def test_supersuit_two_sided_game_padded_with_role_indicator() -> None:
+    # SuperSuit's padding wrappers take Box and Discrete spaces: layout="box". A shared SB3
+    # policy over robots and intruder then sees agent_indicator_v0's role (type_only: the
+    # agent's name before "_").
+    supersuit = pytest.importorskip("supersuit")
+    from stable_baselines3 import PPO
+
+    from agents.supersuit_sb3 import SuperSuitSeedAndTruncation
+
+    env: Any = fence_patrol_v0.parallel_env(layout="box", max_cycles=10,
+                                            **{k: v for k, v in GAME.items()
+                                               if k != "max_cycles"})
+    env = supersuit.pad_observations_v0(env)
+    env = supersuit.pad_action_space_v0(env)
+    env = supersuit.agent_indicator_v0(env, type_only=True)
+    vec = supersuit.concat_vec_envs_v1(supersuit.pettingzoo_env_to_vec_env_v1(env), 2,
+                                       num_cpus=0, base_class="stable_baselines3")
+    venv = SuperSuitSeedAndTruncation(vec)
+    assert venv.num_envs == 6  # 2 copies x (robot_0, robot_1, intruder_0)
+    assert venv.action_space.n == 9
+    model = PPO("MlpPolicy", venv, seed=0, n_steps=10, batch_size=30, n_epochs=1)
+    obs = venv.reset()
+    size = 2 * 7 + 1  # the full view: 2 robots' one-hot states (d + 2 + tau = 7), the flag
+    assert obs.shape == (6, size + 2)
+    roles = obs[:, -2:]  # agent_indicator: one-hot of the two types, robot and intruder
+    kinds = roles.argmax(1).tolist()
+    assert roles.sum(1).tolist() == [1.0] * 6
+    assert kinds[0] == kinds[1] == kinds[3] == kinds[4] != kinds[2] == kinds[5]
+    assert not obs[0, 7:size].any()  # a robot's observation, zero-padded
+    infos = venv.reset_infos
+    rewards, refused, forbidden = [], 0, 0
+    for _ in range(10):
+        action, _ = model.predict(obs)
+        # SB3's PPO does not mask: an intruder action its info's mask forbids is refused
+        # (a no-op) by the env
+        forbidden += sum(int(infos[i]["action_mask"][action[i]] == 0) for i in (2, 5))
+        obs, reward, done, infos = venv.step(action)
+        rewards.append(reward)
+        refused += sum(int(infos[i]["refused"]) for i in (2, 5))
+    rewards_arr = np.array(rewards)
+    # zero-sum in team mode: each robot gets minus the intruder's reward, in each copy
+    for copy in (0, 3):
+        np.testing.assert_array_equal(rewards_arr[:, copy], -rewards_arr[:, copy + 2])
+    assert bool(done.all()) and all(i["TimeLimit.truncated"] for i in infos)
+    # the last step's infos are the reset's (SuperSuit merges them), so its refusals are not
+    # counted: at most the last step's two
+    assert forbidden - 2 <= refused <= forbidden and forbidden > 0
