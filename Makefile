@@ -16,7 +16,7 @@ PY := $(VENV)/bin/python
 STAMP := $(VENV)/.installed
 TORCH_INDEX_ARG := $(if $(TORCH_INDEX),--index-url $(TORCH_INDEX))
 
-.PHONY: test run lint bench docs figures clean sweep test-benchmarl test-rllib
+.PHONY: test run lint bench docs figures clean sweep test-benchmarl test-rllib test-agilerl
 
 $(STAMP): pyproject.toml Makefile
 	test -x $(PY) || $(PYTHON) -m venv $(VENV)
@@ -82,6 +82,24 @@ $(BENCHMARL_STAMP): pyproject.toml Makefile constraints/benchmarl.txt
 test-benchmarl: $(BENCHMARL_STAMP)
 	$(BENCHMARL_PY) -m pytest -q -p no:cacheprovider tests/benchmarl_task.py
 
+# AgileRL 2.58 needs pettingzoo < 1.27 (the main venv has 1.27) and tensordict 0.13: its own
+# venv, torch first. It imports peft (an LLM extra of its) at import time: named here.
+AGILERL_VENV := .venv-agilerl
+AGILERL_PY := $(AGILERL_VENV)/bin/python
+AGILERL_STAMP := $(AGILERL_VENV)/.installed
+
+$(AGILERL_STAMP): pyproject.toml Makefile constraints/agilerl.txt
+	test -x $(AGILERL_PY) || $(PYTHON) -m venv $(AGILERL_VENV)
+	$(AGILERL_PY) -m pip install --quiet $(PIP_ARGS) $(TORCH_INDEX_ARG) "$(TORCH_SPEC)"
+	$(AGILERL_PY) -m pip install --quiet $(PIP_ARGS) -c constraints/agilerl.txt -e . pytest \
+		agilerl peft
+	touch $(AGILERL_STAMP)
+
+# AgileRL's IPPO recipe, and the env's own tests under PettingZoo 1.26.
+test-agilerl: $(AGILERL_STAMP)
+	$(AGILERL_PY) -m pytest -q -p no:cacheprovider tests/agilerl_task.py tests/test_adversary_env.py \
+		tests/test_env.py -m "not slow"
+
 clean:
-	rm -rf $(VENV) $(BENCHMARL_VENV) $(RLLIB_VENV) build site *.egg-info .pytest_cache \
+	rm -rf $(VENV) $(BENCHMARL_VENV) $(RLLIB_VENV) $(AGILERL_VENV) build site *.egg-info .pytest_cache \
 		.mypy_cache .ruff_cache

@@ -1,7 +1,8 @@
 """Fence-patrol environments: engine, intruder models, PettingZoo and Gymnasium envs.
 
-Importing the package registers ``fence_patrol_v0`` with PettingZoo (``pettingzoo.make``) and
-``FencePatrol-v0`` with Gymnasium (``gymnasium.make``, ``gymnasium.make_vec``).
+Importing the package registers ``fence_patrol_v0`` with PettingZoo (``pettingzoo.make``, which
+PettingZoo has from 1.27 on; with an older one there is no registry and nothing is registered)
+and ``FencePatrol-v0`` with Gymnasium (``gymnasium.make``, ``gymnasium.make_vec``).
 """
 
 from fence_env import fence_patrol_v0

@@ -10,8 +10,9 @@ module exposes the three constructors:
 
 Importing :mod:`fence_env` also registers the environment with PettingZoo's registry, so
 ``pettingzoo.make("parallel", "fence_patrol_v0")`` and ``pettingzoo.make("aec",
-"fence_patrol_v0")`` work too. The keyword arguments and the documentation are those of
-:class:`fence_env.patrol.FencePatrolEnv`.
+"fence_patrol_v0")`` work too (PettingZoo 1.27 and later; older ones have no registry, and the
+constructors here work with PettingZoo 1.24 to 1.27). The keyword arguments and the
+documentation are those of :class:`fence_env.patrol.FencePatrolEnv`.
 """
 
 from __future__ import annotations
@@ -63,12 +64,31 @@ def env(**kwargs: Any) -> AECEnv[AgentID, NDArray[np.float32], int | None]:
     return aec
 
 
-def register_pettingzoo_env() -> None:
-    """Register :data:`ENV_ID` in PettingZoo's AEC and parallel registries (once)."""
-    from pettingzoo.env_registry.registration import aec_registry, parallel_registry, register
+def register_pettingzoo_env() -> bool:
+    """Register :data:`ENV_ID` in PettingZoo's AEC and parallel registries (once).
 
+    PettingZoo has a registry (``pettingzoo.make``) from 1.27 on; with an older PettingZoo
+    (AgileRL needs < 1.27) there is nothing to register in and this does nothing, so that
+    importing :mod:`fence_env` works with PettingZoo 1.24 to 1.27.
+
+    Returns
+    -------
+    bool
+        True when the registry exists (the environment is registered now or already was).
+    """
+    try:
+        from pettingzoo.env_registry.registration import (
+            aec_registry,
+            parallel_registry,
+            register,
+        )
+    except ModuleNotFoundError as err:  # PettingZoo < 1.27: no registry
+        if err.name is None or not err.name.startswith("pettingzoo"):
+            raise
+        return False
     if ENV_ID not in aec_registry:
         register("aec", ENV_ID, entry_point=f"{__name__}:env", max_cycles=MAX_CYCLES)
     if ENV_ID not in parallel_registry:
         register("parallel", ENV_ID, entry_point=f"{__name__}:parallel_env",
                  max_cycles=MAX_CYCLES)
+    return True

@@ -387,6 +387,10 @@ def test_registration_and_versioned_module() -> None:
     """``fence_patrol_v0`` is a proper module, registered with PettingZoo; nothing shadowed."""
     import pettingzoo
 
+    if not hasattr(pettingzoo, "make"):  # PettingZoo < 1.27 (make test-agilerl): no registry
+        assert fence_patrol_v0.register_pettingzoo_env() is False
+        pytest.skip(f"PettingZoo {pettingzoo.__version__} has no registry")
+
     import fence_env.patrol
 
     assert fence_patrol_v0.__name__ == "fence_env.fence_patrol_v0"
@@ -398,6 +402,48 @@ def test_registration_and_versioned_module() -> None:
     aec.reset(seed=0)
     assert aec.unwrapped.max_cycles == 7
     assert aec.agents == ["robot_0", "robot_1"]
+
+
+def test_import_and_registration_without_pettingzoo_registry() -> None:
+    """Issue 21: PettingZoo < 1.27 (AgileRL pins it) has no ``pettingzoo.env_registry``, and
+    ``import fence_env`` failed there. In a fresh interpreter that cannot import the registry,
+    the package imports, registration says it had nothing to register in, and the envs work.
+    (PettingZoo 1.27 imports its registry itself: the child imports PettingZoo first, then
+    forgets the registry's modules and refuses to import them again. ``make test-agilerl``
+    runs the package for real with PettingZoo 1.26.)"""
+    import subprocess
+    import sys
+
+    script = """
+import importlib.abc, sys
+
+class NoRegistry(importlib.abc.MetaPathFinder):
+    def find_spec(self, name, path=None, target=None):
+        if name == "pettingzoo.env_registry" or name.startswith("pettingzoo.env_registry."):
+            raise ModuleNotFoundError(f"No module named {name!r}", name=name)
+        return None
+
+import pettingzoo
+for name in [m for m in sys.modules if m.startswith("pettingzoo.env_registry")]:
+    del sys.modules[name]
+sys.meta_path.insert(0, NoRegistry())
+import fence_env
+from fence_env import fence_patrol_v0
+assert fence_patrol_v0.register_pettingzoo_env() is False
+env = fence_env.parallel_env(intruder="agent", num_segments=8, num_robots=2, max_cycles=5)
+env.reset(seed=0)
+aec = fence_env.env(num_segments=8, num_robots=2, max_cycles=5)
+aec.reset(seed=0)
+print("ok", "pettingzoo.env_registry.registration" in sys.modules)
+"""
+    done = subprocess.run([sys.executable, "-c", script], capture_output=True, text=True,
+                          timeout=120, check=False)
+    assert done.returncode == 0, done.stderr
+    assert done.stdout.split() == ["ok", "False"]
+    import pettingzoo
+
+    # the real registry where this PettingZoo has one (1.27 on), none in make test-agilerl's
+    assert fence_patrol_v0.register_pettingzoo_env() is hasattr(pettingzoo, "make")
 
 
 def test_random_intruder_needs_no_ppd_table() -> None:
