@@ -4,6 +4,9 @@ site_description: >-
   and trained policies measured against it
 docs_dir: docs
 site_dir: site
+# pages as page.html, not page/index.html: the built site works opened from disk (file://),
+# where a link to a folder shows the folder's listing instead of its index.html
+use_directory_urls: false
 repo_url: ""
 strict: true
 hooks:
@@ -20,6 +23,10 @@ theme:
     - scheme: default
       primary: indigo
 
+extra:
+  polyfills:
+    - assets/iframe-worker/shim.js
+
 markdown_extensions:
   - admonition
   - attr_list
@@ -33,6 +40,10 @@ markdown_extensions:
 
 plugins:
   - search
+  # search from disk: the index inlined as a script (material's offline plugin), and the
+  # Web Worker it runs in shimmed for file:// by iframe-worker 1.0.4 (MIT, squidfunk), kept in
+  # docs/assets/iframe-worker/ so that nothing is fetched from the network
+  - offline
   - mkdocstrings:
       default_handler: python
       handlers:

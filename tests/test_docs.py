@@ -35,7 +35,9 @@ import shlex
 import subprocess
 import sys
 from dataclasses import dataclass
+from html.parser import HTMLParser
 from pathlib import Path
+from urllib.parse import unquote, urlsplit
 
 import pytest
 
@@ -290,14 +292,83 @@ def chain(block: Block) -> list[Block]:
     return before
 
 
-def test_mkdocs_builds_strict(tmp_path: Path) -> None:
-    """The site builds with warnings as errors (links, nav, docstrings), as `make docs` does."""
+class _Links(HTMLParser):
+    """The ``href`` and ``src`` attributes of one HTML page."""
+
+    def __init__(self) -> None:
+        super().__init__()
+        self.targets: list[str] = []
+
+    def handle_starttag(self, tag: str, attrs: list[tuple[str, str | None]]) -> None:
+        self.targets += [value for name, value in attrs if name in ("href", "src") and value]
+
+
+def broken_site_links(site: Path) -> list[str]:
+    """Internal links of a built site that do not open a file when the site is read from disk.
+
+    Every ``href``/``src`` of every HTML page that is not external (a scheme such as https:,
+    mailto:, data:) nor a fragment of the same page must resolve, relative to its page, to a
+    file inside ``site``: a folder (what ``use_directory_urls`` links to) opens as a folder
+    listing under ``file://``, and a root-relative ``/x`` would point at the disk's root.
+    The one page left out is ``404.html``, which no link leads to.
+    """
+    broken = []
+    root = site.resolve()
+    for page in sorted(site.rglob("*.html")):
+        if page.relative_to(site) == Path("404.html"):
+            continue  # a web server's error page, for any depth: root-relative on purpose
+        parser = _Links()
+        parser.feed(page.read_text(encoding="utf-8"))
+        for target in parser.targets:
+            parts = urlsplit(target)
+            if parts.scheme or parts.netloc or not parts.path:
+                continue  # external, or a fragment / query of this page
+            where = f"{page.relative_to(site)}: {target}"
+            if parts.path.startswith("/"):
+                broken.append(where)
+                continue
+            resolved = (page.parent / unquote(parts.path)).resolve()
+            if not resolved.is_relative_to(root) or not resolved.is_file():
+                broken.append(where)
+    return broken
+
+
+def test_broken_site_links_finds_folder_and_missing_targets(tmp_path: Path) -> None:
+    (tmp_path / "sub").mkdir()
+    (tmp_path / "sub" / "index.html").write_text("<p>sub</p>", encoding="utf-8")
+    (tmp_path / "a.html").write_text("<p>a</p>", encoding="utf-8")
+    (tmp_path / "404.html").write_text('<a href="/index.html">home</a>', encoding="utf-8")
+    (tmp_path / "index.html").write_text(
+        '<a href="a.html#top">ok</a><a href="#x">ok</a><a href="https://x.org/">ok</a>'
+        '<img src="a.html?v=1"><a href="sub/">folder</a><a href="gone.html">missing</a>'
+        '<a href="/a.html">root</a><script src="../outside.js"></script>', encoding="utf-8")
+    assert broken_site_links(tmp_path) == [
+        "index.html: sub/", "index.html: gone.html", "index.html: /a.html",
+        "index.html: ../outside.js"]
+
+
+def test_mkdocs_builds_strict_and_works_from_disk(tmp_path: Path) -> None:
+    """The site builds with warnings as errors (links, nav, docstrings), as `make docs` does,
+    and works read from disk, as the README says to open it: every internal link of every page
+    opens a file, and search has what it needs (one build for all: it takes most of a minute).
+    Looked at once in a real browser (headless Chromium, file://): pages styled, links open
+    pages, a search finds results."""
+    site = tmp_path / "site"
     done = subprocess.run([sys.executable, "-m", "mkdocs", "build", "--strict", "--quiet",
-                           "--site-dir", str(tmp_path / "site")], cwd=ROOT, capture_output=True,
+                           "--site-dir", str(site)], cwd=ROOT, capture_output=True,
                           text=True, timeout=600, env=dict(os.environ, NO_MKDOCS_2_WARNING="1"))
     assert done.returncode == 0, done.stdout[-3000:] + done.stderr[-3000:]
-    assert (tmp_path / "site" / "model" / "index.html").is_file()
-    assert (tmp_path / "site" / "api" / "analytic" / "index.html").is_file()
+    assert (site / "model.html").is_file()
+    assert (site / "api" / "analytic.html").is_file()
+    assert len(list(site.rglob("*.html"))) > 20
+    broken = broken_site_links(site)
+    assert not broken, broken[:20]
+    # search from disk: the index inlined as a script, the worker shim served from the site
+    # itself (a script from the network would fail offline)
+    assert (site / "search" / "search_index.js").is_file()
+    index = (site / "index.html").read_text(encoding="utf-8")
+    assert '<script src="assets/iframe-worker/shim.js">' in index
+    assert not re.search(r"<script[^>]+src=\"(?:https?:)?//", index)
 
 
 @pytest.mark.parametrize("block", [
