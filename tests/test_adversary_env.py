@@ -5,6 +5,7 @@ from __future__ import annotations
 
 import numpy as np
 import pytest
+from conftest import chi2_quantile_999
 from pettingzoo.test import api_test, parallel_api_test, parallel_seed_test, render_test
 
 import fence_env
@@ -297,8 +298,6 @@ def test_stationary_start_law_matches_long_run_frequencies(tau: int) -> None:
     # Issue 21: at tau = 0 every start was (0, +1, free). The start of each robot is drawn from
     # the long-run frequencies of the patrol: a chi-square test of 20,000 draws (fixed seed) at
     # the 0.999 quantile, and states of zero frequency never drawn.
-    from scipy.stats import chi2
-
     from analytic.objectives import long_run_frequencies
     from fence_env.adversary import stationary_starts
 
@@ -314,7 +313,7 @@ def test_stationary_start_law_matches_long_run_frequencies(tau: int) -> None:
     expected = n * freq[freq > 0]
     assert expected.min() > 5  # the chi-square approximation holds
     stat = float(((counts[freq > 0] - expected) ** 2 / expected).sum())
-    assert stat < chi2.ppf(0.999, expected.size - 1), stat
+    assert stat < chi2_quantile_999(expected.size - 1), stat
     # ... and through the env's reset: the first robot's start over 300 seeds takes every state
     # of the law (each has frequency >= 0.023 here, so each is missed in 300 draws with
     # probability < 1e-3).

@@ -401,6 +401,18 @@ def run_block(block: Block, tmp_path: Path, env: dict[str, str], check: bool) ->
             check_output(done.stdout, shown, block.approximate, where)
 
 
+def test_tutorial_shows_the_rows_it_names() -> None:
+    """A table row the tutorial names (```name` row``) is in the output its commands print
+    (issue 21: it named an `optimum` row its command did not print)."""
+    page = ROOT / "docs" / "tutorial.md"
+    named = re.findall(r"`([^`]+)` row", page.read_text(encoding="utf-8"))
+    assert named
+    shown = "\n".join(b.body for b in parse(page) if b.lang in SHELL)
+    shown += "\n".join(b.expected or "" for b in parse(page))
+    missing = [name for name in named if f"| {name} |" not in shown]
+    assert not missing, missing
+
+
 def test_nothing_refers_outside_the_repository() -> None:
     """The model lives in docs/model.md: no tracked file points at a workspace copy of it."""
     forbidden = ("MODEL" + ".md", "../" + "shared", "shared" + " folder")
