@@ -30,7 +30,7 @@ import numpy as np
 from numpy.typing import ArrayLike, NDArray
 
 from agents.exact import blind_value
-from analytic.model import FenceModel, IntArray, SectionModel, as_policy, check_int
+from analytic.model import FenceModel, IntArray, SectionModel, as_policy, check_int, turn_axis
 from fence_env.adversary import WAIT, AttackCore, check_view, stationary_starts
 from fence_env.engine import FenceEngine
 
@@ -68,19 +68,19 @@ class Attacker(Protocol):
 
 
 def decode_full_observation(observation: ArrayLike, model: FenceModel) -> IntArray:
-    """Robots' flat states ``(pos * 2 + h) * tau + c`` from full-view observations.
+    """Robots' flat states ``(pos * 2 + h) * max(tau, 1) + c`` from full-view observations.
 
     Parameters
     ----------
-    observation : array_like, shape (B, k (d + 2 + tau) + 1)
+    observation : array_like, shape (B, k (d + 2 + max(tau, 1)) + 1)
     model : FenceModel
 
     Returns
     -------
     ndarray, int64, shape (B, k)
     """
-    d, tau, k = model.section_length, model.tau, model.num_robots
-    size = d + 2 + tau
+    d, m, k = model.section_length, turn_axis(model.tau), model.num_robots
+    size = d + 2 + m
     obs = np.asarray(observation)
     if obs.ndim != 2 or obs.shape[1] != k * size + 1:
         raise ValueError(f"observation must have shape (B, {k * size + 1}), got {obs.shape}")
@@ -88,7 +88,7 @@ def decode_full_observation(observation: ArrayLike, model: FenceModel) -> IntArr
     pos = blocks[..., :d].argmax(axis=-1)
     h = blocks[..., d:d + 2].argmax(axis=-1)
     c = blocks[..., d + 2:].argmax(axis=-1)
-    return ((pos * 2 + h) * tau + c).astype(np.int64)
+    return ((pos * 2 + h) * m + c).astype(np.int64)
 
 
 class FullBestResponse:

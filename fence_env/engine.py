@@ -259,7 +259,7 @@ class FenceEngine:
         flat = np.arange(2 * self.d * self.width)
         p, h, c = state_parts(flat, self.tau)
         self._pos_of, self._heading_of, self._phase_of = p, h, c
-        # The table of every state's observation has S * (d + 2 + tau) entries; past
+        # The table of every state's observation has S * (d + 2 + max(tau, 1)) entries; past
         # OBS_TABLE_ENTRIES the observations are encoded at each call instead.
         self._obs_table: NDArray[np.float32] | None = None
         if flat.size * self.observation_size <= OBS_TABLE_ENTRIES:

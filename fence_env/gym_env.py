@@ -44,7 +44,7 @@ class FencePatrolGymEnv(gymnasium.Env[NDArray[np.float32], np.int64]):
 
     ## Observation Space
 
-    ``Box(0, 1, (k * (d + 2 + tau),), float32)``: robot 0's encoded state
+    ``Box(0, 1, (k * (d + 2 + max(tau, 1)),), float32)``: robot 0's encoded state
     (:func:`fence_env.engine.encode_observation`: one-hot position, one-hot heading, one-hot turn
     phase), then robot 1's, and so on.
 

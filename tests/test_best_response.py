@@ -43,9 +43,11 @@ def test_blind_value_is_least_average_ppd() -> None:
     assert BlindBestResponse(SMALL, table).segment == int(np.argmin(a))
 
 
-def test_decode_full_observation_round_trip() -> None:
+@pytest.mark.parametrize("tau", [0, 1, 2])
+def test_decode_full_observation_round_trip(tau: int) -> None:
+    # tau = 0 (issue 21): a robot's vector has d + 2 + max(tau, 1) entries
     env = fence_env.parallel_env(intruder="agent", intruder_view="full", num_segments=12,
-                                 num_robots=3, tau=2, penetration_time=4)
+                                 num_robots=3, tau=tau, penetration_time=4)
     obs, _ = env.reset(seed=4)
     for _ in range(30):
         flat = decode_full_observation(obs[INTRUDER_AGENT]["observation"][None, :], env.model)
