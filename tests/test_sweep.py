@@ -7,6 +7,7 @@ end: nothing of Ray, Tune or the trainer may be written under the home folder.
 
 from __future__ import annotations
 
+import contextlib
 import json
 import os
 import shutil
@@ -140,6 +141,9 @@ def test_tiny_sweep_on_local_ray(tmp_path: Path, empty_home: Path) -> None:
     import ray
 
     assert not ray.is_initialized()
+    # out/ray is too long for Ray's sockets here: the /tmp/fpray-* folder used instead is gone
+    temp_dir = json.loads((out / "sweep.json").read_text())["ray"]["temp_dir"]
+    assert Path(temp_dir).name.startswith("fpray-") and not Path(temp_dir).exists()
 
 
 @pytest.mark.slow
@@ -186,6 +190,11 @@ def test_an_interrupted_sweep_resumes(tmp_path: Path, empty_home: Path) -> None:
     finally:
         os.killpg(first.pid, 9)  # the whole sweep (driver and Ray) stops at once
         first.wait()
+        # a killed sweep cannot remove the /tmp/fpray-* folder its Ray used (out/ray is too
+        # long here): the test does
+        killed = json.loads((out / "sweep.json").read_text())["ray"]["temp_dir"]
+        if not Path(killed).is_relative_to(out):
+            shutil.rmtree(killed, ignore_errors=True)
     done_first = {p.parent.name: p.stat().st_mtime_ns for p in out.glob("runs/*/trial.json")}
     assert 1 <= len(done_first) < 4
     second = subprocess.run(cmd, env=env, capture_output=True, text=True, timeout=300)
@@ -195,3 +204,38 @@ def test_an_interrupted_sweep_resumes(tmp_path: Path, empty_home: Path) -> None:
     for name, stamp in done_first.items():  # finished trials were not run again
         assert (out / "runs" / name / "trial.json").stat().st_mtime_ns == stamp
     assert _home_files(empty_home) == []
+
+
+@pytest.mark.parametrize("fails", [False, True])
+def test_ray_session_removes_the_short_temp_dir_it_made(tmp_path: Path, fails: bool,
+                                                        monkeypatch: pytest.MonkeyPatch) -> None:
+    # Issue 21: `make test` left /tmp/fpray-* folders behind (every local sweep whose out/ray
+    # is too long for Ray's sockets, as a test's tmp_path is). Ray itself is not started here.
+    import ray
+
+    if ray.is_initialized():
+        pytest.skip("a Ray is already running in this process")
+    started: list[Path] = []
+    monkeypatch.setattr(sweep, "_init_local", lambda num_cpus, temp_dir: started.append(temp_dir))
+    out = tmp_path / ("long-" * 10)
+    assert len(str(out / "ray")) > sweep._MAX_TEMP_DIR
+    with pytest.raises(RuntimeError) if fails else contextlib.nullcontext():
+        with sweep.ray_session(out) as info:
+            temp_dir = Path(info["temp_dir"])
+            assert temp_dir.name.startswith("fpray-") and temp_dir.is_dir()
+            (temp_dir / "session_x").mkdir()  # what Ray writes there
+            if fails:
+                raise RuntimeError("the sweep failed")
+    assert started == [temp_dir]
+    try:
+        assert temp_dir.exists() == fails  # kept with its logs only after an error
+    finally:
+        shutil.rmtree(temp_dir, ignore_errors=True)
+    # a temp dir inside out (short enough) is the sweep's own and stays
+    short_out = Path(tempfile.mkdtemp(prefix="fpt-", dir="/tmp"))
+    try:
+        with sweep.ray_session(short_out) as info:
+            assert info["temp_dir"] == str(short_out / "ray")
+        assert (short_out / "ray").is_dir()
+    finally:
+        shutil.rmtree(short_out, ignore_errors=True)

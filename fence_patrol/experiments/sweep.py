@@ -454,7 +454,9 @@ def ray_session(out: Path, address: str | None = None, num_cpus: int | None = No
 
     A local Ray keeps everything inside ``out``: its session folders and logs (``_temp_dir``,
     ``RAY_TMPDIR``) and its authentication token (``RAY_AUTH_TOKEN_PATH``; by default Ray
-    2.60 creates ``~/.ray/auth_token``). Yields ``{"address", "temp_dir", "local"}``.
+    2.60 creates ``~/.ray/auth_token``). Yields ``{"address", "temp_dir", "local"}``. A
+    ``/tmp/fpray-*`` folder made because ``out/ray`` is too long (:func:`_local_temp_dir`) is
+    removed at the end, unless the session ended with an exception (its logs are kept then).
     """
     import ray
 
@@ -463,11 +465,14 @@ def ray_session(out: Path, address: str | None = None, num_cpus: int | None = No
         return
     saved = {k: os.environ.get(k) for k in _RAY_ENV}
     info: dict[str, Any] = {"address": address, "local": address is None}
+    made: Path | None = None  # a folder outside ``out`` that this session made
+    failed = False
     os.environ["RAY_USAGE_STATS_ENABLED"] = "0"
     os.environ["RAY_AIR_NEW_OUTPUT"] = "0"  # Tune's plain reporter honours verbose=0
     try:
         if address is None:
             temp_dir = _local_temp_dir(out)
+            made = None if temp_dir == out / "ray" else temp_dir
             temp_dir.mkdir(parents=True, exist_ok=True)
             os.environ["RAY_TMPDIR"] = str(temp_dir)  # Ray's lock files, and its children's
             # Ray turns token authentication on by itself for a new local cluster and reads
@@ -482,9 +487,14 @@ def ray_session(out: Path, address: str | None = None, num_cpus: int | None = No
             info["temp_dir"] = None
             ray.init(address=address, log_to_driver=False, logging_level=logging.WARNING)
         yield info
+    except BaseException:
+        failed = True
+        raise
     finally:
         if ray.is_initialized():
             ray.shutdown()
+        if made is not None and not failed:
+            shutil.rmtree(made, ignore_errors=True)
         for key, value in saved.items():
             if value is None:
                 os.environ.pop(key, None)
