@@ -83,6 +83,7 @@ nav:
       - SuperSuit + SB3: marl/supersuit-sb3.md
       - BenchMARL: marl/benchmarl.md
       - RLlib: marl/rllib.md
+      - AgileRL: marl/agilerl.md
   - The intruder as an agent: adversary.md
   - The game value: game.md
   - Command line: cli.md
