@@ -26,12 +26,15 @@ from typing import Any
 import numpy as np
 from numpy.typing import ArrayLike, NDArray
 
+from analytic.errors import ParameterError
 from analytic.model import FenceModel, IntArray, as_policy, check_int
-from fence_env.adversary import AttackCore, check_view, stationary_starts
+from fence_env.adversary import AttackCore, check_view, observation_length, stationary_starts
 from fence_env.engine import FenceEngine
 
 #: logit given to masked actions
 MASKED_LOGIT = -1e9
+#: the attacker's trainers (:attr:`AttackerConfig.trainer`)
+ATTACKER_TRAINERS: tuple[str, ...] = ("handwritten", "maskable_ppo")
 
 
 @dataclass
@@ -51,6 +54,9 @@ class AttackerConfig:
     value_coef: float = 0.5
     hidden: int = 64
     seed: int = 0
+    #: "handwritten" (the PPO loop below) or "maskable_ppo" (sb3-contrib's MaskablePPO on
+    #: :class:`~agents.training.attacker_sb3.AttackVecEnv`); see docs/adversary.md
+    trainer: str = "handwritten"
 
     def to_json(self) -> dict[str, Any]:
         return asdict(self)
@@ -168,6 +174,10 @@ def train_attacker(model: FenceModel, straight: ArrayLike, view: str,
                    config: AttackerConfig | None = None) -> TrainedAttacker:
     """Train an attacker with ``view`` against robots following the table ``straight``.
 
+    ``config.trainer`` picks the PPO: the hand-written loop of this module or sb3-contrib's
+    ``MaskablePPO`` (:mod:`agents.training.attacker_sb3`); both train the same net on the same
+    per-attack returns.
+
     Parameters
     ----------
     model : FenceModel
@@ -183,6 +193,9 @@ def train_attacker(model: FenceModel, straight: ArrayLike, view: str,
 
     view = check_view(view)
     cfg = config or AttackerConfig()
+    if cfg.trainer not in ATTACKER_TRAINERS:
+        raise ParameterError("trainer", f"trainer must be one of {ATTACKER_TRAINERS}, "
+                                        f"got {cfg.trainer!r}")
     # The nets are tiny: one thread is faster, and on a busy machine several threads that
     # spin-wait for each other are many times slower.
     torch.set_num_threads(1)
@@ -190,6 +203,32 @@ def train_attacker(model: FenceModel, straight: ArrayLike, view: str,
         check_int(name, getattr(cfg, name))
     policy = as_policy(straight, model.section_length)
     torch.manual_seed(cfg.seed)
+    n_act = model.num_segments + 1
+    robot_obs = FenceEngine(model, num_envs=1).observation_size
+
+    def make_net() -> Any:
+        if view == "full":
+            return make_section_network(model.num_robots, robot_obs, model.section_length,
+                                        cfg.hidden)
+        return make_network(observation_length(view, model.num_robots, robot_obs,
+                                               model.penetration_time), n_act, cfg.hidden)
+
+    if cfg.trainer == "maskable_ppo":
+        from agents.training.attacker_sb3 import train_maskable
+
+        net, success, attacks, entropy = train_maskable(model, policy, view, cfg, make_net)
+        history = AttackerHistory(success, attacks, entropy)
+    else:
+        net, history = _train_handwritten(model, policy, view, cfg, make_net())
+    net.eval()
+    return TrainedAttacker(LearnedAttacker(net, view), history, cfg)
+
+
+def _train_handwritten(model: FenceModel, policy: NDArray[np.float64], view: str,
+                       cfg: AttackerConfig, net: Any) -> tuple[Any, AttackerHistory]:
+    """The hand-written masked-logits PPO loop (``trainer="handwritten"``)."""
+    import torch
+
     rng = np.random.default_rng(cfg.seed)
     b, steps = cfg.num_envs, cfg.rollout
     engine = FenceEngine(model, num_envs=b, attack_rate=0.0, defender_policy=policy)
@@ -197,11 +236,6 @@ def train_attacker(model: FenceModel, straight: ArrayLike, view: str,
     engine.reset(rng, start=stationary_starts(engine, rng, b))
     core.reset()
     n_act = model.num_segments + 1
-    if view == "full":
-        net = make_section_network(model.num_robots, engine.observation_size,
-                                   model.section_length, cfg.hidden)
-    else:
-        net = make_network(core.observation_size, n_act, cfg.hidden)
     optim = torch.optim.Adam(net.parameters(), lr=cfg.learning_rate)
     history = AttackerHistory()
 
@@ -285,5 +319,4 @@ def train_attacker(model: FenceModel, straight: ArrayLike, view: str,
                 optim.step()
                 entropies.append(float(entropy.detach()))
         history.entropy.append(float(np.mean(entropies)))
-    net.eval()
-    return TrainedAttacker(LearnedAttacker(net, view), history, cfg)
+    return net, history
