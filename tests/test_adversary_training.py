@@ -1,4 +1,4 @@
-"""Attacker training (masked-logits PPO) and fictitious self-play: fast smoke tests, and the
+"""Attacker training (masked PPO, both trainers) and fictitious self-play: fast smoke tests, and the
 training-quality checks behind ``slow``."""
 
 from __future__ import annotations
@@ -15,9 +15,11 @@ from analytic.model import DEFAULT_FENCE, FenceModel
 TINY = FenceModel(num_segments=6, num_robots=2, tau=1, penetration_time=4, p_detect=0.9)
 
 
+@pytest.mark.parametrize("trainer", ["maskable_ppo", "handwritten"])
 @pytest.mark.parametrize("view", ["full", "blind"])
-def test_train_attacker_runs_and_acts_within_masks(view: str) -> None:
-    cfg = AttackerConfig(updates=2, num_envs=8, rollout=16, epochs=1, minibatches=1)
+def test_train_attacker_runs_and_acts_within_masks(view: str, trainer: str) -> None:
+    cfg = AttackerConfig(updates=2, num_envs=8, rollout=16, epochs=1, minibatches=1,
+                         trainer=trainer)
     trained = train_attacker(TINY, 0.5, view, cfg)
     assert len(trained.history.success) == 2
     # measure_attacker's core raises on a masked action, so this checks the masks are obeyed

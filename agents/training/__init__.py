@@ -6,7 +6,8 @@
 * :mod:`agents.training.patrol`: the patrol PPO of ``train.py`` and ``fence-patrol train``
   (Stable-Baselines3; settings :class:`~agents.training.patrol.Args`);
 * :mod:`agents.training.attacker`: the intruder agent's masked PPO against a fixed patrol
-  (settings :class:`~agents.training.attacker.AttackerConfig`);
+  (settings :class:`~agents.training.attacker.AttackerConfig`; by default sb3-contrib's
+  MaskablePPO through :mod:`agents.training.attacker_sb3`, or the hand-written loop);
 * :mod:`agents.training.self_play`: fictitious self-play of patrol and attacker
   (:class:`~agents.training.self_play.SelfPlayConfig`);
 * :mod:`agents.training.rllib`: RLlib's PPO for the robots and the two-sided game (its own

@@ -1,4 +1,9 @@
-"""Train the intruder agent against a fixed patrol: a small masked-logits PPO on torch.
+"""Train the intruder agent against a fixed patrol: masked PPO, by sb3-contrib or by hand.
+
+Two trainers (:attr:`AttackerConfig.trainer`) train the same nets on the same per-attack
+returns: ``"maskable_ppo"`` (the default), sb3-contrib's ``MaskablePPO`` on a VecEnv over the
+core (:mod:`agents.training.attacker_sb3`), and ``"handwritten"``, the PPO loop of this module,
+kept for comparison (docs/adversary.md has the measurement of both).
 
 The attacker is trained on the intruder-agent env's batched core (:class:`AttackCore`, the
 code :class:`~fence_env.adversary.AdversarialFenceEnv` runs with one fence) over many fences,
@@ -15,7 +20,9 @@ when its attack is resolved, with no discount inside it, so waiting costs nothin
 is a small network whose logits of masked actions are set to a large negative number (the
 masked-logits policy), trained by PPO with GAE (gamma = 1 inside an attack's episode). For the
 full view the network is shared by the sections (:func:`make_section_network`), for the blind
-view it is a plain MLP (:func:`make_network`).
+view it is a plain MLP (:func:`make_network`). The hand-written loop trains only on the
+decisions that had a choice; MaskablePPO trains on every decision (one with a single allowed
+action has a zero policy gradient and adds only to the value loss and the batch statistics).
 """
 
 from __future__ import annotations
@@ -56,7 +63,7 @@ class AttackerConfig:
     seed: int = 0
     #: "handwritten" (the PPO loop below) or "maskable_ppo" (sb3-contrib's MaskablePPO on
     #: :class:`~agents.training.attacker_sb3.AttackVecEnv`); see docs/adversary.md
-    trainer: str = "handwritten"
+    trainer: str = "maskable_ppo"
 
     def to_json(self) -> dict[str, Any]:
         return asdict(self)

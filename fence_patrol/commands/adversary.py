@@ -36,6 +36,7 @@ def _choices(allowed: tuple[str, ...], flag: str) -> Callable[[str], tuple[str, 
 
 def add_arguments(parser: argparse.ArgumentParser) -> None:
     """Options of ``fence-patrol adversary``."""
+    from agents.training.attacker import ATTACKER_TRAINERS, AttackerConfig
     from fence_patrol.reports.exploitability import FENCES, PATROLS, VIEWS
 
     parser.add_argument("--out", required=True, help="output folder")
@@ -48,6 +49,9 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
                         help=f"comma-separated, of {VIEWS} (default: {','.join(VIEWS)})")
     parser.add_argument("--updates", type=_positive_int, default=40,
                         help="PPO updates per attacker (default: %(default)s)")
+    parser.add_argument("--trainer", choices=ATTACKER_TRAINERS, default=AttackerConfig.trainer,
+                        help="the attacker's PPO: sb3-contrib's MaskablePPO or the hand-written "
+                             "loop (default: %(default)s)")
     parser.add_argument("--rounds", type=_positive_int, default=14,
                         help="fictitious self-play rounds (default: %(default)s)")
     parser.add_argument("--mc-fences", type=_positive_int, default=256,
@@ -86,7 +90,8 @@ def run(args: argparse.Namespace) -> int:
     from fence_patrol.reports.exploitability import run_exploitability
 
     result = run_exploitability(out, fences=args.fences, patrols=args.patrols, views=args.views,
-                                attacker=AttackerConfig(updates=args.updates, seed=args.seed),
+                                attacker=AttackerConfig(updates=args.updates, seed=args.seed,
+                                                        trainer=args.trainer),
                                 selfplay=SelfPlayConfig(rounds=args.rounds, seed=args.seed),
                                 mc_fences=args.mc_fences, mc_steps=args.mc_steps,
                                 seed=args.seed, log=lambda msg: print(msg, flush=True))
