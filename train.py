@@ -50,17 +50,21 @@ from agents.runs import (
     MODEL,
     REPORT_FILES,
     TENSORBOARD,
+    check_network_fits,
     check_run_name,
     check_runs_dir,
     clean_run_dir,
     create_run_dir,
+    lock_run_dir,
     read_config,
     read_metrics,
     refuse_legacy_files,
+    release_run_locks,
     write_json,
 )
 from agents.training import EPISODES, SCOPES, UpdateInfo
 from analytic.errors import ParameterError
+from analytic.files import folder_update
 from analytic.model import DEFAULT_FENCE, TOPOLOGIES, FenceModel, SectionModel, check_topology
 from fence_env.engine import REWARD_MODES
 
@@ -634,6 +638,7 @@ def prepare(args: Args) -> _Plan:
             f"pass --overwrite to let the resumed run replace (or, with --no-evaluate, remove) "
             f"the report"))
     section = _fence(args).section
+    check_network_fits(run_dir / CHECKPOINT, section, args.hidden_size, args.num_layers, "resume")
     fresh = build_policy(section, args.hidden_size, args.num_layers)
     checkpoint = load_checkpoint(run_dir / CHECKPOINT, section, fresh,
                                  hidden_size=args.hidden_size, num_layers=args.num_layers)
@@ -662,6 +667,8 @@ def train(args: Args, on_update: Callable[[UpdateInfo], None] | None = None) -> 
     ParameterError
         For a bad setting or a bad run folder to resume, before anything is written.
     """
+    if args.resume:  # one writer at a time: refused at once if another holds the folder
+        lock_run_dir(args.resume, "train.py --resume", "resume")
     plan = prepare(args)
     args = plan.args
     # The report's baselines do not depend on the policy: its pool makes them while PPO trains
@@ -686,6 +693,7 @@ def train(args: Args, on_update: Callable[[UpdateInfo], None] | None = None) -> 
     finally:
         if pool is not None:
             pool.shutdown(cancel_futures=True)
+        release_run_locks()
 
 
 def _train(plan: _Plan, on_update: Callable[[UpdateInfo], None] | None,
@@ -737,7 +745,7 @@ def _train(plan: _Plan, on_update: Callable[[UpdateInfo], None] | None,
     created = plan.run_dir is None
     if plan.run_dir is None:
         run_dir = create_run_dir(args.runs_dir, args.run_name,
-                                 f"{env_name(args)}__{args.intruder}__{args.seed}")
+                                 f"{env_name(args)}__{args.intruder}__{args.seed}", "train.py")
     else:
         run_dir = plan.run_dir
         clean_run_dir(run_dir)
@@ -779,21 +787,22 @@ def _train(plan: _Plan, on_update: Callable[[UpdateInfo], None] | None,
             shutil.rmtree(run_dir, ignore_errors=True)  # a start that failed leaves nothing
         raise
     elapsed = time.time() - start
-    save_policy(model.policy, run_dir / MODEL, section, hidden_size=args.hidden_size,
-                num_layers=args.num_layers)
-    save(model)
-    table = extract_straight_table(model.policy, section)
-    exact = all_intruder_values(section, table)
-    metrics = dict(plan.metrics or {})
-    # The report described the model this run has just replaced (allowed by --overwrite).
-    metrics.pop("evaluation", None)
-    for name in REPORT_FILES:
-        (run_dir / name).unlink(missing_ok=True)
-    metrics["config"] = dataclasses.asdict(args)
-    metrics["training"] = {"timesteps": int(model.num_timesteps), "resumed_from": done,
-                           "updates": reporter.updates, "wall_seconds_this_session": elapsed,
-                           "num_envs": venv.num_envs, "history": history}
-    write_json(run_dir / METRICS, metrics)
+    with folder_update(run_dir) as update:  # model, checkpoint, metrics: together or none
+        save_policy(model.policy, run_dir / MODEL, section, hidden_size=args.hidden_size,
+                    num_layers=args.num_layers)
+        save(model)
+        table = extract_straight_table(model.policy, section)
+        exact = all_intruder_values(section, table)
+        metrics = dict(plan.metrics or {})
+        # The report described the model this run has just replaced (allowed by --overwrite).
+        metrics.pop("evaluation", None)
+        for name in REPORT_FILES:
+            update.remove(name)
+        metrics["config"] = dataclasses.asdict(args)
+        metrics["training"] = {"timesteps": int(model.num_timesteps), "resumed_from": done,
+                               "updates": reporter.updates, "wall_seconds_this_session": elapsed,
+                               "num_envs": venv.num_envs, "history": history}
+        write_json(run_dir / METRICS, metrics)
     evaluation = None
     if args.evaluate:
         evaluation = _evaluate(run_dir, args, pool, baselines)
@@ -880,6 +889,8 @@ def main(argv: Sequence[str] | None = None, prog: str = "train.py") -> int:
     except ParameterError as err:
         parser.error(f"argument {error_flag(err)}: {err}")
     except ValueError as err:
+        parser.error(str(err))
+    except OSError as err:  # a full disk, a folder made read-only while training, ...
         parser.error(str(err))
 
 

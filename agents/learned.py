@@ -28,6 +28,7 @@ from numpy.typing import ArrayLike, NDArray
 
 from agents.base import STRAIGHT, free_state_observations
 from analytic.errors import ParameterError
+from analytic.files import loads_json_bounded
 from analytic.model import FloatArray, SectionModel
 
 if TYPE_CHECKING:
@@ -236,7 +237,8 @@ def read_safetensors(path: str | Path, expected_format: str,
         raise ParameterError(parameter, f"{where}: truncated (header of {header_len} bytes in a "
                                         f"file of {len(data)})")
     try:
-        header = json.loads(data[8:8 + header_len])
+        # bounded nesting: a header nested 100k deep is refused, not a RecursionError
+        header = loads_json_bounded(data[8:8 + header_len])
     except (UnicodeDecodeError, ValueError):
         raise ParameterError(parameter, f"{where}: not a safetensors file (bad header)") from None
     metadata = header.get("__metadata__") if isinstance(header, dict) else None
@@ -296,9 +298,13 @@ def save_policy(policy: ActorCriticPolicy, path: str | Path, section: SectionMod
     from analytic.files import write_bytes_atomic
 
     hidden_size, num_layers = check_architecture(hidden_size, num_layers)
+    from agents.runs import check_finite_tensors
+
     metadata = {"format": POLICY_FORMAT, "hidden_size": str(hidden_size),
                 "num_layers": str(num_layers), **section_metadata(section)}
-    return write_bytes_atomic(path, safetensors_bytes(policy.state_dict(), metadata))
+    state = policy.state_dict()
+    check_finite_tensors(state, str(path))  # a diverged network never replaces a good file
+    return write_bytes_atomic(path, safetensors_bytes(state, metadata))
 
 
 def load_policy(path: str | Path, section: SectionModel,
@@ -315,6 +321,9 @@ def load_policy(path: str | Path, section: SectionModel,
     where = str(path)
     check_section_metadata(metadata, section, where, parameter)
     hidden, layers = read_architecture(metadata, where, parameter)
+    from agents.runs import check_network_fits
+
+    check_network_fits(path, section, hidden, layers, parameter)  # before building it
     policy = build_policy(section, hidden, layers)
     try:
         check_state_dict(tensors, policy.state_dict(), where)

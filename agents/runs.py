@@ -20,7 +20,16 @@ Guarantees, each shown by ``tests/test_runs.py`` or ``tests/test_train.py``:
 * every file read back (config, metrics, checkpoint, weights) is checked: empty, truncated, of
   the wrong type or for another fence is a one-line :class:`~analytic.errors.ParameterError`
   naming the file;
-* temporary files left in the folder by a killed writer are removed on the next start.
+* temporary files left in the folder by a killed writer are removed on the next start;
+* one writer at a time: ``train.py`` (new run or ``--resume``) and ``fence-patrol evaluate`` hold
+  an exclusive ``flock`` on the folder's :data:`LOCK` file for as long as they run, and a second
+  writer is refused at once with one line naming the holder (:func:`lock_run_dir`);
+* every update of the folder is all-or-nothing: the files of one update are staged and
+  committed in one step (:func:`analytic.files.folder_update`), and the next writer finishes a
+  commit that a crash interrupted;
+* a checkpoint or policy holding NaN, infinity or a negative Adam second moment is never
+  written (:class:`DivergenceError`): the last good checkpoint stays;
+* nothing is written through a symbolic link: a run folder holding one is refused.
 """
 
 from __future__ import annotations
@@ -30,6 +39,7 @@ import math
 import os
 import re
 import secrets
+import socket
 import time
 from collections.abc import Mapping
 from dataclasses import dataclass, field
@@ -45,7 +55,16 @@ from agents.learned import (
     section_metadata,
 )
 from analytic.errors import ParameterError
-from analytic.files import remove_stale_temporaries, write_bytes_atomic, write_json_atomic
+from analytic.files import (
+    FileLimitError,
+    finish_interrupted_update,
+    links_in,
+    loads_json_bounded,
+    read_bytes_bounded,
+    remove_stale_temporaries,
+    write_bytes_atomic,
+    write_json_atomic,
+)
 from analytic.model import SectionModel
 
 if TYPE_CHECKING:
@@ -57,22 +76,32 @@ __all__ = [
     "CHECKPOINT_FORMAT",
     "CONFIG",
     "LEGACY_FILES",
+    "LOCK",
     "METRICS",
     "MODEL",
     "REPORT_FILES",
     "Checkpoint",
+    "DivergenceError",
     "apply_checkpoint",
+    "check_finite_tensors",
+    "check_history",
+    "check_network_fits",
+    "check_no_links",
     "check_run_name",
     "check_runs_dir",
     "clean_run_dir",
     "create_run_dir",
     "json_safe",
     "load_checkpoint",
+    "lock_run_dir",
+    "network_parameters",
     "read_config",
     "read_json_object",
     "read_metrics",
     "refuse_legacy_files",
+    "release_run_locks",
     "save_checkpoint",
+    "unlock_run_dir",
     "write_json",
 ]
 
@@ -87,8 +116,11 @@ REPORT_FILES = ("report.md", "report.html")
 LEGACY_FILES = ("model.zip", "checkpoint.zip")
 #: the ``format`` metadata entry of a checkpoint file
 CHECKPOINT_FORMAT = "fence-patrol-checkpoint/1"
-#: largest JSON file read back (ours are kilobytes to a few megabytes)
-MAX_JSON_BYTES = 256 << 20
+#: the lock file of a run folder's writer (holds the holder's pid, host and command)
+LOCK = ".writer.lock"
+#: largest JSON file read back (ours are kilobytes to a few megabytes: a metrics.json of a
+#: 10**8-step run with a point every 2,048 steps is about 20 MB)
+MAX_JSON_BYTES = 64 << 20
 _NAME_OK = re.compile(r"^[A-Za-z0-9_][A-Za-z0-9_.=+-]*$")
 
 
@@ -114,6 +146,9 @@ def write_json(path: str | Path, data: Any) -> Path:
 def read_json_object(path: str | Path, parameter: str) -> dict[str, Any]:
     """Read a JSON file that must hold an object; one-line :class:`ParameterError` otherwise."""
     file = Path(path)
+    if file.is_symlink():
+        raise ParameterError(parameter, f"{file}: a symbolic link (a run folder's files are "
+                                        f"never read or written through links)")
     if not file.is_file():
         raise ParameterError(parameter, f"{file}: no such file")
     size = file.stat().st_size
@@ -123,12 +158,16 @@ def read_json_object(path: str | Path, parameter: str) -> dict[str, Any]:
         raise ParameterError(parameter, f"{file}: {size} bytes, more than the {MAX_JSON_BYTES} "
                                         f"a run folder's JSON file may have")
     try:
-        data = json.loads(file.read_bytes())
+        data = loads_json_bounded(read_bytes_bounded(file, MAX_JSON_BYTES))
+    except FileLimitError as err:
+        raise ParameterError(parameter, f"{file}: {err}") from None
     except (UnicodeDecodeError, ValueError) as err:
         raise ParameterError(parameter, f"{file}: not valid JSON (truncated or damaged: "
                                         f"{str(err).splitlines()[0]})") from None
     except RecursionError:
         raise ParameterError(parameter, f"{file}: nested too deeply") from None
+    except OSError as err:
+        raise ParameterError(parameter, f"{file}: cannot be read ({err.strerror})") from None
     if not isinstance(data, dict):
         raise ParameterError(parameter, f"{file}: must hold a JSON object, got "
                                         f"{type(data).__name__}")
@@ -145,6 +184,7 @@ def read_config(run_dir: str | Path, parameter: str = "run_dir") -> dict[str, An
     if not folder.is_dir():
         raise ParameterError(parameter, f"{folder}: not a folder (a run folder written by "
                                         f"train.py is expected)")
+    check_no_links(folder, parameter)
     config = read_json_object(folder / CONFIG, parameter)
     for key in ("args", "section"):
         if not isinstance(config.get(key), dict):
@@ -155,15 +195,122 @@ def read_config(run_dir: str | Path, parameter: str = "run_dir") -> dict[str, An
     except (TypeError, ValueError) as err:
         raise ParameterError(parameter, f"{folder / CONFIG}: bad section "
                                         f"({str(err).splitlines()[0]})") from None
+    _check_run_settings(config["args"], folder / CONFIG, parameter)
     return config
+
+
+#: settings every reader of a run folder uses, with their JSON types (others are train.py's)
+_RUN_SETTINGS: dict[str, tuple[type, ...]] = {
+    "num_segments": (int,), "num_robots": (int,), "tau": (int,), "penetration_time": (int,),
+    "p_detect": (int, float), "intruder": (str,), "reward_mode": (str,),
+    "attack_rate": (int, float), "seed": (int,), "mc_fences": (int,), "mc_steps": (int,),
+}
+#: optional settings (older run folders lack them) and their types
+_OPTIONAL_SETTINGS: dict[str, tuple[type, ...]] = {
+    "topology": (str,), "intruder_scope": (str,), "optimize_restarts": (int,),
+    "optimize_iterations": (int,), "hidden_size": (int,), "num_layers": (int,),
+}
+#: Monte Carlo robot-steps per estimate a run's settings may ask for (train.py's cap)
+MAX_MONTE_CARLO_STEPS = 10**9
+
+
+def _check_run_settings(args: Mapping[str, Any], where: Path, parameter: str) -> None:
+    """The settings readers use are present, of the right type, and bounded."""
+    for name, kinds in (*_RUN_SETTINGS.items(), *_OPTIONAL_SETTINGS.items()):
+        if name not in args:
+            if name in _RUN_SETTINGS:
+                raise ParameterError(parameter, f"{where}: the setting {name!r} is missing")
+            continue
+        value = args[name]
+        if isinstance(value, bool) or not isinstance(value, kinds) \
+                or (isinstance(value, float) and not math.isfinite(value)):
+            raise ParameterError(parameter, f"{where}: {name} must be "
+                                            f"{' or '.join(k.__name__ for k in kinds)}, got "
+                                            f"{_short(value)}")
+    mc_fences, mc_steps = args["mc_fences"], args["mc_steps"]
+    if mc_fences < 1 or mc_steps < 1 or mc_fences * mc_steps > MAX_MONTE_CARLO_STEPS:
+        raise ParameterError(parameter, f"{where}: mc_fences x mc_steps = {mc_fences} x "
+                                        f"{mc_steps}; each must be >= 1 and the product at "
+                                        f"most {MAX_MONTE_CARLO_STEPS}")
+
+
+def _short(value: object) -> str:
+    text = repr(value)
+    return text if len(text) <= 60 else text[:57] + "..."
+
+
+def _check_number(value: object, allow_null: bool = True) -> bool:
+    if value is None:
+        return allow_null
+    return isinstance(value, int | float) and not isinstance(value, bool) \
+        and math.isfinite(value)
+
+
+def check_history(history: object, where: str, parameter: str) -> list[dict[str, Any]]:
+    """A training curve: a list of objects with numeric ``timesteps`` and numbers (or null)."""
+    if not isinstance(history, list):
+        raise ParameterError(parameter, f"{where}: the training history must be a list, got "
+                                        f"{type(history).__name__}")
+    for index, point in enumerate(history):
+        if not isinstance(point, dict) or not _check_number(point.get("timesteps"), False) \
+                or "mean_reward" not in point:
+            raise ParameterError(parameter, f"{where}: history[{index}] must be an object with "
+                                            f"numeric 'timesteps' and 'mean_reward', got "
+                                            f"{_short(point)}")
+        for key, value in point.items():
+            if not _check_number(value):
+                raise ParameterError(parameter, f"{where}: history[{index}][{key!r}] must be "
+                                                f"a number, got {_short(value)}")
+    return history
+
+
+def _check_metrics(metrics: dict[str, Any], where: str, parameter: str) -> None:
+    training = metrics.get("training")
+    if training is not None:
+        if not isinstance(training, dict):
+            raise ParameterError(parameter, f"{where}: 'training' must be an object, got "
+                                            f"{type(training).__name__}")
+        for key in ("timesteps", "resumed_from", "updates", "wall_seconds_this_session",
+                    "num_envs"):
+            if key in training and not _check_number(training[key]):
+                raise ParameterError(parameter, f"{where}: training.{key} must be a number, "
+                                                f"got {_short(training[key])}")
+        if "history" in training:
+            check_history(training["history"], where, parameter)
+    evaluation = metrics.get("evaluation")
+    if evaluation is None:
+        return
+    if not isinstance(evaluation, dict):
+        raise ParameterError(parameter, f"{where}: 'evaluation' must be an object, got "
+                                        f"{type(evaluation).__name__}")
+    cache = evaluation.get("baseline_cache")
+    if cache is None or cache == {}:
+        return
+    bad = f"{where}: evaluation.baseline_cache is damaged"
+    if not isinstance(cache, dict) or not isinstance(cache.get("key"), dict) \
+            or not isinstance(cache.get("tables"), dict):
+        raise ParameterError(parameter, f"{bad} (needs 'key' and 'tables' objects)")
+    section = cache["key"].get("section")
+    d = section.get("d") if isinstance(section, dict) else None
+    if not isinstance(d, int) or isinstance(d, bool) or d < 1:
+        raise ParameterError(parameter, f"{bad} (its key has no section length d)")
+    for name, table in cache["tables"].items():
+        ok = isinstance(table, list) and len(table) == d and all(
+            isinstance(row, list) and len(row) == 2
+            and all(_check_number(p, False) and 0.0 <= p <= 1.0 for p in row) for row in table)
+        if not ok:
+            raise ParameterError(parameter, f"{bad} (table {name!r} must be {d} rows of 2 "
+                                            f"probabilities)")
 
 
 def read_metrics(run_dir: str | Path, parameter: str = "run_dir") -> dict[str, Any] | None:
     """``metrics.json`` of a run folder (an object) or ``None`` when there is none yet."""
     path = Path(run_dir) / METRICS
-    if not path.exists():
+    if not os.path.lexists(path):
         return None
-    return read_json_object(path, parameter)
+    metrics = read_json_object(path, parameter)
+    _check_metrics(metrics, str(path), parameter)
+    return metrics
 
 
 def refuse_legacy_files(run_dir: str | Path, needed: str, parameter: str = "run_dir") -> None:
@@ -209,16 +356,39 @@ def check_runs_dir(runs_dir: object) -> Path:
     return path
 
 
-def create_run_dir(runs_dir: str | Path, run_name: str, prefix: str) -> Path:
+def create_run_dir(runs_dir: str | Path, run_name: str, prefix: str,
+                   command: str | None = None) -> Path:
     """Create a new run folder inside ``runs_dir`` and return its absolute path.
 
     With ``run_name`` (checked by :func:`check_run_name`) that folder is made, and refused if
     it exists; without, the name is ``<prefix>__<unix time>-<pid>-<random>``, retried on the
     unlikely clash, so runs started together never share a folder. ``runs_dir`` is created
-    if missing.
+    if missing. With ``command``, the new folder is locked for this process's writer
+    (:func:`lock_run_dir`) before this returns.
+
+    Raises
+    ------
+    ParameterError
+        ``run_name`` for a name that exists; ``runs_dir`` for a runs folder that cannot be
+        created or written (read-only, full, ...), with one line.
     """
     base = check_runs_dir(runs_dir)
-    base.mkdir(parents=True, exist_ok=True)
+    try:
+        base.mkdir(parents=True, exist_ok=True)
+        folder = _make_run_dir(base, run_name, prefix)
+    except OSError as err:
+        raise ParameterError("runs_dir", f"runs_dir {str(base)!r}: cannot create a run folder "
+                                         f"there ({err.strerror or err})") from None
+    if command is not None:
+        try:
+            lock_run_dir(folder, command, "runs_dir")
+        except BaseException:
+            folder.rmdir()
+            raise
+    return folder
+
+
+def _make_run_dir(base: Path, run_name: str, prefix: str) -> Path:
     if run_name:
         folder = base / check_run_name(run_name)
         try:
@@ -240,8 +410,121 @@ def create_run_dir(runs_dir: str | Path, run_name: str, prefix: str) -> Path:
 
 
 def clean_run_dir(run_dir: str | Path) -> list[Path]:
-    """Remove temporary files a killed writer left in the run folder (not in ``tb/``)."""
+    """Finish an update a crash interrupted, then remove temporary files a killed writer left
+    in the run folder (not in ``tb/``). Call it holding the folder's lock."""
+    try:
+        finish_interrupted_update(run_dir)
+    except ValueError as err:
+        raise ParameterError("run_dir", str(err)) from None
     return remove_stale_temporaries(run_dir)
+
+
+def check_no_links(run_dir: str | Path, parameter: str = "run_dir") -> None:
+    """Refuse a run folder holding a symbolic link anywhere inside (``tb/`` included).
+
+    A writer would write through it (TensorBoard into a linked ``tb/``, a file replaced
+    next to its link's target), so such a folder is refused with one line; the folder itself
+    may be reached through a link.
+    """
+    links = links_in(run_dir)
+    if links:
+        raise ParameterError(parameter, (
+            f"{links[0]}: a symbolic link inside the run folder (to "
+            f"{os.readlink(links[0])!r}); nothing in a run folder is written through a link: "
+            f"replace it by the files themselves"))
+
+
+# ----------------------------------------------------------------------------- the writer lock
+try:
+    import fcntl
+except ImportError:  # Windows: no flock; one writer at a time is then the user's business
+    fcntl = None  # type: ignore[assignment]
+
+#: locks this process holds: real path of the folder -> [file descriptor, depth]
+_HELD: dict[str, list[int]] = {}
+
+
+def lock_run_dir(run_dir: str | Path, command: str, parameter: str = "run_dir") -> None:
+    """Take the exclusive writer lock of a run folder for this process, or refuse at once.
+
+    The lock is an ``flock`` on the folder's :data:`LOCK` file (created if missing, never
+    followed if a link), held until :func:`unlock_run_dir` or :func:`release_run_locks`, or
+    until the process ends (the system releases it even after ``kill -9``). The file records
+    the holder's process id, host and ``command``, and a refused writer names them. Taking a
+    lock this process already holds only counts it (nested writers of one process). Once the
+    lock is held, an update a crash interrupted is finished (:func:`clean_run_dir`).
+
+    Raises
+    ------
+    ParameterError
+        Naming ``parameter``: another writer holds the lock, or the folder cannot be written.
+    """
+    real = os.path.realpath(run_dir)
+    held = _HELD.get(real)
+    if held is not None:
+        held[1] += 1
+        return
+    if not os.path.isdir(real):
+        raise ParameterError(parameter, f"{run_dir}: not a folder (a run folder written by "
+                                        f"train.py is expected)")
+    path = Path(real) / LOCK
+    flags = os.O_RDWR | os.O_CREAT | getattr(os, "O_NOFOLLOW", 0) | getattr(os, "O_CLOEXEC", 0)
+    try:
+        fd = os.open(path, flags, 0o644)
+    except OSError as err:
+        why = "a symbolic link" if path.is_symlink() else (err.strerror or str(err))
+        raise ParameterError(parameter, f"{path}: cannot take the run folder's writer lock "
+                                        f"({why})") from None
+    try:
+        if fcntl is not None:
+            try:
+                fcntl.flock(fd, fcntl.LOCK_EX | fcntl.LOCK_NB)
+            except BlockingIOError:
+                raise ParameterError(parameter, (
+                    f"{run_dir}: in use by another writer ({_holder(fd)}); wait for it to "
+                    f"finish, or stop it first")) from None
+        note = json.dumps({"pid": os.getpid(), "host": socket.gethostname(),
+                           "command": command[:200],
+                           "since": time.strftime("%Y-%m-%dT%H:%M:%SZ", time.gmtime())})
+        os.ftruncate(fd, 0)
+        os.pwrite(fd, (note + "\n").encode(), 0)
+    except BaseException:
+        os.close(fd)
+        raise
+    _HELD[real] = [fd, 1]
+    try:
+        clean_run_dir(real)
+    except BaseException:
+        unlock_run_dir(real)
+        raise
+
+
+def _holder(fd: int) -> str:
+    try:
+        note = json.loads(os.pread(fd, 4096, 0))
+        return (f"pid {int(note['pid'])} on host {str(note['host'])[:100]}, "
+                f"{str(note['command'])[:100]}, since {str(note['since'])[:40]}")
+    except (OSError, ValueError, KeyError, TypeError):
+        return "a process that left no note"
+
+
+def unlock_run_dir(run_dir: str | Path) -> None:
+    """Release one count of this process's lock of ``run_dir`` (the lock at the last)."""
+    real = os.path.realpath(run_dir)
+    held = _HELD.get(real)
+    if held is None:
+        return
+    held[1] -= 1
+    if held[1] <= 0:
+        del _HELD[real]
+        os.close(held[0])  # closing the descriptor releases the flock
+
+
+def release_run_locks() -> None:
+    """Release every run-folder lock this process holds (the end of a training run)."""
+    for real in list(_HELD):
+        fd, _ = _HELD.pop(real)
+        os.close(fd)
 
 
 # ----------------------------------------------------------------------------- checkpoints
@@ -256,14 +539,43 @@ class Checkpoint:
     history: list[dict[str, Any]] = field(default_factory=list)
 
 
+class DivergenceError(ValueError):
+    """Training produced values that must not be saved (NaN, infinity, negative moments)."""
+
+
+def check_finite_tensors(tensors: Mapping[str, th.Tensor], where: str) -> None:
+    """Raise :class:`DivergenceError` unless every tensor is finite and every Adam second
+    moment (``exp_avg_sq``) is non-negative; checked before a file is written."""
+    import torch as th
+
+    for name, value in tensors.items():
+        if value.is_floating_point() and not bool(th.isfinite(value).all()):
+            raise DivergenceError(
+                f"training diverged: {name} holds NaN or infinity, so {where} was not "
+                f"written (the last good one is kept); resume from it with a smaller "
+                f"--learning-rate, or start again")
+        if name.endswith("exp_avg_sq") and bool((value < 0).any()):
+            raise DivergenceError(
+                f"training diverged: {name} (Adam's second moment) is negative, so {where} "
+                f"was not written (the last good one is kept)")
+
+
 def save_checkpoint(path: str | Path, policy: ActorCriticPolicy, section: SectionModel, *,
                     hidden_size: int, num_layers: int, timesteps: int, updates: int,
                     history: list[dict[str, Any]]) -> Path:
-    """Write one checkpoint file (policy, Adam moments, steps, curve) atomically."""
+    """Write one checkpoint file (policy, Adam moments, steps, curve) atomically.
+
+    Raises
+    ------
+    DivergenceError
+        A tensor holds NaN or infinity, or an Adam second moment is negative: nothing is
+        written, so the previous checkpoint stays.
+    """
     tensors: dict[str, th.Tensor] = {f"policy.{k}": v for k, v in policy.state_dict().items()}
     for index, state in policy.optimizer.state_dict()["state"].items():
         for key, value in state.items():
             tensors[f"optimizer.{int(index)}.{key}"] = value
+    check_finite_tensors(tensors, str(path))
     state_json = json.dumps(json_safe({"timesteps": int(timesteps), "updates": int(updates),
                                        "history": history}), allow_nan=False)
     metadata = {"format": CHECKPOINT_FORMAT, "hidden_size": str(hidden_size),
@@ -293,9 +605,10 @@ def load_checkpoint(path: str | Path, section: SectionModel, policy: ActorCritic
                                         f"{metadata.get('hidden_size')} units, but the run's "
                                         f"config says {num_layers} x {hidden_size}")
     try:
-        state = json.loads(metadata.get("state", ""))
+        state = loads_json_bounded(metadata.get("state", ""))
     except ValueError:
-        raise ParameterError(parameter, f"{where}: its 'state' metadata is not JSON") from None
+        raise ParameterError(parameter, f"{where}: its 'state' metadata is not JSON (or nested "
+                                        f"too deeply)") from None
     timesteps = state.get("timesteps") if isinstance(state, dict) else None
     updates = state.get("updates") if isinstance(state, dict) else None
     history = state.get("history") if isinstance(state, dict) else None
@@ -304,6 +617,7 @@ def load_checkpoint(path: str | Path, section: SectionModel, policy: ActorCritic
             and all(isinstance(p, dict) for p in history)):
         raise ParameterError(parameter, f"{where}: bad 'state' metadata (needs timesteps and "
                                         f"updates >= 0 and a history list)")
+    check_history(history, where, parameter)
     policy_tensors = {k[len("policy."):]: v for k, v in tensors.items() if k.startswith("policy.")}
     other = {k: v for k, v in tensors.items() if not k.startswith("policy.")}
     try:
@@ -335,6 +649,10 @@ def load_checkpoint(path: str | Path, section: SectionModel, policy: ActorCritic
                 raise ParameterError(parameter, f"{where}: bad optimizer step count for "
                                                 f"parameter {index}")
             state_i["step"] = step.reshape(())
+            if bool((state_i["exp_avg_sq"] < 0).any()):
+                raise ParameterError(parameter, f"{where}: optimizer state of parameter "
+                                                f"{index} has a negative exp_avg_sq (a "
+                                                f"diverged or damaged checkpoint)")
     return Checkpoint(policy_tensors, moments, timesteps, updates, list(history))
 
 
@@ -345,3 +663,40 @@ def apply_checkpoint(checkpoint: Checkpoint, policy: ActorCriticPolicy) -> None:
         state = policy.optimizer.state_dict()
         state["state"] = {index: dict(moments) for index, moments in checkpoint.optimizer.items()}
         policy.optimizer.load_state_dict(state)
+
+
+def network_parameters(section: SectionModel, hidden_size: int, num_layers: int) -> int:
+    """Number of floats in the state dict of :func:`agents.learned.build_policy`'s network."""
+    from agents.base import free_state_observations
+
+    obs = int(free_state_observations(section).shape[-1])
+    if num_layers == 0:
+        tower, last = 0, obs
+    else:
+        tower = (obs * hidden_size + hidden_size
+                 + (num_layers - 1) * (hidden_size * hidden_size + hidden_size))
+        last = hidden_size
+    return 2 * tower + (last * 2 + 2) + (last + 1)  # policy and value towers, both heads
+
+
+def check_network_fits(path: str | Path, section: SectionModel, hidden_size: int,
+                       num_layers: int, parameter: str = "path") -> None:
+    """Refuse, before a network is built, a file too small to hold its float32 weights.
+
+    A header may claim any network within :func:`agents.learned.check_architecture`'s bounds
+    (4096 x 8: a gigabyte to build); this compares the size that network needs with the
+    file's, so a tiny file claiming a huge network costs nothing.
+    """
+    file = Path(path)
+    if not file.is_file() or file.suffix.lower() == ".zip":
+        return  # the reader names the missing file, or refuses the zip
+    with open(file, "rb") as stream:
+        head = stream.read(4)
+    if len(head) < 4 or head == b"PK\x03\x04" or head[:1] == b"\x80":
+        return  # empty, a zip or a pickle: the reader refuses it, naming what it is
+    needed = 4 * network_parameters(section, hidden_size, num_layers)
+    size = file.stat().st_size
+    if size < needed:
+        raise ParameterError(parameter, f"{file}: truncated or damaged: {size} bytes cannot "
+                                        f"hold the {num_layers} x {hidden_size} network its "
+                                        f"settings describe ({needed} bytes of weights)")

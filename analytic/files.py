@@ -20,9 +20,11 @@ creating its temporary file and the rename leaves that file behind;
 
 from __future__ import annotations
 
+import contextvars
 import json
 import os
 import re
+import stat
 import uuid
 from collections.abc import Callable, Iterator
 from contextlib import contextmanager
@@ -30,8 +32,18 @@ from pathlib import Path
 from typing import Any, Protocol
 
 __all__ = [
+    "JOURNAL",
+    "MAX_JSON_DEPTH",
+    "FileLimitError",
+    "FolderUpdate",
     "atomic_path",
+    "check_json_depth",
+    "finish_interrupted_update",
+    "folder_update",
     "fsync_folder",
+    "links_in",
+    "loads_json_bounded",
+    "read_bytes_bounded",
     "remove_stale_temporaries",
     "save_figure_atomic",
     "write_bytes_atomic",
@@ -61,13 +73,17 @@ def atomic_path(path: StrPath, *, suffix: str = "") -> Iterator[Path]:
     """
     target = Path(path)
     temporary = target.with_name(f".{target.name}.{os.getpid()}.{uuid.uuid4().hex}.tmp{suffix}")
+    update = _active_update(target)
     try:
         yield temporary
         _fsync_file(temporary)
+        if update is not None:  # staged: renamed into place when the update commits
+            update.stage(temporary, target)
+            return
         os.replace(temporary, target)
         fsync_folder(target.parent)
     except BaseException:
-        if os.path.exists(temporary):
+        if os.path.lexists(temporary):
             os.unlink(temporary)
         raise
 
@@ -125,8 +141,8 @@ def remove_stale_temporaries(folder: StrPath) -> list[Path]:
     """
     removed: list[Path] = []
     base = Path(folder)
-    if not base.is_dir():
-        return removed
+    if not base.is_dir() or os.path.lexists(base / JOURNAL):
+        return removed  # a committed update's staged files: finish_interrupted_update's
     for entry in base.iterdir():
         match = _TEMPORARY.match(entry.name)
         if match and entry.is_file() and not _process_alive(int(match.group(1))):
@@ -174,3 +190,261 @@ def save_figure_atomic(fig: SupportsSavefig, path: StrPath, **savefig_kwargs: An
     with atomic_path(target, suffix=target.suffix) as temporary:
         fig.savefig(temporary, **savefig_kwargs)
     return target
+
+
+# ----------------------------------------------------------------------------- bounded reads
+#: deepest JSON nesting read back (ours are a few levels deep); deeper is refused up front,
+#: before ``json.loads`` could hit Python's recursion limit
+MAX_JSON_DEPTH = 64
+
+
+class FileLimitError(ValueError):
+    """A file or JSON text over a size or nesting limit (refused before it is decoded)."""
+
+
+def read_bytes_bounded(path: StrPath, max_bytes: int) -> bytes:
+    """The bytes of the regular file ``path``, refused when it holds more than ``max_bytes``.
+
+    The size is checked from the open file before reading (so a file that grows meanwhile is
+    still read only up to the limit), and a symbolic link is not followed.
+    """
+    fd = os.open(path, os.O_RDONLY | getattr(os, "O_NOFOLLOW", 0))
+    try:
+        info = os.fstat(fd)
+        if not stat.S_ISREG(info.st_mode):
+            raise FileLimitError(f"{path}: not a regular file")
+        if info.st_size > max_bytes:
+            raise FileLimitError(f"{path}: {info.st_size} bytes, more than the {max_bytes} "
+                                 f"allowed")
+        with os.fdopen(os.dup(fd), "rb") as stream:
+            data = stream.read(max_bytes + 1)
+    finally:
+        os.close(fd)
+    if len(data) > max_bytes:
+        raise FileLimitError(f"{path}: more than the {max_bytes} bytes allowed")
+    return data
+
+
+def check_json_depth(text: str | bytes, max_depth: int = MAX_JSON_DEPTH) -> None:
+    """Raise :class:`FileLimitError` when ``text`` nests arrays/objects deeper than ``max_depth``.
+
+    A linear scan of the brackets outside strings; it does not check that the text is JSON.
+    """
+    data = text.encode("utf-8", "surrogatepass") if isinstance(text, str) else text
+    # strings (with their escapes) cannot hold a structural bracket: blank them out first
+    stripped = _JSON_STRING.sub(b'""', data)
+    depth = 0
+    deepest = 0
+    for byte in stripped.translate(None, _NOT_BRACKETS):
+        if byte in (0x5B, 0x7B):  # [ {
+            depth += 1
+            if depth > deepest:
+                deepest = depth
+                if deepest > max_depth:
+                    raise FileLimitError(f"nested more than {max_depth} levels deep")
+        else:
+            depth -= 1
+
+
+_JSON_STRING = re.compile(rb'"(?:[^"\\]|\\.)*"', re.DOTALL)
+_NOT_BRACKETS = bytes(b for b in range(256) if b not in b"[]{}")
+
+
+def _refuse_constant(name: str) -> Any:
+    raise ValueError(f"{name} is not a JSON number (strict JSON has no NaN or infinity)")
+
+
+def loads_json_bounded(text: str | bytes, max_depth: int = MAX_JSON_DEPTH, *,
+                       allow_nan: bool = False) -> Any:
+    """``json.loads(text)`` after :func:`check_json_depth`; ``NaN``/``Infinity`` refused.
+
+    Raises
+    ------
+    FileLimitError
+        Nested deeper than ``max_depth``.
+    ValueError
+        Not JSON (``json.JSONDecodeError``), or a NaN / infinity constant without
+        ``allow_nan``.
+    """
+    check_json_depth(text, max_depth)
+    if allow_nan:
+        return json.loads(text)
+    return json.loads(text, parse_constant=_refuse_constant)
+
+
+# ----------------------------------------------------------------------------- links
+def links_in(folder: StrPath, *, max_entries: int = 100_000) -> list[Path]:
+    """Symbolic links inside ``folder`` (at any depth, not following them); ``folder`` itself
+    may be a link. At most ``max_entries`` entries are looked at."""
+    found: list[Path] = []
+    seen = 0
+    for root, dirs, names in os.walk(folder, followlinks=False):
+        for name in (*dirs, *names):
+            seen += 1
+            if seen > max_entries:
+                return found
+            path = Path(root) / name
+            if path.is_symlink():
+                found.append(path)
+    return found
+
+
+# ----------------------------------------------------------------------------- folder updates
+#: the journal of a folder update being committed (see :class:`FolderUpdate`)
+JOURNAL = ".update-journal.json"
+_JOURNAL_FORMAT = "fence-patrol-update/1"
+_UPDATES: contextvars.ContextVar[tuple[FolderUpdate, ...]] = contextvars.ContextVar(
+    "folder_updates", default=())
+
+
+def _active_update(target: Path) -> FolderUpdate | None:
+    for update in reversed(_UPDATES.get()):
+        if update.owns(target):
+            return update
+    return None
+
+
+class FolderUpdate:
+    """Several files of one folder replaced (or removed) together: all of them, or none.
+
+    Inside :func:`folder_update`, every atomic write of this module into the folder is staged
+    (written completely to its temporary file and flushed, but not renamed), and
+    :meth:`remove` stages a removal. :meth:`commit` then writes a journal listing every
+    rename and removal (atomically), applies them and deletes the journal. A crash before the
+    journal is written leaves the folder as it was (the staged temporaries are removed as
+    stale later); a crash after it is finished by :func:`finish_interrupted_update`, which the
+    next writer runs first. So a reader never sees a mix of old and new files once the folder
+    has been recovered, and a failure before the commit changes nothing.
+    """
+
+    def __init__(self, folder: StrPath) -> None:
+        self.folder = Path(folder)
+        self._real = os.path.realpath(self.folder)
+        self._renames: dict[str, str] = {}  # target name -> temporary name
+        self._removals: list[str] = []
+        self.done = False
+
+    def owns(self, target: Path) -> bool:
+        """Whether ``target`` is a file directly inside this update's folder."""
+        return os.path.realpath(target.parent) == self._real
+
+    def stage(self, temporary: Path, target: Path) -> None:
+        """Record a complete temporary file to rename over ``target`` on commit."""
+        if self.done:
+            raise RuntimeError("this folder update is already committed")
+        old = self._renames.get(target.name)
+        if old is not None:  # written twice: the later file wins
+            (self.folder / old).unlink(missing_ok=True)
+        self._renames[target.name] = temporary.name
+        if target.name in self._removals:
+            self._removals.remove(target.name)
+
+    def remove(self, name: str) -> None:
+        """Remove the file ``name`` of the folder on commit (nothing if it does not exist)."""
+        if self.done:
+            raise RuntimeError("this folder update is already committed")
+        if "/" in name or name in (".", ".."):
+            raise ValueError(f"remove: {name!r} is not a file name of the folder")
+        old = self._renames.pop(name, None)
+        if old is not None:
+            (self.folder / old).unlink(missing_ok=True)
+        if name not in self._removals:
+            self._removals.append(name)
+
+    def abort(self) -> None:
+        """Drop every staged file; the folder is left as it was."""
+        for temporary in self._renames.values():
+            (self.folder / temporary).unlink(missing_ok=True)
+        self._renames.clear()
+        self._removals.clear()
+        self.done = True
+
+    def commit(self) -> None:
+        """Apply every staged rename and removal, as one step that survives a crash."""
+        if self.done:
+            raise RuntimeError("this folder update is already committed")
+        if not self._renames and not self._removals:
+            self.done = True
+            return
+        journal = {"format": _JOURNAL_FORMAT,
+                   "renames": [[tmp, name] for name, tmp in self._renames.items()],
+                   "removals": list(self._removals)}
+        text = json.dumps(journal, allow_nan=False) + "\n"
+        # the journal itself: the one atomic step that commits the update
+        with atomic_path(self.folder / JOURNAL) as temporary, open(temporary, "x") as stream:
+            stream.write(text)
+        self.done = True
+        _apply_journal(self.folder, journal)
+
+
+def _apply_journal(folder: Path, journal: dict[str, Any]) -> None:
+    for temporary, name in journal["renames"]:
+        source = folder / temporary
+        if os.path.lexists(source):
+            os.replace(source, folder / name)
+    for name in journal["removals"]:
+        target = folder / name
+        if target.is_symlink() or target.is_file():
+            target.unlink()
+    fsync_folder(folder)
+    (folder / JOURNAL).unlink(missing_ok=True)
+    fsync_folder(folder)
+
+
+def _plain_name(value: object) -> bool:
+    return (isinstance(value, str) and 0 < len(value) <= 255 and "/" not in value
+            and "\x00" not in value and value not in (".", "..") and value != JOURNAL)
+
+
+def finish_interrupted_update(folder: StrPath) -> bool:
+    """Finish a :class:`FolderUpdate` of ``folder`` that a crash stopped after its commit.
+
+    Returns whether there was one. The journal is checked first (names of files directly
+    in the folder, temporaries named as this module names them); a journal that is not one
+    raises :class:`ValueError` naming it, and nothing is changed.
+    """
+    base = Path(folder)
+    path = base / JOURNAL
+    if not os.path.lexists(path):
+        return False
+    try:
+        journal = loads_json_bounded(read_bytes_bounded(path, 1 << 20), 4)
+    except (OSError, ValueError) as err:
+        raise ValueError(f"{path}: not a journal of an update ({err})") from None
+    ok = (isinstance(journal, dict) and journal.get("format") == _JOURNAL_FORMAT
+          and isinstance(journal.get("renames"), list) and isinstance(journal.get("removals"),
+                                                                      list)
+          and all(isinstance(pair, list) and len(pair) == 2 and _plain_name(pair[0])
+                  and _plain_name(pair[1]) and _TEMPORARY.match(pair[0])
+                  for pair in journal["renames"])
+          and all(_plain_name(name) for name in journal["removals"]))
+    if not ok:
+        raise ValueError(f"{path}: not a journal of an update (bad entries)")
+    _apply_journal(base, journal)
+    return True
+
+
+@contextmanager
+def folder_update(folder: StrPath) -> Iterator[FolderUpdate]:
+    """Stage every atomic write into ``folder`` made inside the block; commit them at its end.
+
+    An exception inside the block (``KeyboardInterrupt`` included) drops the staged files and
+    propagates; the folder is unchanged.
+    """
+    update = FolderUpdate(folder)
+    if _active_update(Path(folder) / JOURNAL) is not None:
+        raise RuntimeError(f"{folder}: an update of this folder is already open")
+    token = _UPDATES.set((*_UPDATES.get(), update))
+    try:
+        yield update
+    except BaseException:
+        _UPDATES.reset(token)
+        update.abort()
+        raise
+    _UPDATES.reset(token)
+    try:
+        update.commit()
+    except BaseException:
+        if not os.path.lexists(Path(folder) / JOURNAL):
+            update.abort()
+        raise

@@ -27,6 +27,7 @@ import train
 from agents.learned import LearnedPolicy, build_policy, load_policy, read_safetensors
 from agents.runs import (
     CHECKPOINT,
+    LOCK,
     check_run_name,
     create_run_dir,
     load_checkpoint,
@@ -80,8 +81,9 @@ def _copy(run_dir: Path, tmp_path: Path, name: str = "copy") -> Path:
 
 
 def _snapshot(folder: Path) -> dict[str, tuple[int, int]]:
+    # the writer lock's file records the last writer that tried (agents.runs.LOCK)
     return {str(p.relative_to(folder)): (p.stat().st_size, p.stat().st_mtime_ns)
-            for p in folder.rglob("*")}
+            for p in folder.rglob("*") if p.name != LOCK}
 
 
 def _one_line_exit_2(code: int, err: str, prog: str, needle: str) -> None:

@@ -6,6 +6,7 @@ import argparse
 from pathlib import Path
 
 from agents.exact import INTRUDERS
+from agents.runs import lock_run_dir, unlock_run_dir
 from fence_patrol.argtypes import int_at_least
 from fence_patrol.reports.evaluation import evaluate_run, percent
 
@@ -46,12 +47,18 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
 
 def run(args: argparse.Namespace) -> int:
     """Evaluate ``args.run_dir``; print where the report is and the headline numbers."""
-    evaluation = evaluate_run(args.run_dir, mc_fences=args.mc_fences, mc_steps=args.mc_steps,
-                              seed=args.seed, optimize_seed=args.optimize_seed,
-                              optimize_restarts=args.optimize_restarts,
-                              optimize_iterations=args.optimize_iterations,
-                              progress=not args.quiet, overwrite=args.overwrite,
-                              workers=args.workers)
+    if Path(args.run_dir).is_dir():  # one writer at a time (evaluate_run names a bad folder)
+        lock_run_dir(args.run_dir, "fence-patrol evaluate")
+    try:
+        evaluation = evaluate_run(args.run_dir, mc_fences=args.mc_fences,
+                                  mc_steps=args.mc_steps, seed=args.seed,
+                                  optimize_seed=args.optimize_seed,
+                                  optimize_restarts=args.optimize_restarts,
+                                  optimize_iterations=args.optimize_iterations,
+                                  progress=not args.quiet, overwrite=args.overwrite,
+                                  workers=args.workers)
+    finally:
+        unlock_run_dir(args.run_dir)
     path = Path(args.run_dir)
     share = evaluation["learned_share_of_optimum"]
     print(f"wrote {path / 'report.md'}, {path / 'report.html'}, {path / 'metrics.json'}")

@@ -45,7 +45,7 @@ from numpy.typing import NDArray
 from agents.base import TURN, PatrolPolicy, TablePolicy
 from agents.exact import INTRUDER_OBJECTIVE, INTRUDERS, intruder_value
 from analytic.errors import ParameterError
-from analytic.files import write_bytes_atomic, write_json_atomic, write_text_atomic
+from analytic.files import folder_update, write_bytes_atomic, write_json_atomic, write_text_atomic
 from analytic.model import FenceModel, FloatArray, SectionModel, forced_turns, state_parts
 from fence_patrol.reports.common import (
     check_schema,
@@ -768,7 +768,8 @@ def evaluate_run(run_dir: str | os.PathLike[str], *, mc_fences: int | None = Non
         evaluation = evaluate_policies(model, {"learned": learned}, config["args"]["intruder"],
                                        mc_fences=mc_fences, mc_steps=mc_steps, seed=seed,
                                        progress=progress, executor=pool, baselines=baselines)
-        write_evaluation(path, config, model, metrics, evaluation, pool)
+        with folder_update(path):  # metrics.json, figures and report: all of them or none
+            write_evaluation(path, config, model, metrics, evaluation, pool)
     finally:
         if own and pool is not None:
             pool.shutdown(cancel_futures=True)
@@ -1153,7 +1154,7 @@ def write_evaluation(run_dir: Path, config: Mapping[str, Any], model: FenceModel
     page = render_html(run_dir.name, markdown_text, figures)
     metrics["evaluation"] = evaluation.to_json()
     # the evaluation entry holds no NaN (to_json); the rest of metrics.json is train.py's
-    written = [write_json_atomic(run_dir / "metrics.json", metrics)]
+    written = [write_json_atomic(run_dir / "metrics.json", metrics, allow_nan=False)]
     written += [write_bytes_atomic(run_dir / name, data) for name, data in figures.items()]
     written.append(write_text_atomic(run_dir / "report.md", markdown_text))
     written.append(write_text_atomic(run_dir / "report.html", page))
