@@ -892,6 +892,9 @@ def main(argv: Sequence[str] | None = None, prog: str = "train.py") -> int:
         parser.error(str(err))
     except OSError as err:  # a full disk, a folder made read-only while training, ...
         parser.error(str(err))
+    except KeyboardInterrupt:  # outside training (checks, the report): one line, no traceback
+        print(f"{prog}: interrupted (Ctrl-C)", file=sys.stderr)
+        return 130
 
 
 if __name__ == "__main__":

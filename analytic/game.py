@@ -74,6 +74,14 @@ from analytic.model import (
 MAX_WINDOWS = 3_000_000
 #: default budget of game_value_bound's relaxed LP (windows of L < t states): seconds, not minutes
 BOUND_WINDOWS = 50_000
+#: the largest budget a caller may give (``max_windows``): the exact LP's arrays grow with it
+WINDOWS_LIMIT = MAX_WINDOWS
+#: states ``2 d max(tau, 1)`` of the LP's move graph (the memoryless patrols beside V need the
+#: dense chain, analytic.objectives.CHAIN_STATES_LIMIT, as well)
+GAME_STATES_LIMIT = 4096
+#: penetration times beyond this are refused (windows grow like 2 ** t; the bounds' chains walk
+#: t steps)
+GAME_T_LIMIT = 100_000
 SOLVER = "HiGHS dual simplex (highspy), presolve off"
 
 
@@ -83,9 +91,24 @@ def _check_args(d: object, t: object, tau: object, p_d: object, topology: object
     d_int = check_int("d", d)
     t_int = check_int("t", t)
     tau_int = check_tau(tau, d_int)
+    states = 2 * d_int * max(tau_int, 1)
+    if states > GAME_STATES_LIMIT:  # checked from the numbers, before any array exists
+        raise ParameterError("d", f"d={d_int}, tau={tau_int}: {states} states (2 d max(tau, 1)), "
+                                  f"more than the game's limit of {GAME_STATES_LIMIT}")
+    if t_int > GAME_T_LIMIT:
+        raise ParameterError("t", f"t={t_int}: more than the game's limit of {GAME_T_LIMIT}")
     p = check_probability("p_d", p_d, allow_zero=False)
     topo = check_topology(topology)
     return d_int, t_int, tau_int, p, topo
+
+
+def _check_budget(max_windows: object) -> int:
+    budget = check_int("max_windows", max_windows)
+    if budget > WINDOWS_LIMIT:
+        raise ParameterError("max_windows", f"max_windows={budget}: more than the limit of "
+                                            f"{WINDOWS_LIMIT} windows (the LP's arrays grow "
+                                            f"with it: about 1.5 GB at the limit)")
+    return budget
 
 
 def moves(d: int, tau: int, topology: str = "line") -> tuple[IntArray, IntArray]:
@@ -184,14 +207,23 @@ def model_graph(d: int, tau: int = 1, topology: str = "line") -> MoveGraph:
                      _symmetries(d, tau, topology))
 
 
-def count_walks(graph: MoveGraph, length: int) -> int:
-    """Number of walks of ``length`` states along the recurrent moves of ``graph``."""
+def count_walks(graph: MoveGraph, length: int, limit: int | None = None) -> int:
+    """Number of walks of ``length`` states along the recurrent moves of ``graph``.
+
+    With ``limit``, the count stops as soon as it exceeds ``limit`` (it never decreases with
+    ``length``) and returns a number above ``limit``, so a huge ``length`` costs nothing.
+    """
     succ = _recurrent(graph.successors)
     alive = [bool(a) for a in np.asarray((succ >= 0).any(axis=1)).tolist()]
     walks = [int(a) for a in alive]
+    rows = succ.tolist()
+    if not any(alive[s] and sum(x >= 0 for x in row) > 1 for s, row in enumerate(rows)):
+        return int(sum(walks))  # no choice anywhere: one walk per state, whatever the length
     for _ in range(length - 1):
         walks = [sum(walks[x] for x in row if x >= 0) if alive[s] else 0
-                 for s, row in enumerate(succ.tolist())]
+                 for s, row in enumerate(rows)]
+        if limit is not None and sum(walks) > limit:
+            break
     return int(sum(walks))
 
 
@@ -201,7 +233,8 @@ def count_windows(d: int, t: int, tau: int = 1, topology: str = "line") -> int:
     Cheap (a dynamic programme over states), so sizes can be refused before any work.
     """
     d, t, tau, _, topology = _check_args(d, t, tau, 1.0, topology)
-    return count_walks(model_graph(d, tau, topology), max(t, 2))
+    # exact up to the largest budget; beyond it some number above WINDOWS_LIMIT
+    return count_walks(model_graph(d, tau, topology), max(t, 2), WINDOWS_LIMIT)
 
 
 def _enumerate(succ: IntArray, length: int) -> tuple[NDArray[np.int32], NDArray[np.int8]]:
@@ -407,7 +440,7 @@ class _Lp:
 def _build(graph: MoveGraph, t: int, p_d: float, length: int, relaxed: bool,
            max_windows: int) -> _Lp:
     succ = _recurrent(graph.successors)
-    total = count_walks(graph, length)
+    total = count_walks(graph, length, max_windows)
     if total > max_windows:
         raise ParameterError(
             "t", f"t={t} needs {total} windows of {length} states, more than the budget of "
@@ -598,7 +631,7 @@ def game_value(d: int, t: int, tau: int = 1, p_d: float = 1.0, topology: str = "
     5.0
     """
     d, t, tau, p_d, topology = _check_args(d, t, tau, p_d, topology)
-    max_windows = check_int("max_windows", max_windows)
+    max_windows = _check_budget(max_windows)
     graph = model_graph(d, tau, topology)
     value, windows, prob, coverage, attack, lp, build, solve = graph_game_value(
         graph, t, p_d, max_windows)
@@ -677,12 +710,12 @@ def game_value_bound(d: int, t: int, tau: int = 1, p_d: float = 1.0, topology: s
         L in ``2..max(t, 2)``; default: the largest whose LP fits ``max_windows``.
     """
     d, t, tau, p_d, topology = _check_args(d, t, tau, p_d, topology)
-    max_windows = check_int("max_windows", max_windows)
+    max_windows = _check_budget(max_windows)
     graph = model_graph(d, tau, topology)
     top = max(t, 2)
     if window is None:
         window = 2
-        while window < top and count_walks(graph, window + 1) <= max_windows:
+        while window < top and count_walks(graph, window + 1, max_windows) <= max_windows:
             window += 1
     length = check_int("window", window, 2)
     if length > top:

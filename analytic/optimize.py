@@ -29,6 +29,7 @@ from analytic._relaxation import _gradient_ascent, _logit, _mirror, _snap, _Torc
 from analytic.errors import ParameterError
 from analytic.model import (
     FloatArray,
+    SectionModel,
     check_int,
 )
 from analytic.objectives import model_value
@@ -74,7 +75,39 @@ def find_p(d: int, t: int, tau: int = 1, p_d: float = 1.0, objective: str = "str
         Its exact objective value (:func:`analytic.objectives.policy_value`).
     """
     problem = _problem(d, t, tau, p_d, objective, topology, start)
+    check_find_p_size(problem.model)
     return _find_p(problem, _chain_of(problem.model))
+
+
+#: FindP's certified search costs about this many ppd tables' work (measured on the shared
+#: development machine: 2,000 to 19,000 for d = 8..64; the low end, so that what is refused
+#: surely is over the limit)
+FINDP_TABLES = 4096
+#: FindP's peak memory in ppd tables (measured: 6.2 GB for d = 11000, whose table is 1.9 GB)
+FINDP_TABLE_COPIES = 3
+
+
+def check_find_p_size(model: SectionModel) -> None:
+    """Refuse a FindP search over :data:`analytic.ppd.WORK_LIMIT` or the table memory limit.
+
+    Raises
+    ------
+    ParameterError
+        On ``d`` for memory (``FINDP_TABLE_COPIES`` tables over ``TABLE_BYTES_LIMIT``), on
+        ``t`` for work (``FINDP_TABLES`` tables' ``t * 2 * d * d`` updates over ``WORK_LIMIT``).
+    """
+    from analytic.ppd import TABLE_BYTES_LIMIT, WORK_LIMIT, table_bytes, table_work
+
+    memory = FINDP_TABLE_COPIES * table_bytes(model)
+    if memory > TABLE_BYTES_LIMIT:
+        raise ParameterError("d", f"d={model.d}: FindP would hold about {memory / 2**30:.1f} GiB "
+                                  f"({FINDP_TABLE_COPIES} ppd tables), over the limit of "
+                                  f"{TABLE_BYTES_LIMIT / 2**30:.1f} GiB")
+    work = FINDP_TABLES * table_work(model)
+    if work > WORK_LIMIT:
+        raise ParameterError("t", f"t={model.t}, d={model.d}: FindP's search would take about "
+                                  f"{work:.2e} state-target updates ({FINDP_TABLES} ppd tables "
+                                  f"of t * 2 * d * d), over the limit of {WORK_LIMIT:.0e}")
 
 
 def opp_table(d: int, t: int, tau: int = 1, p_d: float = 1.0, objective: str = "strong",

@@ -259,8 +259,14 @@ def ppd_of_model(model: SectionModel, policy: FloatArray,
     """
     check_work(model)
     d, t, slots = model.d, model.t, model.turn_axis
-    p, ahead, behind = _kernel_inputs(model, policy)
     block = _target_block(d, slots)
+    buffer = 8 * (slots + 1) * 2 * d * block  # the recursion's ring of max(tau, 1) + 1 steps
+    if buffer > TABLE_BYTES_LIMIT:
+        raise ParameterError(
+            "tau", f"tau={model.tau}, d={d}: the ppd recursion keeps {slots + 1} steps of "
+                   f"(2, d, {block}) floats, {_format_bytes(buffer)}, over the limit of "
+                   f"{_format_bytes(TABLE_BYTES_LIMIT)}")
+    p, ahead, behind = _kernel_inputs(model, policy)
     history = np.empty((slots + 1, 2, d, block))
     miss = 1.0 - model.p_d
     # small sections cost more per update (short rows): cap the steps per call as well

@@ -423,18 +423,33 @@ def _counts_for_state(d: int, t: int, tau: int, p_d: float, straight: ArrayLike,
     certain = p_d == 1.0
     pos, h, c = state
     flat = (pos * 2 + h) * turn_axis(tau) + c
+    # The compiled kernel does not see Ctrl-C: run it in chunks of about 2e7 steps (tens of
+    # ms), continuing the same random stream, so the counts are those of one call.
+    chunk = max(1, _KERNEL_CHUNK_STEPS // (t + d))
+
+    def patrols(rng: np.uint64, only_segment: int) -> tuple[IntArray, int]:
+        total = np.zeros(d, dtype=np.int64)
+        weak_total = 0
+        for first in range(0, n, chunk):
+            part, weak_part, rng = _patrol_kernel(p_flat, straight_flat, turn_flat, d, t, tau,
+                                                  detect, certain, pos, h, c,
+                                                  min(chunk, n - first), rng, only_segment)
+            total += part
+            weak_total += int(weak_part)
+        return total, weak_total
+
     if not independent_cells:
-        rng = stream_seeds(seed, _FAMILY_CELLS, [flat])[0]
-        counts, weak, _ = _patrol_kernel(p_flat, straight_flat, turn_flat, d, t, tau, detect,
-                                         certain, pos, h, c, n, rng, -1)
+        counts, weak = patrols(stream_seeds(seed, _FAMILY_CELLS, [flat])[0], -1)
         return counts, int(weak)
     rngs = stream_seeds(seed, _FAMILY_SEGMENT, [[flat, j] for j in range(d)])
     counts = np.zeros(d, dtype=np.int64)
     for j in range(d):
-        one, _, _ = _patrol_kernel(p_flat, straight_flat, turn_flat, d, t, tau, detect, certain,
-                                   pos, h, c, n, rngs[j], j)
-        counts[j] = one[j]
+        counts[j] = patrols(rngs[j], j)[0][j]
     return counts, -1
+
+
+#: robot-steps per call of the compiled patrol kernel (Python sees Ctrl-C between calls)
+_KERNEL_CHUNK_STEPS = 20_000_000
 
 
 def detection_counts(d: int, t: int, tau: int = 1, p_d: float = 1.0,

@@ -109,6 +109,7 @@ FLAG_OF_PARAMETER: dict[str, str] = {
     "trainer": "--trainer",
     "train_option": "--train-option",
     "address": "--address",
+    "out": "--out",
 }
 
 
@@ -172,6 +173,11 @@ def main(argv: Sequence[str] | None = None) -> int:
     except ValueError as err:
         _print_error(PROG, str(err))
         return 2
+    except KeyboardInterrupt:
+        # Ctrl-C: one line, the shell's status for SIGINT, no traceback (the long kernels
+        # check for it between chunks of ~20 ms, so it arrives within a second)
+        _print_error(PROG, "interrupted (Ctrl-C); nothing half-written was left")
+        return 130
     except BrokenPipeError:
         # The reader of stdout went away (``| head``): stop quietly, as other CLI tools do.
         devnull = os.open(os.devnull, os.O_WRONLY)

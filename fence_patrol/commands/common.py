@@ -8,8 +8,10 @@ from __future__ import annotations
 
 import argparse
 import json
+import os
 import sys
 from collections.abc import Sequence
+from pathlib import Path
 from typing import Any
 
 import numpy as np
@@ -123,8 +125,30 @@ def checked_start(args: argparse.Namespace) -> tuple[int, int, int] | None:
     return check_state("start", args.start, args.d, args.tau)
 
 
+def check_out_folder(out: str, flag: str = "--out") -> None:
+    """Refuse an output folder that cannot be one, before any work: a path that exists and is
+    not a folder, one below a file, or one whose nearest existing folder is not writable."""
+    path = Path(out)
+    if path.exists() and not path.is_dir():
+        raise CliError(flag, f"{out!r} exists and is not a folder")
+    existing = path
+    while not existing.exists():
+        if existing.parent == existing:
+            break
+        existing = existing.parent
+    if existing.exists() and not existing.is_dir():
+        raise CliError(flag, f"{out!r}: {str(existing)!r} is not a folder")
+    if existing.is_dir() and not os.access(existing, os.W_OK | os.X_OK):
+        raise CliError(flag, f"{out!r}: {str(existing)!r} is not writable")
+
+
 def policy_from_values(values: Sequence[float], d: int) -> np.ndarray:
     """``--p``: one value (constant policy) or 2*d values, as a (d, 2) array."""
+    from analytic.ppd import TABLE_BYTES_LIMIT
+
+    if 16 * d > TABLE_BYTES_LIMIT:  # from the number, before np.full tries to allocate it
+        raise CliError("--d", f"d={d}: its policy alone would take {16 * d / 2**30:.3g} GiB, "
+                              f"over the limit of {TABLE_BYTES_LIMIT / 2**30:.3g} GiB")
     if len(values) == 1:
         return np.full((d, 2), float(values[0]))
     if len(values) != 2 * d:

@@ -8,6 +8,7 @@ from fence_patrol.commands.common import (
     add_model_arguments,
     add_objective_argument,
     add_output_arguments,
+    check_out_folder,
     emit,
     model_json,
     non_negative_int,
@@ -37,6 +38,7 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
 
 def run(args: argparse.Namespace) -> int:
     """Write the report to ``--out``; print the files written; return 0."""
+    check_out_folder(args.out)  # before the work, not after it
     model = section(args)
     written = analytic_report.write_report(args.out, model.d, model.t, model.tau, model.p_d,
                                            model.topology, objective=args.objective,

@@ -37,6 +37,7 @@ import contextlib
 import json
 import logging
 import os
+import re
 import shutil
 import sys
 import tempfile
@@ -249,6 +250,37 @@ def _trainer(name: str) -> Trainer:
         raise ParameterError("trainer", f"trainer must be one of {tuple(_TRAINERS)}, "
                              f"got {name!r}")
     return _TRAINERS[name]
+
+
+_ADDRESS = re.compile(r"^(?:ray://)?(?:\[[0-9A-Fa-f:.]+\]|[A-Za-z0-9](?:[A-Za-z0-9.-]{0,252}))"
+                      r":(\d{1,5})$")
+
+
+def check_ray_address(address: object) -> None:
+    """``None``, ``"auto"`` or ``[ray://]HOST:PORT``; a ParameterError on ``address`` else."""
+    if address is None or address == "auto":
+        return
+    match = _ADDRESS.match(address) if isinstance(address, str) else None
+    if match is None or not 1 <= int(match.group(1)) <= 65535:
+        raise ParameterError("address", f"address must be HOST:PORT (port 1-65535), "
+                                        f"ray://HOST:PORT or 'auto', got {address!r}")
+
+
+def check_sweep_out(out_dir: Path) -> None:
+    """Refuse an ``out`` that exists and is not a sweep folder (nor an empty folder).
+
+    A sweep folder holds :data:`MANIFEST` (written before the first trial runs); anything
+    else would get Ray's files and run folders mixed into it.
+    """
+    if not out_dir.exists() and not out_dir.is_symlink():
+        return
+    if not out_dir.is_dir():
+        raise ParameterError("out", f"out {str(out_dir)!r} exists and is not a folder")
+    if (out_dir / MANIFEST).is_file():
+        return
+    if next(out_dir.iterdir(), None) is not None:
+        raise ParameterError("out", f"out {str(out_dir)!r} exists and is not a sweep folder "
+                                    f"(no {MANIFEST}); give a new or empty folder")
 
 
 def _read_json(path: Path) -> Any:
@@ -565,12 +597,19 @@ def run_sweep(scenarios: Sequence[Scenario], intruders: Sequence[str] | None,
     _trainer(trainer)
     trials = plan_trials(scenarios, intruders, seeds)
     out_dir = Path(out).resolve()
+    check_ray_address(address)  # before anything is created or Ray started
+    check_sweep_out(out_dir)
     out_dir.mkdir(parents=True, exist_ok=True)
     # matplotlib (the report) keeps its font cache in ~/.cache unless told otherwise
     os.environ.setdefault("MPLCONFIGDIR", str(out_dir / ".matplotlib"))
     settings = SweepSettings(out=str(out_dir), total_timesteps=total_timesteps,
                              train_options=dict(train_options or {}), trainer=trainer)
     manifest = _read_json(out_dir / MANIFEST) or {}
+    if not (out_dir / MANIFEST).is_file():  # marks the folder as a sweep's before Ray starts
+        write_json_atomic(out_dir / MANIFEST, {"schema_version": 1,
+                                               "settings": settings.to_json(),
+                                               "trials": [t.to_config() for t in trials],
+                                               "experiments": {}, "ray": None})
     remaining = [t for t in trials
                  if finished_result(out_dir / "runs" / t.name, settings) is None]
     wall = 0.0

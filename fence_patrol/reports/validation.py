@@ -75,6 +75,9 @@ __all__ = [
 _DEGENERATE = 1e-12
 #: simulated robot-steps above which a progress bar is shown (on a terminal)
 _PROGRESS_STEPS = 200_000_000
+#: most robot-steps one validation may simulate (about 20 minutes on one core of the
+#: development machine at ~1e8 robot-steps per second); refused up front
+VALIDATE_WORK_LIMIT = 10**11
 
 # The CLI defaults: the project's default model (one section of N = 24, k = 3).
 DEFAULT_D = DEFAULT_FENCE.section_length
@@ -473,8 +476,13 @@ def validate(d: int = DEFAULT_D, t: int = DEFAULT_T, tau: int = DEFAULT_TAU,
     if not isinstance(independent_cells, bool):
         raise ParameterError(
             "independent_cells", f"independent_cells must be a bool, got {independent_cells!r}")
+    work = 2 * d * tau * n * t * (d if independent_cells else 1) + chains * chain_steps
+    if work > VALIDATE_WORK_LIMIT:  # estimated from the numbers, before any simulation
+        raise ParameterError("n", (
+            f"n={n}: the validation would simulate about {work:.2e} robot-steps (2 d tau n t "
+            f"{'x d ' if independent_cells else ''}+ chains x chain_steps), over the limit of "
+            f"{VALIDATE_WORK_LIMIT:.0e}; lower --n or --chain-steps"))
     if progress is None:
-        work = 2 * d * tau * n * t * (d if independent_cells else 1) + chains * chain_steps
         progress = work > _PROGRESS_STEPS and sys.stderr.isatty()
 
     exact = ppd_table(d, t, tau, p_d, policy, topology)
