@@ -21,3 +21,12 @@ class ParameterError(ValueError):
     def __init__(self, parameter: str, message: str) -> None:
         super().__init__(message)
         self.parameter = parameter
+
+
+class CallOrderError(ParameterError, RuntimeError):
+    """A call made in the wrong state, such as an env's ``step`` before ``reset`` or after its
+    episode ended.
+
+    A :class:`ParameterError` (so a ``ValueError``, like every bad input at a public boundary)
+    naming the argument of the call; also a ``RuntimeError``, which these calls raised before.
+    """

@@ -50,7 +50,7 @@ from gymnasium import spaces
 from gymnasium.utils import seeding
 from numpy.typing import ArrayLike, NDArray
 
-from analytic.errors import ParameterError
+from analytic.errors import CallOrderError, ParameterError
 from analytic.model import FloatArray, IntArray, check_int
 from analytic.objectives import long_run_frequencies
 from fence_env.engine import FenceEngine, IntruderRecord
@@ -408,7 +408,8 @@ class AdversarialFenceEnv(FencePatrolEnv):
             dict[AgentID, Any], dict[AgentID, float], dict[AgentID, bool],
             dict[AgentID, bool], dict[AgentID, dict[str, Any]]]:
         if not self.agents:
-            raise RuntimeError("step() called on a finished episode; call reset() first")
+            raise CallOrderError("actions", "step() called on a finished episode; call reset() "
+                                            "first")
         check_action_keys(actions, self.agents)
         raw = [actions[a] for a in self.robots]
         try:

@@ -101,13 +101,22 @@ def engine_bytes(model: FenceModel, num_envs: int, record: bool) -> dict[str, in
     -------
     dict
         ``"penetration_time"``: the B x t intruder slots; ``"num_segments"``: the per-state
-        tables (2 d max(tau, 1) states) and one step's observations (B k (d + 2 + tau)).
+        tables (2 d max(tau, 1) states, with an intruder's ppd rows) and one step's
+        observations (B k (d + 2 + tau)); ``"num_robots"``: the per-robot Python objects.
     """
     d, k, t = model.section_length, model.num_robots, model.penetration_time
     states = 2 * d * max(model.tau, 1)
     slots = num_envs * t * (5 * 8 + 3 + (k * 3 * 8 if record else 0))
-    tables = states * 8 * 8 + num_envs * k * observation_size(d, model.tau) * 4 * 2
-    return {"penetration_time": slots, "num_segments": tables}
+    # per state: the engine's tables and the intruder's ppd row (8 d bytes; measured for
+    # tau = 10**6: 3.8 GB, so a knowledge-based intruder's table is counted too)
+    tables = states * (8 * 8 + 8 * d) + num_envs * k * observation_size(d, model.tau) * 4 * 2
+    robots = k * _ROBOT_BYTES
+    return {"penetration_time": slots, "num_segments": tables, "num_robots": robots}
+
+
+#: Python objects per robot of the PettingZoo envs (spaces, names, dict entries): measured
+#: 1.3 GB for a million robots
+_ROBOT_BYTES = 1400
 
 
 def check_engine_size(model: FenceModel, num_envs: int, record: bool) -> None:

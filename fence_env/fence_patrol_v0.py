@@ -56,9 +56,22 @@ def raw_env(**kwargs: Any) -> AECEnv[AgentID, NDArray[np.float32], int | None]:
 def env(**kwargs: Any) -> AECEnv[AgentID, NDArray[np.float32], int | None]:
     """The AEC environment with PettingZoo's usual wrappers (action bounds, call order)."""
     aec: AECEnv[AgentID, NDArray[np.float32], int | None] = raw_env(**kwargs)
-    aec = wrappers.AssertOutOfBoundsWrapper(aec)
+    aec = _ActionBounds(aec)
     aec = wrappers.OrderEnforcingWrapper(aec)
     return aec
+
+
+class _ActionBounds(wrappers.AssertOutOfBoundsWrapper):
+    """PettingZoo's action-bounds wrapper, with a :class:`ParameterError` (a ``ValueError``
+    naming the action) instead of a bare ``assert``, which ``python -O`` would also drop."""
+
+    def step(self, action: Any) -> None:
+        agent = self.agent_selection
+        live = not (self.terminations.get(agent) or self.truncations.get(agent))
+        if live and (action is None or not self.action_space(agent).contains(action)):
+            raise ParameterError("action", f"action {action!r} of {agent} is not in its "
+                                           f"action space {self.action_space(agent)}")
+        super().step(action)
 
 
 def register_pettingzoo_env() -> None:

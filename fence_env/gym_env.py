@@ -17,7 +17,7 @@ from gymnasium.vector import AutoresetMode, VectorEnv
 from gymnasium.vector.utils import batch_space
 from numpy.typing import ArrayLike, NDArray
 
-from analytic.errors import ParameterError
+from analytic.errors import CallOrderError, ParameterError
 from analytic.model import FenceModel, FloatArray, check_int
 from fence_env.engine import EngineStep, FenceEngine, IntruderRecord
 from fence_env.intruders import Intruder
@@ -160,7 +160,7 @@ class FencePatrolGymEnv(gymnasium.Env[NDArray[np.float32], np.int64]):
     def step(self, action: Any) -> tuple[NDArray[np.float32], SupportsFloat, bool, bool,
                                          dict[str, Any]]:
         if not self._started:
-            raise RuntimeError("step() called before reset(); call reset() first")
+            raise CallOrderError("action", "step() called before reset(); call reset() first")
         turn = np.full((1, self.model.num_robots), action_value("action", action))
         events = self.engine.step(turn, self.np_random)
         self.num_cycles += 1
@@ -264,7 +264,7 @@ class FencePatrolVectorEnv(VectorEnv[NDArray[np.float32], NDArray[np.int64], NDA
                                                 NDArray[np.bool_], NDArray[np.bool_],
                                                 dict[str, Any]]:
         if not self._started:
-            raise RuntimeError("step() called before reset(); call reset() first")
+            raise CallOrderError("actions", "step() called before reset(); call reset() first")
         arr = np.asarray(actions)
         if arr.shape != (self.num_envs,) or arr.dtype.kind not in "iub" \
                 or not np.isin(arr, (0, 1)).all():

@@ -15,7 +15,7 @@ from gymnasium.utils import seeding
 from numpy.typing import ArrayLike, NDArray
 from pettingzoo import ParallelEnv
 
-from analytic.errors import ParameterError
+from analytic.errors import CallOrderError, ParameterError
 from analytic.model import FenceModel, FloatArray, check_int, state_parts, successor_indices
 from fence_env.engine import EngineStep, FenceEngine, IntruderRecord
 from fence_env.intruders import Intruder
@@ -311,8 +311,8 @@ class FencePatrolEnv(ParallelEnv[AgentID, NDArray[np.float32], int]):
             dict[AgentID, NDArray[np.float32]], dict[AgentID, float], dict[AgentID, bool],
             dict[AgentID, bool], dict[AgentID, dict[str, Any]]]:
         if not self.agents:
-            raise RuntimeError("step() called before reset() or on a finished episode; "
-                               "call reset() first")
+            raise CallOrderError("actions", "step() called before reset() or on a finished "
+                                            "episode; call reset() first")
         turn = self._turns(actions)
         assert self._rng is not None  # set by reset
         events = self.engine.step(turn, self._rng)
