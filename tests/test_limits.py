@@ -112,3 +112,157 @@ def test_polynomial_path_refuses_huge_arrays() -> None:
     with pytest.raises(ParameterError, match=r"^t: the polynomial coefficients") as info:
         ppd_polynomials(8, 2000, (0, 0, 0))
     assert info.value.parameter == "t"
+
+
+# ----------------------------------------------------------------------------- issue 22
+def _cli(capsys: pytest.CaptureFixture[str], *argv: str) -> tuple[int, str]:
+    from fence_patrol import cli
+
+    code = cli.main(list(argv))
+    return code, capsys.readouterr().err
+
+
+@pytest.mark.parametrize(("argv", "flag", "needle"), [
+    # before: hung counting windows / minutes of work / GBs of memory / "array is too big"
+    (["validate", "--n", "1000000000"], "--n", "robot-steps"),
+    (["game", "--t", "1000000000000000000"], "--t", "limit"),
+    (["game", "--d", "5000"], "--d", "states"),
+    (["game", "--d", "1000000000000000000"], "--d", "states"),
+    (["game", "--max-windows", "1000000000000000000"], "--max-windows", "limit"),
+    (["findp", "--t", "1000000000"], "--t", "FindP's search"),
+    (["findp", "--d", "11000"], "--d", "GiB"),
+    (["ppd", "--d", "1000000000000000000"], "--d", "GiB"),
+    (["ppd", "--tau", "100000000", "--start", "0,0,0"], "--tau", "GiB"),
+])
+def test_huge_requests_are_refused_up_front_naming_the_flag(
+        argv: list[str], flag: str, needle: str, capsys: pytest.CaptureFixture[str]) -> None:
+    start = time.perf_counter()
+    code, err = _cli(capsys, *argv)
+    assert code == 2, err
+    assert err.startswith(f"fence-patrol: error: argument {flag}: ") and err.count("\n") == 1
+    assert needle in err, err
+    assert time.perf_counter() - start < 10  # refused from the numbers, not after the work
+
+
+def test_find_p_estimates_its_work_and_memory() -> None:
+    from analytic.optimize import FINDP_TABLES
+
+    with pytest.raises(ParameterError, match="FindP's search") as info:
+        find_p(8, 10**9, 1, 0.9, "strong")
+    assert info.value.parameter == "t"
+    # 1e6 steps: about 5e11 updates, under the limit (it runs for minutes; Ctrl-C stops it)
+    assert FINDP_TABLES * 10**6 * 2 * 8 * 8 <= WORK_LIMIT
+
+
+def test_counting_windows_stops_at_the_budget() -> None:
+    from analytic.game import GAME_T_LIMIT, WINDOWS_LIMIT, count_windows
+
+    start = time.perf_counter()
+    assert count_windows(8, GAME_T_LIMIT, 1) > WINDOWS_LIMIT  # before: hung
+    assert count_windows(2, GAME_T_LIMIT, 1) >= 1
+    assert time.perf_counter() - start < 5
+
+
+def test_sweep_refuses_a_bad_address_and_a_foreign_out_before_anything(
+        tmp_path: Path, capsys: pytest.CaptureFixture[str]) -> None:
+    out = tmp_path / "new"
+    code, err = _cli(capsys, "sweep", "--scenarios", "d4", "--trainer", "toy", "--address",
+                     "garbage", "--out", str(out))
+    assert code == 2 and "argument --address: " in err and err.count("\n") == 1, err
+    assert not out.exists()  # before: an empty out folder was left
+    foreign = tmp_path / "foreign"
+    foreign.mkdir()
+    (foreign / "notes.txt").write_text("mine")
+    code, err = _cli(capsys, "sweep", "--scenarios", "d4", "--trainer", "toy", "--out",
+                     str(foreign))
+    assert code == 2 and "argument --out: " in err and "not a sweep folder" in err, err
+    assert [p.name for p in foreign.iterdir()] == ["notes.txt"]  # before: Ray's files in it
+
+
+def test_report_refuses_a_file_as_out_before_the_work(
+        tmp_path: Path, capsys: pytest.CaptureFixture[str],
+        monkeypatch: pytest.MonkeyPatch) -> None:
+    from fence_patrol.reports import analytic_report
+
+    def no_work(*args: object, **kwargs: object) -> None:
+        raise AssertionError("the report's work started")
+
+    monkeypatch.setattr(analytic_report, "write_report", no_work)
+    target = tmp_path / "passwd"
+    target.write_text("root:x:0:0\n")
+    code, err = _cli(capsys, "report", "--out", str(target), "--quiet")
+    assert code == 2 and "argument --out: " in err and "not a folder" in err, err
+    assert target.read_text() == "root:x:0:0\n"
+
+
+def test_env_sizes_are_refused_up_front() -> None:
+    from fence_env.fence_patrol_v0 import parallel_env
+
+    start = time.perf_counter()
+    with pytest.raises(ParameterError, match="GiB") as info:
+        parallel_env(num_segments=10**6, num_robots=10**6)  # before: 142 s and 1.3 GB
+    assert info.value.parameter == "num_robots"
+    with pytest.raises(ParameterError, match="tau = 1000000"):
+        parallel_env(num_segments=24, num_robots=3, tau=10**6)  # before: 3.8 GB
+    assert time.perf_counter() - start < 5
+
+
+def test_env_misuse_is_a_value_error() -> None:
+    from analytic.errors import CallOrderError
+    from fence_env.fence_patrol_v0 import env, parallel_env
+
+    aec = env()
+    aec.reset(seed=0)
+    with pytest.raises(ParameterError, match="not in its action space") as info:
+        aec.step(5)  # before: AssertionError
+    assert info.value.parameter == "action"
+    par = parallel_env(max_cycles=1)
+    par.reset(seed=0)
+    par.step({agent: 0 for agent in par.possible_agents})
+    with pytest.raises(ValueError, match="finished episode") as stop:
+        par.step({agent: 0 for agent in par.possible_agents})  # before: RuntimeError only
+    assert isinstance(stop.value, CallOrderError) and isinstance(stop.value, RuntimeError)
+
+
+def _interrupt_cli(argv: list[str], wait: float) -> tuple[float, int, str]:
+    """Run ``fence-patrol ARGV`` in a child, SIGINT it after ``wait`` s; return the delay
+    from the signal to the child's own report of the exit, its status and its stderr."""
+    script = ("import signal, sys, time\n"
+              "signal.signal(signal.SIGINT, signal.default_int_handler)\n"
+              "from fence_patrol import cli\n"
+              "print('running', flush=True)\n"
+              "code = cli.main(sys.argv[1:])\n"
+              "print('exited', time.monotonic(), flush=True)\n"
+              "sys.exit(code)\n")
+    child = subprocess.Popen([sys.executable, "-c", script, *argv], stdout=subprocess.PIPE,
+                             stderr=subprocess.PIPE, text=True,
+                             env=dict(os.environ, PYTHONPATH=str(ROOT)))
+    try:
+        assert child.stdout is not None
+        assert child.stdout.readline().strip() == "running"
+        time.sleep(wait)
+        assert child.poll() is None, "finished before the interrupt"
+        sent = time.monotonic()
+        child.send_signal(signal.SIGINT)
+        out, err = child.communicate(timeout=60)
+    finally:
+        if child.poll() is None:
+            child.kill()
+            child.wait()
+    words = out.split()
+    assert words[0] == "exited", (out, err)
+    return float(words[1]) - sent, child.returncode, err
+
+
+@pytest.mark.skipif(sys.platform == "win32", reason="SIGINT to a child needs POSIX")
+@pytest.mark.parametrize("argv", [
+    # before: SIGINT ignored for 15 s and more (one compiled call per start state)
+    ["validate", "--n", "30000000", "--no-progress"],
+    ["findp", "--t", "100000"],
+])
+def test_ctrl_c_stops_a_long_command_within_a_second_in_one_line(argv: list[str]) -> None:
+    elapsed, code, err = _interrupt_cli(argv, wait=3.0)
+    assert code == 130, err
+    assert err.startswith("fence-patrol: error: interrupted") and err.count("\n") == 1, err
+    assert "Traceback" not in err and "KeyboardInterrupt" not in err
+    assert 0.0 <= elapsed < 1.0, f"took {elapsed:.2f} s to stop"
