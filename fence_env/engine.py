@@ -94,7 +94,8 @@ OBS_TABLE_ENTRIES = 1 << 22
 ENGINE_BYTES = 1 << 30
 
 
-def engine_bytes(model: FenceModel, num_envs: int, record: bool) -> dict[str, int]:
+def engine_bytes(model: FenceModel, num_envs: int, record: bool,
+                 uses_ppd: bool = True) -> dict[str, int]:
     """Bytes the engine's arrays take, by the parameter that drives each part.
 
     Returns
@@ -107,19 +108,23 @@ def engine_bytes(model: FenceModel, num_envs: int, record: bool) -> dict[str, in
     d, k, t = model.section_length, model.num_robots, model.penetration_time
     states = 2 * d * max(model.tau, 1)
     slots = num_envs * t * (5 * 8 + 3 + (k * 3 * 8 if record else 0))
-    # per state: the engine's tables and the intruder's ppd row (8 d bytes; measured for
-    # tau = 10**6: 3.8 GB, so a knowledge-based intruder's table is counted too)
-    tables = states * (8 * 8 + 8 * d) + num_envs * k * observation_size(d, model.tau) * 4 * 2
+    # per state: the engine's tables at their peak while they are built (measured: 2.6 GB for
+    # d = 8, tau = 10**6, 1.6e7 states) and, for an intruder that reads it, its ppd row (8 d)
+    per_state = _STATE_BYTES + (8 * d if uses_ppd else 0)
+    tables = states * per_state + num_envs * k * observation_size(d, model.tau) * 4 * 2
     robots = k * _ROBOT_BYTES
     return {"penetration_time": slots, "num_segments": tables, "num_robots": robots}
 
 
+#: peak bytes per state (pos * 2 + h) * width + c of the engine's tables
+_STATE_BYTES = 160
 #: Python objects per robot of the PettingZoo envs (spaces, names, dict entries): measured
 #: 1.3 GB for a million robots
 _ROBOT_BYTES = 1400
 
 
-def check_engine_size(model: FenceModel, num_envs: int, record: bool) -> None:
+def check_engine_size(model: FenceModel, num_envs: int, record: bool,
+                      uses_ppd: bool = True) -> None:
     """Refuse an engine whose arrays would exceed :data:`ENGINE_BYTES`.
 
     Raises
@@ -127,7 +132,7 @@ def check_engine_size(model: FenceModel, num_envs: int, record: bool) -> None:
     ParameterError
         Naming the parameter that drives the larger part, with the estimate.
     """
-    parts = engine_bytes(model, num_envs, record)
+    parts = engine_bytes(model, num_envs, record, uses_ppd)
     total = sum(parts.values())
     if total > ENGINE_BYTES:
         name = max(parts, key=lambda key: parts[key])
@@ -243,7 +248,8 @@ class FenceEngine:
         self.reward_mode: RewardMode = reward_mode  # type: ignore[assignment]
         self.record = bool(record)
         self.intruder: Intruder = make_intruder(intruder)
-        check_engine_size(model, self.num_envs, self.record)
+        check_engine_size(model, self.num_envs, self.record,
+                          getattr(self.intruder, "uses_ppd", True))
 
         b, k, t = self.num_envs, self.num_robots, self.t
         #: flat state (pos * 2 + h) * width + c of every robot, shape (B, k)

@@ -275,8 +275,9 @@ def test_unwritable_out_dir_is_one_line(capsys: pytest.CaptureFixture[str],
     blocker = tmp_path / "a_file"
     blocker.write_text("not a folder")
     code, out, err = run_cli(capsys, "report", *TINY, "--quiet", "--out", str(blocker / "rep"))
-    assert code == 1 and out == ""
-    assert err.count("\n") == 1 and err.startswith("fence-patrol: error: "), err
+    # refused before the work (issue 22), as a bad flag: exit status 2
+    assert code == 2 and out == ""
+    assert err.count("\n") == 1 and err.startswith("fence-patrol: error: argument --out: "), err
 
 
 # ----------------------------------------------------------------------------- subcommands
