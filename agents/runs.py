@@ -247,16 +247,14 @@ def _check_number(value: object, allow_null: bool = True) -> bool:
 
 
 def check_history(history: object, where: str, parameter: str) -> list[dict[str, Any]]:
-    """A training curve: a list of objects with numeric ``timesteps`` and numbers (or null)."""
+    """A training curve: a list of objects with a numeric ``timesteps`` and numbers (or null)."""
     if not isinstance(history, list):
         raise ParameterError(parameter, f"{where}: the training history must be a list, got "
                                         f"{type(history).__name__}")
     for index, point in enumerate(history):
-        if not isinstance(point, dict) or not _check_number(point.get("timesteps"), False) \
-                or "mean_reward" not in point:
+        if not isinstance(point, dict) or not _check_number(point.get("timesteps"), False):
             raise ParameterError(parameter, f"{where}: history[{index}] must be an object with "
-                                            f"numeric 'timesteps' and 'mean_reward', got "
-                                            f"{_short(point)}")
+                                            f"a numeric 'timesteps', got {_short(point)}")
         for key, value in point.items():
             if not _check_number(value):
                 raise ParameterError(parameter, f"{where}: history[{index}][{key!r}] must be "

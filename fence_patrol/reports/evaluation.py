@@ -861,7 +861,7 @@ def figure_training(evaluation: Evaluation, history: Sequence[Mapping[str, float
     ax1, ax2 = figure.subplots(1, 2)
     if history:
         steps = np.array([h["timesteps"] for h in history], dtype=float)
-        reward = np.array([h["mean_reward"] for h in history], dtype=float)
+        reward = np.array([h.get("mean_reward") for h in history], dtype=float)  # None: NaN
         ax1.plot(steps, reward, lw=1.2)
         ax1.set_xlabel("robot-steps")
         ax1.set_ylabel("mean reward per robot-step")
