@@ -497,3 +497,13 @@ def test_random_corruptions_are_one_line_and_change_nothing(
 def test_random_corruptions_many(run_dir: Path, tmp_path: Path, data: st.DataObject,
                                  capsys: pytest.CaptureFixture[str]) -> None:
     _check_corruption(run_dir, tmp_path, data, capsys)
+
+
+def test_evaluate_caps_the_monte_carlo_product_of_its_flags(
+        run_dir: Path, tmp_path: Path, capsys: pytest.CaptureFixture[str]) -> None:
+    folder = _copy(run_dir, tmp_path)
+    before = _snapshot(folder)
+    code = cli.main(["evaluate", str(folder), "--quiet", "--mc-fences", "1000000",
+                     "--mc-steps", "1000000"])
+    _one_line_exit_2(code, capsys.readouterr().err, "argument --mc-steps: ")
+    assert _snapshot(folder) == before

@@ -6,8 +6,9 @@ import argparse
 from pathlib import Path
 
 from agents.exact import INTRUDERS
-from agents.runs import lock_run_dir, unlock_run_dir
+from agents.runs import MAX_MONTE_CARLO_STEPS, lock_run_dir, unlock_run_dir
 from fence_patrol.argtypes import int_at_least
+from fence_patrol.commands.common import CliError
 from fence_patrol.reports.evaluation import evaluate_run, percent
 
 HELP = "evaluation report of a training run: evaluate RUN_DIR"
@@ -47,6 +48,11 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
 
 def run(args: argparse.Namespace) -> int:
     """Evaluate ``args.run_dir``; print where the report is and the headline numbers."""
+    if args.mc_fences is not None and args.mc_steps is not None \
+            and args.mc_fences * args.mc_steps > MAX_MONTE_CARLO_STEPS:
+        raise CliError("--mc-steps", f"--mc-fences x --mc-steps = {args.mc_fences} x "
+                                     f"{args.mc_steps}; at most {MAX_MONTE_CARLO_STEPS} "
+                                     f"robot-steps per estimate")
     if Path(args.run_dir).is_dir():  # one writer at a time (evaluate_run names a bad folder)
         lock_run_dir(args.run_dir, "fence-patrol evaluate")
     try:
