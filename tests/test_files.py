@@ -62,3 +62,26 @@ def test_save_figure_atomic_takes_the_format_from_the_name(tmp_path: Path) -> No
     assert (tmp_path / "f.png").read_bytes()[:8] == b"\x89PNG\r\n\x1a\n"
     assert b"<svg" in (tmp_path / "f.svg").read_bytes()
     assert sorted(p.name for p in tmp_path.iterdir()) == ["f.png", "f.svg"]
+
+
+def test_json_depth_is_bounded_and_strings_do_not_count() -> None:
+    assert files.loads_json_bounded('{"a": "[[[[[[[[{{{{\\"]]"}', max_depth=1) == \
+        {"a": '[[[[[[[[{{{{"]]'}
+    files.check_json_depth("[" * 64 + "]" * 64)
+    with pytest.raises(files.FileLimitError, match="nested more than 64"):
+        files.loads_json_bounded("[" * 100_000 + "]" * 100_000)  # before: RecursionError
+    with pytest.raises(ValueError, match="NaN is not a JSON number"):
+        files.loads_json_bounded('{"x": NaN}')
+    assert files.loads_json_bounded('{"x": NaN}', allow_nan=True)["x"] != 0
+
+
+def test_bounded_reads_refuse_big_files_and_links(tmp_path: Path) -> None:
+    big = tmp_path / "big"
+    with open(big, "wb") as stream:
+        stream.truncate(1 << 30)  # sparse
+    with pytest.raises(files.FileLimitError, match="more than the 1024"):
+        files.read_bytes_bounded(big, 1024)
+    (tmp_path / "link").symlink_to(big)
+    with pytest.raises(OSError):
+        files.read_bytes_bounded(tmp_path / "link", 1 << 31)
+    assert files.links_in(tmp_path) == [tmp_path / "link"]
