@@ -64,13 +64,16 @@ from agents.runs import (
     MODEL,
     REPORT_FILES,
     TENSORBOARD,
+    check_network_fits,
     check_run_name,
     check_runs_dir,
     clean_run_dir,
     create_run_dir,
+    lock_run_dir,
     read_config,
     read_metrics,
     refuse_legacy_files,
+    release_run_locks,
     write_json,
 )
 from agents.training.base import (
@@ -82,6 +85,7 @@ from agents.training.base import (
     learned_table,
 )
 from analytic.errors import ParameterError
+from analytic.files import folder_update
 from analytic.model import DEFAULT_FENCE, TOPOLOGIES, FenceModel, SectionModel, check_topology
 from fence_env.engine import REWARD_MODES
 
@@ -623,11 +627,24 @@ def _resolve(args: Args) -> Args:
 def prepare(args: Args) -> _Plan:
     """Check the settings and, for ``--resume``, every file that will be read; write nothing.
 
+    A resumed run folder is locked for this process first (one writer at a time, refused at
+    once if another holds it); :func:`train_plan` releases it, as does a failed check here.
+
     Raises
     ------
     ParameterError
         Naming the setting (or ``resume`` for a bad run folder), one-line message.
     """
+    if args.resume:
+        lock_run_dir(args.resume, "train.py --resume", "resume")
+    try:
+        return _prepare(args)
+    except BaseException:
+        release_run_locks()
+        raise
+
+
+def _prepare(args: Args) -> _Plan:
     args = _resolve(args)
     if args.num_fences == 0 and isinstance(args.num_robots, int) and args.num_robots >= 1:
         args = dataclasses.replace(args, num_fences=default_num_fences(
@@ -659,6 +676,7 @@ def prepare(args: Args) -> _Plan:
             f"pass --overwrite to let the resumed run replace (or, with --no-evaluate, remove) "
             f"the report"))
     section = _fence(args).section
+    check_network_fits(run_dir / CHECKPOINT, section, args.hidden_size, args.num_layers, "resume")
     fresh = build_policy(section, args.hidden_size, args.num_layers)
     checkpoint = load_checkpoint(run_dir / CHECKPOINT, section, fresh,
                                  hidden_size=args.hidden_size, num_layers=args.num_layers)
@@ -721,6 +739,7 @@ def train_plan(plan: _Plan, on_update: Callable[[UpdateInfo], None] | None = Non
     finally:
         if pool is not None:
             pool.shutdown(cancel_futures=True)
+        release_run_locks()
 
 
 def _train(plan: _Plan, on_update: Callable[[UpdateInfo], None] | None,
@@ -772,7 +791,7 @@ def _train(plan: _Plan, on_update: Callable[[UpdateInfo], None] | None,
     created = plan.run_dir is None
     if plan.run_dir is None:
         run_dir = create_run_dir(args.runs_dir, args.run_name,
-                                 f"{env_name(args)}__{args.intruder}__{args.seed}")
+                                 f"{env_name(args)}__{args.intruder}__{args.seed}", "train.py")
     else:
         run_dir = plan.run_dir
         clean_run_dir(run_dir)
@@ -814,21 +833,22 @@ def _train(plan: _Plan, on_update: Callable[[UpdateInfo], None] | None,
             shutil.rmtree(run_dir, ignore_errors=True)  # a start that failed leaves nothing
         raise
     elapsed = time.time() - start
-    save_policy(model.policy, run_dir / MODEL, section, hidden_size=args.hidden_size,
-                num_layers=args.num_layers)
-    save(model)
-    table = extract_straight_table(model.policy, section)
-    exact = all_intruder_values(section, table)
-    metrics = dict(plan.metrics or {})
-    # The report described the model this run has just replaced (allowed by --overwrite).
-    metrics.pop("evaluation", None)
-    for name in REPORT_FILES:
-        (run_dir / name).unlink(missing_ok=True)
-    metrics["config"] = dataclasses.asdict(args)
-    metrics["training"] = {"timesteps": int(model.num_timesteps), "resumed_from": done,
-                           "updates": reporter.updates, "wall_seconds_this_session": elapsed,
-                           "num_envs": venv.num_envs, "history": history}
-    write_json(run_dir / METRICS, metrics)
+    with folder_update(run_dir) as update:  # model, checkpoint, metrics: together or none
+        save_policy(model.policy, run_dir / MODEL, section, hidden_size=args.hidden_size,
+                    num_layers=args.num_layers)
+        save(model)
+        table = extract_straight_table(model.policy, section)
+        exact = all_intruder_values(section, table)
+        metrics = dict(plan.metrics or {})
+        # The report described the model this run has just replaced (allowed by --overwrite).
+        metrics.pop("evaluation", None)
+        for name in REPORT_FILES:
+            update.remove(name)
+        metrics["config"] = dataclasses.asdict(args)
+        metrics["training"] = {"timesteps": int(model.num_timesteps), "resumed_from": done,
+                               "updates": reporter.updates, "wall_seconds_this_session": elapsed,
+                               "num_envs": venv.num_envs, "history": history}
+        write_json(run_dir / METRICS, metrics)
     evaluation = None
     if args.evaluate:
         evaluation = _evaluate(run_dir, args, pool, baselines, report)
@@ -961,4 +981,9 @@ def main(argv: Sequence[str] | None = None, prog: str = "train.py",
         parser.error(f"argument {error_flag(err)}: {err}")
     except ValueError as err:
         parser.error(str(err))
+    except OSError as err:  # a full disk, a folder made read-only while training, ...
+        parser.error(str(err))
+    except KeyboardInterrupt:  # outside training (checks, the report): one line, no traceback
+        print(f"{prog}: interrupted (Ctrl-C)", file=sys.stderr)
+        return 130
 

@@ -13,6 +13,7 @@ from fence_patrol.commands.common import (
     add_model_arguments,
     add_objective_argument,
     add_output_arguments,
+    check_out_folder,
     emit,
     model_json,
     non_negative_int,
@@ -76,6 +77,7 @@ def _fence(args: argparse.Namespace) -> FenceModel | None:
 
 def run(args: argparse.Namespace) -> int:
     """Write the report to ``--out``; print the files written; return 0."""
+    check_out_folder(args.out)  # before the work, not after it
     model = section(args)
     fence = _fence(args)
     written = analytic_report.write_report(args.out, model.d, model.t, model.tau, model.p_d,

@@ -41,7 +41,7 @@ from agents.evaluation import (
     sweep_period,
 )
 from agents.exact import INTRUDER_OBJECTIVE, INTRUDERS
-from analytic.files import write_bytes_atomic, write_json_atomic, write_text_atomic
+from analytic.files import folder_update, write_bytes_atomic, write_json_atomic, write_text_atomic
 from analytic.model import SectionModel, forced_turns
 from fence_patrol.reports.common import (
     check_schema,
@@ -224,7 +224,7 @@ def figure_training(evaluation: Evaluation, history: Sequence[Mapping[str, float
     ax1, ax2 = figure.subplots(1, 2)
     if history:
         steps = np.array([h["timesteps"] for h in history], dtype=float)
-        reward = np.array([h["mean_reward"] for h in history], dtype=float)
+        reward = np.array([h.get("mean_reward") for h in history], dtype=float)  # None: NaN
         ax1.plot(steps, reward, lw=1.2)
         ax1.set_xlabel("robot-steps")
         ax1.set_ylabel("mean reward per robot-step")
@@ -527,7 +527,7 @@ def write_report(result: RunEvaluation, executor: Executor | None = None,
     page = render_html(run.run_dir.name, markdown_text, figures)
     metrics["evaluation"] = evaluation_to_json(evaluation)
     # the evaluation entry holds no NaN (evaluation_to_json); the rest is the trainer's
-    written = [write_json_atomic(run.run_dir / "metrics.json", metrics)]
+    written = [write_json_atomic(run.run_dir / "metrics.json", metrics, allow_nan=False)]
     written += [write_bytes_atomic(run.run_dir / name, data) for name, data in figures.items()]
     written.append(write_text_atomic(run.run_dir / "report.md", markdown_text))
     written.append(write_text_atomic(run.run_dir / "report.html", page))
@@ -582,7 +582,8 @@ def evaluate_run(run_dir: str | os.PathLike[str], *, mc_fences: int | None = Non
     bar = progress_bar("evaluate", run_steps() + REPORT_STEPS) if progress else None
     try:
         result = evaluate_open_run(run, executor=pool, progress=bar)
-        write_report(result, pool, bar)
+        with folder_update(run.run_dir):  # metrics.json, figures and report: all or none
+            write_report(result, pool, bar)
     finally:
         if bar is not None:
             bar.close()
