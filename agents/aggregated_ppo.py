@@ -1,0 +1,772 @@
+"""PPO that evaluates the network once per distinct observation: the aggregated trainer.
+
+A robot observes only its own state, and a section has few states (16 free states on the
+default fence), while a PPO update sees thousands of samples. PPO's loss depends on a sample
+only through its observation, action, advantage, old log-probability and return, and within one
+rollout the old log-probability is the same for every sample of one (observation, action): the
+policy does not change while it collects. So the loss of a minibatch is a weighted sum over
+groups, computed with one network call on the distinct observations:
+
+* clipped surrogate: ``min(A r, A clip(r))`` is ``A min(r, clip(r))`` for ``A > 0`` and
+  ``A max(r, clip(r))`` for ``A < 0``, with ``r`` the ratio of the sample's (observation,
+  action). Per (observation, action, sign of the normalised advantage) the sum of the
+  normalised advantages and the count give the exact sum over the samples;
+* value loss: ``sum_i (R_i - V(s_i))^2 = sum_s n_s (V(s) - mean_s R)^2 + sum_s ss_s``, with
+  ``ss_s`` the squared deviations of the returns around their mean at ``s`` (a constant);
+* entropy: ``n_s`` times the entropy at ``s``.
+
+Everything else is Stable-Baselines3's PPO (the reference trainer of ``train.py``): the same
+network class (:func:`agents.learned.build_policy`, so :class:`agents.learned.LearnedPolicy`,
+:func:`agents.learned.extract_straight_table` and the ``.safetensors`` files work on its weights
+unchanged), the same rollouts (:class:`agents.vec_env.FenceVecEnv`, the engine SB3 trains on),
+the same GAE with bootstrapped truncations, per-minibatch advantage normalisation, Adam with
+``eps = 1e-5``, gradient-norm clipping at 0.5, the linear learning-rate decay, the same
+minibatches (a random permutation of the rollout per epoch). Actions are sampled from the
+rollout policy's table of probabilities (one network call per rollout: the policy is fixed while
+it collects), so a step costs the engine and a table lookup.
+
+After every update the exact value of the read-off table against every intruder model is
+computed, the knowledge-based intruders are told the table (``refresh_every``), and an
+:class:`agents.training.UpdateInfo` is passed to ``on_update``, as in ``train.py``.
+
+The module loads torch only inside :func:`train_aggregated`. Command line:
+``python -m agents.aggregated_ppo --help``.
+"""
+
+from __future__ import annotations
+
+import argparse
+import dataclasses
+import json
+import math
+import sys
+import time
+from collections.abc import Callable, Sequence
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import TYPE_CHECKING, Any
+
+import numpy as np
+from numpy.typing import NDArray
+
+from agents.training import EPISODES, SCOPES, UpdateInfo
+from analytic.errors import ParameterError
+from analytic.model import DEFAULT_FENCE, FenceModel, FloatArray, IntArray, SectionModel
+
+if TYPE_CHECKING:
+    import torch as th
+    from stable_baselines3.common.policies import ActorCriticPolicy
+
+__all__ = ["DEVICES", "AggregatedBatch", "AggregatedPPOConfig", "AggregatedResult",
+           "aggregate_minibatch", "aggregated_loss", "gae", "main", "train_aggregated"]
+
+#: where the network may run
+DEVICES: tuple[str, ...] = ("cpu", "cuda", "auto")
+#: how the gradient steps are computed: a hand-written float64 backward pass in numpy (CPU
+#: only; on the tiny network torch's per-call overhead dominates), or torch autograd (any device)
+ENGINES: tuple[str, ...] = ("numpy", "torch")
+#: SB3's PPO constants that train.py does not change
+MAX_GRAD_NORM = 0.5
+ADAM_EPS = 1e-5
+ADV_EPS = 1e-8
+
+
+@dataclass
+class AggregatedPPOConfig:
+    """Settings of one aggregated-PPO run (the CLI has one flag per field).
+
+    The defaults were tuned for time to quality on the default fence against the
+    full-knowledge intruder (docs/benchmarks.md, Time to quality); the fence, intruder and
+    environment fields mean what ``train.py``'s do.
+    """
+
+    num_segments: int = DEFAULT_FENCE.num_segments
+    num_robots: int = DEFAULT_FENCE.num_robots
+    tau: int = DEFAULT_FENCE.tau
+    penetration_time: int = DEFAULT_FENCE.penetration_time
+    p_detect: float = DEFAULT_FENCE.p_detect
+    topology: str = "line"
+    intruder: str = "full_knowledge"
+    attack_rate: float = 1.0
+    reward_mode: str = "section"
+    intruder_scope: str = "section"
+    episodes: str = "arrivals"
+    strike_temperature: float = 0.05
+    reward_centering: bool = False
+    num_fences: int = 32
+    max_cycles: int = 512
+    total_timesteps: int = 1_000_000
+    learning_rate: float = 1e-3
+    anneal_lr: bool = True
+    n_steps: int = 64
+    batch_size: int = 1536
+    n_epochs: int = 10
+    gamma: float = 0.99
+    gae_lambda: float = 0.95
+    clip_range: float = 0.2
+    ent_coef: float = 0.01
+    vf_coef: float = 0.5
+    init_straight: float = 0.95
+    hidden_size: int = 32
+    num_layers: int = 1
+    seed: int = 1
+    device: str = "cpu"
+    engine: str = "numpy"
+    torch_threads: int = 1
+    refresh_every: int = 1
+
+    def model(self) -> FenceModel:
+        from analytic.model import check_topology
+
+        return FenceModel(self.num_segments, self.num_robots, self.tau, self.penetration_time,
+                          self.p_detect, topology=check_topology(self.topology))
+
+
+@dataclass(frozen=True)
+class AggregatedResult:
+    """What :func:`train_aggregated` returns: the trained network and its curve."""
+
+    policy: ActorCriticPolicy
+    section: SectionModel
+    exact_value: float
+    exact: dict[str, float]
+    straight_table: list[list[float]]
+    timesteps: int
+    updates: int
+    wall_seconds: float
+    history: list[dict[str, Any]] = field(default_factory=list)
+
+
+@dataclass(frozen=True)
+class AggregatedBatch:
+    """One minibatch grouped by (state, action, sign of normalised advantage).
+
+    Attributes
+    ----------
+    state, action : ndarray, int64, shape (g,)
+        The group's flat state index and action.
+    adv_sum : ndarray, float64, shape (g,)
+        Sum of the group's normalised advantages (positive or negative by the group's sign).
+    count : ndarray, float64, shape (g,)
+    old_log_prob : ndarray, float64, shape (g,)
+        The rollout policy's log-probability of the group's action in its state.
+    value_state, value_count, value_mean : ndarray, shape (v,)
+        Per state present: its index, samples and mean return.
+    value_const : float
+        Sum over the states of the returns' squared deviations from their state's mean.
+    size : int
+        Samples in the minibatch (the losses are means over them).
+    """
+
+    state: IntArray
+    action: IntArray
+    adv_sum: FloatArray
+    count: FloatArray
+    old_log_prob: FloatArray
+    value_state: IntArray
+    value_count: FloatArray
+    value_mean: FloatArray
+    value_const: float
+    size: int
+
+
+def gae(rewards: NDArray[np.floating[Any]], values: NDArray[np.floating[Any]],
+        episode_starts: NDArray[np.floating[Any]], last_values: NDArray[np.floating[Any]],
+        last_dones: NDArray[np.floating[Any]], gamma: float, gae_lambda: float
+        ) -> tuple[NDArray[np.float32], NDArray[np.float32]]:
+    """Advantages and returns exactly as SB3's ``RolloutBuffer.compute_returns_and_advantage``.
+
+    Parameters
+    ----------
+    rewards, values, episode_starts : ndarray, shape (n_steps, n_envs)
+        Rewards (truncations already bootstrapped with ``gamma * V(terminal)``), the rollout
+        policy's values, and whether each step's observation began an episode.
+    last_values, last_dones : ndarray, shape (n_envs,)
+        Value of the observation after the last step and whether that step ended an episode.
+
+    Returns
+    -------
+    advantages, returns : ndarray, float32, shape (n_steps, n_envs)
+    """
+    n_steps = rewards.shape[0]
+    advantages = np.zeros_like(rewards, dtype=np.float32)
+    last = np.zeros(rewards.shape[1], dtype=np.float32)
+    for step in reversed(range(n_steps)):
+        if step == n_steps - 1:
+            non_terminal = 1.0 - last_dones.astype(np.float32)
+            next_values = last_values
+        else:
+            non_terminal = 1.0 - episode_starts[step + 1]
+            next_values = values[step + 1]
+        delta = rewards[step] + gamma * next_values * non_terminal - values[step]
+        last = delta + gamma * gae_lambda * non_terminal * last
+        advantages[step] = last
+    return advantages, (advantages + values).astype(np.float32)
+
+
+def aggregate_minibatch(states: IntArray, actions: IntArray,
+                        advantages: NDArray[np.floating[Any]],
+                        returns: NDArray[np.floating[Any]], old_log_prob_table: FloatArray,
+                        num_states: int, normalize: bool = True) -> AggregatedBatch:
+    """Group one minibatch of samples for :func:`aggregated_loss`.
+
+    Parameters
+    ----------
+    states, actions : ndarray, int, shape (n,)
+    advantages, returns : ndarray, shape (n,)
+        The GAE advantages (normalised here as SB3 does per minibatch, mean 0 and unbiased
+        standard deviation 1, when ``normalize`` and ``n > 1``) and returns.
+    old_log_prob_table : ndarray, shape (num_states, 2)
+        The rollout policy's log-probabilities (float32 values, as SB3 stores them).
+    num_states : int
+
+    Returns
+    -------
+    AggregatedBatch
+    """
+    n = int(states.shape[0])
+    adv = np.asarray(advantages, dtype=np.float32)
+    if normalize and n > 1:
+        # float32 as torch does it in SB3's loss
+        adv = (adv - adv.mean(dtype=np.float32)) / (adv.std(ddof=1, dtype=np.float32)
+                                                    + np.float32(ADV_EPS))
+    positive = adv > 0
+    key = (states * 2 + actions) * 2 + positive
+    size = num_states * 4
+    count = np.bincount(key, minlength=size)
+    present = np.flatnonzero(count)
+    adv_sum = np.bincount(key, weights=adv.astype(np.float64),
+                          minlength=size)[present].astype(np.float64)
+    group_state, rest = np.divmod(present, 4)
+    group_action = rest // 2
+    ret = np.asarray(returns, dtype=np.float64)
+    v_count = np.bincount(states, minlength=num_states)
+    v_states = np.flatnonzero(v_count)
+    v_sum = np.bincount(states, weights=ret, minlength=num_states)[v_states]
+    v_n = v_count[v_states].astype(np.float64)
+    v_mean = v_sum / v_n
+    dev = ret - (np.bincount(states, weights=ret, minlength=num_states)
+                 / np.maximum(v_count, 1))[states]
+    return AggregatedBatch(
+        state=group_state, action=group_action, adv_sum=adv_sum,
+        count=count[present].astype(np.float64),
+        old_log_prob=np.asarray(old_log_prob_table, dtype=np.float64)[group_state,
+                                                                      group_action],
+        value_state=v_states, value_count=v_n, value_mean=v_mean,
+        value_const=float(np.dot(dev, dev)), size=n)
+
+
+def network_outputs(policy: ActorCriticPolicy, obs: th.Tensor
+                    ) -> tuple[th.Tensor, th.Tensor]:
+    """Log-probabilities ``(S, 2)`` and values ``(S,)`` of the network on ``obs`` (S rows)."""
+    import torch as th
+
+    # (the features extractor itself: SB3's extract_features would cast the input to float32)
+    latent_pi, latent_vf = policy.mlp_extractor(policy.features_extractor(obs))
+    logits = policy.action_net(latent_pi)
+    return th.log_softmax(logits, dim=-1), policy.value_net(latent_vf).flatten()
+
+
+def aggregated_loss(policy: ActorCriticPolicy, obs_table: th.Tensor, batch: AggregatedBatch,
+                    clip_range: float, ent_coef: float, vf_coef: float) -> th.Tensor:
+    """SB3's PPO loss of the minibatch ``batch`` stands for, from one network call.
+
+    ``policy_loss + ent_coef * entropy_loss + vf_coef * value_loss`` with the per-sample means
+    of SB3's ``PPO.train`` (no value clipping), as weighted sums over the groups.
+
+    Parameters
+    ----------
+    policy : ActorCriticPolicy
+    obs_table : Tensor, shape (S, obs_dim)
+        The observation of every flat state, on the policy's device.
+    batch : AggregatedBatch
+    """
+    import torch as th
+
+    device = obs_table.device
+    log_probs, values = network_outputs(policy, obs_table)
+
+    def tensor(a: NDArray[Any], dtype: th.dtype = obs_table.dtype) -> th.Tensor:
+        return th.as_tensor(a, dtype=dtype, device=device)
+
+    state, action = tensor(batch.state, th.long), tensor(batch.action, th.long)
+    log_prob = log_probs[state, action]
+    ratio = th.exp(log_prob - tensor(batch.old_log_prob))
+    adv_sum = tensor(batch.adv_sum)
+    surrogate = th.min(adv_sum * ratio, adv_sum * th.clamp(ratio, 1 - clip_range,
+                                                           1 + clip_range))
+    n = float(batch.size)
+    policy_loss = -surrogate.sum() / n
+    v_state = tensor(batch.value_state, th.long)
+    v_count = tensor(batch.value_count)
+    value_loss = ((v_count * (values[v_state] - tensor(batch.value_mean)) ** 2).sum()
+                  + batch.value_const) / n
+    entropy = -(log_probs.exp() * log_probs).sum(dim=-1)
+    entropy_loss = -(v_count * entropy[v_state]).sum() / n
+    return policy_loss + ent_coef * entropy_loss + vf_coef * value_loss
+
+
+# ----------------------------------------------------------------------------- backends
+class _Layers:
+    """The tanh MLP of an SB3 actor-critic policy as float64 numpy arrays (its state_dict)."""
+
+    def __init__(self, policy: ActorCriticPolicy) -> None:
+        import torch as th
+
+        for net in (policy.mlp_extractor.policy_net, policy.mlp_extractor.value_net):
+            for module in net:
+                if not isinstance(module, th.nn.Linear | th.nn.Tanh):
+                    raise ParameterError("engine", f"the numpy engine needs a tanh MLP, got "
+                                                   f"{type(module).__name__}")
+        self.names = list(policy.state_dict())
+        self.params = [t.detach().cpu().numpy().astype(np.float64)
+                       for t in policy.state_dict().values()]
+        pi = [n for n in self.names if n.startswith("mlp_extractor.policy_net.")]
+        vf = [n for n in self.names if n.startswith("mlp_extractor.value_net.")]
+        where = {n: i for i, n in enumerate(self.names)}
+        # (weight index, bias index) per linear layer, hidden layers first
+        self.pi = [(where[w], where[b]) for w, b in zip(pi[::2], pi[1::2], strict=True)]
+        self.vf = [(where[w], where[b]) for w, b in zip(vf[::2], vf[1::2], strict=True)]
+        self.pi.append((where["action_net.weight"], where["action_net.bias"]))
+        self.vf.append((where["value_net.weight"], where["value_net.bias"]))
+
+    def _forward(self, x: FloatArray, layers: list[tuple[int, int]]
+                 ) -> tuple[FloatArray, list[FloatArray]]:
+        """Output and every layer's input (for the backward pass)."""
+        inputs = []
+        a = x
+        for depth, (w, b) in enumerate(layers):
+            inputs.append(a)
+            a = a @ self.params[w].T + self.params[b]
+            if depth < len(layers) - 1:
+                a = np.tanh(a)
+        return a, inputs
+
+    def _backward(self, grad_out: FloatArray, inputs: list[FloatArray],
+                  layers: list[tuple[int, int]], grads: list[FloatArray]) -> None:
+        g = grad_out
+        for depth in range(len(layers) - 1, -1, -1):
+            w, b = layers[depth]
+            a = inputs[depth]
+            grads[w] += g.T @ a
+            grads[b] += g.sum(axis=0)
+            if depth:  # a = tanh(z) of the layer below
+                g = (g @ self.params[w]) * (1.0 - a * a)
+
+    def outputs(self, x: FloatArray) -> tuple[FloatArray, FloatArray]:
+        """Log-probabilities (S, 2) and values (S,)."""
+        logits, _ = self._forward(x, self.pi)
+        values, _ = self._forward(x, self.vf)
+        shifted = logits - logits.max(axis=1, keepdims=True)
+        log_probs = shifted - np.log(np.exp(shifted).sum(axis=1, keepdims=True))
+        return log_probs, values[:, 0]
+
+    def loss_and_grad(self, x: FloatArray, batch: AggregatedBatch, clip_range: float,
+                      ent_coef: float, vf_coef: float) -> tuple[float, list[FloatArray]]:
+        """:func:`aggregated_loss` and its gradient by hand (backpropagation in float64)."""
+        logits, pi_inputs = self._forward(x, self.pi)
+        values, vf_inputs = self._forward(x, self.vf)
+        values = values[:, 0]
+        shifted = logits - logits.max(axis=1, keepdims=True)
+        log_probs = shifted - np.log(np.exp(shifted).sum(axis=1, keepdims=True))
+        probs = np.exp(log_probs)
+        n = float(batch.size)
+        # clipped surrogate; a group's sign decides which side of the clip is kept
+        ratio = np.exp(log_probs[batch.state, batch.action] - batch.old_log_prob)
+        clipped = np.clip(ratio, 1.0 - clip_range, 1.0 + clip_range)
+        surrogate = np.minimum(batch.adv_sum * ratio, batch.adv_sum * clipped)
+        active = np.where(batch.adv_sum > 0, ratio <= 1.0 + clip_range,
+                          ratio >= 1.0 - clip_range)
+        grad_logp = np.zeros_like(log_probs)
+        np.add.at(grad_logp, (batch.state, batch.action),
+                  np.where(active, -batch.adv_sum * ratio / n, 0.0))
+        # entropy bonus: d H / d logit_j = -p_j (log p_j + H)
+        entropy = -(probs * log_probs).sum(axis=1)
+        v_state, v_count = batch.value_state, batch.value_count
+        ent_weight = np.zeros(log_probs.shape[0])
+        ent_weight[v_state] = v_count / n
+        grad_logits = grad_logp - probs * grad_logp.sum(axis=1, keepdims=True)
+        grad_logits += ent_coef * ent_weight[:, None] * probs * (log_probs + entropy[:, None])
+        diff = values[v_state] - batch.value_mean
+        grad_values = np.zeros_like(values)
+        grad_values[v_state] = vf_coef * 2.0 * v_count * diff / n
+        loss = (-surrogate.sum() / n - ent_coef * float(np.dot(ent_weight, entropy))
+                + vf_coef * (float(np.dot(v_count, diff * diff)) + batch.value_const) / n)
+        grads = [np.zeros_like(p) for p in self.params]
+        self._backward(grad_logits, pi_inputs, self.pi, grads)
+        self._backward(grad_values[:, None], vf_inputs, self.vf, grads)
+        return float(loss), grads
+
+    def write(self, policy: ActorCriticPolicy) -> None:
+        """Copy the weights into ``policy`` (float32, as the network stores them)."""
+        import torch as th
+
+        with th.no_grad():
+            state = policy.state_dict()
+            for name, value in zip(self.names, self.params, strict=True):
+                state[name].copy_(th.as_tensor(value, dtype=state[name].dtype))
+
+
+class _NumpyEngine:
+    """Aggregated PPO steps in numpy: hand-written backward pass, SB3's clipping and Adam."""
+
+    def __init__(self, policy: ActorCriticPolicy, obs_table: NDArray[np.float32]) -> None:
+        self.policy = policy
+        self.net = _Layers(policy)
+        self.x = obs_table.astype(np.float64)
+        self.m = [np.zeros_like(p) for p in self.net.params]
+        self.v = [np.zeros_like(p) for p in self.net.params]
+        self.steps = 0
+
+    def tables(self) -> tuple[FloatArray, FloatArray]:
+        return self.net.outputs(self.x)
+
+    def step(self, batch: AggregatedBatch, lr: float, clip_range: float, ent_coef: float,
+             vf_coef: float) -> float:
+        loss, grads = self.net.loss_and_grad(self.x, batch, clip_range, ent_coef, vf_coef)
+        total = math.sqrt(sum(float(np.vdot(g, g)) for g in grads))
+        scale = min(1.0, MAX_GRAD_NORM / (total + 1e-6))  # torch's clip_grad_norm_
+        # torch.optim.Adam (betas 0.9, 0.999; no weight decay)
+        self.steps += 1
+        beta1, beta2 = 0.9, 0.999
+        bias1, bias2 = 1.0 - beta1 ** self.steps, 1.0 - beta2 ** self.steps
+        for p, g, m, v in zip(self.net.params, grads, self.m, self.v, strict=True):
+            g = g * scale
+            m *= beta1
+            m += (1.0 - beta1) * g
+            v *= beta2
+            v += (1.0 - beta2) * g * g
+            p -= (lr / bias1) * m / (np.sqrt(v) / math.sqrt(bias2) + ADAM_EPS)
+        return loss
+
+    def sync(self) -> None:
+        self.net.write(self.policy)
+
+
+class _TorchEngine:
+    """Aggregated PPO steps with torch autograd on ``device`` (cpu or cuda)."""
+
+    def __init__(self, policy: ActorCriticPolicy, obs_table: NDArray[np.float32],
+                 device: str) -> None:
+        import torch as th
+
+        self.policy = policy.to(device)
+        self.obs = th.as_tensor(obs_table, device=device)
+        self.optimizer = th.optim.Adam(policy.parameters(), lr=1e-3, eps=ADAM_EPS)
+
+    def tables(self) -> tuple[FloatArray, FloatArray]:
+        import torch as th
+
+        with th.no_grad():
+            log_probs, values = network_outputs(self.policy, self.obs)
+        return (log_probs.cpu().numpy().astype(np.float64),
+                values.cpu().numpy().astype(np.float64))
+
+    def step(self, batch: AggregatedBatch, lr: float, clip_range: float, ent_coef: float,
+             vf_coef: float) -> float:
+        import torch as th
+
+        for group in self.optimizer.param_groups:
+            group["lr"] = lr
+        loss = aggregated_loss(self.policy, self.obs, batch, clip_range, ent_coef, vf_coef)
+        self.optimizer.zero_grad()
+        loss.backward()
+        th.nn.utils.clip_grad_norm_(self.policy.parameters(), MAX_GRAD_NORM)
+        self.optimizer.step()
+        return float(loss.detach())
+
+    def sync(self) -> None:
+        pass
+
+
+# ----------------------------------------------------------------------------- checks
+def check_config(config: AggregatedPPOConfig) -> FenceModel:
+    """Check the settings; return the fence. Raises :class:`ParameterError` naming a field."""
+    from agents.exact import INTRUDERS
+    from agents.learned import check_architecture
+    from fence_env.engine import REWARD_MODES
+
+    def positive_int(name: str, high: int) -> None:
+        value = getattr(config, name)
+        if isinstance(value, bool) or not isinstance(value, int) or not 1 <= value <= high:
+            raise ParameterError(name, f"{name} must be an integer in [1, {high}], "
+                                       f"got {value!r}")
+
+    for name, high in (("num_fences", 65_536), ("max_cycles", 10**9),
+                       ("total_timesteps", 10**11), ("n_steps", 1 << 20),
+                       ("batch_size", 1 << 24), ("n_epochs", 1000), ("torch_threads", 256),
+                       ("refresh_every", 10**9)):
+        positive_int(name, high)
+    if isinstance(config.seed, bool) or not isinstance(config.seed, int) \
+            or not 0 <= config.seed < 2**32:
+        raise ParameterError("seed", f"seed must be an integer in [0, 2**32 - 1], "
+                                     f"got {config.seed!r}")
+    bounds: tuple[tuple[str, float, float, bool], ...] = (("learning_rate", 0.0, 1.0, True),
+                                      ("gamma", 0.0, 1.0, False),
+                                      ("gae_lambda", 0.0, 1.0, False),
+                                      ("clip_range", 0.0, 10.0, True),
+                                      ("ent_coef", 0.0, 1e3, False),
+                                      ("vf_coef", 0.0, 1e3, False),
+                                      ("attack_rate", 0.0, 1.0, True),
+                                      ("strike_temperature", 0.0, 1e3, False))
+    for name, low, high, open_low in bounds:
+        number = getattr(config, name)
+        ok = isinstance(number, int | float) and not isinstance(number, bool) \
+            and math.isfinite(number) and (number > low if open_low else number >= low) \
+            and number <= high
+        if not ok:
+            bracket = "(" if open_low else "["
+            raise ParameterError(name, f"{name} must be a number in {bracket}{low:g}, "
+                                       f"{high:g}], got {number!r}")
+    if not 0.0 < config.init_straight < 1.0:
+        raise ParameterError("init_straight", f"init_straight must be in (0, 1), got "
+                                              f"{config.init_straight!r}")
+    if config.intruder not in INTRUDERS:
+        raise ParameterError("intruder", f"intruder must be one of {INTRUDERS}, got "
+                                         f"{config.intruder!r}")
+    if config.reward_mode not in REWARD_MODES:
+        raise ParameterError("reward_mode", f"reward_mode must be one of {REWARD_MODES}, got "
+                                            f"{config.reward_mode!r}")
+    if config.intruder_scope not in SCOPES:
+        raise ParameterError("intruder_scope", f"intruder_scope must be one of {SCOPES}, got "
+                                               f"{config.intruder_scope!r}")
+    if config.episodes not in EPISODES:
+        raise ParameterError("episodes", f"episodes must be one of {EPISODES}, got "
+                                         f"{config.episodes!r}")
+    if config.device not in DEVICES:
+        raise ParameterError("device", f"device must be one of {DEVICES}, got "
+                                       f"{config.device!r}")
+    if config.engine not in ENGINES:
+        raise ParameterError("engine", f"engine must be one of {ENGINES}, got "
+                                       f"{config.engine!r}")
+    if config.engine == "numpy" and config.device == "cuda":
+        raise ParameterError("device", "device 'cuda' needs engine 'torch' (the numpy engine "
+                                       "runs on the CPU)")
+    check_architecture(config.hidden_size, config.num_layers)
+    try:
+        return config.model()
+    except ParameterError:
+        raise
+    except ValueError as err:
+        raise ParameterError("num_segments", str(err)) from None
+
+
+def resolve_device(device: str) -> str:
+    """``"auto"``: cuda when torch sees a GPU, else cpu; ``"cuda"`` without one is an error."""
+    import torch as th
+
+    if device == "auto":
+        return "cuda" if th.cuda.is_available() else "cpu"
+    if device == "cuda" and not th.cuda.is_available():
+        raise ParameterError("device", "device 'cuda': torch sees no CUDA GPU here")
+    return device
+
+
+class _ObservationIndex:
+    """Flat state index of every robot of the env (the row of the network's input table).
+
+    The engine keeps every robot's flat state ``(pos * 2 + h) * max(tau, 1) + c``, the row
+    order of :func:`agents.base.state_observations`, so the observation of sub-environment
+    ``i`` is ``table[states()[i]]`` (checked in tests/test_aggregated_ppo.py); the observations
+    before a truncation's reset are decoded from their encoding.
+    """
+
+    def __init__(self, section: SectionModel, venv: Any) -> None:
+        from agents.base import ObservationDecoder, state_observations
+
+        self.table = state_observations(section)  # (S, obs_dim), row s = state s
+        self.venv = venv
+        self.decode = ObservationDecoder(section)
+
+    def states(self) -> IntArray:
+        return np.asarray(self.venv.engine.state, dtype=np.int64).reshape(-1)
+
+
+# ----------------------------------------------------------------------------- training
+def train_aggregated(config: AggregatedPPOConfig,
+                     on_update: Callable[[UpdateInfo], None] | None = None,
+                     run_dir: Path | None = None) -> AggregatedResult:
+    """Train one shared patrol policy with aggregated PPO; reproducible for one seed.
+
+    Parameters
+    ----------
+    config : AggregatedPPOConfig
+    on_update : callable, optional
+        Called with an :class:`UpdateInfo` before the first update and after every one.
+    run_dir : Path, optional
+        Reported as ``UpdateInfo.run_dir`` (this function writes nothing; the CLI saves the
+        policy). Default: the current folder.
+
+    Returns
+    -------
+    AggregatedResult
+    """
+    import torch as th
+
+    model = check_config(config)
+    threads = th.get_num_threads()
+    th.set_num_threads(config.torch_threads)
+    try:
+        return _train(config, model, on_update, (run_dir or Path()).resolve())
+    finally:
+        th.set_num_threads(threads)
+
+
+def _train(config: AggregatedPPOConfig, model: FenceModel,
+           on_update: Callable[[UpdateInfo], None] | None, run_dir: Path) -> AggregatedResult:
+    import torch as th
+
+    from agents.exact import all_intruder_values
+    from agents.learned import build_policy, extract_straight_table, set_initial_straight
+    from agents.vec_env import FenceVecEnv
+
+    start_time = time.perf_counter()
+    section = model.section
+    device = resolve_device(config.device)
+    th.manual_seed(config.seed)
+    rng = np.random.default_rng(config.seed)
+    venv = FenceVecEnv(model, num_fences=config.num_fences, intruder=config.intruder,
+                       attack_rate=config.attack_rate, max_cycles=config.max_cycles,
+                       defender_policy=0.5, reward_mode=config.reward_mode,
+                       intruder_scope=config.intruder_scope, seed=config.seed,
+                       reward_centering=config.reward_centering, episodes=config.episodes,
+                       strike_temperature=config.strike_temperature)
+    policy = build_policy(section, config.hidden_size, config.num_layers)
+    set_initial_straight(policy, config.init_straight)
+    index = _ObservationIndex(section, venv)
+    engine: _NumpyEngine | _TorchEngine
+    if config.engine == "numpy" and device == "cpu":
+        engine = _NumpyEngine(policy, index.table)
+    else:
+        engine = _TorchEngine(policy, index.table, device)
+    num_states = index.table.shape[0]
+    n_envs, n_steps = venv.num_envs, config.n_steps
+    batch_size = min(config.batch_size, n_steps * n_envs)
+    history: list[dict[str, Any]] = []
+    timesteps = updates = 0
+
+    def point(refresh: bool) -> UpdateInfo:
+        engine.sync()
+        table = extract_straight_table(policy, section)
+        stats = venv.pop_reward_stats()
+        values = all_intruder_values(section, table)
+        if refresh:
+            venv.set_defender_policy(table)
+        info = UpdateInfo(run_dir=run_dir, update=updates, timesteps=timesteps,
+                          exact_value=float(values[config.intruder]),
+                          mean_reward=float(stats["mean_reward"]),
+                          straight_table=table.tolist(), intruder=config.intruder,
+                          exact=dict(values))
+        history.append({"timesteps": timesteps, "update": updates, **stats,
+                        **{f"exact_{name}": value for name, value in values.items()}})
+        if on_update is not None:
+            on_update(info)
+        return info
+
+    info = point(refresh=True)
+    venv.seed(config.seed)
+    venv.reset()
+    last_states = index.states()
+    last_starts = np.ones(n_envs, dtype=np.float32)
+    while timesteps < config.total_timesteps:
+        if config.episodes == "strike":  # anneal the strike starts to the hard minimum
+            venv.strike_temperature = config.strike_temperature * max(
+                0.0, 1.0 - timesteps / config.total_timesteps)
+        log_prob_table, value_table = engine.tables()
+        straight = np.exp(log_prob_table[:, 0])
+        states = np.zeros((n_steps, n_envs), dtype=np.int64)
+        actions = np.zeros((n_steps, n_envs), dtype=np.int64)
+        rewards = np.zeros((n_steps, n_envs), dtype=np.float32)
+        starts = np.zeros((n_steps, n_envs), dtype=np.float32)
+        dones = np.zeros(n_envs, dtype=bool)
+        for step in range(n_steps):
+            action = (rng.random(n_envs) >= straight[last_states]).astype(np.int64)
+            venv.step_async(action)
+            _obs, reward, dones, infos = venv.step_wait()
+            timesteps += n_envs
+            reward = np.asarray(reward, dtype=np.float32).copy()
+            if dones.any():
+                truncated = np.array([bool(i.get("TimeLimit.truncated", False))
+                                      for i in infos])
+                if truncated.any():
+                    terminal = np.stack([infos[i]["terminal_observation"]
+                                         for i in np.flatnonzero(truncated)])
+                    reward[truncated] += np.float32(config.gamma) * value_table[
+                        index.decode(terminal)]
+            states[step], actions[step], rewards[step] = last_states, action, reward
+            starts[step] = last_starts
+            last_states = index.states()
+            last_starts = dones.astype(np.float32)
+        values = value_table[states]
+        advantages, returns = gae(rewards, values, starts, value_table[last_states],
+                                  dones.astype(np.float32), config.gamma, config.gae_lambda)
+        progress_remaining = 1.0 - timesteps / config.total_timesteps
+        lr = config.learning_rate * progress_remaining if config.anneal_lr \
+            else config.learning_rate
+        # SB3 flattens (n_steps, n_envs) env-major; the permutation makes the order moot.
+        flat_states, flat_actions = states.T.reshape(-1), actions.T.reshape(-1)
+        flat_adv, flat_ret = advantages.T.reshape(-1), returns.T.reshape(-1)
+        total = flat_states.size
+        for _epoch in range(config.n_epochs):
+            order = rng.permutation(total)
+            for begin in range(0, total, batch_size):
+                pick = order[begin:begin + batch_size]
+                batch = aggregate_minibatch(flat_states[pick], flat_actions[pick],
+                                            flat_adv[pick], flat_ret[pick], log_prob_table,
+                                            num_states)
+                engine.step(batch, lr, config.clip_range, config.ent_coef, config.vf_coef)
+        updates += 1
+        last_update = timesteps >= config.total_timesteps
+        info = point(refresh=last_update or updates % config.refresh_every == 0)
+    engine.sync()
+    policy.set_training_mode(False)
+    return AggregatedResult(policy=policy, section=section, exact_value=info.exact_value,
+                            exact=info.exact, straight_table=info.straight_table,
+                            timesteps=timesteps, updates=updates,
+                            wall_seconds=time.perf_counter() - start_time, history=history)
+
+
+# ----------------------------------------------------------------------------- command line
+def _parser() -> argparse.ArgumentParser:
+    parser = argparse.ArgumentParser(
+        prog="python -m agents.aggregated_ppo",
+        description="Train a patrol policy with aggregated PPO (one network call per distinct "
+                    "observation); print its exact values and optionally save it.")
+    for f in dataclasses.fields(AggregatedPPOConfig):
+        name = "--" + f.name.replace("_", "-")
+        if isinstance(f.default, bool):
+            parser.add_argument(name, dest=f.name, action=argparse.BooleanOptionalAction,
+                                default=f.default, help=f"(default: {f.default!r})")
+        else:
+            kind = type(f.default)
+            parser.add_argument(name, dest=f.name, type=kind, default=f.default,
+                                metavar=f.name.upper(), help=f"(default: {f.default!r})")
+    parser.add_argument("--save", default="", metavar="PATH",
+                        help="write the trained policy to this .safetensors file")
+    return parser
+
+
+def main(argv: Sequence[str] | None = None) -> int:
+    """The command line; one line and exit status 2 for a bad setting."""
+    parser = _parser()
+    ns = vars(parser.parse_args(argv))
+    save = ns.pop("save")
+    config = AggregatedPPOConfig(**ns)
+    try:
+        result = train_aggregated(config)
+    except ParameterError as err:
+        parser.exit(2, f"{parser.prog}: error: argument --{err.parameter.replace('_', '-')}: "
+                       f"{err}\n")
+    if save:
+        from agents.learned import save_policy
+
+        save_policy(result.policy, save, result.section, hidden_size=config.hidden_size,
+                    num_layers=config.num_layers)
+    print(json.dumps({"exact_value": result.exact_value, "exact": result.exact,
+                      "timesteps": result.timesteps, "updates": result.updates,
+                      "wall_seconds": round(result.wall_seconds, 2)}))
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())

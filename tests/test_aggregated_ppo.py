@@ -1,0 +1,202 @@
+"""The aggregated PPO trainer: its loss is SB3's per-sample loss, its runs are reproducible.
+
+The reference of the loss and gradient tests is SB3's own per-sample formula (``PPO.train``),
+evaluated through ``ActorCriticPolicy.evaluate_actions`` on every sample, in float64 so that
+the comparison is to 1e-9 and not to float32 rounding.
+"""
+
+from __future__ import annotations
+
+import subprocess
+import sys
+
+import numpy as np
+import pytest
+
+torch = pytest.importorskip("torch")
+
+from agents.aggregated_ppo import (  # noqa: E402
+    AggregatedPPOConfig,
+    _Layers,
+    aggregate_minibatch,
+    aggregated_loss,
+    check_config,
+    gae,
+    train_aggregated,
+)
+from agents.base import state_observations  # noqa: E402
+from agents.learned import LearnedPolicy, build_policy, save_policy  # noqa: E402
+from analytic.errors import ParameterError  # noqa: E402
+from analytic.model import DEFAULT_FENCE  # noqa: E402
+
+SECTION = DEFAULT_FENCE.section
+
+
+def _per_sample_loss(policy, obs, actions, advantages, returns, old_log_prob, clip_range,
+                     ent_coef, vf_coef):
+    """SB3's ``PPO.train`` loss of one minibatch, sample by sample (no value clipping).
+
+    ``evaluate_actions``' body without its cast of the observations to float32.
+    """
+    latent_pi, latent_vf = policy.mlp_extractor(policy.features_extractor(obs))
+    dist = policy._get_action_dist_from_latent(latent_pi)
+    values, log_prob, entropy = policy.value_net(latent_vf), dist.log_prob(actions), \
+        dist.entropy()
+    adv = (advantages - advantages.mean()) / (advantages.std() + 1e-8)
+    ratio = torch.exp(log_prob - old_log_prob)
+    policy_loss = -torch.min(adv * ratio, adv * torch.clamp(ratio, 1 - clip_range,
+                                                            1 + clip_range)).mean()
+    value_loss = torch.nn.functional.mse_loss(returns, values.flatten())
+    return policy_loss + ent_coef * -torch.mean(entropy) + vf_coef * value_loss
+
+
+@pytest.fixture(scope="module")
+def batch_case():
+    """A random policy, minibatch and old policy whose ratios leave the clip range."""
+    torch.manual_seed(3)
+    rng = np.random.default_rng(3)
+    policy = build_policy(SECTION, 16, 2).double()
+    with torch.no_grad():
+        for p in policy.parameters():
+            p.add_(0.3 * torch.randn_like(p))
+    table = state_observations(SECTION).astype(np.float64)
+    num_states = table.shape[0]
+    n = 517
+    states = rng.integers(0, num_states, n)
+    actions = rng.integers(0, 2, n)
+    advantages = rng.normal(0.3, 1.0, n)
+    returns = rng.normal(0.0, 2.0, n)
+    with torch.no_grad():
+        logits = policy.action_net(policy.mlp_extractor.forward_actor(torch.as_tensor(table)))
+    old = torch.log_softmax(logits + 0.4 * torch.randn_like(logits), dim=-1).numpy()
+    return policy, table, states, actions, advantages, returns, old
+
+
+def _reference(policy, table, states, actions, advantages, returns, old, coefs):
+    policy.zero_grad()
+    loss = _per_sample_loss(policy, torch.as_tensor(table[states]), torch.as_tensor(actions),
+                            torch.as_tensor(advantages), torch.as_tensor(returns),
+                            torch.as_tensor(old[states, actions]), *coefs)
+    loss.backward()
+    grads = [p.grad.detach().clone() for p in policy.parameters()]
+    return float(loss.detach()), grads
+
+
+@pytest.mark.parametrize("coefs", [(0.2, 0.01, 0.5), (0.05, 0.3, 1.7)])
+def test_aggregated_loss_and_gradient_equal_per_sample_ppo(batch_case, coefs):
+    policy, table, states, actions, advantages, returns, old = batch_case
+    ref_loss, ref_grads = _reference(policy, table, states, actions, advantages, returns, old,
+                                     coefs)
+    log_probs, _ = _Layers(policy).outputs(table)
+    ratio = np.exp(log_probs[states, actions] - old[states, actions])
+    clip = coefs[0]
+    assert np.any(ratio > 1 + clip) and np.any(ratio < 1 - clip)  # both clips are exercised
+    batch = aggregate_minibatch(states, actions, advantages.astype(np.float64), returns, old,
+                                table.shape[0])
+    assert batch.count.sum() == len(states) and batch.state.size < len(states) / 4
+    # torch autograd on the groups (the cuda engine's loss)
+    policy.zero_grad()
+    loss = aggregated_loss(policy, torch.as_tensor(table), batch, *coefs)
+    loss.backward()
+    assert float(loss.detach()) == pytest.approx(ref_loss, abs=1e-6)
+    for p, ref in zip(policy.parameters(), ref_grads, strict=True):
+        np.testing.assert_allclose(p.grad.numpy(), ref.numpy(), atol=1e-6)
+    # the numpy engine's hand-written backward pass, in the state_dict's order
+    np_loss, np_grads = _Layers(policy).loss_and_grad(table, batch, *coefs)
+    assert np_loss == pytest.approx(ref_loss, abs=1e-6)
+    named = dict(zip([n for n, _ in policy.named_parameters()], ref_grads, strict=True))
+    for name, grad in zip(list(policy.state_dict()), np_grads, strict=True):
+        np.testing.assert_allclose(grad, named[name].numpy(), atol=1e-6)
+
+
+def test_gae_equals_sb3_rollout_buffer():
+    from gymnasium import spaces
+    from stable_baselines3.common.buffers import RolloutBuffer
+
+    rng = np.random.default_rng(5)
+    n_steps, n_envs = 9, 4
+    buf = RolloutBuffer(n_steps, spaces.Box(0, 1, (2,)), spaces.Discrete(2), "cpu",
+                        gae_lambda=0.9, gamma=0.97, n_envs=n_envs)
+    rewards = rng.normal(size=(n_steps, n_envs)).astype(np.float32)
+    values = rng.normal(size=(n_steps, n_envs)).astype(np.float32)
+    starts = (rng.random((n_steps, n_envs)) < 0.3).astype(np.float32)
+    for step in range(n_steps):
+        buf.add(np.zeros((n_envs, 2), np.float32), np.zeros((n_envs, 1)), rewards[step],
+                starts[step], torch.as_tensor(values[step]), torch.zeros(n_envs))
+    last_values = rng.normal(size=n_envs).astype(np.float32)
+    last_dones = np.array([True, False, True, False])
+    buf.compute_returns_and_advantage(torch.as_tensor(last_values), last_dones)
+    adv, ret = gae(rewards, values, starts, last_values, last_dones.astype(np.float32), 0.97,
+                   0.9)
+    np.testing.assert_allclose(adv, buf.advantages, atol=1e-6)
+    np.testing.assert_allclose(ret, buf.returns, atol=1e-6)
+
+
+def test_engine_states_index_the_observations():
+    from agents.aggregated_ppo import _ObservationIndex
+    from agents.vec_env import FenceVecEnv
+
+    venv = FenceVecEnv(DEFAULT_FENCE, num_fences=4, intruder="random", max_cycles=3, seed=0)
+    index = _ObservationIndex(SECTION, venv)
+    obs = venv.reset()
+    rng = np.random.default_rng(0)
+    for _ in range(7):  # across two truncations
+        np.testing.assert_array_equal(obs, index.table[index.states()])
+        venv.step_async(rng.integers(0, 2, venv.num_envs))
+        obs, _, dones, infos = venv.step_wait()
+        if dones.any():
+            terminal = np.stack([i["terminal_observation"] for i in infos])
+            np.testing.assert_array_equal(terminal, index.table[index.decode(terminal)])
+
+
+SHORT = {"num_fences": 8, "n_steps": 32, "batch_size": 256, "n_epochs": 2,
+         "total_timesteps": 3 * 8 * 3 * 32}
+
+
+def test_same_seed_same_weights_other_seed_other_weights():
+    first = train_aggregated(AggregatedPPOConfig(**SHORT, seed=4))
+    again = train_aggregated(AggregatedPPOConfig(**SHORT, seed=4))
+    other = train_aggregated(AggregatedPPOConfig(**SHORT, seed=5))
+    assert first.updates == 3 and first.timesteps == SHORT["total_timesteps"]
+    for (name, a), b in zip(first.policy.state_dict().items(),
+                           again.policy.state_dict().values(), strict=True):
+        assert torch.equal(a, b), name
+    assert any(not torch.equal(a, c) for a, c in zip(first.policy.state_dict().values(),
+                                                     other.policy.state_dict().values(),
+                                                     strict=True))
+    assert repr(first.history) == repr(again.history) and len(first.history) == 4  # (NaNs)
+
+
+def test_short_run_improves_the_exact_value_and_saves_a_learned_policy(tmp_path):
+    seen = []
+    result = train_aggregated(AggregatedPPOConfig(num_fences=32, total_timesteps=36_864,
+                                                  seed=2), seen.append, run_dir=tmp_path)
+    start, end = seen[0], seen[-1]
+    assert start.update == 0 and end.update == result.updates == 6
+    assert start.run_dir == tmp_path.resolve()
+    # from p = 0.95 everywhere (90% of the optimum) towards the sweep (98.5%)
+    assert end.exact_value > start.exact_value + 0.02
+    assert set(end.exact) == set(start.exact) and end.exact["full_knowledge"] == end.exact_value
+    path = save_policy(result.policy, tmp_path / "model.safetensors", SECTION,
+                       hidden_size=32, num_layers=1)
+    loaded = LearnedPolicy.load(path, SECTION)
+    np.testing.assert_allclose(loaded.straight_table(), result.straight_table, atol=1e-12)
+
+
+def test_bad_settings_name_the_field():
+    with pytest.raises(ParameterError) as err:
+        check_config(AggregatedPPOConfig(batch_size=0))
+    assert err.value.parameter == "batch_size"
+    with pytest.raises(ParameterError) as err:
+        check_config(AggregatedPPOConfig(engine="numpy", device="cuda"))
+    assert err.value.parameter == "device"
+
+
+def test_light_imports():
+    """``import fence_env`` and the trainer's module load neither torch, SB3 nor matplotlib."""
+    code = ("import sys, fence_env, agents.aggregated_ppo; "
+            "heavy = [m for m in ('torch', 'stable_baselines3', 'matplotlib') if m in "
+            "sys.modules]; print(heavy)")
+    out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True,
+                         check=True)
+    assert out.stdout.strip() == "[]"
