@@ -75,9 +75,13 @@ ADV_EPS = 1e-8
 class AggregatedPPOConfig:
     """Settings of one aggregated-PPO run (the CLI has one flag per field).
 
-    The defaults were tuned for time to quality on the default fence against the
-    full-knowledge intruder (docs/benchmarks.md, Time to quality); the fence, intruder and
-    environment fields mean what ``train.py``'s do.
+    The fence, intruder, environment and PPO fields mean what ``train.py``'s do, and default
+    to its values except three, tuned for time to quality on the default fence against the
+    full-knowledge intruder (docs/benchmarks.md, Time to quality): ``num_fences`` 64 (192
+    sub-environments: the engine's per-step cost is mostly fixed, so twice the robots per step
+    halve its cost per sample), ``batch_size`` 3072 (the same 4 minibatches x 10 epochs per
+    update of twice the samples: with aggregation a minibatch costs the same at any size) and
+    ``learning_rate`` 3e-3 (at 1e-3 these larger updates left the sweep later or not at all).
     """
 
     num_segments: int = DEFAULT_FENCE.num_segments
@@ -93,13 +97,13 @@ class AggregatedPPOConfig:
     episodes: str = "arrivals"
     strike_temperature: float = 0.05
     reward_centering: bool = False
-    num_fences: int = 32
+    num_fences: int = 64
     max_cycles: int = 512
     total_timesteps: int = 1_000_000
-    learning_rate: float = 1e-3
+    learning_rate: float = 3e-3
     anneal_lr: bool = True
     n_steps: int = 64
-    batch_size: int = 1536
+    batch_size: int = 3072
     n_epochs: int = 10
     gamma: float = 0.99
     gae_lambda: float = 0.95
@@ -492,11 +496,11 @@ def check_config(config: AggregatedPPOConfig) -> FenceModel:
             raise ParameterError(name, f"{name} must be an integer in [1, {high}], "
                                        f"got {value!r}")
 
-    for name, high in (("num_fences", 65_536), ("max_cycles", 10**9),
+    for name, most in (("num_fences", 65_536), ("max_cycles", 10**9),
                        ("total_timesteps", 10**11), ("n_steps", 1 << 20),
                        ("batch_size", 1 << 24), ("n_epochs", 1000), ("torch_threads", 256),
                        ("refresh_every", 10**9)):
-        positive_int(name, high)
+        positive_int(name, most)
     if isinstance(config.seed, bool) or not isinstance(config.seed, int) \
             or not 0 <= config.seed < 2**32:
         raise ParameterError("seed", f"seed must be an integer in [0, 2**32 - 1], "
