@@ -25,7 +25,12 @@ from agents.aggregated_ppo import (  # noqa: E402
     train_aggregated,
 )
 from agents.base import state_observations  # noqa: E402
-from agents.learned import LearnedPolicy, build_policy, save_policy  # noqa: E402
+from agents.learned import (  # noqa: E402
+    LearnedPolicy,
+    build_policy,
+    save_policy,
+    set_initial_straight,
+)
 from analytic.errors import ParameterError  # noqa: E402
 from analytic.model import DEFAULT_FENCE  # noqa: E402
 
@@ -200,3 +205,29 @@ def test_light_imports():
     out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True,
                          check=True)
     assert out.stdout.strip() == "[]"
+
+
+def test_torch_engine_takes_the_numpy_engines_steps():
+    """The autograd engine (the one that runs on cuda) and the numpy engine agree: one update."""
+    one = {**SHORT, "total_timesteps": 8 * 3 * 32, "anneal_lr": False}  # (else lr 0, as SB3)
+    numpy_run = train_aggregated(AggregatedPPOConfig(**one, engine="numpy"))
+    torch_run = train_aggregated(AggregatedPPOConfig(**one, engine="torch"))
+    torch.manual_seed(AggregatedPPOConfig().seed)  # the trainer's initial network
+    initial = build_policy(SECTION, 32, 1)
+    set_initial_straight(initial, 0.95)
+    start = initial.state_dict()
+    moved = 0.0
+    for (name, a), b in zip(numpy_run.policy.state_dict().items(),
+                            torch_run.policy.state_dict().values(), strict=True):
+        np.testing.assert_allclose(a.numpy(), b.numpy(), atol=1e-4, err_msg=name)
+        moved = max(moved, float((a - start[name]).abs().max()))
+    assert moved > 1e-3  # the update did move the weights
+
+
+def test_strike_episodes_run_and_are_not_bootstrapped():
+    """Against the timed intruder in strike episodes (terminal, not truncated, episodes)."""
+    result = train_aggregated(AggregatedPPOConfig(**SHORT, intruder="full_knowledge_timed",
+                                                  episodes="strike", gamma=1.0,
+                                                  gae_lambda=1.0, ent_coef=0.0))
+    assert result.updates == 3 and set(result.exact) >= {"full_knowledge_timed"}
+    assert result.history[-1]["intruders"] > 0  # strikes were played and finished
