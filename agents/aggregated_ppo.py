@@ -63,8 +63,9 @@ __all__ = ["DEVICES", "AggregatedBatch", "AggregatedPPOConfig", "AggregatedResul
 #: where the network may run
 DEVICES: tuple[str, ...] = ("cpu", "cuda", "auto")
 #: how the gradient steps are computed: a hand-written float64 backward pass in numpy (CPU
-#: only; on the tiny network torch's per-call overhead dominates), or torch autograd (any device)
-ENGINES: tuple[str, ...] = ("numpy", "torch")
+#: only; on the tiny network torch's per-call overhead dominates), torch autograd (any
+#: device), or auto: numpy on the CPU, torch on a GPU
+ENGINES: tuple[str, ...] = ("auto", "numpy", "torch")
 #: SB3's PPO constants that train.py does not change
 MAX_GRAD_NORM = 0.5
 ADAM_EPS = 1e-5
@@ -115,7 +116,7 @@ class AggregatedPPOConfig:
     num_layers: int = 1
     seed: int = 1
     device: str = "cpu"
-    engine: str = "numpy"
+    engine: str = "auto"
     torch_threads: int = 1
     refresh_every: int = 1
 
@@ -639,7 +640,7 @@ def _train(config: AggregatedPPOConfig, model: FenceModel,
     set_initial_straight(policy, config.init_straight)
     index = _ObservationIndex(section, venv)
     engine: _NumpyEngine | _TorchEngine
-    if config.engine == "numpy" and device == "cpu":
+    if config.engine == "numpy" or (config.engine == "auto" and device == "cpu"):
         engine = _NumpyEngine(policy, index.table)
     else:
         engine = _TorchEngine(policy, index.table, device)

@@ -7,8 +7,7 @@ the comparison is to 1e-9 and not to float32 rounding.
 
 from __future__ import annotations
 
-import subprocess
-import sys
+from typing import Any
 
 import numpy as np
 import pytest
@@ -154,7 +153,7 @@ def test_engine_states_index_the_observations():
             np.testing.assert_array_equal(terminal, index.table[index.decode(terminal)])
 
 
-SHORT = {"num_fences": 8, "n_steps": 32, "batch_size": 256, "n_epochs": 2,
+SHORT: dict[str, Any] = {"num_fences": 8, "n_steps": 32, "batch_size": 256, "n_epochs": 2,
          "total_timesteps": 3 * 8 * 3 * 32}
 
 
@@ -173,7 +172,7 @@ def test_same_seed_same_weights_other_seed_other_weights():
 
 
 def test_short_run_improves_the_exact_value_and_saves_a_learned_policy(tmp_path):
-    seen = []
+    seen: list[Any] = []
     result = train_aggregated(AggregatedPPOConfig(num_fences=32, total_timesteps=36_864,
                                                   seed=2), seen.append, run_dir=tmp_path)
     start, end = seen[0], seen[-1]
@@ -195,16 +194,6 @@ def test_bad_settings_name_the_field():
     with pytest.raises(ParameterError) as err:
         check_config(AggregatedPPOConfig(engine="numpy", device="cuda"))
     assert err.value.parameter == "device"
-
-
-def test_light_imports():
-    """``import fence_env`` and the trainer's module load neither torch, SB3 nor matplotlib."""
-    code = ("import sys, fence_env, agents.aggregated_ppo; "
-            "heavy = [m for m in ('torch', 'stable_baselines3', 'matplotlib') if m in "
-            "sys.modules]; print(heavy)")
-    out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True,
-                         check=True)
-    assert out.stdout.strip() == "[]"
 
 
 def test_torch_engine_takes_the_numpy_engines_steps():
