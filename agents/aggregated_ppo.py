@@ -142,6 +142,24 @@ class AggregatedResult:
     history: list[dict[str, Any]] = field(default_factory=list)
 
 
+@dataclass
+class AggregatedStart:
+    """Where a resumed run continues: its network (weights loaded), steps, updates and curve.
+
+    Adam's moments are not kept in a checkpoint: a resumed run restarts them (its first steps
+    are bias-corrected as at the start).
+    """
+
+    policy: ActorCriticPolicy
+    timesteps: int = 0
+    updates: int = 0
+    history: list[dict[str, Any]] = field(default_factory=list)
+
+
+#: called with (policy, timesteps, updates, history) to write a checkpoint
+SaveCheckpoint = Callable[["ActorCriticPolicy", int, int, list[dict[str, Any]]], None]
+
+
 @dataclass(frozen=True)
 class AggregatedBatch:
     """One minibatch grouped by (state, action, sign of normalised advantage).
@@ -590,7 +608,9 @@ class _ObservationIndex:
 # ----------------------------------------------------------------------------- training
 def train_aggregated(config: AggregatedPPOConfig,
                      on_update: Callable[[UpdateInfo], None] | None = None,
-                     run_dir: Path | None = None) -> AggregatedResult:
+                     run_dir: Path | None = None, start: AggregatedStart | None = None,
+                     save: SaveCheckpoint | None = None,
+                     checkpoint_every: int = 0) -> AggregatedResult:
     """Train one shared patrol policy with aggregated PPO; reproducible for one seed.
 
     Parameters
@@ -601,6 +621,12 @@ def train_aggregated(config: AggregatedPPOConfig,
     run_dir : Path, optional
         Reported as ``UpdateInfo.run_dir`` (this function writes nothing; the CLI saves the
         policy). Default: the current folder.
+    start : AggregatedStart, optional
+        Continue a stopped run (``config.total_timesteps`` counts the whole run; the random
+        streams start from ``seed + timesteps``, as ``train.py``'s resumed parts do).
+    save : callable, optional
+        Writes a checkpoint: called every ``checkpoint_every`` robot-steps (0: never) and when
+        an exception (Ctrl-C, or one raised by ``on_update``) stops training after progress.
 
     Returns
     -------
@@ -612,13 +638,16 @@ def train_aggregated(config: AggregatedPPOConfig,
     threads = th.get_num_threads()
     th.set_num_threads(config.torch_threads)
     try:
-        return _train(config, model, on_update, (run_dir or Path()).resolve())
+        return _train(config, model, on_update, (run_dir or Path()).resolve(), start, save,
+                      checkpoint_every)
     finally:
         th.set_num_threads(threads)
 
 
 def _train(config: AggregatedPPOConfig, model: FenceModel,
-           on_update: Callable[[UpdateInfo], None] | None, run_dir: Path) -> AggregatedResult:
+           on_update: Callable[[UpdateInfo], None] | None, run_dir: Path,
+           start: AggregatedStart | None, save: SaveCheckpoint | None,
+           checkpoint_every: int) -> AggregatedResult:
     import torch as th
 
     from agents.exact import all_intruder_values
@@ -628,16 +657,23 @@ def _train(config: AggregatedPPOConfig, model: FenceModel,
     start_time = time.perf_counter()
     section = model.section
     device = resolve_device(config.device)
-    th.manual_seed(config.seed)
-    rng = np.random.default_rng(config.seed)
+    timesteps = start.timesteps if start is not None else 0
+    updates = start.updates if start is not None else 0
+    history: list[dict[str, Any]] = list(start.history) if start is not None else []
+    seed = (config.seed + timesteps) % 2**32  # a resumed part gets a fresh stream
+    th.manual_seed(seed)
+    rng = np.random.default_rng(seed)
     venv = FenceVecEnv(model, num_fences=config.num_fences, intruder=config.intruder,
                        attack_rate=config.attack_rate, max_cycles=config.max_cycles,
                        defender_policy=0.5, reward_mode=config.reward_mode,
-                       intruder_scope=config.intruder_scope, seed=config.seed,
+                       intruder_scope=config.intruder_scope, seed=seed,
                        reward_centering=config.reward_centering, episodes=config.episodes,
                        strike_temperature=config.strike_temperature)
-    policy = build_policy(section, config.hidden_size, config.num_layers)
-    set_initial_straight(policy, config.init_straight)
+    if start is not None:
+        policy = start.policy
+    else:
+        policy = build_policy(section, config.hidden_size, config.num_layers)
+        set_initial_straight(policy, config.init_straight)
     index = _ObservationIndex(section, venv)
     engine: _NumpyEngine | _TorchEngine
     if config.engine == "numpy" or (config.engine == "auto" and device == "cpu"):
@@ -647,8 +683,7 @@ def _train(config: AggregatedPPOConfig, model: FenceModel,
     num_states = index.table.shape[0]
     n_envs, n_steps = venv.num_envs, config.n_steps
     batch_size = min(config.batch_size, n_steps * n_envs)
-    history: list[dict[str, Any]] = []
-    timesteps = updates = 0
+    done_before = timesteps
 
     def point(refresh: bool) -> UpdateInfo:
         engine.sync()
@@ -662,67 +697,81 @@ def _train(config: AggregatedPPOConfig, model: FenceModel,
                           mean_reward=float(stats["mean_reward"]),
                           straight_table=table.tolist(), intruder=config.intruder,
                           exact=dict(values))
-        history.append({"timesteps": timesteps, "update": updates, **stats,
-                        **{f"exact_{name}": value for name, value in values.items()}})
+        if not (history and history[-1].get("timesteps") == timesteps):
+            # (a resumed run starts where its curve ended: no second point for that step)
+            history.append({"timesteps": timesteps, "update": updates, **stats,
+                            **{f"exact_{name}": value for name, value in values.items()}})
         if on_update is not None:
             on_update(info)
         return info
 
-    info = point(refresh=True)
-    venv.seed(config.seed)
+    venv.seed(seed)
     venv.reset()
     last_states = index.states()
     last_starts = np.ones(n_envs, dtype=np.float32)
-    while timesteps < config.total_timesteps:
-        if config.episodes == "strike":  # anneal the strike starts to the hard minimum
-            venv.strike_temperature = config.strike_temperature * max(
-                0.0, 1.0 - timesteps / config.total_timesteps)
-        log_prob_table, value_table = engine.tables()
-        straight = np.exp(log_prob_table[:, 0])
-        states = np.zeros((n_steps, n_envs), dtype=np.int64)
-        actions = np.zeros((n_steps, n_envs), dtype=np.int64)
-        rewards = np.zeros((n_steps, n_envs), dtype=np.float32)
-        starts = np.zeros((n_steps, n_envs), dtype=np.float32)
-        dones = np.zeros(n_envs, dtype=bool)
-        for step in range(n_steps):
-            action = (rng.random(n_envs) >= straight[last_states]).astype(np.int64)
-            venv.step_async(action)
-            _obs, reward, dones, infos = venv.step_wait()
-            timesteps += n_envs
-            reward = np.asarray(reward, dtype=np.float32).copy()
-            if dones.any():
-                truncated = np.array([bool(i.get("TimeLimit.truncated", False))
-                                      for i in infos])
-                if truncated.any():
-                    terminal = np.stack([infos[i]["terminal_observation"]
-                                         for i in np.flatnonzero(truncated)])
-                    reward[truncated] += np.float32(config.gamma) * value_table[
-                        index.decode(terminal)]
-            states[step], actions[step], rewards[step] = last_states, action, reward
-            starts[step] = last_starts
-            last_states = index.states()
-            last_starts = dones.astype(np.float32)
-        values = value_table[states]
-        advantages, returns = gae(rewards, values, starts, value_table[last_states],
-                                  dones.astype(np.float32), config.gamma, config.gae_lambda)
-        progress_remaining = 1.0 - timesteps / config.total_timesteps
-        lr = config.learning_rate * progress_remaining if config.anneal_lr \
-            else config.learning_rate
-        # SB3 flattens (n_steps, n_envs) env-major; the permutation makes the order moot.
-        flat_states, flat_actions = states.T.reshape(-1), actions.T.reshape(-1)
-        flat_adv, flat_ret = advantages.T.reshape(-1), returns.T.reshape(-1)
-        total = flat_states.size
-        for _epoch in range(config.n_epochs):
-            order = rng.permutation(total)
-            for begin in range(0, total, batch_size):
-                pick = order[begin:begin + batch_size]
-                batch = aggregate_minibatch(flat_states[pick], flat_actions[pick],
-                                            flat_adv[pick], flat_ret[pick], log_prob_table,
-                                            num_states)
-                engine.step(batch, lr, config.clip_range, config.ent_coef, config.vf_coef)
-        updates += 1
-        last_update = timesteps >= config.total_timesteps
-        info = point(refresh=last_update or updates % config.refresh_every == 0)
+    next_save = (timesteps // checkpoint_every + 1) * checkpoint_every if checkpoint_every \
+        else None
+    try:
+        info = point(refresh=True)
+        while timesteps < config.total_timesteps:
+            if config.episodes == "strike":  # anneal the strike starts to the hard minimum
+                venv.strike_temperature = config.strike_temperature * max(
+                    0.0, 1.0 - timesteps / config.total_timesteps)
+            log_prob_table, value_table = engine.tables()
+            straight = np.exp(log_prob_table[:, 0])
+            states = np.zeros((n_steps, n_envs), dtype=np.int64)
+            actions = np.zeros((n_steps, n_envs), dtype=np.int64)
+            rewards = np.zeros((n_steps, n_envs), dtype=np.float32)
+            starts = np.zeros((n_steps, n_envs), dtype=np.float32)
+            dones = np.zeros(n_envs, dtype=bool)
+            for step in range(n_steps):
+                action = (rng.random(n_envs) >= straight[last_states]).astype(np.int64)
+                venv.step_async(action)
+                _obs, reward, dones, infos = venv.step_wait()
+                timesteps += n_envs
+                reward = np.asarray(reward, dtype=np.float32).copy()
+                if dones.any():
+                    truncated = np.array([bool(i.get("TimeLimit.truncated", False))
+                                          for i in infos])
+                    if truncated.any():
+                        terminal = np.stack([infos[i]["terminal_observation"]
+                                             for i in np.flatnonzero(truncated)])
+                        reward[truncated] += np.float32(config.gamma) * value_table[
+                            index.decode(terminal)]
+                states[step], actions[step], rewards[step] = last_states, action, reward
+                starts[step] = last_starts
+                last_states = index.states()
+                last_starts = dones.astype(np.float32)
+            values = value_table[states]
+            advantages, returns = gae(rewards, values, starts, value_table[last_states],
+                                      dones.astype(np.float32), config.gamma, config.gae_lambda)
+            progress_remaining = 1.0 - timesteps / config.total_timesteps
+            lr = config.learning_rate * progress_remaining if config.anneal_lr \
+                else config.learning_rate
+            # SB3 flattens (n_steps, n_envs) env-major; the permutation makes the order moot.
+            flat_states, flat_actions = states.T.reshape(-1), actions.T.reshape(-1)
+            flat_adv, flat_ret = advantages.T.reshape(-1), returns.T.reshape(-1)
+            total = flat_states.size
+            for _epoch in range(config.n_epochs):
+                order = rng.permutation(total)
+                for begin in range(0, total, batch_size):
+                    pick = order[begin:begin + batch_size]
+                    batch = aggregate_minibatch(flat_states[pick], flat_actions[pick],
+                                                flat_adv[pick], flat_ret[pick], log_prob_table,
+                                                num_states)
+                    engine.step(batch, lr, config.clip_range, config.ent_coef, config.vf_coef)
+            updates += 1
+            last_update = timesteps >= config.total_timesteps
+            info = point(refresh=last_update or updates % config.refresh_every == 0)
+            if save is not None and next_save is not None and timesteps >= next_save:
+                engine.sync()
+                save(policy, timesteps, updates, history)
+                next_save += checkpoint_every
+    except BaseException:
+        if save is not None and timesteps > done_before:  # keep what was learned
+            engine.sync()
+            save(policy, timesteps, updates, history)
+        raise
     engine.sync()
     policy.set_training_mode(False)
     return AggregatedResult(policy=policy, section=section, exact_value=info.exact_value,

@@ -220,3 +220,18 @@ def test_strike_episodes_run_and_are_not_bootstrapped():
                                                   gae_lambda=1.0, ent_coef=0.0))
     assert result.updates == 3 and set(result.exact) >= {"full_knowledge_timed"}
     assert result.history[-1]["intruders"] > 0  # strikes were played and finished
+
+
+def test_resume_continues_steps_and_curve_and_checkpoints_are_written():
+    from agents.aggregated_ppo import AggregatedStart
+
+    saved: list[tuple[int, int]] = []
+    first = train_aggregated(AggregatedPPOConfig(**{**SHORT, "total_timesteps": 2 * 768}),
+                             save=lambda _p, steps, updates, _h: saved.append((steps, updates)),
+                             checkpoint_every=768)
+    assert saved == [(768, 1), (1536, 2)]
+    resumed = train_aggregated(
+        AggregatedPPOConfig(**{**SHORT, "total_timesteps": 4 * 768}),
+        start=AggregatedStart(first.policy, first.timesteps, first.updates, first.history))
+    assert (resumed.timesteps, resumed.updates) == (4 * 768, 4)
+    assert [p["timesteps"] for p in resumed.history] == [0, 768, 1536, 2304, 3072]
