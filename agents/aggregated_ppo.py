@@ -541,9 +541,9 @@ def check_config(config: AggregatedPPOConfig) -> FenceModel:
             bracket = "(" if open_low else "["
             raise ParameterError(name, f"{name} must be a number in {bracket}{low:g}, "
                                        f"{high:g}], got {number!r}")
-    if not 0.0 < config.init_straight < 1.0:
-        raise ParameterError("init_straight", f"init_straight must be in (0, 1), got "
-                                              f"{config.init_straight!r}")
+    if not (config.init_straight == 0.0 or 0.0 < config.init_straight < 1.0):
+        raise ParameterError("init_straight", f"init_straight must be in (0, 1) (or 0: SB3's "
+                                              f"initialisation), got {config.init_straight!r}")
     if config.intruder not in INTRUDERS:
         raise ParameterError("intruder", f"intruder must be one of {INTRUDERS}, got "
                                          f"{config.intruder!r}")
@@ -673,7 +673,8 @@ def _train(config: AggregatedPPOConfig, model: FenceModel,
         policy = start.policy
     else:
         policy = build_policy(section, config.hidden_size, config.num_layers)
-        set_initial_straight(policy, config.init_straight)
+        if config.init_straight:  # 0: SB3's initialisation (about 0.5 everywhere)
+            set_initial_straight(policy, config.init_straight)
     index = _ObservationIndex(section, venv)
     engine: _NumpyEngine | _TorchEngine
     if config.engine == "numpy" or (config.engine == "auto" and device == "cpu"):
