@@ -12,9 +12,10 @@ wall-clock seconds from the trainer's call until the share first reached 99% and
 never), the final share and the total time; then, per scenario, the medians side by side and
 the ratios SB3 / aggregated. Trainers:
 
-* ``sb3``: ``train.train`` at ``train.py``'s defaults (no report, run folder in a temporary
-  folder that is removed), Stable-Baselines3's PPO, the reference;
-* ``aggregated``: :func:`agents.aggregated_ppo.train_aggregated` at its defaults.
+* ``sb3``: ``agents.training.patrol.train`` with ``algorithm="sb3-ppo"`` and otherwise
+  ``train.py``'s defaults (no report, run folder in a temporary folder that is removed),
+  Stable-Baselines3's PPO, the reference and ``train.py``'s default before issue 24;
+* ``aggregated``: :func:`agents.training.aggregated.train_aggregated` at its defaults.
 
 Both are timed with torch, SB3 and the numba kernels already loaded (one warm-up), so the
 times are the training itself. The full benchmark (six scenarios, three seeds, SB3 at 1,000,000
@@ -35,8 +36,8 @@ from dataclasses import fields
 from pathlib import Path
 from typing import Any
 
-from agents.aggregated_ppo import AggregatedPPOConfig, train_aggregated
 from agents.training import UpdateInfo
+from agents.training.aggregated import AggregatedPPOConfig, train_aggregated
 from fence_patrol.experiments.scenarios import get_scenario, optimum_value
 
 #: the default fence and five scenarios of the suite (one change each: turn cost, sensors,
@@ -71,7 +72,7 @@ def _curve_recorder(optimum: float) -> tuple[list[tuple[float, int, float]],
 
 def run_sb3(scenario: Any, intruder: str, seed: int, budget: int, optimum: float
             ) -> dict[str, Any]:
-    import train
+    from agents.training import patrol as train
 
     curve, record, begin = _curve_recorder(optimum)
     runs = tempfile.mkdtemp(prefix="bench_ttq_")
@@ -80,7 +81,7 @@ def run_sb3(scenario: Any, intruder: str, seed: int, budget: int, optimum: float
                           tau=scenario.tau, penetration_time=scenario.penetration_time,
                           p_detect=scenario.p_detect, topology=scenario.topology,
                           intruder=intruder, seed=seed, evaluate=False, progress_bar=False,
-                          runs_dir=runs, total_timesteps=budget)
+                          runs_dir=runs, total_timesteps=budget, algorithm="sb3-ppo")
         begin()
         train.train(args, record)
     finally:
@@ -117,8 +118,8 @@ def _warm_up() -> None:
     """Load torch, SB3 and the numba kernels outside the timings."""
     import stable_baselines3  # noqa: F401
 
-    import train  # noqa: F401
     from agents.exact import all_intruder_values
+    from agents.training import patrol  # noqa: F401
     from analytic.model import DEFAULT_FENCE
 
     all_intruder_values(DEFAULT_FENCE.section, 0.9)

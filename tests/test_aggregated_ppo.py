@@ -14,7 +14,14 @@ import pytest
 
 torch = pytest.importorskip("torch")
 
-from agents.aggregated_ppo import (  # noqa: E402
+from agents.base import state_observations  # noqa: E402
+from agents.learned import (  # noqa: E402
+    LearnedPolicy,
+    build_policy,
+    save_policy,
+    set_initial_straight,
+)
+from agents.training.aggregated import (  # noqa: E402
     AggregatedPPOConfig,
     _Layers,
     aggregate_minibatch,
@@ -22,13 +29,6 @@ from agents.aggregated_ppo import (  # noqa: E402
     check_config,
     gae,
     train_aggregated,
-)
-from agents.base import state_observations  # noqa: E402
-from agents.learned import (  # noqa: E402
-    LearnedPolicy,
-    build_policy,
-    save_policy,
-    set_initial_straight,
 )
 from analytic.errors import ParameterError  # noqa: E402
 from analytic.model import DEFAULT_FENCE  # noqa: E402
@@ -137,7 +137,7 @@ def test_gae_equals_sb3_rollout_buffer():
 
 
 def test_engine_states_index_the_observations():
-    from agents.aggregated_ppo import _ObservationIndex
+    from agents.training.aggregated import _ObservationIndex
     from agents.vec_env import FenceVecEnv
 
     venv = FenceVecEnv(DEFAULT_FENCE, num_fences=4, intruder="random", max_cycles=3, seed=0)
@@ -223,7 +223,7 @@ def test_strike_episodes_run_and_are_not_bootstrapped():
 
 
 def test_resume_continues_steps_and_curve_and_checkpoints_are_written():
-    from agents.aggregated_ppo import AggregatedStart
+    from agents.training.aggregated import AggregatedStart
 
     saved: list[tuple[int, int]] = []
     first = train_aggregated(AggregatedPPOConfig(**{**SHORT, "total_timesteps": 2 * 768}),

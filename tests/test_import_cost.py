@@ -22,7 +22,7 @@ def _heavy_after(code: str) -> str:
 
 def test_light_entry_points_load_no_heavy_package():
     """All three in one interpreter (one start-up): the union of what they load."""
-    code = ("import fence_env\nimport agents.aggregated_ppo\n"
+    code = ("import fence_env\nimport agents.training.aggregated\n"
             "import contextlib, io\nfrom fence_patrol.cli import main\n"
             "with contextlib.redirect_stdout(io.StringIO()), contextlib.suppress(SystemExit):\n"
             "    main(['--help'])")

@@ -190,12 +190,32 @@ def test_default_num_fences_keeps_about_96_sub_environments() -> None:
         [96, 48, 32, 24, 12, 1, 1]
     assert [train.default_num_fences(k, "strike") for k in (1, 2, 3, 4, 8, 96, 200)] == \
         [32, 32, 32, 24, 12, 1, 1]
-    plan = train.prepare(train.Args(num_segments=64, num_robots=8, num_fences=0))
+    sb3 = "sb3-ppo"
+    plan = train.prepare(train.Args(num_segments=64, num_robots=8, num_fences=0, algorithm=sb3))
     assert plan.args.num_fences == 12
-    assert train.prepare(train.Args(num_segments=8, num_robots=1)).args.num_fences == 96
+    assert train.prepare(train.Args(num_segments=8, num_robots=1,
+                                    algorithm=sb3)).args.num_fences == 96
     assert train.prepare(train.Args(num_segments=8, num_robots=1,
                                     intruder="full_knowledge_timed")).args.num_fences == 32
     assert train.prepare(train.Args(num_fences=5)).args.num_fences == 5  # given: kept
+    # aggregated PPO (the automatic choice against full_knowledge) aims at 192
+    assert train.prepare(train.Args(num_segments=64, num_robots=8)).args.num_fences == 24
+
+
+def test_algorithm_auto_picks_aggregated_ppo_for_random_and_full_knowledge() -> None:
+    picks = {intruder: train.prepare(train.Args(intruder=intruder)).args.algorithm
+             for intruder in ("random", "full_knowledge", "full_knowledge_timed",
+                              "partial_knowledge", "blind")}
+    assert picks == {"random": "aggregated-ppo", "full_knowledge": "aggregated-ppo",
+                     "full_knowledge_timed": "sb3-ppo", "partial_knowledge": "sb3-ppo",
+                     "blind": "sb3-ppo"}
+    aggregated = train.Args(algorithm="aggregated-ppo")
+    assert train.ppo_step_settings(aggregated) == (3e-3, 3072)
+    assert train.ppo_step_settings(train.Args(algorithm="sb3-ppo")) == (1e-3, 1536)
+    assert train.ppo_step_settings(train.Args(algorithm="sb3-ppo", learning_rate=2e-3,
+                                              batch_size=64)) == (2e-3, 64)  # given: kept
+    with pytest.raises(ParameterError, match="algorithm"):
+        train.check_args(train.Args(algorithm="ppo"))
 
 
 def test_exploration_defaults_by_episode_kind() -> None:

@@ -146,19 +146,26 @@ class Args:
     num_fences: int = field(default=0, metadata={
         "help": "fence copies simulated in parallel (sub-environments = fences x robots); 0: "
                 "automatic, ceil(96 / k) (about 96 sub-environments for every k), or "
-                "min(32, ceil(96 / k)) in strike episodes"})
+                "min(32, ceil(96 / k)) in strike episodes; with aggregated-ppo ceil(192 / k)"})
     max_cycles: int = field(default=512, metadata={
         "help": "episode length in steps (episodes are truncated, never terminated)"})
     # --- PPO
+    algorithm: str = field(default="auto", metadata={
+        "help": "sb3-ppo: Stable-Baselines3's PPO (the reference); aggregated-ppo: the same PPO "
+                "with the network evaluated once per distinct observation "
+                "(agents.training.aggregated, docs/training.md); auto: aggregated-ppo against "
+                "the random and full_knowledge intruders, sb3-ppo otherwise"})
     total_timesteps: int = field(default=0, metadata={
         "help": "robot-steps to train for (summed over all sub-environments); 0: the default "
                 "budget of the intruder model (agents.training.patrol.DEFAULT_BUDGET)"})
-    learning_rate: float = field(default=1e-3, metadata={"help": "Adam learning rate"})
+    learning_rate: float = field(default=0.0, metadata={
+        "help": "Adam learning rate; 0: automatic, 1e-3 (sb3-ppo) or 3e-3 (aggregated-ppo)"})
     anneal_lr: bool = field(default=True, metadata={
         "help": "decay the learning rate linearly to 0 over the run"})
     n_steps: int = field(default=64, metadata={"help": "rollout steps per sub-environment"})
-    batch_size: int = field(default=1536, metadata={
-        "help": "minibatch size (at most n_steps x sub-environments)"})
+    batch_size: int = field(default=0, metadata={
+        "help": "minibatch size (at most n_steps x sub-environments); 0: automatic, 1536 "
+                "(sb3-ppo) or 3072 (aggregated-ppo)"})
     n_epochs: int = field(default=10, metadata={"help": "passes over each rollout"})
     gamma: float = field(default=0.0, metadata={
         "help": "discount factor; 0: automatic, 0.99, or 1 in strike episodes (whose return is "
@@ -280,8 +287,40 @@ REPORT_OPTIMIZE_SEED = DEFAULT_OPTIMIZE_SEED
 DEFAULT_SUB_ENVIRONMENTS = 96
 
 
-def default_num_fences(num_robots: int, episodes: str = "arrivals") -> int:
+#: the trainers of ``--algorithm`` (``auto`` picks one by intruder, :func:`algorithm_of`)
+ALGORITHMS: tuple[str, ...] = ("auto", "sb3-ppo", "aggregated-ppo")
+#: intruders that ``--algorithm auto`` trains with aggregated PPO in arrival episodes (where
+#: docs/benchmarks.md measured it to the same final share in less time)
+AGGREGATED_INTRUDERS: tuple[str, ...] = ("random", "full_knowledge")
+#: ``--learning-rate 0`` and ``--batch-size 0`` per algorithm (aggregated PPO's were tuned on
+#: the default fence: docs/training.md, The aggregated trainer)
+DEFAULT_STEP_SETTINGS: dict[str, tuple[float, int]] = {"sb3-ppo": (1e-3, 1536),
+                                                       "aggregated-ppo": (3e-3, 3072)}
+#: sub-environments aggregated PPO's ``--num-fences 0`` aims at (its engine cost per step is
+#: mostly fixed, so more robots per step are cheaper per sample)
+AGGREGATED_SUB_ENVIRONMENTS = 192
+
+
+def algorithm_of(args: Args) -> str:
+    """The trainer of a run: ``args.algorithm``, or for ``auto`` aggregated PPO in arrival
+    episodes against :data:`AGGREGATED_INTRUDERS` and SB3's PPO otherwise."""
+    if args.algorithm != "auto":
+        return args.algorithm
+    arrivals = episode_kind(args) == "arrivals"
+    return "aggregated-ppo" if arrivals and args.intruder in AGGREGATED_INTRUDERS else "sb3-ppo"
+
+
+def ppo_step_settings(args: Args) -> tuple[float, int]:
+    """``(learning_rate, batch_size)`` of a run: the flags, or for 0 the algorithm's default."""
+    learning_rate, batch_size = DEFAULT_STEP_SETTINGS[algorithm_of(args)]
+    return args.learning_rate or learning_rate, args.batch_size or batch_size
+
+
+def default_num_fences(num_robots: int, episodes: str = "arrivals",
+                       algorithm: str = "sb3-ppo") -> int:
     """The fences ``--num-fences 0`` stands for: ``ceil(96 / k)``, in strike episodes capped at 32.
+
+    With aggregated PPO ``ceil(192 / k)`` (:data:`AGGREGATED_SUB_ENVIRONMENTS`).
 
     The budget counts robot-steps over all sub-environments, so a fixed number of fences would
     buy fewer, larger PPO updates with more robots per fence (8 robots x 32 fences: 6 updates of
@@ -291,6 +330,8 @@ def default_num_fences(num_robots: int, episodes: str = "arrivals") -> int:
     full-knowledge intruder differs from the sweep (``k1`` stayed at the sweep, 96 fences beat
     FindP). Strike episodes keep the cap of 32 fences they were measured with.
     """
+    if algorithm == "aggregated-ppo":
+        return max(1, math.ceil(AGGREGATED_SUB_ENVIRONMENTS / num_robots))
     fences = math.ceil(DEFAULT_SUB_ENVIRONMENTS / num_robots)
     return max(1, min(32, fences) if episodes == "strike" else fences)
 
@@ -343,7 +384,7 @@ def exploration(args: Args) -> tuple[float, float | None]:
 LIMITS: dict[str, tuple[int, int]] = {
     "num_segments": (1, 65_536), "num_robots": (1, 1024), "tau": (0, 64),
     "penetration_time": (1, 1024), "num_fences": (0, 65_536), "max_cycles": (1, 10**9),
-    "total_timesteps": (0, 10**11), "n_steps": (1, 1 << 20), "batch_size": (1, 1 << 24),
+    "total_timesteps": (0, 10**11), "n_steps": (1, 1 << 20), "batch_size": (0, 1 << 24),
     "n_epochs": (1, 1000), "hidden_size": (1, MAX_HIDDEN_SIZE), "num_layers": (0, MAX_NUM_LAYERS),
     "torch_threads": (1, 256), "refresh_every": (1, 10**9), "checkpoint_every": (1, 10**11),
     "seed": (0, 2**32 - 1), "mc_fences": (1, 10**6), "mc_steps": (1, 10**6),
@@ -448,6 +489,7 @@ def _resume_args(given: dict[str, Any]) -> Args:
         if name in saved and saved[name] == default:
             del saved[name]
     saved.setdefault("timed_episodes", "arrivals")  # runs made before strike episodes
+    saved.setdefault("algorithm", "sb3-ppo")  # runs made before --algorithm
     before_exploration = "init_straight" not in saved  # a run of an earlier version
     unknown = sorted(set(saved) - set(_FIELDS))
     if unknown:
@@ -534,7 +576,11 @@ def check_args(args: Args) -> None:
         raise ParameterError("intruder_scope", f"intruder_scope must be one of {SCOPES}, "
                                                f"got {args.intruder_scope!r}")
     _check_finite("attack_rate", args.attack_rate, 0.0, 1.0, open_low=True)
-    _check_finite("learning_rate", args.learning_rate, 0.0, 1.0, open_low=True)
+    if args.learning_rate != 0:  # 0: automatic
+        _check_finite("learning_rate", args.learning_rate, 0.0, 1.0, open_low=True)
+    if args.algorithm not in ALGORITHMS:
+        raise ParameterError("algorithm", f"algorithm must be one of {ALGORITHMS}, "
+                                          f"got {args.algorithm!r}")
     _check_finite("gamma", args.gamma, 0.0, 1.0, open_low=False)
     _check_finite("gae_lambda", args.gae_lambda, 0.0, 1.0, open_low=False)
     _check_finite("clip_range", args.clip_range, 0.0, 10.0, open_low=True)
@@ -629,9 +675,12 @@ def prepare(args: Args) -> _Plan:
         Naming the setting (or ``resume`` for a bad run folder), one-line message.
     """
     args = _resolve(args)
+    if args.algorithm == "auto" and args.intruder != "all":  # the run records its trainer
+        args = dataclasses.replace(args, algorithm=algorithm_of(args))
     if args.num_fences == 0 and isinstance(args.num_robots, int) and args.num_robots >= 1:
         args = dataclasses.replace(args, num_fences=default_num_fences(
-            args.num_robots, episode_kind(args)))
+            args.num_robots, episode_kind(args),
+            algorithm_of(args) if args.algorithm in ALGORITHMS else "sb3-ppo"))
     check_args(args)
     if args.total_timesteps == 0 and args.intruder != "all":
         args = dataclasses.replace(args, total_timesteps=default_budget(args.intruder))
@@ -709,7 +758,8 @@ def train_plan(plan: _Plan, on_update: Callable[[UpdateInfo], None] | None = Non
         threads = torch.get_num_threads()
         torch.set_num_threads(args.torch_threads)
         try:
-            return _train(plan, on_update, pool, baselines, report)
+            trainer = _train_aggregated if algorithm_of(args) == "aggregated-ppo" else _train
+            return trainer(plan, on_update, pool, baselines, report)
         finally:
             torch.set_num_threads(threads)
     except BaseException:
@@ -754,11 +804,11 @@ def _train(plan: _Plan, on_update: Callable[[UpdateInfo], None] | None,
                        strike_temperature=args.strike_temperature)
     gamma, gae_lambda = discounting(args)
     ent_coef, init_straight = exploration(args)
-    lr: Any = LinearSchedule(args.learning_rate, 0.0, 1.0) if args.anneal_lr \
-        else args.learning_rate
+    learning_rate, batch_size = ppo_step_settings(args)
+    lr: Any = LinearSchedule(learning_rate, 0.0, 1.0) if args.anneal_lr else learning_rate
     arch = [args.hidden_size] * args.num_layers
     model = PPO("MlpPolicy", venv, learning_rate=lr, n_steps=args.n_steps,
-                batch_size=min(args.batch_size, args.n_steps * venv.num_envs),
+                batch_size=min(batch_size, args.n_steps * venv.num_envs),
                 n_epochs=args.n_epochs, gamma=gamma, gae_lambda=gae_lambda,
                 clip_range=args.clip_range, ent_coef=ent_coef, vf_coef=args.vf_coef,
                 policy_kwargs={"net_arch": {"pi": arch, "vf": list(arch)}}, seed=seed,
@@ -835,6 +885,130 @@ def _train(plan: _Plan, on_update: Callable[[UpdateInfo], None] | None,
     return TrainResult(run_dir=run_dir, exact_value=float(exact[args.intruder]),
                        straight_table=table.tolist(), config=dataclasses.asdict(args),
                        timesteps=int(model.num_timesteps), exact=dict(exact),
+                       evaluation=evaluation)
+
+
+# ----------------------------------------------------------------------------- aggregated PPO
+def _train_aggregated(plan: _Plan, on_update: Callable[[UpdateInfo], None] | None,
+                      pool: Executor | None = None, baselines: PendingBaselines | None = None,
+                      report: ReportWriter | None = None) -> TrainResult:
+    """:func:`_train` with :mod:`agents.training.aggregated` (``--algorithm aggregated-ppo``).
+
+    The same run folder as the SB3 path (config, checkpoints, TensorBoard scalars of the exact
+    values, model, metrics, the evaluation); a resumed run continues from the checkpoint's
+    network with fresh Adam moments.
+    """
+    from stable_baselines3.common.logger import configure
+
+    from agents.learned import build_policy, save_policy
+    from agents.runs import apply_checkpoint, save_checkpoint
+    from agents.training.aggregated import (
+        AggregatedPPOConfig,
+        AggregatedStart,
+        train_aggregated,
+    )
+
+    args = plan.args
+    fence = _fence(args)
+    section = fence.section
+    checkpoint = plan.checkpoint
+    done = checkpoint.timesteps if checkpoint is not None else 0
+    gamma, gae_lambda = discounting(args)
+    ent_coef, init_straight = exploration(args)
+    learning_rate, batch_size = ppo_step_settings(args)
+    config = AggregatedPPOConfig(
+        num_segments=args.num_segments, num_robots=args.num_robots, tau=args.tau,
+        penetration_time=args.penetration_time, p_detect=args.p_detect, topology=args.topology,
+        intruder=args.intruder, attack_rate=args.attack_rate, reward_mode=args.reward_mode,
+        intruder_scope=args.intruder_scope, episodes=episode_kind(args),
+        strike_temperature=args.strike_temperature, reward_centering=args.reward_centering,
+        num_fences=args.num_fences, max_cycles=args.max_cycles,
+        total_timesteps=args.total_timesteps, learning_rate=learning_rate,
+        anneal_lr=args.anneal_lr, n_steps=args.n_steps, batch_size=batch_size,
+        n_epochs=args.n_epochs, gamma=gamma, gae_lambda=gae_lambda,
+        clip_range=args.clip_range, ent_coef=ent_coef, vf_coef=args.vf_coef,
+        init_straight=init_straight or 0.0, hidden_size=args.hidden_size,
+        num_layers=args.num_layers, seed=args.seed, torch_threads=args.torch_threads,
+        refresh_every=args.refresh_every)
+    start = None
+    if checkpoint is not None:
+        policy = build_policy(section, args.hidden_size, args.num_layers)
+        apply_checkpoint(checkpoint, policy)
+        start = AggregatedStart(policy, checkpoint.timesteps, checkpoint.updates,
+                                list(checkpoint.history))
+    created = plan.run_dir is None
+    if plan.run_dir is None:
+        run_dir = create_run_dir(args.runs_dir, args.run_name,
+                                 f"{env_name(args)}__{args.intruder}__{args.seed}")
+    else:
+        run_dir = plan.run_dir
+        clean_run_dir(run_dir)
+    saved = {"count": 0}
+
+    def save(policy: Any, timesteps: int, updates: int, history: list[dict[str, Any]]) -> None:
+        save_checkpoint(run_dir / CHECKPOINT, policy, section, hidden_size=args.hidden_size,
+                        num_layers=args.num_layers, timesteps=timesteps, updates=updates,
+                        history=history)
+        saved["count"] += 1
+
+    logger = configure(str(run_dir / TENSORBOARD / "AggregatedPPO_1"), ["tensorboard"])
+    bar: Any = None
+    if args.progress_bar:
+        from tqdm import tqdm
+
+        bar = tqdm(total=args.total_timesteps, initial=done, unit="step", unit_scale=True,
+                   desc=f"aggregated PPO vs {args.intruder}", file=sys.stderr,
+                   dynamic_ncols=True)
+
+    def point(info: UpdateInfo) -> None:
+        for name, value in info.exact.items():
+            logger.record(f"exact/{name}", value)
+        if math.isfinite(info.mean_reward):
+            logger.record("rollout/mean_reward_per_step", info.mean_reward)
+        logger.dump(info.timesteps)
+        if bar is not None:
+            bar.update(info.timesteps - bar.n)
+            bar.set_postfix(exact=f"{info.exact_value:.3f}", refresh=False)
+        if on_update is not None:
+            on_update(info)
+
+    begin = time.time()
+    try:
+        write_json(run_dir / CONFIG, {"args": dataclasses.asdict(args), "env": env_name(args),
+                                      "section": dataclasses.asdict(section)})
+        try:
+            result = train_aggregated(config, point, run_dir, start, save,
+                                      args.checkpoint_every)
+        except KeyboardInterrupt as err:
+            raise TrainingInterrupted(run_dir, saved["count"] > 0) from err
+    except BaseException:
+        if created and saved["count"] == 0:
+            shutil.rmtree(run_dir, ignore_errors=True)  # a start that failed leaves nothing
+        raise
+    finally:
+        logger.close()
+        if bar is not None:
+            bar.close()
+    elapsed = time.time() - begin
+    save_policy(result.policy, run_dir / MODEL, section, hidden_size=args.hidden_size,
+                num_layers=args.num_layers)
+    save(result.policy, result.timesteps, result.updates, result.history)
+    metrics = dict(plan.metrics or {})
+    metrics.pop("evaluation", None)
+    for name in REPORT_FILES:
+        (run_dir / name).unlink(missing_ok=True)
+    metrics["config"] = dataclasses.asdict(args)
+    metrics["training"] = {"timesteps": result.timesteps, "resumed_from": done,
+                           "updates": result.updates, "wall_seconds_this_session": elapsed,
+                           "num_envs": args.num_fences * args.num_robots,
+                           "history": result.history}
+    write_json(run_dir / METRICS, metrics)
+    evaluation = None
+    if args.evaluate:
+        evaluation = _evaluate(run_dir, args, pool, baselines, report)
+    return TrainResult(run_dir=run_dir, exact_value=result.exact_value,
+                       straight_table=result.straight_table, config=dataclasses.asdict(args),
+                       timesteps=result.timesteps, exact=dict(result.exact),
                        evaluation=evaluation)
 
 

@@ -30,7 +30,7 @@ computed, the knowledge-based intruders are told the table (``refresh_every``), 
 :class:`agents.training.UpdateInfo` is passed to ``on_update``, as in ``train.py``.
 
 The module loads torch only inside :func:`train_aggregated`. Command line:
-``python -m agents.aggregated_ppo --help``.
+``python -m agents.training.aggregated --help``.
 """
 
 from __future__ import annotations
@@ -49,7 +49,7 @@ from typing import TYPE_CHECKING, Any
 import numpy as np
 from numpy.typing import NDArray
 
-from agents.training import EPISODES, SCOPES, UpdateInfo
+from agents.training.base import EPISODES, SCOPES, UpdateInfo
 from analytic.errors import ParameterError
 from analytic.model import DEFAULT_FENCE, FenceModel, FloatArray, IntArray, SectionModel
 
@@ -784,7 +784,7 @@ def _train(config: AggregatedPPOConfig, model: FenceModel,
 # ----------------------------------------------------------------------------- command line
 def _parser() -> argparse.ArgumentParser:
     parser = argparse.ArgumentParser(
-        prog="python -m agents.aggregated_ppo",
+        prog="python -m agents.training.aggregated",
         description="Train a patrol policy with aggregated PPO (one network call per distinct "
                     "observation); print its exact values and optionally save it.")
     for f in dataclasses.fields(AggregatedPPOConfig):
