@@ -288,7 +288,8 @@ def test_a_failed_start_leaves_no_run_folder(tmp_path: Path) -> None:
     assert list((tmp_path / "runs").iterdir()) == []
 
 
-def test_ctrl_c_keeps_a_resumable_checkpoint(tmp_path: Path) -> None:
+@pytest.mark.parametrize("algorithm", ["sb3-ppo", "aggregated-ppo"])
+def test_ctrl_c_keeps_a_resumable_checkpoint(tmp_path: Path, algorithm: str) -> None:
     seen: list[train.UpdateInfo] = []
 
     def interrupt(info: train.UpdateInfo) -> None:
@@ -297,7 +298,8 @@ def test_ctrl_c_keeps_a_resumable_checkpoint(tmp_path: Path) -> None:
             raise KeyboardInterrupt
 
     args = train.parse_args([*TINY, "--total-timesteps", "100000", "--checkpoint-every",
-                             "100000", "--runs-dir", str(tmp_path / "runs"), "--run-name", "r"])
+                             "100000", "--runs-dir", str(tmp_path / "runs"), "--run-name", "r",
+                             "--algorithm", algorithm])
     with pytest.raises(train.TrainingInterrupted) as stop:
         train.train(args, on_update=interrupt)
     folder = tmp_path / "runs" / "r"
@@ -306,7 +308,8 @@ def test_ctrl_c_keeps_a_resumable_checkpoint(tmp_path: Path) -> None:
     checkpoint = load_checkpoint(folder / CHECKPOINT, section, build_policy(section, 32, 1),
                                  hidden_size=32, num_layers=1)
     assert checkpoint.timesteps == seen[-1].timesteps and checkpoint.updates == 2
-    assert checkpoint.optimizer  # Adam's moments travel with the weights
+    # SB3's Adam moments travel with the weights; the aggregated trainer restarts them
+    assert bool(checkpoint.optimizer) == (algorithm == "sb3-ppo")
 
 
 def test_resume_requires_overwrite_to_replace_a_report(run_dir: Path, tmp_path: Path,
