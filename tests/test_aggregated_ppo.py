@@ -235,3 +235,15 @@ def test_resume_continues_steps_and_curve_and_checkpoints_are_written():
         start=AggregatedStart(first.policy, first.timesteps, first.updates, first.history))
     assert (resumed.timesteps, resumed.updates) == (4 * 768, 4)
     assert [p["timesteps"] for p in resumed.history] == [0, 768, 1536, 2304, 3072]
+
+
+def test_a_rollout_past_the_budget_is_not_a_step_uphill():
+    """SB3's schedule: the learning rate is 0, never negative, once the budget is passed."""
+    over = train_aggregated(AggregatedPPOConfig(**{**SHORT, "total_timesteps": 700}))
+    torch.manual_seed(AggregatedPPOConfig().seed)
+    initial = build_policy(SECTION, 32, 1)
+    set_initial_straight(initial, 0.95)
+    assert over.timesteps == 768  # one rollout of 768 > 700, trained at learning rate 0
+    for name, value in initial.state_dict().items():
+        np.testing.assert_allclose(over.policy.state_dict()[name].numpy(), value.numpy(),
+                                   atol=1e-7, err_msg=name)

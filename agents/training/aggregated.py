@@ -746,7 +746,8 @@ def _train(config: AggregatedPPOConfig, model: FenceModel,
             values = value_table[states]
             advantages, returns = gae(rewards, values, starts, value_table[last_states],
                                       dones.astype(np.float32), config.gamma, config.gae_lambda)
-            progress_remaining = 1.0 - timesteps / config.total_timesteps
+            # SB3's LinearSchedule: 0 once the last rollout has run past the budget
+            progress_remaining = max(0.0, 1.0 - timesteps / config.total_timesteps)
             lr = config.learning_rate * progress_remaining if config.anneal_lr \
                 else config.learning_rate
             # SB3 flattens (n_steps, n_envs) env-major; the permutation makes the order moot.
