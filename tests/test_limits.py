@@ -198,13 +198,25 @@ def test_report_refuses_a_file_as_out_before_the_work(
 def test_env_sizes_are_refused_up_front() -> None:
     from fence_env.fence_patrol_v0 import parallel_env
 
-    start = time.perf_counter()
-    with pytest.raises(ParameterError, match="GiB") as info:
-        parallel_env(num_segments=10**6, num_robots=10**6)  # before: 142 s and 1.3 GB
-    assert info.value.parameter == "num_robots"
-    with pytest.raises(ParameterError, match="tau = 1000000"):
-        parallel_env(num_segments=24, num_robots=3, tau=10**6)  # before: 3.8 GB
-    assert time.perf_counter() - start < 5
+    import tracemalloc
+
+    # Refused from the numbers, before allocating: the peak of what numpy and Python allocate
+    # (tracemalloc sees numpy's buffers) stays far below the gigabytes these would have taken.
+    peaks = []
+    for kwargs, parameter in ((dict(num_segments=10**6, num_robots=10**6), "num_robots"),
+                              (dict(num_segments=24, num_robots=3, tau=10**6), "num_segments")):
+        tracemalloc.start()
+        try:
+            with pytest.raises(ParameterError, match="GiB") as info:
+                parallel_env(**kwargs)  # before: 142 s and 1.3 GB; 3.8 GB
+            peaks.append(tracemalloc.get_traced_memory()[1])
+        finally:
+            tracemalloc.stop()
+        assert info.value.parameter == parameter
+    # A million robots' territories are themselves a few hundred MB of Python tuples (measured
+    # 267 MiB); what is refused is the engine's arrays beyond the 1 GiB limit.
+    assert peaks[0] < 2**30
+    assert peaks[1] < 64 * 2**20
 
 
 def test_env_misuse_is_a_value_error() -> None:

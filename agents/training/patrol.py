@@ -883,22 +883,18 @@ def _train(plan: _Plan, on_update: Callable[[UpdateInfo], None] | None,
             shutil.rmtree(run_dir, ignore_errors=True)  # a start that failed leaves nothing
         raise
     elapsed = time.time() - start
-    with folder_update(run_dir) as update:  # model, checkpoint, metrics: together or none
+    table = extract_straight_table(model.policy, section)
+    exact = all_intruder_values(section, table)
+
+    def write_model() -> None:
         save_policy(model.policy, run_dir / MODEL, section, hidden_size=args.hidden_size,
                     num_layers=args.num_layers)
         save(model)
-        table = extract_straight_table(model.policy, section)
-        exact = all_intruder_values(section, table)
-        metrics = dict(plan.metrics or {})
-        # The report described the model this run has just replaced (allowed by --overwrite).
-        metrics.pop("evaluation", None)
-        for name in REPORT_FILES:
-            update.remove(name)
-        metrics["config"] = dataclasses.asdict(args)
-        metrics["training"] = {"timesteps": int(model.num_timesteps), "resumed_from": done,
-                               "updates": reporter.updates, "wall_seconds_this_session": elapsed,
-                               "num_envs": venv.num_envs, "history": history}
-        write_json(run_dir / METRICS, metrics)
+
+    _commit_run(run_dir, plan, args, write_model, {
+        "timesteps": int(model.num_timesteps), "resumed_from": done,
+        "updates": reporter.updates, "wall_seconds_this_session": elapsed,
+        "num_envs": venv.num_envs, "history": history})
     evaluation = None
     if args.evaluate:
         evaluation = _evaluate(run_dir, args, pool, baselines, report)
@@ -959,7 +955,7 @@ def _train_aggregated(plan: _Plan, on_update: Callable[[UpdateInfo], None] | Non
     created = plan.run_dir is None
     if plan.run_dir is None:
         run_dir = create_run_dir(args.runs_dir, args.run_name,
-                                 f"{env_name(args)}__{args.intruder}__{args.seed}")
+                                 f"{env_name(args)}__{args.intruder}__{args.seed}", "train.py")
     else:
         run_dir = plan.run_dir
         clean_run_dir(run_dir)
@@ -1010,19 +1006,16 @@ def _train_aggregated(plan: _Plan, on_update: Callable[[UpdateInfo], None] | Non
         if bar is not None:
             bar.close()
     elapsed = time.time() - begin
-    save_policy(result.policy, run_dir / MODEL, section, hidden_size=args.hidden_size,
-                num_layers=args.num_layers)
-    save(result.policy, result.timesteps, result.updates, result.history)
-    metrics = dict(plan.metrics or {})
-    metrics.pop("evaluation", None)
-    for name in REPORT_FILES:
-        (run_dir / name).unlink(missing_ok=True)
-    metrics["config"] = dataclasses.asdict(args)
-    metrics["training"] = {"timesteps": result.timesteps, "resumed_from": done,
-                           "updates": result.updates, "wall_seconds_this_session": elapsed,
-                           "num_envs": args.num_fences * args.num_robots,
-                           "history": result.history}
-    write_json(run_dir / METRICS, metrics)
+
+    def write_model() -> None:
+        save_policy(result.policy, run_dir / MODEL, section, hidden_size=args.hidden_size,
+                    num_layers=args.num_layers)
+        save(result.policy, result.timesteps, result.updates, result.history)
+
+    _commit_run(run_dir, plan, args, write_model, {
+        "timesteps": result.timesteps, "resumed_from": done, "updates": result.updates,
+        "wall_seconds_this_session": elapsed, "num_envs": args.num_fences * args.num_robots,
+        "history": result.history})
     evaluation = None
     if args.evaluate:
         evaluation = _evaluate(run_dir, args, pool, baselines, report)
@@ -1030,6 +1023,22 @@ def _train_aggregated(plan: _Plan, on_update: Callable[[UpdateInfo], None] | Non
                        straight_table=result.straight_table, config=dataclasses.asdict(args),
                        timesteps=result.timesteps, exact=dict(result.exact),
                        evaluation=evaluation)
+
+
+def _commit_run(run_dir: Path, plan: _Plan, args: Args, write_model: Callable[[], None],
+                training: dict[str, Any]) -> None:
+    """The end of a training session as one update of the folder: the model and checkpoint
+    (``write_model``), the old report's removal and ``metrics.json``, all of them or none."""
+    with folder_update(run_dir) as update:
+        write_model()
+        metrics = dict(plan.metrics or {})
+        # The report described the model this run has just replaced (allowed by --overwrite).
+        metrics.pop("evaluation", None)
+        for name in REPORT_FILES:
+            update.remove(name)
+        metrics["config"] = dataclasses.asdict(args)
+        metrics["training"] = training
+        write_json(run_dir / METRICS, metrics)
 
 
 def _start_report(args: Args, section: SectionModel, metrics: dict[str, Any] | None

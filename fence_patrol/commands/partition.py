@@ -60,9 +60,9 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
                        help="sensing profile, e.g. 0:0.9,1:0.5 (offsets ahead in the heading "
                             "positive; default 0:P_D)")
     group.add_argument("--coupling", type=argtypes.coupling, default="coordinated",
-                       help="coordinated (one shared draw per step, default) or independent")
+                       help="coordinated (one shared draw per step) or independent (default coordinated)")
     group.add_argument("--topology", choices=("line",), default="line",
-                       help="line only: territories belong to the line")
+                       help="line only: territories belong to the line (default line)")
     layouts = parser.add_argument_group("layouts")
     layouts.add_argument("--max-overlap", type=non_negative_int, default=2, metavar="O",
                          help="overlaps 1..O besides the sections (default 2)")

@@ -95,7 +95,7 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     team.add_argument("--sensing", type=sensing_profile, default=None,
                       help="OFFSET:PROBABILITY pairs (default 0:P_D)")
     team.add_argument("--coupling", type=coupling, default="coordinated",
-                      help="coordinated (one shared draw per step) or independent")
+                      help="coordinated (one shared draw per step) or independent (default coordinated)")
     team.add_argument("--samples", type=_positive_int, default=6,
                       help="joint start states for the cells (default 6)")
     team.add_argument("--engine-n", type=_positive_int, default=2_000,
