@@ -20,7 +20,9 @@ from analytic.model import (
     transition_matrix,
 )
 from analytic.objectives import (
+    ALL_OBJECTIVES,
     OBJECTIVES,
+    PATIENT,
     Objective,
     PolicyChain,
     average_ppd,
@@ -29,6 +31,7 @@ from analytic.objectives import (
     recurrent_states,
     state_values,
     stationary_distribution,
+    stopping_values,
 )
 from analytic.optimize import OptimizedPolicy, find_p, opp_table, optimize_policy
 from analytic.polynomial import (
@@ -40,8 +43,10 @@ from analytic.polynomial import (
 from analytic.ppd import fence_ppd, first_arrival_table, ppd_row, ppd_table
 
 __all__ = [
+    "ALL_OBJECTIVES",
     "HEADINGS",
     "OBJECTIVES",
+    "PATIENT",
     "FenceModel",
     "GameBound",
     "GameValue",
@@ -72,6 +77,7 @@ __all__ = [
     "state_straight_probabilities",
     "state_values",
     "stationary_distribution",
+    "stopping_values",
     "successor_indices",
     "transition_matrix",
     "visit_distribution_table",

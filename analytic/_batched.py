@@ -24,7 +24,15 @@ from analytic.model import (
     successor_indices,
     turn_axis,
 )
-from analytic.objectives import Objective, check_objective, model_value, state_values
+from analytic.objectives import (
+    PATIENT,
+    Objective,
+    check_objective,
+    check_patience,
+    model_value,
+    state_values,
+    stopping_values,
+)
 from analytic.ppd import check_table_size, ppd_of_model
 
 #: accuracy in p that find_p guarantees for the location of the maximum
@@ -50,6 +58,8 @@ class _Problem:
     model: SectionModel
     objective: Objective
     start: tuple[int, int, int] | None
+    #: H of the objective "patient" (None for the others)
+    patience: int | None = None
 
     @property
     def uses_frequencies(self) -> bool:
@@ -72,16 +82,26 @@ class _Problem:
 
 
 def _problem(d: object, t: object, tau: object, p_d: object, objective: object,
-             topology: object, start: object) -> _Problem:
+             topology: object, start: object, patience: object = None) -> _Problem:
     model = SectionModel(d, t, tau, p_d, check_topology(topology))  # type: ignore[arg-type]
-    return _problem_of(model, objective, start)
+    return _problem_of(model, objective, start, patience)
 
 
-def _problem_of(model: SectionModel, objective: object, start: object) -> _Problem:
+def _problem_of(model: SectionModel, objective: object, start: object,
+                patience: object = None) -> _Problem:
     check_table_size(model)  # every path builds at least one ppd table
     objective = check_objective(objective)
+    horizon = check_patience(objective, patience)
     state = None if start is None else check_state("start", start, model.d, model.tau)
-    return _Problem(model, objective, state)
+    return _Problem(model, objective, state, horizon)
+
+
+def _patient_values(problem: _Problem, chain: _Chain, policies: FloatArray,
+                    strong: FloatArray) -> FloatArray:
+    """``W_H`` (B, n) of a batch of policies (B, d, 2) from their strong values (B, n)."""
+    assert problem.patience is not None  # _problem_of checks it for "patient"
+    p = _straight_probabilities(chain, policies)
+    return stopping_values(strong, chain.straight_next, chain.turn_next, p, problem.patience)
 
 
 @dataclass(frozen=True)
@@ -232,6 +252,8 @@ def _interior_constant_values(problem: _Problem, chain: _Chain, p: FloatArray) -
         model, chain, policies, freq if problem.objective == "blind" else None)
     if problem.objective == "blind" and average is not None:
         return average.min(axis=1)
+    if problem.objective == PATIENT:
+        strong = _patient_values(problem, chain, policies, strong)
     s = problem.start_index
     if s is not None:
         return (weak if problem.objective == "weak" else strong)[:, s]
@@ -248,8 +270,12 @@ def _lipschitz(problem: _Problem, chain: _Chain, lo: FloatArray, hi: FloatArray)
     with values in [0, 1] on [0, 1], so |v'(x)| <= min(n^2, n / (2 sqrt(x (1 - x)))) (Markov and
     Bernstein). A long-run average adds sum_s |pi_s'| / 2 <= K / F, where K counts the
     optional mid-turn states and F the other states (the closed-form frequencies above).
+    For ``"patient"`` ``W_H(s)`` is the least, over the intruder's stopping rules (fixed maps
+    from (steps left, state) to strike-or-wait and a segment), of a detection probability
+    that is a polynomial of degree <= H + t - 1 with values in [0, 1] on all of [0, 1]: the
+    same bounds hold with that degree.
     """
-    degree = float(problem.model.t - 1)
+    degree = float(problem.model.t - 1 + (problem.patience or 0))
     far = np.where(np.abs(lo - 0.5) > np.abs(hi - 0.5), lo, hi)
     spread = far * (1.0 - far)
     bernstein = np.where(spread > 0.0, degree / (2.0 * np.sqrt(np.maximum(spread, 1e-300))),
@@ -360,7 +386,8 @@ def _find_p(problem: _Problem, chain: _Chain) -> tuple[float, float]:
     model = problem.model
 
     def exact(p: float) -> float:
-        return model_value(model, p, problem.objective, problem.start)
+        return model_value(model, p, problem.objective, problem.start,
+                           patience=problem.patience)
 
     ends = [(0.0, exact(0.0)), (1.0, exact(1.0))]
     floor = max(v for _, v in ends)

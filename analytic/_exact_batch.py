@@ -9,6 +9,7 @@ from analytic._batched import (
     _BATCH_ENTRIES,
     _batched_reductions,
     _Chain,
+    _patient_values,
     _Problem,
     _straight_probabilities,
 )
@@ -64,8 +65,11 @@ def _exact_values(problem: _Problem, chain: _Chain, policies: FloatArray) -> Flo
     """
     model = problem.model
     s = problem.start_index
+    patient = problem.objective == "patient"
     if s is not None:  # the per-location view: one state's value
         strong, weak, _ = _batched_reductions(model, chain, policies)
+        if patient:
+            strong = _patient_values(problem, chain, policies, strong)
         return (weak if problem.objective == "weak" else strong)[:, s].copy()
     batch = policies.shape[0]
     recurrent = np.zeros((batch, chain.n), dtype=bool)
@@ -91,6 +95,8 @@ def _exact_values(problem: _Problem, chain: _Chain, policies: FloatArray) -> Flo
         return average.min(axis=1)
     if problem.objective == "strong":
         return np.where(recurrent, strong, np.inf).min(axis=1)
+    if patient:
+        strong = _patient_values(problem, chain, policies, strong)
     values = weak if problem.objective == "weak" else strong
     return np.sum(freq * values, axis=1)
 

@@ -88,6 +88,8 @@ class _TorchObjective:
         scaled = torch.where(unoccupied, -ppd / temperature, neg_inf)
         soft_strong = -temperature * torch.logsumexp(scaled, dim=2)  # (B, n)
         weak = torch.where(unoccupied, ppd, torch.zeros_like(ppd)).sum(dim=2) / (model.d - 1)
+        if self.problem.objective == "patient":
+            soft_strong = self.stopping(p, soft_strong)
         s = self.problem.start_index
         if s is not None:
             return (weak if self.problem.objective == "weak" else soft_strong)[:, s]
@@ -109,6 +111,20 @@ class _TorchObjective:
         freq = self.frequencies(p, rec)
         values = weak if self.problem.objective == "weak" else soft_strong
         return (freq * values).sum(dim=1)
+
+    def stopping(self, p: Any, strong: Any) -> Any:
+        """``W_H`` (B, n) of the objective "patient" from per-state straight-probabilities and
+        (soft) strong values (B, n): :func:`analytic.objectives.stopping_values` in torch.
+
+        ``torch.minimum`` passes the gradient through the branch that attains the minimum
+        (strike now or watch on), the subgradient of the exact recursion.
+        """
+        torch = self.torch
+        w = strong
+        for _ in range(self.problem.patience or 0):
+            w = torch.minimum(strong, p * w[:, self.straight_next]
+                              + (1.0 - p) * w[:, self.turn_next])
+        return w
 
     def frequencies(self, p: Any, recurrent: Any) -> Any:
         """Stationary distribution (B, n) on the closed class ``recurrent`` (B, n)."""

@@ -14,12 +14,19 @@ a start state (default ``(0, 0, 0)``: position 0, heading +1, free). Three long-
 ``"blind"``
     the least long-run average ppd over all segments, ``min_j sum_s pi(s) ppd_j(s)`` (the blind
     intruder: it knows the policy, never sees the robot and is not bound to unoccupied
-    segments).
+    segments);
+``"patient"`` (with ``patience=H``, an integer >= 0)
+    a full-knowledge intruder that arrives at a random moment and then waits at most H steps
+    for a good moment: optimal stopping on the strong values, ``W_0 = m``, ``W_h(s) =
+    min(m(s), sum_s' P(s, s') W_{h-1}(s'))`` (m the strong value), and the value is
+    ``sum_s pi(s) W_H(s)``. H = 0 is ``"strong_avg"``; as H grows it falls to ``"strong"``
+    (the intruder reaches the weakest state of the class it watches with probability 1).
 
 With an explicit ``start`` the value is the one at that state instead (the paper's per-location
 view of its Algorithm 3): the strong value for ``"strong"`` and ``"strong_avg"``, the weak value
-for ``"weak"``. The blind intruder never sees the state, so for ``"blind"`` the ``start`` is only
-where the patrol starts: its long-run frequencies are those from ``start``.
+for ``"weak"``, ``W_H`` at that state for ``"patient"`` (the intruder arrives there). The blind
+intruder never sees the state, so for ``"blind"`` the ``start`` is only where the patrol starts:
+its long-run frequencies are those from ``start``.
 
 Recurrent states are those of the closed communicating classes reachable from the start in the
 graph of positive-probability transitions. Long-run frequencies are Cesàro limits: each reachable
@@ -62,8 +69,13 @@ from analytic.model import (
 from analytic.ppd import check_table_size, ppd_of_model
 
 #: the objectives of docs/model.md; the one definition every module takes them from
-Objective = Literal["strong", "strong_avg", "weak", "blind"]
+Objective = Literal["strong", "strong_avg", "weak", "blind", "patient"]
+#: the objectives that need no parameter (a report can compute each of them for any policy)
 OBJECTIVES: tuple[Objective, ...] = ("strong", "strong_avg", "weak", "blind")
+#: the objective of the intruder with finite patience; it needs ``patience=H``
+PATIENT: Objective = "patient"
+#: every objective name :func:`check_objective` accepts
+ALL_OBJECTIVES: tuple[Objective, ...] = (*OBJECTIVES, PATIENT)
 #: value of a state that leaves no segment unoccupied (d = 1)
 EMPTY_VALUE = 1.0
 #: most states of a chain whose dense transition matrix the chain functions build (128 MiB)
@@ -74,11 +86,34 @@ BoolArray = NDArray[np.bool_]
 
 # ----------------------------------------------------------------------------- validation
 def check_objective(objective: object) -> Objective:
-    """Return ``objective`` if it is one of :data:`OBJECTIVES`, else raise ``ParameterError``."""
-    if not isinstance(objective, str) or objective not in OBJECTIVES:
+    """Return ``objective`` if it is in :data:`ALL_OBJECTIVES`, else raise ``ParameterError``."""
+    if not isinstance(objective, str) or objective not in ALL_OBJECTIVES:
         raise ParameterError(
-            "objective", f"objective must be one of {OBJECTIVES}, got {objective!r}")
+            "objective", f"objective must be one of {ALL_OBJECTIVES}, got {objective!r}")
     return objective
+
+
+def check_patience(objective: Objective, patience: object) -> int | None:
+    """The patience of an objective: an int >= 0 for ``"patient"``, None for the others.
+
+    Raises
+    ------
+    ParameterError
+        Naming ``patience``: missing for ``"patient"``, given for another objective, or not an
+        integer >= 0.
+    """
+    if objective != PATIENT:
+        if patience is not None:
+            raise ParameterError(
+                "patience", f"patience={patience!r} is only for the objective 'patient', "
+                            f"not {objective!r}")
+        return None
+    if patience is None:
+        raise ParameterError("patience", "the objective 'patient' needs patience=H "
+                                         "(an integer >= 0: the steps the intruder may wait)")
+    if isinstance(patience, float | np.floating) and not float(patience).is_integer():
+        raise ParameterError("patience", f"patience must be an integer >= 0, got {patience!r}")
+    return check_int("patience", patience, 0)
 
 
 def check_chain_size(model: SectionModel) -> None:
@@ -411,19 +446,44 @@ class PolicyChain:
     def average_ppd(self) -> FloatArray:
         return average_ppd(self.frequencies, self.table)
 
+    def patient_values(self, patience: int) -> FloatArray:
+        """``W_H`` of every state (:func:`stopping_values`), shape (d, 2, m); cached per H."""
+        patience = check_int("patience", patience, 0)
+        key = f"patient:{patience}"
+        cached = self._cache.get(key)
+        if cached is None:
+            m = self.model
+            straight_next, turn_next, p_straight = _edges(m.d, m.tau, self.straight,
+                                                          m.topology)
+            strong, _ = self.state_values
+            cached = stopping_values(strong.ravel(), straight_next, turn_next, p_straight,
+                                     patience).reshape(strong.shape)
+            self._cache[key] = cached
+        return cached  # type: ignore[return-value]
+
     def value(self, objective: Objective | str,
-              at: tuple[int, int, int] | None = None) -> float:
+              at: tuple[int, int, int] | None = None, *, patience: int | None = None) -> float:
         """The policy's value under an objective of docs/model.md.
 
         Parameters
         ----------
-        objective : {"strong", "strong_avg", "weak", "blind"}
+        objective : {"strong", "strong_avg", "weak", "blind", "patient"}
         at : (pos, h, c), optional
-            The per-location view: the strong value (``"strong"``, ``"strong_avg"``) or the
-            weak value (``"weak"``) at this state. Not for ``"blind"``, whose intruder does not
-            see the state (give the chain a ``start`` instead).
+            The per-location view: the strong value (``"strong"``, ``"strong_avg"``), the
+            weak value (``"weak"``) or ``W_H`` (``"patient"``) at this state. Not for
+            ``"blind"``, whose intruder does not see the state (give the chain a ``start``
+            instead).
+        patience : int, optional
+            H >= 0; required for ``"patient"``, refused for the others.
         """
         objective = check_objective(objective)
+        patience = check_patience(objective, patience)
+        if objective == PATIENT:
+            assert patience is not None  # check_patience
+            values = self.patient_values(patience)
+            if at is not None:
+                return float(values[check_state("at", at, self.model.d, self.model.tau)])
+            return float(np.sum(self.frequencies * values))
         if at is not None:
             if objective == "blind":
                 raise ParameterError(
@@ -551,8 +611,58 @@ def average_ppd(frequencies: ArrayLike, table: ArrayLike) -> FloatArray:
     return np.tensordot(freq, arr, axes=3)
 
 
+def stopping_values(strong: ArrayLike, straight_next: ArrayLike, turn_next: ArrayLike,
+                    p_straight: ArrayLike, patience: int, *, history: bool = False
+                    ) -> FloatArray:
+    """Optimal-stopping values of an intruder that may wait up to ``patience`` steps.
+
+    ``W_0 = m`` and ``W_h(s) = min(m(s), p(s) W_{h-1}(straight(s)) + (1 - p(s))
+    W_{h-1}(turn(s)))``: with h steps of patience left, strike now (value m(s), the strong value)
+    or watch one more step. The iteration stops early at an exact fixed point (then every larger
+    h gives the same values).
+
+    Parameters
+    ----------
+    strong : array_like, shape (..., n)
+        Strong value m of every flat state; leading axes are a batch of policies.
+    straight_next, turn_next : array_like of int, shape (n,)
+        Flat successor after going straight / turning (:func:`analytic.model.successor_indices`).
+    p_straight : array_like, shape (..., n)
+        Probability of the straight successor (1 mid-turn; where both coincide it does not
+        matter).
+    patience : int
+        H >= 0.
+    history : bool
+        Return every ``W_h``, h = 0..H, instead of ``W_H`` only.
+
+    Returns
+    -------
+    ndarray, float64, shape (..., n), or (H + 1, ..., n) with ``history``
+    """
+    m = np.asarray(strong, dtype=np.float64)
+    sn = np.asarray(straight_next, dtype=np.int64)
+    tn = np.asarray(turn_next, dtype=np.int64)
+    p = np.asarray(p_straight, dtype=np.float64)
+    patience = check_int("patience", patience, 0)
+    w = m.copy()
+    out = [w] if history else []
+    for h in range(patience):
+        nxt = np.minimum(m, p * w[..., sn] + (1.0 - p) * w[..., tn])
+        if np.array_equal(nxt, w):  # a fixed point: W_h = W_{h-1} for every larger h
+            if history:
+                out.extend([w] * (patience - h))
+            break
+        w = nxt
+        if history:
+            out.append(w)
+    if history:
+        return np.stack(out)
+    return w
+
+
 def policy_value(d: int, t: int, tau: int, p_d: float, straight: ArrayLike, objective: str,
-                 topology: str = "line", start: tuple[int, int, int] | None = None) -> float:
+                 topology: str = "line", start: tuple[int, int, int] | None = None, *,
+                 patience: int | None = None) -> float:
     """Value of a policy under one of the objectives of docs/model.md.
 
     Parameters
@@ -565,12 +675,16 @@ def policy_value(d: int, t: int, tau: int, p_d: float, straight: ArrayLike, obje
         Detection probability per step, in (0, 1].
     straight : float or array_like, shape (d, 2)
         The policy.
-    objective : {"strong", "strong_avg", "weak", "blind"}
+    objective : {"strong", "strong_avg", "weak", "blind", "patient"}
     topology : {"line", "ring"}
     start : (pos, h, c), optional
         None: the long-run objective of the patrol started at ``(0, 0, 0)``. A state: the value
         at that state (strong value for ``"strong"``/``"strong_avg"``, weak value for
-        ``"weak"``); for ``"blind"`` the long-run value of the patrol started there.
+        ``"weak"``, ``W_H`` for ``"patient"``); for ``"blind"`` the long-run value of the
+        patrol started there.
+    patience : int, optional
+        H >= 0, the steps the intruder of ``"patient"`` may wait; required for ``"patient"``
+        and refused for every other objective.
 
     Returns
     -------
@@ -578,15 +692,18 @@ def policy_value(d: int, t: int, tau: int, p_d: float, straight: ArrayLike, obje
     """
     model = SectionModel(d, t, tau, p_d, check_topology(topology))
     objective = check_objective(objective)
-    return model_value(model, straight, objective, start)
+    check_patience(objective, patience)
+    return model_value(model, straight, objective, start, patience=patience)
 
 
 def model_value(model: SectionModel, straight: ArrayLike, objective: Objective | str,
-                start: tuple[int, int, int] | None = None) -> float:
+                start: tuple[int, int, int] | None = None, *,
+                patience: int | None = None) -> float:
     """:func:`policy_value` for a model object (the internal entry point)."""
     objective = check_objective(objective)
+    patience = check_patience(objective, patience)
     state = None if start is None else check_state("start", start, model.d, model.tau)
     straight = as_policy(straight, model.d)
     if objective == "blind":
         return PolicyChain(model, straight, (0, 0, 0) if state is None else state).value("blind")
-    return PolicyChain(model, straight).value(objective, state)
+    return PolicyChain(model, straight).value(objective, state, patience=patience)

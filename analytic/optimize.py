@@ -46,8 +46,8 @@ _POLISHED_GRAPHS = 3
 
 
 def find_p(d: int, t: int, tau: int = 1, p_d: float = 1.0, objective: str = "strong",
-           topology: str = "line", start: tuple[int, int, int] | None = None
-           ) -> tuple[float, float]:
+           topology: str = "line", start: tuple[int, int, int] | None = None, *,
+           patience: int | None = None) -> tuple[float, float]:
     """FindP: the constant straight-probability maximising an objective, globally.
 
     Parameters
@@ -58,12 +58,14 @@ def find_p(d: int, t: int, tau: int = 1, p_d: float = 1.0, objective: str = "str
         Turn cost, >= 0 (0: free turns).
     p_d : float
         Detection probability per step, in (0, 1].
-    objective : {"strong", "strong_avg", "weak", "blind"}
+    objective : {"strong", "strong_avg", "weak", "blind", "patient"}
         As in :func:`analytic.objectives.policy_value`.
     topology : {"line", "ring"}
     start : (pos, h, c), optional
         None: the long-run objective from ``(0, 0, 0)``; a state: the value at that state
         (one entry of the table OpP); for ``"blind"`` the patrol's start.
+    patience : int, optional
+        H >= 0 for ``"patient"`` (required there, refused elsewhere).
 
     Returns
     -------
@@ -73,17 +75,18 @@ def find_p(d: int, t: int, tau: int = 1, p_d: float = 1.0, objective: str = "str
     value : float
         Its exact objective value (:func:`analytic.objectives.policy_value`).
     """
-    problem = _problem(d, t, tau, p_d, objective, topology, start)
+    problem = _problem(d, t, tau, p_d, objective, topology, start, patience)
     return _find_p(problem, _chain_of(problem.model))
 
 
 def opp_table(d: int, t: int, tau: int = 1, p_d: float = 1.0, objective: str = "strong",
-              topology: str = "line") -> tuple[FloatArray, FloatArray]:
+              topology: str = "line", *, patience: int | None = None
+              ) -> tuple[FloatArray, FloatArray]:
     """The paper's table OpP: the best constant p at every free start state.
 
     Parameters
     ----------
-    d, t, tau, p_d, objective, topology
+    d, t, tau, p_d, objective, topology, patience
         As in :func:`find_p`.
 
     Returns
@@ -91,14 +94,14 @@ def opp_table(d: int, t: int, tau: int = 1, p_d: float = 1.0, objective: str = "
     best_p, value : ndarray, float64, shape (d, 2)
         ``[pos, h]``: :func:`find_p` with ``start=(pos, h, 0)``.
     """
-    base = _problem(d, t, tau, p_d, objective, topology, None)
+    base = _problem(d, t, tau, p_d, objective, topology, None, patience)
     model = base.model
     chain = _chain_of(model)
     best_p = np.empty((model.d, 2))
     value = np.empty((model.d, 2))
     for pos in range(model.d):
         for h in range(2):
-            problem = _Problem(model, base.objective, (pos, h, 0))
+            problem = _Problem(model, base.objective, (pos, h, 0), base.patience)
             best_p[pos, h], value[pos, h] = _find_p(problem, chain)
     return best_p, value
 
@@ -125,6 +128,8 @@ class OptimizedPolicy:
         ``"snapped"`` or ``"polished"``.
     evaluations : int
         Policies evaluated exactly.
+    patience : int or None
+        H of the objective ``"patient"`` (None for the others).
     """
 
     straight: FloatArray
@@ -134,6 +139,7 @@ class OptimizedPolicy:
     find_p_value: float
     source: str
     evaluations: int
+    patience: int | None = None
 
     @property
     def improvement(self) -> float:
@@ -158,7 +164,7 @@ def _initial_logits(problem: _Problem, best_p: float, restarts: int,
 def optimize_policy(d: int, t: int, tau: int = 1, p_d: float = 1.0, objective: str = "strong",
                     topology: str = "line", start: tuple[int, int, int] | None = None, *,
                     seed: int = 0, restarts: int = 16, iterations: int = 300,
-                    polish_sweeps: int = 4) -> OptimizedPolicy:
+                    polish_sweeps: int = 4, patience: int | None = None) -> OptimizedPolicy:
     """The best per-state policy found for an objective (never worse than FindP).
 
     Method (the objective is a max-min of polynomials in the 2d choices, with kinks, and for
@@ -188,7 +194,7 @@ def optimize_policy(d: int, t: int, tau: int = 1, p_d: float = 1.0, objective: s
 
     Parameters
     ----------
-    d, t, tau, p_d, objective, topology, start
+    d, t, tau, p_d, objective, topology, start, patience
         As in :func:`find_p`.
     seed : int
         Seeds the random restarts (the result is reproducible for a given seed).
@@ -203,7 +209,7 @@ def optimize_policy(d: int, t: int, tau: int = 1, p_d: float = 1.0, objective: s
     -------
     OptimizedPolicy
     """
-    problem = _problem(d, t, tau, p_d, objective, topology, start)
+    problem = _problem(d, t, tau, p_d, objective, topology, start, patience)
     seed = check_int("seed", seed, 0)
     restarts = check_int("restarts", restarts, 2)
     iterations = check_int("iterations", iterations, 1)
@@ -226,12 +232,13 @@ def optimize_policy(d: int, t: int, tau: int = 1, p_d: float = 1.0, objective: s
     straight[chain.free_pos[chain.forced], chain.free_h[chain.forced]] = 0.0  # ignored there
     inward = chain.is_free & ~chain.forced & ~chain.choice  # tau = 0: cannot turn there
     straight[chain.free_pos[inward], chain.free_h[inward]] = 1.0
-    exact = model_value(model, straight, problem.objective, problem.start)
+    exact = model_value(model, straight, problem.objective, problem.start,
+                        patience=problem.patience)
     if exact < best_p_value:  # pragma: no cover - the batched and exact engines agree
         straight, exact, source = baseline, best_p_value, "find_p"
     return OptimizedPolicy(straight=straight, value=exact, objective=problem.objective,
                            find_p=best_p, find_p_value=best_p_value, source=source,
-                           evaluations=evaluations)
+                           evaluations=evaluations, patience=problem.patience)
 
 
 def _check_relaxation_size(problem: _Problem, restarts: int) -> None:
@@ -239,7 +246,7 @@ def _check_relaxation_size(problem: _Problem, restarts: int) -> None:
     model = problem.model
     if model.d < 2 or model.t < 2:
         return  # no gradient stage
-    entries = restarts * model.num_states * model.d * model.t
+    entries = restarts * model.num_states * (model.d * model.t + (problem.patience or 0))
     if entries > RELAXATION_ENTRIES:
         raise ParameterError(
             "d", f"d={model.d}, t={model.t}: the gradient stage of optimize_policy would hold "
