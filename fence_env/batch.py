@@ -54,9 +54,11 @@ from analytic.model import (
 
 __all__ = [
     "LongRunCounts",
+    "PatientCounts",
     "detection_counts",
     "estimate_ppd",
     "long_run_counts",
+    "patient_counts",
     "replay_trajectory",
     "step_tables",
     "stream_seeds",
@@ -76,6 +78,7 @@ _UNIT = 1.0 / 9007199254740992.0
 _FAMILY_CELLS = 0
 _FAMILY_SEGMENT = 1
 _FAMILY_LONG_RUN = 2
+_FAMILY_PATIENT = 3
 
 
 # ----------------------------------------------------------------------------- seeding / inputs
@@ -648,6 +651,171 @@ def long_run_counts(d: int, t: int, tau: int = 1, p_d: float = 1.0, straight: Ar
         detected[:, i] = totals[0::2]
         arrived[:, i] = totals[1::2]
     return LongRunCounts(detected, arrived)
+
+
+@njit(cache=True)
+def _patient_kernel(p_flat: FloatArray, straight_flat: IntArray, turn_flat: IntArray, d: int,
+                    t: int, tau: int, detect: FloatArray, certain: bool, pos0: int, h0: int,
+                    c0: int, burn_in: int, steps: int, arrival_rate: float,
+                    tie_targets: IntArray, tie_count: IntArray, strike: NDArray[np.bool_],
+                    rng: np.uint64) -> IntArray:
+    """One long patrol watched by patient intruders (optimal stopping within H steps).
+
+    At each time ``a`` in ``[burn_in, burn_in + steps)`` an intruder arrives with probability
+    ``arrival_rate`` and starts to watch. At time ``a + k`` (k = 0..H, H = strike.shape[0] - 1)
+    it strikes if ``strike[H - k, s]`` (``strike[0]`` is all True: its patience is spent);
+    then it picks an argmin segment of the current state like the full-knowledge intruder.
+    Watchers striking at the same time share the segment drawn and the detection outcome
+    (each counts as one intruder: the share is unbiased, its standard error comes from the
+    spread between chains).
+
+    Returns
+    -------
+    int64 (2,): detected and arrived intruders.
+    """
+    width = max(tau, 1)
+    horizon = strike.shape[0] - 1
+    waiting = np.zeros(horizon + 1, dtype=np.int64)  # watchers by arrival time % (H + 1)
+    cum = np.zeros(d, dtype=np.int64)
+    target = np.zeros(t, dtype=np.int64)
+    snapshot = np.zeros(t, dtype=np.int64)
+    weight = np.zeros(t, dtype=np.int64)
+    totals = np.zeros(2, dtype=np.int64)
+    pos, h, c = pos0, h0, c0
+    last_arrival = burn_in + steps
+    end = last_arrival + horizon + t - 1
+    for r in range(end):
+        slot = r % t
+        weight[slot] = 0
+        s = (pos * 2 + h) * width + c
+        if burn_in <= r < last_arrival:
+            arrive = True
+            if arrival_rate < 1.0:
+                rng, u = _uniform(rng)
+                arrive = u < arrival_rate
+            if arrive:
+                waiting[r % (horizon + 1)] += 1
+        strikers = 0
+        for k in range(horizon + 1):
+            a = r - k
+            if a < burn_in or a >= last_arrival:
+                continue
+            w = a % (horizon + 1)
+            if waiting[w] > 0 and strike[horizon - k, s]:
+                strikers += waiting[w]
+                waiting[w] = 0
+        if strikers > 0:
+            rng, u = _uniform(rng)
+            j = tie_targets[s, int(u * tie_count[s])]
+            target[slot] = j
+            snapshot[slot] = cum[j]
+            weight[slot] = strikers
+        cum[pos] += 1
+        done = (r + 1) % t
+        if weight[done] > 0:
+            v = cum[target[done]] - snapshot[done]
+            rng, hit = _detection(rng, v, certain, detect)
+            totals[1] += weight[done]
+            if hit:
+                totals[0] += weight[done]
+            weight[done] = 0
+        if c > 0:
+            c -= 1
+        else:
+            rng, u = _uniform(rng)
+            pos, h, c = _free_step(pos, h, u, p_flat, straight_flat, turn_flat, d, tau)
+    return totals
+
+
+@dataclass(frozen=True)
+class PatientCounts:
+    """Detected / arrived patient intruders of one long-run simulation, per chain.
+
+    Attributes
+    ----------
+    patience : int
+    detected, arrived : ndarray int64, shape (chains,)
+    """
+
+    patience: int
+    detected: IntArray
+    arrived: IntArray
+
+    def share(self) -> tuple[float, float]:
+        """Detected share and its standard error (ratio estimator over the chains)."""
+        counts = LongRunCounts(self.detected[None, :], self.arrived[None, :])
+        row = LongRunCounts.KINDS[0]
+        return counts.share(row)
+
+
+def patient_counts(d: int, t: int, tau: int = 1, p_d: float = 1.0, straight: ArrayLike = 0.5,
+                   patience: int = 0, exact_ppd: ArrayLike | None = None,
+                   start: tuple[int, int, int] = (0, 0, 0), chains: int = 100,
+                   steps: int = 100_000, burn_in: int | None = None,
+                   arrival_rate: float = 1.0, seed: int = 0, topology: str = "line",
+                   first_chain: int = 0) -> PatientCounts:
+    """Patient intruders (the objective ``"patient"``) arriving at random moments of long patrols.
+
+    Each intruder arrives at a random moment after the burn-in, watches the robot and strikes at
+    the optimal stopping time within ``patience`` steps: with h steps of patience left in state
+    s it strikes when the strong value m(s) is at most the expected ``W_{h-1}`` of the next
+    state (:func:`analytic.objectives.stopping_values`, which the intruder knows, as the
+    full-knowledge intruder knows the exact ppd), and always when h = 0. Its detected share
+    estimates ``policy_value(..., "patient", patience=patience)``.
+
+    Parameters
+    ----------
+    d, t, tau, p_d, straight, topology, exact_ppd, start, chains, steps, burn_in,
+    arrival_rate, seed, first_chain
+        As in :func:`long_run_counts` (its own random streams: another family of seeds).
+    patience : int
+        H >= 0.
+
+    Returns
+    -------
+    PatientCounts
+    """
+    from analytic.model import state_straight_probabilities, successor_indices
+    from analytic.objectives import state_values, stopping_values
+
+    d, t, tau, p_d, topology = _check_common(d, t, tau, p_d, topology)
+    if d < 2:
+        raise ValueError(f"d must be >= 2 for intruders (one segment is occupied), got {d}")
+    pos, h, c = check_state("start", start, d, tau)
+    patience = check_int("patience", patience, 0)
+    chains = check_int("chains", chains)
+    steps = check_int("steps", steps)
+    width = turn_axis(tau)
+    burn_in = 100 * d * width if burn_in is None else check_int("burn_in", burn_in, 0)
+    arrival_rate = check_probability("arrival_rate", arrival_rate, allow_zero=False)
+    seed = _check_seed(seed)
+    policy = as_policy(straight, d)
+    if exact_ppd is None:
+        from analytic.ppd import ppd_table
+        exact = ppd_table(d, t, tau, p_d, policy, topology)
+    else:
+        exact = np.asarray(exact_ppd, dtype=np.float64)
+        if exact.shape != (d, 2, width, d):
+            raise ValueError(f"exact_ppd must have shape {(d, 2, width, d)}, got {exact.shape}")
+    targets, count, _ = _argmin_targets(exact)
+    strong = state_values(exact)[0].ravel()
+    straight_next, turn_next = successor_indices(d, tau, topology)
+    stops = stopping_values(strong, straight_next, turn_next,
+                            state_straight_probabilities(d, tau, policy), patience,
+                            history=True)
+    strike = np.ascontiguousarray(stops >= strong[None, :])  # W_h = m: striking now is best
+    p_flat, straight_flat, turn_flat = _flat_tables(d, policy, topology, tau)
+    detect = _detect_table(t, p_d)
+    first_chain = check_int("first_chain", first_chain, 0)
+    rngs = stream_seeds(seed, _FAMILY_PATIENT, np.arange(first_chain, first_chain + chains))
+    detected = np.zeros(chains, dtype=np.int64)
+    arrived = np.zeros(chains, dtype=np.int64)
+    for i in range(chains):
+        totals = _patient_kernel(p_flat, straight_flat, turn_flat, d, t, tau, detect,
+                                 p_d == 1.0, pos, h, c, burn_in, steps, arrival_rate, targets,
+                                 count, strike, rngs[i])
+        detected[i], arrived[i] = totals[0], totals[1]
+    return PatientCounts(patience, detected, arrived)
 
 
 def replay_trajectory(d: int, tau: int, straight: ArrayLike, start: tuple[int, int, int],

@@ -390,6 +390,8 @@ class FenceEngine:
         states = self._start_states(start, rows.size)
         self.state[rows] = (states[..., 0] * 2 + states[..., 1]) * self.width + states[..., 2]
         self.time[rows] = 0
+        if getattr(self.intruder, "watches", False):  # an intruder with watchers (patience)
+            self.intruder.forget(rows)  # type: ignore[attr-defined]
         self.intruder_active[rows] = False
         self.last_detected[rows] = False
         self.last_penetrated[rows] = False
@@ -446,7 +448,18 @@ class FenceEngine:
         m = row_ids.size
 
         # (1) arrival
-        if self.attack_rate > 0.0 and m:
+        if getattr(self.intruder, "watches", False):
+            # an intruder with finite patience: watchers arrive, and are asked every step
+            arrived = np.zeros(m, dtype=bool)
+            if self.attack_rate > 0.0 and m:
+                arrived = (np.ones(m, dtype=bool) if self.attack_rate >= 1.0
+                           else rng.random(m) < self.attack_rate)
+            if m:
+                states = self._states_of(self.state[row_ids])
+                segment = np.asarray(self.intruder.watch(  # type: ignore[attr-defined]
+                    row_ids, states, arrived, self.time[row_ids], rng))
+                self._place(row_ids, segment, states)
+        elif self.attack_rate > 0.0 and m:
             if self.attack_rate >= 1.0:
                 arriving = row_ids
             else:
@@ -521,6 +534,10 @@ class FenceEngine:
         """Ask the intruder model for a segment in each fence of ``arriving``; fill the slots."""
         states = self._states_of(self.state[arriving])
         segment = np.asarray(self.intruder.choose(states, rng))
+        self._place(arriving, segment, states)
+
+    def _place(self, arriving: IntArray, segment: IntArray, states: IntArray) -> None:
+        """Start the intruders an intruder model chose (``-1``: none) in fences ``arriving``."""
         n_seg = self.model.num_segments
         if segment.shape != arriving.shape or segment.dtype.kind not in "iu" \
                 or segment.min() < -1 or segment.max() >= n_seg:

@@ -230,36 +230,80 @@ class FullKnowledgeTimedIntruder(FullKnowledgeIntruder):
     ``start``; elsewhere :meth:`choose` returns -1 (the intruder waits, it does not arrive). When it
     strikes it picks the argmin like :class:`FullKnowledgeIntruder`.
 
+    With a finite ``patience`` H it is the intruder of the objective ``"patient"`` instead: it
+    arrives at a random moment (each step with the engine's ``attack_rate``), picks a section
+    uniformly at random, watches that section's robot and strikes at the optimal stopping time
+    within H steps: with h steps of patience left in state s it strikes when the strong value
+    of s is at most the expected ``W_{h-1}`` of the next state
+    (:func:`analytic.objectives.stopping_values`), and always once h = 0. The engine then calls
+    :meth:`watch` every step (and :meth:`forget` at resets) instead of :meth:`choose`. The
+    engine holds at most one new intruder per fence and step: when several watchers of one
+    fence want to strike at the same step, the one that has waited longest strikes, the others
+    wait one step more, and one whose patience is spent gives up (counted in
+    :attr:`gave_up`; the detected share is then off by at most ``gave_up / watchers``).
+
     Parameters
     ----------
     tolerance : float
         Absolute slack on the strong value, >= 0.
     start : tuple of int
         Start state ``(pos, h, c)`` of the patrol whose recurrent states are used.
+    patience : int, optional
+        H >= 0; None (default): infinite patience (the objective ``"strong"``).
     """
 
     name = "full_knowledge_timed"
 
-    def __init__(self, tolerance: float = 1e-9, start: tuple[int, int, int] = (0, 0, 0)) -> None:
+    def __init__(self, tolerance: float = 1e-9, start: tuple[int, int, int] = (0, 0, 0),
+                 patience: int | None = None) -> None:
         super().__init__()
         if not (isinstance(tolerance, int | float) and tolerance >= 0.0):
             raise ValueError(f"tolerance must be a number >= 0, got {tolerance!r}")
+        if patience is not None and (isinstance(patience, bool)
+                                     or not isinstance(patience, int | np.integer)
+                                     or patience < 0):
+            raise ValueError(f"patience must be None or an integer >= 0, got {patience!r}")
         self.tolerance = float(tolerance)
         self.start: tuple[int, int, int] = (int(start[0]), int(start[1]), int(start[2]))
+        self.patience: int | None = None if patience is None else int(patience)
+        #: whether the engine must call :meth:`watch` every step (finite patience)
+        self.watches = patience is not None
         self.threshold = np.inf
         #: the section states ``(pos, h, c)`` in which this intruder strikes, shape (n, 3)
         self.weak_states: IntArray = np.zeros((0, 3), dtype=np.int64)
+        #: finite patience: ``[h, s]`` True where striking now is optimal with h steps left
+        self.strike_table: NDArray[np.bool_] = np.zeros((0, 0), dtype=bool)
+        #: watchers that struck / gave up (another watcher of their fence struck at their
+        #: last moment)
+        self.struck = 0
+        self.gave_up = 0
+        self._section = np.zeros((0, 0), dtype=np.int64)  # [fence, slot]: section, -1 = none
+        self._arrival = np.zeros((0, 0), dtype=np.int64)  # [fence, slot]: arrival time
 
     def _on_bind(self) -> None:
         super()._on_bind()
         assert self.model is not None and self.policy is not None and self.table is not None
-        strong, recurrent = recurrent_strong_values(self.model.section, self.policy, self.table,
+        section = self.model.section
+        strong, recurrent = recurrent_strong_values(section, self.policy, self.table,
                                                     self.start)
         values = strong[recurrent]
         finite = values[np.isfinite(values)]
         self.threshold = float(finite.min()) if finite.size else np.inf
         weak = recurrent & (strong <= self.threshold + self.tolerance)
         self.weak_states = np.argwhere(weak).astype(np.int64)
+        if self.patience is not None:
+            from analytic.model import state_straight_probabilities, successor_indices
+            from analytic.objectives import stopping_values
+
+            m = strong.ravel()
+            straight_next, turn_next = successor_indices(section.d, section.tau,
+                                                         section.topology)
+            stops = stopping_values(m, straight_next, turn_next,
+                                    state_straight_probabilities(section.d, section.tau,
+                                                                 self.policy),
+                                    self.patience, history=True)
+            self.strike_table = stops >= m[None, :]  # W_h = m: striking now is optimal
+            self.strike_table[0] = True
 
     def choose(self, states: IntArray, rng: np.random.Generator) -> IntArray:
         values = self.fence_values(states)
@@ -268,8 +312,84 @@ class FullKnowledgeTimedIntruder(FullKnowledgeIntruder):
         choice[~(strong <= self.threshold + self.tolerance)] = -1
         return choice
 
+    # ------------------------------------------------------------------ finite patience
+    def forget(self, fences: IntArray) -> None:
+        """Drop the watchers of ``fences`` (the engine resets them)."""
+        fences = np.asarray(fences, dtype=np.int64)
+        if self._section.shape[0]:
+            inside = fences[fences < self._section.shape[0]]
+            self._section[inside] = -1
+
+    def _grow(self, fences: IntArray) -> None:
+        need = int(fences.max()) + 1 if fences.size else 0
+        width = (self.patience or 0) + 1
+        if need > self._section.shape[0]:
+            extra = need - self._section.shape[0]
+            self._section = np.vstack([self._section.reshape(-1, width),
+                                       np.full((extra, width), -1, dtype=np.int64)])
+            self._arrival = np.vstack([self._arrival.reshape(-1, width),
+                                       np.zeros((extra, width), dtype=np.int64)])
+
+    def watch(self, fences: IntArray, states: IntArray, arrived: NDArray[np.bool_],
+              time: IntArray, rng: np.random.Generator) -> IntArray:
+        """One step of the watchers (finite patience): who arrives, who strikes where.
+
+        Parameters
+        ----------
+        fences : ndarray int64, shape (m,)
+            The engine's fence indices of this call.
+        states : ndarray int64, shape (m, k, 3)
+            Their joint states now.
+        arrived : ndarray bool, shape (m,)
+            Where a new watcher arrives now.
+        time : ndarray int64, shape (m,)
+            The fences' times.
+
+        Returns
+        -------
+        ndarray int64, shape (m,)
+            Global segment of the watcher that strikes now, or -1.
+        """
+        model = self._require_model()
+        if self.patience is None:
+            raise RuntimeError("watch() is for an intruder with a finite patience")
+        horizon = self.patience
+        fences = np.asarray(fences, dtype=np.int64)
+        time = np.asarray(time, dtype=np.int64)
+        self._grow(fences)
+        d, k = model.section_length, model.num_robots
+        new = fences[arrived]
+        if new.size:
+            slot = time[arrived] % (horizon + 1)
+            self._section[new, slot] = rng.integers(0, k, size=new.size)
+            self._arrival[new, slot] = time[arrived]
+        section = self._section[fences]  # (m, H + 1)
+        waiting = section >= 0
+        elapsed = time[:, None] - self._arrival[fences]
+        flat = _flat_states(np.asarray(states, dtype=np.int64), model.tau)  # (m, k)
+        watched = np.take_along_axis(flat, np.maximum(section, 0), axis=1)  # (m, H + 1)
+        left = np.clip(horizon - elapsed, 0, horizon)
+        wants = waiting & self.strike_table[left, watched]
+        out = np.full(fences.size, -1, dtype=np.int64)
+        rows = np.flatnonzero(wants.any(axis=1))
+        if rows.size:
+            slot = np.argmax(np.where(wants[rows], elapsed[rows], -1), axis=1)  # the oldest
+            robot = section[rows, slot]
+            local = _argmin_uniform(self._rows[watched[rows, slot]], rng)
+            out[rows] = robot * d + local
+            self._section[fences[rows], slot] = -1
+            self.struck += rows.size
+        # a watcher whose patience is spent and that did not strike gives up
+        spent = (self._section[fences] >= 0) & (left == 0)
+        self.gave_up += int(spent.sum())
+        spent_rows, spent_slots = np.nonzero(spent)
+        self._section[fences[spent_rows], spent_slots] = -1
+        return out
+
     def __repr__(self) -> str:
-        return f"{type(self).__name__}(tolerance={self.tolerance!r}, start={self.start!r})"
+        extra = "" if self.patience is None else f", patience={self.patience!r}"
+        return (f"{type(self).__name__}(tolerance={self.tolerance!r}, start={self.start!r}"
+                f"{extra})")
 
 
 class PartialKnowledgeIntruder(_BoundIntruder):

@@ -12,7 +12,7 @@ import math
 import re
 from collections.abc import Callable
 
-__all__ = ["int_at_least", "probability", "probability_list", "state_triple"]
+__all__ = ["int_at_least", "patience_list", "probability", "probability_list", "state_triple"]
 
 _INTEGER = re.compile(r"\s*[+-]?\d+\s*")
 
@@ -80,6 +80,22 @@ def probability_list(text: str) -> tuple[float, ...]:
                 f"must be probabilities in [0, 1] separated by commas, got {part.strip()!r}"
                 + (f" in {text!r}" if len(parts) > 1 else ""))
         values.append(value)
+    return tuple(values)
+
+
+def patience_list(text: str) -> tuple[int, ...]:
+    """Parse one patience H, or a comma-separated list of them, each an integer >= 0.
+
+    A bad entry gives ``must be integers >= 0 separated by commas, got '{entry}'``.
+    """
+    parts = text.split(",")
+    values: list[int] = []
+    for part in parts:
+        if not _INTEGER.fullmatch(part) or int(part) < 0:
+            raise argparse.ArgumentTypeError(
+                f"must be integers >= 0 separated by commas, got {part.strip()!r}"
+                + (f" in {text!r}" if len(parts) > 1 else ""))
+        values.append(int(part))
     return tuple(values)
 
 

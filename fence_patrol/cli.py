@@ -84,6 +84,7 @@ FLAG_OF_PARAMETER: dict[str, str] = {
     "p_d": "--p-d",
     "straight": "--p",
     "objective": "--objective",
+    "patience": "--patience",
     "topology": "--topology",
     "start": "--start",
     "seed": "--seed",

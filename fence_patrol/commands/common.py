@@ -15,7 +15,7 @@ from typing import Any
 import numpy as np
 
 from analytic.model import DEFAULT_FENCE, DEFAULT_STRAIGHT, SectionModel, check_state, forced_turns
-from analytic.objectives import OBJECTIVES
+from analytic.objectives import ALL_OBJECTIVES, OBJECTIVES, check_objective, check_patience
 from fence_patrol.argtypes import int_at_least, probability, state_triple
 from fence_patrol.reports.common import SCHEMA_VERSIONS, versioned
 
@@ -32,7 +32,9 @@ __all__ = [
     "add_model_arguments",
     "add_objective_argument",
     "add_output_arguments",
+    "add_patience_argument",
     "add_start_argument",
+    "checked_patience",
     "checked_start",
     "emit",
     "format_table",
@@ -88,12 +90,36 @@ def add_output_arguments(parser: argparse.ArgumentParser) -> None:
                         help="print one JSON object (schema in the docs) instead of a table")
 
 
-def add_objective_argument(parser: argparse.ArgumentParser, what: str) -> None:
-    """``--objective``; ``what`` says what the objective is used for."""
-    parser.add_argument("--objective", choices=OBJECTIVES, default="strong",
+def add_objective_argument(parser: argparse.ArgumentParser, what: str, *,
+                           patient: bool = False) -> None:
+    """``--objective``; ``what`` says what the objective is used for.
+
+    ``patient``: also offer the objective ``patient`` and its ``--patience H``
+    (:func:`checked_patience` reads them).
+    """
+    parser.add_argument("--objective", choices=ALL_OBJECTIVES if patient else OBJECTIVES,
+                        default="strong",
                         help=f"{what}: strong = min over recurrent states of the min ppd; "
                              "strong_avg = long-run average of the min ppd; weak = long-run "
-                             "average of the mean ppd (default strong)")
+                             "average of the mean ppd"
+                             + ("; patient = an intruder that arrives at a random moment and "
+                                "waits at most --patience H steps for the best moment"
+                                if patient else "") + " (default strong)")
+    if patient:
+        add_patience_argument(parser)
+
+
+def add_patience_argument(parser: argparse.ArgumentParser) -> None:
+    """``--patience H``: the steps the intruder of the objective ``patient`` may wait."""
+    parser.add_argument("--patience", type=int_at_least(0), default=None, metavar="H",
+                        help="with --objective patient: the steps the intruder may wait "
+                             "(an integer >= 0; 0 is strong_avg, large H tends to strong)")
+
+
+def checked_patience(args: argparse.Namespace) -> int | None:
+    """``--patience`` checked against ``--objective`` (needed by ``patient`` only)."""
+    objective = check_objective(args.objective)
+    return check_patience(objective, getattr(args, "patience", None))
 
 
 def add_start_argument(parser: argparse._ActionsContainer, help_text: str) -> None:

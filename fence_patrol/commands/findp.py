@@ -12,6 +12,7 @@ from fence_patrol.commands.common import (
     add_objective_argument,
     add_output_arguments,
     add_start_argument,
+    checked_patience,
     checked_start,
     emit,
     format_table,
@@ -30,7 +31,7 @@ DESCRIPTION = ("FindP (ICRA 2008): the constant straight-probability p that maxi
 def add_arguments(parser: argparse.ArgumentParser) -> None:
     """Options of ``fence-patrol findp``."""
     add_model_arguments(parser)
-    add_objective_argument(parser, "what p maximises")
+    add_objective_argument(parser, "what p maximises", patient=True)
     group = parser.add_mutually_exclusive_group()
     add_start_argument(group, "maximise the value at this state instead of the long-run "
                               "objective (the paper's Algorithm 3).")
@@ -43,10 +44,14 @@ def run(args: argparse.Namespace) -> int:
     """Print FindP's p and value (or the table OpP); return 0."""
     model = section(args)
     start = checked_start(args)
+    patience = checked_patience(args)
+    extra = {} if patience is None else {"patience": patience}
     if args.opp:
         p_table, value_table = optimize.opp_table(model.d, model.t, model.tau, model.p_d,
-                                                  args.objective, model.topology)
+                                                  args.objective, model.topology,
+                                                  patience=patience)
         payload = {"model": model_json(args), "objective": args.objective, "start": None,
+                   **extra,
                    "opp": {"p": np.asarray(p_table).tolist(),
                            "value": np.asarray(value_table).tolist()}}
         rows = [[str(pos), *(f"{p_table[pos, h]:.6f}" for h in (0, 1)),
@@ -57,11 +62,12 @@ def run(args: argparse.Namespace) -> int:
         emit(args, payload, text)
         return 0
     p, value = optimize.find_p(model.d, model.t, model.tau, model.p_d, args.objective,
-                               model.topology, start)
-    payload = {"model": model_json(args), "objective": args.objective,
+                               model.topology, start, patience=patience)
+    payload = {"model": model_json(args), "objective": args.objective, **extra,
                "start": list(start) if start is not None else None,
                "p": float(p), "value": float(value)}
-    text = (f"FindP: best constant straight-probability, objective {args.objective} "
+    label = args.objective if patience is None else f"{args.objective} (H={patience})"
+    text = (f"FindP: best constant straight-probability, objective {label} "
             f"({where(start)})\n{model_line(args)}\n\n"
             + format_table(["objective", "p", "value"],
                            [[args.objective, f"{p:.6f}", f"{value:.6f}"]], left_columns=1))

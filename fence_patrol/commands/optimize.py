@@ -12,6 +12,7 @@ from fence_patrol.commands.common import (
     add_objective_argument,
     add_output_arguments,
     add_start_argument,
+    checked_patience,
     checked_start,
     emit,
     format_table,
@@ -31,7 +32,7 @@ DESCRIPTION = ("Optimise a per-state policy (a straight-probability for every fr
 def add_arguments(parser: argparse.ArgumentParser) -> None:
     """Options of ``fence-patrol optimize``."""
     add_model_arguments(parser)
-    add_objective_argument(parser, "what the policy maximises")
+    add_objective_argument(parser, "what the policy maximises", patient=True)
     add_start_argument(parser, "maximise the value at this state instead of the long-run "
                                "objective.")
     parser.add_argument("--seed", type=non_negative_int, default=0,
@@ -43,14 +44,21 @@ def run(args: argparse.Namespace) -> int:
     """Print the optimised policy next to FindP; return 0."""
     model = section(args)
     start = checked_start(args)
+    patience = checked_patience(args)
     # Looked up on the module at call time, so that a caller may substitute a cheaper search.
-    result = optimize.optimize_policy(model.d, model.t, model.tau, model.p_d, args.objective,
-                                      model.topology, start, seed=args.seed)
+    if patience is None:  # the call of every objective without a parameter, as before
+        result = optimize.optimize_policy(model.d, model.t, model.tau, model.p_d,
+                                          args.objective, model.topology, start, seed=args.seed)
+    else:
+        result = optimize.optimize_policy(model.d, model.t, model.tau, model.p_d,
+                                          args.objective, model.topology, start, seed=args.seed,
+                                          patience=patience)
     straight = np.asarray(result.straight, dtype=np.float64)
     p, findp_value = optimize.find_p(model.d, model.t, model.tau, model.p_d, args.objective,
-                                     model.topology, start)
+                                     model.topology, start, patience=patience)
     value = float(result.value)
-    payload = {"model": model_json(args), "objective": args.objective,
+    extra = {} if patience is None else {"patience": patience}
+    payload = {"model": model_json(args), "objective": args.objective, **extra,
                "start": list(start) if start is not None else None, "seed": args.seed,
                "straight": straight.tolist(), "value": value,
                "findp": {"p": float(p), "value": float(findp_value)}}

@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import argparse
 
+from fence_patrol.argtypes import patience_list
 from fence_patrol.commands.common import (
     add_model_arguments,
     add_objective_argument,
@@ -32,6 +33,10 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--seed", type=non_negative_int, default=0,
                         help="seed of the optimiser's restarts (default 0)")
     parser.add_argument("--quiet", action="store_true", help="no progress bar on stderr")
+    parser.add_argument("--patience", type=patience_list, default=(), metavar="H[,H...]",
+                        help="add a column of the objective patient (an intruder that waits "
+                             "at most H steps for its best moment) for each H to the table of "
+                             "every policy under every objective")
     add_output_arguments(parser)
 
 
@@ -40,7 +45,8 @@ def run(args: argparse.Namespace) -> int:
     model = section(args)
     written = analytic_report.write_report(args.out, model.d, model.t, model.tau, model.p_d,
                                            model.topology, objective=args.objective,
-                                           seed=args.seed, progress=not args.quiet)
+                                           seed=args.seed, progress=not args.quiet,
+                                           patience=args.patience)
     payload = {"model": model_json(args), "objective": args.objective,
                "out_dir": str(written.out_dir), "files": [str(f) for f in written.files],
                "values": written.values}

@@ -3,13 +3,14 @@
 from __future__ import annotations
 
 import argparse
+import dataclasses
 import json
 
 import numpy as np
 
 from analytic.errors import ParameterError
 from analytic.model import FloatArray
-from fence_patrol.argtypes import int_at_least, probability, probability_list
+from fence_patrol.argtypes import int_at_least, patience_list, probability, probability_list
 from fence_patrol.reports.validation import (
     DEFAULT_CHAIN_STEPS,
     DEFAULT_CHAINS,
@@ -61,6 +62,13 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
                      help=f"long-run: arrival steps per patrol (default {DEFAULT_CHAIN_STEPS:,})")
     sim.add_argument("--burn-in", type=_non_negative_int, default=None,
                      help="long-run: steps before the first arrival (default 100*d*tau)")
+    sim.add_argument("--objective", choices=("weak", "strong_avg", "strong", "patient"),
+                     default=None,
+                     help="long-run: report only this objective (default every one; "
+                          "patient needs --patience)")
+    sim.add_argument("--patience", type=patience_list, default=(), metavar="H[,H...]",
+                     help="long-run: also validate the objective patient for each H (an "
+                          "intruder that waits at most H steps for its best moment)")
     sim.add_argument("--independent-cells", action="store_true",
                      help="own patrols for every cell (d times the cost) and a chi-square test")
     out = parser.add_argument_group("output")
@@ -89,12 +97,16 @@ def run(args: argparse.Namespace) -> int:
     else:
         raise ParameterError(
             "straight", f"straight (--p) needs 1 or 2*d={2 * args.d} values, got {len(values)}")
+    if args.objective == "patient" and not args.patience:
+        raise ParameterError("patience", "--objective patient needs --patience H[,H...]")
     options = dict(d=args.d, t=args.t, tau=args.tau, p_d=args.p_d, straight=straight,
                    topology=args.topology, n=args.n, seed=args.seed,
                    confidence=args.confidence, chains=args.chains,
                    chain_steps=args.chain_steps, burn_in=args.burn_in,
                    independent_cells=args.independent_cells,
                    progress=False if args.no_progress else None)
+    if args.patience:  # passed only when given, so a call without it is the one of before
+        options["patience"] = tuple(args.patience)
     if args.address is not None or args.ray_cpus is not None:
         # Shards as Ray tasks on a cluster (or a local Ray); the same numbers as without Ray.
         from fence_patrol.experiments.distributed import validate_on_ray
@@ -102,6 +114,10 @@ def run(args: argparse.Namespace) -> int:
         result = validate_on_ray(address=args.address, num_cpus=args.ray_cpus, **options)
     else:
         result = validate(**options)
+    if args.objective is not None:
+        kept = {key: est for key, est in result.long_run.items()
+                if est.objective == args.objective}
+        result = dataclasses.replace(result, long_run=kept)
     if args.plot:
         save_plot(result, args.plot)
     if args.json:

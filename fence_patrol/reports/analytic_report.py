@@ -14,7 +14,7 @@ from __future__ import annotations
 
 import json
 import os
-from collections.abc import Callable, Mapping
+from collections.abc import Callable, Mapping, Sequence
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
@@ -25,7 +25,7 @@ from tqdm import tqdm
 # Imported under this name so that tests can stand in for the writer (test_report).
 from analytic.errors import ParameterError
 from analytic.files import write_bytes_atomic as _atomic_write
-from analytic.model import FloatArray, SectionModel, as_policy, forced_turns
+from analytic.model import FloatArray, SectionModel, as_policy, check_int, forced_turns
 from analytic.objectives import OBJECTIVES as ALL_OBJECTIVES
 from analytic.objectives import PolicyChain
 from analytic.optimize import find_p, optimize_policy
@@ -173,6 +173,9 @@ class ReportData:
     #: the game value against the blind intruder (analytic.game) and every profile's blind
     #: value: {"value": V or None, "upper": bound or None, "blind": label -> value}
     game: dict[str, Any] = field(default_factory=dict)
+    #: the patiences H whose objective "patient" is a column of the cross table (each
+    #: profile's value under it is ``values[patient_column(H)]``)
+    patience: tuple[int, ...] = ()
 
     def featured(self) -> list[PolicyProfile]:
         """The three policies of the ppd figures: sweep, FindP and optimised for objective."""
@@ -180,11 +183,19 @@ class ReportData:
                 self.profiles[f"optimized_{self.objective}"]]
 
 
-def _profile(section: SectionModel, label: str, straight: FloatArray) -> PolicyProfile:
+def patient_column(patience: int) -> str:
+    """The key of the objective "patient" with patience H in a profile's ``values``."""
+    return f"patient(H={patience})"
+
+
+def _profile(section: SectionModel, label: str, straight: FloatArray,
+             patience: Sequence[int] = ()) -> PolicyProfile:
     # One PolicyChain: the table, recurrent states and frequencies are computed once for the
     # figures and every objective (they were recomputed up to four times per policy).
     chain = PolicyChain(section, straight)
     values = {objective: chain.value(objective) for objective in OBJECTIVES}
+    for horizon in patience:
+        values[patient_column(horizon)] = chain.value("patient", patience=horizon)
     return PolicyProfile(label, straight, chain.table,
                          segment_worst_case(chain.table, chain.recurrent),
                          segment_long_run_average(chain.table, chain.frequencies),
@@ -193,7 +204,7 @@ def _profile(section: SectionModel, label: str, straight: FloatArray) -> PolicyP
 
 def compute_report(d: int, t: int, tau: int = 1, p_d: float = 1.0, topology: str = "line",
                    objective: str = "strong", *, seed: int = 0,
-                   progress: bool = False) -> ReportData:
+                   progress: bool = False, patience: Sequence[int] = ()) -> ReportData:
     """Run the analysis the report shows.
 
     Parameters
@@ -206,8 +217,12 @@ def compute_report(d: int, t: int, tau: int = 1, p_d: float = 1.0, topology: str
         Seed of ``optimize_policy``.
     progress : bool
         Show a tqdm bar on stderr (the optimisations are the slow part).
+    patience : sequence of int
+        Add a column of the objective ``"patient"`` with each of these H (>= 0) to the table
+        of every policy under every objective.
     """
     section = SectionModel(d, t, tau, p_d, topology)  # type: ignore[arg-type]
+    horizons = tuple(check_int("patience", h, 0) for h in patience)
     if objective not in OBJECTIVES:
         raise ParameterError("objective",
                              f"objective must be one of {OBJECTIVES}, got {objective!r}")
@@ -246,13 +261,13 @@ def compute_report(d: int, t: int, tau: int = 1, p_d: float = 1.0, topology: str
             bar.set_postfix_str(description)
             step()
 
-    profiles["sweep"] = _profile(section, "sweep (p = 1)", np.ones((section.d, 2)))
+    profiles["sweep"] = _profile(section, "sweep (p = 1)", np.ones((section.d, 2)), horizons)
     for name in OBJECTIVES:
         p = findp[name][0]
         profiles[f"findp_{name}"] = _profile(section, f"FindP {name} (p = {p:.4f})",
-                                             np.full((section.d, 2), p))
+                                             np.full((section.d, 2), p), horizons)
         profiles[f"optimized_{name}"] = _profile(section, f"optimised {name}",
-                                                 optimized[name][0])
+                                                 optimized[name][0], horizons)
 
     contrast_p = findp[objective][0]
     contrast: dict[str, PolicyProfile] = {}
@@ -268,7 +283,7 @@ def compute_report(d: int, t: int, tau: int = 1, p_d: float = 1.0, topology: str
             contrast_findp[other] = (float(p), float(value))
     return ReportData(section, objective, seed, findp, optimized, profiles, p_grid,
                       grid_values, contrast_p, contrast, contrast_findp,
-                      _game_summary(section, profiles))
+                      _game_summary(section, profiles), horizons)
 
 
 def _game_summary(section: SectionModel, profiles: dict[str, PolicyProfile]
@@ -510,6 +525,9 @@ def render_markdown(data: ReportData, figure_files: Mapping[str, str] = FIGURE_F
     sweep = data.profiles["sweep"]
     command = (f"fence-patrol report --d {s.d} --t {s.t} --tau {s.tau} --p-d {s.p_d:g} "
                f"--topology {s.topology} --objective {obj} --seed {data.seed}")
+    if data.patience:
+        command += " --patience " + ",".join(str(h) for h in data.patience)
+    columns = [*OBJECTIVES, *(patient_column(h) for h in data.patience)]
     values_rows = []
     for name in OBJECTIVES:
         p, findp_value = data.findp[name]
@@ -517,7 +535,7 @@ def render_markdown(data: ReportData, figure_files: Mapping[str, str] = FIGURE_F
         values_rows.append([f"`{name}`", format_number(sweep.values[name]), f"{p:.6f}",
                             format_number(findp_value), format_number(optimised_value),
                             f"{optimised_value - findp_value:+.6f}"])
-    cross_rows = [[profile.label, *(format_number(profile.values[name]) for name in OBJECTIVES)]
+    cross_rows = [[profile.label, *(format_number(profile.values[name]) for name in columns)]
                   for profile in data.profiles.values()]
     contrast_rows = [[topology, *(format_number(profile.values[name]) for name in OBJECTIVES),
                       f"{data.contrast_findp[topology][0]:.6f}",
@@ -554,7 +572,7 @@ def render_markdown(data: ReportData, figure_files: Mapping[str, str] = FIGURE_F
         "Every policy under every objective (a policy tuned for one intruder, measured "
         "against the others):",
         "",
-        markdown_table(["policy", *(f"`{name}`" for name in OBJECTIVES)], cross_rows),
+        markdown_table(["policy", *(f"`{name}`" for name in columns)], cross_rows),
         "",
         "## The ppd matrix",
         "",
@@ -629,13 +647,15 @@ class WrittenReport:
 
 def write_report(out_dir: str | os.PathLike[str], d: int, t: int, tau: int = 1,
                  p_d: float = 1.0, topology: str = "line", *, objective: str = "strong",
-                 seed: int = 0, progress: bool = True) -> WrittenReport:
+                 seed: int = 0, progress: bool = True,
+                 patience: Sequence[int] = ()) -> WrittenReport:
     """Compute the report and write ``report.md``, ``report.json`` and the PNGs to ``out_dir``.
 
     Nothing is written before the analysis has finished; each file is replaced atomically and
     ``report.md`` comes last.
     """
-    data = compute_report(d, t, tau, p_d, topology, objective, seed=seed, progress=progress)
+    data = compute_report(d, t, tau, p_d, topology, objective, seed=seed, progress=progress,
+                          patience=patience)
     # render everything, then write: a failure while rendering leaves the folder as it was
     figures = {FIGURE_FILES[key]: maker(data) for key, maker in FIGURE_MAKERS.items()}
     values = report_values(data)

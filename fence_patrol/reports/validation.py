@@ -54,7 +54,13 @@ from analytic.model import (
 )
 from analytic.objectives import policy_value, state_values
 from analytic.ppd import ppd_table
-from fence_env.batch import LongRunCounts, detection_counts, long_run_counts
+from fence_env.batch import (
+    LongRunCounts,
+    PatientCounts,
+    detection_counts,
+    long_run_counts,
+    patient_counts,
+)
 from fence_patrol.reports.common import SCHEMA_VERSIONS, check_schema, new_figure
 
 if TYPE_CHECKING:
@@ -66,6 +72,7 @@ __all__ = [
     "ShardRunner",
     "ValidationResult",
     "chi_square_sf",
+    "patient_key",
     "score_z",
     "validate",
     "wilson_interval",
@@ -197,22 +204,34 @@ class LongRunEstimate:
     high: float
     z: float
     intruders: int
+    #: H of the objective "patient" (None for the others)
+    patience: int | None = None
 
     @property
     def covered(self) -> bool:
         return bool(self.low <= self.exact <= self.high)
 
     def to_dict(self) -> dict[str, Any]:
-        return {"objective": self.objective, "exact": self.exact, "estimate": self.estimate,
-                "se": self.se, "low": self.low, "high": self.high, "z": _finite(self.z),
-                "covered": self.covered, "intruders": self.intruders}
+        out = {"objective": self.objective, "exact": self.exact, "estimate": self.estimate,
+               "se": self.se, "low": self.low, "high": self.high, "z": _finite(self.z),
+               "covered": self.covered, "intruders": self.intruders}
+        if self.patience is not None:
+            out["patience"] = self.patience
+        return out
 
     @classmethod
     def from_dict(cls, data: Mapping[str, Any]) -> LongRunEstimate:
         """Read :meth:`to_dict`'s form (``covered`` is recomputed, not read)."""
+        patience = data.get("patience")
         return cls(str(data["objective"]), float(data["exact"]), float(data["estimate"]),
                    float(data["se"]), float(data["low"]), float(data["high"]),
-                   float(data["z"]), int(data["intruders"]))
+                   float(data["z"]), int(data["intruders"]),
+                   None if patience is None else int(patience))
+
+
+def patient_key(patience: int) -> str:
+    """The key of the objective "patient" with patience H in ``ValidationResult.long_run``."""
+    return f"patient(H={patience})"
 
 
 @dataclass(frozen=True)
@@ -418,7 +437,8 @@ def validate(d: int = DEFAULT_D, t: int = DEFAULT_T, tau: int = DEFAULT_TAU,
              confidence: float = 0.95, chains: int = DEFAULT_CHAINS,
              chain_steps: int = DEFAULT_CHAIN_STEPS, burn_in: int | None = None,
              independent_cells: bool = False, progress: bool | None = None,
-             runner: ShardRunner | None = None) -> ValidationResult:
+             runner: ShardRunner | None = None,
+             patience: Sequence[int] = ()) -> ValidationResult:
     """Monte Carlo estimates of every ppd cell, state value and long-run objective vs exact.
 
     Parameters
@@ -451,6 +471,11 @@ def validate(d: int = DEFAULT_D, t: int = DEFAULT_T, tau: int = DEFAULT_TAU,
         (:class:`fence_patrol.experiments.distributed.RayRunner`), and the counts are pooled.
         Every start state and chain has its own random stream, so the result is identical to
         the one of the default (in-process, unsharded) run for the same seed.
+    patience : sequence of int
+        Also validate the objective ``"patient"`` for each H given (intruders that arrive at
+        every step and strike at the best moment within H steps,
+        :func:`fence_env.batch.patient_counts`, on the same chains, steps and burn-in); each
+        becomes the entry :func:`patient_key` of ``long_run``.
 
     Returns
     -------
@@ -473,6 +498,7 @@ def validate(d: int = DEFAULT_D, t: int = DEFAULT_T, tau: int = DEFAULT_TAU,
     if not isinstance(independent_cells, bool):
         raise ParameterError(
             "independent_cells", f"independent_cells must be a bool, got {independent_cells!r}")
+    horizons = [check_int("patience", h, 0) for h in patience]
     if progress is None:
         work = 2 * d * tau * n * t * (d if independent_cells else 1) + chains * chain_steps
         progress = work > _PROGRESS_STEPS and sys.stderr.isatty()
@@ -535,6 +561,10 @@ def validate(d: int = DEFAULT_D, t: int = DEFAULT_T, tau: int = DEFAULT_TAU,
         long_run[obj] = LongRunEstimate(obj, exact_long[obj], share, se,
                                         share - z_crit * se, share + z_crit * se, z_value,
                                         int(runs.arrived[row].sum()))
+    for horizon in horizons:
+        long_run[patient_key(horizon)] = _patient_estimate(
+            {key: value for key, value in long_args.items() if key != "strong_threshold"},
+            horizon, chains, z_crit, runner)
 
     chi2: float | None = None
     chi2_df: int | None = None
@@ -572,6 +602,26 @@ def _sharded_cells(runner: ShardRunner, d: int, t: int, tau: int, p_d: float,
         counts[state] = part_counts[state]
         weak[state] = part_weak[state]
     return counts, weak
+
+
+def _patient_estimate(long_args: dict[str, Any], patience: int, chains: int, z_crit: float,
+                      runner: ShardRunner | None) -> LongRunEstimate:
+    """Monte Carlo of the objective "patient" with patience H next to its exact value."""
+    args = {**long_args, "patience": patience}
+    if runner is None:
+        counts = patient_counts(chains=chains, **args)
+    else:
+        blocks = [{**args, "first_chain": a, "chains": min(CHAIN_BLOCK, chains - a)}
+                  for a in range(0, chains, CHAIN_BLOCK)]
+        parts = runner.map(patient_counts, blocks)
+        counts = PatientCounts(patience, np.concatenate([p.detected for p in parts]),
+                               np.concatenate([p.arrived for p in parts]))
+    exact = policy_value(args["d"], args["t"], args["tau"], args["p_d"], args["straight"],
+                         "patient", args["topology"], patience=patience)
+    share, se = counts.share()
+    return LongRunEstimate("patient", exact, share, se, share - z_crit * se,
+                           share + z_crit * se, _long_run_z(share, exact, se),
+                           int(counts.arrived.sum()), patience)
 
 
 def _long_run_z(estimate: float, exact: float, se: float) -> float:
@@ -628,7 +678,8 @@ def format_report(result: ValidationResult, cells: bool = False) -> str:
               f"{'objective':>10}  {'exact':>9}  {'MC':>9}  {'se':>8}  "
               f"{pct + ' interval':>21}  {'z':>6}  {'intruders':>11}"]
     for est in result.long_run.values():
-        lines.append(f"{est.objective:>10}  {est.exact:9.5f}  {est.estimate:9.5f}  "
+        name = est.objective if est.patience is None else f"patient H={est.patience}"
+        lines.append(f"{name:>10}  {est.exact:9.5f}  {est.estimate:9.5f}  "
                      f"{est.se:8.5f}  [{est.low:.5f}, {est.high:.5f}]  {est.z:6.2f}  "
                      f"{est.intruders:>11,}")
     cell_count = result.z.size
