@@ -36,12 +36,18 @@ if TYPE_CHECKING:
     from stable_baselines3.common.policies import ActorCriticPolicy
 
 __all__ = [
+    "CERTAINTY",
+    "DEFAULT_POLICY_HEAD",
     "MAX_HIDDEN_SIZE",
     "MAX_NUM_LAYERS",
     "POLICY_FORMAT",
+    "POLICY_HEADS",
     "LearnedPolicy",
     "build_policy",
+    "certain_policy_class",
+    "certain_straight",
     "check_architecture",
+    "check_policy_head",
     "check_state_dict",
     "extract_straight_table",
     "load_policy",
@@ -61,6 +67,108 @@ MAX_NUM_LAYERS = 8
 MAX_FILE_BYTES = 1 << 30
 _ZIP_MAGIC = b"PK\x03\x04"
 _SECTION_KEYS = ("d", "t", "tau", "p_d", "topology")
+
+#: the policy heads: ``"softmax"`` (the default: P(straight) = sigmoid of the logit
+#: difference, never exactly 0 or 1) and ``"certain"`` (the same probability rescaled by
+#: :func:`certain_straight`, which reaches exactly 0 and 1)
+POLICY_HEADS: tuple[str, ...] = ("softmax", "certain")
+DEFAULT_POLICY_HEAD = "softmax"
+#: the certain head's threshold eps: a softmax probability <= eps is executed as 0, >= 1 - eps
+#: as 1, and the range in between is stretched linearly onto [0, 1]
+CERTAINTY = 0.01
+#: log-probability given to an action of probability exactly 0 (finite, so that PPO's ratio
+#: is 0 rather than NaN; exp of it is 0 in float32)
+_LOG_ZERO = -1e30
+
+
+def check_policy_head(head: object, certainty: object = CERTAINTY) -> tuple[str, float]:
+    """Validate a policy head and its certainty threshold; return them.
+
+    Raises
+    ------
+    ParameterError
+        Naming ``policy_head`` (not one of :data:`POLICY_HEADS`) or ``certainty`` (not a
+        number in (0, 0.5)).
+    """
+    if head not in POLICY_HEADS:
+        raise ParameterError("policy_head", f"policy_head must be one of {POLICY_HEADS}, "
+                                            f"got {head!r}")
+    if isinstance(certainty, bool) or not isinstance(certainty, int | float) \
+            or not 0.0 < float(certainty) < 0.5:
+        raise ParameterError("certainty", f"certainty must be a number in (0, 0.5), "
+                                          f"got {certainty!r}")
+    return str(head), float(certainty)
+
+
+def certain_straight(p: Any, certainty: float = CERTAINTY) -> Any:
+    """The certain head's straight-probability from the softmax one: exactly 0 and 1 reached.
+
+    ``clip((p - eps) / (1 - 2 eps), 0, 1)``; works on numpy arrays and torch tensors alike
+    (the gradient is 0 where it is clipped, ``1 / (1 - 2 eps)`` times p's in between).
+    """
+    scaled = (p - certainty) / (1.0 - 2.0 * certainty)
+    return scaled.clip(0.0, 1.0)
+
+
+def _straight_of_logits(logits: Any, head: str, certainty: float) -> Any:
+    """P(straight) of actor logits (..., 2) under a head (torch)."""
+    import torch as th
+
+    straight = th.sigmoid(logits[..., STRAIGHT] - logits[..., 1 - STRAIGHT])
+    return certain_straight(straight, certainty) if head == "certain" else straight
+
+
+_CERTAIN_CLASSES: dict[str, type] = {}
+
+
+def certain_policy_class() -> type[ActorCriticPolicy]:
+    """SB3's ``ActorCriticPolicy`` with the certain head (built on first use: SB3 is optional).
+
+    Its action distribution is the categorical of ``(q, 1 - q)``, q = :func:`certain_straight`
+    of the softmax straight-probability, so the rollouts, PPO's log-probabilities, the
+    read-off table (:func:`extract_straight_table`) and :meth:`LearnedPolicy.predict` are the
+    one policy. Keyword ``certainty`` (default :data:`CERTAINTY`).
+    """
+    if "certain" in _CERTAIN_CLASSES:
+        return _CERTAIN_CLASSES["certain"]
+    import torch as th
+    from stable_baselines3.common.distributions import Distribution
+    from stable_baselines3.common.policies import ActorCriticPolicy
+
+    class CertainActorCriticPolicy(ActorCriticPolicy):
+        """An actor-critic policy whose straight-probabilities reach exactly 0 and 1."""
+
+        policy_head = "certain"
+
+        def __init__(self, *args: Any, certainty: float = CERTAINTY, **kwargs: Any) -> None:
+            _, self.certainty = check_policy_head("certain", certainty)
+            super().__init__(*args, **kwargs)
+
+        def _get_action_dist_from_latent(self, latent_pi: th.Tensor) -> Distribution:
+            logits = self.action_net(latent_pi)
+            q = _straight_of_logits(logits, "certain", self.certainty)
+            columns: dict[int, th.Tensor] = {}
+            for action, prob in ((STRAIGHT, q), (1 - STRAIGHT, 1.0 - q)):
+                positive = prob > 0.0
+                safe = th.where(positive, prob, th.ones_like(prob))
+                columns[action] = th.where(positive, th.log(safe),
+                                           th.full_like(prob, _LOG_ZERO))
+            return self.action_dist.proba_distribution(
+                action_logits=th.stack([columns[0], columns[1]], dim=-1))
+
+        def _get_constructor_parameters(self) -> dict[str, Any]:
+            data = super()._get_constructor_parameters()
+            data["certainty"] = self.certainty
+            return data
+
+    _CERTAIN_CLASSES["certain"] = CertainActorCriticPolicy
+    return CertainActorCriticPolicy
+
+
+def policy_head_of(policy: ActorCriticPolicy) -> tuple[str, float]:
+    """The head of a policy network and its certainty (``("softmax", CERTAINTY)`` for SB3's)."""
+    head = getattr(policy, "policy_head", DEFAULT_POLICY_HEAD)
+    return str(head), float(getattr(policy, "certainty", CERTAINTY))
 
 
 def extract_straight_table(policy: ActorCriticPolicy, section: SectionModel) -> FloatArray:
@@ -103,11 +211,16 @@ def set_initial_straight(policy: ActorCriticPolicy, straight: float) -> None:
     """Make an untrained policy the constant patrol: straight-probability ``straight`` everywhere.
 
     The actor's output layer gets zero weights and the bias ``(logit(straight), 0)``; the hidden
-    layers keep their random initialisation, so every state still has its own gradient.
+    layers keep their random initialisation, so every state still has its own gradient. With
+    the certain head the softmax probability is set so that the executed one is ``straight``.
     """
     if not 0.0 < straight < 1.0:
         raise ValueError(f"straight must be in (0, 1), got {straight!r}")
     import torch as th
+
+    head, certainty = policy_head_of(policy)
+    if head == "certain":
+        straight = certainty + straight * (1.0 - 2.0 * certainty)
 
     layer = cast("th.nn.Linear", policy.action_net)
     with th.no_grad():
@@ -137,22 +250,31 @@ def check_architecture(hidden_size: object, num_layers: object) -> tuple[int, in
     return checked[0], checked[1]
 
 
-def build_policy(section: SectionModel, hidden_size: int, num_layers: int) -> ActorCriticPolicy:
+def build_policy(section: SectionModel, hidden_size: int, num_layers: int,
+                 policy_head: str = DEFAULT_POLICY_HEAD,
+                 certainty: float = CERTAINTY) -> ActorCriticPolicy:
     """A fresh (randomly initialised) SB3 ``ActorCriticPolicy`` for the robots of ``section``.
 
     The same class and keyword arguments as ``PPO("MlpPolicy", env, policy_kwargs={"net_arch":
     {"pi": [hidden_size] * num_layers, "vf": ...}})`` builds, so its ``state_dict`` has the same
-    names and shapes as a trained PPO model's policy.
+    names and shapes as a trained PPO model's policy. ``policy_head="certain"`` builds
+    :func:`certain_policy_class` instead (the same tensors).
     """
     from gymnasium import spaces
     from stable_baselines3.common.policies import ActorCriticPolicy
 
     hidden_size, num_layers = check_architecture(hidden_size, num_layers)
+    policy_head, certainty = check_policy_head(policy_head, certainty)
     obs_dim = free_state_observations(section).shape[-1]
     arch = [hidden_size] * num_layers
-    return ActorCriticPolicy(
-        spaces.Box(low=0.0, high=1.0, shape=(obs_dim,), dtype=np.float32), spaces.Discrete(2),
-        lambda _progress: 0.0, net_arch={"pi": arch, "vf": list(arch)})
+    args = (spaces.Box(low=0.0, high=1.0, shape=(obs_dim,), dtype=np.float32),
+            spaces.Discrete(2), lambda _progress: 0.0)
+    if policy_head == "certain":
+        certain: Any = certain_policy_class()
+        return cast("ActorCriticPolicy",
+                    certain(*args, net_arch={"pi": arch, "vf": list(arch)},
+                            certainty=certainty))
+    return ActorCriticPolicy(*args, net_arch={"pi": arch, "vf": list(arch)})
 
 
 def section_metadata(section: SectionModel) -> dict[str, str]:
@@ -298,6 +420,10 @@ def save_policy(policy: ActorCriticPolicy, path: str | Path, section: SectionMod
     hidden_size, num_layers = check_architecture(hidden_size, num_layers)
     metadata = {"format": POLICY_FORMAT, "hidden_size": str(hidden_size),
                 "num_layers": str(num_layers), **section_metadata(section)}
+    head, certainty = policy_head_of(policy)
+    if head != DEFAULT_POLICY_HEAD:  # files of the default head stay as they were
+        metadata["policy_head"] = head
+        metadata["certainty"] = repr(certainty)
     return write_bytes_atomic(path, safetensors_bytes(policy.state_dict(), metadata))
 
 
@@ -315,7 +441,13 @@ def load_policy(path: str | Path, section: SectionModel,
     where = str(path)
     check_section_metadata(metadata, section, where, parameter)
     hidden, layers = read_architecture(metadata, where, parameter)
-    policy = build_policy(section, hidden, layers)
+    try:
+        head, certainty = check_policy_head(metadata.get("policy_head", DEFAULT_POLICY_HEAD),
+                                            float(metadata.get("certainty", CERTAINTY)))
+    except (ParameterError, ValueError) as err:
+        raise ParameterError(parameter, f"{where}: bad policy head in its metadata "
+                                        f"({err})") from None
+    policy = build_policy(section, hidden, layers, head, certainty)
     try:
         check_state_dict(tensors, policy.state_dict(), where)
     except ValueError as err:
@@ -388,8 +520,8 @@ class LearnedPolicy:
             logits = policy.action_net(policy.mlp_extractor.forward_actor(features))
             if logits.shape[-1] != 2:
                 raise ValueError(f"policy must have 2 actions, got {logits.shape[-1]}")
-            # P(straight) = softmax(logits)[0] = sigmoid(l0 - l1)
-            straight = th.sigmoid(logits[:, STRAIGHT] - logits[:, 1 - STRAIGHT])
+            # P(straight) = softmax(logits)[0] = sigmoid(l0 - l1), through the policy's head
+            straight = _straight_of_logits(logits, *policy_head_of(policy))
             go = straight >= 0.5 if deterministic else th.rand(straight.shape) < straight
         actions = np.where(go.numpy(), STRAIGHT, 1 - STRAIGHT).astype(np.int64)
         return actions.reshape(obs.shape[:-1]), None
