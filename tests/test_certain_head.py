@@ -13,11 +13,11 @@ import numpy as np
 import pytest
 
 pytest.importorskip("stable_baselines3")
-import torch as th  # noqa: E402
+import torch as th
 
-import analytic  # noqa: E402
-from agents.base import STRAIGHT, free_state_observations  # noqa: E402
-from agents.learned import (  # noqa: E402
+import analytic
+from agents.base import STRAIGHT, free_state_observations
+from agents.learned import (
     CERTAINTY,
     LearnedPolicy,
     build_policy,
@@ -27,8 +27,8 @@ from agents.learned import (  # noqa: E402
     save_policy,
     set_initial_straight,
 )
-from analytic.errors import ParameterError  # noqa: E402
-from analytic.model import SectionModel  # noqa: E402
+from analytic.errors import ParameterError
+from analytic.model import SectionModel
 
 SECTION = SectionModel(4, 6, 2, 0.9)
 END_SOFTMAX = 0.9997  # the softmax probability at both ends
