@@ -145,7 +145,8 @@ class FenceVecEnv(VecEnv):
                  defender_policy: ArrayLike = 0.5, reward_mode: str = "section",
                  intruder_scope: str = "section", seed: int | None = None,
                  reward_centering: bool = False, centering_window: int = 512,
-                 episodes: str = "arrivals", strike_temperature: float = 0.05) -> None:
+                 episodes: str = "arrivals", strike_temperature: float = 0.05,
+                 patience: int | None = None) -> None:
         from fence_env.engine import FenceEngine
 
         self.model = model
@@ -169,6 +170,13 @@ class FenceVecEnv(VecEnv):
                              f"intruder_scope='section', got {intruder!r} and "
                              f"{intruder_scope!r}")
         self.episodes = episodes
+        if patience is not None:
+            patience = check_int("patience", patience, 0)
+            if episodes != "strike":
+                raise ParameterError("patience", f"patience={patience} is for strike episodes "
+                                                 f"only, got episodes={episodes!r}")
+        #: the strike episodes' patience H (None: strike at time 0)
+        self.patience = patience
         self._strike_temperature = _check_temperature(strike_temperature)
         self._strike_states = np.zeros((0, 3), dtype=np.int64)
         self._strike_values = np.zeros(0)
@@ -180,10 +188,16 @@ class FenceVecEnv(VecEnv):
             sim_fences, sim_intruder = self.num_fences * model.num_robots, "full_knowledge"
             self.max_cycles = max(1, model.penetration_time - 1)
             attack_rate = 0.0  # the one intruder arrives at reset
+            if patience is not None:
+                self.max_cycles = patience + model.penetration_time - 1
         self._sim_model = sim_model
         self._sim_fences = sim_fences
         intruder_model: Any = SectionIntruder(sim_intruder) if intruder_scope == "section" \
             else sim_intruder
+        if patience is not None:  # one section per simulated fence: no SectionIntruder needed
+            from fence_env.intruders import FullKnowledgeTimedIntruder
+
+            intruder_model = FullKnowledgeTimedIntruder(patience=patience)
         self.engine = FenceEngine(sim_model, num_envs=sim_fences, intruder=intruder_model,
                                   attack_rate=attack_rate, defender_policy=defender_policy,
                                   reward_mode=reward_mode, record=False)
@@ -229,6 +243,13 @@ class FenceVecEnv(VecEnv):
         recurrent &= np.isfinite(strong)  # (a section of one segment has no free segment)
         self._strike_states = np.argwhere(recurrent).astype(np.int64)
         self._strike_values = strong[recurrent]
+        if self.patience is not None:  # random arrivals: the long-run frequencies
+            from analytic.objectives import long_run_frequencies
+
+            section = self.model.section
+            freq = long_run_frequencies(section.d, section.tau, self.engine.defender_policy,
+                                        section.topology)
+            self._arrival_weights = freq[recurrent]
 
     @property
     def strike_temperature(self) -> float:
@@ -241,6 +262,9 @@ class FenceVecEnv(VecEnv):
 
     def strike_weights(self) -> FloatArray:
         """Probability of each strike start state (:meth:`strike_states`) at the next reset."""
+        if self.patience is not None:
+            weights = self._arrival_weights
+            return weights / weights.sum()
         values = self._strike_values
         if values.size == 0:
             return values

@@ -42,6 +42,7 @@ def _logit(p: float) -> float:
 def _network(head: str) -> LearnedPolicy:
     policy = build_policy(SECTION, 8, 0, head)
     layer = policy.action_net
+    assert isinstance(layer, th.nn.Linear)
     middle_softmax = CERTAINTY + MIDDLE * (1.0 - 2.0 * CERTAINTY)
     with th.no_grad():
         layer.weight.zero_()

@@ -141,3 +141,37 @@ def test_cli_patience(capsys: pytest.CaptureFixture[str]) -> None:
         assert main(argv) == 2
         err = capsys.readouterr().err
         assert "--patience" in err and len(err.strip().splitlines()) == 1
+
+
+def test_patient_strike_episodes_score_the_objective() -> None:
+    """Strike episodes with patience H: one watcher per robot arrives at a long-run random
+    state, strikes at its optimal moment, and its outcome is the episode's return. With the
+    defender following the intruder's table, the detected share of episodes is the objective
+    (independent episodes: binomial standard error)."""
+    pytest.importorskip("stable_baselines3")
+    from agents.base import STRAIGHT, TURN
+    from agents.vec_env import FenceVecEnv
+
+    d, t, tau, p_d, patience = 5, 7, 2, 0.85, 3
+    policy = np.random.default_rng(9).uniform(0.3, 0.95, size=(d, 2))
+    model = FenceModel(2 * d, 2, tau, t, p_d)
+    env = FenceVecEnv(model, num_fences=200, intruder="full_knowledge_timed",
+                      episodes="strike", defender_policy=policy, patience=patience, seed=4)
+    assert env.max_cycles == patience + t - 1
+    env.reset()
+    rng = np.random.default_rng(8)
+    returns: list[float] = []
+    for _ in range(10):
+        for _ in range(env.max_cycles):
+            turns = env.engine.policy_turns(rng).reshape(-1)
+            _, _, dones, infos = env.step(np.where(turns, TURN, STRAIGHT))
+        assert dones.all()
+        returns.extend(info["episode"]["r"] for info in infos)
+    outcomes = np.asarray(returns)
+    assert set(np.unique(outcomes)) <= {-1.0, 1.0}  # exactly one intruder per episode
+    share = float(np.mean(outcomes > 0))
+    exact = analytic.policy_value(d, t, tau, p_d, policy, "patient", patience=patience)
+    se = np.sqrt(exact * (1 - exact) / outcomes.size)
+    assert abs(share - exact) <= Z_LIMIT * se
+    with pytest.raises(analytic.errors.ParameterError, match="patience"):
+        FenceVecEnv(model, num_fences=2, intruder="full_knowledge_timed", patience=2)
