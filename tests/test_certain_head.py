@@ -8,6 +8,7 @@ exactly 1), moderate in between. Sampling checks use fixed seeds and 5.5 binomia
 from __future__ import annotations
 
 import math
+from pathlib import Path
 
 import numpy as np
 import pytest
@@ -99,14 +100,14 @@ def test_sampling_is_the_table() -> None:
     assert np.all(log_prob.numpy().reshape(-1, draws)[ends] == 0.0)  # certain: log 1
 
 
-def test_save_load_keeps_the_head(tmp_path: object) -> None:
+def test_save_load_keeps_the_head(tmp_path: Path) -> None:
     learned = _network("certain")
-    path = save_policy(learned.policy, tmp_path / "model.safetensors",  # type: ignore[operator]
+    path = save_policy(learned.policy, tmp_path / "model.safetensors",
                        SECTION, hidden_size=8, num_layers=0)
     again = load_policy(path, SECTION)
     assert np.array_equal(extract_straight_table(again, SECTION), learned.straight_table())
     plain = _network("softmax")
-    path = save_policy(plain.policy, tmp_path / "plain.safetensors",  # type: ignore[operator]
+    path = save_policy(plain.policy, tmp_path / "plain.safetensors",
                        SECTION, hidden_size=8, num_layers=0)
     assert type(load_policy(path, SECTION)).__name__ == "ActorCriticPolicy"
 
@@ -123,3 +124,30 @@ def test_bad_head() -> None:
         build_policy(SECTION, 8, 1, "hard")
     with pytest.raises(ParameterError, match="certainty"):
         build_policy(SECTION, 8, 1, "certain", certainty=0.5)
+
+
+def test_trainer_runs_the_certain_head_with_patient_strikes(tmp_path: Path) -> None:
+    """train.py --policy-head certain --patience H: the run folder records both, the saved
+    model is the certain head, and the learned table is what it executes."""
+    import json
+
+    from agents.training import patrol as train
+
+    args = train.parse_args([
+        "--num-segments", "8", "--num-robots", "2", "--tau", "2", "--penetration-time", "5",
+        "--p-detect", "0.8", "--intruder", "full_knowledge_timed", "--policy-head", "certain",
+        "--certainty", "0.05", "--patience", "3", "--num-fences", "4", "--n-steps", "16",
+        "--batch-size", "64", "--n-epochs", "1", "--total-timesteps", "256",
+        "--no-progress-bar", "--no-evaluate", "--runs-dir", str(tmp_path), "--run-name", "r"])
+    result = train.train(args)
+    config = json.loads((result.run_dir / "config.json").read_text())["args"]
+    assert config["policy_head"] == "certain" and config["patience"] == 3
+    section = SectionModel(4, 5, 2, 0.8)
+    loaded = load_policy(result.run_dir / "model.safetensors", section)
+    assert type(loaded).__name__ == "CertainActorCriticPolicy"
+    assert np.array_equal(extract_straight_table(loaded, section),
+                          np.asarray(result.straight_table))
+    with pytest.raises(ParameterError, match="patience"):
+        train.check_args(train.Args(intruder="random", patience=3))
+    with pytest.raises(ParameterError, match="policy_head"):
+        train.check_args(train.Args(policy_head="hard"))

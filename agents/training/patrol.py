@@ -56,7 +56,12 @@ from agents.evaluation import (
     ReportWriter,
 )
 from agents.exact import INTRUDERS
-from agents.learned import MAX_HIDDEN_SIZE, MAX_NUM_LAYERS, check_architecture
+from agents.learned import (
+    MAX_HIDDEN_SIZE,
+    MAX_NUM_LAYERS,
+    check_architecture,
+    check_policy_head,
+)
 from agents.runs import (
     CHECKPOINT,
     CONFIG,
@@ -139,6 +144,10 @@ class Args:
     strike_temperature: float = field(default=0.05, metadata={
         "help": "initial temperature of the strike starts (strong values are probabilities; "
                 "0: only the weakest states, as the timed intruder)"})
+    patience: int = field(default=-1, metadata={
+        "help": "strike episodes only: the episode's intruder arrives at a long-run random "
+                "state and waits up to this many steps for its best moment (the objective "
+                "patient) instead of striking at time 0; -1: strike at time 0"})
     intruder_scope: str = field(default="section", metadata={
         "help": "section: each intruder plays its model against one random section (each robot "
                 "faces the one-section game the exact analysis solves); fence: against the whole "
@@ -176,6 +185,12 @@ class Args:
     hidden_size: int = field(default=32, metadata={"help": "units per hidden layer (model size)"})
     num_layers: int = field(default=1, metadata={
         "help": "hidden layers of the policy and value nets"})
+    policy_head: str = field(default="softmax", metadata={
+        "help": "softmax: P(straight) is the softmax of the actor's two logits (never exactly "
+                "0 or 1); certain: that probability stretched by clip((p - c) / (1 - 2c), 0, 1), "
+                "c = --certainty, so that choices can be exactly certain (agents.learned)"})
+    certainty: float = field(default=0.01, metadata={
+        "help": "the certain head's threshold c, in (0, 0.5)"})
     torch_threads: int = field(default=1, metadata={
         "help": "torch threads during training (on 2 shared cores 1 is several times faster "
                 "than torch's default; restored afterwards)"})
@@ -348,7 +363,7 @@ LIMITS: dict[str, tuple[int, int]] = {
     "torch_threads": (1, 256), "refresh_every": (1, 10**9), "checkpoint_every": (1, 10**11),
     "seed": (0, 2**32 - 1), "mc_fences": (1, 10**6), "mc_steps": (1, 10**6),
     "optimize_restarts": (2, 4096), "optimize_iterations": (1, 10**6),
-    "report_workers": (1, 256),
+    "report_workers": (1, 256), "patience": (-1, 10**6),
 }
 #: section length and sub-environments x rollout length x observation size the trainer takes
 MAX_SECTION_LENGTH = 256
@@ -448,6 +463,9 @@ def _resume_args(given: dict[str, Any]) -> Args:
         if name in saved and saved[name] == default:
             del saved[name]
     saved.setdefault("timed_episodes", "arrivals")  # runs made before strike episodes
+    saved.setdefault("policy_head", "softmax")  # runs made before the certain head
+    saved.setdefault("certainty", 0.01)
+    saved.setdefault("patience", -1)  # runs made before patient strike episodes
     before_exploration = "init_straight" not in saved  # a run of an earlier version
     unknown = sorted(set(saved) - set(_FIELDS))
     if unknown:
@@ -530,6 +548,13 @@ def check_args(args: Args) -> None:
             "strike episodes (--timed-episodes strike, the default) need --intruder-scope "
             f"section, got {args.intruder_scope!r}; pass --timed-episodes arrivals"))
     _check_finite("strike_temperature", args.strike_temperature, 0.0, 1e3, open_low=False)
+    # issue 25: the certain policy head and strike episodes with a patient intruder
+    check_policy_head(args.policy_head, args.certainty)
+    if args.patience >= 0 and episode_kind(args) != "strike":
+        raise ParameterError("patience", (
+            f"patience={args.patience} applies to strike episodes only (--intruder "
+            f"full_knowledge_timed with --timed-episodes strike), got --intruder "
+            f"{args.intruder} --timed-episodes {args.timed_episodes}"))
     if args.intruder_scope not in SCOPES:
         raise ParameterError("intruder_scope", f"intruder_scope must be one of {SCOPES}, "
                                                f"got {args.intruder_scope!r}")
@@ -659,7 +684,8 @@ def prepare(args: Args) -> _Plan:
             f"pass --overwrite to let the resumed run replace (or, with --no-evaluate, remove) "
             f"the report"))
     section = _fence(args).section
-    fresh = build_policy(section, args.hidden_size, args.num_layers)
+    fresh = build_policy(section, args.hidden_size, args.num_layers, args.policy_head,
+                         args.certainty)
     checkpoint = load_checkpoint(run_dir / CHECKPOINT, section, fresh,
                                  hidden_size=args.hidden_size, num_layers=args.num_layers)
     return _Plan(args, run_dir, checkpoint, metrics)
@@ -731,7 +757,12 @@ def _train(plan: _Plan, on_update: Callable[[UpdateInfo], None] | None,
 
     from agents.callbacks import Checkpointer, ProgressBar, StrikeAnnealer, UpdateReporter
     from agents.exact import all_intruder_values
-    from agents.learned import extract_straight_table, save_policy, set_initial_straight
+    from agents.learned import (
+        certain_policy_class,
+        extract_straight_table,
+        save_policy,
+        set_initial_straight,
+    )
     from agents.runs import apply_checkpoint, save_checkpoint
     from agents.vec_env import FenceVecEnv
 
@@ -751,18 +782,24 @@ def _train(plan: _Plan, on_update: Callable[[UpdateInfo], None] | None,
                        defender_policy=0.5, reward_mode=args.reward_mode,
                        intruder_scope=args.intruder_scope, seed=seed,
                        reward_centering=args.reward_centering, episodes=episodes,
-                       strike_temperature=args.strike_temperature)
+                       strike_temperature=args.strike_temperature,
+                       patience=None if args.patience < 0 else args.patience)
     gamma, gae_lambda = discounting(args)
     ent_coef, init_straight = exploration(args)
     lr: Any = LinearSchedule(args.learning_rate, 0.0, 1.0) if args.anneal_lr \
         else args.learning_rate
     arch = [args.hidden_size] * args.num_layers
-    model = PPO("MlpPolicy", venv, learning_rate=lr, n_steps=args.n_steps,
+    # issue 25: the policy head (SB3's own class for the default softmax head)
+    policy_class: Any = "MlpPolicy"
+    policy_kwargs: dict[str, Any] = {"net_arch": {"pi": arch, "vf": list(arch)}}
+    if args.policy_head == "certain":
+        policy_class = certain_policy_class()
+        policy_kwargs["certainty"] = args.certainty
+    model = PPO(policy_class, venv, learning_rate=lr, n_steps=args.n_steps,
                 batch_size=min(args.batch_size, args.n_steps * venv.num_envs),
                 n_epochs=args.n_epochs, gamma=gamma, gae_lambda=gae_lambda,
                 clip_range=args.clip_range, ent_coef=ent_coef, vf_coef=args.vf_coef,
-                policy_kwargs={"net_arch": {"pi": arch, "vf": list(arch)}}, seed=seed,
-                device="cpu", verbose=0)
+                policy_kwargs=policy_kwargs, seed=seed, device="cpu", verbose=0)
     if checkpoint is not None:
         apply_checkpoint(checkpoint, model.policy)
         model.num_timesteps = done
