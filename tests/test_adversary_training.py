@@ -33,6 +33,12 @@ def test_self_play_records_rounds() -> None:
     assert np.shape(result.final_table) == (3, 2)
     again = SelfPlayResult.from_json(result.to_json())
     assert again.final_strong == result.final_strong
+    # the fictitious-play average: round 0's is the first table itself
+    assert result.rounds[0].average_exploitability == pytest.approx(
+        result.rounds[0].exploitability, abs=1e-12)
+    mean = (np.asarray(result.rounds[0].table) + np.asarray(result.rounds[1].table)) / 2
+    assert np.asarray(result.average_table) == pytest.approx(mean, abs=1e-12)
+    assert again.average_strong == result.average_strong
 
 
 OTHER_FENCES = [

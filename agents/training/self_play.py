@@ -68,6 +68,9 @@ class SelfPlayRound:
     exploitability: float
     table: list[list[float]]
     detected_share: float  # of the attacks met while training this round (Monte Carlo)
+    #: issue 25: the exact exploitability (optimum - strong) of the fictitious-play average,
+    #: the mean of the tables of rounds 0..round (NaN in records of earlier versions)
+    average_exploitability: float = float("nan")
 
     def to_json(self) -> dict[str, Any]:
         return asdict(self)
@@ -82,17 +85,22 @@ class SelfPlayResult:
     final_strong: float = float("nan")
     optimum: float = float("nan")
     config: dict[str, Any] = field(default_factory=dict)
+    #: issue 25: the fictitious-play average of every round's table, and its exact strong value
+    average_table: list[list[float]] = field(default_factory=list)
+    average_strong: float = float("nan")
 
     def to_json(self) -> dict[str, Any]:
         return {"rounds": [r.to_json() for r in self.rounds], "final_table": self.final_table,
                 "final_strong": self.final_strong, "optimum": self.optimum,
-                "config": self.config}
+                "config": self.config, "average_table": self.average_table,
+                "average_strong": self.average_strong}
 
     @classmethod
     def from_json(cls, data: dict[str, Any]) -> SelfPlayResult:
         rounds = [SelfPlayRound(**r) for r in data["rounds"]]
         return cls(rounds, data["final_table"], data["final_strong"], data["optimum"],
-                   data["config"])
+                   data["config"], data.get("average_table", []),
+                   float(data.get("average_strong", float("nan"))))
 
 
 def optimum_strong(model: FenceModel, seed: int = 0) -> tuple[float, FloatArray]:
@@ -239,16 +247,27 @@ def self_play(model: FenceModel, config: SelfPlayConfig | None = None,
     result = SelfPlayResult(optimum=optimum, config=cfg.to_json())
     population: list[Attacker] = []
     optim_state: dict[str, Any] = {}
+    total = np.zeros((section.d, 2))
     for r in range(cfg.rounds):
         table = 1.0 / (1.0 + np.exp(-logits))
         oracle = FullBestResponse(model, table)
         population.append(oracle)
+        # the fictitious-play average patrol: the mean of the tables played so far (a per-state
+        # table itself, so its exploitability is exact; the mixture of the tables would be a
+        # patrol with memory instead)
+        total += table
+        average = total / (r + 1)
+        average_gap = optimum - strong_value(section, average)
         share = patrol_updates(model, logits, population, cfg, rng, optim_state)
-        record = SelfPlayRound(r, oracle.value, optimum - oracle.value, table.tolist(), share)
+        record = SelfPlayRound(r, oracle.value, optimum - oracle.value, table.tolist(), share,
+                               average_gap)
         result.rounds.append(record)
         if on_round is not None:
             on_round(record)
     final = 1.0 / (1.0 + np.exp(-logits))
     result.final_table = final.tolist()
     result.final_strong = strong_value(section, final)
+    if cfg.rounds:
+        result.average_table = (total / cfg.rounds).tolist()
+        result.average_strong = strong_value(section, total / cfg.rounds)
     return result
