@@ -175,3 +175,17 @@ def test_patient_strike_episodes_score_the_objective() -> None:
     assert abs(share - exact) <= Z_LIMIT * se
     with pytest.raises(analytic.errors.ParameterError, match="patience"):
         FenceVecEnv(model, num_fences=2, intruder="full_knowledge_timed", patience=2)
+
+
+def test_report_profiles_carry_a_column_per_patience() -> None:
+    from analytic.model import SectionModel
+    from fence_patrol.reports.analytic_report import _profile, patient_column
+
+    section = SectionModel(5, 7, 1, 0.9)
+    profile = _profile(section, "p = 0.7", np.full((5, 2), 0.7), (0, 4))
+    for horizon in (0, 4):
+        assert profile.values[patient_column(horizon)] == analytic.policy_value(
+            5, 7, 1, 0.9, 0.7, "patient", patience=horizon)
+    # no patience: the columns of before
+    assert set(_profile(section, "x", np.full((5, 2), 0.7)).values) == {
+        "strong", "strong_avg", "weak"}
