@@ -33,7 +33,7 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--seed", type=non_negative_int, default=0,
                         help="seed of the optimiser's restarts (default 0)")
     parser.add_argument("--quiet", action="store_true", help="no progress bar on stderr")
-    parser.add_argument("--patience", type=patience_list, default=(), metavar="H[,H...]",
+    parser.add_argument("--patience", type=patience_list, default=None, metavar="H[,H...]",
                         help="add a column of the objective patient (an intruder that waits "
                              "at most H steps for its best moment) for each H to the table of "
                              "every policy under every objective")
@@ -46,7 +46,7 @@ def run(args: argparse.Namespace) -> int:
     written = analytic_report.write_report(args.out, model.d, model.t, model.tau, model.p_d,
                                            model.topology, objective=args.objective,
                                            seed=args.seed, progress=not args.quiet,
-                                           patience=args.patience)
+                                           patience=args.patience or ())
     payload = {"model": model_json(args), "objective": args.objective,
                "out_dir": str(written.out_dir), "files": [str(f) for f in written.files],
                "values": written.values}

@@ -66,7 +66,7 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
                      default=None,
                      help="long-run: report only this objective (default every one; "
                           "patient needs --patience)")
-    sim.add_argument("--patience", type=patience_list, default=(), metavar="H[,H...]",
+    sim.add_argument("--patience", type=patience_list, default=None, metavar="H[,H...]",
                      help="long-run: also validate the objective patient for each H (an "
                           "intruder that waits at most H steps for its best moment)")
     sim.add_argument("--independent-cells", action="store_true",
