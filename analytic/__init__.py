@@ -22,7 +22,9 @@ from analytic.model import (
     transition_matrix,
 )
 from analytic.objectives import (
+    ALL_OBJECTIVES,
     OBJECTIVES,
+    PATIENT,
     Objective,
     PolicyChain,
     average_ppd,
@@ -31,6 +33,7 @@ from analytic.objectives import (
     recurrent_states,
     state_values,
     stationary_distribution,
+    stopping_values,
 )
 from analytic.optimize import OptimizedPolicy, find_p, opp_table, optimize_policy
 from analytic.polynomial import (
@@ -60,8 +63,10 @@ from analytic.team_optimize import (
 )
 
 __all__ = [
+    "ALL_OBJECTIVES",
     "HEADINGS",
     "OBJECTIVES",
+    "PATIENT",
     "FenceModel",
     "GameBound",
     "GameValue",
@@ -102,6 +107,7 @@ __all__ = [
     "state_straight_probabilities",
     "state_values",
     "stationary_distribution",
+    "stopping_values",
     "successor_indices",
     "team_coverage",
     "team_find_p",

@@ -196,9 +196,9 @@ def test_report_refuses_a_file_as_out_before_the_work(
 
 
 def test_env_sizes_are_refused_up_front() -> None:
-    from fence_env.fence_patrol_v0 import parallel_env
-
     import tracemalloc
+
+    from fence_env.fence_patrol_v0 import parallel_env
 
     # Refused from the numbers, before allocating: the peak of what numpy and Python allocate
     # (tracemalloc sees numpy's buffers) stays far below the gigabytes these would have taken.

@@ -60,7 +60,8 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
                        help="sensing profile, e.g. 0:0.9,1:0.5 (offsets ahead in the heading "
                             "positive; default 0:P_D)")
     group.add_argument("--coupling", type=argtypes.coupling, default="coordinated",
-                       help="coordinated (one shared draw per step) or independent (default coordinated)")
+                       help="coordinated (one shared draw per step) or independent "
+                            "(default coordinated)")
     group.add_argument("--topology", choices=("line",), default="line",
                        help="line only: territories belong to the line (default line)")
     layouts = parser.add_argument_group("layouts")

@@ -8,6 +8,7 @@ from typing import Any
 from analytic.errors import ParameterError
 from analytic.model import FenceModel
 from fence_patrol import argtypes
+from fence_patrol.argtypes import patience_list
 from fence_patrol.commands.common import (
     CliError,
     add_model_arguments,
@@ -39,6 +40,10 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--seed", type=non_negative_int, default=0,
                         help="seed of the optimiser's restarts (default 0)")
     parser.add_argument("--quiet", action="store_true", help="no progress bar on stderr")
+    parser.add_argument("--patience", type=patience_list, default=None, metavar="H[,H...]",
+                        help="add a column of the objective patient (an intruder that waits "
+                             "at most H steps for its best moment) for each H to the table of "
+                             "every policy under every objective")
     fence = parser.add_argument_group(
         "the whole fence (any of these adds a part on territories and sensing; the fence has "
         "N = K * d segments)")
@@ -83,7 +88,7 @@ def run(args: argparse.Namespace) -> int:
     written = analytic_report.write_report(args.out, model.d, model.t, model.tau, model.p_d,
                                            model.topology, objective=args.objective,
                                            seed=args.seed, progress=not args.quiet,
-                                           fence=fence)
+                                           fence=fence, patience=args.patience or ())
     payload = {"model": model_json(args), "objective": args.objective,
                "out_dir": str(written.out_dir), "files": [str(f) for f in written.files],
                "values": written.values}
