@@ -390,3 +390,17 @@ def test_the_patrol_ppo_is_a_trainer(tiny_run: Path) -> None:
     table = train.PATROL_PPO.learned_table(result)
     assert table.shape == (4, 2) and table.dtype == np.float64
     np.testing.assert_array_equal(table, result.straight_table)
+
+
+def test_auto_keeps_the_certain_head_and_patience_on_sb3() -> None:
+    """Aggregated PPO has neither the certain head nor patient strikes: auto never picks it for
+    them, and asking for it by name is refused naming --algorithm."""
+    plain = train.Args(intruder="full_knowledge")
+    assert train.algorithm_of(plain) == "aggregated-ppo"
+    certain = train.Args(intruder="full_knowledge", policy_head="certain")
+    assert train.algorithm_of(certain) == "sb3-ppo"
+    train.check_args(certain)
+    with pytest.raises(ParameterError) as info:
+        train.check_args(train.Args(intruder="full_knowledge", policy_head="certain",
+                                    algorithm="aggregated-ppo"))
+    assert info.value.parameter == "algorithm"

@@ -326,7 +326,10 @@ def algorithm_of(args: Args) -> str:
     if args.algorithm != "auto":
         return args.algorithm
     arrivals = episode_kind(args) == "arrivals"
-    return "aggregated-ppo" if arrivals and args.intruder in AGGREGATED_INTRUDERS else "sb3-ppo"
+    # the certain head and patient strikes are SB3's (aggregated PPO has neither)
+    plain = args.policy_head == "softmax" and args.patience < 0
+    return "aggregated-ppo" if arrivals and plain and args.intruder in AGGREGATED_INTRUDERS \
+        else "sb3-ppo"
 
 
 def ppo_step_settings(args: Args) -> tuple[float, int]:
@@ -610,6 +613,11 @@ def check_args(args: Args) -> None:
     if args.algorithm not in ALGORITHMS:
         raise ParameterError("algorithm", f"algorithm must be one of {ALGORITHMS}, "
                                           f"got {args.algorithm!r}")
+    if args.algorithm == "aggregated-ppo" and (args.policy_head != "softmax"
+                                               or args.patience >= 0):
+        raise ParameterError("algorithm", "algorithm aggregated-ppo has the softmax head and "
+                                          "strikes at time 0 only: --policy-head certain and "
+                                          "--patience need sb3-ppo (or auto)")
     _check_finite("gamma", args.gamma, 0.0, 1.0, open_low=False)
     _check_finite("gae_lambda", args.gae_lambda, 0.0, 1.0, open_low=False)
     _check_finite("clip_range", args.clip_range, 0.0, 10.0, open_low=True)
