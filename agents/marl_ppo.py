@@ -306,6 +306,7 @@ def _train(args: MarlArgs, model: FenceModel, on_update: Callable[[MarlUpdate], 
     optimiser = torch.optim.Adam(loss.parameters(), lr=args.learning_rate)
 
     k, b, horizon = model.num_robots, args.num_fences, args.rollout_steps
+    coordinated = getattr(model, "coupling", "coordinated") == "coordinated"
     make = engine_factory or _default_engine
     engine = make(model, b, args.intruder, args.attack_rate)
     engine.reset(rng)
@@ -328,8 +329,12 @@ def _train(args: MarlArgs, model: FenceModel, on_update: Callable[[MarlUpdate], 
             with torch.no_grad():
                 logits = actor.module[0](td)[(GROUP, "logits")]
             probs = torch.softmax(logits, dim=-1).numpy().astype(np.float64)
-            # Each robot draws on its own: the actions the loss' log-probabilities describe.
-            action = (rng.random((b, k)) >= probs[..., 0]).astype(np.int64)
+            # The team draws as the model couples it: one uniform per fence ("coordinated",
+            # robot r turns iff u >= p_r) or one per robot, so the exact score of the read-off
+            # tables describes the patrol that was sampled. (Under the shared uniform the
+            # marginal log-probabilities below are an approximation of the joint one.)
+            shape = (b, 1) if coordinated else (b, k)
+            action = (rng.random(shape) >= probs[..., 0]).astype(np.int64)
             actions[:, step] = action
             chosen = np.take_along_axis(probs, action[..., None], axis=-1)[..., 0]
             log_probs[:, step] = np.log(np.maximum(chosen, 1e-30))
