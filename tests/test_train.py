@@ -3,7 +3,9 @@
 from __future__ import annotations
 
 import argparse
+import functools
 import json
+import os
 import re
 import subprocess
 import sys
@@ -12,8 +14,12 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-import train
+from agents.training import patrol as train
 from analytic.errors import ParameterError
+from fence_patrol.reports.evaluation import REPORT_WRITER
+
+#: train.py's command line: the patrol PPO with the report writer
+main = functools.partial(train.main, report=REPORT_WRITER)
 
 ROOT = Path(__file__).resolve().parents[1]
 
@@ -27,13 +33,13 @@ TINY = ["--num-segments", "8", "--num-robots", "2", "--penetration-time", "5",
 @pytest.fixture(scope="module")
 def tiny_run(tmp_path_factory: pytest.TempPathFactory) -> Path:
     runs = tmp_path_factory.mktemp("runs")
-    assert train.main([*TINY, "--total-timesteps", "512", "--runs-dir", str(runs),
+    assert main([*TINY, "--total-timesteps", "512", "--runs-dir", str(runs),
                        "--run-name", "tiny", "--no-evaluate"]) == 0
     run_dir = runs / "tiny"
     first = json.loads((run_dir / "metrics.json").read_text())["training"]
     assert first["timesteps"] >= 512
     # resume: the step count continues in the same folder, then the report is written
-    assert train.main(["--resume", str(run_dir), "--total-timesteps", "1024",
+    assert main(["--resume", str(run_dir), "--total-timesteps", "1024",
                        "--evaluate"]) == 0
     return run_dir
 
@@ -246,7 +252,7 @@ def test_strike_episodes_discount_and_schedule() -> None:
 
 
 def test_a_strike_run_trains_and_resumes_with_its_schedule(tmp_path: Path) -> None:
-    assert train.main([*TINY, "--intruder", "full_knowledge_timed", "--total-timesteps", "512",
+    assert main([*TINY, "--intruder", "full_knowledge_timed", "--total-timesteps", "512",
                        "--runs-dir", str(tmp_path), "--run-name", "strike",
                        "--no-evaluate"]) == 0
     run_dir = tmp_path / "strike"
@@ -255,11 +261,11 @@ def test_a_strike_run_trains_and_resumes_with_its_schedule(tmp_path: Path) -> No
     points = metrics["training"]["history"][1:]
     # 8 fences of one robot (4 fences x 2 robots), one strike each per 4-step episode
     assert sum(p["intruders"] for p in points) == metrics["training"]["timesteps"] / 4
-    assert train.main(["--resume", str(run_dir), "--total-timesteps", "1024"]) == 0
+    assert main(["--resume", str(run_dir), "--total-timesteps", "1024"]) == 0
 
 
 def test_resume_reads_a_config_of_an_earlier_version(tmp_path: Path) -> None:
-    assert train.main([*TINY, "--intruder", "full_knowledge_timed", "--total-timesteps", "256",
+    assert main([*TINY, "--intruder", "full_knowledge_timed", "--total-timesteps", "256",
                        "--runs-dir", str(tmp_path), "--run-name", "old", "--no-evaluate",
                        "--timed-episodes", "arrivals", "--gamma", "0.95",
                        "--gae-lambda", "0.9"]) == 0
@@ -277,7 +283,7 @@ def test_resume_reads_a_config_of_an_earlier_version(tmp_path: Path) -> None:
 
 
 def test_a_run_made_before_the_exploration_defaults_resumes_with_its_own(tmp_path: Path) -> None:
-    assert train.main([*TINY, "--total-timesteps", "256", "--runs-dir", str(tmp_path),
+    assert main([*TINY, "--total-timesteps", "256", "--runs-dir", str(tmp_path),
                        "--run-name", "old", "--no-evaluate"]) == 0
     config_path = tmp_path / "old" / "config.json"
     config = json.loads(config_path.read_text())
@@ -287,4 +293,80 @@ def test_a_run_made_before_the_exploration_defaults_resumes_with_its_own(tmp_pat
     resumed = train.parse_args(["--resume", str(tmp_path / "old")])
     assert (resumed.gamma, resumed.gae_lambda) == (0.95, 0.9)
     assert train.exploration(resumed) == (0.0, 0.5)
-    assert train.main(["--resume", str(tmp_path / "old"), "--total-timesteps", "512"]) == 0
+    assert main(["--resume", str(tmp_path / "old"), "--total-timesteps", "512"]) == 0
+
+
+def test_no_module_named_train_is_installed(tmp_path: Path) -> None:
+    # train.py is a script of the checkout: the distribution built from this checkout holds no
+    # top-level `train` (a name that would shadow every user's own train.py)
+    import shutil
+    import zipfile
+
+    source = tmp_path / "src"
+    source.mkdir()
+    for name in ("pyproject.toml", "README.md", "train.py"):
+        shutil.copy(ROOT / name, source / name)
+    for package in ("analytic", "fence_env", "agents", "fence_patrol"):
+        shutil.copytree(ROOT / package, source / package,
+                        ignore=shutil.ignore_patterns("__pycache__"))
+    env = {k: v for k, v in os.environ.items() if k != "PYTHONPATH"}
+    subprocess.run([sys.executable, "-m", "pip", "wheel", "--no-deps", "--no-build-isolation",
+                    "--no-index", "-q", "-w", str(tmp_path / "dist"), str(source)],
+                   check=True, capture_output=True, cwd=tmp_path, env=env)
+    (wheel,) = (tmp_path / "dist").glob("fence_patrol-*.whl")
+    with zipfile.ZipFile(wheel) as archive:
+        names = archive.namelist()
+        archive.extractall(tmp_path / "site")
+    assert "agents/training/patrol.py" in names and "train.py" not in names
+    top_level = {name.split("/")[0] for name in names if not name.endswith(".dist-info/")}
+    assert not {"train", "train.py"} & top_level
+    # Python started outside the repository with only the installed files on its path
+    # (-I: no PYTHONPATH, no cwd; -S: not the venv's editable install of another checkout)
+    probe = subprocess.run([sys.executable, "-I", "-S", "-c",
+                            f"import sys; sys.path.insert(0, {str(tmp_path / 'site')!r}); "
+                            "import importlib.util as u; "
+                            "assert u.find_spec('agents') and u.find_spec('fence_patrol'); "
+                            "import train"],
+                           capture_output=True, text=True, cwd=tmp_path, env=env)
+    assert probe.returncode == 1 and "No module named 'train'" in probe.stderr, probe.stderr
+
+
+def test_evaluate_without_a_pool_gives_the_pools_numbers(tiny_run: Path, tmp_path: Path,
+                                                         capsys: pytest.CaptureFixture[str]
+                                                         ) -> None:
+    # `fence-patrol evaluate --workers 1` failed after the whole computation (the figures'
+    # zip() over no pool); the numbers do not depend on the pool
+    import shutil
+
+    from fence_patrol import cli
+
+    folder = tmp_path / "copy"
+    shutil.copytree(tiny_run, folder)
+    flags = ["evaluate", str(folder), "--mc-fences", "30", "--mc-steps", "10",
+             "--optimize-restarts", "2", "--optimize-iterations", "5", "--quiet", "--overwrite"]
+    assert cli.main([*[f for f in flags if f != "--quiet"], "--workers", "1"]) == 0
+    out, err = capsys.readouterr()
+    assert "report.html" in out
+    # one bar from the start to the end, whose total is known at once: it never goes back
+    counts = [(int(done), int(total)) for done, total in re.findall(r"\| *(\d+)/(\d+) \[", err)]
+    assert counts and len({total for _, total in counts}) == 1
+    assert counts[0][0] == 0 and counts[-1][0] == counts[-1][1]
+    assert [done for done, _ in counts] == sorted(done for done, _ in counts)
+    alone = json.loads((folder / "metrics.json").read_text())["evaluation"]
+    assert (folder / "report.html").is_file() and (folder / "eval_mc.png").is_file()
+    assert cli.main([*flags, "--workers", "2"]) == 0
+    pooled = json.loads((folder / "metrics.json").read_text())["evaluation"]
+    assert alone["policies"] == pooled["policies"]
+
+
+def test_the_patrol_ppo_is_a_trainer(tiny_run: Path) -> None:
+    from agents.training import Trainer
+
+    assert isinstance(train.PATROL_PPO, Trainer)
+    metrics = json.loads((tiny_run / "metrics.json").read_text())
+    result = train.TrainResult(run_dir=tiny_run, exact_value=0.5,
+                               straight_table=metrics["evaluation"]["policies"]["learned"]
+                               ["table"], config={})
+    table = train.PATROL_PPO.learned_table(result)
+    assert table.shape == (4, 2) and table.dtype == np.float64
+    np.testing.assert_array_equal(table, result.straight_table)
