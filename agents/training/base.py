@@ -7,6 +7,8 @@ patrol trainer meets (the SB3 PPO of :mod:`agents.training.patrol` today, IPPO /
 
 from __future__ import annotations
 
+import math
+import re
 from collections.abc import Callable
 from dataclasses import dataclass, field
 from pathlib import Path
@@ -15,7 +17,10 @@ from typing import Any, Protocol, TypeVar, runtime_checkable
 import numpy as np
 from numpy.typing import NDArray
 
-__all__ = ["EPISODES", "SCOPES", "Trainer", "TrainerResult", "UpdateInfo"]
+from analytic.errors import ParameterError
+
+__all__ = ["EPISODES", "SCOPES", "Trainer", "TrainerResult", "UpdateInfo", "parse_sensing",
+           "parse_territories"]
 
 #: how an intruder of the training env plays: against one random section, or the whole fence
 SCOPES: tuple[str, ...] = ("section", "fence")
@@ -99,3 +104,43 @@ def learned_table(result: TrainerResult) -> NDArray[np.float64]:
     """The straight-probability table ``(d, 2)`` of a result (float64, a copy)."""
     table: Any = result.straight_table
     return np.array(table, dtype=np.float64)
+
+
+_RANGE = re.compile(r"\s*(\d+)\s*-\s*(\d+)\s*")
+_SENSE = re.compile(r"\s*([+-]?\d+)\s*:\s*([0-9.eE+-]+)\s*")
+
+
+def parse_territories(text: str) -> tuple[tuple[int, int], ...]:
+    """A trainer's ``territories`` setting, ``"0-9,6-15,12-23"``, as ``(first, last)`` pairs.
+
+    The command lines parse the flag with :func:`fence_patrol.argtypes.territories`; the
+    trainers' settings are strings (saved in ``config.json``) and are parsed here, below the
+    command layer. Bounds against the fence are checked by :class:`analytic.model.FenceModel`.
+    """
+    out = []
+    for part in text.split(","):
+        match = _RANGE.fullmatch(part)
+        if match is None or int(match.group(1)) > int(match.group(2)):
+            raise ParameterError("territories", (
+                f"territories must be FIRST-LAST ranges (FIRST <= LAST) separated by commas, "
+                f"e.g. 0-9,6-15,12-23, got {part.strip()!r} in {text!r}"))
+        out.append((int(match.group(1)), int(match.group(2))))
+    return tuple(out)
+
+
+def parse_sensing(text: str) -> tuple[tuple[int, float], ...]:
+    """A trainer's ``sensing`` setting, ``"0:0.9,1:0.5,-1:0.2"``, as sorted pairs."""
+    profile: dict[int, float] = {}
+    for part in text.split(","):
+        match = _SENSE.fullmatch(part)
+        try:
+            value = float(match.group(2)) if match is not None else math.nan
+        except ValueError:
+            value = math.nan
+        if match is None or not 0.0 <= value <= 1.0 or int(match.group(1)) in profile:
+            raise ParameterError("sensing", (
+                f"sensing must be OFFSET:PROBABILITY pairs separated by commas (integer offsets "
+                f"given once, probabilities in [0, 1]), e.g. 0:0.9,1:0.5,-1:0.2, got "
+                f"{part.strip()!r} in {text!r}"))
+        profile[int(match.group(1))] = value
+    return tuple(sorted(profile.items()))

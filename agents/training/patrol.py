@@ -80,6 +80,8 @@ from agents.training.base import (
     TrainerResult,
     UpdateInfo,
     learned_table,
+    parse_sensing,
+    parse_territories,
 )
 from analytic.errors import ParameterError
 from analytic.model import DEFAULT_FENCE, TOPOLOGIES, FenceModel, SectionModel, check_topology
@@ -116,7 +118,29 @@ class Args:
     topology: str = field(default="line", metadata={
         "help": "line: an open fence, robots turn at its ends; ring: a closed fence, each "
                 "robot patrols a cycle of d segments"})
+    territories: str = field(default="", metadata={
+        "help": "FIRST-LAST global segments of each robot, comma-separated (e.g. "
+                "0-9,6-15,12-23); empty: the equal sections, extended by --overlap"})
+    overlap: int = field(default=0, metadata={
+        "help": "segments each equal section is extended by at its inner ends"})
+    sensing: str = field(default="", metadata={
+        "help": "sensing profile OFFSET:PROBABILITY, comma-separated (e.g. 0:0.9,1:0.5,-1:0.2; "
+                "offsets ahead in the heading); its offset-0 entry is the detection "
+                "probability (replacing --p-detect); empty: {0: p_detect}"})
+    coupling: str = field(default="coordinated", metadata={
+        "help": "coordinated: one shared draw per step for the team; independent: one draw "
+                "per robot"})
     # --- the training environment
+    algorithm: str = field(default="sb3-ppo", metadata={
+        "help": "sb3-ppo: Stable-Baselines3 PPO, one shared policy, each robot a "
+                "sub-environment; ippo / mappo: TorchRL multi-agent PPO (mappo: a centralised "
+                "critic), agents.training.marl"})
+    observe: str = field(default="own", metadata={
+        "help": "ippo / mappo: own: each robot sees its own state; team: every robot's state "
+                "(a joint policy, read off and scored on the joint chain; small teams)"})
+    policy_sharing: str = field(default="shared", metadata={
+        "help": "ippo / mappo: shared: one actor for all robots (with the robot's index where "
+                "territories differ); per-robot: one actor per robot"})
     intruder: str = field(default="full_knowledge", metadata={
         "help": f"intruder model trained against, one of {', '.join(INTRUDERS)}, or 'all' "
                 "(one run per model, in sequence; command line only)"})
@@ -241,6 +265,8 @@ class TrainResult:
     timesteps: int = 0
     exact: dict[str, float] = field(default_factory=dict)
     evaluation: Evaluation | None = None
+    #: ippo / mappo with own observations: every robot's table (d_r x 2 each)
+    team_tables: list[list[list[float]]] = field(default_factory=list)
 
 
 class TrainingInterrupted(KeyboardInterrupt):
@@ -350,6 +376,9 @@ LIMITS: dict[str, tuple[int, int]] = {
     "optimize_restarts": (2, 4096), "optimize_iterations": (1, 10**6),
     "report_workers": (1, 256),
 }
+#: the trainers of ``--algorithm``
+ALGORITHMS: tuple[str, ...] = ("sb3-ppo", "ippo", "mappo")
+MARL_ALGORITHMS: tuple[str, ...] = ("ippo", "mappo")
 #: section length and sub-environments x rollout length x observation size the trainer takes
 MAX_SECTION_LENGTH = 256
 MAX_ROLLOUT_FLOATS = 1 << 27  # 512 MiB of float32 observations in the rollout buffer
@@ -508,10 +537,22 @@ def check_args(args: Args) -> None:
         raise
     except ValueError as err:  # a rule between fields (N divisible by k): N is what to change
         raise ParameterError("num_segments", str(err)) from None
-    if model.section_length > MAX_SECTION_LENGTH:
+    longest = max(model.territory_lengths)
+    if longest > MAX_SECTION_LENGTH:
         raise ParameterError("num_segments", (
-            f"num_segments / num_robots = {model.section_length} segments per section; the "
-            f"trainer takes at most {MAX_SECTION_LENGTH}"))
+            f"territories of up to {longest} segments; the trainer takes at most "
+            f"{MAX_SECTION_LENGTH}"))
+    if args.algorithm not in ALGORITHMS:
+        raise ParameterError("algorithm", f"algorithm must be one of {ALGORITHMS}, "
+                                          f"got {args.algorithm!r}")
+    if args.overlap < 0:
+        raise ParameterError("overlap", f"overlap must be an integer >= 0, got {args.overlap!r}")
+    if args.algorithm in MARL_ALGORITHMS:
+        from agents.training.marl import check_marl_args
+
+        check_marl_args(args, model)
+    else:
+        _check_sb3_team(args, model)
     if args.intruder not in (*INTRUDERS, "all"):
         raise ParameterError("intruder", f"intruder must be one of {(*INTRUDERS, 'all')}, "
                                          f"got {args.intruder!r}")
@@ -547,7 +588,7 @@ def check_args(args: Args) -> None:
                                                   "got 1.0")
     _check_finite("vf_coef", args.vf_coef, 0.0, 1e3, open_low=False)
     check_architecture(args.hidden_size, args.num_layers)
-    obs_dim = model.section_length + 4
+    obs_dim = longest + 4
     envs = args.num_fences * args.num_robots
     if envs > 1 << 20:
         raise ParameterError("num_fences", f"num_fences x num_robots = {envs} sub-environments; "
@@ -598,8 +639,20 @@ def env_name(args: Args) -> str:
 
 
 def _fence(args: Args) -> FenceModel:
+    extra: dict[str, Any] = {}
+    p_detect = args.p_detect
+    if args.territories:
+        extra["territories"] = parse_territories(args.territories)
+    if args.overlap:
+        extra["overlap"] = args.overlap
+    if args.sensing:
+        profile = parse_sensing(args.sensing)
+        extra["sensing"] = profile
+        p_detect = dict(profile).get(0, 0.0)
+    if args.coupling != "coordinated":
+        extra["coupling"] = args.coupling
     return FenceModel(args.num_segments, args.num_robots, args.tau, args.penetration_time,
-                      args.p_detect, topology=check_topology(args.topology))
+                      p_detect, topology=check_topology(args.topology), **extra)
 
 
 @dataclass
@@ -610,6 +663,32 @@ class _Plan:
     run_dir: Path | None  # None: a new folder is made once the model is built
     checkpoint: Any = None
     metrics: dict[str, Any] | None = None
+
+
+def _check_sb3_team(args: Args, model: FenceModel) -> None:
+    """The SB3 shared-policy path on territories or sensing: what it needs, named."""
+    if args.observe != "own" or args.policy_sharing != "shared":
+        raise ParameterError("observe" if args.observe != "own" else "policy_sharing", (
+            f"--algorithm sb3-ppo trains one shared policy on own observations; --observe "
+            f"{args.observe} --policy-sharing {args.policy_sharing} need --algorithm ippo or "
+            f"mappo"))
+    if model.is_partition:
+        return
+    if len(set(model.territory_lengths)) > 1:
+        raise ParameterError("territories", (
+            f"--algorithm sb3-ppo shares one (d, 2) table; territories of lengths "
+            f"{list(model.territory_lengths)} differ: use --algorithm ippo or mappo"))
+    if args.intruder_scope != "fence" or args.reward_mode != "team":
+        raise ParameterError("intruder_scope", (
+            f"--algorithm sb3-ppo on territories or sensing needs --intruder-scope fence and "
+            f"--reward-mode team (a segment is watched by several robots), got "
+            f"{args.intruder_scope!r} and {args.reward_mode!r}"))
+    if args.intruder == "full_knowledge_timed" and args.timed_episodes == "strike":
+        raise ParameterError("timed_episodes", "strike episodes need the paper's layout; pass "
+                                               "--timed-episodes arrivals")
+    if args.intruder == "partial_knowledge":
+        raise ParameterError("intruder", "partial_knowledge has no exact team value; choose "
+                                         "another --intruder")
 
 
 def _resolve(args: Args) -> Args:
@@ -633,6 +712,11 @@ def prepare(args: Args) -> _Plan:
         args = dataclasses.replace(args, num_fences=default_num_fences(
             args.num_robots, episode_kind(args)))
     check_args(args)
+    if args.algorithm in MARL_ALGORITHMS:
+        from agents.training.marl import prepare_marl
+
+        args, start, metrics = prepare_marl(args)
+        return _Plan(args, Path(args.resume).resolve() if args.resume else None, start, metrics)
     if args.total_timesteps == 0 and args.intruder != "all":
         args = dataclasses.replace(args, total_timesteps=default_budget(args.intruder))
     if args.intruder == "all":
@@ -699,6 +783,13 @@ def train_plan(plan: _Plan, on_update: Callable[[UpdateInfo], None] | None = Non
                report: ReportWriter | None = None) -> TrainResult:
     """:func:`train` of settings :func:`prepare` has checked (they are not checked again)."""
     args = plan.args
+    if args.algorithm in MARL_ALGORITHMS:
+        from agents.training.marl import train_marl_plan
+
+        return train_marl_plan(plan, on_update)
+    if not _fence(args).is_partition:  # the section report measures one section, not a team
+        args = dataclasses.replace(args, evaluate=False)
+        plan = dataclasses.replace(plan, args=args)
     # The report's baselines do not depend on the policy: its pool makes them while PPO trains
     # (started before torch and SB3 are imported here, so the workers start up meanwhile).
     pool, baselines = _start_report(args, _fence(args).section, plan.metrics) \
@@ -818,7 +909,12 @@ def _train(plan: _Plan, on_update: Callable[[UpdateInfo], None] | None,
                 num_layers=args.num_layers)
     save(model)
     table = extract_straight_table(model.policy, section)
-    exact = all_intruder_values(section, table)
+    if fence.is_partition:
+        exact = all_intruder_values(section, table)
+    else:  # the shared table on every robot, scored on the team's chain
+        from agents.training.marl import team_scores
+
+        exact = team_scores(fence, [table] * fence.num_robots)
     metrics = dict(plan.metrics or {})
     # The report described the model this run has just replaced (allowed by --overwrite).
     metrics.pop("evaluation", None)

@@ -1,4 +1,4 @@
-"""IPPO / MAPPO on TorchRL's components (agents.marl_ppo): read-off, critics, seeding."""
+"""IPPO / MAPPO on TorchRL's components (agents.training.marl): read-off, critics, seeding."""
 
 from __future__ import annotations
 
@@ -7,7 +7,7 @@ import pytest
 
 pytest.importorskip("torchrl", minversion="0.15")
 
-from agents.marl_ppo import (  # noqa: E402
+from agents.training.marl import (  # noqa: E402
     MarlArgs,
     TeamObservations,
     build_modules,

@@ -1,0 +1,768 @@
+"""IPPO and MAPPO for the patrol team, on TorchRL's multi-agent PPO components.
+
+The rollouts come from the vectorised engine (:class:`fence_env.engine.FenceEngine`, ``B``
+fences of ``k`` robots stepped together); the networks, the advantage estimator and the loss are
+TorchRL's: :class:`torchrl.modules.MultiAgentMLP` for the actor and the critic,
+:class:`torchrl.objectives.value.GAE` and :class:`torchrl.objectives.ClipPPOLoss`, keyed by the
+group ``"robot"`` exactly as TorchRL's multi-agent PPO tutorial keys its group ``"agents"``.
+
+* ``algorithm="ippo"``: every robot's critic sees its own observation;
+* ``algorithm="mappo"``: one centralised critic sees every robot's observation;
+* ``policy_sharing="shared"``: one actor network for all robots (``share_params=True``);
+  ``"per-robot"``: one actor per robot.
+
+The observation of a robot is its own state (``observe="own"``: one-hot position, heading and
+turn phase, padded to the longest territory, plus the robot's index where territories differ),
+or every robot's state (``observe="team"``). A stochastic policy over two actions on such
+observations *is* a table, so after training the policy is read off exactly: one ``(d_r, 2)``
+straight-probability table per robot (own observations), or a joint-state table (team
+observations), and scored by the exact engine.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import json
+import math
+import time
+from collections.abc import Callable, Sequence
+from dataclasses import dataclass
+from pathlib import Path
+from typing import Any, Literal
+
+import numpy as np
+
+from agents.base import TURN
+from analytic.errors import ParameterError
+from analytic.model import FenceModel, FloatArray, IntArray, state_parts, turn_axis
+from fence_env.engine import FenceEngine
+
+Algorithm = Literal["ippo", "mappo"]
+ALGORITHMS: tuple[str, ...] = ("ippo", "mappo")
+POLICY_SHARING: tuple[str, ...] = ("shared", "per-robot")
+OBSERVE: tuple[str, ...] = ("own", "team")
+GROUP = "robot"
+
+
+@dataclass(frozen=True)
+class MarlArgs:
+    """Settings of one IPPO / MAPPO run (robot-steps count every robot's step)."""
+
+    algorithm: str = "mappo"
+    policy_sharing: str = "shared"
+    observe: str = "own"
+    intruder: str = "full_knowledge"
+    total_steps: int = 200_000
+    num_fences: int = 32
+    rollout_steps: int = 64
+    epochs: int = 4
+    minibatches: int = 4
+    learning_rate: float = 3e-4
+    gamma: float = 0.99
+    gae_lambda: float = 0.95
+    clip_epsilon: float = 0.2
+    ent_coef: float = 0.01
+    hidden_size: int = 64
+    num_layers: int = 2
+    init_straight: float = 0.95
+    attack_rate: float = 0.5
+    max_cycles: int = 512
+    seed: int = 0
+
+    def __post_init__(self) -> None:
+        for name, allowed in (("algorithm", ALGORITHMS), ("policy_sharing", POLICY_SHARING),
+                              ("observe", OBSERVE)):
+            if getattr(self, name) not in allowed:
+                raise ParameterError(name, f"{name} must be one of {allowed}, "
+                                           f"got {getattr(self, name)!r}")
+        for name in ("total_steps", "num_fences", "rollout_steps", "epochs", "minibatches",
+                     "hidden_size", "num_layers", "max_cycles"):
+            value = getattr(self, name)
+            if isinstance(value, bool) or not isinstance(value, int) or value < 1:
+                raise ParameterError(name, f"{name} must be an integer >= 1, got {value!r}")
+        for name, low, high in (("learning_rate", 0.0, 1.0), ("gamma", 0.0, 1.0),
+                                ("gae_lambda", 0.0, 1.0), ("clip_epsilon", 0.0, 1.0),
+                                ("attack_rate", 0.0, 1.0)):
+            value = getattr(self, name)
+            if not isinstance(value, int | float) or not low <= float(value) <= high \
+                    or (name == "learning_rate" and value == 0):
+                raise ParameterError(name, f"{name} must be in [{low}, {high}], got {value!r}")
+        if not 0.0 < self.init_straight < 1.0:
+            raise ParameterError("init_straight", f"init_straight must be in (0, 1), "
+                                                  f"got {self.init_straight!r}")
+        if not math.isfinite(self.ent_coef) or self.ent_coef < 0:
+            raise ParameterError("ent_coef", f"ent_coef must be >= 0, got {self.ent_coef!r}")
+
+
+# ----------------------------------------------------------------------------- observations
+class TeamObservations:
+    """Observation vectors of every robot for joint states (pure lookups, built once).
+
+    Parameters
+    ----------
+    model : FenceModel
+    observe : {"own", "team"}
+
+    Attributes
+    ----------
+    size : int
+        Length of one robot's observation vector.
+    """
+
+    def __init__(self, model: FenceModel, observe: str) -> None:
+        self.model = model
+        self.observe = observe
+        self.lengths = _territory_lengths(model)
+        self.width = turn_axis(model.tau)
+        self.longest = max(self.lengths)
+        k = model.num_robots
+        # Robots with territories of different lengths (or any team view) need to know who
+        # they are: a shared network must not confuse robot 0's position 3 with robot 1's.
+        self.with_index = k > 1 and (len(set(self.lengths)) > 1 or observe == "team")
+        own = self.longest + 2 + self.width
+        self.own_size = own
+        self.size = (own * k if observe == "team" else own) + (k if self.with_index else 0)
+
+    def own_codes(self, flat: IntArray) -> np.ndarray:
+        """One-hot own states, ``(..., own_size)`` for flat states ``(...)``."""
+        pos, h, c = state_parts(flat, self.model.tau)
+        out = np.zeros((*flat.shape, self.own_size), dtype=np.float32)
+        np.put_along_axis(out, pos[..., None], 1.0, axis=-1)
+        np.put_along_axis(out, (self.longest + h)[..., None], 1.0, axis=-1)
+        np.put_along_axis(out, (self.longest + 2 + c)[..., None], 1.0, axis=-1)
+        return out
+
+    def __call__(self, states: IntArray) -> np.ndarray:
+        """Observations for joint flat states ``(B, k)``: shape ``(B, k, size)``."""
+        b, k = states.shape
+        own = self.own_codes(states)  # (B, k, own)
+        if self.observe == "team":
+            body = np.broadcast_to(own.reshape(b, 1, k * self.own_size), (b, k, k * self.own_size))
+        else:
+            body = own
+        if not self.with_index:
+            return np.ascontiguousarray(body)
+        index = np.broadcast_to(np.eye(k, dtype=np.float32), (b, k, k))
+        return np.concatenate([body, index], axis=-1)
+
+
+def _territory_lengths(model: FenceModel) -> tuple[int, ...]:
+    lengths = getattr(model, "territory_lengths", None)
+    if lengths is not None:
+        return tuple(int(x) for x in lengths)
+    return (model.section_length,) * model.num_robots
+
+
+# ----------------------------------------------------------------------------- networks
+def build_modules(args: MarlArgs, model: FenceModel, obs_size: int) -> tuple[Any, Any]:
+    """The actor (a ``ProbabilisticActor`` over a categorical) and the critic, TorchRL style."""
+    import torch
+    from tensordict.nn import TensorDictModule
+    from torch.distributions import Categorical
+    from torchrl.modules import MultiAgentMLP, ProbabilisticActor
+
+    k = model.num_robots
+    actor_net = MultiAgentMLP(
+        n_agent_inputs=obs_size, n_agent_outputs=2, n_agents=k, centralized=False,
+        share_params=args.policy_sharing == "shared", depth=args.num_layers,
+        num_cells=args.hidden_size, activation_class=torch.nn.Tanh)
+    _start_as_constant(actor_net, args.init_straight)
+    actor = ProbabilisticActor(
+        TensorDictModule(actor_net, in_keys=[(GROUP, "observation")],
+                         out_keys=[(GROUP, "logits")]),
+        in_keys={"logits": (GROUP, "logits")}, out_keys=[(GROUP, "action")],
+        distribution_class=Categorical, return_log_prob=True,
+        log_prob_key=(GROUP, "action_log_prob"))
+    critic_net = MultiAgentMLP(
+        n_agent_inputs=obs_size, n_agent_outputs=1, n_agents=k,
+        centralized=args.algorithm == "mappo", share_params=True, depth=args.num_layers,
+        num_cells=args.hidden_size, activation_class=torch.nn.Tanh)
+    critic = TensorDictModule(critic_net, in_keys=[(GROUP, "observation")],
+                              out_keys=[(GROUP, "state_value")])
+    return actor, critic
+
+
+def _start_as_constant(actor_net: Any, straight: float) -> None:
+    """Zero the actor's output layer, bias logit(straight) on "straight": the constant patrol.
+
+    The hidden layers keep their random initialisation, so every state still has a gradient.
+    MultiAgentMLP keeps its layers' weights in a parameter table (one row per robot when not
+    shared); the output layer is the one with two outputs.
+    """
+    import torch
+
+    named = dict(actor_net.named_parameters())
+    outputs = [name for name, value in named.items()
+               if name.endswith(".weight") and value.shape[-2] == 2]
+    if len(outputs) != 1:
+        raise RuntimeError(f"cannot find the actor's output layer among {sorted(named)}")
+    bias = named[outputs[0][: -len("weight")] + "bias"]
+    with torch.no_grad():
+        named[outputs[0]].zero_()
+        bias.zero_()
+        bias[..., 0] = math.log(straight / (1.0 - straight))
+
+
+# ----------------------------------------------------------------------------- read-off
+def straight_probabilities(actor: Any, observations: np.ndarray) -> np.ndarray:
+    """Probability of "straight" (action 0) per robot for observations ``(M, k, size)``."""
+    import torch
+    from tensordict import TensorDict
+
+    obs = torch.as_tensor(observations, dtype=torch.float32)
+    td = TensorDict({(GROUP, "observation"): obs}, batch_size=[obs.shape[0]])
+    with torch.no_grad():
+        logits = actor.module[0](td)[(GROUP, "logits")]
+    probs = torch.softmax(logits, dim=-1)[..., 0]
+    return probs.double().numpy()
+
+
+def read_tables(actor: Any, observations: TeamObservations) -> list[FloatArray]:
+    """Own observations: each robot's table ``(d_r, 2)`` of straight-probabilities, exact."""
+    if observations.observe != "own":
+        raise ValueError("read_tables needs own observations; use read_joint_table for team")
+    k, width = observations.model.num_robots, observations.width
+    tables: list[FloatArray] = []
+    for r, length in enumerate(observations.lengths):
+        pos, h = np.meshgrid(np.arange(length), np.arange(2), indexing="ij")
+        flat = ((pos * 2 + h) * width).reshape(-1)
+        joint = np.zeros((flat.size, k), dtype=np.int64)
+        joint[:, r] = flat
+        probs = straight_probabilities(actor, observations(joint))[:, r]
+        tables.append(np.clip(probs.reshape(length, 2), 0.0, 1.0))
+    return tables
+
+
+def read_joint_table(actor: Any, observations: TeamObservations,
+                     joint_states: IntArray) -> FloatArray:
+    """Team observations: the straight-probability of every robot in each joint state.
+
+    Parameters
+    ----------
+    joint_states : int array, shape (M, k)
+        Flat joint states to read (for example every reachable one).
+
+    Returns
+    -------
+    ndarray, float64, shape (M, k)
+    """
+    return np.clip(straight_probabilities(actor, observations(joint_states)), 0.0, 1.0)
+
+
+# ----------------------------------------------------------------------------- training
+@dataclass
+class MarlUpdate:
+    """What one PPO iteration reports (``on_update``)."""
+
+    iteration: int
+    steps: int
+    mean_reward: float
+    tables: list[FloatArray] | None
+    actor: Any = None
+    observations: TeamObservations | None = None
+
+
+@dataclass
+class MarlResult:
+    """The trained networks, their optimiser and the read-off tables (own observations)."""
+
+    args: MarlArgs
+    actor: Any
+    critic: Any
+    observations: TeamObservations
+    tables: list[FloatArray] | None
+    history: list[MarlUpdate]
+    optimiser: Any = None
+    iterations: int = 0
+
+
+@dataclass
+class MarlStart:
+    """Where a resumed run continues: the networks' and Adam's states, iterations done."""
+
+    actor_state: dict[str, Any]
+    critic_state: dict[str, Any]
+    optimiser_state: dict[str, Any] | None
+    iterations_done: int
+
+
+def train_marl(args: MarlArgs, model: FenceModel,
+               on_update: Callable[[MarlUpdate], None] | None = None,
+               engine_factory: Callable[[FenceModel, int, str, float], FenceEngine] | None = None,
+               start: MarlStart | None = None) -> MarlResult:
+    """Train the team with IPPO or MAPPO; returns the networks and the read-off tables.
+
+    ``start`` continues a stopped run (:class:`MarlStart`): its iterations count towards
+    ``args.total_steps`` and the sampler gets a fresh stream seeded by the steps done.
+    """
+    import torch
+
+    threads = torch.get_num_threads()
+    # The networks are tiny: one thread beats several (which contend with the sampler).
+    torch.set_num_threads(1)
+    try:
+        return _train(args, model, on_update, engine_factory, start)
+    finally:
+        torch.set_num_threads(threads)
+
+
+def _train(args: MarlArgs, model: FenceModel, on_update: Callable[[MarlUpdate], None] | None,
+           engine_factory: Callable[[FenceModel, int, str, float], FenceEngine] | None,
+           start: MarlStart | None = None) -> MarlResult:
+    import torch
+    from tensordict import TensorDict
+    from torchrl.objectives import ClipPPOLoss, ValueEstimators
+
+    k, b, horizon = model.num_robots, args.num_fences, args.rollout_steps
+    done_before = start.iterations_done if start is not None else 0
+    stream = args.seed + done_before * b * k * horizon  # a resumed part: a fresh stream
+    torch.manual_seed(stream)
+    rng = np.random.default_rng(stream)
+    observe = TeamObservations(model, args.observe)
+    actor, critic = build_modules(args, model, observe.size)
+    if start is not None:
+        actor.load_state_dict(start.actor_state)
+        critic.load_state_dict(start.critic_state)
+    loss = ClipPPOLoss(actor_network=actor, critic_network=critic,
+                       clip_epsilon=args.clip_epsilon, entropy_coeff=args.ent_coef,
+                       normalize_advantage=False)
+    loss.set_keys(reward=(GROUP, "reward"), action=(GROUP, "action"),
+                  sample_log_prob=(GROUP, "action_log_prob"),
+                  value=(GROUP, "state_value"), done=(GROUP, "done"),
+                  terminated=(GROUP, "terminated"))
+    loss.make_value_estimator(ValueEstimators.GAE, gamma=args.gamma, lmbda=args.gae_lambda)
+    optimiser = torch.optim.Adam(loss.parameters(), lr=args.learning_rate)
+    if start is not None and start.optimiser_state is not None:
+        optimiser.load_state_dict(start.optimiser_state)
+
+    # Own observations under the shared uniform: the team draws as the model couples it. A
+    # team-observing (joint) policy draws independently given the joint state (docs/model.md).
+    coordinated = args.observe == "own" and model.coupling == "coordinated"
+    make = engine_factory or _default_engine
+    engine = make(model, b, args.intruder, args.attack_rate)
+    engine.reset(rng)
+    elapsed = 0
+    iterations = max(1, args.total_steps // (b * k * horizon))
+    history: list[MarlUpdate] = []
+    joint = joint_flat_states(model) if args.observe == "team" else None
+    tables = _intruder_tables(actor, observe, joint)
+    _bind_policy(engine, tables)
+    for iteration in range(done_before, iterations):
+        obs = np.zeros((b, horizon, k, observe.size), dtype=np.float32)
+        next_obs = np.zeros_like(obs)
+        actions = np.zeros((b, horizon, k), dtype=np.int64)
+        log_probs = np.zeros((b, horizon, k), dtype=np.float32)
+        rewards = np.zeros((b, horizon, k, 1), dtype=np.float32)
+        done = np.zeros((b, horizon, 1), dtype=bool)
+        current = observe(engine.state)
+        for step in range(horizon):
+            obs[:, step] = current
+            td = TensorDict({(GROUP, "observation"): torch.as_tensor(current)}, batch_size=[b])
+            with torch.no_grad():
+                logits = actor.module[0](td)[(GROUP, "logits")]
+            probs = torch.softmax(logits, dim=-1).numpy().astype(np.float64)
+            # The team draws as the model couples it: one uniform per fence ("coordinated",
+            # robot r turns iff u >= p_r) or one per robot, so the exact score of the read-off
+            # tables describes the patrol that was sampled. (Under the shared uniform the
+            # marginal log-probabilities below are an approximation of the joint one.)
+            shape = (b, 1) if coordinated else (b, k)
+            action = (rng.random(shape) >= probs[..., 0]).astype(np.int64)
+            actions[:, step] = action
+            chosen = np.take_along_axis(probs, action[..., None], axis=-1)[..., 0]
+            log_probs[:, step] = np.log(np.maximum(chosen, 1e-30))
+            result = engine.step(action == TURN, rng)
+            rewards[:, step, :, 0] = np.asarray(result.rewards, dtype=np.float32)
+            elapsed += 1
+            following = observe(engine.state)
+            next_obs[:, step] = following
+            if elapsed >= args.max_cycles:  # truncated, not terminated: bootstrap the value
+                done[:, step] = True
+                engine.reset(rng)
+                elapsed = 0
+                following = observe(engine.state)
+            current = following
+        t = torch.as_tensor
+        done_agents = np.broadcast_to(done[..., None], (b, horizon, k, 1)).copy()
+        data = TensorDict({
+            (GROUP, "observation"): t(obs),
+            (GROUP, "action"): t(actions),
+            (GROUP, "action_log_prob"): t(log_probs),
+            ("next", GROUP, "observation"): t(next_obs),
+            ("next", GROUP, "reward"): t(rewards),
+            ("next", GROUP, "done"): t(done_agents),
+            ("next", GROUP, "terminated"): torch.zeros(b, horizon, k, 1, dtype=torch.bool),
+            ("next", "done"): t(done.copy()),
+            ("next", "terminated"): torch.zeros(b, horizon, 1, dtype=torch.bool),
+        }, batch_size=[b, horizon])
+        with torch.no_grad():
+            loss.value_estimator(data, params=loss.critic_network_params,
+                                 target_params=loss.target_critic_network_params)
+        flat = data.reshape(-1)
+        size = flat.batch_size[0]
+        minibatch = max(1, size // args.minibatches)
+        generator = torch.Generator().manual_seed(args.seed * 100_003 + iteration)
+        for _ in range(args.epochs):
+            order = torch.randperm(size, generator=generator)
+            for start in range(0, size, minibatch):
+                batch = flat[order[start:start + minibatch]]
+                parts = loss(batch)
+                total = parts["loss_objective"] + parts["loss_critic"] + parts["loss_entropy"]
+                optimiser.zero_grad()
+                total.backward()
+                torch.nn.utils.clip_grad_norm_(loss.parameters(), 0.5)
+                optimiser.step()
+        tables = _intruder_tables(actor, observe, joint)
+        _bind_policy(engine, tables)
+        update = MarlUpdate(iteration=iteration + 1,
+                            steps=(iteration + 1) * b * k * horizon,
+                            mean_reward=float(rewards.mean()),
+                            tables=tables if args.observe == "own" else None,
+                            actor=actor, observations=observe)
+        history.append(update)
+        if on_update is not None:
+            on_update(update)
+    return MarlResult(args=args, actor=actor, critic=critic, observations=observe,
+                      tables=tables if args.observe == "own" else None, history=history,
+                      optimiser=optimiser, iterations=max(iterations, done_before))
+
+
+def joint_flat_states(model: FenceModel) -> IntArray:
+    """Flat joint states ``(n, k)`` of the joint chain from the default start (every move).
+
+    The order is :func:`analytic.team_optimize.joint_states`', the one a joint policy of
+    :func:`analytic.team_optimize.joint_policy_value` is indexed by.
+    """
+    from analytic.team_optimize import joint_states
+
+    triples = joint_states(model)
+    return ((triples[..., 0] * 2 + triples[..., 1]) * turn_axis(model.tau)
+            + triples[..., 2]).astype(np.int64)
+
+
+def _intruder_tables(actor: Any, observe: TeamObservations,
+                     joint: IntArray | None) -> list[FloatArray]:
+    """The per-robot tables the knowledge-based intruders are told.
+
+    Own observations: the exact tables. Team observations: the intruders of the engine know
+    per-robot tables only, so they are told each robot's mean straight-probability per own
+    state over the reachable joint states (uniformly weighted): an approximation of what the
+    team does, used only to shape training; the score is exact on the joint chain.
+    """
+    if joint is None:
+        return read_tables(actor, observe)
+    probs = read_joint_table(actor, observe, joint)
+    width = observe.width
+    tables: list[FloatArray] = []
+    for r, length in enumerate(observe.lengths):
+        pos, rest = np.divmod(joint[:, r], 2 * width)
+        h, c = np.divmod(rest, width)
+        free = c == 0
+        sums = np.zeros((length, 2))
+        counts = np.zeros((length, 2))
+        np.add.at(sums, (pos[free], h[free]), probs[free, r])
+        np.add.at(counts, (pos[free], h[free]), 1.0)
+        tables.append(np.where(counts > 0, sums / np.maximum(counts, 1.0), 1.0))
+    return tables
+
+
+def _default_engine(model: FenceModel, num_fences: int, intruder: str,
+                    attack_rate: float) -> FenceEngine:
+    return FenceEngine(model, num_envs=num_fences, intruder=intruder, attack_rate=attack_rate,
+                       reward_mode="team")
+
+
+def _bind_policy(engine: FenceEngine, tables: list[FloatArray] | None) -> None:
+    """Tell the knowledge-based intruders the team's current policy."""
+    if tables is None:
+        return
+    if all(table.shape == tables[0].shape for table in tables) and \
+            all(np.array_equal(table, tables[0]) for table in tables):
+        engine.set_defender_policy(tables[0])
+        return
+    engine.set_defender_policy(tables if len(tables) > 1 else tables[0])
+
+
+# ----------------------------------------------------------------------------- exact scores
+#: the intruders a team is scored against, each with its objective of docs/model.md
+TEAM_INTRUDERS: dict[str, str] = {"full_knowledge": "strong_avg", "random": "weak",
+                                  "full_knowledge_timed": "strong", "blind": "blind"}
+#: joint states a team-observing policy is read off and scored on, at most
+MAX_JOINT_STATES = 200_000
+
+
+def team_scores(model: FenceModel, tables: Sequence[FloatArray]) -> dict[str, float]:
+    """Exact value of per-robot tables against every intruder (:func:`analytic.team_value`)."""
+    from analytic.team import team_value
+
+    return {name: float(team_value(model, list(tables), objective))
+            for name, objective in TEAM_INTRUDERS.items()}
+
+
+def joint_scores(model: FenceModel, joint_table: FloatArray) -> dict[str, float]:
+    """Exact value of a joint-state table ``(n, k)`` (joint states of :func:`joint_flat_states`)
+    against every intruder, on the joint chain (:func:`analytic.team_optimize.joint_policy_value`).
+    """
+    from analytic.team_optimize import joint_policy_value
+
+    return {name: float(joint_policy_value(model, joint_table, objective))
+            for name, objective in TEAM_INTRUDERS.items()}
+
+
+def check_joint_size(model: FenceModel) -> int:
+    """Joint states of the chain a team-observing policy is read off on; refuse large ones."""
+    from analytic.team_optimize import joint_work
+
+    states, _ = joint_work(model)
+    if states > MAX_JOINT_STATES:
+        raise ParameterError("observe", (
+            f"--observe team reads the policy off every reachable joint state and scores it on "
+            f"the joint chain: k={model.num_robots} robots on territories "
+            f"{list(model.territories)} have {states} joint states, over the limit of "
+            f"{MAX_JOINT_STATES}; use --observe own, a smaller team or shorter territories"))
+    return states
+
+
+# ----------------------------------------------------------------------------- run folders
+ACTOR = "actor.safetensors"
+CRITIC = "critic.safetensors"
+MARL_CHECKPOINT = "marl_checkpoint.safetensors"
+NETWORK_FORMAT = "fence-patrol-marl-network/1"
+MARL_CHECKPOINT_FORMAT = "fence-patrol-marl-checkpoint/1"
+#: settings of agents.training.patrol.Args that only the SB3 path reads
+_SB3_ONLY = ("reward_centering", "vf_coef", "anneal_lr", "refresh_every")
+
+
+def marl_args(args: Any, model: FenceModel) -> MarlArgs:
+    """The :class:`MarlArgs` of a command line's settings (``agents.training.patrol.Args``).
+
+    Automatic values (0 / negative) become IPPO's usual ones: gamma 0.99, lambda 0.95, entropy
+    0.01, initial straight-probability 0.95; minibatches are ``fences x rollout / batch``.
+    """
+    k = model.num_robots
+    fences = args.num_fences or -(-96 // k)
+    return MarlArgs(
+        algorithm=args.algorithm, policy_sharing=args.policy_sharing, observe=args.observe,
+        intruder=args.intruder, total_steps=args.total_timesteps or 200_000, num_fences=fences,
+        rollout_steps=args.n_steps, epochs=args.n_epochs,
+        minibatches=max(1, (fences * args.n_steps * k) // max(args.batch_size, 1)),
+        learning_rate=args.learning_rate, gamma=args.gamma or 0.99,
+        gae_lambda=args.gae_lambda or 0.95, clip_epsilon=min(args.clip_range, 1.0),
+        ent_coef=args.ent_coef if args.ent_coef >= 0 else 0.01,
+        hidden_size=args.hidden_size, num_layers=max(args.num_layers, 1),
+        init_straight=args.init_straight or 0.95, attack_rate=args.attack_rate,
+        max_cycles=args.max_cycles, seed=args.seed)
+
+
+def check_marl_args(args: Any, model: FenceModel) -> None:
+    """What IPPO / MAPPO need of the settings; :class:`ParameterError` naming the first bad one."""
+    if args.topology != "line":
+        raise ParameterError("topology", "--algorithm ippo / mappo train on the line "
+                                         f"(territories), got {args.topology!r}")
+    if args.intruder not in (*TEAM_INTRUDERS, "all"):
+        raise ParameterError("intruder", (
+            f"--algorithm {args.algorithm} is scored exactly against "
+            f"{', '.join(TEAM_INTRUDERS)}; got {args.intruder!r}"))
+    if args.observe not in OBSERVE:
+        raise ParameterError("observe", f"observe must be one of {OBSERVE}, got {args.observe!r}")
+    if args.policy_sharing not in POLICY_SHARING:
+        raise ParameterError("policy_sharing", f"policy_sharing must be one of "
+                                               f"{POLICY_SHARING}, got {args.policy_sharing!r}")
+    if args.num_layers < 1:
+        raise ParameterError("num_layers", "--algorithm ippo / mappo need num_layers >= 1")
+    marl_args(args, model)  # its own checks
+    if args.observe == "team":
+        check_joint_size(model)
+
+
+def _network_metadata(args: Any, result_obs: TeamObservations, iterations: int,
+                      steps: int) -> dict[str, str]:
+    return {"algorithm": args.algorithm, "observe": args.observe,
+            "policy_sharing": args.policy_sharing, "num_robots": str(result_obs.model.num_robots),
+            "observation_size": str(result_obs.size), "hidden_size": str(args.hidden_size),
+            "num_layers": str(args.num_layers), "territories": json.dumps(
+                [list(t) for t in result_obs.model.territories]),
+            "sensing": json.dumps([list(p) for p in result_obs.model.sensing]),
+            "coupling": result_obs.model.coupling, "iterations": str(iterations),
+            "robot_steps": str(steps)}
+
+
+def _save_checkpoint(path: Path, result: MarlResult, metadata: dict[str, str],
+                     history: list[dict[str, Any]]) -> None:
+    from agents.learned import safetensors_bytes
+    from analytic.files import write_bytes_atomic
+
+    tensors = {f"actor.{k}": v for k, v in result.actor.state_dict().items()}
+    tensors.update({f"critic.{k}": v for k, v in result.critic.state_dict().items()})
+    opt = result.optimiser.state_dict()
+    for index, state in opt["state"].items():
+        for key, value in state.items():
+            tensors[f"optimizer.{int(index)}.{key}"] = value.reshape(-1) if key == "step" \
+                else value
+    meta = {"format": MARL_CHECKPOINT_FORMAT, **metadata,
+            "param_groups": json.dumps(opt["param_groups"]),
+            "history": json.dumps(history, allow_nan=False)}
+    write_bytes_atomic(path, safetensors_bytes(tensors, meta))
+
+
+def _load_checkpoint(path: Path, args: Any) -> tuple[MarlStart, list[dict[str, Any]]]:
+    from agents.learned import read_safetensors
+
+    tensors, meta = read_safetensors(path, MARL_CHECKPOINT_FORMAT, "resume")
+    for key in ("algorithm", "observe", "policy_sharing", "hidden_size", "num_layers"):
+        if meta.get(key) != str(getattr(args, key)):
+            raise ParameterError("resume", f"{path}: made with {key}={meta.get(key)!r}, but the "
+                                           f"run's config says {getattr(args, key)!r}")
+    try:
+        groups = json.loads(meta["param_groups"])
+        history = json.loads(meta["history"])
+        iterations = int(meta["iterations"])
+    except (KeyError, ValueError):
+        raise ParameterError("resume", f"{path}: its metadata is incomplete") from None
+    actor = {k[len("actor."):]: v for k, v in tensors.items() if k.startswith("actor.")}
+    critic = {k[len("critic."):]: v for k, v in tensors.items() if k.startswith("critic.")}
+    state: dict[int, dict[str, Any]] = {}
+    for key, value in tensors.items():
+        if key.startswith("optimizer."):
+            _, index, name = key.split(".", 2)
+            state.setdefault(int(index), {})[name] = value.reshape(()) if name == "step" \
+                else value
+    return MarlStart(actor, critic, {"state": state, "param_groups": groups},
+                     iterations), history
+
+
+def prepare_marl(args: Any) -> tuple[Any, MarlStart | None, dict[str, Any] | None]:
+    """Settings of a (resumed) MARL run, the checkpoint to continue from; nothing written."""
+    from agents.runs import read_metrics
+
+    if args.intruder == "all":
+        raise ParameterError("intruder", "train() runs one intruder model; 'all' is the command "
+                                         "line's loop over them")
+    if not args.resume:
+        if args.run_name and (Path(args.runs_dir) / args.run_name).exists():
+            raise ParameterError("run_name", (
+                f"run folder {str(Path(args.runs_dir) / args.run_name)!r} exists; continue it "
+                f"with --resume or choose another --run-name"))
+        return args, None, None
+    run_dir = Path(args.resume).resolve()
+    metrics = read_metrics(run_dir, "resume")
+    start, _ = _load_checkpoint(run_dir / MARL_CHECKPOINT, args)
+    return args, start, metrics
+
+
+def _model_json(model: FenceModel) -> dict[str, Any]:
+    return {"num_segments": model.num_segments, "num_robots": model.num_robots,
+            "tau": model.tau, "penetration_time": model.penetration_time,
+            "p_detect": model.p_detect, "territories": [list(t) for t in model.territories],
+            "sensing": [list(p) for p in model.sensing], "coupling": model.coupling}
+
+
+def train_marl_plan(plan: Any, on_update: Callable[[Any], None] | None = None) -> Any:
+    """Train (or resume) an IPPO / MAPPO run into its run folder; the patrol TrainResult.
+
+    The run folder (agents.runs): ``config.json``, ``actor.safetensors`` and
+    ``critic.safetensors`` (state dicts with the run's metadata), ``marl_checkpoint.safetensors``
+    (networks, Adam moments, iterations, curve), ``metrics.json`` (the exact team value against
+    every intruder after every update, and the final scores). No pickles.
+    """
+    from agents.learned import safetensors_bytes
+    from agents.runs import CONFIG, METRICS, create_run_dir, write_json
+    from agents.training.base import UpdateInfo
+    from agents.training.patrol import TrainResult, _fence, env_name
+    from analytic.files import write_bytes_atomic
+
+    args = plan.args
+    model = _fence(args)
+    settings = marl_args(args, model)
+    start: MarlStart | None = plan.checkpoint
+    history: list[dict[str, Any]] = []
+    if start is not None:
+        _, history = _load_checkpoint(Path(args.resume).resolve() / MARL_CHECKPOINT, args)
+    created = plan.run_dir is None
+    run_dir = create_run_dir(args.runs_dir, args.run_name,
+                             f"{env_name(args)}__{args.algorithm}__{args.intruder}__{args.seed}"
+                             ) if created else plan.run_dir
+    joint = joint_flat_states(model) if args.observe == "team" else None
+    began = time.time()
+
+    def score(actor: Any, observe: TeamObservations, tables: list[FloatArray] | None
+              ) -> dict[str, float]:
+        if joint is None:
+            assert tables is not None
+            return team_scores(model, tables)
+        return joint_scores(model, read_joint_table(actor, observe, joint))
+
+    def record(update: MarlUpdate) -> None:
+        assert update.observations is not None
+        exact = score(update.actor, update.observations, update.tables)
+        point = {"update": update.iteration, "timesteps": update.steps,
+                 "mean_reward": update.mean_reward, "exact": exact,
+                 "exact_value": exact[args.intruder]}
+        history.append(point)
+        if on_update is not None:
+            table = (update.tables or [np.zeros((1, 2))])[0]
+            on_update(UpdateInfo(run_dir=run_dir, update=update.iteration,
+                                 timesteps=update.steps, exact_value=exact[args.intruder],
+                                 mean_reward=update.mean_reward,
+                                 straight_table=table.tolist(), intruder=args.intruder,
+                                 exact=exact))
+
+    try:
+        write_json(run_dir / CONFIG, {"args": dataclasses.asdict(args), "env": env_name(args),
+                                      "algorithm": args.algorithm, "marl": dataclasses.asdict(
+                                          settings), "model": _model_json(model)})
+        result = train_marl(settings, model, on_update=record, start=start)
+    except BaseException:
+        if created:
+            import shutil
+
+            shutil.rmtree(run_dir, ignore_errors=True)
+        raise
+    steps = result.iterations * settings.num_fences * model.num_robots * settings.rollout_steps
+    meta = _network_metadata(args, result.observations, result.iterations, steps)
+    write_bytes_atomic(run_dir / ACTOR, safetensors_bytes(
+        result.actor.state_dict(), {"format": NETWORK_FORMAT, "network": "actor", **meta}))
+    write_bytes_atomic(run_dir / CRITIC, safetensors_bytes(
+        result.critic.state_dict(), {"format": NETWORK_FORMAT, "network": "critic", **meta}))
+    _save_checkpoint(run_dir / MARL_CHECKPOINT, result, meta, history)
+    exact = score(result.actor, result.observations, result.tables)
+    metrics = dict(plan.metrics or {})
+    metrics["config"] = dataclasses.asdict(args)
+    metrics["model"] = _model_json(model)
+    metrics["training"] = {"algorithm": args.algorithm, "timesteps": steps,
+                           "updates": result.iterations,
+                           "wall_seconds_this_session": time.time() - began,
+                           "history": history}
+    metrics["team_scores"] = {"exact": exact, "intruder": args.intruder,
+                              "tables": [t.tolist() for t in result.tables or []]}
+    write_json(run_dir / METRICS, metrics)
+    tables = result.tables or []
+    return TrainResult(run_dir=run_dir, exact_value=float(exact[args.intruder]),
+                       straight_table=tables[0].tolist() if tables else [],
+                       config=dataclasses.asdict(args), timesteps=steps, exact=exact,
+                       team_tables=[t.tolist() for t in tables])
+
+
+class MarlPPO:
+    """IPPO / MAPPO as a :class:`~agents.training.base.Trainer` (settings: patrol ``Args``)."""
+
+    name = "marl"
+
+    def train(self, settings: Any, on_update: Callable[[Any], None] | None = None) -> Any:
+        """Train a new run (``settings.algorithm``: ippo or mappo)."""
+        from agents.training.patrol import train
+
+        return train(settings, on_update)
+
+    def resume(self, run_dir: str | Path, settings: Any = None,
+               on_update: Callable[[Any], None] | None = None) -> Any:
+        """Continue the MARL run in ``run_dir`` (more ``total_timesteps`` in ``settings``)."""
+        from agents.training.patrol import PATROL_PPO
+
+        return PATROL_PPO.resume(run_dir, settings, on_update)
+
+    def learned_table(self, result: Any) -> FloatArray:
+        """Robot 0's table ``(d_0, 2)``; ``result.team_tables`` holds every robot's."""
+        return np.array(result.straight_table, dtype=np.float64)
+
+
+MARL_PPO = MarlPPO()
