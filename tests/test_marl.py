@@ -1,22 +1,33 @@
-"""IPPO / MAPPO on TorchRL's components (agents.training.marl): read-off, critics, seeding."""
+"""IPPO / MAPPO (agents.training.marl): read-off, critics, seeding, train.py's team options."""
 
 from __future__ import annotations
+
+import json
+from pathlib import Path
 
 import numpy as np
 import pytest
 
 pytest.importorskip("torchrl", minversion="0.15")
 
-from agents.training.marl import (  # noqa: E402
+from agents.training import patrol
+from agents.training.marl import (
+    ACTOR,
+    MARL_CHECKPOINT,
     MarlArgs,
     TeamObservations,
     build_modules,
+    joint_flat_states,
+    joint_scores,
+    load_actor,
+    read_joint_table,
     read_tables,
     straight_probabilities,
+    team_scores,
     train_marl,
 )
-from analytic.errors import ParameterError  # noqa: E402
-from analytic.model import FenceModel  # noqa: E402
+from analytic.errors import ParameterError
+from analytic.model import FenceModel
 
 SMALL = FenceModel(12, 3, 1, 6, 0.9)
 TINY_RUN = {"total_steps": 3 * 8 * 16 * 2, "num_fences": 8, "rollout_steps": 16, "epochs": 2,
@@ -99,3 +110,102 @@ def test_team_observations_carry_every_robot_and_the_index() -> None:
 def test_bad_settings_name_the_setting(field: str, value: object) -> None:
     with pytest.raises(ParameterError, match=field):
         MarlArgs(**{field: value})  # type: ignore[arg-type]
+
+
+# ----------------------------------------------------------------------------- train.py paths
+#: a coupled fence small enough for a few seconds of training (k=2, overlap 1: 98 joint states)
+COUPLED = ["--num-segments", "8", "--num-robots", "2", "--penetration-time", "4",
+           "--num-fences", "4", "--n-steps", "8", "--batch-size", "32",
+           "--n-epochs", "1", "--hidden-size", "8", "--no-progress-bar", "--seed", "2"]
+
+
+def _metrics(run_dir: Path) -> dict:
+    return json.loads((run_dir / "metrics.json").read_text())
+
+
+@pytest.fixture(scope="module")
+def ippo_run(tmp_path_factory: pytest.TempPathFactory) -> Path:
+    """IPPO, per-robot actors, unequal territories, independent draws, sensing ahead; resumed."""
+    runs = tmp_path_factory.mktemp("marl")
+    flags = [*COUPLED, "--algorithm", "ippo", "--policy-sharing", "per-robot",
+             "--territories", "0-3,2-7", "--coupling", "independent", "--sensing", "0:0.9,1:0.3",
+             "--intruder", "random", "--runs-dir", str(runs), "--run-name", "ippo"]
+    assert patrol.main([*flags, "--total-timesteps", "128"]) == 0
+    run_dir = runs / "ippo"
+    assert _metrics(run_dir)["training"]["updates"] == 2
+    assert patrol.main(["--resume", str(run_dir), "--total-timesteps", "256"]) == 0
+    return run_dir
+
+
+def test_ippo_run_folder_holds_data_only_and_exact_scores(ippo_run: Path) -> None:
+    names = {p.name for p in ippo_run.iterdir()}
+    assert {"config.json", "metrics.json", ACTOR, "critic.safetensors", MARL_CHECKPOINT} <= names
+    assert not [n for n in names if n.endswith((".pkl", ".pt", ".zip"))]
+    metrics = _metrics(ippo_run)
+    history = metrics["training"]["history"]
+    # the resumed run continues: updates 1..4, steps growing by fences x robots x rollout
+    assert [p["update"] for p in history] == [1, 2, 3, 4]
+    assert [p["timesteps"] for p in history] == [64, 128, 192, 256]
+    model = patrol._fence(patrol.Args(**metrics["config"]))
+    tables = [np.array(t) for t in metrics["team_scores"]["tables"]]
+    assert [t.shape for t in tables] == [(4, 2), (6, 2)]
+    # the stored score is the exact team value of the stored tables (every intruder)
+    exact = team_scores(model, tables)
+    assert metrics["team_scores"]["exact"] == pytest.approx(exact, abs=1e-12)
+    assert history[-1]["exact"] == pytest.approx(exact, abs=1e-12)
+
+
+def test_mappo_team_observations_are_scored_on_the_joint_chain(tmp_path: Path) -> None:
+    """The joint table read off the saved actor, scored exactly, is what metrics.json says."""
+    flags = [*COUPLED, "--overlap", "1", "--algorithm", "mappo", "--observe", "team",
+             "--sensing=-1:0.3,0:0.9", "--runs-dir", str(tmp_path), "--run-name", "team",
+             "--total-timesteps", "128"]
+    assert patrol.main(flags) == 0
+    run_dir = tmp_path / "team"
+    metrics = _metrics(run_dir)
+    actor, observe, model = load_actor(run_dir)
+    assert observe.observe == "team" and model.sensing == ((-1, 0.3), (0, 0.9))
+    joint = joint_flat_states(model)
+    exact = joint_scores(model, read_joint_table(actor, observe, joint))
+    assert metrics["team_scores"]["exact"] == pytest.approx(exact, abs=1e-9)
+    assert metrics["team_scores"]["tables"] == []
+
+
+def test_sb3_ppo_on_a_coupled_fence_is_scored_on_the_team(tmp_path: Path) -> None:
+    flags = [*COUPLED, "--overlap", "1", "--intruder-scope", "fence", "--reward-mode", "team",
+             "--runs-dir", str(tmp_path), "--run-name", "sb3", "--total-timesteps", "128"]
+    result = patrol.train(patrol.parse_args(flags))
+    model = patrol._fence(patrol.parse_args(flags))
+    table = np.array(result.straight_table)
+    assert result.exact == pytest.approx(team_scores(model, [table, table]), abs=1e-12)
+    assert result.evaluation is None  # the section report does not describe a team
+
+
+@pytest.mark.parametrize(("flags", "message"), [
+    (["--algorithm", "qmix"], "--algorithm: algorithm must be one of"),
+    (["--algorithm", "ippo", "--observe", "all"], "--observe: observe must be one of"),
+    (["--algorithm", "ippo", "--policy-sharing", "some"], "--policy-sharing: policy_sharing"),
+    (["--observe", "team"], "--observe: --algorithm sb3-ppo trains one shared policy"),
+    (["--num-robots", "2", "--overlap", "1"],
+     "--intruder-scope: --algorithm sb3-ppo on territories or sensing"),
+    (["--overlap", "1"], "--territories: --algorithm sb3-ppo shares one (d, 2) table"),
+    (["--territories", "0-9,8-x"], "--territories: territories must be FIRST-LAST"),
+    (["--sensing", "0:2"], "--sensing: sensing must be OFFSET:PROBABILITY"),
+    (["--algorithm", "ippo", "--intruder", "partial_knowledge"], "--intruder: --algorithm"),
+    (["--algorithm", "mappo", "--observe", "team", "--num-segments", "48", "--num-robots", "4",
+      "--overlap", "2"], "--observe: --observe team reads the policy off every reachable"),
+])
+def test_bad_team_flags_exit_2_naming_the_flag(flags: list[str], message: str,
+                                               capsys: pytest.CaptureFixture[str]) -> None:
+    with pytest.raises(SystemExit) as stop:
+        patrol.parse_args(flags)
+    assert stop.value.code == 2
+    err = capsys.readouterr().err
+    assert message in err and err.count("\n") == 1
+
+
+def test_marl_trainer_meets_the_protocol() -> None:
+    from agents.training.base import Trainer
+    from agents.training.marl import MARL_PPO
+
+    assert isinstance(MARL_PPO, Trainer)

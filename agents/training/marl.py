@@ -403,8 +403,8 @@ def _train(args: MarlArgs, model: FenceModel, on_update: Callable[[MarlUpdate], 
         generator = torch.Generator().manual_seed(args.seed * 100_003 + iteration)
         for _ in range(args.epochs):
             order = torch.randperm(size, generator=generator)
-            for start in range(0, size, minibatch):
-                batch = flat[order[start:start + minibatch]]
+            for first in range(0, size, minibatch):
+                batch = flat[order[first:first + minibatch]]
                 parts = loss(batch)
                 total = parts["loss_objective"] + parts["loss_critic"] + parts["loss_entropy"]
                 optimiser.zero_grad()
@@ -509,17 +509,21 @@ def joint_scores(model: FenceModel, joint_table: FloatArray) -> dict[str, float]
 
 
 def check_joint_size(model: FenceModel) -> int:
-    """Joint states of the chain a team-observing policy is read off on; refuse large ones."""
-    from analytic.team_optimize import joint_work
+    """Refuse, up front, a team too large to read a team-observing policy off exactly.
 
-    states, _ = joint_work(model)
-    if states > MAX_JOINT_STATES:
+    The bound is the product of the robots' state counts (the joint chain reaches at most
+    that many joint states); cheap, so it is checked before anything is built.
+    """
+    width = turn_axis(model.tau)
+    bound = math.prod(2 * d * width for d in model.territory_lengths)
+    if bound > MAX_JOINT_STATES:
         raise ParameterError("observe", (
             f"--observe team reads the policy off every reachable joint state and scores it on "
             f"the joint chain: k={model.num_robots} robots on territories "
-            f"{list(model.territories)} have {states} joint states, over the limit of "
-            f"{MAX_JOINT_STATES}; use --observe own, a smaller team or shorter territories"))
-    return states
+            f"{list(model.territories)} have up to {bound} joint states (the product of their "
+            f"state counts), over the limit of {MAX_JOINT_STATES}; use --observe own, a smaller "
+            f"team or shorter territories"))
+    return bound
 
 
 # ----------------------------------------------------------------------------- run folders
@@ -581,7 +585,7 @@ def _network_metadata(args: Any, result_obs: TeamObservations, iterations: int,
             "observation_size": str(result_obs.size), "hidden_size": str(args.hidden_size),
             "num_layers": str(args.num_layers), "territories": json.dumps(
                 [list(t) for t in result_obs.model.territories]),
-            "sensing": json.dumps([list(p) for p in result_obs.model.sensing]),
+            "sensing": json.dumps([[o, q] for o, q in sorted(result_obs.model.sensing_profile.items())]),
             "coupling": result_obs.model.coupling, "iterations": str(iterations),
             "robot_steps": str(steps)}
 
@@ -653,7 +657,7 @@ def _model_json(model: FenceModel) -> dict[str, Any]:
     return {"num_segments": model.num_segments, "num_robots": model.num_robots,
             "tau": model.tau, "penetration_time": model.penetration_time,
             "p_detect": model.p_detect, "territories": [list(t) for t in model.territories],
-            "sensing": [list(p) for p in model.sensing], "coupling": model.coupling}
+            "sensing": [[o, q] for o, q in sorted(model.sensing_profile.items())], "coupling": model.coupling}
 
 
 def train_marl_plan(plan: Any, on_update: Callable[[Any], None] | None = None) -> Any:
@@ -709,7 +713,9 @@ def train_marl_plan(plan: Any, on_update: Callable[[Any], None] | None = None) -
     try:
         write_json(run_dir / CONFIG, {"args": dataclasses.asdict(args), "env": env_name(args),
                                       "algorithm": args.algorithm, "marl": dataclasses.asdict(
-                                          settings), "model": _model_json(model)})
+                                          settings), "model": _model_json(model),
+                                      # robot 0's section: the key every run folder has
+                                      "section": dataclasses.asdict(model.robot_section(0))})
         result = train_marl(settings, model, on_update=record, start=start)
     except BaseException:
         if created:
@@ -740,6 +746,27 @@ def train_marl_plan(plan: Any, on_update: Callable[[Any], None] | None = None) -
                        straight_table=tables[0].tolist() if tables else [],
                        config=dataclasses.asdict(args), timesteps=steps, exact=exact,
                        team_tables=[t.tolist() for t in tables])
+
+
+def load_actor(run_dir: str | Path) -> tuple[Any, TeamObservations, FenceModel]:
+    """The trained actor of an IPPO / MAPPO run folder, its observations and its fence.
+
+    Reads ``config.json`` and ``actor.safetensors`` (checked, nothing executed).
+    """
+    from agents.learned import read_safetensors
+    from agents.runs import read_config
+    from agents.training.patrol import Args, _fence
+
+    folder = Path(run_dir)
+    config = read_config(folder)
+    args = Args(**config["args"])
+    model = _fence(args)
+    settings = marl_args(args, model)
+    observe = TeamObservations(model, settings.observe)
+    actor, _ = build_modules(settings, model, observe.size)
+    tensors, _ = read_safetensors(folder / ACTOR, NETWORK_FORMAT, "run_dir")
+    actor.load_state_dict(tensors)
+    return actor, observe, model
 
 
 class MarlPPO:

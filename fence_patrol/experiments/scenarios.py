@@ -32,11 +32,13 @@ from analytic.model import DEFAULT_FENCE, FenceModel, SectionModel
 from analytic.objectives import OBJECTIVES as ALL_OBJECTIVES
 
 __all__ = [
+    "COUPLED_SCENARIOS",
     "INTRUDER_OBJECTIVE",
     "OBJECTIVES",
     "OPTIMIZER_SETTINGS",
     "REFERENCE_POLICIES",
     "SCENARIOS",
+    "CoupledScenario",
     "Scenario",
     "compute_reference",
     "get_scenario",
@@ -313,17 +315,224 @@ def regenerate(path: Path = REFERENCE_FILE, names: Sequence[str] | None = None) 
     return path
 
 
+# ----------------------------------------------------------------------------- coupled scenarios
+#: How the coupled references are computed (the team optimisers of analytic.team_optimize).
+COUPLED_OPTIMIZER_SETTINGS: dict[str, int] = {"seed": 0, "restarts": 2, "iterations": 60}
+COUPLED_REFERENCE_FILE = Path(__file__).with_name("coupled_references.json")
+#: the references of a coupled scenario, per objective
+COUPLED_POLICIES: tuple[str, ...] = ("independent", "coordinated", "sections", "joint")
+
+
+@dataclass(frozen=True)
+class CoupledScenario:
+    """A fence whose segments are watched by several robots (overlap, sensing), for team
+    learners (``train.py --algorithm ippo|mappo``).
+
+    Attributes
+    ----------
+    name, description : str
+    num_segments, num_robots, tau, penetration_time : int
+    p_detect : float
+        The in-segment detection probability (``sensing[0]`` when a profile is given).
+    territories : tuple of (first, last) or None
+        None: the equal sections extended by ``overlap``.
+    overlap : int
+    sensing : tuple of (offset, probability) or None
+    coupling : {"coordinated", "independent"}
+    intruders : tuple of str
+    """
+
+    name: str
+    description: str
+    num_segments: int
+    num_robots: int
+    tau: int
+    penetration_time: int
+    p_detect: float
+    territories: tuple[tuple[int, int], ...] | None = None
+    overlap: int = 0
+    sensing: tuple[tuple[int, float], ...] | None = None
+    coupling: str = "coordinated"
+    intruders: tuple[str, ...] = ("full_knowledge",)
+
+    def __post_init__(self) -> None:
+        self.model  # noqa: B018 (validates the fence)
+        for intruder in self.intruders:
+            if intruder not in INTRUDER_OBJECTIVE:
+                raise ParameterError("intruders", f"intruders must be among "
+                                     f"{tuple(INTRUDER_OBJECTIVE)}, got {intruder!r}")
+
+    def model_with(self, **changes: Any) -> FenceModel:
+        """The fence with some of its keyword fields changed (``coupling=...``, ...)."""
+        fields: dict[str, Any] = {"territories": self.territories, "overlap": self.overlap,
+                                  "sensing": self.sensing, "coupling": self.coupling}
+        fields.update(changes)
+        if fields["territories"] is not None:
+            fields.pop("overlap")
+        return FenceModel(self.num_segments, self.num_robots, self.tau,
+                          self.penetration_time, self.p_detect, **fields)
+
+    @property
+    def model(self) -> FenceModel:
+        """The fence as a :class:`~analytic.model.FenceModel`."""
+        return self.model_with()
+
+    def train_flags(self) -> list[str]:
+        """The ``train.py`` flags of this fence (the model's, not the trainer's)."""
+        flags = ["--num-segments", str(self.num_segments), "--num-robots",
+                 str(self.num_robots), "--tau", str(self.tau), "--penetration-time",
+                 str(self.penetration_time), "--p-detect", f"{self.p_detect:g}",
+                 "--coupling", self.coupling]
+        if self.territories is not None:
+            flags += ["--territories", ",".join(f"{a}-{b}" for a, b in self.territories)]
+        elif self.overlap:
+            flags += ["--overlap", str(self.overlap)]
+        if self.sensing is not None:
+            flags += ["--sensing", ",".join(f"{o}:{p:g}" for o, p in self.sensing)]
+        return flags
+
+    def key(self) -> dict[str, Any]:
+        """What the references depend on (the stored entry is used only when it matches)."""
+        m = self.model
+        return {"num_segments": m.num_segments, "num_robots": m.num_robots, "tau": m.tau,
+                "penetration_time": m.penetration_time,
+                "territories": [list(t) for t in m.territories],
+                "sensing": [[o, q] for o, q in sorted(m.sensing_profile.items())], "coupling": m.coupling}
+
+
+def _c(name: str, description: str, n: int, k: int, t: int, **extra: Any) -> CoupledScenario:
+    return CoupledScenario(name, description, n, k, 1, t, 0.9, **extra)
+
+
+#: The coupled suite: overlap 1 and 2, sensing ahead (decaying) and behind, unequal
+#: territories, k = 2..4, both couplings; each small enough for the exact joint chain.
+COUPLED_SCENARIOS: tuple[CoupledScenario, ...] = (
+    _c("c_overlap1", "k=2, N=12, t=6, overlap 1, coordinated", 12, 2, 6, overlap=1),
+    _c("c_overlap1_ind", "k=2, N=12, t=6, overlap 1, independent draws", 12, 2, 6,
+       overlap=1, coupling="independent"),
+    _c("c_ahead", "k=2, N=12, t=6, sensing ahead {0: 0.9, 1: 0.5, 2: 0.2}, coordinated",
+       12, 2, 6, sensing=((0, 0.9), (1, 0.5), (2, 0.2))),
+    _c("c_unequal", "k=2, N=12, t=6, unequal overlapping territories 0-4 and 3-11, "
+       "independent", 12, 2, 6, territories=((0, 4), (3, 11)), coupling="independent"),
+    _c("c_overlap2_k3", "k=3, N=12, t=6, overlap 2, independent", 12, 3, 6, overlap=2,
+       coupling="independent"),
+    _c("c_behind_k3", "k=3, N=12, t=6, sensing behind {-1: 0.4, 0: 0.9}, coordinated",
+       12, 3, 6, sensing=((-1, 0.4), (0, 0.9))),
+    _c("c_overlap1_k4", "k=4, N=16, t=6, overlap 1, coordinated", 16, 4, 6, overlap=1),
+)
+
+
+def get_coupled_scenario(name: str) -> CoupledScenario:
+    """The coupled suite's scenario called ``name``."""
+    for scenario in COUPLED_SCENARIOS:
+        if scenario.name == name:
+            return scenario
+    raise ParameterError("scenarios", f"unknown coupled scenario {name!r}; the coupled suite "
+                         "has " + ", ".join(s.name for s in COUPLED_SCENARIOS))
+
+
+def compute_coupled_reference(scenario: CoupledScenario,
+                              settings: dict[str, int] | None = None) -> dict[str, Any]:
+    """Exact references of a coupled scenario, per objective of its intruders.
+
+    Returns
+    -------
+    dict
+        ``{"key": ..., "reference": {policy: {objective: value or None}}}`` with policies
+        ``independent`` (the best per-robot policies found under independent draws),
+        ``coordinated`` (the same under the shared draw), ``sections`` (the best on the equal
+        disjoint sections with the scenario's sensing and coupling; None where N is not
+        divisible by k) and ``joint`` (the best joint policy found, robots that see each
+        other, k = 2 only; None otherwise); ``"policies"`` holds the policy of each value
+        (per-robot tables, or the joint table over the joint states of
+        :func:`analytic.team_optimize.joint_states`), so each value can be checked.
+        Heuristic optimisers (seeded,
+        :data:`COUPLED_OPTIMIZER_SETTINGS`): each value is that of a policy found, evaluated
+        exactly.
+    """
+    from analytic.team_optimize import optimize_joint_policy, optimize_team_policy
+
+    opts: dict[str, Any] = dict(settings or COUPLED_OPTIMIZER_SETTINGS)
+    reference: dict[str, dict[str, float | None]] = {p: {} for p in COUPLED_POLICIES}
+    policies: dict[str, dict[str, Any]] = {p: {} for p in COUPLED_POLICIES}
+    n, k = scenario.num_segments, scenario.num_robots
+    for intruder in scenario.intruders:
+        objective = INTRUDER_OBJECTIVE[intruder]
+        independent = optimize_team_policy(scenario.model_with(coupling="independent"),
+                                           objective, **opts)
+        coordinated = optimize_team_policy(scenario.model_with(coupling="coordinated"),
+                                           objective, **opts)
+        found: dict[str, Any] = {"independent": independent, "coordinated": coordinated}
+        if n % k == 0:
+            sections = scenario.model_with(territories=None, overlap=0)
+            found["sections"] = optimize_team_policy(sections, objective, **opts)
+        if k == 2:
+            found["joint"] = optimize_joint_policy(scenario.model, objective,
+                                                   per_robot=independent, **opts)
+        for name in COUPLED_POLICIES:
+            result = found.get(name)
+            reference[name][objective] = None if result is None else float(result.value)
+            if result is None:
+                policies[name][objective] = None
+            elif name == "joint":  # over analytic.team_optimize.joint_states of the model
+                policies[name][objective] = result.straight.tolist()
+            else:
+                policies[name][objective] = [p.tolist() for p in result.policies]
+    return {"key": scenario.key(), "reference": reference, "policies": policies}
+
+
+@cache
+def _stored_coupled() -> dict[str, dict[str, Any]]:
+    if not COUPLED_REFERENCE_FILE.is_file():
+        return {}
+    data = json.loads(COUPLED_REFERENCE_FILE.read_text())
+    if data.get("optimizer") != COUPLED_OPTIMIZER_SETTINGS:
+        return {}
+    return dict(data["scenarios"])
+
+
+def coupled_reference_values(scenario: CoupledScenario) -> dict[str, dict[str, float | None]]:
+    """``{policy: {objective: value}}`` of a coupled scenario: stored, or computed now."""
+    entry = _stored_coupled().get(scenario.name)
+    if entry is None or entry["key"] != scenario.key():
+        entry = compute_coupled_reference(scenario)
+    return {p: dict(v) for p, v in entry["reference"].items()}
+
+
+def regenerate_coupled(path: Path = COUPLED_REFERENCE_FILE,
+                       names: Sequence[str] | None = None) -> Path:
+    """Recompute the coupled references (all, or ``names``) and write them after each."""
+    from analytic.files import write_json_atomic
+
+    stored = dict(_stored_coupled()) if names else {}
+    order = [get_coupled_scenario(n) for n in names] if names else list(COUPLED_SCENARIOS)
+    for scenario in order:
+        start = time.perf_counter()
+        stored[scenario.name] = compute_coupled_reference(scenario)
+        print(f"{scenario.name}: {time.perf_counter() - start:.1f} s", file=sys.stderr,
+              flush=True)
+        ordered = {s.name: stored[s.name] for s in COUPLED_SCENARIOS if s.name in stored}
+        write_json_atomic(path, {"schema_version": 1, "optimizer": COUPLED_OPTIMIZER_SETTINGS,
+                                 "scenarios": ordered}, indent=1)
+    _stored_coupled.cache_clear()
+    return path
+
+
 def main(argv: list[str] | None = None) -> int:
     """``python -m fence_patrol.experiments.scenarios --regenerate [NAME ...]``."""
     parser = argparse.ArgumentParser(prog="python -m fence_patrol.experiments.scenarios")
     parser.add_argument("--regenerate", action="store_true",
                         help="recompute scenario_references.json")
-    parser.add_argument("--file", type=Path, default=REFERENCE_FILE,
+    parser.add_argument("--regenerate-coupled", action="store_true",
+                        help="recompute coupled_references.json (the coupled suite)")
+    parser.add_argument("--file", type=Path, default=None,
                         help="where to write (default: the package's file)")
     parser.add_argument("names", nargs="*", help="only these scenarios (default: all)")
     args = parser.parse_args(argv)
-    if args.regenerate:
-        print(regenerate(args.file, names=args.names or None))
+    if args.regenerate_coupled:
+        print(regenerate_coupled(args.file or COUPLED_REFERENCE_FILE, names=args.names or None))
+    elif args.regenerate:
+        print(regenerate(args.file or REFERENCE_FILE, names=args.names or None))
     else:
         print(json.dumps(scenario_records(), indent=2))
     return 0
