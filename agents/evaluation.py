@@ -41,7 +41,7 @@ from collections.abc import Mapping, Sequence
 from concurrent.futures import Executor, Future, as_completed
 from dataclasses import asdict, dataclass, field
 from pathlib import Path
-from typing import Any, Protocol
+from typing import Any, Protocol, runtime_checkable
 
 import numpy as np
 from numpy.typing import NDArray
@@ -817,3 +817,144 @@ def evaluate_open_run(run: RunToEvaluate, *, executor: Executor | None = None,
     return RunEvaluation(run, evaluation)
 
 
+
+
+# ----------------------------------------------------------------------------- teams
+#: the team optimisers' settings of a team evaluation (those of the coupled scenarios' references)
+TEAM_OPTIMIZE: dict[str, int] = {"seed": 0, "restarts": 2, "iterations": 60}
+
+
+@dataclass(frozen=True)
+class CoordinationValue:
+    """How much coordination is worth on a fence, and how much of it a learned team got.
+
+    Attributes
+    ----------
+    objective : str
+    independent : float
+        The best per-robot policies found with independent draws (each robot on its own).
+    joint : float or None
+        The best joint policy found (robots that see each other; teams of two), or None.
+    learned : float or None
+        The learned team's exact value (None: no learned team, references only).
+    """
+
+    objective: str
+    independent: float
+    joint: float | None
+    learned: float | None = None
+
+    @property
+    def gap(self) -> float | None:
+        """The value of coordination: joint optimum minus the best independent optimum."""
+        return None if self.joint is None else self.joint - self.independent
+
+    @property
+    def share_of_independent(self) -> float | None:
+        """Learned value / the best independent optimum."""
+        if self.learned is None or self.independent <= 0:
+            return None
+        return self.learned / self.independent
+
+    @property
+    def share_of_joint(self) -> float | None:
+        """Learned value / the joint optimum."""
+        if self.learned is None or self.joint is None or self.joint <= 0:
+            return None
+        return self.learned / self.joint
+
+    @property
+    def gap_closed(self) -> float | None:
+        """(learned - independent) / gap: the learned team's share of the coordination value
+        (None where the gap is under 1e-9: nothing to close)."""
+        gap = self.gap
+        if self.learned is None or gap is None or gap <= 1e-9:
+            return None
+        return (self.learned - self.independent) / gap
+
+    def to_json(self) -> dict[str, Any]:
+        """The JSON form (the properties included)."""
+        return {"objective": self.objective, "independent": self.independent,
+                "joint": self.joint, "learned": self.learned, "gap": self.gap,
+                "share_of_independent": self.share_of_independent,
+                "share_of_joint": self.share_of_joint, "gap_closed": self.gap_closed}
+
+
+@dataclass(frozen=True)
+class TeamEvaluation:
+    """The exact evaluation of a learned team (IPPO / MAPPO, or SB3 on a coupled fence).
+
+    Attributes
+    ----------
+    algorithm, observe, intruder : str
+    model : dict, the fence (N, k, tau, t, p_d, territories, sensing, coupling)
+    learned : dict of str to float, the learned team's exact value against every intruder
+    coordination : CoordinationValue, against the intruder trained against
+    references : dict of str to float
+        The trained intruder's objective: ``independent``, ``coordinated`` (per-robot policies
+        under the model's shared draw), ``joint`` (k = 2)
+    optimizer : dict, the team optimisers' settings
+    """
+
+    algorithm: str
+    observe: str
+    intruder: str
+    model: dict[str, Any]
+    learned: dict[str, float]
+    coordination: CoordinationValue
+    references: dict[str, float | None]
+    optimizer: dict[str, int]
+
+    def to_json(self) -> dict[str, Any]:
+        return {"algorithm": self.algorithm, "observe": self.observe, "intruder": self.intruder,
+                "model": self.model, "learned": dict(self.learned),
+                "coordination": self.coordination.to_json(),
+                "references": dict(self.references), "optimizer": dict(self.optimizer)}
+
+
+def team_references(model: FenceModel, objective: str,
+                    settings: dict[str, int] | None = None) -> dict[str, float | None]:
+    """The exact references of a coupled fence for one objective (the team optimisers).
+
+    ``independent``: the best per-robot policies found with independent draws;
+    ``coordinated``: with the shared draw; ``joint``: the best joint policy found (k = 2, else
+    None). Heuristics (seeded): each is the exact value of a policy found.
+    """
+    from analytic.team_optimize import optimize_joint_policy, optimize_team_policy
+
+    def coupled(coupling: str) -> FenceModel:
+        return FenceModel(model.num_segments, model.num_robots, model.tau,
+                          model.penetration_time, model.p_detect, territories=model.territories,
+                          sensing=model.sensing, coupling=coupling)  # type: ignore[arg-type]
+
+    opts: dict[str, Any] = dict(settings or TEAM_OPTIMIZE)
+    independent = optimize_team_policy(coupled("independent"), objective, **opts)
+    coordinated = optimize_team_policy(coupled("coordinated"), objective, **opts)
+    joint = optimize_joint_policy(model, objective, per_robot=independent, **opts).value \
+        if model.num_robots == 2 else None
+    return {"independent": float(independent.value), "coordinated": float(coordinated.value),
+            "joint": None if joint is None else float(joint)}
+
+
+def evaluate_team(model: FenceModel, learned: dict[str, float], *, algorithm: str,
+                  observe: str, intruder: str, model_json: dict[str, Any],
+                  settings: dict[str, int] | None = None) -> TeamEvaluation:
+    """The team evaluation of learned exact values (:class:`TeamEvaluation`)."""
+    from agents.exact import INTRUDER_OBJECTIVE
+
+    objective = INTRUDER_OBJECTIVE[intruder]
+    refs = team_references(model, objective, settings)
+    independent = refs["independent"]
+    assert independent is not None
+    coordination = CoordinationValue(objective, independent, refs["joint"],
+                                     float(learned[intruder]))
+    return TeamEvaluation(algorithm, observe, intruder, model_json, dict(learned), coordination,
+                          refs, dict(settings or TEAM_OPTIMIZE))
+
+
+@runtime_checkable
+class TeamReportWriter(Protocol):
+    """Writes a team evaluation's report into a run folder (the report layer implements it)."""
+
+    def write_team(self, run_dir: Path, evaluation: TeamEvaluation,
+                   history: Sequence[dict[str, Any]] = ()) -> list[Path]: ...

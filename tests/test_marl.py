@@ -116,7 +116,8 @@ def test_bad_settings_name_the_setting(field: str, value: object) -> None:
 #: a coupled fence small enough for a few seconds of training (k=2, overlap 1: 98 joint states)
 COUPLED = ["--num-segments", "8", "--num-robots", "2", "--penetration-time", "4",
            "--num-fences", "4", "--n-steps", "8", "--batch-size", "32",
-           "--n-epochs", "1", "--hidden-size", "8", "--no-progress-bar", "--seed", "2"]
+           "--n-epochs", "1", "--hidden-size", "8", "--no-progress-bar", "--seed", "2",
+           "--no-evaluate"]
 
 
 def _metrics(run_dir: Path) -> dict:
@@ -209,3 +210,27 @@ def test_marl_trainer_meets_the_protocol() -> None:
     from agents.training.marl import MARL_PPO
 
     assert isinstance(MARL_PPO, Trainer)
+
+
+def test_fence_patrol_train_writes_the_team_report(tmp_path: Path) -> None:
+    """fence-patrol train --algorithm ippo: the report shows the value of coordination."""
+    from fence_patrol.cli import main as cli_main
+
+    flags = [f for f in COUPLED if f != "--no-evaluate"]
+    assert cli_main(["train", *flags, "--algorithm", "ippo", "--overlap", "1",
+                     "--runs-dir", str(tmp_path), "--run-name", "rep",
+                     "--total-timesteps", "64"]) == 0
+    run_dir = tmp_path / "rep"
+    metrics = _metrics(run_dir)
+    coordination = metrics["team_evaluation"]["coordination"]
+    learned = metrics["team_scores"]["exact"]["full_knowledge"]
+    assert coordination["learned"] == learned
+    assert coordination["gap"] == pytest.approx(coordination["joint"]
+                                                - coordination["independent"])
+    # the joint optimiser starts from the independent optimum: never below it
+    assert coordination["joint"] >= coordination["independent"] - 1e-12
+    assert coordination["share_of_independent"] == pytest.approx(
+        learned / coordination["independent"])
+    text = (run_dir / "report.md").read_text()
+    assert "## The value of coordination" in text and "learned / joint" in text
+    assert (run_dir / "report.html").is_file()

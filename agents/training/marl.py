@@ -585,7 +585,7 @@ def _network_metadata(args: Any, result_obs: TeamObservations, iterations: int,
             "observation_size": str(result_obs.size), "hidden_size": str(args.hidden_size),
             "num_layers": str(args.num_layers), "territories": json.dumps(
                 [list(t) for t in result_obs.model.territories]),
-            "sensing": json.dumps([[o, q] for o, q in sorted(result_obs.model.sensing_profile.items())]),
+            "sensing": json.dumps(_profile(result_obs.model)),
             "coupling": result_obs.model.coupling, "iterations": str(iterations),
             "robot_steps": str(steps)}
 
@@ -657,16 +657,24 @@ def _model_json(model: FenceModel) -> dict[str, Any]:
     return {"num_segments": model.num_segments, "num_robots": model.num_robots,
             "tau": model.tau, "penetration_time": model.penetration_time,
             "p_detect": model.p_detect, "territories": [list(t) for t in model.territories],
-            "sensing": [[o, q] for o, q in sorted(model.sensing_profile.items())], "coupling": model.coupling}
+            "sensing": _profile(model), "coupling": model.coupling}
 
 
-def train_marl_plan(plan: Any, on_update: Callable[[Any], None] | None = None) -> Any:
+def _profile(model: FenceModel) -> list[list[float]]:
+    return [[o, q] for o, q in sorted(model.sensing_profile.items())]
+
+
+def train_marl_plan(plan: Any, on_update: Callable[[Any], None] | None = None,
+                    report: Any = None) -> Any:
     """Train (or resume) an IPPO / MAPPO run into its run folder; the patrol TrainResult.
 
     The run folder (agents.runs): ``config.json``, ``actor.safetensors`` and
     ``critic.safetensors`` (state dicts with the run's metadata), ``marl_checkpoint.safetensors``
     (networks, Adam moments, iterations, curve), ``metrics.json`` (the exact team value against
-    every intruder after every update, and the final scores). No pickles.
+    every intruder after every update, the final scores and, with ``args.evaluate``, the
+    team evaluation: references and the value of coordination, :func:`agents.evaluation.
+    evaluate_team`), and the report a :class:`agents.evaluation.TeamReportWriter` ``report``
+    writes (``report.md``, ``report.html``). No pickles.
     """
     from agents.learned import safetensors_bytes
     from agents.runs import CONFIG, METRICS, create_run_dir, write_json
@@ -740,12 +748,25 @@ def train_marl_plan(plan: Any, on_update: Callable[[Any], None] | None = None) -
                            "history": history}
     metrics["team_scores"] = {"exact": exact, "intruder": args.intruder,
                               "tables": [t.tolist() for t in result.tables or []]}
+    for name in ("report.md", "report.html"):  # they described the model just replaced
+        (run_dir / name).unlink(missing_ok=True)
+    metrics.pop("team_evaluation", None)
+    evaluation = None
+    if args.evaluate:
+        from agents.evaluation import TeamReportWriter, evaluate_team
+
+        evaluation = evaluate_team(model, exact, algorithm=args.algorithm,
+                                   observe=args.observe, intruder=args.intruder,
+                                   model_json=_model_json(model))
+        metrics["team_evaluation"] = evaluation.to_json()
     write_json(run_dir / METRICS, metrics)
+    if evaluation is not None and isinstance(report, TeamReportWriter):
+        report.write_team(run_dir, evaluation, history)
     tables = result.tables or []
     return TrainResult(run_dir=run_dir, exact_value=float(exact[args.intruder]),
                        straight_table=tables[0].tolist() if tables else [],
                        config=dataclasses.asdict(args), timesteps=steps, exact=exact,
-                       team_tables=[t.tolist() for t in tables])
+                       team_tables=[t.tolist() for t in tables], team_evaluation=evaluation)
 
 
 def load_actor(run_dir: str | Path) -> tuple[Any, TeamObservations, FenceModel]:

@@ -267,6 +267,8 @@ class TrainResult:
     evaluation: Evaluation | None = None
     #: ippo / mappo with own observations: every robot's table (d_r x 2 each)
     team_tables: list[list[list[float]]] = field(default_factory=list)
+    #: ippo / mappo: the exact team evaluation (value of coordination), with ``evaluate``
+    team_evaluation: Any = None
 
 
 class TrainingInterrupted(KeyboardInterrupt):
@@ -786,7 +788,7 @@ def train_plan(plan: _Plan, on_update: Callable[[UpdateInfo], None] | None = Non
     if args.algorithm in MARL_ALGORITHMS:
         from agents.training.marl import train_marl_plan
 
-        return train_marl_plan(plan, on_update)
+        return train_marl_plan(plan, on_update, report)
     if not _fence(args).is_partition:  # the section report measures one section, not a team
         args = dataclasses.replace(args, evaluate=False)
         plan = dataclasses.replace(plan, args=args)

@@ -32,6 +32,7 @@ from agents.evaluation import (
     PolicyResult,
     Progress,
     RunEvaluation,
+    TeamEvaluation,
     advance,
     evaluate_open_run,
     open_run,
@@ -547,6 +548,13 @@ class ReportFiles:
     def __call__(self, result: RunEvaluation, executor: Executor | None = None,
                  progress: Progress | None = None) -> list[Path]:
         return write_report(result, executor, progress)
+
+    def write_team(self, run_dir: Path, evaluation: TeamEvaluation,
+                   history: Sequence[dict[str, Any]] = ()) -> list[Path]:
+        """The team report (:func:`fence_patrol.reports.team.write_team_report`)."""
+        from fence_patrol.reports.team import write_team_report
+
+        return write_team_report(run_dir, evaluation, history)
 
 
 #: the report writer of ``train.py`` and ``fence-patrol train``
