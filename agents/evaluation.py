@@ -920,7 +920,11 @@ def team_references(model: FenceModel, objective: str,
     ``coordinated``: with the shared draw; ``joint``: the best joint policy found (k = 2, else
     None). Heuristics (seeded): each is the exact value of a policy found.
     """
-    from analytic.team_optimize import optimize_joint_policy, optimize_team_policy
+    from analytic.team_optimize import (
+        embed_policies,
+        optimize_joint_policy,
+        optimize_team_policy,
+    )
 
     def coupled(coupling: str) -> FenceModel:
         return FenceModel(model.num_segments, model.num_robots, model.tau,
@@ -928,10 +932,22 @@ def team_references(model: FenceModel, objective: str,
                           sensing=model.sensing, coupling=coupling)  # type: ignore[arg-type]
 
     opts: dict[str, Any] = dict(settings or TEAM_OPTIMIZE)
-    independent = optimize_team_policy(coupled("independent"), objective, **opts)
-    coordinated = optimize_team_policy(coupled("coordinated"), objective, **opts)
-    joint = optimize_joint_policy(model, objective, per_robot=independent, **opts).value \
-        if model.num_robots == 2 else None
+    seeds: list[Any] = []
+    if model.num_segments % model.num_robots == 0:
+        # the equal sections' optimum carried into the territories is a candidate (each robot
+        # can keep to its section), as fence-patrol partition does
+        sections = FenceModel(model.num_segments, model.num_robots, model.tau,
+                              model.penetration_time, model.p_detect, sensing=model.sensing,
+                              coupling=model.coupling)
+        best = optimize_team_policy(sections, objective, **opts)
+        try:
+            seeds = [embed_policies(sections, best.policies, model)]
+        except ParameterError:  # a section does not fit inside its robot's territory
+            seeds = []
+    independent = optimize_team_policy(coupled("independent"), objective, seeds=seeds, **opts)
+    coordinated = optimize_team_policy(coupled("coordinated"), objective, seeds=seeds, **opts)
+    joint = optimize_joint_policy(model, objective, per_robot=independent, seeds=seeds,
+                                  **opts).value if model.num_robots == 2 else None
     return {"independent": float(independent.value), "coordinated": float(coordinated.value),
             "joint": None if joint is None else float(joint)}
 

@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import json
 
+import numpy as np
 import pytest
 
 from analytic.errors import ParameterError
@@ -154,3 +155,75 @@ def test_cli_lists_the_suite_as_json(capsys: pytest.CaptureFixture[str]) -> None
     assert "d4: N=12 k=3 d=4 t=6 tau=1 p_d=0.9 line" in capsys.readouterr().out
     assert main(["scenarios", "--scenarios", "nope"]) == 2
     assert "--scenarios" in capsys.readouterr().err
+
+
+# ----------------------------------------------------------------------------- coupled suite
+def test_the_coupled_suite_spans_overlap_sensing_teams_and_couplings() -> None:
+    suite = sc.COUPLED_SCENARIOS
+    assert len(suite) >= 6 and len({s.name for s in suite}) == len(suite)
+    models = [s.model for s in suite]
+    assert not any(m.is_partition for m in models)
+    assert {1, 2} <= {s.overlap for s in suite}
+    profiles = [m.sensing_profile for m in models]
+    ahead = [p for p in profiles if max(p) >= 2]
+    # a decaying profile ahead: probabilities fall with the distance
+    assert any(all(p[o] > p[o + 1] for o in range(max(p))) for p in ahead)
+    assert any(min(p) < 0 for p in profiles)  # sensing behind
+    assert any(len(set(m.territory_lengths)) > 1 and s.territories is not None
+               for s, m in zip(suite, models, strict=True))  # unequal territories
+    assert {2, 3, 4} <= {m.num_robots for m in models}
+    assert {m.coupling for m in models} == {"coordinated", "independent"}
+
+
+def test_every_coupled_scenario_has_stored_references_for_its_fence() -> None:
+    stored = json.loads(sc.COUPLED_REFERENCE_FILE.read_text())
+    assert stored["optimizer"] == sc.COUPLED_OPTIMIZER_SETTINGS
+    for scenario in sc.COUPLED_SCENARIOS:
+        entry = stored["scenarios"][scenario.name]
+        assert entry["key"] == scenario.key()
+        for intruder in scenario.intruders:
+            objective = sc.INTRUDER_OBJECTIVE[intruder]
+            ref = entry["reference"]
+            assert (ref["joint"][objective] is None) == (scenario.num_robots != 2)
+            assert ref["independent"][objective] > 0
+            if ref["joint"][objective] is not None:  # started from the independent optimum
+                assert ref["joint"][objective] >= ref["independent"][objective] - TOL
+
+
+@pytest.mark.parametrize("name", [s.name for s in sc.COUPLED_SCENARIOS
+                                  if s.num_robots <= 3])
+def test_stored_coupled_values_are_the_exact_values_of_their_policies(name: str) -> None:
+    """Each stored reference is the exact value of its stored policy (independent checks:
+    analytic.team.team_value for per-robot policies, the joint chain for joint ones)."""
+    from analytic.team import team_value
+    from analytic.team_optimize import joint_policy_value
+
+    scenario = sc.get_coupled_scenario(name)
+    entry = json.loads(sc.COUPLED_REFERENCE_FILE.read_text())["scenarios"][name]
+    for intruder in scenario.intruders:
+        objective = sc.INTRUDER_OBJECTIVE[intruder]
+        models = {"independent": scenario.model_with(coupling="independent"),
+                  "coordinated": scenario.model_with(coupling="coordinated"),
+                  "sections": scenario.model_with(territories=None, overlap=0)}
+        for policy, model in models.items():
+            value = entry["reference"][policy][objective]
+            tables = entry["policies"][policy][objective]
+            if value is None:
+                continue
+            assert team_value(model, [np.array(t) for t in tables], objective) == \
+                pytest.approx(value, abs=TOL)
+        joint = entry["policies"]["joint"][objective]
+        if joint is not None:
+            assert joint_policy_value(scenario.model, np.array(joint), objective) == \
+                pytest.approx(entry["reference"]["joint"][objective], abs=TOL)
+
+
+def test_a_coupled_reference_is_recomputed() -> None:
+    """The cheap part of one scenario's references, recomputed by the seeded optimiser."""
+    from analytic.team_optimize import optimize_team_policy
+
+    scenario = sc.get_coupled_scenario("c_behind_k3")
+    stored = json.loads(sc.COUPLED_REFERENCE_FILE.read_text())["scenarios"][scenario.name]
+    sections = scenario.model_with(territories=None, overlap=0)
+    value = optimize_team_policy(sections, "strong_avg", **sc.COUPLED_OPTIMIZER_SETTINGS).value
+    assert value == pytest.approx(stored["reference"]["sections"]["strong_avg"], abs=TOL)

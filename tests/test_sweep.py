@@ -195,3 +195,29 @@ def test_an_interrupted_sweep_resumes(tmp_path: Path, empty_home: Path) -> None:
     for name, stamp in done_first.items():  # finished trials were not run again
         assert (out / "runs" / name / "trial.json").stat().st_mtime_ns == stamp
     assert _home_files(empty_home) == []
+
+
+def test_a_coupled_trial_and_its_value_of_coordination(tmp_path: Path) -> None:
+    """A coupled scenario trains with MAPPO; the summary and report hold the coordination."""
+    settings = sweep.SweepSettings(
+        out=str(tmp_path), total_timesteps=128, trainer="train",
+        train_options={"num_fences": 4, "n_steps": 8, "batch_size": 32, "n_epochs": 1,
+                       "hidden_size": 8})
+    record = sweep.run_trial({"scenario": "c_ahead", "intruder": "full_knowledge", "seed": 0},
+                             settings)
+    config = json.loads((Path(record["run_dir"]) / "config.json").read_text())["args"]
+    assert config["algorithm"] == "mappo" and config["sensing"] == "0:0.9,1:0.5,2:0.2"
+    summary = sweep.build_summary(tmp_path, [sweep.TrialSpec("c_ahead", "full_knowledge", 0)],
+                                  settings)
+    (entry,) = summary["aggregate"]
+    refs = sc.coupled_reference_values(sc.get_coupled_scenario("c_ahead"))
+    c = entry["coordination"]
+    assert c["independent"] == refs["independent"]["strong_avg"] == entry["optimum_value"]
+    assert c["joint"] == refs["joint"]["strong_avg"]
+    assert c["gap"] == pytest.approx(c["joint"] - c["independent"])
+    assert c["learned"] == pytest.approx(record["learned_value"])
+    assert summary["runs"][0]["share"] == pytest.approx(record["learned_value"]
+                                                        / c["independent"])
+    report_sweep.write_report(tmp_path, summary)
+    assert "## The value of coordination (coupled scenarios)" in \
+        (tmp_path / "report.md").read_text()

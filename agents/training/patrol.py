@@ -126,7 +126,8 @@ class Args:
     sensing: str = field(default="", metadata={
         "help": "sensing profile OFFSET:PROBABILITY, comma-separated (e.g. 0:0.9,1:0.5,-1:0.2; "
                 "offsets ahead in the heading); its offset-0 entry is the detection "
-                "probability (replacing --p-detect); empty: {0: p_detect}"})
+                "probability (replacing --p-detect); empty: {0: p_detect}; a first offset "
+                "below 0 needs the form --sensing=-1:0.2,0:0.9"})
     coupling: str = field(default="coordinated", metadata={
         "help": "coordinated: one shared draw per step for the team; independent: one draw "
                 "per robot"})

@@ -6,7 +6,7 @@ import argparse
 import json
 
 from analytic.errors import ParameterError
-from fence_patrol.experiments.scenarios import SCENARIOS, parse_scenarios
+from fence_patrol.experiments.scenarios import COUPLED_SCENARIOS, SCENARIOS, parse_scenarios
 
 HELP = "train across scenarios x intruders x seeds as Ray Tune trials (local or a cluster)"
 DESCRIPTION = (
@@ -41,8 +41,10 @@ def _positive(text: str) -> int:
 def add_arguments(parser: argparse.ArgumentParser) -> None:
     """Options of ``fence-patrol sweep``."""
     parser.add_argument("--scenarios", default="default", metavar="A,B",
-                        help="scenarios (default: default; 'all': the suite): "
-                             + ", ".join(s.name for s in SCENARIOS))
+                        help="scenarios (default: default; 'all': the suite; 'coupled': the "
+                             "coupled suite, trained with --train-option algorithm=mappo by "
+                             "default): " + ", ".join(s.name for s in (*SCENARIOS,
+                                                                       *COUPLED_SCENARIOS)))
     parser.add_argument("--intruders", default=None, metavar="I,J",
                         help="intruders trained against (default: each scenario's own): "
                              "random, full_knowledge, full_knowledge_timed")

@@ -160,17 +160,31 @@ def get_scenario(name: str) -> Scenario:
                          + ", ".join(s.name for s in SCENARIOS))
 
 
-def parse_scenarios(text: str | Iterable[str]) -> list[Scenario]:
-    """Scenarios from ``"A,B"`` (or names); ``"all"`` is the whole suite."""
+def any_scenario(name: str) -> Scenario | CoupledScenario:
+    """The scenario called ``name`` in the suite or in the coupled suite."""
+    every: tuple[Scenario | CoupledScenario, ...] = (*SCENARIOS, *COUPLED_SCENARIOS)
+    for scenario in every:
+        if scenario.name == name:
+            return scenario
+    raise ParameterError("scenarios", f"unknown scenario {name!r}; the suite has "
+                         + ", ".join(s.name for s in every))
+
+
+def parse_scenarios(text: str | Iterable[str]) -> list[Any]:
+    """Scenarios from ``"A,B"`` (or names); ``"all"`` is the whole (one-section) suite,
+    ``"coupled"`` the coupled suite (:data:`COUPLED_SCENARIOS`); coupled names may be mixed in.
+    """
     names = [n.strip() for n in (text.split(",") if isinstance(text, str) else text)]
     names = [n for n in names if n]
     if not names:
         raise ParameterError("scenarios", "scenarios must name at least one scenario")
     if names == ["all"]:
         return list(SCENARIOS)
-    out: list[Scenario] = []
+    if names == ["coupled"]:
+        return list(COUPLED_SCENARIOS)
+    out: list[Any] = []
     for name in names:
-        scenario = get_scenario(name)
+        scenario = any_scenario(name)
         if scenario in out:
             raise ParameterError("scenarios", f"scenario {name!r} is given twice")
         out.append(scenario)
@@ -278,6 +292,12 @@ def scenario_records(scenarios: Sequence[Scenario] = SCENARIOS) -> list[dict[str
     """The ``fence-patrol scenarios --json`` list (the schema of issue 8, docs/sweeps.md)."""
     records = []
     for s in scenarios:
+        if isinstance(s, CoupledScenario):
+            refs = coupled_reference_values(s)
+            records.append({"name": s.name, "description": s.description, **s.key(),
+                            "p_detect": s.p_detect, "topology": s.topology,
+                            "intruders": list(s.intruders), "reference": refs})
+            continue
         values = reference_values(s)
         records.append({
             "name": s.name, "description": s.description,
@@ -377,6 +397,29 @@ class CoupledScenario:
         """The fence as a :class:`~analytic.model.FenceModel`."""
         return self.model_with()
 
+    @property
+    def topology(self) -> str:
+        """Territories belong to the line."""
+        return "line"
+
+    def train_fields(self) -> dict[str, Any]:
+        """The fence as fields of ``agents.training.patrol.Args`` (the sweep's trainer)."""
+        fields: dict[str, Any] = {
+            "num_segments": self.num_segments, "num_robots": self.num_robots, "tau": self.tau,
+            "penetration_time": self.penetration_time, "p_detect": self.p_detect,
+            "coupling": self.coupling}
+        if self.territories is not None:
+            fields["territories"] = ",".join(f"{a}-{b}" for a, b in self.territories)
+        elif self.overlap:
+            fields["overlap"] = self.overlap
+        if self.sensing is not None:
+            fields["sensing"] = ",".join(f"{o}:{p:g}" for o, p in self.sensing)
+        return fields
+
+    def model_dict(self) -> dict[str, Any]:
+        """The fence as a sweep summary writes it (in place of a section)."""
+        return self.key()
+
     def train_flags(self) -> list[str]:
         """The ``train.py`` flags of this fence (the model's, not the trainer's)."""
         flags = ["--num-segments", str(self.num_segments), "--num-robots",
@@ -397,7 +440,8 @@ class CoupledScenario:
         return {"num_segments": m.num_segments, "num_robots": m.num_robots, "tau": m.tau,
                 "penetration_time": m.penetration_time,
                 "territories": [list(t) for t in m.territories],
-                "sensing": [[o, q] for o, q in sorted(m.sensing_profile.items())], "coupling": m.coupling}
+                "sensing": [[o, q] for o, q in sorted(m.sensing_profile.items())],
+                "coupling": m.coupling}
 
 
 def _c(name: str, description: str, n: int, k: int, t: int, **extra: Any) -> CoupledScenario:
@@ -458,17 +502,21 @@ def compute_coupled_reference(scenario: CoupledScenario,
     n, k = scenario.num_segments, scenario.num_robots
     for intruder in scenario.intruders:
         objective = INTRUDER_OBJECTIVE[intruder]
-        independent = optimize_team_policy(scenario.model_with(coupling="independent"),
-                                           objective, **opts)
-        coordinated = optimize_team_policy(scenario.model_with(coupling="coordinated"),
-                                           objective, **opts)
-        found: dict[str, Any] = {"independent": independent, "coordinated": coordinated}
+        found: dict[str, Any] = {}
+        seeds: list[Any] = []
         if n % k == 0:
             sections = scenario.model_with(territories=None, overlap=0)
             found["sections"] = optimize_team_policy(sections, objective, **opts)
+            # the sections' optimum, carried into larger territories, is a candidate there
+            # (each robot can keep to its section), as fence-patrol partition does
+            seeds = _embedded_seeds(sections, found["sections"].policies, scenario.model)
+        for coupling in ("independent", "coordinated"):
+            found[coupling] = optimize_team_policy(scenario.model_with(coupling=coupling),
+                                                   objective, seeds=seeds, **opts)
         if k == 2:
             found["joint"] = optimize_joint_policy(scenario.model, objective,
-                                                   per_robot=independent, **opts)
+                                                   per_robot=found["independent"], seeds=seeds,
+                                                   **opts)
         for name in COUPLED_POLICIES:
             result = found.get(name)
             reference[name][objective] = None if result is None else float(result.value)
@@ -479,6 +527,16 @@ def compute_coupled_reference(scenario: CoupledScenario,
             else:
                 policies[name][objective] = [p.tolist() for p in result.policies]
     return {"key": scenario.key(), "reference": reference, "policies": policies}
+
+
+def _embedded_seeds(source: FenceModel, policies: Sequence[Any], target: FenceModel
+                    ) -> list[Any]:
+    from analytic.team_optimize import embed_policies
+
+    try:
+        return [embed_policies(source, policies, target)]
+    except ParameterError:  # a section does not fit inside the robot's territory
+        return []
 
 
 @cache

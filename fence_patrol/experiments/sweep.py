@@ -36,6 +36,7 @@ from __future__ import annotations
 import contextlib
 import json
 import logging
+import math
 import os
 import shutil
 import sys
@@ -52,8 +53,9 @@ from analytic.errors import ParameterError
 from analytic.files import write_json_atomic
 from fence_patrol.experiments.scenarios import (
     INTRUDER_OBJECTIVE,
+    CoupledScenario,
     Scenario,
-    get_scenario,
+    any_scenario,
     optimum_value,
 )
 from fence_patrol.reports.common import SCHEMA_VERSIONS
@@ -101,7 +103,7 @@ class TrialSpec:
         return cls(str(config["scenario"]), str(config["intruder"]), int(config["seed"]))
 
 
-def plan_trials(scenarios: Sequence[Scenario], intruders: Sequence[str] | None,
+def plan_trials(scenarios: Sequence[Scenario | CoupledScenario], intruders: Sequence[str] | None,
                 seeds: Sequence[int]) -> list[TrialSpec]:
     """The trial list: every scenario x intruder x seed, skipping intruders a scenario lacks.
 
@@ -140,7 +142,7 @@ class TrialRequest:
     """What a trainer gets: the trial, its run folder and the budget."""
 
     spec: TrialSpec
-    scenario: Scenario
+    scenario: Scenario | CoupledScenario
     run_dir: Path
     total_timesteps: int | None
     resume: bool
@@ -174,6 +176,12 @@ def train_trainer(request: TrialRequest, on_update: Callable[[Any], None]) -> An
     scenario = request.scenario
     options: dict[str, Any] = dict(request.train_options)
     options["topology"] = scenario.topology
+    fence = scenario.train_fields() if isinstance(scenario, CoupledScenario) else {
+        "num_segments": scenario.num_segments, "num_robots": scenario.num_robots,
+        "tau": scenario.tau, "penetration_time": scenario.penetration_time,
+        "p_detect": scenario.p_detect}
+    if isinstance(scenario, CoupledScenario):
+        options.setdefault("algorithm", "mappo")  # a team learner; sb3-ppo needs more flags
     if request.total_timesteps is not None:
         options["total_timesteps"] = int(request.total_timesteps)
     if request.resume:
@@ -182,10 +190,8 @@ def train_trainer(request: TrialRequest, on_update: Callable[[Any], None]) -> An
                                  **{k: v for k, v in options.items() if k == "total_timesteps"})
     else:
         args = train_module.Args(
-            num_segments=scenario.num_segments, num_robots=scenario.num_robots,
-            tau=scenario.tau, penetration_time=scenario.penetration_time,
-            p_detect=scenario.p_detect, intruder=request.spec.intruder,
-            seed=request.spec.seed, runs_dir=str(request.run_dir.parent),
+            **fence, intruder=request.spec.intruder, seed=request.spec.seed,
+            runs_dir=str(request.run_dir.parent),
             run_name=request.run_dir.name, progress_bar=False, evaluate=False, **options)
     return train_module.train(args, on_update=on_update)
 
@@ -207,6 +213,9 @@ def toy_trainer(request: TrialRequest, on_update: Callable[[Any], None]) -> Any:
     """
     from analytic.objectives import model_value
 
+    if isinstance(request.scenario, CoupledScenario):
+        raise ParameterError("trainer", "the toy trainer moves one section's constant p; "
+                                        "coupled scenarios need the train trainer")
     s = request.scenario.section
     objective = INTRUDER_OBJECTIVE[request.spec.intruder]
     updates = max(2, int(request.total_timesteps or 4000) // 1000)
@@ -304,7 +313,7 @@ def run_trial(config: dict[str, Any], settings: SweepSettings) -> dict[str, Any]
     writes ``trial.json`` at the end. A finished trial is not run again.
     """
     spec = TrialSpec.from_config(config)
-    scenario = get_scenario(spec.scenario)
+    scenario = any_scenario(spec.scenario)
     run_dir = Path(settings.out).resolve() / "runs" / spec.name
     report = _tune_report()
     done = finished_result(run_dir, settings)
@@ -349,8 +358,10 @@ def run_trial(config: dict[str, Any], settings: SweepSettings) -> dict[str, Any]
 def _resumable(run_dir: Path) -> bool:
     """Whether train.py can continue this run folder (it has a checkpoint)."""
     from agents.runs import CHECKPOINT, CONFIG
+    from agents.training.marl import MARL_CHECKPOINT
 
-    return (run_dir / CHECKPOINT).is_file() and (run_dir / CONFIG).is_file()
+    return ((run_dir / CHECKPOINT).is_file() or (run_dir / MARL_CHECKPOINT).is_file()) \
+        and (run_dir / CONFIG).is_file()
 
 
 def _tune_report() -> Callable[[dict[str, Any]], None]:
@@ -518,7 +529,7 @@ def _experiment(out: Path, remaining: list[TrialSpec]) -> tuple[str, bool]:
             False)
 
 
-def run_sweep(scenarios: Sequence[Scenario], intruders: Sequence[str] | None,
+def run_sweep(scenarios: Sequence[Scenario | CoupledScenario], intruders: Sequence[str] | None,
               seeds: Sequence[int], out: str | os.PathLike[str], *,
               total_timesteps: int | None = None, address: str | None = None,
               num_cpus: int | None = None, trainer: str = "train",
@@ -652,20 +663,33 @@ def build_summary(out: Path, trials: Sequence[TrialSpec], settings: SweepSetting
     import numpy as np
     import ray
 
+    from agents.evaluation import CoordinationValue
     from fence_patrol.experiments import stats
-    from fence_patrol.experiments.scenarios import best_paper_baseline, reference_values
+    from fence_patrol.experiments.scenarios import (
+        best_paper_baseline,
+        coupled_reference_values,
+        reference_values,
+    )
+
+    def optimum_of(scenario: Any, intruder: str) -> float:
+        if isinstance(scenario, CoupledScenario):  # the best independent per-robot optimum
+            value = coupled_reference_values(scenario)["independent"][
+                INTRUDER_OBJECTIVE[intruder]]
+            return float(value) if value is not None else math.nan
+        return optimum_value(scenario, intruder)
 
     errors = errors or {}
     runs: list[dict[str, Any]] = []
     for spec in trials:
-        scenario = get_scenario(spec.scenario)
+        scenario = any_scenario(spec.scenario)
         run_dir = out / "runs" / spec.name
         done = finished_result(run_dir, settings)
         record: dict[str, Any] = {
             "scenario": spec.scenario, "intruder": spec.intruder, "seed": spec.seed,
-            "run_dir": str(run_dir), "section": scenario.section_dict(),
+            "run_dir": str(run_dir),
+            "section": None if isinstance(scenario, CoupledScenario) else scenario.section_dict(),
             "objective": INTRUDER_OBJECTIVE[spec.intruder],
-            "optimum_value": optimum_value(scenario, spec.intruder),
+            "optimum_value": optimum_of(scenario, spec.intruder),
         }
         if done is None:
             record.update(status="error" if spec.name in errors else "missing",
@@ -687,12 +711,24 @@ def build_summary(out: Path, trials: Sequence[TrialSpec], settings: SweepSetting
     aggregate: list[dict[str, Any]] = []
     by_intruder: dict[str, list[tuple[list[float], float]]] = {}
     for (name, intruder), records in groups.items():
-        scenario = get_scenario(name)
+        scenario = any_scenario(name)
         finished = [r for r in records if r["status"] == "finished"]
         objective = INTRUDER_OBJECTIVE[intruder]
-        optimum = optimum_value(scenario, intruder)
-        base_name, base_value = best_paper_baseline(scenario, intruder)
-        refs = reference_values(scenario)
+        optimum = optimum_of(scenario, intruder)
+        coupled = scenario if isinstance(scenario, CoupledScenario) else None
+        refs: dict[str, Any]
+        if coupled is not None:  # baseline: the best of equal sections and shared-draw optimum
+            refs = coupled_reference_values(coupled)
+            candidates: list[tuple[str, float]] = []
+            for policy in ("sections", "coordinated"):
+                value = refs[policy][objective]
+                if value is not None:
+                    candidates.append((policy, float(value)))
+            base_name, base_value = max(candidates, key=lambda pv: pv[1])
+        else:
+            assert isinstance(scenario, Scenario)
+            base_name, base_value = best_paper_baseline(scenario, intruder)
+            refs = reference_values(scenario)
         entry: dict[str, Any] = {
             "scenario": name, "intruder": intruder, "objective": objective,
             "n": len(finished), "runs": len(records), "optimum_value": optimum,
@@ -721,6 +757,11 @@ def build_summary(out: Path, trials: Sequence[TrialSpec], settings: SweepSetting
             entry["beats_baseline"] = bool(np.median(values) > base_value + stats.EQUAL_TOLERANCE)
             entry["gap_closed"] = (float(np.median(values)) - base_value) / gap \
                 if gap > stats.EQUAL_TOLERANCE else None
+            if coupled is not None:
+                entry["model"] = coupled.model_dict()
+                entry["coordination"] = CoordinationValue(
+                    objective, optimum, refs["joint"][objective],
+                    float(np.median(values))).to_json()
             by_intruder.setdefault(intruder, []).append((shares, base_value / optimum))
         else:
             entry.update(mean=None, median=None, iqm=None, ci_low=None, ci_high=None)

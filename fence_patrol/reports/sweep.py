@@ -188,6 +188,23 @@ def markdown_report(summary: dict[str, Any]) -> str:
                      *(format_number(ref.get(p), 4) for p in ("sweep", "findp", "opp",
                                                                "optimized"))])
     lines += [markdown_table(header, rows), ""]
+    coupled = [t for t in summary["aggregate"] if t.get("coordination")]
+    if coupled:
+        lines += ["## The value of coordination (coupled scenarios)", "",
+                  "Joint optimum (robots that see each other, k = 2) minus the best independent "
+                  "per-robot optimum (the 100% of the share above), and the median learned "
+                  "team's share of each; gap closed = (learned - independent) / (joint - "
+                  "independent).", ""]
+        header = ["scenario", "intruder", "independent", "joint", "coordination value",
+                  "learned (median)", "/ independent", "/ joint", "gap closed"]
+        rows = []
+        for t in coupled:
+            c = t["coordination"]
+            rows.append([t["scenario"], t["intruder"], format_number(c["independent"], 4),
+                         format_number(c["joint"], 4), format_number(c["gap"], 4),
+                         format_number(c["learned"], 4), _pct(c["share_of_independent"]),
+                         _pct(c["share_of_joint"]), _pct(c["gap_closed"])])
+        lines += [markdown_table(header, rows), ""]
     if summary["overall"]:
         lines += ["## Overall, per intruder (stratified over scenarios)", ""]
         header = ["intruder", "scenarios", "runs", "median", "IQM", "95% CI", "P(improve)"]
