@@ -9,12 +9,16 @@
   (settings :class:`~agents.training.attacker.AttackerConfig`);
 * :mod:`agents.training.self_play`: fictitious self-play of patrol and attacker
   (:class:`~agents.training.self_play.SelfPlayConfig`);
+* :mod:`agents.training.marl`: IPPO and MAPPO for coupled fences (TorchRL's multi-agent PPO
+  components; settings :class:`~agents.training.marl.MarlArgs`, from ``train.py --algorithm
+  ippo|mappo``), the learned policy read off and scored exactly;
 * :mod:`agents.training.rllib`: RLlib's PPO for the robots and the two-sided game (its own
   venv; ray[rllib] is imported only inside its functions).
 
 Run folders and checkpoints are :mod:`agents.runs`; the evaluation a run ends with is
-:mod:`agents.evaluation`. A new trainer (IPPO, MAPPO) is a new module here with its own
-settings dataclass, meeting :class:`~agents.training.base.Trainer`. Importing this package
+:mod:`agents.evaluation`. A new trainer is a new module here with its own
+settings dataclass, meeting :class:`~agents.training.base.Trainer` (as
+:data:`agents.training.marl.MARL_PPO` does). Importing this package
 imports no trainer (nor torch).
 """
 
