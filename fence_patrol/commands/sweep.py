@@ -43,8 +43,8 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--scenarios", default="default", metavar="A,B",
                         help="scenarios (default: default; 'all': the suite; 'coupled': the "
                              "coupled suite, trained with --train-option algorithm=mappo by "
-                             "default): " + ", ".join(s.name for s in (*SCENARIOS,
-                                                                       *COUPLED_SCENARIOS)))
+                             "default): " + ", ".join([s.name for s in SCENARIOS]
+                                                      + [s.name for s in COUPLED_SCENARIOS]))
     parser.add_argument("--intruders", default=None, metavar="I,J",
                         help="intruders trained against (default: each scenario's own): "
                              "random, full_knowledge, full_knowledge_timed")
