@@ -40,7 +40,8 @@ def test_default_layout_agrees_with_the_one_robot_optimisers() -> None:
             policy_value(4, 5, 1, 0.9, one.straight, objective), abs=1e-12)
 
 
-@pytest.mark.parametrize("coupling", ["coordinated", "independent"])
+@pytest.mark.parametrize("coupling", [
+    "coordinated", pytest.param("independent", marks=pytest.mark.slow)])
 def test_evaluator_matches_team_value(coupling: str) -> None:
     rng = np.random.default_rng(0)
     for model in (FenceModel(**TINY, coupling=coupling),
@@ -141,6 +142,11 @@ def test_refusals() -> None:
     big = FenceModel(24, 3, 1, 12, 0.9, territories=((0, 23),) * 3)
     with pytest.raises(ParameterError, match="num_robots"):
         to.optimize_team_policy(big, "strong")
+    huge = FenceModel(32, 4, 1, 12, 0.9, territories=((0, 31),) * 4)
+    with pytest.raises(ParameterError, match="num_robots"):  # refused while enumerating
+        to.joint_chain_value(huge, 0.5, "blind")
+    states, work = to.joint_work(huge)  # a lower bound, for estimates
+    assert work > 4 * to.MAX_JOINT_WORK and states > 0
     with pytest.raises(ParameterError, match="start"):
         to.joint_chain_value(FenceModel(**TINY), 0.5, "strong", start=[(0, 0, 0)])
     with pytest.raises(ParameterError, match="objective"):
