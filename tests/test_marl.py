@@ -234,3 +234,11 @@ def test_fence_patrol_train_writes_the_team_report(tmp_path: Path) -> None:
     text = (run_dir / "report.md").read_text()
     assert "## The value of coordination" in text and "learned / joint" in text
     assert (run_dir / "report.html").is_file()
+
+
+def test_intruder_all_runs_the_team_intruders(capsys: pytest.CaptureFixture[str]) -> None:
+    assert patrol.main(["--algorithm", "ippo", "--intruder", "all", "--num-robots", "2",
+                        "--overlap", "1", "--dry-run"]) == 0
+    plans = json.loads(capsys.readouterr().out)
+    assert [p["intruder"] for p in plans] == ["full_knowledge", "random",
+                                              "full_knowledge_timed", "blind"]

@@ -1021,7 +1021,12 @@ def run(namespace: argparse.Namespace, report: ReportWriter | None = None) -> in
     args = args_from_namespace(namespace)
     if args.intruder == "all":  # the loop's own rules; each run is checked by prepare
         check_args(args)
-    intruders = INTRUDERS if args.intruder == "all" else (args.intruder,)
+    every = INTRUDERS
+    if args.algorithm in MARL_ALGORITHMS:  # the intruders a team is scored against exactly
+        from agents.training.marl import TEAM_INTRUDERS
+
+        every = tuple(TEAM_INTRUDERS)
+    intruders = every if args.intruder == "all" else (args.intruder,)
     jobs = [dataclasses.replace(args, intruder=intruder,
                                 run_name=(f"{args.run_name}__{intruder}"
                                           if args.run_name and args.intruder == "all"
