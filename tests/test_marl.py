@@ -1,0 +1,244 @@
+"""IPPO / MAPPO (agents.training.marl): read-off, critics, seeding, train.py's team options."""
+
+from __future__ import annotations
+
+import json
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+pytest.importorskip("torchrl", minversion="0.15")
+
+from agents.training import patrol
+from agents.training.marl import (
+    ACTOR,
+    MARL_CHECKPOINT,
+    MarlArgs,
+    TeamObservations,
+    build_modules,
+    joint_flat_states,
+    joint_scores,
+    load_actor,
+    read_joint_table,
+    read_tables,
+    straight_probabilities,
+    team_scores,
+    train_marl,
+)
+from analytic.errors import ParameterError
+from analytic.model import FenceModel
+
+SMALL = FenceModel(12, 3, 1, 6, 0.9)
+TINY_RUN = {"total_steps": 3 * 8 * 16 * 2, "num_fences": 8, "rollout_steps": 16, "epochs": 2,
+            "minibatches": 2, "hidden_size": 16}
+
+
+def test_start_is_the_constant_patrol() -> None:
+    args = MarlArgs(init_straight=0.9, **TINY_RUN)
+    observe = TeamObservations(SMALL, "own")
+    actor, _ = build_modules(args, SMALL, observe.size)
+    for table in read_tables(actor, observe):
+        assert table.shape == (4, 2)
+        np.testing.assert_allclose(table, 0.9, atol=1e-6)
+
+
+@pytest.mark.parametrize("sharing", ["shared", "per-robot"])
+def test_read_off_is_the_network_on_every_free_state(sharing: str) -> None:
+    """The table holds exactly what the actor gives each robot in each free state."""
+    import torch
+
+    args = MarlArgs(policy_sharing=sharing, **TINY_RUN)
+    observe = TeamObservations(SMALL, "own")
+    actor, _ = build_modules(args, SMALL, observe.size)
+    with torch.no_grad():  # move away from the constant start
+        for value in actor.parameters():
+            value.add_(torch.randn_like(value))
+    tables = read_tables(actor, observe)
+    rng = np.random.default_rng(3)
+    joint = rng.integers(0, 4, (50, 3)) * 2 * 1 + rng.integers(0, 2, (50, 3))  # free states
+    probs = straight_probabilities(actor, observe(joint))
+    for r in range(3):
+        pos, h = np.divmod(joint[:, r], 2)
+        # float32 network: batches of other sizes round differently (a few ulp)
+        np.testing.assert_allclose(tables[r][pos, h], probs[:, r], atol=1e-6)
+    if sharing == "per-robot":
+        assert not np.allclose(tables[0], tables[1])
+
+
+def test_mappo_critic_is_centralised_ippo_is_not() -> None:
+    import torch
+    from tensordict import TensorDict
+
+    observe = TeamObservations(SMALL, "own")
+    obs = torch.as_tensor(observe(np.array([[0, 2, 4], [0, 2, 6]])))  # robot 2 differs
+    values = {}
+    for algorithm in ("ippo", "mappo"):
+        _, critic = build_modules(MarlArgs(algorithm=algorithm, **TINY_RUN), SMALL, observe.size)
+        td = critic(TensorDict({("robot", "observation"): obs}, batch_size=[2]))
+        values[algorithm] = td["robot", "state_value"][..., 0].detach().numpy()
+    # robot 0's observation is the same in both rows: only a centralised critic tells them apart
+    assert values["ippo"][0, 0] == pytest.approx(values["ippo"][1, 0], abs=1e-7)
+    assert abs(values["mappo"][0, 0] - values["mappo"][1, 0]) > 1e-6
+
+
+def test_training_is_seeded_and_moves_the_policy() -> None:
+    args = MarlArgs(seed=5, **TINY_RUN)
+    first = train_marl(args, SMALL)
+    second = train_marl(args, SMALL)
+    assert first.tables is not None and second.tables is not None
+    for a, b in zip(first.tables, second.tables, strict=True):
+        np.testing.assert_array_equal(a, b)
+    assert len(first.history) == 2
+    assert not np.allclose(first.tables[0], 0.95, atol=1e-7)
+
+
+def test_team_observations_carry_every_robot_and_the_index() -> None:
+    observe = TeamObservations(SMALL, "team")
+    assert observe.with_index
+    obs = observe(np.array([[0, 2, 4]]))
+    assert obs.shape == (1, 3, observe.size)
+    # every robot sees the same team block; only the index block differs
+    block = observe.own_size * 3
+    np.testing.assert_array_equal(obs[0, 0, :block], obs[0, 2, :block])
+    np.testing.assert_array_equal(obs[0, :, block:], np.eye(3))
+
+
+@pytest.mark.parametrize(("field", "value"), [("algorithm", "qmix"), ("observe", "all"),
+                                              ("policy_sharing", "some"), ("total_steps", 0),
+                                              ("init_straight", 1.0), ("gamma", 1.5)])
+def test_bad_settings_name_the_setting(field: str, value: object) -> None:
+    with pytest.raises(ParameterError, match=field):
+        MarlArgs(**{field: value})  # type: ignore[arg-type]
+
+
+# ----------------------------------------------------------------------------- train.py paths
+#: a coupled fence small enough for a few seconds of training (k=2, overlap 1: 98 joint states)
+COUPLED = ["--num-segments", "8", "--num-robots", "2", "--penetration-time", "4",
+           "--num-fences", "4", "--n-steps", "8", "--batch-size", "32",
+           "--n-epochs", "1", "--hidden-size", "8", "--no-progress-bar", "--seed", "2",
+           "--no-evaluate"]
+
+
+def _metrics(run_dir: Path) -> dict:
+    return json.loads((run_dir / "metrics.json").read_text())
+
+
+@pytest.fixture(scope="module")
+def ippo_run(tmp_path_factory: pytest.TempPathFactory) -> Path:
+    """IPPO, per-robot actors, unequal territories, independent draws, sensing ahead; resumed."""
+    runs = tmp_path_factory.mktemp("marl")
+    flags = [*COUPLED, "--algorithm", "ippo", "--policy-sharing", "per-robot",
+             "--territories", "0-3,2-7", "--coupling", "independent", "--sensing", "0:0.9,1:0.3",
+             "--intruder", "random", "--runs-dir", str(runs), "--run-name", "ippo"]
+    assert patrol.main([*flags, "--total-timesteps", "128"]) == 0
+    run_dir = runs / "ippo"
+    assert _metrics(run_dir)["training"]["updates"] == 2
+    assert patrol.main(["--resume", str(run_dir), "--total-timesteps", "256"]) == 0
+    return run_dir
+
+
+def test_ippo_run_folder_holds_data_only_and_exact_scores(ippo_run: Path) -> None:
+    names = {p.name for p in ippo_run.iterdir()}
+    assert {"config.json", "metrics.json", ACTOR, "critic.safetensors", MARL_CHECKPOINT} <= names
+    assert not [n for n in names if n.endswith((".pkl", ".pt", ".zip"))]
+    metrics = _metrics(ippo_run)
+    history = metrics["training"]["history"]
+    # the resumed run continues: updates 1..4, steps growing by fences x robots x rollout
+    assert [p["update"] for p in history] == [1, 2, 3, 4]
+    assert [p["timesteps"] for p in history] == [64, 128, 192, 256]
+    model = patrol._fence(patrol.Args(**metrics["config"]))
+    tables = [np.array(t) for t in metrics["team_scores"]["tables"]]
+    assert [t.shape for t in tables] == [(4, 2), (6, 2)]
+    # the stored score is the exact team value of the stored tables (every intruder)
+    exact = team_scores(model, tables)
+    assert metrics["team_scores"]["exact"] == pytest.approx(exact, abs=1e-12)
+    assert history[-1]["exact"] == pytest.approx(exact, abs=1e-12)
+
+
+def test_mappo_team_observations_are_scored_on_the_joint_chain(tmp_path: Path) -> None:
+    """The joint table read off the saved actor, scored exactly, is what metrics.json says."""
+    flags = [*COUPLED, "--overlap", "1", "--algorithm", "mappo", "--observe", "team",
+             "--sensing=-1:0.3,0:0.9", "--runs-dir", str(tmp_path), "--run-name", "team",
+             "--total-timesteps", "128"]
+    assert patrol.main(flags) == 0
+    run_dir = tmp_path / "team"
+    metrics = _metrics(run_dir)
+    actor, observe, model = load_actor(run_dir)
+    assert observe.observe == "team" and model.sensing == ((-1, 0.3), (0, 0.9))
+    joint = joint_flat_states(model)
+    exact = joint_scores(model, read_joint_table(actor, observe, joint))
+    assert metrics["team_scores"]["exact"] == pytest.approx(exact, abs=1e-9)
+    assert metrics["team_scores"]["tables"] == []
+
+
+def test_sb3_ppo_on_a_coupled_fence_is_scored_on_the_team(tmp_path: Path) -> None:
+    flags = [*COUPLED, "--overlap", "1", "--intruder-scope", "fence", "--reward-mode", "team",
+             "--runs-dir", str(tmp_path), "--run-name", "sb3", "--total-timesteps", "128"]
+    result = patrol.train(patrol.parse_args(flags))
+    model = patrol._fence(patrol.parse_args(flags))
+    table = np.array(result.straight_table)
+    assert result.exact == pytest.approx(team_scores(model, [table, table]), abs=1e-12)
+    assert result.evaluation is None  # the section report does not describe a team
+
+
+@pytest.mark.parametrize(("flags", "message"), [
+    (["--algorithm", "qmix"], "--algorithm: algorithm must be one of"),
+    (["--algorithm", "ippo", "--observe", "all"], "--observe: observe must be one of"),
+    (["--algorithm", "ippo", "--policy-sharing", "some"], "--policy-sharing: policy_sharing"),
+    (["--observe", "team"], "--observe: --algorithm sb3-ppo trains one shared policy"),
+    (["--num-robots", "2", "--overlap", "1"],
+     "--intruder-scope: --algorithm sb3-ppo on territories or sensing"),
+    (["--overlap", "1"], "--territories: --algorithm sb3-ppo shares one (d, 2) table"),
+    (["--territories", "0-9,8-x"], "--territories: territories must be FIRST-LAST"),
+    (["--sensing", "0:2"], "--sensing: sensing must be OFFSET:PROBABILITY"),
+    (["--algorithm", "ippo", "--intruder", "partial_knowledge"], "--intruder: --algorithm"),
+    (["--algorithm", "mappo", "--observe", "team", "--num-segments", "48", "--num-robots", "4",
+      "--overlap", "2"], "--observe: --observe team reads the policy off every reachable"),
+])
+def test_bad_team_flags_exit_2_naming_the_flag(flags: list[str], message: str,
+                                               capsys: pytest.CaptureFixture[str]) -> None:
+    with pytest.raises(SystemExit) as stop:
+        patrol.parse_args(flags)
+    assert stop.value.code == 2
+    err = capsys.readouterr().err
+    assert message in err and err.count("\n") == 1
+
+
+def test_marl_trainer_meets_the_protocol() -> None:
+    from agents.training.base import Trainer
+    from agents.training.marl import MARL_PPO
+
+    assert isinstance(MARL_PPO, Trainer)
+
+
+def test_fence_patrol_train_writes_the_team_report(tmp_path: Path) -> None:
+    """fence-patrol train --algorithm ippo: the report shows the value of coordination."""
+    from fence_patrol.cli import main as cli_main
+
+    flags = [f for f in COUPLED if f != "--no-evaluate"]
+    assert cli_main(["train", *flags, "--algorithm", "ippo", "--overlap", "1",
+                     "--runs-dir", str(tmp_path), "--run-name", "rep",
+                     "--total-timesteps", "64"]) == 0
+    run_dir = tmp_path / "rep"
+    metrics = _metrics(run_dir)
+    coordination = metrics["team_evaluation"]["coordination"]
+    learned = metrics["team_scores"]["exact"]["full_knowledge"]
+    assert coordination["learned"] == learned
+    assert coordination["gap"] == pytest.approx(coordination["joint"]
+                                                - coordination["independent"])
+    # the joint optimiser starts from the independent optimum: never below it
+    assert coordination["joint"] >= coordination["independent"] - 1e-12
+    assert coordination["share_of_independent"] == pytest.approx(
+        learned / coordination["independent"])
+    text = (run_dir / "report.md").read_text()
+    assert "## The value of coordination" in text and "learned / joint" in text
+    assert (run_dir / "report.html").is_file()
+
+
+def test_intruder_all_runs_the_team_intruders(capsys: pytest.CaptureFixture[str]) -> None:
+    assert patrol.main(["--algorithm", "ippo", "--intruder", "all", "--num-robots", "2",
+                        "--overlap", "1", "--dry-run"]) == 0
+    plans = json.loads(capsys.readouterr().out)
+    assert [p["intruder"] for p in plans] == ["full_knowledge", "random",
+                                              "full_knowledge_timed", "blind"]
