@@ -316,7 +316,8 @@ class FenceEngine:
         # One fence (the PettingZoo and Gymnasium envs): its events run on Python scalars
         # (:meth:`_events_one`), with the same random draws as the vectorised path; ``_live``
         # mirrors the fence's active slots, slot -> (robot, position in its section, last step).
-        self._scalar = b == 1 and not self.team
+        # (an intruder with watchers, finite patience, is asked every step: vectorised path)
+        self._scalar = b == 1 and not self.team and not getattr(self.intruder, "watches", False)
         self._live: dict[int, tuple[int, int, int]] = {}
         self._zeros = (np.zeros((1, k)), np.zeros(1, dtype=np.int64), np.zeros(1, dtype=np.int64),
                        np.zeros((1, k), dtype=np.int64))

@@ -194,6 +194,24 @@ def main(argv: Sequence[str] | None = None) -> int:
         # A file that cannot be read or written (a missing run folder, a read-only --out).
         _print_error(PROG, str(err))
         return 1
+    except SystemError as err:
+        # Ctrl-C that lands while numba converts a compiled kernel's result reaches us as a
+        # SystemError caused by the KeyboardInterrupt: the same interrupt, one line
+        if not _caused_by_interrupt(err):
+            raise
+        _print_error(PROG, "interrupted (Ctrl-C); nothing half-written was left")
+        return 130
+
+
+def _caused_by_interrupt(err: BaseException) -> bool:
+    seen: BaseException | None = err
+    for _ in range(16):  # a bounded walk of the chain of causes
+        if seen is None:
+            return False
+        if isinstance(seen, KeyboardInterrupt):
+            return True
+        seen = seen.__cause__ or seen.__context__
+    return False
 
 
 if __name__ == "__main__":

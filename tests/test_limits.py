@@ -12,6 +12,7 @@ import signal
 import subprocess
 import sys
 import time
+from collections.abc import Callable
 from pathlib import Path
 
 import numpy as np
@@ -278,3 +279,27 @@ def test_ctrl_c_stops_a_long_command_within_a_second_in_one_line(argv: list[str]
     assert err.startswith("fence-patrol: error: interrupted") and err.count("\n") == 1, err
     assert "Traceback" not in err and "KeyboardInterrupt" not in err
     assert 0.0 <= elapsed < 1.0, f"took {elapsed:.2f} s to stop"
+
+
+def test_an_interrupt_inside_a_compiled_kernel_is_one_line() -> None:
+    """Ctrl-C while numba converts a kernel's result arrives as a SystemError caused by the
+    KeyboardInterrupt (seen in the validate test above): it is the interrupt, exit 130; any
+    other SystemError still propagates."""
+    from fence_patrol import cli
+
+    def interrupted() -> None:
+        try:
+            raise KeyboardInterrupt
+        except KeyboardInterrupt as err:
+            raise SystemError("returned a result with an exception set") from err
+
+    assert cli._caused_by_interrupt(_raised(interrupted))
+    assert not cli._caused_by_interrupt(SystemError("something else"))
+
+
+def _raised(function: Callable[[], None]) -> BaseException:
+    try:
+        function()
+    except BaseException as err:
+        return err
+    raise AssertionError("nothing was raised")

@@ -153,7 +153,8 @@ def test_ippo_run_folder_holds_data_only_and_exact_scores(ippo_run: Path) -> Non
     # the stored score is the exact team value of the stored tables (every intruder)
     exact = team_scores(model, tables)
     assert metrics["team_scores"]["exact"] == pytest.approx(exact, abs=1e-12)
-    assert history[-1]["exact"] == pytest.approx(exact, abs=1e-12)
+    assert {name: history[-1][f"exact_{name}"] for name in exact} == pytest.approx(exact,
+                                                                                  abs=1e-12)
 
 
 def test_mappo_team_observations_are_scored_on_the_joint_chain(tmp_path: Path) -> None:

@@ -48,7 +48,7 @@ ROOT = Path(__file__).resolve().parents[1]
 TINY = ["--num-segments", "8", "--num-robots", "2", "--penetration-time", "5",
         "--p-detect", "0.8", "--num-fences", "2", "--n-steps", "16", "--batch-size", "32",
         "--n-epochs", "1", "--max-cycles", "40", "--checkpoint-every", "64",
-        "--no-progress-bar", "--no-evaluate", "--seed", "3"]
+        "--no-progress-bar", "--no-evaluate", "--seed", "3", "--algorithm", "sb3-ppo"]
 SECTION = FenceModel(8, 2, 1, 5, 0.8).section
 
 

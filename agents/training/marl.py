@@ -540,16 +540,22 @@ def marl_args(args: Any, model: FenceModel) -> MarlArgs:
     """The :class:`MarlArgs` of a command line's settings (``agents.training.patrol.Args``).
 
     Automatic values (0 / negative) become IPPO's usual ones: gamma 0.99, lambda 0.95, entropy
-    0.01, initial straight-probability 0.95; minibatches are ``fences x rollout / batch``.
+    0.01, initial straight-probability 0.95, learning rate 1e-3 and batches of 1536 (SB3's);
+    minibatches are ``fences x rollout / batch``.
     """
+    from agents.training.patrol import DEFAULT_STEP_SETTINGS
+
     k = model.num_robots
     fences = args.num_fences or -(-96 // k)
+    # --learning-rate 0 / --batch-size 0: the values these trainers were tried with (SB3's)
+    sb3_learning_rate, sb3_batch_size = DEFAULT_STEP_SETTINGS["sb3-ppo"]
+    batch_size = args.batch_size or sb3_batch_size
     return MarlArgs(
         algorithm=args.algorithm, policy_sharing=args.policy_sharing, observe=args.observe,
         intruder=args.intruder, total_steps=args.total_timesteps or 200_000, num_fences=fences,
         rollout_steps=args.n_steps, epochs=args.n_epochs,
-        minibatches=max(1, (fences * args.n_steps * k) // max(args.batch_size, 1)),
-        learning_rate=args.learning_rate, gamma=args.gamma or 0.99,
+        minibatches=max(1, (fences * args.n_steps * k) // batch_size),
+        learning_rate=args.learning_rate or sb3_learning_rate, gamma=args.gamma or 0.99,
         gae_lambda=args.gae_lambda or 0.95, clip_epsilon=min(args.clip_range, 1.0),
         ent_coef=args.ent_coef if args.ent_coef >= 0 else 0.01,
         hidden_size=args.hidden_size, num_layers=max(args.num_layers, 1),
@@ -706,9 +712,10 @@ def train_marl_plan(plan: Any, on_update: Callable[[Any], None] | None = None,
     def record(update: MarlUpdate) -> None:
         assert update.observations is not None
         exact = score(update.actor, update.observations, update.tables)
+        # flat numbers, as the SB3 trainer's curve (agents.runs.check_history reads both)
         point = {"update": update.iteration, "timesteps": update.steps,
-                 "mean_reward": update.mean_reward, "exact": exact,
-                 "exact_value": exact[args.intruder]}
+                 "mean_reward": update.mean_reward, "exact_value": exact[args.intruder],
+                 **{f"exact_{name}": value for name, value in exact.items()}}
         history.append(point)
         if on_update is not None:
             table = (update.tables or [np.zeros((1, 2))])[0]
