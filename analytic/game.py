@@ -629,6 +629,26 @@ def _new_highs() -> highspy.Highs:
     return highs
 
 
+def _run_interruptibly(highs: highspy.Highs) -> None:
+    """Run HiGHS in its own thread so that Ctrl-C stops it.
+
+    ``highs.run()`` in the main thread holds the interrupt until the solve ends (seconds to
+    minutes on large LPs). Here the main thread waits in short slices; on ``KeyboardInterrupt``
+    it asks HiGHS to stop (the simplex checks a user-interrupt callback), waits for the thread
+    and re-raises, so the caller sees the interrupt within a fraction of a second.
+    """
+    highs.HandleUserInterrupt = True
+    solver = highs.startSolve()
+    try:
+        while solver.is_alive():
+            solver.join(0.05)
+    except KeyboardInterrupt:
+        highs.cancelSolve()
+        solver.join()
+        highs.HandleUserInterrupt = False  # drops the callbacks' reference to the instance
+        raise
+
+
 def _solve(lp: _Lp) -> tuple[float, FloatArray, FloatArray, float]:
     """Solve with HiGHS' dual simplex; return (value, y per orbit, duals per segment orbit, s).
 
@@ -659,7 +679,16 @@ def _solve(lp: _Lp) -> tuple[float, FloatArray, FloatArray, float]:
         np.concatenate([bound, np.full(k, -inf)]), np.concatenate([bound, np.zeros(k)]),
         matrix.indptr.astype(np.int32), matrix.indices.astype(np.int32),
         matrix.data.astype(np.float64), np.zeros(n + 1, dtype=np.int32))
-    highs.run()
+    interrupted = False
+    try:
+        _run_interruptibly(highs)
+    except KeyboardInterrupt:
+        interrupted = True
+    if interrupted:
+        # an instance still referenced (by this frame, through the traceback) when the
+        # interpreter shuts down aborts the process: free it, then raise a fresh interrupt
+        del highs
+        raise KeyboardInterrupt
     seconds = time.perf_counter() - start
     status = highs.getModelStatus()
     if status != highspy.HighsModelStatus.kOptimal:  # pragma: no cover - always feasible

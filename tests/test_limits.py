@@ -268,13 +268,18 @@ def _interrupt_cli(argv: list[str], wait: float) -> tuple[float, int, str]:
 
 
 @pytest.mark.skipif(sys.platform == "win32", reason="SIGINT to a child needs POSIX")
-@pytest.mark.parametrize("argv", [
+@pytest.mark.parametrize(("argv", "wait"), [
     # before: SIGINT ignored for 15 s and more (one compiled call per start state)
-    ["validate", "--n", "30000000", "--no-progress"],
-    ["findp", "--t", "100000"],
+    (["validate", "--n", "30000000", "--no-progress"], 3.0),
+    (["findp", "--t", "100000"], 3.0),
+    (["optimize", "--d", "40", "--t", "60"], 3.0),
+    # inside HiGHS' simplex (about 40 s of LP): before, SIGINT waited for the whole solve, and
+    # an interrupted solver left for shutdown aborted the process (status -6)
+    (["game", "--d", "40", "--t", "45", "--tau", "2", "--window", "16", "--no-optimize"], 8.0),
 ])
-def test_ctrl_c_stops_a_long_command_within_a_second_in_one_line(argv: list[str]) -> None:
-    elapsed, code, err = _interrupt_cli(argv, wait=3.0)
+def test_ctrl_c_stops_a_long_command_within_a_second_in_one_line(argv: list[str],
+                                                                 wait: float) -> None:
+    elapsed, code, err = _interrupt_cli(argv, wait=wait)
     assert code == 130, err
     assert err.startswith("fence-patrol: error: interrupted") and err.count("\n") == 1, err
     assert "Traceback" not in err and "KeyboardInterrupt" not in err

@@ -48,6 +48,7 @@ TINY = ["--num-segments", "8", "--num-robots", "2", "--penetration-time", "5",
         "--n-epochs", "1", "--max-cycles", "40", "--checkpoint-every", "64",
         "--no-progress-bar", "--no-evaluate", "--seed", "3"]
 FENCE = FenceModel(8, 2, 1, 5, 0.8)
+ROOT = Path(__file__).resolve().parents[1]
 
 
 class _Marker:
@@ -346,3 +347,64 @@ def test_atomic_writes_fsync_the_file_and_the_folder(tmp_path: Path,
     monkeypatch.setattr(os, "fsync", lambda fd: (synced.append(fd), real(fd))[1])
     files.write_text_atomic(tmp_path / "a.txt", "x")
     assert len(synced) == 2  # the temporary file, then the folder holding the rename
+
+
+def _children(pid: int) -> list[int]:
+    try:
+        text = Path(f"/proc/{pid}/task/{pid}/children").read_text()
+    except FileNotFoundError:
+        return []
+    return [int(word) for word in text.split()]
+
+
+def _exited(pid: int) -> bool:
+    try:
+        stat = Path(f"/proc/{pid}/stat").read_text()
+    except FileNotFoundError:
+        return True
+    return stat.rsplit(")", 1)[-1].split()[0] == "Z"
+
+
+@pytest.mark.skipif(not Path("/proc/self/task").is_dir(), reason="reads /proc")
+def test_ctrl_c_of_evaluate_ends_its_pool_at_once(run_dir: Path, tmp_path: Path) -> None:
+    # Before: a SIGINT to `fence-patrol evaluate` (only the parent, as `kill -INT` sends it)
+    # waited in the pool's shutdown for the workers' running optimiser jobs.
+    import signal
+    import time
+
+    folder = _copy(run_dir, tmp_path)
+    before = _snapshot(folder)
+    script = ("import signal, sys\n"
+              "signal.signal(signal.SIGINT, signal.default_int_handler)\n"
+              "from fence_patrol import cli\n"
+              "sys.exit(cli.main(sys.argv[1:]))\n")
+    argv = ["evaluate", str(folder), "--workers", "2", "--quiet",
+            "--optimize-restarts", "64", "--optimize-iterations", "4000"]
+    child = subprocess.Popen([sys.executable, "-c", script, *argv], stdout=subprocess.PIPE,
+                             stderr=subprocess.PIPE, text=True,
+                             env={**os.environ, "PYTHONPATH": str(ROOT)})
+    try:
+        deadline = time.monotonic() + 60
+        while len(_children(child.pid)) < 2 and time.monotonic() < deadline:
+            time.sleep(0.1)
+        workers = _children(child.pid)
+        assert len(workers) >= 2, "the pool never started"
+        time.sleep(3.0)  # the workers are inside their jobs
+        assert child.poll() is None, "finished before the interrupt"
+        sent = time.monotonic()
+        child.send_signal(signal.SIGINT)
+        _, err = child.communicate(timeout=60)
+        stopped = time.monotonic() - sent
+        deadline = time.monotonic() + 10
+        while not all(_exited(pid) for pid in workers) and time.monotonic() < deadline:
+            time.sleep(0.1)
+        assert all(_exited(pid) for pid in workers), "pool workers outlived the command"
+    finally:
+        if child.poll() is None:
+            child.kill()
+            child.wait()
+    assert child.returncode == 130, err
+    assert err.strip().startswith("fence-patrol: error: interrupted"), err
+    assert "Traceback" not in err
+    assert stopped < 5.0, f"took {stopped:.1f} s to stop"  # the jobs take far longer
+    assert _snapshot(folder) == before  # nothing of the evaluation was written

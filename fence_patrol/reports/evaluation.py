@@ -39,6 +39,7 @@ from agents.evaluation import (
     progress_bar,
     report_executor,
     run_steps,
+    stop_executor,
     sweep_period,
 )
 from agents.exact import INTRUDER_OBJECTIVE, INTRUDERS
@@ -592,6 +593,12 @@ def evaluate_run(run_dir: str | os.PathLike[str], *, mc_fences: int | None = Non
         result = evaluate_open_run(run, executor=pool, progress=bar)
         with folder_update(run.run_dir):  # metrics.json, figures and report: all or none
             write_report(result, pool, bar)
+    except BaseException:
+        # Ctrl-C or an error: end the workers now (shutdown would wait for their running jobs)
+        if pool is not None:
+            stop_executor(pool)
+            pool = None
+        raise
     finally:
         if bar is not None:
             bar.close()
