@@ -24,7 +24,7 @@ from __future__ import annotations
 from typing import Protocol, runtime_checkable
 
 import numpy as np
-from numpy.typing import NDArray
+from numpy.typing import ArrayLike, NDArray
 
 from analytic.errors import ParameterError
 from analytic.model import FenceModel, FloatArray, IntArray, SectionModel, turn_axis
@@ -94,7 +94,7 @@ class _BoundIntruder:
                 raise ParameterError(
                     "intruder", f"intruder={self.name!r} needs the paper's layout (equal "
                                 f"disjoint sections, sensing {{0: p_detect}}); with territories "
-                                f"or sensing use 'random' or 'full_knowledge'")
+                                f"or sensing use 'random', 'full_knowledge' or 'full_knowledge_timed'")
             self.policies: tuple[FloatArray, ...] = tuple(
                 np.array(q, dtype=np.float64) for q in policy)
             self.policy = None
@@ -312,16 +312,20 @@ class FullKnowledgeTimedIntruder(FullKnowledgeIntruder):
     ----------
     tolerance : float
         Absolute slack on the strong value, >= 0.
-    start : tuple of int
-        Start state ``(pos, h, c)`` of the patrol whose recurrent states are used.
+    start : tuple of int, or one per robot
+        Start state ``(pos, h, c)`` of the patrol whose recurrent states are used; with
+        territories or sensing, one per robot may be given (default: every robot in ``start``
+        at its territory's lower end).
     patience : int, optional
         H >= 0; None (default): infinite patience (the objective ``"strong"``).
     """
 
     name = "full_knowledge_timed"
-    team_models = False
+    #: territories and sensing: infinite patience only (the threshold is the team's exact
+    #: ``strong`` value, :func:`analytic.team_value`)
+    team_models = True
 
-    def __init__(self, tolerance: float = 1e-9, start: tuple[int, int, int] = (0, 0, 0),
+    def __init__(self, tolerance: float = 1e-9, start: ArrayLike = (0, 0, 0),
                  patience: int | None = None) -> None:
         super().__init__()
         if not (isinstance(tolerance, int | float) and tolerance >= 0.0):
@@ -331,7 +335,18 @@ class FullKnowledgeTimedIntruder(FullKnowledgeIntruder):
                                      or patience < 0):
             raise ValueError(f"patience must be None or an integer >= 0, got {patience!r}")
         self.tolerance = float(tolerance)
-        self.start: tuple[int, int, int] = (int(start[0]), int(start[1]), int(start[2]))
+        rows = np.asarray(start)
+        if rows.ndim == 1:
+            rows = rows[None, :]
+        if rows.ndim != 2 or rows.shape[1] != 3 or rows.shape[0] < 1 \
+                or not np.issubdtype(rows.dtype, np.integer):
+            raise ValueError(f"start must be one state (pos, h, c) or one per robot, "
+                             f"got {start!r}")
+        self.start: tuple[int, int, int] = (int(rows[0, 0]), int(rows[0, 1]), int(rows[0, 2]))
+        #: every robot's start (team models): one row per robot, or None for ``start`` each
+        self.joint_start: tuple[tuple[int, int, int], ...] | None = (
+            None if np.asarray(start).ndim == 1
+            else tuple((int(a), int(b), int(c)) for a, b, c in rows.tolist()))
         self.patience: int | None = None if patience is None else int(patience)
         #: whether the engine must call :meth:`watch` every step (finite patience)
         self.watches = patience is not None
@@ -349,7 +364,13 @@ class FullKnowledgeTimedIntruder(FullKnowledgeIntruder):
 
     def _on_bind(self) -> None:
         super()._on_bind()
+        if self.team:
+            self._bind_team()
+            return
         assert self.model is not None and self.policy is not None and self.table is not None
+        if self.joint_start is not None and len(set(self.joint_start)) > 1:
+            raise ParameterError("start", f"start={list(self.joint_start)!r}: on the paper's "
+                                          f"layout every section starts in one state")
         section = self.model.section
         strong, recurrent = recurrent_strong_values(section, self.policy, self.table,
                                                     self.start)
@@ -371,6 +392,29 @@ class FullKnowledgeTimedIntruder(FullKnowledgeIntruder):
                                     self.patience, history=True)
             self.strike_table = stops >= m[None, :]  # W_h = m: striking now is optimal
             self.strike_table[0] = True
+
+    def _bind_team(self) -> None:
+        """Territories or sensing: strike where the team's least ppd is the team's ``strong``.
+
+        The weakest moment is a joint state; its threshold is the exact ``strong`` value of the
+        team started with every robot at :attr:`start` in its territory (the joint chain's
+        recurrent states, :func:`analytic.team_value`). The per-robot strike states of the
+        one-section case have no joint counterpart here, so :attr:`weak_states` stays empty.
+        """
+        from analytic.team import team_value
+
+        model = self._require_model()
+        if self.patience is not None:
+            raise ParameterError(
+                "patience", f"patience={self.patience!r}: the patient intruder needs the paper's "
+                            f"layout (equal disjoint sections, sensing {{0: p_detect}}); on "
+                            f"territories or with sensing the timed intruder has infinite "
+                            f"patience (leave patience out)")
+        start = (self.joint_start if self.joint_start is not None
+                 else (self.start,) * model.num_robots)
+        self.threshold = float(team_value(model, list(self.policies), "strong",
+                                          start=list(start)))
+        self.weak_states = np.zeros((0, 3), dtype=np.int64)
 
     def choose(self, states: IntArray, rng: np.random.Generator) -> IntArray:
         values = self.fence_values(states)
@@ -455,7 +499,8 @@ class FullKnowledgeTimedIntruder(FullKnowledgeIntruder):
 
     def __repr__(self) -> str:
         extra = "" if self.patience is None else f", patience={self.patience!r}"
-        return (f"{type(self).__name__}(tolerance={self.tolerance!r}, start={self.start!r}"
+        start = self.start if self.joint_start is None else list(self.joint_start)
+        return (f"{type(self).__name__}(tolerance={self.tolerance!r}, start={start!r}"
                 f"{extra})")
 
 

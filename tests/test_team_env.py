@@ -151,7 +151,7 @@ def test_bad_team_arguments_are_named() -> None:
     with pytest.raises(ParameterError, match="observe"):
         fence_env.parallel_env(observe="everyone")
     with pytest.raises(ParameterError, match="intruder"):
-        fence_env.parallel_env(overlap=1, intruder="full_knowledge_timed")
+        fence_env.parallel_env(overlap=1, intruder="partial_knowledge")
     with pytest.raises(ParameterError, match="p_detect"):
         fence_env.parallel_env(sensing={0: 0.5}, p_detect=0.9)
     assert fence_env.parallel_env(sensing={0: 0.5, 1: 0.2}).model.p_detect == 0.5
@@ -187,3 +187,41 @@ def test_sb3_vec_env_runs_team_models_with_fence_intruders() -> None:
     assert obs.shape == (6, env.engine.observation_size)
     obs, rewards, dones, _ = env.step(np.zeros(6, dtype=np.int64))
     assert rewards.shape == dones.shape == (6,)
+
+
+def test_timed_intruder_on_territories_strikes_only_at_the_team_strong_value() -> None:
+    # issue 23: the full-knowledge intruders choose by the team's ppd; the timed one strikes in
+    # the joint states whose least ppd is the team's exact strong value (its detected share is
+    # checked against team_value within 5.5 standard errors in tests/test_team_validation.py)
+    from analytic.team import team_ppd, team_value
+    from fence_env.intruders import FullKnowledgeTimedIntruder
+
+    model = FenceModel(12, 3, 1, 5, 0.9, overlap=1, coupling="independent")
+    policies = [np.full((d, 2), q) for d, q in zip((5, 6, 5), (0.6, 0.7, 0.8), strict=True)]
+    engine = FenceEngine(model, num_envs=4, intruder="full_knowledge_timed", attack_rate=1.0,
+                         defender_policy=policies)
+    intruder = engine.intruder
+    assert isinstance(intruder, FullKnowledgeTimedIntruder)
+    assert intruder.threshold == pytest.approx(team_value(model, policies, "strong"), abs=1e-12)
+    rng = np.random.default_rng(0)
+    engine.reset(rng)
+    struck = waited = 0
+    for _ in range(200):
+        states = engine.states()
+        choice = intruder.choose(states, rng)
+        for joint, target in zip(states.tolist(), choice.tolist(), strict=True):
+            ppd = team_ppd(model, policies, [tuple(row) for row in joint])
+            occupied = {a + row[0] for (a, _), row in zip(model.territories, joint, strict=True)}
+            least = min(v for j, v in enumerate(ppd) if j not in occupied)
+            if target < 0:
+                waited += 1
+                assert least > intruder.threshold + intruder.tolerance
+            else:
+                struck += 1
+                assert target not in occupied and ppd[target] == pytest.approx(least, abs=1e-12)
+                assert least <= intruder.threshold + intruder.tolerance
+        engine.step(engine.policy_turns(rng), rng)
+    assert struck > 0 and waited > 0  # both branches were seen
+    with pytest.raises(ParameterError, match="patience"):
+        FenceEngine(model, num_envs=1, intruder=FullKnowledgeTimedIntruder(patience=4),
+                    defender_policy=policies)

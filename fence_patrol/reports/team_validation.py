@@ -14,7 +14,8 @@ several robots") and the team's policies, :func:`validate_team` sets side by sid
   ppd of the joint state; in the engine :class:`fence_env.intruders.FullKnowledgeIntruder`), the
   random one (in the engine :class:`fence_env.intruders.RandomIntruder`), the timed
   full-knowledge one (strikes only in the joint states whose strong value is the ``strong``
-  value) and the blind one (a segment of least long-run average ppd).
+  value; in the engine :class:`fence_env.intruders.FullKnowledgeTimedIntruder`) and the blind
+  one (a segment of least long-run average ppd).
 
 The exact joint chain reachable from the joint start is also built here, independently of
 ``analytic.team`` (breadth-first over joint states, its own coupling rule), to give the timed
@@ -43,7 +44,7 @@ from analytic.errors import ParameterError
 from analytic.model import FenceModel, FloatArray, IntArray, successor_indices, turn_axis
 from analytic.team import team_ppd, team_value
 from fence_env.engine import FenceEngine, team_policies
-from fence_env.intruders import TIE_TOLERANCE
+from fence_env.intruders import TIE_TOLERANCE, FullKnowledgeTimedIntruder
 from fence_env.team_batch import LONG_RUN_KINDS, team_estimate_ppd, team_long_run
 
 __all__ = ["OBJECTIVES", "TeamValidation", "format_team_report", "validate_team"]
@@ -192,18 +193,16 @@ def _unflatten(flat: IntArray, width: int) -> list[tuple[int, int, int]]:
 class _TableIntruder:
     """An engine intruder choosing from exact tables keyed by the joint state (validation only).
 
-    ``kind="strong"``: an unoccupied argmin of the exact team ppd, only in the joint states
-    of ``weak``; ``"blind"``: a uniform pick from ``blind``; ``"cells"``: the preset ``targets``.
+    ``kind="blind"``: a uniform pick from ``blind``; ``"cells"``: the preset ``targets``.
     """
 
     uses_ppd = False
     team_models = True
 
-    def __init__(self, kind: str, width: int, argmin: dict[tuple[int, ...], IntArray] | None = None,
-                 weak: set[tuple[int, ...]] | None = None, blind: IntArray | None = None,
+    def __init__(self, kind: str, blind: IntArray | None = None,
                  targets: IntArray | None = None) -> None:
-        self.kind, self.width = kind, width
-        self.argmin, self.weak, self.blind, self.targets = argmin, weak, blind, targets
+        self.kind = kind
+        self.blind, self.targets = blind, targets
 
     def bind(self, model: FenceModel, policy: Any, table: Any) -> None:
         """Nothing to learn: the tables are given."""
@@ -212,19 +211,9 @@ class _TableIntruder:
         if self.kind == "cells":
             assert self.targets is not None
             return self.targets.copy()
-        out = np.full(states.shape[0], -1, dtype=np.int64)
-        flat = (states[..., 0] * 2 + states[..., 1]) * self.width + states[..., 2]
-        for i, row in enumerate(flat.tolist()):
-            key = tuple(row)
-            if self.kind == "blind":
-                assert self.blind is not None
-                out[i] = self.blind[rng.integers(self.blind.size)]
-            else:
-                assert self.argmin is not None and self.weak is not None
-                if key in self.weak:
-                    choices = self.argmin[key]
-                    out[i] = choices[rng.integers(choices.size)]
-        return out
+        assert self.blind is not None
+        return np.asarray(self.blind[rng.integers(self.blind.size, size=states.shape[0])],
+                          dtype=np.int64)
 
 
 def _engine_cells(model: FenceModel, policies: list[FloatArray], starts: IntArray, n: int,
@@ -234,7 +223,7 @@ def _engine_cells(model: FenceModel, policies: list[FloatArray], starts: IntArra
     fences = m * big_n * n
     segments = np.tile(np.repeat(np.arange(big_n), n), m)
     start_rows = np.repeat(starts, big_n * n, axis=0)
-    intruder = _TableIntruder("cells", turn_axis(model.tau), targets=segments)
+    intruder = _TableIntruder("cells", targets=segments)
     engine = FenceEngine(model, num_envs=fences, intruder=intruder, attack_rate=1.0,
                          defender_policy=policies)
     rng = np.random.default_rng(np.random.SeedSequence(seed, spawn_key=(5,)))
@@ -357,13 +346,12 @@ def validate_team(model: FenceModel, policies: ArrayLike | list[ArrayLike] = 0.6
     blind_targets = average <= average.min() + TIE_TOLERANCE
     batch_run = team_long_run(model, pols, strong_targets, weak_states, blind_targets, chains,
                               arrivals, burn_in, seed, joint_start)
-    argmin = {tuple(int(v) for v in row): np.flatnonzero(strong_targets[code])
-              for row, code in zip(chain.states, codes, strict=True)}
-    weak_set = {tuple(int(v) for v in row) for row in chain.states[timed]}
     engine_intruders: dict[str, Any] = {
         "strong_avg": "full_knowledge", "weak": "random",
-        "strong": _TableIntruder("strong", width, argmin=argmin, weak=weak_set),
-        "blind": _TableIntruder("blind", width, blind=np.flatnonzero(blind_targets))}
+        # the env's own timed intruder (its threshold: team_value's strong from this start)
+        "strong": FullKnowledgeTimedIntruder(
+            start=[tuple(int(v) for v in row) for row in joint_start]),
+        "blind": _TableIntruder("blind", blind=np.flatnonzero(blind_targets))}
     objectives: dict[str, dict[str, float]] = {}
     for objective in OBJECTIVES:
         exact = float(team_value(model, pols, objective,
