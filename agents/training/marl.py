@@ -52,7 +52,7 @@ class MarlArgs:
     policy_sharing: str = "shared"
     observe: str = "own"
     intruder: str = "full_knowledge"
-    total_steps: int = 200_000
+    total_steps: int = 1_000_000
     num_fences: int = 32
     rollout_steps: int = 64
     epochs: int = 4
@@ -65,6 +65,10 @@ class MarlArgs:
     hidden_size: int = 64
     num_layers: int = 2
     init_straight: float = 0.95
+    #: advantages normalised per minibatch (as SB3's PPO does)
+    normalize_advantage: bool = True
+    #: the learning rate falls linearly to 0 over the run's iterations (as train.py's SB3 runs)
+    anneal_lr: bool = True
     attack_rate: float = 0.5
     max_cycles: int = 512
     seed: int = 0
@@ -325,7 +329,7 @@ def _train(args: MarlArgs, model: FenceModel, on_update: Callable[[MarlUpdate], 
         critic.load_state_dict(start.critic_state)
     loss = ClipPPOLoss(actor_network=actor, critic_network=critic,
                        clip_epsilon=args.clip_epsilon, entropy_coeff=args.ent_coef,
-                       normalize_advantage=False)
+                       normalize_advantage=args.normalize_advantage)
     loss.set_keys(reward=(GROUP, "reward"), action=(GROUP, "action"),
                   sample_log_prob=(GROUP, "action_log_prob"),
                   value=(GROUP, "state_value"), done=(GROUP, "done"),
@@ -397,6 +401,9 @@ def _train(args: MarlArgs, model: FenceModel, on_update: Callable[[MarlUpdate], 
         with torch.no_grad():
             loss.value_estimator(data, params=loss.critic_network_params,
                                  target_params=loss.target_critic_network_params)
+        if args.anneal_lr:  # from the full rate at the first iteration towards 0 at the end
+            for group in optimiser.param_groups:
+                group["lr"] = args.learning_rate * (1.0 - iteration / iterations)
         flat = data.reshape(-1)
         size = flat.batch_size[0]
         minibatch = max(1, size // args.minibatches)
@@ -533,17 +540,20 @@ MARL_CHECKPOINT = "marl_checkpoint.safetensors"
 NETWORK_FORMAT = "fence-patrol-marl-network/1"
 MARL_CHECKPOINT_FORMAT = "fence-patrol-marl-checkpoint/1"
 #: settings of agents.training.patrol.Args that only the SB3 path reads
-_SB3_ONLY = ("reward_centering", "vf_coef", "anneal_lr", "refresh_every")
+_SB3_ONLY = ("reward_centering", "vf_coef", "refresh_every")
 
 
 def marl_args(args: Any, model: FenceModel) -> MarlArgs:
     """The :class:`MarlArgs` of a command line's settings (``agents.training.patrol.Args``).
 
     Automatic values (0 / negative) become IPPO's usual ones: gamma 0.99, lambda 0.95, entropy
-    0.01, initial straight-probability 0.95, learning rate 1e-3 and batches of 1536 (SB3's);
-    minibatches are ``fences x rollout / batch``.
+    0.01, initial straight-probability 0.95, learning rate 1e-3 and batches of 1536 (SB3's),
+    1,000,000 robot-steps (train.py's budget); minibatches are ``fences x rollout / batch``;
+    ``--anneal-lr`` as for SB3 (the default: the rate falls linearly to 0), advantages
+    normalised per minibatch. Measured on ``c_overlap1`` (seed 0, 1,000,000 steps): 82.0% of the
+    best independent optimum without both, 92.0% with them (docs/training.md).
     """
-    from agents.training.patrol import DEFAULT_STEP_SETTINGS
+    from agents.training.patrol import DEFAULT_STEP_SETTINGS, DEFAULT_TOTAL_TIMESTEPS
 
     k = model.num_robots
     fences = args.num_fences or -(-96 // k)
@@ -552,7 +562,8 @@ def marl_args(args: Any, model: FenceModel) -> MarlArgs:
     batch_size = args.batch_size or sb3_batch_size
     return MarlArgs(
         algorithm=args.algorithm, policy_sharing=args.policy_sharing, observe=args.observe,
-        intruder=args.intruder, total_steps=args.total_timesteps or 200_000, num_fences=fences,
+        intruder=args.intruder, total_steps=args.total_timesteps or DEFAULT_TOTAL_TIMESTEPS,
+        num_fences=fences, anneal_lr=args.anneal_lr,
         rollout_steps=args.n_steps, epochs=args.n_epochs,
         minibatches=max(1, (fences * args.n_steps * k) // batch_size),
         learning_rate=args.learning_rate or sb3_learning_rate, gamma=args.gamma or 0.99,
