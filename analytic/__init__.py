@@ -47,6 +47,7 @@ from analytic.team import (
     joint_policy_ppd,
     joint_policy_value,
     robot_ppd_table,
+    team_average_ppd,
     team_ppd,
     team_value,
 )
@@ -109,6 +110,7 @@ __all__ = [
     "stationary_distribution",
     "stopping_values",
     "successor_indices",
+    "team_average_ppd",
     "team_coverage",
     "team_find_p",
     "team_ppd",

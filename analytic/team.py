@@ -77,7 +77,8 @@ from analytic.ppd import (
 )
 
 __all__ = ["JOINT_BYTES_LIMIT", "JOINT_STATES_LIMIT", "joint_policy_ppd", "joint_policy_value",
-           "robot_ppd_table", "team_policies", "team_ppd", "team_states", "team_value"]
+           "robot_ppd_table", "team_average_ppd", "team_policies", "team_ppd", "team_states",
+           "team_value"]
 
 #: most joint states of a product space the team functions build (its chain or ppd table)
 JOINT_STATES_LIMIT = 10**7
@@ -760,6 +761,47 @@ def _team_value(model: FenceModel, pols: list[FloatArray], objective: Objective,
     if objective in ("strong", "blind") or (objective == "weak" and disjoint):
         return _value_by_segments(model, robots, objective, flat)
     return _value_on_team_chain(model, robots, objective, flat)
+
+
+def team_average_ppd(model: FenceModel, policies: ArrayLike | Sequence[ArrayLike],
+                     start: object = None) -> FloatArray:
+    """Long-run average ppd of every segment: ``sum_S pi(S) ppd_j(S)``, shape ``(N,)``.
+
+    ``pi`` is the time average of the team's joint chain from ``start`` (default every robot
+    at ``(0, 0, 0)``); each segment needs only its sub-team's chain (the robots that can sense
+    or occupy it), as for the ``blind`` objective of :func:`team_value`, which is the minimum
+    of this vector. The blind and partial-knowledge intruders choose by it.
+
+    Parameters
+    ----------
+    model : FenceModel
+    policies : float, array_like (d, 2), or one (d_r, 2) per robot
+    start : sequence of k triples, optional
+
+    Returns
+    -------
+    ndarray, float64, shape (N,)
+    """
+    model = _check_model(model)
+    pols = team_policies(model, policies)
+    joint = team_states(model, [(0, 0, 0)] * model.num_robots if start is None else start,
+                        name="start")
+    robots = _robot_chains(model, pols)
+    flat = tuple(_section_of(model, r).state_index(*state) for r, state in enumerate(joint))
+    sensers = _sensers(robots)
+    occupiers = _occupiers(model)
+    keys = [tuple(sorted(set(s) | set(o))) for s, o in zip(sensers, occupiers, strict=True)]
+    out = np.zeros(model.num_segments)
+    for team, columns in _groups(keys).items():
+        if not team:  # nobody senses or enters these segments
+            continue
+        sub = [robots[r] for r in team]
+        _check_joint_size([robot.n for robot in sub], _outcome_count(len(sub), model.coupling),
+                          len(columns), f"the average ppd of segments {columns.tolist()}")
+        chain = _explore(sub, list(team), tuple(flat[r] for r in team), model.coupling)
+        ppd, _ = _chain_ppd(model, robots, chain, columns, sensers)
+        out[columns] = chain.frequencies() @ ppd
+    return out
 
 
 def _value_by_segments(model: FenceModel, robots: list[_Robot], objective: Objective,

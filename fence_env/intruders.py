@@ -94,7 +94,7 @@ class _BoundIntruder:
                 raise ParameterError(
                     "intruder", f"intruder={self.name!r} needs the paper's layout (equal "
                                 f"disjoint sections, sensing {{0: p_detect}}); with territories "
-                                f"or sensing use 'random', 'full_knowledge' or 'full_knowledge_timed'")
+                                f"or sensing use another intruder")
             self.policies: tuple[FloatArray, ...] = tuple(
                 np.array(q, dtype=np.float64) for q in policy)
             self.policy = None
@@ -504,6 +504,15 @@ class FullKnowledgeTimedIntruder(FullKnowledgeIntruder):
                 f"{extra})")
 
 
+def _team_average(model: FenceModel, policies: tuple[FloatArray, ...],
+                  start: tuple[int, int, int]) -> FloatArray:
+    """The team's long-run average ppd of every segment, every robot starting at ``start``."""
+    from analytic.team import team_average_ppd
+
+    return np.asarray(team_average_ppd(model, list(policies), [start] * model.num_robots),
+                      dtype=np.float64)
+
+
 class PartialKnowledgeIntruder(_BoundIntruder):
     """Knows the policy but not the state: the unoccupied segment of minimal long-run average ppd.
 
@@ -512,6 +521,8 @@ class PartialKnowledgeIntruder(_BoundIntruder):
     """
 
     name = "partial_knowledge"
+    #: territories and sensing: the team's long-run average (:func:`analytic.team_average_ppd`)
+    team_models = True
 
     def __init__(self, start: tuple[int, int, int] = (0, 0, 0)) -> None:
         super().__init__()
@@ -521,6 +532,9 @@ class PartialKnowledgeIntruder(_BoundIntruder):
     def _on_bind(self) -> None:
         from analytic.objectives import average_ppd, long_run_frequencies
 
+        if self.team:  # (N,): every segment of the fence, every robot at start
+            self.average_ppd = _team_average(self._require_model(), self.policies, self.start)
+            return
         assert self.model is not None and self.policy is not None and self.table is not None
         sec = self.model.section
         freq = long_run_frequencies(sec.d, sec.tau, self.policy, sec.topology, self.start)
@@ -528,6 +542,11 @@ class PartialKnowledgeIntruder(_BoundIntruder):
 
     def choose(self, states: IntArray, rng: np.random.Generator) -> IntArray:
         model = self._require_model()
+        if self.team:
+            values = np.broadcast_to(self.average_ppd, (states.shape[0],
+                                                        model.num_segments)).copy()
+            values[self._occupied(states)] = np.inf
+            return _argmin_uniform(values, rng)
         k, d = model.num_robots, model.section_length
         m = states.shape[0]
         values = np.broadcast_to(self.average_ppd, (m, k, d)).copy()
@@ -558,6 +577,8 @@ class BlindIntruder(_BoundIntruder):
     """
 
     name = "blind"
+    #: territories and sensing: the team's long-run average (:func:`analytic.team_average_ppd`)
+    team_models = True
 
     def __init__(self, start: tuple[int, int, int] = (0, 0, 0),
                  values: FloatArray | None = None) -> None:
@@ -572,6 +593,13 @@ class BlindIntruder(_BoundIntruder):
     def _on_bind(self) -> None:
         from analytic.objectives import average_ppd, long_run_frequencies
 
+        if self.team:
+            model = self._require_model()
+            if self.values is not None:
+                raise ParameterError("values", "values (a section's long-run detection "
+                                               "probabilities) need the paper's layout")
+            self.average_ppd = _team_average(model, self.policies, self.start)
+            return
         assert self.model is not None and self.policy is not None and self.table is not None
         sec = self.model.section
         if self.values is not None:
@@ -585,8 +613,8 @@ class BlindIntruder(_BoundIntruder):
     def choose(self, states: IntArray, rng: np.random.Generator) -> IntArray:
         model = self._require_model()
         m = states.shape[0]
-        values = np.broadcast_to(np.tile(self.average_ppd, model.num_robots),
-                                 (m, model.num_segments))
+        row = self.average_ppd if self.team else np.tile(self.average_ppd, model.num_robots)
+        values = np.broadcast_to(row, (m, model.num_segments))
         return _argmin_uniform(np.array(values), rng)
 
     def __repr__(self) -> str:

@@ -121,3 +121,18 @@ def test_ring_moves_in_unison() -> None:
     ppd = team_ppd(model, 0.5, [(1, 0, 0)] * 3)
     np.testing.assert_allclose(ppd[[1, 5, 9]], ppd[1])
     assert 0 < team_value(model, 0.5, "strong") <= team_value(model, 0.5, "weak") <= 1
+
+
+@pytest.mark.parametrize(("tau", "coupling"), [(1, "coordinated"), (2, "independent"),
+                                               (0, "independent")])
+def test_team_average_ppd_on_sections_is_the_one_robot_average(tau: int, coupling: str) -> None:
+    # an independent path: analytic.objectives' long-run frequencies and average_ppd per section
+    from analytic.objectives import average_ppd, long_run_frequencies
+    from analytic.ppd import ppd_table
+    from analytic.team import team_average_ppd
+
+    model = FenceModel(10, 2, tau, 6, 0.8, coupling=coupling)
+    policy = np.random.default_rng(tau).uniform(0.2, 0.9, size=(5, 2))
+    one = average_ppd(long_run_frequencies(5, tau, policy, "line", (0, 0, 0)),
+                      ppd_table(5, 6, tau, 0.8, policy))
+    np.testing.assert_allclose(team_average_ppd(model, policy), np.tile(one, 2), atol=1e-12)

@@ -150,8 +150,10 @@ def test_team_options_are_seeded() -> None:
 def test_bad_team_arguments_are_named() -> None:
     with pytest.raises(ParameterError, match="observe"):
         fence_env.parallel_env(observe="everyone")
-    with pytest.raises(ParameterError, match="intruder"):
-        fence_env.parallel_env(overlap=1, intruder="partial_knowledge")
+    from fence_env.intruders import BlindIntruder
+
+    with pytest.raises(ParameterError, match="values"):  # a section's values on territories
+        fence_env.parallel_env(overlap=1, intruder=BlindIntruder(values=[0.5] * 8))
     with pytest.raises(ParameterError, match="p_detect"):
         fence_env.parallel_env(sensing={0: 0.5}, p_detect=0.9)
     assert fence_env.parallel_env(sensing={0: 0.5, 1: 0.2}).model.p_detect == 0.5
@@ -225,3 +227,46 @@ def test_timed_intruder_on_territories_strikes_only_at_the_team_strong_value() -
     with pytest.raises(ParameterError, match="patience"):
         FenceEngine(model, num_envs=1, intruder=FullKnowledgeTimedIntruder(patience=4),
                     defender_policy=policies)
+
+
+@pytest.mark.parametrize("options", [
+    pytest.param({"overlap": 1}, id="overlap"),
+    pytest.param({"sensing": {0: 0.9, 1: 0.5}, "coupling": "independent"}, id="sensing"),
+])
+def test_blind_intruder_on_territories_meets_the_team_blind_value(
+        options: dict[str, object]) -> None:
+    # The blind intruder picks a segment of least long-run average team ppd
+    # (analytic.team_average_ppd); its detected share over long patrols is the blind value.
+    # Fixed seed; tolerance 5.5 standard errors of the independent fences' shares.
+    from analytic.team import team_average_ppd, team_value
+    from fence_patrol.reports.team_validation import _engine_long_run
+
+    model = FenceModel(8, 2, 1, 4, 0.9, **options)  # type: ignore[arg-type]
+    policies = [np.full((d, 2), q) for d, q in
+                zip([b - a + 1 for a, b in model.territories], (0.6, 0.8), strict=True)]
+    average = team_average_ppd(model, policies)
+    assert average.min() == pytest.approx(team_value(model, policies, "blind"), abs=1e-12)
+    start = np.zeros((2, 3), dtype=np.int64)
+    share, se = _engine_long_run(model, policies, "blind", "blind", chains=40, arrivals=1500,
+                                 burn_in=50, seed=11, start=start)
+    assert 0.0 < se < 0.05
+    assert abs(share - average.min()) <= 5.5 * se, (share, average.min(), se)
+
+
+def test_partial_knowledge_intruder_on_territories_takes_the_least_free_average() -> None:
+    from analytic.team import team_average_ppd
+
+    model = FenceModel(12, 3, 1, 5, 0.9, overlap=1)
+    engine = FenceEngine(model, num_envs=6, intruder="partial_knowledge", attack_rate=1.0,
+                         defender_policy=0.7)
+    average = team_average_ppd(model, 0.7)
+    rng = np.random.default_rng(3)
+    engine.reset(rng)
+    for _ in range(30):
+        states = engine.states()
+        choice = engine.intruder.choose(states, rng)
+        for joint, target in zip(states.tolist(), choice.tolist(), strict=True):
+            occupied = {a + row[0] for (a, _), row in zip(model.territories, joint, strict=True)}
+            free = [average[j] for j in range(model.num_segments) if j not in occupied]
+            assert target not in occupied and average[target] == pytest.approx(min(free))
+        engine.step(engine.policy_turns(rng), rng)
