@@ -894,6 +894,9 @@ class TeamEvaluation:
         The trained intruder's objective: ``independent``, ``coordinated`` (per-robot policies
         under the model's shared draw), ``joint`` (k = 2)
     optimizer : dict, the team optimisers' settings
+    policies : list of (d_r, 2) nested lists, or None
+        The learned per-robot straight-probability tables (own observations; None for a joint
+        policy), which the report draws along the whole fence
     """
 
     algorithm: str
@@ -904,12 +907,14 @@ class TeamEvaluation:
     coordination: CoordinationValue
     references: dict[str, float | None]
     optimizer: dict[str, int]
+    policies: list[list[list[float]]] | None = None
 
     def to_json(self) -> dict[str, Any]:
         return {"algorithm": self.algorithm, "observe": self.observe, "intruder": self.intruder,
                 "model": self.model, "learned": dict(self.learned),
                 "coordination": self.coordination.to_json(),
-                "references": dict(self.references), "optimizer": dict(self.optimizer)}
+                "references": dict(self.references), "optimizer": dict(self.optimizer),
+                "policies": self.policies}
 
 
 def team_references(model: FenceModel, objective: str,
@@ -954,8 +959,10 @@ def team_references(model: FenceModel, objective: str,
 
 def evaluate_team(model: FenceModel, learned: dict[str, float], *, algorithm: str,
                   observe: str, intruder: str, model_json: dict[str, Any],
-                  settings: dict[str, int] | None = None) -> TeamEvaluation:
-    """The team evaluation of learned exact values (:class:`TeamEvaluation`)."""
+                  settings: dict[str, int] | None = None,
+                  policies: list[list[list[float]]] | None = None) -> TeamEvaluation:
+    """The team evaluation of learned exact values (:class:`TeamEvaluation`); ``policies``:
+    the learned per-robot tables, if any (drawn by the report)."""
     from agents.exact import INTRUDER_OBJECTIVE
 
     objective = INTRUDER_OBJECTIVE[intruder]
@@ -965,7 +972,7 @@ def evaluate_team(model: FenceModel, learned: dict[str, float], *, algorithm: st
     coordination = CoordinationValue(objective, independent, refs["joint"],
                                      float(learned[intruder]))
     return TeamEvaluation(algorithm, observe, intruder, model_json, dict(learned), coordination,
-                          refs, dict(settings or TEAM_OPTIMIZE))
+                          refs, dict(settings or TEAM_OPTIMIZE), policies)
 
 
 @runtime_checkable

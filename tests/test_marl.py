@@ -235,6 +235,11 @@ def test_fence_patrol_train_writes_the_team_report(tmp_path: Path) -> None:
     text = (run_dir / "report.md").read_text()
     assert "## The value of coordination" in text and "learned / joint" in text
     assert (run_dir / "report.html").is_file()
+    # the ppd along the whole fence (issue 23, item 8), drawn from the learned tables
+    assert "## ppd along the whole fence" in text and "(team_fence_ppd.png)" in text
+    assert (run_dir / "team_fence_ppd.png").read_bytes()[:8] == b"\x89PNG\r\n\x1a\n"
+    assert metrics["team_evaluation"]["policies"] == metrics["team_scores"]["tables"]
+    assert "data:image/png;base64," in (run_dir / "report.html").read_text()
 
 
 def test_intruder_all_runs_the_team_intruders(capsys: pytest.CaptureFixture[str]) -> None:

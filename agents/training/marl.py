@@ -775,7 +775,9 @@ def train_marl_plan(plan: Any, on_update: Callable[[Any], None] | None = None,
 
         evaluation = evaluate_team(model, exact, algorithm=args.algorithm,
                                    observe=args.observe, intruder=args.intruder,
-                                   model_json=_model_json(model))
+                                   model_json=_model_json(model),
+                                   policies=([t.tolist() for t in result.tables]
+                                             if result.tables else None))
         metrics["team_evaluation"] = evaluation.to_json()
     write_json(run_dir / METRICS, metrics)
     if evaluation is not None and isinstance(report, TeamReportWriter):

@@ -11,10 +11,14 @@ from pathlib import Path
 from typing import Any
 
 from agents.evaluation import CoordinationValue, TeamEvaluation
-from analytic.files import write_text_atomic
+from analytic.files import write_bytes_atomic, write_text_atomic
 from fence_patrol.reports.common import format_number, html_page, markdown_table
 
-__all__ = ["coordination_rows", "team_markdown", "write_team_report"]
+__all__ = ["FENCE_FIGURE", "coordination_rows", "team_fence_figure", "team_markdown",
+           "write_team_report"]
+
+#: the report's figure of the learned team's ppd along the whole fence
+FENCE_FIGURE = "team_fence_ppd.png"
 
 
 def _share(value: float | None) -> str:
@@ -59,6 +63,11 @@ def team_markdown(run_name: str, evaluation: TeamEvaluation,
     if coordinated is not None:
         lines += [f"Best per-robot policies under the shared draw (coordinated coupling): "
                   f"{format_number(coordinated, 4)}.", ""]
+    if evaluation.policies:
+        lines += ["## ppd along the whole fence", "",
+                  "The learned team's long-run average and worst (least over the recurrent joint "
+                  "states) ppd of every segment, the territories as bars below.", "",
+                  f"![ppd along the fence]({FENCE_FIGURE})", ""]
     if history:
         lines += ["## Training curve", "",
                   markdown_table(["update", "robot-steps", f"exact ({evaluation.intruder})"],
@@ -67,10 +76,33 @@ def team_markdown(run_name: str, evaluation: TeamEvaluation,
     return "\n".join(lines)
 
 
+def team_fence_figure(evaluation: TeamEvaluation) -> bytes:
+    """PNG of the learned team's average and worst ppd along the whole fence."""
+    import numpy as np
+
+    from analytic.model import FenceModel
+    from fence_patrol.reports.common import new_figure, png_bytes
+    from fence_patrol.reports.fence_plot import draw_fence_ppd, fence_ppd_curves
+
+    m = evaluation.model
+    model = FenceModel(m["num_segments"], m["num_robots"], m["tau"], m["penetration_time"],
+                       territories=tuple((int(a), int(b)) for a, b in m["territories"]),
+                       sensing={int(o): float(q) for o, q in m["sensing"]},
+                       coupling=m["coupling"])
+    curves = fence_ppd_curves(model, [np.asarray(p) for p in evaluation.policies or []])
+    figure = new_figure(7.0, 3.2)
+    draw_fence_ppd(figure.add_subplot(), model,
+                   {"long-run average": curves["average"], "worst": curves["worst"]},
+                   title=f"learned team ({evaluation.algorithm}): ppd along the fence")
+    return png_bytes(figure)
+
+
 def write_team_report(run_dir: Path, evaluation: TeamEvaluation,
                       history: Sequence[dict[str, Any]] = ()) -> list[Path]:
-    """Render, then write ``report.md`` and ``report.html`` (each atomically)."""
+    """Render, then write ``report.md``, ``report.html`` and the figure (each atomically)."""
     text = team_markdown(run_dir.name, evaluation, history)
-    page = html_page(f"Team evaluation of {run_dir.name}", text, {})
-    return [write_text_atomic(run_dir / "report.md", text),
+    images = {FENCE_FIGURE: team_fence_figure(evaluation)} if evaluation.policies else {}
+    page = html_page(f"Team evaluation of {run_dir.name}", text, images)
+    written = [write_bytes_atomic(run_dir / name, data) for name, data in images.items()]
+    return [*written, write_text_atomic(run_dir / "report.md", text),
             write_text_atomic(run_dir / "report.html", page)]
