@@ -629,13 +629,13 @@ def _new_highs() -> highspy.Highs:
     return highs
 
 
-def _run_interruptibly(highs: highspy.Highs) -> None:
-    """Run HiGHS in its own thread so that Ctrl-C stops it.
+def _run_interruptibly(highs: highspy.Highs) -> bool:
+    """Run HiGHS in its own thread so that Ctrl-C stops it; return False if interrupted.
 
     ``highs.run()`` in the main thread holds the interrupt until the solve ends (seconds to
     minutes on large LPs). Here the main thread waits in short slices; on ``KeyboardInterrupt``
-    it asks HiGHS to stop (the simplex checks a user-interrupt callback), waits for the thread
-    and re-raises, so the caller sees the interrupt within a fraction of a second.
+    it asks HiGHS to stop (the simplex checks a user-interrupt callback) and waits for the
+    thread, so the caller learns of the interrupt within a fraction of a second.
     """
     highs.HandleUserInterrupt = True
     solver = highs.startSolve()
@@ -646,7 +646,8 @@ def _run_interruptibly(highs: highspy.Highs) -> None:
         highs.cancelSolve()
         solver.join()
         highs.HandleUserInterrupt = False  # drops the callbacks' reference to the instance
-        raise
+        return False
+    return True
 
 
 def _solve(lp: _Lp) -> tuple[float, FloatArray, FloatArray, float]:
@@ -679,14 +680,9 @@ def _solve(lp: _Lp) -> tuple[float, FloatArray, FloatArray, float]:
         np.concatenate([bound, np.full(k, -inf)]), np.concatenate([bound, np.zeros(k)]),
         matrix.indptr.astype(np.int32), matrix.indices.astype(np.int32),
         matrix.data.astype(np.float64), np.zeros(n + 1, dtype=np.int32))
-    interrupted = False
-    try:
-        _run_interruptibly(highs)
-    except KeyboardInterrupt:
-        interrupted = True
-    if interrupted:
+    if not _run_interruptibly(highs):
         # an instance still referenced (by this frame, through the traceback) when the
-        # interpreter shuts down aborts the process: free it, then raise a fresh interrupt
+        # interpreter shuts down aborts the process: free it before raising the interrupt
         del highs
         raise KeyboardInterrupt
     seconds = time.perf_counter() - start

@@ -39,7 +39,7 @@ from __future__ import annotations
 
 import itertools
 import math
-from collections.abc import Sequence
+from collections.abc import Iterator, Sequence
 from dataclasses import dataclass, field
 
 import numba
@@ -788,39 +788,48 @@ def team_average_ppd(model: FenceModel, policies: ArrayLike | Sequence[ArrayLike
                         name="start")
     robots = _robot_chains(model, pols)
     flat = tuple(_section_of(model, r).state_index(*state) for r, state in enumerate(joint))
+    out = np.zeros(model.num_segments)  # segments nobody senses or enters keep ppd 0
+    for columns, chain, ppd, _ in _sub_team_chains(model, robots, flat, "the average ppd"):
+        if chain is not None:
+            out[columns] = chain.frequencies() @ ppd
+    return out
+
+
+def _sub_team_chains(model: FenceModel, robots: list[_Robot], flat: tuple[int, ...], what: str
+                     ) -> Iterator[tuple[IntArray, _Chain | None, FloatArray,
+                                         NDArray[np.bool_]]]:
+    """Segments grouped by their sub-team (the robots that can sense or occupy them).
+
+    Yields ``(columns, chain, ppd, unoccupied)`` per group: the sub-team's chain from its part
+    of ``flat`` and :func:`_chain_ppd` of the columns on it; ``chain`` is None (and the arrays
+    empty) for segments nobody senses or enters. ``what`` names the computation in the size
+    refusal.
+    """
     sensers = _sensers(robots)
     occupiers = _occupiers(model)
     keys = [tuple(sorted(set(s) | set(o))) for s, o in zip(sensers, occupiers, strict=True)]
-    out = np.zeros(model.num_segments)
     for team, columns in _groups(keys).items():
-        if not team:  # nobody senses or enters these segments
+        if not team:
+            yield columns, None, np.zeros((0, 0)), np.zeros((0, 0), dtype=bool)
             continue
         sub = [robots[r] for r in team]
         _check_joint_size([robot.n for robot in sub], _outcome_count(len(sub), model.coupling),
-                          len(columns), f"the average ppd of segments {columns.tolist()}")
+                          len(columns), f"{what} of segments {columns.tolist()}")
         chain = _explore(sub, list(team), tuple(flat[r] for r in team), model.coupling)
-        ppd, _ = _chain_ppd(model, robots, chain, columns, sensers)
-        out[columns] = chain.frequencies() @ ppd
-    return out
+        ppd, unoccupied = _chain_ppd(model, robots, chain, columns, sensers)
+        yield columns, chain, ppd, unoccupied
 
 
 def _value_by_segments(model: FenceModel, robots: list[_Robot], objective: Objective,
                        flat: tuple[int, ...]) -> float:
     """``strong``, ``blind`` and (disjoint territories) ``weak``, sub-team by sub-team."""
-    sensers = _sensers(robots)
-    occupiers = _occupiers(model)
-    keys = [tuple(sorted(set(s) | set(o))) for s, o in zip(sensers, occupiers, strict=True)]
     best = math.inf
     weak_sum = 0.0
-    for team, columns in _groups(keys).items():
-        if not team:  # nobody senses or enters these segments: ppd 0, never occupied
+    for _, chain, ppd, unoccupied in _sub_team_chains(model, robots, flat,
+                                                      f"the {objective} value"):
+        if chain is None:  # nobody senses or enters these segments: ppd 0, never occupied
             best = min(best, 0.0)
             continue
-        sub = [robots[r] for r in team]
-        _check_joint_size([robot.n for robot in sub], _outcome_count(len(sub), model.coupling),
-                          len(columns), f"the {objective} value of segments {columns.tolist()}")
-        chain = _explore(sub, list(team), tuple(flat[r] for r in team), model.coupling)
-        ppd, unoccupied = _chain_ppd(model, robots, chain, columns, sensers)
         if objective == "strong":
             rec = chain.recurrent()
             values = np.where(unoccupied[rec], ppd[rec], np.inf)

@@ -336,7 +336,8 @@ class FullKnowledgeTimedIntruder(FullKnowledgeIntruder):
             raise ValueError(f"patience must be None or an integer >= 0, got {patience!r}")
         self.tolerance = float(tolerance)
         rows = np.asarray(start)
-        if rows.ndim == 1:
+        one_state = rows.ndim == 1
+        if one_state:
             rows = rows[None, :]
         if rows.ndim != 2 or rows.shape[1] != 3 or rows.shape[0] < 1 \
                 or not np.issubdtype(rows.dtype, np.integer):
@@ -345,7 +346,7 @@ class FullKnowledgeTimedIntruder(FullKnowledgeIntruder):
         self.start: tuple[int, int, int] = (int(rows[0, 0]), int(rows[0, 1]), int(rows[0, 2]))
         #: every robot's start (team models): one row per robot, or None for ``start`` each
         self.joint_start: tuple[tuple[int, int, int], ...] | None = (
-            None if np.asarray(start).ndim == 1
+            None if one_state
             else tuple((int(a), int(b), int(c)) for a, b, c in rows.tolist()))
         self.patience: int | None = None if patience is None else int(patience)
         #: whether the engine must call :meth:`watch` every step (finite patience)

@@ -74,3 +74,14 @@ def quick_optimizer(monkeypatch: pytest.MonkeyPatch) -> None:
 
     monkeypatch.setattr(analytic.optimize, "optimize_policy", quick_optimize_policy)
     monkeypatch.setattr(analytic_report, "optimize_policy", quick_optimize_policy)
+
+
+def process_gone(pid: int) -> bool:
+    """Whether process ``pid`` has exited (no ``/proc`` entry, or a zombie waiting to be reaped)."""
+    from pathlib import Path
+
+    try:
+        stat = Path(f"/proc/{pid}/stat").read_text()
+    except FileNotFoundError:
+        return True
+    return stat.rsplit(")", 1)[-1].split()[0] == "Z"

@@ -14,6 +14,7 @@ from typing import Any
 
 import numpy as np
 import pytest
+from conftest import process_gone
 
 from agents import evaluation as compute
 from agents.base import TablePolicy
@@ -343,19 +344,11 @@ def test_pool_workers_exit_when_their_parent_is_killed(tmp_path: Path) -> None:
         os.kill(parent.pid, signal.SIGKILL)
         parent.wait(timeout=30)
         deadline = time.monotonic() + 30
-        while time.monotonic() < deadline and not all(_gone(pid) for pid in workers):
+        while time.monotonic() < deadline and not all(process_gone(pid) for pid in workers):
             time.sleep(0.1)
-        assert all(_gone(pid) for pid in workers)
+        assert all(process_gone(pid) for pid in workers)
     finally:
         parent.kill()
-
-
-def _gone(pid: int) -> bool:
-    try:
-        stat = Path(f"/proc/{pid}/stat").read_text()
-    except FileNotFoundError:
-        return True
-    return stat.rsplit(")", 1)[-1].split()[0] == "Z"
 
 
 def test_agents_never_import_the_report_layer() -> None:

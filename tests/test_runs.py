@@ -23,6 +23,7 @@ from pathlib import Path
 from typing import Any
 
 import pytest
+from conftest import process_gone
 
 from agents.learned import LearnedPolicy, build_policy, load_policy, read_safetensors
 from agents.runs import (
@@ -357,14 +358,6 @@ def _children(pid: int) -> list[int]:
     return [int(word) for word in text.split()]
 
 
-def _exited(pid: int) -> bool:
-    try:
-        stat = Path(f"/proc/{pid}/stat").read_text()
-    except FileNotFoundError:
-        return True
-    return stat.rsplit(")", 1)[-1].split()[0] == "Z"
-
-
 @pytest.mark.skipif(not Path("/proc/self/task").is_dir(), reason="reads /proc")
 def test_ctrl_c_of_evaluate_ends_its_pool_at_once(run_dir: Path, tmp_path: Path) -> None:
     # Before: a SIGINT to `fence-patrol evaluate` (only the parent, as `kill -INT` sends it)
@@ -396,9 +389,9 @@ def test_ctrl_c_of_evaluate_ends_its_pool_at_once(run_dir: Path, tmp_path: Path)
         _, err = child.communicate(timeout=60)
         stopped = time.monotonic() - sent
         deadline = time.monotonic() + 10
-        while not all(_exited(pid) for pid in workers) and time.monotonic() < deadline:
+        while not all(process_gone(pid) for pid in workers) and time.monotonic() < deadline:
             time.sleep(0.1)
-        assert all(_exited(pid) for pid in workers), "pool workers outlived the command"
+        assert all(process_gone(pid) for pid in workers), "pool workers outlived the command"
     finally:
         if child.poll() is None:
             child.kill()
