@@ -180,10 +180,11 @@ def main(argv: Sequence[str] | None = None) -> int:
     except ValueError as err:
         _print_error(PROG, str(err))
         return 2
-    except KeyboardInterrupt:
+    except KeyboardInterrupt as err:
         # Ctrl-C: one line, the shell's status for SIGINT, no traceback (the long kernels
-        # check for it between chunks of ~20 ms, so it arrives within a second)
-        _print_error(PROG, "interrupted (Ctrl-C); nothing half-written was left")
+        # check for it between chunks of ~20 ms, so it arrives within a second); a sweep's
+        # interrupt says how to continue
+        _print_error(PROG, f"interrupted (Ctrl-C); {str(err) or 'nothing half-written was left'}")
         return 130
     except BrokenPipeError:
         # The reader of stdout went away (``| head``): stop quietly, as other CLI tools do.

@@ -1,5 +1,6 @@
-"""Sweeps on Ray Tune: trial planning, one trial without Ray, a tiny local sweep (2 CPUs), and
-(slow) a two-node cluster and an interrupted sweep resumed.
+"""Sweeps on Ray Tune: trial planning, one trial without Ray, a tiny local sweep (2 CPUs), Ctrl-C
+during Ray's start, and (slow) a two-node cluster, a killed sweep resumed and Ctrl-C of running
+trials with the same command resuming.
 
 Every test that starts Ray points HOME at an empty folder and checks it is still empty at the
 end: nothing of Ray, Tune or the trainer may be written under the home folder.
@@ -10,15 +11,18 @@ from __future__ import annotations
 import contextlib
 import json
 import os
+import re
 import shutil
+import signal
 import subprocess
 import sys
 import tempfile
 import time
-from collections.abc import Iterator
+from collections.abc import Callable, Iterable, Iterator
 from pathlib import Path
 
 import pytest
+from conftest import process_gone
 
 from analytic.errors import ParameterError
 from fence_patrol.experiments import scenarios as sc
@@ -96,6 +100,37 @@ def test_report_of_a_sweep_with_unfinished_tasks(tmp_path: Path) -> None:
     written = {path.name for path in report_sweep.write_report(tmp_path, summary)}
     assert {"report.md", "sweep_shares.png", "sweep_curves.png"} <= written
     assert "| default | random | 0/1 |" in (tmp_path / "report.md").read_text()
+
+
+
+def test_report_of_a_sweep_without_a_finished_run_warns_nothing(tmp_path: Path) -> None:
+    # Ctrl-C before the first trial finished: the report once printed matplotlib's "No artists
+    # with labels found to put in legend" to stderr after the one-line interrupt message.
+    import warnings
+
+    settings = sweep.SweepSettings(out=str(tmp_path), total_timesteps=2000, trainer="toy")
+    summary = sweep.build_summary(tmp_path, [sweep.TrialSpec("d4", "random", 0)], settings)
+    with warnings.catch_warnings():
+        warnings.simplefilter("error")
+        written = {path.name for path in report_sweep.write_report(tmp_path, summary)}
+    assert {"report.md", "sweep_profiles.png"} <= written
+
+
+def _finished_trials(out: Path) -> dict[str, int]:
+    """``{trial folder: mtime of its trial.json}`` of the sweep's finished trials."""
+    return {p.parent.name: p.stat().st_mtime_ns for p in out.glob("runs/*/trial.json")}
+
+
+def _check_resumed(out: Path, second: subprocess.CompletedProcess[str], total: int,
+                   done_first: dict[str, int], home: Path) -> None:
+    """The re-run of an interrupted sweep finished every trial, ran none of ``done_first``
+    again, and wrote nothing under the home folder."""
+    assert second.returncode == 0, second.stderr
+    summary = _check_summary(out, total)
+    assert sum(r["status"] == "finished" for r in summary["runs"]) == total
+    for name, stamp in done_first.items():  # finished trials were not run again
+        assert (out / "runs" / name / "trial.json").stat().st_mtime_ns == stamp
+    assert _home_files(home) == []
 
 
 def _check_summary(out: Path, expected_runs: int) -> dict:
@@ -195,15 +230,10 @@ def test_an_interrupted_sweep_resumes(tmp_path: Path, empty_home: Path) -> None:
         killed = json.loads((out / "sweep.json").read_text())["ray"]["temp_dir"]
         if not Path(killed).is_relative_to(out):
             shutil.rmtree(killed, ignore_errors=True)
-    done_first = {p.parent.name: p.stat().st_mtime_ns for p in out.glob("runs/*/trial.json")}
+    done_first = _finished_trials(out)
     assert 1 <= len(done_first) < 4
     second = subprocess.run(cmd, env=env, capture_output=True, text=True, timeout=300)
-    assert second.returncode == 0, second.stderr
-    summary = _check_summary(out, 4)
-    assert sum(r["status"] == "finished" for r in summary["runs"]) == 4
-    for name, stamp in done_first.items():  # finished trials were not run again
-        assert (out / "runs" / name / "trial.json").stat().st_mtime_ns == stamp
-    assert _home_files(empty_home) == []
+    _check_resumed(out, second, 4, done_first, empty_home)
 
 
 @pytest.mark.parametrize("fails", [False, True])
@@ -265,3 +295,165 @@ def test_a_coupled_trial_and_its_value_of_coordination(tmp_path: Path) -> None:
     report_sweep.write_report(tmp_path, summary)
     assert "## The value of coordination (coupled scenarios)" in \
         (tmp_path / "report.md").read_text()
+
+
+# ----------------------------------------------------------------------------- Ctrl-C (issue 22)
+# The child restores Python's SIGINT handler: a shell's background job, and so possibly the
+# test runner's worker, starts with SIGINT ignored, which the child would inherit.
+_CLI_CHILD = ("import signal, sys\n"
+              "signal.signal(signal.SIGINT, signal.default_int_handler)\n"
+              "from fence_patrol import cli\n"
+              "sys.exit(cli.main(sys.argv[1:]))\n")
+# what Ray prints once at every start of a local Ray (not about the interrupt)
+_RAY_TOKEN_NOTICE = "Token authentication is enabled for this Ray cluster"
+
+
+def _processes() -> dict[int, tuple[int, int, str]]:
+    """Every live process: pid -> (parent pid, session id, command line)."""
+    table: dict[int, tuple[int, int, str]] = {}
+    for entry in Path("/proc").iterdir():
+        if not entry.name.isdigit():
+            continue
+        try:
+            fields = (entry / "stat").read_text().rsplit(")", 1)[1].split()
+            command = (entry / "cmdline").read_bytes().replace(b"\0", b" ").decode(errors="replace")
+        except OSError:
+            continue
+        if fields[0] != "Z":
+            table[int(entry.name)] = (int(fields[1]), int(fields[3]), command)
+    return table
+
+
+def _family(pid: int) -> dict[int, str]:
+    """The live processes of ``pid``'s session and its descendants (pid -> command line)."""
+    table = _processes()
+    found = {p: row[2] for p, row in table.items() if row[1] == pid}
+    grew = True
+    while grew:
+        grew = False
+        for p, row in table.items():
+            if p not in found and row[0] in found:
+                found[p] = row[2]
+                grew = True
+    return found
+
+
+def _sweep_child(argv: list[str]) -> subprocess.Popen[str]:
+    return subprocess.Popen([sys.executable, "-c", _CLI_CHILD, *argv], text=True,
+                            env={**os.environ, "PYTHONPATH": str(ROOT)},
+                            stdout=subprocess.PIPE, stderr=subprocess.PIPE,
+                            start_new_session=True)
+
+
+def _interrupt(child: subprocess.Popen[str], ready: Callable[[dict[int, str]], bool],
+               deadline: float) -> tuple[dict[int, str], str, float]:
+    """Wait until ``ready(family)``, SIGINT the child's process group (a terminal's Ctrl-C);
+    return the processes seen before the signal, the child's stderr and the seconds to exit."""
+    seen: dict[int, str] = {}
+    while True:
+        family = _family(child.pid)
+        seen.update(family)
+        if ready(family):
+            break
+        assert child.poll() is None, child.communicate()[1]
+        assert time.monotonic() < deadline, "not ready in time"
+        time.sleep(0.02)
+    sent = time.monotonic()
+    os.killpg(child.pid, signal.SIGINT)
+    _, err = child.communicate(timeout=120)
+    return seen, err, time.monotonic() - sent
+
+
+def _assert_one_line_and_gone(child: subprocess.Popen[str], err: str,
+                              seen: dict[int, str]) -> None:
+    assert child.returncode == 130, err
+    lines = [line for line in err.splitlines() if line.strip()]
+    assert [line for line in lines if _RAY_TOKEN_NOTICE not in line] == [lines[-1]], err
+    assert lines[-1].startswith("fence-patrol: error: interrupted (Ctrl-C)"), err
+    assert "Traceback" not in err
+    deadline = time.monotonic() + 5
+    while time.monotonic() < deadline and (_family(child.pid)
+                                           or not all(process_gone(p) for p in seen)):
+        time.sleep(0.2)
+    left = {p: c for p, c in seen.items() if not process_gone(p)} | _family(child.pid)
+    assert not left, f"processes outlived the sweep: {left}"
+
+
+def _ray_temp_dirs(commands: Iterable[str]) -> set[Path]:
+    """The /tmp/fpray-* folders that the Ray processes' command lines name."""
+    return {Path(m) for c in commands for m in re.findall(r"/tmp/fpray-[A-Za-z0-9_]+", c)}
+
+
+def _clean_up(child: subprocess.Popen[str], seen: dict[int, str]) -> None:
+    """Whatever a failing sweep left: its processes (by pid) and its Ray temp folder."""
+    if child.poll() is None:
+        os.killpg(child.pid, signal.SIGKILL)
+        child.wait()
+    for pid in seen:
+        if not process_gone(pid):
+            with contextlib.suppress(OSError):
+                os.kill(pid, signal.SIGKILL)
+    for folder in _ray_temp_dirs(seen.values()):
+        shutil.rmtree(folder, ignore_errors=True)
+
+
+@pytest.mark.skipif(sys.platform == "win32", reason="SIGINT to a child needs POSIX")
+def test_ctrl_c_during_ray_init_is_one_line_and_leaves_no_process(tmp_path: Path,
+                                                                  empty_home: Path) -> None:
+    """Ctrl-C once the raylet runs, inside ``ray.init``: before, status 130 but Ray's dashboard
+    and runtime-env agents kept running, and the /tmp/fpray-* folder was left."""
+    out = tmp_path / "sw"
+    child = _sweep_child(["sweep", "--scenarios", "d4", "--seeds", "0", "--trainer", "toy",
+                          "--num-cpus", "1", "--out", str(out), "--no-progress"])
+    seen: dict[int, str] = {}
+    try:
+        seen, err, _ = _interrupt(
+            child, lambda family: any("/raylet" in c.split(" ", 1)[0] for c in family.values()),
+            time.monotonic() + 60)
+        _assert_one_line_and_gone(child, err, seen)
+        manifest = json.loads((out / "sweep.json").read_text())
+        assert manifest["ray"] is None and manifest["experiments"] == {}  # inside ray.init
+        temp_dirs = _ray_temp_dirs(seen.values())
+        assert temp_dirs and not any(folder.exists() for folder in temp_dirs)
+        assert not list(out.glob("runs/*"))
+    finally:
+        _clean_up(child, seen)
+    assert _home_files(empty_home) == []
+
+
+@pytest.mark.slow
+@pytest.mark.skipif(sys.platform == "win32", reason="SIGINT to a child needs POSIX")
+def test_ctrl_c_of_a_running_sweep_is_one_line_and_the_same_command_resumes(
+        tmp_path: Path, empty_home: Path) -> None:
+    """Ctrl-C once a trial finished and the next runs: before, Tune's warnings and status 1."""
+    out = tmp_path / "sw"
+    argv = ["sweep", "--scenarios", "d4", "--intruders", "random", "--seeds", "0,1,2",
+            "--total-timesteps", "2000", "--trainer", "toy", "--train-option", "sleep=1.0",
+            "--num-cpus", "1", "--out", str(out), "--no-progress"]
+
+    def a_trial_done_and_one_running(family: dict[int, str]) -> bool:
+        started = {p.parent for p in out.glob("runs/*/config.json")}
+        done = {p.parent for p in out.glob("runs/*/trial.json")}
+        return bool(done) and bool(started - done)
+
+    child = _sweep_child(argv)
+    seen: dict[int, str] = {}
+    try:
+        seen, err, elapsed = _interrupt(child, a_trial_done_and_one_running,
+                                        time.monotonic() + 120)
+        _assert_one_line_and_gone(child, err, seen)
+        assert "continue" in err  # the line says how to go on
+        temp_dirs = _ray_temp_dirs(seen.values())
+        assert temp_dirs and not any(folder.exists() for folder in temp_dirs)
+    finally:
+        _clean_up(child, seen)
+    print(f"exit {elapsed:.1f} s after SIGINT")
+    done_first = _finished_trials(out)
+    assert 1 <= len(done_first) < 3
+    from ray import tune
+
+    assert tune.Tuner.can_restore(str(out / "ray_results" / "sweep"))  # Tune's state saved
+    second = subprocess.run([sys.executable, "-m", "fence_patrol.cli", *argv], text=True,
+                            env={**os.environ, "PYTHONPATH": str(ROOT)}, capture_output=True,
+                            timeout=300)
+    _check_resumed(out, second, 3, done_first, empty_home)

@@ -27,6 +27,12 @@ again, a trial stopped half-way resumes from its run folder's checkpoint, and wh
 experiment in ``out`` holds exactly the remaining trials it is continued with
 ``Tuner.restore`` (else a new experiment ``sweep-N`` runs only the remaining ones).
 
+Ctrl-C (SIGINT) keeps Tune's graceful stop (trials stopped, experiment state saved), then Ray
+is shut down, the summary and report of the finished trials are written and
+:class:`SweepInterrupted` (a ``KeyboardInterrupt``) is raised; Tune's warnings about the stop
+are not printed. A SIGINT during Ray's start or shutdown takes effect when that returns, so
+that no Ray process is left running.
+
 Nothing goes to the home folder: Tune's storage is ``out/ray_results`` (not ``~/ray_results``)
 and ``RAY_TMPDIR`` points inside ``out`` for the local Ray.
 """
@@ -40,8 +46,10 @@ import math
 import os
 import re
 import shutil
+import signal
 import sys
 import tempfile
+import threading
 import time
 from collections.abc import Callable, Iterator, Sequence
 from dataclasses import asdict, dataclass, field
@@ -63,6 +71,7 @@ from fence_patrol.reports.common import SCHEMA_VERSIONS
 
 __all__ = [
     "SUMMARY_SCHEMA_VERSION",
+    "SweepInterrupted",
     "SweepSettings",
     "TrialRequest",
     "TrialSpec",
@@ -472,21 +481,50 @@ _RAY_ENV = ("RAY_TMPDIR", "RAY_USAGE_STATS_ENABLED", "RAY_AUTH_MODE", "RAY_AUTH_
 LOCAL_START_TRIES = 3
 
 
+@contextlib.contextmanager
+def _sigint_held() -> Iterator[threading.Event]:
+    """Hold SIGINT back until the block ends, then raise KeyboardInterrupt.
+
+    For Ray's start and shutdown: a KeyboardInterrupt inside ``ray.init`` left the raylet's
+    dashboard and runtime-env agents running. Only Python's default handler is replaced (in
+    the main thread); an ignored SIGINT or a caller's own handler is left alone.
+    """
+    pending = threading.Event()
+    previous = signal.getsignal(signal.SIGINT)
+    if previous is not signal.default_int_handler \
+            or threading.current_thread() is not threading.main_thread():
+        yield pending
+        return
+    signal.signal(signal.SIGINT, lambda signum, frame: pending.set())
+    try:
+        yield pending
+    except Exception as err:
+        if pending.is_set():
+            raise KeyboardInterrupt from err
+        raise
+    finally:
+        signal.signal(signal.SIGINT, previous)
+    if pending.is_set():
+        raise KeyboardInterrupt
+
+
 def _init_local(num_cpus: int | None, temp_dir: Path) -> None:
     import ray
 
-    for attempt in range(1, LOCAL_START_TRIES + 1):
-        try:
-            ray.init(num_cpus=num_cpus, include_dashboard=False, _temp_dir=str(temp_dir),
-                     log_to_driver=False, logging_level=logging.WARNING)
-            return
-        except Exception as err:  # Ray raises a bare Exception for a late raylet
-            if "timed out during startup" not in str(err) or attempt == LOCAL_START_TRIES:
-                raise
-            if ray.is_initialized():
-                ray.shutdown()
-            print(f"sweep: Ray did not start in time (try {attempt} of {LOCAL_START_TRIES}), "
-                  f"trying again", file=sys.stderr, flush=True)
+    with _sigint_held() as interrupted:
+        for attempt in range(1, LOCAL_START_TRIES + 1):
+            try:
+                ray.init(num_cpus=num_cpus, include_dashboard=False, _temp_dir=str(temp_dir),
+                         log_to_driver=False, logging_level=logging.WARNING)
+                return
+            except Exception as err:  # Ray raises a bare Exception for a late raylet
+                if "timed out during startup" not in str(err) or attempt == LOCAL_START_TRIES \
+                        or interrupted.is_set():
+                    raise
+                if ray.is_initialized():
+                    ray.shutdown()
+                print(f"sweep: Ray did not start in time (try {attempt} of "
+                      f"{LOCAL_START_TRIES}), trying again", file=sys.stderr, flush=True)
 
 
 @contextlib.contextmanager
@@ -498,7 +536,9 @@ def ray_session(out: Path, address: str | None = None, num_cpus: int | None = No
     ``RAY_TMPDIR``) and its authentication token (``RAY_AUTH_TOKEN_PATH``; by default Ray
     2.60 creates ``~/.ray/auth_token``). Yields ``{"address", "temp_dir", "local"}``. A
     ``/tmp/fpray-*`` folder made because ``out/ray`` is too long (:func:`_local_temp_dir`) is
-    removed at the end, unless the session ended with an exception (its logs are kept then).
+    removed at the end, unless the session ended with an exception other than
+    KeyboardInterrupt (its logs are kept then). SIGINT during Ray's start and shutdown is held
+    back until they return (:func:`_sigint_held`).
     """
     import ray
 
@@ -527,14 +567,18 @@ def ray_session(out: Path, address: str | None = None, num_cpus: int | None = No
                 raise ParameterError("num_cpus", "num_cpus is for a local Ray; a cluster "
                                      "has the CPUs its nodes were started with")
             info["temp_dir"] = None
-            ray.init(address=address, log_to_driver=False, logging_level=logging.WARNING)
+            with _sigint_held():
+                ray.init(address=address, log_to_driver=False, logging_level=logging.WARNING)
         yield info
+    except KeyboardInterrupt:
+        raise  # not a failure: a folder this session made goes as well
     except BaseException:
         failed = True
         raise
     finally:
-        if ray.is_initialized():
-            ray.shutdown()
+        with _sigint_held():
+            if ray.is_initialized():
+                ray.shutdown()
         if made is not None and not failed:
             shutil.rmtree(made, ignore_errors=True)
         for key, value in saved.items():
@@ -569,6 +613,10 @@ def _experiment(out: Path, remaining: list[TrialSpec]) -> tuple[str, bool]:
         index += 1
     return ("sweep" if index == 1 and not (results / "sweep").exists() else f"sweep-{index}",
             False)
+
+
+class SweepInterrupted(KeyboardInterrupt):
+    """Ctrl-C stopped the sweep; what it finished is kept and the same call continues it."""
 
 
 def run_sweep(scenarios: Sequence[Scenario | CoupledScenario], intruders: Sequence[str] | None,
@@ -607,6 +655,12 @@ def run_sweep(scenarios: Sequence[Scenario | CoupledScenario], intruders: Sequen
     -------
     dict
         The summary (:func:`build_summary`), also written to ``out/summary.json``.
+
+    Raises
+    ------
+    SweepInterrupted
+        On Ctrl-C (SIGINT), after Tune saved its state, Ray was shut down and the summary and
+        report of the finished trials were written (none when Ray was still starting).
     """
     if total_timesteps is not None and (int(total_timesteps) != total_timesteps
                                         or total_timesteps < 1):
@@ -634,17 +688,22 @@ def run_sweep(scenarios: Sequence[Scenario | CoupledScenario], intruders: Sequen
                  if finished_result(out_dir / "runs" / t.name, settings) is None]
     wall = 0.0
     errors: dict[str, str] = {}
+    interrupted = False
     if remaining:
         start = time.perf_counter()
-        with ray_session(out_dir, address, num_cpus) as info:
-            name, restore = _experiment(out_dir, remaining)
-            experiments = dict(manifest.get("experiments", {}))
-            experiments[name] = [t.name for t in remaining]
-            manifest = {"schema_version": 1, "settings": settings.to_json(),
-                        "trials": [t.to_config() for t in trials],
-                        "experiments": experiments, "ray": info}
-            write_json_atomic(out_dir / MANIFEST, manifest)
-            errors = _fit(out_dir, name, restore, remaining, settings, progress)
+        try:
+            with ray_session(out_dir, address, num_cpus) as info:
+                name, restore = _experiment(out_dir, remaining)
+                experiments = dict(manifest.get("experiments", {}))
+                experiments[name] = [t.name for t in remaining]
+                manifest = {"schema_version": 1, "settings": settings.to_json(),
+                            "trials": [t.to_config() for t in trials],
+                            "experiments": experiments, "ray": info}
+                write_json_atomic(out_dir / MANIFEST, manifest)
+                errors, interrupted = _fit(out_dir, name, restore, remaining, settings,
+                                           progress)
+        except KeyboardInterrupt:  # before Tune ran (Ray's start) or a second Ctrl-C
+            raise _interrupted(out_dir, trials, settings) from None
         wall = time.perf_counter() - start
     summary = build_summary(out_dir, trials, settings, errors=errors, wall_seconds=wall)
     write_json_atomic(out_dir / "summary.json", summary, allow_nan=False)
@@ -652,12 +711,22 @@ def run_sweep(scenarios: Sequence[Scenario | CoupledScenario], intruders: Sequen
         from fence_patrol.reports.sweep import write_report
 
         write_report(out_dir, summary)
+    if interrupted:
+        raise _interrupted(out_dir, trials, settings)
     return summary
 
 
+def _interrupted(out: Path, trials: Sequence[TrialSpec], settings: SweepSettings
+                 ) -> SweepInterrupted:
+    done = sum(finished_result(out / "runs" / t.name, settings) is not None for t in trials)
+    return SweepInterrupted(f"{done} of {len(trials)} trials finished; the same command "
+                            f"continues the sweep in {out}")
+
+
 def _fit(out: Path, name: str, restore: bool, remaining: list[TrialSpec],
-         settings: SweepSettings, progress: bool) -> dict[str, str]:
-    """Run the Tune experiment; return ``{trial name: error}`` of the failed trials."""
+         settings: SweepSettings, progress: bool) -> tuple[dict[str, str], bool]:
+    """Run the Tune experiment; return ``{trial name: error}`` of the failed trials and
+    whether Ctrl-C stopped it."""
     from ray import tune
 
     trainable = tune.with_resources(
@@ -677,14 +746,76 @@ def _fit(out: Path, name: str, restore: bool, remaining: list[TrialSpec],
             run_config=tune.RunConfig(name=name, storage_path=str(results_dir), verbose=0,
                                       callbacks=callbacks,
                                       failure_config=tune.FailureConfig(max_failures=0)))
-    grid = tuner.fit()
+    with _tune_sigint() as interrupted:
+        grid = tuner.fit()
     errors: dict[str, str] = {}
     for index in range(len(grid)):
         result = grid[index]
         if result.error is not None:
             spec = TrialSpec.from_config((result.config or {})["trial"])
             errors[spec.name] = f"{type(result.error).__name__}: {result.error}"
-    return errors
+    return errors, interrupted.is_set()
+
+
+class _QuietAfter(logging.Filter):
+    """Drops Ray Tune's and Ray Train's warnings and errors once ``event`` is set."""
+
+    def __init__(self, event: threading.Event) -> None:
+        super().__init__()
+        self.event = event
+
+    def filter(self, record: logging.LogRecord) -> bool:
+        return not (self.event.is_set() and record.levelno < logging.CRITICAL
+                    and record.name.startswith(("ray.tune.", "ray.train.")))
+
+
+@contextlib.contextmanager
+def _tune_sigint() -> Iterator[threading.Event]:
+    """Ctrl-C during ``Tuner.fit``: Tune's graceful stop, remembered in the event yielded.
+
+    Tune's own SIGINT handler is turned off (``TUNE_DISABLE_SIGINT_HANDLER``, read when
+    ``fit`` starts); ours sets the event and calls the handler Tune always installs for
+    SIGUSR1, which stops the trials and saves the experiment state as its SIGINT handler does.
+    A SIGINT before Tune's loop, or a second one, raises KeyboardInterrupt at once. Tune's
+    warnings about the stop (several lines) are dropped from Ray's log handlers.
+    """
+    interrupted = threading.Event()
+    if not hasattr(signal, "SIGUSR1") \
+            or threading.current_thread() is not threading.main_thread() \
+            or signal.getsignal(signal.SIGINT) is not signal.default_int_handler:
+        yield interrupted  # Tune's own handling (it installs no handler off the main thread)
+        return
+    usr1_before = signal.getsignal(signal.SIGUSR1)
+
+    def on_sigint(signum: int, frame: Any) -> None:
+        tune_stop = signal.getsignal(signal.SIGUSR1)
+        first = not interrupted.is_set()
+        interrupted.set()
+        if first and callable(tune_stop) and tune_stop is not usr1_before:
+            tune_stop(signum, frame)
+        else:
+            raise KeyboardInterrupt
+
+    quiet = _QuietAfter(interrupted)
+    handlers = [h for n in ("ray", "ray.tune", "ray.train", "")
+                for h in logging.getLogger(n).handlers]
+    saved = os.environ.get("TUNE_DISABLE_SIGINT_HANDLER")
+    os.environ["TUNE_DISABLE_SIGINT_HANDLER"] = "1"
+    signal.signal(signal.SIGINT, on_sigint)
+    for handler in handlers:
+        handler.addFilter(quiet)
+    try:
+        yield interrupted
+    finally:
+        signal.signal(signal.SIGINT, signal.default_int_handler)
+        if usr1_before is not None:
+            signal.signal(signal.SIGUSR1, usr1_before)
+        for handler in handlers:
+            handler.removeFilter(quiet)
+        if saved is None:
+            os.environ.pop("TUNE_DISABLE_SIGINT_HANDLER", None)
+        else:
+            os.environ["TUNE_DISABLE_SIGINT_HANDLER"] = saved
 
 
 def _dirname(trial: Any) -> str:

@@ -110,7 +110,8 @@ def _profiles_figure(summary: dict[str, Any]) -> bytes:
     ax.set_ylabel("fraction of runs with share >= x")
     ax.set_title("Performance profiles")
     ax.set_ylim(-0.02, 1.02)
-    ax.legend(fontsize=7)
+    if summary["overall"]:  # none before a run finished (an interrupted sweep's report)
+        ax.legend(fontsize=7)
     return png_bytes(fig)
 
 
