@@ -9,6 +9,7 @@ table, by solving the stopping problem "wait, or attack segment g at joint state
 
 from __future__ import annotations
 
+from pathlib import Path
 from typing import Any
 
 import numpy as np
@@ -213,6 +214,19 @@ def test_a_short_maskable_run_beats_the_uniform_attacker_exactly() -> None:
     best = 1.0 - strong_value(TINY.section, TABLE)
     # exact values (no sampling): the learned greedy attacker beats the uniform one
     assert uniform < learned <= best + 1e-9, (uniform, learned, best)
+
+
+def test_maskable_ppo_writes_nothing_to_the_temp_folder(
+        tmp_path: Path, monkeypatch: pytest.MonkeyPatch) -> None:
+    """SB3 without a logger of its own makes an empty ``SB3-<date>`` folder in the temp folder
+    on every learn(): the attacker's trainer gives it one that writes nowhere."""
+    _sb3()
+    import tempfile
+
+    monkeypatch.setattr(tempfile, "tempdir", str(tmp_path))
+    train_attacker(TINY, TABLE, "full", AttackerConfig(updates=1, seed=0,
+                                                       trainer="maskable_ppo", **FAST))
+    assert list(tmp_path.iterdir()) == []
 
 
 def test_unknown_trainer_is_a_parameter_error() -> None:

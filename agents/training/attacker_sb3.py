@@ -30,6 +30,7 @@ from numpy.typing import NDArray
 from sb3_contrib import MaskablePPO
 from sb3_contrib.common.maskable.policies import MaskableActorCriticPolicy
 from stable_baselines3.common.callbacks import BaseCallback
+from stable_baselines3.common.logger import Logger
 from stable_baselines3.common.vec_env import VecEnv
 from stable_baselines3.common.vec_env.base_vec_env import VecEnvIndices, VecEnvStepReturn
 from torch import nn
@@ -242,6 +243,8 @@ def make_maskable_ppo(model: FenceModel, policy: FloatArray, view: str, cfg: Any
         gae_lambda=cfg.gae_lambda, clip_range=cfg.clip, ent_coef=cfg.entropy_start,
         vf_coef=cfg.value_coef, max_grad_norm=0.5, normalize_advantage=True,
         policy_kwargs={"make_net": make_net}, seed=cfg.seed, device="cpu", verbose=0)
+    # without a logger of its own SB3 makes an empty folder /tmp/SB3-<date> on every learn()
+    algo.set_logger(Logger(folder=None, output_formats=[]))
     return algo, venv
 
 
