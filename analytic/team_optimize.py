@@ -70,6 +70,7 @@ __all__ = [
     "brute_force_grid",
     "embed_policies",
     "joint_chain_value",
+    "joint_policy_ppd",
     "joint_policy_value",
     "joint_states",
     "optimize_joint_policy",
@@ -963,8 +964,37 @@ def joint_policy_value(model: FenceModel, joint_policy: JointPolicyResult | Floa
     ``joint_policy``: a :class:`JointPolicyResult` or an array (n, k) over the joint states of
     :func:`joint_states` for the same start; draws are independent given the joint state.
     """
-    layout = team_layout(model)
     objective = check_objective(objective)
+    joint, prob = _joint_policy_chain(model, joint_policy, start)
+    return _objective_value(joint, prob, objective)
+
+
+def joint_policy_ppd(model: FenceModel, joint_policy: JointPolicyResult | FloatArray,
+                     start: object = None) -> FloatArray:
+    """Exact ppd of every segment in every joint state under a joint policy.
+
+    What a full-knowledge intruder facing a joint policy reads: row i is the probability that
+    an intrusion starting at joint state i in each segment is detected (occupied segments
+    included; the intruder does not choose them). Draws are independent given the joint state,
+    as in :func:`joint_policy_value`.
+
+    Parameters
+    ----------
+    joint_policy : JointPolicyResult or ndarray, shape (n, k)
+        Over the joint states of :func:`joint_states` for the same start.
+
+    Returns
+    -------
+    ndarray, float64, shape (n, N)
+    """
+    joint, prob = _joint_policy_chain(model, joint_policy, start)
+    return _ppd(joint, prob)
+
+
+def _joint_policy_chain(model: FenceModel, joint_policy: JointPolicyResult | FloatArray,
+                        start: object) -> tuple[_Joint, FloatArray]:
+    """The joint chain of a joint policy and its outcome probabilities (n, 2^k), checked."""
+    layout = team_layout(model)
     joint = _joint(layout, _check_start(layout, start))
     table = joint_policy.straight if isinstance(joint_policy, JointPolicyResult) else \
         np.asarray(joint_policy, dtype=np.float64)
@@ -973,8 +1003,7 @@ def joint_policy_value(model: FenceModel, joint_policy: JointPolicyResult | Floa
                                              f"({joint.n}, {layout.num_robots}), got "
                                              f"{table.shape}")
     q = _joint_q(joint, table)
-    return _objective_value(joint, _outcome_probabilities(q, joint.in_g, "independent"),
-                            objective)
+    return joint, _outcome_probabilities(q, joint.in_g, "independent")
 
 
 def _joint_q(joint: _Joint, table: FloatArray) -> FloatArray:

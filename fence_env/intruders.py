@@ -236,6 +236,32 @@ class FullKnowledgeIntruder(_BoundIntruder):
         flat = _flat_states(np.asarray(states, dtype=np.int64), model.tau)
         return self._rows[flat].reshape(flat.shape[0], model.num_segments)
 
+    def set_team_values(self, states: IntArray, values: FloatArray) -> None:
+        """Give the team's ppd in some joint states instead of computing it from the bound
+        per-robot tables: for a joint policy (robots that see each other), whose ppd per joint
+        state (:func:`analytic.team_optimize.joint_policy_ppd`) no per-robot table describes.
+        Other joint states keep the per-robot computation; the next :meth:`bind` forgets them.
+
+        Parameters
+        ----------
+        states : ndarray, int, shape (n, k, 3)
+        values : ndarray, float64, shape (n, N)
+        """
+        model = self._require_model()
+        states = np.asarray(states, dtype=np.int64)
+        values = np.asarray(values, dtype=np.float64)
+        if not self.team:
+            raise ParameterError("states", "set_team_values is for territories or sensing "
+                                           "(team models)")
+        k, n_seg = model.num_robots, model.num_segments
+        if states.ndim != 3 or states.shape[1:] != (k, 3) \
+                or values.shape != (states.shape[0], n_seg):
+            raise ParameterError("values", f"states (n, {k}, 3) and values (n, {n_seg}) "
+                                           f"expected, got {states.shape} and {values.shape}")
+        for joint, row in zip(states.reshape(states.shape[0], -1).tolist(), values,
+                              strict=True):
+            self._team_cache[tuple(joint)] = row.copy()
+
     def _team_values(self, states: IntArray) -> FloatArray:
         """Team models: ``analytic.team_ppd`` of each joint state (cached), inf where occupied."""
         from analytic.team import team_ppd

@@ -104,9 +104,80 @@ def test_team_observations_carry_every_robot_and_the_index() -> None:
     np.testing.assert_array_equal(obs[0, :, block:], np.eye(3))
 
 
+def test_certain_head_reaches_exact_certainty_and_samples_as_its_table() -> None:
+    """The certain head: start at init_straight; tables reach exactly 0 and 1; the actor's
+    distribution (which PPO's loss scores) is the table (never the action of probability 0)."""
+    import torch
+    from tensordict import TensorDict
+
+    from agents.learned import certain_straight
+
+    args = MarlArgs(policy_head="certain", certainty=0.05, init_straight=0.9, **TINY_RUN)
+    observe = TeamObservations(SMALL, "own")
+    actor, _ = build_modules(args, SMALL, observe.size)
+    for table in read_tables(actor, observe):
+        np.testing.assert_allclose(table, 0.9, atol=1e-6)
+    generator = torch.Generator().manual_seed(4)  # a draw giving all three kinds of state
+    with torch.no_grad():  # push the network far from the start: some outputs saturate
+        for name, value in actor.named_parameters():
+            scale = 1.0 if name.endswith("bias") else 2.0
+            value.add_(scale * torch.randn(value.shape, generator=generator))
+    tables = np.concatenate([t.ravel() for t in read_tables(actor, observe)])
+    assert (tables == 0.0).any() and (tables == 1.0).any()
+    assert ((tables > 0.0) & (tables < 1.0)).any()
+    # the stretch of the softmax probability: the same network without the head
+    softmax_args = MarlArgs(policy_head="softmax", **TINY_RUN)
+    plain, _ = build_modules(softmax_args, SMALL, observe.size)
+    plain.module[0].module.load_state_dict(actor.module[0].module[0].state_dict())
+    for ours, theirs in zip(read_tables(actor, observe), read_tables(plain, observe),
+                            strict=True):
+        np.testing.assert_allclose(ours, certain_straight(theirs, 0.05), atol=1e-6)
+    joint = np.array([[s, s, s] for s in range(8)])  # every free own state (width 1)
+    probs = straight_probabilities(actor, observe(joint))
+    obs = torch.as_tensor(observe(np.repeat(joint, 400, axis=0)))
+    from torchrl.envs.utils import ExplorationType, set_exploration_type
+
+    torch.manual_seed(0)
+    with set_exploration_type(ExplorationType.RANDOM):  # the distribution PPO's loss scores
+        td = actor(TensorDict({("robot", "observation"): obs}, batch_size=[obs.shape[0]]))
+    straight = (td["robot", "action"] == 0).numpy().reshape(8, 400, 3).mean(axis=1)
+    assert np.all(straight[probs == 1.0] == 1.0) and np.all(straight[probs == 0.0] == 0.0)
+    # elsewhere the frequency is the table's probability (400 draws: 5 standard errors)
+    inner = (probs > 0) & (probs < 1)
+    se = np.sqrt(probs * (1 - probs) / 400)
+    assert np.all(np.abs(straight - probs)[inner] <= 5 * se[inner] + 1e-9)
+
+
+def test_certain_head_run_records_its_head_and_refuses_another_on_resume(
+        tmp_path: Path, capsys: pytest.CaptureFixture[str]) -> None:
+    flags = [*COUPLED, "--overlap", "1", "--algorithm", "mappo", "--policy-head", "certain",
+             "--certainty", "0.02", "--runs-dir", str(tmp_path), "--run-name", "cert",
+             "--total-timesteps", "128"]
+    assert patrol.main(flags) == 0
+    run_dir = tmp_path / "cert"
+    metrics = _metrics(run_dir)
+    assert metrics["config"]["policy_head"] == "certain"
+    actor, observe, model = load_actor(run_dir)
+    tables = read_tables(actor, observe)
+    # the stored tables are the certain head's, and their exact score is the stored one
+    for stored, table in zip(metrics["team_scores"]["tables"], tables, strict=True):
+        np.testing.assert_allclose(np.array(stored), table, atol=1e-6)
+    assert metrics["team_scores"]["exact"] == pytest.approx(team_scores(model, tables),
+                                                            abs=1e-6)
+    from agents.training.marl import _load_checkpoint
+
+    args = patrol.parse_args([*flags[:-2], "--total-timesteps", "256"])
+    args.policy_head, args.policy_sharing = "softmax", "shared"  # the run's, but the head
+    with pytest.raises(ParameterError, match="policy_head='certain'"):
+        _load_checkpoint(run_dir / MARL_CHECKPOINT, args)
+    assert patrol.main(["--resume", str(run_dir), "--total-timesteps", "256"]) == 0
+    assert _metrics(run_dir)["training"]["updates"] == 4
+
+
 @pytest.mark.parametrize(("field", "value"), [("algorithm", "qmix"), ("observe", "all"),
                                               ("policy_sharing", "some"), ("total_steps", 0),
-                                              ("init_straight", 1.0), ("gamma", 1.5)])
+                                              ("init_straight", 1.0), ("gamma", 1.5),
+                                              ("policy_head", "hard"), ("certainty", 0.5)])
 def test_bad_settings_name_the_setting(field: str, value: object) -> None:
     with pytest.raises(ParameterError, match=field):
         MarlArgs(**{field: value})  # type: ignore[arg-type]
@@ -204,6 +275,66 @@ def test_bad_team_flags_exit_2_naming_the_flag(flags: list[str], message: str,
     assert stop.value.code == 2
     err = capsys.readouterr().err
     assert message in err and err.count("\n") == 1
+
+
+@pytest.mark.parametrize(("flags", "sharing"), [
+    (["--coupling", "independent"], "per-robot"),
+    (["--coupling", "coordinated"], "shared"),
+    (["--coupling", "independent", "--observe", "team"], "shared"),
+    (["--coupling", "independent", "--policy-sharing", "shared"], "shared"),
+    (["--coupling", "coordinated", "--policy-sharing", "per-robot"], "per-robot"),
+])
+def test_policy_sharing_auto_is_resolved_and_recorded(flags: list[str], sharing: str) -> None:
+    """The default ``auto``: one actor per robot under independent draws (own observations)."""
+    args = patrol.parse_args([*COUPLED, "--overlap", "1", "--algorithm", "mappo", *flags])
+    assert args.policy_sharing in ("auto", sharing)
+    assert patrol.prepare(args).args.policy_sharing == sharing
+
+
+def test_team_observing_training_intruder_reads_the_joint_policys_exact_ppd() -> None:
+    """A joint policy's full-knowledge training intruder: the exact ppd of every joint state
+    (analytic.team_optimize.joint_policy_ppd), not the ppd of the mean per-robot tables."""
+    import torch
+
+    from agents.training.marl import _bind_intruder, _bind_policy, _JointStates, _mean_tables
+    from analytic.team_optimize import joint_policy_ppd
+    from fence_env.engine import FenceEngine
+
+    model = FenceModel(8, 2, 1, 4, 0.9, overlap=1)
+    observe = TeamObservations(model, "team")
+    actor, _ = build_modules(MarlArgs(observe="team", **TINY_RUN), model, observe.size)
+    generator = torch.Generator().manual_seed(2)
+    with torch.no_grad():  # a joint policy that depends on the other robot's state
+        for value in actor.parameters():
+            value.add_(torch.randn(value.shape, generator=generator))
+    joint = _JointStates.of(model)
+    engine = FenceEngine(model, num_envs=2, intruder="full_knowledge", reward_mode="team")
+    probs = read_joint_table(actor, observe, joint.flat)
+    _bind_policy(engine, _mean_tables(observe, joint.flat, probs))  # the mean tables only
+    triples = joint.triples
+    approximate = engine.intruder.fence_values(triples)
+    tables = _bind_intruder(engine, actor, observe, joint)
+    for told, mean in zip(tables, _mean_tables(observe, joint.flat, probs), strict=True):
+        np.testing.assert_array_equal(told, mean)
+    exact = joint_policy_ppd(model, probs)
+    occupied = np.isinf(approximate)
+    np.testing.assert_allclose(engine.intruder.fence_values(triples)[~occupied],
+                               exact[~occupied], rtol=0, atol=1e-12)
+    assert np.abs(approximate[~occupied] - exact[~occupied]).max() > 1e-3  # it matters
+    with pytest.raises(ParameterError, match="values"):
+        engine.intruder.set_team_values(triples, exact[:, :-1])
+
+
+def test_team_observing_runs_get_the_larger_default_budget() -> None:
+    from agents.training.marl import TEAM_OBSERVING_STEPS, marl_args
+
+    model = FenceModel(8, 2, 1, 4, 0.9, overlap=1)
+    base = ["--num-segments", "8", "--num-robots", "2", "--overlap", "1", "--algorithm", "mappo"]
+    assert marl_args(patrol.parse_args([*base, "--observe", "team"]), model).total_steps \
+        == TEAM_OBSERVING_STEPS
+    assert marl_args(patrol.parse_args(base), model).total_steps == patrol.DEFAULT_TOTAL_TIMESTEPS
+    given = patrol.parse_args([*base, "--observe", "team", "--total-timesteps", "5000"])
+    assert marl_args(given, model).total_steps == 5000
 
 
 def test_marl_trainer_meets_the_protocol() -> None:

@@ -102,6 +102,33 @@ def test_joint_policy_beats_the_per_robot_start_and_is_evaluated_exactly() -> No
         to.optimize_joint_policy(FenceModel(6, 3, 1, 3, 0.9), "strong")
 
 
+@pytest.mark.parametrize("tau", [1, 2])
+def test_joint_policy_ppd_is_analytic_teams_in_every_joint_state(tau: int) -> None:
+    """The ppd a full-knowledge intruder reads off a joint policy, on the reachable joint
+    chain, against analytic.team.joint_policy_ppd (the product space, tested against the
+    enumeration oracle) in every joint state."""
+    from analytic.team import joint_policy_ppd as product_space_ppd
+
+    model = FenceModel(**{**TINY, "tau": tau})
+    states = to.joint_states(model)
+    rng = np.random.default_rng(4)
+    table = rng.uniform(0.0, 1.0, size=(states.shape[0], 2))
+    table[rng.random(table.shape) < 0.2] = 1.0  # some certain choices too
+    table[rng.random(table.shape) < 0.1] = 0.0
+    ppd = to.joint_policy_ppd(model, table)
+    assert ppd.shape == (states.shape[0], model.num_segments)
+    m = max(tau, 1)
+    sizes = [2 * d * m for d in model.territory_lengths]
+    dense = np.ones((*sizes, 2))
+    flat = (states[:, :, 0] * 2 + states[:, :, 1]) * m + states[:, :, 2]
+    dense[tuple(flat.T)] = table
+    for i in range(states.shape[0]):
+        expected = product_space_ppd(model, dense, [tuple(row) for row in states[i]])
+        np.testing.assert_allclose(ppd[i], expected, rtol=0, atol=1e-12)
+    with pytest.raises(ParameterError, match="joint_policy"):
+        to.joint_policy_ppd(model, table[:-1])
+
+
 def test_gradients_are_exact() -> None:
     """The sparse forward/adjoint pairs against central finite differences."""
     import torch

@@ -65,6 +65,10 @@ class MarlArgs:
     hidden_size: int = 64
     num_layers: int = 2
     init_straight: float = 0.95
+    #: the actor's head: "softmax" (never exactly 0 or 1) or "certain" (the softmax
+    #: straight-probability stretched by agents.learned.certain_straight, reaching 0 and 1)
+    policy_head: str = "softmax"
+    certainty: float = 0.01
     #: advantages normalised per minibatch (as SB3's PPO does)
     normalize_advantage: bool = True
     #: the learning rate falls linearly to 0 over the run's iterations (as train.py's SB3 runs)
@@ -91,6 +95,9 @@ class MarlArgs:
             if not isinstance(value, int | float) or not low <= float(value) <= high \
                     or (name == "learning_rate" and value == 0):
                 raise ParameterError(name, f"{name} must be in [{low}, {high}], got {value!r}")
+        from agents.learned import check_policy_head
+
+        check_policy_head(self.policy_head, self.certainty)
         if not 0.0 < self.init_straight < 1.0:
             raise ParameterError("init_straight", f"init_straight must be in (0, 1), "
                                                   f"got {self.init_straight!r}")
@@ -170,9 +177,14 @@ def build_modules(args: MarlArgs, model: FenceModel, obs_size: int) -> tuple[Any
         n_agent_inputs=obs_size, n_agent_outputs=2, n_agents=k, centralized=False,
         share_params=args.policy_sharing == "shared", depth=args.num_layers,
         num_cells=args.hidden_size, activation_class=torch.nn.Tanh)
-    _start_as_constant(actor_net, args.init_straight)
+    straight = args.init_straight
+    network: Any = actor_net
+    if args.policy_head == "certain":  # the executed probability starts at init_straight
+        straight = args.certainty + straight * (1.0 - 2.0 * args.certainty)
+        network = torch.nn.Sequential(actor_net, certain_logits(args.certainty))
+    _start_as_constant(actor_net, straight)
     actor = ProbabilisticActor(
-        TensorDictModule(actor_net, in_keys=[(GROUP, "observation")],
+        TensorDictModule(network, in_keys=[(GROUP, "observation")],
                          out_keys=[(GROUP, "logits")]),
         in_keys={"logits": (GROUP, "logits")}, out_keys=[(GROUP, "action")],
         distribution_class=Categorical, return_log_prob=True,
@@ -184,6 +196,41 @@ def build_modules(args: MarlArgs, model: FenceModel, obs_size: int) -> tuple[Any
     critic = TensorDictModule(critic_net, in_keys=[(GROUP, "observation")],
                               out_keys=[(GROUP, "state_value")])
     return actor, critic
+
+
+def certain_logits(certainty: float) -> Any:
+    """A module mapping the actor's logits to those of the certain head (torch).
+
+    Output ``(log q, log(1 - q))`` with q = :func:`agents.learned.certain_straight` of the
+    softmax straight-probability, and a large finite negative log for a probability of exactly
+    0 (PPO's ratio is then 0, not NaN; its gradient is 0 where q is clipped). The categorical
+    of these logits is the policy the sampler draws from, the loss scores and the read-off
+    tables describe.
+    """
+    import torch
+
+    from agents.learned import certain_straight
+
+    class CertainLogits(torch.nn.Module):
+        def __init__(self, threshold: float) -> None:
+            super().__init__()
+            self.threshold = threshold
+
+        def forward(self, logits: torch.Tensor) -> torch.Tensor:
+            q = certain_straight(torch.sigmoid(logits[..., 0] - logits[..., 1]), self.threshold)
+            columns = []
+            for prob in (q, 1.0 - q):
+                positive = prob > 0.0
+                safe = torch.where(positive, prob, torch.ones_like(prob))
+                columns.append(torch.where(positive, torch.log(safe),
+                                           torch.full_like(prob, _LOG_ZERO)))
+            return torch.stack(columns, dim=-1)
+
+    return CertainLogits(certainty)
+
+
+#: the certain head's log of a probability of exactly 0 (exp of it is 0 in float32)
+_LOG_ZERO = -1e30
 
 
 def _start_as_constant(actor_net: Any, straight: float) -> None:
@@ -348,9 +395,8 @@ def _train(args: MarlArgs, model: FenceModel, on_update: Callable[[MarlUpdate], 
     elapsed = 0
     iterations = max(1, args.total_steps // (b * k * horizon))
     history: list[MarlUpdate] = []
-    joint = joint_flat_states(model) if args.observe == "team" else None
-    tables = _intruder_tables(actor, observe, joint)
-    _bind_policy(engine, tables)
+    joint = _JointStates.of(model) if args.observe == "team" else None
+    tables = _bind_intruder(engine, actor, observe, joint)
     for iteration in range(done_before, iterations):
         obs = np.zeros((b, horizon, k, observe.size), dtype=np.float32)
         next_obs = np.zeros_like(obs)
@@ -418,8 +464,7 @@ def _train(args: MarlArgs, model: FenceModel, on_update: Callable[[MarlUpdate], 
                 total.backward()
                 torch.nn.utils.clip_grad_norm_(loss.parameters(), 0.5)
                 optimiser.step()
-        tables = _intruder_tables(actor, observe, joint)
-        _bind_policy(engine, tables)
+        tables = _bind_intruder(engine, actor, observe, joint)
         update = MarlUpdate(iteration=iteration + 1,
                             steps=(iteration + 1) * b * k * horizon,
                             mean_reward=float(rewards.mean()),
@@ -433,31 +478,43 @@ def _train(args: MarlArgs, model: FenceModel, on_update: Callable[[MarlUpdate], 
                       optimiser=optimiser, iterations=max(iterations, done_before))
 
 
-def joint_flat_states(model: FenceModel) -> IntArray:
+def joint_flat_states(model: FenceModel, triples: IntArray | None = None) -> IntArray:
     """Flat joint states ``(n, k)`` of the joint chain from the default start (every move).
 
     The order is :func:`analytic.team_optimize.joint_states`', the one a joint policy of
-    :func:`analytic.team_optimize.joint_policy_value` is indexed by.
+    :func:`analytic.team_optimize.joint_policy_value` is indexed by; ``triples``: those
+    states ``(n, k, 3)`` when already at hand.
     """
     from analytic.team_optimize import joint_states
 
-    triples = joint_states(model)
+    if triples is None:
+        triples = joint_states(model)
     return ((triples[..., 0] * 2 + triples[..., 1]) * turn_axis(model.tau)
             + triples[..., 2]).astype(np.int64)
 
 
-def _intruder_tables(actor: Any, observe: TeamObservations,
-                     joint: IntArray | None) -> list[FloatArray]:
-    """The per-robot tables the knowledge-based intruders are told.
+@dataclass(frozen=True)
+class _JointStates:
+    """The joint states a team-observing policy is read off on: ``(pos, h, c)`` triples
+    ``(n, k, 3)`` and their flat codes ``(n, k)``, found once per run."""
 
-    Own observations: the exact tables. Team observations: the intruders of the engine know
-    per-robot tables only, so they are told each robot's mean straight-probability per own
-    state over the reachable joint states (uniformly weighted): an approximation of what the
-    team does, used only to shape training; the score is exact on the joint chain.
-    """
-    if joint is None:
-        return read_tables(actor, observe)
-    probs = read_joint_table(actor, observe, joint)
+    triples: IntArray
+    flat: IntArray
+
+    @classmethod
+    def of(cls, model: FenceModel) -> _JointStates:
+        from analytic.team_optimize import joint_states
+
+        triples = joint_states(model)
+        return cls(triples, joint_flat_states(model, triples))
+
+
+def _mean_tables(observe: TeamObservations, joint: IntArray, probs: FloatArray
+                 ) -> list[FloatArray]:
+    """Each robot's mean straight-probability per own state over the joint states ``joint``
+    (uniformly weighted) of a joint table ``probs`` ``(n, k)``: the per-robot tables the
+    intruders that know only such tables are told (an approximation used only to shape
+    training; the score is exact on the joint chain)."""
     width = observe.width
     tables: list[FloatArray] = []
     for r, length in enumerate(observe.lengths):
@@ -469,6 +526,33 @@ def _intruder_tables(actor: Any, observe: TeamObservations,
         np.add.at(sums, (pos[free], h[free]), probs[free, r])
         np.add.at(counts, (pos[free], h[free]), 1.0)
         tables.append(np.where(counts > 0, sums / np.maximum(counts, 1.0), 1.0))
+    return tables
+
+
+def _bind_intruder(engine: FenceEngine, actor: Any, observe: TeamObservations,
+                   joint: _JointStates | None) -> list[FloatArray]:
+    """Tell the knowledge-based intruders the team's current policy; return the per-robot
+    tables they were told.
+
+    Own observations: the exact tables. Team observations: the :func:`_mean_tables` of the
+    joint table, and a full-knowledge intruder is given the joint policy's exact ppd in every
+    joint state besides (:func:`analytic.team_optimize.joint_policy_ppd`).
+    """
+    if joint is None:
+        tables = read_tables(actor, observe)
+        _bind_policy(engine, tables)
+        return tables
+    probs = read_joint_table(actor, observe, joint.flat)
+    tables = _mean_tables(observe, joint.flat, probs)
+    _bind_policy(engine, tables)
+    intruder = engine.intruder
+    set_values = getattr(intruder, "set_team_values", None)
+    # the timed intruder (a subclass) picks its moments from the per-robot tables: not here
+    if set_values is not None and getattr(intruder, "name", "") == "full_knowledge" \
+            and getattr(intruder, "team", False):
+        from analytic.team_optimize import joint_policy_ppd
+
+        set_values(joint.triples, joint_policy_ppd(observe.model, probs))
     return tables
 
 
@@ -543,12 +627,18 @@ MARL_CHECKPOINT_FORMAT = "fence-patrol-marl-checkpoint/1"
 _SB3_ONLY = ("reward_centering", "vf_coef", "refresh_every")
 
 
+#: the default budget of a team-observing (joint-policy) run, in robot-steps: on c_overlap1
+#: (seed 0) 1,000,000 reached 82.2% of the best independent optimum, 3,000,000 103.8%
+TEAM_OBSERVING_STEPS = 3_000_000
+
+
 def marl_args(args: Any, model: FenceModel) -> MarlArgs:
     """The :class:`MarlArgs` of a command line's settings (``agents.training.patrol.Args``).
 
     Automatic values (0 / negative) become IPPO's usual ones: gamma 0.99, lambda 0.95, entropy
     0.01, initial straight-probability 0.95, learning rate 1e-3 and batches of 1536 (SB3's),
-    1,000,000 robot-steps (train.py's budget); minibatches are ``fences x rollout / batch``;
+    1,000,000 robot-steps (train.py's budget; :data:`TEAM_OBSERVING_STEPS` with team
+    observations); minibatches are ``fences x rollout / batch``;
     ``--anneal-lr`` as for SB3 (the default: the rate falls linearly to 0), advantages
     normalised per minibatch. Measured on ``c_overlap1`` (seed 0, 1,000,000 steps): 82.0% of the
     best independent optimum without both, 92.0% with them (docs/training.md).
@@ -561,8 +651,10 @@ def marl_args(args: Any, model: FenceModel) -> MarlArgs:
     sb3_learning_rate, sb3_batch_size = DEFAULT_STEP_SETTINGS["sb3-ppo"]
     batch_size = args.batch_size or sb3_batch_size
     return MarlArgs(
-        algorithm=args.algorithm, policy_sharing=args.policy_sharing, observe=args.observe,
-        intruder=args.intruder, total_steps=args.total_timesteps or DEFAULT_TOTAL_TIMESTEPS,
+        algorithm=args.algorithm, policy_sharing=policy_sharing_of(args, model),
+        observe=args.observe,
+        intruder=args.intruder, total_steps=args.total_timesteps or (
+            TEAM_OBSERVING_STEPS if args.observe == "team" else DEFAULT_TOTAL_TIMESTEPS),
         num_fences=fences, anneal_lr=args.anneal_lr,
         rollout_steps=args.n_steps, epochs=args.n_epochs,
         minibatches=max(1, (fences * args.n_steps * k) // batch_size),
@@ -571,7 +663,24 @@ def marl_args(args: Any, model: FenceModel) -> MarlArgs:
         ent_coef=args.ent_coef if args.ent_coef >= 0 else 0.01,
         hidden_size=args.hidden_size, num_layers=max(args.num_layers, 1),
         init_straight=args.init_straight or 0.95, attack_rate=args.attack_rate,
+        policy_head=args.policy_head, certainty=args.certainty,
         max_cycles=args.max_cycles, seed=args.seed)
+
+
+def policy_sharing_of(args: Any, model: FenceModel) -> str:
+    """The actor sharing of a run: ``args.policy_sharing``, or for ``auto`` one actor per robot
+    when robots with own observations draw independently, else one shared actor.
+
+    Why: under independent draws nothing keeps two robots with one table in step, and the best
+    independent tables differ between robots (mirror images); one actor per robot reached
+    75.0% of the best independent optimum on ``c_overlap1_ind`` against 66.0% shared (median
+    of 5 seeds, docs/training.md). Under the shared draw identical tables keep the robots in
+    lockstep, which the shared actor uses (``c_overlap1``: 92.0% shared, 72.3% with the index).
+    """
+    if args.policy_sharing != "auto":
+        return str(args.policy_sharing)
+    independent = model.coupling == "independent" and model.num_robots > 1
+    return "per-robot" if independent and args.observe == "own" else "shared"
 
 
 def check_marl_args(args: Any, model: FenceModel) -> None:
@@ -585,9 +694,10 @@ def check_marl_args(args: Any, model: FenceModel) -> None:
             f"{', '.join(TEAM_INTRUDERS)}; got {args.intruder!r}"))
     if args.observe not in OBSERVE:
         raise ParameterError("observe", f"observe must be one of {OBSERVE}, got {args.observe!r}")
-    if args.policy_sharing not in POLICY_SHARING:
+    if args.policy_sharing not in (*POLICY_SHARING, "auto"):
         raise ParameterError("policy_sharing", f"policy_sharing must be one of "
-                                               f"{POLICY_SHARING}, got {args.policy_sharing!r}")
+                                               f"{(*POLICY_SHARING, 'auto')}, "
+                                               f"got {args.policy_sharing!r}")
     if args.num_layers < 1:
         raise ParameterError("num_layers", "--algorithm ippo / mappo need num_layers >= 1")
     marl_args(args, model)  # its own checks
@@ -600,7 +710,8 @@ def _network_metadata(args: Any, result_obs: TeamObservations, iterations: int,
     return {"algorithm": args.algorithm, "observe": args.observe,
             "policy_sharing": args.policy_sharing, "num_robots": str(result_obs.model.num_robots),
             "observation_size": str(result_obs.size), "hidden_size": str(args.hidden_size),
-            "num_layers": str(args.num_layers), "territories": json.dumps(
+            "num_layers": str(args.num_layers), "policy_head": args.policy_head,
+            "certainty": repr(float(args.certainty)), "territories": json.dumps(
                 [list(t) for t in result_obs.model.territories]),
             "sensing": json.dumps(_profile(result_obs.model)),
             "coupling": result_obs.model.coupling, "iterations": str(iterations),
@@ -629,9 +740,12 @@ def _load_checkpoint(path: Path, args: Any) -> tuple[MarlStart, list[dict[str, A
     from agents.learned import read_safetensors
 
     tensors, meta = read_safetensors(path, MARL_CHECKPOINT_FORMAT, "resume")
-    for key in ("algorithm", "observe", "policy_sharing", "hidden_size", "num_layers"):
-        if meta.get(key) != str(getattr(args, key)):
-            raise ParameterError("resume", f"{path}: made with {key}={meta.get(key)!r}, but the "
+    made = {"policy_head": "softmax", "certainty": repr(0.01), **meta}  # older checkpoints
+    for key in ("algorithm", "observe", "policy_sharing", "hidden_size", "num_layers",
+                "policy_head", "certainty"):
+        wanted = repr(float(args.certainty)) if key == "certainty" else str(getattr(args, key))
+        if made.get(key) != wanted:
+            raise ParameterError("resume", f"{path}: made with {key}={made.get(key)!r}, but the "
                                            f"run's config says {getattr(args, key)!r}")
     try:
         groups = json.loads(meta["param_groups"])

@@ -144,9 +144,10 @@ class Args:
     observe: str = field(default="own", metadata={
         "help": "ippo / mappo: own: each robot sees its own state; team: every robot's state "
                 "(a joint policy, read off and scored on the joint chain; small teams)"})
-    policy_sharing: str = field(default="shared", metadata={
+    policy_sharing: str = field(default="auto", metadata={
         "help": "ippo / mappo: shared: one actor for all robots (with the robot's index where "
-                "territories differ); per-robot: one actor per robot"})
+                "territories differ); per-robot: one actor per robot; auto: per-robot for own "
+                "observations under the independent coupling, else shared"})
     intruder: str = field(default="full_knowledge", metadata={
         "help": f"intruder model trained against, one of {', '.join(INTRUDERS)}, or 'all' "
                 "(one run per model, in sequence; command line only)"})
@@ -193,7 +194,8 @@ class Args:
                 "(mappo: a centralised critic), agents.training.marl"})
     total_timesteps: int = field(default=0, metadata={
         "help": "robot-steps to train for (summed over all sub-environments); 0: the default "
-                "budget of the intruder model (agents.training.patrol.DEFAULT_BUDGET)"})
+                "budget of the intruder model (agents.training.patrol.DEFAULT_BUDGET); ippo / "
+                "mappo: 1,000,000, with --observe team 3,000,000"})
     learning_rate: float = field(default=0.0, metadata={
         "help": "Adam learning rate; 0: automatic, 1e-3 (sb3-ppo) or 3e-3 (aggregated-ppo)"})
     anneal_lr: bool = field(default=True, metadata={
@@ -547,6 +549,7 @@ def _resume_args(given: dict[str, Any]) -> Args:
     saved.setdefault("algorithm", "sb3-ppo")  # runs made before --algorithm
     saved.setdefault("policy_head", "softmax")  # runs made before the certain head
     saved.setdefault("certainty", 0.01)
+    saved.setdefault("policy_sharing", "shared")  # runs made before --policy-sharing auto
     saved.setdefault("patience", -1)  # runs made before patient strike episodes
     before_exploration = "init_straight" not in saved  # a run of an earlier version
     unknown = sorted(set(saved) - set(_FIELDS))
@@ -755,7 +758,7 @@ class _Plan:
 
 def _check_sb3_team(args: Args, model: FenceModel) -> None:
     """The SB3 shared-policy path on territories or sensing: what it needs, named."""
-    if args.observe != "own" or args.policy_sharing != "shared":
+    if args.observe != "own" or args.policy_sharing not in ("shared", "auto"):
         raise ParameterError("observe" if args.observe != "own" else "policy_sharing", (
             f"--algorithm sb3-ppo trains one shared policy on own observations; --observe "
             f"{args.observe} --policy-sharing {args.policy_sharing} need --algorithm ippo or "
@@ -817,8 +820,10 @@ def _prepare(args: Args) -> _Plan:
             algorithm_of(args) if args.algorithm in ALGORITHMS else "sb3-ppo"))
     check_args(args)
     if args.algorithm in MARL_ALGORITHMS:
-        from agents.training.marl import prepare_marl
+        from agents.training.marl import policy_sharing_of, prepare_marl
 
+        if args.policy_sharing == "auto":  # the run records the sharing it trained with
+            args = dataclasses.replace(args, policy_sharing=policy_sharing_of(args, _fence(args)))
         args, start, metrics = prepare_marl(args)
         return _Plan(args, Path(args.resume).resolve() if args.resume else None, start, metrics)
     if args.total_timesteps == 0 and args.intruder != "all":
