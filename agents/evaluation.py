@@ -896,7 +896,10 @@ class TeamEvaluation:
     optimizer : dict, the team optimisers' settings
     policies : list of (d_r, 2) nested lists, or None
         The learned per-robot straight-probability tables (own observations; None for a joint
-        policy), which the report draws along the whole fence
+        policy)
+    fence_ppd : dict of str to list of float, or None
+        The learned team's ``average`` and ``worst`` ppd of every global segment
+        (:func:`analytic.team_optimize.team_fence_ppd`), which the report draws
     """
 
     algorithm: str
@@ -908,13 +911,14 @@ class TeamEvaluation:
     references: dict[str, float | None]
     optimizer: dict[str, int]
     policies: list[list[list[float]]] | None = None
+    fence_ppd: dict[str, list[float]] | None = None
 
     def to_json(self) -> dict[str, Any]:
         return {"algorithm": self.algorithm, "observe": self.observe, "intruder": self.intruder,
                 "model": self.model, "learned": dict(self.learned),
                 "coordination": self.coordination.to_json(),
                 "references": dict(self.references), "optimizer": dict(self.optimizer),
-                "policies": self.policies}
+                "policies": self.policies, "fence_ppd": self.fence_ppd}
 
 
 def team_references(model: FenceModel, objective: str,
@@ -960,10 +964,13 @@ def team_references(model: FenceModel, objective: str,
 def evaluate_team(model: FenceModel, learned: dict[str, float], *, algorithm: str,
                   observe: str, intruder: str, model_json: dict[str, Any],
                   settings: dict[str, int] | None = None,
-                  policies: list[list[list[float]]] | None = None) -> TeamEvaluation:
+                  policies: list[list[list[float]]] | None = None,
+                  joint_policy: FloatArray | None = None) -> TeamEvaluation:
     """The team evaluation of learned exact values (:class:`TeamEvaluation`); ``policies``:
-    the learned per-robot tables, if any (drawn by the report)."""
+    the learned per-robot tables, or ``joint_policy`` the learned joint table (n, k) over
+    :func:`analytic.team_optimize.joint_states`, if any (their ppd along the fence is drawn)."""
     from agents.exact import INTRUDER_OBJECTIVE
+    from analytic.team_optimize import team_fence_ppd
 
     objective = INTRUDER_OBJECTIVE[intruder]
     refs = team_references(model, objective, settings)
@@ -971,8 +978,14 @@ def evaluate_team(model: FenceModel, learned: dict[str, float], *, algorithm: st
     assert independent is not None
     coordination = CoordinationValue(objective, independent, refs["joint"],
                                      float(learned[intruder]))
+    fence_ppd = None
+    if policies is not None or joint_policy is not None:
+        curves = team_fence_ppd(model, None if policies is None else
+                                [np.asarray(p, dtype=np.float64) for p in policies],
+                                joint_policy=joint_policy)
+        fence_ppd = {name: [float(v) for v in values] for name, values in curves.items()}
     return TeamEvaluation(algorithm, observe, intruder, model_json, dict(learned), coordination,
-                          refs, dict(settings or TEAM_OPTIMIZE), policies)
+                          refs, dict(settings or TEAM_OPTIMIZE), policies, fence_ppd)
 
 
 @runtime_checkable

@@ -76,6 +76,7 @@ __all__ = [
     "optimize_joint_policy",
     "optimize_team_policy",
     "team_coverage",
+    "team_fence_ppd",
     "team_find_p",
     "team_layout",
 ]
@@ -989,6 +990,36 @@ def joint_policy_ppd(model: FenceModel, joint_policy: JointPolicyResult | FloatA
     """
     joint, prob = _joint_policy_chain(model, joint_policy, start)
     return _ppd(joint, prob)
+
+
+def team_fence_ppd(model: FenceModel, policies: Any = None, *,
+                   joint_policy: JointPolicyResult | FloatArray | None = None,
+                   start: object = None) -> dict[str, FloatArray]:
+    """Long-run average and worst ppd of every global segment under a team's policy.
+
+    Exactly one of ``policies`` (one (d_r, 2) array per robot, or one array / number for all;
+    drawn with the model's coupling) and ``joint_policy`` (an (n, k) table over
+    :func:`joint_states`; independent draws given the joint state).
+
+    Returns
+    -------
+    dict with ``"average"`` and ``"worst"``: ndarray, float64, shape (N,)
+        ``sum_S pi(S) ppd_j(S)`` (what the blind intruder faces) and ``min over recurrent S of
+        ppd_j(S)`` (occupied or not), S the joint states.
+    """
+    if (policies is None) == (joint_policy is None):
+        raise ParameterError("policies", "give exactly one of policies and joint_policy")
+    if joint_policy is not None:
+        joint, prob = _joint_policy_chain(model, joint_policy, start)
+    else:
+        layout = team_layout(model)
+        joint = _joint(layout, _check_start(layout, start))
+        q = _straight_of(joint, _policies(layout, policies))
+        prob = _outcome_probabilities(q, joint.in_g, layout.coupling)
+    reachable, closed, freq = _closed_frequencies(joint, prob)
+    ppd = _ppd(joint, prob, reachable)
+    return {"average": np.asarray(freq @ ppd, dtype=np.float64),
+            "worst": np.asarray(ppd[closed].min(axis=0), dtype=np.float64)}
 
 
 def _joint_policy_chain(model: FenceModel, joint_policy: JointPolicyResult | FloatArray,

@@ -150,7 +150,8 @@ def test_certain_head_reaches_exact_certainty_and_samples_as_its_table() -> None
 
 def test_certain_head_run_records_its_head_and_refuses_another_on_resume(
         tmp_path: Path, capsys: pytest.CaptureFixture[str]) -> None:
-    flags = [*COUPLED, "--overlap", "1", "--algorithm", "mappo", "--policy-head", "certain",
+    flags = [*COUPLED, "--overlap", "1", "--algorithm", "mappo", "--observe", "own",
+             "--policy-head", "certain",
              "--certainty", "0.02", "--runs-dir", str(tmp_path), "--run-name", "cert",
              "--total-timesteps", "128"]
     assert patrol.main(flags) == 0
@@ -199,7 +200,7 @@ def _metrics(run_dir: Path) -> dict:
 def ippo_run(tmp_path_factory: pytest.TempPathFactory) -> Path:
     """IPPO, per-robot actors, unequal territories, independent draws, sensing ahead; resumed."""
     runs = tmp_path_factory.mktemp("marl")
-    flags = [*COUPLED, "--algorithm", "ippo", "--policy-sharing", "per-robot",
+    flags = [*COUPLED, "--algorithm", "ippo", "--observe", "own", "--policy-sharing", "per-robot",
              "--territories", "0-3,2-7", "--coupling", "independent", "--sensing", "0:0.9,1:0.3",
              "--intruder", "random", "--runs-dir", str(runs), "--run-name", "ippo"]
     assert patrol.main([*flags, "--total-timesteps", "128"]) == 0
@@ -278,8 +279,9 @@ def test_bad_team_flags_exit_2_naming_the_flag(flags: list[str], message: str,
 
 
 @pytest.mark.parametrize(("flags", "sharing"), [
-    (["--coupling", "independent"], "per-robot"),
-    (["--coupling", "coordinated"], "shared"),
+    (["--coupling", "independent", "--observe", "own"], "per-robot"),
+    (["--coupling", "coordinated", "--observe", "own"], "shared"),
+    (["--coupling", "independent"], "shared"),  # observe auto: team here
     (["--coupling", "independent", "--observe", "team"], "shared"),
     (["--coupling", "independent", "--policy-sharing", "shared"], "shared"),
     (["--coupling", "coordinated", "--policy-sharing", "per-robot"], "per-robot"),
@@ -289,6 +291,36 @@ def test_policy_sharing_auto_is_resolved_and_recorded(flags: list[str], sharing:
     args = patrol.parse_args([*COUPLED, "--overlap", "1", "--algorithm", "mappo", *flags])
     assert args.policy_sharing in ("auto", sharing)
     assert patrol.prepare(args).args.policy_sharing == sharing
+
+
+@pytest.mark.parametrize(("flags", "observe"), [
+    ([], "team"),  # k = 2, 12 x 12 joint states, full_knowledge
+    (["--intruder", "random"], "team"),
+    (["--intruder", "full_knowledge_timed", "--timed-episodes", "arrivals"], "own"),
+    (["--intruder", "blind"], "own"),  # told mean tables only: own observations
+    (["--num-robots", "1"], "own"),
+    # 4 robots on 24 segments, overlap 2: 16 x 20 x 20 x 16 = 102,400 joint states > 20,000
+    (["--num-segments", "24", "--num-robots", "4", "--overlap", "2"], "own"),
+    (["--observe", "own"], "own"),
+    (["--num-segments", "24", "--num-robots", "4", "--overlap", "2", "--observe", "team"],
+     "team"),
+])
+def test_observe_auto_is_resolved_and_recorded(flags: list[str], observe: str) -> None:
+    """The default ``auto``: team observations for small teams against an exact intruder."""
+    from agents.training.marl import AUTO_TEAM_JOINT_STATES, check_joint_size
+
+    args = patrol.parse_args([*COUPLED, "--overlap", "1", "--algorithm", "mappo", *flags])
+    plan = patrol.prepare(args)
+    assert plan.args.observe == observe
+    bound = check_joint_size(patrol._fence(plan.args))
+    if "--observe" not in flags and args.num_robots > 1 and args.intruder == "full_knowledge":
+        assert (bound <= AUTO_TEAM_JOINT_STATES) == (observe == "team")
+
+
+def test_observe_auto_is_own_for_the_shared_sb3_policy() -> None:
+    plan = patrol.prepare(patrol.parse_args(["--num-segments", "8", "--num-robots", "2",
+                                             "--algorithm", "sb3-ppo"]))
+    assert plan.args.observe == "own"
 
 
 def test_team_observing_training_intruder_reads_the_joint_policys_exact_ppd() -> None:
@@ -332,7 +364,9 @@ def test_team_observing_runs_get_the_larger_default_budget() -> None:
     base = ["--num-segments", "8", "--num-robots", "2", "--overlap", "1", "--algorithm", "mappo"]
     assert marl_args(patrol.parse_args([*base, "--observe", "team"]), model).total_steps \
         == TEAM_OBSERVING_STEPS
-    assert marl_args(patrol.parse_args(base), model).total_steps == patrol.DEFAULT_TOTAL_TIMESTEPS
+    assert marl_args(patrol.parse_args(base), model).total_steps == TEAM_OBSERVING_STEPS  # auto
+    assert marl_args(patrol.parse_args([*base, "--observe", "own"]), model).total_steps \
+        == patrol.DEFAULT_TOTAL_TIMESTEPS
     given = patrol.parse_args([*base, "--observe", "team", "--total-timesteps", "5000"])
     assert marl_args(given, model).total_steps == 5000
 
@@ -344,11 +378,12 @@ def test_marl_trainer_meets_the_protocol() -> None:
     assert isinstance(MARL_PPO, Trainer)
 
 
-def test_fence_patrol_train_writes_the_team_report(tmp_path: Path) -> None:
+@pytest.mark.parametrize("observe", ["auto", "own"])
+def test_fence_patrol_train_writes_the_team_report(tmp_path: Path, observe: str) -> None:
     """fence-patrol train --algorithm ippo: the report shows the value of coordination."""
     from fence_patrol.cli import main as cli_main
 
-    flags = [f for f in COUPLED if f != "--no-evaluate"]
+    flags = [*(f for f in COUPLED if f != "--no-evaluate"), "--observe", observe]
     assert cli_main(["train", *flags, "--algorithm", "ippo", "--overlap", "1",
                      "--runs-dir", str(tmp_path), "--run-name", "rep",
                      "--total-timesteps", "64"]) == 0
@@ -366,10 +401,24 @@ def test_fence_patrol_train_writes_the_team_report(tmp_path: Path) -> None:
     text = (run_dir / "report.md").read_text()
     assert "## The value of coordination" in text and "learned / joint" in text
     assert (run_dir / "report.html").is_file()
-    # the ppd along the whole fence (issue 23, item 8), drawn from the learned tables
+    # the ppd along the whole fence (issue 23, item 8), of the learned joint policy (--observe
+    # auto: team observations on this small team)
     assert "## ppd along the whole fence" in text and "(team_fence_ppd.png)" in text
     assert (run_dir / "team_fence_ppd.png").read_bytes()[:8] == b"\x89PNG\r\n\x1a\n"
-    assert metrics["team_evaluation"]["policies"] == metrics["team_scores"]["tables"]
+    evaluation = metrics["team_evaluation"]
+    actor, observations, model = load_actor(run_dir)
+    from analytic.team_optimize import team_fence_ppd
+
+    if observe == "own":
+        assert evaluation["observe"] == "own"
+        assert evaluation["policies"] == metrics["team_scores"]["tables"]
+        curves = team_fence_ppd(model, read_tables(actor, observations))
+    else:
+        assert evaluation["observe"] == "team" and evaluation["policies"] is None
+        curves = team_fence_ppd(model, joint_policy=read_joint_table(
+            actor, observations, joint_flat_states(model)))
+    for name in ("average", "worst"):
+        np.testing.assert_allclose(evaluation["fence_ppd"][name], curves[name], atol=1e-6)
     assert "data:image/png;base64," in (run_dir / "report.html").read_text()
 
 

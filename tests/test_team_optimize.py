@@ -178,3 +178,26 @@ def test_refusals() -> None:
         to.joint_chain_value(FenceModel(**TINY), 0.5, "strong", start=[(0, 0, 0)])
     with pytest.raises(ParameterError, match="objective"):
         to.team_find_p(FenceModel(**TINY), "nope")
+
+
+def test_team_fence_ppd_of_a_joint_policy_that_ignores_the_other_robot_is_the_per_robot_one(
+) -> None:
+    """A joint table that reads each robot's own row of per-robot tables is those tables
+    (independent draws): the same ppd along the fence, average and worst."""
+    model = FenceModel(**TINY, coupling="independent")
+    rng = np.random.default_rng(7)
+    tables = [rng.uniform(0.2, 0.95, size=(d, 2)) for d in model.territory_lengths]
+    states = to.joint_states(model)
+    lifted = np.stack([tables[r][states[:, r, 0], states[:, r, 1]] for r in range(2)], axis=1)
+    per_robot = to.team_fence_ppd(model, tables)
+    joint = to.team_fence_ppd(model, joint_policy=lifted)
+    for name in ("average", "worst"):
+        assert per_robot[name].shape == (model.num_segments,)
+        np.testing.assert_allclose(joint[name], per_robot[name], rtol=0, atol=1e-12)
+    assert (joint["worst"] <= joint["average"] + 1e-12).all()
+    skewed = lifted.copy()
+    skewed[states[:, 1, 0] == 0, 0] = 0.05  # robot 0 turns whenever robot 1 is at its start
+    assert np.abs(to.team_fence_ppd(model, joint_policy=skewed)["average"]
+                  - joint["average"]).max() > 1e-3
+    with pytest.raises(ParameterError, match="exactly one"):
+        to.team_fence_ppd(model, tables, joint_policy=lifted)

@@ -650,11 +650,12 @@ def marl_args(args: Any, model: FenceModel) -> MarlArgs:
     # --learning-rate 0 / --batch-size 0: the values these trainers were tried with (SB3's)
     sb3_learning_rate, sb3_batch_size = DEFAULT_STEP_SETTINGS["sb3-ppo"]
     batch_size = args.batch_size or sb3_batch_size
+    observe = observe_of(args, model)
     return MarlArgs(
         algorithm=args.algorithm, policy_sharing=policy_sharing_of(args, model),
-        observe=args.observe,
+        observe=observe,
         intruder=args.intruder, total_steps=args.total_timesteps or (
-            TEAM_OBSERVING_STEPS if args.observe == "team" else DEFAULT_TOTAL_TIMESTEPS),
+            TEAM_OBSERVING_STEPS if observe == "team" else DEFAULT_TOTAL_TIMESTEPS),
         num_fences=fences, anneal_lr=args.anneal_lr,
         rollout_steps=args.n_steps, epochs=args.n_epochs,
         minibatches=max(1, (fences * args.n_steps * k) // batch_size),
@@ -665,6 +666,35 @@ def marl_args(args: Any, model: FenceModel) -> MarlArgs:
         init_straight=args.init_straight or 0.95, attack_rate=args.attack_rate,
         policy_head=args.policy_head, certainty=args.certainty,
         max_cycles=args.max_cycles, seed=args.seed)
+
+
+#: ``--observe auto`` observes the team where the product of the robots' state counts is at
+#: most this (the joint table is read off and the joint-state intruder's values solved once per
+#: update; ``c_overlap1_k4``'s 14,400 joint states cost about 4 min per 3,000,000 steps)
+AUTO_TEAM_JOINT_STATES = 20_000
+#: intruders whose training signal is exact for a joint policy (the full-knowledge intruder is
+#: told the joint policy's ppd in every joint state; the random one needs no policy). The timed
+#: and blind intruders are told per-robot mean tables, an approximation a joint policy exploits.
+AUTO_TEAM_INTRUDERS: tuple[str, ...] = ("full_knowledge", "random")
+
+
+def observe_of(args: Any, model: FenceModel) -> str:
+    """The observations of a run: ``args.observe``, or for ``auto`` the team's states where a
+    joint policy is small enough and trained against an exact intruder, else the robot's own.
+
+    ``auto`` is ``team`` for k >= 2 robots whose joint chain has at most
+    :data:`AUTO_TEAM_JOINT_STATES` states (the product of their state counts) against an
+    intruder of :data:`AUTO_TEAM_INTRUDERS`. Why: on the coupled suite (median of 5 seeds,
+    docs/training.md) team observations beat the best independent optimum on every k = 2
+    scenario and on ``c_overlap1_k4`` (103-123% against 72-95% with own observations); a joint
+    policy can also ignore the others, so it loses nothing where coordination does not pay.
+    """
+    if args.observe != "auto":
+        return str(args.observe)
+    width = turn_axis(model.tau)
+    joint_states = math.prod(2 * d * width for d in model.territory_lengths)
+    small = model.num_robots > 1 and joint_states <= AUTO_TEAM_JOINT_STATES
+    return "team" if small and args.intruder in AUTO_TEAM_INTRUDERS else "own"
 
 
 def policy_sharing_of(args: Any, model: FenceModel) -> str:
@@ -680,7 +710,7 @@ def policy_sharing_of(args: Any, model: FenceModel) -> str:
     if args.policy_sharing != "auto":
         return str(args.policy_sharing)
     independent = model.coupling == "independent" and model.num_robots > 1
-    return "per-robot" if independent and args.observe == "own" else "shared"
+    return "per-robot" if independent and observe_of(args, model) == "own" else "shared"
 
 
 def check_marl_args(args: Any, model: FenceModel) -> None:
@@ -692,8 +722,9 @@ def check_marl_args(args: Any, model: FenceModel) -> None:
         raise ParameterError("intruder", (
             f"--algorithm {args.algorithm} is scored exactly against "
             f"{', '.join(TEAM_INTRUDERS)}; got {args.intruder!r}"))
-    if args.observe not in OBSERVE:
-        raise ParameterError("observe", f"observe must be one of {OBSERVE}, got {args.observe!r}")
+    if args.observe not in (*OBSERVE, "auto"):
+        raise ParameterError("observe", f"observe must be one of {(*OBSERVE, 'auto')}, "
+                                        f"got {args.observe!r}")
     if args.policy_sharing not in (*POLICY_SHARING, "auto"):
         raise ParameterError("policy_sharing", f"policy_sharing must be one of "
                                                f"{(*POLICY_SHARING, 'auto')}, "
@@ -701,7 +732,7 @@ def check_marl_args(args: Any, model: FenceModel) -> None:
     if args.num_layers < 1:
         raise ParameterError("num_layers", "--algorithm ippo / mappo need num_layers >= 1")
     marl_args(args, model)  # its own checks
-    if args.observe == "team":
+    if observe_of(args, model) == "team":
         check_joint_size(model)
 
 
@@ -891,7 +922,9 @@ def train_marl_plan(plan: Any, on_update: Callable[[Any], None] | None = None,
                                    observe=args.observe, intruder=args.intruder,
                                    model_json=_model_json(model),
                                    policies=([t.tolist() for t in result.tables]
-                                             if result.tables else None))
+                                             if result.tables else None),
+                                   joint_policy=None if joint is None else read_joint_table(
+                                       result.actor, result.observations, joint))
         metrics["team_evaluation"] = evaluation.to_json()
     write_json(run_dir / METRICS, metrics)
     if evaluation is not None and isinstance(report, TeamReportWriter):

@@ -141,9 +141,11 @@ class Args:
         "help": "coordinated: one shared draw per step for the team; independent: one draw "
                 "per robot"})
     # --- the training environment
-    observe: str = field(default="own", metadata={
+    observe: str = field(default="auto", metadata={
         "help": "ippo / mappo: own: each robot sees its own state; team: every robot's state "
-                "(a joint policy, read off and scored on the joint chain; small teams)"})
+                "(a joint policy, read off and scored on the joint chain; small teams); auto: "
+                "team for k >= 2 robots with at most 20,000 joint states against the "
+                "full_knowledge or random intruder, else own (sb3-ppo: own)"})
     policy_sharing: str = field(default="auto", metadata={
         "help": "ippo / mappo: shared: one actor for all robots (with the robot's index where "
                 "territories differ); per-robot: one actor per robot; auto: per-robot for own "
@@ -758,8 +760,9 @@ class _Plan:
 
 def _check_sb3_team(args: Args, model: FenceModel) -> None:
     """The SB3 shared-policy path on territories or sensing: what it needs, named."""
-    if args.observe != "own" or args.policy_sharing not in ("shared", "auto"):
-        raise ParameterError("observe" if args.observe != "own" else "policy_sharing", (
+    if args.observe not in ("own", "auto") or args.policy_sharing not in ("shared", "auto"):
+        raise ParameterError("observe" if args.observe not in ("own", "auto")
+                             else "policy_sharing", (
             f"--algorithm sb3-ppo trains one shared policy on own observations; --observe "
             f"{args.observe} --policy-sharing {args.policy_sharing} need --algorithm ippo or "
             f"mappo"))
@@ -820,12 +823,18 @@ def _prepare(args: Args) -> _Plan:
             algorithm_of(args) if args.algorithm in ALGORITHMS else "sb3-ppo"))
     check_args(args)
     if args.algorithm in MARL_ALGORITHMS:
-        from agents.training.marl import policy_sharing_of, prepare_marl
+        from agents.training.marl import observe_of, policy_sharing_of, prepare_marl
 
-        if args.policy_sharing == "auto":  # the run records the sharing it trained with
+        # the run records the observations and the sharing it trained with (sharing after
+        # observations: it depends on them)
+        if args.policy_sharing == "auto":
             args = dataclasses.replace(args, policy_sharing=policy_sharing_of(args, _fence(args)))
+        if args.observe == "auto":
+            args = dataclasses.replace(args, observe=observe_of(args, _fence(args)))
         args, start, metrics = prepare_marl(args)
         return _Plan(args, Path(args.resume).resolve() if args.resume else None, start, metrics)
+    if args.observe == "auto":  # one policy on own observations (_check_sb3_team)
+        args = dataclasses.replace(args, observe="own")
     if args.total_timesteps == 0 and args.intruder != "all":
         args = dataclasses.replace(args, total_timesteps=default_budget(args.intruder))
     if args.intruder == "all":

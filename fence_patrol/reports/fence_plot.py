@@ -47,16 +47,9 @@ def fence_ppd_curves(model: FenceModel, policies: Any, start: object = None
     dict with ``"average"`` and ``"worst"``: ndarray, float64, shape (N,)
         ``sum_S pi(S) ppd_j(S)`` and ``min over recurrent S of ppd_j(S)`` (occupied or not).
     """
-    from analytic import team_optimize as to
+    from analytic.team_optimize import team_fence_ppd
 
-    layout = to.team_layout(model)
-    joint = to._joint(layout, to._check_start(layout, start))
-    q = to._straight_of(joint, to._policies(layout, policies))
-    prob = to._outcome_probabilities(q, joint.in_g, layout.coupling)
-    reachable, closed, freq = to._closed_frequencies(joint, prob)
-    ppd = to._ppd(joint, prob, reachable)
-    return {"average": np.asarray(freq @ ppd, dtype=np.float64),
-            "worst": np.asarray(ppd[closed].min(axis=0), dtype=np.float64)}
+    return team_fence_ppd(model, policies, start=start)
 
 
 def draw_fence_ppd(ax: Axes, model: FenceModel, curves: Mapping[str, ArrayLike],

@@ -63,10 +63,11 @@ def team_markdown(run_name: str, evaluation: TeamEvaluation,
     if coordinated is not None:
         lines += [f"Best per-robot policies under the shared draw (coordinated coupling): "
                   f"{format_number(coordinated, 4)}.", ""]
-    if evaluation.policies:
+    if _has_fence_ppd(evaluation):
         lines += ["## ppd along the whole fence", "",
                   "The learned team's long-run average and worst (least over the recurrent joint "
-                  "states) ppd of every segment, the territories as bars below.", "",
+                  "states) ppd of every segment, the territories as bars below"
+                  + (" (its joint policy)." if evaluation.policies is None else "."), "",
                   f"![ppd along the fence]({FENCE_FIGURE})", ""]
     if history:
         lines += ["## Training curve", "",
@@ -76,8 +77,13 @@ def team_markdown(run_name: str, evaluation: TeamEvaluation,
     return "\n".join(lines)
 
 
+def _has_fence_ppd(evaluation: TeamEvaluation) -> bool:
+    return bool(evaluation.fence_ppd or evaluation.policies)
+
+
 def team_fence_figure(evaluation: TeamEvaluation) -> bytes:
-    """PNG of the learned team's average and worst ppd along the whole fence."""
+    """PNG of the learned team's average and worst ppd along the whole fence: the evaluation's
+    curves, or for an evaluation made before they were stored, those of its per-robot tables."""
     import numpy as np
 
     from analytic.model import FenceModel
@@ -89,7 +95,8 @@ def team_fence_figure(evaluation: TeamEvaluation) -> bytes:
                        territories=tuple((int(a), int(b)) for a, b in m["territories"]),
                        sensing={int(o): float(q) for o, q in m["sensing"]},
                        coupling=m["coupling"])
-    curves = fence_ppd_curves(model, [np.asarray(p) for p in evaluation.policies or []])
+    curves: dict[str, Any] = dict(evaluation.fence_ppd) if evaluation.fence_ppd else \
+        fence_ppd_curves(model, [np.asarray(p) for p in evaluation.policies or []])
     figure = new_figure(7.0, 3.2)
     draw_fence_ppd(figure.add_subplot(), model,
                    {"long-run average": curves["average"], "worst": curves["worst"]},
@@ -101,7 +108,8 @@ def write_team_report(run_dir: Path, evaluation: TeamEvaluation,
                       history: Sequence[dict[str, Any]] = ()) -> list[Path]:
     """Render, then write ``report.md``, ``report.html`` and the figure (each atomically)."""
     text = team_markdown(run_dir.name, evaluation, history)
-    images = {FENCE_FIGURE: team_fence_figure(evaluation)} if evaluation.policies else {}
+    images = {FENCE_FIGURE: team_fence_figure(evaluation)} if _has_fence_ppd(evaluation) \
+        else {}
     page = html_page(f"Team evaluation of {run_dir.name}", text, images)
     written = [write_bytes_atomic(run_dir / name, data) for name, data in images.items()]
     return [*written, write_text_atomic(run_dir / "report.md", text),
