@@ -201,3 +201,27 @@ def test_team_fence_ppd_of_a_joint_policy_that_ignores_the_other_robot_is_the_pe
                   - joint["average"]).max() > 1e-3
     with pytest.raises(ParameterError, match="exactly one"):
         to.team_fence_ppd(model, tables, joint_policy=lifted)
+
+
+def test_the_joint_start_fixes_the_robots_phase_so_sections_can_score_more_than_territories(
+) -> None:
+    """Why the equal sections' optimum (0.2357 on c_overlap1) beats the best policies found on
+    the overlapping territories (0.1571): the two layouts start the team in different classes
+    of the joint chain. Every step flips (global position + heading + turn counter) mod 2 of a
+    robot when tau = 1, so the robots' relative parity never changes under any policy; the
+    territories' default start (robot 1 at global 5) has the other parity than the sections'
+    (robot 1 at global 6). From the sections' start the embedded sections policy scores exactly
+    the sections' value on the territories."""
+    sections = FenceModel(12, 2, 1, 6, 0.9)
+    territories = FenceModel(12, 2, 1, 6, 0.9, overlap=1)
+    states = to.joint_states(territories)  # every joint state reachable from the default start
+    first = np.array([a for a, _ in territories.territories])
+    parity = (states[:, :, 0] + first + states[:, :, 1] + states[:, :, 2]) % 2
+    assert np.unique((parity[:, 0] - parity[:, 1]) % 2).tolist() == [1]
+    assert states.shape[0] == (2 * 7) ** 2 // 2  # half of the product space
+    best = to.optimize_team_policy(sections, "strong_avg", restarts=1, iterations=30)
+    embedded = to.embed_policies(sections, best.policies, territories)
+    sections_start = [(0, 0, 0), (1, 0, 0)]  # robot 1 at global 6, its section's lower end
+    assert team_value(territories, list(embedded), "strong_avg", start=sections_start) == \
+        pytest.approx(best.value, abs=1e-12)
+    assert team_value(territories, list(embedded), "strong_avg") < best.value - 0.05

@@ -195,7 +195,12 @@ def markdown_report(summary: dict[str, Any]) -> str:
                   "Joint optimum (robots that see each other, k = 2) minus the best independent "
                   "per-robot optimum (the 100% of the share above), and the median learned "
                   "team's share of each; gap closed = (learned - independent) / (joint - "
-                  "independent).", ""]
+                  "independent). A `sections` best baseline is the paper's equal sections "
+                  "patrolled from their own start (each robot at its section's lower end), a "
+                  "different joint start from the territories' (each robot at its territory's "
+                  "lower end): the start fixes the robots' relative phase for ever (a robot's "
+                  "chain has period 2), so it can score more than any policy found from the "
+                  "territories' start (docs/model.md).", ""]
         header = ["scenario", "intruder", "independent", "joint", "coordination value",
                   "learned (median)", "/ independent", "/ joint", "gap closed"]
         rows = []
