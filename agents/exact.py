@@ -19,11 +19,16 @@ fence is k copies of the section) the long-run share of intruders detected is:
 
 from __future__ import annotations
 
+from typing import TYPE_CHECKING
+
 import numpy as np
 from numpy.typing import ArrayLike
 
 from analytic.model import SectionModel, as_policy
 from fence_env.intruders import INTRUDER_NAMES, TIE_TOLERANCE
+
+if TYPE_CHECKING:
+    from analytic.objectives import PolicyChain
 
 #: the intruders the trainer trains against and the evaluation report measures (all of
 #: fence_env's intruder models)
@@ -55,18 +60,18 @@ def partial_knowledge_value(section: SectionModel, straight: ArrayLike) -> float
     -------
     float
     """
-    from analytic.objectives import average_ppd, long_run_frequencies
-    from analytic.ppd import ppd_table
+    from analytic.objectives import PolicyChain
 
-    d, tau = section.d, section.tau
-    policy = as_policy(straight, d)
+    return _partial_knowledge_of(PolicyChain(section, as_policy(straight, section.d)))
+
+
+def _partial_knowledge_of(chain: PolicyChain) -> float:
+    d = chain.model.d
     if d == 1:
         return 1.0  # no free segment: nobody can enter (as analytic.objectives defines it)
-    freq = long_run_frequencies(d, tau, policy, section.topology)  # (d, 2, tau)
-    table = ppd_table(d, section.t, tau, section.p_d, policy, section.topology)  # (d,2,tau,d)
-    average = average_ppd(freq, table)  # (d,)
+    freq, table = chain.frequencies, chain.table  # (d, 2, tau), (d, 2, tau, d)
     # a_j with the robot's own segment excluded, for every robot position: (d, d)
-    masked = np.where(np.eye(d, dtype=bool), np.inf, average[None, :])
+    masked = np.where(np.eye(d, dtype=bool), np.inf, chain.average_ppd[None, :])
     lowest = masked.min(axis=1, keepdims=True)
     chosen = masked <= lowest + TIE_TOLERANCE  # (pos, j): tied minimisers J(pos)
     weights = chosen / chosen.sum(axis=1, keepdims=True)  # uniform over the ties
@@ -113,5 +118,10 @@ def all_intruder_values(section: SectionModel, straight: ArrayLike) -> dict[str,
 
     The table is checked once, here, for all of them.
     """
-    policy = as_policy(straight, section.d)
-    return {name: intruder_value(section, policy, name) for name in INTRUDERS}
+    from analytic.objectives import PolicyChain
+
+    # one chain for all: its ppd table and long-run frequencies are solved once (this runs
+    # after every training update)
+    chain = PolicyChain(section, as_policy(straight, section.d))
+    return {name: _partial_knowledge_of(chain) if name == "partial_knowledge"
+            else float(chain.value(INTRUDER_OBJECTIVE[name])) for name in INTRUDERS}

@@ -150,8 +150,9 @@ def main(argv: list[str] | None = None) -> int:
                         help="robot-steps of the SB3 runs (0: train.py's default budget)")
     parser.add_argument("--aggregated-budget", type=int, default=0,
                         help="robot-steps of the aggregated runs (0: its default)")
-    parser.add_argument("--aggregated", nargs="*", default=[], metavar="FIELD=VALUE",
-                        help="AggregatedPPOConfig fields of the aggregated runs")
+    parser.add_argument("--aggregated", nargs="*", action="extend", default=[],
+                        metavar="FIELD=VALUE",
+                        help="AggregatedPPOConfig fields of the aggregated runs (repeatable)")
     parser.add_argument("--json", default="", help="write every run's curve here")
     ns = parser.parse_args(argv)
     overrides = {k: _field_value(k, v) for k, v in (f.split("=", 1) for f in ns.aggregated)}

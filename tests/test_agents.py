@@ -212,6 +212,24 @@ def test_intruder_value_uses_the_models_objectives() -> None:
         intruder_value(s, table, "ghost")
 
 
+@pytest.mark.parametrize(("d", "tau", "topology"), [(1, 1, "line"), (4, 0, "line"),
+                                                   (5, 2, "line"), (6, 1, "ring")])
+def test_all_intruder_values_on_one_chain_are_each_intruders_value(d: int, tau: int,
+                                                                  topology: str) -> None:
+    """all_intruder_values solves one chain for every intruder: the same numbers as asking
+    for each intruder on its own (bit for bit: the same arithmetic)."""
+    from agents.exact import INTRUDERS, all_intruder_values
+
+    section = SectionModel(d, 5, tau, 0.8, topology)
+    rng = np.random.default_rng(d + tau)
+    table = rng.uniform(0.1, 1.0, size=(d, 2))
+    table[rng.random(table.shape) < 0.25] = 1.0
+    values = all_intruder_values(section, table)
+    assert list(values) == list(INTRUDERS)
+    for name in INTRUDERS:
+        assert values[name] == intruder_value(section, table, name)
+
+
 def test_ratio_estimate_between_fence_interval() -> None:
     detected = np.array([3, 5, 0, 2])
     finished = np.array([4, 6, 2, 4])
