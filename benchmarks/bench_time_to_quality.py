@@ -19,7 +19,7 @@ the ratios SB3 / aggregated. Trainers:
 
 Both are timed with torch, SB3 and the numba kernels already loaded (one warm-up), so the
 times are the training itself. The full benchmark (six scenarios, three seeds, SB3 at 1,000,000
-steps) takes about an hour on a quiet 2-core machine; ``--scenarios`` and ``--seeds`` cut it.
+steps) takes about 15 minutes on a quiet 2-core machine; ``--scenarios`` and ``--seeds`` cut it.
 ``--json PATH`` writes every run's curve.
 """
 
