@@ -20,6 +20,28 @@ from agents.ray_token import token_file
 # the real one, taken before any test stands a quick one in for it
 from analytic.optimize import optimize_policy as _optimize_policy
 
+_OWN_INDUCTOR_CACHE: list[str] = []
+
+
+def pytest_configure(config: pytest.Config) -> None:
+    """torch's inductor makes ``/tmp/torchinductor_<user>`` when TorchRL's modules are imported;
+    the tests give it a temporary folder of their own (removed at the end), so that they leave
+    no folder in /tmp. xdist workers inherit the controller's."""
+    if "TORCHINDUCTOR_CACHE_DIR" not in os.environ:
+        import tempfile
+
+        folder = tempfile.mkdtemp(prefix="fence-patrol-tests-inductor-")
+        os.environ["TORCHINDUCTOR_CACHE_DIR"] = folder
+        _OWN_INDUCTOR_CACHE.append(folder)
+
+
+def pytest_unconfigure(config: pytest.Config) -> None:
+    import shutil
+
+    for folder in _OWN_INDUCTOR_CACHE:
+        shutil.rmtree(folder, ignore_errors=True)
+        os.environ.pop("TORCHINDUCTOR_CACHE_DIR", None)
+
 
 @pytest.fixture(autouse=True, scope="session")
 def _ray_token_outside_home(tmp_path_factory: pytest.TempPathFactory) -> Iterator[None]:
