@@ -825,8 +825,8 @@ def _prepare(args: Args) -> _Plan:
     if args.algorithm in MARL_ALGORITHMS:
         from agents.training.marl import observe_of, policy_sharing_of, prepare_marl
 
-        # the run records the observations and the sharing it trained with (sharing after
-        # observations: it depends on them)
+        # the run records the sharing and the observations it trained with (policy_sharing_of
+        # resolves an ``auto`` observation itself, so the order does not matter)
         if args.policy_sharing == "auto":
             args = dataclasses.replace(args, policy_sharing=policy_sharing_of(args, _fence(args)))
         if args.observe == "auto":
