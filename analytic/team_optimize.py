@@ -72,6 +72,7 @@ __all__ = [
     "joint_chain_value",
     "joint_policy_ppd",
     "joint_policy_value",
+    "joint_policy_values",
     "joint_states",
     "optimize_joint_policy",
     "optimize_team_policy",
@@ -397,20 +398,30 @@ def _closed_frequencies(joint: _Joint, prob: FloatArray
 
 
 def _objective_value(joint: _Joint, prob: FloatArray, objective: Objective) -> float:
+    return _objective_values(joint, prob, (objective,))[0]
+
+
+def _objective_values(joint: _Joint, prob: FloatArray, objectives: Sequence[Objective]
+                      ) -> list[float]:
+    """The chain's value under each objective; its frequencies and ppd are solved once."""
     reachable, closed, freq = _closed_frequencies(joint, prob)
     ppd = _ppd(joint, prob, reachable)
     free = joint.unoccupied[reachable]
-    if objective == "blind":
-        return float((freq @ ppd).min())
     strong = np.where(free, ppd, np.inf).min(axis=1)
     strong = np.where(np.isfinite(strong), strong, 1.0)  # every segment occupied
-    if objective == "strong":
-        return float(strong[closed].min())
-    if objective == "strong_avg":
-        return float(freq @ strong)
-    count = free.sum(axis=1)
-    weak = np.where(count > 0, (ppd * free).sum(axis=1) / np.maximum(count, 1), 1.0)
-    return float(freq @ weak)
+    values = []
+    for objective in objectives:
+        if objective == "blind":
+            values.append(float((freq @ ppd).min()))
+        elif objective == "strong":
+            values.append(float(strong[closed].min()))
+        elif objective == "strong_avg":
+            values.append(float(freq @ strong))
+        else:
+            count = free.sum(axis=1)
+            weak = np.where(count > 0, (ppd * free).sum(axis=1) / np.maximum(count, 1), 1.0)
+            values.append(float(freq @ weak))
+    return values
 
 
 def joint_chain_value(model: FenceModel, policies: object, objective: str,
@@ -968,6 +979,14 @@ def joint_policy_value(model: FenceModel, joint_policy: JointPolicyResult | Floa
     objective = check_objective(objective)
     joint, prob = _joint_policy_chain(model, joint_policy, start)
     return _objective_value(joint, prob, objective)
+
+
+def joint_policy_values(model: FenceModel, joint_policy: JointPolicyResult | FloatArray,
+                        objectives: Sequence[str], start: object = None) -> dict[str, float]:
+    """:func:`joint_policy_value` under several objectives, the joint chain solved once."""
+    checked = [check_objective(objective) for objective in objectives]
+    joint, prob = _joint_policy_chain(model, joint_policy, start)
+    return dict(zip(checked, _objective_values(joint, prob, checked), strict=True))
 
 
 def joint_policy_ppd(model: FenceModel, joint_policy: JointPolicyResult | FloatArray,

@@ -127,6 +127,9 @@ def test_joint_policy_ppd_is_analytic_teams_in_every_joint_state(tau: int) -> No
         np.testing.assert_allclose(ppd[i], expected, rtol=0, atol=1e-12)
     with pytest.raises(ParameterError, match="joint_policy"):
         to.joint_policy_ppd(model, table[:-1])
+    # every objective from one solve of the chain: the per-objective values, bit for bit
+    values = to.joint_policy_values(model, table, OBJECTIVES)
+    assert values == {o: to.joint_policy_value(model, table, o) for o in OBJECTIVES}
 
 
 def test_gradients_are_exact() -> None:

@@ -591,12 +591,13 @@ def team_scores(model: FenceModel, tables: Sequence[FloatArray]) -> dict[str, fl
 
 def joint_scores(model: FenceModel, joint_table: FloatArray) -> dict[str, float]:
     """Exact value of a joint-state table ``(n, k)`` (joint states of :func:`joint_flat_states`)
-    against every intruder, on the joint chain (:func:`analytic.team_optimize.joint_policy_value`).
+    against every intruder, on the joint chain (:func:`analytic.team_optimize.joint_policy_values`,
+    the chain solved once for all of them: this runs after every update).
     """
-    from analytic.team_optimize import joint_policy_value
+    from analytic.team_optimize import joint_policy_values
 
-    return {name: float(joint_policy_value(model, joint_table, objective))
-            for name, objective in TEAM_INTRUDERS.items()}
+    values = joint_policy_values(model, joint_table, list(TEAM_INTRUDERS.values()))
+    return {name: values[objective] for name, objective in TEAM_INTRUDERS.items()}
 
 
 def check_joint_size(model: FenceModel) -> int:
