@@ -600,14 +600,17 @@ def joint_scores(model: FenceModel, joint_table: FloatArray) -> dict[str, float]
     return {name: values[objective] for name, objective in TEAM_INTRUDERS.items()}
 
 
-def check_joint_size(model: FenceModel) -> int:
-    """Refuse, up front, a team too large to read a team-observing policy off exactly.
-
-    The bound is the product of the robots' state counts (the joint chain reaches at most
-    that many joint states); cheap, so it is checked before anything is built.
-    """
+def joint_state_bound(model: FenceModel) -> int:
+    """The product of the robots' state counts: at most that many joint states are reachable
+    (cheap, computed from the numbers before anything is built)."""
     width = turn_axis(model.tau)
-    bound = math.prod(2 * d * width for d in model.territory_lengths)
+    return math.prod(2 * d * width for d in model.territory_lengths)
+
+
+def check_joint_size(model: FenceModel) -> int:
+    """Refuse, up front, a team too large to read a team-observing policy off exactly
+    (:func:`joint_state_bound` over :data:`MAX_JOINT_STATES`); return the bound."""
+    bound = joint_state_bound(model)
     if bound > MAX_JOINT_STATES:
         raise ParameterError("observe", (
             f"--observe team reads the policy off every reachable joint state and scores it on "
@@ -692,9 +695,7 @@ def observe_of(args: Any, model: FenceModel) -> str:
     """
     if args.observe != "auto":
         return str(args.observe)
-    width = turn_axis(model.tau)
-    joint_states = math.prod(2 * d * width for d in model.territory_lengths)
-    small = model.num_robots > 1 and joint_states <= AUTO_TEAM_JOINT_STATES
+    small = model.num_robots > 1 and joint_state_bound(model) <= AUTO_TEAM_JOINT_STATES
     return "team" if small and args.intruder in AUTO_TEAM_INTRUDERS else "own"
 
 

@@ -827,10 +827,9 @@ def _prepare(args: Args) -> _Plan:
 
         # the run records the sharing and the observations it trained with (policy_sharing_of
         # resolves an ``auto`` observation itself, so the order does not matter)
-        if args.policy_sharing == "auto":
-            args = dataclasses.replace(args, policy_sharing=policy_sharing_of(args, _fence(args)))
-        if args.observe == "auto":
-            args = dataclasses.replace(args, observe=observe_of(args, _fence(args)))
+        model = _fence(args)
+        args = dataclasses.replace(args, policy_sharing=policy_sharing_of(args, model),
+                                   observe=observe_of(args, model))
         args, start, metrics = prepare_marl(args)
         return _Plan(args, Path(args.resume).resolve() if args.resume else None, start, metrics)
     if args.observe == "auto":  # one policy on own observations (_check_sb3_team)
