@@ -860,16 +860,19 @@ def train_marl_plan(plan: Any, on_update: Callable[[Any], None] | None = None,
     joint = joint_flat_states(model) if args.observe == "team" else None
     began = time.time()
 
-    def score(actor: Any, observe: TeamObservations, tables: list[FloatArray] | None
+    def joint_table_of(actor: Any, observe: TeamObservations) -> FloatArray | None:
+        return None if joint is None else read_joint_table(actor, observe, joint)
+
+    def score(tables: list[FloatArray] | None, joint_table: FloatArray | None
               ) -> dict[str, float]:
-        if joint is None:
+        if joint_table is None:
             assert tables is not None
             return team_scores(model, tables)
-        return joint_scores(model, read_joint_table(actor, observe, joint))
+        return joint_scores(model, joint_table)
 
     def record(update: MarlUpdate) -> None:
         assert update.observations is not None
-        exact = score(update.actor, update.observations, update.tables)
+        exact = score(update.tables, joint_table_of(update.actor, update.observations))
         # flat numbers, as the SB3 trainer's curve (agents.runs.check_history reads both)
         point = {"update": update.iteration, "timesteps": update.steps,
                  "mean_reward": update.mean_reward, "exact_value": exact[args.intruder],
@@ -903,7 +906,8 @@ def train_marl_plan(plan: Any, on_update: Callable[[Any], None] | None = None,
     write_bytes_atomic(run_dir / CRITIC, safetensors_bytes(
         result.critic.state_dict(), {"format": NETWORK_FORMAT, "network": "critic", **meta}))
     _save_checkpoint(run_dir / MARL_CHECKPOINT, result, meta, history)
-    exact = score(result.actor, result.observations, result.tables)
+    final_joint_table = joint_table_of(result.actor, result.observations)
+    exact = score(result.tables, final_joint_table)
     metrics = dict(plan.metrics or {})
     metrics["config"] = dataclasses.asdict(args)
     metrics["model"] = _model_json(model)
@@ -925,8 +929,7 @@ def train_marl_plan(plan: Any, on_update: Callable[[Any], None] | None = None,
                                    model_json=_model_json(model),
                                    policies=([t.tolist() for t in result.tables]
                                              if result.tables else None),
-                                   joint_policy=None if joint is None else read_joint_table(
-                                       result.actor, result.observations, joint))
+                                   joint_policy=final_joint_table)
         metrics["team_evaluation"] = evaluation.to_json()
     write_json(run_dir / METRICS, metrics)
     if evaluation is not None and isinstance(report, TeamReportWriter):
