@@ -674,7 +674,8 @@ def marl_args(args: Any, model: FenceModel) -> MarlArgs:
 
 #: ``--observe auto`` observes the team where the product of the robots' state counts is at
 #: most this (the joint table is read off and the joint-state intruder's values solved once per
-#: update; ``c_overlap1_k4``'s 14,400 joint states cost about 4 min per 3,000,000 steps)
+#: update; ``c_overlap1_k4``, a bound of 14,400 and 1,800 reachable, took about 4 min per
+#: 3,000,000 steps, measured before the exact scores shared one solve of the chain)
 AUTO_TEAM_JOINT_STATES = 20_000
 #: intruders whose training signal is exact for a joint policy (the full-knowledge intruder is
 #: told the joint policy's ppd in every joint state; the random one needs no policy). The timed
