@@ -20,7 +20,7 @@ from typing import Any
 
 from stable_baselines3.common.callbacks import BaseCallback
 
-from agents.exact import all_intruder_values
+from agents.exact import all_intruder_values, trained_value
 from agents.learned import extract_straight_table
 from agents.training.base import UpdateInfo
 from agents.vec_env import FenceVecEnv
@@ -53,8 +53,10 @@ class UpdateReporter(BaseCallback):
 
     def __init__(self, venv: FenceVecEnv, section: SectionModel, intruder: str, run_dir: Path,
                  history: list[dict[str, Any]], refresh_every: int = 1, updates_done: int = 0,
-                 on_update: Callable[[UpdateInfo], None] | None = None) -> None:
+                 on_update: Callable[[UpdateInfo], None] | None = None,
+                 patience: int | None = None) -> None:
         super().__init__()
+        self.patience = patience
         self.venv = venv
         self.section = section
         self.intruder = intruder
@@ -70,12 +72,12 @@ class UpdateReporter(BaseCallback):
         """Read the table off the network; refresh the intruders and log if ``refresh``."""
         table = extract_straight_table(self.model.policy, self.section)  # type: ignore[arg-type]
         stats = self.venv.pop_reward_stats()
-        values = all_intruder_values(self.section, table)
+        values = all_intruder_values(self.section, table, self.patience)
         if refresh:
             self.venv.set_defender_policy(table)
         info = UpdateInfo(run_dir=self.run_dir, update=self.updates,
                           timesteps=int(self.model.num_timesteps),
-                          exact_value=float(values[self.intruder]),
+                          exact_value=trained_value(values, self.intruder, self.patience),
                           mean_reward=float(stats["mean_reward"]), straight_table=table.tolist(),
                           intruder=self.intruder, exact=dict(values))
         if not (self.history and self.history[-1].get("timesteps") == info.timesteps):

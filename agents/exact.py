@@ -19,6 +19,7 @@ fence is k copies of the section) the long-run share of intruders detected is:
 
 from __future__ import annotations
 
+from collections.abc import Mapping
 from typing import TYPE_CHECKING
 
 import numpy as np
@@ -40,6 +41,8 @@ INTRUDER_OBJECTIVE: dict[str, str] = {
     "full_knowledge_timed": "strong",
     "blind": "blind",
 }
+#: the key of the timed intruder with a finite patience in :func:`all_intruder_values`
+PATIENT = "patient"
 
 
 def check_intruder(intruder: object) -> str:
@@ -113,15 +116,26 @@ def intruder_value(section: SectionModel, straight: ArrayLike, intruder: str) ->
     return model_value(section, straight, INTRUDER_OBJECTIVE[intruder])
 
 
-def all_intruder_values(section: SectionModel, straight: ArrayLike) -> dict[str, float]:
+def all_intruder_values(section: SectionModel, straight: ArrayLike,
+                        patience: int | None = None) -> dict[str, float]:
     """:func:`intruder_value` for every intruder model, in :data:`INTRUDERS` order.
 
-    The table is checked once, here, for all of them.
+    The table is checked once, here, for all of them. With ``patience`` H the values end with
+    :data:`PATIENT`: the timed intruder that waits at most H steps (the ``patient`` objective).
     """
     from analytic.objectives import PolicyChain
 
     # one chain for all: its ppd table and long-run frequencies are solved once (this runs
     # after every training update)
     chain = PolicyChain(section, as_policy(straight, section.d))
-    return {name: _partial_knowledge_of(chain) if name == "partial_knowledge"
-            else float(chain.value(INTRUDER_OBJECTIVE[name])) for name in INTRUDERS}
+    values = {name: _partial_knowledge_of(chain) if name == "partial_knowledge"
+              else float(chain.value(INTRUDER_OBJECTIVE[name])) for name in INTRUDERS}
+    if patience is not None:
+        values[PATIENT] = float(chain.value("patient", patience=patience))
+    return values
+
+
+def trained_value(values: Mapping[str, float], intruder: str, patience: int | None) -> float:
+    """The value a run is trained for, of :func:`all_intruder_values`' ``values``: the patient
+    intruder's with a patience, else ``intruder``'s."""
+    return float(values[PATIENT] if patience is not None else values[intruder])

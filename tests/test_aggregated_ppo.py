@@ -247,3 +247,73 @@ def test_a_rollout_past_the_budget_is_not_a_step_uphill():
     for name, value in initial.state_dict().items():
         np.testing.assert_allclose(over.policy.state_dict()[name].numpy(), value.numpy(),
                                    atol=1e-7, err_msg=name)
+
+
+@pytest.mark.parametrize("coefs", [(0.2, 0.01, 0.5), (0.05, 0.3, 1.7)])
+def test_certain_head_loss_and_gradient_equal_per_sample_ppo(coefs):
+    """The certain head (issue 25): the aggregated loss and both engines' gradients are SB3's
+    per-sample ones through ``certain_policy_class``, with states on both sides of the clip of
+    the executed straight-probability (exactly 0 or 1 there, no gradient) and inside it."""
+    torch.manual_seed(7)
+    rng = np.random.default_rng(7)
+    certainty = 0.2
+    policy = build_policy(SECTION, 16, 1, "certain", certainty).double()
+    with torch.no_grad():
+        for p in policy.parameters():
+            p.add_(0.3 * torch.randn_like(p))
+    table = state_observations(SECTION).astype(np.float64)
+    with torch.no_grad():
+        logits = policy.action_net(policy.mlp_extractor.forward_actor(torch.as_tensor(table)))
+    p_soft = torch.sigmoid(logits[:, 0] - logits[:, 1]).numpy()
+    assert np.any(p_soft <= certainty) or np.any(p_soft >= 1 - certainty)  # clipped states
+    assert np.any((p_soft > certainty) & (p_soft < 1 - certainty))  # and states in between
+    n = 611
+    states = rng.integers(0, table.shape[0], n)
+    actions = rng.integers(0, 2, n)
+    advantages, returns = rng.normal(0.2, 1.0, n), rng.normal(0.0, 2.0, n)
+    # the rollout policy: nearby, with every sampled action possible
+    old = torch.log_softmax(logits + 0.3 * torch.randn_like(logits), dim=-1).numpy()
+    ref_loss, ref_grads = _reference(policy, table, states, actions, advantages, returns, old,
+                                     coefs)
+    batch = aggregate_minibatch(states, actions, advantages, returns, old, table.shape[0])
+    policy.zero_grad()
+    loss = aggregated_loss(policy, torch.as_tensor(table), batch, *coefs)
+    loss.backward()
+    assert float(loss.detach()) == pytest.approx(ref_loss, abs=1e-6)
+    for p, ref in zip(policy.parameters(), ref_grads, strict=True):
+        np.testing.assert_allclose(p.grad.numpy(), ref.numpy(), atol=1e-6)
+    layers = _Layers(policy)
+    np_loss, np_grads = layers.loss_and_grad(table, batch, *coefs)
+    assert np_loss == pytest.approx(ref_loss, abs=1e-6)
+    named = dict(zip([n for n, _ in policy.named_parameters()], ref_grads, strict=True))
+    for name, grad in zip(list(policy.state_dict()), np_grads, strict=True):
+        np.testing.assert_allclose(grad, named[name].numpy(), atol=1e-6)
+    # the engine's rollout table is the executed policy: exact 0 and 1 where clipped
+    straight = np.exp(layers.outputs(table)[0][:, 0])
+    np.testing.assert_allclose(straight, np.clip((p_soft - certainty) / (1 - 2 * certainty),
+                                                 0, 1), atol=1e-12)
+    assert set(np.unique(straight[(p_soft <= certainty) | (p_soft >= 1 - certainty)])) \
+        <= {0.0, 1.0}
+
+
+def test_certain_head_and_patience_train_save_and_load(tmp_path):
+    """A short run with the certain head in patient strike episodes: the saved model rebuilds
+    the head, and its read-off table is the run's."""
+    from agents.learned import policy_head_of
+
+    config = AggregatedPPOConfig(**SHORT, intruder="full_knowledge_timed", episodes="strike",
+                                 gamma=1.0, gae_lambda=1.0, ent_coef=0.0,
+                                 policy_head="certain", certainty=0.05, patience=8)
+    result = train_aggregated(config)
+    assert result.updates == 3 and policy_head_of(result.policy) == ("certain", 0.05)
+    assert result.history[-1]["intruders"] > 0
+    path = save_policy(result.policy, tmp_path / "model.safetensors", SECTION,
+                       hidden_size=32, num_layers=1)
+    loaded = LearnedPolicy.load(path, SECTION)
+    np.testing.assert_allclose(loaded.straight_table(), result.straight_table, atol=1e-12)
+    for bad, field_name in (({"patience": -2}, "patience"), ({"patience": 3}, "patience"),
+                            ({"policy_head": "hard"}, "policy_head"),
+                            ({"policy_head": "certain", "certainty": 0.5}, "certainty")):
+        with pytest.raises(ParameterError) as err:
+            check_config(AggregatedPPOConfig(**bad))
+        assert err.value.parameter == field_name

@@ -86,6 +86,62 @@ def test_one_trial_without_ray_is_skipped_when_done(tmp_path: Path) -> None:
     assert sweep.finished_result(run_dir, other) is None
 
 
+def test_a_patience_rule_trains_and_scores_the_patient_intruder(tmp_path: Path) -> None:
+    """``--patience 4d`` (issue 25): a timed trial trains with H = 4 d of its scenario, is scored
+    by ``patient`` at that H against the best policy found for it, and a finished trial at
+    another patience is not taken for done."""
+    from analytic.objectives import policy_value
+
+    settings = sweep.SweepSettings(out=str(tmp_path), total_timesteps=2000, trainer="toy",
+                                   patience="4d")
+    config = {"scenario": "d4", "intruder": "full_knowledge_timed", "seed": 0}
+    record = sweep.run_trial(config, settings)
+    assert record["patience"] == 16 and record["objective"] == "patient (H=16)"
+    # the toy's last constant p is 0.9; its value is the patient objective at H = 16
+    section = sc.get_scenario("d4").section
+    assert section.d == 4
+    assert record["learned_value"] == pytest.approx(
+        policy_value(section.d, section.t, section.tau, section.p_d, 0.9, "patient",
+                     patience=16), abs=1e-12)
+    run_dir = tmp_path / "runs" / "d4__full_knowledge_timed__0"
+    assert sweep.finished_result(run_dir, settings) is not None
+    for other in ("", "d"):
+        assert sweep.finished_result(run_dir, sweep.SweepSettings(
+            out=str(tmp_path), total_timesteps=2000, trainer="toy", patience=other)) is None
+    summary = sweep.build_summary(tmp_path, [sweep.TrialSpec("d4", "full_knowledge_timed", 0)],
+                                  settings)
+    entry = summary["aggregate"][0]
+    refs = sc.patient_reference_values(sc.get_scenario("d4"), 16)
+    assert entry["objective"] == "patient (H=16)" and entry["patience"] == 16
+    assert entry["optimum_value"] == refs["optimized"]
+    assert entry["median"] == pytest.approx(record["learned_value"] / refs["optimized"])
+    # the best found for H is at least the strong optimum measured at H (it is a candidate)
+    strong_table = sc.reference_entry(sc.get_scenario("d4"))["optimized_straight"]["strong"]
+    assert refs["optimized"] >= policy_value(section.d, section.t, section.tau, section.p_d,
+                                             strong_table, "patient", patience=16) - 1e-12
+    assert entry["best_baseline_value"] == max(refs[p] for p in ("sweep", "findp", "opp"))
+
+
+@pytest.mark.parametrize(("rule", "d", "patience"), [("", 8, None), ("0", 8, 0), ("16", 4, 16),
+                                                     ("d", 8, 8), ("4d", 6, 24)])
+def test_patience_rules(rule: str, d: int, patience: int | None) -> None:
+    assert sc.resolve_patience(rule, d) == patience
+
+
+@pytest.mark.parametrize("rule", ["-1", "0d", "d4", "x", "1.5", True])
+def test_bad_patience_rules_name_the_argument(rule: object) -> None:
+    with pytest.raises(ParameterError) as err:
+        sc.check_patience_rule(rule)
+    assert err.value.parameter == "patience"
+
+
+def test_a_patience_needs_a_timed_trial(tmp_path: Path) -> None:
+    with pytest.raises(ParameterError) as err:
+        sweep.run_sweep(sc.parse_scenarios("d4"), ["random"], [0], tmp_path / "sw",
+                        trainer="toy", patience="d", progress=False)
+    assert err.value.parameter == "patience" and not (tmp_path / "sw").exists()
+
+
 def test_report_of_a_sweep_with_unfinished_tasks(tmp_path: Path) -> None:
     # An interrupted sweep writes its report with tasks whose runs never ran (this crashed the
     # shares figure once).

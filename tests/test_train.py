@@ -195,8 +195,13 @@ def test_default_num_fences_keeps_about_96_sub_environments() -> None:
     assert plan.args.num_fences == 12
     assert train.prepare(train.Args(num_segments=8, num_robots=1,
                                     algorithm=sb3)).args.num_fences == 96
-    assert train.prepare(train.Args(num_segments=8, num_robots=1,
+    assert train.prepare(train.Args(num_segments=8, num_robots=1, algorithm=sb3,
                                     intruder="full_knowledge_timed")).args.num_fences == 32
+    # auto: aggregated PPO in strike episodes too, with its 192 sub-environments
+    timed = train.prepare(train.Args(num_segments=8, num_robots=1,
+                                     intruder="full_knowledge_timed")).args
+    assert (timed.algorithm, timed.num_fences, timed.policy_head) == \
+        ("aggregated-ppo", 192, "certain")
     assert train.prepare(train.Args(num_fences=5)).args.num_fences == 5  # given: kept
     # aggregated PPO (the automatic choice against full_knowledge) aims at 192
     assert train.prepare(train.Args(num_segments=64, num_robots=8)).args.num_fences == 24
@@ -207,7 +212,7 @@ def test_algorithm_auto_picks_aggregated_ppo_for_random_and_full_knowledge() -> 
              for intruder in ("random", "full_knowledge", "full_knowledge_timed",
                               "partial_knowledge", "blind")}
     assert picks == {"random": "aggregated-ppo", "full_knowledge": "aggregated-ppo",
-                     "full_knowledge_timed": "sb3-ppo", "partial_knowledge": "sb3-ppo",
+                     "full_knowledge_timed": "aggregated-ppo", "partial_knowledge": "sb3-ppo",
                      "blind": "sb3-ppo"}
     aggregated = train.Args(algorithm="aggregated-ppo")
     assert train.ppo_step_settings(aggregated) == (3e-3, 3072)
@@ -392,15 +397,21 @@ def test_the_patrol_ppo_is_a_trainer(tiny_run: Path) -> None:
     np.testing.assert_array_equal(table, result.straight_table)
 
 
-def test_auto_keeps_the_certain_head_and_patience_on_sb3() -> None:
-    """Aggregated PPO has neither the certain head nor patient strikes: auto never picks it for
-    them, and asking for it by name is refused naming --algorithm."""
-    plain = train.Args(intruder="full_knowledge")
-    assert train.algorithm_of(plain) == "aggregated-ppo"
+def test_aggregated_ppo_takes_the_certain_head_and_patience() -> None:
+    """Issue 25: aggregated PPO has the certain head and patient strikes (tests in
+    tests/test_aggregated_ppo.py), so auto picks it for them on equal sections; the head's
+    auto is certain in strike episodes only."""
     certain = train.Args(intruder="full_knowledge", policy_head="certain")
-    assert train.algorithm_of(certain) == "sb3-ppo"
+    assert train.algorithm_of(certain) == "aggregated-ppo"
     train.check_args(certain)
+    patient = train.Args(intruder="full_knowledge_timed", patience=8)
+    assert train.algorithm_of(patient) == "aggregated-ppo"
+    assert train.policy_head_of(patient) == "certain"
+    assert train.policy_head_of(train.Args(intruder="full_knowledge")) == "softmax"
+    assert train.policy_head_of(train.Args(intruder="full_knowledge_timed",
+                                           timed_episodes="arrivals")) == "softmax"
+    assert train.policy_head_of(train.Args(intruder="full_knowledge_timed",
+                                           policy_head="softmax")) == "softmax"
     with pytest.raises(ParameterError) as info:
-        train.check_args(train.Args(intruder="full_knowledge", policy_head="certain",
-                                    algorithm="aggregated-ppo"))
-    assert info.value.parameter == "algorithm"
+        train.check_args(train.Args(intruder="full_knowledge", policy_head="hard"))
+    assert info.value.parameter == "policy_head"

@@ -44,11 +44,12 @@ import time
 from collections.abc import Callable, Sequence
 from dataclasses import dataclass, field
 from pathlib import Path
-from typing import TYPE_CHECKING, Any
+from typing import TYPE_CHECKING, Any, cast
 
 import numpy as np
 from numpy.typing import NDArray
 
+from agents.base import STRAIGHT
 from agents.training.base import EPISODES, SCOPES, UpdateInfo
 from analytic.errors import ParameterError
 from analytic.model import DEFAULT_FENCE, FenceModel, FloatArray, IntArray, SectionModel
@@ -68,6 +69,8 @@ DEVICES: tuple[str, ...] = ("cpu", "cuda", "auto")
 ENGINES: tuple[str, ...] = ("auto", "numpy", "torch")
 #: SB3's PPO constants that train.py does not change
 MAX_GRAD_NORM = 0.5
+#: log 0 of the certain head (agents.learned's: a finite value keeps the categorical defined)
+LOG_ZERO = -1e30
 ADAM_EPS = 1e-5
 ADV_EPS = 1e-8
 
@@ -112,6 +115,9 @@ class AggregatedPPOConfig:
     ent_coef: float = 0.01
     vf_coef: float = 0.5
     init_straight: float = 0.95
+    policy_head: str = "softmax"
+    certainty: float = 0.01
+    patience: int = -1
     hidden_size: int = 32
     num_layers: int = 1
     seed: int = 1
@@ -284,10 +290,16 @@ def network_outputs(policy: ActorCriticPolicy, obs: th.Tensor
     """Log-probabilities ``(S, 2)`` and values ``(S,)`` of the network on ``obs`` (S rows)."""
     import torch as th
 
+    from agents.learned import policy_head_of
+
     # (the features extractor itself: SB3's extract_features would cast the input to float32)
     latent_pi, latent_vf = policy.mlp_extractor(policy.features_extractor(obs))
-    logits = policy.action_net(latent_pi)
-    return th.log_softmax(logits, dim=-1), policy.value_net(latent_vf).flatten()
+    values = policy.value_net(latent_vf).flatten()
+    if policy_head_of(policy)[0] == "certain":  # the policy's own (normalised) distribution
+        categorical = cast("th.distributions.Categorical",
+                           policy._get_action_dist_from_latent(latent_pi).distribution)
+        return categorical.logits, values
+    return th.log_softmax(policy.action_net(latent_pi), dim=-1), values
 
 
 def aggregated_loss(policy: ActorCriticPolicy, obs_table: th.Tensor, batch: AggregatedBatch,
@@ -341,6 +353,9 @@ class _Layers:
                 if not isinstance(module, th.nn.Linear | th.nn.Tanh):
                     raise ParameterError("engine", f"the numpy engine needs a tanh MLP, got "
                                                    f"{type(module).__name__}")
+        from agents.learned import policy_head_of
+
+        self.head, self.certainty = policy_head_of(policy)
         self.names = list(policy.state_dict())
         self.params = [t.detach().cpu().numpy().astype(np.float64)
                        for t in policy.state_dict().values()]
@@ -376,13 +391,31 @@ class _Layers:
             if depth:  # a = tanh(z) of the layer below
                 g = (g @ self.params[w]) * (1.0 - a * a)
 
+    def _log_probs(self, logits: FloatArray) -> FloatArray:
+        """The head's log-probabilities (S, 2) of the actor's logits (S, 2)."""
+        if self.head == "certain":  # agents.learned.certain_policy_class, log 0 as there
+            q = self._certain(logits)[0]
+            with np.errstate(divide="ignore"):
+                return np.where(np.stack([q, 1.0 - q], axis=1) > 0.0,
+                                np.log(np.stack([q, 1.0 - q], axis=1)), LOG_ZERO)
+        shifted = logits - logits.max(axis=1, keepdims=True)
+        return shifted - np.log(np.exp(shifted).sum(axis=1, keepdims=True))
+
+    def _certain(self, logits: FloatArray) -> tuple[FloatArray, FloatArray, FloatArray]:
+        """The certain head's executed straight-probability q, the softmax one p, and where
+        q is strictly between 0 and 1 (the only place it has a gradient)."""
+        from agents.learned import certain_straight
+
+        gap = logits[:, STRAIGHT] - logits[:, 1 - STRAIGHT]
+        p = 0.5 * (1.0 + np.tanh(0.5 * gap))  # the sigmoid, without overflow
+        q = certain_straight(p, self.certainty)
+        return q, p, (q > 0.0) & (q < 1.0)
+
     def outputs(self, x: FloatArray) -> tuple[FloatArray, FloatArray]:
         """Log-probabilities (S, 2) and values (S,)."""
         logits, _ = self._forward(x, self.pi)
         values, _ = self._forward(x, self.vf)
-        shifted = logits - logits.max(axis=1, keepdims=True)
-        log_probs = shifted - np.log(np.exp(shifted).sum(axis=1, keepdims=True))
-        return log_probs, values[:, 0]
+        return self._log_probs(logits), values[:, 0]
 
     def loss_and_grad(self, x: FloatArray, batch: AggregatedBatch, clip_range: float,
                       ent_coef: float, vf_coef: float) -> tuple[float, list[FloatArray]]:
@@ -390,8 +423,7 @@ class _Layers:
         logits, pi_inputs = self._forward(x, self.pi)
         values, vf_inputs = self._forward(x, self.vf)
         values = values[:, 0]
-        shifted = logits - logits.max(axis=1, keepdims=True)
-        log_probs = shifted - np.log(np.exp(shifted).sum(axis=1, keepdims=True))
+        log_probs = self._log_probs(logits)
         probs = np.exp(log_probs)
         n = float(batch.size)
         # clipped surrogate; a group's sign decides which side of the clip is kept
@@ -408,8 +440,12 @@ class _Layers:
         v_state, v_count = batch.value_state, batch.value_count
         ent_weight = np.zeros(log_probs.shape[0])
         ent_weight[v_state] = v_count / n
-        grad_logits = grad_logp - probs * grad_logp.sum(axis=1, keepdims=True)
-        grad_logits += ent_coef * ent_weight[:, None] * probs * (log_probs + entropy[:, None])
+        if self.head == "certain":
+            grad_logits = self._certain_backward(logits, grad_logp, ent_coef * ent_weight)
+        else:
+            grad_logits = grad_logp - probs * grad_logp.sum(axis=1, keepdims=True)
+            grad_logits += ent_coef * ent_weight[:, None] * probs * (log_probs
+                                                                      + entropy[:, None])
         diff = values[v_state] - batch.value_mean
         grad_values = np.zeros_like(values)
         grad_values[v_state] = vf_coef * 2.0 * v_count * diff / n
@@ -419,6 +455,27 @@ class _Layers:
         self._backward(grad_logits, pi_inputs, self.pi, grads)
         self._backward(grad_values[:, None], vf_inputs, self.vf, grads)
         return float(loss), grads
+
+    def _certain_backward(self, logits: FloatArray, grad_logp: FloatArray,
+                          ent_weight: FloatArray) -> FloatArray:
+        """The loss's gradient in the logits under the certain head, from its gradient in the
+        log-probabilities and the entropy bonus's weights ``ent_coef * n_s / n``.
+
+        With ``q`` the executed straight-probability, ``d log q / dq = 1 / q``,
+        ``d log(1 - q) / dq = -1 / (1 - q)``, ``d(-H) / dq = log(q / (1 - q))``; ``dq / dp`` is
+        ``1 / (1 - 2 eps)`` where q is strictly inside (0, 1) and 0 where clipped, and the
+        softmax ``p = sigmoid(l_straight - l_turn)`` has ``dp / dl = +-p (1 - p)``.
+        """
+        q, p, inside = self._certain(logits)
+        safe = np.where(inside, q, 0.5)
+        grad_q = (grad_logp[:, STRAIGHT] / safe - grad_logp[:, 1 - STRAIGHT] / (1.0 - safe)
+                  + ent_weight * np.log(safe / (1.0 - safe)))
+        grad_p = np.where(inside, grad_q / (1.0 - 2.0 * self.certainty), 0.0)
+        grad_gap = grad_p * p * (1.0 - p)
+        grad_logits = np.zeros_like(logits)
+        grad_logits[:, STRAIGHT] = grad_gap
+        grad_logits[:, 1 - STRAIGHT] = -grad_gap
+        return grad_logits
 
     def write(self, policy: ActorCriticPolicy) -> None:
         """Copy the weights into ``policy`` (float32, as the network stores them)."""
@@ -506,7 +563,7 @@ class _TorchEngine:
 def check_config(config: AggregatedPPOConfig) -> FenceModel:
     """Check the settings; return the fence. Raises :class:`ParameterError` naming a field."""
     from agents.exact import INTRUDERS
-    from agents.learned import check_architecture
+    from agents.learned import check_architecture, check_policy_head
     from fence_env.engine import REWARD_MODES
 
     def positive_int(name: str, high: int) -> None:
@@ -566,6 +623,17 @@ def check_config(config: AggregatedPPOConfig) -> FenceModel:
         raise ParameterError("device", "device 'cuda' needs engine 'torch' (the numpy engine "
                                        "runs on the CPU)")
     check_architecture(config.hidden_size, config.num_layers)
+    check_policy_head(config.policy_head, config.certainty)
+    if isinstance(config.patience, bool) or not isinstance(config.patience, int) \
+            or not -1 <= config.patience <= 10**6:
+        raise ParameterError("patience", f"patience must be an integer in [-1, 1000000] (-1: "
+                                         f"the strike at time 0), got {config.patience!r}")
+    if config.patience >= 0 and (config.episodes != "strike"
+                                 or config.intruder != "full_knowledge_timed"):
+        raise ParameterError("patience", f"patience={config.patience} applies to strike "
+                                         f"episodes against full_knowledge_timed only, got "
+                                         f"episodes={config.episodes!r}, intruder="
+                                         f"{config.intruder!r}")
     try:
         return config.model()
     except ParameterError:
@@ -650,7 +718,7 @@ def _train(config: AggregatedPPOConfig, model: FenceModel,
            checkpoint_every: int) -> AggregatedResult:
     import torch as th
 
-    from agents.exact import all_intruder_values
+    from agents.exact import all_intruder_values, trained_value
     from agents.learned import build_policy, extract_straight_table, set_initial_straight
     from agents.vec_env import FenceVecEnv
 
@@ -668,11 +736,13 @@ def _train(config: AggregatedPPOConfig, model: FenceModel,
                        defender_policy=0.5, reward_mode=config.reward_mode,
                        intruder_scope=config.intruder_scope, seed=seed,
                        reward_centering=config.reward_centering, episodes=config.episodes,
-                       strike_temperature=config.strike_temperature)
+                       strike_temperature=config.strike_temperature,
+                       patience=None if config.patience < 0 else config.patience)
     if start is not None:
         policy = start.policy
     else:
-        policy = build_policy(section, config.hidden_size, config.num_layers)
+        policy = build_policy(section, config.hidden_size, config.num_layers,
+                              config.policy_head, config.certainty)
         if config.init_straight:  # 0: SB3's initialisation (about 0.5 everywhere)
             set_initial_straight(policy, config.init_straight)
     index = _ObservationIndex(section, venv)
@@ -685,16 +755,17 @@ def _train(config: AggregatedPPOConfig, model: FenceModel,
     n_envs, n_steps = venv.num_envs, config.n_steps
     batch_size = min(config.batch_size, n_steps * n_envs)
     done_before = timesteps
+    patience = None if config.patience < 0 else config.patience
 
     def point(refresh: bool) -> UpdateInfo:
         engine.sync()
         table = extract_straight_table(policy, section)
         stats = venv.pop_reward_stats()
-        values = all_intruder_values(section, table)
+        values = all_intruder_values(section, table, patience)
         if refresh:
             venv.set_defender_policy(table)
         info = UpdateInfo(run_dir=run_dir, update=updates, timesteps=timesteps,
-                          exact_value=float(values[config.intruder]),
+                          exact_value=trained_value(values, config.intruder, patience),
                           mean_reward=float(stats["mean_reward"]),
                           straight_table=table.tolist(), intruder=config.intruder,
                           exact=dict(values))

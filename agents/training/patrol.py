@@ -223,11 +223,12 @@ class Args:
     hidden_size: int = field(default=32, metadata={"help": "units per hidden layer (model size)"})
     num_layers: int = field(default=1, metadata={
         "help": "hidden layers of the policy and value nets"})
-    policy_head: str = field(default="softmax", metadata={
+    policy_head: str = field(default="auto", metadata={
         "help": "softmax: P(straight) is the softmax of the actor's two logits (never exactly "
                 "0 or 1); certain: that probability stretched by clip((p - c) / (1 - 2c), 0, 1), "
-                "c = --certainty, so that choices can be exactly certain (agents.learned)"})
-    certainty: float = field(default=0.01, metadata={
+                "c = --certainty, so that choices can be exactly certain (agents.learned); "
+                "auto: certain in strike episodes (the timed intruder), softmax otherwise"})
+    certainty: float = field(default=0.05, metadata={
         "help": "the certain head's threshold c, in (0, 0.5)"})
     torch_threads: int = field(default=1, metadata={
         "help": "torch threads during training (on 2 shared cores 1 is several times faster "
@@ -352,20 +353,29 @@ AGGREGATED_SUB_ENVIRONMENTS = 192
 
 
 def algorithm_of(args: Args) -> str:
-    """The trainer of a run: ``args.algorithm``, or for ``auto`` aggregated PPO in arrival
-    episodes against :data:`AGGREGATED_INTRUDERS` and SB3's PPO otherwise."""
+    """The trainer of a run: ``args.algorithm``, or for ``auto`` aggregated PPO on the paper's
+    layout (equal sections) in arrival episodes against :data:`AGGREGATED_INTRUDERS` and in
+    strike episodes (the timed intruder), and SB3's PPO otherwise."""
     if args.algorithm != "auto":
         return args.algorithm
     arrivals = episode_kind(args) == "arrivals"
-    # the certain head, patient strikes and teams on territories or with sensing are SB3's
-    # (aggregated PPO has none of them)
+    # teams on territories or with sensing are SB3's (aggregated PPO trains sections only)
     try:
         partition = _fence(args).is_partition
     except (ValueError, TypeError):  # a bad model setting: check_args names it
         partition = False
-    plain = args.policy_head == "softmax" and args.patience < 0 and partition
-    return "aggregated-ppo" if arrivals and plain and args.intruder in AGGREGATED_INTRUDERS \
-        else "sb3-ppo"
+    aggregated = args.intruder in AGGREGATED_INTRUDERS if arrivals \
+        else args.intruder == "full_knowledge_timed"  # strike episodes
+    return "aggregated-ppo" if partition and aggregated else "sb3-ppo"
+
+
+def policy_head_of(args: Args) -> str:
+    """The policy head of a run: ``args.policy_head``, or for ``auto`` the certain head in
+    strike episodes (the timed intruder's optima need exact 0/1 choices) and softmax
+    otherwise."""
+    if args.policy_head != "auto":
+        return args.policy_head
+    return "certain" if episode_kind(args) == "strike" else "softmax"
 
 
 def ppo_step_settings(args: Args) -> tuple[float, int]:
@@ -397,6 +407,11 @@ def default_num_fences(num_robots: int, episodes: str = "arrivals",
 def default_budget(intruder: str) -> int:
     """The robot-steps ``--total-timesteps 0`` stands for when training against ``intruder``."""
     return DEFAULT_BUDGET.get(intruder, DEFAULT_TOTAL_TIMESTEPS)
+
+
+def patience_of(args: Args) -> int | None:
+    """The patience H of the run's timed intruder (``--patience``; None: infinite)."""
+    return None if args.patience < 0 else int(args.patience)
 
 
 def episode_kind(args: Args) -> str:
@@ -648,7 +663,7 @@ def check_args(args: Args) -> None:
             f"section, got {args.intruder_scope!r}; pass --timed-episodes arrivals"))
     _check_finite("strike_temperature", args.strike_temperature, 0.0, 1e3, open_low=False)
     # issue 25: the certain policy head and strike episodes with a patient intruder
-    check_policy_head(args.policy_head, args.certainty)
+    check_policy_head(policy_head_of(args), args.certainty)
     if args.patience >= 0 and episode_kind(args) != "strike":
         raise ParameterError("patience", (
             f"patience={args.patience} applies to strike episodes only (--intruder "
@@ -660,11 +675,6 @@ def check_args(args: Args) -> None:
     _check_finite("attack_rate", args.attack_rate, 0.0, 1.0, open_low=True)
     if args.learning_rate != 0:  # 0: automatic
         _check_finite("learning_rate", args.learning_rate, 0.0, 1.0, open_low=True)
-    if args.algorithm == "aggregated-ppo" and (args.policy_head != "softmax"
-                                               or args.patience >= 0):
-        raise ParameterError("algorithm", "algorithm aggregated-ppo has the softmax head and "
-                                          "strikes at time 0 only: --policy-head certain and "
-                                          "--patience need sb3-ppo (or auto)")
     if args.algorithm == "aggregated-ppo" and not model.is_partition:
         raise ParameterError("algorithm", "algorithm aggregated-ppo trains the paper's layout "
                                           "only (equal sections, in-segment detection); use "
@@ -815,6 +825,8 @@ def prepare(args: Args) -> _Plan:
 
 def _prepare(args: Args) -> _Plan:
     args = _resolve(args)
+    if args.policy_head == "auto" and args.intruder != "all":  # the run records its head
+        args = dataclasses.replace(args, policy_head=policy_head_of(args))
     if args.algorithm == "auto" and args.intruder != "all":  # the run records its trainer
         args = dataclasses.replace(args, algorithm=algorithm_of(args))
     if args.num_fences == 0 and isinstance(args.num_robots, int) and args.num_robots >= 1:
@@ -942,7 +954,7 @@ def _train(plan: _Plan, on_update: Callable[[UpdateInfo], None] | None,
     from stable_baselines3.common.utils import LinearSchedule
 
     from agents.callbacks import Checkpointer, ProgressBar, StrikeAnnealer, UpdateReporter
-    from agents.exact import all_intruder_values
+    from agents.exact import all_intruder_values, trained_value
     from agents.learned import (
         certain_policy_class,
         extract_straight_table,
@@ -1011,7 +1023,7 @@ def _train(plan: _Plan, on_update: Callable[[UpdateInfo], None] | None,
 
     reporter = UpdateReporter(venv, section, args.intruder, run_dir, history,
                               refresh_every=args.refresh_every, updates_done=updates,
-                              on_update=on_update)
+                              on_update=on_update, patience=patience_of(args))
     callbacks: list[Any] = [reporter, Checkpointer(args.checkpoint_every, save)]
     if episodes == "strike":
         callbacks.insert(0, StrikeAnnealer(venv, args.strike_temperature, args.total_timesteps))
@@ -1039,7 +1051,7 @@ def _train(plan: _Plan, on_update: Callable[[UpdateInfo], None] | None,
     elapsed = time.time() - start
     table = extract_straight_table(model.policy, section)
     if fence.is_partition:
-        exact = all_intruder_values(section, table)
+        exact = all_intruder_values(section, table, patience_of(args))
     else:  # the shared table on every robot, scored on the team's chain
         from agents.training.marl import team_scores
 
@@ -1057,7 +1069,8 @@ def _train(plan: _Plan, on_update: Callable[[UpdateInfo], None] | None,
     evaluation = None
     if args.evaluate:
         evaluation = _evaluate(run_dir, args, pool, baselines, report)
-    return TrainResult(run_dir=run_dir, exact_value=float(exact[args.intruder]),
+    return TrainResult(run_dir=run_dir,
+                       exact_value=trained_value(exact, args.intruder, patience_of(args)),
                        straight_table=table.tolist(), config=dataclasses.asdict(args),
                        timesteps=int(model.num_timesteps), exact=dict(exact),
                        evaluation=evaluation)
@@ -1102,12 +1115,14 @@ def _train_aggregated(plan: _Plan, on_update: Callable[[UpdateInfo], None] | Non
         anneal_lr=args.anneal_lr, n_steps=args.n_steps, batch_size=batch_size,
         n_epochs=args.n_epochs, gamma=gamma, gae_lambda=gae_lambda,
         clip_range=args.clip_range, ent_coef=ent_coef, vf_coef=args.vf_coef,
-        init_straight=init_straight or 0.0, hidden_size=args.hidden_size,
+        init_straight=init_straight or 0.0, policy_head=args.policy_head,
+        certainty=args.certainty, patience=args.patience, hidden_size=args.hidden_size,
         num_layers=args.num_layers, seed=args.seed, torch_threads=args.torch_threads,
         refresh_every=args.refresh_every)
     start = None
     if checkpoint is not None:
-        policy = build_policy(section, args.hidden_size, args.num_layers)
+        policy = build_policy(section, args.hidden_size, args.num_layers, args.policy_head,
+                              args.certainty)
         apply_checkpoint(checkpoint, policy)
         start = AggregatedStart(policy, checkpoint.timesteps, checkpoint.updates,
                                 list(checkpoint.history))

@@ -335,6 +335,144 @@ def regenerate(path: Path = REFERENCE_FILE, names: Sequence[str] | None = None) 
     return path
 
 
+# ----------------------------------------------------------------------------- patience
+#: How the ``patient`` references are computed (the settings of docs/analytic.md's patience
+#: figure; the timed scenarios at H = d and 4 d are stored in ``patient_references.json``).
+PATIENT_OPTIMIZER_SETTINGS: dict[str, int] = {"seed": 0, "restarts": 8, "iterations": 150}
+PATIENT_REFERENCE_FILE = Path(__file__).with_name("patient_references.json")
+#: the patience rules of the stored references (sweeps' ``--patience``)
+STORED_PATIENCE_RULES: tuple[str, ...] = ("d", "4d")
+
+
+def check_patience_rule(rule: object) -> str:
+    """Validate a patience rule: ``""`` (infinite), an integer H >= 0 (``"16"``), or a multiple
+    of the section length (``"d"``, ``"4d"``). Raises :class:`ParameterError` naming it."""
+    text = str(rule).strip() if isinstance(rule, str | int) and not isinstance(rule, bool) \
+        else None
+    ok = text is not None and (text == "" or text.isdigit()
+                               or (text.endswith("d") and (text[:-1] == ""
+                                                           or (text[:-1].isdigit()
+                                                               and int(text[:-1]) >= 1))))
+    if not ok or text is None:
+        raise ParameterError("patience", f"patience must be an integer >= 0 or a multiple of "
+                                         f"the section length such as d or 4d, got {rule!r}")
+    return text
+
+
+def resolve_patience(rule: str, d: int) -> int | None:
+    """The patience H of ``rule`` on a section of ``d`` segments (None: infinite)."""
+    text = check_patience_rule(rule)
+    if text == "":
+        return None
+    if text.endswith("d"):
+        return (int(text[:-1]) if text[:-1] else 1) * d
+    return int(text)
+
+
+def compute_patient_reference(section: SectionModel, patience: int) -> dict[str, Any]:
+    """Exact ``patient`` values at patience H of sweep, FindP (for that H), OpP and the best
+    policy found for that H.
+
+    The best policy found is the better of :func:`analytic.optimize.optimize_policy` for
+    ``patient`` (:data:`PATIENT_OPTIMIZER_SETTINGS`) and the suite's stored ``strong`` and
+    ``strong_avg`` optima measured at H (the patient value lies between those two objectives,
+    so either can be the better start): every value is exact, the optimum is a lower bound.
+    """
+    from analytic.objectives import policy_value
+    from analytic.optimize import find_p, opp_table, optimize_policy
+
+    s = section
+
+    def value(straight: Any) -> float:
+        return float(policy_value(s.d, s.t, s.tau, s.p_d, straight, "patient", s.topology,
+                                  patience=patience))
+
+    p, findp_value = find_p(s.d, s.t, s.tau, s.p_d, "patient", s.topology, patience=patience)
+    opp = opp_table(s.d, s.t, s.tau, s.p_d, "strong", s.topology)[0]
+    result = optimize_policy(s.d, s.t, s.tau, s.p_d, "patient", s.topology, None,
+                             patience=patience, **PATIENT_OPTIMIZER_SETTINGS)
+    candidates = [("optimize_policy", float(result.value), result.straight.tolist())]
+    stored = _reference_of_section(s)
+    for objective in ("strong", "strong_avg"):
+        table = stored["optimized_straight"][objective]
+        candidates.append((f"optimized_{objective}", value(table), table))
+    source, best, table = max(candidates, key=lambda c: c[1])
+    return {"section": _section_key(s), "patience": patience,
+            "reference": {"sweep": value(1.0), "findp": float(findp_value), "opp": value(opp),
+                          "optimized": best},
+            "findp_p": float(p), "optimized_source": source, "optimized_straight": table}
+
+
+def _reference_of_section(section: SectionModel) -> dict[str, Any]:
+    """The stored (or computed) reference entry of any scenario with this section."""
+    key = _section_key(section)
+    for entry in _stored().values():
+        if entry["section"] == key:
+            return entry
+    cache_key = tuple(key.values())
+    if cache_key not in _computed:
+        _computed[cache_key] = compute_reference(section)
+    return _computed[cache_key]
+
+
+@cache
+def _stored_patient() -> list[dict[str, Any]]:
+    if not PATIENT_REFERENCE_FILE.is_file():
+        return []
+    data = json.loads(PATIENT_REFERENCE_FILE.read_text())
+    if data.get("optimizer") != PATIENT_OPTIMIZER_SETTINGS:
+        return []
+    return list(data["entries"])
+
+
+_computed_patient: dict[tuple[Any, ...], dict[str, Any]] = {}
+
+
+def patient_reference_values(scenario: Scenario, patience: int) -> dict[str, float]:
+    """``{policy: value}`` against the intruder of patience H, for sweep, findp, opp and
+    optimized: stored in ``patient_references.json`` or computed (once per process)."""
+    key = _section_key(scenario.section)
+    for entry in _stored_patient():
+        if entry["section"] == key and entry["patience"] == patience:
+            return dict(entry["reference"])
+    cache_key = (*key.values(), patience)
+    if cache_key not in _computed_patient:
+        _computed_patient[cache_key] = compute_patient_reference(scenario.section, patience)
+    return dict(_computed_patient[cache_key]["reference"])
+
+
+def regenerate_patient(path: Path = PATIENT_REFERENCE_FILE,
+                       rules: Sequence[str] = STORED_PATIENCE_RULES) -> Path:
+    """Recompute the stored ``patient`` references of the timed scenarios for ``rules``.
+
+    Sections shared by several scenarios are computed once; the file is rewritten after every
+    entry (an interrupted run keeps what it computed).
+    """
+    from analytic.files import write_json_atomic
+
+    entries: list[dict[str, Any]] = []
+    seen: set[tuple[Any, ...]] = set()
+    for scenario in SCENARIOS:
+        if "full_knowledge_timed" not in scenario.intruders:
+            continue
+        for rule in rules:
+            patience = resolve_patience(rule, scenario.section.d)
+            assert patience is not None  # the stored rules are finite
+            key = (*_section_key(scenario.section).values(), patience)
+            if key in seen:
+                continue
+            seen.add(key)
+            start = time.perf_counter()
+            entries.append(compute_patient_reference(scenario.section, patience))
+            print(f"{scenario.name} H={patience}: {time.perf_counter() - start:.1f} s",
+                  file=sys.stderr, flush=True)
+            write_json_atomic(path, {"schema_version": 1,
+                                     "optimizer": PATIENT_OPTIMIZER_SETTINGS,
+                                     "entries": entries}, indent=1)
+    _stored_patient.cache_clear()
+    return path
+
+
 # ----------------------------------------------------------------------------- coupled scenarios
 #: How the coupled references are computed (the team optimisers of analytic.team_optimize).
 COUPLED_OPTIMIZER_SETTINGS: dict[str, int] = {"seed": 0, "restarts": 2, "iterations": 60}
@@ -583,11 +721,15 @@ def main(argv: list[str] | None = None) -> int:
                         help="recompute scenario_references.json")
     parser.add_argument("--regenerate-coupled", action="store_true",
                         help="recompute coupled_references.json (the coupled suite)")
+    parser.add_argument("--regenerate-patient", action="store_true",
+                        help="recompute patient_references.json (timed scenarios, H = d, 4d)")
     parser.add_argument("--file", type=Path, default=None,
                         help="where to write (default: the package's file)")
     parser.add_argument("names", nargs="*", help="only these scenarios (default: all)")
     args = parser.parse_args(argv)
-    if args.regenerate_coupled:
+    if args.regenerate_patient:
+        print(regenerate_patient(args.file or PATIENT_REFERENCE_FILE))
+    elif args.regenerate_coupled:
         print(regenerate_coupled(args.file or COUPLED_REFERENCE_FILE, names=args.names or None))
     elif args.regenerate:
         print(regenerate(args.file or REFERENCE_FILE, names=args.names or None))

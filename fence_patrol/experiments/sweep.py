@@ -65,7 +65,9 @@ from fence_patrol.experiments.scenarios import (
     CoupledScenario,
     Scenario,
     any_scenario,
+    check_patience_rule,
     optimum_value,
+    resolve_patience,
 )
 from fence_patrol.reports.common import SCHEMA_VERSIONS
 
@@ -228,6 +230,9 @@ def toy_trainer(request: TrialRequest, on_update: Callable[[Any], None]) -> Any:
                                         "coupled scenarios need the train trainer")
     s = request.scenario.section
     objective = INTRUDER_OBJECTIVE[request.spec.intruder]
+    patience = request.train_options.get("patience")
+    if patience is not None:
+        objective = "patient"
     updates = max(2, int(request.total_timesteps or 4000) // 1000)
     sleep = float(request.train_options.get("sleep", 0.0))
     request.run_dir.mkdir(parents=True, exist_ok=True)
@@ -237,7 +242,7 @@ def toy_trainer(request: TrialRequest, on_update: Callable[[Any], None]) -> Any:
     value = 0.0
     for update in range(1, updates + 1):
         p = 0.5 + 0.4 * update / updates
-        value = model_value(s, p, objective)
+        value = model_value(s, p, objective, patience=patience)
         if sleep:
             time.sleep(sleep)
         on_update(UpdateInfo(request.run_dir, update, update * 1000, value, value,
@@ -254,6 +259,9 @@ class SweepSettings:
     total_timesteps: int | None = None
     train_options: dict[str, Any] = field(default_factory=dict)
     trainer: str = "train"
+    #: the timed intruder's patience rule (``""``: infinite; ``"16"``; ``"d"``, ``"4d"``: a
+    #: multiple of each scenario's section length), :func:`scenarios.resolve_patience`
+    patience: str = ""
 
     def to_json(self) -> dict[str, Any]:
         return asdict(self)
@@ -313,9 +321,26 @@ def finished_result(run_dir: Path, settings: SweepSettings) -> dict[str, Any] | 
     if not isinstance(data, dict):
         return None
     if data.get("total_timesteps") != settings.total_timesteps \
-            or data.get("trainer") != settings.trainer:
+            or data.get("trainer") != settings.trainer \
+            or data.get("patience_rule", "") != settings.patience:
         return None
     return data
+
+
+def trial_patience(spec: TrialSpec, scenario: Scenario | CoupledScenario,
+                   settings: SweepSettings) -> int | None:
+    """The patience H of a trial's timed intruder (None: infinite, or not a timed trial)."""
+    if not settings.patience or spec.intruder != "full_knowledge_timed" \
+            or isinstance(scenario, CoupledScenario):
+        return None
+    return resolve_patience(settings.patience, scenario.section.d)
+
+
+def trial_objective(spec: TrialSpec, scenario: Scenario | CoupledScenario,
+                    settings: SweepSettings) -> str:
+    """The objective a trial is scored by: its intruder's, ``patient (H=..)`` with a patience."""
+    patience = trial_patience(spec, scenario, settings)
+    return INTRUDER_OBJECTIVE[spec.intruder] if patience is None else f"patient (H={patience})"
 
 
 def read_curve(run_dir: Path) -> list[dict[str, Any]]:
@@ -377,8 +402,11 @@ def run_trial(config: dict[str, Any], settings: SweepSettings) -> dict[str, Any]
         last.update(point)
         report(point)
 
-    request = TrialRequest(spec, scenario, run_dir, settings.total_timesteps, resume,
-                           dict(settings.train_options))
+    options = dict(settings.train_options)
+    patience = trial_patience(spec, scenario, settings)
+    if patience is not None:
+        options["patience"] = patience
+    request = TrialRequest(spec, scenario, run_dir, settings.total_timesteps, resume, options)
     start = time.perf_counter()
     result = _trainer(settings.trainer)(request, on_update)
     value = float(result.exact_value)
@@ -387,7 +415,8 @@ def run_trial(config: dict[str, Any], settings: SweepSettings) -> dict[str, Any]
         **spec.to_config(), "run_dir": str(Path(result.run_dir).resolve()),
         "trainer": settings.trainer, "total_timesteps": settings.total_timesteps,
         "timesteps": int(last.get("timesteps", 0)), "learned_table": table,
-        "learned_value": value, "objective": INTRUDER_OBJECTIVE[spec.intruder],
+        "learned_value": value, "objective": trial_objective(spec, scenario, settings),
+        "patience": patience, "patience_rule": settings.patience,
         "wall_seconds": time.perf_counter() - start, "node_id": _node_id(),
         "hostname": os.uname().nodename, "pid": os.getpid(),
     }
@@ -624,7 +653,7 @@ def run_sweep(scenarios: Sequence[Scenario | CoupledScenario], intruders: Sequen
               total_timesteps: int | None = None, address: str | None = None,
               num_cpus: int | None = None, trainer: str = "train",
               train_options: dict[str, Any] | None = None, progress: bool = True,
-              report: bool = True) -> dict[str, Any]:
+              report: bool = True, patience: str = "") -> dict[str, Any]:
     """Run (or continue) a sweep and write its summary and report.
 
     Parameters
@@ -650,6 +679,12 @@ def run_sweep(scenarios: Sequence[Scenario | CoupledScenario], intruders: Sequen
         Print a status line to stderr whenever trials start or finish.
     report : bool
         Write ``summary.json``, ``report.md``, ``report.html`` and the figures.
+    patience : str
+        The timed intruder's patience for the ``full_knowledge_timed`` trials: ``""``
+        (infinite, the ``strong`` objective), an integer H, or a multiple of each scenario's
+        section length (``"d"``, ``"4d"``); its trials train with ``patience=H`` and are scored
+        against ``patient`` at H and the best policy found for that H
+        (:func:`scenarios.patient_reference_values`).
 
     Returns
     -------
@@ -670,6 +705,13 @@ def run_sweep(scenarios: Sequence[Scenario | CoupledScenario], intruders: Sequen
         raise ParameterError("num_cpus", f"num_cpus must be an integer >= 1, got {num_cpus!r}")
     _trainer(trainer)
     trials = plan_trials(scenarios, intruders, seeds)
+    patience = check_patience_rule(patience)
+    if patience and not any(t.intruder == "full_knowledge_timed" for t in trials):
+        raise ParameterError("patience", f"patience={patience!r} is the timed intruder's; no "
+                                         f"trial is trained against full_knowledge_timed")
+    if patience and "patience" in (train_options or {}):
+        raise ParameterError("patience", "give the patience once: --patience or "
+                                         "--train-option patience=H, not both")
     out_dir = Path(out).resolve()
     check_ray_address(address)  # before anything is created or Ray started
     check_sweep_out(out_dir)
@@ -677,7 +719,8 @@ def run_sweep(scenarios: Sequence[Scenario | CoupledScenario], intruders: Sequen
     # matplotlib (the report) keeps its font cache in ~/.cache unless told otherwise
     os.environ.setdefault("MPLCONFIGDIR", str(out_dir / ".matplotlib"))
     settings = SweepSettings(out=str(out_dir), total_timesteps=total_timesteps,
-                             train_options=dict(train_options or {}), trainer=trainer)
+                             train_options=dict(train_options or {}), trainer=trainer,
+                             patience=patience)
     manifest = _read_json(out_dir / MANIFEST) or {}
     if not (out_dir / MANIFEST).is_file():  # marks the folder as a sweep's before Ray starts
         write_json_atomic(out_dir / MANIFEST, {"schema_version": 1,
@@ -846,16 +889,24 @@ def build_summary(out: Path, trials: Sequence[TrialSpec], settings: SweepSetting
     from agents.evaluation import CoordinationValue
     from fence_patrol.experiments import stats
     from fence_patrol.experiments.scenarios import (
+        PAPER_POLICIES,
         best_paper_baseline,
         coupled_reference_values,
+        patient_reference_values,
         reference_values,
     )
+
+    def patience_of(scenario: Any, intruder: str) -> int | None:
+        return trial_patience(TrialSpec(scenario.name, intruder, 0), scenario, settings)
 
     def optimum_of(scenario: Any, intruder: str) -> float:
         if isinstance(scenario, CoupledScenario):  # the best independent per-robot optimum
             value = coupled_reference_values(scenario)["independent"][
                 INTRUDER_OBJECTIVE[intruder]]
             return float(value) if value is not None else math.nan
+        patience = patience_of(scenario, intruder)
+        if patience is not None:
+            return float(patient_reference_values(scenario, patience)["optimized"])
         return optimum_value(scenario, intruder)
 
     errors = errors or {}
@@ -868,7 +919,8 @@ def build_summary(out: Path, trials: Sequence[TrialSpec], settings: SweepSetting
             "scenario": spec.scenario, "intruder": spec.intruder, "seed": spec.seed,
             "run_dir": str(run_dir),
             "section": None if isinstance(scenario, CoupledScenario) else scenario.section_dict(),
-            "objective": INTRUDER_OBJECTIVE[spec.intruder],
+            "objective": trial_objective(spec, scenario, settings),
+            "patience": trial_patience(spec, scenario, settings),
             "optimum_value": optimum_of(scenario, spec.intruder),
         }
         if done is None:
@@ -896,6 +948,7 @@ def build_summary(out: Path, trials: Sequence[TrialSpec], settings: SweepSetting
         objective = INTRUDER_OBJECTIVE[intruder]
         optimum = optimum_of(scenario, intruder)
         coupled = scenario if isinstance(scenario, CoupledScenario) else None
+        patience = patience_of(scenario, intruder)
         refs: dict[str, Any]
         if coupled is not None:  # baseline: the best of equal sections and shared-draw optimum
             refs = coupled_reference_values(coupled)
@@ -905,12 +958,20 @@ def build_summary(out: Path, trials: Sequence[TrialSpec], settings: SweepSetting
                 if value is not None:
                     candidates.append((policy, float(value)))
             base_name, base_value = max(candidates, key=lambda pv: pv[1])
+        elif patience is not None:  # every reference at the trials' patience
+            assert isinstance(scenario, Scenario)
+            patient = patient_reference_values(scenario, patience)
+            base_name, base_value = max(((p, float(patient[p])) for p in PAPER_POLICIES),
+                                        key=lambda pv: pv[1])
+            objective = f"patient (H={patience})"
+            refs = {p: {objective: v} for p, v in patient.items()}
         else:
             assert isinstance(scenario, Scenario)
             base_name, base_value = best_paper_baseline(scenario, intruder)
             refs = reference_values(scenario)
         entry: dict[str, Any] = {
             "scenario": name, "intruder": intruder, "objective": objective,
+            "patience": patience,
             "n": len(finished), "runs": len(records), "optimum_value": optimum,
             "best_baseline": base_name, "best_baseline_value": base_value,
             "best_baseline_share": base_value / optimum if optimum > 0 else None,
