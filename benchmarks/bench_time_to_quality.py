@@ -2,7 +2,13 @@
 
 ``python benchmarks/bench_time_to_quality.py [--scenarios default,tau2,...] [--seeds 0,1,2]
 [--intruder full_knowledge] [--trainers sb3,aggregated] [--sb3-budget STEPS]
-[--aggregated-budget STEPS] [--aggregated FIELD=VALUE ...]``
+[--aggregated-budget STEPS] [--aggregated FIELD=VALUE ...] [--targets 0.99,0.995]
+[--sb3-head auto]``
+
+Against ``full_knowledge_timed`` both trainers play strike episodes with train.py's automatic
+settings (the aggregated runs those of ``train.py --algorithm aggregated-ppo``, the certain
+head included); ``--sb3-head softmax`` gives the SB3 runs the head they had before issue 25,
+and ``--targets 0.95,0.99`` times the shares that matter there.
 
 Trains each trainer in-process on each scenario and seed, and after every update reads the
 exact value of the policy's read-off table against the intruder trained against (the
@@ -26,6 +32,7 @@ steps) takes about 15 minutes on a quiet 2-core machine; ``--scenarios`` and ``-
 from __future__ import annotations
 
 import argparse
+import dataclasses
 import json
 import shutil
 import statistics
@@ -43,7 +50,7 @@ from fence_patrol.experiments.scenarios import get_scenario, optimum_value
 #: the default fence and five scenarios of the suite (one change each: turn cost, sensors,
 #: section length, penetration time, topology)
 DEFAULT_SCENARIOS = ("default", "tau2", "pd05", "d4", "long_t", "ring")
-TARGETS = (0.99, 0.995)
+TARGETS = [0.99, 0.995]
 
 
 def _field_value(name: str, text: str) -> Any:
@@ -70,8 +77,8 @@ def _curve_recorder(optimum: float) -> tuple[list[tuple[float, int, float]],
     return curve, record, begin
 
 
-def run_sb3(scenario: Any, intruder: str, seed: int, budget: int, optimum: float
-            ) -> dict[str, Any]:
+def run_sb3(scenario: Any, intruder: str, seed: int, budget: int, optimum: float,
+            policy_head: str = "auto") -> dict[str, Any]:
     from agents.training import patrol as train
 
     curve, record, begin = _curve_recorder(optimum)
@@ -81,7 +88,8 @@ def run_sb3(scenario: Any, intruder: str, seed: int, budget: int, optimum: float
                           tau=scenario.tau, penetration_time=scenario.penetration_time,
                           p_detect=scenario.p_detect, topology=scenario.topology,
                           intruder=intruder, seed=seed, evaluate=False, progress_bar=False,
-                          runs_dir=runs, total_timesteps=budget, algorithm="sb3-ppo")
+                          runs_dir=runs, total_timesteps=budget, algorithm="sb3-ppo",
+                          policy_head=policy_head)
         begin()
         train.train(args, record)
     finally:
@@ -92,11 +100,21 @@ def run_sb3(scenario: Any, intruder: str, seed: int, budget: int, optimum: float
 def run_aggregated(scenario: Any, intruder: str, seed: int, overrides: dict[str, Any],
                    optimum: float) -> dict[str, Any]:
     curve, record, begin = _curve_recorder(optimum)
-    config = AggregatedPPOConfig(num_segments=scenario.num_segments,
-                                 num_robots=scenario.num_robots, tau=scenario.tau,
-                                 penetration_time=scenario.penetration_time,
-                                 p_detect=scenario.p_detect, topology=scenario.topology,
-                                 intruder=intruder, seed=seed, **overrides)
+    if intruder == "full_knowledge_timed":  # train.py's automatic settings for strike episodes
+        from agents.training import patrol
+
+        args = patrol.prepare(patrol.Args(
+            num_segments=scenario.num_segments, num_robots=scenario.num_robots,
+            tau=scenario.tau, penetration_time=scenario.penetration_time,
+            p_detect=scenario.p_detect, topology=scenario.topology, intruder=intruder,
+            seed=seed, algorithm="aggregated-ppo", evaluate=False)).args
+        config = dataclasses.replace(patrol.aggregated_config(args), **overrides)
+    else:
+        config = AggregatedPPOConfig(num_segments=scenario.num_segments,
+                                     num_robots=scenario.num_robots, tau=scenario.tau,
+                                     penetration_time=scenario.penetration_time,
+                                     p_detect=scenario.p_detect, topology=scenario.topology,
+                                     intruder=intruder, seed=seed, **overrides)
     begin()
     train_aggregated(config, record)
     return summary(curve)
@@ -144,7 +162,12 @@ def main(argv: list[str] | None = None) -> int:
     parser.add_argument("--scenarios", default=",".join(DEFAULT_SCENARIOS))
     parser.add_argument("--seeds", default="0,1,2")
     parser.add_argument("--intruder", default="full_knowledge",
-                        choices=("random", "full_knowledge"))
+                        choices=("random", "full_knowledge", "full_knowledge_timed"))
+    parser.add_argument("--targets", default="0.99,0.995",
+                        help="the two shares of the optimum timed (default 0.99,0.995)")
+    parser.add_argument("--sb3-head", default="auto", choices=("auto", "softmax", "certain"),
+                        help="the SB3 runs' --policy-head (softmax: train.py's before issue 25 "
+                             "against the timed intruder)")
     parser.add_argument("--trainers", default="sb3,aggregated")
     parser.add_argument("--sb3-budget", type=int, default=0,
                         help="robot-steps of the SB3 runs (0: train.py's default budget)")
@@ -155,6 +178,8 @@ def main(argv: list[str] | None = None) -> int:
                         help="AggregatedPPOConfig fields of the aggregated runs (repeatable)")
     parser.add_argument("--json", default="", help="write every run's curve here")
     ns = parser.parse_args(argv)
+    TARGETS[:] = [float(t) for t in ns.targets.split(",")][:2]
+    low, high = (f"t{t}" for t in TARGETS)
     overrides = {k: _field_value(k, v) for k, v in (f.split("=", 1) for f in ns.aggregated)}
     if ns.aggregated_budget:
         overrides["total_timesteps"] = ns.aggregated_budget
@@ -165,8 +190,8 @@ def main(argv: list[str] | None = None) -> int:
 
     print(f"# bench_time_to_quality: intruder {ns.intruder}, seeds {seeds}, aggregated "
           f"overrides {overrides}; load average {os.getloadavg()[0]:.2f} at start")
-    print(f"{'scenario':>9} {'trainer':>10} {'seed':>4} {'t99 s':>7} {'t99.5 s':>8} "
-          f"{'steps99':>8} {'final':>7} {'total s':>8}")
+    print(f"{'scenario':>9} {'trainer':>10} {'seed':>4} {low + ' s':>7} {high + ' s':>8} "
+          f"{'steps' + low[1:]:>8} {'final':>7} {'total s':>8}")
     records: list[dict[str, Any]] = []
     for name in ns.scenarios.split(","):
         scenario = get_scenario(name)
@@ -174,32 +199,33 @@ def main(argv: list[str] | None = None) -> int:
         for trainer in trainers:
             for seed in seeds:
                 if trainer == "sb3":
-                    row = run_sb3(scenario, ns.intruder, seed, ns.sb3_budget, optimum)
+                    row = run_sb3(scenario, ns.intruder, seed, ns.sb3_budget, optimum,
+                                  ns.sb3_head)
                 elif trainer == "aggregated":
                     row = run_aggregated(scenario, ns.intruder, seed, overrides, optimum)
                 else:
                     raise SystemExit(f"--trainers: unknown trainer {trainer!r}")
                 row.update(scenario=name, trainer=trainer, seed=seed)
                 records.append(row)
-                print(f"{name:>9} {trainer:>10} {seed:>4} {_cell(row['t0.99']):>7} "
-                      f"{_cell(row['t0.995']):>8} {row['steps0.99'] or '-':>8} "
+                print(f"{name:>9} {trainer:>10} {seed:>4} {_cell(row[low]):>7} "
+                      f"{_cell(row[high]):>8} {row['steps' + low[1:]] or '-':>8} "
                       f"{row['final']:>7.4f} {row['seconds']:>8.1f}", flush=True)
     print(f"# medians over seeds (never reached counts as slowest); load average "
           f"{os.getloadavg()[0]:.2f} at end")
-    print("| scenario | trainer | t99 (s) | t99.5 (s) | final share | total (s) |")
+    print(f"| scenario | trainer | {low} (s) | {high} (s) | final share | total (s) |")
     print("|---|---|---:|---:|---:|---:|")
     for name in ns.scenarios.split(","):
         med: dict[str, dict[str, float | None]] = {}
         for trainer in trainers:
             rows = [r for r in records if r["scenario"] == name and r["trainer"] == trainer]
             med[trainer] = {key: _median([r[key] for r in rows])
-                            for key in ("t0.99", "t0.995", "final", "seconds")}
+                            for key in (low, high, "final", "seconds")}
             m = med[trainer]
-            print(f"| {name} | {trainer} | {_cell(m['t0.99'])} | {_cell(m['t0.995'])} | "
+            print(f"| {name} | {trainer} | {_cell(m[low])} | {_cell(m[high])} | "
                   f"{m['final']:.4f} | {_cell(m['seconds'])} |")
         if {"sb3", "aggregated"} <= set(med):
             ratios = []
-            for key in ("t0.99", "t0.995", "seconds"):
+            for key in (low, high, "seconds"):
                 a, b = med["sb3"][key], med["aggregated"][key]
                 ratios.append(f"{key}: {a / b:.1f}x" if a and b else f"{key}: -")
             print(f"# {name}: sb3 / aggregated, {', '.join(ratios)}")

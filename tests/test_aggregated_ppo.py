@@ -317,3 +317,29 @@ def test_certain_head_and_patience_train_save_and_load(tmp_path):
         with pytest.raises(ParameterError) as err:
             check_config(AggregatedPPOConfig(**bad))
         assert err.value.parameter == field_name
+
+
+def test_certainty_warmup_rises_from_the_softmax_to_the_certain_head():
+    """``certainty_warmup``: the executed table starts as the softmax probabilities (threshold
+    0) and ends with the configured threshold (the saved head's)."""
+    from agents.learned import extract_straight_table, policy_head_of
+
+    seen: list[Any] = []
+    config = AggregatedPPOConfig(**SHORT, intruder="full_knowledge_timed", episodes="strike",
+                                 gamma=1.0, gae_lambda=1.0, ent_coef=0.0,
+                                 init_straight=0.9, policy_head="certain", certainty=0.2,
+                                 certainty_warmup=1.0)
+    result = train_aggregated(config, seen.append)
+    torch.manual_seed(config.seed)  # the trainer's initial network
+    initial = build_policy(SECTION, 32, 1, "certain", 0.2)
+    set_initial_straight(initial, 0.9)
+    clipped = extract_straight_table(initial, SECTION)
+    initial.certainty = 0.0  # the softmax probabilities themselves
+    soft = extract_straight_table(initial, SECTION)
+    start = np.asarray(seen[0].straight_table)
+    np.testing.assert_allclose(start, soft, atol=1e-6)
+    assert np.abs(start - clipped).min() > 0.1  # 0.74, where the full threshold executes 0.9
+    assert policy_head_of(result.policy) == ("certain", 0.2)
+    with pytest.raises(ParameterError) as err:
+        check_config(AggregatedPPOConfig(certainty_warmup=1.5))
+    assert err.value.parameter == "certainty_warmup"

@@ -120,6 +120,9 @@ def test_a_patience_rule_trains_and_scores_the_patient_intruder(tmp_path: Path) 
     assert refs["optimized"] >= policy_value(section.d, section.t, section.tau, section.p_d,
                                              strong_table, "patient", patience=16) - 1e-12
     assert entry["best_baseline_value"] == max(refs[p] for p in ("sweep", "findp", "opp"))
+    report_sweep.write_report(tmp_path, summary)
+    text = (tmp_path / "report.md").read_text()
+    assert "Patience `4d`" in text and "| patient (H=16) |" in text
 
 
 @pytest.mark.parametrize(("rule", "d", "patience"), [("", 8, None), ("0", 8, 0), ("16", 4, 16),

@@ -197,11 +197,11 @@ def test_default_num_fences_keeps_about_96_sub_environments() -> None:
                                     algorithm=sb3)).args.num_fences == 96
     assert train.prepare(train.Args(num_segments=8, num_robots=1, algorithm=sb3,
                                     intruder="full_knowledge_timed")).args.num_fences == 32
-    # auto: aggregated PPO in strike episodes too, with its 192 sub-environments
+    # auto: aggregated PPO in strike episodes too, with the strike episodes' cap of 32 fences
     timed = train.prepare(train.Args(num_segments=8, num_robots=1,
                                      intruder="full_knowledge_timed")).args
     assert (timed.algorithm, timed.num_fences, timed.policy_head) == \
-        ("aggregated-ppo", 192, "certain")
+        ("aggregated-ppo", 32, "certain")
     assert train.prepare(train.Args(num_fences=5)).args.num_fences == 5  # given: kept
     # aggregated PPO (the automatic choice against full_knowledge) aims at 192
     assert train.prepare(train.Args(num_segments=64, num_robots=8)).args.num_fences == 24

@@ -117,6 +117,7 @@ class AggregatedPPOConfig:
     init_straight: float = 0.95
     policy_head: str = "softmax"
     certainty: float = 0.01
+    certainty_warmup: float = 0.0
     patience: int = -1
     hidden_size: int = 32
     num_layers: int = 1
@@ -588,7 +589,8 @@ def check_config(config: AggregatedPPOConfig) -> FenceModel:
                                       ("ent_coef", 0.0, 1e3, False),
                                       ("vf_coef", 0.0, 1e3, False),
                                       ("attack_rate", 0.0, 1.0, True),
-                                      ("strike_temperature", 0.0, 1e3, False))
+                                      ("strike_temperature", 0.0, 1e3, False),
+                                      ("certainty_warmup", 0.0, 1.0, False))
     for name, low, high, open_low in bounds:
         number = getattr(config, name)
         ok = isinstance(number, int | float) and not isinstance(number, bool) \
@@ -757,6 +759,19 @@ def _train(config: AggregatedPPOConfig, model: FenceModel,
     done_before = timesteps
     patience = None if config.patience < 0 else config.patience
 
+    def warm_certainty() -> None:
+        """The certain head's threshold at this point of the run: it rises linearly from 0
+        (the softmax probability itself) to ``certainty`` over the first ``certainty_warmup``
+        of the budget, so that no choice is locked at exactly 0 or 1 (where it gets no
+        gradient and no samples of the other action) before the policy has explored."""
+        if config.policy_head != "certain" or not config.certainty_warmup:
+            return
+        progress = min(1.0, timesteps / config.total_timesteps / config.certainty_warmup)
+        certainty = config.certainty * progress
+        policy.certainty = certainty  # type: ignore[assignment]  # the read-off table's
+        if isinstance(engine, _NumpyEngine):
+            engine.net.certainty = certainty
+
     def point(refresh: bool) -> UpdateInfo:
         engine.sync()
         table = extract_straight_table(policy, section)
@@ -784,6 +799,7 @@ def _train(config: AggregatedPPOConfig, model: FenceModel,
     next_save = (timesteps // checkpoint_every + 1) * checkpoint_every if checkpoint_every \
         else None
     try:
+        warm_certainty()
         info = point(refresh=True)
         while timesteps < config.total_timesteps:
             if config.episodes == "strike":  # anneal the strike starts to the hard minimum
@@ -835,6 +851,7 @@ def _train(config: AggregatedPPOConfig, model: FenceModel,
                     engine.step(batch, lr, config.clip_range, config.ent_coef, config.vf_coef)
             updates += 1
             last_update = timesteps >= config.total_timesteps
+            warm_certainty()
             info = point(refresh=last_update or updates % config.refresh_every == 0)
             if save is not None and next_save is not None and timesteps >= next_save:
                 engine.sync()

@@ -183,7 +183,8 @@ class Args:
     num_fences: int = field(default=0, metadata={
         "help": "fence copies simulated in parallel (sub-environments = fences x robots); 0: "
                 "automatic, ceil(96 / k) (about 96 sub-environments for every k), or "
-                "min(32, ceil(96 / k)) in strike episodes; with aggregated-ppo ceil(192 / k)"})
+                "min(32, ceil(96 / k)) in strike episodes; with aggregated-ppo in arrival "
+                "episodes ceil(192 / k)"})
     max_cycles: int = field(default=512, metadata={
         "help": "episode length in steps (episodes are truncated, never terminated)"})
     # --- PPO
@@ -388,7 +389,7 @@ def default_num_fences(num_robots: int, episodes: str = "arrivals",
                        algorithm: str = "sb3-ppo") -> int:
     """The fences ``--num-fences 0`` stands for: ``ceil(96 / k)``, in strike episodes capped at 32.
 
-    With aggregated PPO ``ceil(192 / k)`` (:data:`AGGREGATED_SUB_ENVIRONMENTS`).
+    With aggregated PPO in arrival episodes ``ceil(192 / k)`` (:data:`AGGREGATED_SUB_ENVIRONMENTS`).
 
     The budget counts robot-steps over all sub-environments, so a fixed number of fences would
     buy fewer, larger PPO updates with more robots per fence (8 robots x 32 fences: 6 updates of
@@ -396,12 +397,17 @@ def default_num_fences(num_robots: int, episodes: str = "arrivals",
     the default fence's updates per budget and its samples per update; with one robot and 32
     fences an update had too few samples of the rare turns by which the optimum against the
     full-knowledge intruder differs from the sweep (``k1`` stayed at the sweep, 96 fences beat
-    FindP). Strike episodes keep the cap of 32 fences they were measured with.
+    FindP). Strike episodes keep the cap of 32 fences they were measured with, with either
+    trainer: with aggregated PPO's 192 sub-environments one robot's section (``d16``, ``k1``)
+    got a sixth of the updates, and 3 of 5 ``d16`` seeds stopped at 77-83% of the optimum
+    (with 32 fences both tried seeds reached 99.9%, docs/training.md).
     """
+    fences = math.ceil(DEFAULT_SUB_ENVIRONMENTS / num_robots)
+    if episodes == "strike":
+        return max(1, min(32, fences))
     if algorithm == "aggregated-ppo":
         return max(1, math.ceil(AGGREGATED_SUB_ENVIRONMENTS / num_robots))
-    fences = math.ceil(DEFAULT_SUB_ENVIRONMENTS / num_robots)
-    return max(1, min(32, fences) if episodes == "strike" else fences)
+    return max(1, fences)
 
 
 def default_budget(intruder: str) -> int:
@@ -1077,34 +1083,15 @@ def _train(plan: _Plan, on_update: Callable[[UpdateInfo], None] | None,
 
 
 # ----------------------------------------------------------------------------- aggregated PPO
-def _train_aggregated(plan: _Plan, on_update: Callable[[UpdateInfo], None] | None,
-                      pool: Executor | None = None, baselines: PendingBaselines | None = None,
-                      report: ReportWriter | None = None) -> TrainResult:
-    """:func:`_train` with :mod:`agents.training.aggregated` (``--algorithm aggregated-ppo``).
+def aggregated_config(args: Args) -> Any:
+    """The :class:`agents.training.aggregated.AggregatedPPOConfig` of a prepared run
+    (``prepare(args).args``): every automatic setting resolved as train.py trains it."""
+    from agents.training.aggregated import AggregatedPPOConfig
 
-    The same run folder as the SB3 path (config, checkpoints, TensorBoard scalars of the exact
-    values, model, metrics, the evaluation); a resumed run continues from the checkpoint's
-    network with fresh Adam moments.
-    """
-    from stable_baselines3.common.logger import configure
-
-    from agents.learned import build_policy, save_policy
-    from agents.runs import apply_checkpoint, save_checkpoint
-    from agents.training.aggregated import (
-        AggregatedPPOConfig,
-        AggregatedStart,
-        train_aggregated,
-    )
-
-    args = plan.args
-    fence = _fence(args)
-    section = fence.section
-    checkpoint = plan.checkpoint
-    done = checkpoint.timesteps if checkpoint is not None else 0
     gamma, gae_lambda = discounting(args)
     ent_coef, init_straight = exploration(args)
     learning_rate, batch_size = ppo_step_settings(args)
-    config = AggregatedPPOConfig(
+    return AggregatedPPOConfig(
         num_segments=args.num_segments, num_robots=args.num_robots, tau=args.tau,
         penetration_time=args.penetration_time, p_detect=args.p_detect, topology=args.topology,
         intruder=args.intruder, attack_rate=args.attack_rate, reward_mode=args.reward_mode,
@@ -1119,6 +1106,29 @@ def _train_aggregated(plan: _Plan, on_update: Callable[[UpdateInfo], None] | Non
         certainty=args.certainty, patience=args.patience, hidden_size=args.hidden_size,
         num_layers=args.num_layers, seed=args.seed, torch_threads=args.torch_threads,
         refresh_every=args.refresh_every)
+
+
+def _train_aggregated(plan: _Plan, on_update: Callable[[UpdateInfo], None] | None,
+                      pool: Executor | None = None, baselines: PendingBaselines | None = None,
+                      report: ReportWriter | None = None) -> TrainResult:
+    """:func:`_train` with :mod:`agents.training.aggregated` (``--algorithm aggregated-ppo``).
+
+    The same run folder as the SB3 path (config, checkpoints, TensorBoard scalars of the exact
+    values, model, metrics, the evaluation); a resumed run continues from the checkpoint's
+    network with fresh Adam moments.
+    """
+    from stable_baselines3.common.logger import configure
+
+    from agents.learned import build_policy, save_policy
+    from agents.runs import apply_checkpoint, save_checkpoint
+    from agents.training.aggregated import AggregatedStart, train_aggregated
+
+    args = plan.args
+    fence = _fence(args)
+    section = fence.section
+    checkpoint = plan.checkpoint
+    done = checkpoint.timesteps if checkpoint is not None else 0
+    config = aggregated_config(args)
     start = None
     if checkpoint is not None:
         policy = build_policy(section, args.hidden_size, args.num_layers, args.policy_head,

@@ -163,8 +163,14 @@ def markdown_report(summary: dict[str, Any]) -> str:
         f"({summary['statistics']['resamples']} resamples) of the IQM, stratified by "
         "scenario in the overall rows. P(improve) = P(learned > best paper baseline) + "
         "P(tie)/2 over seeds. The value is the final policy's (no checkpoint selection).", "",
-        "## Per scenario x intruder", "",
     ]
+    if settings.get("patience"):
+        lines += [f"Patience `{settings['patience']}`: the timed intruder waits at most H "
+                  "steps (H per scenario in the objective column); its trials trained with "
+                  "that H and are scored by the `patient` objective against the best policy "
+                  "found for that H (the better of the optimiser for `patient` and the "
+                  "`strong` and `strong_avg` optima measured at H).", ""]
+    lines += ["## Per scenario x intruder", ""]
     header = ["scenario", "intruder", "n", "median", "IQM", "95% CI", "mean",
               "best baseline", "P(improve)", ">= 95%"]
     rows = []
