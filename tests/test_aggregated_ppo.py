@@ -307,6 +307,16 @@ def test_certain_head_and_patience_train_save_and_load(tmp_path):
     result = train_aggregated(config)
     assert result.updates == 3 and policy_head_of(result.policy) == ("certain", 0.05)
     assert result.history[-1]["intruders"] > 0
+    # the run is scored against the intruder of patience 8 (the objective patient)
+    from analytic.objectives import policy_value
+
+    patient = policy_value(SECTION.d, SECTION.t, SECTION.tau, SECTION.p_d,
+                           result.straight_table, "patient", patience=8)
+    assert result.exact_value == pytest.approx(patient, abs=1e-12)
+    assert result.exact["patient"] == result.exact_value
+    assert result.exact["full_knowledge_timed"] == pytest.approx(policy_value(
+        SECTION.d, SECTION.t, SECTION.tau, SECTION.p_d, result.straight_table, "strong"),
+        abs=1e-12)
     path = save_policy(result.policy, tmp_path / "model.safetensors", SECTION,
                        hidden_size=32, num_layers=1)
     loaded = LearnedPolicy.load(path, SECTION)

@@ -126,22 +126,32 @@ def test_bad_head() -> None:
         build_policy(SECTION, 8, 1, "certain", certainty=0.5)
 
 
-def test_trainer_runs_the_certain_head_with_patient_strikes(tmp_path: Path) -> None:
-    """train.py --policy-head certain --patience H: the run folder records both, the saved
-    model is the certain head, and the learned table is what it executes."""
+@pytest.mark.parametrize(("algorithm", "head", "trainer"),
+                         [("sb3-ppo", "certain", "sb3-ppo"), ("auto", "auto", "aggregated-ppo")])
+def test_trainer_runs_the_certain_head_with_patient_strikes(tmp_path: Path, algorithm: str,
+                                                            head: str, trainer: str) -> None:
+    """train.py --policy-head certain --patience H (both trainers; auto resolves to aggregated
+    PPO and the certain head): the run folder records both, the saved model is the certain
+    head, the learned table is what it executes, and the run's value is ``patient`` at H."""
     import json
 
     from agents.training import patrol as train
+    from analytic.objectives import policy_value
 
     args = train.parse_args([
         "--num-segments", "8", "--num-robots", "2", "--tau", "2", "--penetration-time", "5",
-        "--p-detect", "0.8", "--intruder", "full_knowledge_timed", "--policy-head", "certain",
+        "--p-detect", "0.8", "--intruder", "full_knowledge_timed", "--policy-head", head,
         "--certainty", "0.05", "--patience", "3", "--num-fences", "4", "--n-steps", "16",
         "--batch-size", "64", "--n-epochs", "1", "--total-timesteps", "256",
+        "--algorithm", algorithm,
         "--no-progress-bar", "--no-evaluate", "--runs-dir", str(tmp_path), "--run-name", "r"])
     result = train.train(args)
     config = json.loads((result.run_dir / "config.json").read_text())["args"]
     assert config["policy_head"] == "certain" and config["patience"] == 3
+    assert config["algorithm"] == trainer
+    assert result.exact_value == pytest.approx(policy_value(
+        4, 5, 2, 0.8, result.straight_table, "patient", patience=3), abs=1e-12)
+    assert result.exact["patient"] == result.exact_value
     section = SectionModel(4, 5, 2, 0.8)
     loaded = load_policy(result.run_dir / "model.safetensors", section)
     assert type(loaded).__name__ == "CertainActorCriticPolicy"

@@ -173,9 +173,11 @@ class Args:
         "help": "initial temperature of the strike starts (strong values are probabilities; "
                 "0: only the weakest states, as the timed intruder)"})
     patience: int = field(default=-1, metadata={
-        "help": "strike episodes only: the episode's intruder arrives at a long-run random "
-                "state and waits up to this many steps for its best moment (the objective "
-                "patient) instead of striking at time 0; -1: strike at time 0"})
+        "help": "strike episodes only: the timed intruder waits at most this many steps: each "
+                "episode's intruder arrives at a long-run random state and strikes at its best "
+                "moment within them, and the run's exact value is the objective patient at "
+                "this H; -1: infinite patience (strikes at the weakest states, objective "
+                "strong)"})
     intruder_scope: str = field(default="section", metadata={
         "help": "section: each intruder plays its model against one random section (each robot "
                 "faces the one-section game the exact analysis solves); fence: against the whole "
@@ -192,8 +194,8 @@ class Args:
         "help": "sb3-ppo: Stable-Baselines3's PPO (the reference), one shared policy, each robot "
                 "a sub-environment; aggregated-ppo: the same PPO with the network evaluated "
                 "once per distinct observation (agents.training.aggregated, docs/training.md); "
-                "auto: aggregated-ppo against the random and full_knowledge intruders on the "
-                "paper's layout, sb3-ppo otherwise; ippo / mappo: TorchRL multi-agent PPO "
+                "auto: aggregated-ppo on the paper's layout against the random, full_knowledge "
+                "and full_knowledge_timed intruders, sb3-ppo otherwise; ippo / mappo: TorchRL multi-agent PPO "
                 "(mappo: a centralised critic), agents.training.marl"})
     total_timesteps: int = field(default=0, metadata={
         "help": "robot-steps to train for (summed over all sub-environments); 0: the default "
