@@ -195,8 +195,8 @@ class Args:
                 "a sub-environment; aggregated-ppo: the same PPO with the network evaluated "
                 "once per distinct observation (agents.training.aggregated, docs/training.md); "
                 "auto: aggregated-ppo on the paper's layout against the random, full_knowledge "
-                "and full_knowledge_timed intruders, sb3-ppo otherwise; ippo / mappo: TorchRL multi-agent PPO "
-                "(mappo: a centralised critic), agents.training.marl"})
+                "and full_knowledge_timed intruders, sb3-ppo otherwise; ippo / mappo: TorchRL "
+                "multi-agent PPO (mappo: a centralised critic), agents.training.marl"})
     total_timesteps: int = field(default=0, metadata={
         "help": "robot-steps to train for (summed over all sub-environments); 0: the default "
                 "budget of the intruder model (agents.training.patrol.DEFAULT_BUDGET); ippo / "
