@@ -228,6 +228,9 @@ def test_exploration_defaults_by_episode_kind() -> None:
     assert train.exploration(train.Args()) == (0.01, 0.95)
     # strike episodes: no bonus, and SB3's own initialisation (their sweep was measured so)
     assert train.exploration(train.Args(intruder="full_knowledge_timed")) == (0.0, None)
+    # patient strikes start from the near-sweep p = 0.95, as arrival episodes do
+    assert train.exploration(train.Args(intruder="full_knowledge_timed", patience=8)) == \
+        (0.0, 0.95)
     given = train.Args(intruder="full_knowledge_timed", ent_coef=0.02, init_straight=0.7)
     assert train.exploration(given) == (0.02, 0.7)
     assert train.exploration(train.Args(ent_coef=0.0)) == (0.0, 0.95)  # 0 is a value, not auto

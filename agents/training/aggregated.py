@@ -396,9 +396,10 @@ class _Layers:
         """The head's log-probabilities (S, 2) of the actor's logits (S, 2)."""
         if self.head == "certain":  # agents.learned.certain_policy_class, log 0 as there
             q = self._certain(logits)[0]
+            probs = np.empty_like(logits)
+            probs[:, STRAIGHT], probs[:, 1 - STRAIGHT] = q, 1.0 - q
             with np.errstate(divide="ignore"):
-                return np.where(np.stack([q, 1.0 - q], axis=1) > 0.0,
-                                np.log(np.stack([q, 1.0 - q], axis=1)), LOG_ZERO)
+                return np.where(probs > 0.0, np.log(probs), LOG_ZERO)
         shifted = logits - logits.max(axis=1, keepdims=True)
         return shifted - np.log(np.exp(shifted).sum(axis=1, keepdims=True))
 

@@ -221,7 +221,8 @@ class Args:
         "help": "entropy bonus coefficient; negative: automatic, 0.01, or 0 in strike episodes"})
     init_straight: float = field(default=0.0, metadata={
         "help": "straight-probability of the initial policy, the same at every state; 0: "
-                "automatic, 0.95, or in strike episodes SB3's initialisation (about 0.5)"})
+                "automatic, 0.95, or in strike episodes at infinite patience SB3's "
+                "initialisation (about 0.5)"})
     vf_coef: float = field(default=0.5, metadata={"help": "value loss coefficient"})
     hidden_size: int = field(default=32, metadata={"help": "units per hidden layer (model size)"})
     num_layers: int = field(default=1, metadata={
@@ -453,10 +454,14 @@ def exploration(args: Args) -> tuple[float, float | None]:
     the exact gradient still asks for turns at two states but no turns are sampled to show it.
     Strike episodes (the strong objective, whose optima need certainties) keep no entropy bonus
     and SB3's initialisation (``None``: a near-uniform policy, straight-probabilities about 0.5).
+    Patient strikes (``--patience H``) start at p = 0.95 as arrival episodes do: their intruder
+    arrives anywhere, and a near-uniform patrol on a long section detects almost none of them
+    (``d16`` at H = d: 2 of 5 seeds locked at 0 within the first updates, none from p = 0.95).
     """
     strike = episode_kind(args) == "strike"
     ent_coef = args.ent_coef if args.ent_coef >= 0 else (0.0 if strike else DEFAULT_ENT_COEF)
-    init = args.init_straight or (None if strike else DEFAULT_INIT_STRAIGHT)
+    near_uniform = strike and args.patience < 0
+    init = args.init_straight or (None if near_uniform else DEFAULT_INIT_STRAIGHT)
     return ent_coef, init
 
 
