@@ -64,7 +64,7 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--train-option", action="append", default=[], metavar="NAME=VALUE",
                         help="a train.py setting for every trial, e.g. num_fences=8 "
                              "(repeatable; VALUE is read as JSON, else as text)")
-    parser.add_argument("--patience", default="", metavar="H",
+    parser.add_argument("--patience", default=None, metavar="H",
                         help="the timed intruder waits at most H steps: an integer, or a "
                              "multiple of each scenario's section length (d, 4d); its trials "
                              "train with --patience H and are scored against the patient "
@@ -98,7 +98,7 @@ def run(args: argparse.Namespace) -> int:
                         total_timesteps=args.total_timesteps, address=args.address,
                         num_cpus=args.num_cpus, trainer=args.trainer,
                         train_options=_options(args.train_option),
-                        progress=not args.no_progress, patience=args.patience)
+                        progress=not args.no_progress, patience=args.patience or "")
     if args.json:
         print(json.dumps({"schema_version": summary["schema_version"],
                           "engine": summary["engine"], "aggregate": summary["aggregate"]},
