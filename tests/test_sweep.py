@@ -125,6 +125,19 @@ def test_a_patience_rule_trains_and_scores_the_patient_intruder(tmp_path: Path) 
     assert "Patience `4d`" in text and "| patient (H=16) |" in text
 
 
+def test_a_run_folder_of_another_patience_is_not_resumed(tmp_path: Path) -> None:
+    """A checkpoint trained against another patience is not continued for the trial (it would
+    be scored against an intruder it did not train against); the same patience is."""
+    from agents.runs import CHECKPOINT, CONFIG
+
+    (tmp_path / CHECKPOINT).write_bytes(b"x")
+    (tmp_path / CONFIG).write_text(json.dumps({"args": {"patience": 8}}))
+    assert sweep._resumable(tmp_path, 8)
+    assert not sweep._resumable(tmp_path, None) and not sweep._resumable(tmp_path, 32)
+    (tmp_path / CONFIG).write_text(json.dumps({"args": {}}))  # made before --patience
+    assert sweep._resumable(tmp_path, None) and not sweep._resumable(tmp_path, 8)
+
+
 @pytest.mark.parametrize(("rule", "d", "patience"), [("", 8, None), ("0", 8, 0), ("16", 4, 16),
                                                      ("d", 8, 8), ("4d", 6, 24)])
 def test_patience_rules(rule: str, d: int, patience: int | None) -> None:

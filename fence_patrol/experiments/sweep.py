@@ -387,7 +387,8 @@ def run_trial(config: dict[str, Any], settings: SweepSettings) -> dict[str, Any]
         report({"timesteps": done["timesteps"], "exact_value": done["learned_value"],
                 "skipped": True})
         return done
-    resume = settings.trainer == "train" and _resumable(run_dir)
+    resume = settings.trainer == "train" and _resumable(
+        run_dir, trial_patience(spec, scenario, settings))
     if not resume and run_dir.exists():
         shutil.rmtree(run_dir)  # a start that left no checkpoint: start again from nothing
     last: dict[str, Any] = {}
@@ -425,13 +426,19 @@ def run_trial(config: dict[str, Any], settings: SweepSettings) -> dict[str, Any]
     return record
 
 
-def _resumable(run_dir: Path) -> bool:
-    """Whether train.py can continue this run folder (it has a checkpoint)."""
+def _resumable(run_dir: Path, patience: int | None = None) -> bool:
+    """Whether train.py can continue this run folder for the trial (it has a checkpoint, made
+    against the trial's patience: a run trained against another intruder starts again)."""
     from agents.runs import CHECKPOINT, CONFIG
     from agents.training.marl import MARL_CHECKPOINT
 
-    return ((run_dir / CHECKPOINT).is_file() or (run_dir / MARL_CHECKPOINT).is_file()) \
-        and (run_dir / CONFIG).is_file()
+    if not (((run_dir / CHECKPOINT).is_file() or (run_dir / MARL_CHECKPOINT).is_file())
+            and (run_dir / CONFIG).is_file()):
+        return False
+    config = _read_json(run_dir / CONFIG)
+    saved = config.get("args") if isinstance(config, dict) else None
+    made = saved.get("patience", -1) if isinstance(saved, dict) else None
+    return made == (-1 if patience is None else patience)
 
 
 def _tune_report() -> Callable[[dict[str, Any]], None]:
