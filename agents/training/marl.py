@@ -668,8 +668,9 @@ def marl_args(args: Any, model: FenceModel) -> MarlArgs:
         ent_coef=args.ent_coef if args.ent_coef >= 0 else 0.01,
         hidden_size=args.hidden_size, num_layers=max(args.num_layers, 1),
         init_straight=args.init_straight or 0.95, attack_rate=args.attack_rate,
-        policy_head=args.policy_head, certainty=args.certainty,
-        max_cycles=args.max_cycles, seed=args.seed)
+        # (auto: the softmax head, as in every arrival episode; team learners have no strikes)
+        policy_head="softmax" if args.policy_head == "auto" else args.policy_head,
+        certainty=args.certainty, max_cycles=args.max_cycles, seed=args.seed)
 
 
 #: ``--observe auto`` observes the team where the product of the robots' state counts is at
