@@ -98,6 +98,11 @@ def test_aggregated_loss_and_gradient_equal_per_sample_ppo(batch_case, coefs):
     batch = aggregate_minibatch(states, actions, advantages.astype(np.float64), returns, old,
                                 table.shape[0])
     assert batch.count.sum() == len(states) and batch.state.size < len(states) / 4
+    _check_both_engines(policy, table, batch, coefs, ref_loss, ref_grads)
+
+
+def _check_both_engines(policy, table, batch, coefs, ref_loss, ref_grads):
+    """Both engines' loss and gradient of ``batch`` equal the per-sample reference."""
     # torch autograd on the groups (the cuda engine's loss)
     policy.zero_grad()
     loss = aggregated_loss(policy, torch.as_tensor(table), batch, *coefs)
@@ -276,18 +281,8 @@ def test_certain_head_loss_and_gradient_equal_per_sample_ppo(coefs):
     ref_loss, ref_grads = _reference(policy, table, states, actions, advantages, returns, old,
                                      coefs)
     batch = aggregate_minibatch(states, actions, advantages, returns, old, table.shape[0])
-    policy.zero_grad()
-    loss = aggregated_loss(policy, torch.as_tensor(table), batch, *coefs)
-    loss.backward()
-    assert float(loss.detach()) == pytest.approx(ref_loss, abs=1e-6)
-    for p, ref in zip(policy.parameters(), ref_grads, strict=True):
-        np.testing.assert_allclose(p.grad.numpy(), ref.numpy(), atol=1e-6)
+    _check_both_engines(policy, table, batch, coefs, ref_loss, ref_grads)
     layers = _Layers(policy)
-    np_loss, np_grads = layers.loss_and_grad(table, batch, *coefs)
-    assert np_loss == pytest.approx(ref_loss, abs=1e-6)
-    named = dict(zip([n for n, _ in policy.named_parameters()], ref_grads, strict=True))
-    for name, grad in zip(list(policy.state_dict()), np_grads, strict=True):
-        np.testing.assert_allclose(grad, named[name].numpy(), atol=1e-6)
     # the engine's rollout table is the executed policy: exact 0 and 1 where clipped
     straight = np.exp(layers.outputs(table)[0][:, 0])
     np.testing.assert_allclose(straight, np.clip((p_soft - certainty) / (1 - 2 * certainty),
