@@ -327,20 +327,22 @@ def finished_result(run_dir: Path, settings: SweepSettings) -> dict[str, Any] | 
     return data
 
 
-def trial_patience(spec: TrialSpec, scenario: Scenario | CoupledScenario,
+def trial_patience(intruder: str, scenario: Scenario | CoupledScenario,
                    settings: SweepSettings) -> int | None:
-    """The patience H of a trial's timed intruder (None: infinite, or not a timed trial)."""
-    if not settings.patience or spec.intruder != "full_knowledge_timed" \
+    """The patience H of the timed intruder of a scenario's trials against ``intruder`` (None:
+    infinite, or not a timed trial)."""
+    if not settings.patience or intruder != "full_knowledge_timed" \
             or isinstance(scenario, CoupledScenario):
         return None
     return resolve_patience(settings.patience, scenario.section.d)
 
 
-def trial_objective(spec: TrialSpec, scenario: Scenario | CoupledScenario,
+def trial_objective(intruder: str, scenario: Scenario | CoupledScenario,
                     settings: SweepSettings) -> str:
-    """The objective a trial is scored by: its intruder's, ``patient (H=..)`` with a patience."""
-    patience = trial_patience(spec, scenario, settings)
-    return INTRUDER_OBJECTIVE[spec.intruder] if patience is None else f"patient (H={patience})"
+    """The objective those trials are scored by: the intruder's, ``patient (H=..)`` with a
+    patience."""
+    patience = trial_patience(intruder, scenario, settings)
+    return INTRUDER_OBJECTIVE[intruder] if patience is None else f"patient (H={patience})"
 
 
 def read_curve(run_dir: Path) -> list[dict[str, Any]]:
@@ -388,7 +390,7 @@ def run_trial(config: dict[str, Any], settings: SweepSettings) -> dict[str, Any]
                 "skipped": True})
         return done
     resume = settings.trainer == "train" and _resumable(
-        run_dir, trial_patience(spec, scenario, settings))
+        run_dir, trial_patience(spec.intruder, scenario, settings))
     if not resume and run_dir.exists():
         shutil.rmtree(run_dir)  # a start that left no checkpoint: start again from nothing
     last: dict[str, Any] = {}
@@ -404,7 +406,7 @@ def run_trial(config: dict[str, Any], settings: SweepSettings) -> dict[str, Any]
         report(point)
 
     options = dict(settings.train_options)
-    patience = trial_patience(spec, scenario, settings)
+    patience = trial_patience(spec.intruder, scenario, settings)
     if patience is not None:
         options["patience"] = patience
     request = TrialRequest(spec, scenario, run_dir, settings.total_timesteps, resume, options)
@@ -416,7 +418,7 @@ def run_trial(config: dict[str, Any], settings: SweepSettings) -> dict[str, Any]
         **spec.to_config(), "run_dir": str(Path(result.run_dir).resolve()),
         "trainer": settings.trainer, "total_timesteps": settings.total_timesteps,
         "timesteps": int(last.get("timesteps", 0)), "learned_table": table,
-        "learned_value": value, "objective": trial_objective(spec, scenario, settings),
+        "learned_value": value, "objective": trial_objective(spec.intruder, scenario, settings),
         "patience": patience, "patience_rule": settings.patience,
         "wall_seconds": time.perf_counter() - start, "node_id": _node_id(),
         "hostname": os.uname().nodename, "pid": os.getpid(),
@@ -903,15 +905,12 @@ def build_summary(out: Path, trials: Sequence[TrialSpec], settings: SweepSetting
         reference_values,
     )
 
-    def patience_of(scenario: Any, intruder: str) -> int | None:
-        return trial_patience(TrialSpec(scenario.name, intruder, 0), scenario, settings)
-
     def optimum_of(scenario: Any, intruder: str) -> float:
         if isinstance(scenario, CoupledScenario):  # the best independent per-robot optimum
             value = coupled_reference_values(scenario)["independent"][
                 INTRUDER_OBJECTIVE[intruder]]
             return float(value) if value is not None else math.nan
-        patience = patience_of(scenario, intruder)
+        patience = trial_patience(intruder, scenario, settings)
         if patience is not None:
             return float(patient_reference_values(scenario, patience)["optimized"])
         return optimum_value(scenario, intruder)
@@ -926,8 +925,8 @@ def build_summary(out: Path, trials: Sequence[TrialSpec], settings: SweepSetting
             "scenario": spec.scenario, "intruder": spec.intruder, "seed": spec.seed,
             "run_dir": str(run_dir),
             "section": None if isinstance(scenario, CoupledScenario) else scenario.section_dict(),
-            "objective": trial_objective(spec, scenario, settings),
-            "patience": trial_patience(spec, scenario, settings),
+            "objective": trial_objective(spec.intruder, scenario, settings),
+            "patience": trial_patience(spec.intruder, scenario, settings),
             "optimum_value": optimum_of(scenario, spec.intruder),
         }
         if done is None:
@@ -955,7 +954,7 @@ def build_summary(out: Path, trials: Sequence[TrialSpec], settings: SweepSetting
         objective = INTRUDER_OBJECTIVE[intruder]
         optimum = optimum_of(scenario, intruder)
         coupled = scenario if isinstance(scenario, CoupledScenario) else None
-        patience = patience_of(scenario, intruder)
+        patience = trial_patience(intruder, scenario, settings)
         refs: dict[str, Any]
         if coupled is not None:  # baseline: the best of equal sections and shared-draw optimum
             refs = coupled_reference_values(coupled)
@@ -970,7 +969,7 @@ def build_summary(out: Path, trials: Sequence[TrialSpec], settings: SweepSetting
             patient = patient_reference_values(scenario, patience)
             base_name, base_value = max(((p, float(patient[p])) for p in PAPER_POLICIES),
                                         key=lambda pv: pv[1])
-            objective = f"patient (H={patience})"
+            objective = trial_objective(intruder, scenario, settings)
             refs = {p: {objective: v} for p, v in patient.items()}
         else:
             assert isinstance(scenario, Scenario)
