@@ -732,6 +732,7 @@ def _train(config: AggregatedPPOConfig, model: FenceModel,
     updates = start.updates if start is not None else 0
     history: list[dict[str, Any]] = list(start.history) if start is not None else []
     seed = (config.seed + timesteps) % 2**32  # a resumed part gets a fresh stream
+    patience = None if config.patience < 0 else config.patience
     th.manual_seed(seed)
     rng = np.random.default_rng(seed)
     venv = FenceVecEnv(model, num_fences=config.num_fences, intruder=config.intruder,
@@ -740,7 +741,7 @@ def _train(config: AggregatedPPOConfig, model: FenceModel,
                        intruder_scope=config.intruder_scope, seed=seed,
                        reward_centering=config.reward_centering, episodes=config.episodes,
                        strike_temperature=config.strike_temperature,
-                       patience=None if config.patience < 0 else config.patience)
+                       patience=patience)
     if start is not None:
         policy = start.policy
     else:
@@ -758,7 +759,6 @@ def _train(config: AggregatedPPOConfig, model: FenceModel,
     n_envs, n_steps = venv.num_envs, config.n_steps
     batch_size = min(config.batch_size, n_steps * n_envs)
     done_before = timesteps
-    patience = None if config.patience < 0 else config.patience
 
     def warm_certainty() -> None:
         """The certain head's threshold at this point of the run: it rises linearly from 0

@@ -19,6 +19,7 @@ from __future__ import annotations
 
 import argparse
 import json
+import re
 import sys
 import time
 from collections.abc import Iterable, Sequence
@@ -261,13 +262,9 @@ def reference_entry(scenario: Scenario) -> dict[str, Any]:
     computed (once per process).
     """
     entry = _stored().get(scenario.name)
-    key = _section_key(scenario.section)
-    if entry is not None and entry["section"] == key:
+    if entry is not None and entry["section"] == _section_key(scenario.section):
         return entry
-    cache_key = tuple(key.values())
-    if cache_key not in _computed:
-        _computed[cache_key] = compute_reference(scenario.section)
-    return _computed[cache_key]
+    return _reference_of_section(scenario.section)
 
 
 def reference_values(scenario: Scenario) -> dict[str, dict[str, float]]:
@@ -349,11 +346,8 @@ def check_patience_rule(rule: object) -> str:
     of the section length (``"d"``, ``"4d"``). Raises :class:`ParameterError` naming it."""
     text = str(rule).strip() if isinstance(rule, str | int) and not isinstance(rule, bool) \
         else None
-    ok = text is not None and (text == "" or text.isdigit()
-                               or (text.endswith("d") and (text[:-1] == ""
-                                                           or (text[:-1].isdigit()
-                                                               and int(text[:-1]) >= 1))))
-    if not ok or text is None:
+    # "", H, "d" or "<m>d" with m >= 1
+    if text is None or not re.fullmatch(r"\d*|\d*[1-9]\d*d|d", text):
         raise ParameterError("patience", f"patience must be an integer >= 0 or a multiple of "
                                          f"the section length such as d or 4d, got {rule!r}")
     return text
