@@ -647,7 +647,11 @@ def marl_args(args: Any, model: FenceModel) -> MarlArgs:
     normalised per minibatch. Measured on ``c_overlap1`` (seed 0, 1,000,000 steps): 82.0% of the
     best independent optimum without both, 92.0% with them (docs/training.md).
     """
-    from agents.training.patrol import DEFAULT_STEP_SETTINGS, DEFAULT_TOTAL_TIMESTEPS
+    from agents.training.patrol import (
+        DEFAULT_STEP_SETTINGS,
+        DEFAULT_TOTAL_TIMESTEPS,
+        policy_head_of,
+    )
 
     k = model.num_robots
     fences = args.num_fences or -(-96 // k)
@@ -668,9 +672,8 @@ def marl_args(args: Any, model: FenceModel) -> MarlArgs:
         ent_coef=args.ent_coef if args.ent_coef >= 0 else 0.01,
         hidden_size=args.hidden_size, num_layers=max(args.num_layers, 1),
         init_straight=args.init_straight or 0.95, attack_rate=args.attack_rate,
-        # (auto: the softmax head, as in every arrival episode; team learners have no strikes)
-        policy_head="softmax" if args.policy_head == "auto" else args.policy_head,
-        certainty=args.certainty, max_cycles=args.max_cycles, seed=args.seed)
+        policy_head=policy_head_of(args), certainty=args.certainty,
+        max_cycles=args.max_cycles, seed=args.seed)
 
 
 #: ``--observe auto`` observes the team where the product of the robots' state counts is at
