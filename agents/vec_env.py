@@ -334,6 +334,49 @@ class FenceVecEnv(VecEnv):
         self._actions = np.asarray(actions).reshape(self.num_envs).astype(np.int64)
 
     def step_wait(self) -> VecEnvStepReturn:
+        rewards, ended = self._advance()
+        obs = self._engine_observations()
+        infos: list[dict[str, Any]] = [{} for _ in range(self.num_envs)]
+        if ended:
+            dones = np.ones(self.num_envs, dtype=bool)
+            for i, info in enumerate(infos):
+                info["terminal_observation"] = obs[i]
+                if self.episodes == "arrivals":  # a strike episode ends: nothing to bootstrap
+                    info["TimeLimit.truncated"] = True
+                info["episode"] = {"r": float(self._episode_return[i]), "l": self._elapsed}
+            obs = np.asarray(self.reset(), dtype=np.float32)
+        else:
+            dones = np.zeros(self.num_envs, dtype=bool)
+        return obs, rewards, dones, infos
+
+    def step_states(self, actions: np.ndarray
+                    ) -> tuple[NDArray[np.float32], NDArray[np.bool_], IntArray | None]:
+        """One step of every sub-environment without observations or infos.
+
+        For a trainer that reads the robots' flat states from the engine (aggregated PPO):
+        the same moves, draws, rewards and resets as ``step_async(actions); step_wait()``.
+
+        Returns
+        -------
+        rewards : ndarray, float32, shape (num_envs,)
+        dones : ndarray, bool, shape (num_envs,)
+        truncated_states : ndarray, int64, shape (num_envs,) or None
+            When the step truncated arrival episodes, every robot's flat state before the
+            reset (the observation to bootstrap from); else None (no truncation, or strike
+            episodes, which end).
+        """
+        self.step_async(actions)
+        rewards, ended = self._advance()
+        if not ended:
+            return rewards, np.zeros(self.num_envs, dtype=bool), None
+        final = np.asarray(self.engine.state, dtype=np.int64).reshape(-1).copy()
+        self.reset()
+        return (rewards, np.ones(self.num_envs, dtype=bool),
+                final if self.episodes == "arrivals" else None)
+
+    def _advance(self) -> tuple[NDArray[np.float32], bool]:
+        """Move the engine one step and keep the statistics: rewards, and whether the
+        episodes end now (before their reset)."""
         if self._actions is None:
             raise RuntimeError("step_wait() called without step_async()")
         turn = (self._actions == TURN).reshape(self._sim_fences, self._sim_model.num_robots)
@@ -355,19 +398,7 @@ class FenceVecEnv(VecEnv):
                 self.outcome_mean += weight * ((detected - penetrated) / finished
                                                - self.outcome_mean)
         self._elapsed += 1
-        obs = self._engine_observations()
-        infos: list[dict[str, Any]] = [{} for _ in range(self.num_envs)]
-        if self._elapsed >= self.max_cycles:
-            dones = np.ones(self.num_envs, dtype=bool)
-            for i, info in enumerate(infos):
-                info["terminal_observation"] = obs[i]
-                if self.episodes == "arrivals":  # a strike episode ends: nothing to bootstrap
-                    info["TimeLimit.truncated"] = True
-                info["episode"] = {"r": float(self._episode_return[i]), "l": self._elapsed}
-            obs = np.asarray(self.reset(), dtype=np.float32)
-        else:
-            dones = np.zeros(self.num_envs, dtype=bool)
-        return obs, rewards, dones, infos
+        return rewards, self._elapsed >= self.max_cycles
 
     def close(self) -> None:
         pass

@@ -475,8 +475,7 @@ class FenceEngine:
         return self._states_of(self.state)
 
     def _states_of(self, flat: IntArray) -> IntArray:
-        return np.stack([self._pos_of[flat], self._heading_of[flat], self._phase_of[flat]],
-                        axis=-1)
+        return self._state_rows[flat]
 
     def observations(self) -> NDArray[np.float32]:
         """Every robot's observation, float32 array (B, k, d + 2 + width) (a new array)."""
@@ -744,10 +743,14 @@ class FenceEngine:
             outcome = detected.astype(np.int64) - penetrated  # (m, t)
             if self.team:
                 owned = self._covers[self.intruder_segment[sel]]  # (m, t, k)
-            else:
-                owned = self.intruder_segment[sel][:, :, None] // self.d == self._robot_ids
-            rewards_rows[:] = (outcome[:, :, None] * owned).sum(axis=1)
-            credited_rows[:] = (finished[:, :, None] & owned).sum(axis=1)
+                rewards_rows[:] = (outcome[:, :, None] * owned).sum(axis=1)
+                credited_rows[:] = (finished[:, :, None] & owned).sum(axis=1)
+            else:  # one owner per intruder: count the finished ones per (fence, robot)
+                row, slot = np.nonzero(finished)
+                owner = row * k + self.intruder_segment[sel][row, slot] // self.d
+                rewards_rows[:] = np.bincount(owner, weights=outcome[row, slot],
+                                              minlength=m * k).reshape(m, k)
+                credited_rows[:] = np.bincount(owner, minlength=m * k).reshape(m, k)
         if rows is None:
             rewards, credited = rewards_rows, credited_rows
             n_det, n_pen = count_detected, count_penetrated
@@ -815,11 +818,13 @@ class FenceEngine:
     def _place(self, arriving: IntArray, segment: IntArray, states: IntArray) -> None:
         """Start the intruders an intruder model chose (``-1``: none) in fences ``arriving``."""
         n_seg = self.model.num_segments
-        if segment.shape != arriving.shape or segment.dtype.kind not in "iu" \
-                or segment.min() < -1 or segment.max() >= n_seg:
+        shaped = segment.shape == arriving.shape and segment.dtype.kind in "iu"
+        lowest, highest = (int(segment.min()), int(segment.max())) if shaped and segment.size \
+            else (0, -1)
+        if not shaped or lowest < -1 or highest >= n_seg:
             raise ValueError(f"intruder.choose must return {arriving.size} integer segments in "
                              f"-1..{n_seg - 1}, got {segment!r}")
-        if segment.max() < 0:  # nobody strikes now
+        if highest < 0:  # nobody strikes now
             return
         strike = segment >= 0
         fences = arriving[strike]
