@@ -21,9 +21,11 @@ from agents.learned import (  # noqa: E402
     save_policy,
     set_initial_straight,
 )
+from agents.training import _fused  # noqa: E402
 from agents.training.aggregated import (  # noqa: E402
     AggregatedPPOConfig,
     _Layers,
+    _NumbaEngine,
     aggregate_minibatch,
     aggregated_loss,
     check_config,
@@ -116,6 +118,32 @@ def _check_both_engines(policy, table, batch, coefs, ref_loss, ref_grads):
     named = dict(zip([n for n, _ in policy.named_parameters()], ref_grads, strict=True))
     for name, grad in zip(list(policy.state_dict()), np_grads, strict=True):
         np.testing.assert_allclose(grad, named[name].numpy(), atol=1e-6)
+    # the numba engine's compiled pass, on the same groups laid out densely
+    nb_loss, nb_grads = _numba_loss_and_grad(policy, table, batch, coefs)
+    assert nb_loss == pytest.approx(ref_loss, abs=1e-6)
+    for name, grad in zip(list(policy.state_dict()), nb_grads, strict=True):
+        np.testing.assert_allclose(grad, named[name].numpy(), atol=1e-6)
+
+
+def _numba_loss_and_grad(policy, table, batch, coefs):
+    """:func:`agents.training._fused.loss_and_grad` of an AggregatedBatch, grads per tensor."""
+    engine = _NumbaEngine(policy, table)
+    num_states = table.shape[0]
+    count, adv_sum = np.zeros((num_states, 2, 2)), np.zeros((num_states, 2, 2))
+    old = np.zeros((num_states, 2))
+    positive = (batch.adv_sum > 0).astype(np.int64)  # a group's sign is its sum's
+    count[batch.state, batch.action, positive] = batch.count
+    adv_sum[batch.state, batch.action, positive] = batch.adv_sum
+    old[batch.state, batch.action] = batch.old_log_prob
+    v_count, v_mean = np.zeros(num_states), np.zeros(num_states)
+    v_count[batch.value_state], v_mean[batch.value_state] = batch.value_count, batch.value_mean
+    grad = np.zeros_like(engine.theta)
+    loss = _fused.loss_and_grad(engine.x, engine.theta, engine.pi_layout, engine.vf_layout,
+                                count, adv_sum, old, v_count, v_mean, batch.value_const,
+                                float(batch.size), *coefs, engine.certain, engine.certainty,
+                                grad)
+    return loss, [grad[lo:hi].reshape(p.shape) for lo, hi, p in
+                  zip(engine.offsets[:-1], engine.offsets[1:], engine.net.params, strict=True)]
 
 
 def test_gae_equals_sb3_rollout_buffer():
@@ -146,16 +174,28 @@ def test_engine_states_index_the_observations():
     from agents.vec_env import FenceVecEnv
 
     venv = FenceVecEnv(DEFAULT_FENCE, num_fences=4, intruder="random", max_cycles=3, seed=0)
+    # the trainer's step without observations: the same run as step_wait's
+    lean = FenceVecEnv(DEFAULT_FENCE, num_fences=4, intruder="random", max_cycles=3, seed=0)
     index = _ObservationIndex(SECTION, venv)
     obs = venv.reset()
+    lean.reset()
     rng = np.random.default_rng(0)
+    truncations = 0
     for _ in range(7):  # across two truncations
         np.testing.assert_array_equal(obs, index.table[index.states()])
-        venv.step_async(rng.integers(0, 2, venv.num_envs))
-        obs, _, dones, infos = venv.step_wait()
+        actions = rng.integers(0, 2, venv.num_envs)
+        venv.step_async(actions)
+        obs, rewards, dones, infos = venv.step_wait()
+        lean_rewards, lean_dones, truncated_states = lean.step_states(actions)
+        np.testing.assert_array_equal(rewards, lean_rewards)
+        np.testing.assert_array_equal(dones, lean_dones)
+        np.testing.assert_array_equal(venv.engine.state, lean.engine.state)
+        assert (truncated_states is not None) == bool(dones.any())
         if dones.any():
+            truncations += 1
             terminal = np.stack([i["terminal_observation"] for i in infos])
-            np.testing.assert_array_equal(terminal, index.table[index.decode(terminal)])
+            np.testing.assert_array_equal(terminal, index.table[truncated_states])
+    assert truncations == 2
 
 
 SHORT: dict[str, Any] = {"num_fences": 8, "n_steps": 32, "batch_size": 256, "n_epochs": 2,
@@ -216,6 +256,26 @@ def test_torch_engine_takes_the_numpy_engines_steps():
         np.testing.assert_allclose(a.numpy(), b.numpy(), atol=1e-4, err_msg=name)
         moved = max(moved, float((a - start[name]).abs().max()))
     assert moved > 1e-3  # the update did move the weights
+
+
+@pytest.mark.parametrize("head", ["softmax", "certain"])
+def test_numba_engine_takes_the_numpy_engines_steps(head):
+    """The compiled engine (the CPU default) follows the numpy reference over several updates:
+    the same minibatches (one generator), the same groups, losses, gradients and Adam steps;
+    only float rounding may differ (the advantages' mean and deviation are summed in
+    another order)."""
+    run = {**SHORT, "total_timesteps": 8 * 3 * 32 * 4, "policy_head": head,
+           "certainty": 0.05}
+    numpy_run = train_aggregated(AggregatedPPOConfig(**run, engine="numpy"))
+    numba_run = train_aggregated(AggregatedPPOConfig(**run, engine="numba"))
+    auto_run = train_aggregated(AggregatedPPOConfig(**run))
+    assert numba_run.updates == numpy_run.updates == 4
+    for (name, a), b, c in zip(numpy_run.policy.state_dict().items(),
+                               numba_run.policy.state_dict().values(),
+                               auto_run.policy.state_dict().values(), strict=True):
+        np.testing.assert_allclose(a.numpy(), b.numpy(), atol=1e-5, err_msg=name)
+        assert torch.equal(b, c)  # auto is the numba engine on the CPU
+    assert numba_run.exact_value == pytest.approx(numpy_run.exact_value, abs=1e-5)
 
 
 def test_strike_episodes_run_and_are_not_bootstrapped():

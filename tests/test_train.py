@@ -203,8 +203,13 @@ def test_default_num_fences_keeps_about_96_sub_environments() -> None:
     assert (timed.algorithm, timed.num_fences, timed.policy_head) == \
         ("aggregated-ppo", 32, "certain")
     assert train.prepare(train.Args(num_fences=5)).args.num_fences == 5  # given: kept
-    # aggregated PPO (the automatic choice against full_knowledge) aims at 192
+    # aggregated PPO (the automatic choice against full_knowledge) aims at 192 sub-environments
+    # with at most 64 fences
     assert train.prepare(train.Args(num_segments=64, num_robots=8)).args.num_fences == 24
+    agg = "aggregated-ppo"
+    assert [train.default_num_fences(k, algorithm=agg) for k in (1, 2, 3, 4, 8, 200)] == \
+        [64, 64, 64, 48, 24, 1]
+    assert train.prepare(train.Args(num_segments=8, num_robots=1)).args.num_fences == 64
 
 
 def test_algorithm_auto_picks_aggregated_ppo_for_random_and_full_knowledge() -> None:

@@ -63,10 +63,11 @@ __all__ = ["DEVICES", "AggregatedBatch", "AggregatedPPOConfig", "AggregatedResul
 
 #: where the network may run
 DEVICES: tuple[str, ...] = ("cpu", "cuda", "auto")
-#: how the gradient steps are computed: a hand-written float64 backward pass in numpy (CPU
-#: only; on the tiny network torch's per-call overhead dominates), torch autograd (any
-#: device), or auto: numpy on the CPU, torch on a GPU
-ENGINES: tuple[str, ...] = ("auto", "numpy", "torch")
+#: how the gradient steps are computed: a hand-written float64 backward pass, in numpy (one
+#: minibatch per call: the readable reference) or compiled with numba (a whole update per
+#: call, the same steps: CPU only; on the tiny network per-call overhead dominates), torch
+#: autograd (any device), or auto: numba on the CPU, torch on a GPU
+ENGINES: tuple[str, ...] = ("auto", "numba", "numpy", "torch")
 #: SB3's PPO constants that train.py does not change
 MAX_GRAD_NORM = 0.5
 #: log 0 of the certain head (agents.learned's: a finite value keeps the categorical defined)
@@ -525,6 +526,67 @@ class _NumpyEngine:
         self.net.write(self.policy)
 
 
+class _NumbaEngine:
+    """The numpy engine's steps compiled: a whole update per call (:mod:`agents.training._fused`).
+
+    The parameters are one flat float64 vector in the ``state_dict``'s order (the layers'
+    arrays are views of it), so the gradient clipping and Adam run over all of them at once.
+    """
+
+    def __init__(self, policy: ActorCriticPolicy, obs_table: NDArray[np.float32]) -> None:
+        net = _Layers(policy)
+        self.policy, self.net = policy, net
+        sizes = [p.size for p in net.params]
+        offsets = np.concatenate([[0], np.cumsum(sizes)]).astype(np.int64)
+        self.theta = np.concatenate([p.reshape(-1) for p in net.params]).astype(np.float64)
+        net.params = [self.theta[lo:hi].reshape(p.shape) for lo, hi, p in
+                      zip(offsets[:-1], offsets[1:], net.params, strict=True)]
+        self.offsets = offsets
+
+        def layout(layers: list[tuple[int, int]]) -> IntArray:
+            return np.array([[offsets[w], offsets[b], net.params[w].shape[1],
+                              net.params[w].shape[0]] for w, b in layers], dtype=np.int64)
+
+        self.pi_layout, self.vf_layout = layout(net.pi), layout(net.vf)
+        self.x = np.ascontiguousarray(obs_table, dtype=np.float64)
+        self.m = np.zeros_like(self.theta)
+        self.v = np.zeros_like(self.theta)
+        self.steps = 0
+
+    @property
+    def certain(self) -> bool:
+        return self.net.head == "certain"
+
+    @property
+    def certainty(self) -> float:
+        return float(self.net.certainty)
+
+    def tables(self) -> tuple[FloatArray, FloatArray]:
+        from agents.training import _fused
+
+        return cast("tuple[FloatArray, FloatArray]", _fused.outputs(
+            self.x, self.theta, self.pi_layout, self.vf_layout, self.certain, self.certainty))
+
+    def update(self, states: IntArray, actions: IntArray, advantages: NDArray[np.float32],
+               returns: NDArray[np.floating[Any]], orders: IntArray, batch_size: int,
+               old_log_prob: FloatArray, lr: float, clip_range: float, ent_coef: float,
+               vf_coef: float) -> None:
+        """Every epoch and minibatch of one update (``orders``: one permutation per epoch)."""
+        from agents.training import _fused
+
+        self.steps = int(_fused.update(
+            self.x, self.theta, self.pi_layout, self.vf_layout, self.m, self.v, self.steps,
+            np.ascontiguousarray(states, dtype=np.int64),
+            np.ascontiguousarray(actions, dtype=np.int64),
+            np.ascontiguousarray(advantages, dtype=np.float32),
+            np.ascontiguousarray(returns, dtype=np.float64), orders, batch_size,
+            np.ascontiguousarray(old_log_prob, dtype=np.float64), lr, clip_range, ent_coef,
+            vf_coef, self.certain, self.certainty))
+
+    def sync(self) -> None:
+        self.net.write(self.policy)
+
+
 class _TorchEngine:
     """Aggregated PPO steps with torch autograd on ``device`` (cpu or cuda)."""
 
@@ -622,9 +684,9 @@ def check_config(config: AggregatedPPOConfig) -> FenceModel:
     if config.engine not in ENGINES:
         raise ParameterError("engine", f"engine must be one of {ENGINES}, got "
                                        f"{config.engine!r}")
-    if config.engine == "numpy" and config.device == "cuda":
-        raise ParameterError("device", "device 'cuda' needs engine 'torch' (the numpy engine "
-                                       "runs on the CPU)")
+    if config.engine in ("numpy", "numba") and config.device == "cuda":
+        raise ParameterError("device", f"device 'cuda' needs engine 'torch' (the "
+                                       f"{config.engine} engine runs on the CPU)")
     check_architecture(config.hidden_size, config.num_layers)
     check_policy_head(config.policy_head, config.certainty)
     if isinstance(config.patience, bool) or not isinstance(config.patience, int) \
@@ -661,16 +723,15 @@ class _ObservationIndex:
 
     The engine keeps every robot's flat state ``(pos * 2 + h) * max(tau, 1) + c``, the row
     order of :func:`agents.base.state_observations`, so the observation of sub-environment
-    ``i`` is ``table[states()[i]]`` (checked in tests/test_aggregated_ppo.py); the observations
-    before a truncation's reset are decoded from their encoding.
+    ``i`` is ``table[states()[i]]`` (checked in tests/test_aggregated_ppo.py), and
+    :meth:`agents.vec_env.FenceVecEnv.step_states` gives the states before a truncation's reset.
     """
 
     def __init__(self, section: SectionModel, venv: Any) -> None:
-        from agents.base import ObservationDecoder, state_observations
+        from agents.base import state_observations
 
         self.table = state_observations(section)  # (S, obs_dim), row s = state s
         self.venv = venv
-        self.decode = ObservationDecoder(section)
 
     def states(self) -> IntArray:
         return np.asarray(self.venv.engine.state, dtype=np.int64).reshape(-1)
@@ -750,8 +811,10 @@ def _train(config: AggregatedPPOConfig, model: FenceModel,
         if config.init_straight:  # 0: SB3's initialisation (about 0.5 everywhere)
             set_initial_straight(policy, config.init_straight)
     index = _ObservationIndex(section, venv)
-    engine: _NumpyEngine | _TorchEngine
-    if config.engine == "numpy" or (config.engine == "auto" and device == "cpu"):
+    engine: _NumbaEngine | _NumpyEngine | _TorchEngine
+    if config.engine == "numba" or (config.engine == "auto" and device == "cpu"):
+        engine = _NumbaEngine(policy, index.table)
+    elif config.engine == "numpy":
         engine = _NumpyEngine(policy, index.table)
     else:
         engine = _TorchEngine(policy, index.table, device)
@@ -770,7 +833,7 @@ def _train(config: AggregatedPPOConfig, model: FenceModel,
         progress = min(1.0, timesteps / config.total_timesteps / config.certainty_warmup)
         certainty = config.certainty * progress
         policy.certainty = certainty  # type: ignore[assignment]  # the read-off table's
-        if isinstance(engine, _NumpyEngine):
+        if isinstance(engine, _NumpyEngine | _NumbaEngine):
             engine.net.certainty = certainty
 
     def point(refresh: bool) -> UpdateInfo:
@@ -815,19 +878,11 @@ def _train(config: AggregatedPPOConfig, model: FenceModel,
             dones = np.zeros(n_envs, dtype=bool)
             for step in range(n_steps):
                 action = (rng.random(n_envs) >= straight[last_states]).astype(np.int64)
-                venv.step_async(action)
-                _obs, reward, dones, infos = venv.step_wait()
+                reward, dones, truncated_states = venv.step_states(action)
                 timesteps += n_envs
-                reward = np.asarray(reward, dtype=np.float32).copy()
-                if dones.any():
-                    truncated = np.array([bool(i.get("TimeLimit.truncated", False))
-                                          for i in infos])
-                    if truncated.any():
-                        terminal = np.stack([infos[i]["terminal_observation"]
-                                             for i in np.flatnonzero(truncated)])
-                        reward[truncated] += np.float32(config.gamma) * value_table[
-                            index.decode(terminal)]
                 states[step], actions[step], rewards[step] = last_states, action, reward
+                if truncated_states is not None:  # bootstrap from the truncated state's value
+                    rewards[step] += np.float32(config.gamma) * value_table[truncated_states]
                 starts[step] = last_starts
                 last_states = index.states()
                 last_starts = dones.astype(np.float32)
@@ -842,14 +897,21 @@ def _train(config: AggregatedPPOConfig, model: FenceModel,
             flat_states, flat_actions = states.T.reshape(-1), actions.T.reshape(-1)
             flat_adv, flat_ret = advantages.T.reshape(-1), returns.T.reshape(-1)
             total = flat_states.size
-            for _epoch in range(config.n_epochs):
-                order = rng.permutation(total)
-                for begin in range(0, total, batch_size):
-                    pick = order[begin:begin + batch_size]
-                    batch = aggregate_minibatch(flat_states[pick], flat_actions[pick],
-                                                flat_adv[pick], flat_ret[pick], log_prob_table,
-                                                num_states)
-                    engine.step(batch, lr, config.clip_range, config.ent_coef, config.vf_coef)
+            if isinstance(engine, _NumbaEngine):  # the same permutations, one call
+                orders = np.stack([rng.permutation(total) for _ in range(config.n_epochs)])
+                engine.update(flat_states, flat_actions, flat_adv, flat_ret, orders,
+                              batch_size, log_prob_table, lr, config.clip_range,
+                              config.ent_coef, config.vf_coef)
+            else:
+                for _epoch in range(config.n_epochs):
+                    order = rng.permutation(total)
+                    for begin in range(0, total, batch_size):
+                        pick = order[begin:begin + batch_size]
+                        batch = aggregate_minibatch(flat_states[pick], flat_actions[pick],
+                                                    flat_adv[pick], flat_ret[pick],
+                                                    log_prob_table, num_states)
+                        engine.step(batch, lr, config.clip_range, config.ent_coef,
+                                    config.vf_coef)
             updates += 1
             last_update = timesteps >= config.total_timesteps
             warm_certainty()

@@ -352,8 +352,10 @@ AGGREGATED_INTRUDERS: tuple[str, ...] = ("random", "full_knowledge")
 DEFAULT_STEP_SETTINGS: dict[str, tuple[float, int]] = {"sb3-ppo": (1e-3, 1536),
                                                        "aggregated-ppo": (3e-3, 3072)}
 #: sub-environments aggregated PPO's ``--num-fences 0`` aims at (its engine cost per step is
-#: mostly fixed, so more robots per step are cheaper per sample)
+#: mostly fixed, so more robots per step are cheaper per sample) ...
 AGGREGATED_SUB_ENVIRONMENTS = 192
+#: ... with at most this many fences (so at most 64 x n_steps intruder outcomes per update)
+AGGREGATED_MAX_FENCES = 64
 
 
 def algorithm_of(args: Args) -> str:
@@ -392,7 +394,12 @@ def default_num_fences(num_robots: int, episodes: str = "arrivals",
                        algorithm: str = "sb3-ppo") -> int:
     """The fences ``--num-fences 0`` stands for: ``ceil(96 / k)``, in strike episodes capped at 32.
 
-    With aggregated PPO in arrival episodes ``ceil(192 / k)`` (:data:`AGGREGATED_SUB_ENVIRONMENTS`).
+    With aggregated PPO in arrival episodes ``ceil(192 / k)`` (:data:`AGGREGATED_SUB_ENVIRONMENTS`)
+    and at most 64 (:data:`AGGREGATED_MAX_FENCES`): a fence sees one intruder per step (at the
+    default attack rate) whatever k, so a robot's sample carries 1/k of an intruder outcome,
+    and with one robot 192 fences made updates of three times the default fence's outcomes and
+    a third of its updates per budget; the three one-robot scenarios of the suite ended lower
+    than with SB3 (docs/sweeps.md) and higher with 64 fences.
 
     The budget counts robot-steps over all sub-environments, so a fixed number of fences would
     buy fewer, larger PPO updates with more robots per fence (8 robots x 32 fences: 6 updates of
@@ -409,7 +416,8 @@ def default_num_fences(num_robots: int, episodes: str = "arrivals",
     if episodes == "strike":
         return max(1, min(32, fences))
     if algorithm == "aggregated-ppo":
-        return max(1, math.ceil(AGGREGATED_SUB_ENVIRONMENTS / num_robots))
+        return max(1, min(AGGREGATED_MAX_FENCES,
+                          math.ceil(AGGREGATED_SUB_ENVIRONMENTS / num_robots)))
     return max(1, fences)
 
 
