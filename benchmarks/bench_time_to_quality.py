@@ -124,7 +124,7 @@ def summary(curve: list[tuple[float, int, float]]) -> dict[str, Any]:
     out: dict[str, Any] = {}
     for target in TARGETS:
         hit = next(((t, steps) for t, steps, share in curve if share >= target), None)
-        out[f"t{target}"] = None if hit is None else round(hit[0], 2)
+        out[f"t{target}"] = None if hit is None else round(hit[0], 3)
         out[f"steps{target}"] = None if hit is None else hit[1]
     out["final"] = round(curve[-1][2], 4)
     out["seconds"] = round(curve[-1][0], 2)
@@ -145,7 +145,7 @@ def _warm_up() -> None:
 
 
 def _cell(value: float | None) -> str:
-    return "-" if value is None else f"{value:.1f}"
+    return "-" if value is None else f"{value:.2f}"
 
 
 def _median(values: list[float | None]) -> float | None:
