@@ -21,7 +21,10 @@ the ratios SB3 / aggregated. Trainers:
 * ``sb3``: ``agents.training.patrol.train`` with ``algorithm="sb3-ppo"`` and otherwise
   ``train.py``'s defaults (no report, run folder in a temporary folder that is removed),
   Stable-Baselines3's PPO, the reference and ``train.py``'s default before issue 24;
-* ``aggregated``: :func:`agents.training.aggregated.train_aggregated` at its defaults.
+* ``aggregated``: :func:`agents.training.aggregated.train_aggregated` with the configuration
+  ``train.py --algorithm aggregated-ppo`` gives it
+  (:func:`agents.training.patrol.aggregated_config`: fences per robot count, episode kind,
+  discounting), then ``--aggregated`` on top.
 
 Both are timed with torch, SB3 and the numba kernels already loaded (one warm-up), so the
 times are the training itself. The full benchmark (six scenarios, three seeds, SB3 at 1,000,000
@@ -99,22 +102,16 @@ def run_sb3(scenario: Any, intruder: str, seed: int, budget: int, optimum: float
 
 def run_aggregated(scenario: Any, intruder: str, seed: int, overrides: dict[str, Any],
                    optimum: float) -> dict[str, Any]:
-    curve, record, begin = _curve_recorder(optimum)
-    if intruder == "full_knowledge_timed":  # train.py's automatic settings for strike episodes
-        from agents.training import patrol
+    from agents.training import patrol
 
-        args = patrol.prepare(patrol.Args(
-            num_segments=scenario.num_segments, num_robots=scenario.num_robots,
-            tau=scenario.tau, penetration_time=scenario.penetration_time,
-            p_detect=scenario.p_detect, topology=scenario.topology, intruder=intruder,
-            seed=seed, algorithm="aggregated-ppo", evaluate=False)).args
-        config = dataclasses.replace(patrol.aggregated_config(args), **overrides)
-    else:
-        config = AggregatedPPOConfig(num_segments=scenario.num_segments,
-                                     num_robots=scenario.num_robots, tau=scenario.tau,
-                                     penetration_time=scenario.penetration_time,
-                                     p_detect=scenario.p_detect, topology=scenario.topology,
-                                     intruder=intruder, seed=seed, **overrides)
+    curve, record, begin = _curve_recorder(optimum)
+    # train.py's automatic settings (fences per robot count, episode kind, discounting)
+    args = patrol.prepare(patrol.Args(
+        num_segments=scenario.num_segments, num_robots=scenario.num_robots,
+        tau=scenario.tau, penetration_time=scenario.penetration_time,
+        p_detect=scenario.p_detect, topology=scenario.topology, intruder=intruder,
+        seed=seed, algorithm="aggregated-ppo", evaluate=False)).args
+    config = dataclasses.replace(patrol.aggregated_config(args), **overrides)
     begin()
     train_aggregated(config, record)
     return summary(curve)

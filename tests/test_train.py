@@ -5,6 +5,7 @@ from __future__ import annotations
 import argparse
 import functools
 import json
+import math
 import os
 import re
 import subprocess
@@ -203,13 +204,13 @@ def test_default_num_fences_keeps_about_96_sub_environments() -> None:
     assert (timed.algorithm, timed.num_fences, timed.policy_head) == \
         ("aggregated-ppo", 32, "certain")
     assert train.prepare(train.Args(num_fences=5)).args.num_fences == 5  # given: kept
-    # aggregated PPO (the automatic choice against full_knowledge) aims at 192 sub-environments
-    # with at most 64 fences
-    assert train.prepare(train.Args(num_segments=64, num_robots=8)).args.num_fences == 24
+    # aggregated PPO (the automatic choice against full_knowledge): 32 fences for one robot,
+    # 192 sub-environments with at most 64 fences for two or three, 128 sub-environments beyond
+    assert train.prepare(train.Args(num_segments=64, num_robots=8)).args.num_fences == 16
     agg = "aggregated-ppo"
     assert [train.default_num_fences(k, algorithm=agg) for k in (1, 2, 3, 4, 8, 200)] == \
-        [64, 64, 64, 48, 24, 1]
-    assert train.prepare(train.Args(num_segments=8, num_robots=1)).args.num_fences == 64
+        [32, 64, 64, 32, 16, 1]
+    assert train.prepare(train.Args(num_segments=8, num_robots=1)).args.num_fences == 32
 
 
 def test_algorithm_auto_picks_aggregated_ppo_for_random_and_full_knowledge() -> None:
@@ -279,7 +280,14 @@ def test_strike_episodes_discount_and_schedule() -> None:
     assert train.discounting(arrivals) == (train.DEFAULT_GAMMA, train.DEFAULT_GAE_LAMBDA)
     # every other intruder arrives along the way, whatever --timed-episodes says
     assert train.episode_kind(train.Args(intruder="random")) == "arrivals"
-    assert train.discounting(train.Args()) == (0.99, 0.95)
+    # arrival episodes: SB3's fixed 0.95; aggregated PPO's trace falls by 1/e over 2t steps
+    assert train.discounting(train.Args(algorithm="sb3-ppo")) == (0.99, 0.95)
+    gamma, gae_lambda = train.discounting(train.Args())  # auto: aggregated PPO, t = 12
+    assert gamma == 0.99 and (gamma * gae_lambda) ** 24 == pytest.approx(math.exp(-1))
+    assert train.discounting(train.Args(penetration_time=5, num_segments=5, num_robots=1)) == \
+        (0.99, pytest.approx(0.9140, abs=1e-4))
+    assert train.trace_lambda(0.99, 200) == 1.0  # capped
+    assert train.discounting(train.Args(gae_lambda=0.8)) == (0.99, 0.8)  # given: kept
     annealer = StrikeAnnealer(None, 0.05, 1000)  # type: ignore[arg-type]
     assert [annealer.temperature(s) for s in (0, 500, 1000, 2000)] == [0.05, 0.025, 0.0, 0.0]
 
@@ -327,6 +335,20 @@ def test_a_run_made_before_the_exploration_defaults_resumes_with_its_own(tmp_pat
     assert (resumed.gamma, resumed.gae_lambda) == (0.95, 0.9)
     assert train.exploration(resumed) == (0.0, 0.5)
     assert main(["--resume", str(tmp_path / "old"), "--total-timesteps", "512"]) == 0
+
+
+def test_an_aggregated_run_records_its_lambda_and_an_older_one_resumes_with_0_95(
+        tmp_path: Path) -> None:
+    assert main([*TINY, "--total-timesteps", "256", "--runs-dir", str(tmp_path),
+                 "--run-name", "new", "--no-evaluate"]) == 0
+    saved = json.loads((tmp_path / "new" / "config.json").read_text())["args"]
+    assert saved["algorithm"] == "aggregated-ppo"
+    assert saved["gae_lambda"] == pytest.approx(train.trace_lambda(0.99, 5))  # t = 5
+    config_path = tmp_path / "new" / "config.json"
+    config = json.loads(config_path.read_text())
+    config["args"]["gae_lambda"] = 0.0  # as runs saved before the lambda followed t
+    config_path.write_text(json.dumps(config))
+    assert train.parse_args(["--resume", str(tmp_path / "new")]).gae_lambda == 0.95
 
 
 def test_no_module_named_train_is_installed(tmp_path: Path) -> None:

@@ -214,8 +214,8 @@ class Args:
         "help": "discount factor; 0: automatic, 0.99, or 1 in strike episodes (whose return is "
                 "the one intruder's outcome)"})
     gae_lambda: float = field(default=0.0, metadata={
-        "help": "GAE lambda; 0: automatic, 0.95, or 1 in strike episodes (the critic does not "
-                "see the intruder)"})
+        "help": "GAE lambda; 0: automatic, 1 in strike episodes (the critic does not see the "
+                "intruder), else 0.95 (sb3-ppo) or exp(-1/(2t))/gamma (aggregated-ppo)"})
     clip_range: float = field(default=0.2, metadata={"help": "PPO clipping range"})
     ent_coef: float = field(default=-1.0, metadata={
         "help": "entropy bonus coefficient; negative: automatic, 0.01, or 0 in strike episodes"})
@@ -356,6 +356,17 @@ DEFAULT_STEP_SETTINGS: dict[str, tuple[float, int]] = {"sb3-ppo": (1e-3, 1536),
 AGGREGATED_SUB_ENVIRONMENTS = 192
 #: ... with at most this many fences (so at most 64 x n_steps intruder outcomes per update)
 AGGREGATED_MAX_FENCES = 64
+#: ... except with one robot (more, smaller updates per budget: ``figure4``, ``k1``, ``d16``
+#: ended higher with 32 fences than with 64, docs/training.md) ...
+AGGREGATED_ONE_ROBOT_FENCES = 32
+#: ... and with four robots or more, which aim at this many sub-environments (``k8``: 16
+#: fences ended higher than 24, 32 or 48)
+AGGREGATED_MANY_ROBOTS_SUB_ENVIRONMENTS = 128
+#: aggregated PPO's GAE trace in arrival episodes decays by 1/e over this many penetration
+#: times (``--gae-lambda 0``): a detection is credited to the moves of the t steps before it,
+#: so the fences with long t (``d16``) need a longer trace and short ones (``figure4``) a
+#: shorter one than SB3's fixed 0.95 (docs/training.md)
+AGGREGATED_TRACE_PENETRATION_TIMES = 2.0
 
 
 def algorithm_of(args: Args) -> str:
@@ -395,11 +406,14 @@ def default_num_fences(num_robots: int, episodes: str = "arrivals",
     """The fences ``--num-fences 0`` stands for: ``ceil(96 / k)``, in strike episodes capped at 32.
 
     With aggregated PPO in arrival episodes ``ceil(192 / k)`` (:data:`AGGREGATED_SUB_ENVIRONMENTS`)
-    and at most 64 (:data:`AGGREGATED_MAX_FENCES`): a fence sees one intruder per step (at the
-    default attack rate) whatever k, so a robot's sample carries 1/k of an intruder outcome,
-    and with one robot 192 fences made updates of three times the default fence's outcomes and
-    a third of its updates per budget; the three one-robot scenarios of the suite ended lower
-    than with SB3 (docs/sweeps.md) and higher with 64 fences.
+    and at most 64 (:data:`AGGREGATED_MAX_FENCES`) for two or three robots, 32 for one robot
+    (:data:`AGGREGATED_ONE_ROBOT_FENCES`) and ``ceil(128 / k)`` for four or more
+    (:data:`AGGREGATED_MANY_ROBOTS_SUB_ENVIRONMENTS`): a fence sees one intruder per step (at
+    the default attack rate) whatever k, so a robot's sample carries 1/k of an intruder
+    outcome, and with one robot 192 fences made updates of three times the default fence's
+    outcomes and a third of its updates per budget; the three one-robot scenarios of the suite
+    ended lower than with SB3 (docs/sweeps.md), higher with 64 fences and higher still with 32;
+    ``k8`` ended higher with 16 fences than with 24.
 
     The budget counts robot-steps over all sub-environments, so a fixed number of fences would
     buy fewer, larger PPO updates with more robots per fence (8 robots x 32 fences: 6 updates of
@@ -416,8 +430,11 @@ def default_num_fences(num_robots: int, episodes: str = "arrivals",
     if episodes == "strike":
         return max(1, min(32, fences))
     if algorithm == "aggregated-ppo":
-        return max(1, min(AGGREGATED_MAX_FENCES,
-                          math.ceil(AGGREGATED_SUB_ENVIRONMENTS / num_robots)))
+        if num_robots == 1:
+            return AGGREGATED_ONE_ROBOT_FENCES
+        if num_robots >= 4:
+            return max(1, math.ceil(AGGREGATED_MANY_ROBOTS_SUB_ENVIRONMENTS / num_robots))
+        return min(AGGREGATED_MAX_FENCES, math.ceil(AGGREGATED_SUB_ENVIRONMENTS / num_robots))
     return max(1, fences)
 
 
@@ -445,12 +462,31 @@ def discounting(args: Args) -> tuple[float, float]:
 
     A strike episode's return is the outcome of its one intruder, the quantity whose mean is
     the objective: undiscounted (gamma 1), and with Monte Carlo returns (lambda 1) because the
-    critic sees the robot's state but neither the intruder's segment nor its time left.
+    critic sees the robot's state but neither the intruder's segment nor its time left. In
+    arrival episodes SB3's PPO uses lambda 0.95 and aggregated PPO the lambda whose trace
+    ``(gamma lambda)^n`` falls by 1/e over :data:`AGGREGATED_TRACE_PENETRATION_TIMES`
+    penetration times (:func:`trace_lambda`).
     """
     strike = episode_kind(args) == "strike"
     gamma = args.gamma or (1.0 if strike else DEFAULT_GAMMA)
-    gae_lambda = args.gae_lambda or (1.0 if strike else DEFAULT_GAE_LAMBDA)
-    return gamma, gae_lambda
+    if args.gae_lambda:
+        return gamma, args.gae_lambda
+    if strike:
+        return gamma, 1.0
+    if algorithm_of(args) == "aggregated-ppo":
+        return gamma, trace_lambda(gamma, args.penetration_time)
+    return gamma, DEFAULT_GAE_LAMBDA
+
+
+def trace_lambda(gamma: float, penetration_time: int,
+                 penetration_times: float = AGGREGATED_TRACE_PENETRATION_TIMES) -> float:
+    """The GAE lambda whose trace ``(gamma lambda)^n`` is ``1/e`` at ``n = penetration_times x
+    penetration_time`` steps, at most 1: ``exp(-1 / (penetration_times t)) / gamma``.
+
+    >>> [round(trace_lambda(0.99, t), 4) for t in (5, 12, 24, 100)]
+    [0.914, 0.9689, 0.9893, 1.0]
+    """
+    return min(1.0, math.exp(-1.0 / (penetration_times * penetration_time)) / gamma)
 
 
 def exploration(args: Args) -> tuple[float, float | None]:
@@ -608,6 +644,9 @@ def _resume_args(given: dict[str, Any]) -> Args:
         if episode_kind(args) == "arrivals":
             args = dataclasses.replace(args, gamma=args.gamma or 0.95,
                                        gae_lambda=args.gae_lambda or 0.9)
+    if (args.gae_lambda == 0 and args.algorithm == "aggregated-ppo"
+            and episode_kind(args) == "arrivals"):  # saved before its lambda followed t
+        args = dataclasses.replace(args, gae_lambda=DEFAULT_GAE_LAMBDA)
     return args
 
 
@@ -854,6 +893,10 @@ def _prepare(args: Args) -> _Plan:
         args = dataclasses.replace(args, num_fences=default_num_fences(
             args.num_robots, episode_kind(args),
             algorithm_of(args) if args.algorithm in ALGORITHMS else "sb3-ppo"))
+    if (args.gae_lambda == 0 and args.algorithm == "aggregated-ppo"
+            and episode_kind(args) == "arrivals" and isinstance(args.penetration_time, int)
+            and args.penetration_time >= 1):  # the run records its lambda (it depends on t)
+        args = dataclasses.replace(args, gae_lambda=discounting(args)[1])
     check_args(args)
     if args.algorithm in MARL_ALGORITHMS:
         from agents.training.marl import observe_of, policy_sharing_of, prepare_marl
