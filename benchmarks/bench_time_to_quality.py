@@ -80,6 +80,16 @@ def _curve_recorder(optimum: float) -> tuple[list[tuple[float, int, float]],
     return curve, record, begin
 
 
+def _train_args(scenario: Any, intruder: str, seed: int, **settings: Any) -> Any:
+    """train.py's :class:`~agents.training.patrol.Args` of a scenario, without the evaluation."""
+    from agents.training import patrol
+
+    return patrol.Args(num_segments=scenario.num_segments, num_robots=scenario.num_robots,
+                       tau=scenario.tau, penetration_time=scenario.penetration_time,
+                       p_detect=scenario.p_detect, topology=scenario.topology,
+                       intruder=intruder, seed=seed, evaluate=False, **settings)
+
+
 def run_sb3(scenario: Any, intruder: str, seed: int, budget: int, optimum: float,
             policy_head: str = "auto") -> dict[str, Any]:
     from agents.training import patrol as train
@@ -87,12 +97,8 @@ def run_sb3(scenario: Any, intruder: str, seed: int, budget: int, optimum: float
     curve, record, begin = _curve_recorder(optimum)
     runs = tempfile.mkdtemp(prefix="bench_ttq_")
     try:
-        args = train.Args(num_segments=scenario.num_segments, num_robots=scenario.num_robots,
-                          tau=scenario.tau, penetration_time=scenario.penetration_time,
-                          p_detect=scenario.p_detect, topology=scenario.topology,
-                          intruder=intruder, seed=seed, evaluate=False, progress_bar=False,
-                          runs_dir=runs, total_timesteps=budget, algorithm="sb3-ppo",
-                          policy_head=policy_head)
+        args = _train_args(scenario, intruder, seed, algorithm="sb3-ppo", progress_bar=False,
+                           runs_dir=runs, total_timesteps=budget, policy_head=policy_head)
         begin()
         train.train(args, record)
     finally:
@@ -106,11 +112,7 @@ def run_aggregated(scenario: Any, intruder: str, seed: int, overrides: dict[str,
 
     curve, record, begin = _curve_recorder(optimum)
     # train.py's automatic settings (fences per robot count, episode kind, discounting)
-    args = patrol.prepare(patrol.Args(
-        num_segments=scenario.num_segments, num_robots=scenario.num_robots,
-        tau=scenario.tau, penetration_time=scenario.penetration_time,
-        p_detect=scenario.p_detect, topology=scenario.topology, intruder=intruder,
-        seed=seed, algorithm="aggregated-ppo", evaluate=False)).args
+    args = patrol.prepare(_train_args(scenario, intruder, seed, algorithm="aggregated-ppo")).args
     config = dataclasses.replace(patrol.aggregated_config(args), **overrides)
     begin()
     train_aggregated(config, record)

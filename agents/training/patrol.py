@@ -478,6 +478,13 @@ def discounting(args: Args) -> tuple[float, float]:
     return gamma, DEFAULT_GAE_LAMBDA
 
 
+def _lambda_follows_penetration_time(args: Args) -> bool:
+    """Whether the GAE lambda of a run with its trainer resolved is :func:`trace_lambda`'s
+    (``--gae-lambda 0`` with aggregated PPO in arrival episodes)."""
+    return (args.gae_lambda == 0 and args.algorithm == "aggregated-ppo"
+            and episode_kind(args) == "arrivals")
+
+
 def trace_lambda(gamma: float, penetration_time: int,
                  penetration_times: float = AGGREGATED_TRACE_PENETRATION_TIMES) -> float:
     """The GAE lambda whose trace ``(gamma lambda)^n`` is ``1/e`` at ``n = penetration_times x
@@ -644,8 +651,7 @@ def _resume_args(given: dict[str, Any]) -> Args:
         if episode_kind(args) == "arrivals":
             args = dataclasses.replace(args, gamma=args.gamma or 0.95,
                                        gae_lambda=args.gae_lambda or 0.9)
-    if (args.gae_lambda == 0 and args.algorithm == "aggregated-ppo"
-            and episode_kind(args) == "arrivals"):  # saved before its lambda followed t
+    if _lambda_follows_penetration_time(args):  # saved before prepare recorded it
         args = dataclasses.replace(args, gae_lambda=DEFAULT_GAE_LAMBDA)
     return args
 
@@ -893,9 +899,8 @@ def _prepare(args: Args) -> _Plan:
         args = dataclasses.replace(args, num_fences=default_num_fences(
             args.num_robots, episode_kind(args),
             algorithm_of(args) if args.algorithm in ALGORITHMS else "sb3-ppo"))
-    if (args.gae_lambda == 0 and args.algorithm == "aggregated-ppo"
-            and episode_kind(args) == "arrivals" and isinstance(args.penetration_time, int)
-            and args.penetration_time >= 1):  # the run records its lambda (it depends on t)
+    if (_lambda_follows_penetration_time(args) and isinstance(args.penetration_time, int)
+            and args.penetration_time >= 1):  # the run records its lambda (check_args: bad t)
         args = dataclasses.replace(args, gae_lambda=discounting(args)[1])
     check_args(args)
     if args.algorithm in MARL_ALGORITHMS:
