@@ -341,12 +341,14 @@ def test_an_aggregated_run_records_its_lambda_and_an_older_one_resumes_with_0_95
         tmp_path: Path) -> None:
     assert main([*TINY, "--total-timesteps", "256", "--runs-dir", str(tmp_path),
                  "--run-name", "new", "--no-evaluate"]) == 0
-    saved = json.loads((tmp_path / "new" / "config.json").read_text())["args"]
-    assert saved["algorithm"] == "aggregated-ppo"
-    assert saved["gae_lambda"] == pytest.approx(train.trace_lambda(0.99, 5))  # t = 5
     config_path = tmp_path / "new" / "config.json"
     config = json.loads(config_path.read_text())
-    config["args"]["gae_lambda"] = 0.0  # as runs saved before the lambda followed t
+    assert config["args"]["algorithm"] == "aggregated-ppo"
+    assert config["args"]["gae_lambda"] == 0.0  # as given: automatic
+    assert config["discounting"] == {"gamma": 0.99,
+                                     "gae_lambda": pytest.approx(train.trace_lambda(0.99, 5))}
+    assert train.parse_args(["--resume", str(tmp_path / "new")]).gae_lambda == 0.0
+    del config["discounting"]  # as runs saved before the lambda followed t
     config_path.write_text(json.dumps(config))
     assert train.parse_args(["--resume", str(tmp_path / "new")]).gae_lambda == 0.95
 

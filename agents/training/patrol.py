@@ -651,7 +651,8 @@ def _resume_args(given: dict[str, Any]) -> Args:
         if episode_kind(args) == "arrivals":
             args = dataclasses.replace(args, gamma=args.gamma or 0.95,
                                        gae_lambda=args.gae_lambda or 0.9)
-    if _lambda_follows_penetration_time(args):  # saved before prepare recorded it
+    if _lambda_follows_penetration_time(args) and "discounting" not in config:
+        # saved before aggregated PPO's lambda followed t (and before runs recorded it)
         args = dataclasses.replace(args, gae_lambda=DEFAULT_GAE_LAMBDA)
     return args
 
@@ -899,9 +900,6 @@ def _prepare(args: Args) -> _Plan:
         args = dataclasses.replace(args, num_fences=default_num_fences(
             args.num_robots, episode_kind(args),
             algorithm_of(args) if args.algorithm in ALGORITHMS else "sb3-ppo"))
-    if (_lambda_follows_penetration_time(args) and isinstance(args.penetration_time, int)
-            and args.penetration_time >= 1):  # the run records its lambda (check_args: bad t)
-        args = dataclasses.replace(args, gae_lambda=discounting(args)[1])
     check_args(args)
     if args.algorithm in MARL_ALGORITHMS:
         from agents.training.marl import observe_of, policy_sharing_of, prepare_marl
@@ -1238,7 +1236,9 @@ def _train_aggregated(plan: _Plan, on_update: Callable[[UpdateInfo], None] | Non
     begin = time.time()
     try:
         write_json(run_dir / CONFIG, {"args": dataclasses.asdict(args), "env": env_name(args),
-                                      "section": dataclasses.asdict(section)})
+                                      "section": dataclasses.asdict(section),
+                                      "discounting": {"gamma": config.gamma,
+                                                      "gae_lambda": config.gae_lambda}})
         try:
             result = train_aggregated(config, point, run_dir, start, save,
                                       args.checkpoint_every)
