@@ -6,6 +6,8 @@ about, so that a command line can name the flag without reading the message.
 
 from __future__ import annotations
 
+from typing import Any
+
 
 class ParameterError(ValueError):
     """Bad value for one named parameter.
@@ -21,6 +23,11 @@ class ParameterError(ValueError):
     def __init__(self, parameter: str, message: str) -> None:
         super().__init__(message)
         self.parameter = parameter
+
+    def __reduce__(self) -> tuple[Any, ...]:
+        # BaseException pickles as ``cls(*self.args)``, and ``args`` holds only the message:
+        # a worker's error would fail to unpickle (BrokenProcessPool, Ray's tracebacks)
+        return type(self), (self.parameter, str(self)), self.__dict__
 
 
 class CallOrderError(ParameterError, RuntimeError):
