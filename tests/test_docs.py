@@ -354,10 +354,15 @@ def test_mkdocs_builds_strict_and_works_from_disk(tmp_path: Path) -> None:
     Looked at once in a real browser (headless Chromium, file://): pages styled, links open
     pages, a search finds results."""
     site = tmp_path / "site"
-    done = subprocess.run([sys.executable, "-m", "mkdocs", "build", "--strict", "--quiet",
+    # no --quiet: it hides the warnings that strict mode counts, so a broken build passed
+    done = subprocess.run([sys.executable, "-m", "mkdocs", "build", "--strict",
                            "--site-dir", str(site)], cwd=ROOT, capture_output=True,
                           text=True, timeout=600, env=dict(os.environ, NO_MKDOCS_2_WARNING="1"))
-    assert done.returncode == 0, done.stdout[-3000:] + done.stderr[-3000:]
+    log = done.stdout + done.stderr
+    assert done.returncode == 0, log[-3000:]
+    warnings = [line for line in log.splitlines()
+                if re.search(r"\b(?:WARNING|ERROR)\s+-", line) or "Aborted" in line]
+    assert not warnings, warnings[:20]
     assert (site / "model.html").is_file()
     assert (site / "api" / "analytic.html").is_file()
     assert len(list(site.rglob("*.html"))) > 20

@@ -370,20 +370,33 @@ AGGREGATED_TRACE_PENETRATION_TIMES = 2.0
 
 
 def algorithm_of(args: Args) -> str:
-    """The trainer of a run: ``args.algorithm``, or for ``auto`` aggregated PPO on the paper's
-    layout (equal sections) in arrival episodes against :data:`AGGREGATED_INTRUDERS` and in
-    strike episodes (the timed intruder), and SB3's PPO otherwise."""
+    """The trainer of a run: ``args.algorithm``, or for ``auto`` the learner the project
+    measured best on the run's fence.
+
+    * a coupled fence (territories, overlap, sensing beyond the robot's segment: anything but
+      the paper's equal disjoint sections) on the line: ``mappo`` (team observations within
+      the joint-state bound of :func:`agents.training.marl.observe_of`, own observations
+      beyond it; on the coupled suite team-observing MAPPO reached 99-123% of the best
+      independent optimum, own-observation MAPPO 72-100%, SB3's shared table 51% on a fence
+      outside it, docs/training.md);
+    * a coupled fence on the ring (sensing only; the MARL trainers train on the line):
+      ``sb3-ppo``, the shared table scored on the team;
+    * the paper's layout: aggregated PPO in arrival episodes against
+      :data:`AGGREGATED_INTRUDERS` and in strike episodes (the timed intruder), where it
+      reached SB3's final shares in less time (docs/benchmarks.md), and SB3's PPO otherwise.
+    """
     if args.algorithm != "auto":
         return args.algorithm
-    arrivals = episode_kind(args) == "arrivals"
-    # teams on territories or with sensing are SB3's (aggregated PPO trains sections only)
     try:
-        partition = _fence(args).is_partition
+        model: FenceModel | None = _fence(args)
     except (ValueError, TypeError):  # a bad model setting: check_args names it
-        partition = False
+        model = None
+    if model is not None and not model.is_partition:
+        return "mappo" if args.topology == "line" else "sb3-ppo"
+    arrivals = episode_kind(args) == "arrivals"
     aggregated = args.intruder in AGGREGATED_INTRUDERS if arrivals \
         else args.intruder == "full_knowledge_timed"  # strike episodes
-    return "aggregated-ppo" if partition and aggregated else "sb3-ppo"
+    return "aggregated-ppo" if model is not None and aggregated else "sb3-ppo"
 
 
 def policy_head_of(args: Args) -> str:
@@ -490,6 +503,8 @@ def trace_lambda(gamma: float, penetration_time: int,
     """The GAE lambda whose trace ``(gamma lambda)^n`` is ``1/e`` at ``n = penetration_times x
     penetration_time`` steps, at most 1: ``exp(-1 / (penetration_times t)) / gamma``.
 
+    Examples
+    --------
     >>> [round(trace_lambda(0.99, t), 4) for t in (5, 12, 24, 100)]
     [0.914, 0.9689, 0.9893, 1.0]
     """
