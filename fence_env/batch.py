@@ -438,9 +438,13 @@ def _counts_for_state(d: int, t: int, tau: int, p_d: float, straight: ArrayLike,
         total = np.zeros(d, dtype=np.int64)
         weak_total = 0
         for first in range(0, n, chunk):
-            part, weak_part, rng = _patrol_kernel(p_flat, straight_flat, turn_flat, d, t, tau,
-                                                  detect, certain, pos, h, c,
-                                                  min(chunk, n - first), rng, only_segment)
+            part, weak_part, state = _patrol_kernel(p_flat, straight_flat, turn_flat, d, t, tau,
+                                                    detect, certain, pos, h, c,
+                                                    min(chunk, n - first), rng, only_segment)
+            # numba hands the uint64 state back as a Python int; passed on as one it would be
+            # typed int64 (an OverflowError from 2**63, and int64 + uint64 arithmetic in the
+            # generator below it), so it goes back in as the uint64 it is.
+            rng = _as_state(state)
             total += part
             weak_total += int(weak_part)
         return total, weak_total
@@ -457,6 +461,22 @@ def _counts_for_state(d: int, t: int, tau: int, p_d: float, straight: ArrayLike,
 
 #: robot-steps per call of the compiled patrol kernel (Python sees Ctrl-C between calls)
 _KERNEL_CHUNK_STEPS = 20_000_000
+
+
+def _as_state(state: object) -> np.uint64:
+    """A generator state returned by a kernel, as the ``np.uint64`` the kernels are typed for.
+
+    Raises
+    ------
+    TypeError
+        If ``state`` is not an integer in ``[0, 2**64)`` (a kernel returned something else).
+    """
+    if isinstance(state, np.uint64):
+        return state
+    if isinstance(state, bool) or not isinstance(state, Integral | np.integer) \
+            or not 0 <= int(state) < 2**64:
+        raise TypeError(f"a generator state must be an integer in [0, 2**64), got {state!r}")
+    return np.uint64(int(state))
 
 
 def detection_counts(d: int, t: int, tau: int = 1, p_d: float = 1.0,
