@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import tempfile
 from pathlib import Path
 
 import gymnasium
@@ -35,6 +36,7 @@ def test_env_keeps_agent_order_renders_and_renames_the_mask_key() -> None:
 @pytest.mark.slow
 @pytest.mark.parametrize("game", ["two_sided", "robots"])
 def test_rllib_trains_and_pushes_the_table_to_every_runner(game: str, tmp_path: Path) -> None:
+    scratch = set(Path(tempfile.gettempdir()).glob("fp-ray-*"))
     result = train_rllib(game, tmp_path / game, iterations=1, num_env_runners=1,
                          train_batch_size=400)
     it = result["iterations"][0]
@@ -42,3 +44,5 @@ def test_rllib_trains_and_pushes_the_table_to_every_runner(game: str, tmp_path: 
     assert it["envs_updated"] >= 1
     assert np.shape(it["table"]) == (4, 2)
     assert (tmp_path / game / "rllib_result.json").is_file()
+    # Ray's short scratch folder (pytest's tmp_path is too long for its sockets) is gone again
+    assert set(Path(tempfile.gettempdir()).glob("fp-ray-*")) == scratch

@@ -33,10 +33,13 @@ folder's path is too long for Ray's sockets).
 
 from __future__ import annotations
 
+import contextlib
 import json
 import os
+import shutil
 import tempfile
 import time
+from collections.abc import Iterator
 from pathlib import Path
 from typing import Any
 
@@ -206,6 +209,34 @@ def build_config(game: str, env_config: dict[str, Any], *, num_env_runners: int 
             .debugging(seed=seed))
 
 
+
+@contextlib.contextmanager
+def ray_scratch(run_dir: Path) -> Iterator[Path]:
+    """Ray's temporary folder for a run: ``run_dir/ray_tmp``, or a short folder in the system's
+    temp dir (never HOME) when that path is too long, removed again on exit.
+
+    Ray's socket paths under its temp dir must fit AF_UNIX's 107 bytes. The short folder holds
+    Ray's sessions only, nothing of the run, so it is deleted with its link when Ray is done:
+    a run (or a test) leaves nothing behind in the temp dir.
+    """
+    tmp = run_dir / "ray_tmp"
+    short: Path | None = None
+    if len(str(tmp)) > RAY_TMP_MAX:
+        short = Path(tempfile.mkdtemp(prefix="fp-ray-"))
+        if not tmp.exists() and not tmp.is_symlink():
+            tmp.symlink_to(short, target_is_directory=True)
+        tmp = short
+    tmp.mkdir(exist_ok=True)
+    try:
+        yield tmp
+    finally:
+        if short is not None:
+            shutil.rmtree(short, ignore_errors=True)
+            link = run_dir / "ray_tmp"
+            if link.is_symlink():
+                link.unlink()
+
+
 def train_rllib(game: str, run_dir: Path, *, iterations: int = 3, env_config: dict[str, Any]
                 | None = None, num_env_runners: int = 1, train_batch_size: int = 1000,
                 seed: int = 0) -> dict[str, Any]:
@@ -225,62 +256,54 @@ def train_rllib(game: str, run_dir: Path, *, iterations: int = 3, env_config: di
 
     run_dir = Path(run_dir).resolve()
     run_dir.mkdir(parents=True, exist_ok=True)
-    tmp = run_dir / "ray_tmp"
-    if len(str(tmp)) > RAY_TMP_MAX:
-        # Ray's socket paths under its temp dir must fit AF_UNIX's 107 bytes: a long run
-        # folder gets a short folder in the system's temp dir (never HOME), linked from it.
-        short = Path(tempfile.mkdtemp(prefix="fp-ray-"))
-        if not tmp.exists():
-            tmp.symlink_to(short, target_is_directory=True)
-        tmp = short
-    tmp.mkdir(exist_ok=True)
-    os.environ["RAY_TMPDIR"] = str(tmp)
-    os.environ.setdefault("RAY_DEDUP_LOGS", "0")
-    if "RAY_AUTH_TOKEN_PATH" not in os.environ and "RAY_AUTH_TOKEN" not in os.environ:
-        # else Ray 2.60 writes ~/.ray/auth_token (agents.ray_token)
-        os.environ["RAY_AUTH_TOKEN_PATH"] = str(token_file(run_dir))
-    # An Algorithm built outside Tune makes its log folder under ~/ray_results (a constant
-    # fixed at import from HOME); point it into the run folder instead.
-    trainable_module.DEFAULT_STORAGE_PATH = str(run_dir / "ray_results")
-    if env_config is None:
-        env_config = {"num_segments": 8, "num_robots": 2, "penetration_time": 4,
-                      "max_cycles": 100}
-        if game == "two_sided":
-            env_config.update(intruder="agent", intruder_view="full")
-        else:
-            env_config.update(intruder="full_knowledge_timed", attack_rate=0.2)
-    names = ("num_segments", "num_robots", "tau", "penetration_time", "p_detect", "topology")
-    defaults = {"tau": 1, "p_detect": 0.9, "topology": "line", "num_segments": 24,
-                "num_robots": 3, "penetration_time": 12}
-    model = FenceModel(*[env_config.get(n, defaults[n]) for n in names])
-    ray.init(num_cpus=max(2, num_env_runners + 1), include_dashboard=False,
-             _temp_dir=str(tmp), ignore_reinit_error=True, log_to_driver=False)
-    try:
-        config = build_config(game, env_config, num_env_runners=num_env_runners,
-                              train_batch_size=train_batch_size, seed=seed)
-        algo = config.build_algo()
-        history = []
-        start = time.perf_counter()
-        for i in range(iterations):
-            result = algo.train()
-            module = algo.get_module(ROBOT_POLICY)
-            table = robot_table(module, env_config)
-            pushed = push_patrol_table(algo, table)
-            runners = result.get("env_runners", {})
-            returns = runners.get("agent_episode_returns_mean",
-                                  runners.get("module_episode_returns_mean", {}))
-            history.append({
-                "iteration": i + 1,
-                "seconds": time.perf_counter() - start,
-                "env_steps": int(runners.get("num_env_steps_sampled_lifetime", 0)),
-                "returns": {str(k): float(v) for k, v in dict(returns).items()},
-                "table": table.tolist(),
-                "exact_strong": strong_value(model.section, table),
-                "envs_updated": pushed,
-            })
-        algo.stop()
-    finally:
-        ray.shutdown()
+    with ray_scratch(run_dir) as tmp:
+        os.environ["RAY_TMPDIR"] = str(tmp)
+        os.environ.setdefault("RAY_DEDUP_LOGS", "0")
+        if "RAY_AUTH_TOKEN_PATH" not in os.environ and "RAY_AUTH_TOKEN" not in os.environ:
+            # else Ray 2.60 writes ~/.ray/auth_token (agents.ray_token)
+            os.environ["RAY_AUTH_TOKEN_PATH"] = str(token_file(run_dir))
+        # An Algorithm built outside Tune makes its log folder under ~/ray_results (a constant
+        # fixed at import from HOME); point it into the run folder instead.
+        trainable_module.DEFAULT_STORAGE_PATH = str(run_dir / "ray_results")
+        if env_config is None:
+            env_config = {"num_segments": 8, "num_robots": 2, "penetration_time": 4,
+                          "max_cycles": 100}
+            if game == "two_sided":
+                env_config.update(intruder="agent", intruder_view="full")
+            else:
+                env_config.update(intruder="full_knowledge_timed", attack_rate=0.2)
+        names = ("num_segments", "num_robots", "tau", "penetration_time", "p_detect", "topology")
+        defaults = {"tau": 1, "p_detect": 0.9, "topology": "line", "num_segments": 24,
+                    "num_robots": 3, "penetration_time": 12}
+        model = FenceModel(*[env_config.get(n, defaults[n]) for n in names])
+        ray.init(num_cpus=max(2, num_env_runners + 1), include_dashboard=False,
+                 _temp_dir=str(tmp), ignore_reinit_error=True, log_to_driver=False)
+        try:
+            config = build_config(game, env_config, num_env_runners=num_env_runners,
+                                  train_batch_size=train_batch_size, seed=seed)
+            algo = config.build_algo()
+            history = []
+            start = time.perf_counter()
+            for i in range(iterations):
+                result = algo.train()
+                module = algo.get_module(ROBOT_POLICY)
+                table = robot_table(module, env_config)
+                pushed = push_patrol_table(algo, table)
+                runners = result.get("env_runners", {})
+                returns = runners.get("agent_episode_returns_mean",
+                                      runners.get("module_episode_returns_mean", {}))
+                history.append({
+                    "iteration": i + 1,
+                    "seconds": time.perf_counter() - start,
+                    "env_steps": int(runners.get("num_env_steps_sampled_lifetime", 0)),
+                    "returns": {str(k): float(v) for k, v in dict(returns).items()},
+                    "table": table.tolist(),
+                    "exact_strong": strong_value(model.section, table),
+                    "envs_updated": pushed,
+                })
+            algo.stop()
+        finally:
+            ray.shutdown()
     out = {"game": game, "env_config": env_config, "iterations": history,
            "num_env_runners": num_env_runners, "train_batch_size": train_batch_size}
     path = run_dir / "rllib_result.json"
