@@ -247,7 +247,8 @@ def test_mappo_team_observations_are_scored_on_the_joint_chain(tmp_path: Path) -
 
 def test_sb3_ppo_on_a_coupled_fence_is_scored_on_the_team(tmp_path: Path) -> None:
     flags = [*COUPLED, "--overlap", "1", "--intruder-scope", "fence", "--reward-mode", "team",
-             "--runs-dir", str(tmp_path), "--run-name", "sb3", "--total-timesteps", "128"]
+             "--algorithm", "sb3-ppo", "--runs-dir", str(tmp_path), "--run-name", "sb3",
+             "--total-timesteps", "128"]
     result = patrol.train(patrol.parse_args(flags))
     model = patrol._fence(patrol.parse_args(flags))
     table = np.array(result.straight_table)
@@ -259,10 +260,14 @@ def test_sb3_ppo_on_a_coupled_fence_is_scored_on_the_team(tmp_path: Path) -> Non
     (["--algorithm", "qmix"], "--algorithm: algorithm must be one of"),
     (["--algorithm", "ippo", "--observe", "all"], "--observe: observe must be one of"),
     (["--algorithm", "ippo", "--policy-sharing", "some"], "--policy-sharing: policy_sharing"),
-    (["--observe", "team"], "--observe: --algorithm sb3-ppo trains one shared policy"),
-    (["--num-robots", "2", "--overlap", "1"],
+    (["--algorithm", "sb3-ppo", "--observe", "team"],
+     "--observe: --algorithm sb3-ppo trains one shared policy"),
+    (["--algorithm", "sb3-ppo", "--num-robots", "2", "--overlap", "1"],
      "--intruder-scope: --algorithm sb3-ppo on territories or sensing"),
-    (["--overlap", "1"], "--territories: --algorithm sb3-ppo shares one (d, 2) table"),
+    (["--algorithm", "sb3-ppo", "--overlap", "1"],
+     "--territories: --algorithm sb3-ppo shares one (d, 2) table"),
+    (["--overlap", "1", "--intruder", "partial_knowledge"],
+     "--intruder: --intruder partial_knowledge has no exact value for a team"),
     (["--territories", "0-9,8-x"], "--territories: territories must be FIRST-LAST"),
     (["--sensing", "0:2"], "--sensing: sensing must be OFFSET:PROBABILITY"),
     (["--algorithm", "ippo", "--intruder", "partial_knowledge"], "--intruder: --algorithm"),

@@ -896,7 +896,8 @@ def train_marl_plan(plan: Any, on_update: Callable[[Any], None] | None = None,
                                       "algorithm": args.algorithm, "marl": dataclasses.asdict(
                                           settings), "model": _model_json(model),
                                       # robot 0's section: the key every run folder has
-                                      "section": dataclasses.asdict(model.robot_section(0))})
+                                      "section": dataclasses.asdict(model.robot_section(0)),
+                                      "choices": list(getattr(plan, "choices", ()))})
         result = train_marl(settings, model, on_update=record, start=start)
     except BaseException:
         if created:

@@ -70,6 +70,7 @@ from agents.runs import (
     REPORT_FILES,
     TENSORBOARD,
     check_network_fits,
+    check_run_dir,
     check_run_name,
     check_runs_dir,
     clean_run_dir,
@@ -102,8 +103,9 @@ if TYPE_CHECKING:
     from numpy.typing import NDArray
 
 __all__ = ["DEFAULT_BUDGET", "DEFAULT_TOTAL_TIMESTEPS", "PATROL_PPO", "Args", "PatrolPPO",
-           "TrainResult", "TrainingInterrupted", "UpdateInfo", "add_arguments", "check_args",
-           "default_budget", "default_num_fences", "main", "parse_args", "run", "train"]
+           "TrainResult", "TrainingInterrupted", "UpdateInfo", "add_arguments", "auto_choices",
+           "check_args", "default_budget", "default_num_fences", "main", "parse_args", "run",
+           "train"]
 
 #: the evaluation's defaults, one constant each (agents.evaluation), shown by --help once
 _EVALUATION_DEFAULTS = EvaluationSettings()
@@ -381,6 +383,8 @@ def algorithm_of(args: Args) -> str:
       outside it, docs/training.md);
     * a coupled fence on the ring (sensing only; the MARL trainers train on the line):
       ``sb3-ppo``, the shared table scored on the team;
+    * ``--observe team`` or ``--policy-sharing per-robot`` on the line (settings only the
+      MARL trainers have): ``mappo``;
     * the paper's layout: aggregated PPO in arrival episodes against
       :data:`AGGREGATED_INTRUDERS` and in strike episodes (the timed intruder), where it
       reached SB3's final shares in less time (docs/benchmarks.md), and SB3's PPO otherwise.
@@ -391,8 +395,11 @@ def algorithm_of(args: Args) -> str:
         model: FenceModel | None = _fence(args)
     except (ValueError, TypeError):  # a bad model setting: check_args names it
         model = None
+    line = args.topology == "line"
     if model is not None and not model.is_partition:
-        return "mappo" if args.topology == "line" else "sb3-ppo"
+        return "mappo" if line else "sb3-ppo"
+    if line and (args.observe == "team" or args.policy_sharing == "per-robot"):
+        return "mappo"  # settings only the MARL trainers have: the user asked for one
     arrivals = episode_kind(args) == "arrivals"
     aggregated = args.intruder in AGGREGATED_INTRUDERS if arrivals \
         else args.intruder == "full_knowledge_timed"  # strike episodes
@@ -720,10 +727,16 @@ def check_args(args: Args) -> None:
                                           f"got {args.algorithm!r}")
     if args.overlap < 0:
         raise ParameterError("overlap", f"overlap must be an integer >= 0, got {args.overlap!r}")
-    if args.algorithm in MARL_ALGORITHMS:
-        from agents.training.marl import check_marl_args
+    algorithm = algorithm_of(args)  # ``auto`` checked as the trainer it resolves to
+    if algorithm in MARL_ALGORITHMS:
+        from agents.training.marl import TEAM_INTRUDERS, check_marl_args
 
-        check_marl_args(args, model)
+        if args.algorithm == "auto" and args.intruder not in (*TEAM_INTRUDERS, "all"):
+            raise ParameterError("intruder", (
+                f"--intruder {args.intruder} has no exact value for a team on a coupled fence "
+                f"(territories, overlap or sensing beyond the segment); choose one of "
+                f"{', '.join(TEAM_INTRUDERS)}"))
+        check_marl_args(dataclasses.replace(args, algorithm=algorithm), model)
     else:
         _check_sb3_team(args, model)
     if args.intruder not in (*INTRUDERS, "all"):
@@ -848,6 +861,8 @@ class _Plan:
     run_dir: Path | None  # None: a new folder is made once the model is built
     checkpoint: Any = None
     metrics: dict[str, Any] | None = None
+    #: the automatic settings and what they resolved to (auto_choices)
+    choices: tuple[str, ...] = ()
 
 
 def _check_sb3_team(args: Args, model: FenceModel) -> None:
@@ -864,17 +879,101 @@ def _check_sb3_team(args: Args, model: FenceModel) -> None:
         raise ParameterError("territories", (
             f"--algorithm sb3-ppo shares one (d, 2) table; territories of lengths "
             f"{list(model.territory_lengths)} differ: use --algorithm ippo or mappo"))
-    if args.intruder_scope != "fence" or args.reward_mode != "team":
+    auto = args.algorithm == "auto"  # prepare sets what it needs (_sb3_team_settings)
+    if not auto and (args.intruder_scope != "fence" or args.reward_mode != "team"):
         raise ParameterError("intruder_scope", (
             f"--algorithm sb3-ppo on territories or sensing needs --intruder-scope fence and "
             f"--reward-mode team (a segment is watched by several robots), got "
             f"{args.intruder_scope!r} and {args.reward_mode!r}"))
-    if args.intruder == "full_knowledge_timed" and args.timed_episodes == "strike":
+    if not auto and args.intruder == "full_knowledge_timed" and args.timed_episodes == "strike":
         raise ParameterError("timed_episodes", "strike episodes need the paper's layout; pass "
                                                "--timed-episodes arrivals")
     if args.intruder == "partial_knowledge":
         raise ParameterError("intruder", "partial_knowledge has no exact team value; choose "
                                          "another --intruder")
+
+
+def _coupled(args: Args) -> bool:
+    """Whether the run's fence is not the paper's layout (False for a bad model setting, which
+    check_args names)."""
+    try:
+        return not _fence(args).is_partition
+    except (ValueError, TypeError):
+        return False
+
+
+def _sb3_team_settings(args: Args) -> Args:
+    """What ``--algorithm auto`` on a coupled ring (SB3's shared table: the MARL trainers
+    train on the line) sets for it: intruders on the whole fence, team rewards, and arrival
+    episodes for the timed intruder (strike episodes play one section)."""
+    args = dataclasses.replace(args, intruder_scope="fence", reward_mode="team")
+    if args.intruder == "full_knowledge_timed":
+        args = dataclasses.replace(args, timed_episodes="arrivals")
+    return args
+
+
+def auto_choices(given: Args, resolved: Args) -> tuple[str, ...]:
+    """One line per automatic setting of ``given`` (``auto``, or 0 for a count) with what
+    ``resolved`` (``prepare(given).args``) made of it and why: printed at the start of the run
+    and recorded in ``config.json`` and the report.
+
+    >>> auto_choices(Args(), prepare(Args()).args)[0].split(" (")[0]
+    'algorithm: auto -> aggregated-ppo'
+    """
+    model = _fence(resolved)
+    coupled = not model.is_partition
+    marl = resolved.algorithm in MARL_ALGORITHMS
+    intruder = resolved.intruder
+    lines: list[str] = []
+    if given.algorithm == "auto":
+        if marl and coupled:
+            why = ("a coupled fence (territories, overlap or sensing beyond the segment): "
+                   "MAPPO, the learner measured best on coupled fences, docs/training.md")
+        elif marl:
+            why = "--observe team or --policy-sharing per-robot: settings of the MARL trainers"
+        elif coupled:
+            why = ("sensing on the ring, where the MARL trainers do not train: SB3's shared "
+                   "table, intruders on the whole fence, team rewards")
+        elif resolved.algorithm == "aggregated-ppo":
+            why = (f"the paper's layout against {intruder}: aggregated PPO reaches SB3's final "
+                   f"share in less time, docs/benchmarks.md")
+        else:
+            why = (f"the paper's layout against {intruder}: aggregated PPO is the default "
+                   f"against {', '.join(AGGREGATED_INTRUDERS)} and full_knowledge_timed only")
+        lines.append(f"algorithm: auto -> {resolved.algorithm} ({why})")
+    if marl:
+        from agents.training.marl import AUTO_TEAM_JOINT_STATES, joint_state_bound
+
+        k = model.num_robots
+        if given.observe == "auto":
+            bound = joint_state_bound(model)
+            if resolved.observe == "team":
+                why = (f"k = {k} robots with at most {bound:,} joint states, within "
+                       f"{AUTO_TEAM_JOINT_STATES:,}, against {intruder}: a joint policy")
+            elif k == 1:
+                why = "one robot"
+            elif bound > AUTO_TEAM_JOINT_STATES:
+                why = (f"up to {bound:,} joint states, beyond the {AUTO_TEAM_JOINT_STATES:,} "
+                       f"a joint policy is trained on")
+            else:
+                why = f"{intruder} is told per-robot tables only, not a joint policy"
+            lines.append(f"observe: auto -> {resolved.observe} ({why})")
+        if given.policy_sharing == "auto":
+            why = ("own observations under independent draws: one actor per robot"
+                   if resolved.policy_sharing == "per-robot" else "one actor for every robot")
+            lines.append(f"policy sharing: auto -> {resolved.policy_sharing} ({why})")
+    if given.policy_head == "auto":
+        why = ("strike episodes: choices that can be exactly certain"
+               if resolved.policy_head == "certain" else "P(straight) a softmax")
+        lines.append(f"policy head: auto -> {resolved.policy_head} ({why})")
+    if given.total_timesteps == 0 and resolved.total_timesteps:
+        lines.append(f"budget: {resolved.total_timesteps:,} robot-steps "
+                     f"(--total-timesteps 0: the default of {resolved.algorithm} against "
+                     f"{intruder})")
+    if given.num_fences == 0:
+        lines.append(f"fences: {resolved.num_fences} copies in parallel "
+                     f"({resolved.num_fences * model.num_robots} robots per step)")
+    return tuple(lines)
 
 
 def _resolve(args: Args) -> Args:
@@ -885,21 +984,29 @@ def _resolve(args: Args) -> Args:
     return _resume_args(given)
 
 
-def prepare(args: Args) -> _Plan:
+def prepare(args: Args, *, dry_run: bool = False) -> _Plan:
     """Check the settings and, for ``--resume``, every file that will be read; write nothing.
 
     A resumed run folder is locked for this process first (one writer at a time, refused at
     once if another holds it); :func:`train_plan` releases it, as does a failed check here.
+    With ``dry_run`` the folder is only checked as the lock would check it
+    (:func:`agents.runs.check_run_dir`): no lock file written, no interrupted update finished,
+    no stale temporary removed, so that a dry run writes nothing at all.
 
     Raises
     ------
     ParameterError
         Naming the setting (or ``resume`` for a bad run folder), one-line message.
     """
-    if args.resume:
+    if args.resume and dry_run:
+        check_run_dir(args.resume, "resume")
+    elif args.resume:
         lock_run_dir(args.resume, "train.py --resume", "resume")
     try:
-        return _prepare(args)
+        plan = _prepare(args)
+        if not args.resume:  # a resumed run's choices were made (and recorded) at its start
+            plan = dataclasses.replace(plan, choices=auto_choices(args, plan.args))
+        return plan
     except BaseException:
         release_run_locks()
         raise
@@ -907,10 +1014,13 @@ def prepare(args: Args) -> _Plan:
 
 def _prepare(args: Args) -> _Plan:
     args = _resolve(args)
+    if args.algorithm == "auto" and args.intruder != "all":  # the run records its trainer
+        algorithm = algorithm_of(args)
+        if algorithm == "sb3-ppo" and _coupled(args):
+            args = _sb3_team_settings(args)
+        args = dataclasses.replace(args, algorithm=algorithm)
     if args.policy_head == "auto" and args.intruder != "all":  # the run records its head
         args = dataclasses.replace(args, policy_head=policy_head_of(args))
-    if args.algorithm == "auto" and args.intruder != "all":  # the run records its trainer
-        args = dataclasses.replace(args, algorithm=algorithm_of(args))
     if args.num_fences == 0 and isinstance(args.num_robots, int) and args.num_robots >= 1:
         args = dataclasses.replace(args, num_fences=default_num_fences(
             args.num_robots, episode_kind(args),
@@ -924,6 +1034,10 @@ def _prepare(args: Args) -> _Plan:
         model = _fence(args)
         args = dataclasses.replace(args, policy_sharing=policy_sharing_of(args, model),
                                    observe=observe_of(args, model))
+        if args.total_timesteps == 0:  # the run records its budget
+            from agents.training.marl import marl_args
+
+            args = dataclasses.replace(args, total_timesteps=marl_args(args, model).total_steps)
         args, start, metrics = prepare_marl(args)
         return _Plan(args, Path(args.resume).resolve() if args.resume else None, start, metrics)
     if args.observe == "auto":  # one policy on own observations (_check_sb3_team)
@@ -1115,7 +1229,9 @@ def _train(plan: _Plan, on_update: Callable[[UpdateInfo], None] | None,
     start = time.time()
     try:
         write_json(run_dir / CONFIG, {"args": dataclasses.asdict(args), "env": env_name(args),
-                                      "section": dataclasses.asdict(section)})
+                                      "section": dataclasses.asdict(section),
+                                      "choices": list(plan.choices),
+                                      "ppo": _ppo_settings(args)})
         if remaining > 0:
             try:
                 model.learn(remaining, callback=callbacks, tb_log_name="PPO",
@@ -1253,7 +1369,9 @@ def _train_aggregated(plan: _Plan, on_update: Callable[[UpdateInfo], None] | Non
         write_json(run_dir / CONFIG, {"args": dataclasses.asdict(args), "env": env_name(args),
                                       "section": dataclasses.asdict(section),
                                       "discounting": {"gamma": config.gamma,
-                                                      "gae_lambda": config.gae_lambda}})
+                                                      "gae_lambda": config.gae_lambda},
+                                      "choices": list(plan.choices),
+                                      "ppo": _ppo_settings(args)})
         try:
             result = train_aggregated(config, point, run_dir, start, save,
                                       args.checkpoint_every)
@@ -1285,6 +1403,17 @@ def _train_aggregated(plan: _Plan, on_update: Callable[[UpdateInfo], None] | Non
                        straight_table=result.straight_table, config=dataclasses.asdict(args),
                        timesteps=result.timesteps, exact=dict(result.exact),
                        evaluation=evaluation)
+
+
+def _ppo_settings(args: Args) -> dict[str, Any]:
+    """The PPO settings a single-policy run trains with, every automatic one resolved (the
+    args keep 0 / -1 for "automatic", which a resume re-resolves)."""
+    gamma, gae_lambda = discounting(args)
+    ent_coef, init_straight = exploration(args)
+    learning_rate, batch_size = ppo_step_settings(args)
+    return {"learning_rate": learning_rate, "batch_size": batch_size, "gamma": gamma,
+            "gae_lambda": gae_lambda, "ent_coef": ent_coef, "init_straight": init_straight,
+            "total_timesteps": args.total_timesteps, "num_fences": args.num_fences}
 
 
 def _commit_run(run_dir: Path, plan: _Plan, args: Args, write_model: Callable[[], None],
@@ -1388,7 +1517,7 @@ def run(namespace: argparse.Namespace, report: ReportWriter | None = None) -> in
     if args.intruder == "all":  # the loop's own rules; each run is checked by prepare
         check_args(args)
     every = INTRUDERS
-    if args.algorithm in MARL_ALGORITHMS:  # the intruders a team is scored against exactly
+    if algorithm_of(args) in MARL_ALGORITHMS:  # the intruders a team is scored against exactly
         from agents.training.marl import TEAM_INTRUDERS
 
         every = tuple(TEAM_INTRUDERS)
@@ -1398,7 +1527,11 @@ def run(namespace: argparse.Namespace, report: ReportWriter | None = None) -> in
                                           if args.run_name and args.intruder == "all"
                                           else args.run_name))
             for intruder in intruders]
-    plans = [prepare(job) for job in jobs]  # every run checked before the first starts
+    # every run checked before the first starts (a dry run writes nothing)
+    plans = [prepare(job, dry_run=bool(getattr(namespace, "dry_run", False))) for job in jobs]
+    for plan in plans:  # what every automatic setting became, before anything runs
+        for line in plan.choices:
+            print(f"{plan.args.intruder}: {line}" if len(plans) > 1 else line, file=sys.stderr)
     if getattr(namespace, "dry_run", False):
         print(json.dumps([dataclasses.asdict(p.args) for p in plans], indent=2))
         return 0
