@@ -778,6 +778,14 @@ def open_run(run_dir: str | os.PathLike[str], *, overwrite: bool = False,
         seed=setting("seed", seed, 0), optimize_seed=setting("optimize_seed", optimize_seed, 0),
         optimize_restarts=setting("optimize_restarts", optimize_restarts, 2),
         optimize_iterations=setting("optimize_iterations", optimize_iterations, 1))
+    from analytic.optimize import check_restarts  # sized here, not in a worker of the pool
+
+    patience = saved.get("patience")
+    lengths = model.territory_lengths
+    for robot in {lengths.index(length) for length in set(lengths)}:
+        check_restarts(model.robot_section(robot), settings.optimize_restarts,
+                       patience if isinstance(patience, int) and patience > 0 else None,
+                       "optimize_restarts")
     return RunToEvaluate(path, config, model, metrics, settings)
 
 

@@ -34,8 +34,8 @@ from analytic.model import (
 )
 from analytic.objectives import model_value
 
-__all__ = ["P_TOLERANCE", "RELAXATION_ENTRIES", "OptimizedPolicy", "find_p", "opp_table",
-           "optimize_policy"]
+__all__ = ["P_TOLERANCE", "RELAXATION_ENTRIES", "OptimizedPolicy", "check_restarts", "find_p",
+           "opp_table", "optimize_policy"]
 
 #: most float64 entries the gradient stage may hold (restarts x states x d x t; 400 MB):
 #: torch's autograd keeps the ppd of every step of the recursion
@@ -248,7 +248,7 @@ def optimize_policy(d: int, t: int, tau: int = 1, p_d: float = 1.0, objective: s
     iterations = check_int("iterations", iterations, 1)
     polish_sweeps = check_int("polish_sweeps", polish_sweeps, 0)
     model = problem.model
-    _check_relaxation_size(problem, restarts)
+    check_restarts(problem.model, restarts, problem.patience)
     chain = _chain_of(model)
     best_p, best_p_value = _find_p(problem, chain)
     baseline = np.full((model.d, 2), best_p)
@@ -274,18 +274,21 @@ def optimize_policy(d: int, t: int, tau: int = 1, p_d: float = 1.0, objective: s
                            evaluations=evaluations, patience=problem.patience)
 
 
-def _check_relaxation_size(problem: _Problem, restarts: int) -> None:
-    """Refuse a gradient stage over :data:`RELAXATION_ENTRIES` (autograd keeps every step)."""
-    model = problem.model
+def check_restarts(model: SectionModel, restarts: int, patience: int | None = None,
+                   parameter: str = "d") -> None:
+    """Refuse ``optimize_policy``'s gradient stage over :data:`RELAXATION_ENTRIES` entries
+    (autograd keeps every step), from the numbers alone: callers that start workers check it
+    before their pool (``parameter``: the name to blame)."""
     if model.d < 2 or model.t < 2:
         return  # no gradient stage
-    entries = restarts * model.num_states * (model.d * model.t + (problem.patience or 0))
+    entries = restarts * model.num_states * (model.d * model.t + (patience or 0))
     if entries > RELAXATION_ENTRIES:
+        lead = "" if parameter == "d" else f"{parameter}={restarts}: "
         raise ParameterError(
-            "d", f"d={model.d}, t={model.t}: the gradient stage of optimize_policy would hold "
-                 f"about {entries:.2e} float64 entries ({8 * entries / 2**30:.1f} GiB: restarts "
-                 f"x states x d x t), over the limit of {RELAXATION_ENTRIES:.0e}; use find_p, "
-                 f"or fewer restarts")
+            parameter, f"{lead}d={model.d}, t={model.t}: the gradient stage of optimize_policy "
+                       f"would hold about {entries:.2e} float64 entries "
+                       f"({8 * entries / 2**30:.1f} GiB: restarts x states x d x t), over the "
+                       f"limit of {RELAXATION_ENTRIES:.0e}; use find_p, or fewer restarts")
 
 
 def _refine_graphs(problem: _Problem, chain: _Chain, engine: _TorchObjective,

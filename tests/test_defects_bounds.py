@@ -12,11 +12,7 @@ buffers) and the wall time.
 from __future__ import annotations
 
 import pickle
-import time
-import tracemalloc
-from collections.abc import Callable, Iterator
 from pathlib import Path
-from typing import Any
 
 import pytest
 
@@ -39,3 +35,69 @@ def test_parameter_errors_survive_pickling(error: ParameterError) -> None:
     assert type(copy) is type(error)
     assert copy.parameter == error.parameter and str(copy) == str(error)
     assert isinstance(copy, ValueError)
+
+
+def _refuse(*args: object, **kwargs: object) -> None:
+    raise AssertionError("the work started before the bad value was refused")
+
+
+def _raise_in_worker(parameter: str) -> None:
+    raise ParameterError(parameter, f"{parameter} is bad")
+
+
+def test_a_parameter_error_in_a_worker_arrives_as_itself() -> None:
+    import multiprocessing
+    from concurrent.futures import ProcessPoolExecutor
+
+    with ProcessPoolExecutor(1, mp_context=multiprocessing.get_context("fork")) as pool:
+        future = pool.submit(_raise_in_worker, "restarts")
+        with pytest.raises(ParameterError, match="restarts is bad") as info:
+            future.result(timeout=60)  # before: BrokenProcessPool
+    assert info.value.parameter == "restarts"
+
+
+@pytest.mark.parametrize(("argv", "flag", "needle"), [
+    (["--seeds", "99999999999999999999"], "--seeds", "4294967295"),
+    (["--train-option", "resume=/etc"], "--train-option", "set by the sweep"),
+    (["--train-option", "bogus=1"], "--train-option", "'bogus' is not a train.py setting"),
+    (["--train-option", "learning_rate=7"], "--train-option", "learning_rate"),
+])
+def test_sweep_checks_every_trial_before_ray_starts(
+        argv: list[str], flag: str, needle: str, tmp_path: Path,
+        capsys: pytest.CaptureFixture[str], monkeypatch: pytest.MonkeyPatch) -> None:
+    from fence_patrol.experiments import sweep
+
+    monkeypatch.setattr(sweep, "run_sweep", _refuse)
+    out = tmp_path / "sweep"
+    code, err = _cli(capsys, "sweep", "--scenarios", "d4", "--out", str(out), *argv)
+    assert code == 2 and err.startswith(f"fence-patrol: error: argument {flag}: "), err
+    assert needle in err and err.count("\n") == 1, err
+    assert not out.exists()
+
+
+def _fake_run(monkeypatch: pytest.MonkeyPatch, folder: Path) -> None:
+    """A run folder as :func:`agents.evaluation.load_run` reads it, without training one."""
+    import dataclasses
+
+    from agents import evaluation
+    from agents.training import patrol
+    from analytic.model import FenceModel
+
+    saved = dataclasses.asdict(patrol.Args(num_segments=8, num_robots=2, penetration_time=5,
+                                           p_detect=0.8))
+    monkeypatch.setattr(evaluation, "load_run", lambda run_dir: (
+        Path(run_dir), {"args": saved}, FenceModel(8, 2, 1, 5, 0.8)))
+
+
+def test_evaluate_sizes_the_optimiser_before_its_pool(
+        tmp_path: Path, capsys: pytest.CaptureFixture[str],
+        monkeypatch: pytest.MonkeyPatch) -> None:
+    from fence_patrol.reports import evaluation as report
+
+    _fake_run(monkeypatch, tmp_path)
+    monkeypatch.setattr(report, "report_executor", _refuse)
+    code, err = _cli(capsys, "evaluate", str(tmp_path), "--optimize-restarts", "1000000")
+    # before: the pool's worker met it after ~30 s and the message blamed --d
+    assert code == 2, err
+    assert err.startswith("fence-patrol: error: argument --optimize-restarts: "), err
+    assert "GiB" in err and err.count("\n") == 1

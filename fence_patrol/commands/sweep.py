@@ -4,9 +4,17 @@ from __future__ import annotations
 
 import argparse
 import json
+from collections.abc import Sequence
 
 from analytic.errors import ParameterError
-from fence_patrol.experiments.scenarios import COUPLED_SCENARIOS, SCENARIOS, parse_scenarios
+from fence_patrol.commands.common import CliError
+from fence_patrol.experiments.scenarios import (
+    COUPLED_SCENARIOS,
+    SCENARIOS,
+    CoupledScenario,
+    Scenario,
+    parse_scenarios,
+)
 
 HELP = "train across scenarios x intruders x seeds as Ray Tune trials (local or a cluster)"
 DESCRIPTION = (
@@ -88,16 +96,66 @@ def _options(items: list[str]) -> dict[str, object]:
     return options
 
 
+#: train.py settings the sweep gives each trial itself (its fence, intruder, seed and folder)
+_TRIAL_SETTINGS = frozenset({"resume", "runs_dir", "run_name", "seed", "intruder", "topology",
+                             "progress_bar", "evaluate"})
+
+
+def _check_trials(scenarios: Sequence[Scenario | CoupledScenario], intruders: list[str] | None,
+                  seeds: list[int], options: dict[str, object]) -> None:
+    """Every trial's train.py settings checked here, before Ray starts: a bad value met in a
+    trial would fail each trial in its worker instead of this command once."""
+    import dataclasses
+
+    from agents.training import patrol
+    from fence_patrol.experiments.sweep import plan_trials
+
+    fields = {f.name for f in dataclasses.fields(patrol.Args)}
+    by_name = {s.name: s for s in scenarios}
+    for name in options:
+        if name not in fields:
+            raise CliError("--train-option", f"{name!r} is not a train.py setting (the flags "
+                                             f"of train.py, with _ for -)")
+        fence = {"num_segments", "num_robots", "tau", "penetration_time", "p_detect"}
+        if name in _TRIAL_SETTINGS or any(
+                name in (s.train_fields() if isinstance(s, CoupledScenario) else fence)
+                for s in scenarios):
+            raise CliError("--train-option", f"{name} is set by the sweep for each trial (its "
+                                             f"scenario, intruder, seed and run folder), not "
+                                             f"by --train-option")
+    for spec in plan_trials(scenarios, intruders, seeds):
+        scenario = by_name[spec.scenario]
+        fence_fields = scenario.train_fields() if isinstance(scenario, CoupledScenario) else {
+            "num_segments": scenario.num_segments, "num_robots": scenario.num_robots,
+            "tau": scenario.tau, "penetration_time": scenario.penetration_time,
+            "p_detect": scenario.p_detect}
+        given = dict(options)
+        if isinstance(scenario, CoupledScenario):
+            given.setdefault("algorithm", "mappo")  # as the sweep's trainer does
+        try:
+            trial = patrol.Args(**fence_fields, intruder=spec.intruder, seed=spec.seed,
+                                topology=scenario.topology, progress_bar=False,
+                                evaluate=False, **given)  # type: ignore[arg-type]
+            patrol.check_args(dataclasses.replace(trial, runs_dir="runs"))
+        except ParameterError as err:
+            flag = "--seeds" if err.parameter == "seed" else "--train-option"
+            raise CliError(flag, f"trial {spec.name}: {err}") from None
+
+
 def run(args: argparse.Namespace) -> int:
     """Run or continue the sweep; print where the report is (or JSON); return 0."""
     from fence_patrol.experiments.sweep import run_sweep
 
     intruders = None if args.intruders is None else \
         [i.strip() for i in args.intruders.split(",") if i.strip()]
-    summary = run_sweep(parse_scenarios(args.scenarios), intruders, args.seeds, args.out,
+    scenarios = parse_scenarios(args.scenarios)
+    options = _options(args.train_option)
+    if args.trainer == "train":
+        _check_trials(scenarios, intruders, args.seeds, options)
+    summary = run_sweep(scenarios, intruders, args.seeds, args.out,
                         total_timesteps=args.total_timesteps, address=args.address,
                         num_cpus=args.num_cpus, trainer=args.trainer,
-                        train_options=_options(args.train_option),
+                        train_options=options,
                         progress=not args.no_progress, patience=args.patience or "")
     if args.json:
         print(json.dumps({"schema_version": summary["schema_version"],
