@@ -30,6 +30,8 @@ Three layers, each built on the one below:
     joint chain. Every one-robot chain has period 2, so the joint recurrent states are those of
     the closed classes reachable from the joint start, found on the joint graph itself (never a
     product of one-robot classes); long-run frequencies are time averages (Cesàro limits).
+    With independent draws (per-robot policies) every objective is computed by structure
+    instead (:mod:`analytic.structured`: phase laws and transfer matrices, no joint chain).
 
 Sizes: product spaces over :data:`JOINT_STATES_LIMIT` states or estimates over
 :data:`JOINT_BYTES_LIMIT` bytes are refused up front with the estimate (``ParameterError``).
@@ -49,6 +51,7 @@ from numpy.typing import ArrayLike, NDArray
 from scipy.sparse.csgraph import connected_components
 from scipy.sparse.linalg import spsolve
 
+from analytic import structured
 from analytic.errors import ParameterError
 from analytic.model import (
     FenceModel,
@@ -709,6 +712,13 @@ def team_value(model: FenceModel, policies: ArrayLike | Sequence[ArrayLike],
     -----
     How each objective is computed:
 
+    * independent draws on the line (per-robot policies): every objective by structure,
+      :mod:`analytic.structured` (each robot's phase laws and transfer matrices along the
+      fence, docs/model.md "Large teams: values by structure"), exact and without the joint
+      chain, so for k = 64 robots as for 2; only where that refuses (more than
+      :data:`analytic.structured.MAX_PHASES` phases, or robots sensing one segment spread
+      over a window of more than :data:`analytic.structured.MAX_WINDOW_STATES` states) the
+      joint chains below, and a refusal of both names both sizes;
     * the paper's layout (:attr:`FenceModel.is_partition`) with a shared uniform, one policy
       and one start state for every robot: the robots move in lockstep, every section sees the
       same state, and the value is the one-robot value of :class:`analytic.objectives.PolicyChain`
@@ -726,9 +736,17 @@ def team_value(model: FenceModel, policies: ArrayLike | Sequence[ArrayLike],
       unoccupied, so the mean is a sum over segments, each on its sub-team's chain;
     * ``strong_avg``, and ``weak`` with overlapping territories: the whole team's joint chain
       (refused over :data:`JOINT_STATES_LIMIT` states, with the estimate).
+
+    The objective ``"patient"`` is refused (it needs a patience and a joint stopping problem).
     """
     model = _check_model(model)
     objective = check_objective(objective)
+    if objective not in ("strong", "strong_avg", "weak", "blind"):
+        # the patient intruder needs a patience and optimal stopping on the joint chain
+        raise ParameterError(
+            "objective", f"objective={objective!r}: team_value computes 'strong', "
+                         f"'strong_avg', 'weak' and 'blind' (the patient intruder is not "
+                         f"available for teams)")
     pols = team_policies(model, policies)
     joint = team_states(model, [(0, 0, 0)] * model.num_robots if start is None else start,
                         name="start")
@@ -736,9 +754,11 @@ def team_value(model: FenceModel, policies: ArrayLike | Sequence[ArrayLike],
 
 
 def _team_value(model: FenceModel, pols: list[FloatArray], objective: Objective,
-                joint: JointState, fast: bool) -> float:
+                joint: JointState, fast: bool, method: str = "auto") -> float:
     """:func:`team_value` on validated input; ``fast=False`` skips the lockstep shortcut
-    (tests use it to check the general path against the one-robot values)."""
+    (tests use it to check the general path against the one-robot values). ``method``, for
+    independent draws on the line: ``"auto"`` (by structure, the joint chain where that
+    refuses), ``"structured"`` or ``"enumeration"`` (the joint chain; tests compare them)."""
     lockstep = (model.is_partition and model.coupling == "coordinated"
                 and all(np.array_equal(pols[0], p) for p in pols[1:])
                 and len(set(joint)) == 1)
@@ -756,11 +776,55 @@ def _team_value(model: FenceModel, pols: list[FloatArray], objective: Objective,
         return _lockstep_value(model, pols[0], objective, joint[0])
     robots = _robot_chains(model, pols)
     flat = tuple(_section_of(model, r).state_index(*s) for r, s in enumerate(joint))
+    refused: ParameterError | None = None
+    if model.coupling == "independent" and method in ("auto", "structured"):
+        try:
+            return _structured_values(robots, model, flat, (objective,))[objective]
+        except ParameterError as err:  # too wide a window or too many phases
+            if method == "structured":
+                raise
+            refused = err
     ordered = sorted(model.territories)
     disjoint = all(ordered[i][1] < ordered[i + 1][0] for i in range(len(ordered) - 1))
-    if objective in ("strong", "blind") or (objective == "weak" and disjoint):
-        return _value_by_segments(model, robots, objective, flat)
-    return _value_on_team_chain(model, robots, objective, flat)
+    try:
+        if objective in ("strong", "blind") or (objective == "weak" and disjoint):
+            return _value_by_segments(model, robots, objective, flat)
+        return _value_on_team_chain(model, robots, objective, flat)
+    except ParameterError as err:
+        if refused is None:
+            raise
+        raise ParameterError(err.parameter, f"{err} (and by structure: {refused})") from err
+
+
+def _fence_order(model: FenceModel) -> list[int]:
+    """Robots sorted by territory: the order the transfer matrices run along the fence."""
+    return sorted(range(model.num_robots), key=lambda r: model.territories[r])
+
+
+def _structured_inputs(robots: list[_Robot], model: FenceModel, flat: tuple[int, ...]
+                       ) -> tuple[structured.TeamStructure, list[FloatArray],
+                                  list[NDArray[np.bool_]]]:
+    """The transfer-matrix structure and each robot's phase laws, robots in fence order."""
+    order = _fence_order(model)
+    laws, supports = [], []
+    for r in order:
+        robot = robots[r]
+        law, support = structured.phase_laws(robot.straight_next, robot.turn_next,
+                                             robot.threshold, flat[r])
+        laws.append(law)
+        supports.append(support)
+    # the phases are counted before the structure is built (cheaper, and refused first)
+    structured.check_phases([law.shape[0] for law in laws])
+    structure = structured.team_structure([robots[r].table for r in order],
+                                          [robots[r].segment for r in order])
+    return structure, laws, supports
+
+
+def _structured_values(robots: list[_Robot], model: FenceModel, flat: tuple[int, ...],
+                       objectives: Sequence[str]) -> dict[str, float]:
+    """Independent draws: the objectives by :mod:`analytic.structured` (no joint chain)."""
+    structure, laws, supports = _structured_inputs(robots, model, flat)
+    return structured.team_values(structure, laws, supports, objectives)
 
 
 def team_average_ppd(model: FenceModel, policies: ArrayLike | Sequence[ArrayLike],
@@ -788,6 +852,12 @@ def team_average_ppd(model: FenceModel, policies: ArrayLike | Sequence[ArrayLike
                         name="start")
     robots = _robot_chains(model, pols)
     flat = tuple(_section_of(model, r).state_index(*state) for r, state in enumerate(joint))
+    if model.coupling == "independent" and model.topology == "line":
+        try:  # by structure: the phase laws of each robot, no joint chain
+            structure, laws, supports = _structured_inputs(robots, model, flat)
+            return structured.average_ppd(structure, laws, supports)
+        except ParameterError:
+            pass  # too many phases or too wide a window: the sub-team chains below
     out = np.zeros(model.num_segments)  # segments nobody senses or enters keep ppd 0
     for columns, chain, ppd, _ in _sub_team_chains(model, robots, flat, "the average ppd"):
         if chain is not None:
