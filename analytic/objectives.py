@@ -80,6 +80,15 @@ ALL_OBJECTIVES: tuple[Objective, ...] = (*OBJECTIVES, PATIENT)
 EMPTY_VALUE = 1.0
 #: most states of a chain whose dense transition matrix the chain functions build (128 MiB)
 CHAIN_STATES_LIMIT = 4096
+#: largest patience H of the objective ``patient`` anywhere in the project (the analytic
+#: functions, every command line, train.py's patient intruder): see :data:`PATIENCE_REASON`
+MAX_PATIENCE = 10_000
+#: why H is bounded, for the messages that refuse a larger one
+PATIENCE_REASON = (
+    "each step of patience is one more value iteration over every state (and one more row of "
+    "the patient intruder's strike table), so work and memory grow with H (findp: 8 s at "
+    "H = 10,000, past 40 s at 100,000); an intruder that waits without limit is the "
+    "objective strong")
 
 BoolArray = NDArray[np.bool_]
 
@@ -113,7 +122,16 @@ def check_patience(objective: Objective, patience: object) -> int | None:
                                          "(an integer >= 0: the steps the intruder may wait)")
     if isinstance(patience, float | np.floating) and not float(patience).is_integer():
         raise ParameterError("patience", f"patience must be an integer >= 0, got {patience!r}")
-    return check_int("patience", patience, 0)
+    return check_patience_bound(check_int("patience", patience, 0))
+
+
+def check_patience_bound(patience: int, name: str = "patience") -> int:
+    """``patience`` if it is at most :data:`MAX_PATIENCE`, else a ParameterError on ``name``
+    that gives :data:`PATIENCE_REASON`."""
+    if patience > MAX_PATIENCE:
+        raise ParameterError(name, f"{name} must be <= {MAX_PATIENCE}, got {patience}: "
+                                   f"{PATIENCE_REASON}")
+    return patience
 
 
 def check_chain_size(model: SectionModel) -> None:
@@ -448,7 +466,7 @@ class PolicyChain:
 
     def patient_values(self, patience: int) -> FloatArray:
         """``W_H`` of every state (:func:`stopping_values`), shape (d, 2, m); cached per H."""
-        patience = check_int("patience", patience, 0)
+        patience = check_patience_bound(check_int("patience", patience, 0))
         key = f"patient:{patience}"
         cached = self._cache.get(key)
         if cached is None:
@@ -643,7 +661,7 @@ def stopping_values(strong: ArrayLike, straight_next: ArrayLike, turn_next: Arra
     sn = np.asarray(straight_next, dtype=np.int64)
     tn = np.asarray(turn_next, dtype=np.int64)
     p = np.asarray(p_straight, dtype=np.float64)
-    patience = check_int("patience", patience, 0)
+    patience = check_patience_bound(check_int("patience", patience, 0))
     w = m.copy()
     out = [w] if history else []
     for h in range(patience):

@@ -13,8 +13,9 @@ import re
 from collections.abc import Callable
 
 from analytic.model import COUPLINGS
+from analytic.objectives import MAX_PATIENCE, PATIENCE_REASON
 
-__all__ = ["coupling", "int_at_least", "overlap", "patience_list", "probability",
+__all__ = ["coupling", "int_at_least", "overlap", "patience", "patience_list", "probability",
            "probability_list", "sensing_profile", "state_triple", "territories"]
 
 _INTEGER = re.compile(r"\s*[+-]?\d+\s*")
@@ -87,19 +88,34 @@ def probability_list(text: str) -> tuple[float, ...]:
 
 
 def patience_list(text: str) -> tuple[int, ...]:
-    """Parse one patience H, or a comma-separated list of them, each an integer >= 0.
+    """Parse one patience H, or a comma-separated list of them, each an integer in
+    [0, :data:`analytic.objectives.MAX_PATIENCE`].
 
-    A bad entry gives ``must be integers >= 0 separated by commas, got '{entry}'``.
+    A bad entry gives ``must be integers >= 0 separated by commas, got '{entry}'``; one over
+    the bound says why H is bounded.
     """
     parts = text.split(",")
     values: list[int] = []
     for part in parts:
+        where = f" in {text!r}" if len(parts) > 1 else ""
         if not _INTEGER.fullmatch(part) or int(part) < 0:
             raise argparse.ArgumentTypeError(
-                f"must be integers >= 0 separated by commas, got {part.strip()!r}"
-                + (f" in {text!r}" if len(parts) > 1 else ""))
+                f"must be integers >= 0 separated by commas, got {part.strip()!r}{where}")
+        if int(part) > MAX_PATIENCE:
+            raise argparse.ArgumentTypeError(
+                f"must be <= {MAX_PATIENCE}, got {part.strip()!r}{where} ({PATIENCE_REASON})")
         values.append(int(part))
     return tuple(values)
+
+
+def patience(text: str) -> int:
+    """``--patience H``: one integer in [0, :data:`analytic.objectives.MAX_PATIENCE`]."""
+    if not _INTEGER.fullmatch(text) or int(text) < 0:
+        raise argparse.ArgumentTypeError(f"must be an integer >= 0, got {text!r}")
+    if int(text) > MAX_PATIENCE:
+        raise argparse.ArgumentTypeError(
+            f"must be <= {MAX_PATIENCE}, got {text.strip()!r} ({PATIENCE_REASON})")
+    return int(text)
 
 
 def state_triple(text: str) -> tuple[int, int, int]:

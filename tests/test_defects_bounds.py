@@ -12,6 +12,7 @@ buffers) and the wall time.
 from __future__ import annotations
 
 import pickle
+import time
 from pathlib import Path
 
 import pytest
@@ -101,3 +102,45 @@ def test_evaluate_sizes_the_optimiser_before_its_pool(
     assert code == 2, err
     assert err.startswith("fence-patrol: error: argument --optimize-restarts: "), err
     assert "GiB" in err and err.count("\n") == 1
+
+
+# ----------------------------------------------------------------------------- item 14
+HUGE = "99999999999999999999"
+
+
+@pytest.mark.parametrize("argv", [
+    ["findp", "--objective", "patient", "--patience", HUGE],  # before: ran without end
+    ["findp", "--objective", "patient", "--patience", "100000"],  # before: past 40 s
+    ["validate", "--patience", HUGE],  # before: OverflowError
+    ["optimize", "--objective", "patient", "--patience", "1000000000"],  # before: blamed --d
+    ["report", "--patience", "20000", "--quiet"],
+])
+def test_patience_is_bounded_up_front_with_the_reason(
+        argv: list[str], tmp_path: Path, capsys: pytest.CaptureFixture[str]) -> None:
+    from analytic.objectives import MAX_PATIENCE
+
+    start = time.perf_counter()
+    out = ["--out", str(tmp_path / "r")] if argv[0] == "report" else []
+    code, err = _cli(capsys, *argv, *out)
+    assert time.perf_counter() - start < 5
+    assert code == 2 and err.startswith("fence-patrol: error: argument --patience: "), err
+    assert f"<= {MAX_PATIENCE}" in err and "work and memory grow with H" in err, err
+    assert err.count("\n") == 1
+
+
+def test_patience_bound_is_the_same_in_the_library_and_train_py() -> None:
+    from agents.training import patrol
+    from analytic.objectives import MAX_PATIENCE, check_patience, stopping_values
+
+    assert check_patience("patient", MAX_PATIENCE) == MAX_PATIENCE
+    for call in (lambda: check_patience("patient", MAX_PATIENCE + 1),
+                 lambda: stopping_values([0.5, 0.5], [1, 0], [0, 1], [0.5, 0.5], 10**12)):
+        with pytest.raises(ParameterError, match="work and memory grow") as info:
+            call()
+        assert info.value.parameter == "patience"
+    # train.py's timed intruder: before, 10**6 passed --dry-run and reached 4.1 GB past 90 s
+    args = patrol.Args(intruder="full_knowledge_timed", patience=10**6)
+    with pytest.raises(ParameterError, match=f"<= {MAX_PATIENCE}") as info:
+        patrol.check_args(args)
+    assert info.value.parameter == "patience"
+    assert patrol.LIMITS["patience"][1] == MAX_PATIENCE

@@ -95,6 +95,7 @@ from agents.training.base import (
 from analytic.errors import ParameterError
 from analytic.files import folder_update
 from analytic.model import DEFAULT_FENCE, TOPOLOGIES, FenceModel, SectionModel, check_topology
+from analytic.objectives import MAX_PATIENCE, check_patience_bound
 from fence_env.engine import REWARD_MODES
 
 if TYPE_CHECKING:
@@ -548,7 +549,7 @@ LIMITS: dict[str, tuple[int, int]] = {
     "torch_threads": (1, 256), "refresh_every": (1, 10**9), "checkpoint_every": (1, 10**11),
     "seed": (0, 2**32 - 1), "mc_fences": (1, 10**6), "mc_steps": (1, 10**6),
     "optimize_restarts": (2, 4096), "optimize_iterations": (1, 10**6),
-    "report_workers": (1, 256), "patience": (-1, 10**6),
+    "report_workers": (1, 256), "patience": (-1, MAX_PATIENCE),
 }
 MARL_ALGORITHMS: tuple[str, ...] = ("ippo", "mappo")
 #: section length and sub-environments x rollout length x observation size the trainer takes
@@ -703,6 +704,7 @@ def check_args(args: Args) -> None:
     """
     for name in _FIELDS:
         _check_type(name, getattr(args, name), "Args")
+    check_patience_bound(args.patience)  # before LIMITS: its message says why H is bounded
     for name, (low, high) in LIMITS.items():
         value = getattr(args, name)
         if not low <= value <= high:

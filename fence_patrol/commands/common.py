@@ -18,7 +18,7 @@ import numpy as np
 
 from analytic.model import DEFAULT_FENCE, DEFAULT_STRAIGHT, SectionModel, check_state, forced_turns
 from analytic.objectives import ALL_OBJECTIVES, OBJECTIVES, check_objective, check_patience
-from fence_patrol.argtypes import int_at_least, probability, state_triple
+from fence_patrol.argtypes import int_at_least, patience, probability, state_triple
 from fence_patrol.reports.common import SCHEMA_VERSIONS, versioned
 
 __all__ = [
@@ -113,7 +113,7 @@ def add_objective_argument(parser: argparse.ArgumentParser, what: str, *,
 
 def add_patience_argument(parser: argparse.ArgumentParser) -> None:
     """``--patience H``: the steps the intruder of the objective ``patient`` may wait."""
-    parser.add_argument("--patience", type=int_at_least(0), default=None, metavar="H",
+    parser.add_argument("--patience", type=patience, default=None, metavar="H",
                         help="with --objective patient: the steps the intruder may wait "
                              "(an integer >= 0; 0 is strong_avg, large H tends to strong)")
 

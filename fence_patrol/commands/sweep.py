@@ -14,6 +14,7 @@ from fence_patrol.experiments.scenarios import (
     CoupledScenario,
     Scenario,
     parse_scenarios,
+    resolve_patience,
 )
 
 HELP = "train across scenarios x intruders x seeds as Ray Tune trials (local or a cluster)"
@@ -102,7 +103,7 @@ _TRIAL_SETTINGS = frozenset({"resume", "runs_dir", "run_name", "seed", "intruder
 
 
 def _check_trials(scenarios: Sequence[Scenario | CoupledScenario], intruders: list[str] | None,
-                  seeds: list[int], options: dict[str, object]) -> None:
+                  seeds: list[int], options: dict[str, object], patience: str = "") -> None:
     """Every trial's train.py settings checked here, before Ray starts: a bad value met in a
     trial would fail each trial in its worker instead of this command once."""
     import dataclasses
@@ -132,13 +133,16 @@ def _check_trials(scenarios: Sequence[Scenario | CoupledScenario], intruders: li
         given = dict(options)
         if isinstance(scenario, CoupledScenario):
             given.setdefault("algorithm", "mappo")  # as the sweep's trainer does
+        elif patience and spec.intruder == "full_knowledge_timed":
+            given["patience"] = resolve_patience(patience, scenario.section.d)
         try:
             trial = patrol.Args(**fence_fields, intruder=spec.intruder, seed=spec.seed,
                                 topology=scenario.topology, progress_bar=False,
                                 evaluate=False, **given)  # type: ignore[arg-type]
             patrol.check_args(dataclasses.replace(trial, runs_dir="runs"))
         except ParameterError as err:
-            flag = "--seeds" if err.parameter == "seed" else "--train-option"
+            flag = {"seed": "--seeds", "patience": "--patience" if patience else
+                    "--train-option"}.get(err.parameter, "--train-option")
             raise CliError(flag, f"trial {spec.name}: {err}") from None
 
 
@@ -151,7 +155,7 @@ def run(args: argparse.Namespace) -> int:
     scenarios = parse_scenarios(args.scenarios)
     options = _options(args.train_option)
     if args.trainer == "train":
-        _check_trials(scenarios, intruders, args.seeds, options)
+        _check_trials(scenarios, intruders, args.seeds, options, args.patience or "")
     summary = run_sweep(scenarios, intruders, args.seeds, args.out,
                         total_timesteps=args.total_timesteps, address=args.address,
                         num_cpus=args.num_cpus, trainer=args.trainer,
