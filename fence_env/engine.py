@@ -178,6 +178,15 @@ def team_policies(straight: ArrayLike | Sequence[ArrayLike], lengths: Sequence[i
     return tuple(as_policy(straight, d_r, name) for d_r in lengths)  # type: ignore[arg-type]
 
 
+def _per_robot_tables(straight: object, k: int) -> bool:
+    """Whether ``straight`` is one (d_r, 2) table per robot: a list or tuple of k tables, or
+    an array of shape (k, d, 2) (what :func:`team_policies` reads as one per robot)."""
+    if isinstance(straight, np.ndarray):
+        return straight.ndim == 3 and straight.shape[0] == k
+    return isinstance(straight, list | tuple) and len(straight) == k and all(
+        np.ndim(item) == 2 for item in straight)
+
+
 def observation_size(d: int, tau: int) -> int:
     """Length of an observation vector, ``d + 2 + max(tau, 1)``.
 
@@ -406,9 +415,16 @@ class FenceEngine:
 
         Parameters
         ----------
-        straight : float or array_like, shape (d, 2)
+        straight : float, array_like of shape (d, 2), or a sequence of k tables (d_r, 2)
+            One table for every robot, or one per robot. On the paper's layout, tables of
+            their own per robot (even equal ones) move the engine to the team code paths for
+            good (:meth:`_enter_team_paths`): the paper's paths know one table only.
         """
+        if not self.team and _per_robot_tables(straight, self.num_robots):
+            self._enter_team_paths()
         if self.team:
+            if isinstance(straight, np.ndarray) and straight.ndim == 3:
+                straight = list(straight)
             self._set_team_policy(straight)
             return
         policy = as_policy(straight, self.d, "defender_policy")
@@ -424,6 +440,36 @@ class FenceEngine:
         self.defender_policies = (policy,) * self.num_robots
         self._straight_of = policy[self._pos_of, self._heading_of]
         self.intruder.bind(self.model, policy, self.ppd)
+
+    def _enter_team_paths(self) -> None:
+        """Run the paper's layout on the team code paths (territories that happen to be equal
+        disjoint sections), so that every robot can have a table of its own.
+
+        The two paths describe the same patrol; the team path draws :meth:`policy_turns` as
+        ``model.coupling`` says, as the exact team analysis does. Intruders under way stay (both
+        paths keep their slots in ``intruder_active`` / ``intruder_segment`` / ``_slot_last``).
+
+        Raises
+        ------
+        ParameterError
+            Naming ``defender_policy`` when the per-robot sensing table would not fit
+            :data:`ENGINE_BYTES`.
+        """
+        parts = engine_bytes(self.model, self.num_envs, self.record,
+                             getattr(self.intruder, "uses_ppd", True))
+        sense = self.num_robots * self._pos_of.size * self.model.num_segments * 8
+        if sum(parts.values()) + sense > ENGINE_BYTES:
+            raise ParameterError("defender_policy", (
+                f"defender_policy: one table per robot needs the team code paths, whose "
+                f"sensing table takes {sense / 2**30:.2f} GiB for k={self.num_robots} robots on "
+                f"N={self.model.num_segments} segments; over the budget of "
+                f"{ENGINE_BYTES / 2**30:.0f} GiB: give one table for every robot"))
+        flat = np.arange(self._pos_of.size)
+        self._team_tables(flat, self._pos_of, self._heading_of, self._phase_of)
+        self.team = True
+        self._scalar = False
+        self._live.clear()
+        self.ppd = np.zeros((0, 2, self.width, 0))
 
     def _set_team_policy(self, straight: ArrayLike) -> None:
         """:meth:`set_defender_policy` of a model with territories or sensing.

@@ -88,13 +88,16 @@ class _BoundIntruder:
 
     def bind(self, model: FenceModel, policy: FloatArray, table: FloatArray) -> None:
         self.model = model
-        self.team = not model.is_partition
+        # the engine's team paths bind a tuple of per-robot tables, also on the paper's layout
+        # when each robot has a table of its own
+        self.team = not model.is_partition or isinstance(policy, tuple)
         if self.team:
             if not self.team_models:
                 raise ParameterError(
                     "intruder", f"intruder={self.name!r} needs the paper's layout (equal "
-                                f"disjoint sections, sensing {{0: p_detect}}); with territories "
-                                f"or sensing use another intruder")
+                                f"disjoint sections, sensing {{0: p_detect}}, one table for "
+                                f"every robot); with territories, sensing or a table per robot "
+                                f"use another intruder")
             self.policies: tuple[FloatArray, ...] = tuple(
                 np.array(q, dtype=np.float64) for q in policy)
             self.policy = None
@@ -216,6 +219,16 @@ class FullKnowledgeIntruder(_BoundIntruder):
         if getattr(self, "team", False):
             #: joint state (flat tuple) -> the team's ppd of every segment
             self._team_cache: dict[tuple[int, ...], FloatArray] = {}
+            #: the paper's layout with a table per robot: each section's ppd is its robot's
+            #: own (k, states, d), a lookup instead of analytic.team_ppd per joint state
+            self._section_rows: FloatArray | None = None
+            if self.model.is_partition:
+                from analytic.ppd import ppd_table
+
+                m = self.model
+                self._section_rows = np.stack([_masked_state_table(m, ppd_table(
+                    m.section_length, m.penetration_time, m.tau, m.p_detect, q, m.topology))
+                    for q in self.policies])
             return
         self._rows = _masked_state_table(self.model, self.table)
 
@@ -268,9 +281,15 @@ class FullKnowledgeIntruder(_BoundIntruder):
 
         model = self._require_model()
         out = np.empty((states.shape[0], model.num_segments))
-        for i, joint in enumerate(states.tolist()):
+        rows = self._section_rows
+        if rows is not None:
+            flat = _flat_states(states, model.tau)  # (m, k)
+            out[:] = rows[np.arange(model.num_robots)[None, :], flat].reshape(out.shape)
+        for i, joint in enumerate(states.tolist() if rows is None or self._team_cache else ()):
             key = tuple(v for row in joint for v in row)
             values = self._team_cache.get(key)
+            if values is None and rows is not None:
+                continue
             if values is None:
                 values = np.asarray(team_ppd(model, list(self.policies),
                                              [tuple(row) for row in joint]), dtype=np.float64)

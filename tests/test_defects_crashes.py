@@ -13,7 +13,9 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
+from analytic.model import FenceModel
 from fence_env import batch
+from fence_env.engine import FenceEngine
 
 # A chunk of 13 robot-steps holds one patrol of t + d = 13 steps: every patrol is its own
 # kernel call, so the generator state crosses the Python boundary n - 1 times.
@@ -81,3 +83,84 @@ def test_validate_over_one_chunk(monkeypatch: pytest.MonkeyPatch) -> None:
     chunked = validate(**kwargs)  # type: ignore[arg-type]
     np.testing.assert_array_equal(chunked.estimate, whole.estimate)
     np.testing.assert_array_equal(chunked.weak_estimate, whole.weak_estimate)
+
+
+# ----------------------------------------------------------------------------- item 7
+#: a training budget of two PPO iterations of 4 fences x 8 steps
+TINY_MARL = {"num_fences": 4, "rollout_steps": 8, "epochs": 1, "minibatches": 1,
+             "hidden_size": 8}
+
+#: (model, observe, policy sharing): equal sections for k = 2..5 (where a per-robot stack of
+#: tables met the paper's one-table path) and unequal territories
+MARL_CASES = [
+    pytest.param(FenceModel(24, 3, 1, 6, 0.9), "own", "per-robot", id="k3-equal-own"),
+    pytest.param(FenceModel(24, 3, 1, 6, 0.9), "team", "shared", id="k3-equal-team"),
+    pytest.param(FenceModel(8, 2, 1, 5, 0.9), "own", "per-robot", id="k2-equal-own"),
+    pytest.param(FenceModel(8, 2, 1, 5, 0.9), "team", "per-robot", id="k2-equal-team"),
+    pytest.param(FenceModel(12, 4, 1, 4, 0.9), "own", "per-robot", id="k4-equal-own"),
+    pytest.param(FenceModel(15, 5, 1, 4, 0.9), "own", "per-robot", id="k5-equal-own"),
+    pytest.param(FenceModel(12, 3, 1, 4, 0.9, territories=((0, 2), (3, 8), (9, 11))), "own",
+                 "per-robot", id="k3-unequal-own"),
+]
+
+
+@pytest.mark.parametrize(("model", "observe", "sharing"), MARL_CASES)
+@pytest.mark.parametrize("intruder", ["full_knowledge", "full_knowledge_timed"])
+def test_marl_trains_per_robot_tables_on_equal_sections(model: FenceModel, observe: str,
+                                                         sharing: str, intruder: str) -> None:
+    pytest.importorskip("torchrl")
+    from agents.training.marl import MarlArgs, train_marl
+
+    k = model.num_robots
+    args = MarlArgs(algorithm="mappo" if observe == "team" else "ippo", observe=observe,
+                    policy_sharing=sharing, intruder=intruder,
+                    total_steps=2 * 4 * 8 * k, **TINY_MARL)  # type: ignore[arg-type]
+    result = train_marl(args, model)
+    assert result.iterations == 2
+    if observe == "own":
+        assert result.tables is not None and len(result.tables) == k
+        for table, d_r in zip(result.tables, model.territory_lengths, strict=True):
+            assert table.shape == (d_r, 2)
+
+
+def test_engine_takes_a_table_per_robot_on_equal_sections() -> None:
+    from analytic.team import team_ppd
+
+    model = FenceModel(12, 3, 1, 5, 0.8)
+    rng = np.random.default_rng(4)
+    tables = [rng.uniform(0.2, 0.9, (4, 2)) for _ in range(3)]
+    engine = FenceEngine(model, num_envs=6, intruder="full_knowledge", attack_rate=0.5,
+                         defender_policy=tables)
+    assert engine.team
+    for mine, given in zip(engine.defender_policies, tables, strict=True):
+        np.testing.assert_array_equal(mine, given)
+    engine.reset(rng)
+    for _ in range(20):
+        engine.step(engine.policy_turns(rng), rng)
+    # the intruder's per-section lookup is the team's exact ppd, inf where a robot stands
+    states = engine.states()
+    values = engine.intruder.fence_values(states)  # type: ignore[attr-defined]
+    for row, joint in zip(values, states.tolist(), strict=True):
+        exact = np.asarray(team_ppd(model, tables, [tuple(s) for s in joint]))
+        occupied = [4 * r + joint[r][0] for r in range(3)]
+        assert np.all(np.isinf(row[occupied]))
+        free = np.setdiff1d(np.arange(12), occupied)
+        np.testing.assert_allclose(row[free], exact[free], rtol=1e-12, atol=1e-14)
+
+
+def test_one_table_for_every_robot_keeps_the_papers_path() -> None:
+    engine = FenceEngine(FenceModel(12, 3, 1, 5, 0.8), defender_policy=np.full((4, 2), 0.6))
+    assert not engine.team
+    with pytest.raises(ValueError, match=r"defender_policy\[1\]"):
+        engine.set_defender_policy([np.full((4, 2), 0.6), np.full((3, 2), 0.6),
+                                    np.full((4, 2), 0.6)])
+
+
+@pytest.mark.parametrize("k", [2, 3])
+def test_team_validation_on_equal_sections(k: int) -> None:
+    from fence_patrol.reports.team_validation import validate_team
+
+    model = FenceModel(4 * k, k, 1, 4, 0.9)
+    result = validate_team(model, 0.6, seed=1, samples=2, n=2_000, engine_n=200, chains=10,
+                           arrivals=300)
+    assert result.passed, result.to_dict()
