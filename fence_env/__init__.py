@@ -24,6 +24,7 @@ from fence_env.intruders import (
     make_intruder,
 )
 from fence_env.patrol import INFO_KEYS, FencePatrolEnv
+from fence_env.scoring import Estimate, PolicyScore, score_policy
 
 register_gym_env()
 register_pettingzoo_env()
@@ -33,6 +34,7 @@ __all__ = [
     "INFO_KEYS",
     "INTRUDER_NAMES",
     "EngineStep",
+    "Estimate",
     "FenceEngine",
     "FencePatrolEnv",
     "FencePatrolGymEnv",
@@ -42,6 +44,7 @@ __all__ = [
     "Intruder",
     "IntruderRecord",
     "PartialKnowledgeIntruder",
+    "PolicyScore",
     "RandomIntruder",
     "encode_observation",
     "env",
@@ -51,4 +54,5 @@ __all__ = [
     "raw_env",
     "register_gym_env",
     "register_pettingzoo_env",
+    "score_policy",
 ]

@@ -1,0 +1,439 @@
+"""Adapters: the actors of the MARL libraries as policies :func:`fence_env.score_policy` asks.
+
+Each adapter returns a function ``policy(agent, observations) -> probabilities (M, 2)``
+(column 0 = straight, the env's action 0) over the observations the env emits, so that
+``score_policy(env, adapter(actor))`` scores what the library trained:
+
+* :func:`torch_module_policy`: a plain ``torch.nn.Module`` over observations (logits or
+  probabilities of the two actions);
+* :func:`sb3_policy`: a Stable-Baselines3 model or policy (also trained on the SuperSuit
+  stack, and the network of a ``train.py --algorithm sb3-ppo`` or ``aggregated-ppo`` run);
+* :func:`torchrl_policy`: a TorchRL actor over ``PettingZooWrapper``'s keys (group
+  ``"robot"``), also BenchMARL's experiment policy (:func:`benchmarl_policy`);
+* :func:`tianshou_policy`: a Tianshou policy (one for all robots, or one per robot);
+* :func:`rllib_policy`: an RLlib ``RLModule`` (or a dict of them per module id);
+* :func:`agilerl_policy`: an AgileRL multi-agent algorithm (IPPO, MADDPG, ...);
+* :func:`marl_policy`: the actor of this project's IPPO / MAPPO runs (its observations are its
+  own layout, so the adapter translates the env's);
+* :func:`table_policy`: straight-probability tables (per robot, or joint), e.g. from JSON.
+
+Every library is imported only inside its adapter (RLlib, AgileRL and BenchMARL live in other
+virtual environments). :func:`run_policy` loads a run folder of this project (data only:
+safetensors and JSON, nothing that can run code).
+"""
+
+from __future__ import annotations
+
+from collections.abc import Callable, Mapping, Sequence
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+from numpy.typing import ArrayLike, NDArray
+
+from analytic.errors import ParameterError
+from analytic.model import FenceModel, FloatArray, IntArray, turn_axis
+
+__all__ = ["agilerl_policy", "benchmarl_policy", "marl_policy", "rllib_policy", "run_env",
+           "run_policy", "sb3_policy", "table_policy", "tianshou_policy",
+           "torch_module_policy", "torchrl_policy"]
+
+Policy = Callable[[str, NDArray[np.float32]], FloatArray]
+
+
+def _two_columns(straight: Any) -> FloatArray:
+    p = np.asarray(straight, dtype=np.float64).reshape(-1)
+    return np.stack([p, 1.0 - p], axis=1)
+
+
+def _probs_of_logits(logits: Any) -> FloatArray:
+    import torch
+
+    return torch.softmax(logits.double(), dim=-1).detach().cpu().numpy()
+
+
+def _robot_index(agent: str, agents: Sequence[str] | None) -> int:
+    if agents is not None:
+        return list(agents).index(agent)
+    try:
+        return int(agent.rsplit("_", 1)[1])
+    except (IndexError, ValueError):
+        raise ParameterError("agent", f"agent {agent!r} is not a robot name robot_<r>") from None
+
+
+# ----------------------------------------------------------------------------- torch
+def torch_module_policy(module: Any, *, output: str = "logits",
+                        preprocess: Callable[[NDArray[np.float32]], Any] | None = None
+                        ) -> Policy:
+    """A ``torch.nn.Module`` mapping observations (M, obs_dim) to two values per row.
+
+    Parameters
+    ----------
+    module : torch.nn.Module, or a mapping robot name -> module (one network per robot)
+    output : {"logits", "probs"}
+        What the module returns: logits of (straight, turn), or their probabilities.
+    preprocess : callable, optional
+        Maps the env's observations to the module's input (e.g. dropping a padding).
+    """
+    import torch
+
+    if output not in ("logits", "probs"):
+        raise ParameterError("output", f"output must be 'logits' or 'probs', got {output!r}")
+
+    def policy(agent: str, observations: NDArray[np.float32]) -> FloatArray:
+        net = module[agent] if isinstance(module, Mapping) else module
+        x = preprocess(observations) if preprocess is not None else observations
+        device = next(iter(net.parameters()), torch.zeros(())).device
+        with torch.no_grad():
+            out = net(torch.as_tensor(np.asarray(x), dtype=torch.float32, device=device))
+        if output == "logits":
+            return _probs_of_logits(out)
+        return out.double().cpu().numpy()
+
+    return policy
+
+
+# ----------------------------------------------------------------------------- SB3
+def sb3_policy(model: Any, *, preprocess: Callable[[NDArray[np.float32]], Any] | None = None
+               ) -> Policy:
+    """A Stable-Baselines3 model (``PPO``, ...), its ``ActorCriticPolicy``, or this project's
+    :class:`agents.learned.LearnedPolicy`: the action distribution's probabilities, in eval
+    mode (what SB3's ``predict`` samples from). One policy for every robot, as SuperSuit's
+    vector env trains it."""
+    import torch
+
+    net = getattr(model, "policy", model)
+    if not hasattr(net, "get_distribution"):
+        raise ParameterError("model", f"model must be an SB3 model or policy with "
+                                      f"get_distribution, got {type(model).__name__}")
+
+    def policy(agent: str, observations: NDArray[np.float32]) -> FloatArray:
+        x = preprocess(observations) if preprocess is not None else observations
+        flat = torch.as_tensor(np.asarray(x), device=net.device)
+        was_training = net.training
+        net.set_training_mode(False)
+        try:
+            with torch.no_grad():
+                probs = net.get_distribution(flat).distribution.probs
+        finally:
+            net.set_training_mode(was_training)
+        return probs.detach().cpu().numpy().astype(np.float64)
+
+    return policy
+
+
+# ----------------------------------------------------------------------------- TorchRL
+def torchrl_policy(actor: Any, *, group: str = "robot", agents: Sequence[str] | None = None,
+                   observation_key: str = "observation") -> Policy:
+    """A TorchRL actor over ``PettingZooWrapper``'s keys: ``(group, observation_key)`` of
+    shape (M, n_agents, obs_dim) in, a distribution (``get_dist``) or ``(group, "logits")`` /
+    ``(group, "probs")`` out.
+
+    Every agent's slot holds the asked robot's observations and the robot's own slot is read,
+    so a decentralised actor (shared or per-agent parameters) gives each robot its policy.
+    ``agents``: the group's agents in order (default: ``robot_<r>`` is slot r).
+    """
+    import torch
+    from tensordict import TensorDict
+
+    def policy(agent: str, observations: NDArray[np.float32]) -> FloatArray:
+        r = _robot_index(agent, agents)
+        n = len(agents) if agents is not None else _group_size(actor, r)
+        obs = torch.as_tensor(observations, dtype=torch.float32)
+        # every action allowed: actors over the env's masked spec (BenchMARL's, TorchRL's
+        # MaskedCategorical) need a mask; the free states read off here allow both actions
+        td = TensorDict({(group, observation_key): obs[:, None, :].expand(-1, n, -1),
+                         (group, "action_mask"): torch.ones(obs.shape[0], n, 2,
+                                                            dtype=torch.bool)},
+                        batch_size=[obs.shape[0]])
+        with torch.no_grad():
+            get_dist = getattr(actor, "get_dist", None)
+            if callable(get_dist):
+                probs = get_dist(td).probs
+            else:
+                out = actor(td)
+                probs = out[(group, "probs")] if (group, "probs") in out.keys(True) else \
+                    torch.softmax(out[(group, "logits")], dim=-1)
+        return probs[:, r].double().cpu().numpy()
+
+    return policy
+
+
+def _group_size(actor: Any, robot: int) -> int:
+    """Agents of a TorchRL actor's group: its MultiAgentMLP's ``n_agents`` (else robot + 1)."""
+    for module in getattr(actor, "modules", lambda: [])():
+        n = getattr(module, "n_agents", None)
+        if isinstance(n, int):
+            return n
+    return robot + 1
+
+
+def benchmarl_policy(experiment: Any, *, group: str = "robot",
+                     agents: Sequence[str] | None = None) -> Policy:
+    """BenchMARL's experiment policy (``experiment.policy``, a TorchRL actor over the task's
+    group keys): :func:`torchrl_policy` of it."""
+    actor = getattr(experiment, "policy", experiment)
+    return torchrl_policy(actor, group=group, agents=agents)
+
+
+# ----------------------------------------------------------------------------- Tianshou
+def tianshou_policy(policy: Any, *, agents: Sequence[str] | None = None) -> Policy:
+    """A Tianshou policy (``forward(batch)`` giving ``dist``, or ``logits``), one for every
+    robot, or a mapping robot name -> policy (e.g. a MultiAgentPolicy's ``policies``), or an
+    algorithm with ``.policy``."""
+    import torch
+    from tianshou.data import Batch
+
+    def one(agent: str) -> Any:
+        found = policy
+        if isinstance(found, Mapping):
+            found = found[agent]
+        inner = getattr(found, "policies", None)
+        if isinstance(inner, Mapping):
+            found = inner[agent]
+        return getattr(found, "policy", found) if not hasattr(found, "forward") else found
+
+    def call(agent: str, observations: NDArray[np.float32]) -> FloatArray:
+        net = one(agent)
+        batch = Batch(obs=observations, info=Batch())
+        with torch.no_grad():
+            out = net(batch)
+        dist = getattr(out, "dist", None)
+        if dist is not None and hasattr(dist, "probs"):
+            return dist.probs.double().cpu().numpy()
+        return _probs_of_logits(torch.as_tensor(out.logits))
+
+    return call
+
+
+# ----------------------------------------------------------------------------- RLlib
+def rllib_policy(module: Any, *, module_of: Callable[[str], str] | None = None) -> Policy:
+    """An RLlib ``RLModule`` (new API stack): ``forward_inference({"obs": ...})``'s
+    ``action_dist_inputs`` as logits. ``module``: one module for every robot, a
+    ``MultiRLModule`` / mapping of module ids, with ``module_of(agent)`` the id of a robot's
+    module (default: the agent's name, else the only one)."""
+    import torch
+
+    def pick(agent: str) -> Any:
+        if hasattr(module, "keys") and callable(module.keys):
+            key = module_of(agent) if module_of is not None else agent
+            keys = list(module.keys())
+            return module[key if key in keys else keys[0]]
+        return module
+
+    def policy(agent: str, observations: NDArray[np.float32]) -> FloatArray:
+        net = pick(agent)
+        with torch.no_grad():
+            out = net.forward_inference({"obs": torch.as_tensor(observations)})
+        return _probs_of_logits(out["action_dist_inputs"])
+
+    return policy
+
+
+# ----------------------------------------------------------------------------- AgileRL
+def agilerl_policy(agent: Any, *, agent_ids: Sequence[str] | None = None) -> Policy:
+    """An AgileRL multi-agent algorithm with one actor per agent id (``agent.actors``, or
+    ``agent.actors[i]`` by the position of the id in ``agent.agent_ids``): the actor's
+    output for discrete actions (probabilities, or logits where they do not sum to 1)."""
+    import torch
+
+    ids = list(agent_ids if agent_ids is not None else getattr(agent, "agent_ids", []))
+
+    def actor_of(name: str) -> Any:
+        actors = agent.actors
+        if isinstance(actors, Mapping):
+            return actors[name]
+        return actors[ids.index(name)]
+
+    def policy(name: str, observations: NDArray[np.float32]) -> FloatArray:
+        net = actor_of(name)
+        with torch.no_grad():
+            out = net(torch.as_tensor(observations, dtype=torch.float32))
+        dist = getattr(out, "probs", None)
+        if dist is not None:
+            return dist.double().cpu().numpy()
+        value = out.double()
+        if bool(((value >= 0) & (value <= 1)).all()) and bool(
+                torch.allclose(value.sum(-1), torch.ones((), dtype=torch.float64), atol=1e-5)):
+            return value.cpu().numpy()
+        return _probs_of_logits(out)
+
+    return policy
+
+
+# ----------------------------------------------------------------------------- tables
+def table_policy(env: object, tables: Sequence[ArrayLike] | None = None, *,
+                 joint_states: ArrayLike | None = None,
+                 joint_table: ArrayLike | None = None) -> Policy:
+    """A policy given as straight-probability tables, over the env's observations.
+
+    Parameters
+    ----------
+    env : the fence_patrol_v0 env it acts in (its observations are decoded)
+    tables : one (d_r, 2) array per robot (own observations)
+    joint_states, joint_table : (n, k, 3) ``(pos, h, c)`` per robot and (n, k)
+        Team observations: each robot's straight-probability in each listed joint state; a
+        joint state asked that is not listed is refused (ParameterError naming
+        ``joint_states``).
+    """
+    from fence_env.scoring import _env_view, decode_observations
+
+    view = _env_view(env)
+    model = view.model
+    width = turn_axis(model.tau)
+    if (tables is None) == (joint_table is None):
+        raise ParameterError("tables", "give exactly one of tables and joint_table")
+    if tables is not None:
+        lengths = model.territory_lengths
+        if len(tables) != model.num_robots:
+            raise ParameterError("tables", f"tables must hold one (d_r, 2) table per robot "
+                                           f"({model.num_robots}), got {len(tables)}")
+        flat_tables = []
+        for r, (table, d_r) in enumerate(zip(tables, lengths, strict=True)):
+            arr = np.asarray(table, dtype=np.float64)
+            if arr.shape != (d_r, 2) or not ((arr >= 0) & (arr <= 1)).all():
+                raise ParameterError("tables", f"tables[{r}] must be probabilities of shape "
+                                               f"({d_r}, 2), got shape {arr.shape}")
+            flat_tables.append(np.repeat(arr.reshape(-1), width))  # by flat state
+
+        def own(agent: str, observations: NDArray[np.float32]) -> FloatArray:
+            r = view.robots.index(agent)
+            flat = decode_observations(env, observations)
+            if flat.ndim == 2:
+                flat = flat[:, r]
+            return _two_columns(flat_tables[r][flat])
+
+        return own
+    states = np.asarray(joint_states, dtype=np.int64)
+    table = np.asarray(joint_table, dtype=np.float64)
+    k = model.num_robots
+    if states.ndim != 3 or states.shape[1:] != (k, 3) or table.shape != (states.shape[0], k):
+        raise ParameterError("joint_table", f"joint_states must have shape (n, {k}, 3) and "
+                                            f"joint_table (n, {k}); got {states.shape} and "
+                                            f"{table.shape}")
+    if not ((table >= 0) & (table <= 1)).all():
+        raise ParameterError("joint_table", "joint_table must hold probabilities in [0, 1]")
+    flat = (states[..., 0] * 2 + states[..., 1]) * width + states[..., 2]
+    index = {tuple(row): i for i, row in enumerate(flat.tolist())}
+
+    def joint(agent: str, observations: NDArray[np.float32]) -> FloatArray:
+        r = view.robots.index(agent)
+        codes = decode_observations(env, observations)
+        if codes.ndim != 2:
+            raise ParameterError("joint_table", "a joint table needs an env with "
+                                                "observe='team'")
+        rows = []
+        for row in codes.tolist():
+            i = index.get(tuple(row))
+            if i is None:
+                raise ParameterError("joint_states", f"joint_states: the joint state "
+                                                     f"{_triples(row, width)} is asked but "
+                                                     f"not listed")
+            rows.append(i)
+        return _two_columns(table[rows, r])
+
+    return joint
+
+
+def _triples(flat: Sequence[int], width: int) -> list[tuple[int, int, int]]:
+    out = []
+    for s in flat:
+        pos_h, c = divmod(int(s), width)
+        pos, h = divmod(pos_h, 2)
+        out.append((pos, h, c))
+    return out
+
+
+# ----------------------------------------------------------------------------- this project
+def marl_policy(actor: Any, observations: Any, env: object) -> Policy:
+    """The actor of an IPPO / MAPPO run (:func:`agents.training.marl.load_actor`) over the
+    env's observations: each is decoded to its states and re-encoded in the actor's layout
+    (:class:`agents.training.marl.TeamObservations`); with own observations the other robots
+    sit at state 0, as the run's read-off does, so the probabilities are the run's own."""
+    from agents.training.marl import straight_probabilities
+    from fence_env.scoring import _env_view, decode_observations
+
+    view = _env_view(env)
+    k = view.model.num_robots
+
+    def policy(agent: str, obs: NDArray[np.float32]) -> FloatArray:
+        r = view.robots.index(agent)
+        flat = decode_observations(env, obs)
+        if flat.ndim == 1:
+            joint = np.zeros((flat.size, k), dtype=np.int64)
+            joint[:, r] = flat
+        else:
+            joint = flat
+        straight = np.clip(straight_probabilities(actor, observations(joint))[:, r], 0.0, 1.0)
+        return _two_columns(straight)
+
+    return policy
+
+
+def run_env(run_dir: str | Path) -> dict[str, Any]:
+    """The ``fence_patrol_v0.parallel_env`` keyword arguments of a run folder's fence (its
+    ``config.json``) and the observations it trained on."""
+    from agents.runs import read_config
+    from agents.training.patrol import Args, _fence
+
+    config = read_config(Path(run_dir), "run_dir")
+    try:
+        args = Args(**config["args"])
+        model = _fence(args)
+    except (KeyError, TypeError, ValueError) as err:
+        raise ParameterError("run_dir", f"{run_dir}: bad settings in config.json "
+                                        f"({str(err).splitlines()[0]})") from None
+    observe = str(config.get("marl", {}).get("observe", "own"))
+    return env_kwargs(model, observe)
+
+
+def env_kwargs(model: FenceModel, observe: str = "own") -> dict[str, Any]:
+    """Keyword arguments of ``fence_patrol_v0.parallel_env`` for a fence model."""
+    kwargs: dict[str, Any] = {"num_segments": model.num_segments,
+                              "num_robots": model.num_robots, "tau": model.tau,
+                              "penetration_time": model.penetration_time,
+                              "topology": model.topology, "coupling": model.coupling,
+                              "observe": observe}
+    if model.sensing is not None:
+        kwargs["sensing"] = dict(model.sensing_profile)
+    else:
+        kwargs["p_detect"] = model.p_detect
+    if not model.is_partition or model.num_segments % model.num_robots:
+        kwargs["territories"] = tuple(tuple(t) for t in model.territories)
+    return kwargs
+
+
+def run_policy(run_dir: str | Path, env: object) -> Policy:
+    """The learned policy of a run folder of any trainer, over ``env``'s observations.
+
+    ``sb3-ppo`` and ``aggregated-ppo`` runs: ``model.safetensors`` (:func:`sb3_policy` of the
+    rebuilt network); ``ippo`` / ``mappo``: ``actor.safetensors`` (:func:`marl_policy`). Only
+    safetensors and JSON are read, each checked (:mod:`agents.runs`); a pickle or zip is
+    refused without being opened.
+    """
+    from agents.runs import MODEL, read_config, refuse_legacy_files
+
+    folder = Path(run_dir)
+    config = read_config(folder, "run_dir")
+    algorithm = str(config.get("algorithm", config.get("args", {}).get("algorithm", "")))
+    if algorithm in ("ippo", "mappo"):
+        from agents.training.marl import load_actor
+
+        actor, observations, _ = load_actor(folder)
+        return marl_policy(actor, observations, env)
+    refuse_legacy_files(folder, MODEL, "run_dir")
+    from agents.learned import LearnedPolicy
+    from agents.training.patrol import Args, _fence
+
+    model = _fence(Args(**config["args"]))
+    if not (folder / MODEL).is_file():
+        raise ParameterError("run_dir", f"run_dir {str(run_dir)!r} has no {MODEL} (training "
+                                        f"not finished? resume it with train.py --resume)")
+    learned = LearnedPolicy.load(folder / MODEL, model.robot_section(0))
+    return sb3_policy(learned)
+
+
+def flat_of_triples(states: ArrayLike, tau: int) -> IntArray:
+    """Flat states ``(pos * 2 + h) * max(tau, 1) + c`` of ``(..., 3)`` triples."""
+    arr = np.asarray(states, dtype=np.int64)
+    return (arr[..., 0] * 2 + arr[..., 1]) * turn_axis(tau) + arr[..., 2]
