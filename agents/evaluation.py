@@ -51,6 +51,7 @@ from agents.baselines import policy_name
 from agents.exact import INTRUDER_OBJECTIVE, INTRUDERS, all_intruder_values, intruder_value
 from analytic.errors import ParameterError
 from analytic.model import FenceModel, FloatArray, SectionModel, forced_turns, state_parts
+from analytic.team_references import TEAM_OPTIMIZE as REFERENCE_SETTINGS
 
 MODES: tuple[str, ...] = ("coordinated", "independent")
 #: normal quantile of a two-sided 95% interval
@@ -829,7 +830,7 @@ def evaluate_open_run(run: RunToEvaluate, *, executor: Executor | None = None,
 
 # ----------------------------------------------------------------------------- teams
 #: the team optimisers' settings of a team evaluation (those of the coupled scenarios' references)
-TEAM_OPTIMIZE: dict[str, int] = {"seed": 0, "restarts": 2, "iterations": 60}
+TEAM_OPTIMIZE: dict[str, int] = REFERENCE_SETTINGS
 
 
 @dataclass(frozen=True)
@@ -935,38 +936,14 @@ def team_references(model: FenceModel, objective: str,
 
     ``independent``: the best per-robot policies found with independent draws;
     ``coordinated``: with the shared draw; ``joint``: the best joint policy found (k = 2, else
-    None). Heuristics (seeded): each is the exact value of a policy found.
+    None). Heuristics (seeded): each is the exact value of a policy found. The one source of
+    these numbers is :func:`analytic.team_references.team_references`.
     """
-    from analytic.team_optimize import (
-        embed_policies,
-        optimize_joint_policy,
-        optimize_team_policy,
-    )
+    from analytic.team_references import team_references as references
 
-    def coupled(coupling: str) -> FenceModel:
-        return FenceModel(model.num_segments, model.num_robots, model.tau,
-                          model.penetration_time, model.p_detect, territories=model.territories,
-                          sensing=model.sensing, coupling=coupling)  # type: ignore[arg-type]
-
-    opts: dict[str, Any] = dict(settings or TEAM_OPTIMIZE)
-    seeds: list[Any] = []
-    if model.num_segments % model.num_robots == 0:
-        # the equal sections' optimum carried into the territories is a candidate (each robot
-        # can keep to its section), as fence-patrol partition does
-        sections = FenceModel(model.num_segments, model.num_robots, model.tau,
-                              model.penetration_time, model.p_detect, sensing=model.sensing,
-                              coupling=model.coupling)
-        best = optimize_team_policy(sections, objective, **opts)
-        try:
-            seeds = [embed_policies(sections, best.policies, model)]
-        except ParameterError:  # a section does not fit inside its robot's territory
-            seeds = []
-    independent = optimize_team_policy(coupled("independent"), objective, seeds=seeds, **opts)
-    coordinated = optimize_team_policy(coupled("coordinated"), objective, seeds=seeds, **opts)
-    joint = optimize_joint_policy(model, objective, per_robot=independent, seeds=seeds,
-                                  **opts).value if model.num_robots == 2 else None
-    return {"independent": float(independent.value), "coordinated": float(coordinated.value),
-            "joint": None if joint is None else float(joint)}
+    refs = references(model, objective, settings)
+    return {"independent": refs.independent, "coordinated": refs.coordinated,
+            "joint": refs.joint}
 
 
 def evaluate_team(model: FenceModel, learned: dict[str, float], *, algorithm: str,
