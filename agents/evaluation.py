@@ -35,6 +35,7 @@ from __future__ import annotations
 
 import math
 import os
+import sys
 import threading
 import time
 from collections.abc import Mapping, Sequence
@@ -249,9 +250,13 @@ class PendingBaselines:
     """
 
     def __init__(self, section: SectionModel, key: dict[str, Any],
-                 policies: Sequence[PatrolPolicy | Future[TablePolicy]]) -> None:
+                 policies: Sequence[PatrolPolicy | Future[TablePolicy]],
+                 cached: bool = False) -> None:
         self.section = section
         self.key = key
+        #: whether the tables came from a file's cache (checked by :func:`cache_problem`),
+        #: not made in this process: only tables made here are remembered for reuse
+        self.cached = cached
         self._slots: list[PatrolPolicy | Future[TablePolicy]] = list(policies)
         self._memo: dict[str, Any] | None = None
 
@@ -276,30 +281,48 @@ class PendingBaselines:
         tables = {pol.name: np.asarray(pol.straight_table()).tolist() for pol in made}
         if self._memo is None:
             self._memo = {"key": self.key, "tables": tables}
-            if not any(memo["key"] == self.key for memo in _BASELINE_MEMO):
+            if self.key and not self.cached \
+                    and not any(memo["key"] == self.key for memo in _BASELINE_MEMO):
                 _BASELINE_MEMO.append(self._memo)
         return {pol.name: pol for pol in made}, {"key": self.key, "tables": tables}
 
 
 def start_baselines(section: SectionModel, seed: int, restarts: int, iterations: int,
                     executor: Executor | None = None,
-                    cached: dict[str, Any] | None = None) -> PendingBaselines:
-    """Start making the baselines, reusing tables cached for the same settings.
+                    cached: Mapping[str, Any] | None = None) -> PendingBaselines:
+    """Start making the baselines, reusing tables cached for the same settings once checked.
 
-    ``cached`` is a ``metrics.json`` cache entry; tables made earlier in this process are
-    reused too. With an ``executor`` the baselines are made in its worker processes (the
-    optimiser's jobs first: they are the long ones); without one, here and now. The tables are
-    the same either way.
+    ``cached`` is a ``metrics.json`` cache entry: a file anyone can edit, so its tables are
+    used only if they pass :func:`cache_problem` (else they are made again, and a note says
+    why on stderr). Tables made earlier in this process are reused too. With an ``executor``
+    the baselines are made in its worker processes (the optimiser's jobs first: they are the
+    long ones); without one, here and now. The tables are the same either way.
     """
     key = baseline_key(section, seed, restarts, iterations)
-    if not (cached and cached.get("key") == key):
-        cached = next((memo for memo in _BASELINE_MEMO if memo["key"] == key), None)
     if cached and cached.get("key") == key:
+        tables = cached.get("tables")
+        if isinstance(tables, Mapping):  # older files spell some names otherwise
+            tables = {policy_name(str(name)): tab for name, tab in tables.items()}
+        problem = cache_problem(section, tables)
+        if problem is None and isinstance(tables, Mapping):
+            return PendingBaselines(section, key, [
+                TablePolicy(name, section, np.asarray(tab, dtype=np.float64))
+                for name, tab in tables.items()], cached=True)
+        print(f"note: the cached baseline tables were not used ({problem}); making them "
+              f"again", file=sys.stderr)
+    return _fresh_baselines(section, key, executor)
+
+
+def _fresh_baselines(section: SectionModel, key: dict[str, Any],
+                     executor: Executor | None) -> PendingBaselines:
+    """The baselines made in this process or its pool (or remembered from here)."""
+    memo = next((memo for memo in _BASELINE_MEMO if memo["key"] == key), None)
+    if memo is not None:
         return PendingBaselines(section, key, [
-            TablePolicy(policy_name(name), section, np.asarray(tab))
-            for name, tab in cached["tables"].items()])
+            TablePolicy(name, section, np.asarray(tab)) for name, tab in memo["tables"].items()])
     from agents.baselines import baseline_specs, make_baseline
 
+    seed, restarts, iterations = key["seed"], key["restarts"], key["iterations"]
     specs = baseline_specs()
     if executor is None:
         return PendingBaselines(section, key, [
@@ -308,6 +331,121 @@ def start_baselines(section: SectionModel, seed: int, restarts: int, iterations:
     futures = {i: executor.submit(make_baseline, section, specs[i], seed, restarts, iterations)
                for i in order}
     return PendingBaselines(section, key, [futures[i] for i in range(len(specs))])
+
+
+#: the most a single entry of a cached optimised table may be improved by (exact detected
+#: share) for the table to count as the optimiser's: its last stage is a coordinate-wise
+#: search, so its tables measured 0 (one case 1e-4 at a budget of 2 restarts x 5 iterations)
+CACHE_TOLERANCE = 1e-4
+#: the learned policy may exceed an optimiser's value by this share of it (0.1%) before the
+#: report is refused (:func:`beaten_optimum`): the optimiser is a heuristic, and a policy that
+#: beats it by more shows that its "optimum" is none
+SHARE_TOLERANCE = 1e-3
+
+
+def _baseline_names() -> list[str]:
+    """The names of :func:`agents.baselines.baseline_specs`' baselines, in report order."""
+    from agents.baselines import OPP_OBJECTIVES, baseline_specs
+
+    names = []
+    for family, objective in baseline_specs():
+        if family == "opp" and objective not in OPP_OBJECTIVES:
+            objective = "strong"
+        names.append(family if not objective else f"{family}_{objective}")
+    return names
+
+
+def _nudges(value: float) -> list[float]:
+    """The values a cached optimised entry is compared with: 0, 1 and small steps around it."""
+    steps = (0.02, 0.002)
+    return sorted({0.0, 1.0, *(min(1.0, value + s) for s in steps),
+                   *(max(0.0, value - s) for s in steps)} - {value})
+
+
+def cache_problem(section: SectionModel, tables: object) -> str | None:
+    """Why cached baseline tables cannot stand for the baselines (None: they pass every check).
+
+    A cache saves the optimiser's time; it must not decide a number. Each table is checked
+    against what it claims to be, with exact values (milliseconds each):
+
+    * the names are the baselines' (:func:`agents.baselines.baseline_specs`), each a (d, 2)
+      table of probabilities;
+    * the sweep, FindP's and OpP's tables are made again here and must be equal: they are
+      deterministic and cheap;
+    * each ``optimized_<objective>`` table must reach, on its objective, FindP's value and the
+      sweep's (the optimiser never returns less), every other baseline's value within
+      :data:`CACHE_TOLERANCE`, and no change of one of its entries (to 0, 1 or a step of 0.02
+      or 0.002) may raise it by more than :data:`CACHE_TOLERANCE` (the optimiser's last stage
+      is such a search).
+
+    A table written by hand or by another version passes only if it is as good as the
+    optimiser's on every one of these counts; :func:`evaluate_open_run` then also checks it
+    against the learned policy.
+    """
+    from agents.baselines import make_baseline
+    from analytic.objectives import model_value
+
+    names = _baseline_names()
+    if not isinstance(tables, Mapping) or list(tables) != names:
+        got = list(tables) if isinstance(tables, Mapping) else type(tables).__name__
+        return f"its tables must be {names}, got {got}"
+    arrays: dict[str, FloatArray] = {}
+    for name in names:
+        try:
+            arrays[name] = np.asarray(tables[name], dtype=np.float64)
+        except (TypeError, ValueError):
+            return f"table {name!r} is not numbers"
+        if arrays[name].shape != (section.d, 2) or not np.all(
+                (arrays[name] >= 0.0) & (arrays[name] <= 1.0)):
+            return f"table {name!r} must be {section.d} rows of 2 probabilities"
+    from agents.baselines import baseline_specs
+
+    for spec, name in zip(baseline_specs(), names, strict=True):
+        if spec[0] != "optimized":
+            made = make_baseline(section, spec).straight_table()
+            if not np.allclose(arrays[name], made, rtol=0.0, atol=1e-12):
+                return f"table {name!r} is not the {spec[0]} policy of this section"
+    free = ~forced_turns(section.d, section.topology)
+    for spec, name in zip(baseline_specs(), names, strict=True):
+        if spec[0] != "optimized":
+            continue
+        objective = spec[1]
+        table = arrays[name]
+        value = model_value(section, table, objective)
+        for other, tab in arrays.items():
+            floor = 1e-12 if other in ("sweep", f"findp_{objective}") else CACHE_TOLERANCE
+            if other != name and model_value(section, tab, objective) > value + floor:
+                return f"table {name!r} is beaten by {other!r} on the {objective} objective"
+        for pos, heading in zip(*np.nonzero(free), strict=True):
+            for nudge in _nudges(float(table[pos, heading])):
+                changed = table.copy()
+                changed[pos, heading] = nudge
+                if model_value(section, changed, objective) > value + CACHE_TOLERANCE:
+                    return (f"table {name!r} is improved by changing its entry "
+                            f"[{pos}, {heading}] to {nudge:g}: not the optimiser's")
+    return None
+
+
+def beaten_optimum(learned: Mapping[str, float], optimum: Mapping[str, Optimum]) -> str | None:
+    """Why the learned policy's share of an optimiser's optimum cannot be reported, or None.
+
+    ``learned``: intruder -> the learned policy's exact value; ``optimum``: intruder -> the
+    report's optimum. For an intruder with an optimiser (:data:`INTRUDER_OBJECTIVE`) a
+    learned value above the optimum by more than :data:`SHARE_TOLERANCE` of it shows that the
+    optimum is none (the optimiser's search fell short, or its table was not the
+    optimiser's); the partial-knowledge intruder's optimum is the best baseline, which a
+    learned policy may beat.
+    """
+    for intr, opt in optimum.items():
+        if intr not in INTRUDER_OBJECTIVE or intr not in learned:
+            continue
+        value = learned[intr]
+        if value > opt.value + SHARE_TOLERANCE * max(opt.value, 0.0) + 1e-12:
+            share = f"{value / opt.value:.2%}" if opt.value > 0 else "any share"
+            return (f"the learned policy's exact value against {intr}, {value:.6f}, beats "
+                    f"{opt.policy}'s {opt.value:.6f} ({share} of it, above the "
+                    f"{1 + SHARE_TOLERANCE:.1%} allowed)")
+    return None
 
 
 def report_executor(workers: int) -> Executor | None:
@@ -819,11 +957,45 @@ def evaluate_open_run(run: RunToEvaluate, *, executor: Executor | None = None,
                                     settings.optimize_iterations, executor, cached)
     learned = LearnedPolicy.load(run.run_dir / MODEL, section)
     advance(progress)
+    if baselines.cached:  # a cached optimum that the learned policy beats is none: make it
+        made = {pol.name: pol for pol in (baselines.get(i) for i in range(len(baselines)))}
+        learned_values = all_intruder_values(section, learned.straight_table())
+        cached_optimum = {}
+        for intr in INTRUDER_OBJECTIVE:
+            ref = reference_policy_name(intr)
+            table = made[ref].straight_table()
+            assert table is not None  # a cached baseline is a table
+            cached_optimum[intr] = Optimum(ref, intruder_value(section, table, intr))
+        problem = beaten_optimum(learned_values, cached_optimum)
+        if problem is not None:
+            print(f"note: the cached baseline tables were not used ({problem}); making them "
+                  f"again", file=sys.stderr)
+            baselines = _fresh_baselines(section, key, executor)
     evaluation = evaluate_policies(run.model, {"learned": learned}, run.config["args"]["intruder"],
                                    mc_fences=settings.mc_fences, mc_steps=settings.mc_steps,
                                    seed=settings.seed, progress=progress or False,
                                    executor=executor, baselines=baselines)
+    check_optimum(evaluation)
     return RunEvaluation(run, evaluation)
+
+
+def check_optimum(evaluation: Evaluation) -> None:
+    """Refuse an evaluation whose learned policy beats an optimiser's optimum.
+
+    :func:`beaten_optimum` says when it does.
+
+    Raises
+    ------
+    ParameterError
+        ``optimize_restarts``: a share above 100% (plus :data:`SHARE_TOLERANCE`) of an
+        optimum is not reported; more restarts or iterations may find the better policy.
+    """
+    problem = beaten_optimum(evaluation.policies["learned"].exact, evaluation.optimum)
+    if problem is not None:
+        raise ParameterError("optimize_restarts", (
+            f"{problem}: that optimum is none, so no share of it is reported and nothing "
+            f"was written; evaluate again with more --optimize-restarts or "
+            f"--optimize-iterations"))
 
 
 

@@ -1,0 +1,233 @@
+"""Issue 37's defects that publish false results or crash on valid input (items 1, 2, 9, 19).
+
+* 1: a run's cached baseline tables (``metrics.json``'s ``evaluation.baseline_cache``) never
+  decide a published number: each cached table is checked before use, a cache that fails is
+  made again, and a share above 100% of an optimum that the report itself beats is refused;
+* 2: a sweep re-scores every trial from its stored table and checks every field it reads;
+* 9: ``fence-patrol scenarios`` runs the coupled scenarios, and its help and its error agree;
+* 19: Ctrl-C of ``fence-patrol sweep`` stops it within about a second, leaving no process.
+"""
+
+from __future__ import annotations
+
+import functools
+import json
+import shutil
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+import pytest
+
+import train
+from agents import baselines as baseline_module
+from agents import evaluation as compute
+from agents.base import TablePolicy
+from agents.training import patrol
+from analytic.model import FenceModel, SectionModel
+from fence_patrol import cli
+
+# ----------------------------------------------------------------------------- 1: the cache
+#: a tiny run: 8 segments, 2 robots (sections of 4), the optimiser and Monte Carlo kept small
+TINY_RUN = ["--num-segments", "8", "--num-robots", "2", "--penetration-time", "5",
+            "--p-detect", "0.8", "--num-fences", "2", "--n-steps", "16", "--batch-size", "32",
+            "--n-epochs", "1", "--max-cycles", "40", "--checkpoint-every", "64",
+            "--no-progress-bar", "--no-evaluate", "--seed", "3", "--algorithm", "sb3-ppo",
+            "--mc-fences", "4", "--mc-steps", "4", "--optimize-restarts", "2",
+            "--optimize-iterations", "5", "--total-timesteps", "128"]
+SECTION = FenceModel(8, 2, 1, 5, 0.8).section
+#: the run's optimiser settings (TINY_RUN) and the report's optimiser seed
+OPTIMIZE = (0, 2, 5)
+
+
+@pytest.fixture(autouse=True)
+def _own_baseline_memo(monkeypatch: pytest.MonkeyPatch) -> None:
+    """Every test starts with no baseline tables remembered from an earlier one."""
+    monkeypatch.setattr(compute, "_BASELINE_MEMO", [])
+
+
+@pytest.fixture(scope="module")
+def evaluated_run(tmp_path_factory: pytest.TempPathFactory) -> Path:
+    """A tiny run folder, trained and evaluated once (its cache made by this code)."""
+    runs = tmp_path_factory.mktemp("runs")
+    assert train.main([*TINY_RUN, "--runs-dir", str(runs), "--run-name", "ok"]) == 0
+    folder = runs / "ok"
+    assert cli.main(["evaluate", str(folder), "--quiet", "--workers", "1"]) == 0
+    return folder
+
+
+def _copy(folder: Path, tmp_path: Path) -> Path:
+    target = tmp_path / "copy"
+    shutil.copytree(folder, target, symlinks=True)
+    return target
+
+
+def _metrics(folder: Path) -> dict[str, Any]:
+    data: dict[str, Any] = json.loads((folder / "metrics.json").read_text())
+    return data
+
+
+def _forge(folder: Path, tables: dict[str, Any]) -> None:
+    """Replace cached tables in ``folder``'s metrics.json, as a hand edit would."""
+    metrics = _metrics(folder)
+    metrics["evaluation"]["baseline_cache"]["tables"].update(tables)
+    (folder / "metrics.json").write_text(json.dumps(metrics))
+
+
+@functools.cache
+def _honest_cache() -> str:
+    """The cache entry this code makes for SECTION (as JSON text: a fresh copy each time)."""
+    memo = list(compute._BASELINE_MEMO)
+    _made, cache = compute.start_baselines(SECTION, *OPTIMIZE).result()
+    compute._BASELINE_MEMO[:] = memo  # the next call reads the entry
+    return json.dumps(cache)
+
+
+def _cache(tables: dict[str, Any] | None = None) -> dict[str, Any]:
+    """A cache entry for SECTION made by this code, with ``tables`` replaced."""
+    cache: dict[str, Any] = json.loads(_honest_cache())
+    cache["tables"].update(tables or {})
+    return cache
+
+
+def _tables(pending: compute.PendingBaselines) -> dict[str, list[list[float]]]:
+    return pending.result()[1]["tables"]
+
+
+def _no_optimiser(monkeypatch: pytest.MonkeyPatch) -> None:
+    def refuse(*args: object, **kwargs: object) -> None:
+        raise AssertionError("the optimiser ran")
+
+    monkeypatch.setattr(baseline_module, "optimized_policy", refuse)
+
+
+def test_a_genuine_cache_is_used_without_running_the_optimiser(
+        monkeypatch: pytest.MonkeyPatch) -> None:
+    cache = _cache()
+    _no_optimiser(monkeypatch)
+    pending = compute.start_baselines(SECTION, *OPTIMIZE, cached=cache)
+    assert pending.cached
+    assert _tables(pending) == cache["tables"]
+
+
+@pytest.mark.parametrize("name,table", [
+    ("optimized_weak", 0.5),             # a weak policy in the optimum's place (issue 37)
+    ("optimized_strong_avg", 1.0),       # the sweep: no better than a baseline
+    ("optimized_blind", "perturbed"),    # near the optimum, but one entry can be improved
+    ("findp_weak", 0.3),                 # a deterministic baseline edited
+    ("sweep", 0.9),
+    ("opp_strong", 0.5),
+])
+def test_an_edited_cached_table_is_made_again(name: str, table: float | str) -> None:
+    honest = _cache()
+    if table == "perturbed":
+        forged = np.asarray(honest["tables"][name])
+        forged[1, 0] = max(0.0, forged[1, 0] - 0.3)
+        value: Any = forged.tolist()
+    else:
+        value = np.full((SECTION.d, 2), table).tolist()
+    pending = compute.start_baselines(SECTION, *OPTIMIZE, cached=_cache({name: value}))
+    assert not pending.cached
+    assert _tables(pending) == honest["tables"]
+
+
+def test_a_cache_with_other_names_is_made_again() -> None:
+    honest = _cache()
+    tables = dict(honest["tables"])
+    tables.pop("optimized_strong")
+    cache = {"key": honest["key"], "tables": tables}
+    pending = compute.start_baselines(SECTION, *OPTIMIZE, cached=cache)
+    assert not pending.cached and _tables(pending) == honest["tables"]
+
+
+def test_the_memo_keeps_only_tables_made_here(monkeypatch: pytest.MonkeyPatch) -> None:
+    # tables read from a file are never remembered as if this process had made them
+    cache = _cache()
+    compute.start_baselines(SECTION, *OPTIMIZE, cached=cache).result()
+    assert compute._BASELINE_MEMO == []
+
+
+def _shares(folder: Path) -> dict[str, float]:
+    shares: dict[str, float] = _metrics(folder)["evaluation"]["learned_share_of_optimum"]
+    return shares
+
+
+@pytest.mark.slow  # a run folder trained and evaluated: tens of seconds
+def test_evaluate_overwrite_never_reports_a_forged_optimum(
+        evaluated_run: Path, tmp_path: Path, capsys: pytest.CaptureFixture[str]) -> None:
+    # issue 37: metrics.json's optimised tables replaced by a weak policy gave "274.4% of the
+    # optimum" with exit 0; the cache is checked, made again, and the numbers are the honest
+    # ones (the same settings and seeds as the first evaluation)
+    folder = _copy(evaluated_run, tmp_path)
+    weak = np.full((SECTION.d, 2), 0.5).tolist()
+    _forge(folder, {f"optimized_{obj}": weak for obj in ("weak", "strong_avg", "strong",
+                                                         "blind")})
+    assert cli.main(["evaluate", str(folder), "--quiet", "--overwrite", "--workers", "1"]) == 0
+    capsys.readouterr()
+    assert _shares(folder) == pytest.approx(_shares(evaluated_run), abs=1e-12)
+    assert _metrics(folder)["evaluation"]["baseline_cache"] == \
+        _metrics(evaluated_run)["evaluation"]["baseline_cache"]
+
+
+@pytest.mark.slow  # a run folder trained and evaluated: tens of seconds
+def test_resume_never_reuses_a_forged_cache(evaluated_run: Path, tmp_path: Path) -> None:
+    # train.py --resume starts the report's baselines from the run's cache
+    folder = _copy(evaluated_run, tmp_path)
+    _forge(folder, {"optimized_weak": np.full((SECTION.d, 2), 0.5).tolist()})
+    plan = patrol.prepare(patrol.parse_args(["--resume", str(folder), "--total-timesteps",
+                                           "256", "--overwrite", "--report-workers", "2"]))
+    pool, pending = patrol._start_report(plan.args, SECTION, plan.metrics)
+    assert pool is not None and pending is not None
+    try:
+        assert not pending.cached
+        made = pending.result()[1]["tables"]
+    finally:
+        compute.stop_executor(pool)
+    assert made == _metrics(evaluated_run)["evaluation"]["baseline_cache"]["tables"]
+
+
+@pytest.mark.slow  # a run folder trained and evaluated: tens of seconds
+def test_a_share_above_an_optimum_the_report_beats_is_refused(
+        evaluated_run: Path, tmp_path: Path, monkeypatch: pytest.MonkeyPatch,
+        capsys: pytest.CaptureFixture[str]) -> None:
+    # an optimiser that returns a poor table (here: always turn) is beaten by the learned
+    # policy; its "optimum" is no optimum, so no share of it is published and nothing written
+    folder = _copy(evaluated_run, tmp_path)
+    metrics = _metrics(folder)
+    metrics.pop("evaluation")
+    (folder / "metrics.json").write_text(json.dumps(metrics))
+    for name in ("report.md", "report.html"):
+        (folder / name).unlink()
+    before = {p.name: p.read_bytes() for p in folder.iterdir() if p.is_file()}
+
+    def poor(section: SectionModel, objective: str, *args: object,
+             **kwargs: object) -> TablePolicy:
+        return TablePolicy(f"optimized_{objective}", section, 0.0)
+
+    monkeypatch.setattr(baseline_module, "optimized_policy", poor)
+    code = cli.main(["evaluate", str(folder), "--quiet", "--workers", "1"])
+    err = capsys.readouterr().err
+    assert code == 2, err
+    assert err.count("\n") == 1 and "--optimize-restarts" in err and "beats" in err, err
+    after = {p.name: p.read_bytes() for p in folder.iterdir()
+             if p.is_file() and p.name != ".writer.lock"}
+    assert after == {k: v for k, v in before.items() if k != ".writer.lock"}
+
+
+def test_a_beaten_optimum_is_found_within_the_tolerance() -> None:
+    # the optimiser is a heuristic: the learned policy may meet it, and pass it by less than
+    # the tolerance (a rounding matter), but not by more; an optimum of 0 is beaten by any
+    # value above it
+    def optimum(value: float) -> dict[str, compute.Optimum]:
+        return {"random": compute.Optimum("optimized_weak", value)}
+
+    slack = 1 + compute.SHARE_TOLERANCE
+    assert compute.beaten_optimum({"random": 0.5 * (1 + compute.SHARE_TOLERANCE / 2)},
+                                  optimum(0.5)) is None
+    assert compute.beaten_optimum({"random": 0.5}, optimum(0.5)) is None
+    found = compute.beaten_optimum({"random": 0.5 * slack * 1.01}, optimum(0.5))
+    assert found is not None and "optimized_weak" in found and "beats" in found
+    assert compute.beaten_optimum({"random": 1e-3}, optimum(0.0)) is not None
+    # partial_knowledge has no optimiser: its optimum is the best baseline, which may be beaten
+    assert compute.beaten_optimum({"partial_knowledge": 0.9},
+                                  {"partial_knowledge": compute.Optimum("sweep", 0.5)}) is None
