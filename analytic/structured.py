@@ -19,9 +19,10 @@ per-robot policies are independent Markov chains started together. So:
     the least local value over the supports, phase by phase;
 ``strong_avg``
     ``E[M]`` for ``M(S) = min_j g_j(S)`` (``g_j`` the ppd of an unoccupied segment, 1 for an
-    occupied one): ``E[M] = v_lo + sum_i (v_i - v_{i-1}) P(M >= v_i)`` over the sorted values
-    the local minima take between the least one ``v_lo`` and the largest attainable ``M``
-    ``v_hi`` (a max-min pass); each ``P(M >= v)`` is the product of the masked matrices;
+    occupied one): ``E[M] = v_0 + sum_{i >= 1} (v_i - v_{i-1}) P(M >= v_i)`` over the sorted
+    values ``v_0 < v_1 < ...`` that M attains (an entry of a step's local minima is one exactly
+    when no other step forces a smaller value: a forward and a backward max-min pass); each
+    ``P(M >= v)`` is the product of the steps' matrices masked to the entries ``>= v``;
 ``weak``
     ``E[X / (N - D)]`` with ``X`` the sum of the unoccupied segments' ppd and ``D`` the number
     of occupied segments, both sums of local terms: the transfer carries the distribution of
@@ -427,31 +428,56 @@ def _drops(structure: TeamStructure, r: int) -> bool:
     return len(structure.steps[r]) > structure.width
 
 
-def _bottleneck(structure: TeamStructure, phase: _Phase) -> float:
-    """``max_S min_r minimum_r``: the largest M any supported joint state attains."""
-    best = np.full((), np.inf)
-    for r in range(len(phase.laws)):
-        comb = np.minimum(best[..., None], phase.minimum[r])
-        best = comb.max(axis=0) if _drops(structure, r) else comb
-    return float(best.max())
+def _attained(structure: TeamStructure, phase: _Phase) -> FloatArray:
+    """The values ``M = min_r minimum_r`` takes on supported joint states, sorted.
+
+    An entry of step r is the value of M of some joint state exactly when it is no larger
+    than the best (max-min) the steps before it allow at its robots' states and the best the
+    steps after it allow: two bottleneck passes, one forward and one backward.
+    """
+    k = len(phase.laws)
+    forward = [np.full((), np.inf)]  # [r]: before step r, over the window of robots before r
+    for r in range(k):
+        comb = np.minimum(forward[-1][..., None], phase.minimum[r])
+        forward.append(comb.max(axis=0) if _drops(structure, r) else comb)
+    backward = [np.full(forward[-1].shape, np.inf)]  # [0]: after the last step
+    for r in range(k - 1, 0, -1):  # before step r, over the window after step r - 1
+        after = backward[-1][None] if _drops(structure, r) else backward[-1]
+        backward.append(np.minimum(phase.minimum[r], after).max(axis=-1))
+    backward.reverse()  # [r]: after step r, over the window after step r
+    values = []
+    for r in range(k):
+        after = backward[r][None] if _drops(structure, r) else backward[r]
+        cap = np.minimum(forward[r][..., None], after)
+        values.append(phase.minimum[r][phase.minimum[r] <= cap])
+    return np.unique(np.concatenate(values))
 
 
 def _at_least(structure: TeamStructure, phase: _Phase, levels: FloatArray) -> FloatArray:
     """``P(M >= v)`` for every v of ``levels`` (one transfer pass, levels as a batch axis)."""
-    x = np.ones(levels.size)
+    count = levels.size
+    x = np.ones(count)
     for r in range(len(phase.laws)):
-        mask = phase.minimum[r][None] >= levels.reshape((-1,) + (1,) * phase.minimum[r].ndim)
-        comb = x[..., None] * (mask * phase.laws[r])
-        x = comb.sum(axis=1) if _drops(structure, r) else comb
-    out: FloatArray = x.reshape(levels.size, -1).sum(axis=1)
+        local = phase.minimum[r]
+        mask = (local[None] >= levels.reshape((-1,) + (1,) * local.ndim)).astype(np.float64)
+        if _drops(structure, r):
+            # sum over the first robot of the window: one contraction per level
+            first, last = local.shape[0], local.shape[-1]
+            rest = local.size // (first * last)
+            x = np.einsum("tfr,tfru->tru", x.reshape(count, first, rest),
+                          mask.reshape(count, first, rest, last))
+            x = x.reshape((count, *local.shape[1:]))
+        else:
+            x = x[..., None] * mask
+        x = x * phase.laws[r]
+    out: FloatArray = x.reshape(count, -1).sum(axis=1)
     return out
 
 
 def _strong_avg(structure: TeamStructure, phase: _Phase) -> float:
-    low = min(float(m.min()) for m in phase.minimum)
-    high = _bottleneck(structure, phase)
-    values = np.unique(np.concatenate([m.ravel() for m in phase.minimum]))
-    values = values[(values > low) & (values <= high)]
+    values = _attained(structure, phase)
+    low = float(values[0])  # M >= low on every joint state
+    values = values[1:]
     if values.size == 0:
         return low
     widest = max(m.size for m in phase.minimum)

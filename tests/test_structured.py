@@ -363,6 +363,7 @@ def test_large_team_matches_monte_carlo() -> None:
     # every visited state after the burn-in is recurrent: none is below the strong value,
     # and the least visited one is close to it
     assert strong.min() >= exact["strong"] - 1e-12
+    assert strong.min() <= exact["strong"] + 0.01
     assert exact["strong"] > 0.0
     # the one-robot tables the sampler used are the analytic ones
     np.testing.assert_array_equal(robots[3].table, robot_ppd_table(model, 3, policies[3]))
