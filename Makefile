@@ -16,7 +16,8 @@ PY := $(VENV)/bin/python
 STAMP := $(VENV)/.installed
 TORCH_INDEX_ARG := $(if $(TORCH_INDEX),--index-url $(TORCH_INDEX))
 
-.PHONY: test run lint bench docs figures clean sweep test-benchmarl test-rllib test-agilerl
+.PHONY: test run lint bench docs figures clean sweep test-benchmarl test-rllib test-agilerl \
+	benchmark-marl
 
 $(STAMP): pyproject.toml Makefile
 	test -x $(PY) || $(PYTHON) -m venv $(VENV)
@@ -81,6 +82,13 @@ $(BENCHMARL_STAMP): pyproject.toml Makefile constraints/benchmarl.txt
 
 test-benchmarl: $(BENCHMARL_STAMP)
 	$(BENCHMARL_PY) -m pytest -q -p no:cacheprovider tests/benchmarl_task.py
+
+# BenchMARL's MAPPO, IPPO, IQL, VDN and QMIX on the coupled suite, every final policy scored
+# exactly (docs/benchmark.md); re-run to continue. MARL_ARGS: more options (--frames, --seeds).
+MARL_OUT ?= benchmarks/results/marl
+MARL_ARGS ?=
+benchmark-marl: $(BENCHMARL_STAMP)
+	$(BENCHMARL_PY) benchmarks/benchmark_marl.py --out $(MARL_OUT) $(MARL_ARGS)
 
 # AgileRL 2.58 needs pettingzoo < 1.27 (the main venv has 1.27) and tensordict 0.13: its own
 # venv, torch first. It imports peft (an LLM extra of its) at import time: named here.

@@ -1,4 +1,5 @@
-"""BenchMARL 1.5.2 on the fence-patrol env: a custom task class and MAPPO for two iterations.
+"""BenchMARL 1.5.2 on the fence-patrol env: the package's task classes and MAPPO for two
+iterations.
 
 Run by ``make test-benchmarl`` in its own virtual environment (BenchMARL needs torchrl < 0.12;
 the main venv has 0.15), so this file's name does not start with ``test_``: the main suite
@@ -7,104 +8,35 @@ does not collect it. See docs/marl/benchmarl.md.
 
 from __future__ import annotations
 
-import copy
 import json
-from collections.abc import Callable
 from pathlib import Path
-from typing import Any
 
 import pytest
 
 benchmarl = pytest.importorskip("benchmarl")
 
 from benchmarl.algorithms import MappoConfig  # noqa: E402
-from benchmarl.environments.common import Task, TaskClass  # noqa: E402
 from benchmarl.experiment import Experiment, ExperimentConfig  # noqa: E402
 from benchmarl.models.mlp import MlpConfig  # noqa: E402
-from torchrl.data import Composite  # noqa: E402
-from torchrl.envs import EnvBase, PettingZooWrapper  # noqa: E402
 
-from fence_env import fence_patrol_v0  # noqa: E402
-
-
-class FencePatrolTaskClass(TaskClass):
-    """The fence-patrol PettingZoo env as a BenchMARL task: one group ``"robot"``.
-
-    ``config`` holds the keyword arguments of :func:`fence_env.fence_patrol_v0.parallel_env`.
-    """
-
-    def get_env_fun(self, num_envs: int, continuous_actions: bool, seed: int | None,
-                    device: Any) -> Callable[[], EnvBase]:
-        config = copy.deepcopy(self.config)
-        return lambda: PettingZooWrapper(fence_patrol_v0.parallel_env(**config),
-                                         categorical_actions=True, device=device, seed=seed,
-                                         return_state=True)
-
-    def supports_continuous_actions(self) -> bool:
-        return False
-
-    def supports_discrete_actions(self) -> bool:
-        return True
-
-    def has_render(self, env: EnvBase) -> bool:
-        return False
-
-    def max_steps(self, env: EnvBase) -> int:
-        return int(self.config.get("max_cycles", 500))
-
-    def group_map(self, env: EnvBase) -> dict[str, list[str]]:
-        return dict(env.group_map)
-
-    def _only(self, env: EnvBase, keep: str) -> Composite | None:
-        spec = env.observation_spec.clone()
-        for group in self.group_map(env):
-            for key in list(spec[group].keys()):
-                if key != keep:
-                    del spec[group][key]
-            if spec[group].is_empty():
-                del spec[group]
-        if "state" in spec.keys():
-            del spec["state"]
-        return None if spec.is_empty() else spec
-
-    def observation_spec(self, env: EnvBase) -> Composite:
-        spec = self._only(env, "observation")
-        assert spec is not None
-        return spec
-
-    def info_spec(self, env: EnvBase) -> Composite | None:
-        return self._only(env, "info")
-
-    def action_mask_spec(self, env: EnvBase) -> Composite | None:
-        return self._only(env, "action_mask")
-
-    def state_spec(self, env: EnvBase) -> Composite | None:
-        if "state" in env.observation_spec.keys():
-            return Composite({"state": env.observation_spec["state"].clone()})
-        return None
-
-    def action_spec(self, env: EnvBase) -> Composite:
-        return env.full_action_spec
-
-    @staticmethod
-    def env_name() -> str:
-        return "fence_patrol"
+from fence_patrol.experiments.benchmarl_tasks import FencePatrolTask  # noqa: E402
+from fence_patrol.experiments.marl_tasks import task_names  # noqa: E402
 
 
-class FencePatrolTask(Task):
-    """The task enum BenchMARL expects (one member per task)."""
-
-    FENCE_PATROL = None
-
-    @staticmethod
-    def associated_class() -> type[TaskClass]:
-        return FencePatrolTaskClass
+def test_every_scenario_is_a_task_with_its_fence() -> None:
+    assert [m.name.lower() for m in FencePatrolTask] == list(task_names())
+    task = FencePatrolTask.C_UNEQUAL.get_task()
+    assert task.config["territories"] == [[0, 4], [3, 11]]
+    assert task.config["coupling"] == "independent"
+    env = task.get_env_fun(1, False, 0, "cpu")()
+    assert task.group_map(env) == {"robot": ["robot_0", "robot_1"]}
+    assert task.max_steps(env) == task.config["max_cycles"]
+    changed = FencePatrolTask.DEFAULT.get_task(config={"max_cycles": 7})
+    assert changed.config["max_cycles"] == 7 and changed.config["num_segments"] == 24
 
 
 def test_mappo_runs_two_iterations(tmp_path: Path) -> None:
-    task = FencePatrolTask.FENCE_PATROL.get_task(
-        config={"num_segments": 12, "num_robots": 3, "penetration_time": 6,
-                "attack_rate": 0.3, "max_cycles": 50})
+    task = FencePatrolTask.D4.get_task(config={"attack_rate": 0.3, "max_cycles": 50})
     config = ExperimentConfig.get_from_yaml()
     config.max_n_iters = 2
     config.max_n_frames = None
