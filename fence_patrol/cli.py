@@ -42,6 +42,7 @@ from fence_patrol.commands import (
     ppd,
     report,
     scenarios,
+    score,
     sweep,
     train,
     validate,
@@ -76,6 +77,7 @@ COMMANDS: dict[str, Subcommand] = {
     "ppd": ppd, "findp": findp, "optimize": optimize, "report": report,
     "validate": validate, "evaluate": evaluate, "train": train, "scenarios": scenarios,
     "sweep": sweep, "adversary": adversary, "game": game, "partition": partition,
+    "score": score,
 }
 
 #: Python parameter name (``ParameterError.parameter``) -> the flag it comes from
@@ -117,6 +119,8 @@ FLAG_OF_PARAMETER: dict[str, str] = {
     "sensing": "--sensing",
     "coupling": "--coupling",
     "out": "--out",
+    "source": "source",
+    "draws": "--draws",
 }
 
 

@@ -61,6 +61,8 @@ SCHEMA_VERSIONS: dict[str, int] = {
     "sweep": 1,
     # partition.json of fence-patrol partition (fence_patrol.reports.partition)
     "partition": 1,
+    # score.json of fence_env.score_policy's report and fence-patrol score --json
+    "score": 1,
 }
 
 
