@@ -23,6 +23,13 @@ Two views (``intruder_view``):
     caught it would learn where a robot is, and its observation would no longer be blind. Its
     observation is then a function of its own past actions only.
 
+On a shared fence (territories, ``overlap``, ``sensing``: docs/model.md's extension) the
+same rules hold with the engine's structure instead of one robot per section: an attack on
+segment g is masked (``"full"``) while any robot stands on g; at each step of its window every
+robot whose sensing reaches g (its sensing probability for g in its state is positive) is one
+independent detection trial with that probability; it counts in the infos and ``"section"``
+rewards of every robot whose territory holds g.
+
 Rounds of play also need a fair start: the robots start from the patrol's long-run state
 frequencies by default (``patrol_start="stationary"``), each robot drawn independently, so that
 an attacker that cannot see the robots faces the long-run frequencies at every attack. With
@@ -168,7 +175,7 @@ class AttackCore:
     def masks(self) -> NDArray[np.bool_]:
         """Allowed actions, bool (B, N + 1): waiting always; attacks as the module says."""
         eng = self.engine
-        b, n, d = eng.num_envs, self.num_segments, eng.d
+        b, n = eng.num_envs, self.num_segments
         mask = np.zeros((b, n + 1), dtype=bool)
         mask[:, WAIT] = True
         free = ~self.active
@@ -176,8 +183,9 @@ class AttackCore:
             free &= eng.time + (eng.t - 1) <= self.max_cycles
         if self.view == "full":
             occupied = np.zeros((b, n), dtype=bool)
-            owner = np.arange(eng.num_robots) * d
-            occupied[np.arange(b)[:, None], owner[None, :] + eng.pos] = True
+            # each robot's global segment: its territory's first segment plus its position
+            # (on the paper's layout the first segments are 0, d, 2d, ...)
+            occupied[np.arange(b)[:, None], eng.first[None, :] + eng.pos] = True
             mask[:, 1:] = free[:, None] & ~occupied
         else:
             mask[:, 1:] = free[:, None]
@@ -250,12 +258,15 @@ class AttackCore:
     def _check(self, rows: NDArray[np.bool_], rng: np.random.Generator,
                started: NDArray[np.bool_]) -> AttackOutcome:
         eng = self.engine
-        d, now = eng.d, eng.time
-        robot, local = np.divmod(self.segment, d)
-        present = rows & ~self.caught & (eng.pos[np.arange(eng.num_envs), robot] == local)
-        detected = present.copy()
-        if eng.p_d < 1.0 and present.any():
-            detected[present] = rng.random(int(present.sum())) < eng.p_d
+        now = eng.time
+        if eng.team:
+            detected = self._sensed(rows & ~self.caught, rng)
+        else:
+            robot, local = np.divmod(self.segment, eng.d)
+            present = rows & ~self.caught & (eng.pos[np.arange(eng.num_envs), robot] == local)
+            detected = present.copy()
+            if eng.p_d < 1.0 and present.any():
+                detected[present] = rng.random(int(present.sum())) < eng.p_d
         last = self.start + (eng.t - 1)
         penetrated = rows & ~self.caught & ~detected & (now >= last)
         if self.view == "full":
@@ -266,6 +277,21 @@ class AttackCore:
         self.active &= ~finished
         self.end[finished] = now[finished]
         return AttackOutcome(started, detected, penetrated, self.segment.copy())
+
+    def _sensed(self, rows: NDArray[np.bool_], rng: np.random.Generator) -> NDArray[np.bool_]:
+        """Detections of the attacks of ``rows`` on the engine's team paths: every robot whose
+        sensing probability for the attacked segment is positive in its state now is one
+        independent trial (drawn in (fence, robot) order), as the engine's own intruders are.
+        """
+        eng = self.engine
+        probability = eng._sense[eng._robot_ids[None, :], eng.state,
+                                 self.segment[:, None]]  # (B, k)
+        trial = rows[:, None] & (probability > 0.0)
+        hit = np.zeros(trial.shape, dtype=bool)
+        n_trials = int(np.count_nonzero(trial))
+        if n_trials:
+            hit[trial] = rng.random(n_trials) < probability[trial]
+        return np.asarray(hit.any(axis=1), dtype=bool)
 
 
 def combine(first: AttackOutcome, second: AttackOutcome) -> AttackOutcome:
@@ -280,8 +306,19 @@ def stationary_starts(engine: FenceEngine, rng: np.random.Generator, count: int)
     Returns
     -------
     ndarray, int64, shape (count, k, 3)
-        Independent draws, one per robot; frequencies of the patrol from (0, +1, free).
+        Independent draws, one per robot; frequencies of the patrol from (0, +1, free). On the
+        engine's team paths (territories, sensing, a table per robot) each robot's own
+        frequencies on its territory with its own table.
     """
+    if engine.team:
+        model = engine.model
+        out = np.zeros((count, engine.num_robots, 3), dtype=np.int64)
+        for r, (policy, d_r) in enumerate(zip(engine.defender_policies, engine.lengths,
+                                              strict=True)):
+            freq = long_run_frequencies(d_r, model.tau, policy, model.topology)
+            flat = rng.choice(freq.size, size=count, p=freq.reshape(-1))
+            out[:, r] = np.stack(state_parts(flat, model.tau), axis=-1)
+        return out
     sec = engine.model.section
     freq = long_run_frequencies(sec.d, sec.tau, engine.defender_policy, sec.topology)
     flat = rng.choice(freq.size, size=(count, engine.num_robots), p=freq.reshape(-1))
@@ -342,8 +379,9 @@ class AdversarialFenceEnv(FencePatrolEnv):
     ``"dict"`` (default)
         the intruder observes ``Dict(observation=Box(L), action_mask=Box(N + 1, int8))``
         (PettingZoo's mask convention; RLlib, TorchRL with a group per role or per agent);
-        a robot observes ``Box(d + 2 + max(tau, 1))``, acts in ``Discrete(2)`` and finds its
-        mask in its info.
+        a robot observes what it observes in the scripted-intruder env (``Box(d + 2 +
+        max(tau, 1))``, with ``observe="team"`` its own block then every robot's: ``(k + 1)``
+        times that), acts in ``Discrete(2)`` and finds its mask in its info.
     ``"box"``
         the intruder observes ``Box(L)`` and finds its mask in its info, as the robots do
         (SuperSuit's ``pad_observations_v0`` and ``pad_action_space_v0``, which take only Box
@@ -354,14 +392,14 @@ class AdversarialFenceEnv(FencePatrolEnv):
         (Tianshou's ``PettingZooEnv`` and TorchRL's ``ALL_IN_ONE_GROUP``, which need identical
         spaces).
 
-    ``"padded"``: ``M = max(L, d + 2 + max(tau, 1))``; every agent's ``observation`` is its own
-    vector, zero-padded to M, then a role flag (1.0 for the intruder, 0.0 for a robot). A
-    robot's actions are 0 (straight) and 1 (turn); its mask is its 2-entry mask followed by
-    N - 1 zeros, and an action 2..N is a no-op (straight, as SuperSuit's ``pad_action_space``
-    treats padded actions) with ``refused = 1`` in its info. Every agent's info has the same
-    keys: ``detected``, ``penetrated``, ``TimeLimit.truncated``, ``started``, ``under_way``,
-    ``refused`` (a robot's ``started`` and ``under_way`` are always 0: the robots are not told
-    about attacks).
+    ``"padded"``: ``M = max(L, R)`` with R a robot's observation length above; every agent's
+    ``observation`` is its own vector, zero-padded to M, then a role flag (1.0 for the intruder,
+    0.0 for a robot). A robot's actions are 0 (straight) and 1 (turn); its mask is its 2-entry
+    mask followed by N - 1 zeros, and an action 2..N is a no-op (straight, as SuperSuit's
+    ``pad_action_space`` treats padded actions) with ``refused = 1`` in its info. Every agent's
+    info has the same keys: ``detected``, ``penetrated``, ``TimeLimit.truncated``, ``started``,
+    ``under_way``, ``refused`` (a robot's ``started`` and ``under_way`` are always 0: the robots
+    are not told about attacks).
 
     ## Rewards (zero-sum)
 
@@ -370,26 +408,31 @@ class AdversarialFenceEnv(FencePatrolEnv):
     | penetration completed | +1 | -1 each | -1 to the section's robot |
     | intruder detected | -1 | +1 each | +1 to the section's robot |
 
-    In ``"section"`` mode the intruder's reward is minus the sum of the robots'; in ``"team"``
-    mode it is minus the team's (shared) reward.
+    In ``"team"`` mode the intruder's reward is minus the team's (shared) reward. In
+    ``"section"`` mode "the section's robot" is every robot whose territory holds the segment
+    (as in the scripted-intruder env): on the paper's layout the intruder's reward is minus the
+    sum of the robots'; where territories overlap each of their robots gets the full -1 / +1,
+    and an attack on a segment of no territory concerns no robot.
 
     ## Starting state
 
     ``patrol_start="stationary"`` (default): every robot drawn independently from the long-run
-    state frequencies of ``defender_policy``; ``"fixed"``: (0, +1, free). A ``"start"`` in
+    state frequencies of ``defender_policy`` (with territories: its own table's, on its own
+    territory; under ``coupling="coordinated"`` the draws are independent all the same, a
+    product of the robots' frequencies); ``"fixed"``: (0, +1, free). A ``"start"`` in
     ``reset(options=...)`` overrides both, as in the scripted-intruder env.
 
     ## Infos
 
     Fixed keys and shapes, as in the scripted-intruder env. Layouts ``"dict"`` and ``"box"``:
-    ``infos["robot_r"]``: ``detected`` and ``penetrated`` (the agent's attack in section r was
-    detected / completed at this step, 0 or 1), ``TimeLimit.truncated`` and the robot's
-    ``action_mask``. ``infos["intruder_0"]``: ``detected``/``penetrated`` anywhere on the
-    fence, ``TimeLimit.truncated``, ``started`` (an attack began), ``under_way`` (one is under
-    way after the step) and ``refused`` (its action was masked), each 0 or 1, and with
-    ``"box"`` its (N + 1,) ``action_mask``. ``"padded"``: see Layouts. The attack that
-    finished at the last step, with the robots' states at its time 0, is in
-    :attr:`finished_intruders` (a list of :class:`~fence_env.engine.IntruderRecord`);
+    ``infos["robot_r"]``: ``detected`` and ``penetrated`` (the agent's attack in section r, with
+    territories in robot r's territory, was detected / completed at this step, 0 or 1),
+    ``TimeLimit.truncated`` and the robot's ``action_mask``. ``infos["intruder_0"]``:
+    ``detected``/``penetrated`` anywhere on the fence, ``TimeLimit.truncated``, ``started`` (an
+    attack began), ``under_way`` (one is under way after the step) and ``refused`` (its action
+    was masked), each 0 or 1, and with ``"box"`` its (N + 1,) ``action_mask``. ``"padded"``: see
+    Layouts. The attack that finished at the last step, with the robots' states at its time 0,
+    is in :attr:`finished_intruders` (a list of :class:`~fence_env.engine.IntruderRecord`);
     :meth:`action_mask` gives any agent's mask in every layout.
     """
 
@@ -412,8 +455,16 @@ class AdversarialFenceEnv(FencePatrolEnv):
         size = self.core.observation_size
         mask_space = spaces.Box(0, 1, (n + 1,), dtype=np.int8)
         observation_spaces: dict[AgentID, spaces.Space[Any]] = dict(self.observation_spaces)
+        #: the length of a robot's observation: its own block, with observe="team" followed
+        #: by every robot's (the scripted-intruder env's spaces)
+        robot_size = int(self.observation_spaces[self.possible_agents[0]].shape[0])
+        #: covers[g, r]: segment g lies in robot r's territory (who an attack on g concerns)
+        covers = np.zeros((n, self.model.num_robots), dtype=bool)
+        for r, (first, last) in enumerate(self.model.territories):
+            covers[first:last + 1, r] = True
+        self._covers = covers
         if self.layout == "padded":
-            self.padded_size = max(size, self.engine.observation_size)
+            self.padded_size = max(size, robot_size)
             padded = spaces.Dict({
                 "observation": spaces.Box(0.0, 1.0, (self.padded_size + 1,), dtype=np.float32),
                 "action_mask": mask_space})
@@ -509,10 +560,8 @@ class AdversarialFenceEnv(FencePatrolEnv):
         r = float(outcome.reward[0])
         k = self.model.num_robots
         robot_rewards = np.full(k, 0.0 - r) + 0.0  # + 0.0: no negative zeros
-        if self.engine.reward_mode == "section":
-            owner = int(outcome.segment[0]) // self.d
-            robot_rewards[:] = 0.0
-            robot_rewards[owner] = 0.0 - r + 0.0
+        if self.engine.reward_mode == "section":  # every robot whose territory holds it
+            robot_rewards = np.where(self._covers[int(outcome.segment[0])], 0.0 - r, 0.0) + 0.0
         rewards = {agent: float(robot_rewards[i]) for i, agent in enumerate(self.robots)}
         rewards[INTRUDER_AGENT] = r
         return rewards
@@ -525,13 +574,29 @@ class AdversarialFenceEnv(FencePatrolEnv):
         seg = int(outcome.segment[0])
         now = int(self.engine.time[0])
         return [IntruderRecord(
-            arrival_time=int(self.core.start[0]), segment=seg, robot=seg // self.d,
+            arrival_time=int(self.core.start[0]), segment=seg, robot=int(self.engine.owner(seg)),
             states=tuple((int(p), int(h), int(c))
                          for p, h, c in self.core.start_states[0].tolist()),
             detected=det, detection_time=now if det else None, end_time=now)]
 
+    def _robot_vectors(self) -> list[NDArray[np.float32]]:
+        """Every robot's observation vector, as the scripted-intruder env's: its own block, and
+        with ``observe="team"`` every robot's block after it."""
+        own = self.engine.observations()[0]
+        if self.observe != "team":
+            return list(own)
+        team = own.reshape(-1)
+        return [np.concatenate([own[r], team]) for r in range(own.shape[0])]
+
+    def _robot_masks(self) -> NDArray[np.int8]:
+        """Every robot's (2,) action mask now, int8 (k, 2)."""
+        row = self.engine.state[0]
+        if self.team:  # one table per robot, on its own territory
+            return np.asarray(self._mask_of[self._robot_ids, row], dtype=np.int8)
+        return np.asarray(self._mask_of.take(row, axis=0), dtype=np.int8)
+
     def _observations(self, state: NDArray[np.int64] | None = None) -> dict[AgentID, Any]:
-        robots = self.engine.observations()[0]
+        robots = self._robot_vectors()
         mine = self.core.observations()[0]
         if self.layout == "padded":
             return {agent: {"observation": self._padded(vector, agent == INTRUDER_AGENT),
@@ -554,13 +619,13 @@ class AdversarialFenceEnv(FencePatrolEnv):
                    ) -> dict[AgentID, dict[str, Any]]:
         self.last_records = self._record(outcome)
         det, pen = int(outcome.detected[0]), int(outcome.penetrated[0])
-        owner = int(outcome.segment[0]) // self.d
-        masks = self._mask_of[self.engine.state[0]]
+        concerned = self._covers[int(outcome.segment[0])]  # (k,): territories holding it
+        masks = self._robot_masks()
         padded = self.layout == "padded"
         infos: dict[AgentID, dict[str, Any]] = {}
         for r, agent in enumerate(self.robots):
-            info: dict[str, Any] = {"detected": det if r == owner else 0,
-                                    "penetrated": pen if r == owner else 0,
+            info: dict[str, Any] = {"detected": det if concerned[r] else 0,
+                                    "penetrated": pen if concerned[r] else 0,
                                     "TimeLimit.truncated": truncated}
             if padded:  # the intruder's keys; the robots are not told about attacks
                 info.update(started=0, under_way=0, refused=int(self._robots_refused[r]))
@@ -595,7 +660,7 @@ class AdversarialFenceEnv(FencePatrolEnv):
             return self.core.masks()[0].astype(np.int8)
         if agent not in self.possible_agents:
             raise ValueError(f"agent must be one of {self.possible_agents}, got {agent!r}")
-        mask = self._mask_of[self.engine.state[0]][self.robots.index(agent)]
+        mask = self._robot_masks()[self.robots.index(agent)]
         if self.layout == "padded":
             mask = np.concatenate([mask, np.zeros(self.model.num_segments - 1, dtype=np.int8)])
         return np.asarray(mask, dtype=np.int8)

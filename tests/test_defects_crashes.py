@@ -10,6 +10,8 @@
 
 from __future__ import annotations
 
+from typing import Any
+
 import numpy as np
 import pytest
 
@@ -164,3 +166,143 @@ def test_team_validation_on_equal_sections(k: int) -> None:
     result = validate_team(model, 0.6, seed=1, samples=2, n=2_000, engine_n=200, chains=10,
                            arrivals=300)
     assert result.passed, result.to_dict()
+
+
+# ----------------------------------------------------------------------------- item 8
+#: the two-sided game on a shared fence: 2 robots on 8 segments
+GAME = {"intruder": "agent", "num_segments": 8, "num_robots": 2, "penetration_time": 4,
+        "max_cycles": 30}
+SHARED_FENCES = [
+    pytest.param({"overlap": 1}, id="overlap"),
+    pytest.param({"sensing": {-1: 0.3, 0: 0.9, 1: 0.5}}, id="sensing-behind-ahead"),
+    pytest.param({"territories": [(0, 2), (3, 7)]}, id="unequal"),
+    pytest.param({"territories": [(0, 4), (3, 7)], "sensing": {0: 0.8, 2: 0.4},
+                  "coupling": "independent"}, id="unequal-overlap-sensing-ahead"),
+    pytest.param({"topology": "ring", "sensing": {-1: 0.4, 0: 0.9}}, id="ring-sensing"),
+]
+OBSERVE = ["own", "team"]
+LAYOUTS = ["dict", "box", "padded"]
+
+
+def _game(options: dict[str, object], **extra: object) -> Any:
+    from fence_env import fence_patrol_v0
+
+    return fence_patrol_v0.parallel_env(**{**GAME, **options, **extra})
+
+
+@pytest.mark.parametrize("options", SHARED_FENCES)
+@pytest.mark.parametrize("observe", OBSERVE)
+@pytest.mark.parametrize("layout", LAYOUTS)
+def test_adversary_on_a_shared_fence_passes_the_parallel_api_test(
+        options: dict[str, object], observe: str, layout: str) -> None:
+    from pettingzoo.test import parallel_api_test
+
+    env = _game(options, observe=observe, layout=layout)
+    parallel_api_test(env, num_cycles=40)
+    observations, _ = env.reset(seed=3)
+    for agent, value in observations.items():  # the spaces declared are the ones returned
+        assert env.observation_space(agent).contains(value), agent
+
+
+@pytest.mark.parametrize("options", SHARED_FENCES[:4])
+@pytest.mark.parametrize("observe", OBSERVE)
+@pytest.mark.parametrize(("layout", "group_map"), [("dict", None), ("box", None),
+                                                   ("padded", "ALL_IN_ONE_GROUP")])
+def test_adversary_on_a_shared_fence_meets_torchrl_specs(
+        options: dict[str, object], observe: str, layout: str, group_map: str | None) -> None:
+    pytest.importorskip("torchrl", minversion="0.15")
+    from torchrl.envs import PettingZooWrapper
+    from torchrl.envs.utils import MarlGroupMapType, check_env_specs
+
+    groups = None if group_map is None else getattr(MarlGroupMapType, group_map)
+    env = PettingZooWrapper(_game(options, observe=observe, layout=layout), group_map=groups,
+                            return_state=True, seed=0)
+    check_env_specs(env)
+    td = env.rollout(30, break_when_any_done=False)
+    assert td.batch_size == (30,)
+
+
+@pytest.mark.parametrize("layout", LAYOUTS)
+def test_team_view_robots_see_their_block_then_the_team(layout: str) -> None:
+    env = _game({"overlap": 1}, observe="team", layout=layout)
+    observations, _ = env.reset(seed=5, options={"start": [[1, 0, 0], [3, 1, 0]]})
+    size = env.engine.observation_size
+    blocks = env.engine.observations()[0]  # (k, size): every robot's own block
+    for r in range(2):
+        vector = observations[f"robot_{r}"]
+        if layout == "padded":
+            vector = vector["observation"][:3 * size]
+        np.testing.assert_array_equal(vector[:size], blocks[r])
+        np.testing.assert_array_equal(vector[size:3 * size], blocks.reshape(-1))
+
+
+def test_full_view_masks_every_robots_global_segment() -> None:
+    env = _game({"territories": [(0, 2), (3, 7)]}, patrol_start="fixed")
+    env.reset(seed=0, options={"start": [[2, 1, 0], [1, 0, 0]]})
+    mask = env.action_mask()
+    # robot 0 stands on global 0 + 2, robot 1 on global 3 + 1
+    assert [g for g in range(8) if not mask[1 + g]] == [2, 4]
+
+
+def test_sensing_ahead_detects_an_attack_on_a_free_segment() -> None:
+    env = _game({"sensing": {0: 1.0, 1: 1.0}}, patrol_start="fixed")
+    env.reset(seed=0, options={"start": [[0, 0, 0], [0, 0, 0]]})
+    # segment 1 is free; robot 0 at 0 heading +1 senses it for sure at time 0
+    _, rewards, _, _, infos = env.step({"robot_0": 0, "robot_1": 0, "intruder_0": 1 + 1})
+    assert infos["intruder_0"]["detected"] == 1 and rewards["intruder_0"] == -1.0
+    assert infos["robot_0"]["detected"] == 1 and infos["robot_1"]["detected"] == 0
+
+
+def test_an_attack_on_an_overlap_counts_for_both_robots() -> None:
+    # t = 2: robot 0 (global 0, heading +1) and robot 1 (global 7, heading -1) cannot reach
+    # segment 3, which both territories hold: it completes for sure at time 1
+    env = _game({"territories": [(0, 4), (3, 7)]}, patrol_start="fixed", penetration_time=2,
+                reward_mode="section")
+    env.reset(seed=0, options={"start": [[0, 0, 0], [4, 1, 0]]})
+    _, rewards, _, _, infos = env.step({"robot_0": 0, "robot_1": 0, "intruder_0": 1 + 3})
+    assert infos["intruder_0"]["penetrated"] == 1 and rewards["intruder_0"] == 1.0
+    assert rewards["robot_0"] == rewards["robot_1"] == -1.0
+    assert infos["robot_0"]["penetrated"] == infos["robot_1"]["penetrated"] == 1
+    assert env.finished_intruders[0]["robot"] == 0  # the first robot whose territory holds it
+
+
+def test_stationary_starts_keep_each_robot_in_its_territory() -> None:
+    env = _game({"territories": [(0, 2), (3, 7)]})
+    seen: list[set[int]] = [set(), set()]
+    for seed in range(60):
+        env.reset(seed=seed)
+        for r, (pos, _, _) in enumerate(env.engine.states()[0].tolist()):
+            seen[r].add(pos)
+    assert seen[0] == {0, 1, 2} and seen[1] == {0, 1, 2, 3, 4}
+
+
+@pytest.mark.parametrize(("options", "start", "segment"), [
+    ({"overlap": 1, "sensing": {-1: 0.3, 0: 0.8, 1: 0.5}}, [[0, 0, 0], [2, 1, 0]], 3),
+    ({"territories": [(0, 3), (5, 9)], "num_segments": 10, "sensing": {0: 0.9, 1: 0.5}},
+     [[0, 0, 0], [0, 0, 0]], 4),
+])
+def test_attack_detection_rate_is_the_teams_exact_ppd(options: dict[str, object],
+                                                      start: list[list[int]],
+                                                      segment: int) -> None:
+    from analytic.team import team_ppd
+
+    t, n = 4, 1000
+    env = _game(options, patrol_start="fixed", defender_policy=0.6, max_cycles=t - 1)
+    model = env.model
+    exact = float(team_ppd(model, list(env.engine.defender_policies),
+                           [tuple(s) for s in start])[segment])
+    rng = np.random.default_rng(11)
+    caught = 0
+    env.reset(seed=0)
+    for _ in range(n):
+        env.reset(options={"start": start})
+        for step in range(t - 1):
+            turns = env.engine.policy_turns(rng)[0]  # the robots follow the model's coupling
+            actions: dict[str, int] = {f"robot_{r}": int(turns[r]) for r in range(2)}
+            actions["intruder_0"] = 1 + segment if step == 0 else 0
+            infos = env.step(actions)[4]
+            caught += infos["intruder_0"]["detected"]
+    # binomial standard error of n attacks; 4.5 of them: a false alarm about 7e-6
+    se = np.sqrt(exact * (1 - exact) / n)
+    assert 0.05 < exact < 0.95
+    assert abs(caught / n - exact) <= 4.5 * se, (caught / n, exact)
