@@ -231,3 +231,101 @@ def test_a_beaten_optimum_is_found_within_the_tolerance() -> None:
     # partial_knowledge has no optimiser: its optimum is the best baseline, which may be beaten
     assert compute.beaten_optimum({"partial_knowledge": 0.9},
                                   {"partial_knowledge": compute.Optimum("sweep", 0.5)}) is None
+
+
+# ----------------------------------------------------------------------------- 2: trial.json
+#: a toy trial (no Ray, milliseconds): d4 against the random intruder, 3 updates
+TOY_TRIAL = {"scenario": "d4", "intruder": "random", "seed": 0}
+TOY_FLAGS = ["--scenarios", "d4", "--intruders", "random", "--seeds", "0", "--trainer", "toy",
+             "--total-timesteps", "3000", "--no-progress"]
+
+
+def _toy_sweep(tmp_path: Path) -> tuple[Path, Path]:
+    """A sweep folder whose one trial is finished (run without Ray); its run folder."""
+    from fence_patrol.experiments import sweep
+
+    out = tmp_path / "sw"
+    settings = sweep.SweepSettings(out=str(out), total_timesteps=3000, trainer="toy")
+    sweep.run_trial(dict(TOY_TRIAL), settings)
+    (out / sweep.MANIFEST).write_text("{}")  # marks the folder as a sweep's
+    return out, out / "runs" / "d4__random__0"
+
+
+def _edit_trial(run_dir: Path, **fields: Any) -> None:
+    record = json.loads((run_dir / "trial.json").read_text())
+    record.update(fields)
+    (run_dir / "trial.json").write_text(json.dumps(record))
+
+
+def _sweep_cli(out: Path, capsys: pytest.CaptureFixture[str]) -> tuple[int, str]:
+    code = cli.main(["sweep", *TOY_FLAGS, "--out", str(out)])
+    return code, capsys.readouterr().err
+
+
+def test_an_honest_trial_is_summarised_with_its_rescored_share(
+        tmp_path: Path, capsys: pytest.CaptureFixture[str]) -> None:
+    from analytic.objectives import model_value
+    from fence_patrol.experiments import scenarios as sc
+
+    out, run_dir = _toy_sweep(tmp_path)
+    code, err = _sweep_cli(out, capsys)
+    assert code == 0, err
+    (run,) = json.loads((out / "summary.json").read_text())["runs"]
+    section = sc.get_scenario("d4").section
+    value = model_value(section, np.asarray(run["learned_table"]), "weak")
+    assert run["learned_value"] == pytest.approx(value, abs=1e-12)
+    assert run["share"] == pytest.approx(value / run["optimum_value"], abs=1e-12)
+    assert 0.0 < run["share"] <= 1.0
+
+
+@pytest.mark.parametrize("fields,needle", [
+    ({"learned_value": 5.0}, "learned_value"),          # issue 37: 244.3% in the summary
+    ({"learned_value": 0.1}, "learned_value"),          # a plausible number, not the table's
+    ({"learned_value": "high"}, "learned_value"),        # a traceback before
+    ({"learned_value": None}, "learned_value"),
+    ({"learned_table": [[2.0, 0.5]] * 4}, "learned_table"),
+    ({"learned_table": [[0.5, 0.5]] * 3}, "learned_table"),
+    ({"learned_table": "table"}, "learned_table"),
+    ({"timesteps": -1}, "timesteps"),
+    ({"timesteps": "many"}, "timesteps"),
+    ({"wall_seconds": "slow"}, "wall_seconds"),
+    ({"seed": 7}, "seed"),
+    ({"intruder": "full_knowledge"}, "intruder"),
+    ({"objective": "strong"}, "objective"),
+    ({"hostname": 3}, "hostname"),
+])
+def test_an_edited_trial_file_is_one_error_naming_it_and_the_field(
+        tmp_path: Path, capsys: pytest.CaptureFixture[str], fields: dict[str, Any],
+        needle: str) -> None:
+    out, run_dir = _toy_sweep(tmp_path)
+    _edit_trial(run_dir, **fields)
+    code, err = _sweep_cli(out, capsys)
+    assert code == 2, err
+    assert err.count("\n") == 1 and "Traceback" not in err, err
+    assert str(run_dir / "trial.json") in err and needle in err, err
+    assert not (out / "summary.json").exists()
+
+
+@pytest.mark.parametrize("line", ["[1, 2]", '"text"', '{"timesteps": "x", "exact_value": 0.5}',
+                                  '{"timesteps": 1000, "exact_value": 7}',
+                                  '{"timesteps": 1000}', "{\"timesteps\": 1000, "
+                                                         "\"exact_value\": NaN}"])
+def test_a_bad_curve_line_is_one_error_naming_the_file_and_line(
+        tmp_path: Path, capsys: pytest.CaptureFixture[str], line: str) -> None:
+    out, run_dir = _toy_sweep(tmp_path)
+    with (run_dir / "curve.jsonl").open("a") as stream:
+        stream.write(line + "\n")
+    code, err = _sweep_cli(out, capsys)
+    assert code == 2, err
+    assert err.count("\n") == 1 and "Traceback" not in err, err
+    assert f"{run_dir / 'curve.jsonl'}, line 4" in err, err
+
+
+def test_a_curve_line_cut_short_is_still_skipped(tmp_path: Path) -> None:
+    # an interruption can cut the last line written; that one is not an edit
+    from fence_patrol.experiments import sweep
+
+    _out, run_dir = _toy_sweep(tmp_path)
+    with (run_dir / "curve.jsonl").open("a") as stream:
+        stream.write('{"update": 4, "timest')
+    assert [p["timesteps"] for p in sweep.read_curve(run_dir)] == [1000, 2000, 3000]

@@ -316,15 +316,131 @@ def _read_json(path: Path) -> Any:
 
 
 def finished_result(run_dir: Path, settings: SweepSettings) -> dict[str, Any] | None:
-    """The stored result of a finished trial with the same budget, or None."""
-    data = _read_json(run_dir / TRIAL_RESULT)
+    """The stored result of a finished trial with the same budget, or None.
+
+    A ``trial.json`` of another budget (or none, or one that is not JSON: cut short) means the
+    trial is not done. One of this budget is the trial's result, so every field is checked and
+    its value re-scored from its table (:func:`check_trial_record`); a ParameterError on
+    ``out`` names the file and the field that is wrong.
+    """
+    path = run_dir / TRIAL_RESULT
+    data = _read_json(path)
     if not isinstance(data, dict):
         return None
     if data.get("total_timesteps") != settings.total_timesteps \
             or data.get("trainer") != settings.trainer \
             or data.get("patience_rule", "") != settings.patience:
         return None
-    return data
+    return check_trial_record(path, data, settings)
+
+
+#: how far a trial's stored learned_value may be from the exact value of its stored table
+#: (both are computed by the same exact code; the engines' float sums differ by ~1e-15)
+RESCORE_TOLERANCE = 1e-9
+
+
+def _is_int(value: object, low: int = 0) -> bool:
+    return isinstance(value, int) and not isinstance(value, bool) and value >= low
+
+
+def _is_number(value: object, low: float = -math.inf, high: float = math.inf) -> bool:
+    return isinstance(value, (int, float)) and not isinstance(value, bool) \
+        and math.isfinite(value) and low <= value <= high
+
+
+def _short_repr(value: object) -> str:
+    text = repr(value)
+    return text if len(text) <= 60 else text[:57] + "..."
+
+
+def check_trial_record(path: Path, data: dict[str, Any], settings: SweepSettings
+                       ) -> dict[str, Any]:
+    """A finished trial's ``trial.json`` (at ``path``), every field checked; its copy returned
+    with ``learned_value`` re-scored.
+
+    A file anyone can edit must not decide a published share: a one-section trial's value is
+    recomputed, the exact value of its stored ``learned_table`` against the trial's objective,
+    and the stored one must agree (:data:`RESCORE_TOLERANCE`); the trial's own name, the
+    objective and the patience must be those of the folder it is in. A coupled trial stores
+    one robot's table only, so its team value is checked to be a share in [0, 1], not
+    recomputed.
+
+    Raises
+    ------
+    ParameterError
+        ``out``: the file and the field that is wrong (delete the file to run the trial again).
+    """
+    def bad(name: str, must: str) -> ParameterError:
+        return ParameterError("out", (
+            f"{path}: {name} must be {must}, got {_short_repr(data.get(name))}; the file was "
+            f"edited or damaged (delete it to run the trial again)"))
+
+    parts = path.parent.name.rsplit("__", 2)
+    if len(parts) != 3:
+        raise ParameterError("out", f"{path}: its folder name is not <scenario>__<intruder>"
+                                    f"__<seed>")
+    for name, expected in zip(("scenario", "intruder", "seed"), parts, strict=True):
+        value = data.get(name)
+        if str(value) != expected or (name == "seed" and not _is_int(value)) \
+                or (name != "seed" and not isinstance(value, str)):
+            raise bad(name, f"{expected!r} (the trial of the folder it is in)" if name != "seed"
+                      else f"{expected} (the trial of the folder it is in)")
+    try:
+        spec = TrialSpec.from_config(data)
+        scenario = any_scenario(spec.scenario)
+    except (ParameterError, ValueError, KeyError):
+        raise bad("scenario", "one of the sweep's scenarios") from None
+    if spec.intruder not in scenario.intruders:
+        raise bad("intruder", f"one of {spec.scenario}'s intruders {scenario.intruders}")
+    if not isinstance(data.get("run_dir"), str):
+        raise bad("run_dir", "a path")
+    if not _is_int(data.get("timesteps")):
+        raise bad("timesteps", "an integer >= 0")
+    if not _is_number(data.get("wall_seconds"), 0.0):
+        raise bad("wall_seconds", "a number >= 0")
+    for name in ("node_id", "hostname"):
+        if name in data and not isinstance(data[name], str):
+            raise bad(name, "text")
+    if "pid" in data and not _is_int(data["pid"]):
+        raise bad("pid", "an integer >= 0")
+    objective = trial_objective(spec.intruder, scenario, settings)
+    if data.get("objective") != objective:
+        raise bad("objective", f"{objective!r} (the trial's intruder and patience)")
+    patience = trial_patience(spec.intruder, scenario, settings)
+    if data.get("patience") != patience or isinstance(data.get("patience"), bool):
+        raise bad("patience", f"{patience!r} (the sweep's patience rule)")
+    table = data.get("learned_table")
+    rows = None if isinstance(scenario, CoupledScenario) else scenario.section.d
+    ok = isinstance(table, list) and (rows is None or len(table) == rows) and all(
+        isinstance(row, list) and len(row) == 2 and all(_is_number(p, 0.0, 1.0) for p in row)
+        for row in table)
+    if not ok:
+        raise bad("learned_table", ("rows" if rows is None else f"{rows} rows")
+                  + " of 2 probabilities")
+    stored = data.get("learned_value")
+    if not _is_number(stored, 0.0, 1.0):
+        raise bad("learned_value", "a detected share in [0, 1]")
+    record = dict(data)
+    if isinstance(scenario, Scenario):
+        assert isinstance(table, list) and isinstance(stored, (int, float))  # checked above
+        value = _rescore(scenario, table, spec.intruder, patience)
+        if abs(value - float(stored)) > RESCORE_TOLERANCE:
+            raise bad("learned_value", f"the exact value of its learned_table, {value!r}")
+        record["learned_value"] = value
+    return record
+
+
+def _rescore(scenario: Scenario, table: list[list[float]], intruder: str,
+             patience: int | None) -> float:
+    """The exact value of a one-section trial's table against its objective."""
+    import numpy as np
+
+    from analytic.objectives import model_value
+
+    straight = np.asarray(table, dtype=np.float64)
+    if patience is not None:
+        return float(model_value(scenario.section, straight, "patient", patience=patience))
+    return float(model_value(scenario.section, straight, INTRUDER_OBJECTIVE[intruder]))
 
 
 def trial_patience(intruder: str, scenario: Scenario | CoupledScenario,
@@ -349,18 +465,27 @@ def read_curve(run_dir: Path) -> list[dict[str, Any]]:
     """The per-update points of a trial, one per ``timesteps`` (the last written wins).
 
     After a resume from a checkpoint the updates after it are run again; their new values
-    replace the old ones.
+    replace the old ones. A line that is not JSON is one cut short by an interruption and is
+    skipped; a JSON line that is not a point (an object with an integer ``timesteps`` >= 0 and
+    an ``exact_value`` in [0, 1]) was edited: a ParameterError on ``out`` names the file and
+    the line.
     """
     points: dict[int, dict[str, Any]] = {}
+    path = run_dir / CURVE
     try:
-        lines = (run_dir / CURVE).read_text().splitlines()
+        lines = path.read_text().splitlines()
     except OSError:
         return []
-    for line in lines:
+    for number, line in enumerate(lines, start=1):
         try:
             point = json.loads(line)
         except ValueError:
             continue  # a line cut short by an interruption
+        if not isinstance(point, dict) or not _is_int(point.get("timesteps")) \
+                or not _is_number(point.get("exact_value"), 0.0, 1.0):
+            raise ParameterError("out", (
+                f"{path}, line {number}: a point must be an object with an integer "
+                f"timesteps >= 0 and an exact_value in [0, 1], got {_short_repr(point)}"))
         points[int(point["timesteps"])] = point
     return [points[k] for k in sorted(points)]
 
