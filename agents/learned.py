@@ -51,6 +51,7 @@ __all__ = [
     "check_policy_head",
     "check_state_dict",
     "extract_straight_table",
+    "file_format",
     "load_policy",
     "read_safetensors",
     "safetensors_bytes",
@@ -306,6 +307,38 @@ def check_state_dict(tensors: Mapping[str, th.Tensor], expected: Mapping[str, th
 
 
 # ----------------------------------------------------------------------------- files
+#: the bytes :func:`file_format` needs to tell the formats apart
+FORMAT_PROBE_BYTES = 9
+
+
+def file_format(head: bytes, size: int | None = None) -> str:
+    """What a file is, told by its structure: ``"safetensors"``, ``"zip"``, ``"pickle"`` or
+    ``"other"``.
+
+    A safetensors file is an 8-byte little-endian header length followed by that many bytes of
+    JSON, which start with ``{``; a zip archive starts with ``PK\\x03\\x04``; a pickle of
+    protocol 2 or later starts with 0x80 and its protocol byte. The safetensors structure is
+    tested first, so a header length whose first byte is 0x80 is not taken for a pickle.
+
+    Parameters
+    ----------
+    head : bytes
+        The file's first bytes (at least :data:`FORMAT_PROBE_BYTES` of them, or all).
+    size : int, optional
+        The file's size in bytes (default: ``len(head)``, the whole file).
+    """
+    total = len(head) if size is None else size
+    if len(head) >= FORMAT_PROBE_BYTES:
+        (header_len,) = struct.unpack("<Q", head[:8])
+        if 2 <= header_len <= total - 8 and head[8:9] == b"{":
+            return "safetensors"
+    if head[:4] == _ZIP_MAGIC:
+        return "zip"
+    if len(head) >= 2 and head[0] == 0x80 and 2 <= head[1] <= 5:
+        return "pickle"
+    return "other"
+
+
 def safetensors_bytes(tensors: Mapping[str, th.Tensor], metadata: Mapping[str, str]) -> bytes:
     """Serialise ``tensors`` (made contiguous, on the CPU) with string ``metadata``."""
     from safetensors.torch import save
@@ -344,12 +377,13 @@ def read_safetensors(path: str | Path, expected_format: str,
         raise ParameterError(parameter, f"{where}: {size} bytes, more than the "
                                         f"{MAX_FILE_BYTES} a policy file may have")
     data = file.read_bytes()
-    if data[:4] == _ZIP_MAGIC or file.suffix.lower() == ".zip":
+    kind = file_format(data)
+    if kind == "zip" or file.suffix.lower() == ".zip":
         raise ParameterError(parameter, (
             f"{where}: a zip archive (Stable-Baselines3's model format) is never loaded, since "
             f"its 'data' entry can hold pickled objects that run code when read; this project "
             f"loads policies only from the .safetensors files train.py writes"))
-    if data[:1] == b"\x80":
+    if kind == "pickle":
         raise ParameterError(parameter, f"{where}: a pickle (torch.save) file is never loaded, "
                                         f"since reading it can run code")
     if len(data) < 8:

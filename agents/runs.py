@@ -47,8 +47,10 @@ from pathlib import Path
 from typing import TYPE_CHECKING, Any
 
 from agents.learned import (
+    FORMAT_PROBE_BYTES,
     check_section_metadata,
     check_state_dict,
+    file_format,
     read_architecture,
     read_safetensors,
     safetensors_bytes,
@@ -57,6 +59,7 @@ from agents.learned import (
 from analytic.errors import ParameterError
 from analytic.files import (
     FileLimitError,
+    check_interrupted_update,
     finish_interrupted_update,
     links_in,
     loads_json_bounded,
@@ -87,6 +90,7 @@ __all__ = [
     "check_history",
     "check_network_fits",
     "check_no_links",
+    "check_run_dir",
     "check_run_name",
     "check_runs_dir",
     "clean_run_dir",
@@ -407,14 +411,63 @@ def _make_run_dir(base: Path, run_name: str, prefix: str) -> Path:
     raise RuntimeError(f"could not create a fresh run folder in {str(base)!r}")
 
 
-def clean_run_dir(run_dir: str | Path) -> list[Path]:
+def clean_run_dir(run_dir: str | Path, parameter: str = "run_dir") -> list[Path]:
     """Finish an update a crash interrupted, then remove temporary files a killed writer left
-    in the run folder (not in ``tb/``). Call it holding the folder's lock."""
+    in the run folder (not in ``tb/``). Call it holding the folder's lock.
+
+    The journal of an interrupted update is replayed only if this project could have written
+    it (:func:`analytic.files.check_interrupted_update`: renames of its temporaries, removals
+    of temporaries and of the old report, :data:`REPORT_FILES`); another is refused, naming
+    ``parameter``, and nothing is changed.
+    """
     try:
-        finish_interrupted_update(run_dir)
+        finish_interrupted_update(run_dir, REPORT_FILES)
     except ValueError as err:
-        raise ParameterError("run_dir", str(err)) from None
+        raise ParameterError(parameter, str(err)) from None
     return remove_stale_temporaries(run_dir)
+
+
+def check_run_dir(run_dir: str | Path, parameter: str = "run_dir") -> None:
+    """What :func:`lock_run_dir` checks of a run folder, writing nothing (for ``--dry-run``).
+
+    The folder exists, no other writer holds its lock (tested with a shared ``flock`` on the
+    lock file opened read-only, released at once; a missing lock file is not created), and
+    the journal of an interrupted update, if any, is one this project would replay (it is
+    not replayed, and stale temporaries are left: the real run handles both).
+
+    Raises
+    ------
+    ParameterError
+        Naming ``parameter``, as :func:`lock_run_dir` would.
+    """
+    real = os.path.realpath(run_dir)
+    if not os.path.isdir(real):
+        raise ParameterError(parameter, f"{run_dir}: not a folder (a run folder written by "
+                                        f"train.py is expected)")
+    path = Path(real) / LOCK
+    if real not in _HELD and os.path.lexists(path):
+        try:
+            fd = os.open(path, os.O_RDONLY | getattr(os, "O_NOFOLLOW", 0)
+                         | getattr(os, "O_CLOEXEC", 0))
+        except OSError as err:
+            why = "a symbolic link" if path.is_symlink() else (err.strerror or str(err))
+            raise ParameterError(parameter, f"{path}: cannot read the run folder's writer "
+                                            f"lock ({why})") from None
+        try:
+            if fcntl is not None:
+                try:
+                    fcntl.flock(fd, fcntl.LOCK_SH | fcntl.LOCK_NB)
+                except BlockingIOError:
+                    raise ParameterError(parameter, (
+                        f"{run_dir}: in use by another writer ({_holder(fd)}); wait for it "
+                        f"to finish, or stop it first")) from None
+                fcntl.flock(fd, fcntl.LOCK_UN)
+        finally:
+            os.close(fd)
+    try:
+        check_interrupted_update(real, REPORT_FILES)
+    except ValueError as err:
+        raise ParameterError(parameter, str(err)) from None
 
 
 def check_no_links(run_dir: str | Path, parameter: str = "run_dir") -> None:
@@ -422,9 +475,13 @@ def check_no_links(run_dir: str | Path, parameter: str = "run_dir") -> None:
 
     A writer would write through it (TensorBoard into a linked ``tb/``, a file replaced
     next to its link's target), so such a folder is refused with one line; the folder itself
-    may be reached through a link.
+    may be reached through a link. A folder with more entries than the scan looks at
+    (:data:`analytic.files.MAX_SCAN_ENTRIES`) is refused too: the rest could hide a link.
     """
-    links = links_in(run_dir)
+    try:
+        links = links_in(run_dir)
+    except FileLimitError as err:  # unscanned entries could hide a link: refused
+        raise ParameterError(parameter, f"{err}; a run folder holds a few dozen") from None
     if links:
         raise ParameterError(parameter, (
             f"{links[0]}: a symbolic link inside the run folder (to "
@@ -491,7 +548,7 @@ def lock_run_dir(run_dir: str | Path, command: str, parameter: str = "run_dir") 
         raise
     _HELD[real] = [fd, 1]
     try:
-        clean_run_dir(real)
+        clean_run_dir(real, parameter)
     except BaseException:
         unlock_run_dir(real)
         raise
@@ -689,11 +746,11 @@ def check_network_fits(path: str | Path, section: SectionModel, hidden_size: int
     if not file.is_file() or file.suffix.lower() == ".zip":
         return  # the reader names the missing file, or refuses the zip
     with open(file, "rb") as stream:
-        head = stream.read(4)
-    if len(head) < 4 or head == b"PK\x03\x04" or head[:1] == b"\x80":
-        return  # empty, a zip or a pickle: the reader refuses it, naming what it is
+        head = stream.read(FORMAT_PROBE_BYTES)
+        size = os.fstat(stream.fileno()).st_size
+    if file_format(head, size) != "safetensors":
+        return  # empty, a zip, a pickle or damaged: the reader refuses it, naming what it is
     needed = 4 * network_parameters(section, hidden_size, num_layers)
-    size = file.stat().st_size
     if size < needed:
         raise ParameterError(parameter, f"{file}: truncated or damaged: {size} bytes cannot "
                                         f"hold the {num_layers} x {hidden_size} network its "

@@ -26,7 +26,7 @@ import os
 import re
 import stat
 import uuid
-from collections.abc import Callable, Iterator
+from collections.abc import Callable, Collection, Iterator
 from contextlib import contextmanager
 from pathlib import Path
 from typing import Any, Protocol
@@ -34,9 +34,12 @@ from typing import Any, Protocol
 __all__ = [
     "JOURNAL",
     "MAX_JSON_DEPTH",
+    "MAX_PID",
+    "MAX_SCAN_ENTRIES",
     "FileLimitError",
     "FolderUpdate",
     "atomic_path",
+    "check_interrupted_update",
     "check_json_depth",
     "finish_interrupted_update",
     "folder_update",
@@ -119,6 +122,21 @@ def fsync_folder(folder: StrPath) -> None:
         os.close(fd)
 
 
+#: the largest process id a system gives (Linux's ``pid_max`` is at most 2**22); a
+#: temporary whose name holds another number was not written by this module
+MAX_PID = 1 << 22
+
+
+def _temporary_pid(name: str) -> int | None:
+    """The writer's process id in a temporary name of :func:`atomic_path`, or ``None`` when
+    ``name`` is not one (another pattern, or a number no process can have: 0, > MAX_PID)."""
+    match = _TEMPORARY.match(name)
+    if match is None or len(match.group(1)) > len(str(MAX_PID)):
+        return None  # the length first: int() of a 10,000-digit name is slow
+    pid = int(match.group(1))
+    return pid if 1 <= pid <= MAX_PID else None
+
+
 def _process_alive(pid: int) -> bool:
     if pid == os.getpid():
         return True
@@ -137,15 +155,17 @@ def remove_stale_temporaries(folder: StrPath) -> list[Path]:
     """Remove the temporary files :func:`atomic_path` left in ``folder`` when killed.
 
     Only files named like this module's temporaries whose writing process no longer runs are
-    removed (a live writer's file is left alone); returns the removed paths.
+    removed (a live writer's file is left alone); a name whose process id no system gives
+    (0, or above :data:`MAX_PID`) is not this module's and is left alone too. Returns the
+    removed paths.
     """
     removed: list[Path] = []
     base = Path(folder)
     if not base.is_dir() or os.path.lexists(base / JOURNAL):
         return removed  # a committed update's staged files: finish_interrupted_update's
     for entry in base.iterdir():
-        match = _TEMPORARY.match(entry.name)
-        if match and entry.is_file() and not _process_alive(int(match.group(1))):
+        pid = _temporary_pid(entry.name)
+        if pid is not None and entry.is_file() and not _process_alive(pid):
             try:
                 entry.unlink()
             except FileNotFoundError:
@@ -273,16 +293,29 @@ def loads_json_bounded(text: str | bytes, max_depth: int = MAX_JSON_DEPTH, *,
 
 
 # ----------------------------------------------------------------------------- links
-def links_in(folder: StrPath, *, max_entries: int = 100_000) -> list[Path]:
+#: most entries :func:`links_in` looks at; a folder with more is refused, not half scanned
+MAX_SCAN_ENTRIES = 100_000
+
+
+def links_in(folder: StrPath, *, max_entries: int | None = None) -> list[Path]:
     """Symbolic links inside ``folder`` (at any depth, not following them); ``folder`` itself
-    may be a link. At most ``max_entries`` entries are looked at."""
+    may be a link.
+
+    Raises
+    ------
+    FileLimitError
+        ``folder`` holds more than ``max_entries`` entries (default :data:`MAX_SCAN_ENTRIES`):
+        the rest was not looked at, so an answer would not be known to be complete.
+    """
+    limit = MAX_SCAN_ENTRIES if max_entries is None else max_entries
     found: list[Path] = []
     seen = 0
     for root, dirs, names in os.walk(folder, followlinks=False):
         for name in (*dirs, *names):
             seen += 1
-            if seen > max_entries:
-                return found
+            if seen > limit:
+                raise FileLimitError(f"{folder}: more than {limit} entries (files and "
+                                     f"folders at any depth), too many to check for links")
             path = Path(root) / name
             if path.is_symlink():
                 found.append(path)
@@ -396,31 +429,69 @@ def _plain_name(value: object) -> bool:
             and "\x00" not in value and value not in (".", "..") and value != JOURNAL)
 
 
-def finish_interrupted_update(folder: StrPath) -> bool:
-    """Finish a :class:`FolderUpdate` of ``folder`` that a crash stopped after its commit.
+def check_interrupted_update(folder: StrPath, removable: Collection[str] = ()
+                             ) -> dict[str, Any] | None:
+    """The journal of an update of ``folder`` that a crash interrupted, checked; nothing is
+    changed (``None`` when there is none).
 
-    Returns whether there was one. The journal is checked first (names of files directly
-    in the folder, temporaries named as this module names them); a journal that is not one
-    raises :class:`ValueError` naming it, and nothing is changed.
+    A journal is only replayed when it could have been written by :meth:`FolderUpdate.commit`
+    of this project: every rename moves a temporary of :func:`atomic_path` made for its
+    target (``.<name>.<pid>.<hex>.tmp``) onto that target, and every removal names such a
+    temporary or one of ``removable`` (the files the folder's updates remove, such as an old
+    report). Anything else, a hand-made journal naming ``checkpoint.safetensors`` for removal
+    say, is refused.
+
+    Raises
+    ------
+    ValueError
+        Naming the journal and its first bad entry.
     """
-    base = Path(folder)
-    path = base / JOURNAL
+    path = Path(folder) / JOURNAL
     if not os.path.lexists(path):
-        return False
+        return None
     try:
         journal = loads_json_bounded(read_bytes_bounded(path, 1 << 20), 4)
     except (OSError, ValueError) as err:
         raise ValueError(f"{path}: not a journal of an update ({err})") from None
     ok = (isinstance(journal, dict) and journal.get("format") == _JOURNAL_FORMAT
           and isinstance(journal.get("renames"), list) and isinstance(journal.get("removals"),
-                                                                      list)
-          and all(isinstance(pair, list) and len(pair) == 2 and _plain_name(pair[0])
-                  and _plain_name(pair[1]) and _TEMPORARY.match(pair[0])
-                  for pair in journal["renames"])
-          and all(_plain_name(name) for name in journal["removals"]))
+                                                                      list))
     if not ok:
         raise ValueError(f"{path}: not a journal of an update (bad entries)")
-    _apply_journal(base, journal)
+    fix = "nothing was changed; remove the journal if no update of this project wrote it"
+    for pair in journal["renames"]:
+        good = (isinstance(pair, list) and len(pair) == 2 and _plain_name(pair[0])
+                and _plain_name(pair[1]) and _temporary_pid(pair[0]) is not None
+                and pair[0].startswith(f".{pair[1]}."))
+        if not good:
+            raise ValueError(f"{path}: not a journal of an update (the rename {_short(pair)} "
+                             f"is not of a temporary file onto its own target); {fix}")
+    allowed = set(removable)
+    for name in journal["removals"]:
+        if not _plain_name(name) or (name not in allowed and _temporary_pid(name) is None):
+            mine = "".join(f", {other}" for other in sorted(allowed))
+            raise ValueError(f"{path}: names {_short(name)} for removal, but an update of this "
+                             f"folder removes only its temporary files{mine}; {fix}")
+    return journal
+
+
+def _short(value: object) -> str:
+    text = repr(value)
+    return text if len(text) <= 80 else text[:77] + "..."
+
+
+def finish_interrupted_update(folder: StrPath, removable: Collection[str] = ()) -> bool:
+    """Finish a :class:`FolderUpdate` of ``folder`` that a crash stopped after its commit.
+
+    Returns whether there was one. The journal is checked first
+    (:func:`check_interrupted_update`: renames of this module's temporaries onto their own
+    targets, removals of temporaries or of ``removable`` names only); a journal that is not
+    one raises :class:`ValueError` naming it, and nothing is changed.
+    """
+    journal = check_interrupted_update(folder, removable)
+    if journal is None:
+        return False
+    _apply_journal(Path(folder), journal)
     return True
 
 

@@ -250,7 +250,7 @@ def test_an_update_interrupted_after_its_commit_is_finished_by_the_next_writer(
     monkeypatch.setattr(os, "replace", real)
     assert (tmp_path / "a").read_text() == "new a" and (tmp_path / "b").read_text() == "old b"
     assert files.remove_stale_temporaries(tmp_path) == []  # the journal protects the staged file
-    assert files.finish_interrupted_update(tmp_path)
+    assert files.finish_interrupted_update(tmp_path, ("c",))  # "c": a name its updates remove
     assert (tmp_path / "b").read_text() == "new b" and not (tmp_path / "c").exists()
     assert sorted(p.name for p in tmp_path.iterdir()) == ["a", "b"]
 

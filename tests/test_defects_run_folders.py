@@ -1,0 +1,274 @@
+"""Issue 37's run-folder defects (items 3, 4, 5, 10, 11 and 13), each shown by a test that
+failed before its fix.
+
+One tiny SB3 run folder is trained once for the module (128 robot-steps, a few seconds);
+tests that change a folder work on a copy of it.
+"""
+
+from __future__ import annotations
+
+import json
+import os
+import pickle
+import shutil
+import struct
+import uuid
+from pathlib import Path
+
+import pytest
+
+import train
+from agents.learned import (
+    POLICY_FORMAT,
+    file_format,
+    read_safetensors,
+    safetensors_bytes,
+)
+from agents.runs import CHECKPOINT, LOCK, MODEL, check_network_fits, check_no_links
+from analytic import files
+from analytic.errors import ParameterError
+from analytic.model import FenceModel
+
+TINY = ["--num-segments", "8", "--num-robots", "2", "--penetration-time", "5",
+        "--p-detect", "0.8", "--num-fences", "2", "--n-steps", "16", "--batch-size", "32",
+        "--n-epochs", "1", "--max-cycles", "40", "--checkpoint-every", "64",
+        "--no-progress-bar", "--no-evaluate", "--seed", "3", "--algorithm", "sb3-ppo"]
+SECTION = FenceModel(8, 2, 1, 5, 0.8).section
+
+
+@pytest.fixture(scope="module")
+def run_dir(tmp_path_factory: pytest.TempPathFactory) -> Path:
+    runs = tmp_path_factory.mktemp("runs")
+    assert train.main([*TINY, "--total-timesteps", "128", "--runs-dir", str(runs),
+                       "--run-name", "ok"]) == 0
+    return runs / "ok"
+
+
+def _copy(run_dir: Path, tmp_path: Path, name: str = "copy") -> Path:
+    target = tmp_path / name
+    shutil.copytree(run_dir, target, symlinks=True)
+    return target
+
+
+def _snapshot(folder: Path) -> dict[str, tuple[bytes, int]]:
+    """Every file's bytes and mtime, the lock file included (a dry run writes nothing)."""
+    return {str(p.relative_to(folder)): (p.read_bytes() if p.is_file() else b"",
+                                         p.lstat().st_mtime_ns)
+            for p in sorted(folder.rglob("*"))}
+
+
+# ----------------------------------------------------------------------------- item 5
+def _with_header_length_byte(data: bytes, first: int) -> bytes:
+    """``data`` (a safetensors file) with its header padded by spaces (the format allows
+    trailing spaces) so that the header length's first, least significant, byte is ``first``.
+    """
+    (length,) = struct.unpack("<Q", data[:8])
+    header = data[8:8 + length].rstrip(b" ")
+    padded = len(header) + (first - len(header)) % 256
+    return struct.pack("<Q", padded) + header + b" " * (padded - len(header)) + data[8 + length:]
+
+
+def test_a_safetensors_file_is_read_whatever_the_first_byte_of_its_header_length(
+        tmp_path: Path) -> None:
+    """Before: a header length whose first byte was 0x80 was refused as a pickle."""
+    import torch
+
+    data = safetensors_bytes({"w": torch.arange(3.0)}, {"format": POLICY_FORMAT})
+    path = tmp_path / "model.safetensors"
+    for first in range(256):
+        path.write_bytes(_with_header_length_byte(data, first))
+        assert path.read_bytes()[0] == first
+        assert file_format(path.read_bytes()) == "safetensors", first
+        tensors, metadata = read_safetensors(path, POLICY_FORMAT)
+        assert tensors["w"].tolist() == [0.0, 1.0, 2.0] and metadata["format"] == POLICY_FORMAT
+
+
+def test_the_network_size_check_reads_a_header_length_starting_with_0x80(
+        tmp_path: Path) -> None:
+    """Before: check_network_fits skipped such a file as a pickle (no size check)."""
+    import torch
+
+    data = safetensors_bytes({"w": torch.zeros(1)}, {"format": POLICY_FORMAT})
+    path = tmp_path / CHECKPOINT
+    path.write_bytes(_with_header_length_byte(data, 0x80))
+    with pytest.raises(ParameterError, match="cannot hold the 1 x 64 network"):
+        check_network_fits(path, SECTION, 64, 1)
+
+
+@pytest.mark.parametrize("protocol", range(2, pickle.HIGHEST_PROTOCOL + 1))
+def test_a_pickle_is_still_refused_as_a_pickle(tmp_path: Path, protocol: int) -> None:
+    path = tmp_path / MODEL
+    path.write_bytes(pickle.dumps({"w": list(range(100))}, protocol=protocol))
+    assert file_format(path.read_bytes()) == "pickle"
+    with pytest.raises(ParameterError, match="a pickle"):
+        read_safetensors(path, POLICY_FORMAT)
+
+
+def test_a_zip_is_refused_as_a_zip(tmp_path: Path) -> None:
+    path = tmp_path / "model.bin"
+    path.write_bytes(b"PK\x03\x04" + bytes(100))
+    assert file_format(path.read_bytes()) == "zip"
+    with pytest.raises(ParameterError, match="a zip archive"):
+        read_safetensors(path, POLICY_FORMAT)
+
+
+# ----------------------------------------------------------------------------- item 11
+def _temporary(folder: Path, pid: int | str) -> Path:
+    path = folder / f".metrics.json.{pid}.{uuid.uuid4().hex}.tmp"
+    path.write_text("left by someone")
+    return path
+
+
+@pytest.mark.parametrize("pid", ["99999999999999999999", 4294967296, 2**63, 0])
+def test_a_temporary_with_an_impossible_pid_is_left_alone(tmp_path: Path,
+                                                          pid: int | str) -> None:
+    """Before: OverflowError from os.kill for a huge pid; pid 0 counted as alive (and a
+    temporary that no process of ours can have written is not ours to remove)."""
+    path = _temporary(tmp_path, pid)
+    assert files.remove_stale_temporaries(tmp_path) == []
+    assert path.read_text() == "left by someone"
+
+
+def test_a_stale_temporary_of_a_finished_process_is_still_removed(tmp_path: Path) -> None:
+    import subprocess
+    import sys
+
+    child = subprocess.run([sys.executable, "-c", "import os; print(os.getpid())"],
+                           capture_output=True, text=True, check=True)
+    path = _temporary(tmp_path, int(child.stdout))
+    assert files.remove_stale_temporaries(tmp_path) == [path]
+
+
+def test_evaluate_resume_and_dry_run_ignore_a_temporary_with_an_overflowing_pid(
+        run_dir: Path, tmp_path: Path, capsys: pytest.CaptureFixture[str]) -> None:
+    from agents.evaluation import open_run
+    from agents.runs import lock_run_dir, unlock_run_dir
+
+    folder = _copy(run_dir, tmp_path)
+    stray = _temporary(folder, "99999999999999999999")
+    huge = _temporary(folder, 4294967296)
+    assert train.main(["--resume", str(folder), "--total-timesteps", "256", "--dry-run"]) == 0
+    assert train.main(["--resume", str(folder), "--total-timesteps", "256"]) == 0
+    # what fence-patrol evaluate does before its work: lock (which cleans) and open the run
+    lock_run_dir(folder, "fence-patrol evaluate")
+    try:
+        assert open_run(folder).config["args"]["num_segments"] == 8
+    finally:
+        unlock_run_dir(folder)
+    assert stray.read_text() == huge.read_text() == "left by someone"
+    capsys.readouterr()
+
+
+# ----------------------------------------------------------------------------- item 4
+def test_reaching_the_link_scan_limit_is_a_refusal(tmp_path: Path,
+                                                   monkeypatch: pytest.MonkeyPatch) -> None:
+    """Before: the scan stopped at its limit and reported no links."""
+    for index in range(12):
+        (tmp_path / f"f{index}").write_text("x")
+    (tmp_path / "zz_link").symlink_to(tmp_path / "f0")
+    monkeypatch.setattr(files, "MAX_SCAN_ENTRIES", 5)
+    with pytest.raises(files.FileLimitError, match="more than 5 entries"):
+        files.links_in(tmp_path)
+    with pytest.raises(ParameterError, match="more than 5 entries"):
+        check_no_links(tmp_path)
+    monkeypatch.setattr(files, "MAX_SCAN_ENTRIES", 13)
+    assert files.links_in(tmp_path) == [tmp_path / "zz_link"]  # 13 entries: within the limit
+
+
+# ----------------------------------------------------------------------------- item 3
+def _write_journal(folder: Path, renames: list[list[str]], removals: list[str]) -> None:
+    (folder / files.JOURNAL).write_text(json.dumps(
+        {"format": "fence-patrol-update/1", "renames": renames, "removals": removals}))
+
+
+def _dead_pid() -> int:
+    import subprocess
+    import sys
+
+    child = subprocess.run([sys.executable, "-c", "import os; print(os.getpid())"],
+                           capture_output=True, text=True, check=True)
+    return int(child.stdout)
+
+
+def test_a_journal_removing_the_runs_own_files_is_refused_and_changes_nothing(
+        run_dir: Path, tmp_path: Path, capsys: pytest.CaptureFixture[str]) -> None:
+    """Before: ``--resume RUN --dry-run`` replayed it and deleted the checkpoint and config."""
+    folder = _copy(run_dir, tmp_path)
+    _write_journal(folder, [], [CHECKPOINT, "config.json", MODEL])
+    before = _snapshot(folder)
+    for extra in (["--dry-run"], []):
+        with pytest.raises(SystemExit) as stop:
+            train.main(["--resume", str(folder), "--total-timesteps", "256", *extra])
+        err = capsys.readouterr().err
+        assert stop.value.code == 2 and err.count("\n") == 1, err
+        assert f"names {CHECKPOINT!r} for removal" in err and files.JOURNAL in err, err
+        if extra:  # the real run creates the lock file it takes; a dry run writes nothing
+            assert _snapshot(folder) == before
+    assert (folder / CHECKPOINT).read_bytes() == before[CHECKPOINT][0]
+    assert (folder / "config.json").read_bytes() == before["config.json"][0]
+
+
+def test_a_journal_renaming_a_temporary_onto_another_file_is_refused(tmp_path: Path) -> None:
+    staged = f".report.md.{_dead_pid()}.{uuid.uuid4().hex}.tmp"
+    (tmp_path / staged).write_text("forged")
+    (tmp_path / "config.json").write_text("keep")
+    _write_journal(tmp_path, [[staged, "config.json"]], [])
+    with pytest.raises(ValueError, match="not of a temporary file onto its own target"):
+        files.finish_interrupted_update(tmp_path)
+    assert (tmp_path / "config.json").read_text() == "keep"
+
+
+def test_a_journal_of_this_project_is_still_replayed(tmp_path: Path) -> None:
+    """Renames of its temporaries, removals of the listed names and temporaries."""
+    staged = f".metrics.json.{_dead_pid()}.{uuid.uuid4().hex}.tmp"
+    leftover = f".model.safetensors.{_dead_pid()}.{uuid.uuid4().hex}.tmp"
+    for name, text in ((staged, "new"), ("metrics.json", "old"), ("report.md", "old report"),
+                       (leftover, "x")):
+        (tmp_path / name).write_text(text)
+    _write_journal(tmp_path, [[staged, "metrics.json"]], ["report.md", leftover])
+    assert files.finish_interrupted_update(tmp_path, ("report.md", "report.html"))
+    assert sorted(p.name for p in tmp_path.iterdir()) == ["metrics.json"]
+    assert (tmp_path / "metrics.json").read_text() == "new"
+
+
+def test_a_dry_run_writes_nothing(run_dir: Path, tmp_path: Path,
+                                  capsys: pytest.CaptureFixture[str]) -> None:
+    """Before: a dry run rewrote the lock file, removed stale temporaries and replayed the
+    journal of an interrupted update. Every file's bytes and mtime are compared."""
+    folder = _copy(run_dir, tmp_path)
+    (folder / LOCK).write_text("a note of an earlier writer\n")
+    stale = _temporary(folder, _dead_pid())
+    staged = f".metrics.json.{_dead_pid()}.{uuid.uuid4().hex}.tmp"
+    (folder / staged).write_bytes((folder / "metrics.json").read_bytes())
+    _write_journal(folder, [[staged, "metrics.json"]], ["report.md"])
+    before = _snapshot(folder)
+    assert {LOCK, stale.name, staged, files.JOURNAL} <= set(before)
+    assert train.main(["--resume", str(folder), "--total-timesteps", "256", "--dry-run"]) == 0
+    assert json.loads(capsys.readouterr().out)[0]["total_timesteps"] == 256
+    assert _snapshot(folder) == before
+    # the real run still finishes the update and cleans up
+    assert train.main(["--resume", str(folder), "--total-timesteps", "256"]) == 0
+    assert not stale.exists() and not (folder / staged).exists()
+    assert not (folder / files.JOURNAL).exists()
+    capsys.readouterr()
+
+
+def test_a_dry_run_refuses_a_folder_another_writer_holds(run_dir: Path, tmp_path: Path,
+                                                         capsys: pytest.CaptureFixture[str]
+                                                         ) -> None:
+    import fcntl
+
+    folder = _copy(run_dir, tmp_path)
+    (folder / LOCK).write_text('{"pid": 1, "host": "h", "command": "the first", '
+                               '"since": "now"}\n')
+    fd = os.open(folder / LOCK, os.O_RDWR)
+    try:
+        fcntl.flock(fd, fcntl.LOCK_EX | fcntl.LOCK_NB)  # as another writer's lock_run_dir
+        before = _snapshot(folder)
+        with pytest.raises(SystemExit) as stop:
+            train.main(["--resume", str(folder), "--dry-run"])
+        assert stop.value.code == 2
+        assert "in use by another writer (pid 1 on host h, the first" in capsys.readouterr().err
+        assert _snapshot(folder) == before
+    finally:
+        os.close(fd)
