@@ -267,7 +267,7 @@ def test_an_honest_trial_is_summarised_with_its_rescored_share(
     from analytic.objectives import model_value
     from fence_patrol.experiments import scenarios as sc
 
-    out, run_dir = _toy_sweep(tmp_path)
+    out, _run_dir = _toy_sweep(tmp_path)
     code, err = _sweep_cli(out, capsys)
     assert code == 0, err
     (run,) = json.loads((out / "summary.json").read_text())["runs"]
@@ -329,3 +329,53 @@ def test_a_curve_line_cut_short_is_still_skipped(tmp_path: Path) -> None:
     with (run_dir / "curve.jsonl").open("a") as stream:
         stream.write('{"update": 4, "timest')
     assert [p["timesteps"] for p in sweep.read_curve(run_dir)] == [1000, 2000, 3000]
+
+
+# ----------------------------------------------------------------------------- 9: scenarios
+def _names_after(text: str, marker: str) -> set[str]:
+    """Scenario names listed in ``text`` after ``marker`` (words of letters, digits, _)."""
+    import re
+
+    tail = " ".join(text.split(marker, 1)[1].split())
+    return set(re.findall(r"\b[a-z][a-z0-9_]*\d*\b", tail))
+
+
+def test_scenarios_prints_a_coupled_scenario(capsys: pytest.CaptureFixture[str]) -> None:
+    # issue 37: KeyError 'sweep' (the text output knew only one-section references)
+    from fence_patrol.experiments import scenarios as sc
+
+    assert cli.main(["scenarios", "--scenarios", "c_overlap1,default"]) == 0
+    out, err = capsys.readouterr()
+    assert err == ""
+    refs = sc.coupled_reference_values(sc.get_coupled_scenario("c_overlap1"))
+    assert out.startswith("c_overlap1: N=12 k=2 ")
+    for policy, values in refs.items():
+        for objective, value in values.items():
+            shown = "n/a" if value is None else f"{value:.6f}"
+            assert f"{objective}={shown}" in out.split(f"    {policy:<11}", 1)[1].split("\n")[0]
+    assert "\ndefault: N=24 k=3 " in out
+
+
+def test_scenarios_prints_every_coupled_scenario(capsys: pytest.CaptureFixture[str]) -> None:
+    from fence_patrol.experiments import scenarios as sc
+
+    assert cli.main(["scenarios", "--scenarios", "coupled"]) == 0
+    out = capsys.readouterr().out
+    heads = [line.split(":", 1)[0] for line in out.splitlines() if not line.startswith(" ")]
+    assert heads == [s.name for s in sc.COUPLED_SCENARIOS]
+
+
+def test_scenarios_help_and_error_list_the_same_names(
+        capsys: pytest.CaptureFixture[str]) -> None:
+    from fence_patrol.experiments import scenarios as sc
+
+    every = {s.name for s in (*sc.SCENARIOS, *sc.COUPLED_SCENARIOS)}
+    assert cli.main(["scenarios", "--help"]) == 0
+    helped = capsys.readouterr().out
+    assert cli.main(["scenarios", "--scenarios", "nowhere"]) == 2
+    err = capsys.readouterr().err
+    assert every <= _names_after(helped, "--scenarios A,B"), helped
+    assert every <= _names_after(err, "'nowhere'"), err
+    listed_help = _names_after(helped, "--scenarios A,B") & (every | {"all", "coupled"})
+    listed_err = _names_after(err, "'nowhere'") & (every | {"all", "coupled"})
+    assert listed_help == listed_err

@@ -9,12 +9,11 @@ from collections.abc import Sequence
 from analytic.errors import ParameterError
 from fence_patrol.commands.common import CliError
 from fence_patrol.experiments.scenarios import (
-    COUPLED_SCENARIOS,
-    SCENARIOS,
     CoupledScenario,
     Scenario,
     parse_scenarios,
     resolve_patience,
+    scenario_choices,
 )
 
 HELP = "train across scenarios x intruders x seeds as Ray Tune trials (local or a cluster)"
@@ -50,10 +49,9 @@ def _positive(text: str) -> int:
 def add_arguments(parser: argparse.ArgumentParser) -> None:
     """Options of ``fence-patrol sweep``."""
     parser.add_argument("--scenarios", default="default", metavar="A,B",
-                        help="scenarios (default: default; 'all': the suite; 'coupled': the "
-                             "coupled suite, trained with --train-option algorithm=mappo by "
-                             "default): " + ", ".join([s.name for s in SCENARIOS]
-                                                      + [s.name for s in COUPLED_SCENARIOS]))
+                        help="scenarios (default: default): " + scenario_choices()
+                             + "; the coupled ones train with --train-option algorithm=mappo "
+                               "by default")
     parser.add_argument("--intruders", default=None, metavar="I,J",
                         help="intruders trained against (default: each scenario's own): "
                              "random, full_knowledge, full_knowledge_timed")

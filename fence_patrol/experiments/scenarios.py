@@ -171,6 +171,13 @@ def any_scenario(name: str) -> Scenario | CoupledScenario:
                          + ", ".join(s.name for s in every))
 
 
+def scenario_choices() -> str:
+    """What ``--scenarios`` takes, as its help and its errors say it (one text for both)."""
+    return ("'all' (the one-section suite: " + ", ".join(s.name for s in SCENARIOS)
+            + "), 'coupled' (the coupled suite: " + ", ".join(s.name for s in COUPLED_SCENARIOS)
+            + ") or names of either, comma-separated")
+
+
 def parse_scenarios(text: str | Iterable[str]) -> list[Any]:
     """Scenarios from ``"A,B"`` (or names); ``"all"`` is the whole (one-section) suite,
     ``"coupled"`` the coupled suite (:data:`COUPLED_SCENARIOS`); coupled names may be mixed in.
@@ -183,9 +190,14 @@ def parse_scenarios(text: str | Iterable[str]) -> list[Any]:
         return list(SCENARIOS)
     if names == ["coupled"]:
         return list(COUPLED_SCENARIOS)
+    suites: tuple[Scenario | CoupledScenario, ...] = (*SCENARIOS, *COUPLED_SCENARIOS)
+    every = {s.name: s for s in suites}
     out: list[Any] = []
     for name in names:
-        scenario = any_scenario(name)
+        if name not in every:
+            raise ParameterError("scenarios", f"unknown scenario {name!r}; give "
+                                              f"{scenario_choices()}")
+        scenario = every[name]
         if scenario in out:
             raise ParameterError("scenarios", f"scenario {name!r} is given twice")
         out.append(scenario)
