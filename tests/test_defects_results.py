@@ -369,7 +369,7 @@ def test_scenarios_help_and_error_list_the_same_names(
         capsys: pytest.CaptureFixture[str]) -> None:
     from fence_patrol.experiments import scenarios as sc
 
-    every = {s.name for s in (*sc.SCENARIOS, *sc.COUPLED_SCENARIOS)}
+    every = {s.name for s in sc.SCENARIOS} | {s.name for s in sc.COUPLED_SCENARIOS}
     assert cli.main(["scenarios", "--help"]) == 0
     helped = capsys.readouterr().out
     assert cli.main(["scenarios", "--scenarios", "nowhere"]) == 2
