@@ -272,3 +272,95 @@ def test_a_dry_run_refuses_a_folder_another_writer_holds(run_dir: Path, tmp_path
         assert _snapshot(folder) == before
     finally:
         os.close(fd)
+
+
+# ----------------------------------------------------------------------------- item 13
+#: a coupled fence small enough for a few seconds of MAPPO (k=2, overlap 1)
+COUPLED = ["--num-segments", "8", "--num-robots", "2", "--penetration-time", "4",
+           "--num-fences", "4", "--n-steps", "8", "--batch-size", "32",
+           "--n-epochs", "1", "--hidden-size", "8", "--no-progress-bar", "--seed", "2",
+           "--no-evaluate", "--overlap", "1"]
+
+
+@pytest.fixture(scope="module")
+def mappo_run(tmp_path_factory: pytest.TempPathFactory) -> Path:
+    pytest.importorskip("torchrl")
+    runs = tmp_path_factory.mktemp("marl")
+    assert train.main([*COUPLED, "--algorithm", "mappo", "--observe", "own",
+                       "--total-timesteps", "128", "--runs-dir", str(runs),
+                       "--run-name", "mappo"]) == 0
+    return runs / "mappo"
+
+
+def _edit_marl_checkpoint(folder: Path, **changes: str) -> Path:
+    from agents.training.marl import MARL_CHECKPOINT, MARL_CHECKPOINT_FORMAT
+
+    path = folder / MARL_CHECKPOINT
+    tensors, meta = read_safetensors(path, MARL_CHECKPOINT_FORMAT)
+    path.write_bytes(safetensors_bytes(tensors, {**meta, **changes}))
+    return path
+
+
+def _history_point(**values: object) -> str:
+    return json.dumps([{"update": 1, "timesteps": 64, "exact_value": 0.5, **values}])
+
+
+MARL_DAMAGE: dict[str, tuple[dict[str, str], str]] = {
+    "history nested 200,000 deep": ({"history": "[" * 200_000 + "]" * 200_000},
+                                    "'history' metadata is nested more than 8 levels deep"),
+    "NaN in the history": ({"history": _history_point(exact_value=float("nan"))},
+                           "'history' metadata is not strict JSON"),
+    "a string in the history": ({"history": _history_point(exact_value="high")},
+                                "history[0]['exact_value'] must be a number"),
+    "negative iterations": ({"iterations": "-3"}, "iterations must be a count >= 0"),
+    "param_groups nested deep": ({"param_groups": "[" * 5000 + "]" * 5000},
+                                 "'param_groups' metadata is nested"),
+    "param_groups without params": ({"param_groups": json.dumps([{"lr": 0.001}])},
+                                    "bad 'param_groups' metadata"),
+}
+
+
+@pytest.mark.parametrize("damage", sorted(MARL_DAMAGE))
+def test_a_damaged_marl_checkpoint_is_refused_by_the_dry_run_naming_the_file(
+        mappo_run: Path, tmp_path: Path, capsys: pytest.CaptureFixture[str],
+        damage: str) -> None:
+    """Before: RecursionError (deep nesting), or NaN / negative iterations passed --dry-run
+    and failed once the whole budget had trained."""
+    folder = _copy(mappo_run, tmp_path)
+    changes, needle = MARL_DAMAGE[damage]
+    path = _edit_marl_checkpoint(folder, **changes)
+    before = _snapshot(folder)
+    for extra in (["--dry-run"], []):
+        with pytest.raises(SystemExit) as stop:
+            train.main(["--resume", str(folder), "--total-timesteps", "256", *extra])
+        err = capsys.readouterr().err
+        assert stop.value.code == 2 and err.count("\n") == 1, err
+        assert str(path) in err and needle in err, err
+    assert all(_snapshot(folder)[name] == before[name] for name in before)
+
+
+def test_a_marl_checkpoint_whose_tensors_do_not_fit_is_refused(
+        mappo_run: Path, tmp_path: Path, capsys: pytest.CaptureFixture[str]) -> None:
+    import torch
+
+    from agents.training.marl import MARL_CHECKPOINT, MARL_CHECKPOINT_FORMAT
+
+    folder = _copy(mappo_run, tmp_path)
+    path = folder / MARL_CHECKPOINT
+    tensors, meta = read_safetensors(path, MARL_CHECKPOINT_FORMAT)
+    name = next(k for k in tensors if k.startswith("actor."))
+    tensors[name] = torch.zeros(3, 3)
+    path.write_bytes(safetensors_bytes(tensors, meta))
+    with pytest.raises(SystemExit):
+        train.main(["--resume", str(folder), "--dry-run"])
+    err = capsys.readouterr().err
+    assert f"{path} (actor): tensor {name[len('actor.'):]!r} has shape (3, 3)" in err, err
+
+
+def test_an_intact_marl_checkpoint_still_resumes(mappo_run: Path, tmp_path: Path,
+                                                 capsys: pytest.CaptureFixture[str]) -> None:
+    folder = _copy(mappo_run, tmp_path)
+    assert train.main(["--resume", str(folder), "--total-timesteps", "256"]) == 0
+    metrics = json.loads((folder / "metrics.json").read_text())
+    assert [p["update"] for p in metrics["training"]["history"]] == [1, 2, 3, 4]
+    capsys.readouterr()

@@ -774,7 +774,20 @@ def _save_checkpoint(path: Path, result: MarlResult, metadata: dict[str, str],
     write_bytes_atomic(path, safetensors_bytes(tensors, meta))
 
 
+#: deepest nesting of a MARL checkpoint's JSON metadata (ours: 3, Adam's param_groups)
+_MARL_META_DEPTH = 8
+
+
 def _load_checkpoint(path: Path, args: Any) -> tuple[MarlStart, list[dict[str, Any]]]:
+    """Read and check a MARL checkpoint against the run's settings; nothing is loaded yet.
+
+    Every part that resuming uses is checked here (so by ``--dry-run`` too), each failure
+    one :class:`ParameterError` naming the file: the settings it was made with, its
+    metadata (bounded JSON: no NaN, nesting of at most :data:`_MARL_META_DEPTH`; a numeric
+    training curve; iterations a count >= 0; Adam's parameter groups), the networks' tensors
+    (the names and shapes of the run's actor and critic, finite) and Adam's moments (finite,
+    second moments >= 0).
+    """
     from agents.learned import read_safetensors
 
     tensors, meta = read_safetensors(path, MARL_CHECKPOINT_FORMAT, "resume")
@@ -785,22 +798,95 @@ def _load_checkpoint(path: Path, args: Any) -> tuple[MarlStart, list[dict[str, A
         if made.get(key) != wanted:
             raise ParameterError("resume", f"{path}: made with {key}={made.get(key)!r}, but the "
                                            f"run's config says {getattr(args, key)!r}")
-    try:
-        groups = json.loads(meta["param_groups"])
-        history = json.loads(meta["history"])
-        iterations = int(meta["iterations"])
-    except (KeyError, ValueError):
-        raise ParameterError("resume", f"{path}: its metadata is incomplete") from None
+    groups, history, iterations = _checkpoint_metadata(path, meta)
     actor = {k[len("actor."):]: v for k, v in tensors.items() if k.startswith("actor.")}
     critic = {k[len("critic."):]: v for k, v in tensors.items() if k.startswith("critic.")}
+    _check_networks(path, args, actor, critic)
+    indices = {i for group in groups for i in group["params"]}
     state: dict[int, dict[str, Any]] = {}
     for key, value in tensors.items():
-        if key.startswith("optimizer."):
-            _, index, name = key.split(".", 2)
-            state.setdefault(int(index), {})[name] = value.reshape(()) if name == "step" \
-                else value
+        if key.startswith(("actor.", "critic.")):
+            continue
+        parts = key.split(".")
+        if len(parts) != 3 or parts[0] != "optimizer" or not parts[1].isdigit() \
+                or int(parts[1]) not in indices or parts[2] not in ("step", "exp_avg",
+                                                                     "exp_avg_sq"):
+            raise ParameterError("resume", f"{path}: unexpected tensor {key!r}")
+        if not value.is_floating_point() or not bool(value.isfinite().all()) \
+                or (parts[2] != "exp_avg" and bool((value < 0).any())):
+            raise ParameterError("resume", f"{path}: tensor {key!r} must hold finite floats "
+                                           f"(a step count and second moments >= 0)")
+        if parts[2] == "step" and value.numel() != 1:
+            raise ParameterError("resume", f"{path}: tensor {key!r} must hold one step count")
+        state.setdefault(int(parts[1]), {})[parts[2]] = value.reshape(()) \
+            if parts[2] == "step" else value
     return MarlStart(actor, critic, {"state": state, "param_groups": groups},
                      iterations), history
+
+
+def _checkpoint_metadata(path: Path, meta: dict[str, str]
+                         ) -> tuple[list[dict[str, Any]], list[dict[str, Any]], int]:
+    """A MARL checkpoint's Adam parameter groups, training curve and iterations, checked."""
+    from agents.runs import check_history
+    from analytic.files import FileLimitError, loads_json_bounded
+
+    missing = [key for key in ("param_groups", "history", "iterations") if key not in meta]
+    if missing:
+        raise ParameterError("resume", f"{path}: its metadata is incomplete (no {missing[0]!r})")
+    parsed: dict[str, Any] = {}
+    for key in ("param_groups", "history"):
+        try:
+            parsed[key] = loads_json_bounded(meta[key], _MARL_META_DEPTH)
+        except FileLimitError as err:
+            raise ParameterError("resume", f"{path}: its {key!r} metadata is {err}") from None
+        except ValueError as err:
+            raise ParameterError("resume", f"{path}: its {key!r} metadata is not strict JSON "
+                                           f"({str(err).splitlines()[0][:80]})") from None
+    history = check_history(parsed["history"], str(path), "resume")
+    text = meta["iterations"]
+    if not (text.isascii() and text.isdigit() and len(text) <= 12):
+        raise ParameterError("resume", f"{path}: iterations must be a count >= 0, got "
+                                       f"{text[:40]!r}")
+    groups = parsed["param_groups"]
+    ok = isinstance(groups, list) and len(groups) >= 1 and all(
+        isinstance(g, dict) and isinstance(g.get("params"), list) and len(g["params"]) >= 1
+        and all(isinstance(i, int) and not isinstance(i, bool) and i >= 0 for i in g["params"])
+        and all(_finite_setting(v) for k, v in g.items() if k != "params") for g in groups)
+    if not ok:
+        raise ParameterError("resume", f"{path}: bad 'param_groups' metadata (Adam's groups: "
+                                       f"objects with a 'params' list of indices and finite "
+                                       f"settings)")
+    return groups, history, int(text)
+
+
+def _finite_setting(value: object) -> bool:
+    """An optimiser setting as JSON holds it: a finite number, a flag, a name, null, or a
+    short list of finite numbers (Adam's betas)."""
+    if value is None or isinstance(value, bool | str):
+        return True
+    if isinstance(value, int | float):
+        return math.isfinite(value)
+    return isinstance(value, list) and len(value) <= 8 and all(
+        isinstance(v, int | float) and not isinstance(v, bool) and math.isfinite(v)
+        for v in value)
+
+
+def _check_networks(path: Path, args: Any, actor: dict[str, Any],
+                    critic: dict[str, Any]) -> None:
+    """The checkpoint's actor and critic have the run's tensors (names, shapes), finite."""
+    from agents.learned import check_state_dict
+    from agents.training.patrol import _fence
+
+    model = _fence(args)
+    settings = marl_args(args, model)
+    fresh_actor, fresh_critic = build_modules(settings, model,
+                                              TeamObservations(model, settings.observe).size)
+    for name, tensors, fresh in (("actor", actor, fresh_actor),
+                                 ("critic", critic, fresh_critic)):
+        try:
+            check_state_dict(tensors, fresh.state_dict(), f"{path} ({name})")
+        except ValueError as err:
+            raise ParameterError("resume", str(err)) from None
 
 
 def prepare_marl(args: Any) -> tuple[Any, MarlStart | None, dict[str, Any] | None]:
