@@ -290,10 +290,18 @@ def table_policy(env: object, tables: Sequence[ArrayLike] | None = None, *,
                                            f"({model.num_robots}), got {len(tables)}")
         flat_tables = []
         for r, (table, d_r) in enumerate(zip(tables, lengths, strict=True)):
-            arr = np.asarray(table, dtype=np.float64)
-            if arr.shape != (d_r, 2) or not ((arr >= 0) & (arr <= 1)).all():
-                raise ParameterError("tables", f"tables[{r}] must be probabilities of shape "
-                                               f"({d_r}, 2), got shape {arr.shape}")
+            try:
+                arr = np.asarray(table, dtype=np.float64)
+            except (TypeError, ValueError):
+                raise ParameterError("tables", f"tables[{r}] must be an array of numbers "
+                                               f"({d_r}, 2), got {table!r}") from None
+            if arr.shape != (d_r, 2):
+                raise ParameterError("tables", f"tables[{r}] must have shape ({d_r}, 2) (robot "
+                                               f"{r}'s territory), got shape {arr.shape}")
+            if not ((arr >= 0) & (arr <= 1)).all():
+                raise ParameterError("tables", f"tables[{r}] must hold probabilities in "
+                                               f"[0, 1], got values from {arr.min()!r} to "
+                                               f"{arr.max()!r}")
             flat_tables.append(np.repeat(arr.reshape(-1), width))  # by flat state
 
         def own(agent: str, observations: NDArray[np.float32]) -> FloatArray:
@@ -304,8 +312,12 @@ def table_policy(env: object, tables: Sequence[ArrayLike] | None = None, *,
             return _two_columns(flat_tables[r][flat])
 
         return own
-    states = np.asarray(joint_states, dtype=np.int64)
-    table = np.asarray(joint_table, dtype=np.float64)
+    try:
+        states = np.asarray(joint_states, dtype=np.int64)
+        table = np.asarray(joint_table, dtype=np.float64)
+    except (TypeError, ValueError):
+        raise ParameterError("joint_table", "joint_states and joint_table must be arrays of "
+                                            "numbers") from None
     k = model.num_robots
     if states.ndim != 3 or states.shape[1:] != (k, 3) or table.shape != (states.shape[0], k):
         raise ParameterError("joint_table", f"joint_states must have shape (n, {k}, 3) and "

@@ -236,14 +236,14 @@ class PolicyScore:
         path.mkdir(parents=True, exist_ok=True)
         return writer(path, self, check)
 
-    def _compute_references(self) -> None:
+    def _compute_references(self, settings: dict[str, int] | None = None) -> None:
         from analytic.team_references import team_references
 
         if self.model.topology == "ring":
             self.notes.append("no references: the team optimisers are for the line")
             self.references = {}
             return
-        refs = team_references(self.model, self.objective)
+        refs = team_references(self.model, self.objective, settings)
         self.references = refs.as_dict()
         self.reference_settings = dict(refs.settings)
 
@@ -432,7 +432,8 @@ def _straight_of_answer(answer: object, rows: int, what: str) -> FloatArray:
 # ----------------------------------------------------------------------------- scoring
 def score_policy(env: object, policy: Policy, *, patience: int | None = None,
                  draws: str = "independent", objective: str | None = None,
-                 references: bool = True, estimate: bool = True,
+                 references: bool = True, reference_settings: dict[str, int] | None = None,
+                 estimate: bool = True,
                  batch_size: int = DEFAULT_BATCH, time_limit: float | None = None,
                  mc_fences: int = 400, mc_steps: int = 400, seed: int = 0) -> PolicyScore:
     """The exact long-run score of a policy acting on a ``fence_patrol_v0`` env's robots.
@@ -475,6 +476,9 @@ def score_policy(env: object, policy: Policy, *, patience: int | None = None,
         two-sided game: strong for the full view, blind for the blind one).
     references : bool
         Compute :attr:`PolicyScore.references` (the team optimisers: seconds to minutes).
+    reference_settings : dict, optional
+        ``seed``, ``restarts``, ``iterations`` of the team optimisers (default
+        :data:`analytic.team_references.TEAM_OPTIMIZE`, those of the team report).
     estimate : bool
         Where an exact value is out of reach (its joint chain over the limits of
         :mod:`analytic.team`, checked before anything is built), estimate it by Monte Carlo
@@ -534,7 +538,7 @@ def score_policy(env: object, policy: Policy, *, patience: int | None = None,
         score = _score_own(view, asker, objective, patience, draws, estimate, mc_fences,
                            mc_steps, seed)
     if references:
-        score._compute_references()
+        score._compute_references(reference_settings)
     return score
 
 

@@ -66,7 +66,8 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--patience", type=_non_negative_int, default=None,
                         help="add the timed intruder that waits at most H steps (one section)")
     parser.add_argument("--no-references", action="store_true",
-                        help="skip the references (the team optimisers: seconds to minutes)")
+                        help="skip the references (the team optimisers: seconds to minutes); "
+                             "a report written with --out computes them all the same")
     parser.add_argument("--mc-fences", type=_positive_int, default=200,
                         help="fences of the report's Monte Carlo check (default %(default)s)")
     parser.add_argument("--mc-steps", type=_positive_int, default=160,
@@ -133,11 +134,14 @@ def _source(args: argparse.Namespace) -> tuple[Any, Any, Path | None, str, str]:
         return env, run_policy(path, env), folder, "env", objective
     doc = _read_table(path)
     env = _env_of(doc["env"])
-    if "tables" in doc:
-        policy = table_policy(env, doc["tables"])
-    else:
-        policy = table_policy(env, joint_states=doc.get("joint_states"),
-                              joint_table=doc.get("joint_table"))
+    try:
+        if "tables" in doc:
+            policy = table_policy(env, doc["tables"])
+        else:
+            policy = table_policy(env, joint_states=doc.get("joint_states"),
+                                  joint_table=doc.get("joint_table"))
+    except ParameterError as err:
+        raise ParameterError("source", f"source {str(path)!r}: {err}") from None
     out = Path(args.out) if args.out is not None else None
     return env, policy, out, "independent", "weak"
 

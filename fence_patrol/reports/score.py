@@ -70,7 +70,11 @@ def score_markdown(name: str, score: PolicyScore, check: Mapping[str, Estimate],
                    algorithm: str = "scored policy") -> str:
     """The Markdown report: the team report of the score, its estimates, the Monte Carlo
     check."""
-    text = team_markdown(name, team_evaluation_of(score, algorithm))
+    evaluation = team_evaluation_of(score, algorithm)
+    text = team_markdown(name, evaluation).replace(
+        f", trained against {evaluation.intruder}.",
+        f", scored by fence_env.score_policy; references for the {evaluation.intruder} "
+        f"intruder ({score.objective}).", 1)
     how = ("each robot samples its own action given its observation"
            if score.draws == "independent" else f"the env's coupling, {score.model.coupling}")
     lines = [text, "", "## Every objective", "",
