@@ -83,6 +83,7 @@ __all__ = [
     "METRICS",
     "MODEL",
     "REPORT_FILES",
+    "TEAM_ALGORITHMS",
     "Checkpoint",
     "DivergenceError",
     "apply_checkpoint",
@@ -104,6 +105,7 @@ __all__ = [
     "read_metrics",
     "refuse_legacy_files",
     "release_run_locks",
+    "run_kind",
     "save_checkpoint",
     "unlock_run_dir",
     "write_json",
@@ -313,6 +315,36 @@ def read_metrics(run_dir: str | Path, parameter: str = "run_dir") -> dict[str, A
     metrics = read_json_object(path, parameter)
     _check_metrics(metrics, str(path), parameter)
     return metrics
+
+
+#: the trainers whose run folders hold a team's networks (``actor.safetensors``), not one
+#: shared section policy (``model.safetensors``)
+TEAM_ALGORITHMS = ("ippo", "mappo")
+
+
+def run_kind(config: Mapping[str, Any]) -> str:
+    """What ``fence-patrol evaluate`` measures in a run folder of ``config`` (its checked
+    ``config.json``, :func:`read_config`).
+
+    ``"section"``: one shared policy (``sb3-ppo`` or ``aggregated-ppo``) on the paper's layout
+    (equal sections, in-segment detection), measured on one section against the sweep,
+    FindP, OpP and the optimised policy, with Monte Carlo checks. ``"team"``: an ``ippo`` or
+    ``mappo`` run on any fence, or a shared policy on a coupled fence (territories, overlap,
+    sensing beyond the segment, independent draws): the team's exact values on the whole
+    fence and the value of coordination, as ``train.py --evaluate`` reports a MARL run.
+    Settings that do not make a fence leave ``"section"``, whose reader names what is wrong.
+    """
+    args = config.get("args", {})
+    algorithm = args.get("algorithm", config.get("algorithm", "sb3-ppo"))
+    if algorithm in TEAM_ALGORITHMS:
+        return "team"
+    from agents.training.patrol import Args, _fence
+
+    try:
+        partition = _fence(Args(**args)).is_partition
+    except (TypeError, ValueError):
+        return "section"
+    return "section" if partition else "team"
 
 
 def refuse_legacy_files(run_dir: str | Path, needed: str, parameter: str = "run_dir") -> None:

@@ -364,3 +364,113 @@ def test_an_intact_marl_checkpoint_still_resumes(mappo_run: Path, tmp_path: Path
     metrics = json.loads((folder / "metrics.json").read_text())
     assert [p["update"] for p in metrics["training"]["history"]] == [1, 2, 3, 4]
     capsys.readouterr()
+
+
+# ----------------------------------------------------------------------------- item 10
+@pytest.fixture
+def quick_references(monkeypatch: pytest.MonkeyPatch) -> dict[str, float | None]:
+    """The team optimisers' references, fixed (they take 20-30 s on a loaded machine): these
+    tests check that evaluate measures the run's own team and writes the team report, not
+    the optimisers (tests/test_team_optimize.py checks those)."""
+    import agents.evaluation
+
+    refs: dict[str, float | None] = {"independent": 0.5, "coordinated": 0.55, "joint": 0.6}
+    monkeypatch.setattr(agents.evaluation, "team_references", lambda *a, **k: dict(refs))
+    return refs
+
+
+def _evaluate(folder: Path, *extra: str) -> int:
+    from fence_patrol import cli
+
+    return cli.main(["evaluate", str(folder), "--quiet", *extra])
+
+
+@pytest.mark.usefixtures("quick_references")
+def test_evaluate_reads_a_mappo_run_as_a_team(mappo_run: Path, tmp_path: Path,
+                                              capsys: pytest.CaptureFixture[str]) -> None:
+    """Before: "has no model.safetensors (training not finished? ...)"."""
+    folder = _copy(mappo_run, tmp_path)
+    assert _evaluate(folder) == 0, capsys.readouterr().err
+    out = capsys.readouterr().out
+    metrics = json.loads((folder / "metrics.json").read_text())
+    team = metrics["team_evaluation"]
+    # the learned values are the team's exact scores the trainer stored for the same actor
+    assert team["learned"] == pytest.approx(metrics["team_scores"]["exact"], abs=1e-9)
+    assert team["algorithm"] == "mappo" and team["model"]["territories"] == [[0, 4], [3, 7]]
+    assert "# Team evaluation: copy" in (folder / "report.md").read_text()
+    assert "of the best independent optimum" in out
+    # evaluated once: a second evaluation is refused without --overwrite, changing nothing
+    before = _snapshot(folder)
+    assert _evaluate(folder) == 2
+    assert "--overwrite" in capsys.readouterr().err
+    assert _evaluate(folder, "--overwrite", "--mc-fences", "4") == 2  # named as the section's
+    assert "--mc-fences applies to the section evaluation" in capsys.readouterr().err
+    assert {k: v for k, v in _snapshot(folder).items() if k != LOCK} == \
+        {k: v for k, v in before.items() if k != LOCK}  # the lock file records each writer
+
+
+@pytest.mark.usefixtures("quick_references")
+def test_evaluate_reads_an_sb3_run_on_a_coupled_fence_as_a_team(
+        tmp_path: Path, capsys: pytest.CaptureFixture[str]) -> None:
+    """Before: "model.safetensors: trained for another fence (d=5, ...), not this one (d=4,
+    ...)": the run's own model measured on the paper's section of N and k."""
+    import numpy as np
+
+    from agents.learned import LearnedPolicy
+    from agents.training import patrol
+    from agents.training.marl import team_scores
+
+    flags = [*COUPLED, "--algorithm", "sb3-ppo", "--intruder-scope", "fence",
+             "--reward-mode", "team", "--runs-dir", str(tmp_path), "--run-name", "sb3",
+             "--total-timesteps", "128"]
+    assert train.main(flags) == 0
+    folder = tmp_path / "sb3"
+    assert _evaluate(folder) == 0, capsys.readouterr().err
+    team = json.loads((folder / "metrics.json").read_text())["team_evaluation"]
+    model = patrol._fence(patrol.parse_args(flags))
+    table = LearnedPolicy.load(folder / MODEL, model.robot_section(0)).straight_table()
+    assert team["learned"] == pytest.approx(team_scores(model, [np.asarray(table)] * 2),
+                                            abs=1e-12)
+    assert team["algorithm"] == "sb3-ppo" and team["observe"] == "own"
+    assert (folder / "report.html").is_file()
+    capsys.readouterr()
+
+
+@pytest.mark.parametrize(("flags", "kind"), [
+    (["--algorithm", "sb3-ppo"], "section"),
+    (["--algorithm", "aggregated-ppo"], "section"),
+    (["--algorithm", "ippo"], "team"),
+    (["--algorithm", "mappo"], "team"),
+    (["--algorithm", "sb3-ppo", "--overlap", "1", "--intruder-scope", "fence",
+      "--reward-mode", "team"], "team"),
+    (["--algorithm", "mappo", "--territories", "0-3,2-7"], "team"),
+])
+def test_every_kind_of_run_folder_has_its_evaluation(flags: list[str], kind: str) -> None:
+    """What each trainer's config.json is evaluated as (the paper's section, or a team)."""
+    import dataclasses
+
+    from agents.runs import run_kind
+    from agents.training import patrol
+
+    args = patrol.parse_args([*TINY[:8], *flags])
+    assert run_kind({"args": dataclasses.asdict(args)}) == kind
+
+
+@pytest.mark.slow  # trains a team-observing IPPO run (about 20 s on a loaded machine)
+@pytest.mark.usefixtures("quick_references")
+def test_evaluate_reads_a_team_observing_ippo_run_on_the_papers_fence(
+        tmp_path: Path, capsys: pytest.CaptureFixture[str]) -> None:
+    """A joint policy (every robot sees the team) on equal sections: scored on the joint
+    chain, as its trainer scored it."""
+    pytest.importorskip("torchrl")
+    flags = [*COUPLED[:-2], "--algorithm", "ippo", "--observe", "team", "--runs-dir",
+             str(tmp_path), "--run-name", "ippo", "--total-timesteps", "128"]
+    assert train.main(flags) == 0
+    folder = tmp_path / "ippo"
+    assert _evaluate(folder) == 0, capsys.readouterr().err
+    metrics = json.loads((folder / "metrics.json").read_text())
+    team = metrics["team_evaluation"]
+    assert team["observe"] == "team" and team["policies"] is None
+    assert team["learned"] == pytest.approx(metrics["team_scores"]["exact"], abs=1e-9)
+    assert team["coordination"]["independent"] == 0.5  # the references it was handed
+    capsys.readouterr()
