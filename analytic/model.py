@@ -33,6 +33,12 @@ HEADINGS: tuple[int, int] = (+1, -1)
 
 FloatArray = NDArray[np.float64]
 IntArray = NDArray[np.int64]
+#: most robots of a :class:`FenceModel`: the model keeps one territory (a Python tuple) per
+#: robot, about :data:`MODEL_BYTES_PER_ROBOT` bytes each, so a million robots are ~140 MB and
+#: a second of work; beyond this, the constructor refuses from the number alone
+MAX_ROBOTS = 1 << 20
+#: measured peak of FenceModel(10**6, 10**6): 137 MB, about 140 bytes a robot
+MODEL_BYTES_PER_ROBOT = 140
 
 
 # ----------------------------------------------------------------------------- validation
@@ -351,6 +357,12 @@ class FenceModel:
     def __post_init__(self) -> None:
         n = check_int("num_segments", self.num_segments)
         k = check_int("num_robots", self.num_robots)
+        if k > MAX_ROBOTS:  # before the territories are built: ~52 s and 14 GB for 10**8
+            raise ParameterError(
+                "num_robots", f"num_robots={k}: the model's territories alone would take about "
+                              f"{k * MODEL_BYTES_PER_ROBOT / 2**30:.3g} GiB (one Python tuple, "
+                              f"~{MODEL_BYTES_PER_ROBOT} bytes, per robot); at most "
+                              f"{MAX_ROBOTS:,} robots")
         if k > n:
             raise ParameterError("num_robots", f"num_robots must be <= num_segments={n}, got {k}")
         topology = check_topology(self.topology)

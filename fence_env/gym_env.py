@@ -133,6 +133,7 @@ class FencePatrolGymEnv(gymnasium.Env[NDArray[np.float32], np.int64]):
         self.action_space = spaces.Discrete(2)
         self.num_cycles = 0
         self._started = False
+        self._ended = False  # truncated: the next step needs a reset first
         self._team = self.engine.team
         self._mask_of = robot_action_masks(model) if self._team else action_mask_table(model)
         self._finished: list[IntruderRecord] = []
@@ -164,6 +165,7 @@ class FencePatrolGymEnv(gymnasium.Env[NDArray[np.float32], np.int64]):
         events = self.engine.reset(self.np_random, start=start)
         self.num_cycles = 0
         self._started = True
+        self._ended = False
         if self.render_mode == "human":
             self.render()
         return self._observation(), self._info(events, truncated=False)
@@ -172,11 +174,15 @@ class FencePatrolGymEnv(gymnasium.Env[NDArray[np.float32], np.int64]):
                                          dict[str, Any]]:
         if not self._started:
             raise CallOrderError("action", "step() called before reset(); call reset() first")
+        if self._ended:  # as docs/reliability.md promises (it stepped on before)
+            raise CallOrderError("action", f"step() called after the episode was truncated at "
+                                           f"max_cycles={self.max_cycles}; call reset() first")
         turn = np.full((1, self.model.num_robots), action_value("action", action))
         events = self.engine.step(turn, self.np_random)
         self.num_cycles += 1
         reward = float(events.detected[0] - events.penetrated[0])
         truncated = self.num_cycles >= self.max_cycles
+        self._ended = truncated
         if self.render_mode == "human":
             self.render()
         return self._observation(), reward, False, truncated, self._info(events, truncated)

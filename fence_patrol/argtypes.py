@@ -15,7 +15,8 @@ from collections.abc import Callable
 from analytic.model import COUPLINGS
 from analytic.objectives import MAX_PATIENCE, PATIENCE_REASON
 
-__all__ = ["coupling", "int_at_least", "overlap", "patience", "patience_list", "probability",
+__all__ = ["coupling", "int_at_least", "int_in", "overlap", "patience", "patience_list",
+           "positive_number", "probability",
            "probability_list", "sensing_profile", "state_triple", "territories"]
 
 _INTEGER = re.compile(r"\s*[+-]?\d+\s*")
@@ -43,6 +44,30 @@ def _finite_float(text: str) -> float | None:
     except ValueError:
         return None
     return value if math.isfinite(value) else None
+
+
+def positive_number(text: str) -> float:
+    """A parser of finite numbers > 0; anything else, NaN included, gives
+    ``must be a finite number > 0, got '{text}'``."""
+    value = _finite_float(text)
+    if value is None or value <= 0.0:
+        raise argparse.ArgumentTypeError(f"must be a finite number > 0, got {text!r}")
+    return value
+
+
+def int_in(minimum: int, maximum: int) -> Callable[[str], int]:
+    """A parser of decimal integers in ``[minimum, maximum]`` (the syntax of
+    :func:`int_at_least`); anything else gives ``must be an integer in [min, max], got '...'``.
+    """
+
+    def parse(text: str) -> int:
+        if not _INTEGER.fullmatch(text) or not minimum <= int(text) <= maximum:
+            raise argparse.ArgumentTypeError(
+                f"must be an integer in [{minimum}, {maximum}], got {text!r}")
+        return int(text)
+
+    parse.__name__ = f"integer in [{minimum}, {maximum}]"
+    return parse
 
 
 def _in_unit_interval(value: float, low_open: bool, high_open: bool) -> bool:

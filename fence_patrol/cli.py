@@ -119,6 +119,10 @@ FLAG_OF_PARAMETER: dict[str, str] = {
     "sensing": "--sensing",
     "coupling": "--coupling",
     "out": "--out",
+    "num_robots": "--num-robots",
+    "num_segments": "--num-segments",
+    "z_limit": "--z-limit",
+    "plot": "--plot",
     "source": "source",
     "draws": "--draws",
 }

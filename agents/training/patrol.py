@@ -683,6 +683,9 @@ def _resume_args(given: dict[str, Any]) -> Args:
 def args_from_namespace(namespace: argparse.Namespace) -> Args:
     """:class:`Args` from a namespace of :func:`add_arguments` (merging a resumed run's config)."""
     given = {k: v for k, v in vars(namespace).items() if k in _FIELDS}
+    if "resume" in given and not str(given["resume"]).strip():  # not a fresh run in disguise
+        raise ParameterError("resume", f"resume needs the path of a run folder, got "
+                                       f"{given['resume']!r}")
     if given.get("resume"):
         return _resume_args(given)
     return Args(**given)
@@ -797,6 +800,12 @@ def check_args(args: Args) -> None:
         raise ParameterError("n_steps", (
             f"n_steps x sub-environments x observation size = {args.n_steps} x {envs} x "
             f"{obs_dim} floats in the rollout buffer, more than {MAX_ROLLOUT_FLOATS}"))
+    # a resumed run keeps the value it trained with (then cut down to the rollout)
+    if args.batch_size and envs and not args.resume and args.batch_size > args.n_steps * envs:
+        raise ParameterError("batch_size", (  # was cut down to the rollout without a word
+            f"batch_size={args.batch_size} is more than one rollout holds: n_steps x "
+            f"sub-environments = {args.n_steps} x {envs} = {args.n_steps * envs}; give at most "
+            f"that (0: automatic)"))
     if args.mc_fences * args.mc_steps > MAX_MONTE_CARLO_STEPS:
         raise ParameterError("mc_steps", (
             f"mc_fences x mc_steps = {args.mc_fences * args.mc_steps}; at most "
@@ -807,6 +816,28 @@ def check_args(args: Args) -> None:
     if args.overwrite and not args.resume:
         raise ParameterError("overwrite", "overwrite applies only with --resume (a new run gets "
                                           "a new folder)")
+
+
+def check_runs_dir_writable(args: Args) -> None:
+    """Refuse a ``runs_dir`` in which no run folder can be made, before any work.
+
+    Probed by making and removing an empty folder in its nearest existing folder (root's
+    ``os.access`` says yes even in ``/proc``); a resumed run writes in its own folder instead.
+    """
+    import os
+    import tempfile
+
+    if args.resume:
+        return
+    existing = Path(args.runs_dir)
+    while not existing.exists() and existing.parent != existing:
+        existing = existing.parent
+    try:
+        probe = tempfile.mkdtemp(prefix=".train-probe-", dir=existing)
+    except OSError as err:
+        raise ParameterError("runs_dir", f"runs_dir {args.runs_dir!r}: nothing can be created "
+                                         f"in {str(existing)!r} ({err.strerror or err})") from None
+    os.rmdir(probe)
 
 
 def parse_args(argv: Sequence[str] | None = None, prog: str = "train.py") -> Args:
@@ -1531,6 +1562,9 @@ def run(namespace: argparse.Namespace, report: ReportWriter | None = None) -> in
             for intruder in intruders]
     # every run checked before the first starts (a dry run writes nothing)
     plans = [prepare(job, dry_run=bool(getattr(namespace, "dry_run", False))) for job in jobs]
+    if not getattr(namespace, "dry_run", False):  # a dry run writes nothing, not even a probe
+        for plan in plans:
+            check_runs_dir_writable(plan.args)
     for plan in plans:  # what every automatic setting became, before anything runs
         for line in plan.choices:
             print(f"{plan.args.intruder}: {line}" if len(plans) > 1 else line, file=sys.stderr)

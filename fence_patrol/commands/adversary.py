@@ -8,7 +8,7 @@ from collections.abc import Callable
 from pathlib import Path
 
 from fence_patrol.argtypes import int_at_least
-from fence_patrol.commands.common import CliError
+from fence_patrol.commands.common import CliError, check_out_folder
 
 HELP = "exploitability report: learned attackers vs exact best responses, self-play"
 DESCRIPTION = ("Trains intruder agents (full and blind view) against fixed patrols (sweep, "
@@ -68,6 +68,19 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
 
 def run(args: argparse.Namespace) -> int:
     """Run the experiment (or RLlib); print the headline numbers."""
+    check_out_folder(args.out)  # before the training, naming the flag
+    from agents.runs import MAX_MONTE_CARLO_STEPS
+    from agents.training.patrol import LIMITS
+
+    for flag, name in (("--mc-fences", "mc_fences"), ("--mc-steps", "mc_steps")):
+        high = LIMITS[name][1]  # train.py's bounds of the same estimates
+        if getattr(args, name) > high:
+            raise CliError(flag, f"must be at most {high:,} (the bound train.py has for it), got "
+                                 f"{getattr(args, name)}")
+    if args.mc_fences * args.mc_steps > MAX_MONTE_CARLO_STEPS:
+        raise CliError("--mc-steps", f"--mc-fences x --mc-steps = {args.mc_fences} x "
+                                     f"{args.mc_steps}; at most {MAX_MONTE_CARLO_STEPS:,} "
+                                     f"robot-steps per estimate")
     out = Path(args.out)
     if args.rllib is not None:
         try:

@@ -10,6 +10,7 @@ import argparse
 import json
 import os
 import sys
+import tempfile
 from collections.abc import Sequence
 from pathlib import Path
 from typing import Any
@@ -36,10 +37,13 @@ __all__ = [
     "add_output_arguments",
     "add_patience_argument",
     "add_start_argument",
+    "check_out_file",
+    "check_out_folder",
     "checked_patience",
     "checked_start",
     "emit",
     "format_table",
+    "output_problem",
 ]
 
 #: version of the ``--json`` output schema (the rule: :mod:`fence_patrol.reports.common`)
@@ -151,21 +155,49 @@ def checked_start(args: argparse.Namespace) -> tuple[int, int, int] | None:
     return check_state("start", args.start, args.d, args.tau)
 
 
-def check_out_folder(out: str, flag: str = "--out") -> None:
-    """Refuse an output folder that cannot be one, before any work: a path that exists and is
-    not a folder, one below a file, or one whose nearest existing folder is not writable."""
+def output_problem(out: str, *, folder: bool = True) -> str | None:
+    """Why ``out`` cannot be written as an output folder (``folder``) or file; None if it can.
+
+    From the file system alone, before any work: an empty path, a file where a folder is needed
+    or a folder where a file is, a path below a file, and a nearest existing folder in which
+    nothing can be created. That last one is probed by making and removing an empty folder
+    there: ``os.access`` says yes to root even in ``/proc``.
+    """
+    if not out.strip():
+        return f"{out!r} is not a path (an empty path would write into the current folder)"
     path = Path(out)
-    if path.exists() and not path.is_dir():
-        raise CliError(flag, f"{out!r} exists and is not a folder")
-    existing = path
-    while not existing.exists():
-        if existing.parent == existing:
-            break
+    if folder and path.exists() and not path.is_dir():
+        return f"{out!r} exists and is not a folder"
+    if not folder and path.is_dir():
+        return f"{out!r} is a folder; give the path of a file"
+    if not folder and path.exists() and not path.is_file():
+        return f"{out!r} exists and is not a regular file"
+    existing = path if folder else path.parent
+    while not existing.exists() and existing.parent != existing:
         existing = existing.parent
-    if existing.exists() and not existing.is_dir():
-        raise CliError(flag, f"{out!r}: {str(existing)!r} is not a folder")
-    if existing.is_dir() and not os.access(existing, os.W_OK | os.X_OK):
-        raise CliError(flag, f"{out!r}: {str(existing)!r} is not writable")
+    if not existing.is_dir():
+        return f"{out!r}: {str(existing)!r} is not a folder"
+    try:
+        probe = tempfile.mkdtemp(prefix=".fence-patrol-probe-", dir=existing)
+    except OSError as err:
+        return f"{out!r}: nothing can be created in {str(existing)!r} ({err.strerror or err})"
+    os.rmdir(probe)
+    return None
+
+
+def check_out_folder(out: str, flag: str = "--out") -> None:
+    """Refuse an output folder that cannot be one, before any work (:func:`output_problem`):
+    a :class:`CliError` naming ``flag``."""
+    problem = output_problem(out)
+    if problem is not None:
+        raise CliError(flag, problem)
+
+
+def check_out_file(out: str, flag: str) -> None:
+    """Refuse an output file that cannot be written, before any work (:func:`output_problem`)."""
+    problem = output_problem(out, folder=False)
+    if problem is not None:
+        raise CliError(flag, problem)
 
 
 def policy_from_values(values: Sequence[float], d: int) -> np.ndarray:

@@ -14,6 +14,7 @@ from fence_patrol.commands.common import (
     CliError,
     add_objective_argument,
     add_output_arguments,
+    check_out_folder,
     detection_probability,
     emit,
     format_table,
@@ -36,7 +37,7 @@ _FLAGS = {"num_segments": "--num-segments", "num_robots": "--num-robots",
           "territories": "--territories", "overlap": "--overlap", "sensing": "--sensing",
           "coupling": "--coupling", "max_seconds": "--max-seconds", "topology": "--topology",
           "objective": "--objective", "seed": "--seed", "restarts": "--restarts",
-          "iterations": "--iterations"}
+          "iterations": "--iterations", "d": "--num-segments"}
 
 
 def add_arguments(parser: argparse.ArgumentParser) -> None:
@@ -122,10 +123,19 @@ def _progress(line: str) -> None:
 
 def run(args: argparse.Namespace) -> int:
     """Optimise every layout, print the table (or JSON), write --out; return 0."""
-    overlaps = [args.overlap] if args.overlap is not None else \
-        list(range(1, args.max_overlap + 1))
+    if args.out is not None:  # before the work (42 s of it had been done before)
+        check_out_folder(args.out)
     try:
         model = _model(args)
+        d = args.num_segments // args.num_robots
+        asked = ("--max-overlap", args.max_overlap) if args.overlap is None else \
+            ("--overlap", args.overlap)
+        if asked[1] > d:
+            # each overlap extends the sections of d segments: at most d keeps them on the fence
+            raise CliError(asked[0], f"{asked[0]}={asked[1]}: the sections have d={d} segments, "
+                                     f"so an overlap is at most {d}")
+        overlaps = [args.overlap] if args.overlap is not None else \
+            list(range(1, args.max_overlap + 1))
         if args.territories is not None:  # checked here, before any work
             FenceModel(args.num_segments, args.num_robots, args.tau, args.t,
                        territories=args.territories, sensing=model.sensing)

@@ -25,7 +25,7 @@ from typing import Any
 
 from analytic.errors import ParameterError
 from fence_patrol.argtypes import int_at_least
-from fence_patrol.commands.common import CliError
+from fence_patrol.commands.common import CliError, check_out_folder
 
 HELP = "exact score of a stored policy: a run folder, or a policy table in JSON"
 DESCRIPTION = ("Scores a policy stored as data with fence_env.score_policy: a run folder of "
@@ -157,6 +157,8 @@ def run(args: argparse.Namespace) -> int:
     from fence_patrol.reports.common import versioned
     from fence_patrol.reports.score import SCORE_JSON, named_writer
 
+    if args.out is not None:  # a file or an unwritable place, named before any work
+        check_out_folder(args.out)
     env, policy, out, draws, objective = _source(args)
     if out is not None:  # checked before any work, so a refusal costs nothing
         existing = [out / name for name in (*REPORT_FILES, SCORE_JSON) if (out / name).exists()]

@@ -7,7 +7,7 @@ import json
 from collections.abc import Sequence
 
 from analytic.errors import ParameterError
-from fence_patrol.commands.common import CliError
+from fence_patrol.commands.common import CliError, check_out_folder
 from fence_patrol.experiments.scenarios import (
     CoupledScenario,
     Scenario,
@@ -150,6 +150,7 @@ def run(args: argparse.Namespace) -> int:
 
     intruders = None if args.intruders is None else \
         [i.strip() for i in args.intruders.split(",") if i.strip()]
+    check_out_folder(args.out)  # a file or an unwritable place, named before Ray starts
     scenarios = parse_scenarios(args.scenarios)
     options = _options(args.train_option)
     if args.trainer == "train":

@@ -5,21 +5,24 @@ from __future__ import annotations
 import argparse
 import dataclasses
 import json
+import math
 
 import numpy as np
 
 from analytic.errors import ParameterError
-from analytic.model import FloatArray
+from analytic.model import FenceModel, FloatArray
 from fence_patrol.argtypes import (
     coupling,
     int_at_least,
     overlap,
     patience_list,
+    positive_number,
     probability,
     probability_list,
     sensing_profile,
     territories,
 )
+from fence_patrol.commands.common import CliError, check_out_file
 from fence_patrol.reports.validation import (
     DEFAULT_CHAIN_STEPS,
     DEFAULT_CHAINS,
@@ -110,7 +113,7 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
                       help="joint start states for the cells (default 6)")
     team.add_argument("--engine-n", type=_positive_int, default=2_000,
                       help="engine patrols per cell (default 2,000)")
-    team.add_argument("--z-limit", type=float, default=5.5,
+    team.add_argument("--z-limit", type=positive_number, default=5.5,
                       help="largest |z| that passes (default 5.5)")
     ray = parser.add_argument_group("distributed (Ray): the same result for the same seed")
     ray.add_argument("--address", default=None, metavar="ADDR",
@@ -124,6 +127,8 @@ def run(args: argparse.Namespace) -> int:
 
     Bad values raise ``ValueError`` naming the argument (the ``fence-patrol`` CLI reports them).
     """
+    if args.plot is not None:  # before the simulation, not after it
+        check_out_file(args.plot, "--plot")
     if args.num_robots is not None:
         return _run_team(args)
     values = tuple(args.p)
@@ -168,16 +173,62 @@ def run(args: argparse.Namespace) -> int:
     return 0
 
 
+#: most moves (joint states x outcomes of one step) the team validation's breadth-first search
+#: of the joint chain may enumerate: each is a Python tuple (independent coupling has 2^K
+#: outcomes a state; 3 robots on d = 8 enumerate 3.3e4)
+TEAM_MOVES_LIMIT = 10**7
+
+
+def check_team_size(model: FenceModel) -> None:
+    """Refuse a team validation whose joint tables would not fit, from the numbers alone.
+
+    Its joint chain has up to ``prod(2 * d_r * max(tau, 1))`` states, its target tables are
+    indexed by ``(2 * max(d_r) * max(tau, 1)) ** K`` joint codes (times N segments), and its
+    search enumerates every outcome of a step (K + 1 coordinated, 2^K independent).
+
+    Raises
+    ------
+    ParameterError
+        On ``num_robots``, with the estimate.
+    """
+    from analytic.team import JOINT_BYTES_LIMIT, JOINT_STATES_LIMIT
+
+    k, width = model.num_robots, max(model.tau, 1)
+    codes = (2 * max(model.territory_lengths) * width) ** k
+    table = codes * (model.num_segments + 1)  # bytes: a bool per (code, segment) and per code
+    states = math.prod(2 * d_r * width for d_r in model.territory_lengths)
+    moves = states * (k + 1 if model.coupling == "coordinated" else 2 ** k)
+    if codes > JOINT_STATES_LIMIT or table > JOINT_BYTES_LIMIT or moves > TEAM_MOVES_LIMIT:
+        raise ParameterError(
+            "num_robots", f"num_robots={k}: the team validation's joint chain has up to "
+                          f"{states:.3g} states, its target tables {codes:.3g} joint codes x "
+                          f"{model.num_segments} segments (about {_bytes(table)}) and its "
+                          f"search {moves:.3g} moves ({model.coupling}); the limits are "
+                          f"{JOINT_STATES_LIMIT:.0e} codes, {_bytes(JOINT_BYTES_LIMIT)} and "
+                          f"{TEAM_MOVES_LIMIT:.0e} moves: fewer robots or shorter territories")
+
+
+def _bytes(count: float) -> str:
+    for unit in ("B", "KiB", "MiB", "GiB", "TiB"):
+        if count < 1024:
+            return f"{count:.1f} {unit}"
+        count /= 1024
+    return f"{count:.1f} PiB"
+
+
 def _run_team(args: argparse.Namespace) -> int:
     """The team validation (``--num-robots`` given); exit status 1 when a check fails."""
-    from analytic.model import FenceModel
     from fence_patrol.reports.team_validation import format_team_report, validate_team
 
+    if args.plot is not None:
+        raise CliError("--plot", "the team validation (--num-robots) draws no plot; leave "
+                                 "--plot out")
     extra = {} if args.sensing is not None else {"p_detect": args.p_d}
     model = FenceModel(args.num_segments or args.num_robots * args.d, args.num_robots,
                        args.tau, args.t, topology=args.topology, territories=args.territories,
                        overlap=args.overlap, sensing=args.sensing, coupling=args.coupling,
                        **extra)
+    check_team_size(model)  # before any table is built (389 TiB had been tried)
     values = tuple(args.p)
     if len(values) != 1:
         raise ParameterError("straight", f"straight (--p) takes one number in the team "
