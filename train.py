@@ -1,4 +1,4 @@
-"""Train one shared PPO patrol policy for every robot of the fence, then report on it.
+"""Train a patrol team with PPO (the learner the fence calls for), then report on it.
 
 cleanrl-style: this script is the whole path from the command line to the report, in order;
 the trainer itself is the package's (:mod:`agents.training.patrol`, also ``fence-patrol
@@ -7,14 +7,21 @@ train``). ``python train.py --help`` lists every setting with its default.
 1. Parse and check the flags: every setting is a field of ``Args``; ``--resume RUN_DIR`` takes
    the stopped run's saved settings instead, and every file it will read is checked before
    anything is written.
-2. Train: PPO from Stable-Baselines3 over the vectorised fence (one robot per sub-environment,
-   one shared policy); the policy's exact straight-probability table is read off the network
-   after every update, logged and handed to the knowledge-based intruders; checkpoints go to
-   the run folder (:mod:`agents.runs`).
-3. Evaluate (:mod:`agents.evaluation`): the learned policy next to the paper's and the
-   optimised ones, exact values and Monte Carlo, against every intruder model.
-4. Report (:mod:`fence_patrol.reports.evaluation`): ``report.md``, ``report.html``, the plots
-   and the ``evaluation`` entry of ``metrics.json``.
+2. Choose the learner (``--algorithm auto``, the default; every automatic choice is printed
+   first and recorded in ``config.json``): on the paper's layout one policy shared by every
+   robot, trained by aggregated PPO (against the random, full-knowledge and timed intruders)
+   or Stable-Baselines3's PPO (the others); on a coupled fence (territories, overlap, sensing
+   beyond the segment) TorchRL's MAPPO, observing the whole team where the joint chain is
+   small (``--observe auto``).
+3. Train over the vectorised fence: the policy's exact table is read off the network after
+   every update, logged and handed to the knowledge-based intruders; checkpoints go to the
+   run folder (:mod:`agents.runs`).
+4. Evaluate (:mod:`agents.evaluation`) and report: on the paper's layout the learned policy
+   next to the paper's and the optimised ones, exact values and Monte Carlo, against every
+   intruder model (:mod:`fence_patrol.reports.evaluation`); on a coupled fence the learned
+   team's exact values next to the best independent and joint optima
+   (:mod:`fence_patrol.reports.team`). ``report.md``, ``report.html``, the plots and
+   ``metrics.json``.
 
 This file is a script, not a module: nothing imports it and it is not installed.
 """

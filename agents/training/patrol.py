@@ -1,8 +1,14 @@
-"""Train one shared patrol policy for every robot of the fence with PPO (Stable-Baselines3).
+"""Train a patrol team with PPO, the learner chosen by the fence (--algorithm auto), and report.
 
-The patrol PPO of ``train.py`` and ``fence-patrol train``. Every setting is a field of
-:class:`Args` (``python train.py --help`` lists them).
-What happens:
+The trainer of ``train.py`` and ``fence-patrol train``. Every setting is a field of
+:class:`Args` (``python train.py --help`` lists them). ``--algorithm auto`` (the default,
+:func:`algorithm_of`) picks the learner the project measured best on the fence: on the paper's
+layout one policy shared by every robot, trained by aggregated PPO
+(:mod:`agents.training.aggregated`) or Stable-Baselines3's PPO, as below; on a coupled fence
+(territories, overlap, sensing beyond the segment) TorchRL's MAPPO
+(:mod:`agents.training.marl`), with team observations where the joint chain is small. Every
+choice is printed at the start of the run and recorded (:func:`auto_choices`). The single-policy
+path, step by step:
 
 1. ``num_fences`` copies of the fence (N segments, k robots) are simulated together by the
    vectorised engine; each robot of each copy is one sub-environment of an SB3 ``VecEnv``
@@ -148,7 +154,7 @@ class Args:
         "help": "ippo / mappo: own: each robot sees its own state; team: every robot's state "
                 "(a joint policy, read off and scored on the joint chain; small teams); auto: "
                 "team for k >= 2 robots with at most 20,000 joint states against the "
-                "full_knowledge or random intruder, else own (sb3-ppo: own)"})
+                "full_knowledge or random intruder, else own (sb3-ppo and aggregated-ppo: own)"})
     policy_sharing: str = field(default="auto", metadata={
         "help": "ippo / mappo: shared: one actor for all robots (with the robot's index where "
                 "territories differ); per-robot: one actor per robot; auto: per-robot for own "
@@ -194,12 +200,15 @@ class Args:
         "help": "episode length in steps (episodes are truncated, never terminated)"})
     # --- PPO
     algorithm: str = field(default="auto", metadata={
-        "help": "sb3-ppo: Stable-Baselines3's PPO (the reference), one shared policy, each robot "
-                "a sub-environment; aggregated-ppo: the same PPO with the network evaluated "
-                "once per distinct observation (agents.training.aggregated, docs/training.md); "
-                "auto: aggregated-ppo on the paper's layout against the random, full_knowledge "
-                "and full_knowledge_timed intruders, sb3-ppo otherwise; ippo / mappo: TorchRL "
-                "multi-agent PPO (mappo: a centralised critic), agents.training.marl"})
+        "help": "auto: the learner measured best on the fence, printed at the start: mappo on "
+                "a coupled fence (territories, overlap, sensing beyond the segment) on the "
+                "line; on the paper's layout aggregated-ppo against the random, full_knowledge "
+                "and full_knowledge_timed intruders, sb3-ppo against the others; sb3-ppo: "
+                "Stable-Baselines3's PPO (the reference), one shared policy, each robot a "
+                "sub-environment; aggregated-ppo: the same PPO with the network evaluated once "
+                "per distinct observation (agents.training.aggregated, docs/training.md); ippo "
+                "/ mappo: TorchRL multi-agent PPO (mappo: a centralised critic), "
+                "agents.training.marl"})
     total_timesteps: int = field(default=0, metadata={
         "help": "robot-steps to train for (summed over all sub-environments); 0: the default "
                 "budget of the intruder model (agents.training.patrol.DEFAULT_BUDGET); ippo / "
@@ -1076,7 +1085,12 @@ def _prepare(args: Args) -> _Plan:
     if args.observe == "auto":  # one policy on own observations (_check_sb3_team)
         args = dataclasses.replace(args, observe="own")
     if args.total_timesteps == 0 and args.intruder != "all":
-        args = dataclasses.replace(args, total_timesteps=default_budget(args.intruder))
+        budget = default_budget(args.intruder)
+        if args.algorithm == "aggregated-ppo":  # issue 34: the budget is per restart
+            from agents.training.aggregated import lock_in_members
+
+            budget *= lock_in_members(episode_kind(args), args.patience, args.tau)
+        args = dataclasses.replace(args, total_timesteps=budget)
     if args.intruder == "all":
         raise ParameterError("intruder", "train() runs one intruder model; 'all' is the command "
                                          "line's loop over them")
@@ -1311,12 +1325,15 @@ def _train(plan: _Plan, on_update: Callable[[UpdateInfo], None] | None,
 def aggregated_config(args: Args) -> Any:
     """The :class:`agents.training.aggregated.AggregatedPPOConfig` of a prepared run
     (``prepare(args).args``): every automatic setting resolved as train.py trains it."""
-    from agents.training.aggregated import AggregatedPPOConfig
+    from agents.training.aggregated import AggregatedPPOConfig, lock_in_settings
 
     gamma, gae_lambda = discounting(args)
     ent_coef, init_straight = exploration(args)
     learning_rate, batch_size = ppo_step_settings(args)
-    return AggregatedPPOConfig(
+    # issue 34: the timed intruder's curriculum over patience and best-policy keeping
+    lock_in = lock_in_settings(episode_kind(args), args.patience, args.tau,
+                               _fence(args).section.d)
+    return AggregatedPPOConfig(**lock_in,
         num_segments=args.num_segments, num_robots=args.num_robots, tau=args.tau,
         penetration_time=args.penetration_time, p_detect=args.p_detect, topology=args.topology,
         intruder=args.intruder, attack_rate=args.attack_rate, reward_mode=args.reward_mode,
@@ -1346,7 +1363,7 @@ def _train_aggregated(plan: _Plan, on_update: Callable[[UpdateInfo], None] | Non
 
     from agents.learned import build_policy, save_policy
     from agents.runs import apply_checkpoint, save_checkpoint
-    from agents.training.aggregated import AggregatedStart, train_aggregated
+    from agents.training.aggregated import AggregatedStart, lock_in_record, train_aggregated
 
     args = plan.args
     fence = _fence(args)
@@ -1404,7 +1421,8 @@ def _train_aggregated(plan: _Plan, on_update: Callable[[UpdateInfo], None] | Non
                                       "discounting": {"gamma": config.gamma,
                                                       "gae_lambda": config.gae_lambda},
                                       "choices": list(plan.choices),
-                                      "ppo": _ppo_settings(args)})
+                                      "ppo": _ppo_settings(args),
+                                      "lock_in": lock_in_record(config)})
         try:
             result = train_aggregated(config, point, run_dir, start, save,
                                       args.checkpoint_every)

@@ -489,10 +489,59 @@ _CAPTIONS = ("ppd along the fence", "learned vs optimised table", "training curv
              "Monte Carlo vs exact")
 
 
+def opening_lines(config: Mapping[str, Any], evaluation: Evaluation) -> list[str]:
+    """The report's first paragraphs: what it compares (the intruder trained against, the
+    learner, the choices made for it) and the headline with its one-section reading and the
+    whole-fence Monte Carlo beside it."""
+    a = config["args"]
+    intruder = str(a["intruder"])
+    k = int(a["num_robots"])
+    algorithm = str(a.get("algorithm", "sb3-ppo"))
+    learned = evaluation.policies["learned"]
+    share = evaluation.learned_share_of_optimum[intruder]
+    lines = [f"Trained against **`{intruder}`** (an intruder that "
+             f"{INTRUDER_MEANING.get(intruder, intruder)}) with **`{algorithm}`**: one "
+             f"straight-probability table shared by the {k} robot{'s' if k != 1 else ''}, each "
+             f"on its own section of d = {evaluation.section.d}. This report compares that "
+             "table with the paper's policies (the sweep, FindP, OpP) and the best per-state "
+             "policy the analytic engine finds, exactly and by Monte Carlo.", ""]
+    choices = config.get("choices") or []
+    if choices:
+        lines += ["Chosen automatically for this run: " + "; ".join(choices) + ".", ""]
+    headline = (f"**Headline: {percent(share)} of the optimum against `{intruder}`** "
+                f"(exact: learned {_fmt4(learned.exact[intruder])}, optimum "
+                f"{_fmt4(evaluation.optimum[intruder].value)}). That is the one-section "
+                "value: a section played against this intruder, which is also the whole "
+                "fence's when the robots turn in unison (the coordinated team).")
+    independent = learned.monte_carlo.get("independent", {}).get(intruder)
+    sweep = evaluation.policies.get("sweep")
+    sweep_mc = None if sweep is None else sweep.monte_carlo.get("independent", {}).get(intruder)
+    if k > 1 and independent is not None:
+        versus = "" if sweep_mc is None else f" against the sweep's {_fmt4(sweep_mc.estimate)}"
+        exact = learned.exact[intruder]
+        if independent.covers(exact):
+            why = "within Monte Carlo error of the one-section value"
+        else:
+            why = ("lower than the one-section value: this intruder sees all robots at once "
+                   "and attacks whichever section is weakest at the moment, which robots that "
+                   "turn at random on their own expose and a deterministic patrol (the sweep "
+                   "keeps them in lockstep) does not"
+                   if independent.estimate < exact else
+                   "not the one-section value: the robots' independent draws change what this "
+                   "intruder finds")
+        headline += (f" On the whole fence with every robot deciding on its own, as in "
+                     f"training, Monte Carlo gives the learned table "
+                     f"{_fmt4(independent.estimate)} [{_fmt4(independent.low)}, "
+                     f"{_fmt4(independent.high)}]{versus}: {why} (the *MC independent robots* "
+                     "column below).")
+    return [*lines, headline, ""]
+
+
 def render_markdown(run_name: str, config: Mapping[str, Any], training: Mapping[str, Any],
                     evaluation: Evaluation) -> str:
     """The Markdown report (plots linked as the files :data:`PLOTS` next to it)."""
     lines = [f"# Evaluation of `{run_name}`", ""]
+    lines += opening_lines(config, evaluation)
     lines += [f"- {line}" for line in _summary_lines(config, training, evaluation)]
     lines += ["", "## The learned policy's share of the optimum", ""]
     lines += [f"- {share_explanation(evaluation, intr)}" for intr in INTRUDERS]

@@ -14,8 +14,8 @@ from agents.evaluation import CoordinationValue, TeamEvaluation
 from analytic.files import write_bytes_atomic, write_text_atomic
 from fence_patrol.reports.common import format_number, html_page, markdown_table
 
-__all__ = ["FENCE_FIGURE", "coordination_rows", "team_fence_figure", "team_markdown",
-           "write_team_report"]
+__all__ = ["FENCE_FIGURE", "coordination_rows", "opening_lines", "team_fence_figure",
+           "team_markdown", "write_team_report"]
 
 #: the report's figure of the learned team's ppd along the whole fence
 FENCE_FIGURE = "team_fence_ppd.png"
@@ -38,11 +38,52 @@ def coordination_rows(value: CoordinationValue) -> tuple[list[str], list[list[st
     return header, [row]
 
 
+def opening_lines(evaluation: TeamEvaluation, choices: Sequence[str] = ()) -> list[str]:
+    """What the report compares (the intruder trained against first, the learner, the
+    automatic choices) and its headline: the learned team's share of the best independent
+    optimum, a whole-fence value."""
+    c = evaluation.coordination
+    observe = ("every robot sees the whole team's state (a joint policy)"
+               if evaluation.observe == "team" else "each robot sees its own state")
+    lines = [f"Trained against **`{evaluation.intruder}`** (objective `{c.objective}`) with "
+             f"**`{evaluation.algorithm}`**; {observe}. This report compares the learned "
+             "team's exact value on the whole fence with the best team policies the optimisers "
+             "find on the same fence: robots deciding independently, under the shared draw, "
+             "and (two robots) seeing each other.", ""]
+    if choices:
+        lines += ["Chosen automatically for this run: " + "; ".join(choices) + ".", ""]
+    if c.learned is not None:
+        lines += [f"**Headline: {_share(c.share_of_independent)} of the best independent "
+                  f"optimum** (learned {format_number(c.learned, 4)}, best independent "
+                  f"{format_number(c.independent, 4)}"
+                  + ("" if c.joint is None else
+                     f", joint optimum {format_number(c.joint, 4)}: "
+                     f"{_share(c.share_of_joint)} of it")
+                  + "). Every number is the whole fence's: the team is scored on its joint "
+                  "chain, not one section.", ""]
+    return lines
+
+
+def _choices(run_dir: Path) -> list[str]:
+    """The automatic choices the run recorded in its ``config.json`` (none for older runs)."""
+    import json
+
+    try:
+        config = json.loads((run_dir / "config.json").read_text(encoding="utf-8"))
+    except (OSError, ValueError):
+        return []
+    choices = config.get("choices") if isinstance(config, dict) else None
+    return [str(c) for c in choices] if isinstance(choices, list) else []
+
+
 def team_markdown(run_name: str, evaluation: TeamEvaluation,
-                  history: Sequence[dict[str, Any]] = ()) -> str:
-    """The Markdown report of a team run."""
+                  history: Sequence[dict[str, Any]] = (), choices: Sequence[str] = (), *,
+                  opening: bool = False) -> str:
+    """The Markdown report of a team run; ``opening``: start with :func:`opening_lines` (a
+    trained run's report; a scored policy's report words its own)."""
     m = evaluation.model
     lines = [f"# Team evaluation: {run_name}", "",
+             *(opening_lines(evaluation, choices) if opening else []),
              f"{evaluation.algorithm}, observations: {evaluation.observe}, trained against "
              f"{evaluation.intruder}.", "",
              f"Fence: N={m['num_segments']}, k={m['num_robots']}, tau={m['tau']}, "
@@ -107,7 +148,7 @@ def team_fence_figure(evaluation: TeamEvaluation) -> bytes:
 def write_team_report(run_dir: Path, evaluation: TeamEvaluation,
                       history: Sequence[dict[str, Any]] = ()) -> list[Path]:
     """Render, then write ``report.md``, ``report.html`` and the figure (each atomically)."""
-    text = team_markdown(run_dir.name, evaluation, history)
+    text = team_markdown(run_dir.name, evaluation, history, _choices(run_dir), opening=True)
     images = {FENCE_FIGURE: team_fence_figure(evaluation)} if _has_fence_ppd(evaluation) \
         else {}
     page = html_page(f"Team evaluation of {run_dir.name}", text, images)
