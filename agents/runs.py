@@ -26,10 +26,20 @@ Guarantees, each shown by ``tests/test_runs.py`` or ``tests/test_train.py``:
   writer is refused at once with one line naming the holder (:func:`lock_run_dir`);
 * every update of the folder is all-or-nothing: the files of one update are staged and
   committed in one step (:func:`analytic.files.folder_update`), and the next writer finishes a
-  commit that a crash interrupted;
+  commit that a crash interrupted, but only a journal this project could have written
+  (renames of its temporaries onto their own targets, removals of temporaries and of the old
+  report): a hand-made one naming the checkpoint or config is refused and nothing changes;
+* ``train.py --resume RUN --dry-run`` writes nothing at all (:func:`check_run_dir`: the lock
+  is tested read-only, an interrupted update checked, not finished, temporaries left);
+* a temporary whose name holds a process id no system gives (0, above 2**22, overflowing) is
+  not this project's and is left alone;
 * a checkpoint or policy holding NaN, infinity or a negative Adam second moment is never
   written (:class:`DivergenceError`): the last good checkpoint stays;
-* nothing is written through a symbolic link: a run folder holding one is refused.
+* nothing is written through a symbolic link: a run folder holding one is refused, and so
+  is a folder with more entries than the link scan looks at (a limit reached is a refusal).
+
+``tests/test_defects_run_folders.py`` shows the journal, dry-run, scan-limit, format and pid
+guarantees (issue 37).
 """
 
 from __future__ import annotations
@@ -233,6 +243,13 @@ def _check_run_settings(args: Mapping[str, Any], where: Path, parameter: str) ->
             raise ParameterError(parameter, f"{where}: {name} must be "
                                             f"{' or '.join(k.__name__ for k in kinds)}, got "
                                             f"{_short(value)}")
+    from agents.exact import INTRUDERS
+    from fence_env.engine import REWARD_MODES
+
+    for name, known in (("intruder", INTRUDERS), ("reward_mode", REWARD_MODES)):
+        if args[name] not in known:  # a name no reader knows (an edited config)
+            raise ParameterError(parameter, f"{where}: {name} must be one of {known}, got "
+                                            f"{_short(args[name])}")
     mc_fences, mc_steps = args["mc_fences"], args["mc_steps"]
     if mc_fences < 1 or mc_steps < 1 or mc_fences * mc_steps > MAX_MONTE_CARLO_STEPS:
         raise ParameterError(parameter, f"{where}: mc_fences x mc_steps = {mc_fences} x "

@@ -474,3 +474,16 @@ def test_evaluate_reads_a_team_observing_ippo_run_on_the_papers_fence(
     assert team["learned"] == pytest.approx(metrics["team_scores"]["exact"], abs=1e-9)
     assert team["coordination"]["independent"] == 0.5  # the references it was handed
     capsys.readouterr()
+
+
+def test_a_config_naming_an_unknown_intruder_is_refused(run_dir: Path, tmp_path: Path) -> None:
+    """Before: evaluate wrote a report for the intruder 'x' (found by test_run_folders'
+    random corruptions)."""
+    from agents.runs import read_config
+
+    folder = _copy(run_dir, tmp_path)
+    config = json.loads((folder / "config.json").read_text())
+    config["args"]["intruder"] = "x"
+    (folder / "config.json").write_text(json.dumps(config))
+    with pytest.raises(ParameterError, match="intruder must be one of"):
+        read_config(folder)
