@@ -120,6 +120,14 @@ class AggregatedPPOConfig:
     certainty: float = 0.01
     certainty_warmup: float = 0.0
     patience: int = -1
+    explore_floor: float = 0.0
+    explore_fraction: float = 0.5
+    curriculum_patience: int = -1
+    curriculum_fraction: float = 0.5
+    curriculum_restore: bool = False
+    keep_best: bool = False
+    members: int = 1
+    plain_members: int = 0
     hidden_size: int = 32
     num_layers: int = 1
     seed: int = 1
@@ -525,6 +533,21 @@ class _NumpyEngine:
     def sync(self) -> None:
         self.net.write(self.policy)
 
+    def reload(self) -> None:
+        """Take the policy's weights (loaded into it) and start Adam afresh."""
+        _read_weights(self.net, self.policy)
+        for m, v in zip(self.m, self.v, strict=True):
+            m[...] = 0.0
+            v[...] = 0.0
+        self.steps = 0
+
+
+def _read_weights(net: _Layers, policy: ActorCriticPolicy) -> None:
+    """Copy ``policy``'s weights into ``net``'s float64 arrays in place (the numba engine's
+    arrays are views of its flat vector, which this updates too)."""
+    for array, value in zip(net.params, policy.state_dict().values(), strict=True):
+        array[...] = value.detach().cpu().numpy().astype(np.float64)
+
 
 class _NumbaEngine:
     """The numpy engine's steps compiled: a whole update per call (:mod:`agents.training._fused`).
@@ -586,6 +609,13 @@ class _NumbaEngine:
     def sync(self) -> None:
         self.net.write(self.policy)
 
+    def reload(self) -> None:
+        """Take the policy's weights (loaded into it) and start Adam afresh."""
+        _read_weights(self.net, self.policy)
+        self.m[...] = 0.0
+        self.v[...] = 0.0
+        self.steps = 0
+
 
 class _TorchEngine:
     """Aggregated PPO steps with torch autograd on ``device`` (cpu or cuda)."""
@@ -622,6 +652,12 @@ class _TorchEngine:
     def sync(self) -> None:
         pass
 
+    def reload(self) -> None:
+        """The policy is this engine's network: only Adam starts afresh."""
+        import torch as th
+
+        self.optimizer = th.optim.Adam(self.policy.parameters(), lr=1e-3, eps=ADAM_EPS)
+
 
 # ----------------------------------------------------------------------------- checks
 def check_config(config: AggregatedPPOConfig) -> FenceModel:
@@ -653,7 +689,9 @@ def check_config(config: AggregatedPPOConfig) -> FenceModel:
                                       ("vf_coef", 0.0, 1e3, False),
                                       ("attack_rate", 0.0, 1.0, True),
                                       ("strike_temperature", 0.0, 1e3, False),
-                                      ("certainty_warmup", 0.0, 1.0, False))
+                                      ("certainty_warmup", 0.0, 1.0, False),
+                                      ("explore_fraction", 0.0, 1.0, True),
+                                      ("curriculum_fraction", 0.0, 1.0, False))
     for name, low, high, open_low in bounds:
         number = getattr(config, name)
         ok = isinstance(number, int | float) and not isinstance(number, bool) \
@@ -699,6 +737,34 @@ def check_config(config: AggregatedPPOConfig) -> FenceModel:
                                          f"episodes against full_knowledge_timed only, got "
                                          f"episodes={config.episodes!r}, intruder="
                                          f"{config.intruder!r}")
+    floor = config.explore_floor
+    if isinstance(floor, bool) or not isinstance(floor, int | float) \
+            or not 0.0 <= floor < 0.5:
+        raise ParameterError("explore_floor", f"explore_floor must be a number in [0, 0.5), "
+                                              f"got {floor!r}")
+    for name in ("keep_best", "curriculum_restore"):
+        if not isinstance(getattr(config, name), bool):
+            raise ParameterError(name, f"{name} must be a bool, got {getattr(config, name)!r}")
+    positive_int("members", 64)
+    plain = config.plain_members
+    if isinstance(plain, bool) or not isinstance(plain, int) or not 0 <= plain <= config.members:
+        raise ParameterError("plain_members", f"plain_members must be an integer in [0, members "
+                                              f"= {config.members}], got {plain!r}")
+    if config.members > 1 and not config.keep_best:
+        raise ParameterError("members", f"members={config.members} restarts need keep_best "
+                                        f"(the run returns the best of them by exact value)")
+    h = config.curriculum_patience
+    if isinstance(h, bool) or not isinstance(h, int) or not -1 <= h <= 10**6:
+        raise ParameterError("curriculum_patience", f"curriculum_patience must be an integer in "
+                                                    f"[-1, 1000000] (-1: no curriculum), got "
+                                                    f"{h!r}")
+    if h >= 0 and (config.episodes != "strike" or config.patience >= 0):
+        raise ParameterError("curriculum_patience", f"curriculum_patience={h} is a first phase "
+                                                    f"of patient strikes before strikes at "
+                                                    f"infinite patience: it needs "
+                                                    f"episodes='strike' and patience=-1, got "
+                                                    f"episodes={config.episodes!r}, patience="
+                                                    f"{config.patience!r}")
     try:
         return config.model()
     except ParameterError:
@@ -738,6 +804,87 @@ class _ObservationIndex:
 
 
 # ----------------------------------------------------------------------------- training
+#: the first phase's share of the budget in train.py's patience curriculum (issue 34)
+LOCK_IN_CURRICULUM_FRACTION = 0.5
+
+
+def lock_in_settings(episodes: str, patience: int, tau: int, section_length: int
+                     ) -> dict[str, Any]:
+    """train.py's settings against certainty lock-in (the timed intruder, issue 34).
+
+    In strike episodes at infinite patience the best policy seen is kept (``keep_best``: the
+    exact ``strong`` value of every update's table is computed anyway, so this costs a copy of
+    the weights), and where turns cost 2 steps or more the run trains two restarts
+    (``members`` 2) of equal budgets: the first spends the first half of its budget on patient
+    strikes at ``H = d`` (``curriculum_patience``), whose objective, a mean over arrival
+    states, gives PPO's noisy gradient a direction where the minimum over recurrent states
+    locks each seed into its first pattern of certain choices (docs/training.md); the second
+    trains as before, without it (``plain_members`` 1); the run returns the best policy of
+    both by exact value. With ``tau = 1`` the training itself is unchanged (its sweep is at
+    98-100% of the optimum). Empty (the fields' defaults) for arrival episodes and finite
+    patience.
+    """
+    if episodes != "strike" or patience >= 0:
+        return {}
+    settings: dict[str, Any] = {"keep_best": True}
+    if tau >= 2:
+        settings.update(curriculum_patience=section_length,
+                        curriculum_fraction=LOCK_IN_CURRICULUM_FRACTION,
+                        members=lock_in_members(episodes, patience, tau), plain_members=1)
+    return settings
+
+
+def lock_in_members(episodes: str, patience: int, tau: int) -> int:
+    """The restarts of :func:`lock_in_settings`: 2 against the timed intruder at infinite
+    patience where turns cost 2 steps or more (one with the curriculum, one without: each wins
+    on some fences), else 1. train.py's default budget is per restart."""
+    return 2 if episodes == "strike" and patience < 0 and tau >= 2 else 1
+
+
+def lock_in_record(config: AggregatedPPOConfig) -> dict[str, Any]:
+    """The anti-lock-in settings a run trains with (``config.json``'s ``lock_in``)."""
+    return {name: getattr(config, name) for name in LOCK_IN_FIELDS}
+
+
+#: the fields of the mechanisms against certainty lock-in (measured in issue 34)
+LOCK_IN_FIELDS: tuple[str, ...] = ("keep_best", "members", "plain_members",
+                                   "curriculum_patience", "curriculum_fraction",
+                                   "curriculum_restore", "explore_floor", "explore_fraction")
+
+
+def behaviour_table(straight: FloatArray, floor: float) -> tuple[FloatArray, FloatArray]:
+    """The rollout policy ``mu`` of an exploration floor, and its log-probabilities.
+
+    ``mu(straight) = floor + (1 - 2 floor) pi(straight)``, so every action of every state is
+    sampled with probability at least ``floor``, a certain choice's other action included.
+    PPO's ratio of a sample is ``pi(a | s) / old(a | s)``: with ``log mu`` as the old
+    log-probability it is the sample's importance weight ``pi / mu`` (0 for an action that the
+    certain head rules out, whatever was sampled).
+
+    Parameters
+    ----------
+    straight : ndarray, shape (S,)
+        The policy's straight-probabilities ``pi(straight | s)``.
+    floor : float
+        In [0, 0.5).
+
+    Returns
+    -------
+    mu_straight : ndarray, shape (S,)
+    log_mu : ndarray, shape (S, 2)
+        Columns in action order (``agents.base.STRAIGHT`` and the turn).
+    """
+    if not 0.0 <= floor < 0.5:
+        raise ParameterError("explore_floor", f"explore_floor must be in [0, 0.5), got {floor!r}")
+    mu = floor + (1.0 - 2.0 * floor) * np.asarray(straight, dtype=np.float64)
+    log_mu = np.empty((mu.shape[0], 2))
+    with np.errstate(divide="ignore"):  # (floor 0 and a certain choice: log 0 as the head's)
+        log_mu[:, STRAIGHT] = np.where(mu > 0.0, np.log(np.maximum(mu, 1e-300)), LOG_ZERO)
+        log_mu[:, 1 - STRAIGHT] = np.where(mu < 1.0, np.log1p(-np.minimum(mu, 1.0 - 1e-16)),
+                                           LOG_ZERO)
+    return mu, log_mu
+
+
 def train_aggregated(config: AggregatedPPOConfig,
                      on_update: Callable[[UpdateInfo], None] | None = None,
                      run_dir: Path | None = None, start: AggregatedStart | None = None,
@@ -792,32 +939,75 @@ def _train(config: AggregatedPPOConfig, model: FenceModel,
     timesteps = start.timesteps if start is not None else 0
     updates = start.updates if start is not None else 0
     history: list[dict[str, Any]] = list(start.history) if start is not None else []
-    seed = (config.seed + timesteps) % 2**32  # a resumed part gets a fresh stream
     patience = None if config.patience < 0 else config.patience
-    th.manual_seed(seed)
-    rng = np.random.default_rng(seed)
-    venv = FenceVecEnv(model, num_fences=config.num_fences, intruder=config.intruder,
-                       attack_rate=config.attack_rate, max_cycles=config.max_cycles,
-                       defender_policy=0.5, reward_mode=config.reward_mode,
-                       intruder_scope=config.intruder_scope, seed=seed,
-                       reward_centering=config.reward_centering, episodes=config.episodes,
-                       strike_temperature=config.strike_temperature,
-                       patience=patience)
-    if start is not None:
-        policy = start.policy
-    else:
+    # restarts: ``members`` trainings one after another, each of an equal share of the budget
+    # with its own network and schedules; with keep_best the run returns the best policy of
+    # all of them by its exact value. The last ``plain_members`` train without the curriculum.
+    span = config.total_timesteps / config.members
+
+    def member_of(at: int) -> int:
+        return min(config.members - 1, int(at // span))
+
+    def bounds(member: int) -> tuple[float, float]:
+        """Where a member's share of the budget begins and ends (robot-steps)."""
+        end = config.total_timesteps if member == config.members - 1 else (member + 1) * span
+        return member * span, float(end)
+
+    def progress(at: int) -> float:
+        """How far into its member's share of the budget the run is, in [0, 1]."""
+        begin, end = bounds(member_of(at))
+        return min(1.0, max(0.0, (at - begin) / (end - begin)))
+
+    curriculum = (config.curriculum_patience >= 0 and patience is None
+                  and config.episodes == "strike")
+
+    def phase_patience(at: int) -> int | None:
+        """The strikes' patience: a curriculum member's first phase waits at most
+        curriculum_patience steps (a mean over arrival states, whose gradient points
+        somewhere), then the run's own."""
+        member = member_of(at)
+        if curriculum and member < config.members - config.plain_members \
+                and progress(at) < config.curriculum_fraction:
+            return config.curriculum_patience
+        return patience
+
+    def make_venv(strike_patience: int | None, seed: int, defender: Any = 0.5
+                  ) -> FenceVecEnv:
+        venv = FenceVecEnv(model, num_fences=config.num_fences, intruder=config.intruder,
+                           attack_rate=config.attack_rate, max_cycles=config.max_cycles,
+                           defender_policy=defender, reward_mode=config.reward_mode,
+                           intruder_scope=config.intruder_scope, seed=seed,
+                           reward_centering=config.reward_centering,
+                           episodes=config.episodes,
+                           strike_temperature=config.strike_temperature,
+                           patience=strike_patience)
+        venv.seed(seed)
+        venv.reset()
+        return venv
+
+    def new_policy() -> ActorCriticPolicy:
         policy = build_policy(section, config.hidden_size, config.num_layers,
                               config.policy_head, config.certainty)
         if config.init_straight:  # 0: SB3's initialisation (about 0.5 everywhere)
             set_initial_straight(policy, config.init_straight)
+        return policy
+
+    def new_engine(policy: ActorCriticPolicy) -> _NumbaEngine | _NumpyEngine | _TorchEngine:
+        if config.engine == "numba" or (config.engine == "auto" and device == "cpu"):
+            return _NumbaEngine(policy, index.table)
+        if config.engine == "numpy":
+            return _NumpyEngine(policy, index.table)
+        return _TorchEngine(policy, index.table, device)
+
+    seed = (config.seed + timesteps) % 2**32  # a resumed part gets a fresh stream
+    th.manual_seed(seed)
+    rng = np.random.default_rng(seed)
+    member = member_of(timesteps)
+    venv_patience = phase_patience(timesteps)
+    venv = make_venv(venv_patience, seed)
+    policy = start.policy if start is not None else new_policy()
     index = _ObservationIndex(section, venv)
-    engine: _NumbaEngine | _NumpyEngine | _TorchEngine
-    if config.engine == "numba" or (config.engine == "auto" and device == "cpu"):
-        engine = _NumbaEngine(policy, index.table)
-    elif config.engine == "numpy":
-        engine = _NumpyEngine(policy, index.table)
-    else:
-        engine = _TorchEngine(policy, index.table, device)
+    engine = new_engine(policy)
     num_states = index.table.shape[0]
     n_envs, n_steps = venv.num_envs, config.n_steps
     batch_size = min(config.batch_size, n_steps * n_envs)
@@ -830,11 +1020,20 @@ def _train(config: AggregatedPPOConfig, model: FenceModel,
         gradient and no samples of the other action) before the policy has explored."""
         if config.policy_head != "certain" or not config.certainty_warmup:
             return
-        progress = min(1.0, timesteps / config.total_timesteps / config.certainty_warmup)
-        certainty = config.certainty * progress
+        certainty = config.certainty * min(1.0, progress(timesteps) / config.certainty_warmup)
         policy.certainty = certainty  # type: ignore[assignment]  # the read-off table's
         if isinstance(engine, _NumpyEngine | _NumbaEngine):
             engine.net.certainty = certainty
+
+    best: dict[str, Any] = {"value": -math.inf}
+
+    def floor_now() -> float:
+        """The exploration floor at this point of the run: ``explore_floor`` annealed linearly
+        to 0 over the first ``explore_fraction`` of the budget."""
+        if not config.explore_floor:
+            return 0.0
+        return config.explore_floor * max(0.0, 1.0 - progress(timesteps)
+                                          / config.explore_fraction)
 
     def point(refresh: bool) -> UpdateInfo:
         engine.sync()
@@ -850,14 +1049,22 @@ def _train(config: AggregatedPPOConfig, model: FenceModel,
                           exact=dict(values))
         if not (history and history[-1].get("timesteps") == timesteps):
             # (a resumed run starts where its curve ended: no second point for that step)
-            history.append({"timesteps": timesteps, "update": updates, **stats,
-                            **{f"exact_{name}": value for name, value in values.items()}})
+            entry = {"timesteps": timesteps, "update": updates, **stats,
+                     **{f"exact_{name}": value for name, value in values.items()}}
+            if curriculum:  # the patience of the strikes the last update trained on
+                entry["strike_patience"] = -1 if venv_patience is None else venv_patience
+            if config.members > 1:
+                entry["member"] = member
+            history.append(entry)
+        if config.keep_best and info.exact_value > best["value"]:
+            # the best policy seen, by its exact value (the project's fitness)
+            best.update(value=info.exact_value, info=info, timesteps=timesteps,
+                        weights={k: v.detach().clone() for k, v in
+                                 policy.state_dict().items()})
         if on_update is not None:
             on_update(info)
         return info
 
-    venv.seed(seed)
-    venv.reset()
     last_states = index.states()
     last_starts = np.ones(n_envs, dtype=np.float32)
     next_save = (timesteps // checkpoint_every + 1) * checkpoint_every if checkpoint_every \
@@ -866,11 +1073,40 @@ def _train(config: AggregatedPPOConfig, model: FenceModel,
         warm_certainty()
         info = point(refresh=True)
         while timesteps < config.total_timesteps:
+            if member_of(timesteps) != member:  # the next restart: a fresh network
+                member = member_of(timesteps)
+                seed = (config.seed + timesteps) % 2**32
+                th.manual_seed(seed)
+                rng = np.random.default_rng(seed)
+                policy = new_policy()
+                engine = new_engine(policy)
+                warm_certainty()
+                venv_patience = phase_patience(timesteps)
+                venv = make_venv(venv_patience, seed,
+                                 extract_straight_table(policy, section))
+                index.venv = venv
+                last_states = index.states()
+                last_starts = np.ones(n_envs, dtype=np.float32)
+            elif phase_patience(timesteps) != venv_patience:  # the curriculum's next phase
+                venv_patience = phase_patience(timesteps)
+                if config.curriculum_restore and "weights" in best:
+                    # the next phase starts from the best policy seen (by its exact value)
+                    policy.load_state_dict(best["weights"])
+                    engine.reload()
+                    info = best["info"]
+                venv = make_venv(venv_patience, (seed + timesteps) % 2**32,
+                                 info.straight_table)
+                index.venv = venv
+                last_states = index.states()
+                last_starts = np.ones(n_envs, dtype=np.float32)
             if config.episodes == "strike":  # anneal the strike starts to the hard minimum
                 venv.strike_temperature = config.strike_temperature * max(
-                    0.0, 1.0 - timesteps / config.total_timesteps)
+                    0.0, 1.0 - progress(timesteps))
             log_prob_table, value_table = engine.tables()
             straight = np.exp(log_prob_table[:, 0])
+            floor = floor_now()
+            if floor > 0.0:  # PPO's ratios are then pi / mu: each sample's importance weight
+                straight, log_prob_table = behaviour_table(straight, floor)
             states = np.zeros((n_steps, n_envs), dtype=np.int64)
             actions = np.zeros((n_steps, n_envs), dtype=np.int64)
             rewards = np.zeros((n_steps, n_envs), dtype=np.float32)
@@ -889,8 +1125,10 @@ def _train(config: AggregatedPPOConfig, model: FenceModel,
             values = value_table[states]
             advantages, returns = gae(rewards, values, starts, value_table[last_states],
                                       dones.astype(np.float32), config.gamma, config.gae_lambda)
-            # SB3's LinearSchedule: 0 once the last rollout has run past the budget
-            progress_remaining = max(0.0, 1.0 - timesteps / config.total_timesteps)
+            # SB3's LinearSchedule: 0 once the last rollout has run past the budget (of this
+            # member: a rollout that ends past a member's share is its last)
+            progress_remaining = 1.0 - progress(timesteps) if member_of(timesteps) == member \
+                else 0.0
             lr = config.learning_rate * progress_remaining if config.anneal_lr \
                 else config.learning_rate
             # SB3 flattens (n_steps, n_envs) env-major; the permutation makes the order moot.
@@ -926,6 +1164,9 @@ def _train(config: AggregatedPPOConfig, model: FenceModel,
             save(policy, timesteps, updates, history)
         raise
     engine.sync()
+    if config.keep_best and best["value"] > info.exact_value:
+        policy.load_state_dict(best["weights"])
+        info = best["info"]
     policy.set_training_mode(False)
     return AggregatedResult(policy=policy, section=section, exact_value=info.exact_value,
                             exact=info.exact, straight_table=info.straight_table,

@@ -1,0 +1,211 @@
+"""Issue 34: the timed intruder's mechanisms against certainty lock-in in aggregated PPO.
+
+* the exploration floor: every action sampled with probability >= the floor while it lasts,
+  and PPO's ratio is each sample's importance weight pi / mu;
+* best-policy keeping: the run returns the policy of the best exact value seen, and keeping
+  changes nothing of the training itself;
+* the curriculum over patience: the first phase trains on patient strikes, the rest on strikes
+  at infinite patience, and the run is scored by ``strong`` throughout;
+* train.py's defaults switch them on against the timed intruder and record them.
+"""
+
+from __future__ import annotations
+
+import json
+from typing import Any
+
+import numpy as np
+import pytest
+
+torch = pytest.importorskip("torch")
+
+from agents.exact import all_intruder_values  # noqa: E402
+from agents.learned import extract_straight_table  # noqa: E402
+from agents.training import aggregated  # noqa: E402
+from agents.training.aggregated import (  # noqa: E402
+    AggregatedPPOConfig,
+    behaviour_table,
+    check_config,
+    lock_in_settings,
+    train_aggregated,
+)
+from analytic.errors import ParameterError  # noqa: E402
+from analytic.model import SectionModel  # noqa: E402
+
+#: a small fence with expensive turns (d = 4, tau = 2) and a run of a few updates
+FENCE: dict[str, Any] = {"num_segments": 8, "num_robots": 2, "tau": 2, "penetration_time": 8,
+                         "p_detect": 0.9}
+SECTION = SectionModel(4, 8, 2, 0.9)
+STRIKE: dict[str, Any] = {**FENCE, "intruder": "full_knowledge_timed", "episodes": "strike",
+                          "gamma": 1.0, "gae_lambda": 1.0, "ent_coef": 0.0, "init_straight": 0.0,
+                          "policy_head": "certain", "certainty": 0.05, "num_fences": 8,
+                          "n_steps": 32, "batch_size": 256, "n_epochs": 2,
+                          "total_timesteps": 8 * 2 * 32 * 8}
+
+
+def test_floor_bounds_every_probability_and_ratios_are_importance_weights():
+    pi = np.array([0.0, 1.0, 0.3, 0.97, 0.5])
+    floor = 0.1
+    mu, log_mu = behaviour_table(pi, floor)
+    assert mu.min() >= floor and mu.max() <= 1.0 - floor  # both actions of every state
+    np.testing.assert_allclose(np.exp(log_mu).sum(axis=1), 1.0, atol=1e-12)
+    np.testing.assert_allclose(np.exp(log_mu[:, 0]), mu, atol=1e-12)
+    # PPO's ratio exp(log pi - log mu) at the rollout policy: pi / mu, an importance weight
+    pi_table = np.stack([pi, 1.0 - pi], axis=1)
+    mu_table = np.exp(log_mu)
+    with np.errstate(divide="ignore"):
+        ratio = np.exp(np.log(pi_table) - log_mu)
+    np.testing.assert_allclose(ratio, pi_table / mu_table, atol=1e-12)
+    # weighted by it, samples of mu estimate expectations under pi: a certain state (pi = 1)
+    # samples its other action about floor of the time and weights those samples 0
+    rng = np.random.default_rng(7)
+    n = 200_000
+    turn = rng.random(n) >= mu[1]
+    assert abs(turn.mean() - floor) < 5 * np.sqrt(floor * (1 - floor) / n)  # 5 standard errors
+    weights = ratio[1, turn.astype(int)]
+    assert np.all(weights[turn] == 0.0) and np.all(weights[~turn] == pytest.approx(1 / 0.9))
+    # weighted means of any function of the action are unbiased for its mean under pi (within
+    # 5 standard errors of the weighted samples)
+    for state, expected_pi in ((1, 1.0), (2, 0.3)):
+        turn = rng.random(n) >= mu[state]
+        estimate = ratio[state, turn.astype(int)] * np.where(turn, 3.0, -1.0)
+        expected = expected_pi * -1.0 + (1.0 - expected_pi) * 3.0
+        assert abs(estimate.mean() - expected) < 5 * estimate.std() / np.sqrt(n)
+    with pytest.raises(ParameterError) as err:
+        behaviour_table(pi, 0.5)
+    assert err.value.parameter == "explore_floor"
+
+
+def test_floor_is_annealed_and_holds_during_training(monkeypatch):
+    """Every rollout of a run with the floor samples from a table bounded by the floor of that
+    point of the run, ``explore_floor`` falling linearly to 0 over ``explore_fraction``."""
+    calls: list[tuple[float, float, float]] = []
+    original = aggregated.behaviour_table
+
+    def spy(straight: Any, floor: float) -> Any:
+        mu, log_mu = original(straight, floor)
+        calls.append((floor, float(mu.min()), float(mu.max())))
+        return mu, log_mu
+
+    monkeypatch.setattr(aggregated, "behaviour_table", spy)
+    config = AggregatedPPOConfig(**STRIKE, explore_floor=0.2, explore_fraction=1.0)
+    result = train_aggregated(config)
+    floors = [c[0] for c in calls]
+    per_update = 8 * 2 * 32
+    assert floors == pytest.approx([0.2 * (1 - u * per_update / config.total_timesteps)
+                                    for u in range(result.updates)])
+    assert all(low >= floor - 1e-15 and high <= 1 - floor + 1e-15 for floor, low, high in calls)
+
+
+def test_keep_best_returns_the_best_exact_value_seen_and_trains_the_same():
+    seen: list[Any] = []
+    plain_seen: list[Any] = []
+    config = AggregatedPPOConfig(**STRIKE, learning_rate=3e-2, seed=1)
+    kept = train_aggregated(AggregatedPPOConfig(**{**STRIKE, "learning_rate": 3e-2, "seed": 1},
+                                                keep_best=True), seen.append)
+    plain = train_aggregated(config, plain_seen.append)
+    values = [info.exact_value for info in seen]
+    # keeping copies weights and nothing else: the same curve as without it
+    assert values == [info.exact_value for info in plain_seen]
+    assert kept.exact_value == max(values)
+    # (this seed's last update is not its best, so the kept policy is another than the last)
+    assert plain.exact_value < max(values)
+    table = extract_straight_table(kept.policy, SECTION)
+    np.testing.assert_array_equal(table, np.asarray(kept.straight_table))
+    exact = all_intruder_values(SECTION, table)
+    assert exact["full_knowledge_timed"] == pytest.approx(kept.exact_value, abs=1e-15)
+    best = seen[int(np.argmax(values))]
+    np.testing.assert_array_equal(table, np.asarray(best.straight_table))
+
+
+def test_curriculum_trains_patient_strikes_first_and_scores_strong():
+    config = AggregatedPPOConfig(**STRIKE, curriculum_patience=4, curriculum_fraction=0.5)
+    result = train_aggregated(config)
+    phases = [(h["timesteps"], h["strike_patience"]) for h in result.history]
+    assert {h for _, h in phases} == {4, -1}
+    for timesteps, h in phases[1:]:  # the patience the update before this point trained on
+        trained_at = timesteps - 8 * 2 * 32
+        assert h == (4 if trained_at < 0.5 * config.total_timesteps else -1)
+    # the run's value is the strong one (infinite patience), not the first phase's patient one
+    exact = all_intruder_values(SECTION, result.straight_table)
+    assert result.exact_value == pytest.approx(exact["full_knowledge_timed"], abs=1e-15)
+    assert "patient" not in result.exact
+    for bad in ({"curriculum_patience": 4, "patience": 3}, {"curriculum_patience": -2},
+                {"curriculum_patience": 4, "episodes": "arrivals"}):
+        with pytest.raises(ParameterError) as err:
+            check_config(AggregatedPPOConfig(**{**STRIKE, **bad}))
+        assert err.value.parameter in ("curriculum_patience", "episodes")
+
+
+def test_restarts_train_fresh_networks_and_return_the_best_of_all(monkeypatch):
+    """``members`` 2: two trainings of half the budget each, the second from a fresh network
+    (the one its seed builds) and without the curriculum (``plain_members`` 1)."""
+    import agents.learned
+    from agents.learned import build_policy
+
+    built: list[dict[str, Any]] = []
+
+    def spy(*args: Any, **kwargs: Any) -> Any:
+        policy = build_policy(*args, **kwargs)
+        built.append({k: v.clone() for k, v in policy.state_dict().items()})
+        return policy
+
+    monkeypatch.setattr(agents.learned, "build_policy", spy)
+    seen: list[Any] = []
+    config = AggregatedPPOConfig(**{**STRIKE, "learning_rate": 3e-2}, members=2,
+                                 plain_members=1, keep_best=True, curriculum_patience=4)
+    result = train_aggregated(config, seen.append)
+    half = config.total_timesteps // 2
+    members = [(h["timesteps"], h["member"], h["strike_patience"]) for h in result.history]
+    assert {m for _, m, _ in members} == {0, 1}
+    for timesteps, member, h in members[1:]:
+        trained_at = timesteps - 8 * 2 * 32
+        assert member == (0 if trained_at < half else 1)
+        # the curriculum's first phase: the first half of member 0's share only
+        assert h == (4 if trained_at < half / 2 else -1)
+    assert result.exact_value == max(info.exact_value for info in seen)
+    # member 1 starts from the network its own seed builds, not from member 0's
+    assert len(built) == 2
+    torch.manual_seed(config.seed + half)
+    fresh = build_policy(SECTION, 32, 1, "certain", 0.05).state_dict()
+    assert all(torch.equal(built[1][k], v) for k, v in fresh.items())
+    assert not all(torch.equal(built[0][k], v) for k, v in fresh.items())
+    with pytest.raises(ParameterError) as err:
+        check_config(AggregatedPPOConfig(**STRIKE, members=2))  # restarts need keep_best
+    assert err.value.parameter == "members"
+    with pytest.raises(ParameterError) as err:
+        check_config(AggregatedPPOConfig(**STRIKE, members=2, keep_best=True, plain_members=3))
+    assert err.value.parameter == "plain_members"
+
+
+def test_lock_in_settings_follow_the_turn_cost():
+    assert lock_in_settings("strike", -1, 2, 6) == {
+        "keep_best": True, "curriculum_patience": 6, "curriculum_fraction": 0.5, "members": 2,
+        "plain_members": 1}
+    assert lock_in_settings("strike", -1, 1, 8) == {"keep_best": True}
+    assert lock_in_settings("strike", 8, 3, 8) == {}
+    assert lock_in_settings("arrivals", -1, 3, 8) == {}
+
+
+def test_train_py_defaults_use_and_record_the_lock_in_settings(tmp_path):
+    """End to end at a tiny budget: train.py's defaults against the timed intruder on a fence
+    with tau = 2 train with the curriculum and keep the best policy, and config.json says so."""
+    from agents.training.patrol import Args, prepare, train
+
+    # the default budget is per restart: twice 3,000,000 steps where turns cost 2 or more
+    timed: dict[str, Any] = {"intruder": "full_knowledge_timed", "evaluate": False,
+                             "runs_dir": str(tmp_path)}
+    assert prepare(Args(**FENCE, **timed), dry_run=True).args.total_timesteps == 6_000_000
+    assert prepare(Args(**{**FENCE, "tau": 1}, **timed),
+                   dry_run=True).args.total_timesteps == 3_000_000
+    args = Args(**FENCE, **timed, total_timesteps=8 * 2 * 32 * 64, run_name="lockin", seed=1)
+    result = train(args)
+    config = json.loads((result.run_dir / "config.json").read_text())
+    assert config["lock_in"]["keep_best"] is True and config["lock_in"]["members"] == 2
+    assert config["lock_in"]["curriculum_patience"] == 4  # H = d
+    metrics = json.loads((result.run_dir / "metrics.json").read_text())
+    history = metrics["training"]["history"]
+    assert {h["strike_patience"] for h in history} == {4, -1}
+    assert {h["member"] for h in history} == {0, 1}
+    assert result.exact_value == pytest.approx(max(h["exact_full_knowledge_timed"]
+                                                   for h in history), abs=1e-15)
