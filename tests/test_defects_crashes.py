@@ -306,3 +306,13 @@ def test_attack_detection_rate_is_the_teams_exact_ppd(options: dict[str, object]
     se = np.sqrt(exact * (1 - exact) / n)
     assert 0.05 < exact < 0.95
     assert abs(caught / n - exact) <= 4.5 * se, (caught / n, exact)
+
+
+def test_a_table_per_robot_too_large_for_the_team_paths_is_refused() -> None:
+    # k = 128 robots of d = 64: the (k, S, N) sensing table would take 1 GiB; refused before
+    # it is allocated, naming the argument, and the engine keeps the paper's path
+    model = FenceModel(128 * 64, 128, 1, 4, 0.9)
+    engine = FenceEngine(model, intruder="random")
+    with pytest.raises(ValueError, match="defender_policy.*GiB"):
+        engine.set_defender_policy([np.full((64, 2), 0.5)] * 128)
+    assert not engine.team
