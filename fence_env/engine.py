@@ -452,9 +452,14 @@ class FenceEngine:
         Raises
         ------
         ParameterError
-            Naming ``defender_policy`` when the per-robot sensing table would not fit
+            Naming ``defender_policy`` when the intruder does not declare ``team_models``
+            (it knows one table only) or the per-robot sensing table would not fit
             :data:`ENGINE_BYTES`.
         """
+        if not getattr(self.intruder, "team_models", False):
+            raise ParameterError("defender_policy", (
+                f"defender_policy: one table per robot needs an intruder that handles the team "
+                f"code paths (team_models); {self.intruder!r} knows one table for every robot"))
         parts = engine_bytes(self.model, self.num_envs, self.record,
                              getattr(self.intruder, "uses_ppd", True))
         sense = self.num_robots * self._pos_of.size * self.model.num_segments * 8

@@ -313,6 +313,15 @@ def test_a_table_per_robot_too_large_for_the_team_paths_is_refused() -> None:
     # it is allocated, naming the argument, and the engine keeps the paper's path
     model = FenceModel(128 * 64, 128, 1, 4, 0.9)
     engine = FenceEngine(model, intruder="random")
-    with pytest.raises(ValueError, match="defender_policy.*GiB"):
+    with pytest.raises(ValueError, match=r"defender_policy.*GiB"):
         engine.set_defender_policy([np.full((64, 2), 0.5)] * 128)
+    assert not engine.team
+
+
+def test_a_table_per_robot_needs_an_intruder_that_knows_several() -> None:
+    from agents.vec_env import SectionIntruder
+
+    engine = FenceEngine(FenceModel(8, 2, 1, 4, 0.9), intruder=SectionIntruder("random"))
+    with pytest.raises(ValueError, match=r"defender_policy.*team_models"):
+        engine.set_defender_policy([np.full((4, 2), 0.5), np.full((4, 2), 0.7)])
     assert not engine.team
