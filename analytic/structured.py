@@ -50,7 +50,7 @@ from analytic.errors import ParameterError
 from analytic.objectives import EMPTY_VALUE, stationary_distribution
 
 __all__ = ["MAX_PHASES", "MAX_WINDOW_STATES", "TeamStructure", "average_ppd", "check_phases",
-           "phase_laws", "team_structure", "team_values"]
+           "phase_laws", "team_structure", "team_values", "worst_ppd"]
 
 FloatArray = NDArray[np.float64]
 IntArray = NDArray[np.int64]
@@ -540,6 +540,33 @@ def average_ppd(structure: TeamStructure, laws: Sequence[ArrayLike],
         miss += here
     result: FloatArray = 1.0 - miss / phases
     return result
+
+
+def worst_ppd(structure: TeamStructure, laws: Sequence[ArrayLike],
+              supports: Sequence[ArrayLike]) -> FloatArray:
+    """The least ppd of every segment over the recurrent joint states (occupied or not).
+
+    The support of the long-run law is, phase by phase, the product of the robots' supports,
+    so the least of ``1 - prod_r (1 - ppd^r_j(s_r))`` over it takes each robot's largest miss
+    on its own.
+
+    Parameters
+    ----------
+    structure : TeamStructure
+    laws, supports : sequences of k arrays, shape (L_r, n_r)
+
+    Returns
+    -------
+    ndarray, float64, shape (N,)
+    """
+    _, sups, phases = _check_laws(structure, laws, supports)
+    worst = np.ones(structure.num_segments)
+    for phi in range(phases):
+        miss = np.ones(structure.num_segments)
+        for sup, table in zip(sups, structure.tables, strict=True):
+            miss *= (1.0 - table[sup[phi % sup.shape[0]]]).max(axis=0)
+        worst = np.minimum(worst, 1.0 - miss)
+    return worst
 
 
 def team_values(structure: TeamStructure, laws: Sequence[ArrayLike],

@@ -443,7 +443,13 @@ def joint_chain_value(model: FenceModel, policies: object, objective: str,
     """
     layout = team_layout(model)
     objective = check_objective(objective)
-    joint = _joint(layout, _check_start(layout, start))
+    state = _check_start(layout, start)
+    if _needs_structure(layout):
+        from analytic.team import team_value
+
+        return float(team_value(model, list(_policies(layout, policies)), objective,
+                                list(state)))
+    joint = _joint(layout, state)
     q = _straight_of(joint, _policies(layout, policies))
     return _objective_value(joint, _outcome_probabilities(q, joint.in_g, layout.coupling),
                             objective)
@@ -458,7 +464,12 @@ def team_coverage(model: FenceModel, policies: object, start: object = None) -> 
         ``sum_S pi(S) ppd_j(S)`` over the joint chain from the start.
     """
     layout = team_layout(model)
-    joint = _joint(layout, _check_start(layout, start))
+    state = _check_start(layout, start)
+    if _needs_structure(layout):
+        from analytic.team import team_average_ppd
+
+        return team_average_ppd(model, list(_policies(layout, policies)), list(state))
+    joint = _joint(layout, state)
     q = _straight_of(joint, _policies(layout, policies))
     prob = _outcome_probabilities(q, joint.in_g, layout.coupling)
     reachable, _, freq = _closed_frequencies(joint, prob)
@@ -729,6 +740,8 @@ def team_find_p(model: FenceModel, objective: str = "strong", start: object = No
         sec = layout.section(0)
         p, value = find_p(sec.d, sec.t, sec.tau, sec.p_d, objective, sec.topology)
         return TeamFindP((p,) * layout.num_robots, value, objective, 1)
+    if _needs_structure(layout):
+        return _structured_find_p(model, layout, objective, state)
     joint = _joint(layout, state)
     _check_work(joint, "team_find_p")
     lengths = layout.lengths
@@ -864,6 +877,10 @@ def optimize_team_policy(model: FenceModel, objective: str = "strong", start: ob
         return TeamPolicyResult(tuple(best.straight.copy() for _ in lengths), best.value,
                                 objective, layout.coupling, baseline, best.source,
                                 best.evaluations)
+    if _needs_structure(layout):
+        return _structured_team_policy(model, layout, objective, state, seed, restarts,
+                                       iterations, check_int("polish_sweeps", polish_sweeps, 0),
+                                       seeds)
     joint = _joint(layout, state)
     _check_work(joint, "optimize_team_policy")
     baseline = team_find_p(model, objective, start)
@@ -938,8 +955,15 @@ def optimize_team_policy(model: FenceModel, objective: str = "strong", start: ob
 def _coordinate_polish(joint: _Joint, policies: Sequence[FloatArray], value: float,
                        exact: Any, sweeps: int) -> tuple[tuple[FloatArray, ...], float]:
     """Each choice in turn at 0, 0.5, 1, +-0.1, +-0.02 of its value, kept if strictly better."""
+    return _coordinate_polish_robots(joint.robots, policies, value, exact, sweeps)
+
+
+def _coordinate_polish_robots(robots: Sequence[_Robot], policies: Sequence[FloatArray],
+                              value: float, exact: Any, sweeps: int
+                              ) -> tuple[tuple[FloatArray, ...], float]:
+    """:func:`_coordinate_polish` over the choices of ``robots``."""
     best = [p.copy() for p in policies]
-    slots = [(r, int(pos), int(h)) for r, rb in enumerate(joint.robots)
+    slots = [(r, int(pos), int(h)) for r, rb in enumerate(robots)
              for pos in range(rb.d) for h in range(2) if _is_choice(rb, pos, h)]
     for _ in range(sweeps):
         improved = False
@@ -966,6 +990,408 @@ def _own_optimum(layout: TeamLayout, robot: int, objective: Objective, seed: int
     sec = layout.section(robot)
     return optimize_policy(sec.d, sec.t, sec.tau, sec.p_d, objective, sec.topology,
                            seed=seed, restarts=4, iterations=100, polish_sweeps=1).straight
+
+
+# ----------------------------------------------------------------------------- large teams
+#: levels of the relaxed layer-cake integral of ``strong_avg`` (structured path)
+STRUCTURED_LEVELS = 64
+#: most exact evaluations the coordinate polish of the structured path may spend
+STRUCTURED_POLISH_BUDGET = 200
+
+
+def _needs_structure(layout: TeamLayout) -> bool:
+    """Independent draws on the line whose joint chain is over this module's limit: the
+    optimisers work by structure (:mod:`analytic.structured`) instead.
+
+    The estimate is the product of the robots' state counts (the reachable joint states are
+    about half of it: the robots' period-2 phases), so it is decided without exploring.
+    """
+    if layout.coupling != "independent" or layout.topology != "line":
+        return False
+    sizes = [2 * d * turn_axis(layout.tau) for d in layout.lengths]
+    work = 1
+    for size in sizes:
+        work *= size
+    return work * 2 ** layout.num_robots * layout.num_segments * layout.t > 2 * MAX_JOINT_WORK
+
+
+class _StructuredRelaxation:
+    """The relaxed objective of independent robots by structure, differentiable (torch).
+
+    The exact values of :mod:`analytic.structured`, written in torch for per-robot logits:
+    each robot's ppd table by the miss-product recursion over its own states (``t`` small
+    matrix products), its phase laws from its stationary law (a dense solve) restricted to the
+    phase supports (fixed for every policy strictly inside (0, 1): period 2), the local minima
+    and sums of the transfer steps, then
+
+    * ``weak`` exactly (the transfer over the count of occupied segments);
+    * ``strong_avg`` as ``sum_g (v_max / G) P_soft(M >= v_g)`` at the midpoints ``v_g`` of ``G``
+      (:data:`STRUCTURED_LEVELS`) levels below the largest value M attains, with the masks
+      ``1{m_r >= v}`` softened to ``sigmoid((m_r - v) / (T v_max))``: the layer-cake integral
+      of :mod:`analytic.structured`, whose gradient reaches the local minima;
+    * ``strong`` and ``blind`` as soft minima (temperature T) of the exact quantities.
+
+    Gradients are autograd's, through the transfer matrices (no finite differences); every
+    candidate the optimiser keeps is then evaluated exactly by :func:`analytic.team.team_value`.
+    """
+
+    def __init__(self, model: FenceModel, layout: TeamLayout, objective: Objective,
+                 start: Start) -> None:
+        import torch
+
+        from analytic import structured
+        from analytic.team import _fence_order
+
+        self.torch = torch
+        self.objective = objective
+        self.t = layout.t
+        k = layout.num_robots
+        self.order = _fence_order(model)
+        m = turn_axis(layout.tau)
+        robots = [_robot(layout, r) for r in self.order]
+        self.lengths = [rb.d for rb in robots]
+        self.num_segments = layout.num_segments
+        self.const: list[dict[str, Any]] = []
+        senses = np.zeros((k, layout.num_segments), dtype=bool)
+        occupies = np.zeros((k, layout.num_segments), dtype=bool)
+        self.supports: list[NDArray[np.bool_]] = []
+        for i, rb in enumerate(robots):
+            n = rb.straight_next.size
+            pos, h, c = start[self.order[i]]
+            straight = np.where(rb.choice, 0.5, 1.0)
+            _, support = structured.phase_laws(rb.straight_next, rb.turn_next, straight,
+                                               (pos * 2 + h) * m + c)
+            if support.shape[0] != 2 or (support[0] & support[1]).any():
+                raise ParameterError(
+                    "start", f"start: robot {self.order[i]}'s chain is not of period 2 from "
+                             f"{start[self.order[i]]}; the structured optimiser needs that")
+            self.supports.append(support)
+            cols = np.flatnonzero((rb.miss < 1.0).any(axis=0))
+            senses[i, cols] = True
+            occupies[i, rb.first + rb.pos] = True
+            local = np.full(layout.num_segments, -1, dtype=np.int64)
+            local[cols] = np.arange(cols.size)
+            recurrent = np.flatnonzero(support.any(axis=0))
+            eye = np.eye(n)
+            self.const.append({
+                "n": n, "cols": cols, "local": local,
+                "straight": torch.from_numpy(eye[rb.straight_next]),
+                "turn": torch.from_numpy(eye[rb.turn_next]),
+                "choice": torch.from_numpy(rb.choice),
+                "pos_h": torch.from_numpy(rb.pos * 2 + rb.h),
+                "miss": torch.from_numpy(np.ascontiguousarray(rb.miss[:, cols])),
+                "recurrent": torch.from_numpy(recurrent),
+                "phase": [torch.from_numpy(support[phi][recurrent].astype(np.float64))
+                          for phi in range(2)],
+                "index": [torch.from_numpy(np.flatnonzero(support[phi])) for phi in range(2)],
+            })
+        involved = senses | occupies
+        anyone = involved.any(axis=0)
+        self.blank = bool((~anyone).any())
+        first = np.where(anyone, np.argmax(involved, axis=0), 0)
+        last = np.where(anyone, k - 1 - np.argmax(involved[::-1], axis=0), 0)
+        self.width = int((last - first)[anyone].max()) if anyone.any() else 0
+        sizes = [cst["n"] for cst in self.const]
+        self.steps = [tuple(range(max(0, r - self.width), r + 1)) for r in range(k)]
+        #: per step: (factors (robot, local columns, valid, view), occupancy mask, base shape)
+        self.groups: list[list[tuple[list[tuple[int, Any, Any, list[int]]], Any, list[int]]]] = []
+        self.occupied: list[NDArray[np.int64]] = []
+        for r, step in enumerate(self.steps):
+            columns = np.flatnonzero(anyone & (last == r))
+            keys: dict[tuple[int, ...], list[int]] = {}
+            for j in columns:
+                keys.setdefault(tuple(np.flatnonzero(involved[:, j]).tolist()), []).append(int(j))
+            groups = []
+            count = np.zeros(tuple(sizes[i] for i in step), dtype=np.int64)
+            for key, members in keys.items():
+                cols_arr = np.asarray(members)
+                base = [1] * len(step) + [cols_arr.size]
+                here = np.zeros(base, dtype=bool)
+                factors = []
+                for i in key:
+                    view = list(base)
+                    view[step.index(i)] = sizes[i]
+                    seg = robots[i].first + robots[i].pos
+                    here = here | (seg[:, None] == cols_arr[None, :]).reshape(view)
+                    local = self.const[i]["local"][cols_arr]
+                    if (local >= 0).any():  # robot i senses some of these columns
+                        factors.append((i, torch.from_numpy(np.maximum(local, 0)),
+                                        torch.from_numpy((local >= 0).astype(np.float64)),
+                                        view))
+                count = count + here.sum(axis=-1)
+                groups.append((factors, torch.from_numpy(here), base))
+            self.groups.append(groups)
+            self.occupied.append(count)
+
+    def _drops(self, r: int) -> bool:
+        return len(self.steps[r]) > self.width
+
+    def value(self, theta: Sequence[Any], temperature: float) -> Any:
+        """The relaxed objective of the logits ``theta`` (one (d_r, 2) tensor per robot, in
+        the model's robot order)."""
+        torch = self.torch
+        tables, laws = [], []
+        for i, cst in enumerate(self.const):
+            p = torch.sigmoid(theta[self.order[i]]).reshape(-1)
+            q = torch.where(cst["choice"], p[cst["pos_h"]], torch.ones(cst["n"],
+                                                                       dtype=torch.float64))
+            matrix = q[:, None] * cst["straight"] + (1.0 - q)[:, None] * cst["turn"]
+            g = cst["miss"]
+            for _ in range(self.t - 1):
+                g = cst["miss"] * (matrix @ g)
+            tables.append(1.0 - g)
+            rec = cst["recurrent"]
+            block = matrix[rec][:, rec]
+            size = rec.numel()
+            system = torch.cat([(block.T - torch.eye(size, dtype=torch.float64))[:-1],
+                                torch.ones((1, size), dtype=torch.float64)])
+            rhs = torch.zeros(size, dtype=torch.float64)
+            rhs[-1] = 1.0
+            pi = torch.linalg.solve(system, rhs)
+            full = []
+            for phi in range(2):
+                weights = pi * cst["phase"][phi]
+                law = torch.zeros(cst["n"], dtype=torch.float64)
+                law = law.index_put((rec,), weights / weights.sum())
+                full.append(law)
+            laws.append(full)
+        if self.objective == "blind":
+            return self._blind(tables, laws, temperature)
+        minima, sums = self._steps(tables)
+        values = []
+        for phi in range(2):
+            index = [cst["index"][phi] for cst in self.const]
+            law = [laws[i][phi][index[i]] for i in range(len(laws))]
+            cut = [tuple(torch.as_tensor(a) for a in np.ix_(*(index[i].numpy() for i in step)))
+                   for step in self.steps]
+            local_min = [minima[r][cut[r]] for r in range(len(self.steps))]
+            if self.objective == "weak":
+                local_sum = [sums[r][cut[r]] for r in range(len(self.steps))]
+                occupied = [self.occupied[r][np.ix_(*(index[i].numpy() for i in step))]
+                            for r, step in enumerate(self.steps)]
+                values.append(self._weak(law, local_sum, occupied))
+            elif self.objective == "strong_avg":
+                values.append(self._strong_avg(law, local_min, temperature))
+            else:
+                flat = torch.cat([v.reshape(-1) for v in local_min])
+                values.append(-temperature * torch.logsumexp(-flat / temperature, dim=0))
+        if self.objective == "strong":
+            both = torch.stack(values)
+            return -temperature * torch.logsumexp(-both / temperature, dim=0)
+        return 0.5 * (values[0] + values[1])
+
+    def _steps(self, tables: list[Any]) -> tuple[list[Any], list[Any]]:
+        torch = self.torch
+        minima, sums = [], []
+        sizes = [cst["n"] for cst in self.const]
+        for r, step in enumerate(self.steps):
+            shape = tuple(sizes[i] for i in step)
+            low = torch.ones(shape, dtype=torch.float64)
+            total = torch.zeros(shape, dtype=torch.float64)
+            for factors, here, base in self.groups[r]:
+                miss = torch.ones(base, dtype=torch.float64)
+                for i, local, valid, view in factors:
+                    caught = tables[i][:, local] * valid
+                    miss = miss * (1.0 - caught).reshape(view)
+                ppd = 1.0 - miss
+                low = torch.minimum(low, torch.where(here, torch.ones_like(ppd), ppd).amin(-1))
+                total = total + torch.where(here, torch.zeros_like(ppd), ppd).sum(-1)
+            minima.append(low)
+            sums.append(total)
+        return minima, sums
+
+    def _blind(self, tables: list[Any], laws: list[list[Any]], temperature: float) -> Any:
+        torch = self.torch
+        miss = torch.zeros(self.num_segments, dtype=torch.float64)
+        for phi in range(2):
+            here = torch.ones(self.num_segments, dtype=torch.float64)
+            for i, cst in enumerate(self.const):
+                part = laws[i][phi] @ (1.0 - tables[i])
+                factor = torch.ones(self.num_segments, dtype=torch.float64)
+                here = here * factor.index_put((torch.from_numpy(cst["cols"]),), part)
+            miss = miss + 0.5 * here
+        coverage = 1.0 - miss
+        return -temperature * torch.logsumexp(-coverage / temperature, dim=0)
+
+    def _weak(self, law: list[Any], local_sum: list[Any], occupied: list[Any]) -> Any:
+        torch = self.torch
+        k = len(law)
+        mass = torch.zeros(k + 1, dtype=torch.float64)
+        mass[0] = 1.0
+        part = torch.zeros(k + 1, dtype=torch.float64)
+        for r in range(k):
+            a = mass[..., None] * law[r]
+            b = part[..., None] * law[r] + a * local_sum[r][None]
+            new_a = torch.zeros_like(a)
+            new_b = torch.zeros_like(b)
+            for o in np.unique(occupied[r]):
+                o = int(o)
+                keep = torch.from_numpy(occupied[r] == o)[None]
+                zero = torch.zeros_like(a[:k + 1 - o])
+                pad = [0, 0] * (a.dim() - 1) + [o, 0]
+                new_a = new_a + torch.nn.functional.pad(torch.where(keep, a[:k + 1 - o], zero),
+                                                        pad)
+                new_b = new_b + torch.nn.functional.pad(torch.where(keep, b[:k + 1 - o], zero),
+                                                        pad)
+            if self._drops(r):
+                new_a, new_b = new_a.sum(dim=1), new_b.sum(dim=1)
+            mass, part = new_a, new_b
+        by_mass = mass.reshape(k + 1, -1).sum(dim=1)
+        by_part = part.reshape(k + 1, -1).sum(dim=1)
+        free = torch.from_numpy((self.num_segments - np.arange(k + 1)).astype(np.float64))
+        return torch.where(free > 0, by_part / free.clamp_min(1.0), by_mass).sum()
+
+    def _strong_avg(self, law: list[Any], local_min: list[Any], temperature: float) -> Any:
+        torch = self.torch
+        if self.blank:
+            return torch.zeros((), dtype=torch.float64)
+        best = np.full((), np.inf)  # the largest M: a max-min pass on the exact minima
+        for r, m in enumerate(local_min):
+            comb = np.minimum(best[..., None], m.detach().numpy())
+            best = comb.max(axis=0) if self._drops(r) else comb
+        top = max(float(best.max()), 1e-12)
+        levels = torch.from_numpy(top * (np.arange(STRUCTURED_LEVELS) + 0.5)
+                                  / STRUCTURED_LEVELS)
+        x = torch.ones(STRUCTURED_LEVELS, dtype=torch.float64)
+        for r, m in enumerate(local_min):
+            soft = torch.sigmoid((m[None] - levels.reshape((-1,) + (1,) * m.dim()))
+                                 / (temperature * top))
+            comb = x[..., None] * soft * law[r]
+            x = comb.sum(dim=1) if self._drops(r) else comb
+        return (top / STRUCTURED_LEVELS) * x.reshape(STRUCTURED_LEVELS, -1).sum()
+
+
+def _structured_ascent(relaxation: _StructuredRelaxation, logits: Sequence[FloatArray],
+                       iterations: int, tie: bool = False, learning_rate: float = 0.15
+                       ) -> list[FloatArray]:
+    """Adam on per-robot logits (``tie``: one logit per robot, broadcast), annealed T."""
+    torch = relaxation.torch
+    if not tie:
+        params = [torch.tensor(x, dtype=torch.float64, requires_grad=True) for x in logits]
+
+        def expand() -> list[Any]:
+            return params
+    else:
+        params = [torch.tensor(float(np.mean(x)), dtype=torch.float64, requires_grad=True)
+                  for x in logits]
+
+        def expand() -> list[Any]:
+            return [p.expand(x.shape) for p, x in zip(params, logits, strict=True)]
+    optimiser = torch.optim.Adam(params, lr=learning_rate)
+    hot, cold = 0.05, 2e-3
+    threads = torch.get_num_threads()
+    torch.set_num_threads(1)  # small tensors: threads only contend (40x slower on 2 cores)
+    try:
+        for step in range(iterations):
+            temperature = hot * (cold / hot) ** (step / max(iterations - 1, 1))
+            optimiser.zero_grad()
+            loss = -relaxation.value(expand(), temperature)
+            loss.backward()
+            optimiser.step()
+    finally:
+        torch.set_num_threads(threads)
+    return [torch.sigmoid(p).detach().numpy().copy() for p in expand()]
+
+
+def _structured_exact(model: FenceModel, objective: Objective, start: Start) -> Any:
+    """The exact evaluator of the structured path (:func:`analytic.team.team_value`); a
+    candidate whose periods it refuses (certain choices) scores minus infinity."""
+    from analytic.team import team_value
+
+    def exact(pols: Sequence[FloatArray]) -> float:
+        try:
+            return float(team_value(model, list(pols), objective, list(start)))
+        except ParameterError:
+            return -np.inf
+    return exact
+
+
+def _structured_find_p(model: FenceModel, layout: TeamLayout, objective: Objective,
+                       start: Start, iterations: int = 100) -> TeamFindP:
+    """FindP per robot by structure: a common p on a grid of step 1/20, each robot's
+    one-robot FindP, then gradient ascent of the relaxed objective over one constant per
+    robot from the best, every candidate exact."""
+    exact = _structured_exact(model, objective, start)
+    lengths = layout.lengths
+    count = 0
+    candidates: list[tuple[float, tuple[float, ...]]] = []
+
+    def add(ps: Sequence[float]) -> None:
+        nonlocal count
+        count += 1
+        pols = [np.full((d, 2), p) for p, d in zip(ps, lengths, strict=True)]
+        candidates.append((exact(pols), tuple(float(p) for p in ps)))
+
+    for p in np.linspace(0.05, 1.0, 20):
+        add((float(p),) * layout.num_robots)
+    own: dict[int, float] = {}  # territories of one length share their one-robot FindP
+    for r, d in enumerate(lengths):
+        if d not in own:
+            own[d] = _own_find_p(layout, r, objective)
+    add(tuple(own[d] for d in lengths))
+    best = max(candidates, key=lambda c: c[0])[1]
+    relaxation = _StructuredRelaxation(model, layout, objective, start)
+    logits = [np.full((d, 2), float(_logit(np.array([p]))[0])) for p, d in zip(best, lengths,
+                                                                            strict=True)]
+    found = _structured_ascent(relaxation, logits, iterations, tie=True)
+    add(tuple(float(p.reshape(-1)[0]) for p in found))
+    value, straight = max(candidates, key=lambda c: c[0])
+    return TeamFindP(straight, value, objective, count)
+
+
+def _structured_team_policy(model: FenceModel, layout: TeamLayout, objective: Objective,
+                            start: Start, seed: int, restarts: int, iterations: int,
+                            polish_sweeps: int, seeds: Sequence[Sequence[FloatArray]]
+                            ) -> TeamPolicyResult:
+    """:func:`optimize_team_policy` by structure (independent draws, large teams)."""
+    lengths = layout.lengths
+    baseline = _structured_find_p(model, layout, objective, start)
+    evaluations = baseline.evaluations
+    base_exact = _structured_exact(model, objective, start)
+
+    def exact(pols: Sequence[FloatArray]) -> float:
+        nonlocal evaluations
+        evaluations += 1
+        return base_exact(pols)
+
+    candidates: list[tuple[float, str, tuple[FloatArray, ...]]] = [
+        (baseline.value, "find_p", baseline.policies(lengths))]
+    sweep = tuple(np.ones((d, 2)) for d in lengths)
+    candidates.append((exact(sweep), "sweep", sweep))
+    by_length: dict[int, FloatArray] = {}
+    for r, d in enumerate(lengths):
+        if d not in by_length:
+            by_length[d] = _own_optimum(layout, r, objective, seed)
+    own = tuple(by_length[d].copy() for d in lengths)
+    candidates.append((exact(own), "own_territory", own))
+    seeded = [(exact(pols), "seeded", pols)
+              for pols in (_policies(layout, list(extra)) for extra in seeds)]
+    candidates.extend(seeded)
+    rng = np.random.default_rng(seed)
+    starts = [candidates[0][2], own]
+    if seeded:
+        starts.insert(1, max(seeded, key=lambda c: c[0])[2])
+    while len(starts) < restarts:
+        starts.append(tuple(rng.uniform(0.1, 0.9, size=(d, 2)) for d in lengths))
+    relaxation = _StructuredRelaxation(model, layout, objective, start)
+    offsets = np.cumsum([0] + [2 * d for d in lengths])
+    for begin in starts[:restarts]:
+        found = _structured_ascent(relaxation, [_logit(p) for p in begin], iterations)
+        flat = np.concatenate([p.reshape(-1) for p in found])
+        for label, pol in [("gradient", flat)] + [("snapped", s) for s in _snaps(flat)]:
+            split = tuple(pol[offsets[r]:offsets[r + 1]].reshape(d, 2)
+                          for r, d in enumerate(lengths))
+            candidates.append((exact(split), label, split))
+    value, source, policies = max(candidates, key=lambda c: c[0])
+    robots = [_robot(layout, r) for r in range(layout.num_robots)]
+    slots = sum(1 for rb in robots for pos in range(rb.d) for h in range(2)
+                if _is_choice(rb, pos, h))
+    if polish_sweeps and 7 * slots <= STRUCTURED_POLISH_BUDGET:
+        polished = _coordinate_polish_robots(robots, policies, value, exact, polish_sweeps)
+        if polished[1] > value:
+            policies, value, source = polished[0], polished[1], "polished"
+    return TeamPolicyResult(tuple(p.copy() for p in policies), value, objective,
+                            layout.coupling, baseline, source, evaluations)
 
 
 # ----------------------------------------------------------------------------- joint policy
@@ -1032,13 +1458,34 @@ def team_fence_ppd(model: FenceModel, policies: Any = None, *,
         joint, prob = _joint_policy_chain(model, joint_policy, start)
     else:
         layout = team_layout(model)
-        joint = _joint(layout, _check_start(layout, start))
+        state = _check_start(layout, start)
+        if _needs_structure(layout):
+            return _structured_fence_ppd(model, _policies(layout, policies), state)
+        joint = _joint(layout, state)
         q = _straight_of(joint, _policies(layout, policies))
         prob = _outcome_probabilities(q, joint.in_g, layout.coupling)
     reachable, closed, freq = _closed_frequencies(joint, prob)
     ppd = _ppd(joint, prob, reachable)
     return {"average": np.asarray(freq @ ppd, dtype=np.float64),
             "worst": np.asarray(ppd[closed].min(axis=0), dtype=np.float64)}
+
+
+def _structured_fence_ppd(model: FenceModel, policies: Sequence[FloatArray], start: Start
+                          ) -> dict[str, FloatArray]:
+    """:func:`team_fence_ppd` by structure (independent robots, :mod:`analytic.structured`)."""
+    from analytic import structured
+    from analytic.team import (
+        _robot_chains,
+        _section_of,
+        _structured_inputs,
+        team_policies,
+    )
+
+    robots = _robot_chains(model, team_policies(model, list(policies)))
+    flat = tuple(_section_of(model, r).state_index(*s) for r, s in enumerate(start))
+    structure, laws, supports = _structured_inputs(robots, model, flat)
+    return {"average": structured.average_ppd(structure, laws, supports),
+            "worst": structured.worst_ppd(structure, laws, supports)}
 
 
 def _joint_policy_chain(model: FenceModel, joint_policy: JointPolicyResult | FloatArray,

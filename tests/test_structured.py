@@ -367,3 +367,97 @@ def test_large_team_matches_monte_carlo() -> None:
     assert exact["strong"] > 0.0
     # the one-robot tables the sampler used are the analytic ones
     np.testing.assert_array_equal(robots[3].table, robot_ppd_table(model, 3, policies[3]))
+
+
+# ----------------------------------------------------------------------------- the optimiser
+def _large_fence(k: int = 6) -> FenceModel:
+    """Independent robots whose joint chain is over analytic.team_optimize's limit."""
+    return FenceModel(4 * k, k, 1, 6, overlap=1, sensing={0: 0.9, 1: 0.5},
+                      coupling="independent")
+
+
+def test_relaxation_is_the_exact_value_with_its_gradient() -> None:
+    """The optimiser's differentiable objective (analytic.team_optimize) by structure: weak is
+    the exact value and its autograd gradient the finite difference of it; blind and
+    strong_avg are within their softening (a soft minimum at temperature T is at most
+    T log(count) below the minimum; the layer-cake sum on G levels is within v_max / G)."""
+    import torch
+
+    from analytic import team_optimize as to
+
+    model = _large_fence()
+    assert to._needs_structure(to.team_layout(model))
+    rng = np.random.default_rng(4)
+    policies = [rng.uniform(0.2, 0.8, (b - a + 1, 2)) for a, b in model.territories]
+    start = ((0, 0, 0),) * model.num_robots
+    layout = to.team_layout(model)
+    for objective, tolerance in (("weak", 1e-12), ("blind", 1e-4 * np.log(24) + 1e-12),
+                                 ("strong_avg", 1.0 / to.STRUCTURED_LEVELS)):
+        relaxation = to._StructuredRelaxation(model, layout, objective, start)  # type: ignore[arg-type]
+        theta = [torch.tensor(np.log(p / (1 - p)), requires_grad=True) for p in policies]
+        value = relaxation.value(theta, 1e-4)
+        exact = team_value(model, policies, objective)
+        assert abs(float(value.detach()) - exact) <= tolerance, (objective, float(value), exact)
+        if objective == "weak":
+            value.backward()
+            grad = theta[2].grad.numpy()  # type: ignore[union-attr]
+            step = 1e-6
+            moved = [t.detach().clone() for t in theta]
+            moved[2][1, 0] += step
+            slope = (float(relaxation.value(moved, 1e-4)) - float(value.detach())) / step
+            assert grad[1, 0] != 0.0
+            assert abs(grad[1, 0] - slope) <= 1e-6 * max(1.0, abs(slope)) + 1e-8
+
+
+def test_joint_chain_value_and_coverage_go_by_structure() -> None:
+    from analytic import team_optimize as to
+
+    model = _large_fence()
+    policies = [np.full((b - a + 1, 2), 0.6) for a, b in model.territories]
+    for objective in OBJECTIVES:
+        assert to.joint_chain_value(model, policies, objective) == \
+            team_value(model, policies, objective)
+    np.testing.assert_array_equal(to.team_coverage(model, policies),
+                                  team_average_ppd(model, policies))
+
+
+@pytest.mark.slow
+@pytest.mark.parametrize("objective", OBJECTIVES)
+def test_team_optimiser_by_structure(objective: str) -> None:
+    """optimize_team_policy on six independent robots (no joint chain): its value is the exact
+    value of its policies, and it is no worse than FindP per robot and the sweep."""
+    from analytic import team_optimize as to
+
+    model = _large_fence()
+    result = to.optimize_team_policy(model, objective, restarts=2, iterations=30)
+    assert result.value == team_value(model, list(result.policies), objective)
+    assert result.value >= result.find_p.value
+    sweep = [np.ones((d, 2)) for d in model.territory_lengths]
+    assert result.value >= team_value(model, sweep, objective)
+    constants = result.find_p.policies(model.territory_lengths)
+    assert result.find_p.value == team_value(model, list(constants), objective)
+
+
+@pytest.mark.parametrize("case", ENUMERATION_CASES[:3])
+def test_fence_curves_by_structure_match_the_joint_chain(case: tuple) -> None:
+    """team_fence_ppd's average and worst ppd along the fence, by structure against the
+    joint chain of analytic.team_optimize (forced by calling its private evaluator)."""
+    from analytic import team_optimize as to
+
+    n, territories, profile = case
+    model = FenceModel(n, len(territories), 1, 5, territories=tuple(territories),
+                       sensing=profile, coupling="independent")
+    rng = np.random.default_rng(n)
+    for certain in (0.0, 0.3):
+        policies = _policies(rng, territories, certain)
+        start = tuple(_start(rng, territories, 1))
+        layout = to.team_layout(model)
+        joint = to._joint(layout, start)
+        prob = to._outcome_probabilities(to._straight_of(joint, policies), joint.in_g,
+                                         "independent")
+        reachable, closed, freq = to._closed_frequencies(joint, prob)
+        ppd = to._ppd(joint, prob, reachable)
+        curves = to._structured_fence_ppd(model, policies, start)
+        np.testing.assert_allclose(curves["average"], freq @ ppd, rtol=0, atol=AGREE)
+        np.testing.assert_allclose(curves["worst"], ppd[closed].min(axis=0), rtol=0,
+                                   atol=AGREE)
