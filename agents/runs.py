@@ -349,19 +349,26 @@ def run_kind(config: Mapping[str, Any]) -> str:
     ``mappo`` run on any fence, or a shared policy on a coupled fence (territories, overlap,
     sensing beyond the segment, independent draws): the team's exact values on the whole
     fence and the value of coordination, as ``train.py --evaluate`` reports a MARL run.
-    Settings that do not make a fence leave ``"section"``, whose reader names what is wrong.
+    Settings that do not make a fence leave ``"section"``, whose reader names what is wrong
+    (an ippo / mappo run's are refused here).
+
+    Raises
+    ------
+    ParameterError
+        ``run_dir``: an ippo / mappo run whose settings do not make a fence.
     """
-    args = config.get("args", {})
-    algorithm = args.get("algorithm", config.get("algorithm", "sb3-ppo"))
-    if algorithm in TEAM_ALGORITHMS:
-        return "team"
     from agents.training.patrol import Args, _fence
 
+    args = config.get("args", {})
+    algorithm = args.get("algorithm", config.get("algorithm", "sb3-ppo"))
     try:
         partition = _fence(Args(**args)).is_partition
-    except (TypeError, ValueError):
-        return "section"
-    return "section" if partition else "team"
+    except (TypeError, ValueError) as err:
+        if algorithm not in TEAM_ALGORITHMS:
+            return "section"
+        raise ParameterError("run_dir", f"{CONFIG}: bad settings of this {algorithm} run "
+                                        f"({str(err).splitlines()[0][:120]})") from None
+    return "team" if algorithm in TEAM_ALGORITHMS or not partition else "section"
 
 
 def refuse_legacy_files(run_dir: str | Path, needed: str, parameter: str = "run_dir") -> None:

@@ -487,3 +487,11 @@ def test_a_config_naming_an_unknown_intruder_is_refused(run_dir: Path, tmp_path:
     (folder / "config.json").write_text(json.dumps(config))
     with pytest.raises(ParameterError, match="intruder must be one of"):
         read_config(folder)
+
+
+def test_a_marl_config_with_an_unknown_setting_is_one_line() -> None:
+    from agents.runs import run_kind
+
+    with pytest.raises(ParameterError, match="bad settings of this mappo run"):
+        run_kind({"args": {"algorithm": "mappo", "bogus": 1}})
+    assert run_kind({"args": {"algorithm": "sb3-ppo", "bogus": 1}}) == "section"
