@@ -325,3 +325,16 @@ def test_a_table_per_robot_needs_an_intruder_that_knows_several() -> None:
     with pytest.raises(ValueError, match=r"defender_policy.*team_models"):
         engine.set_defender_policy([np.full((4, 2), 0.5), np.full((4, 2), 0.7)])
     assert not engine.team
+
+
+def test_cli_team_validation_on_equal_sections(capsys: pytest.CaptureFixture[str]) -> None:
+    import json
+
+    from fence_patrol import cli
+
+    status = cli.main(["validate", "--num-robots", "3", "--num-segments", "12", "--t", "4",
+                       "--samples", "2", "--n", "2000", "--engine-n", "200", "--chains", "10",
+                       "--chain-steps", "300", "--json"])
+    out = json.loads(capsys.readouterr().out)
+    assert status == 0 and out["passed"]
+    assert out["model"]["territories"] == [[0, 3], [4, 7], [8, 11]]
