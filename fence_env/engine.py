@@ -249,7 +249,8 @@ class FenceEngine:
         Probability that an intruder arrives at a time step, in [0, 1].
     defender_policy : float or array_like, shape (d, 2)
         Straight-probabilities the knowledge-based intruders assume (and :meth:`policy_turns`
-        samples from); with territories also one (d_r, 2) table (or constant) per robot.
+        samples from); also one (d_r, 2) table (with territories: or constant) per robot, on
+        the paper's layout too (:meth:`set_defender_policy`).
     reward_mode : {"team", "section"}
     record : bool
         Keep each intruder's arrival states and return records of finished intruders.
