@@ -27,6 +27,19 @@ soft (annealed temperature), the minimum over states weighted by those frequenci
 the policy does not reach fade out. Every candidate is then evaluated *exactly* (recurrent class
 reachable from the start, exact long-run frequencies) by :func:`joint_chain_value`.
 
+Large teams of independent robots. When the draws are independent and the joint chain is over
+this module's limit (:data:`MAX_JOINT_WORK`), :func:`team_find_p`, :func:`optimize_team_policy`,
+:func:`joint_chain_value`, :func:`team_coverage` and :func:`team_fence_ppd` work by structure
+instead (:mod:`analytic.structured`: each robot's phase laws and transfer matrices along the
+fence; k = 64 robots as well as 2). The gradient stage then differentiates a relaxation of the
+structured values (autograd through each robot's ppd recursion, its stationary law and the
+transfer matrices; :class:`_StructuredRelaxation`: ``weak`` exact, ``strong_avg`` a softened
+layer-cake integral, ``strong`` and ``blind`` soft minima), and every candidate is evaluated
+exactly by :func:`analytic.team.team_value`. FindP per robot is then a common grid, each robot's
+one-robot FindP and gradient ascent over one constant per robot (not the coordinate search of
+the joint path), and the coordinate polish runs only where it needs at most
+:data:`STRUCTURED_POLISH_BUDGET` exact evaluations.
+
 With the paper's layout (equal disjoint sections, in-segment sensing) the team decomposes and the
 one-robot tools are exact: :func:`team_find_p` and :func:`optimize_team_policy` then call
 :func:`analytic.optimize.find_p` and :func:`analytic.optimize.optimize_policy` for every robot
@@ -287,9 +300,17 @@ def _joint(layout: TeamLayout, start: Start, allow_partial: bool = False) -> _Jo
 def joint_work(model: FenceModel, start: object = None) -> tuple[int, int]:
     """(joint states reachable along every allowed move, float64 entries of one evaluation).
 
-    Cheap next to an evaluation; the optimisers refuse above :data:`MAX_JOINT_WORK`.
+    Cheap next to an evaluation; the optimisers refuse above :data:`MAX_JOINT_WORK`. Teams
+    of independent robots whose joint chain is over that limit are optimised by structure
+    (:mod:`analytic.structured`, no joint chain): for them this is ``(prod_r n_r, 0)``, the
+    joint chain's size and no joint work.
     """
     layout = team_layout(model)
+    if _needs_structure(layout):
+        states = 1
+        for d in layout.lengths:
+            states *= 2 * d * turn_axis(layout.tau)
+        return states, 0
     joint = _joint(layout, _check_start(layout, start), allow_partial=True)
     return joint.n, joint.n * 2 ** layout.num_robots * layout.num_segments * layout.t
 
@@ -1012,7 +1033,38 @@ def _needs_structure(layout: TeamLayout) -> bool:
     work = 1
     for size in sizes:
         work *= size
-    return work * 2 ** layout.num_robots * layout.num_segments * layout.t > 2 * MAX_JOINT_WORK
+    if work * 2 ** layout.num_robots * layout.num_segments * layout.t <= 2 * MAX_JOINT_WORK:
+        return False
+    return _window_states(layout) <= _window_limit()
+
+
+def _window_limit() -> int:
+    from analytic.structured import MAX_WINDOW_STATES
+
+    return MAX_WINDOW_STATES
+
+
+def _window_states(layout: TeamLayout) -> int:
+    """Most joint states one transfer step of :mod:`analytic.structured` holds: the robots
+    (in fence order) that can sense or enter one segment span ``w + 1`` consecutive robots."""
+    order = sorted(range(layout.num_robots), key=lambda r: layout.territories[r])
+    robots = [_robot(layout, r) for r in order]
+    involved = np.stack([(rb.miss < 1.0).any(axis=0) for rb in robots])
+    for i, rb in enumerate(robots):
+        involved[i, rb.first + rb.pos] = True
+    anyone = involved.any(axis=0)
+    k = len(robots)
+    first = np.argmax(involved, axis=0)[anyone]
+    last = (k - 1 - np.argmax(involved[::-1], axis=0))[anyone]
+    width = int((last - first).max()) if first.size else 0
+    sizes = [rb.straight_next.size for rb in robots]
+    most = 0
+    for r in range(k):
+        count = 1
+        for i in range(max(0, r - width), r + 1):
+            count *= sizes[i]
+        most = max(most, count)
+    return most
 
 
 class _StructuredRelaxation:

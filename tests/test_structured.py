@@ -461,3 +461,17 @@ def test_fence_curves_by_structure_match_the_joint_chain(case: tuple) -> None:
         np.testing.assert_allclose(curves["average"], freq @ ppd, rtol=0, atol=AGREE)
         np.testing.assert_allclose(curves["worst"], ppd[closed].min(axis=0), rtol=0,
                                    atol=AGREE)
+
+
+def test_work_estimates_name_the_structured_path() -> None:
+    """joint_work (the partition command's estimate): no joint work for a team optimised by
+    structure; the whole fence for every robot (a window of all robots) stays on the joint
+    chain and is reported by its size."""
+    from analytic import team_optimize as to
+
+    model = _large_fence()
+    states, work = to.joint_work(model)
+    assert work == 0 and states == math.prod(2 * d for d in model.territory_lengths)
+    whole = FenceModel(24, 6, 1, 6, territories=((0, 23),) * 6, coupling="independent")
+    assert not to._needs_structure(to.team_layout(whole))
+    assert to.joint_work(whole)[1] > to.MAX_JOINT_WORK
