@@ -89,6 +89,7 @@ def table(rows: list[tuple[int, int, int]], repeats: int) -> list[str]:
     head = ("| k | N | t | joint states | " + " | ".join(f"{o} s" for o in OBJECTIVES)
             + " | all four s | peak MiB |")
     lines = [head, "|" + "---|" * (len(OBJECTIVES) + 6)]
+    print("\n".join(lines), flush=True)
     for k, d, t in rows:
         model, policies = fence(k, d, t)
         times, peaks = [], []
