@@ -180,7 +180,7 @@ def test_restarts_train_fresh_networks_and_return_the_best_of_all(monkeypatch):
 
 def test_lock_in_settings_follow_the_turn_cost():
     assert lock_in_settings("strike", -1, 2, 6) == {
-        "keep_best": True, "curriculum_patience": 6, "curriculum_fraction": 0.5, "members": 2,
+        "keep_best": True, "curriculum_patience": 6, "curriculum_fraction": 1.0, "members": 2,
         "plain_members": 1}
     assert lock_in_settings("strike", -1, 1, 8) == {"keep_best": True}
     assert lock_in_settings("strike", 8, 3, 8) == {}

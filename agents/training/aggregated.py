@@ -87,6 +87,29 @@ class AggregatedPPOConfig:
     halve its cost per sample), ``batch_size`` 3072 (the same 4 minibatches x 10 epochs per
     update of twice the samples: with aggregation a minibatch costs the same at any size) and
     ``learning_rate`` 3e-3 (at 1e-3 these larger updates left the sweep later or not at all).
+
+    Against certainty lock-in (the timed intruder, issue 34; :func:`lock_in_settings` gives
+    train.py's choice, off here by default):
+
+    * ``keep_best``: return the policy of the best exact value seen at any update (the
+      project's fitness; every update's table is scored exactly anyway), not the last one;
+    * ``members``: restarts, one after another, each with an equal share of
+      ``total_timesteps``, its own network and seed and its own schedules (learning rate,
+      strike temperature, curriculum); they need ``keep_best``, so the run returns the best of
+      all by exact value. The last ``plain_members`` of them train without the curriculum;
+    * ``curriculum_patience`` H >= 0 (strike episodes at infinite patience only; -1: none):
+      the first ``curriculum_fraction`` of each (curriculum) member's share trains on patient
+      strikes at H, the rest on the run's strikes at infinite patience; ``curriculum_restore``
+      starts the second phase from the best policy seen (with fresh Adam moments). The run's
+      value is ``strong`` throughout;
+    * ``explore_floor`` e: the rollouts sample from ``e + (1 - 2 e) pi`` (every action with
+      probability at least e, a certain choice's other one too), e annealed linearly to 0
+      over the first ``explore_fraction`` of each member's share, with the rollout policy's
+      log-probabilities as PPO's old ones, so each ratio is the importance weight pi / mu
+      (:func:`behaviour_table`).
+
+    A resumed run continues the member and phase its step count is in; the best policy of the
+    parts before the resume is not in the checkpoint (keeping starts again at the resume).
     """
 
     num_segments: int = DEFAULT_FENCE.num_segments
@@ -804,8 +827,11 @@ class _ObservationIndex:
 
 
 # ----------------------------------------------------------------------------- training
-#: the first phase's share of the budget in train.py's patience curriculum (issue 34)
-LOCK_IN_CURRICULUM_FRACTION = 0.5
+#: the patient phase's share of the first restart's budget in train.py's defaults (issue 34:
+#: 1, the whole restart; on tau3 seeds 0-2 and the d = 6, tau = 3 fence seed 0 the best
+#: strong value seen came in the patient phase, and a strong phase after half of it did not
+#: raise it: 93.1, 96.1, 95.9% with 0.5, 93.1, 96.1, 96.9% with 1)
+LOCK_IN_CURRICULUM_FRACTION = 1.0
 
 
 def lock_in_settings(episodes: str, patience: int, tau: int, section_length: int
@@ -813,16 +839,21 @@ def lock_in_settings(episodes: str, patience: int, tau: int, section_length: int
     """train.py's settings against certainty lock-in (the timed intruder, issue 34).
 
     In strike episodes at infinite patience the best policy seen is kept (``keep_best``: the
-    exact ``strong`` value of every update's table is computed anyway, so this costs a copy of
-    the weights), and where turns cost 2 steps or more the run trains two restarts
-    (``members`` 2) of equal budgets: the first spends the first half of its budget on patient
-    strikes at ``H = d`` (``curriculum_patience``), whose objective, a mean over arrival
-    states, gives PPO's noisy gradient a direction where the minimum over recurrent states
-    locks each seed into its first pattern of certain choices (docs/training.md); the second
-    trains as before, without it (``plain_members`` 1); the run returns the best policy of
-    both by exact value. With ``tau = 1`` the training itself is unchanged (its sweep is at
-    98-100% of the optimum). Empty (the fields' defaults) for arrival episodes and finite
-    patience.
+    exact ``strong`` value of every update's table is computed anyway, so keeping costs a copy
+    of the weights). Where turns cost 2 steps or more the run trains two restarts of equal
+    budgets (``members`` 2), and returns the best policy of both by its exact ``strong``
+    value:
+
+    * the first trains on patient strikes at ``H = d`` (``curriculum_patience``, for
+      :data:`LOCK_IN_CURRICULUM_FRACTION` of its budget): that objective is a mean over arrival
+      states, so PPO's noisy gradient points somewhere, where the minimum over recurrent states
+      locks each seed into its first pattern of certain choices (docs/training.md); its
+      iterates pass through tables of high ``strong`` value, which keeping catches;
+    * the second trains as before, on strikes at infinite patience (``plain_members`` 1): on
+      some fences (``short_t``) that is the better learner.
+
+    With ``tau = 1`` the training itself is unchanged (its sweep is at 98-100% of the optimum).
+    Empty (the fields' defaults) for arrival episodes and finite patience.
     """
     if episodes != "strike" or patience >= 0:
         return {}
