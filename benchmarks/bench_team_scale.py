@@ -16,10 +16,11 @@ memory:
 
 Policies are random straight-probabilities in [0.1, 0.9] (fixed seed). Times are the least
 wall time over ``--repeats`` runs (the machine may be shared: the least is the least
-disturbed); memory is the peak traced by ``tracemalloc`` during one more run (numpy reports
-its buffers to it), plus the process's peak resident size at the end. The joint chain's size
-is shown beside each row (the product of the robots' state counts, what the enumeration would
-have to hold).
+disturbed), and the sum over the four objectives of the least CPU time of the process;
+memory is the peak traced by ``tracemalloc`` during one more run (numpy reports its buffers
+to it), plus the process's peak resident size at the end. The joint chain's size is shown
+beside each row (the product of the robots' state counts, what the enumeration would have to
+hold).
 
 Usage::
 
@@ -66,19 +67,21 @@ def fence(k: int, d: int, t: int) -> tuple[FenceModel, list[np.ndarray]]:
 
 
 def measure(model: FenceModel, policies: list[np.ndarray], objective: str, repeats: int
-            ) -> tuple[float, float, float]:
-    """(value, least wall seconds, peak traced MiB) of one team_value call."""
-    best = math.inf
+            ) -> tuple[float, float, float, float]:
+    """(value, least wall seconds, least CPU seconds, peak traced MiB) of one team_value
+    call."""
+    best = cpu = math.inf
     value = math.nan
     for _ in range(repeats):
-        start = time.perf_counter()
+        start, start_cpu = time.perf_counter(), time.process_time()
         value = team_value(model, policies, objective)
         best = min(best, time.perf_counter() - start)
+        cpu = min(cpu, time.process_time() - start_cpu)
     tracemalloc.start()
     team_value(model, policies, objective)
     _, peak = tracemalloc.get_traced_memory()
     tracemalloc.stop()
-    return value, best, peak / MIB
+    return value, best, cpu, peak / MIB
 
 
 def joint_states(model: FenceModel) -> float:
@@ -87,19 +90,20 @@ def joint_states(model: FenceModel) -> float:
 
 def table(rows: list[tuple[int, int, int]], repeats: int) -> list[str]:
     head = ("| k | N | t | joint states | " + " | ".join(f"{o} s" for o in OBJECTIVES)
-            + " | all four s | peak MiB |")
-    lines = [head, "|" + "---|" * (len(OBJECTIVES) + 6)]
+            + " | all four s | all four CPU s | peak MiB |")
+    lines = [head, "|" + "---|" * (len(OBJECTIVES) + 7)]
     print("\n".join(lines), flush=True)
     for k, d, t in rows:
         model, policies = fence(k, d, t)
-        times, peaks = [], []
+        times, cpus, peaks = [], [], []
         for objective in OBJECTIVES:
-            _, seconds, peak = measure(model, policies, objective, repeats)
+            _, seconds, cpu, peak = measure(model, policies, objective, repeats)
             times.append(seconds)
+            cpus.append(cpu)
             peaks.append(peak)
         cells = " | ".join(f"{s:.2f}" for s in times)
         lines.append(f"| {k} | {model.num_segments} | {t} | {joint_states(model):.1e} | "
-                     f"{cells} | {sum(times):.2f} | {max(peaks):.0f} |")
+                     f"{cells} | {sum(times):.2f} | {sum(cpus):.2f} | {max(peaks):.0f} |")
         print(lines[-1], flush=True)
     return lines
 
