@@ -11,11 +11,13 @@ import argparse
 import math
 import re
 from collections.abc import Callable
+from typing import Any
 
 from analytic.model import COUPLINGS
 from analytic.objectives import MAX_PATIENCE, PATIENCE_REASON
 
-__all__ = ["coupling", "int_at_least", "int_in", "overlap", "patience", "patience_list",
+__all__ = ["FENCE_FLAGS", "DeprecatedAliasStore", "add_fence_flag", "coupling", "int_at_least",
+           "int_in", "overlap", "patience", "patience_list",
            "positive_number", "probability",
            "probability_list", "sensing_profile", "state_triple", "territories"]
 
@@ -221,3 +223,47 @@ def coupling(text: str) -> str:
         raise argparse.ArgumentTypeError(
             f"must be one of {', '.join(COUPLINGS)}, got {text!r}")
     return value
+
+
+# ----------------------------------------------------------------------------- flag names
+#: the fence's flags by their one name (train.py's), each with the older short spelling some
+#: subcommands had; the short ones still work and print a deprecation note
+FENCE_FLAGS: dict[str, str] = {"--penetration-time": "--t", "--p-detect": "--p-d"}
+
+
+class DeprecatedAliasStore(argparse.Action):
+    """``store`` that writes one deprecation note to stderr when the flag is spelt by one of
+    its ``deprecated`` option strings (the value is taken all the same)."""
+
+    def __init__(self, option_strings: list[str], dest: str, *,
+                 deprecated: tuple[str, ...] = (), **kwargs: Any) -> None:
+        super().__init__(option_strings, dest, **kwargs)
+        self.deprecated = deprecated
+        self.preferred = next(o for o in option_strings if o not in deprecated)
+
+    def __call__(self, parser: argparse.ArgumentParser, namespace: argparse.Namespace,
+                 values: object, option_string: str | None = None) -> None:
+        if option_string in self.deprecated:
+            import sys
+
+            sys.stderr.write(f"{parser.prog}: note: {option_string} is deprecated, use "
+                             f"{self.preferred} (the same setting)\n")
+        setattr(namespace, self.dest, values)
+
+
+def add_fence_flag(group: argparse._ActionsContainer, name: str, *, deprecate: bool = True,
+                   **kwargs: Any) -> argparse.Action:
+    """Add the fence flag ``name`` (a key of :data:`FENCE_FLAGS`) with its short spelling as
+    an alias; ``kwargs`` as for ``add_argument`` (``dest`` defaults to the short spelling's,
+    ``t`` or ``p_d``, which the commands read).
+
+    ``deprecate``: the short spelling prints a deprecation note (the fence commands). Without
+    it (the one-section commands, whose examples and error lines still use ``--t`` /
+    ``--p-d``) the short spelling stays first and silent, the long one an equal alias.
+    """
+    old = FENCE_FLAGS[name]
+    kwargs.setdefault("dest", old.lstrip("-").replace("-", "_"))
+    if not deprecate:
+        return group.add_argument(old, name, **kwargs)
+    return group.add_argument(name, old, action=DeprecatedAliasStore, deprecated=(old,),
+                              **kwargs)

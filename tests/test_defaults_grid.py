@@ -136,3 +136,23 @@ def test_defaults_train_and_report(fence: str, intruder: str, tmp_path: Path,
     assert opening.index(intruder) < opening.index(f"**`{algorithm}`**")
     assert "**Headline:" in report.split("## ")[0]
     assert config["choices"][0] in report  # the automatic choices, in the report too
+
+
+def test_the_first_run_says_it_is_compiling(tmp_path: Path,
+                                           monkeypatch: pytest.MonkeyPatch) -> None:
+    """The note appears while a kernel is not in numba's cache and not once it is."""
+    from agents.training.base import cold_kernels, compiling_note
+
+    (tmp_path / "h_kernel_mod.py").write_text(
+        "from numba import njit\n\n\n@njit(cache=True)\ndef twice(x):\n    return 2 * x\n")
+    monkeypatch.syspath_prepend(str(tmp_path))
+    import h_kernel_mod
+
+    assert cold_kernels(["h_kernel_mod.twice"]) == ["h_kernel_mod.twice"]
+    assert compiling_note(["h_kernel_mod.twice"], 12.0) == \
+        "compiling the kernels (first run only, about 10 s)"
+    assert h_kernel_mod.twice(3) == 6  # compiled now, and written to its cache
+    assert cold_kernels(["h_kernel_mod.twice"]) == []
+    assert compiling_note(["h_kernel_mod.twice"], 12.0) is None
+    with pytest.raises(ValueError, match="not a numba dispatcher"):
+        cold_kernels(["json.dumps"])

@@ -22,7 +22,7 @@ from fence_patrol.reports.common import SCHEMA_VERSIONS
 from fence_patrol.reports.fence_plot import fence_ppd_curves, fence_ppd_figure
 
 #: a tiny fence of two robots: every layout and the joint policy run in seconds
-TINY = ["partition", "--num-segments", "6", "--num-robots", "2", "--t", "4",
+TINY = ["partition", "--num-segments", "6", "--num-robots", "2", "--penetration-time", "4",
         "--max-overlap", "1", "--restarts", "1", "--iterations", "20", "--quiet"]
 
 
@@ -63,7 +63,8 @@ def test_partition_every_layout(capsys: pytest.CaptureFixture[str], tmp_path: Pa
 def test_partition_json_schema_and_text(capsys: pytest.CaptureFixture[str],
                                         tmp_path: Path) -> None:
     out = tmp_path / "price"
-    assert main([*TINY, "--no-joint", "--no-whole", "--json", "--out", str(out)]) == 0
+    assert main([*TINY, "--no-joint", "--no-whole", "--objective", "strong", "--json", "--out",
+                 str(out)]) == 0
     document = json.loads(capsys.readouterr().out)
     assert document["schema_version"] == SCHEMA_VERSIONS["cli"]
     assert document["command"] == "partition" and document["objective"] == "strong"
@@ -83,14 +84,14 @@ def test_partition_json_schema_and_text(capsys: pytest.CaptureFixture[str],
     assert stored["layouts"][1]["value"] == rows[1]["value"]
     assert main([*TINY, "--no-joint", "--no-whole", "--max-overlap", "0"]) == 0
     text = capsys.readouterr().out
-    assert "Price of partition, objective strong" in text
+    assert "Price of partition, objective strong_avg" in text  # the default
     assert "sections" in text and "overlap" not in text
 
 
 @pytest.mark.parametrize(("argv", "flag"), [
     (["--num-segments", "7"], "--num-segments"),
     (["--sensing", "0:1.5"], "--sensing"),
-    (["--sensing", "0:0.9", "--p-d", "0.5"], "--p-d"),
+    (["--sensing", "0:0.9", "--p-detect", "0.5"], "--p-detect"),
     (["--territories", "0-3,2-9"], "--territories"),
     (["--max-seconds", "1", "--iterations", "100000"], "--max-seconds"),
     (["--coupling", "both"], "--coupling"),

@@ -9,7 +9,7 @@ from __future__ import annotations
 
 import math
 import re
-from collections.abc import Callable
+from collections.abc import Callable, Sequence
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any, Protocol, TypeVar, runtime_checkable
@@ -19,7 +19,8 @@ from numpy.typing import NDArray
 
 from analytic.errors import ParameterError
 
-__all__ = ["EPISODES", "SCOPES", "Trainer", "TrainerResult", "UpdateInfo", "parse_sensing",
+__all__ = ["EPISODES", "SCOPES", "Trainer", "TrainerResult", "UpdateInfo", "cold_kernels",
+           "compiling_note", "parse_sensing",
            "parse_territories"]
 
 #: how an intruder of the training env plays: against one random section, or the whole fence
@@ -144,3 +145,44 @@ def parse_sensing(text: str) -> tuple[tuple[int, float], ...]:
                 f"{part.strip()!r} in {text!r}"))
         profile[int(match.group(1))] = value
     return tuple(sorted(profile.items()))
+
+
+# ----------------------------------------------------------------------------- numba's cache
+def cold_kernels(kernels: Sequence[str]) -> list[str]:
+    """Those of the named numba kernels (``"module.function"``, ``cache=True`` dispatchers)
+    that have no valid entry in numba's on-disk cache, so that their first call compiles them.
+
+    A kernel counts as cached when numba's own cache index for it exists and matches the
+    source file's current stamp (numba's ``FunctionCache`` index, read as numba reads it on a
+    call; an edited source file invalidates it). Importing the modules is what the run does
+    anyway; nothing is compiled or written here.
+    """
+    import importlib
+
+    from numba.core.registry import CPUDispatcher
+
+    cold: list[str] = []
+    for kernel in kernels:
+        module_name, _, attribute = kernel.rpartition(".")
+        value = getattr(importlib.import_module(module_name), attribute)
+        if not isinstance(value, CPUDispatcher):
+            raise ValueError(f"kernel {kernel!r} is not a numba dispatcher")
+        index = getattr(getattr(value, "_cache", None), "_cache_file", None)
+        try:
+            entries = index._load_index() if index is not None else {}
+        except (OSError, ValueError, EOFError):  # an unreadable index: numba recompiles
+            entries = {}
+        if not entries:
+            cold.append(kernel)
+    return cold
+
+
+def compiling_note(kernels: Sequence[str], seconds_per_kernel: float) -> str | None:
+    """``"compiling the kernels (first run only, about N s)"`` when some of the named kernels
+    are not in numba's cache (:func:`cold_kernels`), N their count times
+    ``seconds_per_kernel`` rounded to 5 s; else None."""
+    cold = cold_kernels(kernels)
+    if not cold:
+        return None
+    seconds = max(5, round(len(cold) * seconds_per_kernel / 5.0) * 5)
+    return f"compiling the kernels (first run only, about {seconds} s)"

@@ -1553,6 +1553,37 @@ PATROL_PPO: Trainer[Args] = PatrolPPO()
 
 
 # ----------------------------------------------------------------------------- command line
+#: the numba kernels (``cache=True``: compiled on a first call, then loaded from numba's
+#: cache) that runs call before their first step shows: the exact ppd, aggregated PPO's fused
+#: update on CPU, the section report's Monte Carlo
+_PPD_KERNELS = ("analytic.ppd._ppd_steps",)
+_AGGREGATED_KERNELS = ("agents.training._fused.update", "agents.training._fused.outputs")
+_REPORT_KERNELS = ("fence_env.batch._patrol_kernel", "fence_env.batch._long_run_kernel",
+                   "fence_env.batch._replay_kernel")
+#: seconds one of them takes to compile (with the kernels it calls): a cold default run
+#: (``NUMBA_CACHE_DIR`` a new folder) took 93 s against 69 s warm on the 2 shared cores, 23 s
+#: for its six; the first ``make run`` was measured at about 50 s before its first update
+SECONDS_PER_KERNEL = 5.0
+
+
+def _compiling_note(runs: Sequence[Args]) -> str | None:
+    """The first-run note (:func:`agents.training.base.compiling_note`) for these runs."""
+    from agents.training.base import compiling_note
+
+    kernels = list(_PPD_KERNELS)
+    if any(a.algorithm == "aggregated-ppo" for a in runs):
+        import torch
+
+        if not torch.cuda.is_available():  # on a GPU aggregated PPO steps with torch
+            kernels += _AGGREGATED_KERNELS
+    if any(a.evaluate and a.algorithm not in MARL_ALGORITHMS for a in runs):
+        kernels += _REPORT_KERNELS
+    try:
+        return compiling_note(kernels, SECONDS_PER_KERNEL)
+    except (ImportError, AttributeError, ValueError):  # a kernel renamed: say nothing
+        return None
+
+
 def run(namespace: argparse.Namespace, report: ReportWriter | None = None) -> int:
     """Run ``train.py`` (or ``fence-patrol train``) from parsed flags of :func:`add_arguments`.
 
@@ -1586,6 +1617,10 @@ def run(namespace: argparse.Namespace, report: ReportWriter | None = None) -> in
     for plan in plans:  # what every automatic setting became, before anything runs
         for line in plan.choices:
             print(f"{plan.args.intruder}: {line}" if len(plans) > 1 else line, file=sys.stderr)
+    if not getattr(namespace, "dry_run", False):
+        note = _compiling_note([p.args for p in plans])
+        if note is not None:  # the first run compiles numba's kernels before its first step
+            print(note, file=sys.stderr)
     if getattr(namespace, "dry_run", False):
         print(json.dumps([dataclasses.asdict(p.args) for p in plans], indent=2))
         return 0

@@ -19,6 +19,7 @@ import numpy as np
 
 from analytic.model import DEFAULT_FENCE, DEFAULT_STRAIGHT, SectionModel, check_state, forced_turns
 from analytic.objectives import ALL_OBJECTIVES, OBJECTIVES, check_objective, check_patience
+from fence_patrol import argtypes
 from fence_patrol.argtypes import int_at_least, patience, probability, state_triple
 from fence_patrol.reports.common import SCHEMA_VERSIONS, versioned
 
@@ -78,13 +79,16 @@ def add_model_arguments(parser: argparse.ArgumentParser) -> None:
         "model (default: one section of the fence N=24, k=3: d=8, t=12, tau=1, p_d=0.9)")
     group.add_argument("--d", type=positive_int, default=DEFAULT_D, metavar="D",
                        help=f"segments per section (default {DEFAULT_D})")
-    group.add_argument("--t", type=positive_int, default=DEFAULT_T, metavar="T",
-                       help=f"penetration time in steps (default {DEFAULT_T})")
+    argtypes.add_fence_flag(group, "--penetration-time", deprecate=False, type=positive_int,
+                            default=DEFAULT_T, metavar="T",
+                            help=f"penetration time in steps (default {DEFAULT_T})")
     group.add_argument("--tau", type=non_negative_int, default=DEFAULT_TAU, metavar="TAU",
                        help=f"steps a turn-around costs; 0: free turns, needs d >= 2 "
                             f"(default {DEFAULT_TAU})")
-    group.add_argument("--p-d", type=detection_probability, default=DEFAULT_P_D, metavar="P_D",
-                       help=f"detection probability per step, in (0, 1] (default {DEFAULT_P_D})")
+    argtypes.add_fence_flag(group, "--p-detect", deprecate=False, type=detection_probability,
+                            default=DEFAULT_P_D, metavar="P_D",
+                            help=f"detection probability per step, in (0, 1] (default "
+                                 f"{DEFAULT_P_D})")
     group.add_argument("--topology", choices=TOPOLOGY_CHOICES, default="line",
                        help="line: open fence with forced turns at the section ends; ring: "
                             "closed perimeter (default line)")
@@ -97,20 +101,20 @@ def add_output_arguments(parser: argparse.ArgumentParser) -> None:
 
 
 def add_objective_argument(parser: argparse.ArgumentParser, what: str, *,
-                           patient: bool = False) -> None:
+                           patient: bool = False, default: str = "strong") -> None:
     """``--objective``; ``what`` says what the objective is used for.
 
     ``patient``: also offer the objective ``patient`` and its ``--patience H``
     (:func:`checked_patience` reads them).
     """
     parser.add_argument("--objective", choices=ALL_OBJECTIVES if patient else OBJECTIVES,
-                        default="strong",
+                        default=default,
                         help=f"{what}: strong = min over recurrent states of the min ppd; "
                              "strong_avg = long-run average of the min ppd; weak = long-run "
                              "average of the mean ppd"
                              + ("; patient = an intruder that arrives at a random moment and "
                                 "waits at most --patience H steps for the best moment"
-                                if patient else "") + " (default strong)")
+                                if patient else "") + f" (default {default})")
     if patient:
         add_patience_argument(parser)
 

@@ -9,6 +9,7 @@ from typing import Any
 
 from analytic.errors import ParameterError
 from analytic.model import DEFAULT_FENCE, FenceModel
+from analytic.team_references import TEAM_OPTIMIZE
 from fence_patrol import argtypes
 from fence_patrol.commands.common import (
     CliError,
@@ -31,9 +32,12 @@ DESCRIPTION = ("For a fence and an intruder (objective): the best team found on 
                "exact for the policies found. The work is estimated up front; a layout whose "
                "joint chain is too large is reported as not computed.")
 
+#: the objective of train.py's default intruder (full_knowledge: strong_avg), the default here
+DEFAULT_OBJECTIVE = "strong_avg"
+
 #: library parameter -> this command's flag
 _FLAGS = {"num_segments": "--num-segments", "num_robots": "--num-robots",
-          "penetration_time": "--t", "p_detect": "--p-d", "tau": "--tau",
+          "penetration_time": "--penetration-time", "p_detect": "--p-detect", "tau": "--tau",
           "territories": "--territories", "overlap": "--overlap", "sensing": "--sensing",
           "coupling": "--coupling", "max_seconds": "--max-seconds", "topology": "--topology",
           "objective": "--objective", "seed": "--seed", "restarts": "--restarts",
@@ -49,13 +53,17 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
                        metavar="N", help=f"segments of the fence (default {fence.num_segments})")
     group.add_argument("--num-robots", type=positive_int, default=fence.num_robots,
                        metavar="K", help=f"robots (default {fence.num_robots})")
-    group.add_argument("--t", type=positive_int, default=fence.penetration_time, metavar="T",
-                       help=f"penetration time in steps (default {fence.penetration_time})")
+    argtypes.add_fence_flag(group, "--penetration-time", type=positive_int,
+                            default=fence.penetration_time, metavar="T",
+                            help=f"t, penetration time in steps (default "
+                                 f"{fence.penetration_time}; --t: its deprecated name)")
     group.add_argument("--tau", type=non_negative_int, default=fence.tau, metavar="TAU",
                        help=f"steps a turn-around costs (default {fence.tau})")
-    group.add_argument("--p-d", type=detection_probability, default=None, metavar="P_D",
-                       help=f"detection probability per step in the robot's segment (default "
-                            f"{fence.p_detect}, or sensing[0] with --sensing)")
+    argtypes.add_fence_flag(group, "--p-detect", type=detection_probability, default=None,
+                            metavar="P_D",
+                            help=f"p_d, detection probability per step in the robot's segment "
+                                 f"(default {fence.p_detect}, or sensing[0] with --sensing; "
+                                 f"--p-d: its deprecated name)")
     group.add_argument("--sensing", type=argtypes.sensing_profile, default=None,
                        metavar="OFF:P,...",
                        help="sensing profile, e.g. 0:0.9,1:0.5 (offsets ahead in the heading "
@@ -77,14 +85,18 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     layouts.add_argument("--no-joint", action="store_true",
                          help="leave out the joint-policy optimum (teams of two)")
     add_objective_argument(parser, "what the team maximises (blind: least long-run average "
-                                   "ppd over segments)")
+                                   "ppd over segments)", default=DEFAULT_OBJECTIVE)
     search = parser.add_argument_group("search")
-    search.add_argument("--seed", type=non_negative_int, default=0,
-                        help="seed of the optimisers' restarts (default 0)")
-    search.add_argument("--restarts", type=positive_int, default=4,
-                        help="gradient restarts per layout (default 4)")
-    search.add_argument("--iterations", type=positive_int, default=100,
-                        help="gradient steps per restart (default 100)")
+    # the reference settings of every team report (analytic.team_references), so that the
+    # same fence and objective give the same numbers here and there
+    ref = TEAM_OPTIMIZE
+    search.add_argument("--seed", type=non_negative_int, default=ref["seed"],
+                        help=f"seed of the optimisers' restarts (default {ref['seed']})")
+    search.add_argument("--restarts", type=positive_int, default=ref["restarts"],
+                        help=f"gradient restarts per layout (default {ref['restarts']}, the "
+                             "team reports' references)")
+    search.add_argument("--iterations", type=positive_int, default=ref["iterations"],
+                        help=f"gradient steps per restart (default {ref['iterations']})")
     search.add_argument("--max-seconds", type=positive_int, default=600, metavar="S",
                         help="refuse up front when the estimated time is over S (default 600)")
     parser.add_argument("--out", default=None, metavar="DIR",
@@ -110,6 +122,12 @@ def _model(args: argparse.Namespace) -> FenceModel:
                                              f"k={args.num_robots}: the equal sections need "
                                              f"it (give --territories for other layouts)")
     return FenceModel(**kwargs)
+
+
+def _reference_settings(args: argparse.Namespace) -> bool:
+    """Whether the search ran with the team reports' reference settings (TEAM_OPTIMIZE)."""
+    return {"seed": args.seed, "restarts": args.restarts,
+            "iterations": args.iterations} == dict(TEAM_OPTIMIZE)
 
 
 def _flagged(err: ParameterError) -> CliError:
@@ -150,6 +168,8 @@ def run(args: argparse.Namespace) -> int:
     command = "fence-patrol partition " + shlex.join(sys.argv[2:]) if sys.argv[1:2] == [
         "partition"] else None
     payload: dict[str, Any] = result.to_json()
+    payload["optimizer"] = {"seed": args.seed, "restarts": args.restarts,
+                            "iterations": args.iterations}
     if args.out is not None:
         written = report.write_partition(args.out, result, command)
         payload["files"] = [str(p) for p in written]
@@ -158,8 +178,14 @@ def run(args: argparse.Namespace) -> int:
     sensing = ",".join(f"{k}:{v:g}" for k, v in m.sensing_profile.items())
     text = (f"Price of partition, objective {args.objective}\nline fence: N={m.num_segments} "
             f"k={m.num_robots} t={m.penetration_time} tau={m.tau} sensing {sensing} "
-            f"{m.coupling}\n\n" + format_table(header, rows, left_columns=2))
+            f"{m.coupling}\noptimisers (analytic.team_optimize): seed {args.seed}, "
+            f"{args.restarts} restarts, {args.iterations} iterations"
+            + (" (the team reports' reference settings)" if _reference_settings(args) else "")
+            + "\n\n" + format_table(header, rows, left_columns=2))
     notes = report.partition_notes(result)
+    if any(r.name == "joint" and r.status == "ok" for r in result.rows):
+        notes.append("- joint: robots that see each other, every robot on the whole fence (a "
+                     "run's team report gives the joint optimum on its own territories)")
     if notes:
         text += "\n\n" + "\n".join(notes)
     if args.out is not None:

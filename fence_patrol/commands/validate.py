@@ -12,6 +12,7 @@ import numpy as np
 from analytic.errors import ParameterError
 from analytic.model import FenceModel, FloatArray
 from fence_patrol.argtypes import (
+    add_fence_flag,
     coupling,
     int_at_least,
     overlap,
@@ -52,12 +53,13 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     model = parser.add_argument_group("model (default: d=8, t=12, tau=1, p_d=0.9, line)")
     model.add_argument("--d", type=_positive_int, default=DEFAULT_D,
                        help=f"segments per section, >= 2 (default {DEFAULT_D})")
-    model.add_argument("--t", type=_positive_int, default=DEFAULT_T,
-                       help=f"penetration time in steps (default {DEFAULT_T})")
+    add_fence_flag(model, "--penetration-time", deprecate=False, type=_positive_int,
+                   default=DEFAULT_T, help=f"penetration time in steps (default {DEFAULT_T})")
     model.add_argument("--tau", type=_positive_int, default=DEFAULT_TAU,
                        help=f"steps a turn-around costs (default {DEFAULT_TAU})")
-    model.add_argument("--p-d", type=probability(low_open=True), default=DEFAULT_P_D,
-                       help=f"detection probability per step, in (0, 1] (default {DEFAULT_P_D})")
+    add_fence_flag(model, "--p-detect", deprecate=False, type=probability(low_open=True),
+                   default=DEFAULT_P_D,
+                   help=f"detection probability per step, in (0, 1] (default {DEFAULT_P_D})")
     model.add_argument("--topology", choices=("line", "ring"), default="line")
     parser.add_argument("--p", type=probability_list, default=(DEFAULT_P,), metavar="P",
                         help=f"straight-probability: one number (default {DEFAULT_P}) or 2*D "

@@ -94,10 +94,11 @@ def team_markdown(run_name: str, evaluation: TeamEvaluation,
                             [[name, format_number(v, 4)]
                              for name, v in evaluation.learned.items()]), "",
              "## The value of coordination", "",
-             "Joint optimum (robots that see each other, k = 2) minus the best independent "
-             "per-robot optimum, and the learned team's share of each (team optimisers of "
-             f"analytic.team_optimize, settings {evaluation.optimizer}; each reference is the "
-             "exact value of a policy found).", ""]
+             "Joint optimum (robots that see each other, k = 2, on these territories) minus "
+             "the best independent per-robot optimum, and the learned team's share of each "
+             f"(team optimisers of analytic.team_optimize, settings {evaluation.optimizer}: "
+             "the references of analytic.team_references, which `fence-patrol partition` "
+             "uses by default too; each reference is the exact value of a policy found).", ""]
     header, rows = coordination_rows(evaluation.coordination)
     lines += [markdown_table(header, rows), ""]
     coordinated = evaluation.references.get("coordinated")
