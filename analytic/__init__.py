@@ -5,7 +5,9 @@ ppd of every start state and segment (:mod:`analytic.ppd`), the paper's phantom-
 polynomials (:mod:`analytic.polynomial`), long-run objectives (:mod:`analytic.objectives`) and
 policy optimisation (:mod:`analytic.optimize`), and teams whose segments several robots
 watch: territories, sensing profiles, joint chains (:mod:`analytic.team`) and their
-optimisers (:mod:`analytic.team_optimize`).
+optimisers (:mod:`analytic.team_optimize`); for independent robots, exact values by structure
+(phase laws and transfer matrices along the fence, :mod:`analytic.structured`), which
+:func:`team_value` uses for teams of any size.
 """
 
 from analytic.game import GameBound, GameValue, game_value, game_value_bound
@@ -43,6 +45,7 @@ from analytic.polynomial import (
     visit_distribution_table,
 )
 from analytic.ppd import fence_ppd, first_arrival_table, ppd_row, ppd_table
+from analytic.structured import TeamStructure, phase_laws, team_structure
 from analytic.team import (
     joint_policy_ppd,
     joint_policy_value,
@@ -78,6 +81,7 @@ __all__ = [
     "SectionModel",
     "TeamFindP",
     "TeamPolicyResult",
+    "TeamStructure",
     "as_policy",
     "average_ppd",
     "embed_policies",
@@ -96,6 +100,7 @@ __all__ = [
     "optimize_joint_policy",
     "optimize_policy",
     "optimize_team_policy",
+    "phase_laws",
     "policy_value",
     "polynomial_ppd_table",
     "ppd_from_visits",
@@ -114,6 +119,7 @@ __all__ = [
     "team_coverage",
     "team_find_p",
     "team_ppd",
+    "team_structure",
     "team_value",
     "transition_matrix",
     "visit_distribution_table",
