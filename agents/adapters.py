@@ -130,7 +130,8 @@ def torchrl_policy(actor: Any, *, group: str = "robot", agents: Sequence[str] | 
     ``(group, "probs")`` out.
 
     Every agent's slot holds the asked robot's observations and the robot's own slot is read,
-    so a decentralised actor (shared or per-agent parameters) gives each robot its policy.
+    so a decentralised actor (shared or per-agent parameters) gives each robot its policy; a
+    masked actor (BenchMARL's) gets ``(group, "action_mask")`` all true.
     ``agents``: the group's agents in order (default: ``robot_<r>`` is slot r).
     """
     import torch
@@ -178,9 +179,13 @@ def benchmarl_policy(experiment: Any, *, group: str = "robot",
 
 # ----------------------------------------------------------------------------- Tianshou
 def tianshou_policy(policy: Any, *, agents: Sequence[str] | None = None) -> Policy:
-    """A Tianshou policy (``forward(batch)`` giving ``dist``, or ``logits``), one for every
-    robot, or a mapping robot name -> policy (e.g. a MultiAgentPolicy's ``policies``), or an
-    algorithm with ``.policy``."""
+    """A Tianshou policy, one for every robot, or a mapping robot name -> policy (e.g. a
+    ``MultiAgentPolicy``'s ``policies``), or an algorithm with ``.policy``.
+
+    A policy whose ``forward(batch)`` gives a distribution (``dist``: PPO's, Reinforce's actor
+    policies) is scored by its probabilities; one without (DQN's Q-learning policy, greedy at
+    inference) by its actions ``act``, a deterministic policy.
+    """
     import torch
     from tianshou.data import Batch
 
@@ -201,7 +206,8 @@ def tianshou_policy(policy: Any, *, agents: Sequence[str] | None = None) -> Poli
         dist = getattr(out, "dist", None)
         if dist is not None and hasattr(dist, "probs"):
             return dist.probs.double().cpu().numpy()
-        return _probs_of_logits(torch.as_tensor(out.logits))
+        act = out.act
+        return np.asarray(act.cpu().numpy() if hasattr(act, "cpu") else act)
 
     return call
 
@@ -232,26 +238,33 @@ def rllib_policy(module: Any, *, module_of: Callable[[str], str] | None = None) 
 
 # ----------------------------------------------------------------------------- AgileRL
 def agilerl_policy(agent: Any, *, agent_ids: Sequence[str] | None = None) -> Policy:
-    """An AgileRL multi-agent algorithm with one actor per agent id (``agent.actors``, or
-    ``agent.actors[i]`` by the position of the id in ``agent.agent_ids``): the actor's
-    output for discrete actions (probabilities, or logits where they do not sum to 1)."""
+    """An AgileRL multi-agent algorithm (IPPO, ...) with an actor network per agent id or per
+    group (AgileRL groups ``robot_0``, ``robot_1`` as ``robot``): ``agent.actors`` a mapping, or
+    a list in the order of ``agent.agent_ids``. The actor's output for discrete actions is read
+    as a distribution (``probs``, or ``distribution.probs``), else as probabilities where they
+    sum to 1, else as logits. Written against AgileRL's documented API; run only in its own
+    virtual environment (``make test-agilerl``)."""
     import torch
 
     ids = list(agent_ids if agent_ids is not None else getattr(agent, "agent_ids", []))
 
     def actor_of(name: str) -> Any:
         actors = agent.actors
-        if isinstance(actors, Mapping):
-            return actors[name]
+        if isinstance(actors, Mapping) or hasattr(actors, "keys"):
+            keys = list(actors.keys())
+            return actors[name if name in keys else name.rsplit("_", 1)[0]]
         return actors[ids.index(name)]
 
     def policy(name: str, observations: NDArray[np.float32]) -> FloatArray:
         net = actor_of(name)
         with torch.no_grad():
             out = net(torch.as_tensor(observations, dtype=torch.float32))
-        dist = getattr(out, "probs", None)
-        if dist is not None:
-            return dist.double().cpu().numpy()
+        if isinstance(out, tuple):
+            out = out[0]
+        for holder in (out, getattr(out, "distribution", None)):
+            probs = getattr(holder, "probs", None)
+            if probs is not None:
+                return probs.double().cpu().numpy()
         value = out.double()
         if bool(((value >= 0) & (value <= 1)).all()) and bool(
                 torch.allclose(value.sum(-1), torch.ones((), dtype=torch.float64), atol=1e-5)):
