@@ -19,6 +19,7 @@ from typing import Any
 import pytest
 
 from agents import evaluation
+from agents.runs import TENSORBOARD
 from agents.training import patrol
 from analytic import team_references
 from fence_patrol.reports import evaluation as section_report
@@ -136,6 +137,12 @@ def test_defaults_train_and_report(fence: str, intruder: str, tmp_path: Path,
     assert opening.index(intruder) < opening.index(f"**`{algorithm}`**")
     assert "**Headline:" in report.split("## ")[0]
     assert config["choices"][0] in report  # the automatic choices, in the report too
+    # every trainer writes TensorBoard scalars of the exact values; a team run's curve is a
+    # figure (it was a table of every update)
+    assert list((run / TENSORBOARD).rglob("events.out.tfevents.*"))
+    if algorithm == "mappo":
+        assert "(team_training.png)" in report and (run / "team_training.png").is_file()
+        assert "| update |" not in report
 
 
 def test_the_first_run_says_it_is_compiling(tmp_path: Path,

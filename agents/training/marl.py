@@ -25,6 +25,7 @@ import dataclasses
 import json
 import math
 import time
+import warnings
 from collections.abc import Callable, Sequence
 from dataclasses import dataclass
 from pathlib import Path
@@ -396,21 +397,23 @@ def _train(args: MarlArgs, model: FenceModel, on_update: Callable[[MarlUpdate], 
     iterations = max(1, args.total_steps // (b * k * horizon))
     history: list[MarlUpdate] = []
     joint = _JointStates.of(model) if args.observe == "team" else None
-    tables = _bind_intruder(engine, actor, observe, joint)
+    actor_net, critic_net = actor.module[0].module, critic.module
+    # Own observations: a robot's observation is a function of its own state, so the actor's
+    # probabilities for the whole rollout are one table (k, S, 2) read off once per update.
+    policy = _OwnPolicy(actor_net, observe) if args.observe == "own" else None
+    tables = _bind_intruder(engine, actor, observe, joint, policy)
     for iteration in range(done_before, iterations):
-        obs = np.zeros((b, horizon, k, observe.size), dtype=np.float32)
-        next_obs = np.zeros_like(obs)
+        states = np.zeros((b, horizon, k), dtype=np.int64)
+        next_states = np.zeros_like(states)
         actions = np.zeros((b, horizon, k), dtype=np.int64)
         log_probs = np.zeros((b, horizon, k), dtype=np.float32)
         rewards = np.zeros((b, horizon, k, 1), dtype=np.float32)
         done = np.zeros((b, horizon, 1), dtype=bool)
-        current = observe(engine.state)
+        current = engine.state.copy()
         for step in range(horizon):
-            obs[:, step] = current
-            td = TensorDict({(GROUP, "observation"): torch.as_tensor(current)}, batch_size=[b])
-            with torch.no_grad():
-                logits = actor.module[0](td)[(GROUP, "logits")]
-            probs = torch.softmax(logits, dim=-1).numpy().astype(np.float64)
+            states[:, step] = current
+            probs = policy.probs(current) if policy is not None else \
+                _network_probs(actor_net, observe(current))
             # The team draws as the model couples it: one uniform per fence ("coordinated",
             # robot r turns iff u >= p_r) or one per robot, so the exact score of the read-off
             # tables describes the patrol that was sampled. (Under the shared uniform the
@@ -423,21 +426,21 @@ def _train(args: MarlArgs, model: FenceModel, on_update: Callable[[MarlUpdate], 
             result = engine.step(action == TURN, rng)
             rewards[:, step, :, 0] = np.asarray(result.rewards, dtype=np.float32)
             elapsed += 1
-            following = observe(engine.state)
-            next_obs[:, step] = following
+            next_states[:, step] = engine.state
             if elapsed >= args.max_cycles:  # truncated, not terminated: bootstrap the value
                 done[:, step] = True
                 engine.reset(rng)
                 elapsed = 0
-                following = observe(engine.state)
-            current = following
+            current = engine.state.copy()
         t = torch.as_tensor
         done_agents = np.broadcast_to(done[..., None], (b, horizon, k, 1)).copy()
         data = TensorDict({
-            (GROUP, "observation"): t(obs),
+            (GROUP, "observation"): t(observe(states.reshape(-1, k)).reshape(
+                b, horizon, k, observe.size)),
             (GROUP, "action"): t(actions),
             (GROUP, "action_log_prob"): t(log_probs),
-            ("next", GROUP, "observation"): t(next_obs),
+            ("next", GROUP, "observation"): t(observe(next_states.reshape(-1, k)).reshape(
+                b, horizon, k, observe.size)),
             ("next", GROUP, "reward"): t(rewards),
             ("next", GROUP, "done"): t(done_agents),
             ("next", GROUP, "terminated"): torch.zeros(b, horizon, k, 1, dtype=torch.bool),
@@ -450,21 +453,24 @@ def _train(args: MarlArgs, model: FenceModel, on_update: Callable[[MarlUpdate], 
         if args.anneal_lr:  # from the full rate at the first iteration towards 0 at the end
             for group in optimiser.param_groups:
                 group["lr"] = args.learning_rate * (1.0 - iteration / iterations)
-        flat = data.reshape(-1)
-        size = flat.batch_size[0]
+        rollout = _Rollout.of(args, observe, states.reshape(-1, k), data)
+        size = rollout.size
         minibatch = max(1, size // args.minibatches)
         generator = torch.Generator().manual_seed(args.seed * 100_003 + iteration)
+        params = list(loss.parameters())
         for _ in range(args.epochs):
             order = torch.randperm(size, generator=generator)
             for first in range(0, size, minibatch):
-                batch = flat[order[first:first + minibatch]]
-                parts = loss(batch)
+                parts = ppo_loss_parts(args, actor_net, critic_net,
+                                       rollout.select(order[first:first + minibatch]))
                 total = parts["loss_objective"] + parts["loss_critic"] + parts["loss_entropy"]
                 optimiser.zero_grad()
                 total.backward()
-                torch.nn.utils.clip_grad_norm_(loss.parameters(), 0.5)
+                torch.nn.utils.clip_grad_norm_(params, 0.5)
                 optimiser.step()
-        tables = _bind_intruder(engine, actor, observe, joint)
+        if policy is not None:
+            policy.refresh()
+        tables = _bind_intruder(engine, actor, observe, joint, policy)
         update = MarlUpdate(iteration=iteration + 1,
                             steps=(iteration + 1) * b * k * horizon,
                             mean_reward=float(rewards.mean()),
@@ -476,6 +482,181 @@ def _train(args: MarlArgs, model: FenceModel, on_update: Callable[[MarlUpdate], 
     return MarlResult(args=args, actor=actor, critic=critic, observations=observe,
                       tables=tables if args.observe == "own" else None, history=history,
                       optimiser=optimiser, iterations=max(iterations, done_before))
+
+
+class _OwnPolicy:
+    """The actor's action probabilities for every own state of every robot, ``(k, S, 2)``.
+
+    With own observations robot r's observation depends only on its own flat state
+    (``S = longest x 2 x width`` of them), so one network pass over ``(S, k, size)`` gives
+    every probability the rollout draws from; :meth:`refresh` after each update.
+    """
+
+    def __init__(self, network: Any, observe: TeamObservations) -> None:
+        self.network = network
+        self.observe = observe
+        k = observe.model.num_robots
+        count = observe.longest * 2 * observe.width
+        self.inputs = own_basis(observe)
+        self.robots = np.arange(k)[None, :]
+        self.count = count
+        self.table = np.zeros((k, count, 2))
+        self.refresh()
+
+    def refresh(self) -> None:
+        """Read the probabilities off the network again (its weights changed)."""
+        self.table = _network_probs(self.network, self.inputs).transpose(1, 0, 2)
+
+    def probs(self, states: IntArray) -> FloatArray:
+        """Probabilities ``(b, k, 2)`` of the robots' actions in flat joint states ``(b, k)``."""
+        return self.table[self.robots, states]
+
+    def tables(self) -> list[FloatArray]:
+        """Each robot's ``(d_r, 2)`` straight-probabilities (turn phase 0), as
+        :func:`read_tables` reads them."""
+        width = self.observe.width
+        out: list[FloatArray] = []
+        for r, length in enumerate(self.observe.lengths):
+            flat = (np.arange(2 * length) * width)
+            out.append(np.clip(self.table[r, flat, 0].reshape(length, 2), 0.0, 1.0))
+        return out
+
+
+def own_basis(observe: TeamObservations) -> np.ndarray:
+    """Observations ``(S, k, size)``: row s holds every robot's observation of own state s
+    (own observations only; every flat own state is below ``S = longest x 2 x width``)."""
+    k = observe.model.num_robots
+    count = observe.longest * 2 * observe.width
+    return observe(np.repeat(np.arange(count, dtype=np.int64)[:, None], k, axis=1))
+
+
+def _network_probs(network: Any, observations: np.ndarray) -> FloatArray:
+    """Softmax of a logits network on observations ``(..., k, size)``, float64."""
+    import torch
+
+    with torch.no_grad():
+        logits = network(torch.as_tensor(observations, dtype=torch.float32))
+    return torch.softmax(logits, dim=-1).numpy().astype(np.float64)
+
+
+@dataclass
+class LossBatch:
+    """One minibatch for :func:`ppo_loss_parts`, with each network's inputs aggregated.
+
+    A network is evaluated once per row of its ``*_rows`` ``(R, k, size)`` and sample i's
+    robot r reads row ``*_index[i, r]``, column r: the distinct observations of the minibatch
+    instead of one pass per sample (the loss and its gradient are the same sums).
+    """
+
+    actor_rows: Any
+    actor_index: Any
+    critic_rows: Any
+    critic_index: Any
+    action: Any
+    log_prob: Any
+    advantage: Any
+    value_target: Any
+
+
+@dataclass
+class _Rollout:
+    """A rollout flattened to samples, with the distinct observations each network needs."""
+
+    observe: TeamObservations
+    states: Any  # (n, k) flat own states, long
+    joint_rows: Any  # (U, k, size) observations of the distinct joint states
+    joint_index: Any  # (n,) each sample's distinct joint state
+    own_rows: Any  # (S, k, size) or None
+    actor_own: bool
+    critic_own: bool
+    action: Any
+    log_prob: Any
+    advantage: Any
+    value_target: Any
+
+    @property
+    def size(self) -> int:
+        return int(self.action.shape[0])
+
+    @classmethod
+    def of(cls, args: MarlArgs, observe: TeamObservations, states: IntArray,
+           data: Any) -> _Rollout:
+        import torch
+
+        k = observe.model.num_robots
+        unique, inverse = np.unique(states, axis=0, return_inverse=True)
+        own = args.observe == "own"
+        flat = data.reshape(-1)
+        return cls(observe=observe, states=torch.as_tensor(states),
+                   joint_rows=torch.as_tensor(observe(unique)),
+                   joint_index=torch.as_tensor(inverse.reshape(-1)),
+                   own_rows=torch.as_tensor(own_basis(observe)) if own else None,
+                   actor_own=own, critic_own=own and args.algorithm == "ippo",
+                   action=flat.get((GROUP, "action")).reshape(-1, k),
+                   log_prob=flat.get((GROUP, "action_log_prob")).reshape(-1, k),
+                   advantage=flat.get("advantage").reshape(-1, k, 1),
+                   value_target=flat.get("value_target").reshape(-1, k, 1))
+
+    def _rows(self, own: bool, index: Any) -> tuple[Any, Any]:
+        import torch
+
+        if own:
+            return self.own_rows, self.states[index]
+        distinct, local = torch.unique(self.joint_index[index], return_inverse=True)
+        k = self.observe.model.num_robots
+        return self.joint_rows[distinct], local[:, None].expand(-1, k)
+
+    def select(self, index: Any) -> LossBatch:
+        """The minibatch of samples ``index`` (a long tensor)."""
+        actor_rows, actor_index = self._rows(self.actor_own, index)
+        if self.critic_own == self.actor_own:
+            critic_rows, critic_index = actor_rows, actor_index
+        else:
+            critic_rows, critic_index = self._rows(self.critic_own, index)
+        return LossBatch(actor_rows, actor_index, critic_rows, critic_index,
+                         self.action[index], self.log_prob[index], self.advantage[index],
+                         self.value_target[index])
+
+
+def _gather(rows_out: Any, index: Any) -> Any:
+    """Row ``index[i, r]``, robot r, of a network's output ``(R, k, c)``: ``(m, k, c)``."""
+    import torch
+
+    robots = torch.arange(index.shape[1])[None, :]
+    return rows_out[index, robots]
+
+
+def ppo_loss_parts(args: MarlArgs, actor_net: Any, critic_net: Any,
+                   batch: LossBatch) -> dict[str, Any]:
+    """TorchRL's :class:`~torchrl.objectives.ClipPPOLoss` terms on an aggregated minibatch.
+
+    The same sums as ``ClipPPOLoss(actor, critic, clip_epsilon, entropy_coeff,
+    normalize_advantage)`` with its defaults (smooth L1 critic loss of coefficient 1, the
+    advantage standardised over the whole minibatch, every robot's term averaged), with each
+    network evaluated once per distinct observation of the minibatch (tests/test_marl_scale.py
+    checks values and gradients against ClipPPOLoss): ``loss_objective``, ``loss_critic`` and
+    ``loss_entropy``.
+    """
+    import math as _math
+
+    import torch
+    from torch.distributions import Categorical
+
+    logits = _gather(actor_net(batch.actor_rows), batch.actor_index)  # (m, k, 2)
+    dist = Categorical(logits=logits)
+    advantage = batch.advantage
+    if args.normalize_advantage and advantage.numel() > 1:
+        eps = torch.finfo(torch.float).resolution
+        advantage = (advantage - advantage.mean()) / advantage.std().clamp_min(eps)
+    log_weight = (dist.log_prob(batch.action) - batch.log_prob).unsqueeze(-1)
+    gain1 = log_weight.exp() * advantage
+    low, high = _math.log1p(-args.clip_epsilon), _math.log1p(args.clip_epsilon)
+    gain2 = log_weight.clamp(low, high).exp() * advantage
+    objective = -torch.minimum(gain1, gain2).mean()
+    entropy = -(args.ent_coef * dist.entropy()).mean()
+    value = _gather(critic_net(batch.critic_rows), batch.critic_index)  # (m, k, 1)
+    critic = torch.nn.functional.smooth_l1_loss(batch.value_target, value)
+    return {"loss_objective": objective, "loss_critic": critic, "loss_entropy": entropy}
 
 
 def joint_flat_states(model: FenceModel, triples: IntArray | None = None) -> IntArray:
@@ -530,7 +711,8 @@ def _mean_tables(observe: TeamObservations, joint: IntArray, probs: FloatArray
 
 
 def _bind_intruder(engine: FenceEngine, actor: Any, observe: TeamObservations,
-                   joint: _JointStates | None) -> list[FloatArray]:
+                   joint: _JointStates | None, policy: _OwnPolicy | None = None
+                   ) -> list[FloatArray]:
     """Tell the knowledge-based intruders the team's current policy; return the per-robot
     tables they were told.
 
@@ -539,7 +721,7 @@ def _bind_intruder(engine: FenceEngine, actor: Any, observe: TeamObservations,
     joint state besides (:func:`analytic.team_optimize.joint_policy_ppd`).
     """
     if joint is None:
-        tables = read_tables(actor, observe)
+        tables = policy.tables() if policy is not None else read_tables(actor, observe)
         _bind_policy(engine, tables)
         return tables
     probs = read_joint_table(actor, observe, joint.flat)
@@ -919,6 +1101,46 @@ def _profile(model: FenceModel) -> list[list[float]]:
     return [[o, q] for o, q in sorted(model.sensing_profile.items())]
 
 
+class _RunWatch:
+    """What a user watches while a MARL run trains, as with the single-policy trainers: a
+    progress bar with the exact value against the intruder trained against, and TensorBoard
+    scalars (``exact/<intruder>`` for every intruder, ``rollout/mean_reward_per_step``) in the
+    run folder's :data:`agents.runs.TENSORBOARD` folder."""
+
+    def __init__(self, run_dir: Path, args: Any, total: int, done: int) -> None:
+        from stable_baselines3.common.logger import configure
+
+        from agents.runs import TENSORBOARD
+
+        self.logger = configure(str(run_dir / TENSORBOARD / f"{args.algorithm.upper()}_1"),
+                                ["tensorboard"])
+        self.bar: Any = None
+        if args.progress_bar:
+            import sys
+
+            from tqdm import tqdm
+
+            self.bar = tqdm(total=total, initial=done, unit="step", unit_scale=True,
+                            desc=f"{args.algorithm} vs {args.intruder}", file=sys.stderr,
+                            dynamic_ncols=True)
+
+    def point(self, steps: int, exact: dict[str, float], value: float,
+              mean_reward: float) -> None:
+        for name, v in exact.items():
+            self.logger.record(f"exact/{name}", v)
+        if math.isfinite(mean_reward):
+            self.logger.record("rollout/mean_reward_per_step", mean_reward)
+        self.logger.dump(steps)
+        if self.bar is not None:
+            self.bar.update(max(0, steps - self.bar.n))
+            self.bar.set_postfix(exact=f"{value:.4f}", refresh=False)
+
+    def close(self) -> None:
+        self.logger.close()
+        if self.bar is not None:
+            self.bar.close()
+
+
 def train_marl_plan(plan: Any, on_update: Callable[[Any], None] | None = None,
                     report: Any = None) -> Any:
     """Train (or resume) an IPPO / MAPPO run into its run folder; the patrol TrainResult.
@@ -950,6 +1172,9 @@ def train_marl_plan(plan: Any, on_update: Callable[[Any], None] | None = None,
                              ) if created else plan.run_dir
     joint = joint_flat_states(model) if args.observe == "team" else None
     began = time.time()
+    per_iteration = settings.num_fences * model.num_robots * settings.rollout_steps
+    watch = _RunWatch(run_dir, args, max(1, settings.total_steps // per_iteration)
+                      * per_iteration, (start.iterations_done if start else 0) * per_iteration)
 
     def joint_table_of(actor: Any, observe: TeamObservations) -> FloatArray | None:
         return None if joint is None else read_joint_table(actor, observe, joint)
@@ -969,6 +1194,7 @@ def train_marl_plan(plan: Any, on_update: Callable[[Any], None] | None = None,
                  "mean_reward": update.mean_reward, "exact_value": exact[args.intruder],
                  **{f"exact_{name}": value for name, value in exact.items()}}
         history.append(point)
+        watch.point(update.steps, exact, exact[args.intruder], update.mean_reward)
         if on_update is not None:
             table = (update.tables or [np.zeros((1, 2))])[0]
             on_update(UpdateInfo(run_dir=run_dir, update=update.iteration,
@@ -984,7 +1210,14 @@ def train_marl_plan(plan: Any, on_update: Callable[[Any], None] | None = None,
                                       # robot 0's section: the key every run folder has
                                       "section": dataclasses.asdict(model.robot_section(0)),
                                       "choices": list(getattr(plan, "choices", ()))})
-        result = train_marl(settings, model, on_update=record, start=start)
+        try:
+            with warnings.catch_warnings():
+                # advantages are normalised over every robot's samples together, as SB3's PPO
+                # normalises a minibatch: TorchRL's note that it could exclude the agent axis
+                warnings.filterwarnings("ignore", message="You requested advantage normali")
+                result = train_marl(settings, model, on_update=record, start=start)
+        finally:
+            watch.close()
     except BaseException:
         if created:
             import shutil

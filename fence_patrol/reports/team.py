@@ -14,11 +14,13 @@ from agents.evaluation import CoordinationValue, TeamEvaluation
 from analytic.files import write_bytes_atomic, write_text_atomic
 from fence_patrol.reports.common import format_number, html_page, markdown_table
 
-__all__ = ["FENCE_FIGURE", "coordination_rows", "opening_lines", "team_fence_figure",
-           "team_markdown", "write_team_report"]
+__all__ = ["CURVE_FIGURE", "FENCE_FIGURE", "coordination_rows", "opening_lines",
+           "team_curve_figure", "team_fence_figure", "team_markdown", "write_team_report"]
 
 #: the report's figure of the learned team's ppd along the whole fence
 FENCE_FIGURE = "team_fence_ppd.png"
+#: the report's figure of the training curve (exact value after every update)
+CURVE_FIGURE = "team_training.png"
 
 
 def _share(value: float | None) -> str:
@@ -112,11 +114,35 @@ def team_markdown(run_name: str, evaluation: TeamEvaluation,
                   + (" (its joint policy)." if evaluation.policies is None else "."), "",
                   f"![ppd along the fence]({FENCE_FIGURE})", ""]
     if history:
+        best = max(history, key=lambda p: p["exact_value"])
         lines += ["## Training curve", "",
-                  markdown_table(["update", "robot-steps", f"exact ({evaluation.intruder})"],
-                                 [[str(p["update"]), str(p["timesteps"]),
-                                   format_number(p["exact_value"], 4)] for p in history]), ""]
+                  f"Exact value against {evaluation.intruder} after every update: "
+                  f"{format_number(history[0]['exact_value'], 4)} after the first, "
+                  f"{format_number(history[-1]['exact_value'], 4)} after the last "
+                  f"({len(history)} updates, {history[-1]['timesteps']:,} robot-steps), best "
+                  f"{format_number(best['exact_value'], 4)} (update {best['update']}); every "
+                  "point is in metrics.json's training.history.", "",
+                  f"![training curve]({CURVE_FIGURE})", ""]
     return "\n".join(lines)
+
+
+def team_curve_figure(evaluation: TeamEvaluation, history: Sequence[dict[str, Any]]) -> bytes:
+    """PNG of the exact value against robot-steps, with the references as lines."""
+    from fence_patrol.reports.common import new_figure, png_bytes
+
+    figure = new_figure(7.0, 3.2)
+    axes = figure.add_subplot()
+    axes.plot([p["timesteps"] for p in history], [p["exact_value"] for p in history],
+              marker="." if len(history) < 50 else None, label=f"learned ({evaluation.algorithm})")
+    c = evaluation.coordination
+    axes.axhline(c.independent, color="gray", linestyle="--", label="best independent")
+    if c.joint is not None:
+        axes.axhline(c.joint, color="black", linestyle=":", label="joint optimum")
+    axes.set_xlabel("robot-steps")
+    axes.set_ylabel(f"exact value ({c.objective})")
+    axes.set_title(f"training curve against {evaluation.intruder}")
+    axes.legend(fontsize=8)
+    return png_bytes(figure)
 
 
 def _has_fence_ppd(evaluation: TeamEvaluation) -> bool:
@@ -152,6 +178,8 @@ def write_team_report(run_dir: Path, evaluation: TeamEvaluation,
     text = team_markdown(run_dir.name, evaluation, history, _choices(run_dir), opening=True)
     images = {FENCE_FIGURE: team_fence_figure(evaluation)} if _has_fence_ppd(evaluation) \
         else {}
+    if history:
+        images[CURVE_FIGURE] = team_curve_figure(evaluation, history)
     page = html_page(f"Team evaluation of {run_dir.name}", text, images)
     written = [write_bytes_atomic(run_dir / name, data) for name, data in images.items()]
     return [*written, write_text_atomic(run_dir / "report.md", text),
