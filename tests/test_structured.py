@@ -81,6 +81,16 @@ def test_phase_laws_average_to_the_long_run_frequencies(tau: int) -> None:
                                                    else 2 * (d - 1) + 2 * tau)
 
 
+def test_phase_laws_sparse_stationary_path(monkeypatch: pytest.MonkeyPatch) -> None:
+    """Closed classes above the dense (GTH) size get a sparse solve: force it, same laws."""
+    rng = np.random.default_rng(8)
+    policy = rng.uniform(0.1, 0.9, (6, 2))
+    dense, _ = _laws(6, 2, policy, 3)
+    monkeypatch.setattr(structured, "_DENSE_CLASS", 0)
+    sparse, _ = _laws(6, 2, policy, 3)
+    np.testing.assert_allclose(sparse, dense, rtol=0, atol=1e-12)
+
+
 def test_phase_laws_refuse_bad_input() -> None:
     straight_next, turn_next = successor_indices(4, 1)
     p = state_straight_probabilities(4, 1, 0.5)
