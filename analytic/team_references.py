@@ -17,7 +17,7 @@ policy found):
 The team report of ``train.py`` (:func:`agents.evaluation.team_references`, which calls
 :func:`team_references`), :func:`fence_env.score_policy` and the coupled suite's stored
 references (the same calls with :data:`TEAM_OPTIMIZE`) print these numbers. The ``sections``
-row of ``fence-patrol partition --restarts 2 --iterations 60`` is the same call too.
+row of ``fence-patrol partition`` (its default settings are these) is the same call too.
 """
 
 from __future__ import annotations
