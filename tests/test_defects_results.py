@@ -12,7 +12,10 @@ from __future__ import annotations
 
 import functools
 import json
+import os
 import shutil
+import signal
+from collections.abc import Iterator
 from pathlib import Path
 from typing import Any
 
@@ -379,3 +382,61 @@ def test_scenarios_help_and_error_list_the_same_names(
     listed_help = _names_after(helped, "--scenarios A,B") & (every | {"all", "coupled"})
     listed_err = _names_after(err, "'nowhere'") & (every | {"all", "coupled"})
     assert listed_help == listed_err
+
+
+# ----------------------------------------------------------------------------- 19: Ctrl-C
+#: Ctrl-C of a running sweep must end it about as fast as the other commands: measured 2.1 s
+#: on the shared 2-core machine under a load of 15 (11.4 s before), about 1 s when quiet;
+#: before, 4.3 to 7.4 s on a quiet machine. The bound leaves room for a loaded machine.
+SWEEP_STOP_SECONDS = 3.0
+
+
+@pytest.fixture
+def empty_home(tmp_path: Path, monkeypatch: pytest.MonkeyPatch) -> Iterator[Path]:
+    """HOME an empty folder (Ray and Tune must write nothing there), TMPDIR a short one (Ray's
+    socket paths must fit in 107 bytes), removed afterwards."""
+    import tempfile
+
+    home = tmp_path / "home"
+    home.mkdir()
+    monkeypatch.setenv("HOME", str(home))
+    short = tempfile.mkdtemp(prefix="fpt-", dir="/tmp")
+    monkeypatch.setenv("TMPDIR", short)
+    yield home
+    shutil.rmtree(short, ignore_errors=True)
+
+
+@pytest.mark.slow  # a local Ray starts (10-30 s on the shared machine)
+@pytest.mark.skipif(not hasattr(signal, "SIGKILL"), reason="SIGINT to a child needs POSIX")
+def test_ctrl_c_of_a_running_sweep_ends_within_seconds(tmp_path: Path,
+                                                        empty_home: Path) -> None:
+    import subprocess
+    import sys
+    import time
+
+    from test_sweep import _assert_one_line_and_gone, _clean_up, _home_files, _interrupt
+
+    out = tmp_path / "sw"
+    argv = ["sweep", "--scenarios", "d4", "--intruders", "random", "--seeds", "0",
+            "--total-timesteps", "30000", "--trainer", "toy", "--train-option", "sleep=1.0",
+            "--num-cpus", "1", "--out", str(out), "--no-progress"]
+    # the program itself (python -m), with Python's SIGINT handler: a test runner's worker
+    # may run with SIGINT ignored, which the child would inherit
+    child = subprocess.Popen(
+        [sys.executable, "-m", "fence_patrol.cli", *argv], text=True,
+        env={**os.environ, "PYTHONPATH": str(Path(__file__).resolve().parents[1])},
+        stdout=subprocess.PIPE, stderr=subprocess.PIPE, start_new_session=True,
+        preexec_fn=lambda: signal.signal(signal.SIGINT, signal.SIG_DFL))
+
+    def a_trial_running(family: dict[int, str]) -> bool:
+        return any(p.stat().st_size for p in out.glob("runs/*/curve.jsonl"))
+
+    seen: dict[int, str] = {}
+    try:
+        seen, err, elapsed = _interrupt(child, a_trial_running, time.monotonic() + 180)
+        _assert_one_line_and_gone(child, err, seen)
+        assert "0 of 1 trials finished" in err, err
+        assert elapsed < SWEEP_STOP_SECONDS, f"{elapsed:.2f} s after SIGINT"
+    finally:
+        _clean_up(child, seen)
+    assert _home_files(empty_home) == []

@@ -3,8 +3,12 @@
 from __future__ import annotations
 
 import argparse
+import contextlib
 import json
+import sys
 from collections.abc import Sequence
+from pathlib import Path
+from typing import NoReturn
 
 from analytic.errors import ParameterError
 from fence_patrol.commands.common import CliError, check_out_folder
@@ -144,9 +148,37 @@ def _check_trials(scenarios: Sequence[Scenario | CoupledScenario], intruders: li
             raise CliError(flag, f"trial {spec.name}: {err}") from None
 
 
+def own_process() -> bool:
+    """Whether this process is the ``fence-patrol`` program itself (its console script, or
+    ``python -m fence_patrol.cli``), not a program that calls ``cli.main`` and goes on."""
+    main = sys.modules.get("__main__")
+    spec = getattr(main, "__spec__", None)
+    return (spec is not None and spec.name == "fence_patrol.cli") \
+        or Path(sys.argv[0]).name == "fence-patrol"
+
+
+def exit_interrupted(message: str) -> NoReturn:
+    """End an interrupted sweep's process now: the one line, then ``os._exit(130)``.
+
+    Everything the sweep owns is finished by then (Ray shut down, its temporary folder gone,
+    the finished trials' files written atomically); what is left is the interpreter's
+    teardown of Ray Tune, pandas and pyarrow, which took 2 to 5 s after the line was printed
+    (issue 37). Output buffers and logging handlers are flushed first.
+    """
+    import logging
+    import os
+
+    print(f"fence-patrol: error: interrupted (Ctrl-C); {message}", file=sys.stderr)
+    logging.shutdown()
+    for stream in (sys.stdout, sys.stderr):
+        with contextlib.suppress(OSError, ValueError):
+            stream.flush()
+    os._exit(130)
+
+
 def run(args: argparse.Namespace) -> int:
     """Run or continue the sweep; print where the report is (or JSON); return 0."""
-    from fence_patrol.experiments.sweep import run_sweep
+    from fence_patrol.experiments.sweep import SweepInterrupted, run_sweep
 
     intruders = None if args.intruders is None else \
         [i.strip() for i in args.intruders.split(",") if i.strip()]
@@ -155,11 +187,16 @@ def run(args: argparse.Namespace) -> int:
     options = _options(args.train_option)
     if args.trainer == "train":
         _check_trials(scenarios, intruders, args.seeds, options, args.patience or "")
-    summary = run_sweep(scenarios, intruders, args.seeds, args.out,
-                        total_timesteps=args.total_timesteps, address=args.address,
-                        num_cpus=args.num_cpus, trainer=args.trainer,
-                        train_options=options,
-                        progress=not args.no_progress, patience=args.patience or "")
+    try:
+        summary = run_sweep(scenarios, intruders, args.seeds, args.out,
+                            total_timesteps=args.total_timesteps, address=args.address,
+                            num_cpus=args.num_cpus, trainer=args.trainer,
+                            train_options=options,
+                            progress=not args.no_progress, patience=args.patience or "")
+    except SweepInterrupted as err:
+        if own_process():
+            exit_interrupted(str(err))
+        raise
     if args.json:
         print(json.dumps({"schema_version": summary["schema_version"],
                           "engine": summary["engine"], "aggregate": summary["aggregate"]},

@@ -323,15 +323,20 @@ def finished_result(run_dir: Path, settings: SweepSettings) -> dict[str, Any] | 
     its value re-scored from its table (:func:`check_trial_record`); a ParameterError on
     ``out`` names the file and the field that is wrong.
     """
-    path = run_dir / TRIAL_RESULT
-    data = _read_json(path)
+    data = _stored_result(run_dir, settings)
+    return None if data is None else check_trial_record(run_dir / TRIAL_RESULT, data, settings)
+
+
+def _stored_result(run_dir: Path, settings: SweepSettings) -> dict[str, Any] | None:
+    """``trial.json`` of a trial if it is an object made with the same budget (unchecked)."""
+    data = _read_json(run_dir / TRIAL_RESULT)
     if not isinstance(data, dict):
         return None
     if data.get("total_timesteps") != settings.total_timesteps \
             or data.get("trainer") != settings.trainer \
             or data.get("patience_rule", "") != settings.patience:
         return None
-    return check_trial_record(path, data, settings)
+    return data
 
 
 #: how far a trial's stored learned_value may be from the exact value of its stored table
@@ -690,6 +695,30 @@ def _init_local(num_cpus: int | None, temp_dir: Path) -> None:
                       f"{LOCAL_START_TRIES}), trying again", file=sys.stderr, flush=True)
 
 
+def _end_autoscaler_monitor() -> None:
+    """End the local Ray's autoscaler monitor before ``ray.shutdown`` (which would wait).
+
+    ``ray.shutdown`` sends each of the local Ray's processes SIGTERM and waits up to 1 s for
+    it in turn; the monitor (nothing to scale on one machine) does not exit on SIGTERM, so
+    that was a second of every sweep's end (1.04 of 1.85 s measured). It holds no state of
+    the sweep; it is killed here and reaped, and ``ray.shutdown`` then finds it gone. Ray's
+    node object is internal: if it is not found, nothing is done.
+    """
+    import ray
+
+    node = getattr(getattr(ray, "_private", None), "worker", None)
+    node = getattr(node, "_global_node", None)
+    processes = getattr(node, "all_processes", None)
+    if not isinstance(processes, dict):
+        return
+    for info in processes.get("monitor", []):
+        process = getattr(info, "process", None)
+        if process is not None and process.poll() is None:
+            process.kill()
+            with contextlib.suppress(Exception):
+                process.wait(timeout=1)
+
+
 @contextlib.contextmanager
 def ray_session(out: Path, address: str | None = None, num_cpus: int | None = None
                 ) -> Iterator[dict[str, Any]]:
@@ -741,6 +770,8 @@ def ray_session(out: Path, address: str | None = None, num_cpus: int | None = No
     finally:
         with _sigint_held():
             if ray.is_initialized():
+                if info["local"]:
+                    _end_autoscaler_monitor()
                 ray.shutdown()
         if made is not None and not failed:
             shutil.rmtree(made, ignore_errors=True)
@@ -757,8 +788,10 @@ def manifest_trial_names(manifest: dict[str, Any]) -> list[str]:
     return [TrialSpec.from_config(t).name for t in manifest.get("trials", [])]
 
 
-def _experiment(out: Path, remaining: list[TrialSpec]) -> tuple[str, bool]:
-    """The Tune experiment to run the remaining trials in: (name, restore?)."""
+def _experiment(out: Path, remaining: list[TrialSpec], restore: bool = True
+                ) -> tuple[str, bool]:
+    """The Tune experiment to run the remaining trials in: (name, restore?); with
+    ``restore=False`` always a new one."""
     from ray import tune
 
     results = out / "ray_results"
@@ -766,7 +799,7 @@ def _experiment(out: Path, remaining: list[TrialSpec]) -> tuple[str, bool]:
     experiments = manifest.get("experiments", {})
     wanted = {t.name for t in remaining}
     allowed = set(manifest_trial_names(manifest))
-    for name, trials in experiments.items():
+    for name, trials in experiments.items() if restore else ():
         # Restorable: it holds every remaining trial and nothing outside this sweep (its
         # finished trials are not run again; the trainable skips any it finds done).
         if wanted <= set(trials) <= allowed and tune.Tuner.can_restore(str(results / name)):
@@ -877,33 +910,46 @@ def run_sweep(scenarios: Sequence[Scenario | CoupledScenario], intruders: Sequen
                             "trials": [t.to_config() for t in trials],
                             "experiments": experiments, "ray": info}
                 write_json_atomic(out_dir / MANIFEST, manifest)
-                errors, interrupted = _fit(out_dir, name, restore, remaining, settings,
-                                           progress)
-        except KeyboardInterrupt:  # before Tune ran (Ray's start) or a second Ctrl-C
+                tuner = _tuner(out_dir, name, restore, remaining, settings, progress)
+                if tuner is None:  # Tune's saved state did not load: a new experiment
+                    name, _ = _experiment(out_dir, remaining, restore=False)
+                    experiments[name] = [t.name for t in remaining]
+                    manifest["experiments"] = experiments
+                    write_json_atomic(out_dir / MANIFEST, manifest)
+                    tuner = _tuner(out_dir, name, False, remaining, settings, progress)
+                    assert tuner is not None  # only a restore can fail to load
+                errors, interrupted = _fit(tuner)
+        except KeyboardInterrupt:  # Ctrl-C (Ray's start, Tune's run or Ray's shutdown)
             raise _interrupted(out_dir, trials, settings) from None
         wall = time.perf_counter() - start
+    if interrupted:
+        # The finished trials' files are written; the summary and report are the
+        # continuing command's, so that Ctrl-C ends within about a second (issue 37)
+        raise _interrupted(out_dir, trials, settings)
     summary = build_summary(out_dir, trials, settings, errors=errors, wall_seconds=wall)
     write_json_atomic(out_dir / "summary.json", summary, allow_nan=False)
     if report:
         from fence_patrol.reports.sweep import write_report
 
         write_report(out_dir, summary)
-    if interrupted:
-        raise _interrupted(out_dir, trials, settings)
     return summary
 
 
 def _interrupted(out: Path, trials: Sequence[TrialSpec], settings: SweepSettings
                  ) -> SweepInterrupted:
-    done = sum(finished_result(out / "runs" / t.name, settings) is not None for t in trials)
+    # counted by their trial.json of this budget, checked when the sweep goes on (fast)
+    done = sum(_stored_result(out / "runs" / t.name, settings) is not None for t in trials)
     return SweepInterrupted(f"{done} of {len(trials)} trials finished; the same command "
                             f"continues the sweep in {out}")
 
 
-def _fit(out: Path, name: str, restore: bool, remaining: list[TrialSpec],
-         settings: SweepSettings, progress: bool) -> tuple[dict[str, str], bool]:
-    """Run the Tune experiment; return ``{trial name: error}`` of the failed trials and
-    whether Ctrl-C stopped it."""
+def _tuner(out: Path, name: str, restore: bool, remaining: list[TrialSpec],
+           settings: SweepSettings, progress: bool) -> Any:
+    """The Tune experiment ``name``: restored (None if its saved state does not load), or new.
+
+    A sweep stopped by Ctrl-C may have been stopped while Tune wrote its state; nothing is
+    lost with it (finished trials have their ``trial.json``, the others their checkpoints).
+    """
     from ray import tune
 
     trainable = tune.with_resources(
@@ -911,18 +957,25 @@ def _fit(out: Path, name: str, restore: bool, remaining: list[TrialSpec],
     callbacks = [_progress_callback(len(remaining), sys.stderr)] if progress else []
     results_dir = out / "ray_results"
     if restore:
-        tuner = tune.Tuner.restore(str(results_dir / name), trainable, resume_unfinished=True,
-                                   resume_errored=True)
         # Tune keeps the callbacks of the first run in its saved state only partly; progress
         # after a restore comes from the trials' own lines.
-    else:
-        space = {"trial": tune.grid_search([t.to_config() for t in remaining])}
-        tuner = tune.Tuner(
-            trainable, param_space=space,
-            tune_config=tune.TuneConfig(num_samples=1, trial_dirname_creator=_dirname),
-            run_config=tune.RunConfig(name=name, storage_path=str(results_dir), verbose=0,
-                                      callbacks=callbacks,
-                                      failure_config=tune.FailureConfig(max_failures=0)))
+        try:
+            return tune.Tuner.restore(str(results_dir / name), trainable,
+                                      resume_unfinished=True, resume_errored=True)
+        except Exception:  # any damage of Tune's own files: a new experiment
+            return None
+    space = {"trial": tune.grid_search([t.to_config() for t in remaining])}
+    return tune.Tuner(
+        trainable, param_space=space,
+        tune_config=tune.TuneConfig(num_samples=1, trial_dirname_creator=_dirname),
+        run_config=tune.RunConfig(name=name, storage_path=str(results_dir), verbose=0,
+                                  callbacks=callbacks,
+                                  failure_config=tune.FailureConfig(max_failures=0)))
+
+
+def _fit(tuner: Any) -> tuple[dict[str, str], bool]:
+    """Run the Tune experiment; return ``{trial name: error}`` of the failed trials and
+    whether Ctrl-C stopped it."""
     with _tune_sigint() as interrupted:
         grid = tuner.fit()
     errors: dict[str, str] = {}
@@ -946,15 +999,23 @@ class _QuietAfter(logging.Filter):
                     and record.name.startswith(("ray.tune.", "ray.train.")))
 
 
+#: seconds Tune's graceful stop may take after Ctrl-C before the sweep stops at once (it
+#: takes about 0.1 s on a quiet machine; 2.5 s were measured under a load of 10 on 2 cores)
+GRACEFUL_STOP_SECONDS = 0.5
+
+
 @contextlib.contextmanager
 def _tune_sigint() -> Iterator[threading.Event]:
-    """Ctrl-C during ``Tuner.fit``: Tune's graceful stop, remembered in the event yielded.
+    """Ctrl-C during ``Tuner.fit``: Tune's graceful stop for a moment, then a stop at once.
 
     Tune's own SIGINT handler is turned off (``TUNE_DISABLE_SIGINT_HANDLER``, read when
-    ``fit`` starts); ours sets the event and calls the handler Tune always installs for
-    SIGUSR1, which stops the trials and saves the experiment state as its SIGINT handler does.
-    A SIGINT before Tune's loop, or a second one, raises KeyboardInterrupt at once. Tune's
-    warnings about the stop (several lines) are dropped from Ray's log handlers.
+    ``fit`` starts); ours sets the event yielded and calls the handler Tune always installs
+    for SIGUSR1, which stops the trials and saves the experiment state as its SIGINT handler
+    does. If ``fit`` has not returned :data:`GRACEFUL_STOP_SECONDS` later (or on a second
+    SIGINT, or one before Tune's loop), KeyboardInterrupt is raised in the main thread: Ray's
+    shutdown then ends the trials, and nothing of the sweep is lost (finished trials have
+    their ``trial.json``, a restore that fails starts a new experiment). Tune's warnings about
+    the stop (several lines) are dropped from Ray's log handlers.
     """
     interrupted = threading.Event()
     if not hasattr(signal, "SIGUSR1") \
@@ -963,12 +1024,22 @@ def _tune_sigint() -> Iterator[threading.Event]:
         yield interrupted  # Tune's own handling (it installs no handler off the main thread)
         return
     usr1_before = signal.getsignal(signal.SIGUSR1)
+    ended = threading.Event()  # fit has returned (or raised): no forced stop any more
+
+    def force() -> None:
+        """After the grace period: a second SIGINT to this process, unless ``fit`` returned
+        (a real signal, which also wakes a main thread blocked in a system call)."""
+        if not ended.wait(GRACEFUL_STOP_SECONDS):
+            os.kill(os.getpid(), signal.SIGINT)
 
     def on_sigint(signum: int, frame: Any) -> None:
+        if ended.is_set():  # the stop is under way already; the block is ending
+            return
         tune_stop = signal.getsignal(signal.SIGUSR1)
         first = not interrupted.is_set()
         interrupted.set()
         if first and callable(tune_stop) and tune_stop is not usr1_before:
+            threading.Thread(target=force, name="sweep-stop", daemon=True).start()
             tune_stop(signum, frame)
         else:
             raise KeyboardInterrupt
@@ -984,6 +1055,7 @@ def _tune_sigint() -> Iterator[threading.Event]:
     try:
         yield interrupted
     finally:
+        ended.set()
         signal.signal(signal.SIGINT, signal.default_int_handler)
         if usr1_before is not None:
             signal.signal(signal.SIGUSR1, usr1_before)
