@@ -121,8 +121,6 @@ FLAG_OF_PARAMETER: dict[str, str] = {
     "out": "--out",
     "num_robots": "--num-robots",
     "num_segments": "--num-segments",
-    "z_limit": "--z-limit",
-    "plot": "--plot",
     "source": "source",
     "draws": "--draws",
 }
