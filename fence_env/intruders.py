@@ -222,6 +222,10 @@ class FullKnowledgeIntruder(_BoundIntruder):
             #: the paper's layout with a table per robot: each section's ppd is its robot's
             #: own (k, states, d), a lookup instead of analytic.team_ppd per joint state
             self._section_rows: FloatArray | None = None
+            #: analytic.team_ppd vectorised over joint states (territories, sensing on the line)
+            self._team_ppd: _TeamPpd | None = None
+            if self.model.topology == "line" and not self.model.is_partition:
+                self._team_ppd = _TeamPpd(self.model, self.policies)
             if self.model.is_partition:
                 from analytic.ppd import ppd_table
 
@@ -285,10 +289,14 @@ class FullKnowledgeIntruder(_BoundIntruder):
         if rows is not None:
             flat = _flat_states(states, model.tau)  # (m, k)
             out[:] = rows[np.arange(model.num_robots)[None, :], flat].reshape(out.shape)
-        for i, joint in enumerate(states.tolist() if rows is None or self._team_cache else ()):
+        fast = self._team_ppd
+        if fast is not None:
+            out[:] = fast(_flat_states(states, model.tau))
+        for i, joint in enumerate(states.tolist() if (rows is None and fast is None)
+                                  or self._team_cache else ()):
             key = tuple(v for row in joint for v in row)
             values = self._team_cache.get(key)
-            if values is None and rows is not None:
+            if values is None and (rows is not None or fast is not None):
                 continue
             if values is None:
                 values = np.asarray(team_ppd(model, list(self.policies),
@@ -300,6 +308,60 @@ class FullKnowledgeIntruder(_BoundIntruder):
 
     def choose(self, states: IntArray, rng: np.random.Generator) -> IntArray:
         return _argmin_uniform(self.fence_values(states), rng)
+
+
+class _TeamPpd:
+    """:func:`analytic.team.team_ppd` of many joint states at once (the line's team models).
+
+    Built once per bound policy: each robot's single-robot ppd table, and for every group of
+    segments sensed by several robots under the shared draw the ppd table on their product
+    space (what ``team_ppd`` builds again for every joint state). A batch of joint states is
+    then array lookups: ``1 - prod_r (1 - ppd^r_j(s_r))`` under independent draws, a row of
+    the group's table under the shared one. The same numbers as ``team_ppd``
+    (tests/test_marl_scale.py).
+    """
+
+    def __init__(self, model: FenceModel, policies: tuple[FloatArray, ...]) -> None:
+        from analytic.team import (
+            _groups,
+            _robot_chains,
+            _segment_ppd,
+            _sensers,
+            _strides,
+            team_policies,
+        )
+
+        robots = _robot_chains(model, team_policies(model, list(policies)))
+        self.num_segments = model.num_segments
+        self.parts: list[tuple[IntArray, IntArray, list[FloatArray], FloatArray | None,
+                               IntArray | None]] = []
+        for sensers, columns in _groups(_sensers(robots)).items():
+            if not sensers:
+                continue
+            who = np.asarray(sensers, dtype=np.int64)
+            if len(sensers) == 1 or model.coupling == "independent":
+                self.parts.append((who, columns, [robots[r].table[:, columns] for r in sensers],
+                                   None, None))
+                continue
+            joint = _segment_ppd(robots, model, sensers, columns)
+            self.parts.append((who, columns, [], joint, _strides([robots[r].n for r in sensers])))
+
+    def __call__(self, flat: IntArray) -> FloatArray:
+        """ppd ``(m, N)`` of the joint flat states ``flat`` ``(m, k)`` (occupied ones too)."""
+        out = np.zeros((flat.shape[0], self.num_segments))
+        for who, columns, tables, joint, strides in self.parts:
+            if joint is None:
+                if len(tables) == 1:
+                    out[:, columns] = tables[0][flat[:, who[0]]]
+                    continue
+                miss = np.ones((flat.shape[0], columns.size))
+                for r, table in zip(who.tolist(), tables, strict=True):
+                    miss *= 1.0 - table[flat[:, r]]
+                out[:, columns] = 1.0 - miss
+                continue
+            assert strides is not None
+            out[:, columns] = joint[flat[:, who] @ strides]
+        return out
 
 
 def recurrent_strong_values(section: SectionModel, policy: FloatArray, table: FloatArray,

@@ -400,7 +400,8 @@ def _train(args: MarlArgs, model: FenceModel, on_update: Callable[[MarlUpdate], 
     actor_net, critic_net = actor.module[0].module, critic.module
     # Own observations: a robot's observation is a function of its own state, so the actor's
     # probabilities for the whole rollout are one table (k, S, 2) read off once per update.
-    policy = _OwnPolicy(actor_net, observe) if args.observe == "own" else None
+    policy: _OwnPolicy | _JointPolicy = _OwnPolicy(actor_net, observe) if joint is None \
+        else _JointPolicy(actor_net, observe, joint)
     tables = _bind_intruder(engine, actor, observe, joint, policy)
     for iteration in range(done_before, iterations):
         states = np.zeros((b, horizon, k), dtype=np.int64)
@@ -412,8 +413,7 @@ def _train(args: MarlArgs, model: FenceModel, on_update: Callable[[MarlUpdate], 
         current = engine.state.copy()
         for step in range(horizon):
             states[:, step] = current
-            probs = policy.probs(current) if policy is not None else \
-                _network_probs(actor_net, observe(current))
+            probs = policy.probs(current)
             # The team draws as the model couples it: one uniform per fence ("coordinated",
             # robot r turns iff u >= p_r) or one per robot, so the exact score of the read-off
             # tables describes the patrol that was sampled. (Under the shared uniform the
@@ -468,8 +468,7 @@ def _train(args: MarlArgs, model: FenceModel, on_update: Callable[[MarlUpdate], 
                 total.backward()
                 torch.nn.utils.clip_grad_norm_(params, 0.5)
                 optimiser.step()
-        if policy is not None:
-            policy.refresh()
+        policy.refresh()
         tables = _bind_intruder(engine, actor, observe, joint, policy)
         update = MarlUpdate(iteration=iteration + 1,
                             steps=(iteration + 1) * b * k * horizon,
@@ -520,6 +519,44 @@ class _OwnPolicy:
             flat = (np.arange(2 * length) * width)
             out.append(np.clip(self.table[r, flat, 0].reshape(length, 2), 0.0, 1.0))
         return out
+
+
+class _JointPolicy:
+    """Team observations: the actor's probabilities in every reachable joint state, looked up
+    by the joint state's code (the network runs only on joint states outside that set)."""
+
+    def __init__(self, network: Any, observe: TeamObservations, joint: _JointStates) -> None:
+        self.network = network
+        self.observe = observe
+        self.base = observe.longest * 2 * observe.width
+        codes = self._codes(joint.flat)
+        self.order = np.argsort(codes, kind="stable")
+        self.sorted = codes[self.order]
+        self.inputs = observe(joint.flat)
+        self.table = np.zeros((joint.flat.shape[0], observe.model.num_robots, 2))
+        self.refresh()
+
+    def _codes(self, states: IntArray) -> IntArray:
+        return states @ (self.base ** np.arange(states.shape[1], dtype=np.int64))
+
+    def refresh(self) -> None:
+        """Read the probabilities off the network again (its weights changed)."""
+        self.table = _network_probs(self.network, self.inputs)
+
+    def probs(self, states: IntArray) -> FloatArray:
+        """Probabilities ``(b, k, 2)`` of the robots' actions in flat joint states ``(b, k)``."""
+        codes = self._codes(states)
+        where = np.minimum(np.searchsorted(self.sorted, codes), self.sorted.size - 1)
+        found = self.sorted[where] == codes
+        out = self.table[self.order[where]]
+        if not found.all():
+            out[~found] = _network_probs(self.network, self.observe(states[~found]))
+        return out
+
+    def straight(self) -> FloatArray:
+        """The straight-probability of every robot in each reachable joint state ``(n, k)``,
+        as :func:`read_joint_table` reads it."""
+        return np.clip(self.table[..., 0], 0.0, 1.0)
 
 
 def own_basis(observe: TeamObservations) -> np.ndarray:
@@ -711,20 +748,23 @@ def _mean_tables(observe: TeamObservations, joint: IntArray, probs: FloatArray
 
 
 def _bind_intruder(engine: FenceEngine, actor: Any, observe: TeamObservations,
-                   joint: _JointStates | None, policy: _OwnPolicy | None = None
-                   ) -> list[FloatArray]:
+                   joint: _JointStates | None,
+                   policy: _OwnPolicy | _JointPolicy | None = None) -> list[FloatArray]:
     """Tell the knowledge-based intruders the team's current policy; return the per-robot
     tables they were told.
 
     Own observations: the exact tables. Team observations: the :func:`_mean_tables` of the
     joint table, and a full-knowledge intruder is given the joint policy's exact ppd in every
-    joint state besides (:func:`analytic.team_optimize.joint_policy_ppd`).
+    joint state besides (:func:`analytic.team_optimize.joint_policy_ppd`). ``policy``: the
+    rollout's lookup table of the same network, read instead of another network pass.
     """
     if joint is None:
-        tables = policy.tables() if policy is not None else read_tables(actor, observe)
+        tables = policy.tables() if isinstance(policy, _OwnPolicy) \
+            else read_tables(actor, observe)
         _bind_policy(engine, tables)
         return tables
-    probs = read_joint_table(actor, observe, joint.flat)
+    probs = policy.straight() if isinstance(policy, _JointPolicy) \
+        else read_joint_table(actor, observe, joint.flat)
     tables = _mean_tables(observe, joint.flat, probs)
     _bind_policy(engine, tables)
     intruder = engine.intruder
