@@ -40,7 +40,7 @@ from analytic.team import (
     team_value,
 )
 from fence_env.batch import stream_seeds
-from fence_env.team_batch import _team_step, team_tables
+from fence_env.team_batch import _team_step, team_estimate_ppd, team_tables
 
 #: structured against the oracles: the two compute the same sums in other orders and the
 #: oracle's repeated squaring rounds at about 1e-13 per squaring (see test_team_oracle)
@@ -338,6 +338,7 @@ def test_large_team_matches_monte_carlo() -> None:
     are correlated, patrols are independent, so the standard error comes from the spread of
     the 64 patrols' means; 5.5 standard errors leave a chance below 1e-7 of a false alarm
     per comparison for a normal mean, and a wrong law or transfer would be off by far more.
+    The per-state ppd itself is checked against the simulator's own detection counts.
     """
     model = FenceModel(40, 8, 1, 8, overlap=1, sensing={0: 0.9, 1: 0.5},
                        coupling="independent")
@@ -377,6 +378,14 @@ def test_large_team_matches_monte_carlo() -> None:
     assert exact["strong"] > 0.0
     # the one-robot tables the sampler used are the analytic ones
     np.testing.assert_array_equal(robots[3].table, robot_ppd_table(model, 3, policies[3]))
+    # and the ppd of a visited joint state is what the batch simulator's own detections give
+    # (binomial counts: standard error sqrt(ppd (1 - ppd) / n), 5.5 of them as above)
+    picked = states[::16, 150]                       # (4, k, 3): one state of every 16th patrol
+    patrols = 4000
+    counts = team_estimate_ppd(model, policies, picked, patrols, seed=5)
+    exact_ppd = ppd[::16, 150]
+    se = np.sqrt(exact_ppd * (1.0 - exact_ppd) / patrols)
+    assert np.all(np.abs(counts / patrols - exact_ppd) <= 5.5 * se + 1e-12)
 
 
 # ----------------------------------------------------------------------------- the optimiser
