@@ -213,14 +213,14 @@ def test_free_turns_and_one_row(capsys: pytest.CaptureFixture[str]) -> None:
 BAD_INPUTS: list[tuple[list[str], str]] = [
     (["ppd", "--d", "0"], "--d"),
     (["ppd", "--d", "two"], "--d"),
-    (["findp", "--t", "0"], "--t"),
-    (["findp", "--t", "1.5"], "--t"),
+    (["findp", "--t", "0"], "--t/--penetration-time"),  # the alias named with it
+    (["findp", "--penetration-time", "1.5"], "--t/--penetration-time"),
     (["optimize", "--tau", "-1"], "--tau"),
     (["ppd", "--d", "1", "--tau", "0"], "--tau"),  # free turns need d >= 2
     (["ppd", "--tau", "0", "--start", "0,0,1"], "--start"),
-    (["ppd", "--p-d", "0"], "--p-d"),
-    (["ppd", "--p-d", "1.5"], "--p-d"),
-    (["findp", "--p-d", "nan"], "--p-d"),
+    (["ppd", "--p-d", "0"], "--p-d/--p-detect"),
+    (["ppd", "--p-d", "1.5"], "--p-d/--p-detect"),
+    (["findp", "--p-detect", "nan"], "--p-d/--p-detect"),
     (["ppd", "--p", "-0.1"], "--p"),
     (["ppd", "--p", "1.01"], "--p"),
     (["ppd", "--p", "nan"], "--p"),

@@ -93,8 +93,8 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     search.add_argument("--seed", type=non_negative_int, default=ref["seed"],
                         help=f"seed of the optimisers' restarts (default {ref['seed']})")
     search.add_argument("--restarts", type=positive_int, default=ref["restarts"],
-                        help=f"gradient restarts per layout (default {ref['restarts']}, the "
-                             "team reports' references)")
+                        help="gradient restarts per layout, as for the team reports' "
+                             f"references (default {ref['restarts']})")
     search.add_argument("--iterations", type=positive_int, default=ref["iterations"],
                         help=f"gradient steps per restart (default {ref['iterations']})")
     search.add_argument("--max-seconds", type=positive_int, default=600, metavar="S",
