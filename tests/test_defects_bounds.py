@@ -317,6 +317,9 @@ def test_the_model_constructor_is_bounded_before_it_allocates(
         num_segments=10**8, num_robots=10**8), "num_robots"),
     (lambda: __import__("fence_env.gym_env").gym_env.FencePatrolGymEnv(
         num_segments=10**8, num_robots=10**8), "num_robots"),
+    # under the model's bound but over the engine's: before, 8 s of territories first
+    (lambda: __import__("fence_env.fence_patrol_v0").fence_patrol_v0.parallel_env(
+        num_segments=2**20, num_robots=2**20), "num_robots"),
 ])
 def test_envs_are_refused_before_their_territories(call: Callable[[], object],
                                                    parameter: str) -> None:
