@@ -84,8 +84,12 @@ class Estimate(float):
         return bool(self.low <= value <= self.high)
 
     def to_json(self) -> dict[str, Any]:
-        return {"value": float(self), "estimate": True, "low": self.low, "high": self.high,
-                "intruders": self.intruders, "fences": self.fences}
+        """Plain values; None for the NaN of an estimate without intruders."""
+        def plain(x: float) -> float | None:
+            return None if math.isnan(x) else float(x)
+
+        return {"value": plain(float(self)), "estimate": True, "low": plain(self.low),
+                "high": plain(self.high), "intruders": self.intruders, "fences": self.fences}
 
 
 def _value_json(value: float | None) -> Any:

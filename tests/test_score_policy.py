@@ -322,3 +322,6 @@ def test_to_json_is_plain_and_the_monte_carlo_check_covers() -> None:
     assert check["full_knowledge"].covers(_v(score.objectives["strong_avg"]))
     assert score.fence_ppd is not None and len(score.fence_ppd["average"]) == n
     assert math.isfinite(float(check["random"]))
+    # an estimate without intruders is NaN, and its JSON form says null (no NaN in JSON)
+    empty = Estimate(math.nan, math.nan, math.nan, 0, 3).to_json()
+    assert empty["value"] is None and empty["estimate"] is True
