@@ -91,13 +91,13 @@ def _fake_run(monkeypatch: pytest.MonkeyPatch, folder: Path) -> None:
     from agents.training import patrol
     from analytic.model import FenceModel
 
-    saved = dataclasses.asdict(patrol.Args(num_segments=8, num_robots=2, penetration_time=5,
+    saved = dataclasses.asdict(patrol.Args(num_segments=32, num_robots=2, penetration_time=24,
                                            p_detect=0.8))
-    section = {"d": 4, "t": 5, "tau": 1, "p_d": 0.8, "topology": "line"}
+    section = {"d": 16, "t": 24, "tau": 1, "p_d": 0.8, "topology": "line"}
     config = {"args": saved, "section": section}
     (folder / "config.json").write_text(json.dumps(config))
     monkeypatch.setattr(evaluation, "load_run", lambda run_dir: (
-        Path(run_dir), config, FenceModel(8, 2, 1, 5, 0.8)))
+        Path(run_dir), config, FenceModel(32, 2, 1, 24, 0.8)))
 
 
 def test_evaluate_sizes_the_optimiser_before_its_pool(
@@ -107,11 +107,13 @@ def test_evaluate_sizes_the_optimiser_before_its_pool(
 
     _fake_run(monkeypatch, tmp_path)
     monkeypatch.setattr(report, "report_executor", _refuse)
-    code, err = _cli(capsys, "evaluate", str(tmp_path), "--optimize-restarts", "1000000")
-    # before: the pool's worker met it after ~30 s and the message blamed --d
-    assert code == 2, err
-    assert err.startswith("fence-patrol: error: argument --optimize-restarts: "), err
-    assert "GiB" in err and err.count("\n") == 1
+    # before: the pool's worker met them after ~30 s and the message blamed --d
+    for restarts, needle in (("1000000", "[2, 4096]"),  # train.py's bound, at parse time
+                             ("4096", "GiB")):  # within it, but too large for d=16, t=24
+        code, err = _cli(capsys, "evaluate", str(tmp_path), "--optimize-restarts", restarts)
+        assert code == 2, err
+        assert err.startswith("fence-patrol: error: argument --optimize-restarts: "), err
+        assert needle in err and err.count("\n") == 1, err
 
 
 # ----------------------------------------------------------------------------- item 14

@@ -53,9 +53,11 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--optimize-seed", type=_non_negative_int,
                         default=DEFAULT_OPTIMIZE_SEED,
                         help="seed of optimize_policy's restarts (default: %(default)s)")
-    parser.add_argument("--optimize-restarts", type=int_at_least(2), default=None,
+    parser.add_argument("--optimize-restarts", type=int_in(*LIMITS["optimize_restarts"]),
+                        default=None,
                         help="restarts of optimize_policy, >= 2 (default: the run's)")
-    parser.add_argument("--optimize-iterations", type=_positive_int, default=None,
+    parser.add_argument("--optimize-iterations", type=int_in(*LIMITS["optimize_iterations"]),
+                        default=None,
                         help="gradient iterations of optimize_policy (default: the run's)")
     parser.add_argument("--overwrite", action="store_true",
                         help="replace the run's existing report (without it an evaluated run "
