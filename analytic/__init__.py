@@ -53,6 +53,7 @@ from analytic.team import (
     team_average_ppd,
     team_ppd,
     team_value,
+    team_values,
 )
 from analytic.team_optimize import (
     JointPolicyResult,
@@ -121,6 +122,7 @@ __all__ = [
     "team_ppd",
     "team_structure",
     "team_value",
+    "team_values",
     "transition_matrix",
     "visit_distribution_table",
 ]

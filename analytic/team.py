@@ -81,7 +81,7 @@ from analytic.ppd import (
 
 __all__ = ["JOINT_BYTES_LIMIT", "JOINT_STATES_LIMIT", "joint_policy_ppd", "joint_policy_value",
            "robot_ppd_table", "team_average_ppd", "team_policies", "team_ppd", "team_states",
-           "team_value"]
+           "team_value", "team_values"]
 
 #: most joint states of a product space the team functions build (its chain or ppd table)
 JOINT_STATES_LIMIT = 10**7
@@ -751,6 +751,47 @@ def team_value(model: FenceModel, policies: ArrayLike | Sequence[ArrayLike],
     joint = team_states(model, [(0, 0, 0)] * model.num_robots if start is None else start,
                         name="start")
     return _team_value(model, pols, objective, joint, fast=True)
+
+
+def team_values(model: FenceModel, policies: ArrayLike | Sequence[ArrayLike],
+                objectives: Sequence[str] = ("strong", "strong_avg", "weak", "blind"),
+                start: object = None) -> dict[str, float]:
+    """:func:`team_value` under several objectives at once.
+
+    With independent draws on the line the robots' ppd tables, phase laws and transfer
+    structure are built once for all of them (:mod:`analytic.structured`); otherwise this is
+    one :func:`team_value` per objective.
+
+    Parameters
+    ----------
+    model, policies, start
+        As in :func:`team_value`.
+    objectives : sequence of {"strong", "strong_avg", "weak", "blind"}
+
+    Returns
+    -------
+    dict
+        ``{objective: value}``, each equal to ``team_value(model, policies, objective, start)``.
+    """
+    model = _check_model(model)
+    checked = [check_objective(objective) for objective in objectives]
+    for objective in checked:
+        if objective not in ("strong", "strong_avg", "weak", "blind"):
+            raise ParameterError(
+                "objectives", f"objectives: {objective!r} is not available for teams (team "
+                              f"values are 'strong', 'strong_avg', 'weak' and 'blind')")
+    pols = team_policies(model, policies)
+    joint = team_states(model, [(0, 0, 0)] * model.num_robots if start is None else start,
+                        name="start")
+    if model.coupling == "independent" and model.topology == "line":
+        robots = _robot_chains(model, pols)
+        flat = tuple(_section_of(model, r).state_index(*s) for r, s in enumerate(joint))
+        try:
+            return _structured_values(robots, model, flat, checked)
+        except ParameterError:
+            pass  # refused by structure: each objective on its own path below
+    return {objective: _team_value(model, pols, objective, joint, fast=True)
+            for objective in checked}
 
 
 def _team_value(model: FenceModel, pols: list[FloatArray], objective: Objective,

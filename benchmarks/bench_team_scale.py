@@ -5,8 +5,8 @@ A script, not a test. For independent robots with per-robot policies on the line
 (:mod:`analytic.structured`) instead of enumerating the joint chain, which for k = 8 robots
 with overlap 1 already has about 1e9 states. This script times the four objectives
 (``strong``, ``strong_avg``, ``weak``, ``blind``), one ``team_value`` call each as a user makes
-it (each call builds the robots' ppd tables and phase laws again), and measures their peak
-memory:
+it (each call builds the robots' ppd tables and phase laws again), and
+``analytic.team.team_values`` (all four from one structure), and measures their peak memory:
 
 * growth with k: k = 8, 16, 32, 64 robots on sections of d = 10 segments (N = 10 k, so
   N = 640 at k = 64), overlap 1, sensing ``{0: 0.9, 1: 0.5}`` (the robot's segment and one
@@ -51,7 +51,7 @@ import numpy as np  # noqa: E402
 sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 
 from analytic.model import FenceModel  # noqa: E402
-from analytic.team import team_value  # noqa: E402
+from analytic.team import team_value, team_values  # noqa: E402
 
 OBJECTIVES = ("strong", "strong_avg", "weak", "blind")
 SENSING = {0: 0.9, 1: 0.5}
@@ -90,8 +90,8 @@ def joint_states(model: FenceModel) -> float:
 
 def table(rows: list[tuple[int, int, int]], repeats: int) -> list[str]:
     head = ("| k | N | t | joint states | " + " | ".join(f"{o} s" for o in OBJECTIVES)
-            + " | all four s | all four CPU s | peak MiB |")
-    lines = [head, "|" + "---|" * (len(OBJECTIVES) + 7)]
+            + " | all four s | all four CPU s | team_values s | peak MiB |")
+    lines = [head, "|" + "---|" * (len(OBJECTIVES) + 8)]
     print("\n".join(lines), flush=True)
     for k, d, t in rows:
         model, policies = fence(k, d, t)
@@ -101,9 +101,15 @@ def table(rows: list[tuple[int, int, int]], repeats: int) -> list[str]:
             times.append(seconds)
             cpus.append(cpu)
             peaks.append(peak)
+        together = math.inf
+        for _ in range(repeats):
+            begin = time.perf_counter()
+            team_values(model, policies, OBJECTIVES)
+            together = min(together, time.perf_counter() - begin)
         cells = " | ".join(f"{s:.2f}" for s in times)
         lines.append(f"| {k} | {model.num_segments} | {t} | {joint_states(model):.1e} | "
-                     f"{cells} | {sum(times):.2f} | {sum(cpus):.2f} | {max(peaks):.0f} |")
+                     f"{cells} | {sum(times):.2f} | {sum(cpus):.2f} | {together:.2f} | "
+                     f"{max(peaks):.0f} |")
         print(lines[-1], flush=True)
     return lines
 

@@ -38,6 +38,7 @@ from analytic.team import (
     team_average_ppd,
     team_policies,
     team_value,
+    team_values,
 )
 from fence_env.batch import stream_seeds
 from fence_env.team_batch import _team_step, team_estimate_ppd, team_tables
@@ -494,3 +495,19 @@ def test_work_estimates_name_the_structured_path() -> None:
     whole = FenceModel(24, 6, 1, 6, territories=((0, 23),) * 6, coupling="independent")
     assert not to._needs_structure(to.team_layout(whole))
     assert to.joint_work(whole)[1] > to.MAX_JOINT_WORK
+
+
+def test_team_values_at_once_equal_one_call_each() -> None:
+    """team_values builds the structure once; every value is team_value's (both couplings)."""
+    for coupling in ("independent", "coordinated"):
+        model = FenceModel(8, 2, 1, 5, territories=((0, 4), (3, 7)), sensing={0: 0.9, 1: 0.5},
+                           coupling=coupling)  # type: ignore[arg-type]
+        rng = np.random.default_rng(6)
+        policies = [rng.uniform(0.2, 0.8, (5, 2)) for _ in range(2)]
+        values = team_values(model, policies)
+        assert set(values) == set(OBJECTIVES)
+        for objective in OBJECTIVES:
+            assert values[objective] == team_value(model, policies, objective)
+    with pytest.raises(ParameterError, match="not available for teams") as err:
+        team_values(model, policies, ["weak", "patient"])
+    assert err.value.parameter == "objectives"
