@@ -80,8 +80,8 @@ from analytic.ppd import (
 )
 
 __all__ = ["JOINT_BYTES_LIMIT", "JOINT_STATES_LIMIT", "joint_policy_ppd", "joint_policy_value",
-           "robot_ppd_table", "team_average_ppd", "team_policies", "team_ppd", "team_states",
-           "team_value", "team_values"]
+           "robot_ppd_table", "team_average_ppd", "team_patient_bounds", "team_policies",
+           "team_ppd", "team_states", "team_value", "team_values"]
 
 #: most joint states of a product space the team functions build (its chain or ppd table)
 JOINT_STATES_LIMIT = 10**7
@@ -737,7 +737,8 @@ def team_value(model: FenceModel, policies: ArrayLike | Sequence[ArrayLike],
     * ``strong_avg``, and ``weak`` with overlapping territories: the whole team's joint chain
       (refused over :data:`JOINT_STATES_LIMIT` states, with the estimate).
 
-    The objective ``"patient"`` is refused (it needs a patience and a joint stopping problem).
+    The objective ``"patient"`` is refused (it needs a patience and a joint stopping problem);
+    :func:`team_patient_bounds` gives exact bounds on it.
     """
     model = _check_model(model)
     objective = check_objective(objective)
@@ -792,6 +793,35 @@ def team_values(model: FenceModel, policies: ArrayLike | Sequence[ArrayLike],
             pass  # refused by structure: each objective on its own path below
     return {objective: _team_value(model, pols, objective, joint, fast=True)
             for objective in checked}
+
+
+def team_patient_bounds(model: FenceModel, policies: ArrayLike | Sequence[ArrayLike],
+                        patience: int, start: object = None) -> dict[str, float | bool]:
+    """Exact bounds on the team value against the patient intruder (docs/model.md).
+
+    The patient intruder arrives at a random moment and may wait up to ``patience`` steps for
+    a weak joint state, stopping optimally on the joint chain: that stopping problem does not
+    decompose along the fence, so teams get bounds, not the value. Striking at once is one of
+    its rules, so its value is at most ``strong_avg``; whatever it does it strikes at a
+    recurrent joint state, so its value is at least ``strong``. With ``patience = 0`` it
+    strikes at once and the value is ``strong_avg``.
+
+    Parameters
+    ----------
+    model, policies, start
+        As in :func:`team_value`.
+    patience : int >= 0
+
+    Returns
+    -------
+    dict
+        ``{"lower": strong, "upper": strong_avg, "exact": patience == 0}`` (bounds, labelled).
+    """
+    from analytic.objectives import check_patience
+
+    horizon = check_patience("patient", patience)
+    values = team_values(model, policies, ("strong", "strong_avg"), start)
+    return {"lower": values["strong"], "upper": values["strong_avg"], "exact": horizon == 0}
 
 
 def _team_value(model: FenceModel, pols: list[FloatArray], objective: Objective,

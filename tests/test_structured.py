@@ -36,6 +36,7 @@ from analytic.team import (
     _team_value,
     robot_ppd_table,
     team_average_ppd,
+    team_patient_bounds,
     team_policies,
     team_value,
     team_values,
@@ -511,3 +512,24 @@ def test_team_values_at_once_equal_one_call_each() -> None:
     with pytest.raises(ParameterError, match="not available for teams") as err:
         team_values(model, policies, ["weak", "patient"])
     assert err.value.parameter == "objectives"
+
+
+def test_patient_bounds_hold_the_one_section_value() -> None:
+    """On the paper's layout with a shared draw the team is one section, whose patient value
+    analytic.objectives computes exactly: the team's bounds hold it, and are tight at H = 0."""
+    from analytic.objectives import policy_value
+
+    model = FenceModel(10, 2, 1, 6, 0.9)
+    policy = np.random.default_rng(3).uniform(0.2, 0.8, (5, 2))
+    for patience in (0, 2, 8):
+        bounds = team_patient_bounds(model, policy, patience)
+        exact = policy_value(5, 6, 1, 0.9, policy, "patient", patience=patience)
+        assert bounds["lower"] - 1e-12 <= exact <= bounds["upper"] + 1e-12
+        assert bounds["exact"] == (patience == 0)
+    assert abs(team_patient_bounds(model, policy, 0)["upper"]
+               - policy_value(5, 6, 1, 0.9, policy, "patient", patience=0)) <= 1e-12
+    large = _large_fence()
+    bounds = team_patient_bounds(large, 0.5, 3)
+    assert bounds["lower"] < bounds["upper"]
+    with pytest.raises(ParameterError, match="patience"):
+        team_patient_bounds(large, 0.5, -1)
