@@ -125,7 +125,7 @@ def test_defaults_train_and_report(fence: str, intruder: str, tmp_path: Path,
     algorithm = config["args"]["algorithm"]
     assert algorithm != "auto"
     assert config["choices"][0].startswith(f"algorithm: auto -> {algorithm}")
-    assert config["choices"][0] in capsys.readouterr().err  # printed at the start
+    assert config["choices"][0] in capsys.readouterr().out  # printed at the start
     ring = "--topology" in flags
     assert algorithm == ("mappo" if fence in COUPLED and not ring else
                          "aggregated-ppo" if intruder in ("random", "full_knowledge",

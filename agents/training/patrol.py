@@ -1614,13 +1614,18 @@ def run(namespace: argparse.Namespace, report: ReportWriter | None = None) -> in
     if not getattr(namespace, "dry_run", False):  # a dry run writes nothing, not even a probe
         for plan in plans:
             check_runs_dir_writable(plan.args)
-    for plan in plans:  # what every automatic setting became, before anything runs
+    dry_run = getattr(namespace, "dry_run", False)
+    # what every automatic setting became, before anything runs: on stdout beside the run
+    # folder (stderr keeps its one line per error), on stderr for a dry run (stdout is JSON)
+    shown = sys.stderr if dry_run else sys.stdout
+    for plan in plans:
         for line in plan.choices:
-            print(f"{plan.args.intruder}: {line}" if len(plans) > 1 else line, file=sys.stderr)
-    if not getattr(namespace, "dry_run", False):
+            print(f"{plan.args.intruder}: {line}" if len(plans) > 1 else line, file=shown)
+    if not dry_run:
         note = _compiling_note([p.args for p in plans])
         if note is not None:  # the first run compiles numba's kernels before its first step
-            print(note, file=sys.stderr)
+            print(note, flush=True)
+    sys.stdout.flush()
     if getattr(namespace, "dry_run", False):
         print(json.dumps([dataclasses.asdict(p.args) for p in plans], indent=2))
         return 0
