@@ -1,0 +1,138 @@
+"""Robot-steps per second of IPPO / MAPPO (agents.training.marl.train_marl), steady state.
+
+A script, not a test. For each case (a coupled scenario of the suite, or a large coupled fence
+``kK``: N = 6K segments, K robots, overlap 1, independent draws, t = 6) and each observation
+kind it trains ``--iterations`` PPO iterations with train.py's settings for
+``--algorithm mappo|ippo --policy-sharing shared`` and reports the robot-steps per second
+between the end of the first iteration and the end of the last (imports, network construction
+and the first iteration are left out; the per-update exact scores train.py computes are not
+part of the trainer and are not timed).
+
+``--compare FILE`` times another copy of ``marl.py`` (for example the one before a change:
+``git show REV:agents/training/marl.py > /tmp/marl_old.py``) back to back with the current one
+in the same process, case by case, so that both see the same machine load;
+``--per-state-intruder`` gives the compared copy the full-knowledge intruder's per-joint-state
+``analytic.team_ppd`` path of before the vectorised one (``fence_env.intruders._TeamPpd``).
+
+Usage::
+
+    .venv/bin/python benchmarks/bench_marl_speed.py --cases c_overlap1,c_overlap2_k3,c_overlap1_k4
+    .venv/bin/python benchmarks/bench_marl_speed.py --cases k16,k32 --observe own
+"""
+
+from __future__ import annotations
+
+import argparse
+import dataclasses
+import importlib.util
+import sys
+import time
+from collections.abc import Sequence
+from pathlib import Path
+from types import ModuleType
+from typing import Any
+
+ROOT = Path(__file__).resolve().parents[1]
+if str(ROOT) not in sys.path:  # run as a script from the checkout
+    sys.path.insert(0, str(ROOT))
+
+from analytic.errors import ParameterError  # noqa: E402
+from analytic.files import write_json_atomic  # noqa: E402
+
+
+def case_flags(name: str) -> list[str]:
+    """train.py's fence flags of a case: a coupled scenario's, or ``kK`` (a large fence)."""
+    from fence_patrol.experiments.scenarios import get_coupled_scenario
+
+    if name.startswith("k") and name[1:].isdigit() and int(name[1:]) >= 2:
+        k = int(name[1:])
+        return ["--num-segments", str(6 * k), "--num-robots", str(k), "--overlap", "1",
+                "--coupling", "independent", "--penetration-time", "6"]
+    try:
+        return get_coupled_scenario(name).train_flags()
+    except ParameterError:
+        raise ParameterError("cases", f"cases: unknown case {name!r}; give coupled scenario "
+                                      f"names or kK (K >= 2 robots)") from None
+
+
+def _load(path: str) -> ModuleType:
+    spec = importlib.util.spec_from_file_location("marl_compared", path)
+    if spec is None or spec.loader is None:
+        raise ParameterError("compare", f"compare: cannot load {path!r}")
+    module = importlib.util.module_from_spec(spec)
+    spec.loader.exec_module(module)
+    return module
+
+
+def time_case(marl: ModuleType, flags: list[str], algorithm: str, observe: str,
+              iterations: int, seed: int) -> dict[str, Any]:
+    """Steady-state robot-steps per second of one training run (module doc)."""
+    from agents.training.patrol import _fence, parse_args
+
+    args = parse_args([*flags, "--algorithm", algorithm, "--observe", observe,
+                       "--policy-sharing", "shared", "--seed", str(seed)])
+    model = _fence(args)
+    settings = marl.marl_args(args, model)
+    per = settings.num_fences * settings.rollout_steps * model.num_robots
+    settings = dataclasses.replace(settings, total_steps=per * (iterations + 1))
+    stamps: list[float] = []
+    marl.train_marl(settings, model, on_update=lambda update: stamps.append(time.perf_counter()))
+    seconds = stamps[-1] - stamps[0]
+    return {"robot_steps_per_iteration": per, "iterations_timed": len(stamps) - 1,
+            "seconds": seconds, "robot_steps_per_s": per * (len(stamps) - 1) / seconds}
+
+
+def _per_state(model: Any, policies: Any) -> None:
+    """Stands in for ``fence_env.intruders._TeamPpd``: no vectorised table, so the intruder
+    takes its per-joint-state ``analytic.team_ppd`` path."""
+    return None
+
+
+def main(argv: Sequence[str] | None = None) -> int:
+    parser = argparse.ArgumentParser(description=__doc__.split("\n")[0])
+    parser.add_argument("--cases", default="c_overlap1,c_overlap2_k3,c_overlap1_k4")
+    parser.add_argument("--algorithm", default="mappo", choices=("mappo", "ippo"))
+    parser.add_argument("--observe", default="own,team")
+    parser.add_argument("--iterations", type=int, default=3)
+    parser.add_argument("--seed", type=int, default=0)
+    parser.add_argument("--compare", default="")
+    parser.add_argument("--per-state-intruder", action="store_true")
+    parser.add_argument("--out", default="")
+    opts = parser.parse_args(argv)
+    if opts.iterations < 1:
+        parser.error(f"--iterations must be >= 1, got {opts.iterations}")
+    import tensordict  # noqa: F401  (imports outside every clock)
+    import torchrl.objectives  # noqa: F401
+
+    import fence_env.intruders as intruders
+    from agents.training import marl
+
+    vectorised = intruders._TeamPpd
+    variants: list[tuple[str, ModuleType, bool]] = [("current", marl, False)]
+    if opts.compare:
+        variants.insert(0, ("compared", _load(opts.compare), opts.per_state_intruder))
+    rows = []
+    for case in opts.cases.split(","):
+        flags = case_flags(case)
+        for observe in opts.observe.split(","):
+            if observe == "team" and case.startswith("k") and case[1:].isdigit():
+                continue  # no joint chain to read a team-observing policy off
+            for label, module, per_state in variants:
+                intruders._TeamPpd = _per_state if per_state else vectorised  # type: ignore[misc,assignment]
+                try:
+                    row = time_case(module, flags, opts.algorithm, observe, opts.iterations,
+                                    opts.seed)
+                finally:
+                    intruders._TeamPpd = vectorised  # type: ignore[misc]
+                row.update({"case": case, "observe": observe, "trainer": label,
+                            "algorithm": opts.algorithm})
+                rows.append(row)
+                print(f"{case:16s} {observe:5s} {label:9s} "
+                      f"{row['robot_steps_per_s']:10.0f} robot-steps/s", flush=True)
+    if opts.out:
+        write_json_atomic(Path(opts.out), {"argv": list(argv or sys.argv[1:]), "rows": rows})
+    return 0
+
+
+if __name__ == "__main__":
+    raise SystemExit(main())
