@@ -219,6 +219,8 @@ class FullKnowledgeIntruder(_BoundIntruder):
         if getattr(self, "team", False):
             #: joint state (flat tuple) -> the team's ppd of every segment
             self._team_cache: dict[tuple[int, ...], FloatArray] = {}
+            #: the set_team_values entries as sorted codes, radix and values (or None)
+            self._given: tuple[IntArray, IntArray, FloatArray] | None = None
             #: the paper's layout with a table per robot: each section's ppd is its robot's
             #: own (k, states, d), a lookup instead of analytic.team_ppd per joint state
             self._section_rows: FloatArray | None = None
@@ -278,6 +280,22 @@ class FullKnowledgeIntruder(_BoundIntruder):
         for joint, row in zip(states.reshape(states.shape[0], -1).tolist(), values,
                               strict=True):
             self._team_cache[tuple(joint)] = row.copy()
+        self._given = self._given_lookup(model)
+
+    def _given_lookup(self, model: FenceModel) -> tuple[IntArray, IntArray, FloatArray] | None:
+        """The given joint states as sorted codes (a joint state's flat states in base
+        ``max_r 2 d_r width``), their rows and values, for vectorised lookups; None where the
+        codes would not fit in int64 (the dictionary is used then)."""
+        width = turn_axis(model.tau)
+        base = 2 * max(model.territory_lengths) * width
+        k = model.num_robots
+        if base ** k >= 2 ** 62 or not self._team_cache:
+            return None
+        keys = np.array(list(self._team_cache), dtype=np.int64).reshape(-1, k, 3)
+        radix = base ** np.arange(k, dtype=np.int64)
+        codes = _flat_states(keys, model.tau) @ radix
+        order = np.argsort(codes)
+        return codes[order], radix, np.stack(list(self._team_cache.values()))[order]
 
     def _team_values(self, states: IntArray) -> FloatArray:
         """Team models: ``analytic.team_ppd`` of each joint state (cached), inf where occupied."""
@@ -292,8 +310,15 @@ class FullKnowledgeIntruder(_BoundIntruder):
         fast = self._team_ppd
         if fast is not None:
             out[:] = fast(_flat_states(states, model.tau))
+        given = self._given if rows is not None or fast is not None else None
+        if given is not None:  # the values set_team_values gave, looked up by code
+            codes, radix, given_values = given
+            code = _flat_states(states, model.tau) @ radix
+            where = np.minimum(np.searchsorted(codes, code), codes.size - 1)
+            found = codes[where] == code
+            out[found] = given_values[where[found]]
         for i, joint in enumerate(states.tolist() if (rows is None and fast is None)
-                                  or self._team_cache else ()):
+                                  or (self._team_cache and given is None) else ()):
             key = tuple(v for row in joint for v in row)
             values = self._team_cache.get(key)
             if values is None and (rows is not None or fast is not None):

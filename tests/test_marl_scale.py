@@ -25,7 +25,7 @@ from agents.training.marl import (
 )
 from analytic.model import FenceModel
 from analytic.team import team_ppd
-from fence_env.intruders import _flat_states, _TeamPpd
+from fence_env.intruders import FullKnowledgeIntruder, _flat_states, _TeamPpd
 
 FENCE = FenceModel(12, 2, 1, 6, 0.9, overlap=1)
 
@@ -165,3 +165,29 @@ def test_shared_actor_with_index_trains_sixteen_robots_end_to_end() -> None:
     scores = team_scores(model, tables)
     assert all(0.0 <= value <= 1.0 for value in scores.values())
     assert scores["full_knowledge"] > 0.0
+
+
+def test_given_team_values_override_only_their_joint_states() -> None:
+    """set_team_values' rows are looked up by code; every other joint state keeps the
+    vectorised team ppd of the bound per-robot tables."""
+    from fence_env.engine import FenceEngine
+
+    model = FenceModel(12, 2, 2, 6, 0.9, overlap=1)
+    rng = np.random.default_rng(8)
+    policies = [rng.uniform(0.1, 0.9, (d, 2)) for d in model.territory_lengths]
+    engine = FenceEngine(model, num_envs=2, intruder="full_knowledge", reward_mode="team")
+    engine.set_defender_policy(policies)
+    intruder = engine.intruder
+    assert isinstance(intruder, FullKnowledgeIntruder)
+    states = np.stack([np.stack([rng.integers(0, d, 40), rng.integers(0, 2, 40),
+                                 rng.integers(0, 2, 40)], axis=1)
+                       for d in model.territory_lengths], axis=1)
+    states = np.unique(states, axis=0)
+    before = intruder.fence_values(states)
+    given = rng.uniform(0.0, 1.0, (5, model.num_segments))
+    intruder.set_team_values(states[:5], given)
+    after = intruder.fence_values(states)
+    free = np.isfinite(after[:5])
+    np.testing.assert_array_equal(after[:5][free], given[free])
+    np.testing.assert_array_equal(after[5:], before[5:])
+    assert not np.allclose(after[:5][free], before[:5][free])
