@@ -460,6 +460,10 @@ def _at_least(structure: TeamStructure, phase: _Phase, levels: FloatArray) -> Fl
     for r in range(len(phase.laws)):
         local = phase.minimum[r]
         mask = (local[None] >= levels.reshape((-1,) + (1,) * local.ndim)).astype(np.float64)
+        if local.ndim == 1 and _drops(structure, r):
+            # a window of robot r alone (width 0): it is summed out at once
+            x = x * (mask @ phase.laws[r])
+            continue
         if _drops(structure, r):
             # sum over the first robot of the window: one contraction per level
             first, last = local.shape[0], local.shape[-1]

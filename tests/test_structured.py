@@ -256,6 +256,8 @@ ENUMERATION_CASES = [
     (6, [(0, 2), (0, 2), (3, 5)], {0: 0.7, 2: 0.3}),      # two robots on one territory
     (9, [(0, 1), (3, 5), (6, 8)], {-2: 0.2, 0: 1.0, 1: 0.6}),  # a gap, sensing both ways
     (7, [(0, 6), (2, 4)], {0: 0.6, 1: 0.3}),              # nested territories
+    (6, [(0, 2), (3, 5)], {0: 0.9}),                      # the paper's sections: width 0
+    (9, [(0, 2), (3, 5), (6, 8)], {0: 0.8}),              # width 0 with a middle robot
 ]
 
 
