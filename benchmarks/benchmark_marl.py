@@ -315,8 +315,9 @@ def main(argv: Sequence[str] | None = None) -> int:
     cells_dir.mkdir(parents=True, exist_ok=True)
     cells = []
     start = time.perf_counter()
-    todo = [(s, a, int(seed)) for s in args.scenarios.split(",")
-            for a in args.algorithms.split(",") for seed in args.seeds.split(",")]
+    # seed-major: an interrupted benchmark has every algorithm on the first seeds
+    todo = [(s, a, int(seed)) for seed in args.seeds.split(",")
+            for s in args.scenarios.split(",") for a in args.algorithms.split(",")]
     for i, (scenario, algorithm, seed) in enumerate(todo, 1):
         path = cells_dir / f"{scenario}__{algorithm}__{seed}.json"
         if path.is_file():
