@@ -81,7 +81,7 @@ $(BENCHMARL_STAMP): pyproject.toml Makefile constraints/benchmarl.txt
 	touch $(BENCHMARL_STAMP)
 
 test-benchmarl: $(BENCHMARL_STAMP)
-	$(BENCHMARL_PY) -m pytest -q -p no:cacheprovider tests/benchmarl_task.py
+	$(BENCHMARL_PY) -m pytest -q -p no:cacheprovider tests/benchmarl_task.py tests/benchmarl_score.py
 
 # BenchMARL's MAPPO, IPPO, IQL, VDN and QMIX on the coupled suite, every final policy scored
 # exactly (docs/benchmark.md); re-run to continue. MARL_ARGS: more options (--frames, --seeds).

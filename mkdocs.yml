@@ -84,6 +84,8 @@ nav:
       - BenchMARL: marl/benchmarl.md
       - RLlib: marl/rllib.md
       - AgileRL: marl/agilerl.md
+  - Exact scores for any policy: scoring.md
+  - The MARL benchmark: benchmark.md
   - The intruder as an agent: adversary.md
   - The game value: game.md
   - The price of partition: partition.md
