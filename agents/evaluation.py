@@ -366,7 +366,9 @@ def cache_problem(section: SectionModel, tables: object) -> str | None:
     """Why cached baseline tables cannot stand for the baselines (None: they pass every check).
 
     A cache saves the optimiser's time; it must not decide a number. Each table is checked
-    against what it claims to be, with exact values (milliseconds each):
+    against what it claims to be, with exact values (milliseconds each; the whole check took
+    a fifth of the time of making the tables: 4 of 23 s at d = 8, 20 of 73 s at d = 16, on
+    the loaded 2-core machine at 8 restarts x 300 iterations):
 
     * the names are the baselines' (:func:`agents.baselines.baseline_specs`), each a (d, 2)
       table of probabilities;
