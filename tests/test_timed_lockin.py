@@ -138,8 +138,9 @@ def test_curriculum_trains_patient_strikes_first_and_scores_strong():
 
 
 def test_restarts_train_fresh_networks_and_return_the_best_of_all(monkeypatch):
-    """``members`` 2: two trainings of half the budget each, the second from a fresh network
-    (the one its seed builds) and without the curriculum (``plain_members`` 1)."""
+    """``members`` 2: two trainings of half the budget each from the run's seed, the second
+    (``plain_members`` 1) without the curriculum and exactly the plain run of that budget and
+    seed (so the restarts are never below it, seed by seed), from a fresh network."""
     import agents.learned
     from agents.learned import build_policy
 
@@ -152,24 +153,31 @@ def test_restarts_train_fresh_networks_and_return_the_best_of_all(monkeypatch):
 
     monkeypatch.setattr(agents.learned, "build_policy", spy)
     seen: list[Any] = []
-    config = AggregatedPPOConfig(**{**STRIKE, "learning_rate": 3e-2}, members=2,
-                                 plain_members=1, keep_best=True, curriculum_patience=4)
+    fast = {**STRIKE, "learning_rate": 3e-2}
+    config = AggregatedPPOConfig(**fast, members=2, plain_members=1, keep_best=True,
+                                 curriculum_patience=4, curriculum_fraction=0.5)
     result = train_aggregated(config, seen.append)
-    half = config.total_timesteps // 2
+    half = config.total_timesteps // 2  # (a whole number of rollouts here)
+    rollout = 8 * 2 * 32
     members = [(h["timesteps"], h["member"], h["strike_patience"]) for h in result.history]
     assert {m for _, m, _ in members} == {0, 1}
     for timesteps, member, h in members[1:]:
-        trained_at = timesteps - 8 * 2 * 32
+        trained_at = timesteps - rollout
         assert member == (0 if trained_at < half else 1)
         # the curriculum's first phase: the first half of member 0's share only
         assert h == (4 if trained_at < half / 2 else -1)
     assert result.exact_value == max(info.exact_value for info in seen)
-    # member 1 starts from the network its own seed builds, not from member 0's
+    # member 1 starts from a fresh network of the run's seed (member 0's initial one again)
     assert len(built) == 2
-    torch.manual_seed(config.seed + half)
-    fresh = build_policy(SECTION, 32, 1, "certain", 0.05).state_dict()
-    assert all(torch.equal(built[1][k], v) for k, v in fresh.items())
-    assert not all(torch.equal(built[0][k], v) for k, v in fresh.items())
+    assert all(torch.equal(built[1][k], v) for k, v in built[0].items())
+    # ... and trains exactly as the plain run of half the budget does
+    plain_seen: list[Any] = []
+    train_aggregated(AggregatedPPOConfig(**{**fast, "total_timesteps": half}),
+                     plain_seen.append)
+    second = [info for info in seen if info.timesteps >= half][1:]  # from member 1's start
+    assert [i.timesteps - half for i in second] == [i.timesteps for i in plain_seen]
+    assert [i.straight_table for i in second] == [i.straight_table for i in plain_seen]
+    assert [i.exact_value for i in second] == [i.exact_value for i in plain_seen]
     with pytest.raises(ParameterError) as err:
         check_config(AggregatedPPOConfig(**STRIKE, members=2))  # restarts need keep_best
     assert err.value.parameter == "members"

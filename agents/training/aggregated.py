@@ -94,9 +94,11 @@ class AggregatedPPOConfig:
     * ``keep_best``: return the policy of the best exact value seen at any update (the
       project's fitness; every update's table is scored exactly anyway), not the last one;
     * ``members``: restarts, one after another, each with an equal share of
-      ``total_timesteps``, its own network and seed and its own schedules (learning rate,
-      strike temperature, curriculum); they need ``keep_best``, so the run returns the best of
-      all by exact value. The last ``plain_members`` of them train without the curriculum;
+      ``total_timesteps`` and the run's seed, its own network and its own schedules (learning
+      rate, strike temperature, curriculum): each is exactly the run of that budget and seed
+      on its own (so a plain restart reproduces the run without restarts, seed by seed). They
+      need ``keep_best``: the run returns the best of all by exact value. The last
+      ``plain_members`` of them train without the curriculum;
     * ``curriculum_patience`` H >= 0 (strike episodes at infinite patience only; -1: none):
       the first ``curriculum_fraction`` of each (curriculum) member's share trains on patient
       strikes at H, the rest on the run's strikes at infinite patience; ``curriculum_restore``
@@ -972,22 +974,22 @@ def _train(config: AggregatedPPOConfig, model: FenceModel,
     history: list[dict[str, Any]] = list(start.history) if start is not None else []
     patience = None if config.patience < 0 else config.patience
     # restarts: ``members`` trainings one after another, each of an equal share of the budget
-    # with its own network and schedules; with keep_best the run returns the best policy of
-    # all of them by its exact value. The last ``plain_members`` train without the curriculum.
-    span = config.total_timesteps / config.members
+    # and from the run's seed, with its own network and schedules: each is the run that budget
+    # and seed would be on its own (whole rollouts until its share is spent, so member m
+    # begins at m * stride). With keep_best the run returns the best policy of all by its
+    # exact value. The last ``plain_members`` train without the curriculum.
+    share = config.total_timesteps / config.members
+    rollout = config.num_fences * model.num_robots * config.n_steps
+    stride = (math.ceil(share / rollout) * rollout if config.members > 1
+              else config.total_timesteps)
+    end_all = config.members * stride
 
     def member_of(at: int) -> int:
-        return min(config.members - 1, int(at // span))
-
-    def bounds(member: int) -> tuple[float, float]:
-        """Where a member's share of the budget begins and ends (robot-steps)."""
-        end = config.total_timesteps if member == config.members - 1 else (member + 1) * span
-        return member * span, float(end)
+        return min(config.members - 1, int(at // stride))
 
     def progress(at: int) -> float:
         """How far into its member's share of the budget the run is, in [0, 1]."""
-        begin, end = bounds(member_of(at))
-        return min(1.0, max(0.0, (at - begin) / (end - begin)))
+        return min(1.0, max(0.0, (at - member_of(at) * stride) / share))
 
     curriculum = (config.curriculum_patience >= 0 and patience is None
                   and config.episodes == "strike")
@@ -1103,21 +1105,22 @@ def _train(config: AggregatedPPOConfig, model: FenceModel,
     try:
         warm_certainty()
         info = point(refresh=True)
-        while timesteps < config.total_timesteps:
-            if member_of(timesteps) != member:  # the next restart: a fresh network
+        while timesteps < end_all:
+            if member_of(timesteps) != member:
+                # the next restart: what a fresh run of the run's seed does at its start
                 member = member_of(timesteps)
-                seed = (config.seed + timesteps) % 2**32
+                seed = config.seed % 2**32
                 th.manual_seed(seed)
                 rng = np.random.default_rng(seed)
-                policy = new_policy()
-                engine = new_engine(policy)
-                warm_certainty()
                 venv_patience = phase_patience(timesteps)
-                venv = make_venv(venv_patience, seed,
-                                 extract_straight_table(policy, section))
+                venv = make_venv(venv_patience, seed)
+                policy = new_policy()
                 index.venv = venv
+                engine = new_engine(policy)
                 last_states = index.states()
                 last_starts = np.ones(n_envs, dtype=np.float32)
+                warm_certainty()
+                info = point(refresh=True)
             elif phase_patience(timesteps) != venv_patience:  # the curriculum's next phase
                 venv_patience = phase_patience(timesteps)
                 if config.curriculum_restore and "weights" in best:
@@ -1182,7 +1185,7 @@ def _train(config: AggregatedPPOConfig, model: FenceModel,
                         engine.step(batch, lr, config.clip_range, config.ent_coef,
                                     config.vf_coef)
             updates += 1
-            last_update = timesteps >= config.total_timesteps
+            last_update = timesteps >= end_all
             warm_certainty()
             info = point(refresh=last_update or updates % config.refresh_every == 0)
             if save is not None and next_save is not None and timesteps >= next_save:
