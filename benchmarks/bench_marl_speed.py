@@ -6,7 +6,10 @@ kind it trains ``--iterations`` PPO iterations with train.py's settings for
 ``--algorithm mappo|ippo --policy-sharing shared`` and reports the robot-steps per second
 between the end of the first iteration and the end of the last (imports, network construction
 and the first iteration are left out; the per-update exact scores train.py computes are not
-part of the trainer and are not timed).
+part of the trainer and are not timed), per wall-clock second and per CPU-second of the process
+(the trainer runs torch on one thread; on a shared machine CPU time is the steadier measure).
+Each case runs ``--repeats`` times, the variants alternating, and the repeat with the least CPU
+time of each is reported.
 
 ``--compare FILE`` times another copy of ``marl.py`` (for example the one before a change:
 ``git show REV:agents/training/marl.py > /tmp/marl_old.py``) back to back with the current one
@@ -60,6 +63,7 @@ def _load(path: str) -> ModuleType:
     if spec is None or spec.loader is None:
         raise ParameterError("compare", f"compare: cannot load {path!r}")
     module = importlib.util.module_from_spec(spec)
+    sys.modules[spec.name] = module  # its dataclasses look their module up
     spec.loader.exec_module(module)
     return module
 
@@ -75,11 +79,15 @@ def time_case(marl: ModuleType, flags: list[str], algorithm: str, observe: str,
     settings = marl.marl_args(args, model)
     per = settings.num_fences * settings.rollout_steps * model.num_robots
     settings = dataclasses.replace(settings, total_steps=per * (iterations + 1))
-    stamps: list[float] = []
-    marl.train_marl(settings, model, on_update=lambda update: stamps.append(time.perf_counter()))
-    seconds = stamps[-1] - stamps[0]
+    stamps: list[tuple[float, float]] = []
+    marl.train_marl(settings, model, on_update=lambda update: stamps.append(
+        (time.perf_counter(), time.process_time())))
+    seconds = stamps[-1][0] - stamps[0][0]
+    cpu = stamps[-1][1] - stamps[0][1]
+    steps = per * (len(stamps) - 1)
     return {"robot_steps_per_iteration": per, "iterations_timed": len(stamps) - 1,
-            "seconds": seconds, "robot_steps_per_s": per * (len(stamps) - 1) / seconds}
+            "seconds": seconds, "cpu_seconds": cpu, "robot_steps_per_s": steps / seconds,
+            "robot_steps_per_cpu_s": steps / cpu}
 
 
 def _per_state(model: Any, policies: Any) -> None:
@@ -95,12 +103,14 @@ def main(argv: Sequence[str] | None = None) -> int:
     parser.add_argument("--observe", default="own,team")
     parser.add_argument("--iterations", type=int, default=3)
     parser.add_argument("--seed", type=int, default=0)
+    parser.add_argument("--repeats", type=int, default=3)
     parser.add_argument("--compare", default="")
     parser.add_argument("--per-state-intruder", action="store_true")
     parser.add_argument("--out", default="")
     opts = parser.parse_args(argv)
-    if opts.iterations < 1:
-        parser.error(f"--iterations must be >= 1, got {opts.iterations}")
+    if opts.iterations < 1 or opts.repeats < 1:
+        parser.error(f"--iterations and --repeats must be >= 1, got {opts.iterations} and "
+                     f"{opts.repeats}")
     import tensordict  # noqa: F401  (imports outside every clock)
     import torchrl.objectives  # noqa: F401
 
@@ -117,18 +127,24 @@ def main(argv: Sequence[str] | None = None) -> int:
         for observe in opts.observe.split(","):
             if observe == "team" and case.startswith("k") and case[1:].isdigit():
                 continue  # no joint chain to read a team-observing policy off
-            for label, module, per_state in variants:
-                intruders._TeamPpd = _per_state if per_state else vectorised  # type: ignore[misc,assignment]
-                try:
-                    row = time_case(module, flags, opts.algorithm, observe, opts.iterations,
-                                    opts.seed)
-                finally:
-                    intruders._TeamPpd = vectorised  # type: ignore[misc]
+            best: dict[str, dict[str, Any]] = {}
+            for _ in range(opts.repeats):  # the variants alternate: both see the same load
+                for label, module, per_state in variants:
+                    intruders._TeamPpd = _per_state if per_state else vectorised  # type: ignore[misc,assignment]
+                    try:
+                        row = time_case(module, flags, opts.algorithm, observe,
+                                        opts.iterations, opts.seed)
+                    finally:
+                        intruders._TeamPpd = vectorised  # type: ignore[misc]
+                    if label not in best or row["cpu_seconds"] < best[label]["cpu_seconds"]:
+                        best[label] = row
+            for label, row in best.items():  # the least disturbed repeat of each
                 row.update({"case": case, "observe": observe, "trainer": label,
-                            "algorithm": opts.algorithm})
+                            "algorithm": opts.algorithm, "repeats": opts.repeats})
                 rows.append(row)
                 print(f"{case:16s} {observe:5s} {label:9s} "
-                      f"{row['robot_steps_per_s']:10.0f} robot-steps/s", flush=True)
+                      f"{row['robot_steps_per_s']:9.0f} robot-steps/s (wall) "
+                      f"{row['robot_steps_per_cpu_s']:9.0f} per CPU-second", flush=True)
     if opts.out:
         write_json_atomic(Path(opts.out), {"argv": list(argv or sys.argv[1:]), "rows": rows})
     return 0

@@ -191,3 +191,31 @@ def test_given_team_values_override_only_their_joint_states() -> None:
     np.testing.assert_array_equal(after[:5][free], given[free])
     np.testing.assert_array_equal(after[5:], before[5:])
     assert not np.allclose(after[:5][free], before[:5][free])
+
+
+@pytest.mark.parametrize(("algorithm", "sharing", "head"), [
+    ("mappo", "shared", "softmax"), ("ippo", "shared", "certain"), ("mappo", "per-robot",
+                                                                    "softmax")])
+def test_direct_network_is_the_network(algorithm: str, sharing: str, head: str) -> None:
+    """direct_network computes the actor's and critic's outputs exactly, and its gradients
+    reach the networks' own parameters."""
+    import torch
+
+    from agents.training.marl import direct_network
+
+    args = MarlArgs(algorithm=algorithm, policy_sharing=sharing, policy_head=head,
+                    hidden_size=16, num_layers=2)
+    obs = TeamObservations(FENCE, "own")
+    actor, critic = _randomised(args, FENCE, obs, seed=9)
+    x = torch.as_tensor(obs(_valid_states(FENCE, 30, np.random.default_rng(10))))
+    for network in (actor.module[0].module, critic.module):
+        fast = direct_network(network)
+        assert (fast is network) == (sharing == "per-robot" and network is actor.module[0].module)
+        torch.testing.assert_close(fast(x), network(x), rtol=0, atol=0)
+        fast(x).sum().backward()
+        grads = [p.grad.clone() for p in network.parameters()]
+        network.zero_grad()
+        network(x).sum().backward()
+        for p, grad in zip(network.parameters(), grads, strict=True):
+            torch.testing.assert_close(p.grad, grad)
+        network.zero_grad()

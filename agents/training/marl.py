@@ -397,7 +397,7 @@ def _train(args: MarlArgs, model: FenceModel, on_update: Callable[[MarlUpdate], 
     iterations = max(1, args.total_steps // (b * k * horizon))
     history: list[MarlUpdate] = []
     joint = _JointStates.of(model) if args.observe == "team" else None
-    actor_net, critic_net = actor.module[0].module, critic.module
+    actor_net, critic_net = direct_network(actor.module[0].module), direct_network(critic.module)
     # Own observations: a robot's observation is a function of its own state, so the actor's
     # probabilities for the whole rollout are one table (k, S, 2) read off once per update.
     policy: _OwnPolicy | _JointPolicy = _OwnPolicy(actor_net, observe) if joint is None \
@@ -466,7 +466,7 @@ def _train(args: MarlArgs, model: FenceModel, on_update: Callable[[MarlUpdate], 
                 total = parts["loss_objective"] + parts["loss_critic"] + parts["loss_entropy"]
                 optimiser.zero_grad()
                 total.backward()
-                torch.nn.utils.clip_grad_norm_(params, 0.5)
+                torch.nn.utils.clip_grad_norm_(params, 0.5, foreach=True)
                 optimiser.step()
         policy.refresh()
         tables = _bind_intruder(engine, actor, observe, joint, policy)
@@ -481,6 +481,55 @@ def _train(args: MarlArgs, model: FenceModel, on_update: Callable[[MarlUpdate], 
     return MarlResult(args=args, actor=actor, critic=critic, observations=observe,
                       tables=tables if args.observe == "own" else None, history=history,
                       optimiser=optimiser, iterations=max(iterations, done_before))
+
+
+def direct_network(network: Any) -> Any:
+    """The same function as ``network`` without TorchRL's per-call parameter swapping.
+
+    A :class:`~torchrl.modules.MultiAgentMLP` with shared parameters runs its MLP inside
+    ``params.to_module(...)`` on every call, a fixed cost larger than the network's own work
+    here. For one whose layers are Linear and Tanh this returns a closure computing the same
+    layers with :func:`torch.nn.functional.linear` on the same parameter tensors (so the
+    gradients reach the optimiser's parameters); a ``Sequential`` of such a network and other
+    modules keeps the others. Anything else (per-robot parameters: TorchRL's vmap) is
+    returned unchanged.
+    """
+    import torch
+    from torchrl.modules import MultiAgentMLP
+
+    if isinstance(network, torch.nn.Sequential) and len(network) > 1:
+        first, rest = direct_network(network[0]), list(network)[1:]
+
+        def chained(x: Any) -> Any:
+            out = first(x)
+            for module in rest:
+                out = module(out)
+            return out
+
+        return chained
+    if not isinstance(network, MultiAgentMLP) or not network.share_params:
+        return network
+    layers: list[tuple[str, Any]] = []
+    for name, module in network._empty_net.named_children():
+        if isinstance(module, torch.nn.Linear):
+            weights = (network.params[name, "weight"], network.params[name, "bias"])
+            layers.append(("linear", weights))
+        elif isinstance(module, torch.nn.Tanh):
+            layers.append(("tanh", None))
+        else:
+            return network
+    k, centralized = network.n_agents, network.centralized
+
+    def forward(x: Any) -> Any:
+        out = x.reshape(*x.shape[:-2], x.shape[-2] * x.shape[-1]) if centralized else x
+        for kind, pair in layers:
+            out = torch.tanh(out) if kind == "tanh" else \
+                torch.nn.functional.linear(out, pair[0], pair[1])
+        if centralized:  # every robot gets the one output, as MultiAgentMLP expands it
+            out = out.unsqueeze(-2).expand(*out.shape[:-1], k, out.shape[-1])
+        return out
+
+    return forward
 
 
 class _OwnPolicy:
