@@ -383,7 +383,7 @@ def _train(args: MarlArgs, model: FenceModel, on_update: Callable[[MarlUpdate], 
                   value=(GROUP, "state_value"), done=(GROUP, "done"),
                   terminated=(GROUP, "terminated"))
     loss.make_value_estimator(ValueEstimators.GAE, gamma=args.gamma, lmbda=args.gae_lambda)
-    optimiser = torch.optim.Adam(loss.parameters(), lr=args.learning_rate)
+    optimiser = torch.optim.Adam(loss.parameters(), lr=args.learning_rate, foreach=True)
     if start is not None and start.optimiser_state is not None:
         optimiser.load_state_dict(start.optimiser_state)
 
