@@ -51,11 +51,12 @@ def _valid_states(model: FenceModel, n: int, rng: np.random.Generator) -> np.nda
     return np.stack(cols, axis=1).astype(np.int64)
 
 
-@pytest.mark.parametrize(("algorithm", "observe", "sharing"), [
-    ("mappo", "own", "shared"), ("ippo", "own", "per-robot"), ("mappo", "team", "shared"),
-    ("ippo", "team", "shared")])
+@pytest.mark.parametrize(("algorithm", "observe", "sharing", "head"), [
+    ("mappo", "own", "shared", "softmax"), ("ippo", "own", "per-robot", "softmax"),
+    ("mappo", "team", "shared", "softmax"), ("ippo", "team", "shared", "softmax"),
+    ("mappo", "own", "shared", "certain")])
 def test_aggregated_loss_equals_torchrls_clip_ppo_loss(algorithm: str, observe: str,
-                                                       sharing: str) -> None:
+                                                       sharing: str, head: str) -> None:
     """ppo_loss_parts (each network once per distinct observation) gives ClipPPOLoss's three
     terms and their gradients on the same samples, to float32 rounding."""
     import torch
@@ -64,7 +65,7 @@ def test_aggregated_loss_equals_torchrls_clip_ppo_loss(algorithm: str, observe: 
 
     model = FenceModel(12, 2, 1, 6, 0.9, territories=((0, 4), (3, 11)))  # index features
     args = MarlArgs(algorithm=algorithm, observe=observe, policy_sharing=sharing,
-                    hidden_size=16, ent_coef=0.05)
+                    hidden_size=16, ent_coef=0.05, policy_head=head, certainty=0.2)
     obs = TeamObservations(model, observe)
     actor, critic = _randomised(args, model, obs, seed=1)
     rng = np.random.default_rng(2)

@@ -726,20 +726,24 @@ def ppo_loss_parts(args: MarlArgs, actor_net: Any, critic_net: Any,
     import math as _math
 
     import torch
-    from torch.distributions import Categorical
 
-    logits = _gather(actor_net(batch.actor_rows), batch.actor_index)  # (m, k, 2)
-    dist = Categorical(logits=logits)
+    # The categorical's log-probabilities and entropy (as torch's Categorical computes them)
+    # per distinct row, then gathered per sample: (R, k, 3) -> (m, k, 3).
+    log_p = torch.log_softmax(actor_net(batch.actor_rows), dim=-1)
+    row_entropy = -(log_p.exp() * log_p.clamp(min=torch.finfo(log_p.dtype).min)).sum(-1)
+    per_sample = _gather(torch.cat([log_p, row_entropy.unsqueeze(-1)], dim=-1),
+                         batch.actor_index)
+    log_prob = per_sample[..., :2].gather(-1, batch.action.unsqueeze(-1)).squeeze(-1)
     advantage = batch.advantage
     if args.normalize_advantage and advantage.numel() > 1:
         eps = torch.finfo(torch.float).resolution
         advantage = (advantage - advantage.mean()) / advantage.std().clamp_min(eps)
-    log_weight = (dist.log_prob(batch.action) - batch.log_prob).unsqueeze(-1)
+    log_weight = (log_prob - batch.log_prob).unsqueeze(-1)
     gain1 = log_weight.exp() * advantage
     low, high = _math.log1p(-args.clip_epsilon), _math.log1p(args.clip_epsilon)
     gain2 = log_weight.clamp(low, high).exp() * advantage
     objective = -torch.minimum(gain1, gain2).mean()
-    entropy = -(args.ent_coef * dist.entropy()).mean()
+    entropy = -(args.ent_coef * per_sample[..., 2]).mean()
     value = _gather(critic_net(batch.critic_rows), batch.critic_index)  # (m, k, 1)
     critic = torch.nn.functional.smooth_l1_loss(batch.value_target, value)
     return {"loss_objective": objective, "loss_critic": critic, "loss_entropy": entropy}
