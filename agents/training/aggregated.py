@@ -830,9 +830,8 @@ class _ObservationIndex:
 
 # ----------------------------------------------------------------------------- training
 #: the patient phase's share of the first restart's budget in train.py's defaults (issue 34:
-#: 1, the whole restart; on tau3 seeds 0-2 and the d = 6, tau = 3 fence seed 0 the best
-#: strong value seen came in the patient phase, and a strong phase after half of it did not
-#: raise it: 93.1, 96.1, 95.9% with 0.5, 93.1, 96.1, 96.9% with 1)
+#: 1, the whole restart; tau3 seeds 0-2: 93.1, 96.1, 95.9% with 0.5, 93.1, 96.1, 96.9% with 1,
+#: the d = 6, tau = 3 fence seed 0: 92.7% and 97.4%; but tau3 seed 3: 80.9% and 28.9%)
 LOCK_IN_CURRICULUM_FRACTION = 1.0
 
 
