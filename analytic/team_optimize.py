@@ -848,6 +848,22 @@ def embed_policies(source: FenceModel, policies: Sequence[FloatArray], target: F
     return tuple(out)
 
 
+def _gradient_starts(layout: Any, seeds: Any, exact: Any, candidates: list[Any], own: Any,
+                     restarts: int, lengths: Sequence[int], seed: int) -> list[Any]:
+    """Score the seeded policies into ``candidates``; the gradient stage's starting points:
+    the best candidate so far, the best seeded one, each robot's own optimum, then random
+    policies (seeded) up to ``restarts``."""
+    seeded = [(exact(pols), "seeded", pols)
+              for pols in (_policies(layout, list(extra)) for extra in seeds)]
+    candidates.extend(seeded)
+    rng = np.random.default_rng(seed)
+    starts = [candidates[0][2], own]
+    if seeded:
+        starts.insert(1, max(seeded, key=lambda c: c[0])[2])
+    while len(starts) < restarts:
+        starts.append(tuple(rng.uniform(0.1, 0.9, size=(d, 2)) for d in lengths))
+    return starts
+
 def optimize_team_policy(model: FenceModel, objective: str = "strong", start: object = None,
                          *, seed: int = 0, restarts: int = 4, iterations: int = 150,
                          polish_sweeps: int = 1,
@@ -924,17 +940,7 @@ def optimize_team_policy(model: FenceModel, objective: str = "strong", start: ob
             by_length[d] = _own_optimum(layout, r, objective, seed)
     own = tuple(by_length[d].copy() for d in lengths)
     candidates.append((exact(own), "own_territory", own))
-    seeded = []
-    for extra in seeds:
-        pols = _policies(layout, list(extra))
-        seeded.append((exact(pols), "seeded", pols))
-    candidates.extend(seeded)
-    rng = np.random.default_rng(seed)
-    starts = [candidates[0][2], own]
-    if seeded:
-        starts.insert(1, max(seeded, key=lambda c: c[0])[2])
-    while len(starts) < restarts:
-        starts.append(tuple(rng.uniform(0.1, 0.9, size=(d, 2)) for d in lengths))
+    starts = _gradient_starts(layout, seeds, exact, candidates, own, restarts, lengths, seed)
     team = _TorchTeam(joint, objective)
     offsets = np.cumsum([0] + [2 * d for d in lengths])
     torch = team.torch
@@ -1416,15 +1422,7 @@ def _structured_team_policy(model: FenceModel, layout: TeamLayout, objective: Ob
             by_length[d] = _own_optimum(layout, r, objective, seed)
     own = tuple(by_length[d].copy() for d in lengths)
     candidates.append((exact(own), "own_territory", own))
-    seeded = [(exact(pols), "seeded", pols)
-              for pols in (_policies(layout, list(extra)) for extra in seeds)]
-    candidates.extend(seeded)
-    rng = np.random.default_rng(seed)
-    starts = [candidates[0][2], own]
-    if seeded:
-        starts.insert(1, max(seeded, key=lambda c: c[0])[2])
-    while len(starts) < restarts:
-        starts.append(tuple(rng.uniform(0.1, 0.9, size=(d, 2)) for d in lengths))
+    starts = _gradient_starts(layout, seeds, exact, candidates, own, restarts, lengths, seed)
     relaxation = _StructuredRelaxation(model, layout, objective, start)
     offsets = np.cumsum([0] + [2 * d for d in lengths])
     for begin in starts[:restarts]:

@@ -14,9 +14,7 @@ import pytest
 
 benchmarl = pytest.importorskip("benchmarl")
 
-from benchmarl.algorithms import MappoConfig  # noqa: E402
-from benchmarl.experiment import Experiment, ExperimentConfig  # noqa: E402
-from benchmarl.models.mlp import MlpConfig  # noqa: E402
+from benchmarl_task import tiny_mappo  # noqa: E402
 
 from agents.adapters import benchmarl_policy  # noqa: E402
 from fence_env import fence_patrol_v0, score_policy  # noqa: E402
@@ -29,24 +27,7 @@ def test_mappo_policy_is_scored_exactly(tmp_path: Path) -> None:
     from tensordict import TensorDict
 
     task = FencePatrolTask.C_OVERLAP1.get_task(config={"max_cycles": 50})
-    config = ExperimentConfig.get_from_yaml()
-    config.max_n_iters = 2
-    config.max_n_frames = None
-    config.on_policy_collected_frames_per_batch = 200
-    config.on_policy_n_envs_per_worker = 2
-    config.on_policy_n_minibatch_iters = 2
-    config.on_policy_minibatch_size = 100
-    config.evaluation = False
-    config.render = False
-    config.loggers = []
-    config.create_json = False
-    config.save_folder = str(tmp_path)
-    config.checkpoint_at_end = False
-    experiment = Experiment(task=task, algorithm_config=MappoConfig.get_from_yaml(),
-                            model_config=MlpConfig.get_from_yaml(),
-                            critic_model_config=MlpConfig.get_from_yaml(), seed=0,
-                            config=config)
-    experiment.run()
+    experiment = tiny_mappo(task, tmp_path)
     env = fence_patrol_v0.parallel_env(**task.config)
     policy = benchmarl_policy(experiment)
     score = score_policy(env, policy, references=False)

@@ -10,6 +10,7 @@ from __future__ import annotations
 
 import json
 from pathlib import Path
+from typing import Any
 
 import pytest
 
@@ -35,8 +36,8 @@ def test_every_scenario_is_a_task_with_its_fence() -> None:
     assert changed.config["max_cycles"] == 7 and changed.config["num_segments"] == 24
 
 
-def test_mappo_runs_two_iterations(tmp_path: Path) -> None:
-    task = FencePatrolTask.D4.get_task(config={"attack_rate": 0.3, "max_cycles": 50})
+def tiny_mappo(task: Any, folder: Path, loggers: list[str] | None = None) -> Experiment:
+    """BenchMARL's MAPPO on ``task`` for two iterations of 200 frames (2 envs), run."""
     config = ExperimentConfig.get_from_yaml()
     config.max_n_iters = 2
     config.max_n_frames = None
@@ -46,15 +47,21 @@ def test_mappo_runs_two_iterations(tmp_path: Path) -> None:
     config.on_policy_minibatch_size = 100
     config.evaluation = False
     config.render = False
-    config.loggers = ["csv"]
+    config.loggers = loggers or []
     config.create_json = False
-    config.save_folder = str(tmp_path)
+    config.save_folder = str(folder)
     config.checkpoint_at_end = False
     experiment = Experiment(task=task, algorithm_config=MappoConfig.get_from_yaml(),
                             model_config=MlpConfig.get_from_yaml(),
                             critic_model_config=MlpConfig.get_from_yaml(), seed=0,
                             config=config)
     experiment.run()
+    return experiment
+
+
+def test_mappo_runs_two_iterations(tmp_path: Path) -> None:
+    task = FencePatrolTask.D4.get_task(config={"attack_rate": 0.3, "max_cycles": 50})
+    experiment = tiny_mappo(task, tmp_path, loggers=["csv"])
     assert experiment.n_iters_performed == 2
     assert experiment.total_frames == 2 * 200
     summary = {"iterations": experiment.n_iters_performed, "frames": experiment.total_frames}

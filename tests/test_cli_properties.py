@@ -11,6 +11,7 @@ from __future__ import annotations
 import contextlib
 import io
 import json
+import re
 from collections.abc import Callable, Iterator
 from pathlib import Path
 
@@ -203,7 +204,8 @@ def test_any_command_line(argv: list[str]) -> None:
 @pytest.mark.parametrize("bad", ["nan", "inf", "-inf", "NaN", "1e400"])
 def test_non_finite_numbers_are_refused(command: str, flag: str, bad: str) -> None:
     code, _, err = check([command, flag, bad])
-    assert code == 2 and f"argument {flag}: " in err
+    # argparse names every spelling of the option: "--p-d/--p-detect"
+    assert code == 2 and re.search(rf"argument (?:\S+/)?{re.escape(flag)}(?:/\S+)?: ", err), err
 
 
 @pytest.mark.parametrize("argv", [

@@ -10,12 +10,12 @@ from __future__ import annotations
 import json
 import os
 import pickle
-import shutil
 import struct
 import uuid
 from pathlib import Path
 
 import pytest
+from test_run_folders import SECTION, TINY, _copy, tiny_run
 
 import train
 from agents.learned import (
@@ -27,27 +27,11 @@ from agents.learned import (
 from agents.runs import CHECKPOINT, LOCK, MODEL, check_network_fits, check_no_links
 from analytic import files
 from analytic.errors import ParameterError
-from analytic.model import FenceModel
-
-TINY = ["--num-segments", "8", "--num-robots", "2", "--penetration-time", "5",
-        "--p-detect", "0.8", "--num-fences", "2", "--n-steps", "16", "--batch-size", "32",
-        "--n-epochs", "1", "--max-cycles", "40", "--checkpoint-every", "64",
-        "--no-progress-bar", "--no-evaluate", "--seed", "3", "--algorithm", "sb3-ppo"]
-SECTION = FenceModel(8, 2, 1, 5, 0.8).section
 
 
 @pytest.fixture(scope="module")
 def run_dir(tmp_path_factory: pytest.TempPathFactory) -> Path:
-    runs = tmp_path_factory.mktemp("runs")
-    assert train.main([*TINY, "--total-timesteps", "128", "--runs-dir", str(runs),
-                       "--run-name", "ok"]) == 0
-    return runs / "ok"
-
-
-def _copy(run_dir: Path, tmp_path: Path, name: str = "copy") -> Path:
-    target = tmp_path / name
-    shutil.copytree(run_dir, target, symlinks=True)
-    return target
+    return tiny_run(tmp_path_factory)
 
 
 def _snapshot(folder: Path) -> dict[str, tuple[bytes, int]]:

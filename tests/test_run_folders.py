@@ -52,12 +52,17 @@ TINY = ["--num-segments", "8", "--num-robots", "2", "--penetration-time", "5",
 SECTION = FenceModel(8, 2, 1, 5, 0.8).section
 
 
-@pytest.fixture(scope="module")
-def run_dir(tmp_path_factory: pytest.TempPathFactory) -> Path:
-    runs = tmp_path_factory.mktemp("runs")
+def tiny_run(factory: pytest.TempPathFactory) -> Path:
+    """A tiny SB3 run folder (128 robot-steps), trained once per module that asks for it."""
+    runs = factory.mktemp("runs")
     assert train.main([*TINY, "--total-timesteps", "128", "--runs-dir", str(runs),
                        "--run-name", "ok"]) == 0
     return runs / "ok"
+
+
+@pytest.fixture(scope="module")
+def run_dir(tmp_path_factory: pytest.TempPathFactory) -> Path:
+    return tiny_run(tmp_path_factory)
 
 
 def _copy(run_dir: Path, tmp_path: Path, name: str = "copy") -> Path:
@@ -396,8 +401,10 @@ def test_an_unwritable_runs_dir_is_one_line(capsys: pytest.CaptureFixture[str]) 
     """/proc refuses mkdir even to root (before: an OSError traceback from train.py)."""
     with pytest.raises(SystemExit) as stop:
         train.main([*TINY, "--total-timesteps", "128", "--runs-dir", "/proc/fence-patrol-runs"])
+    # refused before any work, naming the flag (the probe of check_runs_dir_writable)
     _one_line_exit_2(int(stop.value.code or 0), capsys.readouterr().err,
-                     "cannot create a run folder there")
+                     "argument --runs-dir: runs_dir '/proc/fence-patrol-runs': nothing can be "
+                     "created in '/proc'")
 
 
 # ----------------------------------------------------------------------------- property test
