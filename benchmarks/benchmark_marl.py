@@ -70,13 +70,18 @@ class Args:
     envs: int = 4
     max_cycles: int = 100
     out: str = "benchmarks/results/marl"
+    #: only summarise the cells already in OUT/cells (no training)
+    summary_only: bool = False
 
 
 def parse_args(argv: Sequence[str] | None = None) -> Args:
     parser = argparse.ArgumentParser(description=__doc__.split("\n")[0])
     defaults = Args()
     for name, value in asdict(defaults).items():
-        parser.add_argument("--" + name.replace("_", "-"), type=type(value), default=value)
+        if isinstance(value, bool):
+            parser.add_argument("--" + name.replace("_", "-"), action="store_true")
+        else:
+            parser.add_argument("--" + name.replace("_", "-"), type=type(value), default=value)
     args = Args(**vars(parser.parse_args(argv)))
     for name in args.algorithms.split(","):
         if name not in ALGORITHMS:
@@ -325,6 +330,8 @@ def main(argv: Sequence[str] | None = None) -> int:
             if cell.get("frames", 0) >= args.frames:
                 cells.append(cell)
                 continue
+        if args.summary_only:  # a cell not run yet is left out of the table, and counted
+            continue
         print(f"[{i}/{len(todo)}] {algorithm} on {scenario}, seed {seed} ...", flush=True)
         cell = run_cell(args, scenario, algorithm, seed, out / "experiments")
         write_json_atomic(path, cell)
@@ -334,6 +341,7 @@ def main(argv: Sequence[str] | None = None) -> int:
     summary, table = summarise(cells, args)
     summary["seconds_this_call"] = time.perf_counter() - start
     summary["seconds_training"] = sum(c["seconds"] for c in cells)
+    summary["cells_done"], summary["cells_planned"] = len(cells), len(todo)
     write_json_atomic(out / "summary.json", summary)
     write_text_atomic(out / "benchmark.md", table)
     print(table)
