@@ -32,12 +32,17 @@ import sys
 from collections.abc import Sequence
 
 from agents.training import patrol
+from fence_patrol.experiments.seeds import write_seeds_summary
 from fence_patrol.reports.evaluation import REPORT_WRITER
 
 
 def main(argv: Sequence[str] | None = None) -> int:
-    """Steps 1 to 4 for the flags ``argv``; the exit status (2 and one line for bad input)."""
-    return patrol.main(argv, prog="train.py", report=REPORT_WRITER)
+    """Steps 1 to 4 for the flags ``argv``; the exit status (2 and one line for bad input).
+
+    With ``--seeds`` steps 2 to 4 run once per seed, and a summary of the seeds follows
+    (:mod:`fence_patrol.experiments.seeds`).
+    """
+    return patrol.main(argv, prog="train.py", report=REPORT_WRITER, summary=write_seeds_summary)
 
 
 if __name__ == "__main__":

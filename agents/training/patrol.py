@@ -109,10 +109,10 @@ if TYPE_CHECKING:
 
     from numpy.typing import NDArray
 
-__all__ = ["DEFAULT_BUDGET", "DEFAULT_TOTAL_TIMESTEPS", "PATROL_PPO", "Args", "PatrolPPO",
-           "TrainResult", "TrainingInterrupted", "UpdateInfo", "add_arguments", "auto_choices",
-           "check_args", "default_budget", "default_num_fences", "main", "parse_args", "run",
-           "train"]
+__all__ = ["DEFAULT_BUDGET", "DEFAULT_TOTAL_TIMESTEPS", "MAX_SEEDS", "PATROL_PPO", "Args",
+           "PatrolPPO", "SeedRun", "SeedsSummaryWriter", "TrainResult", "TrainingInterrupted",
+           "UpdateInfo", "add_arguments", "auto_choices", "check_args", "default_budget",
+           "default_num_fences", "main", "parse_args", "parse_seeds", "run", "train"]
 
 #: the evaluation's defaults, one constant each (agents.evaluation), shown by --help once
 _EVALUATION_DEFAULTS = EvaluationSettings()
@@ -576,7 +576,8 @@ def flag(name: str) -> str:
 
 def error_flag(err: ParameterError) -> str:
     """The flag a :class:`ParameterError` of this module is about (its parameter is a field)."""
-    return flag(err.parameter) if err.parameter in _FIELDS else err.parameter
+    known = err.parameter in _FIELDS or err.parameter in SEED_FLAGS
+    return flag(err.parameter) if known else err.parameter
 
 
 # ----------------------------------------------------------------------------- arguments
@@ -620,6 +621,17 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
             parser.add_argument(flag(f.name), dest=f.name, type=convert,
                                 default=argparse.SUPPRESS, help=helptext,
                                 metavar=f.name.upper())
+    parser.add_argument("--seeds", dest="seeds", type=str, default=argparse.SUPPRESS,
+                        metavar="SEEDS",
+                        help="comma-separated seeds (e.g. 0,1,2,3,4): one run per seed, each "
+                             "its own run folder, then one summary folder with every seed's "
+                             "exact value and share of the optimum and their median, IQM and "
+                             f"95%% bootstrap interval; at most {MAX_SEEDS}; not with --seed "
+                             "or --resume")
+    parser.add_argument("--workers", dest="workers", type=_int, default=argparse.SUPPRESS,
+                        metavar="WORKERS",
+                        help="with --seeds: runs trained at once, each in its own process "
+                             "(default: 1, in sequence)")
     parser.add_argument("--dry-run", dest="dry_run", action="store_true",
                         default=argparse.SUPPRESS,
                         help="check every setting (and the run folder of --resume), print them "
@@ -1308,6 +1320,7 @@ def _train(plan: _Plan, on_update: Callable[[UpdateInfo], None] | None,
         save(model)
 
     _commit_run(run_dir, plan, args, write_model, {
+        "exact": dict(exact),  # the final policy's (on a coupled fence: the team's)
         "timesteps": int(model.num_timesteps), "resumed_from": done,
         "updates": reporter.updates, "wall_seconds_this_session": elapsed,
         "num_envs": venv.num_envs, "history": history})
@@ -1444,6 +1457,7 @@ def _train_aggregated(plan: _Plan, on_update: Callable[[UpdateInfo], None] | Non
         save(result.policy, result.timesteps, result.updates, result.history)
 
     _commit_run(run_dir, plan, args, write_model, {
+        "exact": dict(result.exact),  # the final (or kept best) policy's
         "timesteps": result.timesteps, "resumed_from": done, "updates": result.updates,
         "wall_seconds_this_session": elapsed, "num_envs": args.num_fences * args.num_robots,
         "history": result.history})
@@ -1552,6 +1566,97 @@ class PatrolPPO:
 PATROL_PPO: Trainer[Args] = PatrolPPO()
 
 
+# ----------------------------------------------------------------------------- seeds
+#: the flags of the multi-seed loop (not settings of one run, so not fields of Args)
+SEED_FLAGS = frozenset({"seeds", "workers"})
+#: the most seeds (and worker processes) one ``--seeds`` takes
+MAX_SEEDS = 64
+
+
+@dataclass(frozen=True)
+class SeedRun:
+    """One finished run of ``--seeds``: what a :data:`SeedsSummaryWriter` reads."""
+
+    intruder: str
+    seed: int
+    run_dir: Path
+
+
+#: writes the summary of the runs of ``--seeds`` into a new folder of ``runs_dir`` and returns
+#: it: ``(runs, runs_dir, name, prefix) -> folder``, the folder ``name`` or, for an empty
+#: name, ``<prefix>__<time>-<pid>-<random>`` (:func:`agents.runs.create_run_dir`); train.py
+#: hands :func:`fence_patrol.experiments.seeds.write_seeds_summary` (agents does not import it)
+SeedsSummaryWriter = Callable[[Sequence[SeedRun], Path, str, str], Path]
+
+
+def parse_seeds(text: object) -> tuple[int, ...]:
+    """The seeds of ``--seeds`` (``"0,1,2"``): distinct integers in the range of ``--seed``.
+
+    Raises
+    ------
+    ParameterError
+        ``seeds``, for an empty list, a non-integer, a negative or too large seed, a duplicate
+        or more than :data:`MAX_SEEDS` seeds.
+    """
+    low, high = LIMITS["seed"]
+    parts = [part.strip() for part in str(text).split(",")]
+    if not str(text).strip() or any(not part for part in parts):
+        raise ParameterError("seeds", f"seeds must be comma-separated integers, e.g. 0,1,2, "
+                                      f"got {text!r}")
+    seeds = []
+    for part in parts:
+        try:
+            seed = int(part, 10)
+        except ValueError:
+            raise ParameterError("seeds", f"seeds must be comma-separated integers, got "
+                                          f"{part!r} in {text!r}") from None
+        if not low <= seed <= high:
+            raise ParameterError("seeds", f"every seed must be an integer in [{low}, {high}], "
+                                          f"got {seed} in {text!r}")
+        seeds.append(seed)
+    duplicates = sorted({s for s in seeds if seeds.count(s) > 1})
+    if duplicates:
+        raise ParameterError("seeds", f"seeds must be distinct, got {duplicates[0]} twice in "
+                                      f"{text!r}")
+    if len(seeds) > MAX_SEEDS:
+        raise ParameterError("seeds", f"at most {MAX_SEEDS} seeds, got {len(seeds)}")
+    return tuple(seeds)
+
+
+def _seed_loop(namespace: argparse.Namespace) -> tuple[tuple[int, ...], int]:
+    """``(seeds, workers)`` of ``--seeds`` / ``--workers``; ``((), 1)`` without ``--seeds``."""
+    given = vars(namespace)
+    if "seeds" not in given:
+        if "workers" in given:
+            raise ParameterError("workers", "workers applies only with --seeds (one run uses "
+                                            "--report-workers and --torch-threads)")
+        return (), 1
+    for other in ("seed", "resume"):
+        if other in given:
+            raise ParameterError("seeds", f"--seeds runs one training per seed: it cannot be "
+                                          f"given with {flag(other)}")
+    seeds = parse_seeds(given["seeds"])
+    workers = given.get("workers", 1)
+    if isinstance(workers, bool) or not isinstance(workers, int) \
+            or not 1 <= workers <= MAX_SEEDS:
+        raise ParameterError("workers", f"workers must be an integer in [1, {MAX_SEEDS}], got "
+                                        f"{workers!r}")
+    return seeds, workers
+
+
+def _train_in_worker(plan: _Plan, report: ReportWriter | None) -> tuple[Path, float]:
+    """One run of a ``--workers`` pool (in its own process): ``(run folder, exact value)``."""
+    result = train_plan(plan, report=report)
+    return result.run_dir, result.exact_value
+
+
+def seeds_summary_name(args: Args) -> str:
+    """The summary folder's name for ``--run-name`` (``<name>__seeds``), or its prefix."""
+    if args.run_name:
+        return f"{args.run_name}__seeds"
+    return f"{env_name(args)}__{args.intruder}__seeds"
+
+
 # ----------------------------------------------------------------------------- command line
 #: the numba kernels (``cache=True``: compiled on a first call, then loaded from numba's
 #: cache) that runs call before their first step shows: the exact ppd, aggregated PPO's fused
@@ -1584,17 +1689,20 @@ def _compiling_note(runs: Sequence[Args]) -> str | None:
         return None
 
 
-def run(namespace: argparse.Namespace, report: ReportWriter | None = None) -> int:
+def run(namespace: argparse.Namespace, report: ReportWriter | None = None,
+        summary: SeedsSummaryWriter | None = None) -> int:
     """Run ``train.py`` (or ``fence-patrol train``) from parsed flags of :func:`add_arguments`.
 
     Every run's settings are checked once, all before the first run starts; ``report`` writes
-    each run's evaluation report (see :func:`train`).
+    each run's evaluation report (see :func:`train`). With ``--seeds`` every job runs once per
+    seed (``--workers`` at once), and ``summary`` writes their summary at the end.
 
     Raises
     ------
     ParameterError
         Naming the setting, for a bad value or run folder (the caller prints it as one line).
     """
+    seeds, workers = _seed_loop(namespace)
     args = args_from_namespace(namespace)
     if args.intruder == "all":  # the loop's own rules; each run is checked by prepare
         check_args(args)
@@ -1609,6 +1717,14 @@ def run(namespace: argparse.Namespace, report: ReportWriter | None = None) -> in
                                           if args.run_name and args.intruder == "all"
                                           else args.run_name))
             for intruder in intruders]
+    if seeds:  # one job per intruder and seed; a named run gets the seed in its name
+        jobs = [dataclasses.replace(job, seed=seed, run_name=(
+                    f"{job.run_name}__seed{seed}" if job.run_name else ""))
+                for job in jobs for seed in seeds]
+        target = Path(args.runs_dir) / seeds_summary_name(args)
+        if args.run_name and target.exists():  # refused now, not after the training
+            raise ParameterError("run_name", f"summary folder {str(target)!r} exists; choose "
+                                             f"another --run-name")
     # every run checked before the first starts (a dry run writes nothing)
     plans = [prepare(job, dry_run=bool(getattr(namespace, "dry_run", False))) for job in jobs]
     if not getattr(namespace, "dry_run", False):  # a dry run writes nothing, not even a probe
@@ -1619,8 +1735,10 @@ def run(namespace: argparse.Namespace, report: ReportWriter | None = None) -> in
     # folder (stderr keeps its one line per error), on stderr for a dry run (stdout is JSON)
     shown = sys.stderr if dry_run else sys.stdout
     for plan in plans:
+        label = plan.args.intruder if len(plans) > len(seeds or (0,)) else ""
+        label += f" seed {plan.args.seed}" if seeds else ""
         for line in plan.choices:
-            print(f"{plan.args.intruder}: {line}" if len(plans) > 1 else line, file=shown)
+            print(f"{label.strip()}: {line}" if label else line, file=shown)
     if not dry_run:
         note = _compiling_note([p.args for p in plans])
         if note is not None:  # the first run compiles numba's kernels before its first step
@@ -1629,31 +1747,76 @@ def run(namespace: argparse.Namespace, report: ReportWriter | None = None) -> in
     if getattr(namespace, "dry_run", False):
         print(json.dumps([dataclasses.asdict(p.args) for p in plans], indent=2))
         return 0
-    summary = []
-    for job, plan in zip(jobs, plans, strict=True):
-        try:
-            result = train_plan(plan, report=report)
-        except TrainingInterrupted as stop:
-            print(f"interrupted; continue with --resume {stop.run_dir}" if stop.checkpointed
-                  else "interrupted before anything was learned; no run folder kept",
-                  file=sys.stderr)
+    lines = []
+    finished: list[SeedRun] = []
+    for job, (run_dir, value) in zip(jobs, _train_jobs(plans, report, workers), strict=False):
+        if run_dir is None:  # interrupted
             return 130
-        print(f"run folder: {result.run_dir}")
-        if (result.run_dir / "report.md").is_file():
-            print(f"report: {result.run_dir / 'report.md'}, {result.run_dir / 'report.html'}")
-        summary.append(f"{job.intruder:>22}: exact value {result.exact_value:.4f}")
+        print(f"run folder: {run_dir}")
+        if (run_dir / "report.md").is_file():
+            print(f"report: {run_dir / 'report.md'}, {run_dir / 'report.html'}")
+        seed = f" seed {job.seed}" if seeds else ""
+        lines.append(f"{job.intruder:>22}{seed}: exact value {value:.4f}")
+        finished.append(SeedRun(job.intruder, job.seed, run_dir))
     if len(jobs) > 1:
-        print("\n".join(summary))
+        print("\n".join(lines))
+    if seeds and summary is not None:
+        name = seeds_summary_name(args)
+        folder = summary(finished, Path(args.runs_dir), name if args.run_name else "", name)
+        print(f"seeds summary: {folder / 'summary.md'}, {folder / 'summary.json'}")
     return 0
 
 
+def _train_jobs(plans: Sequence[_Plan], report: ReportWriter | None, workers: int
+                ) -> typing.Iterator[tuple[Path | None, float]]:
+    """Train ``plans`` in order (``workers`` 1) or in a pool of spawned processes, yielding
+    ``(run folder, exact value)`` in the plans' order; ``(None, nan)`` once, after Ctrl-C."""
+    if workers == 1 or len(plans) == 1:
+        for plan in plans:
+            try:
+                result = train_plan(plan, report=report)
+            except TrainingInterrupted as stop:
+                print(f"interrupted; continue with --resume {stop.run_dir}" if stop.checkpointed
+                      else "interrupted before anything was learned; no run folder kept",
+                      file=sys.stderr)
+                yield None, math.nan
+                return
+            yield result.run_dir, result.exact_value
+        return
+    import multiprocessing
+    from concurrent.futures import ProcessPoolExecutor
+
+    from agents.evaluation import stop_executor
+
+    # spawn: no fork of a process holding torch's threads (as the report's pool)
+    pool = ProcessPoolExecutor(max_workers=min(workers, len(plans)),
+                               mp_context=multiprocessing.get_context("spawn"))
+    try:
+        futures = [pool.submit(_train_in_worker, plan, report) for plan in plans]
+        for future in futures:
+            yield future.result()
+    except KeyboardInterrupt:
+        stop_executor(pool)
+        print("interrupted; the unfinished runs of --seeds can be continued with --resume "
+              "where they saved a checkpoint", file=sys.stderr)
+        yield None, math.nan
+    except BaseException:
+        stop_executor(pool)
+        raise
+    finally:
+        pool.shutdown(cancel_futures=True)
+
+
 def main(argv: Sequence[str] | None = None, prog: str = "train.py",
-         report: ReportWriter | None = None) -> int:
-    """``train.py``'s command line; return the exit status (2 and one line for bad input)."""
+         report: ReportWriter | None = None, summary: SeedsSummaryWriter | None = None) -> int:
+    """``train.py``'s command line; return the exit status (2 and one line for bad input).
+
+    ``summary`` writes the summary of ``--seeds`` (without it the seeds only train).
+    """
     parser = build_parser(prog)
     namespace = parser.parse_args(argv)
     try:
-        return run(namespace, report)
+        return run(namespace, report, summary)
     except ParameterError as err:
         parser.error(f"argument {error_flag(err)}: {err}")
     except ValueError as err:

@@ -7,6 +7,7 @@ import argparse
 from agents.training import patrol
 from analytic.errors import ParameterError
 from fence_patrol.commands.common import CliError
+from fence_patrol.experiments.seeds import write_seeds_summary
 from fence_patrol.reports.evaluation import REPORT_WRITER
 
 HELP = "train a PPO patrol policy (the flags of train.py)"
@@ -23,6 +24,6 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
 def run(args: argparse.Namespace) -> int:
     """Train and write the report; a bad setting is a :class:`CliError` naming its flag."""
     try:
-        return patrol.run(args, report=REPORT_WRITER)
+        return patrol.run(args, report=REPORT_WRITER, summary=write_seeds_summary)
     except ParameterError as err:
         raise CliError(patrol.error_flag(err), str(err)) from None

@@ -63,6 +63,8 @@ SCHEMA_VERSIONS: dict[str, int] = {
     "partition": 1,
     # score.json of fence_env.score_policy's report and fence-patrol score --json
     "score": 1,
+    # summary.json of train.py --seeds (fence_patrol.experiments.seeds)
+    "seeds": 1,
 }
 
 
