@@ -13,6 +13,7 @@ Subcommands
               (:mod:`fence_patrol.reports.exploitability`)
 ``game``      the game value V against the blind intruder, next to memoryless patrols
 ``partition`` the price of partition: equal sections vs overlapping territories, joint policies
+``rollout``   a run folder's trained team played on the fence: GIF, still, text trace
 
 Each subcommand is a module of :mod:`fence_patrol.commands` with ``add_arguments(parser)`` and
 ``run(args) -> int``, imported here directly (as rl-baselines3-zoo's command line does). Every
@@ -41,6 +42,7 @@ from fence_patrol.commands import (
     partition,
     ppd,
     report,
+    rollout,
     scenarios,
     score,
     sweep,
@@ -77,7 +79,7 @@ COMMANDS: dict[str, Subcommand] = {
     "ppd": ppd, "findp": findp, "optimize": optimize, "report": report,
     "validate": validate, "evaluate": evaluate, "train": train, "scenarios": scenarios,
     "sweep": sweep, "adversary": adversary, "game": game, "partition": partition,
-    "score": score,
+    "score": score, "rollout": rollout,
 }
 
 #: Python parameter name (``ParameterError.parameter``) -> the flag it comes from

@@ -178,6 +178,7 @@ OUT_FLAGS: dict[tuple[str, str], tuple[list[str], str, str, bool]] = {
     ("sweep", "--out"): (["--scenarios", "d4"], "fence_patrol.experiments.sweep", "run_sweep",
                          True),
     ("score", "--out"): (["TABLE"], "fence_env.scoring", "score_policy", True),
+    ("rollout", "--out"): (["TABLE"], "fence_patrol.commands.rollout", "rollout", True),
     ("train", "--runs-dir"): (["--total-timesteps", "64", "--no-evaluate"],
                               "agents.training.patrol", "train_plan", True),
 }
