@@ -174,3 +174,35 @@ def test_mappo_team_rolls_out(mappo_run: Path, tmp_path: Path,
     assert len(lines) == 7
     # overlapping territories 0-3 and 2-5: every robot stays in its own
     _check_trace(lines, territories=((0, 3), (2, 5)), penetration_time=3)
+
+
+def test_still_section_reads_only_a_plain_png(sb3_run: Path, tmp_path: Path,
+                                             capsys: pytest.CaptureFixture[str]) -> None:
+    from fence_patrol.reports.common import html_page
+    from fence_patrol.reports.rollout import still_section
+
+    run = tmp_path / "run"
+    shutil.copytree(sb3_run, run)
+    assert still_section(run) == ([], {})  # no rollout yet: the report is unchanged
+    assert _cli(capsys, str(run), "--steps", "2")[0] == 0
+    lines, images = still_section(run)
+    assert "![the team on the fence](rollout/rollout.png)" in lines
+    assert images == {"rollout/rollout.png": (run / "rollout" / PNG).read_bytes()}
+    page = html_page("x", "\n".join(lines), images)
+    assert 'src="data:image/png;base64,' in page and 'src="rollout/' not in page
+    (run / "rollout" / PNG).write_bytes(b"GIF89a not a png")
+    assert still_section(run) == ([], {})
+    (run / "rollout" / PNG).unlink()
+    (run / "rollout" / PNG).symlink_to(sb3_run / "config.json")
+    assert still_section(run) == ([], {})  # a link is never followed into a report
+
+
+def test_team_report_embeds_the_still(mappo_run: Path, tmp_path: Path,
+                                      capsys: pytest.CaptureFixture[str]) -> None:
+    run = tmp_path / "run"
+    shutil.copytree(mappo_run, run)
+    assert _cli(capsys, str(run), "--steps", "3")[0] == 0
+    assert cli.main(["evaluate", str(run), "--overwrite", "--quiet"]) == 0
+    assert "![the team on the fence](rollout/rollout.png)" in (run / "report.md").read_text()
+    html = (run / "report.html").read_text()
+    assert 'src="rollout/' not in html and html.count("data:image/png;base64,") >= 2

@@ -17,7 +17,7 @@ from typing import Any
 
 from fence_patrol.argtypes import int_at_least, int_in
 from fence_patrol.commands.common import CliError, check_out_folder
-from fence_patrol.reports.rollout import MAX_FPS, MAX_STEPS, Rollout
+from fence_patrol.reports.rollout import FOLDER, MAX_FPS, MAX_STEPS, Rollout
 
 HELP = "play a run folder's trained team on the fence: GIF, still, text trace"
 DESCRIPTION = ("Runs the trained team of a run folder (its safetensors network; nothing that "
@@ -27,8 +27,8 @@ DESCRIPTION = ("Runs the trained team of a run folder (its safetensors network; 
                "segments and headings, intruders arrived, detected, penetrated); rollout.mp4 "
                "too with --mp4 (needs ffmpeg). The same --seed gives the same rollout.")
 
-#: the name of the default output folder inside the run folder
-DEFAULT_FOLDER = "rollout"
+#: the name of the default output folder inside the run folder (the reports embed its still)
+DEFAULT_FOLDER = FOLDER
 
 
 def add_arguments(parser: argparse.ArgumentParser) -> None:

@@ -575,7 +575,11 @@ def write_report(result: RunEvaluation, executor: Executor | None = None,
     figures = render_figures(evaluation, run.model.num_robots, training.get("history", []),
                              executor, progress)
     markdown_text = render_markdown(run.run_dir.name, run.config, training, evaluation)
-    page = render_html(run.run_dir.name, markdown_text, figures)
+    from fence_patrol.reports.rollout import still_section
+
+    still_lines, still = still_section(run.run_dir)  # fence-patrol rollout's, if any
+    markdown_text += ("\n\n" + "\n".join(still_lines)) if still_lines else ""
+    page = render_html(run.run_dir.name, markdown_text, {**figures, **still})
     metrics["evaluation"] = evaluation_to_json(evaluation)
     # the evaluation entry holds no NaN (evaluation_to_json); the rest is the trainer's
     written = [write_json_atomic(run.run_dir / "metrics.json", metrics, allow_nan=False)]

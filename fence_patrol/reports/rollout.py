@@ -33,9 +33,11 @@ from numpy.typing import NDArray
 from analytic.errors import ParameterError
 from analytic.files import atomic_path, save_figure_atomic, write_text_atomic
 
-__all__ = ["GIF", "MAX_FPS", "MAX_STEPS", "MP4", "PNG", "TRACE", "Rollout", "ffmpeg_available",
-           "rollout_files", "trace_line", "write_rollout"]
+__all__ = ["FOLDER", "GIF", "MAX_FPS", "MAX_STEPS", "MP4", "PNG", "TRACE", "Rollout",
+           "ffmpeg_available", "rollout_files", "still_section", "trace_line", "write_rollout"]
 
+#: the folder ``fence-patrol rollout`` writes into by default, inside the run folder
+FOLDER = "rollout"
 GIF = "rollout.gif"
 MP4 = "rollout.mp4"
 PNG = "rollout.png"
@@ -44,6 +46,8 @@ TRACE = "trace.txt"
 MAX_STEPS = 2000
 #: most frames per second (a GIF's frame time is counted in hundredths of a second)
 MAX_FPS = 50
+#: largest still read back into a report (ours are tens of kilobytes)
+MAX_STILL_BYTES = 8 << 20
 #: widest and narrowest frame drawn, in pixels (a long fence is scaled down, a short one up,
 #: so that the title fits)
 MAX_WIDTH_PX = 1600
@@ -77,6 +81,27 @@ def ffmpeg_available() -> bool:
 def rollout_files(mp4: bool = False) -> tuple[str, ...]:
     """The names :func:`write_rollout` writes (with ``mp4``: the MP4 too)."""
     return (GIF, PNG, TRACE, *((MP4,) if mp4 else ()))
+
+
+def still_section(run_dir: str | Path) -> tuple[list[str], dict[str, bytes]]:
+    """The report's Markdown lines and image (link name -> PNG bytes) of the run folder's
+    rollout still, ``FOLDER/PNG``; none when there is no still (a plain file, not a link)."""
+    from analytic.files import FileLimitError, read_bytes_bounded
+
+    path = Path(run_dir) / FOLDER / PNG
+    if path.is_symlink() or path.parent.is_symlink() or not path.is_file():
+        return [], {}
+    try:
+        data = read_bytes_bounded(path, MAX_STILL_BYTES)
+    except (FileLimitError, OSError):
+        return [], {}  # a still that cannot be read leaves the report without it
+    if not data.startswith(b"\x89PNG\r\n\x1a\n"):
+        return [], {}
+    name = f"{FOLDER}/{PNG}"
+    return (["## The team on the fence", "",
+             f"The last frame of `fence-patrol rollout` ({FOLDER}/{GIF}: the whole animation, "
+             f"{FOLDER}/{TRACE}: every step as text).", "", f"![the team on the fence]({name})",
+             ""], {name: data})
 
 
 def _events(engine: Any) -> tuple[list[int], list[int], list[int]]:

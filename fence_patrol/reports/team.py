@@ -180,7 +180,11 @@ def write_team_report(run_dir: Path, evaluation: TeamEvaluation,
         else {}
     if history:
         images[CURVE_FIGURE] = team_curve_figure(evaluation, history)
-    page = html_page(f"Team evaluation of {run_dir.name}", text, images)
+    from fence_patrol.reports.rollout import still_section
+
+    still_lines, still = still_section(run_dir)  # fence-patrol rollout's, if any
+    text += ("\n" + "\n".join(still_lines)) if still_lines else ""
+    page = html_page(f"Team evaluation of {run_dir.name}", text, {**images, **still})
     written = [write_bytes_atomic(run_dir / name, data) for name, data in images.items()]
     return [*written, write_text_atomic(run_dir / "report.md", text),
             write_text_atomic(run_dir / "report.html", page)]
