@@ -206,3 +206,18 @@ def test_team_report_embeds_the_still(mappo_run: Path, tmp_path: Path,
     assert "![the team on the fence](rollout/rollout.png)" in (run / "report.md").read_text()
     html = (run / "report.html").read_text()
     assert 'src="rollout/' not in html and html.count("data:image/png;base64,") >= 2
+
+
+def test_frames_over_the_memory_budget_are_refused_before_the_play(
+        sb3_run: Path, tmp_path: Path, capsys: pytest.CaptureFixture[str],
+        monkeypatch: pytest.MonkeyPatch) -> None:
+    from fence_patrol.reports import rollout
+
+    # the tiny fence's frames are 576 x 214 pixels: a budget of 10 of them
+    monkeypatch.setattr(rollout, "MAX_FRAME_BYTES", 10 * 576 * 214)
+    code, _, err = _cli(capsys, str(sb3_run), "--out", str(tmp_path / "o"), "--steps", "10")
+    assert code == 2
+    assert err.startswith("fence-patrol: error: argument --steps: ") and err.count("\n") == 1
+    assert "at most 9 steps here" in err
+    assert not (tmp_path / "o").exists()
+    assert _cli(capsys, str(sb3_run), "--out", str(tmp_path / "o"), "--steps", "9")[0] == 0

@@ -15,6 +15,7 @@ import argparse
 from pathlib import Path
 from typing import Any
 
+from analytic.errors import ParameterError
 from fence_patrol.argtypes import int_at_least, int_in
 from fence_patrol.commands.common import CliError, check_out_folder
 from fence_patrol.reports.rollout import FOLDER, MAX_FPS, MAX_STEPS, Rollout
@@ -66,15 +67,19 @@ def _env(run_dir: Path, steps: int) -> Any:
 
 
 def rollout(run_dir: Path, out: Path, args: argparse.Namespace) -> Rollout:
-    """Load the run's team and write its rollout into ``out`` (an existing folder)."""
+    """Load the run's team and write its rollout into ``out`` (made if missing)."""
     from agents.adapters import run_policy
     from fence_patrol.reports.rollout import write_rollout
 
     env = _env(run_dir, args.steps)
     policy = run_policy(run_dir, env)
-    out.mkdir(parents=True, exist_ok=True)  # only once the team is loaded: no empty folder
-    return write_rollout(env, policy, out, steps=args.steps, seed=args.seed, fps=args.fps,
-                         mp4=args.mp4, label=run_dir.name)
+    try:  # the folder is made only once the team is loaded and the settings fit
+        return write_rollout(env, policy, out, steps=args.steps, seed=args.seed,
+                             fps=args.fps, mp4=args.mp4, label=run_dir.name)
+    except ParameterError as err:
+        if err.parameter in ("steps", "fps", "seed", "mp4"):
+            raise CliError(f"--{err.parameter}", str(err)) from None
+        raise
 
 
 def _inside(path: Path, folder: Path) -> bool:

@@ -52,6 +52,11 @@ MAX_STILL_BYTES = 8 << 20
 #: so that the title fits)
 MAX_WIDTH_PX = 1600
 MIN_WIDTH_PX = 480
+#: a short fence's frame is drawn at most this many times its size
+MAX_UPSCALE = 3.0
+TITLE_PX = 22
+#: most bytes of the frames an animation holds before it is written (a byte a pixel)
+MAX_FRAME_BYTES = 256 << 20
 DPI = 100
 
 Policy = Callable[[str, NDArray[np.float32]], Any]
@@ -159,18 +164,44 @@ def _bind(env: Any, tables: list[NDArray[np.float64]]) -> None:
 
 
 def _figure(frame: NDArray[np.uint8]) -> tuple[Any, Any, Any]:
-    """A figure showing ``frame``, scaled into ``MIN_WIDTH_PX .. MAX_WIDTH_PX`` wide."""
+    """A figure showing ``frame`` scaled by at most :data:`MAX_UPSCALE` and at most
+    :data:`MAX_WIDTH_PX` wide, centred in a figure at least :data:`MIN_WIDTH_PX` wide (so
+    that the title fits), with a line for the title above it."""
     from matplotlib.figure import Figure
 
     height, width = frame.shape[:2]
-    scale = min(max(1.0, MIN_WIDTH_PX / width), MAX_WIDTH_PX / width)
-    title_px = 22
-    fig = Figure(figsize=(width * scale / DPI, (height * scale + title_px) / DPI), dpi=DPI)
-    ax = fig.add_axes((0.0, 0.0, 1.0, height * scale / (height * scale + title_px)))
+    scale = min(MAX_UPSCALE, MAX_WIDTH_PX / width)
+    shown_w, shown_h = width * scale, height * scale
+    fig_w, fig_h = max(shown_w, MIN_WIDTH_PX), shown_h + TITLE_PX
+    fig = Figure(figsize=(fig_w / DPI, fig_h / DPI), dpi=DPI)
+    ax = fig.add_axes(((1 - shown_w / fig_w) / 2, 0.0, shown_w / fig_w, shown_h / fig_h))
     ax.set_axis_off()
     image = ax.imshow(frame, interpolation="nearest", aspect="auto")
     title = fig.text(0.01, 0.99, "", va="top", ha="left", fontsize=9)
     return fig, image, title
+
+
+def _frame_pixels(fig: Any) -> int:
+    width, height = fig.get_size_inches() * DPI
+    return round(width) * round(height)
+
+
+def _gif_writer(fps: int) -> Any:
+    """matplotlib's ``PillowWriter`` keeping each frame as a palette image (1 byte a pixel,
+    the GIF's own format) instead of RGB, so that long rollouts take a third of the memory."""
+    from matplotlib import animation
+
+    class PaletteWriter(animation.PillowWriter):
+        def grab_frame(self, **savefig_kwargs: Any) -> None:
+            super().grab_frame(**savefig_kwargs)
+            frames = getattr(self, "_frames", None)
+            if isinstance(frames, list) and frames and frames[-1].mode == "RGB":
+                from PIL import Image
+
+                frames[-1] = frames[-1].convert("P", palette=Image.Palette.ADAPTIVE,
+                                                colors=255)
+
+    return PaletteWriter(fps=fps)
 
 
 def write_rollout(env: Any, policy: Policy, out: str | Path, *, steps: int = 60, seed: int = 0,
@@ -185,7 +216,8 @@ def write_rollout(env: Any, policy: Policy, out: str | Path, *, steps: int = 60,
     policy : callable
         ``policy(agent, observations) -> (M, 2)`` probabilities, column 0 = straight.
     out : path
-        An existing folder; the files of :func:`rollout_files` are written (replaced) there.
+        The folder (made if missing, once the settings are checked) that the files of
+        :func:`rollout_files` are written into, replacing any there.
     steps : int
         Steps played, in ``1 .. MAX_STEPS``: the animation and the trace have ``steps + 1``
         frames and lines (the start, then every step).
@@ -206,7 +238,8 @@ def write_rollout(env: Any, policy: Policy, out: str | Path, *, steps: int = 60,
     Raises
     ------
     ParameterError
-        Naming ``steps``, ``seed``, ``fps`` or ``mp4`` for a value out of range.
+        Naming ``steps``, ``seed``, ``fps`` or ``mp4`` for a value out of range (``steps``
+        also where the animation's frames would pass :data:`MAX_FRAME_BYTES`).
     """
     from matplotlib import animation
 
@@ -235,10 +268,16 @@ def write_rollout(env: Any, policy: Policy, out: str | Path, *, steps: int = 60,
     observations, _ = env.reset(seed=seed)
     rollout = Rollout(steps=steps, seed=seed)
     fig, image, title = _figure(render_rgb(engine))
+    pixels = _frame_pixels(fig)
+    if (steps + 1) * pixels > MAX_FRAME_BYTES:  # before the play, which would hold them all
+        raise ParameterError("steps", f"steps={steps}: the animation of this fence would hold "
+                                      f"{(steps + 1) * pixels / 2**20:.0f} MiB of frames, over "
+                                      f"{MAX_FRAME_BYTES >> 20} MiB; at most "
+                                      f"{MAX_FRAME_BYTES // pixels - 1} steps here")
+    folder.mkdir(parents=True, exist_ok=True)
     writers: list[tuple[Any, Path]] = []
     with contextlib.ExitStack() as stack:
-        targets: list[tuple[Any, Path, str]] = [
-            (animation.PillowWriter(fps=fps), folder / GIF, ".gif")]
+        targets: list[tuple[Any, Path, str]] = [(_gif_writer(fps), folder / GIF, ".gif")]
         if mp4:
             targets.append((animation.FFMpegWriter(fps=fps), folder / MP4, ".mp4"))
         for writer, target, suffix in targets:
