@@ -176,3 +176,30 @@ def test_a_run_without_its_value_is_named(tmp_path: Path) -> None:
     with pytest.raises(ParameterError, match="no exact value against blind") as err:
         build_seeds_summary([SeedRun("blind", 0, folder)])
     assert err.value.parameter == "run_dir"
+
+
+def test_fence_patrol_train_takes_seeds_too(tmp_path: Path,
+                                            capsys: pytest.CaptureFixture[str]) -> None:
+    from fence_patrol import cli
+
+    assert cli.main(["train", *TINY, "--runs-dir", str(tmp_path / "runs"), "--seeds", "5,6",
+                     "--dry-run"]) == 0
+    assert [p["seed"] for p in json.loads(capsys.readouterr().out)] == [5, 6]
+    assert not (tmp_path / "runs").exists()
+    assert cli.main(["train", *TINY, "--runs-dir", str(tmp_path / "runs"),
+                     "--seeds", "5,5"]) == 2
+    assert "--seeds" in capsys.readouterr().err
+
+
+@pytest.mark.slow
+def test_a_pool_of_workers_gives_the_numbers_of_the_sequence(tmp_path: Path) -> None:
+    # the runs are seeded; spawned processes must train exactly what the sequence trains
+    for workers in ("1", "2"):
+        assert train.main([*TINY, "--runs-dir", str(tmp_path / workers), "--run-name", "w",
+                           "--seeds", "0,1,2", "--workers", workers]) == 0
+    one, two = (_json(tmp_path / w / "w__seeds" / SUMMARY_JSON)["intruders"][0]
+                for w in ("1", "2"))
+    assert [r["value"] for r in one["runs"]] == [r["value"] for r in two["runs"]]
+    assert one["value"] == two["value"]
+    assert sorted(p.name for p in (tmp_path / "2").iterdir()) == [
+        "w__seed0", "w__seed1", "w__seed2", "w__seeds"]
