@@ -221,3 +221,18 @@ def test_frames_over_the_memory_budget_are_refused_before_the_play(
     assert "at most 9 steps here" in err
     assert not (tmp_path / "o").exists()
     assert _cli(capsys, str(sb3_run), "--out", str(tmp_path / "o"), "--steps", "9")[0] == 0
+
+
+def test_mp4_needs_ffmpeg(sb3_run: Path, tmp_path: Path, capsys: pytest.CaptureFixture[str],
+                          monkeypatch: pytest.MonkeyPatch) -> None:
+    from fence_patrol.reports import rollout
+
+    if rollout.ffmpeg_available():  # where ffmpeg is installed, the MP4 is written too
+        assert _cli(capsys, str(sb3_run), "--out", str(tmp_path / "v"), "--steps", "3",
+                    "--mp4")[0] == 0
+        assert (tmp_path / "v" / rollout.MP4).stat().st_size > 0
+    monkeypatch.setattr(rollout, "ffmpeg_available", lambda: False)
+    code, _, err = _cli(capsys, str(sb3_run), "--out", str(tmp_path / "o"), "--mp4")
+    assert code == 2
+    assert err.startswith("fence-patrol: error: argument --mp4: ") and err.count("\n") == 1
+    assert not (tmp_path / "o").exists()
