@@ -10,6 +10,7 @@ from __future__ import annotations
 import shutil
 from pathlib import Path
 
+import numpy as np
 import pytest
 from PIL import Image
 from test_run_folders import tiny_run
@@ -213,14 +214,22 @@ def test_frames_over_the_memory_budget_are_refused_before_the_play(
         monkeypatch: pytest.MonkeyPatch) -> None:
     from fence_patrol.reports import rollout
 
-    # the tiny fence's frames are 576 x 214 pixels: a budget of 10 of them
-    monkeypatch.setattr(rollout, "MAX_FRAME_BYTES", 10 * 576 * 214)
+    # the tiny fence's frames are 480 x 150 pixels: a budget of 10 of them
+    monkeypatch.setattr(rollout, "MAX_FRAME_BYTES", 10 * 480 * 150)
     code, _, err = _cli(capsys, str(sb3_run), "--out", str(tmp_path / "o"), "--steps", "10")
     assert code == 2
     assert err.startswith("fence-patrol: error: argument --steps: ") and err.count("\n") == 1
     assert "at most 9 steps here" in err
     assert not (tmp_path / "o").exists()
     assert _cli(capsys, str(sb3_run), "--out", str(tmp_path / "o"), "--steps", "9")[0] == 0
+
+
+def test_the_longest_rollout_fits_the_frame_budget_on_any_fence() -> None:
+    from fence_patrol.reports import rollout
+
+    for segments in (1, 8, 24, 25, 50, 400):
+        fig, _, _ = rollout._figure(np.zeros((64, 24 * segments, 3), dtype=np.uint8))
+        assert (rollout.MAX_STEPS + 1) * rollout._frame_pixels(fig) <= rollout.MAX_FRAME_BYTES
 
 
 def test_mp4_needs_ffmpeg(sb3_run: Path, tmp_path: Path, capsys: pytest.CaptureFixture[str],

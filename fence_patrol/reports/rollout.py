@@ -50,13 +50,15 @@ MAX_FPS = 50
 MAX_STILL_BYTES = 8 << 20
 #: widest and narrowest frame drawn, in pixels (a long fence is scaled down, a short one up,
 #: so that the title fits)
-MAX_WIDTH_PX = 1600
+MAX_WIDTH_PX = 1200
 MIN_WIDTH_PX = 480
 #: a short fence's frame is drawn at most this many times its size
-MAX_UPSCALE = 3.0
+MAX_UPSCALE = 2.0
 TITLE_PX = 22
-#: most bytes of the frames an animation holds before it is written (a byte a pixel)
-MAX_FRAME_BYTES = 256 << 20
+#: most bytes of the frames an animation holds before it is written (a byte a pixel); with the
+#: sizes above the widest frames (1,200 x 150 pixels) of MAX_STEPS steps take 360 MB, so this
+#: is a guard should those change
+MAX_FRAME_BYTES = 384 << 20
 DPI = 100
 
 Policy = Callable[[str, NDArray[np.float32]], Any]
