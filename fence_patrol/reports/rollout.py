@@ -57,7 +57,8 @@ MAX_UPSCALE = 2.0
 TITLE_PX = 22
 #: most bytes of the frames an animation holds before it is written (a byte a pixel); with the
 #: sizes above the widest frames (1,200 x 150 pixels) of MAX_STEPS steps take 360 MB, so this
-#: is a guard should those change
+#: is a guard should those change (Pillow's GIF encoder needs about as much again: 2,000
+#: frames of 480 x 150 pixels added 0.3 GB to the process's peak)
 MAX_FRAME_BYTES = 384 << 20
 DPI = 100
 
