@@ -159,7 +159,10 @@ def _greedy_policy(experiment: Any, group: str = "robot") -> Any:
     def policy(agent: str, observations: np.ndarray) -> np.ndarray:
         r = int(agent.rsplit("_", 1)[1])
         obs = torch.as_tensor(observations, dtype=torch.float32)
-        td = TensorDict({(group, "observation"): obs[:, None, :].expand(-1, n, -1)},
+        # both actions allowed: the free states read off here have no mask
+        td = TensorDict({(group, "observation"): obs[:, None, :].expand(-1, n, -1),
+                         (group, "action_mask"): torch.ones(obs.shape[0], n, 2,
+                                                            dtype=torch.bool)},
                         batch_size=[obs.shape[0]])
         with torch.no_grad():
             out = actor(td)
