@@ -511,12 +511,7 @@ def check_run_dir(run_dir: str | Path, parameter: str = "run_dir") -> None:
                                             f"lock ({why})") from None
         try:
             if fcntl is not None:
-                try:
-                    fcntl.flock(fd, fcntl.LOCK_SH | fcntl.LOCK_NB)
-                except BlockingIOError:
-                    raise ParameterError(parameter, (
-                        f"{run_dir}: in use by another writer ({_holder(fd)}); wait for it "
-                        f"to finish, or stop it first")) from None
+                _flock_or_refuse(fd, fcntl.LOCK_SH, run_dir, parameter)
                 fcntl.flock(fd, fcntl.LOCK_UN)
         finally:
             os.close(fd)
@@ -555,6 +550,17 @@ except ImportError:  # Windows: no flock; one writer at a time is then the user'
 _HELD: dict[str, list[int]] = {}
 
 
+def _flock_or_refuse(fd: int, mode: int, run_dir: str | Path, parameter: str) -> None:
+    """``flock(fd, mode)`` without waiting; a lock held elsewhere is refused naming its holder."""
+    assert fcntl is not None  # callers check: no flock on Windows
+    try:
+        fcntl.flock(fd, mode | fcntl.LOCK_NB)
+    except BlockingIOError:
+        raise ParameterError(parameter, (
+            f"{run_dir}: in use by another writer ({_holder(fd)}); wait for it to finish, or "
+            f"stop it first")) from None
+
+
 def lock_run_dir(run_dir: str | Path, command: str, parameter: str = "run_dir") -> None:
     """Take the exclusive writer lock of a run folder for this process, or refuse at once.
 
@@ -588,12 +594,7 @@ def lock_run_dir(run_dir: str | Path, command: str, parameter: str = "run_dir") 
                                         f"({why})") from None
     try:
         if fcntl is not None:
-            try:
-                fcntl.flock(fd, fcntl.LOCK_EX | fcntl.LOCK_NB)
-            except BlockingIOError:
-                raise ParameterError(parameter, (
-                    f"{run_dir}: in use by another writer ({_holder(fd)}); wait for it to "
-                    f"finish, or stop it first")) from None
+            _flock_or_refuse(fd, fcntl.LOCK_EX, run_dir, parameter)
         note = json.dumps({"pid": os.getpid(), "host": socket.gethostname(),
                            "command": command[:200],
                            "since": time.strftime("%Y-%m-%dT%H:%M:%SZ", time.gmtime())})
