@@ -130,24 +130,6 @@ def _fence_envs(env: Any) -> Iterator[Any]:
                 seen.append(found["_env"])
 
 
-def _own_tables(env: Any, policy: Any) -> list[np.ndarray]:
-    """Each robot's straight-probability table (d_r, 2) of its free states."""
-    from analytic.model import turn_axis
-    from fence_env.scoring import env_observations
-
-    model = env.model
-    width = turn_axis(model.tau)
-    tables = []
-    for r, (agent, d_r) in enumerate(zip(env.possible_agents, model.territory_lengths,
-                                         strict=True)):
-        joint = np.zeros((2 * d_r * width, model.num_robots), dtype=np.int64)
-        joint[:, r] = np.arange(2 * d_r * width)
-        answer = np.asarray(policy(agent, env_observations(env, joint)[agent]), dtype=float)
-        straight = answer[:, 0] if answer.ndim == 2 else (answer == 0).astype(float)
-        tables.append(straight.reshape(d_r, 2, width)[:, :, 0].copy())
-    return tables
-
-
 def _greedy_policy(experiment: Any, group: str = "robot") -> Any:
     """A Q-learner's greedy actions (its policy without exploration), as the scorer asks."""
     import torch
@@ -198,9 +180,10 @@ def _tell_the_intruder(env_config: dict[str, Any], algorithm: str) -> Any:
 
             def on_batch_collected(self, batch: Any) -> None:
                 from fence_env import fence_patrol_v0
+                from fence_env.scoring import read_tables
 
                 scorer = fence_patrol_v0.parallel_env(**self.env_config)
-                tables = _own_tables(scorer, _policy_of(self.experiment, self.algorithm))
+                tables = read_tables(scorer, _policy_of(self.experiment, self.algorithm))
                 for env in _fence_envs(self.experiment.collector.env):
                     env.set_defender_policy(tables)
 

@@ -33,7 +33,7 @@ from fence_env.engine import encode_observation
 
 __all__ = ["DRAWS", "INTRUDER_OBJECTIVES", "MAX_JOINT_STATES", "Estimate", "PolicyScore",
            "ScoreReportWriter", "decode_observations", "env_observations",
-           "score_policy"]
+           "read_tables", "score_policy"]
 
 #: how the robots' draws are combined: ``"independent"`` (each robot samples its own action
 #: given its observation, as a library's policy does) or ``"env"`` (the env's coupling: under
@@ -563,6 +563,29 @@ def _read_tables(view: _EnvView, asker: _Asker) -> tuple[FloatArray, ...]:
         straight = asker.straight(agent, _observations(view, joint, r))
         tables.append(straight.reshape(d_r, 2, width)[:, :, 0].copy())  # the free states
     return tuple(tables)
+
+
+def read_tables(env: object, policy: Policy, *, batch_size: int = DEFAULT_BATCH
+                ) -> tuple[FloatArray, ...]:
+    """Each robot's straight-probability table (d_r, 2) of its free states, read off a policy
+    over its own observations (as :func:`score_policy` reads it, with the same checks of the
+    policy's answers).
+
+    Parameters
+    ----------
+    env : a fence_patrol_v0 env
+    policy : callable
+        ``policy(agent, observations)`` as for :func:`score_policy`.
+
+    Returns
+    -------
+    tuple of float arrays (d_r, 2)
+    """
+    view = _env_view(env)
+    if view.observe != "own":
+        raise ParameterError("env", "read_tables reads per-robot tables: the env must have "
+                                    f"observe='own', got {view.observe!r}")
+    return _read_tables(view, _Asker(policy, batch_size, None))
 
 
 def _is_size_refusal(err: ParameterError) -> bool:

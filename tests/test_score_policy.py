@@ -31,6 +31,7 @@ from fence_env.scoring import (
     Estimate,
     decode_observations,
     env_observations,
+    read_tables,
 )
 
 #: (N, territories, tau, t, sensing): tau 0-2, sensing ahead and behind, unequal territories
@@ -325,3 +326,27 @@ def test_to_json_is_plain_and_the_monte_carlo_check_covers() -> None:
     # an estimate without intruders is NaN, and its JSON form says null (no NaN in JSON)
     empty = Estimate(math.nan, math.nan, math.nan, 0, 3).to_json()
     assert empty["value"] is None and empty["estimate"] is True
+
+
+def test_read_tables_is_the_read_off_of_the_score() -> None:
+    """read_tables gives the tables score_policy scores (probabilities and actions alike)."""
+    env = fence_patrol_v0.parallel_env(num_segments=9, num_robots=2, penetration_time=4,
+                                       territories=[(0, 4), (3, 8)], tau=2)
+    rng = np.random.default_rng(3)
+    tables = [rng.uniform(0.1, 0.9, (5, 2)), rng.uniform(0.1, 0.9, (6, 2))]
+    policy = table_policy(env, tables)
+    read = read_tables(env, policy)
+    score = score_policy(env, policy, references=False, estimate=False)
+    assert score.tables is not None
+    for got, want, scored in zip(read, tables, score.tables, strict=True):
+        np.testing.assert_allclose(got, want, atol=1e-12)
+        np.testing.assert_allclose(got, scored, atol=0)
+
+    def turn_everywhere(agent: str, observations: np.ndarray) -> np.ndarray:
+        return np.ones(observations.shape[0], dtype=np.int64)  # action 1: turn
+
+    assert all(np.all(t == 0.0) for t in read_tables(env, turn_everywhere))
+    team = fence_patrol_v0.parallel_env(num_segments=10, num_robots=2, penetration_time=4,
+                                        overlap=1, observe="team")
+    with pytest.raises(ParameterError, match="observe"):
+        read_tables(team, policy)
