@@ -9,7 +9,10 @@ from __future__ import annotations
 import itertools
 import math
 import os
+import shutil
+import tempfile
 from collections.abc import Iterator
+from pathlib import Path
 from typing import Any
 
 import numpy as np
@@ -107,3 +110,17 @@ def process_gone(pid: int) -> bool:
     except FileNotFoundError:
         return True
     return stat.rsplit(")", 1)[-1].split()[0] == "Z"
+
+
+@pytest.fixture
+def empty_home(tmp_path: Path, monkeypatch: pytest.MonkeyPatch) -> Iterator[Path]:
+    """HOME an empty folder (Ray and Tune must write nothing there) and TMPDIR a short one,
+    removed afterwards: Ray reads TMPDIR for its temp dir, whose Unix socket paths must fit in
+    107 bytes, so it cannot be inside tmp_path."""
+    home = tmp_path / "home"
+    home.mkdir()
+    monkeypatch.setenv("HOME", str(home))
+    short = tempfile.mkdtemp(prefix="fpt-", dir="/tmp")
+    monkeypatch.setenv("TMPDIR", short)
+    yield home
+    shutil.rmtree(short, ignore_errors=True)

@@ -15,7 +15,6 @@ import json
 import os
 import shutil
 import signal
-from collections.abc import Iterator
 from pathlib import Path
 from typing import Any
 
@@ -389,21 +388,6 @@ def test_scenarios_help_and_error_list_the_same_names(
 #: on the shared 2-core machine under a load of 15 (11.4 s before), about 1 s when quiet;
 #: before, 4.3 to 7.4 s on a quiet machine. The bound leaves room for a loaded machine.
 SWEEP_STOP_SECONDS = 3.0
-
-
-@pytest.fixture
-def empty_home(tmp_path: Path, monkeypatch: pytest.MonkeyPatch) -> Iterator[Path]:
-    """HOME an empty folder (Ray and Tune must write nothing there), TMPDIR a short one (Ray's
-    socket paths must fit in 107 bytes), removed afterwards."""
-    import tempfile
-
-    home = tmp_path / "home"
-    home.mkdir()
-    monkeypatch.setenv("HOME", str(home))
-    short = tempfile.mkdtemp(prefix="fpt-", dir="/tmp")
-    monkeypatch.setenv("TMPDIR", short)
-    yield home
-    shutil.rmtree(short, ignore_errors=True)
 
 
 @pytest.mark.slow  # a local Ray starts (10-30 s on the shared machine)

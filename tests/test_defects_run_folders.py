@@ -34,6 +34,16 @@ def run_dir(tmp_path_factory: pytest.TempPathFactory) -> Path:
     return tiny_run(tmp_path_factory)
 
 
+def _resume_refused(folder: Path, capsys: pytest.CaptureFixture[str], dry_run: bool) -> str:
+    """``train.py --resume FOLDER`` (with ``--dry-run`` or not): exit 2 and one line, returned."""
+    with pytest.raises(SystemExit) as stop:
+        train.main(["--resume", str(folder), "--total-timesteps", "256",
+                    *(["--dry-run"] if dry_run else [])])
+    err = capsys.readouterr().err
+    assert stop.value.code == 2 and err.count("\n") == 1, err
+    return err
+
+
 def _snapshot(folder: Path) -> dict[str, tuple[bytes, int]]:
     """Every file's bytes and mtime, the lock file included (a dry run writes nothing)."""
     return {str(p.relative_to(folder)): (p.read_bytes() if p.is_file() else b"",
@@ -180,13 +190,10 @@ def test_a_journal_removing_the_runs_own_files_is_refused_and_changes_nothing(
     folder = _copy(run_dir, tmp_path)
     _write_journal(folder, [], [CHECKPOINT, "config.json", MODEL])
     before = _snapshot(folder)
-    for extra in (["--dry-run"], []):
-        with pytest.raises(SystemExit) as stop:
-            train.main(["--resume", str(folder), "--total-timesteps", "256", *extra])
-        err = capsys.readouterr().err
-        assert stop.value.code == 2 and err.count("\n") == 1, err
+    for dry_run in (True, False):
+        err = _resume_refused(folder, capsys, dry_run)
         assert f"names {CHECKPOINT!r} for removal" in err and files.JOURNAL in err, err
-        if extra:  # the real run creates the lock file it takes; a dry run writes nothing
+        if dry_run:  # the real run creates the lock file it takes; a dry run writes nothing
             assert _snapshot(folder) == before
     assert (folder / CHECKPOINT).read_bytes() == before[CHECKPOINT][0]
     assert (folder / "config.json").read_bytes() == before["config.json"][0]
@@ -314,11 +321,8 @@ def test_a_damaged_marl_checkpoint_is_refused_by_the_dry_run_naming_the_file(
     changes, needle = MARL_DAMAGE[damage]
     path = _edit_marl_checkpoint(folder, **changes)
     before = _snapshot(folder)
-    for extra in (["--dry-run"], []):
-        with pytest.raises(SystemExit) as stop:
-            train.main(["--resume", str(folder), "--total-timesteps", "256", *extra])
-        err = capsys.readouterr().err
-        assert stop.value.code == 2 and err.count("\n") == 1, err
+    for dry_run in (True, False):
+        err = _resume_refused(folder, capsys, dry_run)
         assert str(path) in err and needle in err, err
     assert all(_snapshot(folder)[name] == before[name] for name in before)
 

@@ -18,7 +18,7 @@ import subprocess
 import sys
 import tempfile
 import time
-from collections.abc import Callable, Iterable, Iterator
+from collections.abc import Callable, Iterable
 from pathlib import Path
 
 import pytest
@@ -30,19 +30,6 @@ from fence_patrol.experiments import sweep
 from fence_patrol.reports import sweep as report_sweep
 
 ROOT = Path(__file__).resolve().parents[1]
-
-
-@pytest.fixture
-def empty_home(tmp_path: Path, monkeypatch: pytest.MonkeyPatch) -> Iterator[Path]:
-    home = tmp_path / "home"
-    home.mkdir()
-    monkeypatch.setenv("HOME", str(home))
-    # Ray reads TMPDIR for its default temp dir (a test cluster's sessions); it must be short
-    # enough for Ray's Unix socket paths (107 bytes), so not inside tmp_path.
-    short = tempfile.mkdtemp(prefix="fpt-", dir="/tmp")
-    monkeypatch.setenv("TMPDIR", short)
-    yield home
-    shutil.rmtree(short, ignore_errors=True)
 
 
 def _home_files(home: Path) -> list[str]:
