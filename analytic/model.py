@@ -11,7 +11,7 @@ Everything that simulates or analyses the patrol takes its conventions from here
   ``max(tau, 1)`` (:func:`turn_axis`);
 * a *policy* is an array ``(d, 2)`` of straight-probabilities ``p(pos, h)`` for free states;
 * flat state index ``s = (pos * 2 + h) * m + c`` with ``m = max(tau, 1)``, the C order of an
-  array ``(d, 2, m)``.
+  array ``(d, 2, m)``: :func:`flat_state`, and its inverse :func:`state_parts`.
 """
 
 from __future__ import annotations
@@ -19,7 +19,7 @@ from __future__ import annotations
 import math
 from dataclasses import dataclass
 from numbers import Integral, Real
-from typing import Literal
+from typing import Literal, overload
 
 import numpy as np
 from numpy.typing import ArrayLike, NDArray
@@ -126,6 +126,72 @@ def turn_axis(tau: int) -> int:
     return max(int(tau), 1)
 
 
+# int arguments also fit the array overload; the first match (int -> int) is the intended one
+@overload
+def flat_state(pos: int, h: int, c: int, tau: int) -> int: ...  # type: ignore[overload-overlap]
+
+
+@overload
+def flat_state(pos: IntArray | int, h: IntArray | int, c: IntArray | int,
+               tau: int) -> IntArray: ...
+
+
+def flat_state(pos: IntArray | int, h: IntArray | int, c: IntArray | int,
+               tau: int) -> IntArray | int:
+    """Flat index of robot states ``(pos, h, c)``: ``(pos * 2 + h) * max(tau, 1) + c``.
+
+    The one state layout of the project: the C order of an array ``(d, 2, max(tau, 1))``, so
+    state ``s`` of a section of ``d`` positions lies in ``0 .. 2 * d * max(tau, 1) - 1``.
+    :func:`state_parts` is its inverse.
+
+    Parameters
+    ----------
+    pos : int or int array
+        Position inside the robot's section, ``0 .. d-1``.
+    h : int or int array
+        Heading index: 0 for +1 (towards higher positions), 1 for -1.
+    c : int or int array
+        Steps of an ongoing turn still to be spent in place, ``0 .. max(tau, 1) - 1``.
+    tau : int
+        The turn cost (0: free turns); a turn-axis length ``max(tau, 1)`` gives the same
+        result, so callers holding the width may pass it instead.
+
+    Returns
+    -------
+    int or int array
+        An ``int`` for ``int`` arguments, otherwise an array broadcast over the arguments (with
+        their integer dtype: the arithmetic is the caller's, no conversion). Nothing is
+        validated: this sits in the inner loops; :func:`check_state` validates one state.
+
+    Examples
+    --------
+    >>> flat_state(2, 1, 0, tau=3)
+    15
+    >>> [int(part) for part in state_parts(15, tau=3)]
+    [2, 1, 0]
+    """
+    return (pos * 2 + h) * turn_axis(tau) + c  # type: ignore[return-value]
+
+
+def state_parts(index: ArrayLike, tau: int) -> tuple[IntArray, IntArray, IntArray]:
+    """Robot states ``(pos, h, c)`` of flat indices: the inverse of :func:`flat_state`.
+
+    Parameters
+    ----------
+    index : int or array_like of int
+        Flat states ``(pos * 2 + h) * max(tau, 1) + c``.
+    tau : int
+        The turn cost (0: free turns), or the turn-axis length ``max(tau, 1)``.
+
+    Returns
+    -------
+    pos, h, c : int64 arrays of the shape of ``index``
+    """
+    pos_h, c = np.divmod(np.asarray(index, dtype=np.int64), turn_axis(tau))
+    pos, h = np.divmod(pos_h, 2)
+    return pos, h, c
+
+
 def check_tau(tau: object, d: int | None = None) -> int:
     """Validate a turn cost: an integer >= 0; ``tau = 0`` (free turns) needs ``d >= 2``."""
     value = check_int("tau", tau, 0)
@@ -192,12 +258,13 @@ class SectionModel:
         return 2 * self.d * self.turn_axis
 
     def state_index(self, pos: int, h: int, c: int = 0) -> int:
-        return (pos * 2 + h) * self.turn_axis + c
+        """The flat index of state ``(pos, h, c)`` (:func:`flat_state`)."""
+        return flat_state(pos, h, c, self.tau)
 
     def state_of(self, index: int) -> tuple[int, int, int]:
-        pos_h, c = divmod(int(index), self.turn_axis)
-        pos, h = divmod(pos_h, 2)
-        return pos, h, c
+        """The state ``(pos, h, c)`` of a flat index, as Python ints (:func:`state_parts`)."""
+        pos, h, c = state_parts(int(index), self.tau)
+        return int(pos), int(h), int(c)
 
     def states(self) -> list[tuple[int, int, int]]:
         return [self.state_of(s) for s in range(self.num_states)]
@@ -509,13 +576,6 @@ DEFAULT_STRAIGHT = 0.5
 
 
 # ----------------------------------------------------------------------------- transitions
-def state_parts(index: ArrayLike, tau: int) -> tuple[IntArray, IntArray, IntArray]:
-    """``(pos, h, c)`` of flat state indices ``(pos * 2 + h) * max(tau, 1) + c`` (vectorised)."""
-    pos_h, c = np.divmod(np.asarray(index, dtype=np.int64), turn_axis(tau))
-    pos, h = np.divmod(pos_h, 2)
-    return pos, h, c
-
-
 def state_straight_probabilities(d: int, tau: int, straight: ArrayLike) -> FloatArray:
     """Straight-probability of every flat state: the policy's when free, 1 mid-turn.
 
@@ -629,7 +689,7 @@ def successor_indices(d: int, tau: int, topology: str = "line") -> tuple[IntArra
     out = []
     for turn in (False, True):
         p2, h2, c2 = next_position_heading(pos, h, c, np.full(idx.shape, turn), d, tau, topology)
-        out.append((p2 * 2 + h2) * model.turn_axis + c2)
+        out.append(flat_state(p2, h2, c2, tau))
     return out[0], out[1]
 
 
