@@ -11,6 +11,8 @@ repo_url: ""
 strict: true
 hooks:
   - tools/mkdocs_hooks.py
+  # docs/cli.md's reference: every command's --help, rendered from the live parsers
+  - tools/mkdocs_cli_reference.py
 
 theme:
   name: material
@@ -89,7 +91,9 @@ nav:
   - The intruder as an agent: adversary.md
   - The game value: game.md
   - The price of partition: partition.md
-  - Command line: cli.md
+  - Command line:
+      - Guide and reference: cli.md
+      - JSON output: cli-json.md
   - Benchmarks: benchmarks.md
   - Reliability: reliability.md
   - Development: development.md

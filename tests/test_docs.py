@@ -34,6 +34,7 @@ import re
 import shlex
 import subprocess
 import sys
+import types
 from dataclasses import dataclass
 from html.parser import HTMLParser
 from pathlib import Path
@@ -442,3 +443,57 @@ def test_readme_links_exist() -> None:
     missing = [t for t in targets if not (ROOT / t).exists()]
     assert not missing, missing
     assert len(text.splitlines()) <= 250
+
+
+# ---------------------------------------------------------------- the generated CLI reference
+
+
+def _cli_reference_hook() -> types.ModuleType:
+    """The MkDocs hook that renders docs/cli.md's reference (a file of tools/, not a package)."""
+    import importlib.util
+
+    path = ROOT / "tools" / "mkdocs_cli_reference.py"
+    spec = importlib.util.spec_from_file_location("mkdocs_cli_reference", path)
+    assert spec is not None and spec.loader is not None
+    module = importlib.util.module_from_spec(spec)
+    sys.modules[spec.name] = module  # its dataclasses look their module up there
+    spec.loader.exec_module(module)
+    return module
+
+
+def test_cli_reference_names_every_flag_of_every_parser() -> None:
+    """The reference the site build generates holds, in each command's section, every option
+    string of that command's live parser (train.py's and every fence-patrol subcommand's)."""
+    from fence_patrol.cli import COMMANDS
+
+    hook = _cli_reference_hook()
+    assert hook.MARKER in (ROOT / "docs" / hook.PAGE).read_text(encoding="utf-8")
+    found = hook.commands()
+    names = [command.name for command in found]
+    assert names[0] == "train.py"
+    assert {f"fence-patrol {name}" for name in COMMANDS} <= set(names)
+    text = hook.render(found)
+    sections = dict(zip(names, re.split(r"^### `[^`]+`.*$", text, flags=re.M)[1:], strict=True))
+    missing = []
+    for command in found:
+        options = hook.flags(command.parser)
+        assert "--help" in options
+        missing += [f"{command.name} {option}" for option in options
+                    if not re.search(rf"(?<![\w-]){re.escape(option)}(?![\w-])",
+                                     sections[command.name])]
+    assert not missing, missing
+    # the check can fail: a flag of one command is not found in another's section
+    assert not re.search(r"(?<![\w-])--total-timesteps(?![\w-])", sections["fence-patrol ppd"])
+
+
+def test_cli_reference_lists_suppressed_flags() -> None:
+    """A flag whose help is suppressed (a deprecated alias) still appears in the reference."""
+    import argparse
+
+    hook = _cli_reference_hook()
+    parser = argparse.ArgumentParser(prog="demo")
+    parser.add_argument("--new-name", help="the flag")
+    parser.add_argument("--old-name", dest="new_name", help=argparse.SUPPRESS)
+    text = hook.render([hook.Command("demo", parser)])
+    assert hook.hidden_flags(parser) == ["--old-name"]
+    assert "--new-name" in text and "`--old-name`" in text
