@@ -18,6 +18,7 @@ from analytic.model import (
     SectionModel,
     check_state,
     check_topology,
+    flat_state,
     forced_turns,
     inward_ends,
     state_parts,
@@ -147,7 +148,7 @@ def _chain(d: int, tau: int, topology: str) -> _Chain:
     outward = free & forced_turns(d, topology)[pos, h]
     inward = free & inward_ends(d, tau, topology)[pos, h]
     # A mid-turn state (pos, h, c >= 1) comes from a turn of the free state (pos, 1 - h).
-    source = (pos * 2 + (1 - h)) * slots
+    source = flat_state(pos, 1 - h, 0, tau)
     optional_mid = (~free) & ~outward[source]
     occupied = pos[:, None] == np.arange(d)[None, :]
     # With free turns nothing enters an inward end: (0, +1) is only ever a start state.

@@ -66,6 +66,8 @@ from analytic.model import (
     check_probability,
     check_tau,
     check_topology,
+    flat_state,
+    state_parts,
     successor_indices,
 )
 
@@ -194,8 +196,7 @@ def miss_table(d: int, tau: int, profile: Profile, topology: str = "line") -> Fl
     """
     width = max(tau, 1)
     idx = np.arange(2 * d * width, dtype=np.int64)
-    pos_h = idx // width
-    pos, h = np.divmod(pos_h, 2)
+    pos, h, _ = state_parts(idx, width)
     direction = 1 - 2 * h
     delta = (np.arange(d)[None, :] - pos[:, None]) * direction[:, None]
     if topology == "ring":
@@ -233,8 +234,7 @@ def _symmetries(d: int, tau: int, topology: str) -> list[tuple[IntArray, IntArra
     """The moves' symmetry group: mirror (line), rotations and reflections (ring)."""
     width = max(tau, 1)
     idx = np.arange(2 * d * width, dtype=np.int64)
-    pos_h, c = np.divmod(idx, width)
-    pos, h = np.divmod(pos_h, 2)
+    pos, h, c = state_parts(idx, width)
     segments = np.arange(d, dtype=np.int64)
     slots = np.arange(2, dtype=np.int64)  # straight / turn: kept by every symmetry
     group = []
@@ -247,7 +247,7 @@ def _symmetries(d: int, tau: int, topology: str) -> list[tuple[IntArray, IntArra
                 new_pos, new_h, new_seg = d - 1 - pos, 1 - h, d - 1 - segments
             else:
                 new_pos, new_h, new_seg = (shift - pos) % d, 1 - h, (shift - segments) % d
-            group.append((((new_pos * 2 + new_h) * width + c).astype(np.int64), slots,
+            group.append((flat_state(new_pos, new_h, c, width).astype(np.int64), slots,
                           new_seg.astype(np.int64)))
     return group
 

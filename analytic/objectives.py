@@ -61,10 +61,10 @@ from analytic.model import (
     check_state,
     check_tau,
     check_topology,
+    flat_state,
     state_straight_probabilities,
     successor_indices,
     transition_matrix,
-    turn_axis,
 )
 from analytic.ppd import check_table_size, ppd_of_model
 
@@ -336,7 +336,7 @@ def _chain_from(d: int, tau: int, policy: FloatArray, topology: str,
     the closed classes among them (:func:`_closed_classes`).
     """
     edges = _edges(d, tau, policy, topology)
-    start_index = (start[0] * 2 + start[1]) * turn_axis(tau) + start[2]
+    start_index = flat_state(start[0], start[1], start[2], tau)
     reachable, closed = _closed_classes(_adjacency(*edges), start_index)
     return edges, start_index, reachable, closed
 

@@ -47,6 +47,7 @@ from analytic.model import (
     check_probability,
     check_state,
     check_topology,
+    flat_state,
     successor_indices,
     turn_axis,
 )
@@ -325,7 +326,7 @@ def ppd_polynomials(d: int, t: int, start: tuple[int, int, int], tau: int = 1,
     diag = np.arange(d)
     # coeff[j, s, m, k]: coefficient of p^k in P(state s now, m visits of j so far)
     coeff = np.zeros((d, n, t + 1, degree))
-    s0 = (pos0 * 2 + h0) * slots + c0
+    s0 = flat_state(pos0, h0, c0, tau)
     coeff[:, s0, 0, 0] = 1.0
     coeff[pos0, s0, 0, 0] = 0.0
     coeff[pos0, s0, 1, 0] = 1.0

@@ -68,6 +68,8 @@ from analytic.model import (
     as_policy,
     check_int,
     choice_states,
+    flat_state,
+    state_parts,
     successor_indices,
     turn_axis,
 )
@@ -216,8 +218,7 @@ def _robot(layout: TeamLayout, r: int) -> _Robot:
     m = turn_axis(layout.tau)
     straight_next, turn_next = successor_indices(d, layout.tau, layout.topology)
     idx = np.arange(2 * d * m)
-    pos_h, c = np.divmod(idx, m)
-    pos, h = np.divmod(pos_h, 2)
+    pos, h, c = state_parts(idx, layout.tau)
     choice = (c == 0) & choice_states(d, layout.tau, layout.topology)[pos, h]
     n_seg = layout.num_segments
     delta = (np.arange(n_seg)[None, :] - (a + pos)[:, None]) * (1 - 2 * h)[:, None]
@@ -258,7 +259,7 @@ def _joint(layout: TeamLayout, start: Start, allow_partial: bool = False) -> _Jo
     strides = np.concatenate([np.cumprod(sizes[::-1])[::-1][1:], [1]]).astype(np.int64)
     in_g = np.array([[(g >> r) & 1 == 1 for r in range(k)] for g in range(2 ** k)])
     m = turn_axis(layout.tau)
-    first = sum(((p * 2 + h) * m + c) * int(strides[r]) for r, (p, h, c) in enumerate(start))
+    first = sum(flat_state(p, h, c, m) * int(strides[r]) for r, (p, h, c) in enumerate(start))
 
     def successors(codes: IntArray) -> IntArray:
         local = (codes[:, None] // strides[None, :]) % sizes[None, :]
@@ -737,7 +738,7 @@ class JointPolicyResult:
         m = turn_axis(self.tau)
         sizes = [2 * d * m for d in lengths]
         out = np.ones((*sizes, len(sizes)))
-        flat = (self.states[:, :, 0] * 2 + self.states[:, :, 1]) * m + self.states[:, :, 2]
+        flat = flat_state(self.states[:, :, 0], self.states[:, :, 1], self.states[:, :, 2], m)
         out[tuple(flat.T)] = self.straight
         return out
 
@@ -1118,7 +1119,7 @@ class _StructuredRelaxation:
             pos, h, c = start[self.order[i]]
             straight = np.where(rb.choice, 0.5, 1.0)
             _, support = structured.phase_laws(rb.straight_next, rb.turn_next, straight,
-                                               (pos * 2 + h) * m + c)
+                                               flat_state(pos, h, c, m))
             if support.shape[0] != 2 or (support[0] & support[1]).any():
                 raise ParameterError(
                     "start", f"start: robot {self.order[i]}'s chain is not of period 2 from "
@@ -1568,8 +1569,7 @@ def joint_states(model: FenceModel, start: object = None) -> IntArray:
 
 def _joint_state_triples(joint: _Joint) -> IntArray:
     m = turn_axis(joint.layout.tau)
-    pos_h, c = np.divmod(joint.states, m)
-    pos, h = np.divmod(pos_h, 2)
+    pos, h, c = state_parts(joint.states, m)
     return np.stack([pos, h, c], axis=2).astype(np.int64)
 
 
