@@ -32,7 +32,7 @@ import numpy as np
 from numpy.typing import ArrayLike, NDArray
 
 from analytic.errors import ParameterError
-from analytic.model import FenceModel, FloatArray, IntArray, turn_axis
+from analytic.model import FenceModel, FloatArray, IntArray, flat_state, state_parts, turn_axis
 
 __all__ = ["agilerl_policy", "benchmarl_policy", "marl_policy", "rllib_policy", "run_env",
            "run_policy", "sb3_policy", "table_policy", "tianshou_policy",
@@ -338,7 +338,7 @@ def table_policy(env: object, tables: Sequence[ArrayLike] | None = None, *,
                                             f"{table.shape}")
     if not ((table >= 0) & (table <= 1)).all():
         raise ParameterError("joint_table", "joint_table must hold probabilities in [0, 1]")
-    flat = (states[..., 0] * 2 + states[..., 1]) * width + states[..., 2]
+    flat = flat_state(states[..., 0], states[..., 1], states[..., 2], width)
     index = {tuple(row): i for i, row in enumerate(flat.tolist())}
 
     def joint(agent: str, observations: NDArray[np.float32]) -> FloatArray:
@@ -361,12 +361,8 @@ def table_policy(env: object, tables: Sequence[ArrayLike] | None = None, *,
 
 
 def _triples(flat: Sequence[int], width: int) -> list[tuple[int, int, int]]:
-    out = []
-    for s in flat:
-        pos_h, c = divmod(int(s), width)
-        pos, h = divmod(pos_h, 2)
-        out.append((pos, h, c))
-    return out
+    pos, h, c = state_parts(np.asarray(flat, dtype=np.int64).reshape(-1), width)
+    return list(zip(pos.tolist(), h.tolist(), c.tolist(), strict=True))
 
 
 # ----------------------------------------------------------------------------- this project
@@ -461,4 +457,4 @@ def run_policy(run_dir: str | Path, env: object) -> Policy:
 def flat_of_triples(states: ArrayLike, tau: int) -> IntArray:
     """Flat states ``(pos * 2 + h) * max(tau, 1) + c`` of ``(..., 3)`` triples."""
     arr = np.asarray(states, dtype=np.int64)
-    return (arr[..., 0] * 2 + arr[..., 1]) * turn_axis(tau) + arr[..., 2]
+    return flat_state(arr[..., 0], arr[..., 1], arr[..., 2], tau)

@@ -30,7 +30,15 @@ import numpy as np
 from numpy.typing import ArrayLike, NDArray
 
 from agents.exact import blind_value
-from analytic.model import FenceModel, IntArray, SectionModel, as_policy, check_int, turn_axis
+from analytic.model import (
+    FenceModel,
+    IntArray,
+    SectionModel,
+    as_policy,
+    check_int,
+    flat_state,
+    turn_axis,
+)
 from fence_env.adversary import WAIT, AttackCore, check_view, stationary_starts
 from fence_env.engine import FenceEngine
 
@@ -88,7 +96,7 @@ def decode_full_observation(observation: ArrayLike, model: FenceModel) -> IntArr
     pos = blocks[..., :d].argmax(axis=-1)
     h = blocks[..., d:d + 2].argmax(axis=-1)
     c = blocks[..., d + 2:].argmax(axis=-1)
-    return ((pos * 2 + h) * m + c).astype(np.int64)
+    return flat_state(pos, h, c, m).astype(np.int64)
 
 
 class FullBestResponse:

@@ -145,7 +145,7 @@ def _defender_tables(env: Any, policy: Policy) -> list[NDArray[np.float64]]:
     """Each robot's (d_r, 2) straight-probability table, read off the policy in its free
     states with the other robots at state 0 (own observations: exactly the policy), which
     the knowledge-based intruders are told."""
-    from analytic.model import turn_axis
+    from analytic.model import flat_state, turn_axis
     from fence_env.scoring import env_observations
 
     model = env.model
@@ -154,7 +154,7 @@ def _defender_tables(env: Any, policy: Policy) -> list[NDArray[np.float64]]:
     for r, d_r in enumerate(model.territory_lengths):
         pos, h = np.divmod(np.arange(2 * d_r), 2)
         joint = np.zeros((2 * d_r, model.num_robots), dtype=np.int64)
-        joint[:, r] = (pos * 2 + h) * width
+        joint[:, r] = flat_state(pos, h, 0, width)
         agent = env.possible_agents[r]
         probs = np.asarray(policy(agent, env_observations(env, joint)[agent]), dtype=np.float64)
         tables.append(np.clip(probs[:, 0], 0.0, 1.0).reshape(d_r, 2))

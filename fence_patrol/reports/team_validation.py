@@ -41,7 +41,14 @@ from numpy.typing import ArrayLike, NDArray
 from scipy.sparse.csgraph import connected_components
 
 from analytic.errors import ParameterError
-from analytic.model import FenceModel, FloatArray, IntArray, successor_indices, turn_axis
+from analytic.model import (
+    FenceModel,
+    FloatArray,
+    IntArray,
+    flat_state,
+    successor_indices,
+    turn_axis,
+)
 from analytic.team import team_ppd, team_value
 from fence_env.engine import FenceEngine, team_policies
 from fence_env.intruders import TIE_TOLERANCE, FullKnowledgeTimedIntruder
@@ -320,7 +327,7 @@ def validate_team(model: FenceModel, policies: ArrayLike | list[ArrayLike] = 0.6
     batch_cells = team_estimate_ppd(model, pols, start_arr, n, seed) / n
     engine_cells = _engine_cells(model, pols, start_arr, engine_n, seed)
     # ---- exact joint chain, targets of the intruders
-    start_flat = (joint_start[:, 0] * 2 + joint_start[:, 1]) * width + joint_start[:, 2]
+    start_flat = flat_state(joint_start[:, 0], joint_start[:, 1], joint_start[:, 2], width)
     chain = _joint_chain(model, pols, start_flat)
     first = np.array([a for a, _ in model.territories], dtype=np.int64)
     ppd = np.stack([np.asarray(team_ppd(model, pols, _unflatten(row, width)))
