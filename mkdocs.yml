@@ -76,7 +76,11 @@ nav:
   - The analytic engine: analytic.md
   - The environment: environment.md
   - Monte Carlo validation: validation.md
-  - Training: training.md
+  - Training:
+      - Guide: training.md
+      - Run folders: run-folders.md
+      - The timed intruder: training-timed.md
+      - Coordinated teams: training-teams.md
   - Sweeps: sweeps.md
   - MARL libraries:
       - Overview: marl-libraries.md
@@ -96,6 +100,11 @@ nav:
       - JSON output: cli-json.md
   - Benchmarks: benchmarks.md
   - Reliability: reliability.md
+  - Results:
+      - Training: results/training.md
+      - Sweeps: results/sweeps.md
+      - The timed intruder: results/timed.md
+      - Teams: results/teams.md
   - Development: development.md
   - API reference:
       - analytic: api/analytic.md
