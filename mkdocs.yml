@@ -105,6 +105,8 @@ nav:
       - Sweeps: results/sweeps.md
       - The timed intruder: results/timed.md
       - Teams: results/teams.md
+      - "Benchmarks: engine and simulator": results/benchmarks.md
+      - "Benchmarks: the trainers": results/trainer-speed.md
   - Development: development.md
   - API reference:
       - analytic: api/analytic.md
