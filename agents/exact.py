@@ -6,15 +6,13 @@ fence is k copies of the section) the long-run share of intruders detected is:
 * ``random``: the ``weak`` objective of :func:`analytic.objectives.policy_value`;
 * ``full_knowledge``: ``strong_avg``;
 * ``full_knowledge_timed``: ``strong``;
-* ``partial_knowledge``: computed here. That intruder knows the policy, not the state, and picks
-  the unoccupied segment of minimal long-run average ppd ``a_j = sum_s pi(s) ppd_j(s)``. Which
-  segment that is depends on where the robot stands (it cannot pick the robot's own segment), so
-  its detected share is ``sum_s pi(s) * mean_{j in J(s)} ppd_j(s)`` with ``J(s)`` the tied
-  minimisers of ``a_j`` over ``j != pos(s)`` -- not ``min_j a_j``: when the robot stands on the
-  overall weakest segment the intruder must take another one, and the ppd it meets there is
-  the one *given* the robot's current state, not the average.
+* ``partial_knowledge``: :func:`fence_env.intruders.partial_knowledge_share` (its registry
+  entry's exact value; no objective describes it);
 * ``blind``: the ``blind`` objective, ``min_j a_j`` over *all* segments: the blind intruder is
   not bound to unoccupied segments, so the robot's position does not restrict its pick.
+
+Each model's share comes from its entry in :data:`fence_env.intruders.INTRUDER_REGISTRY` (its
+objective, or its exact value): a newly registered model is scored here with no change.
 """
 
 from __future__ import annotations
@@ -22,37 +20,43 @@ from __future__ import annotations
 from collections.abc import Mapping
 from typing import TYPE_CHECKING
 
-import numpy as np
 from numpy.typing import ArrayLike
 
 from analytic.model import SectionModel, as_policy
-from fence_env.intruders import INTRUDER_NAMES, TIE_TOLERANCE
+from fence_env.intruders import INTRUDER_REGISTRY, IntruderSpec, partial_knowledge_share
 
 if TYPE_CHECKING:
     from analytic.objectives import PolicyChain
 
-#: the intruders the trainer trains against and the evaluation report measures (all of
-#: fence_env's intruder models)
-INTRUDERS: tuple[str, ...] = tuple(INTRUDER_NAMES)
-#: the long-run objective of docs/model.md that each intruder model realises
-INTRUDER_OBJECTIVE: dict[str, str] = {
-    "random": "weak",
-    "full_knowledge": "strong_avg",
-    "full_knowledge_timed": "strong",
-    "blind": "blind",
-}
+
+def exact_intruders() -> tuple[str, ...]:
+    """The registered intruder models whose exact detected share is known (an objective or an
+    exact value of their :class:`~fence_env.intruder_base.IntruderSpec`), in registry order."""
+    return tuple(spec.name for spec in INTRUDER_REGISTRY if spec.has_exact_value)
+
+
+#: the intruders the trainer trains against and the evaluation report measures: every model of
+#: :data:`fence_env.intruders.INTRUDER_REGISTRY` with an exact share (a snapshot at import;
+#: :func:`exact_intruders` for the models registered later too)
+INTRUDERS: tuple[str, ...] = exact_intruders()
+#: the long-run objective of docs/model.md that each intruder model realises (a snapshot at
+#: import of :meth:`~fence_env.intruder_base.IntruderRegistry.objectives`)
+INTRUDER_OBJECTIVE: dict[str, str] = dict(INTRUDER_REGISTRY.objectives())
 #: the key of the timed intruder with a finite patience in :func:`all_intruder_values`
 PATIENT = "patient"
 
 
 def check_intruder(intruder: object) -> str:
-    if not isinstance(intruder, str) or intruder not in INTRUDER_NAMES:
-        raise ValueError(f"intruder must be one of {INTRUDER_NAMES}, got {intruder!r}")
+    """``intruder`` if it names a model of :func:`exact_intruders`, else ``ValueError``."""
+    names = exact_intruders()
+    if not isinstance(intruder, str) or intruder not in names:
+        raise ValueError(f"intruder must be one of {names}, got {intruder!r}")
     return intruder
 
 
 def partial_knowledge_value(section: SectionModel, straight: ArrayLike) -> float:
-    """Long-run detected share of the partial-knowledge intruder (see the module docstring).
+    """Long-run detected share of the partial-knowledge intruder
+    (:func:`fence_env.intruders.partial_knowledge_share`).
 
     Parameters
     ----------
@@ -65,21 +69,7 @@ def partial_knowledge_value(section: SectionModel, straight: ArrayLike) -> float
     """
     from analytic.objectives import PolicyChain
 
-    return _partial_knowledge_of(PolicyChain(section, as_policy(straight, section.d)))
-
-
-def _partial_knowledge_of(chain: PolicyChain) -> float:
-    d = chain.model.d
-    if d == 1:
-        return 1.0  # no free segment: nobody can enter (as analytic.objectives defines it)
-    freq, table = chain.frequencies, chain.table  # (d, 2, tau), (d, 2, tau, d)
-    # a_j with the robot's own segment excluded, for every robot position: (d, d)
-    masked = np.where(np.eye(d, dtype=bool), np.inf, chain.average_ppd[None, :])
-    lowest = masked.min(axis=1, keepdims=True)
-    chosen = masked <= lowest + TIE_TOLERANCE  # (pos, j): tied minimisers J(pos)
-    weights = chosen / chosen.sum(axis=1, keepdims=True)  # uniform over the ties
-    per_state = np.einsum("phcj,pj->phc", table, weights)
-    return float(np.sum(freq * per_state))
+    return partial_knowledge_share(PolicyChain(section, as_policy(straight, section.d)))
 
 
 def blind_value(section: SectionModel, straight: ArrayLike) -> float:
@@ -99,26 +89,26 @@ def intruder_value(section: SectionModel, straight: ArrayLike, intruder: str) ->
     ----------
     section : SectionModel
     straight : float or array_like, shape (d, 2)
-    intruder : {"random", "full_knowledge", "full_knowledge_timed", "partial_knowledge", "blind"}
+    intruder : str
+        A model of :func:`exact_intruders` (``"random"``, ``"full_knowledge"``,
+        ``"full_knowledge_timed"``, ``"partial_knowledge"``, ``"blind"``, ...).
 
     Returns
     -------
     float
         The share for one section; also the coordinated team's, whose robots share one state.
     """
-    from analytic.objectives import model_value
+    from analytic.objectives import PolicyChain, model_value
 
-    intruder = check_intruder(intruder)
-    if intruder == "partial_knowledge":
-        return partial_knowledge_value(section, straight)
-    if intruder == "blind":
-        return blind_value(section, straight)
-    return model_value(section, straight, INTRUDER_OBJECTIVE[intruder])
+    spec = INTRUDER_REGISTRY.spec(check_intruder(intruder))
+    if spec.exact_value is None and spec.objective is not None:
+        return model_value(section, straight, spec.objective)
+    return _share(spec, PolicyChain(section, as_policy(straight, section.d)))
 
 
 def all_intruder_values(section: SectionModel, straight: ArrayLike,
                         patience: int | None = None) -> dict[str, float]:
-    """:func:`intruder_value` for every intruder model, in :data:`INTRUDERS` order.
+    """:func:`intruder_value` for every intruder model of :func:`exact_intruders`, in its order.
 
     The table is checked once, here, for all of them. With ``patience`` H the values end with
     :data:`PATIENT`: the timed intruder that waits at most H steps (the ``patient`` objective).
@@ -128,11 +118,21 @@ def all_intruder_values(section: SectionModel, straight: ArrayLike,
     # one chain for all: its ppd table and long-run frequencies are solved once (this runs
     # after every training update)
     chain = PolicyChain(section, as_policy(straight, section.d))
-    values = {name: _partial_knowledge_of(chain) if name == "partial_knowledge"
-              else float(chain.value(INTRUDER_OBJECTIVE[name])) for name in INTRUDERS}
+    values = {spec.name: _share(spec, chain) for spec in INTRUDER_REGISTRY
+              if spec.has_exact_value}
     if patience is not None:
         values[PATIENT] = float(chain.value("patient", patience=patience))
     return values
+
+
+def _share(spec: IntruderSpec, chain: PolicyChain) -> float:
+    """The exact share of the model ``spec`` against the policy of ``chain``."""
+    if spec.exact_value is not None:
+        return float(spec.exact_value(chain))
+    if spec.objective is None:
+        raise ValueError(f"intruder {spec.name!r} has no exact detected share (its registry "
+                         f"entry gives neither an objective nor an exact value)")
+    return float(chain.value(spec.objective))
 
 
 def trained_value(values: Mapping[str, float], intruder: str, patience: int | None) -> float:

@@ -259,14 +259,7 @@ class AttackCore:
                started: NDArray[np.bool_]) -> AttackOutcome:
         eng = self.engine
         now = eng.time
-        if eng.team:
-            detected = self._sensed(rows & ~self.caught, rng)
-        else:
-            robot, local = np.divmod(self.segment, eng.d)
-            present = rows & ~self.caught & (eng.pos[np.arange(eng.num_envs), robot] == local)
-            detected = present.copy()
-            if eng.p_d < 1.0 and present.any():
-                detected[present] = rng.random(int(present.sum())) < eng.p_d
+        detected = eng.detect(self.segment, rows & ~self.caught, rng)
         last = self.start + (eng.t - 1)
         penetrated = rows & ~self.caught & ~detected & (now >= last)
         if self.view == "full":
@@ -277,21 +270,6 @@ class AttackCore:
         self.active &= ~finished
         self.end[finished] = now[finished]
         return AttackOutcome(started, detected, penetrated, self.segment.copy())
-
-    def _sensed(self, rows: NDArray[np.bool_], rng: np.random.Generator) -> NDArray[np.bool_]:
-        """Detections of the attacks of ``rows`` on the engine's team paths: every robot whose
-        sensing probability for the attacked segment is positive in its state now is one
-        independent trial (drawn in (fence, robot) order), as the engine's own intruders are.
-        """
-        eng = self.engine
-        probability = eng._sense[eng._robot_ids[None, :], eng.state,
-                                 self.segment[:, None]]  # (B, k)
-        trial = rows[:, None] & (probability > 0.0)
-        hit = np.zeros(trial.shape, dtype=bool)
-        n_trials = int(np.count_nonzero(trial))
-        if n_trials:
-            hit[trial] = rng.random(n_trials) < probability[trial]
-        return np.asarray(hit.any(axis=1), dtype=bool)
 
 
 def combine(first: AttackOutcome, second: AttackOutcome) -> AttackOutcome:
@@ -459,10 +437,7 @@ class AdversarialFenceEnv(FencePatrolEnv):
         #: by every robot's (the scripted-intruder env's spaces)
         robot_size = int(self.observation_spaces[self.possible_agents[0]].shape[0])
         #: covers[g, r]: segment g lies in robot r's territory (who an attack on g concerns)
-        covers = np.zeros((n, self.model.num_robots), dtype=bool)
-        for r, (first, last) in enumerate(self.model.territories):
-            covers[first:last + 1, r] = True
-        self._covers = covers
+        self._covers = self.engine.covers
         if self.layout == "padded":
             self.padded_size = max(size, robot_size)
             padded = spaces.Dict({
@@ -590,10 +565,7 @@ class AdversarialFenceEnv(FencePatrolEnv):
 
     def _robot_masks(self) -> NDArray[np.int8]:
         """Every robot's (2,) action mask now, int8 (k, 2)."""
-        row = self.engine.state[0]
-        if self.team:  # one table per robot, on its own territory
-            return np.asarray(self._mask_of[self._robot_ids, row], dtype=np.int8)
-        return np.asarray(self._mask_of.take(row, axis=0), dtype=np.int8)
+        return np.asarray(self.action_masks(self.engine.state[0]), dtype=np.int8)
 
     def _observations(self, state: NDArray[np.int64] | None = None) -> dict[AgentID, Any]:
         robots = self._robot_vectors()

@@ -27,7 +27,7 @@ from __future__ import annotations
 
 from collections.abc import Sequence
 from dataclasses import dataclass, field
-from typing import Literal, TypedDict
+from typing import Literal, TypedDict, cast
 
 import numpy as np
 from numpy.typing import ArrayLike, NDArray
@@ -44,7 +44,7 @@ from analytic.model import (
     turn_axis,
 )
 from analytic.ppd import ppd_table
-from fence_env.intruders import Intruder, make_intruder
+from fence_env.intruders import Intruder, WatchingIntruder, intruder_traits, make_intruder
 
 RewardMode = Literal["team", "section"]
 REWARD_MODES: tuple[str, ...] = ("team", "section")
@@ -230,6 +230,24 @@ def encode_observation(pos: ArrayLike, h: ArrayLike, c: ArrayLike, d: int,
     return out
 
 
+def territory_covers(model: FenceModel) -> NDArray[np.bool_]:
+    """``covers[j, r]``: global segment j lies in robot r's territory, bool (N, k).
+
+    On the paper's layout each segment lies in one section (``j // d``); territories may
+    overlap (a segment in several) or leave gaps (in none).
+    """
+    covers = np.zeros((model.num_segments, model.num_robots), dtype=bool)
+    for r, (first, last) in enumerate(model.territories):
+        covers[first:last + 1, r] = True
+    return covers
+
+
+def territory_owners(covers: NDArray[np.bool_]) -> IntArray:
+    """The robot credited with an intruder in each segment (its record's ``robot``): the first
+    whose territory holds it, -1 for a segment of no territory; int64 (N,)."""
+    return np.where(covers.any(axis=1), covers.argmax(axis=1), -1).astype(np.int64)
+
+
 class FenceEngine:
     """B independent fences, each with k robots and its own intruders.
 
@@ -291,6 +309,14 @@ class FenceEngine:
         #: the robots' territory lengths d_r; ``d`` is the longest (the state tables' size)
         self.lengths: tuple[int, ...] = model.territory_lengths
         self.first: IntArray = np.array([a for a, _ in model.territories], dtype=np.int64)
+        # who an intruder in each segment concerns, from the model's territories (on the paper's
+        # layout the sections: segment // d, which overlapping territories would get wrong)
+        self._covers = territory_covers(model)
+        self._covers.flags.writeable = False
+        self._owner_of = territory_owners(self._covers)
+        self._owner_of.flags.writeable = False
+        self._owner_list: list[int] = self._owner_of.tolist()
+        self._first_list: list[int] = self.first.tolist()
         self.d = max(self.lengths)
         self.t = model.penetration_time
         self.tau = model.tau
@@ -302,8 +328,9 @@ class FenceEngine:
         self.reward_mode: RewardMode = reward_mode  # type: ignore[assignment]
         self.record = bool(record)
         self.intruder: Intruder = make_intruder(intruder)
-        check_engine_size(model, self.num_envs, self.record,
-                          getattr(self.intruder, "uses_ppd", True))
+        #: the intruder's optional hooks (:func:`fence_env.intruder_base.intruder_traits`)
+        self.traits = intruder_traits(self.intruder)
+        check_engine_size(model, self.num_envs, self.record, self.traits.uses_ppd)
 
         b, k, t = self.num_envs, self.num_robots, self.t
         #: flat state (pos * 2 + h) * width + c of every robot, shape (B, k)
@@ -327,7 +354,7 @@ class FenceEngine:
         # (:meth:`_events_one`), with the same random draws as the vectorised path; ``_live``
         # mirrors the fence's active slots, slot -> (robot, position in its section, last step).
         # (an intruder with watchers, finite patience, is asked every step: vectorised path)
-        self._scalar = b == 1 and not self.team and not getattr(self.intruder, "watches", False)
+        self._scalar = b == 1 and not self.team and not self.traits.watches
         self._live: dict[int, tuple[int, int, int]] = {}
         self._zeros = (np.zeros((1, k)), np.zeros(1, dtype=np.int64), np.zeros(1, dtype=np.int64),
                        np.zeros((1, k), dtype=np.int64))
@@ -367,8 +394,7 @@ class FenceEngine:
         ``_successor_team[turn, r, s]``: robot r's next flat state on its own d_r positions
         (states with pos >= d_r are never reached; they map to 0); ``_sense[r, s, j]``: the
         probability that robot r in flat state s senses global segment j in one step;
-        ``_covers[j, r]``: segment j lies in robot r's territory; ``_global_pos[r, s]``: the
-        fence segment robot r stands on.
+        ``_global_pos[r, s]``: the fence segment robot r stands on.
         """
         model, k, n = self.model, self.num_robots, self.model.num_segments
         succ = np.zeros((2, k, flat.size), dtype=np.int64)
@@ -390,13 +416,6 @@ class FenceEngine:
         for offset, probability in model.sensing_profile.items():
             sense[delta == offset] = probability
         self._sense: FloatArray = sense  # (k, S, N)
-        covers = np.zeros((n, k), dtype=bool)
-        for r, (a, b) in enumerate(model.territories):
-            covers[a:b + 1, r] = True
-        self._covers = covers
-        # the robot credited with a segment's intruder (records): the first whose territory
-        # holds it, -1 for a segment of no territory
-        self._owner_of: IntArray = np.where(covers.any(axis=1), covers.argmax(axis=1), -1)
 
     # ------------------------------------------------------------------ configuration
     @property
@@ -404,11 +423,17 @@ class FenceEngine:
         return observation_size(self.d, self.tau)
 
     def owner(self, segment: ArrayLike) -> IntArray:
-        """The robot credited with an intruder in each global segment: the owner of its
-        section (the paper's layout), else the first robot whose territory holds it (-1: none).
+        """The robot credited with an intruder in each global segment: the first robot whose
+        territory holds it (on the paper's layout the owner of its section), -1 for none.
         """
-        seg = np.asarray(segment, dtype=np.int64)
-        return self._owner_of[seg] if self.team else seg // self.d
+        return self._owner_of[np.asarray(segment, dtype=np.int64)]
+
+    @property
+    def covers(self) -> NDArray[np.bool_]:
+        """``covers[j, r]``: global segment j lies in robot r's territory, bool (N, k)
+        (read-only). Whom an intruder in j concerns: its ``"section"`` rewards and the envs'
+        per-robot infos count it for every such robot."""
+        return self._covers
 
     def set_defender_policy(self, straight: ArrayLike) -> None:
         """Set the defenders' policy the intruders know; recompute its ppd table if it changed
@@ -433,7 +458,7 @@ class FenceEngine:
             return
         # The ppd table can be large (d * 2 * tau * d entries); intruders that declare
         # ``uses_ppd = False`` (the random one) get an empty table instead.
-        if getattr(self.intruder, "uses_ppd", True):
+        if self.traits.uses_ppd:
             self.ppd = ppd_table(self.d, self.t, self.tau, self.p_d, policy, self.topology)
         else:
             self.ppd = np.zeros((0, 2, self.ppd.shape[2], 0))
@@ -457,12 +482,11 @@ class FenceEngine:
             (it knows one table only) or the per-robot sensing table would not fit
             :data:`ENGINE_BYTES`.
         """
-        if not getattr(self.intruder, "team_models", False):
+        if not self.traits.team_models:
             raise ParameterError("defender_policy", (
                 f"defender_policy: one table per robot needs an intruder that handles the team "
                 f"code paths (team_models); {self.intruder!r} knows one table for every robot"))
-        parts = engine_bytes(self.model, self.num_envs, self.record,
-                             getattr(self.intruder, "uses_ppd", True))
+        parts = engine_bytes(self.model, self.num_envs, self.record, self.traits.uses_ppd)
         sense = self.num_robots * self._pos_of.size * self.model.num_segments * 8
         if sum(parts.values()) + sense > ENGINE_BYTES:
             raise ParameterError("defender_policy", (
@@ -531,10 +555,79 @@ class FenceEngine:
 
     def observations(self) -> NDArray[np.float32]:
         """Every robot's observation, float32 array (B, k, d + 2 + width) (a new array)."""
+        return self.observations_of(self.state)
+
+    def observations_of(self, flat: IntArray) -> NDArray[np.float32]:
+        """The observations of flat robot states (:attr:`state`'s encoding), any shape S.
+
+        Parameters
+        ----------
+        flat : ndarray, int64, shape S
+            Flat states, e.g. ``state[0]`` (one fence's robots) or ``state`` itself.
+
+        Returns
+        -------
+        ndarray, float32, shape S + (d + 2 + max(tau, 1),)
+            A new array (:func:`encode_observation` of each state's parts; tabulated once
+            per engine where the table fits :data:`OBS_TABLE_ENTRIES`).
+        """
         if self._obs_table is not None:
-            return self._obs_table[self.state]
-        return encode_observation(self._pos_of[self.state], self._heading_of[self.state],
-                                  self._phase_of[self.state], self.d, self.tau)
+            return self._obs_table.take(flat, axis=0)
+        return encode_observation(self._pos_of[flat], self._heading_of[flat],
+                                  self._phase_of[flat], self.d, self.tau)
+
+    def robot_outcomes(self, fence: int = 0) -> tuple[IntArray, IntArray]:
+        """Intruders detected / that completed their penetration at the last events of
+        ``fence``, counted for every robot whose territory holds their segment (:attr:`covers`;
+        on the paper's layout: the robot of their section).
+
+        Returns
+        -------
+        detected, penetrated : ndarray, int64, shape (k,)
+        """
+        covers = self._covers[self.intruder_segment[fence]]  # (t, k)
+        return (covers[self.last_detected[fence]].sum(axis=0, dtype=np.int64),
+                covers[self.last_penetrated[fence]].sum(axis=0, dtype=np.int64))
+
+    def detect(self, segment: IntArray, rows: NDArray[np.bool_],
+               rng: np.random.Generator) -> NDArray[np.bool_]:
+        """Detection checks now of one intruder per fence (an intruder agent's attack).
+
+        The engine's own rule (docs/model.md): on the paper's layout the robot of the
+        segment's section detects it with probability ``p_d`` when it stands on it (one draw
+        per fence where it does, none when ``p_d = 1``); on the team code paths every robot
+        whose sensing probability for the segment is positive in its state now is one
+        independent trial (drawn in (fence, robot) order).
+
+        Parameters
+        ----------
+        segment : ndarray, int64, shape (B,)
+            Global segment of each fence's intruder.
+        rows : ndarray, bool, shape (B,)
+            The fences whose intruder is checked.
+        rng : numpy.random.Generator
+
+        Returns
+        -------
+        ndarray, bool, shape (B,)
+        """
+        b = self.num_envs
+        if self.team:
+            probability = self._sense[self._robot_ids[None, :], self.state,
+                                      segment[:, None]]  # (B, k)
+            trial = rows[:, None] & (probability > 0.0)
+            hit = np.zeros(trial.shape, dtype=bool)
+            n_trials = int(np.count_nonzero(trial))
+            if n_trials:
+                hit[trial] = rng.random(n_trials) < probability[trial]
+            return np.asarray(hit.any(axis=1), dtype=bool)
+        robot = self._owner_of[segment]
+        local = segment - self.first[robot]
+        present = rows & (self._pos_of[self.state[np.arange(b), robot]] == local)
+        detected = present.copy()
+        if self.p_d < 1.0 and present.any():
+            detected[present] = rng.random(int(present.sum())) < self.p_d
+        return detected
 
     def _start_states(self, start: ArrayLike | None, count: int) -> IntArray:
         """Validated start states broadcast to (count, k, 3)."""
@@ -593,8 +686,8 @@ class FenceEngine:
         states = self._start_states(start, rows.size)
         self.state[rows] = (states[..., 0] * 2 + states[..., 1]) * self.width + states[..., 2]
         self.time[rows] = 0
-        if getattr(self.intruder, "watches", False):  # an intruder with watchers (patience)
-            self.intruder.forget(rows)  # type: ignore[attr-defined]
+        if self.traits.watches:  # an intruder with watchers (patience)
+            cast(WatchingIntruder, self.intruder).forget(rows)
         self.intruder_active[rows] = False
         self.last_detected[rows] = False
         self.last_penetrated[rows] = False
@@ -723,8 +816,9 @@ class FenceEngine:
         else:
             rewards = np.zeros((1, k))
             credited = np.zeros((1, k), dtype=np.int64)
+            owner = self._owner_list
             for slot, outcome in [(s, 1.0) for s in hits] + [(s, -1.0) for s in misses]:
-                robot = int(self.intruder_segment[0, slot]) // self.d
+                robot = owner[int(self.intruder_segment[0, slot])]
                 rewards[0, robot] += outcome
                 credited[0, robot] += 1
         records = (self._records(self._fences, finished, detected, self.time)
@@ -740,7 +834,7 @@ class FenceEngine:
         m = row_ids.size
 
         # (1) arrival
-        if getattr(self.intruder, "watches", False):
+        if self.traits.watches:
             # an intruder with finite patience: watchers arrive, and are asked every step
             arrived = np.zeros(m, dtype=bool)
             if self.attack_rate > 0.0 and m:
@@ -748,7 +842,7 @@ class FenceEngine:
                            else rng.random(m) < self.attack_rate)
             if m:
                 states = self._states_of(self.state[row_ids])
-                segment = np.asarray(self.intruder.watch(  # type: ignore[attr-defined]
+                segment = np.asarray(cast(WatchingIntruder, self.intruder).watch(
                     row_ids, states, arrived, self.time[row_ids], rng))
                 self._place(row_ids, segment, states)
         elif self.attack_rate > 0.0 and m:
@@ -799,7 +893,7 @@ class FenceEngine:
                 credited_rows[:] = (finished[:, :, None] & owned).sum(axis=1)
             else:  # one owner per intruder: count the finished ones per (fence, robot)
                 row, slot = np.nonzero(finished)
-                owner = row * k + self.intruder_segment[sel][row, slot] // self.d
+                owner = row * k + self._owner_of[self.intruder_segment[sel][row, slot]]
                 rewards_rows[:] = np.bincount(owner, weights=outcome[row, slot],
                                               minlength=m * k).reshape(m, k)
                 credited_rows[:] = np.bincount(owner, minlength=m * k).reshape(m, k)
@@ -885,8 +979,9 @@ class FenceEngine:
         slot = arrival % self.t
         if self.team:  # the partition's (robot, position) has no meaning here
             robot, local = np.zeros_like(chosen), np.zeros_like(chosen)
-        else:
-            robot, local = np.divmod(chosen, self.d)
+        else:  # one section per robot
+            robot = self._owner_of[chosen]
+            local = chosen - self.first[robot]
         self.intruder_active[fences, slot] = True
         self.intruder_segment[fences, slot] = chosen
         self.intruder_arrival[fences, slot] = arrival
@@ -910,7 +1005,8 @@ class FenceEngine:
         t = self.t
         arrival = int(self.time[0])
         slot = arrival % t
-        robot, local = divmod(chosen, self.d)
+        robot = self._owner_list[chosen]
+        local = chosen - self._first_list[robot]
         self.intruder_active[0, slot] = True
         self.intruder_segment[0, slot] = chosen
         self.intruder_arrival[0, slot] = arrival
@@ -933,7 +1029,7 @@ class FenceEngine:
             out[fence].append(IntruderRecord(
                 arrival_time=int(self.intruder_arrival[fence, slot]),
                 segment=segment,
-                robot=int(self._owner_of[segment]) if self.team else segment // self.d,
+                robot=self._owner_list[segment],
                 states=states,
                 detected=hit,
                 detection_time=int(now[i]) if hit else None,

@@ -22,11 +22,10 @@ from analytic.model import FloatArray, check_int
 from fence_env.engine import EngineStep, FenceEngine, IntruderRecord
 from fence_env.intruders import Intruder
 from fence_env.patrol import (
-    action_mask_table,
+    ActionMasks,
     action_value,
     check_seed,
     env_model,
-    robot_action_masks,
     start_option,
 )
 from fence_env.render import RENDER_MODES, check_render_mode, render_frame
@@ -135,7 +134,7 @@ class FencePatrolGymEnv(gymnasium.Env[NDArray[np.float32], np.int64]):
         self._started = False
         self._ended = False  # truncated: the next step needs a reset first
         self._team = self.engine.team
-        self._mask_of = robot_action_masks(model) if self._team else action_mask_table(model)
+        self._masks = ActionMasks(model, self._team)
         self._finished: list[IntruderRecord] = []
 
     @property
@@ -199,10 +198,7 @@ class FencePatrolGymEnv(gymnasium.Env[NDArray[np.float32], np.int64]):
 
     def _robot_masks(self) -> NDArray[np.int8]:
         """Every robot's action mask, int8 (B, k, 2)."""
-        state = self.engine.state
-        if self._team:
-            return self._mask_of[self.engine._robot_ids[None, :], state]
-        return self._mask_of[state]
+        return self._masks(self.engine.state)
 
     def render(self) -> str | NDArray[np.uint8] | None:
         return render_frame(self.engine, self.render_mode)
@@ -265,7 +261,7 @@ class FencePatrolVectorEnv(VectorEnv[NDArray[np.float32], NDArray[np.int64], NDA
         self._autoreset = np.zeros(self.num_envs, dtype=bool)
         self._started = False
         self._team = self.engine.team
-        self._mask_of = robot_action_masks(model) if self._team else action_mask_table(model)
+        self._masks = ActionMasks(model, self._team)
 
     def set_defender_policy(self, table: ArrayLike) -> None:
         """Tell the knowledge-based intruders the teams' policy, a (d, 2) table or a constant."""
@@ -319,10 +315,7 @@ class FencePatrolVectorEnv(VectorEnv[NDArray[np.float32], NDArray[np.int64], NDA
 
     def _robot_masks(self) -> NDArray[np.int8]:
         """Every robot's action mask, int8 (B, k, 2)."""
-        state = self.engine.state
-        if self._team:
-            return self._mask_of[self.engine._robot_ids[None, :], state]
-        return self._mask_of[state]
+        return self._masks(self.engine.state)
 
     def _infos(self, events: EngineStep, truncated: NDArray[np.bool_]) -> dict[str, Any]:
         ones = np.ones(self.num_envs, dtype=bool)

@@ -5,179 +5,79 @@ it chooses (docs/model.md, Intruders); the blind intruder never sees the robots 
 segment (a robot standing in it is simply a visit at its time 0). The engine calls
 :meth:`Intruder.bind` whenever the defenders' policy changes (with the exact ppd table of that
 policy) and :meth:`Intruder.choose` for every fence in which an intruder arrives at the current
-step.
+step. The protocol, its optional hooks and the base class are in :mod:`fence_env.intruder_base`;
+the models are registered by name in :data:`INTRUDER_REGISTRY` at the end of this module.
 
 Segments are *global* indices ``0..N-1``; robot ``r`` owns ``r*d .. r*d + d - 1``. A joint state is
 an int array ``(k, 3)`` of ``(pos, h, c)`` rows, ``pos`` local to the robot's section.
 
 Territories and sensing (a model that is not the paper's partition, ``model.is_partition``
-False): ``bind`` receives a tuple of k policies ``(d_r, 2)`` and an empty table, ``pos`` is local
-to the robot's territory, and a segment is occupied when some robot stands on it. The random
-intruder picks uniformly among the unoccupied segments of the whole fence; the full-knowledge
-intruder picks by the team's exact ppd (:func:`analytic.team_ppd` of the joint state, computed
-once per joint state it meets). The timed, partial-knowledge and blind intruders are the
-paper's layout only (a clear error otherwise).
+False), or one table per robot: ``bind`` receives a tuple of k policies ``(d_r, 2)`` and an
+empty table, ``pos`` is local to the robot's territory, and a segment is occupied when some
+robot stands on it. The random intruder picks uniformly among the unoccupied segments of the
+whole fence; the full-knowledge intruder picks by the team's exact ppd
+(:func:`analytic.team_ppd` of the joint state, computed once per joint state it meets); the
+timed one strikes where that ppd is at the team's ``strong`` value (infinite patience only);
+the partial-knowledge and blind ones use the team's long-run average ppd.
 """
 
 from __future__ import annotations
 
-from typing import Protocol, runtime_checkable
+from typing import TYPE_CHECKING
 
 import numpy as np
 from numpy.typing import ArrayLike, NDArray
 
 from analytic.errors import ParameterError
 from analytic.model import FenceModel, FloatArray, IntArray, SectionModel, turn_axis
+from fence_env.intruder_base import (
+    TIE_TOLERANCE,
+    Intruder,
+    IntruderBase,
+    IntruderRegistry,
+    IntruderSpec,
+    IntruderTraits,
+    TeamValuesIntruder,
+    WatchingIntruder,
+    argmin_uniform,
+    flat_states,
+    intruder_traits,
+    masked_state_table,
+)
 
-#: names accepted wherever an intruder can be given as a string
-INTRUDER_NAMES: tuple[str, ...] = ("random", "full_knowledge", "full_knowledge_timed",
-                                   "partial_knowledge", "blind")
+if TYPE_CHECKING:
+    from analytic.objectives import PolicyChain
 
-#: ppd values closer than this are treated as equal (ties are then broken uniformly)
-TIE_TOLERANCE = 1e-12
+__all__ = [
+    "INTRUDER_NAMES",
+    "INTRUDER_REGISTRY",
+    "TIE_TOLERANCE",
+    "BlindIntruder",
+    "FullKnowledgeIntruder",
+    "FullKnowledgeTimedIntruder",
+    "Intruder",
+    "IntruderBase",
+    "IntruderRegistry",
+    "IntruderSpec",
+    "IntruderTraits",
+    "PartialKnowledgeIntruder",
+    "RandomIntruder",
+    "TeamValuesIntruder",
+    "WatchingIntruder",
+    "intruder_traits",
+    "make_intruder",
+    "partial_knowledge_share",
+    "register_intruder",
+]
 
-
-@runtime_checkable
-class Intruder(Protocol):
-    """What the engine needs from an intruder model."""
-
-    def bind(self, model: FenceModel, policy: FloatArray, table: FloatArray) -> None:
-        """Learn the fence and the defenders' policy.
-
-        Parameters
-        ----------
-        model : FenceModel
-        policy : ndarray, float64, shape (d, 2)
-            Straight-probabilities of the defenders (every robot follows the same table).
-        table : ndarray, float64, shape (d, 2, max(tau, 1), d)
-            ``analytic.ppd.ppd_table`` of that policy; empty (size 0) for an intruder whose
-            optional attribute ``uses_ppd`` is False (the engine then does not build it).
-        """
-        ...
-
-    def choose(self, states: IntArray, rng: np.random.Generator) -> IntArray:
-        """Pick a segment for each arriving intruder.
-
-        Parameters
-        ----------
-        states : ndarray, int64, shape (m, k, 3)
-            Joint state of the robots of each of the m fences where an intruder arrives.
-        rng : numpy.random.Generator
-
-        Returns
-        -------
-        ndarray, int64, shape (m,)
-            Global segment, or -1 where the intruder does not strike now.
-        """
-        ...
-
-
-class _BoundIntruder:
-    """Shared bookkeeping: the model, policy and table given by the last :meth:`bind`."""
-
-    name = "intruder"
-
-    def __init__(self) -> None:
-        self.team = False
-        self.model: FenceModel | None = None
-        self.policy: FloatArray | None = None
-        self.table: FloatArray | None = None
-
-    #: whether this intruder handles territories and sensing (models that are no partition)
-    team_models = False
-
-    def bind(self, model: FenceModel, policy: FloatArray, table: FloatArray) -> None:
-        self.model = model
-        # the engine's team paths bind a tuple of per-robot tables, also on the paper's layout
-        # when each robot has a table of its own
-        self.team = not model.is_partition or isinstance(policy, tuple)
-        if self.team:
-            if not self.team_models:
-                raise ParameterError(
-                    "intruder", f"intruder={self.name!r} needs the paper's layout (equal "
-                                f"disjoint sections, sensing {{0: p_detect}}, one table for "
-                                f"every robot); with territories, sensing or a table per robot "
-                                f"use another intruder")
-            self.policies: tuple[FloatArray, ...] = tuple(
-                np.array(q, dtype=np.float64) for q in policy)
-            self.policy = None
-            self.table = np.zeros(0)
-            starts = np.array([a for a, _ in model.territories], dtype=np.int64)
-            self._territory_first = starts
-        else:
-            self.policy = np.array(policy, dtype=np.float64)
-            self.table = np.array(table, dtype=np.float64)
-        self._on_bind()
-
-    def _occupied(self, states: IntArray) -> NDArray[np.bool_]:
-        """(m, N) mask of the segments some robot stands on (team models)."""
-        model = self._require_model()
-        m = states.shape[0]
-        occupied = np.zeros((m, model.num_segments), dtype=bool)
-        occupied[np.arange(m)[:, None], self._territory_first[None, :] + states[..., 0]] = True
-        return occupied
-
-    def _on_bind(self) -> None:
-        """Precompute what :meth:`choose` needs (subclasses)."""
-
-    def choose(self, states: IntArray, rng: np.random.Generator) -> IntArray:
-        raise NotImplementedError
-
-    def _require_model(self) -> FenceModel:
-        if self.model is None:
-            raise RuntimeError(f"{type(self).__name__}.choose called before bind()")
-        return self.model
-
-    def __repr__(self) -> str:
-        return f"{type(self).__name__}()"
+# the names these helpers had when they lived here (tests and benchmarks import some)
+_BoundIntruder = IntruderBase
+_argmin_uniform = argmin_uniform
+_masked_state_table = masked_state_table
+_flat_states = flat_states
 
 
-def _argmin_uniform(values: FloatArray, rng: np.random.Generator) -> IntArray:
-    """Index of a minimal entry of each row, ties broken uniformly at random.
-
-    Parameters
-    ----------
-    values : ndarray, shape (m, n)
-        ``inf`` marks entries that may not be chosen.
-
-    Returns
-    -------
-    ndarray, int64, shape (m,)
-        ``-1`` for rows without a finite entry.
-    """
-    m = values.shape[0]
-    if m == 0 or values.shape[1] == 0:
-        return np.full(m, -1, dtype=np.int64)
-    lowest = values.min(axis=1, keepdims=True)
-    candidate = values <= lowest + TIE_TOLERANCE
-    # A uniform key per entry; the largest key among the candidates is a uniform pick.
-    keys = np.where(candidate, rng.random(values.shape), -1.0)
-    choice = np.argmax(keys, axis=1).astype(np.int64)
-    choice[~np.isfinite(lowest[:, 0])] = -1
-    return choice
-
-
-def _masked_state_table(model: FenceModel, table: FloatArray) -> FloatArray:
-    """ppd row of every single-robot state with the robot's own segment set to ``inf``.
-
-    Returns
-    -------
-    ndarray, float64, shape (2 * d * width, d), width = max(tau, 1)
-        Indexed by the flat state ``(pos * 2 + h) * width + c``.
-    """
-    d, width = model.section_length, turn_axis(model.tau)
-    flat = np.array(table, dtype=np.float64).reshape(2 * d * width, d)
-    own = np.arange(2 * d * width) // (2 * width)
-    flat[np.arange(2 * d * width), own] = np.inf
-    return flat
-
-
-def _flat_states(states: IntArray, tau: int) -> IntArray:
-    """Flat state indices of joint states ``(m, k, 3)`` -> ``(m, k)``."""
-    return (states[..., 0] * 2 + states[..., 1]) * turn_axis(tau) + states[..., 2]
-
-
-class RandomIntruder(_BoundIntruder):
+class RandomIntruder(IntruderBase):
     """The paper's weak adversary: a segment uniformly at random among the unoccupied ones."""
 
     name = "random"
@@ -205,7 +105,7 @@ class RandomIntruder(_BoundIntruder):
         return (robot * d + local).astype(np.int64)
 
 
-class FullKnowledgeIntruder(_BoundIntruder):
+class FullKnowledgeIntruder(IntruderBase):
     """The paper's strong adversary: sees the joint state, picks a segment of minimal ppd.
 
     ppd comes from the exact table of the defenders' policy; ties are broken uniformly at random.
@@ -216,7 +116,7 @@ class FullKnowledgeIntruder(_BoundIntruder):
 
     def _on_bind(self) -> None:
         assert self.model is not None and self.table is not None
-        if getattr(self, "team", False):
+        if self.team:
             #: joint state (flat tuple) -> the team's ppd of every segment
             self._team_cache: dict[tuple[int, ...], FloatArray] = {}
             #: the set_team_values entries as sorted codes, radix and values (or None)
@@ -232,11 +132,11 @@ class FullKnowledgeIntruder(_BoundIntruder):
                 from analytic.ppd import ppd_table
 
                 m = self.model
-                self._section_rows = np.stack([_masked_state_table(m, ppd_table(
+                self._section_rows = np.stack([masked_state_table(m, ppd_table(
                     m.section_length, m.penetration_time, m.tau, m.p_detect, q, m.topology))
                     for q in self.policies])
             return
-        self._rows = _masked_state_table(self.model, self.table)
+        self._rows = masked_state_table(self.model, self.table)
 
     def fence_values(self, states: IntArray) -> FloatArray:
         """ppd of every segment given each joint state, ``inf`` at occupied segments.
@@ -252,7 +152,7 @@ class FullKnowledgeIntruder(_BoundIntruder):
         model = self._require_model()
         if self.team:
             return self._team_values(np.asarray(states, dtype=np.int64))
-        flat = _flat_states(np.asarray(states, dtype=np.int64), model.tau)
+        flat = flat_states(np.asarray(states, dtype=np.int64), model.tau)
         return self._rows[flat].reshape(flat.shape[0], model.num_segments)
 
     def set_team_values(self, states: IntArray, values: FloatArray) -> None:
@@ -293,7 +193,7 @@ class FullKnowledgeIntruder(_BoundIntruder):
             return None
         keys = np.array(list(self._team_cache), dtype=np.int64).reshape(-1, k, 3)
         radix = base ** np.arange(k, dtype=np.int64)
-        codes = _flat_states(keys, model.tau) @ radix
+        codes = flat_states(keys, model.tau) @ radix
         order = np.argsort(codes)
         return codes[order], radix, np.stack(list(self._team_cache.values()))[order]
 
@@ -305,15 +205,15 @@ class FullKnowledgeIntruder(_BoundIntruder):
         out = np.empty((states.shape[0], model.num_segments))
         rows = self._section_rows
         if rows is not None:
-            flat = _flat_states(states, model.tau)  # (m, k)
+            flat = flat_states(states, model.tau)  # (m, k)
             out[:] = rows[np.arange(model.num_robots)[None, :], flat].reshape(out.shape)
         fast = self._team_ppd
         if fast is not None:
-            out[:] = fast(_flat_states(states, model.tau))
+            out[:] = fast(flat_states(states, model.tau))
         given = self._given if rows is not None or fast is not None else None
         if given is not None:  # the values set_team_values gave, looked up by code
             codes, radix, given_values = given
-            code = _flat_states(states, model.tau) @ radix
+            code = flat_states(states, model.tau) @ radix
             where = np.minimum(np.searchsorted(codes, code), codes.size - 1)
             found = codes[where] == code
             out[found] = given_values[where[found]]
@@ -332,7 +232,7 @@ class FullKnowledgeIntruder(_BoundIntruder):
         return out
 
     def choose(self, states: IntArray, rng: np.random.Generator) -> IntArray:
-        return _argmin_uniform(self.fence_values(states), rng)
+        return argmin_uniform(self.fence_values(states), rng)
 
 
 class _TeamPpd:
@@ -551,7 +451,7 @@ class FullKnowledgeTimedIntruder(FullKnowledgeIntruder):
 
     def choose(self, states: IntArray, rng: np.random.Generator) -> IntArray:
         values = self.fence_values(states)
-        choice = _argmin_uniform(values, rng)
+        choice = argmin_uniform(values, rng)
         strong = values.min(axis=1) if values.shape[1] else np.full(values.shape[0], np.inf)
         choice[~(strong <= self.threshold + self.tolerance)] = -1
         return choice
@@ -610,7 +510,7 @@ class FullKnowledgeTimedIntruder(FullKnowledgeIntruder):
         section = self._section[fences]  # (m, H + 1)
         waiting = section >= 0
         elapsed = time[:, None] - self._arrival[fences]
-        flat = _flat_states(np.asarray(states, dtype=np.int64), model.tau)  # (m, k)
+        flat = flat_states(np.asarray(states, dtype=np.int64), model.tau)  # (m, k)
         watched = np.take_along_axis(flat, np.maximum(section, 0), axis=1)  # (m, H + 1)
         left = np.clip(horizon - elapsed, 0, horizon)
         wants = waiting & self.strike_table[left, watched]
@@ -619,7 +519,7 @@ class FullKnowledgeTimedIntruder(FullKnowledgeIntruder):
         if rows.size:
             slot = np.argmax(np.where(wants[rows], elapsed[rows], -1), axis=1)  # the oldest
             robot = section[rows, slot]
-            local = _argmin_uniform(self._rows[watched[rows, slot]], rng)
+            local = argmin_uniform(self._rows[watched[rows, slot]], rng)
             out[rows] = robot * d + local
             self._section[fences[rows], slot] = -1
             self.struck += rows.size
@@ -646,7 +546,7 @@ def _team_average(model: FenceModel, policies: tuple[FloatArray, ...],
                       dtype=np.float64)
 
 
-class PartialKnowledgeIntruder(_BoundIntruder):
+class PartialKnowledgeIntruder(IntruderBase):
     """Knows the policy but not the state: the unoccupied segment of minimal long-run average ppd.
 
     The average is over the long-run state frequencies of the patrol from ``start``
@@ -679,18 +579,18 @@ class PartialKnowledgeIntruder(_BoundIntruder):
             values = np.broadcast_to(self.average_ppd, (states.shape[0],
                                                         model.num_segments)).copy()
             values[self._occupied(states)] = np.inf
-            return _argmin_uniform(values, rng)
+            return argmin_uniform(values, rng)
         k, d = model.num_robots, model.section_length
         m = states.shape[0]
         values = np.broadcast_to(self.average_ppd, (m, k, d)).copy()
         values[np.arange(m)[:, None], np.arange(k)[None, :], states[..., 0]] = np.inf
-        return _argmin_uniform(values.reshape(m, k * d), rng)
+        return argmin_uniform(values.reshape(m, k * d), rng)
 
     def __repr__(self) -> str:
         return f"{type(self).__name__}(start={self.start!r})"
 
 
-class BlindIntruder(_BoundIntruder):
+class BlindIntruder(IntruderBase):
     """The game-theoretic attacker: knows the patrol's strategy, never sees the robots.
 
     It picks a segment of least long-run average ppd over *all* segments, occupied or not
@@ -748,14 +648,77 @@ class BlindIntruder(_BoundIntruder):
         m = states.shape[0]
         row = self.average_ppd if self.team else np.tile(self.average_ppd, model.num_robots)
         values = np.broadcast_to(row, (m, model.num_segments))
-        return _argmin_uniform(np.array(values), rng)
+        return argmin_uniform(np.array(values), rng)
 
     def __repr__(self) -> str:
         return f"{type(self).__name__}(start={self.start!r})"
 
 
+def partial_knowledge_share(chain: PolicyChain) -> float:
+    """Exact long-run detected share of the partial-knowledge intruder against a policy.
+
+    That intruder knows the policy, not the state, and picks the unoccupied segment of minimal
+    long-run average ppd ``a_j = sum_s pi(s) ppd_j(s)``. Which segment that is depends on where
+    the robot stands (it cannot pick the robot's own segment), so its detected share is
+    ``sum_s pi(s) * mean_{j in J(s)} ppd_j(s)`` with ``J(s)`` the tied minimisers of ``a_j``
+    over ``j != pos(s)``; not ``min_j a_j``: when the robot stands on the overall weakest
+    segment the intruder must take another one, and the ppd it meets there is the one *given*
+    the robot's current state.
+
+    Parameters
+    ----------
+    chain : analytic.objectives.PolicyChain
+        The policy's chain on one section (its frequencies and ppd table).
+
+    Returns
+    -------
+    float
+        The share for one section; also the coordinated team's, whose robots share one state.
+    """
+    d = chain.model.d
+    if d == 1:
+        return 1.0  # no free segment: nobody can enter (as analytic.objectives defines it)
+    freq, table = chain.frequencies, chain.table  # (d, 2, tau), (d, 2, tau, d)
+    # a_j with the robot's own segment excluded, for every robot position: (d, d)
+    masked = np.where(np.eye(d, dtype=bool), np.inf, chain.average_ppd[None, :])
+    lowest = masked.min(axis=1, keepdims=True)
+    chosen = masked <= lowest + TIE_TOLERANCE  # (pos, j): tied minimisers J(pos)
+    weights = chosen / chosen.sum(axis=1, keepdims=True)  # uniform over the ties
+    per_state = np.einsum("phcj,pj->phc", table, weights)
+    return float(np.sum(freq * per_state))
+
+
+#: every intruder model by name. Adding one: its module (a subclass of
+#: :class:`~fence_env.intruder_base.IntruderBase`) and one ``register_intruder`` line below.
+INTRUDER_REGISTRY = IntruderRegistry()
+#: add an :class:`~fence_env.intruder_base.IntruderSpec` to :data:`INTRUDER_REGISTRY`
+register_intruder = INTRUDER_REGISTRY.register
+
+register_intruder(IntruderSpec(
+    "random", RandomIntruder, objective="weak",
+    description="arrives at a random moment and picks a segment at random"))
+register_intruder(IntruderSpec(
+    "full_knowledge", FullKnowledgeIntruder, objective="strong_avg",
+    description="sees the robots and attacks the weakest segment at a random moment"))
+register_intruder(IntruderSpec(
+    "full_knowledge_timed", FullKnowledgeTimedIntruder, objective="strong",
+    description="sees the robots and waits for the patrol's weakest moment"))
+register_intruder(IntruderSpec(
+    "partial_knowledge", PartialKnowledgeIntruder, exact_value=partial_knowledge_share,
+    description="knows the policy, not the robots' state, and attacks the segment weakest "
+                "on long-run average, among the unoccupied ones"))
+register_intruder(IntruderSpec(
+    "blind", BlindIntruder, objective="blind",
+    description="knows the policy, never the robots, and attacks a segment of least long-run "
+                "average ppd (the game-theoretic attacker; occupied segments too)"))
+
+#: the names of the built-in models (a snapshot taken at import; for the models registered
+#: later too ask :data:`INTRUDER_REGISTRY`)
+INTRUDER_NAMES: tuple[str, ...] = INTRUDER_REGISTRY.names()
+
+
 def make_intruder(intruder: str | Intruder) -> Intruder:
-    """An intruder object from a name in :data:`INTRUDER_NAMES` (objects pass through).
+    """An intruder object from a name of :data:`INTRUDER_REGISTRY` (objects pass through).
 
     Raises
     ------
@@ -763,18 +726,11 @@ def make_intruder(intruder: str | Intruder) -> Intruder:
         For an unknown name or an object without ``bind`` and ``choose``.
     """
     if isinstance(intruder, str):
-        classes: dict[str, type[_BoundIntruder]] = {
-            "random": RandomIntruder,
-            "full_knowledge": FullKnowledgeIntruder,
-            "full_knowledge_timed": FullKnowledgeTimedIntruder,
-            "partial_knowledge": PartialKnowledgeIntruder,
-            "blind": BlindIntruder,
-        }
-        if intruder not in classes:
-            raise ValueError(f"intruder must be one of {INTRUDER_NAMES} or an Intruder object, "
-                             f"got {intruder!r}")
-        return classes[intruder]()
+        if intruder not in INTRUDER_REGISTRY:
+            raise ValueError(f"intruder must be one of {INTRUDER_REGISTRY.names()} or an "
+                             f"Intruder object, got {intruder!r}")
+        return INTRUDER_REGISTRY.make(intruder)
     if not isinstance(intruder, Intruder):
-        raise ValueError(f"intruder must be one of {INTRUDER_NAMES} or an object with bind() and "
-                         f"choose(), got {intruder!r}")
+        raise ValueError(f"intruder must be one of {INTRUDER_REGISTRY.names()} or an object "
+                         f"with bind() and choose(), got {intruder!r}")
     return intruder

@@ -121,6 +121,31 @@ def action_mask_table(model: FenceModel) -> NDArray[np.int8]:
     return mask
 
 
+class ActionMasks:
+    """Every robot's action mask in its flat state (:func:`action_mask_table` of its section,
+    or with territories :func:`robot_action_masks` of its own territory).
+
+    Parameters
+    ----------
+    model : FenceModel
+    per_robot : bool
+        One table per robot (the engine's team code paths: territories of their own), else
+        the one table of the paper's equal sections.
+    """
+
+    def __init__(self, model: FenceModel, per_robot: bool) -> None:
+        self.per_robot = bool(per_robot)
+        #: ``[s, a]`` (one table) or ``[r, s, a]`` (one per robot), int8
+        self.table = robot_action_masks(model) if self.per_robot else action_mask_table(model)
+        self._robots = np.arange(model.num_robots)
+
+    def __call__(self, state: NDArray[np.int64]) -> NDArray[np.int8]:
+        """The masks of flat robot states ``state`` (..., k): int8 (..., k, 2)."""
+        if self.per_robot:
+            return self.table[self._robots, state]
+        return self.table.take(state, axis=0)
+
+
 def action_value(name: str, action: object) -> bool:
     """One robot's action (0 or 1, a Python/numpy integer or a one-element array) as a bool.
 
@@ -328,8 +353,8 @@ class FencePatrolEnv(ParallelEnv[AgentID, NDArray[np.float32], int]):
         self.num_cycles = 0
         self._rng: np.random.Generator | None = None
         self.team = self.engine.team
-        self._mask_of = robot_action_masks(model) if self.team else action_mask_table(model)
-        self._robot_ids = np.arange(k)
+        #: every robot's action mask in its state (the infos' ``action_mask``)
+        self.action_masks = ActionMasks(model, self.team)
         self._finished: list[IntruderRecord] = []
         self.d = d
 
@@ -403,7 +428,7 @@ class FencePatrolEnv(ParallelEnv[AgentID, NDArray[np.float32], int]):
         agents = self.agents
         state = self.engine.state[0]
         observations = self._observations(state)
-        if self.engine._last_marked:  # some intruder finished: rewards may be non-zero
+        if events.detected[0] or events.penetrated[0]:  # rewards may be non-zero
             rewards = dict(zip(agents, events.rewards[0].tolist(), strict=True))
         else:
             rewards = dict.fromkeys(agents, 0.0)
@@ -441,11 +466,7 @@ class FencePatrolEnv(ParallelEnv[AgentID, NDArray[np.float32], int]):
     def _observations(self, state: NDArray[np.int64] | None = None
                       ) -> dict[AgentID, NDArray[np.float32]]:
         """Every robot's observation; ``state``: the fence's flat robot states, if at hand."""
-        table = self.engine._obs_table
-        if table is not None:
-            obs = table.take(self.engine.state[0] if state is None else state, axis=0)
-        else:
-            obs = self.engine.observations()[0]
+        obs = self.engine.observations_of(self.engine.state[0] if state is None else state)
         if self.observe == "team":  # own block, then every robot's block
             team = obs.reshape(-1)
             return {agent: np.concatenate([obs[r], team])
@@ -456,24 +477,16 @@ class FencePatrolEnv(ParallelEnv[AgentID, NDArray[np.float32], int]):
                state: NDArray[np.int64] | None = None) -> dict[AgentID, dict[str, Any]]:
         engine = self.engine
         k = self.model.num_robots
-        if engine._last_marked and (events.detected[0] or events.penetrated[0]):
-            # The slots marked at these events, counted by the robot owning their segment
-            # (with territories: by every robot whose territory holds it).
-            if self.team:
-                covers = engine._covers[engine.intruder_segment[0]]  # (t, k)
-                detected = covers[engine.last_detected[0]].sum(axis=0).tolist()
-                penetrated = covers[engine.last_penetrated[0]].sum(axis=0).tolist()
-            else:
-                owner = engine.intruder_segment[0] // self.d
-                detected = np.bincount(owner[engine.last_detected[0]], minlength=k).tolist()
-                penetrated = np.bincount(owner[engine.last_penetrated[0]], minlength=k).tolist()
+        if events.detected[0] or events.penetrated[0]:
+            # counted by every robot whose territory holds the intruder's segment (on the
+            # paper's layout: the robot of its section)
+            by_robot = engine.robot_outcomes(0)
+            detected, penetrated = by_robot[0].tolist(), by_robot[1].tolist()
         else:
             detected = penetrated = [0] * k
         if self.record_intruders:
             self._finished = list(events.records[0]) if events.records is not None else []
-        row = engine.state[0] if state is None else state
-        masks = self._mask_of[self._robot_ids, row] if self.team else self._mask_of.take(row,
-                                                                                         axis=0)
+        masks = self.action_masks(engine.state[0] if state is None else state)
         return {agent: {"detected": det, "penetrated": pen, "TimeLimit.truncated": truncated,
                         "action_mask": mask}
                 for agent, det, pen, mask in zip(self.possible_agents, detected, penetrated,

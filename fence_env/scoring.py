@@ -30,6 +30,7 @@ from numpy.typing import ArrayLike, NDArray
 from analytic.errors import ParameterError
 from analytic.model import FenceModel, FloatArray, IntArray, state_parts, turn_axis
 from fence_env.engine import encode_observation
+from fence_env.intruders import INTRUDER_REGISTRY, intruder_traits
 
 __all__ = ["DRAWS", "INTRUDER_OBJECTIVES", "MAX_JOINT_STATES", "Estimate", "PolicyScore",
            "ScoreReportWriter", "decode_observations", "env_observations",
@@ -40,9 +41,9 @@ __all__ = ["DRAWS", "INTRUDER_OBJECTIVES", "MAX_JOINT_STATES", "Estimate", "Poli
 #: ``coupling="coordinated"`` one shared uniform per step, as the env's own policies and
 #: train.py's trainers draw)
 DRAWS: tuple[str, ...] = ("independent", "env")
-#: the objective of docs/model.md each intruder realises (agents.exact.INTRUDER_OBJECTIVE)
-INTRUDER_OBJECTIVES: dict[str, str] = {"random": "weak", "full_knowledge": "strong_avg",
-                                       "full_knowledge_timed": "strong", "blind": "blind"}
+#: the objective of docs/model.md each intruder realises (the registry's, a snapshot at import:
+#: the scorer itself asks :data:`fence_env.intruders.INTRUDER_REGISTRY`)
+INTRUDER_OBJECTIVES: dict[str, str] = dict(INTRUDER_REGISTRY.objectives())
 #: the objectives of a score, in order (``patient`` follows with ``patience``)
 OBJECTIVES: tuple[str, ...] = ("strong", "strong_avg", "weak", "blind")
 #: joint states a team-observing policy is asked and scored on, at most (as the MARL trainers)
@@ -160,7 +161,8 @@ class PolicyScore:
 
     @property
     def by_intruder(self) -> dict[str, float | None]:
-        out = {name: self.objectives.get(obj) for name, obj in INTRUDER_OBJECTIVES.items()}
+        out = {name: self.objectives.get(obj)
+               for name, obj in INTRUDER_REGISTRY.objectives().items()}
         if "patient" in self.objectives:
             out["patient"] = self.objectives["patient"]
         return out
@@ -276,7 +278,7 @@ def _env_view(env: object) -> _EnvView:
         padded = base.padded_size if base.layout == "padded" else None
         intruder = "full_knowledge_timed" if base.intruder_view == "full" else "blind"
         return _EnvView(base.model, robots, "own", padded, intruder)
-    name = str(getattr(base.engine.intruder, "name", "random"))
+    name = intruder_traits(base.engine.intruder).name or "random"
     return _EnvView(base.model, robots, base.observe, None, name)
 
 
@@ -520,7 +522,7 @@ def score_policy(env: object, policy: Policy, *, patience: int | None = None,
                                  or patience < 0):
         raise ParameterError("patience", f"patience must be an integer >= 0 or None, "
                                          f"got {patience!r}")
-    objective = objective or INTRUDER_OBJECTIVES.get(view.intruder, "strong")
+    objective = objective or INTRUDER_REGISTRY.objectives().get(view.intruder, "strong")
     if objective not in OBJECTIVES:
         raise ParameterError("objective", f"objective must be one of {OBJECTIVES}, "
                                           f"got {objective!r}")
