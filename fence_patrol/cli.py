@@ -123,6 +123,9 @@ FLAG_OF_PARAMETER: dict[str, str] = {
     "out": "--out",
     "num_robots": "--num-robots",
     "num_segments": "--num-segments",
+    "section_length": "--d",
+    "penetration_time": "--penetration-time",
+    "p_detect": "--p-detect",
     "source": "source",
     "draws": "--draws",
 }

@@ -17,9 +17,9 @@ from typing import Any
 
 import numpy as np
 
+from agents.fence_args import FenceArgs, add_fence_arguments
 from analytic.model import DEFAULT_FENCE, DEFAULT_STRAIGHT, SectionModel, check_state, forced_turns
 from analytic.objectives import ALL_OBJECTIVES, OBJECTIVES, check_objective, check_patience
-from fence_patrol import argtypes
 from fence_patrol.argtypes import int_at_least, patience, probability, state_triple
 from fence_patrol.reports.common import SCHEMA_VERSIONS, versioned
 
@@ -58,6 +58,23 @@ DEFAULT_TAU = DEFAULT_FENCE.tau
 DEFAULT_P_D = DEFAULT_FENCE.p_detect
 DEFAULT_P = DEFAULT_STRAIGHT
 
+#: the fence flags of the section commands (d = N / K: one section of K equal sections)
+SECTION_FIELDS: tuple[str, ...] = ("num_segments", "num_robots", "section_length",
+                                   "penetration_time", "tau", "p_detect", "topology")
+#: their help, where the section narrows the fence flag's meaning
+SECTION_HELP: dict[str, str] = {
+    "num_segments": "N, segments of the fence; the section has d = N / K of them (default: "
+                    "K * D)",
+    "num_robots": "K, robots on equal sections of the fence (default 1: the section is the "
+                  "fence)",
+    "section_length": f"d, segments per section (default {DEFAULT_D}; the same as "
+                      f"--num-segments K*D)",
+    "penetration_time": "penetration time in steps",
+    "tau": "steps a turn-around costs; 0: free turns, needs d >= 2",
+    "p_detect": "detection probability per step, in (0, 1]",
+    "topology": "line: open fence with forced turns at the section ends; ring: closed "
+                "perimeter",
+}
 positive_int = int_at_least(1)
 non_negative_int = int_at_least(0)
 detection_probability = probability(low_open=True)  # --p-d: (0, 1]
@@ -73,25 +90,17 @@ class CliError(Exception):
 
 
 # ----------------------------------------------------------------------------- options
-def add_model_arguments(parser: argparse.ArgumentParser) -> None:
-    """``--d``, ``--t``, ``--tau``, ``--p-d``, ``--topology``."""
+def add_model_arguments(parser: argparse.ArgumentParser, **overrides: Any) -> None:
+    """The section's fence flags (:func:`agents.fence_args.add_fence_arguments`, the section
+    dialect): ``--num-segments``, ``--num-robots`` (the section is one of K equal sections,
+    d = N / K), ``--d`` (d itself), ``--t``/``--penetration-time``, ``--tau``,
+    ``--p-d``/``--p-detect``, ``--topology``; ``overrides`` go to ``add_fence_arguments``.
+    """
     group = parser.add_argument_group(
         "model (default: one section of the fence N=24, k=3: d=8, t=12, tau=1, p_d=0.9)")
-    group.add_argument("--d", type=positive_int, default=DEFAULT_D, metavar="D",
-                       help=f"segments per section (default {DEFAULT_D})")
-    argtypes.add_fence_flag(group, "--penetration-time", deprecate=False, type=positive_int,
-                            default=DEFAULT_T, metavar="T",
-                            help=f"penetration time in steps (default {DEFAULT_T})")
-    group.add_argument("--tau", type=non_negative_int, default=DEFAULT_TAU, metavar="TAU",
-                       help=f"steps a turn-around costs; 0: free turns, needs d >= 2 "
-                            f"(default {DEFAULT_TAU})")
-    argtypes.add_fence_flag(group, "--p-detect", deprecate=False, type=detection_probability,
-                            default=DEFAULT_P_D, metavar="P_D",
-                            help=f"detection probability per step, in (0, 1] (default "
-                                 f"{DEFAULT_P_D})")
-    group.add_argument("--topology", choices=TOPOLOGY_CHOICES, default="line",
-                       help="line: open fence with forced turns at the section ends; ring: "
-                            "closed perimeter (default line)")
+    help_text = {**SECTION_HELP, **overrides.pop("help_text", {})}
+    add_fence_arguments(parser, SECTION_FIELDS, group=group, section=True, help_text=help_text,
+                        **overrides)
 
 
 def add_output_arguments(parser: argparse.ArgumentParser) -> None:
@@ -141,22 +150,22 @@ def add_start_argument(parser: argparse._ActionsContainer, help_text: str) -> No
 
 # ----------------------------------------------------------------------------- checks
 def section(args: argparse.Namespace) -> SectionModel:
-    """The section model of the parsed model options (library errors name the parameter)."""
-    return SectionModel(args.d, args.t, args.tau, args.p_d, args.topology)
+    """The section model of the parsed fence flags (library errors name the parameter)."""
+    return FenceArgs.from_namespace(args).section()
 
 
-def checked_start(args: argparse.Namespace) -> tuple[int, int, int] | None:
+def checked_start(args: argparse.Namespace, model: SectionModel) -> tuple[int, int, int] | None:
     """``--start`` checked against the model's d and tau, or None."""
     if args.start is None:
         return None
     pos, _, c = args.start
-    if pos >= args.d:
-        raise CliError("--start", f"position must be < d={args.d}, got {pos} in "
+    if pos >= model.d:
+        raise CliError("--start", f"position must be < d={model.d}, got {pos} in "
                                   f"{','.join(map(str, args.start))!r}")
-    if c >= max(args.tau, 1):  # tau = 0 keeps a turn axis of length 1
-        raise CliError("--start", f"C must be < max(tau, 1)={max(args.tau, 1)}, got {c} in "
+    if c >= max(model.tau, 1):  # tau = 0 keeps a turn axis of length 1
+        raise CliError("--start", f"C must be < max(tau, 1)={max(model.tau, 1)}, got {c} in "
                                   f"{','.join(map(str, args.start))!r}")
-    return check_state("start", args.start, args.d, args.tau)
+    return check_state("start", args.start, model.d, model.tau)
 
 
 def output_problem(out: str, *, folder: bool = True) -> str | None:
@@ -220,16 +229,16 @@ def policy_from_values(values: Sequence[float], d: int) -> np.ndarray:
 
 
 # ----------------------------------------------------------------------------- output
-def model_json(args: argparse.Namespace) -> dict[str, Any]:
-    """The model options as the ``model`` entry of the JSON output."""
-    return {"d": args.d, "t": args.t, "tau": args.tau, "p_d": args.p_d,
-            "topology": args.topology}
+def model_json(model: SectionModel) -> dict[str, Any]:
+    """The section as the ``model`` entry of the JSON output."""
+    return {"d": model.d, "t": model.t, "tau": model.tau, "p_d": model.p_d,
+            "topology": model.topology}
 
 
-def model_line(args: argparse.Namespace) -> str:
-    """The model options as one line of text."""
-    return (f"{args.topology} section: d={args.d} t={args.t} tau={args.tau} "
-            f"p_d={args.p_d:g}")
+def model_line(model: SectionModel) -> str:
+    """The section as one line of text."""
+    return (f"{model.topology} section: d={model.d} t={model.t} tau={model.tau} "
+            f"p_d={model.p_d:g}")
 
 
 def heading_sign(h: int) -> str:

@@ -43,32 +43,32 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
 def run(args: argparse.Namespace) -> int:
     """Print FindP's p and value (or the table OpP); return 0."""
     model = section(args)
-    start = checked_start(args)
+    start = checked_start(args, model)
     patience = checked_patience(args)
     extra = {} if patience is None else {"patience": patience}
     if args.opp:
         p_table, value_table = optimize.opp_table(model.d, model.t, model.tau, model.p_d,
                                                   args.objective, model.topology,
                                                   patience=patience)
-        payload = {"model": model_json(args), "objective": args.objective, "start": None,
+        payload = {"model": model_json(model), "objective": args.objective, "start": None,
                    **extra,
                    "opp": {"p": np.asarray(p_table).tolist(),
                            "value": np.asarray(value_table).tolist()}}
         rows = [[str(pos), *(f"{p_table[pos, h]:.6f}" for h in (0, 1)),
-                 *(f"{value_table[pos, h]:.6f}" for h in (0, 1))] for pos in range(args.d)]
+                 *(f"{value_table[pos, h]:.6f}" for h in (0, 1))] for pos in range(model.d)]
         text = (f"OpP: best constant p for each free start state (objective {args.objective} "
-                f"at that state)\n{model_line(args)}\n\n"
+                f"at that state)\n{model_line(model)}\n\n"
                 + format_table(["pos", "p(+1)", "p(-1)", "value(+1)", "value(-1)"], rows))
         emit(args, payload, text)
         return 0
     p, value = optimize.find_p(model.d, model.t, model.tau, model.p_d, args.objective,
                                model.topology, start, patience=patience)
-    payload = {"model": model_json(args), "objective": args.objective, **extra,
+    payload = {"model": model_json(model), "objective": args.objective, **extra,
                "start": list(start) if start is not None else None,
                "p": float(p), "value": float(value)}
     label = args.objective if patience is None else f"{args.objective} (H={patience})"
     text = (f"FindP: best constant straight-probability, objective {label} "
-            f"({where(start)})\n{model_line(args)}\n\n"
+            f"({where(start)})\n{model_line(model)}\n\n"
             + format_table(["objective", "p", "value"],
                            [[args.objective, f"{p:.6f}", f"{value:.6f}"]], left_columns=1))
     emit(args, payload, text)

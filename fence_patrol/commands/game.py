@@ -60,7 +60,7 @@ def run(args: argparse.Namespace) -> int:
     model = section(args)
     d, t, tau, p_d, topo = model.d, model.t, model.tau, model.p_d, model.topology
     exact = args.window is None and game_lp.count_windows(d, t, tau, topo) <= args.max_windows
-    payload: dict[str, Any] = {"model": model_json(args)}
+    payload: dict[str, Any] = {"model": model_json(model)}
     if exact:
         result = game_lp.game_value(d, t, tau, p_d, topo, max_windows=args.max_windows)
         value: float = result.value
@@ -120,7 +120,7 @@ def run(args: argparse.Namespace) -> int:
     if memoryless["findp"] is None:
         note = ("\n(findp / optimized need the analytic layer's 'blind' objective, "
                 "not available in this build)")
-    text = (f"Game value against the blind intruder\n{model_line(args)}\n\n{head}\n\n"
+    text = (f"Game value against the blind intruder\n{model_line(model)}\n\n{head}\n\n"
             + format_table(["memoryless patrol", "blind value", "V - value"], rows,
                            left_columns=1)
             + f"\n\nprice of having no memory (V - best memoryless): {reference - best:.6f}"

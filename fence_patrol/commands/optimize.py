@@ -43,7 +43,7 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
 def run(args: argparse.Namespace) -> int:
     """Print the optimised policy next to FindP; return 0."""
     model = section(args)
-    start = checked_start(args)
+    start = checked_start(args, model)
     patience = checked_patience(args)
     # Looked up on the module at call time, so that a caller may substitute a cheaper search.
     if patience is None:  # the call of every objective without a parameter, as before
@@ -58,7 +58,7 @@ def run(args: argparse.Namespace) -> int:
                                      model.topology, start, patience=patience)
     value = float(result.value)
     extra = {} if patience is None else {"patience": patience}
-    payload = {"model": model_json(args), "objective": args.objective, **extra,
+    payload = {"model": model_json(model), "objective": args.objective, **extra,
                "start": list(start) if start is not None else None, "seed": args.seed,
                "straight": straight.tolist(), "value": value,
                "findp": {"p": float(p), "value": float(findp_value)}}
@@ -68,7 +68,7 @@ def run(args: argparse.Namespace) -> int:
          [f"FindP constant p={p:.6f}", f"{findp_value:.6f}"],
          ["gain", f"{value - findp_value:+.6f}"]], left_columns=1)
     text = (f"Optimised per-state policy, objective {args.objective} ({where(start)})\n"
-            f"{model_line(args)}; p(h) = straight-probability in free state (pos, heading h)\n\n"
-            f"{policy_table_text(straight, args.topology)}\n\n{summary}")
+            f"{model_line(model)}; p(h) = straight-probability in free state (pos, heading h)\n\n"
+            f"{policy_table_text(straight, model.topology)}\n\n{summary}")
     emit(args, payload, text)
     return 0

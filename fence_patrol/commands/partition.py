@@ -3,20 +3,20 @@
 from __future__ import annotations
 
 import argparse
+import dataclasses
 import shlex
 import sys
 from typing import Any
 
+from agents.fence_args import FENCE_FLAGS, FenceArgs, add_fence_arguments
 from analytic.errors import ParameterError
 from analytic.model import DEFAULT_FENCE, FenceModel
 from analytic.team_references import TEAM_OPTIMIZE
-from fence_patrol import argtypes
 from fence_patrol.commands.common import (
     CliError,
     add_objective_argument,
     add_output_arguments,
     check_out_folder,
-    detection_probability,
     emit,
     format_table,
     non_negative_int,
@@ -36,12 +36,9 @@ DESCRIPTION = ("For a fence and an intruder (objective): the best team found on 
 DEFAULT_OBJECTIVE = "strong_avg"
 
 #: library parameter -> this command's flag
-_FLAGS = {"num_segments": "--num-segments", "num_robots": "--num-robots",
-          "penetration_time": "--penetration-time", "p_detect": "--p-detect", "tau": "--tau",
-          "territories": "--territories", "overlap": "--overlap", "sensing": "--sensing",
-          "coupling": "--coupling", "max_seconds": "--max-seconds", "topology": "--topology",
-          "objective": "--objective", "seed": "--seed", "restarts": "--restarts",
-          "iterations": "--iterations", "d": "--num-segments"}
+_FLAGS = {**{name: flag.flag for name, flag in FENCE_FLAGS.items()},
+          "max_seconds": "--max-seconds", "objective": "--objective", "seed": "--seed",
+          "restarts": "--restarts", "iterations": "--iterations", "d": "--num-segments"}
 
 
 def add_arguments(parser: argparse.ArgumentParser) -> None:
@@ -49,37 +46,31 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     fence = DEFAULT_FENCE
     group = parser.add_argument_group(
         "fence (default: N=24, k=3, t=12, tau=1, p_d=0.9, in-segment sensing, coordinated)")
-    group.add_argument("--num-segments", type=positive_int, default=fence.num_segments,
-                       metavar="N", help=f"segments of the fence (default {fence.num_segments})")
-    group.add_argument("--num-robots", type=positive_int, default=fence.num_robots,
-                       metavar="K", help=f"robots (default {fence.num_robots})")
-    argtypes.add_fence_flag(group, "--penetration-time", type=positive_int,
-                            default=fence.penetration_time, metavar="T",
-                            help=f"t, penetration time in steps (default "
-                                 f"{fence.penetration_time}; --t: its deprecated name)")
-    group.add_argument("--tau", type=non_negative_int, default=fence.tau, metavar="TAU",
-                       help=f"steps a turn-around costs (default {fence.tau})")
-    argtypes.add_fence_flag(group, "--p-detect", type=detection_probability, default=None,
-                            metavar="P_D",
-                            help=f"p_d, detection probability per step in the robot's segment "
-                                 f"(default {fence.p_detect}, or sensing[0] with --sensing; "
-                                 f"--p-d: its deprecated name)")
-    group.add_argument("--sensing", type=argtypes.sensing_profile, default=None,
-                       metavar="OFF:P,...",
-                       help="sensing profile, e.g. 0:0.9,1:0.5 (offsets ahead in the heading "
-                            "positive; default 0:P_D)")
-    group.add_argument("--coupling", type=argtypes.coupling, default="coordinated",
-                       help="coordinated (one shared draw per step) or independent "
-                            "(default coordinated)")
-    group.add_argument("--topology", choices=("line",), default="line",
-                       help="line only: territories belong to the line (default line)")
+    add_fence_arguments(
+        parser, ("num_segments", "num_robots", "penetration_time", "tau", "p_detect", "sensing",
+                 "coupling", "topology"), group=group,
+        help_text={"num_segments": "segments of the fence", "num_robots": "robots",
+                   "penetration_time": f"t, penetration time in steps (default "
+                                       f"{fence.penetration_time}; --t: its deprecated name)",
+                   "tau": "steps a turn-around costs",
+                   "p_detect": f"p_d, detection probability per step in the robot's segment "
+                               f"(default {fence.p_detect}, or sensing[0] with --sensing; "
+                               f"--p-d: its deprecated name)",
+                   "sensing": "sensing profile, e.g. 0:0.9,1:0.5 (offsets ahead in the heading "
+                              "positive; default 0:P_D)",
+                   "coupling": "coordinated (one shared draw per step) or independent",
+                   "topology": "line only: territories belong to the line"},
+        defaults={"sensing": None}, choices={"topology": ("line",)})
     layouts = parser.add_argument_group("layouts")
     layouts.add_argument("--max-overlap", type=non_negative_int, default=2, metavar="O",
                          help="overlaps 1..O besides the sections (default 2)")
-    layouts.add_argument("--overlap", type=argtypes.overlap, default=None, metavar="O",
-                         help="only this overlap (instead of 1..--max-overlap)")
-    layouts.add_argument("--territories", type=argtypes.territories, default=None,
-                         metavar="A-B,...", help="one more layout: these territories")
+    # not fence flags here: layouts to compare, with the fence flags' parsers
+    for name, text in (("overlap", "only this overlap (instead of 1..--max-overlap)"),
+                       ("territories", "one more layout: these territories")):
+        entry = FENCE_FLAGS[name]
+        assert entry.parse is not None  # a value flag, not a choice
+        layouts.add_argument(entry.flag, type=entry.parse, default=None, metavar=entry.metavar,
+                             help=text)
     layouts.add_argument("--no-whole", action="store_true",
                          help="leave out every robot on the whole fence")
     layouts.add_argument("--no-joint", action="store_true",
@@ -106,22 +97,14 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
 
 
 def _model(args: argparse.Namespace) -> FenceModel:
-    kwargs: dict[str, Any] = dict(num_segments=args.num_segments, num_robots=args.num_robots,
-                                  tau=args.tau, penetration_time=args.t,
-                                  coupling=args.coupling, topology=args.topology)
-    if args.sensing is not None:
-        kwargs["sensing"] = args.sensing
-        if args.p_d is not None:
-            kwargs["p_detect"] = args.p_d
-    else:
-        kwargs["p_detect"] = DEFAULT_FENCE.p_detect if args.p_d is None else args.p_d
-    if args.num_segments % args.num_robots:
-        kwargs["territories"] = args.territories  # sections need N divisible by k
+    fence = FenceArgs.from_namespace(args)
+    if fence.segments % fence.robots:  # sections need N divisible by k
         if args.territories is None:
-            raise CliError("--num-segments", f"N={args.num_segments} is not divisible by "
-                                             f"k={args.num_robots}: the equal sections need "
+            raise CliError("--num-segments", f"N={fence.segments} is not divisible by "
+                                             f"k={fence.robots}: the equal sections need "
                                              f"it (give --territories for other layouts)")
-    return FenceModel(**kwargs)
+        fence = dataclasses.replace(fence, territories=args.territories)
+    return fence.to_model()
 
 
 def _reference_settings(args: argparse.Namespace) -> bool:
@@ -145,7 +128,7 @@ def run(args: argparse.Namespace) -> int:
         check_out_folder(args.out)
     try:
         model = _model(args)
-        d = args.num_segments // args.num_robots
+        d = model.num_segments // model.num_robots
         asked = ("--max-overlap", args.max_overlap) if args.overlap is None else \
             ("--overlap", args.overlap)
         if asked[1] > d:
@@ -155,8 +138,7 @@ def run(args: argparse.Namespace) -> int:
         overlaps = [args.overlap] if args.overlap is not None else \
             list(range(1, args.max_overlap + 1))
         if args.territories is not None:  # checked here, before any work
-            FenceModel(args.num_segments, args.num_robots, args.tau, args.t,
-                       territories=args.territories, sensing=model.sensing)
+            dataclasses.replace(model, territories=args.territories, overlap=0)
         progress = None if args.quiet or args.json else _progress
         result = report.price_of_partition(
             model, args.objective, overlaps=overlaps, whole=not args.no_whole,

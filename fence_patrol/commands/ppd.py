@@ -45,8 +45,8 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
 def run(args: argparse.Namespace) -> int:
     """Print the ppd table of ``--p``; return 0."""
     model = section(args)
-    start = checked_start(args)
-    policy = policy_from_values(args.p, args.d)
+    start = checked_start(args, model)
+    policy = policy_from_values(args.p, model.d)
     values: dict[tuple[int, int, int], tuple[list[float], float, float]] = {}
     if start is not None:
         # one row only: the table of a large section would not fit (analytic.ppd.ppd_row)
@@ -60,13 +60,13 @@ def run(args: argparse.Namespace) -> int:
     else:
         table = model_table(model, policy)
         strong, weak = state_values(table)
-        turn_steps = range(max(args.tau, 1)) if args.all_states else range(1)
-        states = [(pos, h, c) for pos in range(args.d) for h in (0, 1) for c in turn_steps]
+        turn_steps = range(max(model.tau, 1)) if args.all_states else range(1)
+        states = [(pos, h, c) for pos in range(model.d) for h in (0, 1) for c in turn_steps]
         values = {state: (table[state].tolist(), float(strong[state]), float(weak[state]))
                   for state in states}
     constant = len(args.p) == 1
     payload = {
-        "model": model_json(args),
+        "model": model_json(model),
         "policy": {"kind": "constant" if constant else "per_state",
                    "straight": policy.tolist()},
         "states": [list(state) for state in states],
@@ -74,14 +74,14 @@ def run(args: argparse.Namespace) -> int:
         "strong": [values[state][1] for state in states],
         "weak": [values[state][2] for state in states],
     }
-    header = ["pos", "head", "c", *(f"j={j}" for j in range(args.d)), "strong", "weak"]
+    header = ["pos", "head", "c", *(f"j={j}" for j in range(model.d)), "strong", "weak"]
     rows = [[str(pos), heading_sign(h), str(c),
              *(f"{value:.4f}" for value in values[(pos, h, c)][0]),
              f"{values[(pos, h, c)][1]:.4f}", f"{values[(pos, h, c)][2]:.4f}"]
             for pos, h, c in states]
     policy_text = f"constant p={args.p[0]:g}" if constant else "per-state p (--p)"
     text = (f"ppd_j(s): detection probability of an intruder in segment j arriving when the "
-            f"robot is in state s\n{model_line(args)}; policy: {policy_text}\n"
+            f"robot is in state s\n{model_line(model)}; policy: {policy_text}\n"
             f"strong = min over unoccupied j, weak = mean over unoccupied j\n\n"
             f"{format_table(header, rows)}")
     emit(args, payload, text)

@@ -3,11 +3,10 @@
 from __future__ import annotations
 
 import argparse
-from typing import Any
 
+from agents.fence_args import FENCE_FLAGS, FenceArgs, add_fence_arguments, flag_of
 from analytic.errors import ParameterError
 from analytic.model import FenceModel
-from fence_patrol import argtypes
 from fence_patrol.argtypes import patience_list
 from fence_patrol.commands.common import (
     CliError,
@@ -18,7 +17,6 @@ from fence_patrol.commands.common import (
     emit,
     model_json,
     non_negative_int,
-    positive_int,
     section,
 )
 from fence_patrol.reports import analytic_report
@@ -32,7 +30,9 @@ DESCRIPTION = ("Write DIR/report.md, DIR/report.json and PNG figures: the exact 
 
 def add_arguments(parser: argparse.ArgumentParser) -> None:
     """Options of ``fence-patrol report``."""
-    add_model_arguments(parser)
+    add_model_arguments(parser, help_text={
+        "num_robots": "K, robots: with --num-robots the report adds a part on the whole fence "
+                      "of N = K * d segments (default 1 with the options below)"})
     add_objective_argument(parser, "the objective whose FindP / optimised policies the "
                                    "figures show")
     parser.add_argument("--out", default=DEFAULT_REPORT_DIR, metavar="DIR",
@@ -47,36 +47,27 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     fence = parser.add_argument_group(
         "the whole fence (any of these adds a part on territories and sensing; the fence has "
         "N = K * d segments)")
-    fence.add_argument("--num-robots", type=positive_int, default=None, metavar="K",
-                       help="robots (default 1 with the options below)")
-    fence.add_argument("--territories", type=argtypes.territories, default=None,
-                       metavar="A-B,...", help="each robot's first-last global segments")
-    fence.add_argument("--overlap", type=argtypes.overlap, default=None, metavar="O",
-                       help="the equal sections extended by O segments at each inner end")
-    fence.add_argument("--sensing", type=argtypes.sensing_profile, default=None,
-                       metavar="OFF:P,...", help="sensing profile, e.g. 0:0.9,1:0.5")
-    fence.add_argument("--coupling", type=argtypes.coupling, default=None,
-                       help="coordinated (default) or independent")
+    add_fence_arguments(parser, ("territories", "overlap", "sensing", "coupling"), group=fence,
+                        section=True)
     add_output_arguments(parser)
+
+
+#: the flags that add the part on the whole fence
+_FENCE_PART: tuple[str, ...] = ("num_robots", "territories", "overlap", "sensing", "coupling")
 
 
 def _fence(args: argparse.Namespace) -> FenceModel | None:
     """The whole fence when any fence option is given (the section's d, t, tau, topology)."""
-    given = [args.num_robots, args.territories, args.overlap, args.sensing, args.coupling]
-    if all(value is None for value in given):
+    flags = FenceArgs.from_namespace(args)
+    if not set(_FENCE_PART) & set(flags.given()):
         return None
-    k = args.num_robots or 1
-    kwargs: dict[str, Any] = {"territories": args.territories, "overlap": args.overlap or 0,
-                              "coupling": args.coupling or "coordinated"}
-    if args.sensing is not None:
-        kwargs["sensing"] = args.sensing
-    else:
-        kwargs["p_detect"] = args.p_d
     try:
-        return FenceModel(k * args.d, k, args.tau, args.t, topology=args.topology, **kwargs)
+        return flags.to_model()
     except ParameterError as err:
-        flag = {"num_robots": "--num-robots", "num_segments": "--num-robots",
-                "p_detect": "--p-d"}.get(err.parameter, f"--{err.parameter.split('[')[0]}")
+        # N = K * d here: a fence too short for its robots is theirs to change
+        name = err.parameter.split("[")[0]
+        flag = "--num-robots" if name == "num_segments" else flag_of(name) \
+            if name in FENCE_FLAGS else f"--{name}"
         raise CliError(flag, str(err)) from None
 
 
@@ -89,7 +80,7 @@ def run(args: argparse.Namespace) -> int:
                                            model.topology, objective=args.objective,
                                            seed=args.seed, progress=not args.quiet,
                                            fence=fence, patience=args.patience or ())
-    payload = {"model": model_json(args), "objective": args.objective,
+    payload = {"model": model_json(model), "objective": args.objective,
                "out_dir": str(written.out_dir), "files": [str(f) for f in written.files],
                "values": written.values}
     emit(args, payload, "\n".join(f"wrote {path}" for path in written.files))

@@ -9,19 +9,15 @@ import math
 
 import numpy as np
 
+from agents.fence_args import FenceArgs, add_fence_arguments
 from analytic.errors import ParameterError
 from analytic.model import FenceModel, FloatArray
 from fence_patrol.argtypes import (
-    add_fence_flag,
-    coupling,
     int_at_least,
-    overlap,
     patience_list,
     positive_number,
     probability,
     probability_list,
-    sensing_profile,
-    territories,
 )
 from fence_patrol.commands.common import CliError, check_out_file
 from fence_patrol.reports.validation import (
@@ -51,16 +47,16 @@ _non_negative_int = int_at_least(0)
 def add_arguments(parser: argparse.ArgumentParser) -> None:
     """Options of ``fence-patrol validate``."""
     model = parser.add_argument_group("model (default: d=8, t=12, tau=1, p_d=0.9, line)")
-    model.add_argument("--d", type=_positive_int, default=DEFAULT_D,
-                       help=f"segments per section, >= 2 (default {DEFAULT_D})")
-    add_fence_flag(model, "--penetration-time", deprecate=False, type=_positive_int,
-                   default=DEFAULT_T, help=f"penetration time in steps (default {DEFAULT_T})")
-    model.add_argument("--tau", type=_positive_int, default=DEFAULT_TAU,
-                       help=f"steps a turn-around costs (default {DEFAULT_TAU})")
-    add_fence_flag(model, "--p-detect", deprecate=False, type=probability(low_open=True),
-                   default=DEFAULT_P_D,
-                   help=f"detection probability per step, in (0, 1] (default {DEFAULT_P_D})")
-    model.add_argument("--topology", choices=("line", "ring"), default="line")
+    add_fence_arguments(
+        parser, ("section_length", "penetration_time", "tau", "p_detect", "topology"),
+        group=model, section=True, defaults={"section_length": DEFAULT_D,
+                                             "penetration_time": DEFAULT_T, "tau": DEFAULT_TAU,
+                                             "p_detect": DEFAULT_P_D},
+        parsers={"tau": _positive_int},  # the batch simulator's turns take a step at least
+        help_text={"section_length": f"segments per section, >= 2 (default {DEFAULT_D})",
+                   "penetration_time": "penetration time in steps",
+                   "tau": "steps a turn-around costs",
+                   "p_detect": "detection probability per step, in (0, 1]"})
     parser.add_argument("--p", type=probability_list, default=(DEFAULT_P,), metavar="P",
                         help=f"straight-probability: one number (default {DEFAULT_P}) or 2*D "
                              "comma-separated numbers p[pos, h] in the order p[0,+1], p[0,-1], "
@@ -98,19 +94,15 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
         "analytic.team_ppd / team_value in both simulators (the batch one and the env's "
         "engine), with scores in standard errors; --n, --seed, --chains, --chain-steps and "
         "--burn-in as above (--chains >= 10)")
-    team.add_argument("--num-robots", type=_positive_int, default=None, metavar="K",
-                      help="robots; switches to the team validation")
-    team.add_argument("--num-segments", type=_positive_int, default=None, metavar="N",
-                      help="segments of the fence (default K * D)")
-    team.add_argument("--territories", type=territories, default=None,
-                      help="FIRST-LAST per robot, comma-separated (default: equal sections)")
-    team.add_argument("--overlap", type=overlap, default=0,
-                      help="extend the equal sections by this many segments at inner ends")
-    team.add_argument("--sensing", type=sensing_profile, default=None,
-                      help="OFFSET:PROBABILITY pairs (default 0:P_D)")
-    team.add_argument("--coupling", type=coupling, default="coordinated",
-                      help="coordinated (one shared draw per step) or independent "
-                           "(default coordinated)")
+    add_fence_arguments(
+        parser, ("num_robots", "num_segments", "territories", "overlap", "sensing", "coupling"),
+        group=team, section=True,
+        help_text={"num_robots": "K, robots; switches to the team validation",
+                   "num_segments": "N, segments of the fence (default K * D)",
+                   "territories": "FIRST-LAST per robot, comma-separated (default: equal "
+                                  "sections)",
+                   "overlap": "extend the equal sections by this many segments at inner ends",
+                   "sensing": "OFFSET:PROBABILITY pairs (default 0:P_D)"})
     team.add_argument("--samples", type=_positive_int, default=6,
                       help="joint start states for the cells (default 6)")
     team.add_argument("--engine-n", type=_positive_int, default=2_000,
@@ -131,20 +123,23 @@ def run(args: argparse.Namespace) -> int:
     """
     if args.plot is not None:  # before the simulation, not after it
         check_out_file(args.plot, "--plot")
-    if args.num_robots is not None:
-        return _run_team(args)
+    fence = FenceArgs.from_namespace(args)
+    if fence.num_robots is not None:
+        return _run_team(args, fence)
+    d = fence.section_length_value
     values = tuple(args.p)
     if len(values) == 1:
         straight: float | FloatArray = float(values[0])
-    elif len(values) == 2 * args.d:
-        straight = np.asarray(values, dtype=np.float64).reshape(args.d, 2)
+    elif len(values) == 2 * d:
+        straight = np.asarray(values, dtype=np.float64).reshape(d, 2)
     else:
         raise ParameterError(
-            "straight", f"straight (--p) needs 1 or 2*d={2 * args.d} values, got {len(values)}")
+            "straight", f"straight (--p) needs 1 or 2*d={2 * d} values, got {len(values)}")
     if args.objective == "patient" and not args.patience:
         raise ParameterError("patience", "--objective patient needs --patience H[,H...]")
-    options = dict(d=args.d, t=args.t, tau=args.tau, p_d=args.p_d, straight=straight,
-                   topology=args.topology, n=args.n, seed=args.seed,
+    options = dict(d=d, t=fence.value("penetration_time"), tau=fence.value("tau"),
+                   p_d=fence.value("p_detect"), straight=straight,
+                   topology=fence.value("topology"), n=args.n, seed=args.seed,
                    confidence=args.confidence, chains=args.chains,
                    chain_steps=args.chain_steps, burn_in=args.burn_in,
                    independent_cells=args.independent_cells,
@@ -218,18 +213,14 @@ def _bytes(count: float) -> str:
     return f"{count:.1f} PiB"
 
 
-def _run_team(args: argparse.Namespace) -> int:
+def _run_team(args: argparse.Namespace, fence: FenceArgs) -> int:
     """The team validation (``--num-robots`` given); exit status 1 when a check fails."""
     from fence_patrol.reports.team_validation import format_team_report, validate_team
 
     if args.plot is not None:
         raise CliError("--plot", "the team validation (--num-robots) draws no plot; leave "
                                  "--plot out")
-    extra = {} if args.sensing is not None else {"p_detect": args.p_d}
-    model = FenceModel(args.num_segments or args.num_robots * args.d, args.num_robots,
-                       args.tau, args.t, topology=args.topology, territories=args.territories,
-                       overlap=args.overlap, sensing=args.sensing, coupling=args.coupling,
-                       **extra)
+    model = fence.to_model()
     check_team_size(model)  # before any table is built (389 TiB had been tried)
     values = tuple(args.p)
     if len(values) != 1:
