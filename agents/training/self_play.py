@@ -155,7 +155,7 @@ def patrol_updates(model: FenceModel, logits: FloatArray, population: list[Attac
             pos, head, phase = engine.pos, engine.heading, engine.phase
             turn = engine.policy_turns(rng)
             # a robot's decision counts if it is free, has a choice, and its section is attacked
-            target = core.segment // d  # the section (robot) each fence's attack is in
+            target = engine.owner(core.segment)  # the section (robot) each fence's attack is in
             attacked = core.active[:, None] & (np.arange(k)[None, :] == target[:, None])
             decides = attacked & (phase == 0) & ~forced[pos, head]
             fence, robot = np.nonzero(decides)

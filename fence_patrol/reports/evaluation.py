@@ -45,6 +45,7 @@ from agents.evaluation import (
 from agents.exact import INTRUDER_OBJECTIVE, INTRUDERS
 from analytic.files import folder_update, write_bytes_atomic, write_json_atomic, write_text_atomic
 from analytic.model import SectionModel, forced_turns
+from fence_env.intruders import INTRUDER_REGISTRY
 from fence_patrol.reports.common import (
     check_schema,
     finite_or_nan,
@@ -381,15 +382,8 @@ def report_tables(evaluation: Evaluation) -> list[tuple[str, list[str], list[lis
     return tables
 
 
-INTRUDER_MEANING: dict[str, str] = {
-    "random": "arrives at a random moment and picks a segment at random",
-    "full_knowledge": "sees the robots and attacks the weakest segment at a random moment",
-    "full_knowledge_timed": "sees the robots and waits for the patrol's weakest moment",
-    "partial_knowledge": "knows the policy, not the robots' state, and attacks the segment "
-                         "weakest on long-run average, among the unoccupied ones",
-    "blind": "knows the policy, never the robots, and attacks a segment of least long-run "
-             "average ppd (the game-theoretic attacker; occupied segments too)",
-}
+#: each intruder model in words (its registry entry's description)
+INTRUDER_MEANING: dict[str, str] = {spec.name: spec.description for spec in INTRUDER_REGISTRY}
 
 
 def _policy_words(evaluation: Evaluation, name: str) -> str:
