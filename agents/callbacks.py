@@ -6,7 +6,8 @@
   (TensorBoard and the training curve) and passes an :class:`UpdateInfo` to a user callback
   (``agents.training.patrol.train(args, on_update=...)``; the Ray Tune sweep reports each
   update through it).
-* :class:`Checkpointer` writes ``checkpoint.safetensors`` every ``checkpoint_every`` steps.
+* :class:`Checkpointer` writes ``checkpoint.safetensors`` every ``checkpoint_every`` steps
+  (the run lifecycle's :class:`agents.runs.CheckpointSchedule`).
 * :class:`ProgressBar` is a tqdm bar over robot-steps.
 """
 
@@ -22,6 +23,7 @@ from stable_baselines3.common.callbacks import BaseCallback
 
 from agents.exact import all_intruder_values, trained_value
 from agents.learned import extract_straight_table
+from agents.runs import CheckpointSchedule
 from agents.training.base import UpdateInfo
 from agents.vec_env import FenceVecEnv
 from analytic.model import SectionModel
@@ -148,21 +150,22 @@ class StrikeAnnealer(BaseCallback):
 
 
 class Checkpointer(BaseCallback):
-    """Every ``every`` robot-steps call ``save(model)`` (which writes the checkpoint)."""
+    """Call ``save(model)`` (which writes the checkpoint) whenever ``schedule`` says one is due:
+    a :class:`agents.runs.CheckpointSchedule` (robot-steps or wall-clock, the run lifecycle's),
+    or a number of robot-steps."""
 
-    def __init__(self, every: int, save: Callable[[Any], None]) -> None:
+    def __init__(self, schedule: CheckpointSchedule | int, save: Callable[[Any], None]) -> None:
         super().__init__()
-        self.every = every
+        self.schedule = schedule if isinstance(schedule, CheckpointSchedule) \
+            else CheckpointSchedule(every_steps=schedule)
         self.save = save
-        self.next_at = 0
 
     def _on_training_start(self) -> None:
-        self.next_at = (self.model.num_timesteps // self.every + 1) * self.every
+        self.schedule.start(self.model.num_timesteps)
 
     def _on_step(self) -> bool:
-        if self.model.num_timesteps >= self.next_at:
+        if self.schedule.due(self.model.num_timesteps):
             self.save(self.model)
-            self.next_at += self.every
         return True
 
 

@@ -18,6 +18,7 @@ from __future__ import annotations
 
 import json
 import math
+import os
 import struct
 from collections.abc import Mapping
 from pathlib import Path
@@ -43,16 +44,20 @@ __all__ = [
     "MAX_NUM_LAYERS",
     "POLICY_FORMAT",
     "POLICY_HEADS",
+    "DivergenceError",
     "LearnedPolicy",
     "build_policy",
     "certain_policy_class",
     "certain_straight",
     "check_architecture",
+    "check_finite_tensors",
+    "check_network_fits",
     "check_policy_head",
     "check_state_dict",
     "extract_straight_table",
     "file_format",
     "load_policy",
+    "network_parameters",
     "read_safetensors",
     "safetensors_bytes",
     "save_policy",
@@ -454,8 +459,6 @@ def save_policy(policy: ActorCriticPolicy, path: str | Path, section: SectionMod
     from analytic.files import write_bytes_atomic
 
     hidden_size, num_layers = check_architecture(hidden_size, num_layers)
-    from agents.runs import check_finite_tensors
-
     metadata = {"format": POLICY_FORMAT, "hidden_size": str(hidden_size),
                 "num_layers": str(num_layers), **section_metadata(section)}
     head, certainty = policy_head_of(policy)
@@ -481,8 +484,6 @@ def load_policy(path: str | Path, section: SectionModel,
     where = str(path)
     check_section_metadata(metadata, section, where, parameter)
     hidden, layers = read_architecture(metadata, where, parameter)
-    from agents.runs import check_network_fits
-
     try:
         head, certainty = check_policy_head(metadata.get("policy_head", DEFAULT_POLICY_HEAD),
                                             float(metadata.get("certainty", CERTAINTY)))
@@ -572,3 +573,61 @@ class LearnedPolicy:
     def straight_table(self) -> FloatArray:
         """The exact straight-probability table, shape (d, 2)."""
         return extract_straight_table(self.policy, self.section)
+
+
+# ----------------------------------------------------------------------------- checks
+# (agents.runs re-exports these: its checkpoints and this module's policy files use them)
+class DivergenceError(ValueError):
+    """Training produced values that must not be saved (NaN, infinity, negative moments)."""
+
+
+def check_finite_tensors(tensors: Mapping[str, th.Tensor], where: str) -> None:
+    """Raise :class:`DivergenceError` unless every tensor is finite and every Adam second
+    moment (``exp_avg_sq``) is non-negative; checked before a file is written."""
+    import torch as th
+
+    for name, value in tensors.items():
+        if value.is_floating_point() and not bool(th.isfinite(value).all()):
+            raise DivergenceError(
+                f"training diverged: {name} holds NaN or infinity, so {where} was not "
+                f"written (the last good one is kept); resume from it with a smaller "
+                f"--learning-rate, or start again")
+        if name.endswith("exp_avg_sq") and bool((value < 0).any()):
+            raise DivergenceError(
+                f"training diverged: {name} (Adam's second moment) is negative, so {where} "
+                f"was not written (the last good one is kept)")
+
+
+def network_parameters(section: SectionModel, hidden_size: int, num_layers: int) -> int:
+    """Number of floats in the state dict of :func:`agents.learned.build_policy`'s network."""
+    obs = int(free_state_observations(section).shape[-1])
+    if num_layers == 0:
+        tower, last = 0, obs
+    else:
+        tower = (obs * hidden_size + hidden_size
+                 + (num_layers - 1) * (hidden_size * hidden_size + hidden_size))
+        last = hidden_size
+    return 2 * tower + (last * 2 + 2) + (last + 1)  # policy and value towers, both heads
+
+
+def check_network_fits(path: str | Path, section: SectionModel, hidden_size: int,
+                       num_layers: int, parameter: str = "path") -> None:
+    """Refuse, before a network is built, a file too small to hold its float32 weights.
+
+    A header may claim any network within :func:`agents.learned.check_architecture`'s bounds
+    (4096 x 8: a gigabyte to build); this compares the size that network needs with the
+    file's, so a tiny file claiming a huge network costs nothing.
+    """
+    file = Path(path)
+    if not file.is_file() or file.suffix.lower() == ".zip":
+        return  # the reader names the missing file, or refuses the zip
+    with open(file, "rb") as stream:
+        head = stream.read(FORMAT_PROBE_BYTES)
+        size = os.fstat(stream.fileno()).st_size
+    if file_format(head, size) != "safetensors":
+        return  # empty, a zip, a pickle or damaged: the reader refuses it, naming what it is
+    needed = 4 * network_parameters(section, hidden_size, num_layers)
+    if size < needed:
+        raise ParameterError(parameter, f"{file}: truncated or damaged: {size} bytes cannot "
+                                        f"hold the {num_layers} x {hidden_size} network its "
+                                        f"settings describe ({needed} bytes of weights)")

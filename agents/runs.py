@@ -1,18 +1,34 @@
-"""Run folders of ``train.py``: their layout, safe creation, validation and checkpoints.
+"""Run folders of every trainer: their layout, their lifecycle, validation and checkpoints.
 
 A run folder holds only data: JSON files and ``.safetensors`` tensors, nothing that runs code
 when read (no pickles, no Stable-Baselines3 zip archives)::
 
     <runs_dir>/<name>/
-        config.json               every setting of the run (args), the env name, the section
-        model.safetensors         the final policy (agents.learned.save_policy)
-        checkpoint.safetensors    the latest checkpoint: policy, optimizer moments, step count,
+        config.json               every setting of the run (args) as resolved, the env name,
+                                  the section, the automatic choices, the discounting, and the
+                                  trainer's own record (ppo / lock_in / marl and model)
+        model.safetensors         the final shared policy (sb3-ppo, aggregated-ppo)
+        checkpoint.safetensors    its latest checkpoint: policy, optimizer moments, step count,
                                   training curve (one file, so a kill cannot leave two halves)
-        metrics.json              config, training (curve, steps, wall time), evaluation
+        actor.safetensors         the final team actor and critic (ippo, mappo)
+        critic.safetensors
+        marl_checkpoint.safetensors   their latest checkpoint: networks, Adam moments,
+                                  iterations, training curve
+        metrics.json              config, training (curve, steps, wall time, final exact
+                                  values), evaluation (team_scores, team_evaluation for a team)
         tb/                       TensorBoard logs
         report.md, report.html, eval_*.png   the evaluation report
+        .writer.lock              the writer lock (:data:`LOCK`)
 
-Guarantees, each shown by ``tests/test_runs.py`` or ``tests/test_train.py``:
+One lifecycle writes it, whatever the trainer (:class:`RunLifecycle`): the folder is created
+and locked (or a resumed one locked and cleaned), the resolved config written, checkpoints
+written while training (every ``checkpoint_every`` robot-steps or seconds, and on Ctrl-C or a
+failure once something was learned), the final networks, checkpoint and ``metrics.json``
+committed in one all-or-nothing update that removes the old report, and the folder handed
+over to the evaluation. A start that fails before anything was saved leaves no folder.
+
+Guarantees, each shown by ``tests/test_runs.py``, ``tests/test_train.py`` or
+``tests/test_run_lifecycle.py``:
 
 * a new run gets a new folder, created with an exclusive ``mkdir``; a generated name carries the
   time, the process id and a random suffix, and ``--run-name`` names that already exist, or that
@@ -21,9 +37,10 @@ Guarantees, each shown by ``tests/test_runs.py`` or ``tests/test_train.py``:
   the wrong type or for another fence is a one-line :class:`~analytic.errors.ParameterError`
   naming the file;
 * temporary files left in the folder by a killed writer are removed on the next start;
-* one writer at a time: ``train.py`` (new run or ``--resume``) and ``fence-patrol evaluate`` hold
-  an exclusive ``flock`` on the folder's :data:`LOCK` file for as long as they run, and a second
-  writer is refused at once with one line naming the holder (:func:`lock_run_dir`);
+* one writer at a time: ``train.py`` (new run or ``--resume``, every trainer) and ``fence-patrol
+  evaluate`` hold an exclusive ``flock`` on the folder's :data:`LOCK` file for as long as they
+  run, and a second writer is refused at once with one line naming the holder
+  (:func:`lock_run_dir`);
 * every update of the folder is all-or-nothing: the files of one update are staged and
   committed in one step (:func:`analytic.files.folder_update`), and the next writer finishes a
   commit that a crash interrupted, but only a journal this project could have written
@@ -49,28 +66,34 @@ import math
 import os
 import re
 import secrets
+import shutil
 import socket
 import time
-from collections.abc import Mapping
+from collections.abc import Callable, Iterator, Mapping
+from contextlib import contextmanager
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import TYPE_CHECKING, Any
 
 from agents.learned import (
-    FORMAT_PROBE_BYTES,
+    DivergenceError,
+    check_finite_tensors,
+    check_network_fits,
     check_section_metadata,
     check_state_dict,
-    file_format,
+    network_parameters,
     read_architecture,
     read_safetensors,
     safetensors_bytes,
     section_metadata,
 )
+from agents.training.base import TrainingInterrupted, fence_of
 from analytic.errors import ParameterError
 from analytic.files import (
     FileLimitError,
     check_interrupted_update,
     finish_interrupted_update,
+    folder_update,
     links_in,
     loads_json_bounded,
     read_bytes_bounded,
@@ -85,17 +108,23 @@ if TYPE_CHECKING:
     from stable_baselines3.common.policies import ActorCriticPolicy
 
 __all__ = [
+    "ACTOR",
     "CHECKPOINT",
     "CHECKPOINT_FORMAT",
     "CONFIG",
+    "CRITIC",
     "LEGACY_FILES",
     "LOCK",
+    "MARL_CHECKPOINT",
     "METRICS",
     "MODEL",
     "REPORT_FILES",
     "TEAM_ALGORITHMS",
+    "TENSORBOARD",
     "Checkpoint",
+    "CheckpointSchedule",
     "DivergenceError",
+    "RunLifecycle",
     "apply_checkpoint",
     "check_finite_tensors",
     "check_history",
@@ -106,6 +135,7 @@ __all__ = [
     "check_runs_dir",
     "clean_run_dir",
     "create_run_dir",
+    "env_name",
     "json_safe",
     "load_checkpoint",
     "lock_run_dir",
@@ -115,7 +145,9 @@ __all__ = [
     "read_metrics",
     "refuse_legacy_files",
     "release_run_locks",
+    "run_config",
     "run_kind",
+    "run_metrics",
     "save_checkpoint",
     "unlock_run_dir",
     "write_json",
@@ -126,6 +158,10 @@ MODEL = "model.safetensors"
 CHECKPOINT = "checkpoint.safetensors"
 METRICS = "metrics.json"
 TENSORBOARD = "tb"
+#: the team trainers' (ippo, mappo) final networks and their checkpoint
+ACTOR = "actor.safetensors"
+CRITIC = "critic.safetensors"
+MARL_CHECKPOINT = "marl_checkpoint.safetensors"
 #: files of the evaluation report (``fence-patrol evaluate`` refuses to replace them silently)
 REPORT_FILES = ("report.md", "report.html")
 #: Stable-Baselines3 archives that older versions wrote; never opened
@@ -357,12 +393,12 @@ def run_kind(config: Mapping[str, Any]) -> str:
     ParameterError
         ``run_dir``: an ippo / mappo run whose settings do not make a fence.
     """
-    from agents.training.patrol import Args, _fence
+    from agents.training.patrol import Args  # its defaults fill an older config's gaps
 
     args = config.get("args", {})
     algorithm = args.get("algorithm", config.get("algorithm", "sb3-ppo"))
     try:
-        partition = _fence(Args(**args)).is_partition
+        partition = fence_of(Args(**args)).is_partition
     except (TypeError, ValueError) as err:
         if algorithm not in TEAM_ALGORITHMS:
             return "section"
@@ -651,27 +687,6 @@ class Checkpoint:
     history: list[dict[str, Any]] = field(default_factory=list)
 
 
-class DivergenceError(ValueError):
-    """Training produced values that must not be saved (NaN, infinity, negative moments)."""
-
-
-def check_finite_tensors(tensors: Mapping[str, th.Tensor], where: str) -> None:
-    """Raise :class:`DivergenceError` unless every tensor is finite and every Adam second
-    moment (``exp_avg_sq``) is non-negative; checked before a file is written."""
-    import torch as th
-
-    for name, value in tensors.items():
-        if value.is_floating_point() and not bool(th.isfinite(value).all()):
-            raise DivergenceError(
-                f"training diverged: {name} holds NaN or infinity, so {where} was not "
-                f"written (the last good one is kept); resume from it with a smaller "
-                f"--learning-rate, or start again")
-        if name.endswith("exp_avg_sq") and bool((value < 0).any()):
-            raise DivergenceError(
-                f"training diverged: {name} (Adam's second moment) is negative, so {where} "
-                f"was not written (the last good one is kept)")
-
-
 def save_checkpoint(path: str | Path, policy: ActorCriticPolicy, section: SectionModel, *,
                     hidden_size: int, num_layers: int, timesteps: int, updates: int,
                     history: list[dict[str, Any]]) -> Path:
@@ -777,38 +792,247 @@ def apply_checkpoint(checkpoint: Checkpoint, policy: ActorCriticPolicy) -> None:
         policy.optimizer.load_state_dict(state)
 
 
-def network_parameters(section: SectionModel, hidden_size: int, num_layers: int) -> int:
-    """Number of floats in the state dict of :func:`agents.learned.build_policy`'s network."""
-    from agents.base import free_state_observations
-
-    obs = int(free_state_observations(section).shape[-1])
-    if num_layers == 0:
-        tower, last = 0, obs
-    else:
-        tower = (obs * hidden_size + hidden_size
-                 + (num_layers - 1) * (hidden_size * hidden_size + hidden_size))
-        last = hidden_size
-    return 2 * tower + (last * 2 + 2) + (last + 1)  # policy and value towers, both heads
+# ----------------------------------------------------------------------------- a run's name
+def env_name(settings: Any) -> str:
+    """The fence part of a run folder's generated name and ``config.json``'s ``env``."""
+    ring = "-ring" if settings.topology == "ring" else ""
+    return (f"fence-N{settings.num_segments}-k{settings.num_robots}-tau{settings.tau}"
+            f"-t{settings.penetration_time}-pd{settings.p_detect:g}{ring}")
 
 
-def check_network_fits(path: str | Path, section: SectionModel, hidden_size: int,
-                       num_layers: int, parameter: str = "path") -> None:
-    """Refuse, before a network is built, a file too small to hold its float32 weights.
+# ----------------------------------------------------------------------------- the lifecycle
+@dataclass
+class CheckpointSchedule:
+    """When a trainer writes its periodic checkpoint: every ``every_steps`` robot-steps and
+    every ``every_seconds`` of wall-clock time, whichever comes first (0: not by that one).
 
-    A header may claim any network within :func:`agents.learned.check_architecture`'s bounds
-    (4096 x 8: a gigabyte to build); this compares the size that network needs with the
-    file's, so a tiny file claiming a huge network costs nothing.
+    :meth:`start` sets the first due point from the steps already done (a resumed run keeps
+    the multiples of ``every_steps``); :meth:`due` says whether a checkpoint is due now and,
+    if so, moves the due points on (the step point by ``every_steps``, the time point to
+    ``every_seconds`` from now).
+
+    >>> schedule = CheckpointSchedule(every_steps=100)
+    >>> schedule.start(150)
+    >>> [schedule.due(steps) for steps in (160, 200, 210, 300)]
+    [False, True, False, True]
     """
-    file = Path(path)
-    if not file.is_file() or file.suffix.lower() == ".zip":
-        return  # the reader names the missing file, or refuses the zip
-    with open(file, "rb") as stream:
-        head = stream.read(FORMAT_PROBE_BYTES)
-        size = os.fstat(stream.fileno()).st_size
-    if file_format(head, size) != "safetensors":
-        return  # empty, a zip, a pickle or damaged: the reader refuses it, naming what it is
-    needed = 4 * network_parameters(section, hidden_size, num_layers)
-    if size < needed:
-        raise ParameterError(parameter, f"{file}: truncated or damaged: {size} bytes cannot "
-                                        f"hold the {num_layers} x {hidden_size} network its "
-                                        f"settings describe ({needed} bytes of weights)")
+
+    every_steps: int = 0
+    every_seconds: float = 0.0
+    clock: Callable[[], float] = time.monotonic
+    next_step: int | None = None
+    next_time: float | None = None
+
+    def __post_init__(self) -> None:
+        if isinstance(self.every_steps, bool) or not isinstance(self.every_steps, int) \
+                or self.every_steps < 0:
+            raise ParameterError("checkpoint_every", f"checkpoint_every must be a count of "
+                                                     f"robot-steps >= 0, got "
+                                                     f"{self.every_steps!r}")
+        if not isinstance(self.every_seconds, int | float) \
+                or isinstance(self.every_seconds, bool) \
+                or not math.isfinite(self.every_seconds) or self.every_seconds < 0:
+            raise ParameterError("checkpoint_seconds", f"checkpoint_seconds must be a finite "
+                                                       f"number of seconds >= 0, got "
+                                                       f"{self.every_seconds!r}")
+
+    def start(self, timesteps: int) -> None:
+        """Begin a session at ``timesteps`` robot-steps done."""
+        if self.every_steps:
+            self.next_step = (timesteps // self.every_steps + 1) * self.every_steps
+        if self.every_seconds:
+            self.next_time = self.clock() + self.every_seconds
+
+    def due(self, timesteps: int) -> bool:
+        """Whether a checkpoint is due at ``timesteps``; if so the next one is scheduled."""
+        if self.next_step is None and self.next_time is None and (self.every_steps
+                                                                  or self.every_seconds):
+            self.start(0)
+        by_steps = self.next_step is not None and timesteps >= self.next_step
+        by_time = self.next_time is not None and self.clock() >= self.next_time
+        if not (by_steps or by_time):
+            return False
+        if by_steps and self.next_step is not None:  # one step on (as SB3's callbacks count)
+            self.next_step += self.every_steps
+        if self.every_seconds:
+            self.next_time = self.clock() + self.every_seconds
+        return True
+
+
+def run_config(settings: Mapping[str, Any], *, env: str, section: SectionModel,
+               choices: tuple[str, ...] | list[str], gamma: float, gae_lambda: float,
+               **record: Any) -> dict[str, Any]:
+    """``config.json`` of a run, the same keys for every trainer.
+
+    ``settings`` is every setting (``dataclasses.asdict(args)``), ``section`` the section
+    every run folder records (a team: robot 0's), ``choices`` what the automatic settings
+    became (:func:`agents.training.patrol.auto_choices`), ``gamma`` and ``gae_lambda`` the
+    discounting trained with (a resume re-resolves the automatic ones from it); ``record``
+    holds the trainer's own resolved settings (``ppo``, ``lock_in``, ``marl``, ``model``).
+    """
+    from dataclasses import asdict
+
+    return {"args": dict(settings), "env": env, "section": asdict(section),
+            "choices": list(choices),
+            "discounting": {"gamma": float(gamma), "gae_lambda": float(gae_lambda)},
+            **record}
+
+
+class RunLifecycle:
+    """One training session in a run folder, the same for every trainer.
+
+    Use it as a context manager around the session::
+
+        with RunLifecycle.start(runs_dir, run_name, prefix, resume=None,
+                                checkpoint_every=100_000) as run:
+            run.write_config(run_config(...))          # config.json, atomically
+            with run.training(on_stop=save_if_progress):
+                ...                                    # run.checkpoint(write) when
+                                                       # run.schedule.due(steps)
+            run.commit(write_networks, metrics)        # one all-or-nothing update
+            evaluation = run.hand_over(evaluate)       # the report, lock still held
+
+    * :meth:`start` creates a new folder (exclusive ``mkdir``) and takes its writer lock, or
+      for ``resume`` takes the lock of the resumed folder (counted if ``prepare`` holds it)
+      and finishes an interrupted update / removes stale temporaries;
+    * :meth:`checkpoint` runs the trainer's writer of its checkpoint (atomic) and counts it;
+      :attr:`schedule` says when the periodic one is due;
+    * :meth:`training` wraps the training loop: when it raises, ``on_stop`` (which writes a
+      checkpoint if anything was learned) runs first, and Ctrl-C becomes
+      :class:`TrainingInterrupted` naming the folder and whether it can be resumed;
+    * :meth:`commit` writes the final files, removes the old report and writes
+      ``metrics.json`` in one :func:`analytic.files.folder_update`;
+    * leaving the ``with`` block releases the lock; a new folder is removed when the session
+      failed before any checkpoint or commit was written (a start that failed leaves
+      nothing), and kept otherwise (resumable).
+    """
+
+    def __init__(self, run_dir: Path, created: bool, schedule: CheckpointSchedule) -> None:
+        self.run_dir = run_dir
+        self.created = created
+        self.schedule = schedule
+        #: checkpoints written in this session
+        self.checkpoints = 0
+        self.committed = False
+        self._commit_started = False
+        self._closed = False
+
+    @classmethod
+    def start(cls, runs_dir: str | Path, run_name: str, prefix: str, *,
+              resume: str | Path | None = None, checkpoint_every: int = 0,
+              checkpoint_seconds: float = 0.0, command: str = "train.py") -> RunLifecycle:
+        """Create and lock a new run folder, or lock and clean the resumed one.
+
+        Parameters
+        ----------
+        runs_dir, run_name, prefix : see :func:`create_run_dir`
+            Where a new folder is made and how it is named (ignored with ``resume``).
+        resume : path, optional
+            The folder of a resumed run (its files already checked).
+        checkpoint_every, checkpoint_seconds : int, float
+            The periodic checkpoint's :class:`CheckpointSchedule` (0: not by that measure).
+        command : str
+            Recorded in the lock file, named when a second writer is refused.
+
+        Raises
+        ------
+        ParameterError
+            ``runs_dir`` / ``run_name`` for a folder that cannot be made, ``resume`` for one
+            another writer holds or whose interrupted update is not this project's.
+        """
+        schedule = CheckpointSchedule(checkpoint_every, checkpoint_seconds)
+        if resume is None:
+            return cls(create_run_dir(runs_dir, run_name, prefix, command), True, schedule)
+        folder = Path(resume).resolve()
+        lock_run_dir(folder, f"{command} --resume", "resume")
+        try:
+            clean_run_dir(folder, "resume")
+        except BaseException:
+            unlock_run_dir(folder)
+            raise
+        return cls(folder, False, schedule)
+
+    def __enter__(self) -> RunLifecycle:
+        return self
+
+    def __exit__(self, kind: type[BaseException] | None, error: BaseException | None,
+                 traceback: Any) -> None:
+        self.close(failed=error is not None)
+
+    def close(self, failed: bool = False) -> None:
+        """Release the lock; after a failure, remove a new folder that holds nothing saved."""
+        if self._closed:
+            return
+        self._closed = True
+        try:
+            if failed and self.created and self.checkpoints == 0 and not self._commit_started:
+                shutil.rmtree(self.run_dir, ignore_errors=True)  # a failed start: nothing
+        finally:
+            unlock_run_dir(self.run_dir)
+
+    def path(self, name: str) -> Path:
+        """The path of ``name`` (one of this module's file names) in the run folder."""
+        return self.run_dir / name
+
+    def write_config(self, config: Mapping[str, Any]) -> None:
+        """Write ``config.json`` (strict JSON, atomically; :func:`run_config` makes it)."""
+        write_json(self.run_dir / CONFIG, config)
+
+    def checkpoint(self, write: Callable[[], object]) -> None:
+        """Write a checkpoint with the trainer's ``write`` (an atomic writer of its file) and
+        count it; a :class:`DivergenceError` it raises leaves the previous one in place."""
+        write()
+        self.checkpoints += 1
+
+    @contextmanager
+    def training(self, on_stop: Callable[[], object] | None = None) -> Iterator[None]:
+        """Wrap the training loop: ``on_stop`` when it raises, Ctrl-C as
+        :class:`TrainingInterrupted`."""
+        try:
+            yield
+        except BaseException as err:
+            if on_stop is not None:
+                on_stop()
+            if isinstance(err, KeyboardInterrupt) and not isinstance(err, TrainingInterrupted):
+                raise TrainingInterrupted(self.run_dir, self.checkpoints > 0) from err
+            raise
+
+    def commit(self, write_files: Callable[[], object], metrics: Mapping[str, Any]) -> None:
+        """The end of the session as one update of the folder, all of it or nothing:
+        ``write_files`` (the final networks and checkpoint, written atomically), the removal
+        of the old report (:data:`REPORT_FILES`: it described the model just replaced) and
+        ``metrics.json`` (:func:`run_metrics` makes it)."""
+        self._commit_started = True
+        with folder_update(self.run_dir) as update:
+            write_files()
+            for name in REPORT_FILES:
+                update.remove(name)
+            write_json(self.run_dir / METRICS, metrics)
+        self.committed = True
+
+    def hand_over(self, evaluate: Callable[[Path], Any]) -> Any:
+        """Run the evaluation of the committed run (``evaluate(run_dir)``), the lock held."""
+        if not self.committed:
+            raise RuntimeError("hand_over before commit: the evaluation reads the final files")
+        return evaluate(self.run_dir)
+
+
+#: metrics.json's sections that described the model a resumed run replaces
+EVALUATION_SECTIONS = ("evaluation", "team_evaluation")
+
+
+def run_metrics(previous: Mapping[str, Any] | None, settings: Mapping[str, Any],
+                training: Mapping[str, Any], **sections: Any) -> dict[str, Any]:
+    """``metrics.json`` after a training session, the same keys for every trainer.
+
+    ``previous`` is the resumed run's metrics (its other sections are kept, its evaluations
+    dropped: they described the model just replaced), ``settings`` every setting
+    (``config``), ``training`` the session's record (``exact``: the final policy's exact
+    values, ``timesteps``, ``resumed_from``, ``updates``, ``wall_seconds_this_session``,
+    ``num_envs``, ``history``); ``sections`` the trainer's own (``model``, ``team_scores``).
+    """
+    metrics = {k: v for k, v in (previous or {}).items() if k not in EVALUATION_SECTIONS}
+    metrics["config"] = dict(settings)
+    metrics["training"] = dict(training)
+    metrics.update(sections)
+    return metrics

@@ -324,7 +324,9 @@ def test_a_damaged_marl_checkpoint_is_refused_by_the_dry_run_naming_the_file(
     for dry_run in (True, False):
         err = _resume_refused(folder, capsys, dry_run)
         assert str(path) in err and needle in err, err
-    assert all(_snapshot(folder)[name] == before[name] for name in before)
+    # the lock file records each writer that tried (a MARL run folder has one since its
+    # trainer uses the run lifecycle's lock, as the others do)
+    assert all(_snapshot(folder)[name] == before[name] for name in before if name != LOCK)
 
 
 def test_a_marl_checkpoint_whose_tensors_do_not_fit_is_refused(

@@ -214,16 +214,16 @@ def test_a_failure_in_the_final_update_changes_nothing(
     folder = _copy(run_dir, tmp_path)
     # (the checkpoint is replaced during training, as always: a resumable newer state)
     before = {name: (folder / name).read_bytes() for name in (MODEL, METRICS)}
-    from agents.training import patrol
+    from agents import runs  # the run lifecycle's commit writes metrics.json
 
-    real = patrol.write_json
+    real = runs.write_json
 
     def full_disk(path: str | Path, data: Any) -> Path:
         if Path(path).name == METRICS:
             raise OSError(28, "No space left on device", str(path))
         return real(path, data)
 
-    monkeypatch.setattr(patrol, "write_json", full_disk)
+    monkeypatch.setattr(runs, "write_json", full_disk)
     code, err = _resume(folder, capsys)
     _one_line_exit_2(code, err, "No space left on device")
     assert {name: (folder / name).read_bytes() for name in before} == before
