@@ -1,27 +1,41 @@
 """What every trainer shares, loaded without torch or Stable-Baselines3.
 
 ``train.py``'s command line (and so ``fence-patrol --help``) needs these; the callbacks and the
-vectorised env that use torch import them from here. :class:`Trainer` is the protocol every
-patrol trainer meets (the SB3 PPO of :mod:`agents.training.patrol` today, IPPO / MAPPO next).
+vectorised env that use torch import them from here. Two interfaces:
+
+* :class:`BaseTrainer`, the template of one trainer of ``train.py --algorithm NAME`` (as
+  Stable-Baselines3's ``BaseAlgorithm``): its name, its own settings class, how it fills in
+  the automatic settings (:meth:`BaseTrainer.resolve`), its checks, its plan (what a resumed
+  run reads) and its training session. Every trainer is registered once in
+  :mod:`agents.training.registry`; ``train.py`` dispatches through it.
+* :class:`Trainer`, the protocol a trainer's Python facade meets (train, resume, read off the
+  learned table), as :data:`agents.training.patrol.PATROL_PPO` does.
 """
 
 from __future__ import annotations
 
 import math
 import re
+from abc import ABC, abstractmethod
 from collections.abc import Callable, Sequence
 from dataclasses import dataclass, field
 from pathlib import Path
-from typing import Any, Protocol, TypeVar, runtime_checkable
+from typing import TYPE_CHECKING, Any, ClassVar, Protocol, TypeVar, runtime_checkable
 
 import numpy as np
 from numpy.typing import NDArray
 
 from analytic.errors import ParameterError
 
-__all__ = ["EPISODES", "SCOPES", "Trainer", "TrainerResult", "UpdateInfo", "cold_kernels",
-           "compiling_note", "parse_sensing",
-           "parse_territories"]
+if TYPE_CHECKING:  # for annotations only: these modules import this one
+    from agents.evaluation import Evaluation, ReportWriter
+    from agents.training.patrol import Args
+    from analytic.model import FenceModel
+
+__all__ = ["DEFAULT_BUDGET", "DEFAULT_SUB_ENVIRONMENTS", "DEFAULT_TOTAL_TIMESTEPS", "EPISODES",
+           "SCOPES", "STRIKE_MAX_FENCES", "BaseTrainer", "Plan", "TrainResult", "Trainer",
+           "TrainerResult", "TrainingInterrupted", "UpdateInfo", "cold_kernels",
+           "compiling_note", "episode_kind", "fence_of", "parse_sensing", "parse_territories"]
 
 #: how an intruder of the training env plays: against one random section, or the whole fence
 SCOPES: tuple[str, ...] = ("section", "fence")
@@ -145,6 +159,230 @@ def parse_sensing(text: str) -> tuple[tuple[int, float], ...]:
                 f"{part.strip()!r} in {text!r}"))
         profile[int(match.group(1))] = value
     return tuple(sorted(profile.items()))
+
+
+# ----------------------------------------------------------------------------- train.py's trainers
+#: sub-environments (fences x robots) ``--num-fences auto`` aims at for the default fence
+DEFAULT_SUB_ENVIRONMENTS = 96
+#: the most fences ``--num-fences auto`` makes in strike episodes (the timed intruder's
+#: episodes were measured with at most 32, with either single-policy trainer)
+STRIKE_MAX_FENCES = 32
+#: robot-steps trained for by default (``--total-timesteps auto``), per intruder model, else
+#: :data:`DEFAULT_TOTAL_TIMESTEPS`
+DEFAULT_BUDGET: dict[str, int] = {"full_knowledge_timed": 3_000_000}
+DEFAULT_TOTAL_TIMESTEPS = 1_000_000
+
+
+def episode_kind(args: Args) -> str:
+    """The training episodes of a run: ``"strike"`` or ``"arrivals"``.
+
+    Strike episodes are for the timed intruder only (``--timed-episodes``); every other
+    intruder arrives during the episode whatever the intruder is likely to do.
+    """
+    return args.timed_episodes if args.intruder == "full_knowledge_timed" else "arrivals"
+
+
+def fence_of(args: Args) -> FenceModel:
+    """The :class:`~analytic.model.FenceModel` of a run's fence settings (``ValueError`` /
+    :class:`ParameterError` for settings that make no fence)."""
+    from analytic.model import FenceModel, check_topology
+
+    extra: dict[str, Any] = {}
+    p_detect = args.p_detect
+    if args.territories:
+        extra["territories"] = parse_territories(args.territories)
+    if args.overlap:
+        extra["overlap"] = args.overlap
+    if args.sensing:
+        profile = parse_sensing(args.sensing)
+        extra["sensing"] = profile
+        p_detect = dict(profile).get(0, 0.0)
+    if args.coupling != "coordinated":
+        extra["coupling"] = args.coupling
+    return FenceModel(args.num_segments, args.num_robots, args.tau, args.penetration_time,
+                      p_detect, topology=check_topology(args.topology), **extra)
+
+
+@dataclass
+class Plan:
+    """What a (resumed) run starts from, every file already checked (:meth:`BaseTrainer.plan`).
+
+    Attributes
+    ----------
+    args : Args
+        The run's settings, every automatic one resolved.
+    run_dir : Path or None
+        The run folder of a resumed run; None: a new folder is made once the model is built.
+    checkpoint : object
+        What the trainer continues from (its own checkpoint type), None for a new run.
+    metrics : dict or None
+        A resumed run's ``metrics.json``.
+    choices : tuple of str
+        The automatic settings and what they resolved to (printed, recorded in config.json).
+    """
+
+    args: Args
+    run_dir: Path | None
+    checkpoint: Any = None
+    metrics: dict[str, Any] | None = None
+    choices: tuple[str, ...] = ()
+
+
+@dataclass(frozen=True)
+class TrainResult:
+    """What a training run returns (:func:`agents.training.patrol.train`).
+
+    Attributes
+    ----------
+    run_dir : Path
+        Absolute path of the run folder.
+    exact_value : float
+        Exact value of the final policy against the intruder model trained against.
+    straight_table : list of list of float
+        The final policy's straight-probabilities, d x 2.
+    config : dict
+        Every setting of the run (``dataclasses.asdict(args)``, as saved in ``config.json``).
+    timesteps : int
+        Robot-steps trained, over the whole run.
+    exact : dict of str to float
+        Exact value of the final policy against every intruder model.
+    evaluation : Evaluation or None
+        The evaluation of the final policy (``args.evaluate``); its report is written by the
+        ``report`` writer given to the trainer.
+    team_tables : list
+        ippo / mappo with own observations: every robot's table (d_r x 2 each).
+    team_evaluation : object
+        ippo / mappo: the exact team evaluation (value of coordination), with ``evaluate``.
+    """
+
+    run_dir: Path
+    exact_value: float
+    straight_table: list[list[float]]
+    config: dict[str, Any]
+    timesteps: int = 0
+    exact: dict[str, float] = field(default_factory=dict)
+    evaluation: Evaluation | None = None
+    team_tables: list[list[list[float]]] = field(default_factory=list)
+    team_evaluation: Any = None
+
+
+class TrainingInterrupted(KeyboardInterrupt):
+    """Ctrl-C during training; ``run_dir`` is the run folder, resumable if ``checkpointed``."""
+
+    def __init__(self, run_dir: Path, checkpointed: bool) -> None:
+        super().__init__(str(run_dir))
+        self.run_dir = run_dir
+        self.checkpointed = checkpointed
+
+
+class BaseTrainer(ABC):
+    """The template of one trainer of ``train.py --algorithm NAME`` (as SB3's BaseAlgorithm).
+
+    ``train.py`` (:mod:`agents.training.patrol`) does what every run needs (the flags, the
+    resume merge, the common checks, ``--algorithm auto``, the multi-seed loop) and hands the
+    rest to the trainer registered under the run's algorithm
+    (:mod:`agents.training.registry`), in this order:
+
+    1. :meth:`resolve` gives every automatic setting (``None``, ``--flag auto``) the value this
+       trainer trains with, so that ``config.json`` and ``--dry-run`` show what the run used;
+    2. :meth:`check` refuses what this trainer cannot train (:class:`ParameterError` naming
+       the setting);
+    3. :meth:`plan` checks every file a resumed run will read, writing nothing;
+    4. :meth:`train` trains (or continues) the run into its run folder (through
+       :class:`agents.runs.RunLifecycle`) and returns a :class:`TrainResult`.
+
+    A subclass sets :attr:`name` and overrides :meth:`train` (and whatever else differs);
+    the defaults are those of one policy shared by every robot. Class attributes:
+
+    Attributes
+    ----------
+    name : str
+        The ``--algorithm`` value.
+    summary : str
+        One line: what it trains, for ``--help`` and the docs.
+    learning_rate, batch_size : float, int
+        What ``--learning-rate auto`` / ``--batch-size auto`` stand for.
+    team : bool
+        Whether it trains a team of per-robot policies scored on the team's chain (its
+        ``--intruder all`` loops over the intruders with an exact team value).
+    settings : type or None
+        The class of this trainer's own settings, what :meth:`settings_of` returns; None: the
+        run's ``Args`` themselves.
+    """
+
+    name: ClassVar[str] = ""
+    settings: ClassVar[type | None] = None
+    summary: ClassVar[str] = ""
+    learning_rate: ClassVar[float] = 1e-3
+    batch_size: ClassVar[int] = 1536
+    team: ClassVar[bool] = False
+
+    def settings_of(self, args: Args) -> Any:
+        """This trainer's own settings of a resolved run (by default the run's ``Args``)."""
+        return args
+
+    def intruders(self) -> tuple[str, ...]:
+        """The intruder models ``--intruder all`` trains against, one run each."""
+        from agents.exact import INTRUDERS
+
+        return tuple(INTRUDERS)
+
+    def num_fences(self, num_robots: int, episodes: str) -> int:
+        """The fences ``--num-fences auto`` stands for: ``ceil(96 / k)``, about
+        :data:`DEFAULT_SUB_ENVIRONMENTS` for every k, at most :data:`STRIKE_MAX_FENCES` in
+        strike episodes."""
+        fences = math.ceil(DEFAULT_SUB_ENVIRONMENTS / num_robots)
+        if episodes == "strike":
+            return max(1, min(STRIKE_MAX_FENCES, fences))
+        return max(1, fences)
+
+    def kernels(self, args: Args) -> tuple[str, ...]:
+        """The numba kernels (``"module.function"``) a run of ``args`` calls before its first
+        step shows, which a first run compiles (the first-run note counts them); none by
+        default."""
+        return ()
+
+    def budget(self, args: Args, fence: FenceModel) -> int:
+        """The robot-steps ``--total-timesteps auto`` stands for (:data:`DEFAULT_BUDGET`)."""
+        return DEFAULT_BUDGET.get(args.intruder, DEFAULT_TOTAL_TIMESTEPS)
+
+    def resolve(self, args: Args, fence: FenceModel) -> Args:
+        """``args`` with every automatic setting this trainer reads given the value it trains
+        with (so that ``config.json`` and ``--dry-run`` show them); by default the budget
+        (:meth:`budget`). Called after :meth:`check`, before :meth:`plan`."""
+        import dataclasses
+
+        if not args.total_timesteps:
+            args = dataclasses.replace(args, total_timesteps=self.budget(args, fence))
+        return args
+
+    def check(self, args: Args, fence: FenceModel) -> None:  # noqa: B027 (nothing by default)
+        """Refuse what this trainer cannot train (:class:`ParameterError` naming the setting).
+
+        Called by :func:`agents.training.patrol.check_args` after the checks every run
+        shares; nothing is written.
+        """
+
+    def plan(self, args: Args) -> Plan:
+        """What the run starts from, checked; nothing is written. The default: new runs only
+        (``--run-name`` must be a new folder), no resume."""
+        if args.resume:
+            raise ParameterError("resume", f"--algorithm {self.name} runs cannot be resumed")
+        if args.run_name and (Path(args.runs_dir) / args.run_name).exists():
+            raise ParameterError("run_name", (
+                f"run folder {str(Path(args.runs_dir) / args.run_name)!r} exists; choose "
+                f"another --run-name"))
+        return Plan(args, None)
+
+    @abstractmethod
+    def train(self, plan: Plan, on_update: Callable[[UpdateInfo], None] | None = None,
+              report: ReportWriter | None = None) -> TrainResult:
+        """Train (or continue) the run of ``plan`` into its run folder.
+
+        ``on_update`` is called before the first update and after every one; ``report``
+        writes the evaluation's report (with ``plan.args.evaluate``). A Ctrl-C is raised as
+        :class:`TrainingInterrupted`.
+        """
 
 
 # ----------------------------------------------------------------------------- numba's cache

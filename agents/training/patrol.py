@@ -40,10 +40,10 @@ import dataclasses
 import json
 import math
 import random
-import shutil
 import sys
 import time
 import typing
+from abc import abstractmethod
 from collections.abc import Callable, Sequence
 from dataclasses import dataclass, field
 from pathlib import Path
@@ -71,36 +71,42 @@ from agents.learned import (
 from agents.runs import (
     CHECKPOINT,
     CONFIG,
-    METRICS,
     MODEL,
     REPORT_FILES,
     TENSORBOARD,
+    RunLifecycle,
     check_network_fits,
     check_run_dir,
     check_run_name,
     check_runs_dir,
-    clean_run_dir,
-    create_run_dir,
+    env_name,
     lock_run_dir,
     read_config,
     read_metrics,
     refuse_legacy_files,
     release_run_locks,
-    write_json,
+    run_config,
+    run_metrics,
 )
 from agents.training.base import (
+    DEFAULT_BUDGET,
+    DEFAULT_TOTAL_TIMESTEPS,
     EPISODES,
     SCOPES,
+    BaseTrainer,
+    Plan,
     Trainer,
     TrainerResult,
+    TrainingInterrupted,
+    TrainResult,
     UpdateInfo,
+    episode_kind,
+    fence_of,
     learned_table,
-    parse_sensing,
-    parse_territories,
 )
+from agents.training.registry import register, registered, trainer_names, trainer_of
 from analytic.errors import ParameterError
-from analytic.files import folder_update
-from analytic.model import DEFAULT_FENCE, TOPOLOGIES, FenceModel, SectionModel, check_topology
+from analytic.model import DEFAULT_FENCE, TOPOLOGIES, FenceModel, SectionModel
 from analytic.objectives import MAX_PATIENCE, check_patience_bound
 from fence_env.engine import REWARD_MODES
 
@@ -281,88 +287,31 @@ class Args:
                 "the numbers do not depend on it)"})
 
 
-@dataclass(frozen=True)
-class TrainResult:
-    """What :func:`train` returns.
-
-    Attributes
-    ----------
-    run_dir : Path
-        Absolute path of the run folder.
-    exact_value : float
-        Exact value of the final policy against the intruder model trained against.
-    straight_table : list of list of float
-        The final policy's straight-probabilities, d x 2.
-    config : dict
-        Every setting of the run (``dataclasses.asdict(args)``, as saved in ``config.json``).
-    timesteps : int
-        Robot-steps trained, over the whole run.
-    exact : dict of str to float
-        Exact value of the final policy against every intruder model.
-    evaluation : Evaluation or None
-        The evaluation of the final policy (``args.evaluate``); its report is written by the
-        ``report`` writer given to :func:`train`.
-    """
-
-    run_dir: Path
-    exact_value: float
-    straight_table: list[list[float]]
-    config: dict[str, Any]
-    timesteps: int = 0
-    exact: dict[str, float] = field(default_factory=dict)
-    evaluation: Evaluation | None = None
-    #: ippo / mappo with own observations: every robot's table (d_r x 2 each)
-    team_tables: list[list[list[float]]] = field(default_factory=list)
-    #: ippo / mappo: the exact team evaluation (value of coordination), with ``evaluate``
-    team_evaluation: Any = None
-
-
-class TrainingInterrupted(KeyboardInterrupt):
-    """Ctrl-C during training; ``run_dir`` is the run folder, resumable if ``checkpointed``."""
-
-    def __init__(self, run_dir: Path, checkpointed: bool) -> None:
-        super().__init__(str(run_dir))
-        self.run_dir = run_dir
-        self.checkpointed = checkpointed
-
-
 #: flags that may be given together with --resume (the rest come from the run's config.json)
 RESUME_FLAGS = frozenset({"resume", "total_timesteps", "progress_bar", "evaluate", "mc_fences",
                           "mc_steps", "optimize_restarts", "optimize_iterations", "overwrite",
                           "report_workers",
                           "torch_threads", "checkpoint_every"})
-#: robot-steps trained for by default (``--total-timesteps 0``). Against full_knowledge on the
-#: default fence the policy reaches the sweep within about 80,000 steps (98.5% of the optimum)
-#: and leaves it for the optimum's turns after 100,000 to 400,000 more, in 4 of 5 seeds of
-#: 1,000,000-step runs (with 500,000, whose learning rate anneals twice as fast, seeds 0 and 1
-#: stayed below FindP, docs/training.md, Budget); against full_knowledge_timed
-#: (strike episodes) the value keeps rising until the learning rate has annealed, since the
-#: strong objective rewards small turn probabilities at a few states only.
-DEFAULT_BUDGET: dict[str, int] = {"full_knowledge_timed": 3_000_000}
+# DEFAULT_BUDGET / DEFAULT_TOTAL_TIMESTEPS (agents.training.base), robot-steps trained for by
+# default. Against full_knowledge on the default fence the policy reaches the sweep within
+# about 80,000 steps (98.5% of the optimum) and leaves it for the optimum's turns after 100,000
+# to 400,000 more, in 4 of 5 seeds of 1,000,000-step runs (with 500,000, whose learning rate
+# anneals twice as fast, seeds 0 and 1 stayed below FindP, docs/training.md, Budget); against
+# full_knowledge_timed (strike episodes) the value keeps rising until the learning rate has
+# annealed, since the strong objective rewards small turn probabilities at a few states only.
 #: PPO's discount and GAE lambda in arrival episodes (``--gamma 0`` / ``--gae-lambda 0``)
 DEFAULT_GAMMA, DEFAULT_GAE_LAMBDA = 0.99, 0.95
 #: entropy bonus and initial straight-probability in arrival episodes (``--ent-coef -1`` /
 #: ``--init-straight 0``); strike episodes use no bonus and SB3's initialisation
 DEFAULT_ENT_COEF, DEFAULT_INIT_STRAIGHT = 0.01, 0.95
-DEFAULT_TOTAL_TIMESTEPS = 1_000_000
 
 
 #: seed of the report's optimiser (its tables do not depend on the training seed)
 REPORT_OPTIMIZE_SEED = DEFAULT_OPTIMIZE_SEED
 
-#: sub-environments (fences x robots) of the default fence, the most ``--num-fences 0`` makes
-DEFAULT_SUB_ENVIRONMENTS = 96
-
-
-#: the trainers of ``--algorithm`` (``auto`` picks one by intruder, :func:`algorithm_of`)
-ALGORITHMS: tuple[str, ...] = ("auto", "sb3-ppo", "aggregated-ppo", "ippo", "mappo")
 #: intruders that ``--algorithm auto`` trains with aggregated PPO in arrival episodes (where
 #: docs/benchmarks.md measured it to the same final share in less time)
 AGGREGATED_INTRUDERS: tuple[str, ...] = ("random", "full_knowledge")
-#: ``--learning-rate 0`` and ``--batch-size 0`` per algorithm (aggregated PPO's were tuned on
-#: the default fence: docs/training.md, The aggregated trainer)
-DEFAULT_STEP_SETTINGS: dict[str, tuple[float, int]] = {"sb3-ppo": (1e-3, 1536),
-                                                       "aggregated-ppo": (3e-3, 3072)}
 #: sub-environments aggregated PPO's ``--num-fences 0`` aims at (its engine cost per step is
 #: mostly fixed, so more robots per step are cheaper per sample) ...
 AGGREGATED_SUB_ENVIRONMENTS = 192
@@ -379,6 +328,27 @@ AGGREGATED_MANY_ROBOTS_SUB_ENVIRONMENTS = 128
 #: so the fences with long t (``d16``) need a longer trace and short ones (``figure4``) a
 #: shorter one than SB3's fixed 0.95 (docs/training.md)
 AGGREGATED_TRACE_PENETRATION_TIMES = 2.0
+
+
+def algorithms() -> tuple[str, ...]:
+    """The values of ``--algorithm``: ``auto`` and every registered trainer
+    (:mod:`agents.training.registry`)."""
+    return ("auto", *trainer_names())
+
+
+def __getattr__(name: str) -> Any:
+    """Names of earlier versions, now read off the registry: ``ALGORITHMS`` (the values of
+    ``--algorithm``) and ``MARL_ALGORITHMS`` (the team trainers)."""
+    if name == "ALGORITHMS":
+        return algorithms()
+    if name == "MARL_ALGORITHMS":
+        return tuple(t.name for t in registered() if t.team)
+    raise AttributeError(f"module {__name__!r} has no attribute {name!r}")
+
+
+def _registered_trainer(name: str) -> BaseTrainer | None:
+    """The trainer registered as ``name``, or None (a bad name: check_args names it)."""
+    return trainer_of(name) if name in trainer_names() else None
 
 
 def algorithm_of(args: Args) -> str:
@@ -426,9 +396,10 @@ def policy_head_of(args: Args) -> str:
 
 
 def ppo_step_settings(args: Args) -> tuple[float, int]:
-    """``(learning_rate, batch_size)`` of a run: the flags, or for 0 the algorithm's default."""
-    learning_rate, batch_size = DEFAULT_STEP_SETTINGS[algorithm_of(args)]
-    return args.learning_rate or learning_rate, args.batch_size or batch_size
+    """``(learning_rate, batch_size)`` of a run: the flags, or for 0 the trainer's default
+    (:attr:`BaseTrainer.learning_rate`, :attr:`BaseTrainer.batch_size`)."""
+    trainer = trainer_of(algorithm_of(args))
+    return args.learning_rate or trainer.learning_rate, args.batch_size or trainer.batch_size
 
 
 def default_num_fences(num_robots: int, episodes: str = "arrivals",
@@ -456,16 +427,7 @@ def default_num_fences(num_robots: int, episodes: str = "arrivals",
     got a sixth of the updates, and 3 of 5 ``d16`` seeds stopped at 77-83% of the optimum
     (with 32 fences both tried seeds reached 99.9%, docs/training.md).
     """
-    fences = math.ceil(DEFAULT_SUB_ENVIRONMENTS / num_robots)
-    if episodes == "strike":
-        return max(1, min(32, fences))
-    if algorithm == "aggregated-ppo":
-        if num_robots == 1:
-            return AGGREGATED_ONE_ROBOT_FENCES
-        if num_robots >= 4:
-            return max(1, math.ceil(AGGREGATED_MANY_ROBOTS_SUB_ENVIRONMENTS / num_robots))
-        return min(AGGREGATED_MAX_FENCES, math.ceil(AGGREGATED_SUB_ENVIRONMENTS / num_robots))
-    return max(1, fences)
+    return trainer_of(algorithm).num_fences(num_robots, episodes)
 
 
 def default_budget(intruder: str) -> int:
@@ -476,15 +438,6 @@ def default_budget(intruder: str) -> int:
 def patience_of(args: Args) -> int | None:
     """The patience H of the run's timed intruder (``--patience``; None: infinite)."""
     return None if args.patience < 0 else int(args.patience)
-
-
-def episode_kind(args: Args) -> str:
-    """The training episodes of a run: ``"strike"`` or ``"arrivals"`` (:class:`FenceVecEnv`).
-
-    Strike episodes are for the timed intruder only (``--timed-episodes``); every other
-    intruder arrives during the episode whatever the intruder is likely to do.
-    """
-    return args.timed_episodes if args.intruder == "full_knowledge_timed" else "arrivals"
 
 
 def discounting(args: Args) -> tuple[float, float]:
@@ -560,7 +513,6 @@ LIMITS: dict[str, tuple[int, int]] = {
     "optimize_restarts": (2, 4096), "optimize_iterations": (1, 10**6),
     "report_workers": (1, 256), "patience": (-1, MAX_PATIENCE),
 }
-MARL_ALGORITHMS: tuple[str, ...] = ("ippo", "mappo")
 #: section length and sub-environments x rollout length x observation size the trainer takes
 MAX_SECTION_LENGTH = 256
 MAX_ROLLOUT_FLOATS = 1 << 27  # 512 MiB of float32 observations in the rollout buffer
@@ -748,23 +700,14 @@ def check_args(args: Args) -> None:
         raise ParameterError("num_segments", (
             f"territories of up to {longest} segments; the trainer takes at most "
             f"{MAX_SECTION_LENGTH}"))
-    if args.algorithm not in ALGORITHMS:
-        raise ParameterError("algorithm", f"algorithm must be one of {ALGORITHMS}, "
+    if args.algorithm not in algorithms():
+        raise ParameterError("algorithm", f"algorithm must be one of {algorithms()}, "
                                           f"got {args.algorithm!r}")
     if args.overlap < 0:
         raise ParameterError("overlap", f"overlap must be an integer >= 0, got {args.overlap!r}")
-    algorithm = algorithm_of(args)  # ``auto`` checked as the trainer it resolves to
-    if algorithm in MARL_ALGORITHMS:
-        from agents.training.marl import TEAM_INTRUDERS, check_marl_args
-
-        if args.algorithm == "auto" and args.intruder not in (*TEAM_INTRUDERS, "all"):
-            raise ParameterError("intruder", (
-                f"--intruder {args.intruder} has no exact value for a team on a coupled fence "
-                f"(territories, overlap or sensing beyond the segment); choose one of "
-                f"{', '.join(TEAM_INTRUDERS)}"))
-        check_marl_args(dataclasses.replace(args, algorithm=algorithm), model)
-    else:
-        _check_sb3_team(args, model)
+    # the trainer's own rules; ``auto`` checked as the trainer it resolves to (the trainer
+    # sees ``args.algorithm == "auto"``: what prepare will set for it is not asked of the user)
+    trainer_of(algorithm_of(args)).check(args, model)
     if args.intruder not in (*INTRUDERS, "all"):
         raise ParameterError("intruder", f"intruder must be one of {(*INTRUDERS, 'all')}, "
                                          f"got {args.intruder!r}")
@@ -796,10 +739,6 @@ def check_args(args: Args) -> None:
     _check_finite("attack_rate", args.attack_rate, 0.0, 1.0, open_low=True)
     if args.learning_rate != 0:  # 0: automatic
         _check_finite("learning_rate", args.learning_rate, 0.0, 1.0, open_low=True)
-    if args.algorithm == "aggregated-ppo" and not model.is_partition:
-        raise ParameterError("algorithm", "algorithm aggregated-ppo trains the paper's layout "
-                                          "only (equal sections, in-segment detection); use "
-                                          "sb3-ppo, ippo or mappo with territories or sensing")
     _check_finite("gamma", args.gamma, 0.0, 1.0, open_low=False)
     _check_finite("gae_lambda", args.gae_lambda, 0.0, 1.0, open_low=False)
     _check_finite("clip_range", args.clip_range, 0.0, 10.0, open_low=True)
@@ -884,39 +823,11 @@ def seed_everything(seed: int) -> None:
     torch.manual_seed(seed)
 
 
-def env_name(args: Args) -> str:
-    ring = "-ring" if args.topology == "ring" else ""
-    return (f"fence-N{args.num_segments}-k{args.num_robots}-tau{args.tau}"
-            f"-t{args.penetration_time}-pd{args.p_detect:g}{ring}")
-
-
-def _fence(args: Args) -> FenceModel:
-    extra: dict[str, Any] = {}
-    p_detect = args.p_detect
-    if args.territories:
-        extra["territories"] = parse_territories(args.territories)
-    if args.overlap:
-        extra["overlap"] = args.overlap
-    if args.sensing:
-        profile = parse_sensing(args.sensing)
-        extra["sensing"] = profile
-        p_detect = dict(profile).get(0, 0.0)
-    if args.coupling != "coordinated":
-        extra["coupling"] = args.coupling
-    return FenceModel(args.num_segments, args.num_robots, args.tau, args.penetration_time,
-                      p_detect, topology=check_topology(args.topology), **extra)
-
-
-@dataclass
-class _Plan:
-    """What a (resumed) run starts from, every file already checked."""
-
-    args: Args
-    run_dir: Path | None  # None: a new folder is made once the model is built
-    checkpoint: Any = None
-    metrics: dict[str, Any] | None = None
-    #: the automatic settings and what they resolved to (auto_choices)
-    choices: tuple[str, ...] = ()
+#: the fence of a run's settings (:func:`agents.training.base.fence_of`; the name other modules and
+#: tests import)
+_fence = fence_of
+#: what a (resumed) run starts from (:class:`agents.training.base.Plan`)
+_Plan = Plan
 
 
 def _check_sb3_team(args: Args, model: FenceModel) -> None:
@@ -976,7 +887,7 @@ def auto_choices(given: Args, resolved: Args) -> tuple[str, ...]:
     """
     model = _fence(resolved)
     coupled = not model.is_partition
-    marl = resolved.algorithm in MARL_ALGORITHMS
+    marl = trainer_of(resolved.algorithm).team
     intruder = resolved.intruder
     lines: list[str] = []
     if given.algorithm == "auto":
@@ -1066,7 +977,9 @@ def prepare(args: Args, *, dry_run: bool = False) -> _Plan:
         raise
 
 
-def _prepare(args: Args) -> _Plan:
+def _prepare(args: Args) -> Plan:
+    """What every run's settings go through, then the trainer's own plan
+    (:meth:`BaseTrainer.plan`)."""
     args = _resolve(args)
     if args.algorithm == "auto" and args.intruder != "all":  # the run records its trainer
         algorithm = algorithm_of(args)
@@ -1076,11 +989,218 @@ def _prepare(args: Args) -> _Plan:
     if args.policy_head == "auto" and args.intruder != "all":  # the run records its head
         args = dataclasses.replace(args, policy_head=policy_head_of(args))
     if args.num_fences == 0 and isinstance(args.num_robots, int) and args.num_robots >= 1:
-        args = dataclasses.replace(args, num_fences=default_num_fences(
-            args.num_robots, episode_kind(args),
-            algorithm_of(args) if args.algorithm in ALGORITHMS else "sb3-ppo"))
+        trainer = _registered_trainer(algorithm_of(args)) or trainer_of("sb3-ppo")
+        args = dataclasses.replace(args, num_fences=trainer.num_fences(
+            args.num_robots, episode_kind(args)))
     check_args(args)
-    if args.algorithm in MARL_ALGORITHMS:
+    if args.intruder == "all":
+        raise ParameterError("intruder", "train() runs one intruder model; 'all' is the command "
+                                         "line's loop over them")
+    trainer = trainer_of(args.algorithm)
+    return trainer.plan(trainer.resolve(args, _fence(args)))
+
+
+class SinglePolicyTrainer(BaseTrainer):
+    """What the single-policy trainers share (one policy for every robot, each robot a
+    sub-environment; the section report on the paper's layout): their checks, their plan (a
+    resumed run continues from the SB3-format checkpoint) and the session around their
+    training loop (the report's pool started first, torch's threads set, the evaluation)."""
+
+    def kernels(self, args: Args) -> tuple[str, ...]:
+        """The section report's Monte Carlo kernels (with ``--evaluate``)."""
+        return _REPORT_KERNELS if args.evaluate else ()
+
+    def check(self, args: Args, fence: FenceModel) -> None:
+        """One shared table on own observations (:func:`_check_sb3_team`)."""
+        _check_sb3_team(args, fence)
+
+    def plan(self, args: Args) -> Plan:
+        """The budget resolved and, for ``--resume``, the run folder's checkpoint read."""
+        if args.observe == "auto":  # one policy on own observations (_check_sb3_team)
+            args = dataclasses.replace(args, observe="own")
+        if not args.resume:
+            if args.run_name:
+                target = Path(args.runs_dir) / args.run_name
+                if target.exists():
+                    raise ParameterError("run_name", (
+                        f"run folder {str(target)!r} exists; continue it with --resume {target} "
+                        f"or choose another --run-name"))
+            return Plan(args, None)
+        from agents.learned import build_policy
+        from agents.runs import load_checkpoint
+
+        run_dir = Path(args.resume).resolve()
+        refuse_legacy_files(run_dir, CHECKPOINT, "resume")
+        metrics = read_metrics(run_dir, "resume")
+        existing = [name for name in REPORT_FILES if (run_dir / name).exists()]
+        if existing and not args.overwrite:
+            raise ParameterError("overwrite", (
+                f"{run_dir / existing[0]} exists: resuming replaces the model that report "
+                f"describes; pass --overwrite to let the resumed run replace (or, with "
+                f"--no-evaluate, remove) the report"))
+        section = _fence(args).section
+        check_network_fits(run_dir / CHECKPOINT, section, args.hidden_size, args.num_layers,
+                           "resume")
+        fresh = build_policy(section, args.hidden_size, args.num_layers, args.policy_head,
+                             args.certainty)
+        checkpoint = load_checkpoint(run_dir / CHECKPOINT, section, fresh,
+                                     hidden_size=args.hidden_size, num_layers=args.num_layers)
+        return Plan(args, run_dir, checkpoint, metrics)
+
+    def train(self, plan: Plan, on_update: Callable[[UpdateInfo], None] | None = None,
+              report: ReportWriter | None = None) -> TrainResult:
+        """The session: the report's baselines started while it trains, then :meth:`loop`."""
+        args = plan.args
+        if not _fence(args).is_partition:  # the section report measures one section, not a team
+            args = dataclasses.replace(args, evaluate=False)
+            plan = dataclasses.replace(plan, args=args)
+        # The report's baselines do not depend on the policy: its pool makes them while PPO
+        # trains (started before torch and SB3 are imported here, so the workers start up
+        # meanwhile).
+        pool, baselines = _start_report(args, _fence(args).section, plan.metrics) \
+            if args.evaluate else (None, None)
+        try:
+            import torch
+
+            threads = torch.get_num_threads()
+            torch.set_num_threads(args.torch_threads)
+            try:
+                return self.loop(plan, on_update, pool, baselines, report)
+            finally:
+                torch.set_num_threads(threads)
+        except BaseException:
+            if pool is not None:
+                from agents.evaluation import stop_executor
+
+                stop_executor(pool)  # a stopped run needs no report
+            raise
+        finally:
+            if pool is not None:
+                pool.shutdown(cancel_futures=True)
+
+    @abstractmethod
+    def loop(self, plan: Plan, on_update: Callable[[UpdateInfo], None] | None,
+             pool: Executor | None, baselines: PendingBaselines | None,
+             report: ReportWriter | None) -> TrainResult:
+        """The training loop of ``plan`` into its run folder, then the evaluation."""
+
+
+class SB3PPO(SinglePolicyTrainer):
+    """Stable-Baselines3's PPO (the reference): one shared policy, each robot a
+    sub-environment (:func:`_train`)."""
+
+    name = "sb3-ppo"
+    summary = "Stable-Baselines3's PPO, one policy shared by every robot"
+    learning_rate, batch_size = 1e-3, 1536
+
+    def loop(self, plan: Plan, on_update: Callable[[UpdateInfo], None] | None,
+             pool: Executor | None, baselines: PendingBaselines | None,
+             report: ReportWriter | None) -> TrainResult:
+        """:func:`_train`."""
+        return _train(plan, on_update, pool, baselines, report)
+
+
+class AggregatedPPO(SinglePolicyTrainer):
+    """The same PPO with the network evaluated once per distinct observation
+    (:mod:`agents.training.aggregated`, :func:`_train_aggregated`); its settings are an
+    :class:`~agents.training.aggregated.AggregatedPPOConfig` (:func:`aggregated_config`).
+
+    Its learning rate and minibatch size were tuned on the default fence (docs/training.md,
+    The aggregated trainer).
+    """
+
+    name = "aggregated-ppo"
+    summary = "PPO with the network evaluated once per distinct observation"
+    learning_rate, batch_size = 3e-3, 3072
+
+    def settings_of(self, args: Args) -> Any:
+        """:func:`aggregated_config`."""
+        return aggregated_config(args)
+
+    def kernels(self, args: Args) -> tuple[str, ...]:
+        """Its fused CPU update (on a GPU it steps with torch) and the report's."""
+        import torch
+
+        fused = () if torch.cuda.is_available() else _AGGREGATED_KERNELS
+        return (*fused, *super().kernels(args))
+
+    def num_fences(self, num_robots: int, episodes: str) -> int:
+        """In arrival episodes :data:`AGGREGATED_SUB_ENVIRONMENTS` sub-environments with the
+        caps of :func:`default_num_fences`; strike episodes as every trainer."""
+        if episodes == "strike":
+            return super().num_fences(num_robots, episodes)
+        if num_robots == 1:
+            return AGGREGATED_ONE_ROBOT_FENCES
+        if num_robots >= 4:
+            return max(1, math.ceil(AGGREGATED_MANY_ROBOTS_SUB_ENVIRONMENTS / num_robots))
+        return min(AGGREGATED_MAX_FENCES, math.ceil(AGGREGATED_SUB_ENVIRONMENTS / num_robots))
+
+    def budget(self, args: Args, fence: FenceModel) -> int:
+        """The default budget per restart of the timed intruder's lock-in (issue 34)."""
+        from agents.training.aggregated import lock_in_members
+
+        members = lock_in_members(episode_kind(args), args.patience, args.tau)
+        return super().budget(args, fence) * members
+
+    def check(self, args: Args, fence: FenceModel) -> None:
+        """The paper's layout only."""
+        super().check(args, fence)
+        if args.algorithm == "aggregated-ppo" and not fence.is_partition:
+            raise ParameterError("algorithm", "algorithm aggregated-ppo trains the paper's "
+                                              "layout only (equal sections, in-segment "
+                                              "detection); use sb3-ppo, ippo or mappo with "
+                                              "territories or sensing")
+
+    def loop(self, plan: Plan, on_update: Callable[[UpdateInfo], None] | None,
+             pool: Executor | None, baselines: PendingBaselines | None,
+             report: ReportWriter | None) -> TrainResult:
+        """:func:`_train_aggregated`."""
+        return _train_aggregated(plan, on_update, pool, baselines, report)
+
+
+class MarlTrainer(BaseTrainer):
+    """IPPO or MAPPO (TorchRL's multi-agent PPO, :mod:`agents.training.marl`): a team of
+    per-robot policies (or a joint one), scored exactly on the team's chain; its settings are
+    a :class:`~agents.training.marl.MarlArgs` (:func:`~agents.training.marl.marl_args`)."""
+
+    team = True
+
+    def __init__(self, name: str, summary: str) -> None:
+        self.name = name  # type: ignore[misc]  # one class, two registered names
+        self.summary = summary  # type: ignore[misc]
+
+    def settings_of(self, args: Args) -> Any:
+        """:func:`agents.training.marl.marl_args`."""
+        from agents.training.marl import marl_args
+
+        return marl_args(args, _fence(args))
+
+    def budget(self, args: Args, fence: FenceModel) -> int:
+        """:func:`agents.training.marl.marl_args`' budget (more with team observations)."""
+        from agents.training.marl import marl_args
+
+        return marl_args(args, fence).total_steps
+
+    def intruders(self) -> tuple[str, ...]:
+        """The intruders a team is scored against exactly."""
+        from agents.training.marl import TEAM_INTRUDERS
+
+        return tuple(TEAM_INTRUDERS)
+
+    def check(self, args: Args, fence: FenceModel) -> None:
+        """:func:`agents.training.marl.check_marl_args`; ``auto`` names the intruders a team
+        on a coupled fence has an exact value for."""
+        from agents.training.marl import TEAM_INTRUDERS, check_marl_args
+
+        if args.algorithm == "auto" and args.intruder not in (*TEAM_INTRUDERS, "all"):
+            raise ParameterError("intruder", (
+                f"--intruder {args.intruder} has no exact value for a team on a coupled fence "
+                f"(territories, overlap or sensing beyond the segment); choose one of "
+                f"{', '.join(TEAM_INTRUDERS)}"))
+        check_marl_args(dataclasses.replace(args, algorithm=self.name), fence)
+
+    def plan(self, args: Args) -> Plan:
+        """Sharing, observations and budget resolved; a resumed run's MARL checkpoint read."""
         from agents.training.marl import observe_of, policy_sharing_of, prepare_marl
 
         # the run records the sharing and the observations it trained with (policy_sharing_of
@@ -1088,51 +1208,28 @@ def _prepare(args: Args) -> _Plan:
         model = _fence(args)
         args = dataclasses.replace(args, policy_sharing=policy_sharing_of(args, model),
                                    observe=observe_of(args, model))
-        if args.total_timesteps == 0:  # the run records its budget
-            from agents.training.marl import marl_args
-
-            args = dataclasses.replace(args, total_timesteps=marl_args(args, model).total_steps)
         args, start, metrics = prepare_marl(args)
-        return _Plan(args, Path(args.resume).resolve() if args.resume else None, start, metrics)
-    if args.observe == "auto":  # one policy on own observations (_check_sb3_team)
-        args = dataclasses.replace(args, observe="own")
-    if args.total_timesteps == 0 and args.intruder != "all":
-        budget = default_budget(args.intruder)
-        if args.algorithm == "aggregated-ppo":  # issue 34: the budget is per restart
-            from agents.training.aggregated import lock_in_members
+        return Plan(args, Path(args.resume).resolve() if args.resume else None, start, metrics)
 
-            budget *= lock_in_members(episode_kind(args), args.patience, args.tau)
-        args = dataclasses.replace(args, total_timesteps=budget)
-    if args.intruder == "all":
-        raise ParameterError("intruder", "train() runs one intruder model; 'all' is the command "
-                                         "line's loop over them")
-    if not args.resume:
-        if args.run_name:
-            target = Path(args.runs_dir) / args.run_name
-            if target.exists():
-                raise ParameterError("run_name", (
-                    f"run folder {str(target)!r} exists; continue it with --resume {target} or "
-                    f"choose another --run-name"))
-        return _Plan(args, None)
-    from agents.learned import build_policy
-    from agents.runs import load_checkpoint
+    def train(self, plan: Plan, on_update: Callable[[UpdateInfo], None] | None = None,
+              report: ReportWriter | None = None) -> TrainResult:
+        """:func:`agents.training.marl.train_marl_plan`."""
+        from agents.training.marl import train_marl_plan
 
-    run_dir = Path(args.resume).resolve()
-    refuse_legacy_files(run_dir, CHECKPOINT, "resume")
-    metrics = read_metrics(run_dir, "resume")
-    existing = [name for name in REPORT_FILES if (run_dir / name).exists()]
-    if existing and not args.overwrite:
-        raise ParameterError("overwrite", (
-            f"{run_dir / existing[0]} exists: resuming replaces the model that report describes; "
-            f"pass --overwrite to let the resumed run replace (or, with --no-evaluate, remove) "
-            f"the report"))
-    section = _fence(args).section
-    check_network_fits(run_dir / CHECKPOINT, section, args.hidden_size, args.num_layers, "resume")
-    fresh = build_policy(section, args.hidden_size, args.num_layers, args.policy_head,
-                         args.certainty)
-    checkpoint = load_checkpoint(run_dir / CHECKPOINT, section, fresh,
-                                 hidden_size=args.hidden_size, num_layers=args.num_layers)
-    return _Plan(args, run_dir, checkpoint, metrics)
+        result: TrainResult = train_marl_plan(plan, on_update, report)
+        return result
+
+
+#: the built-in trainers of ``--algorithm``, one line each (a new trainer: its module, with a
+#: :class:`~agents.training.base.BaseTrainer` subclass, and one line here)
+register(SB3PPO())
+register(AggregatedPPO())
+register(MarlTrainer("ippo", "TorchRL's independent multi-agent PPO (one critic per robot)"))
+register(MarlTrainer("mappo", "TorchRL's multi-agent PPO with a centralised critic"))
+#: the built-in single-policy trainers' ``--learning-rate`` and ``--batch-size`` automatic values
+#: (their :attr:`BaseTrainer.learning_rate` / :attr:`BaseTrainer.batch_size`)
+DEFAULT_STEP_SETTINGS: dict[str, tuple[float, int]] = {
+    t.name: (t.learning_rate, t.batch_size) for t in registered() if not t.team}
 
 
 # ----------------------------------------------------------------------------- training
@@ -1165,40 +1262,13 @@ def train(args: Args, on_update: Callable[[UpdateInfo], None] | None = None,
     return train_plan(prepare(args), on_update, report)
 
 
-def train_plan(plan: _Plan, on_update: Callable[[UpdateInfo], None] | None = None,
+def train_plan(plan: Plan, on_update: Callable[[UpdateInfo], None] | None = None,
                report: ReportWriter | None = None) -> TrainResult:
-    """:func:`train` of settings :func:`prepare` has checked (they are not checked again)."""
-    args = plan.args
-    if args.algorithm in MARL_ALGORITHMS:
-        from agents.training.marl import train_marl_plan
-
-        return train_marl_plan(plan, on_update, report)
-    if not _fence(args).is_partition:  # the section report measures one section, not a team
-        args = dataclasses.replace(args, evaluate=False)
-        plan = dataclasses.replace(plan, args=args)
-    # The report's baselines do not depend on the policy: its pool makes them while PPO trains
-    # (started before torch and SB3 are imported here, so the workers start up meanwhile).
-    pool, baselines = _start_report(args, _fence(args).section, plan.metrics) \
-        if args.evaluate else (None, None)
+    """:func:`train` of settings :func:`prepare` has checked (they are not checked again): the
+    run's trainer (:meth:`BaseTrainer.train`), then the run folder's lock released."""
     try:
-        import torch
-
-        threads = torch.get_num_threads()
-        torch.set_num_threads(args.torch_threads)
-        try:
-            trainer = _train_aggregated if algorithm_of(args) == "aggregated-ppo" else _train
-            return trainer(plan, on_update, pool, baselines, report)
-        finally:
-            torch.set_num_threads(threads)
-    except BaseException:
-        if pool is not None:
-            from agents.evaluation import stop_executor
-
-            stop_executor(pool)  # a stopped run needs no report
-        raise
+        return trainer_of(plan.args.algorithm).train(plan, on_update, report)
     finally:
-        if pool is not None:
-            pool.shutdown(cancel_futures=True)
         release_run_locks()
 
 
@@ -1258,75 +1328,67 @@ def _train(plan: _Plan, on_update: Callable[[UpdateInfo], None] | None,
         model.num_timesteps = done
     elif init_straight is not None:
         set_initial_straight(model.policy, init_straight)
-    # Everything is checked and built: only now is anything written.
-    created = plan.run_dir is None
-    if plan.run_dir is None:
-        run_dir = create_run_dir(args.runs_dir, args.run_name,
-                                 f"{env_name(args)}__{args.intruder}__{args.seed}", "train.py")
-    else:
-        run_dir = plan.run_dir
-        clean_run_dir(run_dir)
-    model.tensorboard_log = str(run_dir / TENSORBOARD)
-    saved = {"count": 0}
+    # Everything is checked and built: only now is anything written (agents.runs.RunLifecycle).
+    with RunLifecycle.start(args.runs_dir, args.run_name,
+                            f"{env_name(args)}__{args.intruder}__{args.seed}",
+                            resume=plan.run_dir, checkpoint_every=args.checkpoint_every) as run:
+        run_dir = run.run_dir
+        model.tensorboard_log = str(run_dir / TENSORBOARD)
 
-    def save(current: Any) -> None:
-        save_checkpoint(run_dir / CHECKPOINT, current.policy, section,
-                        hidden_size=args.hidden_size, num_layers=args.num_layers,
-                        timesteps=int(current.num_timesteps), updates=reporter.updates,
-                        history=history)
-        saved["count"] += 1
+        def write_checkpoint(current: Any) -> None:
+            save_checkpoint(run_dir / CHECKPOINT, current.policy, section,
+                            hidden_size=args.hidden_size, num_layers=args.num_layers,
+                            timesteps=int(current.num_timesteps), updates=reporter.updates,
+                            history=history)
 
-    reporter = UpdateReporter(venv, section, args.intruder, run_dir, history,
-                              refresh_every=args.refresh_every, updates_done=updates,
-                              on_update=on_update, patience=patience_of(args))
-    callbacks: list[Any] = [reporter, Checkpointer(args.checkpoint_every, save)]
-    if episodes == "strike":
-        callbacks.insert(0, StrikeAnnealer(venv, args.strike_temperature, args.total_timesteps))
-    if args.progress_bar:
-        callbacks.append(ProgressBar(args.total_timesteps, f"PPO vs {args.intruder}", reporter))
-    remaining = args.total_timesteps - model.num_timesteps
-    start = time.time()
-    try:
-        write_json(run_dir / CONFIG, {"args": dataclasses.asdict(args), "env": env_name(args),
-                                      "section": dataclasses.asdict(section),
-                                      "choices": list(plan.choices),
-                                      "ppo": _ppo_settings(args)})
+        def save(current: Any) -> None:
+            run.checkpoint(lambda: write_checkpoint(current))
+
+        def keep_what_was_learned() -> None:
+            if model.num_timesteps > done:  # resumable
+                save(model)
+
+        reporter = UpdateReporter(venv, section, args.intruder, run_dir, history,
+                                  refresh_every=args.refresh_every, updates_done=updates,
+                                  on_update=on_update, patience=patience_of(args))
+        callbacks: list[Any] = [reporter, Checkpointer(run.schedule, save)]
+        if episodes == "strike":
+            callbacks.insert(0, StrikeAnnealer(venv, args.strike_temperature,
+                                               args.total_timesteps))
+        if args.progress_bar:
+            callbacks.append(ProgressBar(args.total_timesteps, f"PPO vs {args.intruder}",
+                                         reporter))
+        remaining = args.total_timesteps - model.num_timesteps
+        start = time.time()
+        run.write_config(run_config(dataclasses.asdict(args), env=env_name(args),
+                                    section=section, choices=plan.choices, gamma=gamma,
+                                    gae_lambda=gae_lambda, ppo=_ppo_settings(args)))
         if remaining > 0:
-            try:
+            with run.training(on_stop=keep_what_was_learned):
                 model.learn(remaining, callback=callbacks, tb_log_name="PPO",
                             reset_num_timesteps=checkpoint is None, progress_bar=False)
-            except BaseException as err:
-                if model.num_timesteps > done:  # keep what was learned: resumable
-                    save(model)
-                if isinstance(err, KeyboardInterrupt):
-                    raise TrainingInterrupted(run_dir, saved["count"] > 0) from err
-                raise
-    except BaseException:
-        if created and saved["count"] == 0:
-            shutil.rmtree(run_dir, ignore_errors=True)  # a start that failed leaves nothing
-        raise
-    elapsed = time.time() - start
-    table = extract_straight_table(model.policy, section)
-    if fence.is_partition:
-        exact = all_intruder_values(section, table, patience_of(args))
-    else:  # the shared table on every robot, scored on the team's chain
-        from agents.training.marl import team_scores
+        elapsed = time.time() - start
+        table = extract_straight_table(model.policy, section)
+        if fence.is_partition:
+            exact = all_intruder_values(section, table, patience_of(args))
+        else:  # the shared table on every robot, scored on the team's chain
+            from agents.training.marl import team_scores
 
-        exact = team_scores(fence, [table] * fence.num_robots)
+            exact = team_scores(fence, [table] * fence.num_robots)
 
-    def write_model() -> None:
-        save_policy(model.policy, run_dir / MODEL, section, hidden_size=args.hidden_size,
-                    num_layers=args.num_layers)
-        save(model)
+        def write_model() -> None:
+            save_policy(model.policy, run_dir / MODEL, section, hidden_size=args.hidden_size,
+                        num_layers=args.num_layers)
+            write_checkpoint(model)
 
-    _commit_run(run_dir, plan, args, write_model, {
-        "exact": dict(exact),  # the final policy's (on a coupled fence: the team's)
-        "timesteps": int(model.num_timesteps), "resumed_from": done,
-        "updates": reporter.updates, "wall_seconds_this_session": elapsed,
-        "num_envs": venv.num_envs, "history": history})
-    evaluation = None
-    if args.evaluate:
-        evaluation = _evaluate(run_dir, args, pool, baselines, report)
+        _commit_run(run, plan, args, write_model, {
+            "exact": dict(exact),  # the final policy's (on a coupled fence: the team's)
+            "timesteps": int(model.num_timesteps), "resumed_from": done,
+            "updates": reporter.updates, "wall_seconds_this_session": elapsed,
+            "num_envs": venv.num_envs, "history": history})
+        evaluation = run.hand_over(
+            lambda folder: _evaluate(folder, args, pool, baselines, report)) \
+            if args.evaluate else None
     return TrainResult(run_dir=run_dir,
                        exact_value=trained_value(exact, args.intruder, patience_of(args)),
                        straight_table=table.tolist(), config=dataclasses.asdict(args),
@@ -1391,79 +1453,73 @@ def _train_aggregated(plan: _Plan, on_update: Callable[[UpdateInfo], None] | Non
         apply_checkpoint(checkpoint, policy)
         start = AggregatedStart(policy, checkpoint.timesteps, checkpoint.updates,
                                 list(checkpoint.history))
-    created = plan.run_dir is None
-    if plan.run_dir is None:
-        run_dir = create_run_dir(args.runs_dir, args.run_name,
-                                 f"{env_name(args)}__{args.intruder}__{args.seed}", "train.py")
-    else:
-        run_dir = plan.run_dir
-        clean_run_dir(run_dir)
-    saved = {"count": 0}
+    with RunLifecycle.start(args.runs_dir, args.run_name,
+                            f"{env_name(args)}__{args.intruder}__{args.seed}",
+                            resume=plan.run_dir, checkpoint_every=args.checkpoint_every) as run:
+        run_dir = run.run_dir
 
-    def save(policy: Any, timesteps: int, updates: int, history: list[dict[str, Any]]) -> None:
-        save_checkpoint(run_dir / CHECKPOINT, policy, section, hidden_size=args.hidden_size,
-                        num_layers=args.num_layers, timesteps=timesteps, updates=updates,
-                        history=history)
-        saved["count"] += 1
+        def write_checkpoint(policy: Any, timesteps: int, updates: int,
+                             history: list[dict[str, Any]]) -> None:
+            save_checkpoint(run_dir / CHECKPOINT, policy, section,
+                            hidden_size=args.hidden_size, num_layers=args.num_layers,
+                            timesteps=timesteps, updates=updates, history=history)
 
-    logger = configure(str(run_dir / TENSORBOARD / "AggregatedPPO_1"), ["tensorboard"])
-    bar: Any = None
-    if args.progress_bar:
-        from tqdm import tqdm
+        def save(policy: Any, timesteps: int, updates: int,
+                 history: list[dict[str, Any]]) -> None:
+            run.checkpoint(lambda: write_checkpoint(policy, timesteps, updates, history))
 
-        bar = tqdm(total=args.total_timesteps, initial=done, unit="step", unit_scale=True,
-                   desc=f"aggregated PPO vs {args.intruder}", file=sys.stderr,
-                   dynamic_ncols=True)
+        logger = configure(str(run_dir / TENSORBOARD / "AggregatedPPO_1"), ["tensorboard"])
+        bar: Any = None
+        if args.progress_bar:
+            from tqdm import tqdm
 
-    def point(info: UpdateInfo) -> None:
-        for name, value in info.exact.items():
-            logger.record(f"exact/{name}", value)
-        if math.isfinite(info.mean_reward):
-            logger.record("rollout/mean_reward_per_step", info.mean_reward)
-        logger.dump(info.timesteps)
-        if bar is not None:
-            bar.update(info.timesteps - bar.n)
-            bar.set_postfix(exact=f"{info.exact_value:.3f}", refresh=False)
-        if on_update is not None:
-            on_update(info)
+            bar = tqdm(total=args.total_timesteps, initial=done, unit="step", unit_scale=True,
+                       desc=f"aggregated PPO vs {args.intruder}", file=sys.stderr,
+                       dynamic_ncols=True)
 
-    begin = time.time()
-    try:
-        write_json(run_dir / CONFIG, {"args": dataclasses.asdict(args), "env": env_name(args),
-                                      "section": dataclasses.asdict(section),
-                                      "discounting": {"gamma": config.gamma,
-                                                      "gae_lambda": config.gae_lambda},
-                                      "choices": list(plan.choices),
-                                      "ppo": _ppo_settings(args),
-                                      "lock_in": lock_in_record(config)})
+        def point(info: UpdateInfo) -> None:
+            for name, value in info.exact.items():
+                logger.record(f"exact/{name}", value)
+            if math.isfinite(info.mean_reward):
+                logger.record("rollout/mean_reward_per_step", info.mean_reward)
+            logger.dump(info.timesteps)
+            if bar is not None:
+                bar.update(info.timesteps - bar.n)
+                bar.set_postfix(exact=f"{info.exact_value:.3f}", refresh=False)
+            if on_update is not None:
+                on_update(info)
+
+        begin = time.time()
         try:
-            result = train_aggregated(config, point, run_dir, start, save,
-                                      args.checkpoint_every)
-        except KeyboardInterrupt as err:
-            raise TrainingInterrupted(run_dir, saved["count"] > 0) from err
-    except BaseException:
-        if created and saved["count"] == 0:
-            shutil.rmtree(run_dir, ignore_errors=True)  # a start that failed leaves nothing
-        raise
-    finally:
-        logger.close()
-        if bar is not None:
-            bar.close()
-    elapsed = time.time() - begin
+            run.write_config(run_config(dataclasses.asdict(args), env=env_name(args),
+                                        section=section, choices=plan.choices,
+                                        gamma=config.gamma, gae_lambda=config.gae_lambda,
+                                        ppo=_ppo_settings(args),
+                                        lock_in=lock_in_record(config)))
+            # train_aggregated writes the checkpoint itself when it stops (save), every
+            # checkpoint_every robot-steps counted by its loop
+            with run.training():
+                result = train_aggregated(config, point, run_dir, start, save,
+                                          args.checkpoint_every)
+        finally:
+            logger.close()
+            if bar is not None:
+                bar.close()
+        elapsed = time.time() - begin
 
-    def write_model() -> None:
-        save_policy(result.policy, run_dir / MODEL, section, hidden_size=args.hidden_size,
-                    num_layers=args.num_layers)
-        save(result.policy, result.timesteps, result.updates, result.history)
+        def write_model() -> None:
+            save_policy(result.policy, run_dir / MODEL, section, hidden_size=args.hidden_size,
+                        num_layers=args.num_layers)
+            write_checkpoint(result.policy, result.timesteps, result.updates, result.history)
 
-    _commit_run(run_dir, plan, args, write_model, {
-        "exact": dict(result.exact),  # the final (or kept best) policy's
-        "timesteps": result.timesteps, "resumed_from": done, "updates": result.updates,
-        "wall_seconds_this_session": elapsed, "num_envs": args.num_fences * args.num_robots,
-        "history": result.history})
-    evaluation = None
-    if args.evaluate:
-        evaluation = _evaluate(run_dir, args, pool, baselines, report)
+        _commit_run(run, plan, args, write_model, {
+            "exact": dict(result.exact),  # the final (or kept best) policy's
+            "timesteps": result.timesteps, "resumed_from": done, "updates": result.updates,
+            "wall_seconds_this_session": elapsed,
+            "num_envs": args.num_fences * args.num_robots, "history": result.history})
+        evaluation = run.hand_over(
+            lambda folder: _evaluate(folder, args, pool, baselines, report)) \
+            if args.evaluate else None
     return TrainResult(run_dir=run_dir, exact_value=result.exact_value,
                        straight_table=result.straight_table, config=dataclasses.asdict(args),
                        timesteps=result.timesteps, exact=dict(result.exact),
@@ -1481,20 +1537,12 @@ def _ppo_settings(args: Args) -> dict[str, Any]:
             "total_timesteps": args.total_timesteps, "num_fences": args.num_fences}
 
 
-def _commit_run(run_dir: Path, plan: _Plan, args: Args, write_model: Callable[[], None],
+def _commit_run(run: RunLifecycle, plan: _Plan, args: Args, write_model: Callable[[], None],
                 training: dict[str, Any]) -> None:
-    """The end of a training session as one update of the folder: the model and checkpoint
-    (``write_model``), the old report's removal and ``metrics.json``, all of them or none."""
-    with folder_update(run_dir) as update:
-        write_model()
-        metrics = dict(plan.metrics or {})
-        # The report described the model this run has just replaced (allowed by --overwrite).
-        metrics.pop("evaluation", None)
-        for name in REPORT_FILES:
-            update.remove(name)
-        metrics["config"] = dataclasses.asdict(args)
-        metrics["training"] = training
-        write_json(run_dir / METRICS, metrics)
+    """The end of a single-policy session as one update of the folder
+    (:meth:`agents.runs.RunLifecycle.commit`): the model and checkpoint (``write_model``), the
+    old report's removal and ``metrics.json``, all of them or none."""
+    run.commit(write_model, run_metrics(plan.metrics, dataclasses.asdict(args), training))
 
 
 def _start_report(args: Args, section: SectionModel, metrics: dict[str, Any] | None
@@ -1675,16 +1723,11 @@ def _compiling_note(runs: Sequence[Args]) -> str | None:
     """The first-run note (:func:`agents.training.base.compiling_note`) for these runs."""
     from agents.training.base import compiling_note
 
-    kernels = list(_PPD_KERNELS)
-    if any(a.algorithm == "aggregated-ppo" for a in runs):
-        import torch
-
-        if not torch.cuda.is_available():  # on a GPU aggregated PPO steps with torch
-            kernels += _AGGREGATED_KERNELS
-    if any(a.evaluate and a.algorithm not in MARL_ALGORITHMS for a in runs):
-        kernels += _REPORT_KERNELS
+    kernels = dict.fromkeys(_PPD_KERNELS)  # each kernel once, in order
+    for args in runs:
+        kernels.update(dict.fromkeys(trainer_of(args.algorithm).kernels(args)))
     try:
-        return compiling_note(kernels, SECONDS_PER_KERNEL)
+        return compiling_note(list(kernels), SECONDS_PER_KERNEL)
     except (ImportError, AttributeError, ValueError):  # a kernel renamed: say nothing
         return None
 
@@ -1706,11 +1749,8 @@ def run(namespace: argparse.Namespace, report: ReportWriter | None = None,
     args = args_from_namespace(namespace)
     if args.intruder == "all":  # the loop's own rules; each run is checked by prepare
         check_args(args)
-    every = INTRUDERS
-    if algorithm_of(args) in MARL_ALGORITHMS:  # the intruders a team is scored against exactly
-        from agents.training.marl import TEAM_INTRUDERS
-
-        every = tuple(TEAM_INTRUDERS)
+    trainer = _registered_trainer(algorithm_of(args))  # a bad name: prepare names it
+    every = trainer.intruders() if trainer is not None else INTRUDERS
     intruders = every if args.intruder == "all" else (args.intruder,)
     jobs = [dataclasses.replace(args, intruder=intruder,
                                 run_name=(f"{args.run_name}__{intruder}"
