@@ -1,0 +1,241 @@
+"""One fence, one set of flags (issue 36): agents.fence_args declares the fence's flags once;
+train.py and every fence-patrol subcommand that describes a fence take them, and the old
+spellings (--d, --t, --p-d) still work."""
+
+from __future__ import annotations
+
+import argparse
+import contextlib
+import dataclasses
+import io
+
+import pytest
+from hypothesis import given, settings
+from hypothesis import strategies as st
+
+from agents import fence_args
+from agents.fence_args import (
+    FENCE_FIELDS,
+    FENCE_FLAGS,
+    OLD_SPELLINGS,
+    FenceArgs,
+    add_fence_arguments,
+)
+from agents.training import patrol
+from analytic.errors import ParameterError
+from analytic.model import FenceModel, SectionModel
+from fence_patrol import cli
+from fence_patrol.commands import common
+
+#: the fence fields each subcommand takes (the others take their fence from a run folder, a
+#: table file or named scenarios, and have no fence flags)
+FIELDS_OF: dict[str, tuple[str, ...]] = {
+    **{name: common.SECTION_FIELDS for name in ("ppd", "findp", "optimize", "game")},
+    "report": FENCE_FIELDS,
+    "validate": FENCE_FIELDS,
+    "partition": ("num_segments", "num_robots", "tau", "penetration_time", "p_detect",
+                  "topology", "territories", "overlap", "sensing", "coupling"),
+    "train": FENCE_FIELDS,
+}
+#: subcommands without fence flags
+NO_FENCE = ("evaluate", "scenarios", "sweep", "adversary", "score", "rollout")
+#: a value each flag takes on a small fence (N = 6, K = 2: d = 3)
+VALUES: dict[str, str] = {"num_segments": "6", "num_robots": "2", "tau": "1",
+                          "penetration_time": "4", "p_detect": "0.8", "topology": "line",
+                          "territories": "0-3,2-5", "overlap": "1", "sensing": "0:0.8,1:0.3",
+                          "coupling": "independent"}
+
+
+def _subparsers() -> dict[str, argparse.ArgumentParser]:
+    parser = cli.build_parser()
+    action = next(a for a in parser._actions if isinstance(a, argparse._SubParsersAction))
+    return dict(action.choices)
+
+
+def _options(parser: argparse.ArgumentParser) -> set[str]:
+    return {o for action in parser._actions for o in action.option_strings}
+
+
+def _parse(parser: argparse.ArgumentParser, argv: list[str]) -> tuple[argparse.Namespace, str]:
+    err = io.StringIO()
+    with contextlib.redirect_stderr(err):
+        args = parser.parse_args(argv)
+    return args, err.getvalue()
+
+
+def _parser(fields: tuple[str, ...] | None = None, *, section: bool = False,
+            prog: str = "x") -> argparse.ArgumentParser:
+    parser = argparse.ArgumentParser(prog=prog)
+    add_fence_arguments(parser, fields, section=section)
+    return parser
+
+
+# ----------------------------------------------------------------------------- the table
+def test_the_table_has_a_flag_for_every_model_field() -> None:
+    """A field added to FenceModel fails here until its flag is in the one table."""
+    assert FENCE_FIELDS == tuple(f.name for f in dataclasses.fields(FenceModel))
+    for name, entry in FENCE_FLAGS.items():
+        assert entry.field == name and entry.flag == patrol.flag(name)  # train.py's spelling
+
+
+def test_every_fence_subcommand_takes_the_canonical_flags() -> None:
+    parsers = _subparsers()
+    assert set(FIELDS_OF) | set(NO_FENCE) == set(parsers)  # a new subcommand is placed here
+    for name, fields in FIELDS_OF.items():
+        names = _options(parsers[name])
+        wanted = {FENCE_FLAGS[f].flag for f in fields if f in FENCE_FLAGS}
+        assert wanted <= names, (name, wanted - names)
+    for name in NO_FENCE:
+        assert not set(OLD_SPELLINGS) & _options(parsers[name]), name
+
+
+@pytest.mark.parametrize("name", sorted(FIELDS_OF))
+def test_help_lists_the_canonical_names(name: str) -> None:
+    text = _subparsers()[name].format_help()
+    for field in FIELDS_OF[name]:
+        if field in FENCE_FLAGS:
+            assert FENCE_FLAGS[field].flag in text, (name, field)
+
+
+@pytest.mark.parametrize("name", [n for n in FIELDS_OF if n != "train"])
+def test_every_subcommand_parses_its_fence_by_the_canonical_flags(name: str) -> None:
+    parser = _subparsers()[name]
+    fields = [f for f in FIELDS_OF[name] if f in FENCE_FLAGS
+              and f not in ("territories", "overlap")]  # partition's layouts, not the fence
+    argv = [name]
+    for field in fields:
+        argv += [FENCE_FLAGS[field].flag, VALUES[field]]
+    args, err = _parse(cli.build_parser(), argv)
+    assert err == ""
+    fence = FenceArgs.from_namespace(args)
+    for field in fields:
+        assert fence.given().count(field) == 1, (name, field)
+    assert parser.prog.endswith(name)
+
+
+# ----------------------------------------------------------------------------- old spellings
+@pytest.mark.parametrize(("old", "new"), [("--t", "--penetration-time"),
+                                          ("--p-d", "--p-detect")])
+def test_an_old_spelling_of_the_fence_dialect_works_and_says_so_once(old: str,
+                                                                    new: str) -> None:
+    parser = _parser(prog="fence-patrol partition")
+    by_new, quiet = _parse(parser, [new, "0.5" if new == "--p-detect" else "7"])
+    by_old, note = _parse(parser, [old, "0.5" if new == "--p-detect" else "7"])
+    assert quiet == "" and vars(by_old) == vars(by_new)
+    assert note == f"fence-patrol partition: note: {old} is deprecated, use {new} (the same " \
+                   "setting)\n"
+
+
+def test_the_section_dialect_notes_are_one_switch(monkeypatch: pytest.MonkeyPatch) -> None:
+    """Off today (the docs' examples and the one-line-error tests use --d/--t/--p-d); on, each
+    old spelling names the flag that replaces it."""
+    silent, err = _parse(_parser(common.SECTION_FIELDS, section=True), ["--d", "4", "--t", "5"])
+    assert err == "" and silent.section_length == 4 and silent.penetration_time == 5
+    monkeypatch.setattr(fence_args, "SECTION_NOTES", True)
+    _, err = _parse(_parser(common.SECTION_FIELDS, section=True, prog="fence-patrol ppd"),
+                    ["--d", "4", "--t", "5", "--p-d", "0.5"])
+    assert err.splitlines() == [
+        f"fence-patrol ppd: note: {old} is deprecated, use {OLD_SPELLINGS[old]} (the same "
+        "setting)" for old in ("--d", "--t", "--p-d")]
+
+
+def test_old_spellings_are_not_train_py_s() -> None:
+    assert not set(OLD_SPELLINGS) & _options(patrol.build_parser())
+
+
+# ----------------------------------------------------------------------------- the same fence
+FENCES = st.builds(
+    lambda k, d, t, tau, p, ring: (k, d, t, tau, p, ring),
+    st.integers(1, 4), st.integers(2, 6), st.integers(1, 9), st.integers(0, 3),
+    st.sampled_from(["1", "0.9", "0.55", "0.125"]), st.booleans())
+
+
+def _old_and_new(fence: tuple[int, int, int, int, str, bool]) -> tuple[list[str], list[str]]:
+    k, d, t, tau, p, ring = fence
+    topology = ["--topology", "ring"] if ring else []
+    old = ["--num-robots", str(k), "--d", str(d), "--t", str(t), "--tau", str(tau),
+           "--p-d", p, *topology]
+    new = ["--num-robots", str(k), "--num-segments", str(k * d), "--penetration-time", str(t),
+           "--tau", str(tau), "--p-detect", p, *topology]
+    return old, new
+
+
+@settings(max_examples=40, deadline=None, derandomize=True)
+@given(FENCES)
+def test_old_and_canonical_flags_describe_the_same_fence(
+        fence: tuple[int, int, int, int, str, bool]) -> None:
+    """The section commands (report's parser: section and whole fence), partition and
+    train.py: the same FenceModel from the old spellings and from the canonical names."""
+    old, new = _old_and_new(fence)
+    report = _subparsers()["report"]
+    by_old = FenceArgs.from_namespace(_parse(report, old)[0])
+    by_new = FenceArgs.from_namespace(_parse(report, new)[0])
+    assert by_old.segments == by_new.segments == fence[0] * fence[1]
+    assert by_old.section() == by_new.section() == SectionModel(
+        fence[1], fence[2], fence[3], float(fence[4]), "ring" if fence[5] else "line")
+    model = by_new.to_model()
+    assert by_old.to_model() == model
+    # partition (no --d; ring is refused there) and train.py read the same flags
+    fence_new = list(new)
+    if not fence[5]:
+        partition = _subparsers()["partition"]
+        legacy = [{"--penetration-time": "--t", "--p-detect": "--p-d"}.get(a, a)
+                  for a in fence_new]
+        assert FenceArgs.from_namespace(_parse(partition, legacy)[0]).to_model() == model
+        assert FenceArgs.from_namespace(_parse(partition, fence_new)[0]).to_model() == model
+    trained = patrol.args_from_namespace(patrol.build_parser().parse_args(fence_new))
+    assert patrol._fence(trained) == model
+
+
+def test_territories_sensing_and_coupling_reach_the_model() -> None:
+    argv = [f for name in FENCE_FIELDS if name != "overlap"
+            for f in (FENCE_FLAGS[name].flag, VALUES[name])]
+    args, _ = _parse(_parser(), argv)
+    model = FenceArgs.from_namespace(args).to_model()
+    assert model == FenceModel(6, 2, 1, 4, 0.8, territories=((0, 3), (2, 5)),
+                               sensing={0: 0.8, 1: 0.3}, coupling="independent")
+    # the profile's offset 0 is the detection probability when --p-detect is left out
+    args, _ = _parse(_parser(), ["--num-segments", "6", "--num-robots", "2",
+                                 "--sensing", "0:0.4,1:0.3"])
+    assert FenceArgs.from_namespace(args).to_model().p_detect == 0.4
+
+
+# ----------------------------------------------------------------------------- bad values
+def test_flags_that_disagree_are_refused_naming_flags_and_values() -> None:
+    section = _parser(common.SECTION_FIELDS, section=True)
+    args, _ = _parse(section, ["--d", "3", "--num-segments", "10", "--num-robots", "2"])
+    with pytest.raises(ParameterError) as err:
+        FenceArgs.from_namespace(args).to_model()
+    assert err.value.parameter == "section_length"
+    assert "--d 3" in str(err.value) and "--num-segments 10" in str(err.value)
+    args, _ = _parse(section, ["--num-segments", "10", "--num-robots", "3"])
+    with pytest.raises(ParameterError, match="--num-segments 10 is not divisible by "
+                                             "--num-robots 3") as err:
+        FenceArgs.from_namespace(args).section()
+    assert err.value.parameter == "num_segments"
+    args, _ = _parse(_parser(), ["--p-detect", "0.5", "--sensing", "0:0.9"])
+    with pytest.raises(ParameterError, match=r"p_detect=0\.5 disagrees") as err:
+        FenceArgs.from_namespace(args).to_model()
+    assert err.value.parameter == "p_detect"
+
+
+@pytest.mark.parametrize(("argv", "flag"), [
+    (["ppd", "--d", "3", "--num-segments", "7"], "--d"),
+    (["findp", "--num-segments", "7", "--num-robots", "2"], "--num-segments"),
+    (["partition", "--num-segments", "6", "--num-robots", "2", "--p-detect", "0.5",
+      "--sensing", "0:0.9"], "--p-detect"),
+    (["partition", "--penetration-time", "0"], "--penetration-time/--t"),
+    (["validate", "--num-robots", "2", "--num-segments", "6", "--territories", "0-9,3-5"],
+     "--territories")])
+def test_the_command_line_names_the_flag(argv: list[str], flag: str,
+                                         capsys: pytest.CaptureFixture[str]) -> None:
+    assert cli.main(argv) == 2
+    err = capsys.readouterr().err
+    assert err.startswith(f"fence-patrol: error: argument {flag}: ") and err.count("\n") == 1, err
+
+
+def test_a_namespace_of_another_parser_is_refused() -> None:
+    with pytest.raises(ValueError, match="add_fence_arguments"):
+        FenceArgs.from_namespace(argparse.Namespace(num_segments=4))
+    with pytest.raises(KeyError):
+        add_fence_arguments(argparse.ArgumentParser(), ["section_length"])  # section only
