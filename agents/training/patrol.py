@@ -71,6 +71,7 @@ from agents.learned import (
 from agents.runs import (
     CHECKPOINT,
     CONFIG,
+    MAX_MONTE_CARLO_STEPS,  # mc_fences x mc_steps: robot-steps per estimate (one home)
     MODEL,
     REPORT_FILES,
     TENSORBOARD,
@@ -516,7 +517,6 @@ LIMITS: dict[str, tuple[int, int]] = {
 #: section length and sub-environments x rollout length x observation size the trainer takes
 MAX_SECTION_LENGTH = 256
 MAX_ROLLOUT_FLOATS = 1 << 27  # 512 MiB of float32 observations in the rollout buffer
-MAX_MONTE_CARLO_STEPS = 10**9  # mc_fences x mc_steps: robot-steps per estimate
 _FIELDS: dict[str, dataclasses.Field[Any]] = {f.name: f for f in dataclasses.fields(Args)}
 _TYPES: dict[str, Any] = typing.get_type_hints(Args)
 
