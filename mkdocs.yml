@@ -73,6 +73,7 @@ nav:
   - Getting started: getting-started.md
   - Tutorial: tutorial.md
   - The model: model.md
+  - "Teams: territories and sensing": teams.md
   - The analytic engine: analytic.md
   - The environment: environment.md
   - Monte Carlo validation: validation.md
@@ -102,11 +103,14 @@ nav:
   - Reliability: reliability.md
   - Results:
       - Training: results/training.md
+      - Aggregated PPO's settings: results/aggregated.md
       - Sweeps: results/sweeps.md
       - The timed intruder: results/timed.md
       - Teams: results/teams.md
+      - The intruder as an agent: results/adversary.md
       - "Benchmarks: engine and simulator": results/benchmarks.md
       - "Benchmarks: the trainers": results/trainer-speed.md
+  - Glossary: glossary.md
   - Development: development.md
   - API reference:
       - analytic: api/analytic.md

@@ -497,3 +497,70 @@ def test_cli_reference_lists_suppressed_flags() -> None:
     text = hook.render([hook.Command("demo", parser)])
     assert hook.hidden_flags(parser) == ["--old-name"]
     assert "--new-name" in text and "`--old-name`" in text
+
+
+# ---------------------------------------------------------------- guides and results pages
+
+#: the most lines a page of the site may have: a guide longer than this is split, and its
+#: measurements go to a results page (docs/results/, one page per topic)
+MAX_PAGE_LINES = 400
+#: how a table of a results page is dated: the line after it names the day of its numbers
+DATED = re.compile(r"\b20\d\d-\d\d-\d\d\b")
+
+
+def test_pages_are_at_most_max_lines() -> None:
+    """No page of the site (guides and results pages alike) is longer than MAX_PAGE_LINES."""
+    long = [f"{page.relative_to(ROOT)}: {length} lines" for page in pages()[1:]
+            if (length := len(page.read_text(encoding="utf-8").splitlines())) > MAX_PAGE_LINES]
+    assert not long, long
+
+
+def undocumented_tables(path: Path, root: Path = ROOT) -> list[str]:
+    """The tables of a results page that lack their provenance: a command block (console,
+    bash/sh or python) in the same ``##`` section, and a date within three lines after them."""
+    lines = path.read_text(encoding="utf-8").split("\n")
+    blocks = [b for b in parse(path, root) if b.lang in {"python", *SHELL}]
+    fenced, inside = set(), False
+    for number, line in enumerate(lines, 1):
+        if line.startswith("```"):
+            inside = not inside
+            fenced.add(number)
+        elif inside:
+            fenced.add(number)
+    sections = [n for n, line in enumerate(lines, 1) if line.startswith("## ") and n not in fenced]
+    problems = []
+    number = 1
+    while number < len(lines):
+        line = lines[number - 1]
+        if (number not in fenced and line.startswith("|")
+                and re.match(r"^\|[\s:|-]+\|$", lines[number])):
+            end = number
+            while end < len(lines) and lines[end].startswith("|"):
+                end += 1
+            start = max([s for s in sections if s < number], default=1)
+            stop = min([s for s in sections if s > number], default=len(lines) + 1)
+            if not any(start <= block.line < stop for block in blocks):
+                problems.append(f"{path.name}:{number}: no command block in its section")
+            if not DATED.search("\n".join(lines[end:end + 3])):
+                problems.append(f"{path.name}:{number}: no date after it")
+            number = end + 1
+            continue
+        number += 1
+    return problems
+
+
+def test_results_tables_have_their_command_and_date() -> None:
+    """Every table of a results page has the command that produced it and its date."""
+    results = sorted((ROOT / "docs" / "results").glob("*.md"))
+    assert len(results) >= 4
+    problems = [problem for page in results for problem in undocumented_tables(page)]
+    assert not problems, problems
+
+
+def test_undocumented_tables_finds_missing_command_and_date(tmp_path: Path) -> None:
+    page = tmp_path / "page.md"
+    page.write_text("# R\n\n## A\n\n<!-- not-run -->\n```console\n$ train.py\n```\n\n"
+                    "| a | b |\n|---|---|\n| 1 | 2 |\n\n*2026-12-25*\n\n"
+                    "## B\n\n| a | b |\n|---|---|\n| 1 | 2 |\n", encoding="utf-8")
+    assert undocumented_tables(page, tmp_path) == [
+        "page.md:18: no command block in its section", "page.md:18: no date after it"]
