@@ -34,6 +34,17 @@ from typing import Any, Literal
 import numpy as np
 
 from agents.base import TURN
+from agents.runs import (
+    ACTOR,
+    CRITIC,
+    MARL_CHECKPOINT,
+    TENSORBOARD,
+    RunLifecycle,
+    env_name,
+    run_config,
+    run_metrics,
+)
+from agents.training.base import TrainResult, fence_of
 from analytic.errors import ParameterError
 from analytic.model import FenceModel, FloatArray, IntArray, flat_state, state_parts, turn_axis
 from fence_env.engine import FenceEngine
@@ -313,6 +324,9 @@ class MarlUpdate:
     tables: list[FloatArray] | None
     actor: Any = None
     observations: TeamObservations | None = None
+    #: the critic and Adam after this iteration (what a checkpoint saves beside the actor)
+    critic: Any = None
+    optimiser: Any = None
 
 
 @dataclass
@@ -337,6 +351,8 @@ class MarlStart:
     critic_state: dict[str, Any]
     optimiser_state: dict[str, Any] | None
     iterations_done: int
+    #: the training curve up to the checkpoint (``metrics.json``'s points)
+    history: list[dict[str, Any]] = dataclasses.field(default_factory=list)
 
 
 def train_marl(args: MarlArgs, model: FenceModel,
@@ -475,7 +491,8 @@ def _train(args: MarlArgs, model: FenceModel, on_update: Callable[[MarlUpdate], 
                             steps=(iteration + 1) * b * k * horizon,
                             mean_reward=float(rewards.mean()),
                             tables=tables if args.observe == "own" else None,
-                            actor=actor, observations=observe)
+                            actor=actor, observations=observe, critic=critic,
+                            optimiser=optimiser)
         history.append(update)
         if on_update is not None:
             on_update(update)
@@ -899,9 +916,7 @@ def check_joint_size(model: FenceModel) -> int:
 
 
 # ----------------------------------------------------------------------------- run folders
-ACTOR = "actor.safetensors"
-CRITIC = "critic.safetensors"
-MARL_CHECKPOINT = "marl_checkpoint.safetensors"
+# the file names are agents.runs' layout (ACTOR, CRITIC, MARL_CHECKPOINT, imported above)
 NETWORK_FORMAT = "fence-patrol-marl-network/1"
 MARL_CHECKPOINT_FORMAT = "fence-patrol-marl-checkpoint/1"
 #: settings of agents.training.patrol.Args that only the SB3 path reads
@@ -946,7 +961,7 @@ def marl_args(args: Any, model: FenceModel) -> MarlArgs:
         minibatches=max(1, (fences * args.n_steps * k) // batch_size),
         learning_rate=args.learning_rate or sb3_learning_rate, gamma=args.gamma or 0.99,
         gae_lambda=args.gae_lambda or 0.95, clip_epsilon=min(args.clip_range, 1.0),
-        ent_coef=args.ent_coef if args.ent_coef >= 0 else 0.01,
+        ent_coef=0.01 if args.ent_coef is None or args.ent_coef < 0 else args.ent_coef,
         hidden_size=args.hidden_size, num_layers=max(args.num_layers, 1),
         init_straight=args.init_straight or 0.95, attack_rate=args.attack_rate,
         policy_head=policy_head_of(args), certainty=args.certainty,
@@ -1033,22 +1048,47 @@ def _network_metadata(args: Any, result_obs: TeamObservations, iterations: int,
             "robot_steps": str(steps)}
 
 
-def _save_checkpoint(path: Path, result: MarlResult, metadata: dict[str, str],
-                     history: list[dict[str, Any]]) -> None:
-    from agents.learned import safetensors_bytes
-    from analytic.files import write_bytes_atomic
+@dataclass
+class _Snapshot:
+    """The team's state after one iteration, copied (what a checkpoint of it holds)."""
 
-    tensors = {f"actor.{k}": v for k, v in result.actor.state_dict().items()}
-    tensors.update({f"critic.{k}": v for k, v in result.critic.state_dict().items()})
-    opt = result.optimiser.state_dict()
+    iterations: int
+    tensors: dict[str, Any]  # actor.*, critic.*, optimizer.<index>.<moment>
+    param_groups: list[dict[str, Any]]
+    points: int  # training-curve points up to this iteration
+
+
+def _snapshot(actor: Any, critic: Any, optimiser: Any, iterations: int,
+              points: int) -> _Snapshot:
+    """Copy the networks' and Adam's tensors now (the next iteration changes them in place)."""
+    tensors = {f"actor.{k}": v.detach().clone() for k, v in actor.state_dict().items()}
+    tensors.update({f"critic.{k}": v.detach().clone() for k, v in critic.state_dict().items()})
+    opt = optimiser.state_dict()
     for index, state in opt["state"].items():
         for key, value in state.items():
-            tensors[f"optimizer.{int(index)}.{key}"] = value.reshape(-1) if key == "step" \
-                else value
+            tensors[f"optimizer.{int(index)}.{key}"] = (value.reshape(-1) if key == "step"
+                                                        else value).detach().clone()
+    return _Snapshot(iterations, tensors, json.loads(json.dumps(opt["param_groups"])), points)
+
+
+def _save_checkpoint(path: Path, snapshot: _Snapshot, metadata: dict[str, str],
+                     history: list[dict[str, Any]]) -> None:
+    """Write a MARL checkpoint (networks, Adam, iterations, curve) atomically.
+
+    Raises
+    ------
+    DivergenceError
+        A tensor holds NaN or infinity, or a second moment is negative: nothing is written,
+        the previous checkpoint stays (as for the single-policy trainers' checkpoints).
+    """
+    from agents.learned import check_finite_tensors, safetensors_bytes
+    from analytic.files import write_bytes_atomic
+
+    check_finite_tensors(snapshot.tensors, str(path))
     meta = {"format": MARL_CHECKPOINT_FORMAT, **metadata,
-            "param_groups": json.dumps(opt["param_groups"]),
-            "history": json.dumps(history, allow_nan=False)}
-    write_bytes_atomic(path, safetensors_bytes(tensors, meta))
+            "param_groups": json.dumps(snapshot.param_groups),
+            "history": json.dumps(history[:snapshot.points], allow_nan=False)}
+    write_bytes_atomic(path, safetensors_bytes(snapshot.tensors, meta))
 
 
 #: deepest nesting of a MARL checkpoint's JSON metadata (ours: 3, Adam's param_groups)
@@ -1152,9 +1192,8 @@ def _check_networks(path: Path, args: Any, actor: dict[str, Any],
                     critic: dict[str, Any]) -> None:
     """The checkpoint's actor and critic have the run's tensors (names, shapes), finite."""
     from agents.learned import check_state_dict
-    from agents.training.patrol import _fence
 
-    model = _fence(args)
+    model = fence_of(args)
     settings = marl_args(args, model)
     fresh_actor, fresh_critic = build_modules(settings, model,
                                               TeamObservations(model, settings.observe).size)
@@ -1181,7 +1220,8 @@ def prepare_marl(args: Any) -> tuple[Any, MarlStart | None, dict[str, Any] | Non
         return args, None, None
     run_dir = Path(args.resume).resolve()
     metrics = read_metrics(run_dir, "resume")
-    start, _ = _load_checkpoint(run_dir / MARL_CHECKPOINT, args)
+    start, history = _load_checkpoint(run_dir / MARL_CHECKPOINT, args)
+    start.history = history
     return args, start, metrics
 
 
@@ -1204,8 +1244,6 @@ class _RunWatch:
 
     def __init__(self, run_dir: Path, args: Any, total: int, done: int) -> None:
         from stable_baselines3.common.logger import configure
-
-        from agents.runs import TENSORBOARD
 
         self.logger = configure(str(run_dir / TENSORBOARD / f"{args.algorithm.upper()}_1"),
                                 ["tensorboard"])
@@ -1237,39 +1275,34 @@ class _RunWatch:
 
 
 def train_marl_plan(plan: Any, on_update: Callable[[Any], None] | None = None,
-                    report: Any = None) -> Any:
+                    report: Any = None) -> TrainResult:
     """Train (or resume) an IPPO / MAPPO run into its run folder; the patrol TrainResult.
 
-    The run folder (agents.runs): ``config.json``, ``actor.safetensors`` and
-    ``critic.safetensors`` (state dicts with the run's metadata), ``marl_checkpoint.safetensors``
-    (networks, Adam moments, iterations, curve), ``metrics.json`` (the exact team value against
-    every intruder after every update, the final scores and, with ``args.evaluate``, the
-    team evaluation: references and the value of coordination, :func:`agents.evaluation.
-    evaluate_team`), and the report a :class:`agents.evaluation.TeamReportWriter` ``report``
-    writes (``report.md``, ``report.html``). No pickles.
+    The run folder follows :class:`agents.runs.RunLifecycle`, as the single-policy trainers'
+    do: ``config.json`` (:func:`agents.runs.run_config`: the settings as resolved, the
+    discounting, ``marl`` and ``model``), :data:`~agents.runs.MARL_CHECKPOINT` (networks, Adam
+    moments, iterations, curve) written every ``checkpoint_every`` robot-steps while training
+    and on Ctrl-C or a failure once an iteration is done (so ``--resume`` continues a run
+    stopped half-way, with the same total budget), then, in one update of the folder,
+    :data:`~agents.runs.ACTOR` and :data:`~agents.runs.CRITIC` (state dicts with the run's
+    metadata), the final checkpoint and ``metrics.json`` (the exact team value against every
+    intruder after every update, the final scores); with ``args.evaluate`` the team
+    evaluation (references and the value of coordination, :func:`agents.evaluation.
+    evaluate_team`) is added to it and the report a :class:`agents.evaluation.
+    TeamReportWriter` ``report`` writes (``report.md``, ``report.html``). No pickles.
     """
-    from agents.learned import safetensors_bytes
-    from agents.runs import CONFIG, METRICS, create_run_dir, write_json
+    from agents.runs import METRICS, write_json
     from agents.training.base import UpdateInfo
-    from agents.training.patrol import TrainResult, _fence, env_name
-    from analytic.files import write_bytes_atomic
 
     args = plan.args
-    model = _fence(args)
+    model = fence_of(args)
     settings = marl_args(args, model)
     start: MarlStart | None = plan.checkpoint
-    history: list[dict[str, Any]] = []
-    if start is not None:
-        _, history = _load_checkpoint(Path(args.resume).resolve() / MARL_CHECKPOINT, args)
-    created = plan.run_dir is None
-    run_dir = create_run_dir(args.runs_dir, args.run_name,
-                             f"{env_name(args)}__{args.algorithm}__{args.intruder}__{args.seed}"
-                             ) if created else plan.run_dir
+    history: list[dict[str, Any]] = list(start.history) if start is not None else []
+    done_before = start.iterations_done if start is not None else 0
     joint = joint_flat_states(model) if args.observe == "team" else None
-    began = time.time()
     per_iteration = settings.num_fences * model.num_robots * settings.rollout_steps
-    watch = _RunWatch(run_dir, args, max(1, settings.total_steps // per_iteration)
-                      * per_iteration, (start.iterations_done if start else 0) * per_iteration)
+    began = time.time()
 
     def joint_table_of(actor: Any, observe: TeamObservations) -> FloatArray | None:
         return None if joint is None else read_joint_table(actor, observe, joint)
@@ -1281,80 +1314,108 @@ def train_marl_plan(plan: Any, on_update: Callable[[Any], None] | None = None,
             return team_scores(model, tables)
         return joint_scores(model, joint_table)
 
-    def record(update: MarlUpdate) -> None:
-        assert update.observations is not None
-        exact = score(update.tables, joint_table_of(update.actor, update.observations))
-        # flat numbers, as the SB3 trainer's curve (agents.runs.check_history reads both)
-        point = {"update": update.iteration, "timesteps": update.steps,
-                 "mean_reward": update.mean_reward, "exact_value": exact[args.intruder],
-                 **{f"exact_{name}": value for name, value in exact.items()}}
-        history.append(point)
-        watch.point(update.steps, exact, exact[args.intruder], update.mean_reward)
-        if on_update is not None:
-            table = (update.tables or [np.zeros((1, 2))])[0]
-            on_update(UpdateInfo(run_dir=run_dir, update=update.iteration,
-                                 timesteps=update.steps, exact_value=exact[args.intruder],
-                                 mean_reward=update.mean_reward,
-                                 straight_table=table.tolist(), intruder=args.intruder,
-                                 exact=exact))
+    with RunLifecycle.start(
+            args.runs_dir, args.run_name,
+            f"{env_name(args)}__{args.algorithm}__{args.intruder}__{args.seed}",
+            resume=plan.run_dir, checkpoint_every=args.checkpoint_every) as run:
+        run_dir = run.run_dir
+        last: list[_Snapshot] = []  # the state after the latest iteration of this session
+        observations: list[TeamObservations] = []
 
-    try:
-        write_json(run_dir / CONFIG, {"args": dataclasses.asdict(args), "env": env_name(args),
-                                      "algorithm": args.algorithm, "marl": dataclasses.asdict(
-                                          settings), "model": _model_json(model),
-                                      # robot 0's section: the key every run folder has
-                                      "section": dataclasses.asdict(model.robot_section(0)),
-                                      "choices": list(getattr(plan, "choices", ()))})
+        def write_checkpoint(snapshot: _Snapshot) -> None:
+            meta = _network_metadata(args, observations[0], snapshot.iterations,
+                                     snapshot.iterations * per_iteration)
+            _save_checkpoint(run_dir / MARL_CHECKPOINT, snapshot, meta, history)
+
+        def record(update: MarlUpdate) -> None:
+            assert update.observations is not None
+            exact = score(update.tables, joint_table_of(update.actor, update.observations))
+            # flat numbers, as the SB3 trainer's curve (agents.runs.check_history reads both)
+            point = {"update": update.iteration, "timesteps": update.steps,
+                     "mean_reward": update.mean_reward, "exact_value": exact[args.intruder],
+                     **{f"exact_{name}": value for name, value in exact.items()}}
+            history.append(point)
+            watch.point(update.steps, exact, exact[args.intruder], update.mean_reward)
+            observations[:] = [update.observations]
+            last[:] = [_snapshot(update.actor, update.critic, update.optimiser,
+                                 update.iteration, len(history))]
+            if run.schedule.due(update.steps):
+                run.checkpoint(lambda: write_checkpoint(last[0]))
+            if on_update is not None:
+                table = (update.tables or [np.zeros((1, 2))])[0]
+                on_update(UpdateInfo(run_dir=run_dir, update=update.iteration,
+                                     timesteps=update.steps, exact_value=exact[args.intruder],
+                                     mean_reward=update.mean_reward,
+                                     straight_table=table.tolist(), intruder=args.intruder,
+                                     exact=exact))
+
+        def keep_what_was_learned() -> None:
+            if last and last[0].iterations > done_before:
+                run.checkpoint(lambda: write_checkpoint(last[0]))
+
+        run.write_config(run_config(
+            dataclasses.asdict(args), env=env_name(args),
+            # robot 0's section: the key every run folder has
+            section=model.robot_section(0), choices=getattr(plan, "choices", ()),
+            gamma=settings.gamma, gae_lambda=settings.gae_lambda, algorithm=args.algorithm,
+            marl=dataclasses.asdict(settings), model=_model_json(model)))
+        watch = _RunWatch(run_dir, args, max(1, settings.total_steps // per_iteration)
+                          * per_iteration, done_before * per_iteration)
+        run.schedule.start(done_before * per_iteration)
         try:
-            with warnings.catch_warnings():
-                # advantages are normalised over every robot's samples together, as SB3's PPO
-                # normalises a minibatch: TorchRL's note that it could exclude the agent axis
+            with run.training(on_stop=keep_what_was_learned), warnings.catch_warnings():
+                # advantages are normalised over every robot's samples together, as SB3's
+                # PPO normalises a minibatch: TorchRL's note that it could exclude the agent
+                # axis
                 warnings.filterwarnings("ignore", message="You requested advantage normali")
                 result = train_marl(settings, model, on_update=record, start=start)
         finally:
             watch.close()
-    except BaseException:
-        if created:
-            import shutil
+        steps = result.iterations * per_iteration
+        meta = _network_metadata(args, result.observations, result.iterations, steps)
+        final = _snapshot(result.actor, result.critic, result.optimiser, result.iterations,
+                          len(history))
+        final_joint_table = joint_table_of(result.actor, result.observations)
+        exact = score(result.tables, final_joint_table)
 
-            shutil.rmtree(run_dir, ignore_errors=True)
-        raise
-    steps = result.iterations * settings.num_fences * model.num_robots * settings.rollout_steps
-    meta = _network_metadata(args, result.observations, result.iterations, steps)
-    write_bytes_atomic(run_dir / ACTOR, safetensors_bytes(
-        result.actor.state_dict(), {"format": NETWORK_FORMAT, "network": "actor", **meta}))
-    write_bytes_atomic(run_dir / CRITIC, safetensors_bytes(
-        result.critic.state_dict(), {"format": NETWORK_FORMAT, "network": "critic", **meta}))
-    _save_checkpoint(run_dir / MARL_CHECKPOINT, result, meta, history)
-    final_joint_table = joint_table_of(result.actor, result.observations)
-    exact = score(result.tables, final_joint_table)
-    metrics = dict(plan.metrics or {})
-    metrics["config"] = dataclasses.asdict(args)
-    metrics["model"] = _model_json(model)
-    metrics["training"] = {"algorithm": args.algorithm, "timesteps": steps,
-                           "updates": result.iterations,
-                           "wall_seconds_this_session": time.time() - began,
-                           "history": history}
-    metrics["team_scores"] = {"exact": exact, "intruder": args.intruder,
-                              "tables": [t.tolist() for t in result.tables or []]}
-    for name in ("report.md", "report.html"):  # they described the model just replaced
-        (run_dir / name).unlink(missing_ok=True)
-    metrics.pop("team_evaluation", None)
-    evaluation = None
-    if args.evaluate:
-        from agents.evaluation import TeamReportWriter, evaluate_team
+        def write_networks() -> None:
+            from agents.learned import safetensors_bytes
+            from analytic.files import write_bytes_atomic
 
-        evaluation = evaluate_team(model, exact, algorithm=args.algorithm,
-                                   observe=args.observe, intruder=args.intruder,
-                                   model_json=_model_json(model),
-                                   policies=([t.tolist() for t in result.tables]
-                                             if result.tables else None),
-                                   joint_policy=final_joint_table)
-        metrics["team_evaluation"] = evaluation.to_json()
-    write_json(run_dir / METRICS, metrics)
-    if evaluation is not None and isinstance(report, TeamReportWriter):
-        report.write_team(run_dir, evaluation, history)
-    tables = result.tables or []
+            write_bytes_atomic(run_dir / ACTOR, safetensors_bytes(
+                result.actor.state_dict(),
+                {"format": NETWORK_FORMAT, "network": "actor", **meta}))
+            write_bytes_atomic(run_dir / CRITIC, safetensors_bytes(
+                result.critic.state_dict(),
+                {"format": NETWORK_FORMAT, "network": "critic", **meta}))
+            _save_checkpoint(run_dir / MARL_CHECKPOINT, final, meta, history)
+
+        tables = result.tables or []
+        metrics = run_metrics(plan.metrics, dataclasses.asdict(args), {
+            "algorithm": args.algorithm, "exact": dict(exact), "timesteps": steps,
+            "resumed_from": done_before * per_iteration, "updates": result.iterations,
+            "wall_seconds_this_session": time.time() - began,
+            "num_envs": settings.num_fences * model.num_robots, "history": history},
+            model=_model_json(model), team_scores={
+                "exact": exact, "intruder": args.intruder,
+                "tables": [t.tolist() for t in tables]})
+        run.commit(write_networks, metrics)
+
+        def evaluate(folder: Path) -> Any:
+            from agents.evaluation import TeamReportWriter, evaluate_team
+
+            evaluation = evaluate_team(model, exact, algorithm=args.algorithm,
+                                       observe=args.observe, intruder=args.intruder,
+                                       model_json=_model_json(model),
+                                       policies=[t.tolist() for t in tables] or None,
+                                       joint_policy=final_joint_table)
+            metrics["team_evaluation"] = evaluation.to_json()
+            write_json(folder / METRICS, metrics)
+            if isinstance(report, TeamReportWriter):
+                report.write_team(folder, evaluation, history)
+            return evaluation
+
+        evaluation = run.hand_over(evaluate) if args.evaluate else None
     return TrainResult(run_dir=run_dir, exact_value=float(exact[args.intruder]),
                        straight_table=tables[0].tolist() if tables else [],
                        config=dataclasses.asdict(args), timesteps=steps, exact=exact,
@@ -1368,12 +1429,12 @@ def load_actor(run_dir: str | Path) -> tuple[Any, TeamObservations, FenceModel]:
     """
     from agents.learned import read_safetensors
     from agents.runs import read_config
-    from agents.training.patrol import Args, _fence
+    from agents.training.patrol import Args
 
     folder = Path(run_dir)
     config = read_config(folder)
     args = Args(**config["args"])
-    model = _fence(args)
+    model = fence_of(args)
     settings = marl_args(args, model)
     observe = TeamObservations(model, settings.observe)
     actor, _ = build_modules(settings, model, observe.size)
