@@ -48,10 +48,12 @@ __all__ = [
     "FenceFlag",
     "add_fence_arguments",
     "coupling",
+    "fence_from",
     "flag_of",
     "int_at_least",
     "overlap",
     "probability",
+    "section_fence",
     "sensing_profile",
     "territories",
 ]
@@ -494,3 +496,35 @@ def flag_of(name: str) -> str:
     """The flag of a fence field (``penetration_time`` -> ``--penetration-time``; the section
     dialect's ``section_length`` -> ``--d``)."""
     return SECTION_LENGTH.flag if name == "section_length" else FENCE_FLAGS[name].flag
+
+
+# ----------------------------------------------------------------------------- rebuilding models
+_MISSING = object()
+
+
+def fence_from(source: Mapping[str, Any] | object, **changes: Any) -> FenceModel:
+    """The :class:`~analytic.model.FenceModel` of the fence fields that ``source`` holds.
+
+    ``source`` is a mapping (a JSON record, an env's keyword arguments) or an object with the
+    fields as attributes (a scenario, a trainer's config); its other keys are ignored and the
+    fields it lacks take the model's defaults. ``changes`` override fields. Every field is
+    read by its name from :data:`FENCE_FIELDS`, so a field added to the model is carried, not
+    dropped as a constructor call that lists the fields one by one would drop it.
+    """
+    if isinstance(source, Mapping):
+        values = {name: source[name] for name in FENCE_FIELDS if name in source}
+    else:
+        values = {name: getattr(source, name) for name in FENCE_FIELDS
+                  if getattr(source, name, _MISSING) is not _MISSING}
+    values.update(changes)
+    return FenceModel(**values)
+
+
+def section_fence(model: FenceModel) -> FenceModel:
+    """One section of an equal-sections fence as a fence of one robot: ``d`` segments, the
+    fence's ``tau``, ``t``, ``p_d`` and topology, in-segment sensing, coordinated draws (one
+    robot has nothing to coordinate). Every other field is carried (:func:`dataclasses.replace`).
+    """
+    return dataclasses.replace(  # territories None: the model's equal sections
+        model, num_segments=model.section_length, num_robots=1, territories=None,  # type: ignore[arg-type]
+        overlap=0, sensing=None, coupling="coordinated")

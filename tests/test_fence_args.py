@@ -239,3 +239,31 @@ def test_a_namespace_of_another_parser_is_refused() -> None:
         FenceArgs.from_namespace(argparse.Namespace(num_segments=4))
     with pytest.raises(KeyError):
         add_fence_arguments(argparse.ArgumentParser(), ["section_length"])  # section only
+
+
+# ----------------------------------------------------------------------------- rebuilding models
+RICH = FenceModel(9, 2, 2, 5, 0.7, territories=((0, 5), (3, 8)), sensing={0: 0.7, -1: 0.2},
+                  coupling="independent")
+
+
+def test_fence_from_carries_every_field_of_a_record_or_an_object() -> None:
+    record = {f.name: getattr(RICH, f.name) for f in dataclasses.fields(FenceModel)}
+    assert fence_args.fence_from(record) == RICH
+    assert fence_args.fence_from(RICH) == RICH
+    assert fence_args.fence_from({**record, "max_cycles": 9}) == RICH  # other keys ignored
+    assert fence_args.fence_from(record, coupling="coordinated") == dataclasses.replace(
+        RICH, coupling="coordinated")
+    assert fence_args.fence_from({"num_segments": 4}) == FenceModel(4)  # the model's defaults
+    # a team report's record (JSON lists) gives back its model
+    json_like = {"num_segments": 9, "num_robots": 2, "tau": 2, "penetration_time": 5,
+                 "p_detect": 0.7, "territories": [[0, 5], [3, 8]],
+                 "sensing": [[-1, 0.2], [0, 0.7]], "coupling": "independent"}
+    assert fence_args.fence_from(json_like) == RICH
+
+
+def test_section_fence_is_one_robot_on_one_section() -> None:
+    model = FenceModel(12, 3, 2, 7, 0.6, topology="ring", coupling="independent")
+    assert fence_args.section_fence(model) == FenceModel(4, 1, 2, 7, 0.6, "ring")
+    overlapped = FenceModel(12, 3, 1, 5, 0.8, overlap=1)
+    with pytest.raises(ParameterError):  # unequal territories have no one section
+        fence_args.section_fence(overlapped)

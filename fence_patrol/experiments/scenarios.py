@@ -28,6 +28,7 @@ from functools import cache
 from pathlib import Path
 from typing import Any
 
+from agents.fence_args import fence_from
 from analytic.errors import ParameterError
 from analytic.model import DEFAULT_FENCE, FenceModel, SectionModel
 from analytic.objectives import OBJECTIVES as ALL_OBJECTIVES
@@ -108,8 +109,7 @@ class Scenario:
     @property
     def model(self) -> FenceModel:
         """The fence as a :class:`~analytic.model.FenceModel`."""
-        return FenceModel(self.num_segments, self.num_robots, self.tau, self.penetration_time,
-                          self.p_detect, self.topology)  # type: ignore[arg-type]
+        return fence_from(self)
 
     @property
     def section(self) -> SectionModel:
@@ -528,13 +528,10 @@ class CoupledScenario:
 
     def model_with(self, **changes: Any) -> FenceModel:
         """The fence with some of its keyword fields changed (``coupling=...``, ...)."""
-        fields: dict[str, Any] = {"territories": self.territories, "overlap": self.overlap,
-                                  "sensing": self.sensing, "coupling": self.coupling}
-        fields.update(changes)
-        if fields["territories"] is not None:
-            fields.pop("overlap")
-        return FenceModel(self.num_segments, self.num_robots, self.tau,
-                          self.penetration_time, self.p_detect, **fields)
+        fields = dict(changes)
+        if fields.get("territories", self.territories) is not None:
+            fields["overlap"] = 0  # explicit territories are the layout; overlap extends sections
+        return fence_from(self, **fields)
 
     @property
     def model(self) -> FenceModel:

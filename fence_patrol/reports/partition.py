@@ -114,25 +114,25 @@ def layouts(model: FenceModel, overlaps: Sequence[int], whole: bool,
             territories: tuple[tuple[int, int], ...] | None = None
             ) -> list[tuple[str, FenceModel | None, str]]:
     """(name, model or None, why not) of every layout asked for, sections first."""
-    base = dict(num_segments=model.num_segments, num_robots=model.num_robots, tau=model.tau,
-                penetration_time=model.penetration_time, sensing=model.sensing,
-                coupling=model.coupling, topology=model.topology)
+    def laid_out(layout: tuple[tuple[int, int], ...] | None, overlap: int = 0) -> FenceModel:
+        # the fence on another layout: every other field carried (dataclasses.replace)
+        return dataclasses.replace(model, territories=layout, overlap=overlap)  # type: ignore[arg-type]
+
     out: list[tuple[str, FenceModel | None, str]] = []
     n, k = model.num_segments, model.num_robots
     if n % k == 0:
-        out.append(("sections", FenceModel(**base), ""))  # type: ignore[arg-type]
+        out.append(("sections", laid_out(None), ""))
     else:
         out.append(("sections", None, f"N={n} is not divisible by k={k}"))
     for o in overlaps:
         try:
-            out.append((f"overlap {o}", FenceModel(**base, overlap=o), ""))  # type: ignore
+            out.append((f"overlap {o}", laid_out(None, o), ""))
         except ParameterError as err:
             out.append((f"overlap {o}", None, str(err)))
     if territories is not None:
-        out.append(("territories", FenceModel(**base, territories=territories), ""))  # type: ignore
+        out.append(("territories", laid_out(territories), ""))
     if whole:
-        out.append(("whole fence",
-                    FenceModel(**base, territories=((0, n - 1),) * k), ""))  # type: ignore
+        out.append(("whole fence", laid_out(((0, n - 1),) * k), ""))
     return out
 
 

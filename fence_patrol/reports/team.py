@@ -154,15 +154,13 @@ def team_fence_figure(evaluation: TeamEvaluation) -> bytes:
     curves, or for an evaluation made before they were stored, those of its per-robot tables."""
     import numpy as np
 
-    from analytic.model import FenceModel
+    from agents.fence_args import fence_from
     from fence_patrol.reports.common import new_figure, png_bytes
     from fence_patrol.reports.fence_plot import draw_fence_ppd, fence_ppd_curves
 
     m = evaluation.model
-    model = FenceModel(m["num_segments"], m["num_robots"], m["tau"], m["penetration_time"],
-                       territories=tuple((int(a), int(b)) for a, b in m["territories"]),
-                       sensing={int(o): float(q) for o, q in m["sensing"]},
-                       coupling=m["coupling"])
+    model = fence_from(m, territories=tuple((int(a), int(b)) for a, b in m["territories"]),
+                       sensing={int(o): float(q) for o, q in m["sensing"]})
     curves: dict[str, Any] = dict(evaluation.fence_ppd) if evaluation.fence_ppd else \
         fence_ppd_curves(model, [np.asarray(p) for p in evaluation.policies or []])
     figure = new_figure(7.0, 3.2)
