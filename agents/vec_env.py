@@ -33,6 +33,7 @@ from stable_baselines3.common.vec_env.base_vec_env import (
 )
 
 from agents.base import TURN
+from agents.fence_args import section_fence
 from agents.training.base import EPISODES, SCOPES
 from analytic.errors import ParameterError
 from analytic.model import FenceModel, FloatArray, IntArray, check_int, check_probability
@@ -74,8 +75,7 @@ class SectionIntruder:
         self.d = 1
 
     def bind(self, model: FenceModel, policy: FloatArray, table: FloatArray) -> None:
-        section_model = FenceModel(model.section_length, 1, model.tau, model.penetration_time,
-                                   model.p_detect, model.topology)
+        section_model = section_fence(model)
         self.num_robots, self.d = model.num_robots, model.section_length
         self.inner.bind(section_model, policy, table)
 
@@ -190,8 +190,7 @@ class FenceVecEnv(VecEnv):
         sim_model, sim_fences, sim_intruder = model, self.num_fences, intruder
         if episodes == "strike":
             # one section per simulated fence; the timed intruder's moment is the start state
-            sim_model = FenceModel(model.section_length, 1, model.tau, model.penetration_time,
-                                   model.p_detect, model.topology)
+            sim_model = section_fence(model)
             sim_fences, sim_intruder = self.num_fences * model.num_robots, "full_knowledge"
             self.max_cycles = max(1, model.penetration_time - 1)
             attack_rate = 0.0  # the one intruder arrives at reset

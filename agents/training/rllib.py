@@ -252,7 +252,7 @@ def train_rllib(game: str, run_dir: Path, *, iterations: int = 3, env_config: di
     import ray.tune.trainable.trainable as trainable_module
 
     from agents.best_response import strong_value
-    from analytic.model import FenceModel
+    from agents.fence_args import fence_from
 
     run_dir = Path(run_dir).resolve()
     run_dir.mkdir(parents=True, exist_ok=True)
@@ -275,7 +275,7 @@ def train_rllib(game: str, run_dir: Path, *, iterations: int = 3, env_config: di
         names = ("num_segments", "num_robots", "tau", "penetration_time", "p_detect", "topology")
         defaults = {"tau": 1, "p_detect": 0.9, "topology": "line", "num_segments": 24,
                     "num_robots": 3, "penetration_time": 12}
-        model = FenceModel(*[env_config.get(n, defaults[n]) for n in names])
+        model = fence_from({n: env_config.get(n, defaults[n]) for n in names})
         ray.init(num_cpus=max(2, num_env_runners + 1), include_dashboard=False,
                  _temp_dir=str(tmp), ignore_reinit_error=True, log_to_driver=False)
         try:
