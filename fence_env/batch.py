@@ -53,8 +53,10 @@ from analytic.model import (
     check_state,
     check_tau,
     check_topology,
+    flat_state,
     turn_axis,
 )
+from fence_env.intruder_base import TIE_TOLERANCE, TIMED_TOLERANCE
 
 __all__ = [
     "LongRunCounts",
@@ -342,7 +344,7 @@ def _long_run_kernel(p_flat: FloatArray, straight_flat: IntArray, turn_flat: Int
                 rng, u = _uniform(rng)
                 arrive = u < arrival_rate
             if arrive:
-                s = (pos * 2 + h) * width + c
+                s = (pos * 2 + h) * width + c  # flat_state, inlined: numba
                 rng, u = _uniform(rng)
                 j = int(u * (d - 1))
                 if j >= pos:
@@ -429,7 +431,7 @@ def _counts_for_state(d: int, t: int, tau: int, p_d: float, straight: ArrayLike,
     detect = _detect_table(t, p_d)
     certain = p_d == 1.0
     pos, h, c = state
-    flat = (pos * 2 + h) * turn_axis(tau) + c
+    flat = flat_state(pos, h, c, tau)
     # The compiled kernel does not see Ctrl-C: run it in chunks of about 2e7 steps (tens of
     # ms), continuing the same random stream, so the counts are those of one call.
     chunk = max(1, _KERNEL_CHUNK_STEPS // (t + d))
@@ -573,8 +575,8 @@ class LongRunCounts:
         return float(share), float(se)
 
 
-def _argmin_targets(exact: FloatArray, rel_tol: float = 1e-12) -> tuple[IntArray, IntArray,
-                                                                        FloatArray]:
+def _argmin_targets(exact: FloatArray, rel_tol: float = TIE_TOLERANCE
+                    ) -> tuple[IntArray, IntArray, FloatArray]:
     """Unoccupied argmin segments of the exact ppd of every state.
 
     Returns tie_targets (S, d) (the first tie_count[s] entries used), tie_count (S,), and the
@@ -612,7 +614,8 @@ def long_run_counts(d: int, t: int, tau: int = 1, p_d: float = 1.0, straight: Ar
         see the state, docs/model.md "Intruders"); computed with :func:`analytic.ppd.ppd_table` when
         omitted.
     strong_threshold : float, optional
-        The timed intruder strikes in states whose strong value is <= this plus 1e-9 (docs/model.md
+        The timed intruder strikes in states whose strong value is <= this plus
+        :data:`~fence_env.intruder_base.TIMED_TOLERANCE` (docs/model.md
         ``strong``: the minimum over recurrent states). Default: the minimum over all states.
     start : (pos, heading index, c)
         Start state of every chain.
@@ -670,9 +673,9 @@ def long_run_counts(d: int, t: int, tau: int = 1, p_d: float = 1.0, straight: Ar
             raise ValueError(f"blind_values must have shape ({d},), got {blind.shape}")
     lowest = float(blind.min())
     blind_targets = np.flatnonzero(
-        blind <= lowest + 1e-12 * max(1.0, abs(lowest))).astype(np.int64)
+        blind <= lowest + TIE_TOLERANCE * max(1.0, abs(lowest))).astype(np.int64)
     threshold = float(strong.min()) if strong_threshold is None else float(strong_threshold)
-    timed = strong <= threshold + 1e-9
+    timed = strong <= threshold + TIMED_TOLERANCE
     p_flat, straight_flat, turn_flat = _flat_tables(d, policy, topology, tau)
     detect = _detect_table(t, p_d)
     first_chain = check_int("first_chain", first_chain, 0)
@@ -726,7 +729,7 @@ def _patient_kernel(p_flat: FloatArray, straight_flat: IntArray, turn_flat: IntA
     for r in range(end):
         slot = r % t
         weight[slot] = 0
-        s = (pos * 2 + h) * width + c
+        s = (pos * 2 + h) * width + c  # flat_state, inlined: numba
         if burn_in <= r < last_arrival:
             arrive = True
             if arrival_rate < 1.0:

@@ -34,11 +34,13 @@ from numpy.typing import ArrayLike, NDArray
 
 from analytic.errors import ParameterError
 from analytic.model import (
+    DEFAULT_STRAIGHT,
     FenceModel,
     FloatArray,
     IntArray,
     as_policy,
     check_probability,
+    flat_state,
     next_position_heading,
     state_parts,
     turn_axis,
@@ -86,6 +88,12 @@ class EngineStep:
     records: list[list[IntruderRecord]] | None = field(default=None)
     credited: IntArray | None = field(default=None)
 
+
+#: probability that an intruder arrives at a fence per step, unless given (engine and envs)
+DEFAULT_ATTACK_RATE = 0.1
+
+#: bytes per GiB (the size messages)
+GIB = 1 << 30
 
 #: largest observation table (states x observation length) the engine tabulates
 OBS_TABLE_ENTRIES = 1 << 22
@@ -140,10 +148,10 @@ def check_engine_size(model: FenceModel, num_envs: int, record: bool,
     if total > ENGINE_BYTES:
         name = max(parts, key=lambda key: parts[key])
         raise ParameterError(name, f"{name}: the simulation would need about "
-                                   f"{total / 2**30:.3g} GiB (N = {model.num_segments}, "
+                                   f"{total / GIB:.3g} GiB (N = {model.num_segments}, "
                                    f"k = {model.num_robots}, tau = {model.tau}, "
                                    f"t = {model.penetration_time}, {num_envs} fences); "
-                                   f"the limit is {ENGINE_BYTES / 2**30:.3g} GiB")
+                                   f"the limit is {ENGINE_BYTES / GIB:.3g} GiB")
 
 
 def team_policies(straight: ArrayLike | Sequence[ArrayLike], lengths: Sequence[int],
@@ -242,10 +250,20 @@ def territory_covers(model: FenceModel) -> NDArray[np.bool_]:
     return covers
 
 
-def territory_owners(covers: NDArray[np.bool_]) -> IntArray:
+def territory_owners(model: FenceModel) -> IntArray:
     """The robot credited with an intruder in each segment (its record's ``robot``): the first
-    whose territory holds it, -1 for a segment of no territory; int64 (N,)."""
-    return np.where(covers.any(axis=1), covers.argmax(axis=1), -1).astype(np.int64)
+    whose territory holds it, -1 for a segment of no territory; int64 (N,).
+
+    Memory O(N): on the paper's layout the sections in order, else one slice per territory.
+    """
+    k = model.num_robots
+    if model.is_partition:  # equal disjoint sections in order, covering the fence
+        return np.repeat(np.arange(k, dtype=np.int64), model.section_length)
+    owner = np.full(model.num_segments, -1, dtype=np.int64)
+    for r in range(k - 1, -1, -1):  # the first robot whose territory holds a segment wins
+        first, last = model.territories[r]
+        owner[first:last + 1] = r
+    return owner
 
 
 class FenceEngine:
@@ -290,8 +308,8 @@ class FenceEngine:
     """
 
     def __init__(self, model: FenceModel, *, num_envs: int = 1,
-                 intruder: str | Intruder = "random", attack_rate: float = 0.1,
-                 defender_policy: ArrayLike = 0.5, reward_mode: str = "team",
+                 intruder: str | Intruder = "random", attack_rate: float = DEFAULT_ATTACK_RATE,
+                 defender_policy: ArrayLike = DEFAULT_STRAIGHT, reward_mode: str = "team",
                  record: bool = False) -> None:
         if not isinstance(model, FenceModel):
             raise ValueError(f"model must be a FenceModel, got {model!r}")
@@ -309,14 +327,6 @@ class FenceEngine:
         #: the robots' territory lengths d_r; ``d`` is the longest (the state tables' size)
         self.lengths: tuple[int, ...] = model.territory_lengths
         self.first: IntArray = np.array([a for a, _ in model.territories], dtype=np.int64)
-        # who an intruder in each segment concerns, from the model's territories (on the paper's
-        # layout the sections: segment // d, which overlapping territories would get wrong)
-        self._covers = territory_covers(model)
-        self._covers.flags.writeable = False
-        self._owner_of = territory_owners(self._covers)
-        self._owner_of.flags.writeable = False
-        self._owner_list: list[int] = self._owner_of.tolist()
-        self._first_list: list[int] = self.first.tolist()
         self.d = max(self.lengths)
         self.t = model.penetration_time
         self.tau = model.tau
@@ -331,6 +341,13 @@ class FenceEngine:
         #: the intruder's optional hooks (:func:`fence_env.intruder_base.intruder_traits`)
         self.traits = intruder_traits(self.intruder)
         check_engine_size(model, self.num_envs, self.record, self.traits.uses_ppd)
+        # whom an intruder in each segment concerns, from the model's territories (never
+        # segment // d, which overlapping or unequal territories get wrong): the robot credited
+        # (N,), and every robot whose territory holds it (dense (N, k), built on the team code
+        # paths, else on first use of :attr:`covers`: k N bytes are too many for large teams)
+        self._owner_of = territory_owners(model)
+        self._owner_of.flags.writeable = False
+        self._covers: NDArray[np.bool_] | None = None
 
         b, k, t = self.num_envs, self.num_robots, self.t
         #: flat state (pos * 2 + h) * width + c of every robot, shape (B, k)
@@ -376,7 +393,7 @@ class FenceEngine:
         for turn in (False, True):
             p2, h2, c2 = next_position_heading(p, h, c, np.full(flat.shape, turn), self.d,
                                                self.tau, self.topology)
-            successors.append((p2 * 2 + h2) * self.width + c2)
+            successors.append(flat_state(p2, h2, c2, self.width))
         self._successor = np.stack(successors)  # (2, S): [turn, state]
         self._successor_list: list[list[int]] = self._successor.tolist()
         self._straight_of = np.zeros(flat.shape)  # defender straight-probability per state
@@ -404,7 +421,7 @@ class FenceEngine:
                 p2, h2, c2 = next_position_heading(p[valid], h[valid], c[valid],
                                                    np.full(int(valid.sum()), turn), d_r,
                                                    self.tau, self.topology)
-                succ[int(turn), r, valid] = (p2 * 2 + h2) * self.width + c2
+                succ[int(turn), r, valid] = flat_state(p2, h2, c2, self.width)
         self._successor_team = succ
         self._global_pos: IntArray = self.first[:, None] + p[None, :]  # (k, S)
         sign = np.where(h == 0, 1, -1)
@@ -416,6 +433,8 @@ class FenceEngine:
         for offset, probability in model.sensing_profile.items():
             sense[delta == offset] = probability
         self._sense: FloatArray = sense  # (k, S, N)
+        self._covers = territory_covers(model)
+        self._covers.flags.writeable = False
 
     # ------------------------------------------------------------------ configuration
     @property
@@ -433,6 +452,9 @@ class FenceEngine:
         """``covers[j, r]``: global segment j lies in robot r's territory, bool (N, k)
         (read-only). Whom an intruder in j concerns: its ``"section"`` rewards and the envs'
         per-robot infos count it for every such robot."""
+        if self._covers is None:
+            self._covers = territory_covers(self.model)
+            self._covers.flags.writeable = False
         return self._covers
 
     def set_defender_policy(self, straight: ArrayLike) -> None:
@@ -491,9 +513,9 @@ class FenceEngine:
         if sum(parts.values()) + sense > ENGINE_BYTES:
             raise ParameterError("defender_policy", (
                 f"defender_policy: one table per robot needs the team code paths, whose "
-                f"sensing table takes {sense / 2**30:.2f} GiB for k={self.num_robots} robots on "
+                f"sensing table takes {sense / GIB:.2f} GiB for k={self.num_robots} robots on "
                 f"N={self.model.num_segments} segments; over the budget of "
-                f"{ENGINE_BYTES / 2**30:.0f} GiB: give one table for every robot"))
+                f"{ENGINE_BYTES / GIB:.0f} GiB: give one table for every robot"))
         flat = np.arange(self._pos_of.size)
         self._team_tables(flat, self._pos_of, self._heading_of, self._phase_of)
         self.team = True
@@ -585,7 +607,12 @@ class FenceEngine:
         -------
         detected, penetrated : ndarray, int64, shape (k,)
         """
-        covers = self._covers[self.intruder_segment[fence]]  # (t, k)
+        segment = self.intruder_segment[fence]
+        if not self.team:  # one robot per segment: count by owner (no dense covers)
+            owner, k = self._owner_of[segment], self.num_robots
+            return (np.bincount(owner[self.last_detected[fence]], minlength=k),
+                    np.bincount(owner[self.last_penetrated[fence]], minlength=k))
+        covers = self.covers[segment]  # (t, k)
         return (covers[self.last_detected[fence]].sum(axis=0, dtype=np.int64),
                 covers[self.last_penetrated[fence]].sum(axis=0, dtype=np.int64))
 
@@ -684,7 +711,7 @@ class FenceEngine:
         if rows.size and (rows.min() < 0 or rows.max() >= self.num_envs):
             raise ValueError(f"envs must be fence indices in 0..{self.num_envs - 1}, got {envs!r}")
         states = self._start_states(start, rows.size)
-        self.state[rows] = (states[..., 0] * 2 + states[..., 1]) * self.width + states[..., 2]
+        self.state[rows] = flat_state(states[..., 0], states[..., 1], states[..., 2], self.width)
         self.time[rows] = 0
         if self.traits.watches:  # an intruder with watchers (patience)
             cast(WatchingIntruder, self.intruder).forget(rows)
@@ -816,9 +843,9 @@ class FenceEngine:
         else:
             rewards = np.zeros((1, k))
             credited = np.zeros((1, k), dtype=np.int64)
-            owner = self._owner_list
+            owner = self._owner_of
             for slot, outcome in [(s, 1.0) for s in hits] + [(s, -1.0) for s in misses]:
-                robot = owner[int(self.intruder_segment[0, slot])]
+                robot = int(owner[self.intruder_segment[0, slot]])
                 rewards[0, robot] += outcome
                 credited[0, robot] += 1
         records = (self._records(self._fences, finished, detected, self.time)
@@ -888,7 +915,7 @@ class FenceEngine:
         else:
             outcome = detected.astype(np.int64) - penetrated  # (m, t)
             if self.team:
-                owned = self._covers[self.intruder_segment[sel]]  # (m, t, k)
+                owned = self.covers[self.intruder_segment[sel]]  # (m, t, k)
                 rewards_rows[:] = (outcome[:, :, None] * owned).sum(axis=1)
                 credited_rows[:] = (finished[:, :, None] & owned).sum(axis=1)
             else:  # one owner per intruder: count the finished ones per (fence, robot)
@@ -1005,8 +1032,8 @@ class FenceEngine:
         t = self.t
         arrival = int(self.time[0])
         slot = arrival % t
-        robot = self._owner_list[chosen]
-        local = chosen - self._first_list[robot]
+        robot = int(self._owner_of[chosen])
+        local = chosen - int(self.first[robot])
         self.intruder_active[0, slot] = True
         self.intruder_segment[0, slot] = chosen
         self.intruder_arrival[0, slot] = arrival
@@ -1029,7 +1056,7 @@ class FenceEngine:
             out[fence].append(IntruderRecord(
                 arrival_time=int(self.intruder_arrival[fence, slot]),
                 segment=segment,
-                robot=self._owner_list[segment],
+                robot=int(self._owner_of[segment]),
                 states=states,
                 detected=hit,
                 detection_time=int(now[i]) if hit else None,

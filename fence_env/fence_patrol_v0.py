@@ -27,13 +27,14 @@ from pettingzoo.utils.conversions import parallel_to_aec_wrapper
 
 from analytic.errors import ParameterError
 from fence_env.adversary import AdversarialFenceEnv
+from fence_env.patrol import MAX_CYCLES as PATROL_MAX_CYCLES
 from fence_env.patrol import AgentID, FencePatrolEnv
 
 #: the id under which :func:`register_pettingzoo_env` registers the environment
 ENV_ID = "fence_patrol_v0"
 
-#: the default episode length (``max_cycles``) of the registered environment
-MAX_CYCLES = 500
+#: the default episode length (``max_cycles``) of the registered environment (every env's)
+MAX_CYCLES = PATROL_MAX_CYCLES
 
 
 def parallel_env(**kwargs: Any) -> FencePatrolEnv:

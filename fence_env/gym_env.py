@@ -18,17 +18,18 @@ from gymnasium.vector.utils import batch_space
 from numpy.typing import ArrayLike, NDArray
 
 from analytic.errors import CallOrderError, ParameterError
-from analytic.model import FloatArray, check_int
-from fence_env.engine import EngineStep, FenceEngine, IntruderRecord
+from analytic.model import DEFAULT_FENCE, DEFAULT_STRAIGHT, FloatArray, check_int
+from fence_env.engine import DEFAULT_ATTACK_RATE, EngineStep, FenceEngine, IntruderRecord
 from fence_env.intruders import Intruder
 from fence_env.patrol import (
+    MAX_CYCLES,
     ActionMasks,
     action_value,
     check_seed,
     env_model,
     start_option,
 )
-from fence_env.render import RENDER_MODES, check_render_mode, render_frame
+from fence_env.render import RENDER_FPS, RENDER_MODES, check_render_mode, render_frame
 
 GYM_ENV_ID = "FencePatrol-v0"
 
@@ -108,14 +109,16 @@ class FencePatrolGymEnv(gymnasium.Env[NDArray[np.float32], np.int64]):
 
     metadata: dict[str, Any] = {  # noqa: RUF012 (Gymnasium convention: a class attribute)
         "render_modes": list(RENDER_MODES),
-        "render_fps": 4,
+        "render_fps": RENDER_FPS,
     }
 
-    def __init__(self, num_segments: int = 24, num_robots: int = 3, tau: int = 1,
-                 penetration_time: int = 12, p_detect: float | None = None,
-                 intruder: str | Intruder = "random", attack_rate: float = 0.1,
-                 max_cycles: int = 500, render_mode: str | None = None,
-                 defender_policy: ArrayLike = 0.5, topology: str = "line",
+    def __init__(self, num_segments: int = DEFAULT_FENCE.num_segments,
+                 num_robots: int = DEFAULT_FENCE.num_robots, tau: int = DEFAULT_FENCE.tau,
+                 penetration_time: int = DEFAULT_FENCE.penetration_time,
+                 p_detect: float | None = None, intruder: str | Intruder = "random",
+                 attack_rate: float = DEFAULT_ATTACK_RATE,
+                 max_cycles: int = MAX_CYCLES, render_mode: str | None = None,
+                 defender_policy: ArrayLike = DEFAULT_STRAIGHT, topology: str = "line",
                  record_intruders: bool = False, *, territories: Any = None, overlap: int = 0,
                  sensing: Any = None, coupling: str = "coordinated") -> None:
         model = env_model(num_segments, num_robots, tau, penetration_time, p_detect, topology,
@@ -231,11 +234,13 @@ class FencePatrolVectorEnv(VectorEnv[NDArray[np.float32], NDArray[np.int64], NDA
     }
 
     def __init__(self, num_envs: int = 1, max_episode_steps: int | None = None,
-                 num_segments: int = 24, num_robots: int = 3, tau: int = 1,
-                 penetration_time: int = 12, p_detect: float | None = None,
-                 intruder: str | Intruder = "random", attack_rate: float = 0.1,
+                 num_segments: int = DEFAULT_FENCE.num_segments,
+                 num_robots: int = DEFAULT_FENCE.num_robots, tau: int = DEFAULT_FENCE.tau,
+                 penetration_time: int = DEFAULT_FENCE.penetration_time,
+                 p_detect: float | None = None, intruder: str | Intruder = "random",
+                 attack_rate: float = DEFAULT_ATTACK_RATE,
                  max_cycles: int | None = None, render_mode: str | None = None,
-                 defender_policy: ArrayLike = 0.5, topology: str = "line", *,
+                 defender_policy: ArrayLike = DEFAULT_STRAIGHT, topology: str = "line", *,
                  territories: Any = None, overlap: int = 0, sensing: Any = None,
                  coupling: str = "coordinated") -> None:
         if render_mode is not None:
@@ -245,7 +250,7 @@ class FencePatrolVectorEnv(VectorEnv[NDArray[np.float32], NDArray[np.int64], NDA
                           territories, overlap, sensing, coupling)
         self.num_envs = check_int("num_envs", num_envs)
         if max_cycles is None:
-            max_cycles = 500 if max_episode_steps is None else max_episode_steps
+            max_cycles = MAX_CYCLES if max_episode_steps is None else max_episode_steps
         self.max_cycles = check_int("max_cycles", max_cycles)
         self.render_mode = None
         self.model = model
@@ -366,4 +371,4 @@ def register_gym_env() -> None:
     if GYM_ENV_ID not in gymnasium.registry:
         gymnasium.register(id=GYM_ENV_ID, entry_point="fence_env.gym_env:FencePatrolGymEnv",
                            vector_entry_point="fence_env.gym_env:FencePatrolVectorEnv",
-                           max_episode_steps=500)
+                           max_episode_steps=MAX_CYCLES)

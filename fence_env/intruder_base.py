@@ -46,6 +46,9 @@ if TYPE_CHECKING:
 
 #: ppd values closer than this are treated as equal (ties are then broken uniformly)
 TIE_TOLERANCE = 1e-12
+#: the timed intruder's default slack on the strong value: it strikes in the states whose strong
+#: value is at most the patrol's least plus this
+TIMED_TOLERANCE = 1e-9
 
 
 @runtime_checkable

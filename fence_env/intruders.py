@@ -32,6 +32,7 @@ from analytic.errors import ParameterError
 from analytic.model import FenceModel, FloatArray, IntArray, SectionModel, turn_axis
 from fence_env.intruder_base import (
     TIE_TOLERANCE,
+    TIMED_TOLERANCE,
     Intruder,
     IntruderBase,
     IntruderRegistry,
@@ -357,7 +358,7 @@ class FullKnowledgeTimedIntruder(FullKnowledgeIntruder):
     #: ``strong`` value, :func:`analytic.team_value`)
     team_models = True
 
-    def __init__(self, tolerance: float = 1e-9, start: ArrayLike = (0, 0, 0),
+    def __init__(self, tolerance: float = TIMED_TOLERANCE, start: ArrayLike = (0, 0, 0),
                  patience: int | None = None) -> None:
         super().__init__()
         if not (isinstance(tolerance, int | float) and tolerance >= 0.0):

@@ -16,10 +16,26 @@ from numpy.typing import ArrayLike, NDArray
 from pettingzoo import ParallelEnv
 
 from analytic.errors import CallOrderError, ParameterError
-from analytic.model import FenceModel, FloatArray, check_int, state_parts, successor_indices
-from fence_env.engine import _ROBOT_BYTES, ENGINE_BYTES, EngineStep, FenceEngine, IntruderRecord
+from analytic.model import (
+    DEFAULT_FENCE,
+    DEFAULT_STRAIGHT,
+    FenceModel,
+    FloatArray,
+    check_int,
+    state_parts,
+    successor_indices,
+)
+from fence_env.engine import (
+    _ROBOT_BYTES,
+    DEFAULT_ATTACK_RATE,
+    ENGINE_BYTES,
+    GIB,
+    EngineStep,
+    FenceEngine,
+    IntruderRecord,
+)
 from fence_env.intruders import Intruder
-from fence_env.render import RENDER_MODES, check_render_mode, render_frame
+from fence_env.render import RENDER_FPS, RENDER_MODES, check_render_mode, render_frame
 
 AgentID = str
 
@@ -51,7 +67,9 @@ def check_seed(seed: object) -> int | None:
 OBSERVE_MODES: tuple[str, ...] = ("own", "team")
 
 #: ``p_detect`` of the envs when neither it nor a sensing profile is given
-DEFAULT_P_DETECT = 0.9
+DEFAULT_P_DETECT = DEFAULT_FENCE.p_detect
+#: the default episode length (``max_cycles``) of every env (and the registered ids')
+MAX_CYCLES = 500
 
 
 def env_model(num_segments: int, num_robots: int, tau: int, penetration_time: int,
@@ -66,9 +84,9 @@ def env_model(num_segments: int, num_robots: int, tau: int, penetration_time: in
         # the robots' part of the engine's estimate, from the number: the model's territories
         # alone took 8 s for 2**20 robots before the engine refused them
         raise ParameterError("num_robots", f"num_robots: the simulation would need about "
-                                           f"{num_robots * _ROBOT_BYTES / 2**30:.3g} GiB for "
+                                           f"{num_robots * _ROBOT_BYTES / GIB:.3g} GiB for "
                                            f"{num_robots} robots alone; the limit is "
-                                           f"{ENGINE_BYTES / 2**30:.3g} GiB")
+                                           f"{ENGINE_BYTES / GIB:.3g} GiB")
     if p_detect is None and sensing is None:
         p_detect = DEFAULT_P_DETECT
     extra: dict[str, Any] = {}
@@ -313,14 +331,16 @@ class FencePatrolEnv(ParallelEnv[AgentID, NDArray[np.float32], int]):
         "name": "fence_patrol_v0",
         "render_modes": list(RENDER_MODES),
         "is_parallelizable": True,
-        "render_fps": 4,
+        "render_fps": RENDER_FPS,
     }
 
-    def __init__(self, num_segments: int = 24, num_robots: int = 3, tau: int = 1,
-                 penetration_time: int = 12, p_detect: float | None = None,
-                 intruder: str | Intruder = "random", attack_rate: float = 0.1,
-                 max_cycles: int = 500, render_mode: str | None = None,
-                 defender_policy: ArrayLike = 0.5, reward_mode: str = "team",
+    def __init__(self, num_segments: int = DEFAULT_FENCE.num_segments,
+                 num_robots: int = DEFAULT_FENCE.num_robots, tau: int = DEFAULT_FENCE.tau,
+                 penetration_time: int = DEFAULT_FENCE.penetration_time,
+                 p_detect: float | None = None, intruder: str | Intruder = "random",
+                 attack_rate: float = DEFAULT_ATTACK_RATE,
+                 max_cycles: int = MAX_CYCLES, render_mode: str | None = None,
+                 defender_policy: ArrayLike = DEFAULT_STRAIGHT, reward_mode: str = "team",
                  topology: str = "line", record_intruders: bool = False, *,
                  territories: Any = None, overlap: int = 0, sensing: Any = None,
                  coupling: str = "coordinated", observe: str = "own") -> None:

@@ -30,6 +30,8 @@ from fence_env.engine import FenceEngine
 
 #: the render modes of both environments (``metadata["render_modes"]``)
 RENDER_MODES: tuple[str, ...] = ("human", "ansi", "rgb_array")
+#: frames per second of both environments (``metadata["render_fps"]``)
+RENDER_FPS = 4
 
 ROBOT_CHARS = {(0, False): ">", (1, False): "<", (0, True): "}", (1, True): "{"}
 

@@ -28,7 +28,15 @@ import numpy as np
 from numpy.typing import ArrayLike, NDArray
 
 from analytic.errors import ParameterError
-from analytic.model import FenceModel, FloatArray, IntArray, state_parts, turn_axis
+from analytic.model import (
+    DEFAULT_STRAIGHT,
+    FenceModel,
+    FloatArray,
+    IntArray,
+    flat_state,
+    state_parts,
+    turn_axis,
+)
 from fence_env.engine import encode_observation
 from fence_env.intruders import INTRUDER_REGISTRY, intruder_traits
 
@@ -50,8 +58,12 @@ OBJECTIVES: tuple[str, ...] = ("strong", "strong_avg", "weak", "blind")
 MAX_JOINT_STATES = 200_000
 #: rows per call of the policy
 DEFAULT_BATCH = 65_536
-#: tolerance of a probability row: in [-TOL, 1 + TOL], summing to 1 within 1e-4 (float32)
+#: tolerance of a probability row: in [-TOL, 1 + TOL], summing to 1 within _SUM_TOL (float32)
 _TOL = 1e-6
+_SUM_TOL = 1e-4
+#: fences and arrival steps of :meth:`PolicyScore.monte_carlo_check` unless given
+MC_CHECK_FENCES = 200
+MC_CHECK_STEPS = 160
 _Z95 = 1.959963984540054
 
 Policy = Callable[[str, NDArray[np.float32]], Any]
@@ -214,7 +226,7 @@ class PolicyScore:
             {k: [float(x) for x in v] for k, v in self.fence_ppd.items()},
         }
 
-    def monte_carlo_check(self, *, fences: int = 200, steps: int = 160,
+    def monte_carlo_check(self, *, fences: int = MC_CHECK_FENCES, steps: int = MC_CHECK_STEPS,
                           seed: int = 0) -> dict[str, Estimate]:
         """The engine's own estimate of the random intruder's detected share (``weak``) and,
         for per-robot tables, the full-knowledge intruder's (``strong_avg``): ``fences`` fences
@@ -226,8 +238,9 @@ class PolicyScore:
                                        fences, steps, seed + i)
                 for i, name in enumerate(intruders)}
 
-    def report(self, folder: str | Path, writer: ScoreReportWriter, *, fences: int = 200,
-               steps: int = 160, seed: int = 0) -> list[Path]:
+    def report(self, folder: str | Path, writer: ScoreReportWriter, *,
+               fences: int = MC_CHECK_FENCES, steps: int = MC_CHECK_STEPS,
+               seed: int = 0) -> list[Path]:
         """Write the evaluation report of this score into ``folder``; returns the files.
 
         ``writer`` renders it: pass :data:`fence_patrol.reports.score.SCORE_REPORT` (the
@@ -347,7 +360,7 @@ def decode_observations(env: object, observations: ArrayLike) -> IntArray:
         pos = block[:, :d].argmax(axis=1)
         h = block[:, d:d + 2].argmax(axis=1)
         c = block[:, d + 2:size].argmax(axis=1)
-        return ((pos * 2 + h) * width + c).astype(np.int64)
+        return flat_state(pos, h, c, width).astype(np.int64)
 
     if view.observe == "team":
         k = model.num_robots
@@ -415,7 +428,7 @@ def _straight_of_answer(answer: object, rows: int, what: str) -> FloatArray:
     if arr.shape == (rows, 2):
         probs = arr.astype(np.float64)
         bad = ~np.isfinite(probs).all(axis=1) | (probs < -_TOL).any(axis=1) \
-            | (probs > 1 + _TOL).any(axis=1) | (np.abs(probs.sum(axis=1) - 1.0) > 1e-4)
+            | (probs > 1 + _TOL).any(axis=1) | (np.abs(probs.sum(axis=1) - 1.0) > _SUM_TOL)
         if bad.any():
             i = int(np.flatnonzero(bad)[0])
             raise ParameterError("policy", f"policy: {what} must be probabilities in [0, 1] "
@@ -672,7 +685,7 @@ def _score_team(view: _EnvView, asker: _Asker, objective: str, patience: int | N
                                                     "independent", fences, steps, seed)
         return score
     triples = joint_states(model)
-    flat = ((triples[..., 0] * 2 + triples[..., 1]) * width + triples[..., 2]).astype(np.int64)
+    flat = flat_state(triples[..., 0], triples[..., 1], triples[..., 2], width).astype(np.int64)
     table = np.empty(flat.shape, dtype=np.float64)
     for r, agent in enumerate(view.robots):
         table[:, r] = asker.straight(agent, _observations(view, flat, r))
@@ -734,7 +747,7 @@ def _table_sampler(model: FenceModel, tables: Sequence[FloatArray] | None,
 
         return own
     assert joint is not None and triples is not None
-    flat = ((triples[..., 0] * 2 + triples[..., 1]) * width + triples[..., 2]).astype(np.int64)
+    flat = flat_state(triples[..., 0], triples[..., 1], triples[..., 2], width).astype(np.int64)
     size = 2 * max(model.territory_lengths) * width
     codes = (flat * size ** np.arange(k)).sum(axis=1)
     order = np.argsort(codes)
@@ -766,7 +779,8 @@ def _engine_estimate(model: FenceModel, sampler: Sampler,
 
     valued = _value_model(model, draws)
     shared = draws == "env" and model.coupling == "coordinated"
-    policy: Any = 0.5 if tables is None else (list(tables) if len(tables) > 1 else tables[0])
+    policy: Any = DEFAULT_STRAIGHT if tables is None else (
+        list(tables) if len(tables) > 1 else tables[0])
     if tables is not None and len({t.shape for t in tables}) == 1 and len(tables) > 1 \
             and all(np.array_equal(tables[0], t) for t in tables[1:]):
         policy = tables[0]

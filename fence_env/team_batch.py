@@ -31,7 +31,7 @@ import numpy as np
 from numba import njit
 from numpy.typing import ArrayLike, NDArray
 
-from analytic.model import FenceModel, FloatArray, IntArray, turn_axis
+from analytic.model import FenceModel, FloatArray, IntArray, flat_state, turn_axis
 from fence_env.batch import _uniform, step_tables, stream_seeds
 from fence_env.engine import team_policies
 
@@ -188,7 +188,7 @@ def team_estimate_ppd(model: FenceModel, policies: ArrayLike | list[ArrayLike],
     if arr.ndim != 3 or arr.shape[1:] != (model.num_robots, 3):
         raise ValueError(f"starts must have shape (m, {model.num_robots}, 3), got {arr.shape}")
     width = tables.width
-    codes = [[int(v) for v in (row[:, 0] * 2 + row[:, 1]) * width + row[:, 2]] for row in arr]
+    codes = [[int(v) for v in flat_state(row[:, 0], row[:, 1], row[:, 2], width)] for row in arr]
     rngs = stream_seeds(seed, _FAMILY_TEAM_CELLS, codes)
     out = np.zeros((arr.shape[0], model.num_segments), dtype=np.int64)
     for i, start in enumerate(arr):
@@ -234,7 +234,7 @@ def _long_run_kernel(p_eff: FloatArray, straight_pos: IntArray, turn_pos: IntArr
         code = 0
         scale = 1
         for r in range(k):
-            code += ((pos[r] * 2 + h[r]) * width + c[r]) * scale
+            code += ((pos[r] * 2 + h[r]) * width + c[r]) * scale  # flat_state (numba)
             scale *= states_per_robot
             occupied[step, first[r] + pos[r]] = True
         codes[step] = code
