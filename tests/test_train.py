@@ -344,11 +344,13 @@ def test_an_aggregated_run_records_its_lambda_and_an_older_one_resumes_with_0_95
     config_path = tmp_path / "new" / "config.json"
     config = json.loads(config_path.read_text())
     assert config["args"]["algorithm"] == "aggregated-ppo"
-    assert config["args"]["gae_lambda"] == 0.0  # as given: automatic
-    assert config["discounting"] == {"gamma": 0.99,
-                                     "gae_lambda": pytest.approx(train.trace_lambda(0.99, 5))}
-    assert train.parse_args(["--resume", str(tmp_path / "new")]).gae_lambda == 0.0
-    del config["discounting"]  # as runs saved before the lambda followed t
+    traced = pytest.approx(train.trace_lambda(0.99, 5))
+    assert config["args"]["gae_lambda"] == traced  # automatic, saved as resolved
+    assert config["discounting"] == {"gamma": 0.99, "gae_lambda": traced}
+    assert train.parse_args(["--resume", str(tmp_path / "new")]).gae_lambda == traced
+    del config["discounting"]  # as runs saved before the lambda followed t (and before
+    config["args"]["gae_lambda"] = 0.0  # config.json held resolved settings: 0, automatic)
+    config["ppo"].pop(train.RESOLVED_MARK)
     config_path.write_text(json.dumps(config))
     assert train.parse_args(["--resume", str(tmp_path / "new")]).gae_lambda == 0.95
 

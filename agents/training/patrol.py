@@ -199,10 +199,9 @@ class Args:
                 "faces the one-section game the exact analysis solves); fence: against the whole "
                 "fence of independently moving robots"})
     num_fences: int = field(default=0, metadata={
-        "help": "fence copies simulated in parallel (sub-environments = fences x robots); 0: "
-                "automatic, ceil(96 / k) (about 96 sub-environments for every k), or "
-                "min(32, ceil(96 / k)) in strike episodes; with aggregated-ppo in arrival "
-                "episodes ceil(192 / k)"})
+        "help": "fence copies simulated in parallel (sub-environments = fences x robots); "
+                "0 or auto: ceil(96 / k) (about 96 sub-environments for every k), at most 32 in "
+                "strike episodes; with aggregated-ppo in arrival episodes ceil(192 / k)"})
     max_cycles: int = field(default=512, metadata={
         "help": "episode length in steps (episodes are truncated, never terminated)"})
     # --- PPO
@@ -217,30 +216,32 @@ class Args:
                 "/ mappo: TorchRL multi-agent PPO (mappo: a centralised critic), "
                 "agents.training.marl"})
     total_timesteps: int = field(default=0, metadata={
-        "help": "robot-steps to train for (summed over all sub-environments); 0: the default "
-                "budget of the intruder model (agents.training.patrol.DEFAULT_BUDGET); ippo / "
-                "mappo: 1,000,000, with --observe team 3,000,000"})
-    learning_rate: float = field(default=0.0, metadata={
-        "help": "Adam learning rate; 0: automatic, 1e-3 (sb3-ppo) or 3e-3 (aggregated-ppo)"})
+        "help": "robot-steps to train for (summed over all sub-environments); 0 or auto: the "
+                "default budget of the intruder model (agents.training.base.DEFAULT_BUDGET); "
+                "ippo / mappo: 1,000,000, with --observe team 3,000,000"})
+    learning_rate: float | None = field(default=None, metadata={
+        "help": "Adam learning rate; auto: 1e-3 (sb3-ppo, ippo, mappo) or 3e-3 "
+                "(aggregated-ppo)"})
     anneal_lr: bool = field(default=True, metadata={
         "help": "decay the learning rate linearly to 0 over the run"})
     n_steps: int = field(default=64, metadata={"help": "rollout steps per sub-environment"})
-    batch_size: int = field(default=0, metadata={
-        "help": "minibatch size (at most n_steps x sub-environments); 0: automatic, 1536 "
-                "(sb3-ppo) or 3072 (aggregated-ppo)"})
+    batch_size: int | None = field(default=None, metadata={
+        "help": "minibatch size (at most n_steps x sub-environments); auto: 1536 (sb3-ppo, "
+                "ippo, mappo) or 3072 (aggregated-ppo), at most one rollout"})
     n_epochs: int = field(default=10, metadata={"help": "passes over each rollout"})
-    gamma: float = field(default=0.0, metadata={
-        "help": "discount factor; 0: automatic, 0.99, or 1 in strike episodes (whose return is "
-                "the one intruder's outcome)"})
-    gae_lambda: float = field(default=0.0, metadata={
-        "help": "GAE lambda; 0: automatic, 1 in strike episodes (the critic does not see the "
-                "intruder), else 0.95 (sb3-ppo) or exp(-1/(2t))/gamma (aggregated-ppo)"})
+    gamma: float | None = field(default=None, metadata={
+        "help": "discount factor in [0, 1] (ippo / mappo: (0, 1]); auto: 0.99, or 1 in strike "
+                "episodes (whose return is the one intruder's outcome)"})
+    gae_lambda: float | None = field(default=None, metadata={
+        "help": "GAE lambda in [0, 1] (ippo / mappo: (0, 1]); auto: 1 in strike episodes (the "
+                "critic does not see the intruder), else 0.95 (sb3-ppo) or exp(-1/(2t))/gamma "
+                "(aggregated-ppo)"})
     clip_range: float = field(default=0.2, metadata={"help": "PPO clipping range"})
-    ent_coef: float = field(default=-1.0, metadata={
-        "help": "entropy bonus coefficient; negative: automatic, 0.01, or 0 in strike episodes"})
-    init_straight: float = field(default=0.0, metadata={
-        "help": "straight-probability of the initial policy, the same at every state; 0: "
-                "automatic, 0.95, or in strike episodes at infinite patience SB3's "
+    ent_coef: float | None = field(default=None, metadata={
+        "help": "entropy bonus coefficient; auto: 0.01, or 0 in strike episodes"})
+    init_straight: float | None = field(default=None, metadata={
+        "help": "straight-probability of the initial policy, the same at every state, in "
+                "(0, 1); auto: 0.95, or in strike episodes at infinite patience SB3's "
                 "initialisation (about 0.5)"})
     vf_coef: float = field(default=0.5, metadata={"help": "value loss coefficient"})
     hidden_size: int = field(default=32, metadata={"help": "units per hidden layer (model size)"})
@@ -286,6 +287,31 @@ class Args:
     report_workers: int = field(default=DEFAULT_REPORT_WORKERS, metadata={
         "help": "processes for the report's optimiser and baseline Monte Carlo runs (1: none; "
                 "the numbers do not depend on it)"})
+
+    def __post_init__(self) -> None:
+        """Read the "automatic" sentinels of earlier versions as automatic (None)."""
+        for name in LEGACY_AUTOMATIC_ZERO:
+            value = getattr(self, name)
+            if type(value) in (int, float) and value == 0:
+                setattr(self, name, None)
+        ent_coef: Any = self.ent_coef
+        if type(ent_coef) in (int, float) and math.isfinite(ent_coef) and ent_coef < 0:
+            self.ent_coef = None
+
+
+#: PPO settings whose 0 meant "automatic" before automatic became its own value (None,
+#: ``--flag auto``): 0 is no value of theirs, so a 0 (a command line or a config.json of an
+#: earlier version) is still read as automatic; a negative ``ent_coef`` too. ``gamma`` and
+#: ``gae_lambda`` are not among them: 0 is a value of theirs now (a config.json of an earlier
+#: version is migrated on resume, :func:`_resume_args`)
+LEGACY_AUTOMATIC_ZERO: tuple[str, ...] = ("learning_rate", "batch_size", "init_straight")
+#: counts whose 0 is "automatic" (no count of theirs is 0): ``--num-fences auto`` gives 0, which
+#: prepare resolves before the run starts (so config.json and ``--dry-run`` show the count)
+AUTOMATIC_COUNTS: tuple[str, ...] = ("num_fences", "total_timesteps")
+#: the settings that are automatic by default and resolved by the run's trainer
+#: (:meth:`BaseTrainer.resolve`), printed and recorded with what they became
+AUTOMATIC_SETTINGS: tuple[str, ...] = ("learning_rate", "batch_size", "gamma", "gae_lambda",
+                                       "ent_coef", "init_straight")
 
 
 #: flags that may be given together with --resume (the rest come from the run's config.json)
@@ -400,7 +426,8 @@ def ppo_step_settings(args: Args) -> tuple[float, int]:
     """``(learning_rate, batch_size)`` of a run: the flags, or for 0 the trainer's default
     (:attr:`BaseTrainer.learning_rate`, :attr:`BaseTrainer.batch_size`)."""
     trainer = trainer_of(algorithm_of(args))
-    return args.learning_rate or trainer.learning_rate, args.batch_size or trainer.batch_size
+    learning_rate = trainer.learning_rate if args.learning_rate is None else args.learning_rate
+    return learning_rate, trainer.batch_size if args.batch_size is None else args.batch_size
 
 
 def default_num_fences(num_robots: int, episodes: str = "arrivals",
@@ -452,8 +479,8 @@ def discounting(args: Args) -> tuple[float, float]:
     penetration times (:func:`trace_lambda`).
     """
     strike = episode_kind(args) == "strike"
-    gamma = args.gamma or (1.0 if strike else DEFAULT_GAMMA)
-    if args.gae_lambda:
+    gamma = args.gamma if args.gamma is not None else (1.0 if strike else DEFAULT_GAMMA)
+    if args.gae_lambda is not None:
         return gamma, args.gae_lambda
     if strike:
         return gamma, 1.0
@@ -465,7 +492,7 @@ def discounting(args: Args) -> tuple[float, float]:
 def _lambda_follows_penetration_time(args: Args) -> bool:
     """Whether the GAE lambda of a run with its trainer resolved is :func:`trace_lambda`'s
     (``--gae-lambda 0`` with aggregated PPO in arrival episodes)."""
-    return (args.gae_lambda == 0 and args.algorithm == "aggregated-ppo"
+    return (args.gae_lambda is None and args.algorithm == "aggregated-ppo"
             and episode_kind(args) == "arrivals")
 
 
@@ -478,7 +505,11 @@ def trace_lambda(gamma: float, penetration_time: int,
     --------
     >>> [round(trace_lambda(0.99, t), 4) for t in (5, 12, 24, 100)]
     [0.914, 0.9689, 0.9893, 1.0]
+
+    Without discounting (gamma 0) the trace is 0 after one step whatever lambda: 1.
     """
+    if gamma == 0:
+        return 1.0
     return min(1.0, math.exp(-1.0 / (penetration_times * penetration_time)) / gamma)
 
 
@@ -496,9 +527,11 @@ def exploration(args: Args) -> tuple[float, float | None]:
     (``d16`` at H = d: 2 of 5 seeds locked at 0 within the first updates, none from p = 0.95).
     """
     strike = episode_kind(args) == "strike"
-    ent_coef = args.ent_coef if args.ent_coef >= 0 else (0.0 if strike else DEFAULT_ENT_COEF)
+    ent_coef = args.ent_coef if args.ent_coef is not None else \
+        (0.0 if strike else DEFAULT_ENT_COEF)
     near_uniform = strike and args.patience < 0
-    init = args.init_straight or (None if near_uniform else DEFAULT_INIT_STRAIGHT)
+    init = args.init_straight if args.init_straight is not None else \
+        (None if near_uniform else DEFAULT_INIT_STRAIGHT)
     return ent_coef, init
 
 
@@ -519,6 +552,15 @@ MAX_SECTION_LENGTH = 256
 MAX_ROLLOUT_FLOATS = 1 << 27  # 512 MiB of float32 observations in the rollout buffer
 _FIELDS: dict[str, dataclasses.Field[Any]] = {f.name: f for f in dataclasses.fields(Args)}
 _TYPES: dict[str, Any] = typing.get_type_hints(Args)
+
+
+def _kind(name: str) -> tuple[type, bool]:
+    """The type of :class:`Args` field ``name`` and whether it may be automatic (None)."""
+    hint = _TYPES[name]
+    members = [member for member in typing.get_args(hint) if member is not type(None)]
+    if members:  # ``X | None``
+        return members[0], True
+    return hint, False
 
 
 def flag(name: str) -> str:
@@ -554,22 +596,34 @@ def _float(text: str) -> float:
         raise argparse.ArgumentTypeError(f"not a number: {text!r}") from None
 
 
+def _or_auto(convert: Callable[[str], Any], auto: Any = None) -> Callable[[str], Any]:
+    """``convert``, with ``auto`` read as ``auto`` (None: an automatic setting)."""
+    def parse(text: str) -> Any:
+        return auto if text.strip().lower() == "auto" else convert(text)
+
+    parse.__name__ = getattr(convert, "__name__", "value")
+    return parse
+
+
 def add_arguments(parser: argparse.ArgumentParser) -> None:
     """Add one flag per :class:`Args` field (``--snake-case``), plus ``--dry-run``.
 
     Flags have no argparse default (``argparse.SUPPRESS``): the namespace holds exactly the
     flags given, which is how ``--resume`` tells given flags from the run's saved ones. The
-    defaults are the dataclass's, shown in the help.
+    defaults are the dataclass's, shown in the help; an automatic setting takes ``auto``.
     """
     for f in dataclasses.fields(Args):
-        helptext = f"{f.metadata.get('help', '')} (default: {f.default!r})".replace("%", "%%")
-        kind = _TYPES[f.name]
+        kind, automatic = _kind(f.name)
+        default = "auto" if automatic and f.default is None else repr(f.default)
+        helptext = f"{f.metadata.get('help', '')} (default: {default})".replace("%", "%%")
         if kind is bool:
             parser.add_argument(flag(f.name), dest=f.name, action=argparse.BooleanOptionalAction,
                                 default=argparse.SUPPRESS, help=helptext)
         else:
             converters: dict[type, Callable[[str], Any]] = {int: _int, float: _float, str: str}
-            convert = converters[kind]
+            convert = _or_auto(converters[kind]) if automatic else converters[kind]
+            if f.name in AUTOMATIC_COUNTS:
+                convert = _or_auto(converters[kind], 0)
             parser.add_argument(flag(f.name), dest=f.name, type=convert,
                                 default=argparse.SUPPRESS, help=helptext,
                                 metavar=f.name.upper())
@@ -599,7 +653,9 @@ def build_parser(prog: str = "train.py") -> argparse.ArgumentParser:
 
 def _check_type(name: str, value: object, where: str) -> Any:
     """``value`` as the type of field ``name``, or :class:`ParameterError` naming ``where``."""
-    kind = _TYPES[name]
+    kind, automatic = _kind(name)
+    if value is None and automatic:
+        return None
     ok = isinstance(value, kind) and not (kind is not bool and isinstance(value, bool))
     if kind is float and isinstance(value, int) and not isinstance(value, bool):
         return float(value)
@@ -629,6 +685,11 @@ def _resume_args(given: dict[str, Any]) -> Args:
     saved.setdefault("policy_sharing", "shared")  # runs made before --policy-sharing auto
     saved.setdefault("patience", -1)  # runs made before patient strike episodes
     before_exploration = "init_straight" not in saved  # a run of an earlier version
+    if before_exploration or not _settings_resolved(config):
+        # saved before config.json held the resolved settings: 0 meant automatic
+        for name in ("gamma", "gae_lambda"):
+            if saved.get(name) == 0:
+                saved[name] = None
     unknown = sorted(set(saved) - set(_FIELDS))
     if unknown:
         raise ParameterError("resume", f"{where}: unknown settings {unknown[:3]}")
@@ -638,19 +699,31 @@ def _resume_args(given: dict[str, Any]) -> Args:
         raise ParameterError(clash[0], (
             f"with --resume only {', '.join(flag(n) for n in sorted(RESUME_FLAGS))} may be given "
             f"(the rest come from {where}), got {', '.join(flag(n) for n in clash)}"))
-    if given.get("total_timesteps") == 0:  # "the default budget": the run's own
+    if given.get("total_timesteps") in (0, None):  # "the default budget": the run's own
         given = {k: v for k, v in given.items() if k != "total_timesteps"}
     values.update(given)
     args = Args(**values)
     if before_exploration:  # that version's automatic settings, not today's
         args = dataclasses.replace(args, init_straight=0.5)
         if episode_kind(args) == "arrivals":
-            args = dataclasses.replace(args, gamma=args.gamma or 0.95,
-                                       gae_lambda=args.gae_lambda or 0.9)
+            args = dataclasses.replace(
+                args, gamma=0.95 if args.gamma is None else args.gamma,
+                gae_lambda=0.9 if args.gae_lambda is None else args.gae_lambda)
     if _lambda_follows_penetration_time(args) and "discounting" not in config:
         # saved before aggregated PPO's lambda followed t (and before runs recorded it)
         args = dataclasses.replace(args, gae_lambda=DEFAULT_GAE_LAMBDA)
     return args
+
+
+#: the key of config.json's ``ppo`` record saying that its ``args`` hold the resolved settings
+#: (runs of earlier versions saved 0 / -1 for "automatic" there)
+RESOLVED_MARK = "args_resolved"
+
+
+def _settings_resolved(config: dict[str, Any]) -> bool:
+    """Whether a config.json's ``args`` hold resolved settings (:data:`RESOLVED_MARK`)."""
+    record = config.get("ppo")
+    return isinstance(record, dict) and record.get(RESOLVED_MARK) is True
 
 
 def args_from_namespace(namespace: argparse.Namespace) -> Args:
@@ -683,7 +756,7 @@ def check_args(args: Args) -> None:
     check_patience_bound(args.patience)  # before LIMITS: its message says why H is bounded
     for name, (low, high) in LIMITS.items():
         value = getattr(args, name)
-        if not low <= value <= high:
+        if value is not None and not low <= value <= high:  # None: automatic
             raise ParameterError(name, f"{name} must be an integer in [{low}, {high}], "
                                        f"got {value!r}")
     if args.topology not in TOPOLOGIES:
@@ -737,17 +810,18 @@ def check_args(args: Args) -> None:
         raise ParameterError("intruder_scope", f"intruder_scope must be one of {SCOPES}, "
                                                f"got {args.intruder_scope!r}")
     _check_finite("attack_rate", args.attack_rate, 0.0, 1.0, open_low=True)
-    if args.learning_rate != 0:  # 0: automatic
+    if args.learning_rate is not None:  # None: automatic
         _check_finite("learning_rate", args.learning_rate, 0.0, 1.0, open_low=True)
-    _check_finite("gamma", args.gamma, 0.0, 1.0, open_low=False)
-    _check_finite("gae_lambda", args.gae_lambda, 0.0, 1.0, open_low=False)
+    for name in ("gamma", "gae_lambda"):  # 0 is a value (no discount / one-step advantages)
+        if getattr(args, name) is not None:
+            _check_finite(name, getattr(args, name), 0.0, 1.0, open_low=False)
     _check_finite("clip_range", args.clip_range, 0.0, 10.0, open_low=True)
-    if args.ent_coef >= 0 or not math.isfinite(args.ent_coef):  # negative: automatic
+    if args.ent_coef is not None:
         _check_finite("ent_coef", args.ent_coef, 0.0, 1e3, open_low=False)
-    if args.init_straight != 0:
+    if args.init_straight is not None:
         _check_finite("init_straight", args.init_straight, 0.0, 1.0, open_low=True)
         if args.init_straight == 1:
-            raise ParameterError("init_straight", "init_straight must be below 1 (0: automatic), "
+            raise ParameterError("init_straight", "init_straight must be below 1 (or auto), "
                                                   "got 1.0")
     _check_finite("vf_coef", args.vf_coef, 0.0, 1e3, open_low=False)
     check_architecture(args.hidden_size, args.num_layers)
@@ -765,7 +839,7 @@ def check_args(args: Args) -> None:
         raise ParameterError("batch_size", (  # was cut down to the rollout without a word
             f"batch_size={args.batch_size} is more than one rollout holds: n_steps x "
             f"sub-environments = {args.n_steps} x {envs} = {args.n_steps * envs}; give at most "
-            f"that (0: automatic)"))
+            f"that (or auto)"))
     if args.mc_fences * args.mc_steps > MAX_MONTE_CARLO_STEPS:
         raise ParameterError("mc_steps", (
             f"mc_fences x mc_steps = {args.mc_fences * args.mc_steps}; at most "
@@ -931,9 +1005,15 @@ def auto_choices(given: Args, resolved: Args) -> tuple[str, ...]:
         why = ("strike episodes: choices that can be exactly certain"
                if resolved.policy_head == "certain" else "P(straight) a softmax")
         lines.append(f"policy head: auto -> {resolved.policy_head} ({why})")
+    automatic = [name for name in AUTOMATIC_SETTINGS if getattr(given, name) is None]
+    if automatic:
+        shown = [f"{name} {getattr(resolved, name):g}" if getattr(resolved, name) is not None
+                 else f"{name} SB3's initialisation" for name in automatic]
+        lines.append(f"ppo settings: auto -> {', '.join(shown)} ({resolved.algorithm}'s, "
+                     f"{episode_kind(resolved)} episodes)")
     if given.total_timesteps == 0 and resolved.total_timesteps:
         lines.append(f"budget: {resolved.total_timesteps:,} robot-steps "
-                     f"(--total-timesteps 0: the default of {resolved.algorithm} against "
+                     f"(--total-timesteps auto: the default of {resolved.algorithm} against "
                      f"{intruder})")
     if given.num_fences == 0:
         lines.append(f"fences: {resolved.num_fences} copies in parallel "
@@ -1009,6 +1089,20 @@ class SinglePolicyTrainer(BaseTrainer):
     def kernels(self, args: Args) -> tuple[str, ...]:
         """The section report's Monte Carlo kernels (with ``--evaluate``)."""
         return _REPORT_KERNELS if args.evaluate else ()
+
+    def resolve(self, args: Args, fence: FenceModel) -> Args:
+        """The budget, and PPO's automatic settings as :func:`discounting`,
+        :func:`exploration` and :func:`ppo_step_settings` give them (an automatic minibatch
+        at most one rollout, as PPO would cut it down)."""
+        args = super().resolve(args, fence)
+        gamma, gae_lambda = discounting(args)
+        ent_coef, init_straight = exploration(args)
+        learning_rate, batch_size = ppo_step_settings(args)
+        if args.batch_size is None and args.num_fences:
+            batch_size = min(batch_size, args.n_steps * args.num_fences * fence.num_robots)
+        return dataclasses.replace(args, gamma=gamma, gae_lambda=gae_lambda, ent_coef=ent_coef,
+                                   init_straight=init_straight, learning_rate=learning_rate,
+                                   batch_size=batch_size)
 
     def check(self, args: Args, fence: FenceModel) -> None:
         """One shared table on own observations (:func:`_check_sb3_team`)."""
@@ -1187,10 +1281,34 @@ class MarlTrainer(BaseTrainer):
 
         return tuple(TEAM_INTRUDERS)
 
+    def resolve(self, args: Args, fence: FenceModel) -> Args:
+        """The settings :func:`~agents.training.marl.marl_args` reads, as it reads them:
+        gamma 0.99, lambda 0.95, entropy 0.01, initial straight-probability 0.95, SB3's
+        learning rate and minibatch (at most one rollout), the budget."""
+        rollout = args.n_steps * (args.num_fences or self.num_fences(fence.num_robots,
+                                                                      "arrivals"))
+        args = dataclasses.replace(
+            args,
+            learning_rate=self.learning_rate if args.learning_rate is None
+            else args.learning_rate,
+            batch_size=min(self.batch_size, rollout * fence.num_robots)
+            if args.batch_size is None else args.batch_size,
+            gamma=DEFAULT_GAMMA if args.gamma is None else args.gamma,
+            gae_lambda=DEFAULT_GAE_LAMBDA if args.gae_lambda is None else args.gae_lambda,
+            ent_coef=DEFAULT_ENT_COEF if args.ent_coef is None else args.ent_coef,
+            init_straight=DEFAULT_INIT_STRAIGHT if args.init_straight is None
+            else args.init_straight)
+        return super().resolve(args, fence)
+
     def check(self, args: Args, fence: FenceModel) -> None:
         """:func:`agents.training.marl.check_marl_args`; ``auto`` names the intruders a team
-        on a coupled fence has an exact value for."""
+        on a coupled fence has an exact value for; gamma and lambda above 0."""
         from agents.training.marl import TEAM_INTRUDERS, check_marl_args
+
+        for name in ("gamma", "gae_lambda"):  # MarlArgs reads 0 as its default
+            if getattr(args, name) == 0:
+                raise ParameterError(name, f"--algorithm {self.name} takes {name} in (0, 1] "
+                                           f"(or auto), got 0")
 
         if args.algorithm == "auto" and args.intruder not in (*TEAM_INTRUDERS, "all"):
             raise ParameterError("intruder", (
@@ -1399,30 +1517,24 @@ def _train(plan: _Plan, on_update: Callable[[UpdateInfo], None] | None,
 # ----------------------------------------------------------------------------- aggregated PPO
 def aggregated_config(args: Args) -> Any:
     """The :class:`agents.training.aggregated.AggregatedPPOConfig` of a prepared run
-    (``prepare(args).args``): every automatic setting resolved as train.py trains it."""
+    (``prepare(args).args``): every field the config shares with :class:`Args` taken from the
+    run's settings, the automatic ones resolved as train.py trains them, the episode kind and
+    the timed intruder's lock-in settings (:func:`~agents.training.aggregated.lock_in_settings`)
+    added."""
     from agents.training.aggregated import AggregatedPPOConfig, lock_in_settings
 
     gamma, gae_lambda = discounting(args)
     ent_coef, init_straight = exploration(args)
     learning_rate, batch_size = ppo_step_settings(args)
+    shared = {f.name: getattr(args, f.name) for f in dataclasses.fields(AggregatedPPOConfig)
+              if f.name in _FIELDS}
+    shared.update(episodes=episode_kind(args), learning_rate=learning_rate,
+                  batch_size=batch_size, gamma=gamma, gae_lambda=gae_lambda,
+                  ent_coef=ent_coef, init_straight=init_straight or 0.0)  # 0: SB3's init
     # issue 34: the timed intruder's curriculum over patience and best-policy keeping
-    lock_in = lock_in_settings(episode_kind(args), args.patience, args.tau,
-                               _fence(args).section.d)
-    return AggregatedPPOConfig(**lock_in,
-        num_segments=args.num_segments, num_robots=args.num_robots, tau=args.tau,
-        penetration_time=args.penetration_time, p_detect=args.p_detect, topology=args.topology,
-        intruder=args.intruder, attack_rate=args.attack_rate, reward_mode=args.reward_mode,
-        intruder_scope=args.intruder_scope, episodes=episode_kind(args),
-        strike_temperature=args.strike_temperature, reward_centering=args.reward_centering,
-        num_fences=args.num_fences, max_cycles=args.max_cycles,
-        total_timesteps=args.total_timesteps, learning_rate=learning_rate,
-        anneal_lr=args.anneal_lr, n_steps=args.n_steps, batch_size=batch_size,
-        n_epochs=args.n_epochs, gamma=gamma, gae_lambda=gae_lambda,
-        clip_range=args.clip_range, ent_coef=ent_coef, vf_coef=args.vf_coef,
-        init_straight=init_straight or 0.0, policy_head=args.policy_head,
-        certainty=args.certainty, patience=args.patience, hidden_size=args.hidden_size,
-        num_layers=args.num_layers, seed=args.seed, torch_threads=args.torch_threads,
-        refresh_every=args.refresh_every)
+    shared.update(lock_in_settings(episode_kind(args), args.patience, args.tau,
+                                   _fence(args).section.d))
+    return AggregatedPPOConfig(**shared)
 
 
 def _train_aggregated(plan: _Plan, on_update: Callable[[UpdateInfo], None] | None,
@@ -1527,14 +1639,15 @@ def _train_aggregated(plan: _Plan, on_update: Callable[[UpdateInfo], None] | Non
 
 
 def _ppo_settings(args: Args) -> dict[str, Any]:
-    """The PPO settings a single-policy run trains with, every automatic one resolved (the
-    args keep 0 / -1 for "automatic", which a resume re-resolves)."""
+    """The PPO settings a single-policy run trains with, every automatic one resolved (as the
+    prepared args hold them), and :data:`RESOLVED_MARK`: config.json's args are resolved."""
     gamma, gae_lambda = discounting(args)
     ent_coef, init_straight = exploration(args)
     learning_rate, batch_size = ppo_step_settings(args)
     return {"learning_rate": learning_rate, "batch_size": batch_size, "gamma": gamma,
             "gae_lambda": gae_lambda, "ent_coef": ent_coef, "init_straight": init_straight,
-            "total_timesteps": args.total_timesteps, "num_fences": args.num_fences}
+            "total_timesteps": args.total_timesteps, "num_fences": args.num_fences,
+            RESOLVED_MARK: True}
 
 
 def _commit_run(run: RunLifecycle, plan: _Plan, args: Args, write_model: Callable[[], None],
