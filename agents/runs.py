@@ -899,7 +899,8 @@ class RunLifecycle:
       :attr:`schedule` says when the periodic one is due;
     * :meth:`training` wraps the training loop: when it raises, ``on_stop`` (which writes a
       checkpoint if anything was learned) runs first, and Ctrl-C becomes
-      :class:`TrainingInterrupted` naming the folder and whether it can be resumed;
+      :class:`TrainingInterrupted` naming the folder and whether it can be resumed
+      (:attr:`resumable`);
     * :meth:`commit` writes the final files, removes the old report and writes
       ``metrics.json`` in one :func:`analytic.files.folder_update`;
     * leaving the ``with`` block releases the lock; a new folder is removed when the session
@@ -994,8 +995,14 @@ class RunLifecycle:
             if on_stop is not None:
                 on_stop()
             if isinstance(err, KeyboardInterrupt) and not isinstance(err, TrainingInterrupted):
-                raise TrainingInterrupted(self.run_dir, self.checkpoints > 0) from err
+                raise TrainingInterrupted(self.run_dir, self.resumable) from err
             raise
+
+    @property
+    def resumable(self) -> bool:
+        """Whether ``--resume`` can continue the folder now: a checkpoint of this session,
+        or, for a resumed run, the one it started from (which stays until replaced)."""
+        return self.checkpoints > 0 or not self.created
 
     def commit(self, write_files: Callable[[], object], metrics: Mapping[str, Any]) -> None:
         """The end of the session as one update of the folder, all of it or nothing:

@@ -169,6 +169,11 @@ def test_a_resumed_session_cleans_the_folder_and_keeps_it_on_failure(tmp_path: P
         assert not run.created and not stale.exists()
         raise RuntimeError("a failure after the resume started")
     assert folder.is_dir()
+    # Ctrl-C before its first checkpoint: still resumable (from the checkpoint it began with)
+    with pytest.raises(TrainingInterrupted) as stop, \
+            RunLifecycle.start(tmp_path, "", "p", resume=folder) as run, run.training():
+        raise KeyboardInterrupt
+    assert stop.value.checkpointed and folder.is_dir()
 
 
 # ----------------------------------------------------------------------------- every trainer
