@@ -64,9 +64,19 @@ class IntruderRecord(TypedDict):
     end_time: int         # detection time, or arrival + t - 1 for a penetration
 
 
-@dataclass
+@dataclass(frozen=True)
 class EngineStep:
-    """Outcome of the events at one time step of every fence.
+    """The public record of one time step's events in every fence (what :meth:`FenceEngine.step`
+    and :meth:`FenceEngine.reset` return).
+
+    The envs build their rewards, infos and intruder records from it and from the engine's
+    public state, never from its private tables: :attr:`FenceEngine.state` (and ``pos``,
+    ``heading``, ``phase``, ``time``), :meth:`FenceEngine.observations_of` of a fence's robot
+    states, :meth:`FenceEngine.robot_outcomes` (this step's intruders counted per robot whose
+    territory holds them), :attr:`FenceEngine.covers` / :meth:`FenceEngine.owner` (whom a
+    segment concerns) and :meth:`FenceEngine.detect` (an intruder agent's detection checks).
+    The arrays may be shared and read-only (a quiet step of a one-fence engine returns the
+    same zero arrays): copy before writing.
 
     Attributes
     ----------
@@ -279,8 +289,9 @@ class FenceEngine:
     num_envs : int
         B, the number of independent fences.
     intruder : str or Intruder
-        ``"random"``, ``"full_knowledge"``, ``"full_knowledge_timed"``, ``"partial_knowledge"``,
-        or an object with ``bind`` and ``choose`` (see :mod:`fence_env.intruders`).
+        A name of :data:`fence_env.intruders.INTRUDER_REGISTRY` (``"random"``,
+        ``"full_knowledge"``, ``"full_knowledge_timed"``, ``"partial_knowledge"``, ``"blind"``,
+        ...), or an object with ``bind`` and ``choose`` (:mod:`fence_env.intruder_base`).
     attack_rate : float
         Probability that an intruder arrives at a time step, in [0, 1].
     defender_policy : float or array_like, shape (d, 2)

@@ -4,22 +4,21 @@ An intruder model is an object with two methods, :meth:`Intruder.bind` and
 :meth:`Intruder.choose` (the :class:`Intruder` protocol). The engine reads a few *optional*
 hooks besides, declared here once:
 
-=====================  ===========  ===================================================
-hook                   default      what the engine does with it
-=====================  ===========  ===================================================
-``name``               None         names the model in messages and in the scorer
-``uses_ppd``           True         False: no ppd table is built for :meth:`Intruder.bind`
-``team_models``        False        True: it handles territories, sensing and a table per
-                                    robot (the engine's team code paths)
-``watches``            False        True: the engine calls ``watch`` every step instead of
-                                    ``choose``, and ``forget`` at resets
-                                    (:class:`WatchingIntruder`)
-``set_team_values``    (absent)     the MARL trainer gives the ppd of a joint policy
-                                    (:class:`TeamValuesIntruder`)
-=====================  ===========  ===================================================
+| hook | default | what the engine does with it |
+|---|---|---|
+| ``name`` | None | names the model in messages and in the scorer |
+| ``uses_ppd`` | True | False: no ppd table is built for :meth:`Intruder.bind` |
+| ``team_models`` | False | True: it handles the engine's team code paths |
+| ``watches`` | False | True: ``watch`` every step, ``forget`` at resets |
+| ``set_team_values`` | (absent) | the MARL trainer gives a joint policy's ppd |
 
-:func:`intruder_traits` reads the first four with these defaults (the one place that does);
-:class:`IntruderBase` is a base class with the defaults and the bookkeeping of ``bind``.
+The team code paths are territories, sensing and a table per robot; a watching intruder is a
+:class:`WatchingIntruder` (asked every step instead of ``choose``), one with
+``set_team_values`` a :class:`TeamValuesIntruder`.
+
+:class:`IntruderHooks` declares the first four and :func:`intruder_traits` reads them with
+these defaults (the one place that does); :class:`IntruderBase` is a base class with the
+defaults and the bookkeeping of ``bind``.
 
 Adding a model is one module and one registry line: subclass :class:`IntruderBase`, then
 register an :class:`IntruderSpec` with :data:`fence_env.intruders.INTRUDER_REGISTRY` (the
@@ -85,6 +84,18 @@ class Intruder(Protocol):
             Global segment, or -1 where the intruder does not strike now.
         """
         ...
+
+
+@runtime_checkable
+class IntruderHooks(Protocol):
+    """The optional attributes of an intruder model (each may be absent: the engine then uses
+    the default of the module table, through :func:`intruder_traits`);
+    :class:`IntruderBase` declares all of them."""
+
+    name: str
+    uses_ppd: bool
+    team_models: bool
+    watches: bool
 
 
 @runtime_checkable

@@ -19,6 +19,7 @@ from fence_env import fence_patrol_v0
 from fence_env.engine import FenceEngine
 from fence_env.intruder_base import (
     IntruderBase,
+    IntruderHooks,
     IntruderSpec,
     WatchingIntruder,
     intruder_traits,
@@ -159,6 +160,7 @@ def test_traits_read_the_optional_hooks_with_their_defaults() -> None:
         def choose(self, states: np.ndarray, rng: np.random.Generator) -> np.ndarray:
             return np.full(states.shape[0], -1, dtype=np.int64)
 
+    assert isinstance(RandomIntruder(), IntruderHooks) and not isinstance(Plain(), IntruderHooks)
     plain = intruder_traits(Plain())
     assert (plain.name, plain.uses_ppd, plain.team_models, plain.watches) == (
         None, True, False, False)
