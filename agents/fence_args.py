@@ -235,9 +235,9 @@ SECTION_LENGTH = FenceFlag("section_length", "--d", "D", "segments per section (
 OLD_SPELLINGS: dict[str, str] = {
     **{f.old: f.flag for f in FENCE_FLAGS.values() if f.old}, "--d": "--num-segments"}
 #: whether the section dialect's old spellings (``--d``, ``--t``, ``--p-d``) write the
-#: deprecation note: not yet, because the docs' executed examples (stdout and stderr compared)
-#: and the one-line-error tests still use them; the lead's list of what to move first is in
-#: the notes of issue 36
+#: deprecation note (read when a parser is built): not yet, because the docs' executed
+#: examples (stdout and stderr compared) and the tests of one-line errors still spell them so;
+#: those move to the new names first
 SECTION_NOTES = False
 #: the defaults of the fence dialect: the project's default fence
 FENCE_DEFAULTS: dict[str, Any] = {
@@ -282,9 +282,6 @@ class _Spec:
     fields: tuple[str, ...]
     defaults: tuple[tuple[str, Any], ...]
     section: bool
-
-    def default(self, name: str) -> Any:
-        return dict(self.defaults)[name]
 
 
 def _default_text(value: Any) -> str:

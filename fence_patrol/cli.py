@@ -32,6 +32,7 @@ import sys
 from collections.abc import Sequence
 from typing import NoReturn, Protocol
 
+from agents import fence_args
 from analytic.errors import ParameterError
 from fence_patrol.commands import (
     adversary,
@@ -116,18 +117,11 @@ FLAG_OF_PARAMETER: dict[str, str] = {
     "trainer": "--trainer",
     "train_option": "--train-option",
     "address": "--address",
-    "territories": "--territories",
-    "overlap": "--overlap",
-    "sensing": "--sensing",
-    "coupling": "--coupling",
     "out": "--out",
-    "num_robots": "--num-robots",
-    "num_segments": "--num-segments",
-    "section_length": "--d",
-    "penetration_time": "--penetration-time",
-    "p_detect": "--p-detect",
     "source": "source",
     "draws": "--draws",
+    # the fence's fields (FenceModel's parameters) by the one table of their flags
+    **{name: fence_args.flag_of(name) for name in (*fence_args.FENCE_FIELDS, "section_length")},
 }
 
 

@@ -78,6 +78,15 @@ def test_the_table_has_a_flag_for_every_model_field() -> None:
         assert entry.field == name and entry.flag == patrol.flag(name)  # train.py's spelling
 
 
+def test_errors_of_every_fence_parameter_name_its_flag() -> None:
+    """A library error about a fence field (ParameterError.parameter) names the field's flag;
+    the section's own parameters keep the spellings their commands list first."""
+    for name in FENCE_FIELDS:
+        assert cli.FLAG_OF_PARAMETER[name] == FENCE_FLAGS[name].flag
+    assert {p: cli.FLAG_OF_PARAMETER[p] for p in ("d", "t", "p_d", "section_length")} == {
+        "d": "--d", "t": "--t", "p_d": "--p-d", "section_length": "--d"}
+
+
 def test_every_fence_subcommand_takes_the_canonical_flags() -> None:
     parsers = _subparsers()
     assert set(FIELDS_OF) | set(NO_FENCE) == set(parsers)  # a new subcommand is placed here

@@ -23,6 +23,7 @@ import json
 from pathlib import Path
 from typing import Any
 
+from agents.fence_args import FENCE_FIELDS
 from analytic.errors import ParameterError
 from fence_patrol.argtypes import int_at_least
 from fence_patrol.commands.common import CliError, check_out_folder
@@ -36,9 +37,7 @@ DESCRIPTION = ("Scores a policy stored as data with fence_env.score_policy: a ru
                "folder: into the folder). Nothing that can run code is loaded.")
 
 #: the keys of a table file's ``env`` object (the fence and the observations)
-ENV_KEYS: tuple[str, ...] = ("num_segments", "num_robots", "tau", "penetration_time",
-                             "p_detect", "topology", "territories", "overlap", "sensing",
-                             "coupling", "observe")
+ENV_KEYS: tuple[str, ...] = (*FENCE_FIELDS, "observe")
 #: largest table file read (bytes)
 MAX_TABLE_BYTES = 64 << 20
 
