@@ -170,3 +170,45 @@ def test_a_marl_folder_of_the_earlier_layout_still_resumes(tmp_path: Path) -> No
     assert [p["update"] for p in resumed["training"]["history"]] == [1, 2, 3, 4]
     assert resumed["training"]["resumed_from"] == 128
     assert set(json.loads((folder / CONFIG).read_text())) >= {"discounting", "choices"}
+
+
+@pytest.mark.slow
+def test_sigint_of_a_marl_run_on_the_command_line_resumes_from_its_checkpoint(
+        tmp_path: Path) -> None:
+    """``kill -INT`` of ``train.py --algorithm mappo`` once a checkpoint exists: exit 130, the
+    line naming ``--resume``, and the resumed run finishes the budget it was started with."""
+    import os
+    import signal
+    import subprocess
+    import sys
+    import time
+
+    root = Path(__file__).resolve().parents[1]
+    folder = tmp_path / "cli"
+    budget = 4000 * PER_ITERATION  # far more than runs before the interrupt
+    argv = [*COUPLED, "--total-timesteps", str(budget), "--checkpoint-every",
+            str(PER_ITERATION), "--runs-dir", str(tmp_path), "--run-name", "cli"]
+    child = subprocess.Popen([sys.executable, str(root / "train.py"), *argv],
+                             stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True,
+                             env={**os.environ, "PYTHONPATH": str(root)})
+    try:
+        deadline = time.monotonic() + 120
+        while not (folder / MARL_CHECKPOINT).exists() and time.monotonic() < deadline:
+            assert child.poll() is None, child.communicate()
+            time.sleep(0.1)
+        assert (folder / MARL_CHECKPOINT).exists(), "no checkpoint within 120 s"
+        child.send_signal(signal.SIGINT)
+        _, err = child.communicate(timeout=60)
+    finally:
+        if child.poll() is None:
+            child.kill()
+            child.wait()
+    assert child.returncode == 130, err
+    assert f"interrupted; continue with --resume {folder}" in err, err
+    done = int(_checkpoint_meta(folder)["iterations"])
+    assert 1 <= done < 4000
+    # resumed with a smaller budget so that the test stays short: it trains on from `done`
+    assert patrol.main(["--resume", str(folder), "--total-timesteps",
+                        str((done + 1) * PER_ITERATION)]) == 0
+    history = _metrics(folder)["training"]["history"]
+    assert [p["update"] for p in history] == list(range(1, done + 2))
