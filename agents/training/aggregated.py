@@ -102,13 +102,19 @@ class AggregatedPPOConfig:
     * ``curriculum_patience`` H >= 0 (strike episodes at infinite patience only; -1: none):
       the first ``curriculum_fraction`` of each (curriculum) member's share trains on patient
       strikes at H, the rest on the run's strikes at infinite patience; ``curriculum_restore``
-      starts the second phase from the best policy seen (with fresh Adam moments). The run's
-      value is ``strong`` throughout;
+      starts the second phase from the best policy the member has seen (with fresh Adam
+      moments). The run's value is ``strong`` throughout;
     * ``explore_floor`` e: the rollouts sample from ``e + (1 - 2 e) pi`` (every action with
       probability at least e, a certain choice's other one too), e annealed linearly to 0
       over the first ``explore_fraction`` of each member's share, with the rollout policy's
       log-probabilities as PPO's old ones, so each ratio is the importance weight pi / mu
-      (:func:`behaviour_table`).
+      (:func:`behaviour_table`);
+    * ``member_patience``: the patience of each restart's patient phase, one entry per member
+      (-1: that member trains on strikes at infinite patience only), in place of the rule of
+      ``curriculum_patience`` and ``plain_members`` (which it needs at their defaults, -1 and
+      0); empty: that rule. It lets a patient restart follow a plain one, so adding a restart
+      at the end leaves the earlier ones exactly as they were. ``member_fraction`` (empty:
+      ``curriculum_fraction`` for every member) gives each member's patient share.
 
     A resumed run continues the member and phase its step count is in; the best policy of the
     parts before the resume is not in the checkpoint (keeping starts again at the resume).
@@ -126,7 +132,6 @@ class AggregatedPPOConfig:
     intruder_scope: str = "section"
     episodes: str = "arrivals"
     strike_temperature: float = 0.05
-    reward_centering: bool = False
     num_fences: int = 64
     max_cycles: int = 512
     total_timesteps: int = 1_000_000
@@ -160,6 +165,8 @@ class AggregatedPPOConfig:
     engine: str = "auto"
     torch_threads: int = 1
     refresh_every: int = 1
+    member_patience: tuple[int, ...] = ()
+    member_fraction: tuple[float, ...] = ()
 
     def model(self) -> FenceModel:
         from analytic.model import check_topology
@@ -790,12 +797,55 @@ def check_config(config: AggregatedPPOConfig) -> FenceModel:
                                                     f"episodes='strike' and patience=-1, got "
                                                     f"episodes={config.episodes!r}, patience="
                                                     f"{config.patience!r}")
+    check_member_patience(config)
     try:
         return config.model()
     except ParameterError:
         raise
     except ValueError as err:
         raise ParameterError("num_segments", str(err)) from None
+
+
+def check_member_patience(config: AggregatedPPOConfig) -> None:
+    """``member_patience``: empty, or one integer in [-1, 1000000] per member, in strike
+    episodes at infinite patience, with ``curriculum_patience`` and ``plain_members`` left at
+    their defaults (the two ways of saying which member is patient are exclusive)."""
+    spec = config.member_patience
+    if not isinstance(spec, tuple | list):
+        raise ParameterError("member_patience", f"member_patience must be a tuple of integers, "
+                                                f"got {spec!r}")
+    if not spec:
+        if config.member_fraction:
+            raise ParameterError("member_fraction", f"member_fraction="
+                                                    f"{config.member_fraction!r} needs "
+                                                    f"member_patience")
+        return
+    if len(spec) != config.members or any(
+            isinstance(h, bool) or not isinstance(h, int) or not -1 <= h <= 10**6
+            for h in spec):
+        raise ParameterError("member_patience", f"member_patience must hold one integer in "
+                                                f"[-1, 1000000] per member (members = "
+                                                f"{config.members}), got {tuple(spec)!r}")
+    if config.episodes != "strike" or config.patience >= 0:
+        raise ParameterError("member_patience", f"member_patience={tuple(spec)!r} gives patient "
+                                                f"phases before strikes at infinite patience: "
+                                                f"it needs episodes='strike' and patience=-1, "
+                                                f"got episodes={config.episodes!r}, patience="
+                                                f"{config.patience!r}")
+    fractions = config.member_fraction
+    if not isinstance(fractions, tuple | list) or (fractions and (
+            len(fractions) != config.members or any(
+                isinstance(f, bool) or not isinstance(f, int | float) or not math.isfinite(f)
+                or not 0.0 <= f <= 1.0 for f in fractions))):
+        raise ParameterError("member_fraction", f"member_fraction must be empty or hold one "
+                                                f"number in [0, 1] per member (members = "
+                                                f"{config.members}), got {fractions!r}")
+    if config.curriculum_patience >= 0 or config.plain_members:
+        raise ParameterError("member_patience", f"member_patience={tuple(spec)!r} replaces "
+                                                f"curriculum_patience and plain_members: leave "
+                                                f"them at -1 and 0, got "
+                                                f"{config.curriculum_patience} and "
+                                                f"{config.plain_members}")
 
 
 def resolve_device(device: str) -> str:
@@ -833,6 +883,15 @@ class _ObservationIndex:
 #: 1, the whole restart; tau3 seeds 0-2: 93.1, 96.1, 95.9% with 0.5, 93.1, 96.1, 96.9% with 1,
 #: the d = 6, tau = 3 fence seed 0: 92.7% and 97.4%; but tau3 seed 3: 80.9% and 28.9%)
 LOCK_IN_CURRICULUM_FRACTION = 1.0
+#: the third restart of train.py's defaults (where tau >= LOCK_IN_THIRD_TAU): patient strikes
+#: at H = LOCK_IN_LATE_PATIENCE * d for LOCK_IN_LATE_FRACTION of its share, then strikes at
+#: infinite patience from its best policy (issue 34; the d = 6, tau = 3 fence, seeds 2-4,
+#: whole share at H = 4d: 99.7, 93.8, 96.0%, at 2d: 93.8, 93.1, 94.3%; seed 3 with 0.6 and
+#: the restore: 99.4%)
+LOCK_IN_LATE_PATIENCE = 4
+LOCK_IN_LATE_FRACTION = 0.6
+#: the least turn cost that gets the third restart
+LOCK_IN_THIRD_TAU = 3
 
 
 def lock_in_settings(episodes: str, patience: int, tau: int, section_length: int
@@ -851,7 +910,15 @@ def lock_in_settings(episodes: str, patience: int, tau: int, section_length: int
       locks each seed into its first pattern of certain choices (docs/training.md); its
       iterates pass through tables of high ``strong`` value, which keeping catches;
     * the second trains as before, on strikes at infinite patience (``plain_members`` 1): on
-      some fences (``short_t``) that is the better learner.
+      some fences (``short_t``) that is the better learner;
+    * where ``tau >= LOCK_IN_THIRD_TAU`` a third (``member_patience``, the first two
+      unchanged) trains on patient strikes at ``H = LOCK_IN_LATE_PATIENCE * d`` for
+      ``LOCK_IN_LATE_FRACTION`` of its budget, then on strikes at infinite patience from its
+      own best policy (``curriculum_restore``). The ``strong`` optima there need several
+      choices exactly certain at once (no turn near either end: one such entry at 0.99 and
+      the value is 0), and only a patient intruder pays for making the states those turns
+      lead to rarer: the longer it waits, the more (at ``H = d`` too little on some seeds).
+      The strike phase then tunes the other choices (the restart's best is kept either way).
 
     With ``tau = 1`` the training itself is unchanged (its sweep is at 98-100% of the optimum).
     Empty (the fields' defaults) for arrival episodes and finite patience.
@@ -859,18 +926,29 @@ def lock_in_settings(episodes: str, patience: int, tau: int, section_length: int
     if episodes != "strike" or patience >= 0:
         return {}
     settings: dict[str, Any] = {"keep_best": True}
-    if tau >= 2:
+    members = lock_in_members(episodes, patience, tau)
+    if members == 3:
+        # the first two restarts exactly as with two (so never below them, seed by seed)
+        settings.update(members=3, curriculum_restore=True,
+                        member_patience=(section_length, -1,
+                                         LOCK_IN_LATE_PATIENCE * section_length),
+                        member_fraction=(LOCK_IN_CURRICULUM_FRACTION, 1.0,
+                                         LOCK_IN_LATE_FRACTION))
+    elif members == 2:
         settings.update(curriculum_patience=section_length,
                         curriculum_fraction=LOCK_IN_CURRICULUM_FRACTION,
-                        members=lock_in_members(episodes, patience, tau), plain_members=1)
+                        members=members, plain_members=1)
     return settings
 
 
 def lock_in_members(episodes: str, patience: int, tau: int) -> int:
-    """The restarts of :func:`lock_in_settings`: 2 against the timed intruder at infinite
-    patience where turns cost 2 steps or more (one with the curriculum, one without: each wins
-    on some fences), else 1. train.py's default budget is per restart."""
-    return 2 if episodes == "strike" and patience < 0 and tau >= 2 else 1
+    """The restarts of :func:`lock_in_settings` against the timed intruder at infinite
+    patience: 3 where ``tau >= LOCK_IN_THIRD_TAU``, 2 where turns cost 2 steps or more (one
+    with the curriculum, one without: each wins on some fences), else 1. train.py's default
+    budget is per restart."""
+    if episodes != "strike" or patience >= 0 or tau < 2:
+        return 1
+    return 3 if tau >= LOCK_IN_THIRD_TAU else 2
 
 
 def lock_in_record(config: AggregatedPPOConfig) -> dict[str, Any]:
@@ -881,7 +959,8 @@ def lock_in_record(config: AggregatedPPOConfig) -> dict[str, Any]:
 #: the fields of the mechanisms against certainty lock-in (measured in issue 34)
 LOCK_IN_FIELDS: tuple[str, ...] = ("keep_best", "members", "plain_members",
                                    "curriculum_patience", "curriculum_fraction",
-                                   "curriculum_restore", "explore_floor", "explore_fraction")
+                                   "curriculum_restore", "explore_floor", "explore_fraction",
+                                   "member_patience", "member_fraction")
 
 
 def behaviour_table(straight: FloatArray, floor: float) -> tuple[FloatArray, FloatArray]:
@@ -990,17 +1069,25 @@ def _train(config: AggregatedPPOConfig, model: FenceModel,
         """How far into its member's share of the budget the run is, in [0, 1]."""
         return min(1.0, max(0.0, (at - member_of(at) * stride) / share))
 
-    curriculum = (config.curriculum_patience >= 0 and patience is None
-                  and config.episodes == "strike")
+    # each member's patient phase (None: strikes at infinite patience throughout)
+    member_h: list[int | None] = (
+        [None if h < 0 else int(h) for h in config.member_patience] if config.member_patience
+        else [config.curriculum_patience if m < config.members - config.plain_members
+              and config.curriculum_patience >= 0 else None for m in range(config.members)])
+    curriculum = ((config.curriculum_patience >= 0 or any(h >= 0 for h in
+                                                          config.member_patience))
+                  and patience is None and config.episodes == "strike")
 
     def phase_patience(at: int) -> int | None:
-        """The strikes' patience: a curriculum member's first phase waits at most
-        curriculum_patience steps (a mean over arrival states, whose gradient points
-        somewhere), then the run's own."""
+        """The strikes' patience: a curriculum member's first phase waits at most its
+        patience (curriculum_patience, or its entry of member_patience: a mean over arrival
+        states, whose gradient points somewhere), then the run's own."""
         member = member_of(at)
-        if curriculum and member < config.members - config.plain_members \
-                and progress(at) < config.curriculum_fraction:
-            return config.curriculum_patience
+        h = member_h[member]
+        fraction = (config.member_fraction[member] if config.member_fraction
+                    else config.curriculum_fraction)
+        if curriculum and h is not None and progress(at) < fraction:
+            return h
         return patience
 
     def make_venv(strike_patience: int | None, seed: int, defender: Any = 0.5
@@ -1009,7 +1096,6 @@ def _train(config: AggregatedPPOConfig, model: FenceModel,
                            attack_rate=config.attack_rate, max_cycles=config.max_cycles,
                            defender_policy=defender, reward_mode=config.reward_mode,
                            intruder_scope=config.intruder_scope, seed=seed,
-                           reward_centering=config.reward_centering,
                            episodes=config.episodes,
                            strike_temperature=config.strike_temperature,
                            patience=strike_patience)
@@ -1058,6 +1144,9 @@ def _train(config: AggregatedPPOConfig, model: FenceModel,
             engine.net.certainty = certainty
 
     best: dict[str, Any] = {"value": -math.inf}
+    # the best policy of the current member (curriculum_restore starts a member's strike phase
+    # from it: each member stays the run of its budget and seed on its own)
+    own: dict[str, Any] = {"value": -math.inf}
 
     def floor_now() -> float:
         """The exploration floor at this point of the run: ``explore_floor`` annealed linearly
@@ -1093,6 +1182,10 @@ def _train(config: AggregatedPPOConfig, model: FenceModel,
             best.update(value=info.exact_value, info=info, timesteps=timesteps,
                         weights={k: v.detach().clone() for k, v in
                                  policy.state_dict().items()})
+        if config.curriculum_restore and info.exact_value > own["value"]:
+            own.update(value=info.exact_value, info=info,
+                       weights={k: v.detach().clone() for k, v in
+                                policy.state_dict().items()})
         if on_update is not None:
             on_update(info)
         return info
@@ -1114,6 +1207,8 @@ def _train(config: AggregatedPPOConfig, model: FenceModel,
                 venv_patience = phase_patience(timesteps)
                 venv = make_venv(venv_patience, seed)
                 policy = new_policy()
+                own.clear()
+                own["value"] = -math.inf
                 index.venv = venv
                 engine = new_engine(policy)
                 last_states = index.states()
@@ -1122,11 +1217,11 @@ def _train(config: AggregatedPPOConfig, model: FenceModel,
                 info = point(refresh=True)
             elif phase_patience(timesteps) != venv_patience:  # the curriculum's next phase
                 venv_patience = phase_patience(timesteps)
-                if config.curriculum_restore and "weights" in best:
-                    # the next phase starts from the best policy seen (by its exact value)
-                    policy.load_state_dict(best["weights"])
+                if config.curriculum_restore and "weights" in own:
+                    # the next phase starts from the member's best policy (by exact value)
+                    policy.load_state_dict(own["weights"])
                     engine.reload()
-                    info = best["info"]
+                    info = own["info"]
                 venv = make_venv(venv_patience, (seed + timesteps) % 2**32,
                                  info.straight_table)
                 index.venv = venv
@@ -1208,6 +1303,24 @@ def _train(config: AggregatedPPOConfig, model: FenceModel,
 
 
 # ----------------------------------------------------------------------------- command line
+def _int_tuple(text: str) -> tuple[int, ...]:
+    """``"6,-1,24"`` as ``(6, -1, 24)``; empty text: ``()``."""
+    try:
+        return tuple(int(part) for part in text.split(",")) if text.strip() else ()
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"expected comma-separated integers, got {text!r}"
+                                         ) from None
+
+
+def _float_tuple(text: str) -> tuple[float, ...]:
+    """``"1,1,0.6"`` as ``(1.0, 1.0, 0.6)``; empty text: ``()``."""
+    try:
+        return tuple(float(part) for part in text.split(",")) if text.strip() else ()
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"expected comma-separated numbers, got {text!r}"
+                                         ) from None
+
+
 def _parser() -> argparse.ArgumentParser:
     parser = argparse.ArgumentParser(
         prog="python -m agents.training.aggregated",
@@ -1218,6 +1331,11 @@ def _parser() -> argparse.ArgumentParser:
         if isinstance(f.default, bool):
             parser.add_argument(name, dest=f.name, action=argparse.BooleanOptionalAction,
                                 default=f.default, help=f"(default: {f.default!r})")
+        elif isinstance(f.default, tuple):  # comma-separated numbers
+            numbers = _float_tuple if f.name == "member_fraction" else _int_tuple
+            parser.add_argument(name, dest=f.name, type=numbers, default=f.default,
+                                metavar=f.name.upper(), help=f"comma-separated numbers "
+                                                             f"(default: {f.default!r})")
         else:
             kind = type(f.default)
             parser.add_argument(name, dest=f.name, type=kind, default=f.default,
