@@ -16,12 +16,17 @@ from fence_env.gym_env import (
 )
 from fence_env.intruders import (
     INTRUDER_NAMES,
+    INTRUDER_REGISTRY,
+    BlindIntruder,
     FullKnowledgeIntruder,
     FullKnowledgeTimedIntruder,
     Intruder,
+    IntruderBase,
+    IntruderSpec,
     PartialKnowledgeIntruder,
     RandomIntruder,
     make_intruder,
+    register_intruder,
 )
 from fence_env.patrol import INFO_KEYS, FencePatrolEnv
 from fence_env.scoring import Estimate, PolicyScore, score_policy
@@ -33,6 +38,8 @@ __all__ = [
     "GYM_ENV_ID",
     "INFO_KEYS",
     "INTRUDER_NAMES",
+    "INTRUDER_REGISTRY",
+    "BlindIntruder",
     "EngineStep",
     "Estimate",
     "FenceEngine",
@@ -42,7 +49,9 @@ __all__ = [
     "FullKnowledgeIntruder",
     "FullKnowledgeTimedIntruder",
     "Intruder",
+    "IntruderBase",
     "IntruderRecord",
+    "IntruderSpec",
     "PartialKnowledgeIntruder",
     "PolicyScore",
     "RandomIntruder",
@@ -53,6 +62,7 @@ __all__ = [
     "parallel_env",
     "raw_env",
     "register_gym_env",
+    "register_intruder",
     "register_pettingzoo_env",
     "score_policy",
 ]
