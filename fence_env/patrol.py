@@ -298,10 +298,12 @@ class FencePatrolEnv(ParallelEnv[AgentID, NDArray[np.float32], int]):
     - ``num_segments`` N, ``num_robots`` k (N divisible by k), ``tau`` (>= 0),
       ``penetration_time`` t (>= 1), ``p_detect`` (in (0, 1]), ``topology`` ("line", or "ring"
       for the closed perimeter);
-    - ``intruder``: ``"random"`` (uniform over unoccupied segments), ``"full_knowledge"`` (sees
-      the robots, picks a segment of minimal exact ppd), ``"full_knowledge_timed"`` (also waits
-      for the patrol's weakest states), ``"partial_knowledge"`` (minimal long-run average ppd),
-      or an object implementing :class:`fence_env.intruders.Intruder`;
+    - ``intruder``: a name of :data:`fence_env.intruders.INTRUDER_REGISTRY`: ``"random"``
+      (uniform over unoccupied segments), ``"full_knowledge"`` (sees the robots, picks a
+      segment of minimal exact ppd), ``"full_knowledge_timed"`` (also waits for the patrol's
+      weakest states), ``"partial_knowledge"`` (minimal long-run average ppd), ``"blind"``
+      (never sees the robots: least long-run average ppd over every segment); or an object
+      implementing :class:`fence_env.intruder_base.Intruder`;
     - ``attack_rate``: arrival probability per step, in [0, 1];
     - ``max_cycles``: steps per episode (>= 1);
     - ``render_mode``: None, ``"human"`` (prints the text frame), ``"ansi"`` (returns it) or
@@ -319,9 +321,9 @@ class FencePatrolEnv(ParallelEnv[AgentID, NDArray[np.float32], int]):
       step in :meth:`fence_env.engine.FenceEngine.policy_turns`, or ``"independent"``) and
       ``observe`` (``"own"`` or ``"team"``). Robots never block each other; every (robot,
       step) is an independent sensing trial; an intruder counts in the infos and the
-      ``"section"`` rewards of every robot whose territory holds its segment. Only the
-      ``random`` and ``full_knowledge`` intruders handle these models (the latter by
-      :func:`analytic.team_ppd`).
+      ``"section"`` rewards of every robot whose territory holds its segment. Every built-in
+      intruder handles these models (the full-knowledge ones by :func:`analytic.team_ppd`, the
+      timed one with infinite patience only: :mod:`fence_env.intruders`).
 
     Seeding: only through ``reset(seed=...)``. Keys of ``options`` other than ``"start"`` are
     ignored. ``step`` takes a dict with an action for every live agent and no other key.
