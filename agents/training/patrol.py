@@ -62,6 +62,7 @@ from agents.evaluation import (
     ReportWriter,
 )
 from agents.exact import INTRUDERS
+from agents.fence_args import FENCE_FLAGS
 from agents.learned import (
     MAX_HIDDEN_SIZE,
     MAX_NUM_LAYERS,
@@ -613,18 +614,20 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     defaults are the dataclass's, shown in the help; an automatic setting takes ``auto``.
     """
     for f in dataclasses.fields(Args):
+        # the fence's flags are named by their one table (agents.fence_args), the rest by field
+        name = FENCE_FLAGS[f.name].flag if f.name in FENCE_FLAGS else flag(f.name)
         kind, automatic = _kind(f.name)
         default = "auto" if automatic and f.default is None else repr(f.default)
         helptext = f"{f.metadata.get('help', '')} (default: {default})".replace("%", "%%")
         if kind is bool:
-            parser.add_argument(flag(f.name), dest=f.name, action=argparse.BooleanOptionalAction,
+            parser.add_argument(name, dest=f.name, action=argparse.BooleanOptionalAction,
                                 default=argparse.SUPPRESS, help=helptext)
         else:
             converters: dict[type, Callable[[str], Any]] = {int: _int, float: _float, str: str}
             convert = _or_auto(converters[kind]) if automatic else converters[kind]
             if f.name in AUTOMATIC_COUNTS:
                 convert = _or_auto(converters[kind], 0)
-            parser.add_argument(flag(f.name), dest=f.name, type=convert,
+            parser.add_argument(name, dest=f.name, type=convert,
                                 default=argparse.SUPPRESS, help=helptext,
                                 metavar=f.name.upper())
     parser.add_argument("--seeds", dest="seeds", type=str, default=argparse.SUPPRESS,
