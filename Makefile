@@ -41,10 +41,11 @@ $(RLLIB_STAMP): pyproject.toml Makefile constraints/rllib.txt
 		"ray[rllib]==2.60.1"
 	touch $(RLLIB_STAMP)
 
-# The RLlib trainer's tests, and the env's own tests under gymnasium 1.2.2.
+# The RLlib trainer's tests, the exact score of a module it trained (tests/rllib_score.py), and
+# the env's own tests under gymnasium 1.2.2.
 test-rllib: $(RLLIB_STAMP)
-	$(RLLIB_PY) -m pytest -q -p no:cacheprovider tests/test_rllib.py tests/test_adversary_env.py \
-		tests/test_env.py -m "rllib or not slow"
+	$(RLLIB_PY) -m pytest -q -p no:cacheprovider tests/test_rllib.py tests/rllib_score.py \
+		tests/test_adversary_env.py tests/test_env.py -m "rllib or not slow"
 
 run: $(STAMP)
 	$(PY) train.py
@@ -103,10 +104,11 @@ $(AGILERL_STAMP): pyproject.toml Makefile constraints/agilerl.txt
 		agilerl peft
 	touch $(AGILERL_STAMP)
 
-# AgileRL's IPPO recipe, and the env's own tests under PettingZoo 1.26.
+# AgileRL's IPPO recipe, the exact score of what it trained (tests/agilerl_score.py), and the
+# env's own tests under PettingZoo 1.26.
 test-agilerl: $(AGILERL_STAMP)
-	$(AGILERL_PY) -m pytest -q -p no:cacheprovider tests/agilerl_task.py tests/test_adversary_env.py \
-		tests/test_env.py -m "not slow"
+	$(AGILERL_PY) -m pytest -q -p no:cacheprovider tests/agilerl_task.py tests/agilerl_score.py \
+		tests/test_adversary_env.py tests/test_env.py -m "not slow"
 
 clean:
 	rm -rf $(VENV) $(BENCHMARL_VENV) $(RLLIB_VENV) $(AGILERL_VENV) build site *.egg-info .pytest_cache \

@@ -11,8 +11,8 @@ Each adapter returns a function ``policy(agent, observations) -> probabilities (
 * :func:`torchrl_policy`: a TorchRL actor over ``PettingZooWrapper``'s keys (group
   ``"robot"``), also BenchMARL's experiment policy (:func:`benchmarl_policy`);
 * :func:`tianshou_policy`: a Tianshou policy (one for all robots, or one per robot);
-* :func:`rllib_policy`: an RLlib ``RLModule`` (or a dict of them per module id);
-* :func:`agilerl_policy`: an AgileRL multi-agent algorithm (IPPO, MADDPG, ...);
+* :func:`rllib_policy`: an RLlib ``RLModule`` (or a ``MultiRLModule``), as its env runners act;
+* :func:`agilerl_policy`: an AgileRL multi-agent algorithm with stochastic actors (IPPO);
 * :func:`marl_policy`: the actor of this project's IPPO / MAPPO runs (its observations are its
   own layout, so the adapter translates the env's);
 * :func:`table_policy`: straight-probability tables (per robot, or joint), e.g. from JSON.
@@ -213,63 +213,168 @@ def tianshou_policy(policy: Any, *, agents: Sequence[str] | None = None) -> Poli
 
 
 # ----------------------------------------------------------------------------- RLlib
-def rllib_policy(module: Any, *, module_of: Callable[[str], str] | None = None) -> Policy:
-    """An RLlib ``RLModule`` (new API stack): ``forward_inference({"obs": ...})``'s
-    ``action_dist_inputs`` as logits. ``module``: one module for every robot, a
-    ``MultiRLModule`` / mapping of module ids, with ``module_of(agent)`` the id of a robot's
-    module (default: the agent's name, else the only one)."""
+#: module id of the robots' shared policy in this project's RLlib set-ups (and RLlib examples)
+RLLIB_ROBOT_MODULE = "robot"
+
+
+def rllib_policy(module: Any, *, module_of: Callable[[str], str] | None = None,
+                 explore: bool = True,
+                 preprocess: Callable[[NDArray[np.float32]], Any] | None = None) -> Policy:
+    """An RLlib ``RLModule`` of the new API stack, as RLlib's env runners act with it.
+
+    RLlib's sampler (its ``GetActions`` connector) builds the module's action distribution
+    from ``action_dist_inputs`` with the module's own distribution class and samples from it;
+    this adapter reads the same distribution's probabilities instead of sampling:
+
+    * ``explore=True`` (the default): ``forward_exploration`` and
+      ``get_exploration_action_dist_cls()``, the stochastic policy the env runners sample while
+      training (PPO's); the probabilities are the distribution's ``logp`` of each action;
+    * ``explore=False``: ``forward_inference``, ``get_inference_action_dist_cls()`` and its
+      ``to_deterministic()``, what RLlib's evaluation (``explore=False``) does: the greedy
+      actions, a deterministic policy.
+
+    A module that outputs ``actions`` itself (no distribution inputs) is read by its actions.
+
+    Parameters
+    ----------
+    module : RLModule, MultiRLModule or mapping module id -> RLModule
+        One module for every robot, or several (``algo.env_runner.module``).
+    module_of : callable, optional
+        The module id of a robot (the run's policy mapping). Default: the robot's own name
+        if it is a module id, else ``"robot"`` (the project's shared robot policy), else the
+        only module.
+    explore : bool
+    preprocess : callable, optional
+        Maps the env's observations to the module's ``obs`` (what an env-to-module connector
+        of the run did, e.g. a running mean-std filter); default: the observations as they are.
+
+    Raises
+    ------
+    ValueError (ParameterError)
+        Naming ``module`` for a stateful (recurrent) module, whose actions depend on more than
+        the observation, and ``module_of`` for a robot with no module.
+    """
     import torch
 
-    def pick(agent: str) -> Any:
-        if hasattr(module, "keys") and callable(module.keys):
-            key = module_of(agent) if module_of is not None else agent
-            keys = list(module.keys())
-            return module[key if key in keys else keys[0]]
-        return module
+    keys_of = getattr(module, "keys", None)
+    keys = [str(key) for key in keys_of()] if callable(keys_of) else None
 
-    def policy(agent: str, observations: NDArray[np.float32]) -> FloatArray:
+    def pick(agent: str) -> Any:
+        if keys is None:
+            return module
+        if module_of is not None:
+            key = module_of(agent)
+        elif agent in keys:
+            key = agent
+        elif RLLIB_ROBOT_MODULE in keys:
+            key = RLLIB_ROBOT_MODULE
+        elif len(keys) == 1:
+            key = keys[0]
+        else:
+            raise ParameterError("module_of", f"module_of: no module for {agent!r} among "
+                                              f"{keys}; pass the run's policy mapping")
+        if key not in keys:
+            raise ParameterError("module_of", f"module_of({agent!r}) gave {key!r}, not a "
+                                              f"module id of {keys}")
+        return module[key]
+
+    def policy(agent: str, observations: NDArray[np.float32]) -> Any:
         net = pick(agent)
+        stateful = getattr(net, "is_stateful", None)
+        if callable(stateful) and stateful():
+            raise ParameterError("module", f"module: the module of {agent!r} is stateful "
+                                           f"(recurrent): its actions depend on its state, "
+                                           f"not only on the observation")
+        x = preprocess(observations) if preprocess is not None else observations
+        device = next(iter(net.parameters()), torch.zeros(())).device
+        batch = {"obs": torch.as_tensor(np.asarray(x), dtype=torch.float32, device=device)}
         with torch.no_grad():
-            out = net.forward_inference({"obs": torch.as_tensor(observations)})
-        return _probs_of_logits(out["action_dist_inputs"])
+            if explore:
+                out = net.forward_exploration(batch)
+                dist_cls = net.get_exploration_action_dist_cls()
+            else:
+                out = net.forward_inference(batch)
+                dist_cls = net.get_inference_action_dist_cls()
+            if "action_dist_inputs" not in out:
+                return _numpy(out["actions"])
+            # float64 logits: the probabilities to the last digit (float32 logp loses 1e-8)
+            dist = dist_cls.from_logits(out["action_dist_inputs"].double())
+            if not explore:
+                return _numpy(dist.to_deterministic().sample())
+            rows = batch["obs"].shape[0]
+            logp = [dist.logp(torch.full((rows,), a, dtype=torch.long, device=device))
+                    for a in (0, 1)]
+        return torch.stack(logp, dim=1).exp().cpu().numpy()
 
     return policy
 
 
+def _numpy(values: Any) -> NDArray[Any]:
+    """A tensor (or array) as a numpy array on the CPU."""
+    detach = getattr(values, "detach", None)
+    return np.asarray(detach().cpu().numpy() if callable(detach) else values)
+
+
 # ----------------------------------------------------------------------------- AgileRL
-def agilerl_policy(agent: Any, *, agent_ids: Sequence[str] | None = None) -> Policy:
-    """An AgileRL multi-agent algorithm (IPPO, ...) with an actor network per agent id or per
-    group (AgileRL groups ``robot_0``, ``robot_1`` as ``robot``): ``agent.actors`` a mapping, or
-    a list in the order of ``agent.agent_ids``. The actor's output for discrete actions is read
-    as a distribution (``probs``, or ``distribution.probs``), else as probabilities where they
-    sum to 1, else as logits. Written against AgileRL's documented API; run only in its own
-    virtual environment (``make test-agilerl``)."""
+def agilerl_policy(algorithm: Any) -> Policy:
+    """An AgileRL multi-agent algorithm whose actors hold an action distribution (IPPO's
+    ``StochasticActor``), as its ``get_action`` acts: the probabilities of the distribution it
+    samples from.
+
+    Per robot, as ``get_action`` does: the actor of the robot's network id
+    (``algorithm.get_network_id``: AgileRL groups ``robot_0``, ``robot_1`` as ``robot`` when the
+    ids share a prefix), the observations through ``algorithm.preprocess_observation``, the
+    actor's encoder (``extract_features``) and the logits of its distribution head; the
+    probabilities are that head's distribution's ``log_prob`` of each action, from float64
+    logits. No action mask is applied: where a robot has a choice the env's mask allows both
+    actions.
+
+    Parameters
+    ----------
+    algorithm : an AgileRL multi-agent algorithm (``agilerl.algorithms.IPPO``, ...)
+
+    Raises
+    ------
+    ValueError (ParameterError)
+        Naming ``algorithm`` for an actor without a distribution head (MADDPG's and MATD3's
+        deterministic actors, whose discrete actions are an argmax over noisy outputs).
+    """
     import torch
 
-    ids = list(agent_ids if agent_ids is not None else getattr(agent, "agent_ids", []))
+    actors = getattr(algorithm, "actors", None)
+    if actors is None or not hasattr(algorithm, "preprocess_observation"):
+        raise ParameterError("algorithm", f"algorithm must be an AgileRL multi-agent "
+                                          f"algorithm with actors, got "
+                                          f"{type(algorithm).__name__}")
 
-    def actor_of(name: str) -> Any:
-        actors = agent.actors
-        if isinstance(actors, Mapping) or hasattr(actors, "keys"):
-            keys = list(actors.keys())
-            return actors[name if name in keys else name.rsplit("_", 1)[0]]
-        return actors[ids.index(name)]
+    def network_id(agent: str) -> str:
+        get = getattr(algorithm, "get_network_id", None)
+        found = str(get(agent)) if callable(get) else agent
+        if found not in actors:
+            raise ParameterError("algorithm", f"algorithm: no actor for {agent!r} (its network "
+                                              f"id {found!r}; actors: {list(actors)})")
+        return found
 
-    def policy(name: str, observations: NDArray[np.float32]) -> FloatArray:
-        net = actor_of(name)
+    def policy(agent: str, observations: NDArray[np.float32]) -> FloatArray:
+        key = network_id(agent)
+        actor = actors[key]
+        head = getattr(actor, "head_net", None)
+        if head is None or not hasattr(head, "get_distribution") \
+                or not hasattr(actor, "extract_features"):
+            raise ParameterError("algorithm", f"algorithm: the actor of {agent!r} "
+                                              f"({type(actor).__name__}) has no action "
+                                              f"distribution to read (IPPO's StochasticActor "
+                                              f"has one)")
+        obs = algorithm.preprocess_observation({agent: observations}, [key])[key]
         with torch.no_grad():
-            out = net(torch.as_tensor(observations, dtype=torch.float32))
-        if isinstance(out, tuple):
-            out = out[0]
-        for holder in (out, getattr(out, "distribution", None)):
-            probs = getattr(holder, "probs", None)
-            if probs is not None:
-                return probs.double().cpu().numpy()
-        value = out.double()
-        if bool(((value >= 0) & (value <= 1)).all()) and bool(
-                torch.allclose(value.sum(-1), torch.ones((), dtype=torch.float64), atol=1e-5)):
-            return value.cpu().numpy()
-        return _probs_of_logits(out)
+            # the head's own path (forward without sampling), so no random draw is consumed
+            head(actor.extract_features(obs), sample=False)
+            logits = head.dist.logits
+            dist = head.get_distribution(logits.double())  # float64: probabilities exact
+            rows = logits.shape[0]
+            logp = [dist.log_prob(torch.full((rows,), a, dtype=torch.long,
+                                             device=logits.device)) for a in (0, 1)]
+        return torch.stack(logp, dim=1).exp().cpu().numpy()
 
     return policy
 
@@ -399,7 +504,7 @@ def run_env(run_dir: str | Path) -> dict[str, Any]:
 
     config = read_config(Path(run_dir), "run_dir")
     try:
-        args = Args(**config["args"])
+        args = Args.from_saved(config["args"])
         model = _fence(args)
     except (KeyError, TypeError, ValueError) as err:
         raise ParameterError("run_dir", f"{run_dir}: bad settings in config.json "
@@ -446,7 +551,7 @@ def run_policy(run_dir: str | Path, env: object) -> Policy:
     from agents.learned import LearnedPolicy
     from agents.training.patrol import Args, _fence
 
-    model = _fence(Args(**config["args"]))
+    model = _fence(Args.from_saved(config["args"]))
     if not (folder / MODEL).is_file():
         raise ParameterError("run_dir", f"run_dir {str(run_dir)!r} has no {MODEL} (training "
                                         f"not finished? resume it with train.py --resume)")
