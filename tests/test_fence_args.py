@@ -8,6 +8,8 @@ import argparse
 import contextlib
 import dataclasses
 import io
+import json
+from typing import Any
 
 import pytest
 from hypothesis import given, settings
@@ -276,3 +278,49 @@ def test_section_fence_is_one_robot_on_one_section() -> None:
     overlapped = FenceModel(12, 3, 1, 5, 0.8, overlap=1)
     with pytest.raises(ParameterError):  # unequal territories have no one section
         fence_args.section_fence(overlapped)
+
+
+# ----------------------------------------------------------------------------- whole commands
+_VALIDATE = ["--n", "200", "--chains", "2", "--chain-steps", "200", "--no-progress", "--json"]
+_PARTITION = ["--max-overlap", "1", "--restarts", "1", "--iterations", "5", "--no-whole",
+              "--no-joint", "--quiet", "--json"]
+SAME_OUTPUT: list[tuple[list[str], list[str]]] = [
+    (["ppd", "--d", "3", "--t", "4", "--p-d", "0.8", "--json"],
+     ["ppd", "--num-segments", "3", "--penetration-time", "4", "--p-detect", "0.8", "--json"]),
+    (["findp", "--d", "4", "--t", "5", "--tau", "0", "--json"],
+     ["findp", "--num-segments", "8", "--num-robots", "2", "--penetration-time", "5",
+      "--tau", "0", "--json"]),
+    (["game", "--d", "3", "--t", "3", "--no-optimize", "--json"],
+     ["game", "--num-segments", "3", "--penetration-time", "3", "--no-optimize", "--json"]),
+    (["validate", "--d", "3", "--t", "3", *_VALIDATE],
+     ["validate", "--num-segments", "3", "--penetration-time", "3", *_VALIDATE]),
+    (["partition", "--num-segments", "6", "--num-robots", "2", "--t", "4", "--p-d", "0.8",
+      *_PARTITION],
+     ["partition", "--num-segments", "6", "--num-robots", "2", "--penetration-time", "4",
+      "--p-detect", "0.8", *_PARTITION]),
+]
+
+
+def _untimed(document: Any) -> Any:
+    """A JSON document without its wall-clock entries (``seconds``), which differ per run."""
+    if isinstance(document, dict):
+        return {k: _untimed(v) for k, v in document.items() if "seconds" not in k}
+    if isinstance(document, list):
+        return [_untimed(v) for v in document]
+    return document
+
+
+@pytest.mark.parametrize(("old", "new"), [
+    # partition optimises (17 s on the shared cores): the slow suite; its parse is tested above
+    pytest.param(o, n, marks=pytest.mark.slow) if o[0] == "partition" else (o, n)
+    for o, n in SAME_OUTPUT], ids=[o[0] for o, _ in SAME_OUTPUT])
+def test_a_command_prints_the_same_by_old_and_canonical_flags(
+        old: list[str], new: list[str], capsys: pytest.CaptureFixture[str]) -> None:
+    assert cli.main(old) == 0
+    by_old = capsys.readouterr()
+    assert cli.main(new) == 0
+    by_new = capsys.readouterr()
+    assert _untimed(json.loads(by_old.out)) == _untimed(json.loads(by_new.out))
+    assert by_new.err == ""
+    notes = [line for line in by_old.err.splitlines() if "is deprecated" in line]
+    assert len(notes) == (2 if old[0] == "partition" else 0)  # the section commands: silent
