@@ -465,17 +465,13 @@ class FenceArgs:
         profile's offset-0 entry is then the detection probability); given both, the model
         checks that they agree.
         """
-        kwargs: dict[str, Any] = {
-            "num_segments": self.segments, "num_robots": self.robots,
-            "tau": self.value("tau"), "penetration_time": self.value("penetration_time"),
-            "topology": self.value("topology"), "territories": self.value("territories"),
-            "overlap": self.value("overlap") or 0, "sensing": self.value("sensing"),
-            "coupling": self.value("coupling")}
-        if kwargs["sensing"] is None or self.p_detect is not None:
+        # every field of the table by name (left out where neither given nor defaulted: the
+        # model's own default), N and K resolved
+        kwargs: dict[str, Any] = {name: value for name in FENCE_FIELDS if name != "p_detect"
+                                  and (value := self.value(name)) is not None}
+        kwargs.update(num_segments=self.segments, num_robots=self.robots)
+        if kwargs.get("sensing") is None or self.p_detect is not None:
             kwargs["p_detect"] = self.value("p_detect")
-        missing = set(FENCE_FIELDS) - set(kwargs) - {"p_detect"}
-        if missing:  # a field added to the table and the model but not here
-            raise AssertionError(f"FenceArgs.model_kwargs misses {sorted(missing)}")
         return kwargs
 
     def to_model(self) -> FenceModel:

@@ -76,6 +76,7 @@ def _parser(fields: tuple[str, ...] | None = None, *, section: bool = False,
 def test_the_table_has_a_flag_for_every_model_field() -> None:
     """A field added to FenceModel fails here until its flag is in the one table."""
     assert FENCE_FIELDS == tuple(f.name for f in dataclasses.fields(FenceModel))
+    assert set(FENCE_FIELDS) <= {f.name for f in dataclasses.fields(FenceArgs)}
     for name, entry in FENCE_FLAGS.items():
         assert entry.field == name and entry.flag == patrol.flag(name)  # train.py's spelling
 
