@@ -398,7 +398,7 @@ def run_kind(config: Mapping[str, Any]) -> str:
     args = config.get("args", {})
     algorithm = args.get("algorithm", config.get("algorithm", "sb3-ppo"))
     try:
-        partition = fence_of(Args(**args)).is_partition
+        partition = fence_of(Args.from_saved(args)).is_partition
     except (TypeError, ValueError) as err:
         if algorithm not in TEAM_ALGORITHMS:
             return "section"

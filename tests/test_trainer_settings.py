@@ -118,3 +118,33 @@ def test_the_aggregated_config_is_built_from_the_shared_fields() -> None:
     for name in shared:  # every shared field is the run's (resolved) setting
         assert getattr(config, name) == getattr(args, name), name
     assert (config.hidden_size, config.vf_coef, config.episodes) == (7, 0.3, "arrivals")
+
+
+def test_a_run_folder_saved_with_reward_centering_still_resumes_and_reads(
+        tmp_path: Path, capsys: pytest.CaptureFixture[str]) -> None:
+    from agents.runs import run_kind
+
+    with pytest.raises(SystemExit):  # the experiment's flag is gone
+        patrol.parse_args(["--reward-centering"])
+    assert "--reward-centering" in capsys.readouterr().err
+    assert patrol.main([*TINY, "--runs-dir", str(tmp_path), "--run-name", "old"]) == 0
+    config_path = tmp_path / "old" / "config.json"
+    config = json.loads(config_path.read_text())
+    config["args"]["reward_centering"] = False  # as every run folder saved before its removal
+    config_path.write_text(json.dumps(config))
+    assert run_kind(config) == "section"
+    assert patrol.Args.from_saved(config["args"]).num_segments == 4
+    assert patrol.main(["--resume", str(tmp_path / "old"), "--total-timesteps", "128"]) == 0
+    config["args"]["reward_centering"] = True  # training today's trainer cannot continue
+    config_path.write_text(json.dumps(config))
+    with pytest.raises(SystemExit):
+        patrol.main(["--resume", str(tmp_path / "old"), "--total-timesteps", "192"])
+    assert "reward_centering=True" in capsys.readouterr().err
+
+
+def test_the_automatic_fences_use_the_named_constants() -> None:
+    from agents.training.base import DEFAULT_SUB_ENVIRONMENTS, STRIKE_MAX_FENCES
+
+    assert patrol.default_num_fences(1, "strike") == STRIKE_MAX_FENCES
+    assert patrol.default_num_fences(1) == DEFAULT_SUB_ENVIRONMENTS
+    assert patrol.default_num_fences(5, algorithm="mappo") == -(-DEFAULT_SUB_ENVIRONMENTS // 5)

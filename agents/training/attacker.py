@@ -33,6 +33,7 @@ from typing import Any
 import numpy as np
 from numpy.typing import ArrayLike, NDArray
 
+from agents.training.aggregated import MAX_GRAD_NORM  # SB3's, as every PPO here
 from analytic.errors import ParameterError
 from analytic.model import FenceModel, IntArray, as_policy, check_int
 from fence_env.adversary import AttackCore, check_view, observation_length, stationary_starts
@@ -322,7 +323,7 @@ def _train_handwritten(model: FenceModel, policy: NDArray[np.float64], view: str
                 loss = loss_pi + cfg.value_coef * loss_v - entropy_coef * entropy
                 optim.zero_grad()
                 loss.backward()
-                torch.nn.utils.clip_grad_norm_(net.parameters(), 0.5)
+                torch.nn.utils.clip_grad_norm_(net.parameters(), MAX_GRAD_NORM)
                 optim.step()
                 entropies.append(float(entropy.detach()))
         history.entropy.append(float(np.mean(entropies)))

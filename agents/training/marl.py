@@ -44,7 +44,7 @@ from agents.runs import (
     run_config,
     run_metrics,
 )
-from agents.training.base import TrainResult, fence_of
+from agents.training.base import DEFAULT_SUB_ENVIRONMENTS, TrainResult, fence_of
 from analytic.errors import ParameterError
 from analytic.model import FenceModel, FloatArray, IntArray, flat_state, state_parts, turn_axis
 from fence_env.engine import FenceEngine
@@ -919,8 +919,6 @@ def check_joint_size(model: FenceModel) -> int:
 # the file names are agents.runs' layout (ACTOR, CRITIC, MARL_CHECKPOINT, imported above)
 NETWORK_FORMAT = "fence-patrol-marl-network/1"
 MARL_CHECKPOINT_FORMAT = "fence-patrol-marl-checkpoint/1"
-#: settings of agents.training.patrol.Args that only the SB3 path reads
-_SB3_ONLY = ("reward_centering", "vf_coef", "refresh_every")
 
 
 #: the default budget of a team-observing (joint-policy) run, in robot-steps: on c_overlap1
@@ -946,7 +944,7 @@ def marl_args(args: Any, model: FenceModel) -> MarlArgs:
     )
 
     k = model.num_robots
-    fences = args.num_fences or -(-96 // k)
+    fences = args.num_fences or -(-DEFAULT_SUB_ENVIRONMENTS // k)
     # --learning-rate 0 / --batch-size 0: the values these trainers were tried with (SB3's)
     sb3_learning_rate, sb3_batch_size = DEFAULT_STEP_SETTINGS["sb3-ppo"]
     batch_size = args.batch_size or sb3_batch_size
@@ -1433,7 +1431,7 @@ def load_actor(run_dir: str | Path) -> tuple[Any, TeamObservations, FenceModel]:
 
     folder = Path(run_dir)
     config = read_config(folder)
-    args = Args(**config["args"])
+    args = Args.from_saved(config["args"])
     model = fence_of(args)
     settings = marl_args(args, model)
     observe = TeamObservations(model, settings.observe)

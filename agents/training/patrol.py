@@ -44,7 +44,7 @@ import sys
 import time
 import typing
 from abc import abstractmethod
-from collections.abc import Callable, Sequence
+from collections.abc import Callable, Mapping, Sequence
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import TYPE_CHECKING, Any
@@ -175,10 +175,6 @@ class Args:
                 "signal; arrivals do not depend on the state, so the objective is unchanged)"})
     reward_mode: str = field(default="section", metadata={
         "help": "section: a robot is rewarded for intruders in its own section; team: all"})
-    reward_centering: bool = field(default=False, metadata={
-        "help": "experimental: reward each intruder's outcome minus the running mean outcome "
-                "per intruder, so that making intruders rare does not pay (it did not fix the "
-                "timed intruder with tau = 2, docs/training.md)"})
     timed_episodes: str = field(default="strike", metadata={
         "help": "full_knowledge_timed only. strike: every episode is one intruder striking at "
                 "time 0 from a recurrent state drawn by a soft minimum of the states' strong "
@@ -288,6 +284,15 @@ class Args:
     report_workers: int = field(default=DEFAULT_REPORT_WORKERS, metadata={
         "help": "processes for the report's optimiser and baseline Monte Carlo runs (1: none; "
                 "the numbers do not depend on it)"})
+
+    @classmethod
+    def from_saved(cls, saved: Mapping[str, Any]) -> Args:
+        """The settings of a ``config.json``'s ``args`` of any version, for reading the run's
+        fence and networks: the settings that are gone (:data:`_REMOVED_SETTINGS`) dropped,
+        the rest as saved (``TypeError`` for an unknown one; a resume checks more,
+        :func:`_resume_args`)."""
+        return cls(**{name: value for name, value in saved.items()
+                      if name not in _REMOVED_SETTINGS})
 
     def __post_init__(self) -> None:
         """Read the "automatic" sentinels of earlier versions as automatic (None)."""
@@ -668,7 +673,8 @@ def _check_type(name: str, value: object, where: str) -> Any:
 
 
 #: settings that are gone, with the value that means today's behaviour
-_REMOVED_SETTINGS: dict[str, object] = {"weak_starts": False}
+#: (``reward_centering``: an experiment that did not help, docs/results/timed.md)
+_REMOVED_SETTINGS: dict[str, object] = {"weak_starts": False, "reward_centering": False}
 
 
 def _resume_args(given: dict[str, Any]) -> Args:
@@ -677,10 +683,15 @@ def _resume_args(given: dict[str, Any]) -> Args:
     config = read_config(run_dir, "resume")
     where = str(Path(run_dir) / CONFIG)
     saved = dict(config["args"])
-    # Settings of earlier versions: dropped at their old defaults (the behaviour is kept).
+    # Settings of earlier versions: dropped at their old defaults (the behaviour is kept);
+    # another value is training today's trainer cannot continue.
     for name, default in _REMOVED_SETTINGS.items():
         if name in saved and saved[name] == default:
             del saved[name]
+        elif name in saved:
+            raise ParameterError("resume", (
+                f"{where}: {name}={saved[name]!r}, a setting that is gone (only "
+                f"{name}={default!r} can be resumed)"))
     saved.setdefault("timed_episodes", "arrivals")  # runs made before strike episodes
     saved.setdefault("algorithm", "sb3-ppo")  # runs made before --algorithm
     saved.setdefault("policy_head", "softmax")  # runs made before the certain head
@@ -1425,7 +1436,7 @@ def _train(plan: _Plan, on_update: Callable[[UpdateInfo], None] | None,
                        attack_rate=args.attack_rate, max_cycles=args.max_cycles,
                        defender_policy=0.5, reward_mode=args.reward_mode,
                        intruder_scope=args.intruder_scope, seed=seed,
-                       reward_centering=args.reward_centering, episodes=episodes,
+                       episodes=episodes,
                        strike_temperature=args.strike_temperature,
                        patience=None if args.patience < 0 else args.patience)
     gamma, gae_lambda = discounting(args)

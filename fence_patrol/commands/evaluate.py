@@ -169,7 +169,7 @@ def _evaluate_team_run(args: argparse.Namespace, config: dict[str, Any]) -> int:
         if not (path / MODEL).is_file():
             raise ParameterError("run_dir", f"run_dir {str(path)!r} has no {MODEL} (training "
                                             f"not finished? resume it with train.py --resume)")
-        model = _fence(Args(**settings))
+        model = _fence(Args.from_saved(settings))
         table = LearnedPolicy.load(path / MODEL, model.robot_section(0)).straight_table()
         tables = [np.asarray(table)] * model.num_robots
         exact = team_scores(model, tables)
