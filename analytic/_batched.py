@@ -25,8 +25,8 @@ from analytic.model import (
     successor_indices,
     turn_axis,
 )
+from analytic.objective_registry import LongRun, ObjectiveSpec, objective_spec
 from analytic.objectives import (
-    PATIENT,
     Objective,
     check_objective,
     check_patience,
@@ -63,21 +63,27 @@ class _Problem:
     patience: int | None = None
 
     @property
+    def spec(self) -> ObjectiveSpec:
+        """The objective's declared properties (:mod:`analytic.objective_registry`)."""
+        return objective_spec(self.objective)
+
+    @property
     def uses_frequencies(self) -> bool:
         """Whether the value is a long-run average (it depends on the state frequencies)."""
-        return self.objective == "blind" or (self.start is None and self.objective != "strong")
+        return self.spec.uses_frequencies(at_state=self.start is not None)
 
     @property
     def start_index(self) -> int | None:
-        """Flat index of the per-location start state (None for long-run values and blind)."""
-        if self.start is None or self.objective == "blind":
+        """Flat index of the per-location start state (None for long-run values, and for an
+        intruder that does not see the state, as the blind one)."""
+        if self.start is None or not self.spec.sees_state:
             return None
         return self.model.state_index(*self.start)
 
     @property
     def patrol_start(self) -> tuple[int, int, int]:
         """Where the patrol starts for its recurrent states and frequencies."""
-        if self.objective == "blind" and self.start is not None:
+        if not self.spec.sees_state and self.start is not None:
             return self.start
         return (0, 0, 0)
 
@@ -99,7 +105,8 @@ def _problem_of(model: SectionModel, objective: object, start: object,
 
 def _patient_values(problem: _Problem, chain: _Chain, policies: FloatArray,
                     strong: FloatArray) -> FloatArray:
-    """``W_H`` (B, n) of a batch of policies (B, d, 2) from their strong values (B, n)."""
+    """``W_H`` (B, n) of a batch of policies (B, d, 2) from their state values (B, n) (the
+    strong values for "patient")."""
     assert problem.patience is not None  # _problem_of checks it for "patient"
     p = _straight_probabilities(chain, policies)
     return stopping_values(strong, chain.straight_next, chain.turn_next, p, problem.patience)
@@ -249,18 +256,19 @@ def _interior_constant_values(problem: _Problem, chain: _Chain, p: FloatArray) -
     model = problem.model
     policies = np.broadcast_to(p[:, None, None], (p.size, model.d, 2)).astype(np.float64)
     freq = _constant_frequencies(chain, p)
-    strong, weak, average = _batched_reductions(
-        model, chain, policies, freq if problem.objective == "blind" else None)
-    if problem.objective == "blind" and average is not None:
+    spec = problem.spec
+    blind = spec.long_run is LongRun.BLIND
+    strong, weak, average = _batched_reductions(model, chain, policies, freq if blind else None)
+    if blind and average is not None:
         return average.min(axis=1)
-    if problem.objective == PATIENT:
-        strong = _patient_values(problem, chain, policies, strong)
+    values = strong if spec.strong else weak
+    if spec.takes_patience:
+        values = _patient_values(problem, chain, policies, values)
     s = problem.start_index
     if s is not None:
-        return (weak if problem.objective == "weak" else strong)[:, s]
-    if problem.objective == "strong":
-        return np.where(chain.interior_recurrent[None, :], strong, np.inf).min(axis=1)
-    values = weak if problem.objective == "weak" else strong
+        return values[:, s]
+    if spec.long_run is LongRun.WORST_RECURRENT:
+        return np.where(chain.interior_recurrent[None, :], values, np.inf).min(axis=1)
     return np.sum(freq * values, axis=1)
 
 
@@ -297,8 +305,7 @@ def _interior_strong_is_zero(problem: _Problem, chain: _Chain) -> bool:
     recurrent state, or the start) has an unoccupied segment out of reach: an exact, p-free
     certificate (a flat 0 would otherwise keep every cell of the branch and bound alive).
     """
-    counts_min = problem.objective == "strong" or (problem.start_index is not None
-                                                   and problem.objective == "strong_avg")
+    counts_min = problem.spec.max_min(at_state=problem.start_index is not None)
     if not counts_min or chain.d < 2 or problem.model.t * chain.n * chain.d > _REACH_WORK:
         return False
     reach = chain.occupied.copy()  # reach[s, j]: j visited within the steps so far

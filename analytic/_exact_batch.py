@@ -15,6 +15,7 @@ from analytic._batched import (
 )
 from analytic.errors import ParameterError
 from analytic.model import FloatArray
+from analytic.objective_registry import LongRun
 from analytic.objectives import (
     CHAIN_STATES_LIMIT,
     PolicyChain,
@@ -65,12 +66,13 @@ def _exact_values(problem: _Problem, chain: _Chain, policies: FloatArray) -> Flo
     """
     model = problem.model
     s = problem.start_index
-    patient = problem.objective == "patient"
+    spec = problem.spec
     if s is not None:  # the per-location view: one state's value
         strong, weak, _ = _batched_reductions(model, chain, policies)
-        if patient:
-            strong = _patient_values(problem, chain, policies, strong)
-        return (weak if problem.objective == "weak" else strong)[:, s].copy()
+        values = strong if spec.strong else weak
+        if spec.takes_patience:
+            values = _patient_values(problem, chain, policies, values)
+        return values[:, s].copy()
     batch = policies.shape[0]
     recurrent = np.zeros((batch, chain.n), dtype=bool)
     freq = np.zeros((batch, chain.n))
@@ -89,15 +91,15 @@ def _exact_values(problem: _Problem, chain: _Chain, policies: FloatArray) -> Flo
             freq[idx] = np.stack([
                 PolicyChain(model, policies[b], problem.patrol_start).frequencies.ravel()
                 for b in members])
-    blind = problem.objective == "blind"
+    blind = spec.long_run is LongRun.BLIND
     strong, weak, average = _batched_reductions(model, chain, policies, freq if blind else None)
     if blind and average is not None:
         return average.min(axis=1)
-    if problem.objective == "strong":
-        return np.where(recurrent, strong, np.inf).min(axis=1)
-    if patient:
-        strong = _patient_values(problem, chain, policies, strong)
-    values = weak if problem.objective == "weak" else strong
+    values = strong if spec.strong else weak
+    if spec.long_run is LongRun.WORST_RECURRENT:
+        return np.where(recurrent, values, np.inf).min(axis=1)
+    if spec.takes_patience:
+        values = _patient_values(problem, chain, policies, values)
     return np.sum(freq * values, axis=1)
 
 

@@ -15,6 +15,7 @@ from analytic._batched import _Chain, _Problem
 from analytic.model import (
     FloatArray,
 )
+from analytic.objective_registry import LongRun
 from analytic.objectives import stationary_on_classes
 
 
@@ -88,17 +89,23 @@ class _TorchObjective:
         scaled = torch.where(unoccupied, -ppd / temperature, neg_inf)
         soft_strong = -temperature * torch.logsumexp(scaled, dim=2)  # (B, n)
         weak = torch.where(unoccupied, ppd, torch.zeros_like(ppd)).sum(dim=2) / (model.d - 1)
-        if self.problem.objective == "patient":
-            soft_strong = self.stopping(p, soft_strong)
+        spec = self.problem.spec
+        values = soft_strong if spec.strong else weak
+        if spec.takes_patience:
+            values = self.stopping(p, values)
         s = self.problem.start_index
         if s is not None:
-            return (weak if self.problem.objective == "weak" else soft_strong)[:, s]
+            return values[:, s]
         rec = torch.as_tensor(recurrent)
-        if self.problem.objective == "blind":
+        if spec.long_run is LongRun.BLIND:
             freq = self.frequencies(p, rec)
             average = torch.einsum("bn,bnd->bd", freq, ppd)
             return -temperature * torch.logsumexp(-average / temperature, dim=1)
-        if self.problem.objective == "strong":
+        if spec.long_run is LongRun.WORST_RECURRENT and not spec.strong:
+            # the soft minimum over the recurrent states of their (weak) values
+            return -temperature * torch.logsumexp(
+                torch.where(rec, -values / temperature, neg_inf), dim=1)
+        if spec.long_run is LongRun.WORST_RECURRENT:
             if rare_fade is not None:
                 freq = self.frequencies(p, rec)
                 counted = rec.sum(dim=1, keepdim=True).to(torch.float64)
@@ -109,12 +116,12 @@ class _TorchObjective:
                                neg_inf).reshape(p_col.shape[0], -1)
             return -temperature * torch.logsumexp(flat, dim=1)
         freq = self.frequencies(p, rec)
-        values = weak if self.problem.objective == "weak" else soft_strong
         return (freq * values).sum(dim=1)
 
     def stopping(self, p: Any, strong: Any) -> Any:
         """``W_H`` (B, n) of the objective "patient" from per-state straight-probabilities and
-        (soft) strong values (B, n): :func:`analytic.objectives.stopping_values` in torch.
+        (soft) state values (B, n), the strong ones for "patient":
+        :func:`analytic.objectives.stopping_values` in torch.
 
         ``torch.minimum`` passes the gradient through the branch that attains the minimum
         (strike now or watch on), the subgradient of the exact recursion.

@@ -45,12 +45,15 @@ so both values are defined as 1 (the empty minimum/mean read as "always detected
 
 from __future__ import annotations
 
+from collections.abc import Callable
 from dataclasses import dataclass, field
 from functools import cached_property
 from typing import Literal
 
 import numpy as np
+import scipy.sparse as sp
 from numpy.typing import ArrayLike, NDArray
+from scipy.sparse.linalg import spsolve
 
 from analytic.errors import ParameterError
 from analytic.model import (
@@ -66,9 +69,16 @@ from analytic.model import (
     successor_indices,
     transition_matrix,
 )
+from analytic.objective_registry import (
+    LongRun,
+    ObjectiveSpec,
+    objective_spec,
+    registered_objectives,
+)
 from analytic.ppd import check_table_size, ppd_of_model
 
-#: the objectives of docs/model.md; the one definition every module takes them from
+#: the names of the built-in objectives of docs/model.md (each declared, with its
+#: properties, in :mod:`analytic.objective_registry`; more can be registered there)
 Objective = Literal["strong", "strong_avg", "weak", "blind", "patient"]
 #: the objectives that need no parameter (a report can compute each of them for any policy)
 OBJECTIVES: tuple[Objective, ...] = ("strong", "strong_avg", "weak", "blind")
@@ -95,15 +105,83 @@ BoolArray = NDArray[np.bool_]
 
 # ----------------------------------------------------------------------------- validation
 def check_objective(objective: object) -> Objective:
-    """Return ``objective`` if it is in :data:`ALL_OBJECTIVES`, else raise ``ParameterError``."""
-    if not isinstance(objective, str) or objective not in ALL_OBJECTIVES:
+    """Return the name of a registered objective, else raise ``ParameterError``.
+
+    Every built-in name (:data:`ALL_OBJECTIVES`) and every name added by
+    :func:`analytic.objective_registry.register_objective` is accepted; the evaluators read
+    its properties with :func:`analytic.objective_registry.objective_spec`.
+    """
+    return objective_spec(objective).name  # type: ignore[return-value]
+
+
+def team_objective(objective: object, function: str, name: str = "objective") -> Objective:
+    """The name of an objective the team evaluators compute, else a ``ParameterError``.
+
+    Parameters
+    ----------
+    objective : object
+        The name (or spec) a caller passed.
+    function : str
+        The function asking, for the message.
+    name : str
+        The argument to name in the refusal (``"objectives"`` for a list of them).
+
+    Raises
+    ------
+    ParameterError
+        Naming ``objective`` for an unregistered name, and ``name`` for an objective the
+        teams do not have (:attr:`ObjectiveSpec.for_teams`: optimal stopping on the joint
+        chain does not decompose along the fence).
+    """
+    spec = objective_spec(objective)
+    if spec.for_teams:
+        return spec.name  # type: ignore[return-value]
+    names = [f"{n!r}" for n in registered_objectives() if objective_spec(n).for_teams]
+    listed = f"{', '.join(names[:-1])} and {names[-1]}" if len(names) > 1 else names[0]
+    if name == "objective":
         raise ParameterError(
-            "objective", f"objective must be one of {ALL_OBJECTIVES}, got {objective!r}")
-    return objective
+            name, f"objective={spec.name!r}: {function} computes {listed} (the {spec.name} "
+                  f"intruder is not available for teams)")
+    raise ParameterError(
+        name, f"{name}: {spec.name!r} is not available for teams (team values are {listed})")
 
 
-def check_patience(objective: Objective, patience: object) -> int | None:
-    """The patience of an objective: an int >= 0 for ``"patient"``, None for the others.
+def long_run_value(spec: ObjectiveSpec, strong: FloatArray, weak: FloatArray,
+                   recurrent: Callable[[], NDArray[np.bool_] | NDArray[np.int64]],
+                   frequencies: Callable[[], FloatArray]) -> float:
+    """A chain's long-run value from its state values, for an objective that sees the state.
+
+    Parameters
+    ----------
+    spec : ObjectiveSpec
+        Aggregation :attr:`LongRun.WORST_RECURRENT` or :attr:`LongRun.AVERAGE` (the blind
+        one needs the segments' average ppd, the stopping one a patience: their callers
+        compute them).
+    strong, weak : ndarray, shape (n,)
+        The strong and weak value of every state of the chain.
+    recurrent : callable
+        Returns the recurrent states (a mask or indices); called only when needed.
+    frequencies : callable
+        Returns the long-run frequencies, shape (n,); called only when needed.
+
+    Returns
+    -------
+    float
+        ``values[recurrent].min()`` or ``frequencies @ values``.
+    """
+    values = strong if spec.strong else weak
+    if spec.long_run is LongRun.WORST_RECURRENT:
+        return float(values[recurrent()].min())
+    if spec.long_run is LongRun.AVERAGE:
+        return float(frequencies() @ values)
+    raise ParameterError("objective", f"objective={spec.name!r}: its aggregation "
+                                      f"{spec.long_run.value!r} is not a reduction of state "
+                                      f"values alone")
+
+
+def check_patience(objective: Objective | str | ObjectiveSpec, patience: object) -> int | None:
+    """The patience of an objective: an int >= 0 for ``"patient"`` (an objective that takes a
+    patience), None for the others.
 
     Raises
     ------
@@ -111,15 +189,16 @@ def check_patience(objective: Objective, patience: object) -> int | None:
         Naming ``patience``: missing for ``"patient"``, given for another objective, or not an
         integer >= 0.
     """
-    if objective != PATIENT:
+    spec = objective_spec(objective)
+    if not spec.takes_patience:
         if patience is not None:
             raise ParameterError(
                 "patience", f"patience={patience!r} is only for the objective 'patient', "
-                            f"not {objective!r}")
+                            f"not {spec.name!r}")
         return None
     if patience is None:
-        raise ParameterError("patience", "the objective 'patient' needs patience=H "
-                                         "(an integer >= 0: the steps the intruder may wait)")
+        raise ParameterError("patience", f"the objective {spec.name!r} needs patience=H "
+                                         f"(an integer >= 0: the steps the intruder may wait)")
     if isinstance(patience, float | np.floating) and not float(patience).is_integer():
         raise ParameterError("patience", f"patience must be an integer >= 0, got {patience!r}")
     return check_patience_bound(check_int("patience", patience, 0))
@@ -280,6 +359,36 @@ def stationary_distribution(matrix: ArrayLike) -> FloatArray:
     for k in range(1, n):
         pi[..., k] = np.einsum("...i,...i->...", pi[..., :k], a[..., :k, k])
     result: FloatArray = pi / pi.sum(axis=-1, keepdims=True)
+    return result
+
+
+def sparse_stationary_distribution(block: sp.spmatrix, dense_limit: int) -> FloatArray:
+    """Stationary distribution of an irreducible (possibly periodic) sparse stochastic matrix.
+
+    Up to ``dense_limit`` states by GTH (:func:`stationary_distribution`, no subtraction);
+    above, by a sparse direct solve of ``pi (I - P) = 0`` with ``pi_0 = 1``: for an irreducible
+    chain the other ``n - 1`` balance equations are a non-singular M-matrix system that stays
+    as sparse as P (no dense normalisation row, which would fill the factors in).
+
+    Parameters
+    ----------
+    block : scipy sparse matrix, shape (n, n)
+        Row-stochastic and irreducible.
+    dense_limit : int
+        Most states solved densely.
+
+    Returns
+    -------
+    ndarray, float64, shape (n,)
+    """
+    n = block.shape[0]
+    if n <= dense_limit:
+        return stationary_distribution(block.toarray())
+    system = (sp.identity(n, format="csr") - block).T.tocsc()
+    rhs = -system[1:, 0].toarray().ravel()
+    pi = np.concatenate([[1.0], np.asarray(spsolve(system[1:, 1:], rhs))])
+    pi = np.clip(pi, 0.0, None)
+    result: FloatArray = pi / pi.sum()
     return result
 
 
@@ -464,22 +573,27 @@ class PolicyChain:
     def average_ppd(self) -> FloatArray:
         return average_ppd(self.frequencies, self.table)
 
-    def patient_values(self, patience: int) -> FloatArray:
-        """``W_H`` of every state (:func:`stopping_values`), shape (d, 2, m); cached per H."""
+    def patient_values(self, patience: int, objective: Objective | str | ObjectiveSpec = PATIENT
+                       ) -> FloatArray:
+        """``W_H`` of every state (:func:`stopping_values`), shape (d, 2, m); cached per H.
+
+        The stopping runs on the state values of ``objective`` (the strong values for
+        ``"patient"``)."""
         patience = check_patience_bound(check_int("patience", patience, 0))
-        key = f"patient:{patience}"
+        spec = objective_spec(objective)
+        key = f"{spec.name}:{patience}"
         cached = self._cache.get(key)
         if cached is None:
             m = self.model
             straight_next, turn_next, p_straight = _edges(m.d, m.tau, self.straight,
                                                           m.topology)
-            strong, _ = self.state_values
-            cached = stopping_values(strong.ravel(), straight_next, turn_next, p_straight,
-                                     patience).reshape(strong.shape)
+            values = self._values(spec)
+            cached = stopping_values(values.ravel(), straight_next, turn_next, p_straight,
+                                     patience).reshape(values.shape)
             self._cache[key] = cached
         return cached  # type: ignore[return-value]
 
-    def value(self, objective: Objective | str,
+    def value(self, objective: Objective | str | ObjectiveSpec,
               at: tuple[int, int, int] | None = None, *, patience: int | None = None) -> float:
         """The policy's value under an objective of docs/model.md.
 
@@ -494,29 +608,32 @@ class PolicyChain:
         patience : int, optional
             H >= 0; required for ``"patient"``, refused for the others.
         """
-        objective = check_objective(objective)
-        patience = check_patience(objective, patience)
-        if objective == PATIENT:
+        spec = objective_spec(objective)
+        patience = check_patience(spec, patience)
+        if spec.takes_patience:
             assert patience is not None  # check_patience
-            values = self.patient_values(patience)
+            values = self.patient_values(patience, spec)
             if at is not None:
                 return float(values[check_state("at", at, self.model.d, self.model.tau)])
             return float(np.sum(self.frequencies * values))
         if at is not None:
-            if objective == "blind":
+            if not spec.sees_state:
                 raise ParameterError(
-                    "at", "at: the blind intruder does not see the state; give the chain a "
-                          "start instead")
+                    "at", f"at: the {spec.name} intruder does not see the state; give the "
+                          f"chain a start instead")
             state = check_state("at", at, self.model.d, self.model.tau)
-            strong, weak = self.state_values
-            return float((weak if objective == "weak" else strong)[state])
-        if objective == "blind":
+            return float(self._values(spec)[state])
+        if spec.long_run is LongRun.BLIND:
             return float(self.average_ppd.min())
-        strong, weak = self.state_values
-        if objective == "strong":
-            return float(strong[self.recurrent].min())
-        values = weak if objective == "weak" else strong
+        values = self._values(spec)
+        if spec.long_run is LongRun.WORST_RECURRENT:
+            return float(values[self.recurrent].min())
         return float(np.sum(self.frequencies * values))
+
+    def _values(self, spec: ObjectiveSpec) -> FloatArray:
+        """The state values (d, 2, m) an objective strikes by: strong or weak."""
+        strong, weak = self.state_values
+        return strong if spec.strong else weak
 
 
 # ----------------------------------------------------------------------------- public API
@@ -714,14 +831,15 @@ def policy_value(d: int, t: int, tau: int, p_d: float, straight: ArrayLike, obje
     return model_value(model, straight, objective, start, patience=patience)
 
 
-def model_value(model: SectionModel, straight: ArrayLike, objective: Objective | str,
+def model_value(model: SectionModel, straight: ArrayLike,
+                objective: Objective | str | ObjectiveSpec,
                 start: tuple[int, int, int] | None = None, *,
                 patience: int | None = None) -> float:
     """:func:`policy_value` for a model object (the internal entry point)."""
-    objective = check_objective(objective)
-    patience = check_patience(objective, patience)
+    spec = objective_spec(objective)
+    patience = check_patience(spec, patience)
     state = None if start is None else check_state("start", start, model.d, model.tau)
     straight = as_policy(straight, model.d)
-    if objective == "blind":
-        return PolicyChain(model, straight, (0, 0, 0) if state is None else state).value("blind")
-    return PolicyChain(model, straight).value(objective, state, patience=patience)
+    if not spec.sees_state:  # the start is only where the patrol starts
+        return PolicyChain(model, straight, (0, 0, 0) if state is None else state).value(spec)
+    return PolicyChain(model, straight).value(spec, state, patience=patience)

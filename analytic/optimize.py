@@ -340,7 +340,7 @@ def _search_single_thread(problem: _Problem, chain: _Chain, best_p: float,
     everything = np.repeat(chain.interior_recurrent[None, :], logits.shape[0], axis=0)
     nothing = np.zeros(logits.shape, dtype=bool)
     fading = None
-    if problem.start is None and problem.objective == "strong":
+    if problem.start is None and problem.spec.max_min(at_state=False):
         fading = np.arange(logits.shape[0]) % 2 == 1  # every other restart
     ascended = _gradient_ascent(engine, logits, nothing, np.zeros(logits.shape), everything,
                                 iterations, hot, 0.08, fading)
@@ -369,8 +369,7 @@ def _search_single_thread(problem: _Problem, chain: _Chain, best_p: float,
                                   candidates, max(50, iterations // 2))
     # Stage 4: exact polish of the best candidates of distinct graphs: joint max-min steps
     # (they pass kinks), coordinate-wise search (it reaches 0/1 choices), max-min again.
-    max_min = problem.objective == "strong" or (problem.start is not None
-                                                and problem.objective == "strong_avg")
+    max_min = problem.spec.max_min(at_state=problem.start is not None)
     ranked = sorted(candidates, key=lambda c: -c[0])
     polished_graphs: set[bytes] = set()
     for value, _, policy in ranked:

@@ -47,7 +47,16 @@ from scipy.sparse.csgraph import breadth_first_order, connected_components, shor
 from scipy.sparse.linalg import spsolve
 
 from analytic.errors import ParameterError
-from analytic.objectives import EMPTY_VALUE, stationary_distribution
+from analytic.objective_registry import (
+    LongRun,
+    StateValue,
+    objective_spec,
+    registered_objectives,
+)
+from analytic.objectives import (
+    EMPTY_VALUE,
+    sparse_stationary_distribution,
+)
 
 __all__ = ["MAX_PHASES", "MAX_WINDOW_STATES", "TeamStructure", "average_ppd", "check_phases",
            "phase_laws", "team_structure", "team_values", "worst_ppd"]
@@ -66,6 +75,14 @@ _DENSE_CLASS = 400
 _BLOCK_ENTRIES = 1 << 22
 
 VALUE_OBJECTIVES = ("strong", "strong_avg", "weak", "blind")
+#: the computation of :func:`team_values` (named as the objective it was written for) for
+#: each (state value, long-run aggregation) of :mod:`analytic.objective_registry`
+_KINDS: dict[tuple[StateValue | None, LongRun], str] = {
+    (StateValue.STRONG, LongRun.WORST_RECURRENT): "strong",
+    (StateValue.STRONG, LongRun.AVERAGE): "strong_avg",
+    (StateValue.WEAK, LongRun.AVERAGE): "weak",
+    (None, LongRun.BLIND): "blind",
+}
 
 
 # ----------------------------------------------------------------------------- one robot
@@ -78,18 +95,9 @@ def _as_index_array(name: str, value: ArrayLike) -> IntArray:
 
 
 def _stationary(block: sp.csr_matrix) -> FloatArray:
-    """Stationary law of an irreducible (possibly periodic) sparse stochastic block."""
-    n = block.shape[0]
-    if n <= _DENSE_CLASS:
-        return stationary_distribution(block.toarray())
-    # pi (I - P) = 0 with pi_0 = 1: the other n - 1 balance equations are a non-singular
-    # M-matrix system for an irreducible chain and keep P's sparsity
-    system = (sp.identity(n, format="csr") - block).T.tocsc()
-    rhs = -system[1:, 0].toarray().ravel()
-    pi = np.concatenate([[1.0], np.asarray(spsolve(system[1:, 1:], rhs))])
-    pi = np.clip(pi, 0.0, None)
-    result: FloatArray = pi / pi.sum()
-    return result
+    """Stationary law of an irreducible (possibly periodic) sparse stochastic block (GTH up
+    to :data:`_DENSE_CLASS` states, read at each call)."""
+    return sparse_stationary_distribution(block, _DENSE_CLASS)
 
 
 def _period_and_levels(block: sp.csr_matrix) -> tuple[int, IntArray]:
@@ -597,17 +605,22 @@ def team_values(structure: TeamStructure, laws: Sequence[ArrayLike],
         On an unknown objective, laws that do not fit the structure, or more than
         :data:`MAX_PHASES` phases.
     """
+    # what each objective is computed from (its declared pieces, not its name)
+    kinds: dict[str, str] = {}
     for objective in objectives:
-        if objective not in VALUE_OBJECTIVES:
-            raise ParameterError("objectives", f"objectives must be among {VALUE_OBJECTIVES}, "
-                                               f"got {objective!r}")
+        spec = objective_spec(objective) if objective in registered_objectives() else None
+        kind = None if spec is None else _KINDS.get((spec.state_value, spec.long_run))
+        if kind is None:
+            raise ParameterError("objectives", f"objectives must be among {VALUE_OBJECTIVES} "
+                                               f"or declared like one of them, got {objective!r}")
+        kinds[objective] = kind
     checked, sups, phases = _check_laws(structure, laws, supports)
-    out: dict[str, float] = {}
-    if "blind" in objectives:
-        out["blind"] = float(average_ppd(structure, checked, sups).min())
-    wanted = [o for o in objectives if o != "blind"]
+    found: dict[str, float] = {}
+    if "blind" in kinds.values():
+        found["blind"] = float(average_ppd(structure, checked, sups).min())
+    wanted = [k for k in kinds.values() if k != "blind"]
     if not wanted:
-        return out
+        return _in_kind_order(kinds, found)
     # a segment nobody can sense or enter is always unoccupied with ppd 0: M = 0 everywhere
     blank = structure.unwatched > 0
     strong = math.inf
@@ -622,10 +635,17 @@ def team_values(structure: TeamStructure, laws: Sequence[ArrayLike],
         if "weak" in wanted:
             weak += _weak(structure, phase)
     if "strong" in wanted:
-        out["strong"] = strong
+        found["strong"] = strong
     if "strong_avg" in wanted:
-        out["strong_avg"] = strong_avg / phases
+        found["strong_avg"] = strong_avg / phases
     if "weak" in wanted:
-        out["weak"] = weak / phases
-    return out
+        found["weak"] = weak / phases
+    return _in_kind_order(kinds, found)
+
+
+def _in_kind_order(kinds: dict[str, str], found: dict[str, float]) -> dict[str, float]:
+    """``{objective: value}`` in the order the values were always given (blind, strong,
+    strong_avg, weak), objectives of one kind in the order asked."""
+    return {objective: found[kind] for order in ("blind", "strong", "strong_avg", "weak")
+            for objective, kind in kinds.items() if kind == order}
 

@@ -27,6 +27,7 @@ from typing import Any
 
 from analytic.errors import ParameterError
 from analytic.model import FenceModel
+from analytic.objective_registry import objective_spec
 from analytic.objectives import check_objective
 
 __all__ = ["TEAM_OPTIMIZE", "TeamReferences", "team_references"]
@@ -81,9 +82,9 @@ def team_references(model: FenceModel, objective: str,
     )
 
     objective = str(check_objective(objective))
-    if objective == "patient":
-        raise ParameterError("objective", "objective: the team optimisers have no 'patient' "
-                                          "objective; choose strong, strong_avg, weak or blind")
+    if not objective_spec(objective).for_teams:
+        raise ParameterError("objective", f"objective: the team optimisers have no {objective!r} "
+                                          f"objective; choose strong, strong_avg, weak or blind")
 
     def coupled(coupling: str) -> FenceModel:
         return FenceModel(model.num_segments, model.num_robots, model.tau,
