@@ -2,10 +2,12 @@
 
 Pure functions over numpy arrays: the model and its validation (:mod:`analytic.model`), the
 ppd of every start state and segment (:mod:`analytic.ppd`), the paper's phantom-variable
-polynomials (:mod:`analytic.polynomial`), long-run objectives (:mod:`analytic.objectives`) and
+polynomials (:mod:`analytic.polynomial`), long-run objectives (:mod:`analytic.objectives`,
+each objective a declared :class:`ObjectiveSpec` of :mod:`analytic.objective_registry`) and
 policy optimisation (:mod:`analytic.optimize`), and teams whose segments several robots
-watch: territories, sensing profiles, joint chains (:mod:`analytic.team`) and their
-optimisers (:mod:`analytic.team_optimize`); for independent robots, exact values by structure
+watch: territories, sensing profiles and their values (:mod:`analytic.team`), the joint chain
+of every allowed move and joint policies on it (:mod:`analytic.joint`) and the optimisers
+(:mod:`analytic.team_optimize`); for independent robots, exact values by structure
 (phase laws and transfer matrices along the fence, :mod:`analytic.structured`), which
 :func:`team_value` uses for teams of any size.
 """
@@ -23,6 +25,14 @@ from analytic.model import (
     state_straight_probabilities,
     successor_indices,
     transition_matrix,
+)
+from analytic.objective_registry import (
+    LongRun,
+    ObjectiveSpec,
+    StateValue,
+    objective_spec,
+    register_objective,
+    registered_objectives,
 )
 from analytic.objectives import (
     ALL_OBJECTIVES,
@@ -78,10 +88,13 @@ __all__ = [
     "GameBound",
     "GameValue",
     "JointPolicyResult",
+    "LongRun",
     "Objective",
+    "ObjectiveSpec",
     "OptimizedPolicy",
     "PolicyChain",
     "SectionModel",
+    "StateValue",
     "TeamFindP",
     "TeamPolicyResult",
     "TeamStructure",
@@ -100,6 +113,7 @@ __all__ = [
     "joint_policy_value",
     "long_run_frequencies",
     "next_position_heading",
+    "objective_spec",
     "opp_table",
     "optimize_joint_policy",
     "optimize_policy",
@@ -112,6 +126,8 @@ __all__ = [
     "ppd_row",
     "ppd_table",
     "recurrent_states",
+    "register_objective",
+    "registered_objectives",
     "robot_ppd_table",
     "state_parts",
     "state_straight_probabilities",

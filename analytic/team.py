@@ -32,6 +32,13 @@ Three layers, each built on the one below:
     product of one-robot classes); long-run frequencies are time averages (Cesàro limits).
     With independent draws (per-robot policies) every objective is computed by structure
     instead (:mod:`analytic.structured`: phase laws and transfer matrices, no joint chain).
+:func:`joint_policy_value`, :func:`joint_policy_ppd`
+    joint policies (a robot's move read from the whole joint state) on the line, by the one
+    joint-policy evaluator of :mod:`analytic.joint` (which also holds the robots' chains,
+    ``_Robot``, and the breadth-first search every joint chain is built with).
+
+The structure of an objective (how it splits over segments, which state value it strikes by)
+is read from its declaration (:mod:`analytic.objective_registry`), never from its name.
 
 Sizes: product spaces over :data:`JOINT_STATES_LIMIT` states or estimates over
 :data:`JOINT_BYTES_LIMIT` bytes are refused up front with the estimate (``ParameterError``).
@@ -51,8 +58,10 @@ from numpy.typing import ArrayLike, NDArray
 from scipy.sparse.csgraph import connected_components
 from scipy.sparse.linalg import spsolve
 
-from analytic import structured
+import analytic.joint as joint_chain
+import analytic.structured as structured
 from analytic.errors import ParameterError
+from analytic.joint import JointPolicyResult, _Robot, _strides, joint_policy_ppd_at, reachable_codes
 from analytic.model import (
     FenceModel,
     FloatArray,
@@ -60,18 +69,24 @@ from analytic.model import (
     SectionModel,
     as_policy,
     check_state,
+    choice_states,
     state_parts,
     state_straight_probabilities,
     successor_indices,
 )
+from analytic.objective_registry import LongRun, objective_spec
 from analytic.objectives import (
     EMPTY_VALUE,
     Objective,
     PolicyChain,
-    check_objective,
-    stationary_distribution,
+    check_patience,
+    long_run_value,
+    sparse_stationary_distribution,
+    team_objective,
 )
 from analytic.ppd import (
+    _CHUNK_STEPS,  # compiled calls as short as analytic.ppd's, so Ctrl-C is honoured
+    _CHUNK_WORK,
     TABLE_BYTES_LIMIT,
     WORK_LIMIT,
     _format_bytes,
@@ -90,9 +105,6 @@ JOINT_BYTES_LIMIT = 2 << 30
 #: classes up to this size get their stationary distribution by GTH (dense, no subtraction);
 #: larger ones by a sparse direct solve
 _DENSE_CLASS = 1500
-#: state-target updates per compiled call (Ctrl-C between calls, as in analytic.ppd)
-_CHUNK_WORK = 1 << 24
-_CHUNK_STEPS = 2048
 
 JointState = tuple[tuple[int, int, int], ...]
 
@@ -356,19 +368,6 @@ def _robot_table(model: FenceModel, robot: int, policy: ArrayLike, team: bool) -
 
 
 # ----------------------------------------------------------------------------- joint chains
-@dataclass
-class _Robot:
-    """One robot's chain, as the joint computations need it (flat states)."""
-
-    n: int
-    straight_next: IntArray
-    turn_next: IntArray
-    threshold: FloatArray  # straight-probability; 1 mid-turn (forced moves: either is right)
-    segment: IntArray      # global segment of each state
-    miss: FloatArray       # (n, N) one-step miss factor of each state at each global segment
-    table: FloatArray      # (n, N) single-robot ppd
-
-
 def _robot_chains(model: FenceModel, policies: list[FloatArray]) -> list[_Robot]:
     robots = []
     n_seg = model.num_segments
@@ -376,20 +375,22 @@ def _robot_chains(model: FenceModel, policies: list[FloatArray]) -> list[_Robot]
         d_r = model.territory_lengths[r]
         straight_next, turn_next = successor_indices(d_r, model.tau, model.topology)
         threshold = state_straight_probabilities(d_r, model.tau, policy)
-        pos, h, _ = state_parts(np.arange(straight_next.size), model.tau)
+        pos, h, c = state_parts(np.arange(straight_next.size), model.tau)
+        choice = (c == 0) & choice_states(d_r, model.tau, model.topology)[pos, h]
         window, lo, hi = _robot_window_table(model, r, policy)
         miss_free = _miss_factors(model, r, lo, hi)  # (2, d, W)
         miss = np.ones((straight_next.size, n_seg))
         miss[:, lo:hi] = miss_free[h, pos]
         table = np.zeros((straight_next.size, n_seg))
         table[:, lo:hi] = window
-        robots.append(_Robot(straight_next.size, straight_next, turn_next, threshold,
-                             model.territories[r][0] + pos, miss, table))
+        # threshold: the straight-probability, 1 mid-turn (forced moves: either is right)
+        robots.append(_Robot(d_r, model.territories[r][0], straight_next, turn_next, pos, h,
+                             choice, miss, threshold, table))
     return robots
 
 
-def _outcomes(robots: list[_Robot], states: IntArray, coupling: str,
-              theta: FloatArray | None = None) -> tuple[IntArray, FloatArray]:
+def _outcomes(robots: list[_Robot], states: IntArray, coupling: str
+              ) -> tuple[IntArray, FloatArray]:
     """Successor states and probabilities of a batch of joint states.
 
     Parameters
@@ -405,9 +406,7 @@ def _outcomes(robots: list[_Robot], states: IntArray, coupling: str,
         ``2 ** K`` with independent draws; outcomes of probability 0 are kept with weight 0.
     """
     batch, k = states.shape
-    if theta is None:  # per-robot policies; a joint policy passes its own (B, K)
-        theta = np.stack([robot.threshold[states[:, i]] for i, robot in enumerate(robots)],
-                         axis=1)
+    theta = np.stack([robot.threshold[states[:, i]] for i, robot in enumerate(robots)], axis=1)
     straight_next = np.stack([robot.straight_next[states[:, i]] for i, robot in enumerate(robots)],
                              axis=1)
     turn_next = np.stack([robot.turn_next[states[:, i]] for i, robot in enumerate(robots)], axis=1)
@@ -424,13 +423,6 @@ def _outcomes(robots: list[_Robot], states: IntArray, coupling: str,
         prob = np.prod(np.where(goes, theta[:, None, :], 1.0 - theta[:, None, :]), axis=2)
     succ = np.where(goes, straight_next[:, None, :], turn_next[:, None, :])
     return succ, prob
-
-
-def _strides(sizes: Sequence[int]) -> IntArray:
-    strides = np.ones(len(sizes), dtype=np.int64)
-    for i in range(len(sizes) - 2, -1, -1):
-        strides[i] = strides[i + 1] * sizes[i + 1]
-    return strides
 
 
 def _decode(codes: IntArray, sizes: Sequence[int]) -> IntArray:
@@ -541,48 +533,34 @@ class _Chain:
 
 
 def _stationary(block: sp.csr_matrix) -> FloatArray:
-    """Stationary distribution of an irreducible (possibly periodic) sparse chain."""
-    n = block.shape[0]
-    if n <= _DENSE_CLASS:
-        return stationary_distribution(block.toarray())
-    # pi (I - P) = 0: fix pi_0 = 1 and solve the other n - 1 balance equations. For an
-    # irreducible chain that principal block of (I - P)^T is a non-singular M-matrix, and it
-    # stays as sparse as P (no dense normalisation row, which would fill the factors in).
-    system = (sp.identity(n, format="csr") - block).T.tocsc()
-    rest = system[1:, 1:]
-    rhs = -system[1:, 0].toarray().ravel()
-    pi = np.concatenate([[1.0], np.asarray(spsolve(rest, rhs))])
-    pi = np.clip(pi, 0.0, None)
-    result: FloatArray = pi / pi.sum()
-    return result
+    """Stationary distribution of an irreducible (possibly periodic) sparse chain (GTH up to
+    :data:`_DENSE_CLASS` states, read at each call)."""
+    return sparse_stationary_distribution(block, _DENSE_CLASS)
 
 
 def _explore(robots: list[_Robot], members: list[int], start: tuple[int, ...],
-             coupling: str, joint: FloatArray | None = None) -> _Chain:
-    """Breadth-first search of the joint chain of ``robots`` from ``start`` (flat states).
-
-    ``joint``: a joint policy, straight-probabilities ``(prod n_r, K)`` by joint code (then
-    ``coupling`` must be ``"independent"``: independent draws given the joint state).
-    """
+             coupling: str) -> _Chain:
+    """The joint chain of ``robots`` from ``start`` (flat states) along the moves of positive
+    probability under their policies (:func:`analytic.joint.reachable_codes`)."""
     sizes = [robot.n for robot in robots]
     strides = _strides(sizes)
     start_code = int(np.dot(np.asarray(start, dtype=np.int64), strides))
-    seen = np.array([start_code], dtype=np.int64)
-    frontier = seen
     sources: list[IntArray] = []
     targets: list[IntArray] = []
     weights: list[FloatArray] = []
-    while frontier.size:
-        succ, prob = _outcomes(robots, _decode(frontier, sizes), coupling,
-                               None if joint is None else joint[frontier])
+
+    def successors(frontier: IntArray) -> IntArray:
+        """The positive-probability successors of a frontier; its edges are kept."""
+        succ, prob = _outcomes(robots, _decode(frontier, sizes), coupling)
         codes = succ @ strides                                         # (B, O)
         keep = prob > 0.0
         sources.append(np.repeat(frontier, codes.shape[1])[keep.ravel()])
         targets.append(codes[keep])
         weights.append(prob[keep])
-        new = np.setdiff1d(np.unique(codes[keep]), seen, assume_unique=True)
-        seen = np.union1d(seen, new)
-        frontier = new
+        kept: IntArray = codes[keep]
+        return kept
+
+    seen = reachable_codes(start_code, successors)
     src = np.concatenate(sources)
     dst = np.concatenate(targets)
     n = seen.size
@@ -741,13 +719,7 @@ def team_value(model: FenceModel, policies: ArrayLike | Sequence[ArrayLike],
     :func:`team_patient_bounds` gives exact bounds on it.
     """
     model = _check_model(model)
-    objective = check_objective(objective)
-    if objective not in ("strong", "strong_avg", "weak", "blind"):
-        # the patient intruder needs a patience and optimal stopping on the joint chain
-        raise ParameterError(
-            "objective", f"objective={objective!r}: team_value computes 'strong', "
-                         f"'strong_avg', 'weak' and 'blind' (the patient intruder is not "
-                         f"available for teams)")
+    objective = team_objective(objective, "team_value")
     pols = team_policies(model, policies)
     joint = team_states(model, [(0, 0, 0)] * model.num_robots if start is None else start,
                         name="start")
@@ -775,12 +747,7 @@ def team_values(model: FenceModel, policies: ArrayLike | Sequence[ArrayLike],
         ``{objective: value}``, each equal to ``team_value(model, policies, objective, start)``.
     """
     model = _check_model(model)
-    checked = [check_objective(objective) for objective in objectives]
-    for objective in checked:
-        if objective not in ("strong", "strong_avg", "weak", "blind"):
-            raise ParameterError(
-                "objectives", f"objectives: {objective!r} is not available for teams (team "
-                              f"values are 'strong', 'strong_avg', 'weak' and 'blind')")
+    checked = [team_objective(objective, "team_values", "objectives") for objective in objectives]
     pols = team_policies(model, policies)
     joint = team_states(model, [(0, 0, 0)] * model.num_robots if start is None else start,
                         name="start")
@@ -817,8 +784,6 @@ def team_patient_bounds(model: FenceModel, policies: ArrayLike | Sequence[ArrayL
     dict
         ``{"lower": strong, "upper": strong_avg, "exact": patience == 0}`` (bounds, labelled).
     """
-    from analytic.objectives import check_patience
-
     horizon = check_patience("patient", patience)
     values = team_values(model, policies, ("strong", "strong_avg"), start)
     return {"lower": values["strong"], "upper": values["strong_avg"], "exact": horizon == 0}
@@ -857,8 +822,9 @@ def _team_value(model: FenceModel, pols: list[FloatArray], objective: Objective,
             refused = err
     ordered = sorted(model.territories)
     disjoint = all(ordered[i][1] < ordered[i + 1][0] for i in range(len(ordered) - 1))
+    split = objective_spec(objective).segment_split
     try:
-        if objective in ("strong", "blind") or (objective == "weak" and disjoint):
+        if split == "min" or (split == "sum" and disjoint):
             return _value_by_segments(model, robots, objective, flat)
         return _value_on_team_chain(model, robots, objective, flat)
     except ParameterError as err:
@@ -963,7 +929,9 @@ def _sub_team_chains(model: FenceModel, robots: list[_Robot], flat: tuple[int, .
 
 def _value_by_segments(model: FenceModel, robots: list[_Robot], objective: Objective,
                        flat: tuple[int, ...]) -> float:
-    """``strong``, ``blind`` and (disjoint territories) ``weak``, sub-team by sub-team."""
+    """An objective that splits over segments (``strong``, ``blind`` and, with disjoint
+    territories, ``weak``: :attr:`ObjectiveSpec.segment_split`), sub-team by sub-team."""
+    spec = objective_spec(objective)
     best = math.inf
     weak_sum = 0.0
     for _, chain, ppd, unoccupied in _sub_team_chains(model, robots, flat,
@@ -971,18 +939,18 @@ def _value_by_segments(model: FenceModel, robots: list[_Robot], objective: Objec
         if chain is None:  # nobody senses or enters these segments: ppd 0, never occupied
             best = min(best, 0.0)
             continue
-        if objective == "strong":
+        if spec.long_run is LongRun.WORST_RECURRENT:  # the worst recurrent strong value
             rec = chain.recurrent()
             values = np.where(unoccupied[rec], ppd[rec], np.inf)
             if values.size and np.isfinite(values).any():
                 best = min(best, float(values.min()))
             continue
         freq = chain.frequencies()
-        if objective == "blind":
+        if spec.long_run is LongRun.BLIND:
             best = min(best, float((freq @ ppd).min()))
-        else:
+        else:  # the time-averaged weak value: a sum over segments
             weak_sum += float(freq @ np.where(unoccupied, ppd, 0.0).sum(axis=1))
-    if objective == "weak":
+    if spec.segment_split == "sum":
         free = model.num_segments - model.num_robots
         return weak_sum / free if free > 0 else EMPTY_VALUE
     return best if math.isfinite(best) else EMPTY_VALUE
@@ -1033,7 +1001,8 @@ def _value_on_team_chain(model: FenceModel, robots: list[_Robot], objective: Obj
         strong = np.minimum(strong, np.where(unoccupied, ppd, np.inf).min(axis=1))
         weak += np.where(unoccupied, ppd, 0.0).sum(axis=1)
         blind[columns] = freq @ ppd
-    if objective == "blind":
+    spec = objective_spec(objective)
+    if spec.long_run is LongRun.BLIND:
         return float(blind.min())
     states = chain.states
     segments = np.stack([robots[r].segment[states[:, r]] for r in members], axis=1)
@@ -1042,9 +1011,7 @@ def _value_on_team_chain(model: FenceModel, robots: list[_Robot], objective: Obj
     free = model.num_segments - distinct
     strong = np.where(np.isfinite(strong), strong, EMPTY_VALUE)
     weak = np.where(free > 0, weak / np.maximum(free, 1), EMPTY_VALUE)
-    if objective == "strong":
-        return float(strong[chain.recurrent()].min())
-    return float(freq @ (strong if objective == "strong_avg" else weak))
+    return long_run_value(spec, strong, weak, chain.recurrent, lambda: freq)
 
 
 def _ring_value(model: FenceModel, policy: FloatArray, objective: Objective,
@@ -1070,60 +1037,14 @@ def _lockstep_value(model: FenceModel, policy: FloatArray, objective: Objective,
     strong = np.where(free > 0, np.where(occupied, np.inf, table).min(axis=1), EMPTY_VALUE)
     weak = np.where(free > 0, np.where(occupied, 0.0, table).sum(axis=1) / np.maximum(free, 1),
                     EMPTY_VALUE)
-    if objective == "strong":
-        return float(strong[chain.recurrent.ravel()].min())
-    freq = chain.frequencies.ravel()
-    if objective == "blind":
-        return float((freq @ table).min())
-    return float(freq @ (strong if objective == "strong_avg" else weak))
+    spec = objective_spec(objective)
+    if spec.long_run is LongRun.BLIND:
+        return float((chain.frequencies.ravel() @ table).min())
+    return long_run_value(spec, strong, weak, lambda: chain.recurrent.ravel(),
+                          lambda: chain.frequencies.ravel())
 
 
 # ----------------------------------------------------------------------------- joint policies
-def _check_joint_policy(model: FenceModel, joint_policy: ArrayLike) -> FloatArray:
-    """Validate a joint policy; returns it as ``(prod n_r, k)`` by joint code (C order)."""
-    sizes = tuple(2 * d * max(model.tau, 1) for d in model.territory_lengths)
-    shape = (*sizes, model.num_robots)
-    try:
-        arr = np.asarray(joint_policy, dtype=np.float64)
-    except (ValueError, TypeError):
-        raise ParameterError(
-            "joint_policy", f"joint_policy must be an array of shape {shape} of probabilities, "
-                            f"got {joint_policy!r}") from None
-    if arr.shape != shape:
-        raise ParameterError(
-            "joint_policy", f"joint_policy must have shape {shape} (each robot's flat state, "
-                            f"then the robot), got shape {arr.shape}")
-    bad = ~((arr >= 0.0) & (arr <= 1.0))
-    if bad.any():
-        idx = tuple(int(i) for i in np.argwhere(bad)[0])
-        raise ParameterError(
-            "joint_policy", f"joint_policy must hold probabilities in [0, 1], got "
-                            f"{float(arr[idx])!r} at {idx}")
-    _check_joint_size(sizes, 2 ** model.num_robots, model.num_segments, "the joint policy")
-    return np.ascontiguousarray(arr.reshape(-1, model.num_robots))
-
-
-def _joint_policy_table(model: FenceModel, robots: list[_Robot], joint: FloatArray
-                        ) -> FloatArray:
-    """ppd of every segment from every joint state under a joint policy, ``(prod n_r, N)``:
-    the backward recursion ``G_r = M * (P G_{r+1})`` on the whole product space."""
-    sizes = [robot.n for robot in robots]
-    count = math.prod(sizes)
-    states = _decode(np.arange(count, dtype=np.int64), sizes)
-    succ, prob = _outcomes(robots, states, "independent", joint)
-    codes = succ @ _strides(sizes)
-    rows = np.repeat(np.arange(count), codes.shape[1])
-    matrix = sp.csr_matrix((prob.ravel(), (rows, codes.ravel())), shape=(count, count))
-    step_miss = np.ones((count, model.num_segments))
-    for i, robot in enumerate(robots):
-        step_miss *= robot.miss[states[:, i]]
-    g = np.ones((count, model.num_segments))
-    for _ in range(model.penetration_time):
-        g = step_miss * (matrix @ g)
-    result: FloatArray = 1.0 - g
-    return result
-
-
 def _line_only(model: FenceModel) -> None:
     if model.topology == "ring":
         raise ParameterError(
@@ -1131,20 +1052,24 @@ def _line_only(model: FenceModel) -> None:
                         "unison)")
 
 
-def joint_policy_ppd(model: FenceModel, joint_policy: ArrayLike, states: object) -> FloatArray:
+def joint_policy_ppd(model: FenceModel, joint_policy: ArrayLike | JointPolicyResult,
+                     states: object) -> FloatArray:
     """ppd of every global segment from one joint state under a joint policy.
 
     A *joint policy* gives each robot a straight-probability that depends on the whole joint
     state (robots that see each other); given the joint state the robots draw independently
-    (``model.coupling`` is not used).
+    (``model.coupling`` is not used). Computed by the one joint-policy evaluator,
+    :func:`analytic.joint.joint_policy_ppd_at`.
 
     Parameters
     ----------
     model : FenceModel
         The line.
-    joint_policy : array_like, shape (n_0, ..., n_{k-1}, k)
-        ``[s_0, ..., s_{k-1}, r]``: robot r's straight-probability in the joint state of flat
-        states ``s_r = (pos * 2 + h) * max(tau, 1) + c`` (it matters only where robot r has a
+    joint_policy : JointPolicyResult or array_like
+        Shape ``(n, k)`` over :func:`analytic.joint.joint_states` (from every robot at
+        ``(0, 0, 0)``), or the product-space array ``(n_0, ..., n_{k-1}, k)``:
+        ``[s_0, ..., s_{k-1}, r]`` is robot r's straight-probability in the joint state of flat
+        states ``s_r`` (:func:`analytic.model.flat_state`; it matters only where robot r has a
         choice).
     states : sequence of k triples ``(pos, h, c)``
 
@@ -1154,42 +1079,20 @@ def joint_policy_ppd(model: FenceModel, joint_policy: ArrayLike, states: object)
     """
     model = _check_model(model)
     _line_only(model)
-    joint = _check_joint_policy(model, joint_policy)
-    start = team_states(model, states)
-    robots = _robot_chains(model, [np.full((d, 2), 0.5) for d in model.territory_lengths])
-    table = _joint_policy_table(model, robots, joint)
-    flat = [_section_of(model, r).state_index(*s) for r, s in enumerate(start)]
-    return np.array(table[int(np.dot(flat, _strides([robot.n for robot in robots])))])
+    team_states(model, states)  # the team's own checks and messages
+    return joint_policy_ppd_at(model, joint_policy, states)
 
 
-def joint_policy_value(model: FenceModel, joint_policy: ArrayLike, objective: Objective | str,
-                       start: object = None) -> float:
+def joint_policy_value(model: FenceModel, joint_policy: ArrayLike | JointPolicyResult,
+                       objective: Objective | str, start: object = None) -> float:
     """Long-run value of a joint policy (see :func:`joint_policy_ppd`) on the team's joint
     chain from ``start`` (default every robot at ``(0, 0, 0)``); the objectives of
     :func:`team_value`. The whole joint chain is used (a robot's move depends on every
-    robot's state, so no sub-team is Markov on its own)."""
+    robot's state, so no sub-team is Markov on its own): the one joint-policy evaluator,
+    :func:`analytic.joint.joint_policy_value`, on the line."""
     model = _check_model(model)
     _line_only(model)
-    objective = check_objective(objective)
-    joint = _check_joint_policy(model, joint_policy)
-    first = team_states(model, [(0, 0, 0)] * model.num_robots if start is None else start,
-                        name="start")
-    robots = _robot_chains(model, [np.full((d, 2), 0.5) for d in model.territory_lengths])
-    table = _joint_policy_table(model, robots, joint)
-    flat = tuple(_section_of(model, r).state_index(*s) for r, s in enumerate(first))
-    chain = _explore(robots, list(range(model.num_robots)), flat, "independent", joint)
-    ppd = table[chain.codes]                                            # (n, N)
-    states = chain.states
-    segments = np.stack([robots[r].segment[states[:, r]] for r in range(model.num_robots)],
-                        axis=1)
-    occupied = (segments[:, :, None] == np.arange(model.num_segments)[None, None, :]).any(axis=1)
-    free = (~occupied).sum(axis=1)
-    strong = np.where(free > 0, np.where(occupied, np.inf, ppd).min(axis=1), EMPTY_VALUE)
-    weak = np.where(free > 0, np.where(occupied, 0.0, ppd).sum(axis=1) / np.maximum(free, 1),
-                    EMPTY_VALUE)
-    if objective == "strong":
-        return float(strong[chain.recurrent()].min())
-    freq = chain.frequencies()
-    if objective == "blind":
-        return float((freq @ ppd).min())
-    return float(freq @ (strong if objective == "strong_avg" else weak))
+    objective = team_objective(objective, "joint_policy_value")
+    if start is not None:
+        team_states(model, start, name="start")
+    return joint_chain.joint_policy_value(model, joint_policy, objective, start)

@@ -25,7 +25,11 @@ the start, so policies under which parts of the joint space become unreachable (
 the coordinated coupling, whose draws keep robots in step) need no special case. Minima are
 soft (annealed temperature), the minimum over states weighted by those frequencies, so states
 the policy does not reach fade out. Every candidate is then evaluated *exactly* (recurrent class
-reachable from the start, exact long-run frequencies) by :func:`joint_chain_value`.
+reachable from the start, exact long-run frequencies) by :func:`joint_chain_value`. The joint
+chain, its exact values and the joint policies live in :mod:`analytic.joint` (this module
+re-exports them); :func:`joint_chain_value` is the same quantity as
+:func:`analytic.team.team_value` (the evaluator of record, which decomposes the team and goes
+by structure), computed on the optimisers' own chain of every allowed move.
 
 Large teams of independent robots. When the draws are independent and the joint chain is over
 this module's limit (:data:`MAX_JOINT_WORK`), :func:`team_find_p`, :func:`optimize_team_policy`,
@@ -50,30 +54,50 @@ from __future__ import annotations
 
 import itertools
 from collections.abc import Sequence
-from dataclasses import dataclass, field
+from dataclasses import dataclass
 from typing import Any
 
 import numpy as np
 import scipy.sparse as sp
 from numpy.typing import NDArray
-from scipy.sparse.csgraph import connected_components
 from scipy.sparse.linalg import splu
 
 from analytic.errors import ParameterError
+from analytic.joint import (
+    MAX_JOINT_WORK,
+    JointPolicyResult,
+    Start,
+    TeamLayout,
+    _check_start,
+    _check_work,
+    _closed_frequencies,
+    _Joint,
+    _joint,
+    _joint_policy_chain,
+    _joint_q,
+    _joint_state_triples,
+    _objective_value,
+    _outcome_probabilities,
+    _policies,
+    _ppd,
+    _Robot,
+    _robot,
+    _straight_of,
+    joint_policy_ppd,
+    joint_policy_value,
+    joint_policy_values,
+    joint_states,
+    team_layout,
+)
 from analytic.model import (
     FenceModel,
     FloatArray,
-    IntArray,
-    SectionModel,
-    as_policy,
     check_int,
-    choice_states,
     flat_state,
-    state_parts,
-    successor_indices,
     turn_axis,
 )
-from analytic.objectives import Objective, check_objective
+from analytic.objective_registry import LongRun, StateValue, objective_spec
+from analytic.objectives import Objective, team_objective
 
 __all__ = [
     "MAX_JOINT_WORK",
@@ -97,205 +121,12 @@ __all__ = [
     "team_layout",
 ]
 
-#: most float64 entries of one differentiable evaluation (joint states x outcomes x segments
-#: x t): autograd keeps every step of the recursion (160 MB)
-MAX_JOINT_WORK = 20_000_000
 #: restart probability per step of the relaxed frequencies (the gradient stage only)
 RESTART = 1e-4
 
-Start = tuple[tuple[int, int, int], ...]
-
-
-# ----------------------------------------------------------------------------- the layout
-@dataclass(frozen=True)
-class TeamLayout:
-    """What the team optimisers read off a :class:`~analytic.model.FenceModel`.
-
-    Attributes
-    ----------
-    num_segments, tau, t, topology : the fence
-    territories : ((first, last), ...) global segments of each robot, inclusive
-    sensing : ((offset, probability), ...) the sensing profile
-    coupling : ``"coordinated"`` or ``"independent"``
-    is_partition : the paper's layout (equal disjoint sections, profile ``{0: p_d}``)
-    """
-
-    num_segments: int
-    tau: int
-    t: int
-    topology: str
-    territories: tuple[tuple[int, int], ...]
-    sensing: tuple[tuple[int, float], ...]
-    coupling: str
-    is_partition: bool
-
-    @property
-    def num_robots(self) -> int:
-        return len(self.territories)
-
-    @property
-    def lengths(self) -> tuple[int, ...]:
-        return tuple(b - a + 1 for a, b in self.territories)
-
-    def section(self, robot: int) -> SectionModel:
-        """The one-robot model of a territory (in-segment detection ``sensing[0]``)."""
-        p_d = dict(self.sensing).get(0, 0.0)
-        return SectionModel(self.lengths[robot], self.t, self.tau, p_d if p_d > 0 else 1.0,
-                            self.topology)  # type: ignore[arg-type]
-
-
-def team_layout(model: FenceModel) -> TeamLayout:
-    """Read territories, sensing and coupling off a model (defaults where it has none)."""
-    n, k = model.num_segments, model.num_robots
-    territories = getattr(model, "territories", None)
-    if territories is None:
-        d = n // k
-        territories = tuple((r * d, r * d + d - 1) for r in range(k))
-    territories = tuple((int(a), int(b)) for a, b in territories)
-    profile: Any = getattr(model, "sensing_profile", None)
-    if profile is None:
-        profile = {0: model.p_detect}
-    sensing = tuple(sorted((int(o), float(p)) for o, p in dict(profile).items() if p > 0))
-    coupling = str(getattr(model, "coupling", "coordinated"))
-    partition = getattr(model, "is_partition", None)
-    if partition is None:
-        d = n // k
-        partition = (territories == tuple((r * d, r * d + d - 1) for r in range(k))
-                     and len(sensing) == 1 and sensing[0][0] == 0)
-    return TeamLayout(n, model.tau, model.penetration_time, model.topology, territories,
-                      sensing, coupling, bool(partition))
-
-
-def _check_start(layout: TeamLayout, start: object) -> Start:
-    k = layout.num_robots
-    if start is None:
-        return ((0, 0, 0),) * k
-    if not isinstance(start, Sequence) or len(start) != k:
-        raise ParameterError("start", f"start must hold one (pos, h, c) per robot ({k}), "
-                                      f"got {start!r}")
-    out = []
-    for r, state in enumerate(start):
-        if not isinstance(state, Sequence) or len(state) != 3:
-            raise ParameterError("start", f"start[{r}] must be (pos, h, c), got {state!r}")
-        pos, h, c = (int(x) for x in state)
-        if not (0 <= pos < layout.lengths[r] and h in (0, 1)
-                and 0 <= c < turn_axis(layout.tau)):
-            raise ParameterError("start", f"start[{r}]={state!r} is not a state of robot {r} "
-                                          f"(territory of {layout.lengths[r]} segments)")
-        out.append((pos, h, c))
-    return tuple(out)
-
-
-def _policies(layout: TeamLayout, policies: object) -> tuple[FloatArray, ...]:
-    """One validated (d_r, 2) array per robot (a single array or number is shared)."""
-    k = layout.num_robots
-    if isinstance(policies, list | tuple) and len(policies) == k and all(
-            isinstance(p, np.ndarray | float | int) for p in policies):
-        return tuple(as_policy(p, d, f"policies[{r}]")
-                     for r, (p, d) in enumerate(zip(policies, layout.lengths, strict=True)))
-    if len(set(layout.lengths)) != 1 and np.ndim(policies) != 0:  # type: ignore[arg-type]
-        raise ParameterError("policies", f"territories of lengths {layout.lengths} need one "
-                                         f"policy per robot, got one array")
-    return tuple(as_policy(policies, d, "policies") for d in layout.lengths)  # type: ignore
-
 
 # ----------------------------------------------------------------------------- joint chain
-@dataclass
-class _Robot:
-    d: int
-    first: int
-    straight_next: IntArray
-    turn_next: IntArray
-    pos: IntArray
-    h: IntArray
-    choice: NDArray[np.bool_]   # (n,) free state with a real choice
-    miss: FloatArray            # (n, N) per-step miss of every global segment
-
-
-def _robot(layout: TeamLayout, r: int) -> _Robot:
-    a, b = layout.territories[r]
-    d = b - a + 1
-    m = turn_axis(layout.tau)
-    straight_next, turn_next = successor_indices(d, layout.tau, layout.topology)
-    idx = np.arange(2 * d * m)
-    pos, h, c = state_parts(idx, layout.tau)
-    choice = (c == 0) & choice_states(d, layout.tau, layout.topology)[pos, h]
-    n_seg = layout.num_segments
-    delta = (np.arange(n_seg)[None, :] - (a + pos)[:, None]) * (1 - 2 * h)[:, None]
-    if layout.topology == "ring":
-        delta = np.mod(delta, n_seg)
-        delta = np.where(delta > n_seg // 2, delta - n_seg, delta)
-    miss = np.ones(delta.shape)
-    for offset, probability in layout.sensing:
-        miss[delta == offset] = 1.0 - probability
-    return _Robot(d, a, straight_next, turn_next, pos, h, choice, miss)
-
-
-@dataclass
-class _Joint:
-    """The joint states reachable from a start along every move any policy allows."""
-
-    layout: TeamLayout
-    robots: list[_Robot]
-    states: IntArray        # (n, k) local state of each robot
-    succ: IntArray          # (n, 2^k) joint successor for each set G (bit r: robot r straight)
-    start: int
-    miss: FloatArray        # (n, N) per-step joint miss (product over robots)
-    unoccupied: NDArray[np.bool_]  # (n, N)
-    in_g: NDArray[np.bool_] = field(repr=False)  # (2^k, k)
-
-    @property
-    def n(self) -> int:
-        return int(self.states.shape[0])
-
-
-def _joint(layout: TeamLayout, start: Start, allow_partial: bool = False) -> _Joint:
-    """The joint chain from ``start``; refused (ParameterError) when the enumeration passes
-    4 x :data:`MAX_JOINT_WORK` entries, unless ``allow_partial`` (then its states are a lower
-    bound, for size estimates only)."""
-    robots = [_robot(layout, r) for r in range(layout.num_robots)]
-    k = len(robots)
-    sizes = np.array([rb.straight_next.size for rb in robots], dtype=np.int64)
-    strides = np.concatenate([np.cumprod(sizes[::-1])[::-1][1:], [1]]).astype(np.int64)
-    in_g = np.array([[(g >> r) & 1 == 1 for r in range(k)] for g in range(2 ** k)])
-    m = turn_axis(layout.tau)
-    first = sum(flat_state(p, h, c, m) * int(strides[r]) for r, (p, h, c) in enumerate(start))
-
-    def successors(codes: IntArray) -> IntArray:
-        local = (codes[:, None] // strides[None, :]) % sizes[None, :]
-        out = np.zeros((codes.size, 2 ** k), dtype=np.int64)
-        for r, rb in enumerate(robots):
-            nxt = np.where(in_g[None, :, r], rb.straight_next[local[:, r]][:, None],
-                           rb.turn_next[local[:, r]][:, None])
-            out += nxt * strides[r]
-        return out
-
-    seen = np.array([first], dtype=np.int64)
-    frontier = seen
-    while frontier.size:
-        nxt = np.unique(successors(frontier))
-        frontier = np.setdiff1d(nxt, seen, assume_unique=True)
-        seen = np.union1d(seen, frontier)
-        if seen.size * 2 ** k * layout.num_segments * layout.t > 4 * MAX_JOINT_WORK:
-            if not allow_partial:
-                raise ParameterError(
-                    "num_robots", f"num_robots: the joint chain of k={k} robots on territories "
-                                  f"{list(layout.territories)} has over {seen.size} reachable "
-                                  f"joint states, more than this module evaluates (about "
-                                  f"{4 * MAX_JOINT_WORK:.0e} float64 entries)")
-            frontier = frontier[:0]  # a lower bound is enough for an estimate
-            break
-    codes = seen
-    succ = np.searchsorted(codes, successors(codes))
-    local = (codes[:, None] // strides[None, :]) % sizes[None, :]
-    miss = np.ones((codes.size, layout.num_segments))
-    occupied = np.zeros((codes.size, layout.num_segments), dtype=bool)
-    rows = np.arange(codes.size)
-    for r, rb in enumerate(robots):
-        miss *= rb.miss[local[:, r]]
-        occupied[rows, rb.first + rb.pos[local[:, r]]] = True
-    start_index = int(np.searchsorted(codes, first))
-    return _Joint(layout, robots, local, succ, start_index, miss, ~occupied, in_g)
+# (the layout, the robots, the joint chain and its exact values live in analytic.joint)
 
 
 def joint_work(model: FenceModel, start: object = None) -> tuple[int, int]:
@@ -316,136 +147,6 @@ def joint_work(model: FenceModel, start: object = None) -> tuple[int, int]:
     return joint.n, joint.n * 2 ** layout.num_robots * layout.num_segments * layout.t
 
 
-def _check_work(joint: _Joint, what: str) -> None:
-    layout = joint.layout
-    work = joint.n * 2 ** layout.num_robots * layout.num_segments * layout.t
-    if work > MAX_JOINT_WORK:
-        raise ParameterError(
-            "num_robots", f"num_robots: {what}: the joint chain of k={layout.num_robots} robots on "
-                          f"territories {list(layout.territories)} has at least {joint.n} "
-                          f"reachable joint states; one differentiable evaluation would hold "
-                          f"about {work:.2e} float64 entries (states x 2^k outcomes x N x t), "
-                          f"over the limit of {MAX_JOINT_WORK:.0e}; use a smaller team, "
-                          f"shorter territories or a shorter penetration time")
-
-
-def _straight_of(joint: _Joint, policies: Sequence[FloatArray]) -> FloatArray:
-    """(n, k) straight-probability of each robot in each joint state (1 without a choice)."""
-    out = np.ones((joint.n, len(joint.robots)))
-    for r, rb in enumerate(joint.robots):
-        s = joint.states[:, r]
-        out[:, r] = np.where(rb.choice[s], policies[r][rb.pos[s], rb.h[s]], 1.0)
-    return out
-
-
-def _outcome_probabilities(q: FloatArray, in_g: NDArray[np.bool_], coupling: str) -> FloatArray:
-    """(n, 2^k) probability that exactly the robots of G go straight (numpy, exact)."""
-    if coupling == "coordinated":
-        low = np.where(in_g[None], q[:, None, :], 1.0).min(axis=2)
-        high = np.where(in_g[None], 0.0, q[:, None, :]).max(axis=2)
-        return np.maximum(low - high, 0.0)
-    return np.prod(np.where(in_g[None], q[:, None, :], 1.0 - q[:, None, :]), axis=2)
-
-
-def _ppd(joint: _Joint, prob: FloatArray, rows: IntArray | None = None) -> FloatArray:
-    """(n, N) exact joint ppd by the miss-product recursion (rows: states to keep, closed)."""
-    succ = joint.succ
-    miss = joint.miss
-    if rows is not None:
-        remap = np.full(joint.n, -1, dtype=np.int64)
-        remap[rows] = np.arange(rows.size)
-        succ, prob, miss = remap[succ[rows]], prob[rows], miss[rows]
-        succ = np.where(prob > 0, succ, 0)
-    g = miss.copy()
-    for _ in range(joint.layout.t - 1):
-        g = miss * np.einsum("ng,ngj->nj", prob, g[succ])
-    return 1.0 - g
-
-
-def _closed_frequencies(joint: _Joint, prob: FloatArray
-                        ) -> tuple[IntArray, NDArray[np.bool_], FloatArray]:
-    """Reachable states, which of them are recurrent, and exact long-run frequencies."""
-    n = joint.n
-    rows = np.repeat(np.arange(n), prob.shape[1])
-    cols = joint.succ.ravel()
-    keep = prob.ravel() > 0
-    matrix = sp.csr_matrix((prob.ravel()[keep], (rows[keep], cols[keep])), shape=(n, n))
-    # reachable from the start
-    reach = np.zeros(n, dtype=bool)
-    reach[joint.start] = True
-    frontier = np.array([joint.start])
-    pattern = (matrix > 0).astype(np.int8).tocsr()
-    while frontier.size:
-        nxt = np.unique(pattern[frontier].indices)
-        nxt = nxt[~reach[nxt]]
-        reach[nxt] = True
-        frontier = nxt
-    reachable = np.flatnonzero(reach)
-    sub = matrix[reachable][:, reachable].tocsr()
-    _, label = connected_components(sub, directed=True, connection="strong")
-    coo = sub.tocoo()
-    leaves = np.unique(label[coo.row[label[coo.row] != label[coo.col]]])
-    closed = ~np.isin(label, leaves)
-    # long-run frequencies: each closed class's stationary law times its absorption probability
-    freq = np.zeros(reachable.size)
-    start_local = int(np.searchsorted(reachable, joint.start))
-    transient = np.flatnonzero(~closed)
-    classes = np.unique(label[closed])
-    absorb: dict[int, float] = {}
-    if closed[start_local]:
-        absorb[int(label[start_local])] = 1.0
-    else:
-        t_index = np.full(reachable.size, -1)
-        t_index[transient] = np.arange(transient.size)
-        q_tt = sub[transient][:, transient]
-        system = (sp.identity(transient.size, format="csc") - q_tt).tocsc()
-        lu = splu(system)
-        for c in classes:
-            members = label == c
-            rhs = np.asarray(sub[transient][:, np.flatnonzero(members)].sum(axis=1)).ravel()
-            absorb[int(c)] = float(lu.solve(rhs)[t_index[start_local]])
-    for c, weight in absorb.items():
-        members = np.flatnonzero(label == c)
-        if weight <= 0:
-            continue
-        block = sub[members][:, members]
-        size = members.size
-        system = (block.T - sp.identity(size)).tolil()
-        system[0, :] = np.ones(size)
-        rhs = np.zeros(size)
-        rhs[0] = 1.0
-        pi = splu(system.tocsc()).solve(rhs) if size > 1 else np.ones(1)
-        freq[members] = weight * np.clip(pi, 0.0, None)
-    return reachable, closed, freq / freq.sum()
-
-
-def _objective_value(joint: _Joint, prob: FloatArray, objective: Objective) -> float:
-    return _objective_values(joint, prob, (objective,))[0]
-
-
-def _objective_values(joint: _Joint, prob: FloatArray, objectives: Sequence[Objective]
-                      ) -> list[float]:
-    """The chain's value under each objective; its frequencies and ppd are solved once."""
-    reachable, closed, freq = _closed_frequencies(joint, prob)
-    ppd = _ppd(joint, prob, reachable)
-    free = joint.unoccupied[reachable]
-    strong = np.where(free, ppd, np.inf).min(axis=1)
-    strong = np.where(np.isfinite(strong), strong, 1.0)  # every segment occupied
-    values = []
-    for objective in objectives:
-        if objective == "blind":
-            values.append(float((freq @ ppd).min()))
-        elif objective == "strong":
-            values.append(float(strong[closed].min()))
-        elif objective == "strong_avg":
-            values.append(float(freq @ strong))
-        else:
-            count = free.sum(axis=1)
-            weak = np.where(count > 0, (ppd * free).sum(axis=1) / np.maximum(count, 1), 1.0)
-            values.append(float(freq @ weak))
-    return values
-
-
 def joint_chain_value(model: FenceModel, policies: object, objective: str,
                       start: object = None) -> float:
     """Exact team value of per-robot policies on the joint chain (this module's evaluator).
@@ -464,7 +165,7 @@ def joint_chain_value(model: FenceModel, policies: object, objective: str,
         (the same quantity as :func:`analytic.team.team_value`).
     """
     layout = team_layout(model)
-    objective = check_objective(objective)
+    objective = team_objective(objective, "joint_chain_value")
     state = _check_start(layout, start)
     if _needs_structure(layout):
         from analytic.team import team_value
@@ -530,18 +231,20 @@ class _TorchTeam:
         g = _MissRecursion.apply(prob.reshape(-1), self)
         ppd = 1.0 - g
         pi = _Stationary.apply(prob.reshape(-1), self)
-        if self.objective == "blind":
+        spec = objective_spec(self.objective)
+        if spec.long_run is LongRun.BLIND:
             return -temperature * torch.logsumexp(-(pi @ ppd) / temperature, dim=0)
-        masked = torch.where(self.free, ppd, torch.full_like(ppd, 10.0))
-        strong = -temperature * torch.logsumexp(-masked / temperature, dim=1)
-        if self.objective == "strong":
+        if spec.strong:
+            masked = torch.where(self.free, ppd, torch.full_like(ppd, 10.0))
+            values = -temperature * torch.logsumexp(-masked / temperature, dim=1)
+        else:
+            count = self.free.sum(dim=1).clamp_min(1)
+            values = (ppd * self.free).sum(dim=1) / count
+        if spec.long_run is LongRun.WORST_RECURRENT:
             weights = pi.clamp_min(1e-300)
-            return -temperature * torch.logsumexp(-strong / temperature + torch.log(weights),
+            return -temperature * torch.logsumexp(-values / temperature + torch.log(weights),
                                                   dim=0)
-        if self.objective == "strong_avg":
-            return pi @ strong
-        count = self.free.sum(dim=1).clamp_min(1)
-        return pi @ ((ppd * self.free).sum(dim=1) / count)
+        return pi @ values
 
 
 class _MissRecursion:
@@ -696,53 +399,6 @@ class TeamPolicyResult:
     evaluations: int
 
 
-@dataclass(frozen=True)
-class JointPolicyResult:
-    """Result of :func:`optimize_joint_policy`.
-
-    Attributes
-    ----------
-    states : ndarray, int64, shape (n, k, 3)
-        The joint states the policy is defined on (every joint state reachable from the start
-        along any move), each a ``(pos, h, c)`` per robot.
-    straight : ndarray, float64, shape (n, k)
-        Each robot's straight-probability in each joint state (1 where it has no choice).
-    value : float, the exact team value
-    objective : str
-    per_robot_value : float
-        The per-robot policies it started from, lifted to joint states, under independent
-        draws (their value under the coordinated coupling may differ)
-    source : str
-    evaluations : int
-    """
-
-    states: IntArray
-    straight: FloatArray
-    value: float
-    objective: str
-    per_robot_value: float
-    source: str
-    evaluations: int
-    tau: int = 1
-
-    def dense(self, lengths: Sequence[int]) -> FloatArray:
-        """The policy as :func:`analytic.team.joint_policy_value` takes it.
-
-        Returns
-        -------
-        ndarray, float64, shape (n_0, ..., n_{k-1}, k)
-            ``[s_0, ..., s_{k-1}, r]`` with flat robot states ``(pos * 2 + h) * max(tau, 1) + c``
-            (``lengths``: the territories' d_r); 1 at joint states the policy does not cover
-            (unreachable from its start).
-        """
-        m = turn_axis(self.tau)
-        sizes = [2 * d * m for d in lengths]
-        out = np.ones((*sizes, len(sizes)))
-        flat = flat_state(self.states[:, :, 0], self.states[:, :, 1], self.states[:, :, 2], m)
-        out[tuple(flat.T)] = self.straight
-        return out
-
-
 # ----------------------------------------------------------------------------- FindP
 def team_find_p(model: FenceModel, objective: str = "strong", start: object = None
                 ) -> TeamFindP:
@@ -754,7 +410,7 @@ def team_find_p(model: FenceModel, objective: str = "strong", start: object = No
     steps 1/20, 1/80, 1/320 and 1/1280, every candidate evaluated exactly.
     """
     layout = team_layout(model)
-    objective = check_objective(objective)
+    objective = team_objective(objective, "team_find_p")
     state = _check_start(layout, start)
     if _decomposes(layout, objective, start):
         from analytic.optimize import find_p
@@ -812,7 +468,7 @@ def _own_find_p(layout: TeamLayout, robot: int, objective: Objective) -> float:
 def _decomposes(layout: TeamLayout, objective: str, start: object) -> bool:
     """The paper's layout from the default start: the one-robot tools are exact for the team."""
     return layout.is_partition and start is None and (
-        layout.coupling == "coordinated" or objective != "strong_avg")
+        layout.coupling == "coordinated" or objective_spec(objective).segment_split is not None)
 
 
 # ----------------------------------------------------------------------------- per robot
@@ -899,7 +555,7 @@ def optimize_team_policy(model: FenceModel, objective: str = "strong", start: ob
     TeamPolicyResult
     """
     layout = team_layout(model)
-    objective = check_objective(objective)
+    objective = team_objective(objective, "optimize_team_policy")
     state = _check_start(layout, start)
     seed = check_int("seed", seed, 0)
     restarts = check_int("restarts", restarts, 1)
@@ -1074,6 +730,12 @@ def _window_states(layout: TeamLayout) -> int:
     return most
 
 
+#: the (state value, aggregation) pairs :class:`_StructuredRelaxation` relaxes
+_STRUCTURED_RELAXED = {(StateValue.STRONG, LongRun.WORST_RECURRENT),
+                       (StateValue.STRONG, LongRun.AVERAGE),
+                       (StateValue.WEAK, LongRun.AVERAGE), (None, LongRun.BLIND)}
+
+
 class _StructuredRelaxation:
     """The relaxed objective of independent robots by structure, differentiable (torch).
 
@@ -1098,11 +760,17 @@ class _StructuredRelaxation:
                  start: Start) -> None:
         import torch
 
-        from analytic import structured
+        import analytic.structured as structured
         from analytic.team import _fence_order
 
+        spec = objective_spec(objective)
+        if (spec.state_value, spec.long_run) not in _STRUCTURED_RELAXED:
+            raise ParameterError(
+                "objective", f"objective={spec.name!r}: the structured relaxation has the "
+                             f"strong, strong_avg, weak and blind aggregations only")
         self.torch = torch
         self.objective = objective
+        self.spec = spec
         self.t = layout.t
         k = layout.num_robots
         self.order = _fence_order(model)
@@ -1214,7 +882,7 @@ class _StructuredRelaxation:
                 law = law.index_put((rec,), weights / weights.sum())
                 full.append(law)
             laws.append(full)
-        if self.objective == "blind":
+        if self.spec.long_run is LongRun.BLIND:
             return self._blind(tables, laws, temperature)
         minima, sums = self._steps(tables)
         values = []
@@ -1224,17 +892,17 @@ class _StructuredRelaxation:
             cut = [tuple(torch.as_tensor(a) for a in np.ix_(*(index[i].numpy() for i in step)))
                    for step in self.steps]
             local_min = [minima[r][cut[r]] for r in range(len(self.steps))]
-            if self.objective == "weak":
+            if self.spec.state_value is StateValue.WEAK:  # its time average
                 local_sum = [sums[r][cut[r]] for r in range(len(self.steps))]
                 occupied = [self.occupied[r][np.ix_(*(index[i].numpy() for i in step))]
                             for r, step in enumerate(self.steps)]
                 values.append(self._weak(law, local_sum, occupied))
-            elif self.objective == "strong_avg":
+            elif self.spec.long_run is LongRun.AVERAGE:  # the strong value's time average
                 values.append(self._strong_avg(law, local_min, temperature))
             else:
                 flat = torch.cat([v.reshape(-1) for v in local_min])
                 values.append(-temperature * torch.logsumexp(-flat / temperature, dim=0))
-        if self.objective == "strong":
+        if self.spec.long_run is LongRun.WORST_RECURRENT:
             both = torch.stack(values)
             return -temperature * torch.logsumexp(-both / temperature, dim=0)
         return 0.5 * (values[0] + values[1])
@@ -1446,46 +1114,6 @@ def _structured_team_policy(model: FenceModel, layout: TeamLayout, objective: Ob
 
 
 # ----------------------------------------------------------------------------- joint policy
-def joint_policy_value(model: FenceModel, joint_policy: JointPolicyResult | FloatArray,
-                       objective: str, start: object = None) -> float:
-    """Exact team value of a joint policy (straight-probabilities per joint state and robot).
-
-    ``joint_policy``: a :class:`JointPolicyResult` or an array (n, k) over the joint states of
-    :func:`joint_states` for the same start; draws are independent given the joint state.
-    """
-    objective = check_objective(objective)
-    joint, prob = _joint_policy_chain(model, joint_policy, start)
-    return _objective_value(joint, prob, objective)
-
-
-def joint_policy_values(model: FenceModel, joint_policy: JointPolicyResult | FloatArray,
-                        objectives: Sequence[str], start: object = None) -> dict[str, float]:
-    """:func:`joint_policy_value` under several objectives, the joint chain solved once."""
-    checked = [check_objective(objective) for objective in objectives]
-    joint, prob = _joint_policy_chain(model, joint_policy, start)
-    return dict(zip(checked, _objective_values(joint, prob, checked), strict=True))
-
-
-def joint_policy_ppd(model: FenceModel, joint_policy: JointPolicyResult | FloatArray,
-                     start: object = None) -> FloatArray:
-    """Exact ppd of every segment in every joint state under a joint policy.
-
-    What a full-knowledge intruder facing a joint policy reads: row i is the probability that
-    an intrusion starting at joint state i in each segment is detected (occupied segments
-    included; the intruder does not choose them). Draws are independent given the joint state,
-    as in :func:`joint_policy_value`.
-
-    Parameters
-    ----------
-    joint_policy : JointPolicyResult or ndarray, shape (n, k)
-        Over the joint states of :func:`joint_states` for the same start.
-
-    Returns
-    -------
-    ndarray, float64, shape (n, N)
-    """
-    joint, prob = _joint_policy_chain(model, joint_policy, start)
-    return _ppd(joint, prob)
 
 
 def team_fence_ppd(model: FenceModel, policies: Any = None, *,
@@ -1524,7 +1152,7 @@ def team_fence_ppd(model: FenceModel, policies: Any = None, *,
 def _structured_fence_ppd(model: FenceModel, policies: Sequence[FloatArray], start: Start
                           ) -> dict[str, FloatArray]:
     """:func:`team_fence_ppd` by structure (independent robots, :mod:`analytic.structured`)."""
-    from analytic import structured
+    import analytic.structured as structured
     from analytic.team import (
         _robot_chains,
         _section_of,
@@ -1537,40 +1165,6 @@ def _structured_fence_ppd(model: FenceModel, policies: Sequence[FloatArray], sta
     structure, laws, supports = _structured_inputs(robots, model, flat)
     return {"average": structured.average_ppd(structure, laws, supports),
             "worst": structured.worst_ppd(structure, laws, supports)}
-
-
-def _joint_policy_chain(model: FenceModel, joint_policy: JointPolicyResult | FloatArray,
-                        start: object) -> tuple[_Joint, FloatArray]:
-    """The joint chain of a joint policy and its outcome probabilities (n, 2^k), checked."""
-    layout = team_layout(model)
-    joint = _joint(layout, _check_start(layout, start))
-    table = joint_policy.straight if isinstance(joint_policy, JointPolicyResult) else \
-        np.asarray(joint_policy, dtype=np.float64)
-    if table.shape != (joint.n, layout.num_robots) or not ((table >= 0) & (table <= 1)).all():
-        raise ParameterError("joint_policy", f"joint_policy must be probabilities of shape "
-                                             f"({joint.n}, {layout.num_robots}), got "
-                                             f"{table.shape}")
-    q = _joint_q(joint, table)
-    return joint, _outcome_probabilities(q, joint.in_g, "independent")
-
-
-def _joint_q(joint: _Joint, table: FloatArray) -> FloatArray:
-    q = table.copy()
-    for r, rb in enumerate(joint.robots):
-        q[~rb.choice[joint.states[:, r]], r] = 1.0
-    return q
-
-
-def joint_states(model: FenceModel, start: object = None) -> IntArray:
-    """The joint states a joint policy is defined on: shape (n, k, 3), ``(pos, h, c)`` each."""
-    layout = team_layout(model)
-    return _joint_state_triples(_joint(layout, _check_start(layout, start)))
-
-
-def _joint_state_triples(joint: _Joint) -> IntArray:
-    m = turn_axis(joint.layout.tau)
-    pos, h, c = state_parts(joint.states, m)
-    return np.stack([pos, h, c], axis=2).astype(np.int64)
 
 
 #: the joint-policy optimiser's team size limit (its parameters grow with the joint chain)
@@ -1591,7 +1185,7 @@ def optimize_joint_policy(model: FenceModel, objective: str = "strong", start: o
     with independent draws.
     """
     layout = team_layout(model)
-    objective = check_objective(objective)
+    objective = team_objective(objective, "optimize_joint_policy")
     if layout.num_robots > MAX_JOINT_ROBOTS:
         raise ParameterError("num_robots", f"num_robots={layout.num_robots}: the joint-policy "
                                            f"optimiser handles teams of at most "
@@ -1660,7 +1254,7 @@ def brute_force_grid(model: FenceModel, objective: str, grid: Sequence[float],
     Enumerates ``len(grid) ** choices`` policies: for tests on tiny fences only.
     """
     layout = team_layout(model)
-    objective = check_objective(objective)
+    objective = team_objective(objective, "brute_force_grid")
     joint = _joint(layout, _check_start(layout, start))
     slots = [(r, int(p), int(h)) for r, rb in enumerate(joint.robots)
              for p in range(rb.d) for h in range(2) if _is_choice(rb, p, h)]
