@@ -1,26 +1,31 @@
-"""The trainers: one module per trainer, one settings type per trainer family.
+"""The trainers: one module per trainer, each registered once.
 
 * :mod:`agents.training.base`: what every trainer shares and what loads without torch: the
-  :class:`~agents.training.base.Trainer` protocol (train, resume, read off the learned table),
-  :class:`~agents.training.base.UpdateInfo` (one point of a run), the env's episode kinds;
-* :mod:`agents.training.patrol`: the patrol PPO of ``train.py`` and ``fence-patrol train``
-  (Stable-Baselines3; settings :class:`~agents.training.patrol.Args`);
+  :class:`~agents.training.base.BaseTrainer` template of a ``train.py --algorithm`` trainer
+  (its name, its settings, ``resolve`` of the automatic settings, ``check``, ``plan``,
+  ``train``), the :class:`~agents.training.base.Trainer` protocol of a trainer's Python facade
+  (train, resume, read off the learned table), :class:`~agents.training.base.UpdateInfo` (one
+  point of a run), :class:`~agents.training.base.TrainResult`, the env's episode kinds;
+* :mod:`agents.training.registry`: the trainers of ``--algorithm`` by name (``register``,
+  ``trainer_of``); a new trainer is its module plus one ``register(...)`` line;
+* :mod:`agents.training.patrol`: ``train.py`` and ``fence-patrol train``: the settings
+  (:class:`~agents.training.patrol.Args`), ``--algorithm auto``, the command line's loop, and
+  the built-in trainers registered: ``sb3-ppo`` (Stable-Baselines3's PPO), ``aggregated-ppo``
+  (:mod:`agents.training.aggregated`, settings
+  :class:`~agents.training.aggregated.AggregatedPPOConfig`), ``ippo`` / ``mappo``
+  (:mod:`agents.training.marl`, TorchRL's multi-agent PPO components, settings
+  :class:`~agents.training.marl.MarlArgs`), the learned policy read off and scored exactly;
 * :mod:`agents.training.attacker`: the intruder agent's masked PPO against a fixed patrol
   (settings :class:`~agents.training.attacker.AttackerConfig`; by default sb3-contrib's
-  MaskablePPO through :mod:`agents.training.attacker_sb3`, or the hand-written loop);
+  MaskablePPO through :mod:`agents.training.attacker_sb3`, or the hand-written loop the
+  adversary results were measured with); not a ``train.py`` trainer (it trains the other side);
 * :mod:`agents.training.self_play`: fictitious self-play of patrol and attacker
   (:class:`~agents.training.self_play.SelfPlayConfig`);
-* :mod:`agents.training.marl`: IPPO and MAPPO for coupled fences (TorchRL's multi-agent PPO
-  components; settings :class:`~agents.training.marl.MarlArgs`, from ``train.py --algorithm
-  ippo|mappo``), the learned policy read off and scored exactly;
 * :mod:`agents.training.rllib`: RLlib's PPO for the robots and the two-sided game (its own
   venv; ray[rllib] is imported only inside its functions).
 
-Run folders and checkpoints are :mod:`agents.runs`; the evaluation a run ends with is
-:mod:`agents.evaluation`. A new trainer is a new module here with its own
-settings dataclass, meeting :class:`~agents.training.base.Trainer` (as
-:data:`agents.training.marl.MARL_PPO` does). Importing this package
-imports no trainer (nor torch).
+Run folders, their lifecycle and checkpoints are :mod:`agents.runs`; the evaluation a run ends
+with is :mod:`agents.evaluation`. Importing this package imports no trainer (nor torch).
 """
 
 from agents.training.base import EPISODES, SCOPES, Trainer, TrainerResult, UpdateInfo

@@ -27,6 +27,12 @@ path, step by step:
    policies); a ``report`` writer given by the caller (``train.py`` hands it
    :data:`fence_patrol.reports.evaluation.REPORT_WRITER`) writes the report.
 
+Every trainer of ``--algorithm`` is a :class:`~agents.training.base.BaseTrainer` registered
+once in :mod:`agents.training.registry` (this module registers the built-in ones: ``sb3-ppo``,
+``aggregated-ppo``, ``ippo``, ``mappo``); the checks, the automatic settings (None, ``--flag
+auto``, resolved by the run's trainer and recorded), the plan and the training dispatch
+through it.
+
 Python API: ``train(args, on_update=None, report=None) -> TrainResult``, ``main(argv,
 report=None) -> int`` and :data:`PATROL_PPO`, this trainer as a
 :class:`~agents.training.base.Trainer`. A run folder holds only data (JSON and
