@@ -1,6 +1,6 @@
 """What the analytic subcommands (``ppd``, ``findp``, ``optimize``, ``report``) share.
 
-Model options, the ``--json`` switch, the error type for values found bad after parsing, and
+The section's fence flags (through :func:`agents.fence_args.add_fence_arguments`), the ``--json`` switch, the error type for values found bad after parsing, and
 the text and JSON output.
 """
 
@@ -31,6 +31,8 @@ __all__ = [
     "DEFAULT_TAU",
     "OBJECTIVES",
     "SCHEMA_VERSION",
+    "SECTION_FIELDS",
+    "SECTION_HELP",
     "TOPOLOGY_CHOICES",
     "CliError",
     "add_model_arguments",
