@@ -90,6 +90,9 @@ class EngineStep:
     credited : ndarray, int64, shape (B, k), or None
         Intruders finished at this step whose outcome is in each robot's reward (every one of
         the fence's with ``reward_mode="team"``, those of its section with ``"section"``).
+    finished : bool
+        Whether some intruder finished at this step (in some fence); False: every count and
+        reward is 0, and the envs skip reading them.
     """
 
     rewards: FloatArray
@@ -97,6 +100,7 @@ class EngineStep:
     penetrated: IntArray
     records: list[list[IntruderRecord]] | None = field(default=None)
     credited: IntArray | None = field(default=None)
+    finished: bool = False
 
 
 #: probability that an intruder arrives at a fence per step, unless given (engine and envs)
@@ -388,6 +392,9 @@ class FenceEngine:
                        np.zeros((1, k), dtype=np.int64))
         for arr in self._zeros:
             arr.flags.writeable = False
+        # the record of a quiet step of a one-fence engine (immutable: one for every such step)
+        self._quiet_step = EngineStep(self._zeros[0], self._zeros[1], self._zeros[2], None,
+                                      self._zeros[3])
         # Per flat state (pos * 2 + h) * width + c: its parts, its observation, and its successor
         # after going straight / turning, tabulated once from the shared transition rule.
         flat = np.arange(2 * self.d * self.width)
@@ -862,7 +869,7 @@ class FenceEngine:
         records = (self._records(self._fences, finished, detected, self.time)
                    if self.record else None)
         return EngineStep(rewards, np.array([n_det], dtype=np.int64),
-                          np.array([n_pen], dtype=np.int64), records, credited)
+                          np.array([n_pen], dtype=np.int64), records, credited, finished=True)
 
     def _events(self, rng: np.random.Generator, rows: IntArray | None) -> EngineStep:
         """Arrival, then detection checks and completions, at the current time of ``rows``."""
@@ -949,7 +956,7 @@ class FenceEngine:
             n_pen[rows] = count_penetrated
         records = self._records(row_ids, finished, detected, now) if self.record else None
         return EngineStep(rewards, n_det.astype(np.int64), n_pen.astype(np.int64), records,
-                          credited)
+                          credited, finished=True)
 
     def _sensed(self, rng: np.random.Generator, sel: slice | IntArray,
                 active: NDArray[np.bool_]) -> NDArray[np.bool_]:
@@ -990,8 +997,10 @@ class FenceEngine:
             self.last_detected[:] = False
             self.last_penetrated[:] = False
             self._last_marked = False
-        zeros = self._zeros
-        return EngineStep(zeros[0], zeros[1], zeros[2], [[]] if self.record else None, zeros[3])
+        if self.record:
+            zeros = self._zeros
+            return EngineStep(zeros[0], zeros[1], zeros[2], [[]], zeros[3])
+        return self._quiet_step
 
     def _arrive(self, arriving: IntArray, rng: np.random.Generator) -> None:
         """Ask the intruder model for a segment in each fence of ``arriving``; fill the slots."""

@@ -450,7 +450,7 @@ class FencePatrolEnv(ParallelEnv[AgentID, NDArray[np.float32], int]):
         agents = self.agents
         state = self.engine.state[0]
         observations = self._observations(state)
-        if events.detected[0] or events.penetrated[0]:  # rewards may be non-zero
+        if events.finished:  # rewards may be non-zero
             rewards = dict(zip(agents, events.rewards[0].tolist(), strict=True))
         else:
             rewards = dict.fromkeys(agents, 0.0)
@@ -499,7 +499,7 @@ class FencePatrolEnv(ParallelEnv[AgentID, NDArray[np.float32], int]):
                state: NDArray[np.int64] | None = None) -> dict[AgentID, dict[str, Any]]:
         engine = self.engine
         k = self.model.num_robots
-        if events.detected[0] or events.penetrated[0]:
+        if events.finished:
             # counted by every robot whose territory holds the intruder's segment (on the
             # paper's layout: the robot of its section)
             by_robot = engine.robot_outcomes(0)
