@@ -108,6 +108,7 @@ nav:
       - The timed intruder: results/timed.md
       - Teams: results/teams.md
       - The intruder as an agent: results/adversary.md
+      - The game value and partition: results/game.md
       - "Benchmarks: engine and simulator": results/benchmarks.md
       - "Benchmarks: the trainers": results/trainer-speed.md
   - Glossary: glossary.md
