@@ -374,10 +374,16 @@ class IntruderRegistry:
         Raises
         ------
         ParameterError
-            Naming ``name`` when a model of that name is registered already.
+            Naming ``name`` when a model of that name is registered already, or when the
+            factory (a class) declares another ``name`` (its objects would be known by it: the
+            scorer and the messages read the object's name).
         """
         if not isinstance(spec, IntruderSpec):
             raise ParameterError("spec", f"spec must be an IntruderSpec, got {spec!r}")
+        declared = getattr(spec.factory, "name", None)
+        if isinstance(declared, str) and declared != spec.name:
+            raise ParameterError("name", f"name {spec.name!r}: the factory {spec.factory!r} "
+                                         f"declares name = {declared!r} (give both the same)")
         if spec.name in self._specs:
             raise ParameterError("name", f"name: an intruder {spec.name!r} is registered "
                                          f"already")

@@ -698,20 +698,20 @@ INTRUDER_REGISTRY = IntruderRegistry()
 register_intruder = INTRUDER_REGISTRY.register
 
 register_intruder(IntruderSpec(
-    "random", RandomIntruder, objective="weak",
+    RandomIntruder.name, RandomIntruder, objective="weak",
     description="arrives at a random moment and picks a segment at random"))
 register_intruder(IntruderSpec(
-    "full_knowledge", FullKnowledgeIntruder, objective="strong_avg",
+    FullKnowledgeIntruder.name, FullKnowledgeIntruder, objective="strong_avg",
     description="sees the robots and attacks the weakest segment at a random moment"))
 register_intruder(IntruderSpec(
-    "full_knowledge_timed", FullKnowledgeTimedIntruder, objective="strong",
+    FullKnowledgeTimedIntruder.name, FullKnowledgeTimedIntruder, objective="strong",
     description="sees the robots and waits for the patrol's weakest moment"))
 register_intruder(IntruderSpec(
-    "partial_knowledge", PartialKnowledgeIntruder, exact_value=partial_knowledge_share,
+    PartialKnowledgeIntruder.name, PartialKnowledgeIntruder, exact_value=partial_knowledge_share,
     description="knows the policy, not the robots' state, and attacks the segment weakest "
                 "on long-run average, among the unoccupied ones"))
 register_intruder(IntruderSpec(
-    "blind", BlindIntruder, objective="blind",
+    BlindIntruder.name, BlindIntruder, objective="blind",
     description="knows the policy, never the robots, and attacks a segment of least long-run "
                 "average ppd (the game-theoretic attacker; occupied segments too)"))
 

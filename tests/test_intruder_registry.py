@@ -53,7 +53,7 @@ class FirstFreeIntruder(IntruderBase):
         return (robot * d + rank + (rank >= occupied)).astype(np.int64)
 
 
-TOY = IntruderSpec("first_free", FirstFreeIntruder, objective="weak",
+TOY = IntruderSpec(FirstFreeIntruder.name, FirstFreeIntruder, objective="weak",
                    description="a random section, then a random free segment in it")
 
 
@@ -132,6 +132,9 @@ def test_registering_twice_or_a_bad_spec_is_refused(toy: IntruderSpec) -> None:
         IntruderSpec("two words", FirstFreeIntruder)
     with pytest.raises(ParameterError, match="first_free"):  # the names in the message
         INTRUDER_REGISTRY.spec("clever")
+    with pytest.raises(ParameterError, match="declares name = 'first_free'"):
+        INTRUDER_REGISTRY.register(IntruderSpec("renamed", FirstFreeIntruder))
+    assert "renamed" not in INTRUDER_REGISTRY
 
 
 def test_the_registration_ends_with_its_block() -> None:
@@ -142,8 +145,12 @@ def test_the_registration_ends_with_its_block() -> None:
         make_intruder("first_free")
 
 
+class Unscored(FirstFreeIntruder):
+    name = "unscored"
+
+
 def test_a_model_without_an_exact_share_is_not_scored() -> None:
-    spec = IntruderSpec("unscored", FirstFreeIntruder)
+    spec = IntruderSpec("unscored", Unscored)
     assert not spec.has_exact_value
     with INTRUDER_REGISTRY.registered(spec):
         assert "unscored" not in exact_intruders()
