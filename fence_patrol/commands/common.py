@@ -1,7 +1,8 @@
 """What the analytic subcommands (``ppd``, ``findp``, ``optimize``, ``report``) share.
 
-The section's fence flags (through :func:`agents.fence_args.add_fence_arguments`), the ``--json`` switch, the error type for values found bad after parsing, and
-the text and JSON output.
+The section's fence flags (through :func:`agents.fence_args.add_fence_arguments`), the
+``--json`` switch, the error type for values found bad after parsing, and the text and JSON
+output.
 """
 
 from __future__ import annotations
