@@ -105,7 +105,9 @@ def test_trained_ippo_is_scored_exactly(algo: Any) -> None:
     weak = _v(score.objectives["weak"])
     assert abs(measured.share - weak) <= Z * measured.se, (measured, weak)
     print({name: round(float(v), 4) for name, v in score.by_intruder.items() if v is not None},
-          f"measured {measured.share:.4f} +- {measured.se:.4f} ({measured.intruders} intruders)")
+          f"measured {measured.share:.4f} +- {measured.se:.4f} ({measured.intruders} intruders)",
+          f"straight-probabilities {min(t.min() for t in tables):.3f} to "
+          f"{max(t.max() for t in tables):.3f}")
 
 
 def test_an_actor_set_to_go_straight_is_scored_as_its_table(algo: Any) -> None:
