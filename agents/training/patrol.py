@@ -1026,9 +1026,11 @@ def auto_choices(given: Args, resolved: Args) -> tuple[str, ...]:
                if resolved.policy_head == "certain" else "P(straight) a softmax")
         lines.append(f"policy head: auto -> {resolved.policy_head} ({why})")
     automatic = [name for name in AUTOMATIC_SETTINGS if getattr(given, name) is None]
-    if automatic:
-        shown = [f"{name} {getattr(resolved, name):g}" if getattr(resolved, name) is not None
-                 else f"{name} SB3's initialisation" for name in automatic]
+    shown = [f"{name} {getattr(resolved, name):g}" for name in automatic
+             if getattr(resolved, name) is not None]
+    if shown:  # a trainer that reads no PPO settings leaves them automatic: nothing to say
+        if "init_straight" in automatic and resolved.init_straight is None:
+            shown.append("init_straight SB3's initialisation (about 0.5)")
         lines.append(f"ppo settings: auto -> {', '.join(shown)} ({resolved.algorithm}'s, "
                      f"{episode_kind(resolved)} episodes)")
     if given.total_timesteps == 0 and resolved.total_timesteps:
