@@ -98,7 +98,11 @@ def test_a_registered_trainer_dry_runs_through_train_py(constant: BaseTrainer, t
     assert "constant" in patrol.algorithms()
     assert patrol.main([*FENCE, "--algorithm", "constant", "--runs-dir", str(tmp_path),
                         "--dry-run"]) == 0
-    (shown,) = json.loads(capsys.readouterr().out)
+    out, err = capsys.readouterr()
+    (shown,) = json.loads(out)
+    assert "budget: 1,000,000 robot-steps" in err  # its choices, printed
+    assert "ppo settings" not in err  # it reads none: they stay automatic, unclaimed
+    assert shown["learning_rate"] is None
     # the template's automatic settings: ceil(96 / k) fences, the intruder's default budget
     assert (shown["algorithm"], shown["num_fences"]) == ("constant", 48)
     assert shown["total_timesteps"] == 1_000_000
