@@ -31,6 +31,7 @@ from fence_env.intruders import (
     RandomIntruder,
     make_intruder,
 )
+from fence_env.scoring import score_policy
 
 
 class FirstFreeIntruder(IntruderBase):
@@ -97,6 +98,11 @@ def test_a_registered_toy_model_runs_in_the_env_and_is_scored_exactly(
         model_value(section, table, "weak"), abs=1e-12)
     values = all_intruder_values(section, table)
     assert values["first_free"] == pytest.approx(values["random"], abs=1e-12)
+    # the env scorer takes the env's intruder's objective from the registry
+    score = score_policy(env, lambda agent, obs: np.tile([0.7, 0.3], (len(obs), 1)),
+                         references=False, estimate=False)
+    assert score.objective == "weak"
+    assert score.by_intruder["first_free"] == score.objectives["weak"]
 
 
 def test_the_toy_models_simulated_share_is_its_objective(toy: IntruderSpec) -> None:
