@@ -38,6 +38,7 @@ from numpy.typing import NDArray
 
 from analytic.errors import ParameterError
 from analytic.model import FenceModel, FloatArray, IntArray, flat_state, turn_axis
+from analytic.objective_registry import objective_spec
 from analytic.objectives import Objective, check_objective
 
 if TYPE_CHECKING:
@@ -318,8 +319,8 @@ class IntruderSpec:
     description : str
         What the model does, in a few words (reports show it).
     objective : str, optional
-        The long-run objective of docs/model.md (:data:`analytic.objectives.OBJECTIVES`)
-        that is this model's exact detected share; None if it has none.
+        The long-run objective (a name of :mod:`analytic.objective_registry`, one without a
+        patience) that is this model's exact detected share; None if it has none.
     exact_value : callable, optional
         ``exact_value(chain) -> float``: the exact detected share against the policy of an
         :class:`analytic.objectives.PolicyChain`, for a model whose share is no objective
@@ -339,8 +340,12 @@ class IntruderSpec:
         if not callable(self.factory):
             raise ParameterError("factory", f"factory must be callable (an intruder class), "
                                             f"got {self.factory!r}")
-        if self.objective is not None:
-            check_objective(self.objective)
+        if self.objective is not None and objective_spec(
+                check_objective(self.objective)).takes_patience:
+            raise ParameterError("objective", f"objective={self.objective!r} needs a patience: "
+                                              f"an intruder model's objective takes none (the "
+                                              f"patient intruder is full_knowledge_timed with "
+                                              f"patience=H)")
 
     @property
     def has_exact_value(self) -> bool:

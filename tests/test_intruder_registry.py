@@ -134,6 +134,8 @@ def test_registering_twice_or_a_bad_spec_is_refused(toy: IntruderSpec) -> None:
     assert err.value.parameter == "name"
     with pytest.raises(ParameterError, match="objective must be one of"):
         IntruderSpec("other", FirstFreeIntruder, objective="strongest")  # type: ignore[arg-type]
+    with pytest.raises(ParameterError, match="needs a patience"):
+        IntruderSpec("other", FirstFreeIntruder, objective="patient")
     with pytest.raises(ParameterError, match="identifier"):
         IntruderSpec("two words", FirstFreeIntruder)
     with pytest.raises(ParameterError, match="first_free"):  # the names in the message
