@@ -36,6 +36,10 @@ Stationary distributions are computed by the GTH algorithm (Grassmann, Taksar an
 which uses no subtraction and so stays accurate on nearly reducible chains (straight
 probabilities of 1e-5 and below, as the optimiser produces).
 
+Each objective is declared once, in :mod:`analytic.objective_registry`, by the pieces it is
+computed from (which state value a strike is worth, how the long run aggregates it); the code
+below reads those, never the name, so a registered objective is accepted everywhere.
+
 :class:`PolicyChain` holds one policy of one model and computes its ppd table, closed classes,
 long-run frequencies and values once, on first use; the functions below are thin wrappers.
 
