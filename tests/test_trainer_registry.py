@@ -130,3 +130,16 @@ def test_a_registered_trainer_trains_every_intruder_through_train_py(
 def test_auto_never_picks_a_registered_trainer(constant: BaseTrainer) -> None:
     assert patrol.prepare(patrol.Args(num_segments=6, num_robots=2, penetration_time=3)
                           ).args.algorithm == "aggregated-ppo"
+
+
+def test_auto_sets_what_the_chosen_trainer_needs() -> None:
+    # sensing on the ring (the MARL trainers train on the line): SB3's shared table, scored on
+    # the team, with intruders on the whole fence and team rewards (SB3PPO.auto_settings)
+    ring = patrol.prepare(patrol.Args(num_segments=6, num_robots=2, penetration_time=3,
+                                      topology="ring", sensing="0:0.9,1:0.3")).args
+    assert (ring.algorithm, ring.intruder_scope, ring.reward_mode) == ("sb3-ppo", "fence",
+                                                                       "team")
+    given = patrol.Args(num_segments=6, num_robots=2, penetration_time=3, topology="ring",
+                        sensing="0:0.9,1:0.3", algorithm="sb3-ppo")
+    with pytest.raises(ParameterError, match="intruder-scope fence"):  # given: not changed
+        patrol.prepare(given)

@@ -346,6 +346,11 @@ class BaseTrainer(ABC):
         """The robot-steps ``--total-timesteps auto`` stands for (:data:`DEFAULT_BUDGET`)."""
         return DEFAULT_BUDGET.get(args.intruder, DEFAULT_TOTAL_TIMESTEPS)
 
+    def auto_settings(self, args: Args) -> Args:
+        """What ``--algorithm auto`` sets beside the trainer when it picks this one (settings
+        the user did not give, which the trainer needs on this fence); nothing by default."""
+        return args
+
     def resolve(self, args: Args, fence: FenceModel) -> Args:
         """``args`` with every automatic setting this trainer reads given the value it trains
         with (so that ``config.json`` and ``--dry-run`` show them); by default the budget

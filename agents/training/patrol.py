@@ -1085,8 +1085,9 @@ def _prepare(args: Args) -> Plan:
     args = _resolve(args)
     if args.algorithm == "auto" and args.intruder != "all":  # the run records its trainer
         algorithm = algorithm_of(args)
-        if algorithm == "sb3-ppo" and _coupled(args):
-            args = _sb3_team_settings(args)
+        chosen = _registered_trainer(algorithm)
+        if chosen is not None:
+            args = chosen.auto_settings(args)
         args = dataclasses.replace(args, algorithm=algorithm)
     if args.policy_head == "auto" and args.intruder != "all":  # the run records its head
         args = dataclasses.replace(args, policy_head=policy_head_of(args))
@@ -1208,6 +1209,11 @@ class SB3PPO(SinglePolicyTrainer):
     name = "sb3-ppo"
     summary = "Stable-Baselines3's PPO, one policy shared by every robot"
     learning_rate, batch_size = 1e-3, 1536
+
+    def auto_settings(self, args: Args) -> Args:
+        """On a coupled fence (a ring with sensing: the MARL trainers train on the line)
+        :func:`_sb3_team_settings`."""
+        return _sb3_team_settings(args) if _coupled(args) else args
 
     def loop(self, plan: Plan, on_update: Callable[[UpdateInfo], None] | None,
              pool: Executor | None, baselines: PendingBaselines | None,
