@@ -12,7 +12,9 @@ train``). ``python train.py --help`` lists every setting with its default.
    robot, trained by aggregated PPO (against the random, full-knowledge and timed intruders)
    or Stable-Baselines3's PPO (the others); on a coupled fence (territories, overlap, sensing
    beyond the segment) TorchRL's MAPPO, observing the whole team where the joint chain is
-   small (``--observe auto``).
+   small (``--observe auto``). Each learner is a trainer registered once
+   (:mod:`agents.training.registry`), which resolves the automatic settings it reads
+   (``--flag auto``) to the values ``config.json`` and ``--dry-run`` show.
 3. Train over the vectorised fence: the policy's exact table is read off the network after
    every update, logged and handed to the knowledge-based intruders; checkpoints go to the
    run folder (:mod:`agents.runs`).
