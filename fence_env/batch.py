@@ -191,7 +191,7 @@ def _check_common(d: object, t: object, tau: object, p_d: object, topology: obje
 
 # ----------------------------------------------------------------------------- kernels
 @njit(cache=True)
-def _uniform(state: np.uint64) -> tuple[np.uint64, float]:
+def next_uniform(state: np.uint64) -> tuple[np.uint64, float]:
     """One splitmix64 step: the new generator state and a uniform in [0, 1)."""
     state = state + _GOLDEN
     z = state
@@ -230,7 +230,7 @@ def _detection(rng: np.uint64, visits: int, certain: bool, detect: FloatArray
     """
     if certain:
         return rng, visits > 0
-    rng, u = _uniform(rng)
+    rng, u = next_uniform(rng)
     return rng, u < detect[visits]
 
 
@@ -282,7 +282,7 @@ def _patrol_kernel(p_flat: FloatArray, straight_flat: IntArray, turn_flat: IntAr
             if c > 0:
                 c -= 1
             else:
-                rng, u = _uniform(rng)
+                rng, u = next_uniform(rng)
                 pos, h, c = _free_step(pos, h, u, p_flat, straight_flat, turn_flat, d, tau)
             visits[pos] += 1
         if only_segment >= 0:
@@ -295,7 +295,7 @@ def _patrol_kernel(p_flat: FloatArray, straight_flat: IntArray, turn_flat: IntAr
             seen[j] = hit
             detected[j] += np.int64(hit)
         if d > 1:
-            rng, u = _uniform(rng)
+            rng, u = next_uniform(rng)
             target = int(u * (d - 1))
             if target >= pos0:
                 target += 1
@@ -341,29 +341,29 @@ def _long_run_kernel(p_flat: FloatArray, straight_flat: IntArray, turn_flat: Int
         if burn_in <= r < burn_in + steps:
             arrive = True
             if arrival_rate < 1.0:
-                rng, u = _uniform(rng)
+                rng, u = next_uniform(rng)
                 arrive = u < arrival_rate
             if arrive:
                 s = (pos * 2 + h) * width + c  # flat_state, inlined: numba
-                rng, u = _uniform(rng)
+                rng, u = next_uniform(rng)
                 j = int(u * (d - 1))
                 if j >= pos:
                     j += 1
                 target[0, slot] = j
                 snapshot[0, slot] = cum[j]
                 active[0, slot] = True
-                rng, u = _uniform(rng)
+                rng, u = next_uniform(rng)
                 j = tie_targets[s, int(u * tie_count[s])]
                 target[1, slot] = j
                 snapshot[1, slot] = cum[j]
                 active[1, slot] = True
                 if timed_states[s]:
-                    rng, u = _uniform(rng)
+                    rng, u = next_uniform(rng)
                     j = tie_targets[s, int(u * tie_count[s])]
                     target[2, slot] = j
                     snapshot[2, slot] = cum[j]
                     active[2, slot] = True
-                rng, u = _uniform(rng)
+                rng, u = next_uniform(rng)
                 j = blind_targets[int(u * blind_targets.size)]
                 target[3, slot] = j
                 snapshot[3, slot] = cum[j]
@@ -382,7 +382,7 @@ def _long_run_kernel(p_flat: FloatArray, straight_flat: IntArray, turn_flat: Int
         if c > 0:
             c -= 1
         else:
-            rng, u = _uniform(rng)
+            rng, u = next_uniform(rng)
             pos, h, c = _free_step(pos, h, u, p_flat, straight_flat, turn_flat, d, tau)
     return totals
 
@@ -733,7 +733,7 @@ def _patient_kernel(p_flat: FloatArray, straight_flat: IntArray, turn_flat: IntA
         if burn_in <= r < last_arrival:
             arrive = True
             if arrival_rate < 1.0:
-                rng, u = _uniform(rng)
+                rng, u = next_uniform(rng)
                 arrive = u < arrival_rate
             if arrive:
                 waiting[r % (horizon + 1)] += 1
@@ -747,7 +747,7 @@ def _patient_kernel(p_flat: FloatArray, straight_flat: IntArray, turn_flat: IntA
                 strikers += waiting[w]
                 waiting[w] = 0
         if strikers > 0:
-            rng, u = _uniform(rng)
+            rng, u = next_uniform(rng)
             j = tie_targets[s, int(u * tie_count[s])]
             target[slot] = j
             snapshot[slot] = cum[j]
@@ -764,7 +764,7 @@ def _patient_kernel(p_flat: FloatArray, straight_flat: IntArray, turn_flat: IntA
         if c > 0:
             c -= 1
         else:
-            rng, u = _uniform(rng)
+            rng, u = next_uniform(rng)
             pos, h, c = _free_step(pos, h, u, p_flat, straight_flat, turn_flat, d, tau)
     return totals
 

@@ -148,6 +148,24 @@ _STATE_BYTES = 160
 _ROBOT_BYTES = 1400
 
 
+def check_team_size(num_robots: object) -> None:
+    """Refuse a team whose robots alone (:data:`_ROBOT_BYTES` each) exceed
+    :data:`ENGINE_BYTES`, before anything is built for them (non-integers pass: the model
+    validates them).
+
+    Raises
+    ------
+    ParameterError
+        Naming ``num_robots``, with the estimate.
+    """
+    if isinstance(num_robots, int | np.integer) and not isinstance(num_robots, bool) \
+            and num_robots * _ROBOT_BYTES > ENGINE_BYTES:
+        raise ParameterError("num_robots", f"num_robots: the simulation would need about "
+                                           f"{num_robots * _ROBOT_BYTES / GIB:.3g} GiB for "
+                                           f"{num_robots} robots alone; the limit is "
+                                           f"{ENGINE_BYTES / GIB:.3g} GiB")
+
+
 def check_engine_size(model: FenceModel, num_envs: int, record: bool,
                       uses_ppd: bool = True) -> None:
     """Refuse an engine whose arrays would exceed :data:`ENGINE_BYTES`.

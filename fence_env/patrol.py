@@ -26,13 +26,11 @@ from analytic.model import (
     successor_indices,
 )
 from fence_env.engine import (
-    _ROBOT_BYTES,
     DEFAULT_ATTACK_RATE,
-    ENGINE_BYTES,
-    GIB,
     EngineStep,
     FenceEngine,
     IntruderRecord,
+    check_team_size,
 )
 from fence_env.intruders import Intruder
 from fence_env.render import RENDER_FPS, RENDER_MODES, check_render_mode, render_frame
@@ -79,14 +77,9 @@ def env_model(num_segments: int, num_robots: int, tau: int, penetration_time: in
 
     ``p_detect=None``: 0.9 without a sensing profile, the profile's offset-0 entry with one.
     """
-    if isinstance(num_robots, int | np.integer) and not isinstance(num_robots, bool) \
-            and num_robots * _ROBOT_BYTES > ENGINE_BYTES:
-        # the robots' part of the engine's estimate, from the number: the model's territories
-        # alone took 8 s for 2**20 robots before the engine refused them
-        raise ParameterError("num_robots", f"num_robots: the simulation would need about "
-                                           f"{num_robots * _ROBOT_BYTES / GIB:.3g} GiB for "
-                                           f"{num_robots} robots alone; the limit is "
-                                           f"{ENGINE_BYTES / GIB:.3g} GiB")
+    # the robots' part of the engine's estimate, from the number: the model's territories
+    # alone took 8 s for 2**20 robots before the engine refused them
+    check_team_size(num_robots)
     if p_detect is None and sensing is None:
         p_detect = DEFAULT_P_DETECT
     extra: dict[str, Any] = {}

@@ -269,7 +269,9 @@ class PolicyScore:
 
 # ----------------------------------------------------------------------------- the env
 @dataclass(frozen=True)
-class _EnvView:
+class EnvView:
+    """What the scorer reads of a ``fence_patrol_v0`` env (:func:`env_view`)."""
+
     model: FenceModel
     robots: tuple[str, ...]
     observe: str
@@ -277,7 +279,9 @@ class _EnvView:
     intruder: str                # the env's intruder (its objective is the default one)
 
 
-def _env_view(env: object) -> _EnvView:
+def env_view(env: object) -> EnvView:
+    """The :class:`EnvView` of a parallel or AEC ``fence_patrol_v0`` env (else ParameterError
+    naming ``env``): its model, robots, observation mode, padded length and intruder."""
     from fence_env.adversary import INTRUDER_AGENT, AdversarialFenceEnv
     from fence_env.patrol import FencePatrolEnv
 
@@ -290,9 +294,13 @@ def _env_view(env: object) -> _EnvView:
         # the robots of the two-sided game observe their own state (whatever observe says)
         padded = base.padded_size if base.layout == "padded" else None
         intruder = "full_knowledge_timed" if base.intruder_view == "full" else "blind"
-        return _EnvView(base.model, robots, "own", padded, intruder)
+        return EnvView(base.model, robots, "own", padded, intruder)
     name = intruder_traits(base.engine.intruder).name or "random"
-    return _EnvView(base.model, robots, base.observe, None, name)
+    return EnvView(base.model, robots, base.observe, None, name)
+
+
+#: the name agents.adapters imports
+_env_view = env_view
 
 
 def env_observations(env: object, joint: ArrayLike) -> dict[str, NDArray[np.float32]]:
@@ -309,13 +317,13 @@ def env_observations(env: object, joint: ArrayLike) -> dict[str, NDArray[np.floa
     dict of robot name -> float32 array (M, obs_dim)
         The adversary env's padded layout: the ``"observation"`` entry of its Dict.
     """
-    view = _env_view(env)
+    view = env_view(env)
     return {agent: _observations(view, np.asarray(joint, dtype=np.int64), r)
             for r, agent in enumerate(view.robots)}
 
 
 
-def _observations(view: _EnvView, joint: IntArray, robot: int) -> NDArray[np.float32]:
+def _observations(view: EnvView, joint: IntArray, robot: int) -> NDArray[np.float32]:
     """Robot ``robot``'s observations (M, obs_dim) in the joint states ``joint`` (M, k)."""
     model = view.model
     d = max(model.territory_lengths)
@@ -347,7 +355,7 @@ def decode_observations(env: object, observations: ArrayLike) -> IntArray:
         Own observations: the robot's flat state ``(pos * 2 + h) * max(tau, 1) + c``; team
         observations: every robot's flat state (its blocks after the robot's own).
     """
-    view = _env_view(env)
+    view = env_view(env)
     model = view.model
     d, width = max(model.territory_lengths), turn_axis(model.tau)
     size = d + 2 + width
@@ -520,7 +528,7 @@ def score_policy(env: object, policy: Policy, *, patience: int | None = None,
         wrong shape or dtype, probabilities outside [0, 1], or is too slow; naming ``env``,
         ``draws``, ``patience`` or ``observe`` for what cannot be scored.
     """
-    view = _env_view(env)
+    view = env_view(env)
     model = view.model
     if draws not in DRAWS:
         raise ParameterError("draws", f"draws must be one of {DRAWS}, got {draws!r}")
@@ -568,7 +576,7 @@ def _value_model(model: FenceModel, draws: str) -> FenceModel:
     return model
 
 
-def _read_tables(view: _EnvView, asker: _Asker) -> tuple[FloatArray, ...]:
+def _read_tables(view: EnvView, asker: _Asker) -> tuple[FloatArray, ...]:
     model = view.model
     width = turn_axis(model.tau)
     tables = []
@@ -596,7 +604,7 @@ def read_tables(env: object, policy: Policy, *, batch_size: int = DEFAULT_BATCH
     -------
     tuple of float arrays (d_r, 2)
     """
-    view = _env_view(env)
+    view = env_view(env)
     if view.observe != "own":
         raise ParameterError("env", "read_tables reads per-robot tables: the env must have "
                                     f"observe='own', got {view.observe!r}")
@@ -617,7 +625,7 @@ def _lockstep(model: FenceModel, tables: Sequence[FloatArray], draws: str) -> bo
                 and all(np.array_equal(tables[0], t) for t in tables[1:]))
 
 
-def _score_own(view: _EnvView, asker: _Asker, objective: str, patience: int | None,
+def _score_own(view: EnvView, asker: _Asker, objective: str, patience: int | None,
                draws: str, estimate: bool, fences: int, steps: int, seed: int) -> PolicyScore:
     from analytic.team import team_value
 
@@ -659,7 +667,7 @@ def _score_own(view: _EnvView, asker: _Asker, objective: str, patience: int | No
     return score
 
 
-def _score_team(view: _EnvView, asker: _Asker, objective: str, patience: int | None,
+def _score_team(view: EnvView, asker: _Asker, objective: str, patience: int | None,
                 estimate: bool, fences: int, steps: int, seed: int) -> PolicyScore:
     from analytic.team_optimize import MAX_JOINT_WORK, joint_policy_values, joint_states
 
@@ -759,7 +767,7 @@ def _table_sampler(model: FenceModel, tables: Sequence[FloatArray] | None,
     return team
 
 
-def _online_sampler(view: _EnvView, asker: _Asker) -> Sampler:
+def _online_sampler(view: EnvView, asker: _Asker) -> Sampler:
     """Straight-probabilities (B, k) asked of the policy at every step (too many joint states
     to read it off)."""
     def online(states: IntArray) -> FloatArray:

@@ -32,7 +32,7 @@ from numba import njit
 from numpy.typing import ArrayLike, NDArray
 
 from analytic.model import FenceModel, FloatArray, IntArray, flat_state, turn_axis
-from fence_env.batch import _uniform, step_tables, stream_seeds
+from fence_env.batch import next_uniform, step_tables, stream_seeds
 from fence_env.engine import team_policies
 
 __all__ = ["TeamLongRun", "TeamTables", "team_estimate_ppd", "team_long_run", "team_tables"]
@@ -103,10 +103,10 @@ def _team_step(pos: IntArray, h: IntArray, c: IntArray, p_eff: FloatArray,
             continue
         if coordinated:
             if shared < 0.0:
-                rng, shared = _uniform(rng)
+                rng, shared = next_uniform(rng)
             u = shared
         else:
-            rng, u = _uniform(rng)
+            rng, u = next_uniform(rng)
         i = h[r] * span + pos[r]
         if u < p_eff[r, i]:
             pos[r] = straight_pos[r, i]
@@ -157,7 +157,7 @@ def _cells_kernel(p_eff: FloatArray, straight_pos: IntArray, turn_pos: IntArray,
                              rng)
             _sense_miss(miss, pos, h, first, sense, n, ring)
         for j in range(n):
-            rng, u = _uniform(rng)
+            rng, u = next_uniform(rng)
             if u < 1.0 - miss[j]:
                 detected[j] += 1
     return detected
@@ -259,12 +259,12 @@ def _long_run_kernel(p_eff: FloatArray, straight_pos: IntArray, turn_pos: IntArr
                     count += 1
             if count == 0:
                 continue
-            rng, u = _uniform(rng)
+            rng, u = next_uniform(rng)
             j = candidates[min(int(u * count), count - 1)]
             survive = 1.0
             for step in range(arrival, arrival + t):
                 survive *= miss[step, j]
-            rng, u = _uniform(rng)
+            rng, u = next_uniform(rng)
             intruders[kind] += 1
             if u < 1.0 - survive:
                 detected[kind] += 1
