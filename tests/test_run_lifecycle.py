@@ -163,7 +163,11 @@ def test_a_failed_commit_changes_nothing_and_keeps_the_folder(tmp_path: Path) ->
 def test_a_resumed_session_cleans_the_folder_and_keeps_it_on_failure(tmp_path: Path) -> None:
     folder = tmp_path / "old"
     folder.mkdir()
-    stale = folder / f".metrics.json.{2**22 - 7}.{'ab' * 16}.tmp"  # a killed writer's temporary
+    import subprocess
+
+    gone = subprocess.Popen(["true"])  # a process that has finished: its pid names no writer
+    gone.wait()
+    stale = folder / f".metrics.json.{gone.pid}.{'ab' * 16}.tmp"  # a killed writer's temporary
     stale.write_text("half")
     with pytest.raises(RuntimeError), RunLifecycle.start(tmp_path, "", "p", resume=folder) as run:
         assert not run.created and not stale.exists()
