@@ -71,7 +71,7 @@ import socket
 import time
 from collections.abc import Callable, Iterator, Mapping
 from contextlib import contextmanager
-from dataclasses import dataclass, field
+from dataclasses import asdict, dataclass, field
 from pathlib import Path
 from typing import TYPE_CHECKING, Any
 
@@ -844,7 +844,8 @@ class CheckpointSchedule:
             self.next_time = self.clock() + self.every_seconds
 
     def due(self, timesteps: int) -> bool:
-        """Whether a checkpoint is due at ``timesteps``; if so the next one is scheduled."""
+        """Whether a checkpoint is due at ``timesteps``; if so the next one is scheduled (a
+        schedule never started begins at 0 steps and now)."""
         if self.next_step is None and self.next_time is None and (self.every_steps
                                                                   or self.every_seconds):
             self.start(0)
@@ -870,8 +871,6 @@ def run_config(settings: Mapping[str, Any], *, env: str, section: SectionModel,
     discounting trained with (a resume re-resolves the automatic ones from it); ``record``
     holds the trainer's own resolved settings (``ppo``, ``lock_in``, ``marl``, ``model``).
     """
-    from dataclasses import asdict
-
     return {"args": dict(settings), "env": env, "section": asdict(section),
             "choices": list(choices),
             "discounting": {"gamma": float(gamma), "gae_lambda": float(gae_lambda)},
@@ -970,10 +969,6 @@ class RunLifecycle:
                 shutil.rmtree(self.run_dir, ignore_errors=True)  # a failed start: nothing
         finally:
             unlock_run_dir(self.run_dir)
-
-    def path(self, name: str) -> Path:
-        """The path of ``name`` (one of this module's file names) in the run folder."""
-        return self.run_dir / name
 
     def write_config(self, config: Mapping[str, Any]) -> None:
         """Write ``config.json`` (strict JSON, atomically; :func:`run_config` makes it)."""
