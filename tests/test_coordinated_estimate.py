@@ -1,0 +1,85 @@
+"""The Monte Carlo estimate of coordinated team values (agents.coordinated_estimate): against
+the exact value where it can be computed, and inside the exact bounds where it cannot.
+
+Tolerances: 5.5 standard errors of the estimate (the between-patrol standard error, patrols
+being independent), with fixed seeds, as issue 35 asks of the Monte Carlo checks."""
+
+from __future__ import annotations
+
+import dataclasses
+from typing import Literal
+
+import numpy as np
+import pytest
+
+from agents.coordinated_estimate import ValueEstimate, coordinated_estimate
+from analytic import FenceModel
+from analytic.coordinated import team_bounds
+from analytic.errors import ParameterError
+from analytic.team import team_value
+
+Z = 5.5
+
+
+def _small() -> tuple[FenceModel, list[np.ndarray]]:
+    model = FenceModel(num_segments=12, num_robots=3, tau=1, penetration_time=5, p_detect=0.9,
+                       overlap=1, coupling="coordinated")
+    rng = np.random.default_rng(1)
+    return model, [rng.uniform(0.2, 0.9, (d, 2)) for d in model.territory_lengths]
+
+
+def _large(coupling: Literal["coordinated", "independent"]) -> FenceModel:
+    return FenceModel(num_segments=40, num_robots=8, tau=1, penetration_time=5, p_detect=0.9,
+                      overlap=1, coupling=coupling)
+
+
+@pytest.mark.parametrize("coupling", ["coordinated", "independent"])
+@pytest.mark.parametrize("objective", ["strong_avg", "weak"])
+def test_estimate_agrees_with_the_exact_value(
+        objective: str, coupling: Literal["coordinated", "independent"]) -> None:
+    model, pols = _small()
+    model = dataclasses.replace(model, coupling=coupling)
+    exact = team_value(model, pols, objective)
+    estimate = coordinated_estimate(model, pols, objective, patrols=64, steps=800, seed=11)
+    assert estimate.standard_error > 0.0
+    assert abs(estimate.value - exact) <= Z * estimate.standard_error, (estimate, exact)
+
+
+@pytest.mark.parametrize("objective", ["strong_avg", "weak"])
+def test_estimate_at_scale_lies_within_the_exact_bounds(objective: str) -> None:
+    """k = 8 under the shared draw: the exact value is refused, the bounds are exact, and the
+    estimate must lie within them up to its sampling error."""
+    model = _large("coordinated")
+    bounds = team_bounds(model, 0.6, objective)
+    assert not bounds.exact
+    estimate = coordinated_estimate(model, 0.6, objective, patrols=48, steps=600, seed=5)
+    assert bounds.covers(estimate.value, tol=Z * estimate.standard_error), (bounds, estimate)
+    # the estimate is informative: its interval is narrower than the bounds
+    assert 2 * estimate.half_width < bounds.width
+
+
+def test_estimate_at_scale_agrees_with_the_structured_value() -> None:
+    """k = 8 with independent draws, where the value is exact by structure."""
+    model = _large("independent")
+    exact = team_value(model, 0.6, "weak")
+    estimate = coordinated_estimate(model, 0.6, "weak", patrols=48, steps=600, seed=6)
+    assert abs(estimate.value - exact) <= Z * estimate.standard_error
+
+
+def test_estimate_is_labelled() -> None:
+    estimate = ValueEstimate("weak", 0.5, 0.01, 64, 100, 10)
+    assert estimate.describe(2) == "≈ 0.50 ± 0.02 (Monte Carlo estimate, 95% CI, 64 patrols)"
+    assert estimate.to_json()["estimate"] is True
+    assert estimate.label == "Monte Carlo estimate"
+
+
+@pytest.mark.parametrize("kwargs,parameter", [
+    ({"objective": "strong"}, "objective"), ({"patrols": 1}, "patrols"),
+    ({"steps": 0}, "steps"), ({"burn_in": -1}, "burn_in"), ({"policies": "x"}, "policies")])
+def test_bad_input_is_refused(kwargs: dict[str, object], parameter: str) -> None:
+    model, _ = _small()
+    call: dict[str, object] = {"policies": 0.5, "objective": "weak", "steps": 5}
+    call.update(kwargs)
+    with pytest.raises(ParameterError) as info:
+        coordinated_estimate(model, **call)  # type: ignore[arg-type]
+    assert info.value.parameter == parameter
