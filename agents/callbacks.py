@@ -17,18 +17,18 @@ import math
 import sys
 from collections.abc import Callable
 from pathlib import Path
-from typing import Any
+from typing import Any, Protocol
 
 from stable_baselines3.common.callbacks import BaseCallback
 
 from agents.exact import all_intruder_values, trained_value
 from agents.learned import extract_straight_table
-from agents.runs import CheckpointSchedule
 from agents.training.base import UpdateInfo
 from agents.vec_env import FenceVecEnv
 from analytic.model import SectionModel
 
-__all__ = ["Checkpointer", "ProgressBar", "StrikeAnnealer", "UpdateInfo", "UpdateReporter"]
+__all__ = ["Checkpointer", "ProgressBar", "Schedule", "StrikeAnnealer", "UpdateInfo",
+           "UpdateReporter"]
 
 
 class UpdateReporter(BaseCallback):
@@ -149,15 +149,21 @@ class StrikeAnnealer(BaseCallback):
         return True
 
 
-class Checkpointer(BaseCallback):
-    """Call ``save(model)`` (which writes the checkpoint) whenever ``schedule`` says one is due:
-    a :class:`agents.runs.CheckpointSchedule` (robot-steps or wall-clock, the run lifecycle's),
-    or a number of robot-steps."""
+class Schedule(Protocol):
+    """When a checkpoint is due (:class:`agents.runs.CheckpointSchedule`, the run lifecycle's:
+    robot-steps or wall-clock)."""
 
-    def __init__(self, schedule: CheckpointSchedule | int, save: Callable[[Any], None]) -> None:
+    def start(self, timesteps: int) -> None: ...
+
+    def due(self, timesteps: int) -> bool: ...
+
+
+class Checkpointer(BaseCallback):
+    """Call ``save(model)`` (which writes the checkpoint) whenever ``schedule`` says one is due."""
+
+    def __init__(self, schedule: Schedule, save: Callable[[Any], None]) -> None:
         super().__init__()
-        self.schedule = schedule if isinstance(schedule, CheckpointSchedule) \
-            else CheckpointSchedule(every_steps=schedule)
+        self.schedule = schedule
         self.save = save
 
     def _on_training_start(self) -> None:
