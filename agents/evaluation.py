@@ -50,6 +50,13 @@ from numpy.typing import NDArray
 from agents.base import TURN, PatrolPolicy, TablePolicy
 from agents.baselines import policy_name
 from agents.exact import INTRUDER_OBJECTIVE, INTRUDERS, all_intruder_values, intruder_value
+from agents.training.settings import (
+    DEFAULT_MC_FENCES,
+    DEFAULT_MC_STEPS,
+    DEFAULT_OPTIMIZE_ITERATIONS,
+    DEFAULT_OPTIMIZE_RESTARTS,
+    DEFAULT_REPORT_WORKERS,  # noqa: F401 (re-exported: fence-patrol evaluate reads it here)
+)
 from analytic.errors import ParameterError
 from analytic.model import FenceModel, FloatArray, SectionModel, forced_turns, state_parts
 from analytic.team_references import TEAM_OPTIMIZE as REFERENCE_SETTINGS
@@ -57,13 +64,9 @@ from analytic.team_references import TEAM_OPTIMIZE as REFERENCE_SETTINGS
 MODES: tuple[str, ...] = ("coordinated", "independent")
 #: normal quantile of a two-sided 95% interval
 Z95 = 1.959963984540054
-#: fences per Monte Carlo estimate when neither the run nor the command line says otherwise
-#: (``train.py --mc-fences`` and ``fence-patrol evaluate --mc-fences``)
-DEFAULT_MC_FENCES = 500
-#: steps of intruder arrivals per Monte Carlo estimate (``--mc-steps``)
-DEFAULT_MC_STEPS = 160
-#: processes of the evaluation's pool (``train.py --report-workers``, ``evaluate --workers``)
-DEFAULT_REPORT_WORKERS = 2
+# DEFAULT_MC_FENCES, DEFAULT_MC_STEPS, DEFAULT_REPORT_WORKERS (fences and steps per Monte Carlo
+# estimate, processes of the pool) and the optimiser's restarts and iterations are
+# agents.training.settings' (train.py's Args shows them without importing this module)
 #: seed of the report's optimiser: its tables do not depend on the training seed
 DEFAULT_OPTIMIZE_SEED = 0
 
@@ -829,8 +832,8 @@ class EvaluationSettings:
     mc_steps: int = DEFAULT_MC_STEPS
     seed: int = 0
     optimize_seed: int = DEFAULT_OPTIMIZE_SEED
-    optimize_restarts: int = 8
-    optimize_iterations: int = 300
+    optimize_restarts: int = DEFAULT_OPTIMIZE_RESTARTS
+    optimize_iterations: int = DEFAULT_OPTIMIZE_ITERATIONS
 
 
 @dataclass(frozen=True)

@@ -393,7 +393,7 @@ def run_kind(config: Mapping[str, Any]) -> str:
     ParameterError
         ``run_dir``: an ippo / mappo run whose settings do not make a fence.
     """
-    from agents.training.patrol import Args  # its defaults fill an older config's gaps
+    from agents.training.settings import Args  # its defaults fill an older config's gaps
 
     args = config.get("args", {})
     algorithm = args.get("algorithm", config.get("algorithm", "sb3-ppo"))

@@ -147,37 +147,17 @@ def test_the_cycle_finder_sees_a_cycle_and_its_rules() -> None:
 def test_the_graph_reads_the_project() -> None:
     graph = import_graph()
     assert "agents.training.patrol" in graph and "fence_env" in graph
-    # patrol imports the registry; the registry imports no trainer
+    # patrol imports the registry; the registry imports no trainer; what reads a run
+    # folder's settings reads them below the command line
     assert "agents.training.registry" in graph["agents.training.patrol"]
+    assert "agents.training.settings" in graph["agents.runs"]
+    assert "agents.training.patrol" not in graph["agents.runs"] | graph["agents.training.marl"]
     assert not {"agents.training.patrol", "agents.training.marl"} & \
         graph["agents.training.registry"]
 
 
-#: the cycles left (issue 36): each closed by a deferred import in a module another helper is
-#: moving (agents.runs.run_kind and agents.training.marl read patrol's Args; marl's MarlPPO
-#: calls patrol.train; agents.training._fused reads aggregated's constants, which aggregated's
-#: deferred import of _fused closes)
-KNOWN_CYCLES: tuple[frozenset[str], ...] = (
-    frozenset({"agents.callbacks", "agents.evaluation", "agents.runs", "agents.training.marl",
-               "agents.training.patrol"}),
-    frozenset({"agents.training._fused", "agents.training.aggregated"}),
-)
-
-
-def _in(package: str, module: str) -> bool:
-    return module == package or module.startswith(package + ".")
-
-
-def test_no_new_import_cycle() -> None:
-    """Every cycle left is (part of) one of :data:`KNOWN_CYCLES`: none may appear or grow."""
-    for cycle in cycles(import_graph()):
-        assert any(set(cycle) <= known for known in KNOWN_CYCLES), f"a new cycle: {cycle}"
-
-
-@pytest.mark.parametrize("package", [
-    pytest.param("agents", marks=pytest.mark.xfail(
-        reason=f"cycles left in agents: {[sorted(c) for c in KNOWN_CYCLES]}", strict=False)),
-    "analytic", "fence_env", "fence_patrol"])
+@pytest.mark.parametrize("package", PACKAGES)
 def test_no_import_cycle(package: str) -> None:
-    found = [c for c in cycles(import_graph()) if any(_in(package, m) for m in c)]
+    found = [c for c in cycles(import_graph())
+             if any(m == package or m.startswith(package + ".") for m in c)]
     assert found == [], f"import cycles through {package}: {found}"

@@ -378,7 +378,7 @@ def test_team_observing_runs_get_the_larger_default_budget() -> None:
 
 def test_marl_trainer_meets_the_protocol() -> None:
     from agents.training.base import Trainer
-    from agents.training.marl import MARL_PPO
+    from agents.training.patrol import MARL_PPO  # moved from agents.training.marl (issue 36)
 
     assert isinstance(MARL_PPO, Trainer)
 

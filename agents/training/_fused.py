@@ -25,7 +25,7 @@ from numba import njit
 from numpy.typing import NDArray
 
 from agents.base import STRAIGHT
-from agents.training.aggregated import ADAM_EPS, ADV_EPS, LOG_ZERO, MAX_GRAD_NORM
+from agents.training.base import ADAM_EPS, ADV_EPS, LOG_ZERO, MAX_GRAD_NORM
 from analytic.model import FloatArray, IntArray
 
 TURN_INDEX = 1 - STRAIGHT

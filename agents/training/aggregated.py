@@ -50,7 +50,15 @@ import numpy as np
 from numpy.typing import NDArray
 
 from agents.base import STRAIGHT
-from agents.training.base import EPISODES, SCOPES, UpdateInfo
+from agents.training.base import (
+    ADAM_EPS,
+    ADV_EPS,
+    EPISODES,
+    LOG_ZERO,
+    MAX_GRAD_NORM,
+    SCOPES,
+    UpdateInfo,
+)
 from analytic.errors import ParameterError
 from analytic.model import DEFAULT_FENCE, FenceModel, FloatArray, IntArray, SectionModel
 
@@ -68,12 +76,8 @@ DEVICES: tuple[str, ...] = ("cpu", "cuda", "auto")
 #: call, the same steps: CPU only; on the tiny network per-call overhead dominates), torch
 #: autograd (any device), or auto: numba on the CPU, torch on a GPU
 ENGINES: tuple[str, ...] = ("auto", "numba", "numpy", "torch")
-#: SB3's PPO constants that train.py does not change
-MAX_GRAD_NORM = 0.5
-#: log 0 of the certain head (agents.learned's: a finite value keeps the categorical defined)
-LOG_ZERO = -1e30
-ADAM_EPS = 1e-5
-ADV_EPS = 1e-8
+# MAX_GRAD_NORM, LOG_ZERO, ADAM_EPS, ADV_EPS: SB3's PPO constants, agents.training.base's
+# (imported above; the fused kernels read them there)
 
 
 @dataclass

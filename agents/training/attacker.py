@@ -33,7 +33,7 @@ from typing import Any
 import numpy as np
 from numpy.typing import ArrayLike, NDArray
 
-from agents.training.aggregated import MAX_GRAD_NORM  # SB3's, as every PPO here
+from agents.training.base import MAX_GRAD_NORM  # SB3's, as every PPO here
 from analytic.errors import ParameterError
 from analytic.model import FenceModel, IntArray, as_policy, check_int
 from fence_env.adversary import AttackCore, check_view, observation_length, stationary_starts

@@ -29,13 +29,36 @@ from analytic.errors import ParameterError
 
 if TYPE_CHECKING:  # for annotations only: these modules import this one
     from agents.evaluation import Evaluation, ReportWriter
-    from agents.training.patrol import Args
+    from agents.training.settings import Args
     from analytic.model import FenceModel
 
-__all__ = ["DEFAULT_BUDGET", "DEFAULT_SUB_ENVIRONMENTS", "DEFAULT_TOTAL_TIMESTEPS", "EPISODES",
-           "SCOPES", "STRIKE_MAX_FENCES", "BaseTrainer", "Plan", "TrainResult", "Trainer",
-           "TrainerResult", "TrainingInterrupted", "UpdateInfo", "cold_kernels",
-           "compiling_note", "episode_kind", "fence_of", "parse_sensing", "parse_territories"]
+__all__ = [
+    "ADAM_EPS",
+    "ADV_EPS",
+    "DEFAULT_BUDGET",
+    "DEFAULT_SUB_ENVIRONMENTS",
+    "DEFAULT_TOTAL_TIMESTEPS",
+    "EPISODES",
+    "LOG_ZERO",
+    "MAX_GRAD_NORM",
+    "SB3_STEP_SETTINGS",
+    "SCOPES",
+    "STRIKE_MAX_FENCES",
+    "BaseTrainer",
+    "Plan",
+    "TrainResult",
+    "Trainer",
+    "TrainerResult",
+    "TrainingInterrupted",
+    "UpdateInfo",
+    "cold_kernels",
+    "compiling_note",
+    "episode_kind",
+    "fence_of",
+    "parse_sensing",
+    "parse_territories",
+    "policy_head_of",
+]
 
 #: how an intruder of the training env plays: against one random section, or the whole fence
 SCOPES: tuple[str, ...] = ("section", "fence")
@@ -171,6 +194,28 @@ STRIKE_MAX_FENCES = 32
 #: :data:`DEFAULT_TOTAL_TIMESTEPS`
 DEFAULT_BUDGET: dict[str, int] = {"full_knowledge_timed": 3_000_000}
 DEFAULT_TOTAL_TIMESTEPS = 1_000_000
+
+
+#: SB3's PPO constants that train.py does not change (aggregated PPO's fused update, the
+#: attacker's hand-written loop): the gradient norm clip, Adam's epsilon, the advantages'
+#: normalisation epsilon, and log 0 of the certain head (a finite value keeps the categorical
+#: defined)
+MAX_GRAD_NORM = 0.5
+ADAM_EPS = 1e-5
+ADV_EPS = 1e-8
+LOG_ZERO = -1e30
+#: Stable-Baselines3's PPO learning rate and minibatch in this project: ``--learning-rate auto``
+#: and ``--batch-size auto`` of sb3-ppo, and the MARL trainers' (tried with SB3's)
+SB3_STEP_SETTINGS: tuple[float, int] = (1e-3, 1536)
+
+
+def policy_head_of(args: Args) -> str:
+    """The policy head of a run: ``args.policy_head``, or for ``auto`` the certain head in
+    strike episodes (the timed intruder's optima need exact 0/1 choices) and softmax
+    otherwise."""
+    if args.policy_head != "auto":
+        return str(args.policy_head)
+    return "certain" if episode_kind(args) == "strike" else "softmax"
 
 
 def episode_kind(args: Args) -> str:
@@ -313,8 +358,8 @@ class BaseTrainer(ABC):
     name: ClassVar[str] = ""
     settings: ClassVar[type | None] = None
     summary: ClassVar[str] = ""
-    learning_rate: ClassVar[float] = 1e-3
-    batch_size: ClassVar[int] = 1536
+    learning_rate: ClassVar[float] = SB3_STEP_SETTINGS[0]
+    batch_size: ClassVar[int] = SB3_STEP_SETTINGS[1]
     team: ClassVar[bool] = False
 
     def settings_of(self, args: Args) -> Any:

@@ -937,16 +937,12 @@ def marl_args(args: Any, model: FenceModel) -> MarlArgs:
     normalised per minibatch. Measured on ``c_overlap1`` (seed 0, 1,000,000 steps): 82.0% of the
     best independent optimum without both, 92.0% with them (docs/training.md).
     """
-    from agents.training.patrol import (
-        DEFAULT_STEP_SETTINGS,
-        DEFAULT_TOTAL_TIMESTEPS,
-        policy_head_of,
-    )
+    from agents.training.base import DEFAULT_TOTAL_TIMESTEPS, SB3_STEP_SETTINGS, policy_head_of
 
     k = model.num_robots
     fences = args.num_fences or -(-DEFAULT_SUB_ENVIRONMENTS // k)
     # --learning-rate 0 / --batch-size 0: the values these trainers were tried with (SB3's)
-    sb3_learning_rate, sb3_batch_size = DEFAULT_STEP_SETTINGS["sb3-ppo"]
+    sb3_learning_rate, sb3_batch_size = SB3_STEP_SETTINGS
     batch_size = args.batch_size or sb3_batch_size
     observe = observe_of(args, model)
     return MarlArgs(
@@ -1427,7 +1423,7 @@ def load_actor(run_dir: str | Path) -> tuple[Any, TeamObservations, FenceModel]:
     """
     from agents.learned import read_safetensors
     from agents.runs import read_config
-    from agents.training.patrol import Args
+    from agents.training.settings import Args
 
     folder = Path(run_dir)
     config = read_config(folder)
@@ -1439,29 +1435,3 @@ def load_actor(run_dir: str | Path) -> tuple[Any, TeamObservations, FenceModel]:
     tensors, _ = read_safetensors(folder / ACTOR, NETWORK_FORMAT, "run_dir")
     actor.load_state_dict(tensors)
     return actor, observe, model
-
-
-class MarlPPO:
-    """IPPO / MAPPO as a :class:`~agents.training.base.Trainer` (settings: patrol ``Args``)."""
-
-    name = "marl"
-
-    def train(self, settings: Any, on_update: Callable[[Any], None] | None = None) -> Any:
-        """Train a new run (``settings.algorithm``: ippo or mappo)."""
-        from agents.training.patrol import train
-
-        return train(settings, on_update)
-
-    def resume(self, run_dir: str | Path, settings: Any = None,
-               on_update: Callable[[Any], None] | None = None) -> Any:
-        """Continue the MARL run in ``run_dir`` (more ``total_timesteps`` in ``settings``)."""
-        from agents.training.patrol import PATROL_PPO
-
-        return PATROL_PPO.resume(run_dir, settings, on_update)
-
-    def learned_table(self, result: Any) -> FloatArray:
-        """Robot 0's table ``(d_0, 2)``; ``result.team_tables`` holds every robot's."""
-        return np.array(result.straight_table, dtype=np.float64)
-
-
-MARL_PPO = MarlPPO()
