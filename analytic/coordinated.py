@@ -54,7 +54,12 @@ from analytic.errors import ParameterError
 from analytic.joint import _strides as joint_strides
 from analytic.model import FenceModel, FloatArray, IntArray
 from analytic.objective_registry import objective_spec
-from analytic.objectives import EMPTY_VALUE, Objective, team_objective
+from analytic.objectives import (
+    EMPTY_VALUE,
+    Objective,
+    sparse_stationary_distribution,
+    team_objective,
+)
 
 __all__ = ["BLOCK_STATES", "EXACT_STATES", "TeamStateValues", "ValueBounds", "bound_blocks",
            "team_bounds"]
@@ -67,6 +72,8 @@ EXACT_STATES = 200_000
 #: two ends closer than this are reported as one exact value
 _EXACT_TOL = 1e-12
 _METHODS = ("auto", "bounds")
+#: block chains' classes up to this size get GTH, larger ones a sparse solve
+_DENSE_CLASS = 200
 
 
 @dataclass(frozen=True)
@@ -201,6 +208,7 @@ class _BlockLaw:
     strong: FloatArray       # (n, b) per block: min over the block's segments of g_j
     free_ppd: FloatArray     # (n,) sum of the blocks' unoccupied segments' ppd
     occupied: IntArray       # (n,) occupied segments of the blocks
+    shared: IntArray         # (n,) robots beyond the first on the blocks' segments (collisions)
 
 
 def _block_law(model: FenceModel, robots: list[team._Robot], flat: tuple[int, ...],
@@ -215,16 +223,34 @@ def _block_law(model: FenceModel, robots: list[team._Robot], flat: tuple[int, ..
                            team._outcome_count(len(sub), model.coupling), len(columns),
                            f"the block chain of segments {columns[0]}-{columns[-1]}")
     chain = team._explore(sub, list(members), tuple(flat[r] for r in members), model.coupling)
-    freq = chain.frequencies()
+    freq = _frequencies(chain)
     ppd, unoccupied = team._chain_ppd(model, robots, chain, columns, team._sensers(robots))
     keep = freq > 0.0
     g = np.where(unoccupied, np.clip(ppd, 0.0, 1.0), 1.0)[keep]
+    states = chain.states[keep]
+    on = np.stack([robots[r].segment[states[:, i]] for i, r in enumerate(members)], axis=1)
+    counts = (on[:, :, None] == columns[None, None, :]).sum(axis=1)        # robots per segment
     edges = np.cumsum([0] + [group.size for group in groups])
     strong = np.stack([g[:, a:b].min(axis=1) for a, b in itertools.pairwise(edges)],
                       axis=1)
     return _BlockLaw(freq[keep] / freq[keep].sum(), strong,
                      np.where(unoccupied, ppd, 0.0)[keep].sum(axis=1),
-                     (~unoccupied[keep]).sum(axis=1).astype(np.int64))
+                     (counts > 0).sum(axis=1).astype(np.int64),
+                     np.maximum(counts - 1, 0).sum(axis=1).astype(np.int64))
+
+
+def _frequencies(chain: team._Chain) -> FloatArray:
+    """Long-run (Cesàro) frequencies of a block chain from its start, as
+    :meth:`analytic.team._Chain.frequencies` computes them, but with every class above
+    :data:`_DENSE_CLASS` states solved sparsely (GTH's O(n^3) dominated the bounds' time; the
+    sparse system is the non-singular M-matrix one of
+    :func:`analytic.objectives.sparse_stationary_distribution`)."""
+    if len(chain.closed) == 1 or any(chain.start in comp for comp in chain.closed):
+        comp = next((c for c in chain.closed if chain.start in c), chain.closed[0])
+        freq = np.zeros(chain.codes.size)
+        freq[comp] = sparse_stationary_distribution(chain.matrix[comp][:, comp], _DENSE_CLASS)
+        return freq
+    return chain.frequencies()  # absorption into several classes: team's own computation
 
 
 def _below(values: FloatArray, weights: FloatArray, left: FloatArray) -> FloatArray:
@@ -265,17 +291,35 @@ def _strong_avg_bounds(laws: Sequence[_BlockLaw], pairs: Sequence[_BlockLaw]
 
 
 def _weak_bounds(laws: Sequence[_BlockLaw], n_segments: int, k: int) -> tuple[float, float]:
-    """The bounds on ``E[X / (N - D)]`` block by block (see the module docstring)."""
-    least = np.array([int(law.occupied.min()) for law in laws])
-    most = np.array([int(law.occupied.max()) for law in laws])
+    """Bounds on ``E[X / (N - D)]`` block by block (see the module docstring).
+
+    Given a state of block ``B``'s chain, ``D`` is known up to the other blocks: ``D = D_B +
+    D_rest`` with ``D_rest`` between the sums of the other blocks' least and largest occupied
+    counts, and ``D = k - C_B - C_rest`` (``C``: robots beyond the first on a segment, so
+    ``D = k - C``) with ``C_rest`` between the sums of their least and largest collisions;
+    both ranges hold, so their intersection does. The lower bound of each block is the larger
+    of that range's and the tangent bound of the convex ``1 / (N - k + C)`` (which needs only
+    ``E[C_rest]``, exact as a sum over the other blocks); it needs ``N > k``.
+    """
+    occ_min = np.array([int(law.occupied.min()) for law in laws])
+    occ_max = np.array([int(law.occupied.max()) for law in laws])
+    col_min = np.array([int(law.shared.min()) for law in laws])
+    col_max = np.array([int(law.shared.max()) for law in laws])
+    # E[C] is exact (C = sum_B C_B), so E[C_rest] = E[C] - E[C_B] is too
+    mean_shared = np.array([float(law.weights @ law.shared) for law in laws])
     lower = upper = 0.0
     for b, law in enumerate(laws):
-        rest_min = int(least.sum() - least[b])
-        rest_max = int(most.sum() - most[b])
-        d_low = law.occupied + rest_min
-        d_high = np.minimum(law.occupied + rest_max, min(k, n_segments - 1))
-        d_high = np.maximum(d_high, d_low)
-        lower += float(law.weights @ (law.free_ppd / (n_segments - d_low)))
+        # convexity of f(c) = 1 / (N - k + c): f(C_B + c) >= f(C_B) - c / (N - k + C_B)^2, so
+        # E[X_B f(C)] >= E[X_B f(C_B)] - max(X_B / (N - k + C_B)^2) E[C_rest]
+        free = n_segments - k + law.shared
+        tangent = float(law.weights @ (law.free_ppd / free)) - float(
+            (law.free_ppd / free ** 2).max()) * float(mean_shared.sum() - mean_shared[b])
+        d_low = np.maximum(law.occupied + (occ_min.sum() - occ_min[b]),
+                           k - law.shared - (col_max.sum() - col_max[b]))
+        d_high = np.minimum(law.occupied + (occ_max.sum() - occ_max[b]),
+                            k - law.shared - (col_min.sum() - col_min[b]))
+        d_high = np.minimum(d_high, n_segments - 1)
+        lower += max(tangent, float(law.weights @ (law.free_ppd / (n_segments - d_low))))
         upper += float(law.weights @ (law.free_ppd / (n_segments - d_high)))
     return lower, upper
 
