@@ -153,3 +153,28 @@ def test_command_line_reads_member_lists():
     with pytest.raises(SystemExit):
         parser.parse_args(["--member-patience", "4,x"])
     assert np.isfinite(ns.member_fraction).all()
+
+
+@pytest.mark.slow
+def test_third_restart_learns_the_certain_face_where_the_first_two_do_not():
+    """The d = 4, tau = 3 fence (N 12, k 3, t 8, p_d 1): its `strong` optimum (0.25) needs four
+    straight choices exactly certain (none may turn next to an end); strikes at infinite
+    patience stop near 69% of it and patient strikes at H = d near 34% (measured, five seeds),
+    while the third restart of train.py's defaults alone (patient H = 4d for 60% of 3,000,000
+    steps, then strikes from its best) reached 100% on every seed measured. Seed 0 here; 95%
+    is the issue's bar (a measurement elsewhere: one seed is a smoke check of the mechanism)."""
+    from agents.training import patrol
+
+    args = patrol.Args(num_segments=12, num_robots=3, tau=3, penetration_time=8, p_detect=1.0,
+                       intruder="full_knowledge_timed", seed=0, evaluate=False)
+    config = patrol.aggregated_config(patrol.prepare(args, dry_run=True).args)
+    assert config.members == 3 and config.member_patience == (4, -1, 16)
+    third = AggregatedPPOConfig(**{
+        **{f: getattr(config, f) for f in config.__dataclass_fields__},
+        "members": 1, "member_patience": (16,), "member_fraction": (0.6,),
+        "total_timesteps": config.total_timesteps // 3})
+    result = train_aggregated(third)
+    assert result.exact_value >= 0.95 * 0.25
+    # the face: the four choices the optimum needs certain are exactly 1 in the returned table
+    table = np.asarray(result.straight_table)
+    assert table[0, 0] == table[1, 0] == table[1, 1] == table[3, 1] == 1.0
