@@ -123,7 +123,9 @@ def coordinated_estimate(model: FenceModel, policies: ArrayLike | Sequence[Array
     ------
     ParameterError
         Naming ``objective``, ``patrols``, ``steps``, ``burn_in``, ``model``, ``policies`` or
-        ``start``.
+        ``start``; deterministic policies (every straight-probability 0 or 1) are refused,
+        naming ``policies`` (one periodic orbit: :func:`analytic.coordinated.team_bounds`
+        gives their exact value).
     """
     if objective not in _OBJECTIVES:
         raise ParameterError("objective", f"objective must be one of {_OBJECTIVES} (the others "
@@ -139,6 +141,12 @@ def coordinated_estimate(model: FenceModel, policies: ArrayLike | Sequence[Array
     joint = team_states(model, [(0, 0, 0)] * model.num_robots if start is None else start,
                         name="start")
     tables = team_tables(model, pols)
+    if np.isin(tables.p_eff, (0.0, 1.0)).all():
+        raise ParameterError("policies", "policies: every straight-probability is 0 or 1, so "
+                                         "every patrol is the same periodic orbit and a time "
+                                         "average is no estimate (its spread is 0); "
+                                         "analytic.coordinated.team_bounds gives the exact value "
+                                         "around the orbit")
     k = model.num_robots
     robot = np.arange(k)[None, :]
     pos = np.tile(np.array([s[0] for s in joint], dtype=np.int64), (count, 1))

@@ -34,6 +34,9 @@ then exact, and the whole fence's value is bounded by what those marginals allow
     term exact on ``B``'s chain. Where ``D`` cannot vary (disjoint territories) they meet.
 ``strong``, ``blind``
     exact by :func:`analytic.team.team_value` (segment by segment); returned as exact.
+Deterministic policies (every straight-probability 0 or 1)
+    the joint chain is one path into one cycle under any coupling: the value is the average
+    of the exact state values (:class:`TeamStateValues`) around the cycle, returned as exact.
 
 :func:`team_bounds` returns a :class:`ValueBounds`: the interval, labelled (``exact`` where the two
 ends meet, or where the value itself was computable), with the number of blocks used.
@@ -61,14 +64,18 @@ from analytic.objectives import (
     team_objective,
 )
 
-__all__ = ["BLOCK_STATES", "EXACT_STATES", "TeamStateValues", "ValueBounds", "bound_blocks",
-           "team_bounds"]
+__all__ = ["BLOCK_STATES", "EXACT_STATES", "MAX_CYCLE", "PAIR_STATES", "TeamStateValues",
+           "ValueBounds", "bound_blocks", "team_bounds"]
 
 #: default most product-space states of one block chain (the robots sensing or occupying the
 #: block's segments); larger blocks give tighter bounds at more cost
 BLOCK_STATES = 20_000
+#: default most product-space states of the chain of two neighbouring blocks (``strong_avg``)
+PAIR_STATES = 60_000
 #: ``method="auto"``: teams whose whole product space is at most this get the exact value
 EXACT_STATES = 200_000
+#: deterministic policies: longest path to and around the joint cycle walked exactly
+MAX_CYCLE = 100_000
 #: two ends closer than this are reported as one exact value
 _EXACT_TOL = 1e-12
 _METHODS = ("auto", "bounds")
@@ -327,7 +334,8 @@ def _weak_bounds(laws: Sequence[_BlockLaw], n_segments: int, k: int) -> tuple[fl
 # ----------------------------------------------------------------------------- the API
 def team_bounds(model: FenceModel, policies: ArrayLike | Sequence[ArrayLike],
                 objective: Objective | str, start: object = None, *, method: str = "auto",
-                block_states: int = BLOCK_STATES, pairs: bool = True) -> ValueBounds:
+                block_states: int = BLOCK_STATES, pairs: bool = True,
+                pair_states: int = PAIR_STATES) -> ValueBounds:
     """Exact bounds on a team's long-run value, exact where it can be computed.
 
     Parameters
@@ -351,6 +359,9 @@ def team_bounds(model: FenceModel, policies: ArrayLike | Sequence[ArrayLike],
         ``strong_avg``: also build the chain of every two neighbouring blocks (each within
         :data:`analytic.team.JOINT_STATES_LIMIT`), for Hunter's lower bound and the pairs'
         upper bound (tighter, at more cost); False: Fréchet's bounds from the blocks alone.
+    pair_states : int
+        Most product-space states of one pair chain; pairs over it are left out (Hunter's bound
+        holds for any forest of pairs, so the bounds stay exact, only less tight).
 
     Returns
     -------
@@ -369,6 +380,7 @@ def team_bounds(model: FenceModel, policies: ArrayLike | Sequence[ArrayLike],
     if method not in _METHODS:
         raise ParameterError("method", f"method must be one of {_METHODS}, got {method!r}")
     limit = _check_limit("block_states", block_states)
+    pair_limit = _check_limit("pair_states", pair_states)
     pols = team.team_policies(model, policies)
     joint = team.team_states(model, [(0, 0, 0)] * model.num_robots if start is None else start,
                              name="start")
@@ -385,17 +397,27 @@ def team_bounds(model: FenceModel, policies: ArrayLike | Sequence[ArrayLike],
     robots = team._robot_chains(model, pols)
     blocks = _blocks(model, robots, limit)   # refused here, before any chain is built
     flat = tuple(team._section_of(model, r).state_index(*s) for r, s in enumerate(joint))
-    laws = [_block_law(model, robots, flat, [columns]) for columns, _ in blocks]
+    cycle = _deterministic_cycle(robots, flat)
+    if cycle is not None:  # one periodic orbit: its average is the value, exactly
+        value = float(TeamStateValues(model, pols).values(cycle)[name].mean())
+        return ValueBounds(name, value, value, 0)
     if name == "weak":
         if model.num_segments <= model.num_robots:
             raise ParameterError("num_segments", f"num_segments: the weak bounds need more "
                                                  f"segments than robots, got N="
                                                  f"{model.num_segments}, k={model.num_robots}")
+        laws = [_block_law(model, robots, flat, [columns]) for columns, _ in blocks]
         lower, upper = _weak_bounds(laws, model.num_segments, model.num_robots)
     else:
-        twins = [_block_law(model, robots, flat, [blocks[b][0], blocks[b + 1][0]])
-                 for b in range(len(blocks) - 1)] if pairs else []
-        lower, upper = _strong_avg_bounds(laws, twins)
+        lower, upper = _strong_avg_cut(model, robots, flat, blocks, pairs, pair_limit)
+        if pairs:
+            # large blocks tighten Fréchet's upper bound but may leave their pairs over
+            # pair_states; blocks whose pairs fit tighten Hunter's lower bound: both hold, so
+            # their intersection does
+            fine = _blocks(model, robots, max(1, min(limit, math.isqrt(pair_limit))))
+            if [b[1] for b in fine] != [b[1] for b in blocks]:
+                low2, up2 = _strong_avg_cut(model, robots, flat, fine, pairs, pair_limit)
+                lower, upper = max(lower, low2), min(upper, up2)
         # strong <= strong_avg always; the Fréchet lower bound already implies it (up to
         # rounding), taking the maximum keeps the interval consistent with team_value's strong
         lower = max(lower, team.team_value(model, pols, "strong", joint))
@@ -403,6 +425,37 @@ def team_bounds(model: FenceModel, policies: ArrayLike | Sequence[ArrayLike],
         assert lower - upper < 1e-9, (lower, upper)
         lower = upper = 0.5 * (lower + upper)
     return ValueBounds(name, lower, upper, len(blocks))
+
+
+def _strong_avg_cut(model: FenceModel, robots: list[team._Robot], flat: tuple[int, ...],
+                    blocks: list[Block], pairs: bool, pair_limit: int) -> tuple[float, float]:
+    """:func:`_strong_avg_bounds` on one cut of the fence into blocks (and the pairs that fit)."""
+    laws = [_block_law(model, robots, flat, [columns]) for columns, _ in blocks]
+    sizes = [robot.n for robot in robots]
+    twins = [_block_law(model, robots, flat, [first[0], second[0]])
+             for first, second in itertools.pairwise(blocks) if pairs and math.prod(
+                 sizes[r] for r in set(first[1]) | set(second[1])) <= pair_limit]
+    return _strong_avg_bounds(laws, twins)
+
+
+def _deterministic_cycle(robots: list[team._Robot], flat: tuple[int, ...]) -> IntArray | None:
+    """Every policy deterministic (straight-probabilities 0 or 1): the joint chain is one path
+    into one cycle, whatever the coupling; its cycle's joint states (C, k), or None (some
+    choice random, or a cycle longer than :data:`MAX_CYCLE`)."""
+    if not all(np.isin(robot.threshold, (0.0, 1.0)).all() for robot in robots):
+        return None
+    straight = [robot.threshold == 1.0 for robot in robots]
+    seen: dict[tuple[int, ...], int] = {}
+    path: list[tuple[int, ...]] = []
+    state = flat
+    while state not in seen:
+        if len(path) > MAX_CYCLE:
+            return None
+        seen[state] = len(path)
+        path.append(state)
+        state = tuple(int(robot.straight_next[s] if go[s] else robot.turn_next[s])
+                      for robot, go, s in zip(robots, straight, state, strict=True))
+    return np.asarray(path[seen[state]:], dtype=np.int64)
 
 
 def _disjoint(model: FenceModel) -> bool:

@@ -105,6 +105,18 @@ def test_upper_bound_attained_by_a_dominant_block() -> None:
     assert bounds.upper == pytest.approx(exact, abs=1e-12)
 
 
+@pytest.mark.parametrize("objective", ["strong_avg", "weak"])
+def test_deterministic_policies_are_exact_around_their_cycle(objective: str) -> None:
+    """Straight-probabilities 0 or 1: one orbit, whose average is the exact value."""
+    model = _model(4, 16, penetration_time=4)
+    rng = np.random.default_rng(3)
+    for pols in ([np.ones((d, 2)) for d in model.territory_lengths],
+                 [(rng.random((d, 2)) < 0.7).astype(float) for d in model.territory_lengths]):
+        bounds = team_bounds(model, pols, objective, method="bounds", block_states=200)
+        assert bounds.exact and bounds.blocks == 0
+        assert bounds.lower == pytest.approx(team_value(model, pols, objective), abs=TOL)
+
+
 def test_weak_with_disjoint_territories_is_exact() -> None:
     model = FenceModel(num_segments=12, num_robots=3, tau=1, penetration_time=3, p_detect=0.9,
                        coupling="coordinated", sensing={0: 0.9, 1: 0.5})

@@ -62,6 +62,8 @@ class LayoutResult:
     average_ppd, worst_ppd : the ppd of every global segment (figure), shape (N,)
     joint_states, work : the joint chain's size and one evaluation's float64 entries
     seconds : wall time
+    bounds : a row not optimised under the shared draw (``strong_avg`` / ``weak``): the FindP
+        per robot reference's exact bounds and Monte Carlo estimate (:func:`_reference_bounds`)
     """
 
     name: str
@@ -79,6 +81,7 @@ class LayoutResult:
     joint_states: int = 0
     work: int = 0
     seconds: float = 0.0
+    bounds: dict[str, Any] | None = None
 
 
 @dataclass(frozen=True)
@@ -203,8 +206,9 @@ def price_of_partition(model: FenceModel, objective: str = "strong", *,
     found: list[tuple[FenceModel, tuple[np.ndarray, ...]]] = []  # carried to larger layouts
     for name, layout_model, why, states, work in sized:
         if layout_model is None:
-            result.rows.append(LayoutResult(name, _territories_of(model, name), why,
-                                            joint_states=states, work=work))
+            result.rows.append(LayoutResult(
+                name, _territories_of(model, name), why, joint_states=states, work=work,
+                bounds=_reference_bounds(model, name, objective, overlaps, territories)))
             continue
         if progress:
             progress(f"{name}: territories {list(layout_model.territories)}")
@@ -215,12 +219,18 @@ def price_of_partition(model: FenceModel, objective: str = "strong", *,
         found.append((layout_model, best.policies))
         if name == "whole fence":
             whole_best = best
-        curves = fence_ppd_curves(layout_model, list(best.policies))
+        try:
+            curves: dict[str, Any] | None = fence_ppd_curves(layout_model, list(best.policies))
+        except ParameterError as err:  # the figure's joint chain is over the limits
+            if err.parameter != "num_robots":
+                raise
+            curves = None  # the value is exact all the same (e.g. a coordinated team in lockstep)
         checked = team_value(layout_model, list(best.policies), objective)
         result.rows.append(LayoutResult(
             name, layout_model.territories, "ok", best.value, best.find_p.value,
             best.find_p.straight, checked, best.source, [p.tolist() for p in best.policies],
-            None, curves["average"].tolist(), curves["worst"].tolist(), states, work,
+            None, None if curves is None else curves["average"].tolist(),
+            None if curves is None else curves["worst"].tolist(), states, work,
             time.perf_counter() - begin))
     if do_joint and whole_model is not None and whole_best is not None:
         if progress:
@@ -242,6 +252,39 @@ def price_of_partition(model: FenceModel, objective: str = "strong", *,
             coverage["average"].tolist(), coverage["worst"].tolist(), states, work,
             time.perf_counter() - begin))
     return result
+
+
+def _reference_bounds(model: FenceModel, name: str, objective: str, overlaps: Sequence[int],
+                      territories: tuple[tuple[int, int], ...] | None) -> dict[str, Any] | None:
+    """A row the optimisers cannot take under the shared draw (``strong_avg`` or ``weak``, the
+    joint chain over their limits): the exact bounds (:func:`analytic.coordinated.team_bounds`)
+    and a Monte Carlo estimate (:func:`agents.coordinated_estimate.coordinated_estimate`) of
+    its FindP per robot reference, each robot the one-robot FindP constant of its territory.
+    None where that does not apply or cannot be computed either."""
+    if model.coupling != "coordinated" or objective not in ("strong_avg", "weak"):
+        return None
+    layout = next((m for n, m, _ in layouts(model, overlaps, True, territories) if n == name),
+                  None)
+    if layout is None:
+        return None
+    from agents.coordinated_estimate import coordinated_estimate
+    from analytic.coordinated import team_bounds
+    from analytic.optimize import find_p
+
+    try:
+        straight = [find_p(d, layout.penetration_time, layout.tau, layout.p_detect, objective)[0]
+                    for d in layout.territory_lengths]
+        bounds = team_bounds(layout, straight, objective)
+        estimate = None if bounds.exact else coordinated_estimate(layout, straight, objective,
+                                                                  patrols=32, steps=400)
+    except ParameterError:
+        return None
+    out: dict[str, Any] = {"reference": "FindP per robot (one-robot FindP on each territory)",
+                           "straight": straight, **bounds.to_json(), "text": bounds.describe()}
+    if estimate is not None:
+        out["estimate"] = estimate.to_json()
+        out["estimate_text"] = estimate.describe()
+    return out
 
 
 def _embedded(found: Sequence[tuple[FenceModel, tuple[np.ndarray, ...]]], target: FenceModel
@@ -284,7 +327,8 @@ def partition_rows(result: PartitionResult) -> tuple[list[str], list[list[str]]]
     rows = []
     for r in result.rows:
         if r.status != "ok":
-            rows.append([r.name, _territory_text(r.territories), "-", "-", "-",
+            findp = "-" if r.bounds is None else str(r.bounds["text"])
+            rows.append([r.name, _territory_text(r.territories), findp, "-", "-",
                          "not computed", "-"])
             continue
         diff = None if sections is None or r.value is None else r.value - sections
@@ -295,8 +339,19 @@ def partition_rows(result: PartitionResult) -> tuple[list[str], list[list[str]]]
 
 
 def partition_notes(result: PartitionResult) -> list[str]:
-    """One line per layout not computed, saying why."""
-    return [f"- {r.name}: {r.status}" for r in result.rows if r.status != "ok"]
+    """One line per layout not computed, saying why (with its reference's bounds under the
+    shared draw, where the optimisers cannot take it)."""
+    lines = []
+    for r in result.rows:
+        if r.status == "ok":
+            continue
+        lines.append(f"- {r.name}: {r.status}")
+        if r.bounds is not None:
+            lines.append(f"  - not optimised; its {r.bounds['reference']}: {result.objective} "
+                         f"{r.bounds['text']}"
+                         + (f", {r.bounds['estimate_text']}" if "estimate_text" in r.bounds
+                            else ""))
+    return lines
 
 
 def partition_markdown(result: PartitionResult, command: str | None = None) -> str:
