@@ -5,8 +5,6 @@ from __future__ import annotations
 
 import dataclasses
 
-import pytest
-
 from analytic import FenceModel
 from fence_patrol.reports.partition import (
     LayoutResult,
