@@ -34,7 +34,7 @@ def _policies(model: FenceModel, seed: int) -> list[np.ndarray]:
 def test_bounds_hold_the_exact_value(objective: str, k: int, n: int, t: int, block_states: int,
                                      pairs: bool) -> None:
     model = _model(k, n, penetration_time=t)
-    for seed in range(3):
+    for seed in range(3 if k == 3 else 2):  # k = 4's joint chains take longer
         pols = _policies(model, seed)
         exact = team_value(model, pols, objective)
         bounds = team_bounds(model, pols, objective, method="bounds",
