@@ -18,6 +18,7 @@ Usage::
 
     .venv/bin/python benchmarks/bench_coordinated_bounds.py              # k = 8 .. 64
     .venv/bin/python benchmarks/bench_coordinated_bounds.py --quick      # k = 8, 16
+    .venv/bin/python benchmarks/bench_coordinated_bounds.py --penetration-time 10 --estimate
 """
 
 from __future__ import annotations
@@ -49,9 +50,9 @@ OBJECTIVES = ("strong_avg", "weak")
 MIB = float(1 << 20)
 
 
-def fence(k: int) -> tuple[FenceModel, list[np.ndarray]]:
+def fence(k: int, t: int = 5) -> tuple[FenceModel, list[np.ndarray]]:
     """The benchmark's fence (N = 5 k, overlap 1, coordinated) and its random policies."""
-    model = FenceModel(5 * k, k, 1, 5, p_detect=0.9, overlap=1, coupling="coordinated")
+    model = FenceModel(5 * k, k, 1, t, p_detect=0.9, overlap=1, coupling="coordinated")
     rng = np.random.default_rng(100 + k)
     return model, [rng.uniform(0.1, 0.9, (b - a + 1, 2)) for a, b in model.territories]
 
@@ -78,12 +79,15 @@ def main(argv: list[str] | None = None) -> int:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--quick", action="store_true", help="k = 8 and 16 only")
     parser.add_argument("--repeats", type=int, default=2, help="calls timed per row")
+    parser.add_argument("--penetration-time", type=int, default=5, metavar="T",
+                        help="penetration time t (default 5)")
     parser.add_argument("--estimate", action="store_true",
                         help="a Monte Carlo estimate beside each row")
     args = parser.parse_args(argv)
     sizes = (8, 16) if args.quick else (8, 16, 32, 64)
     print(f"python {platform.python_version()}, numpy {np.__version__}, "
-          f"{platform.machine()}, one thread; block_states={BLOCK_STATES}")
+          f"{platform.machine()}, one thread; block_states={BLOCK_STATES}, "
+          f"t={args.penetration_time}")
     print()
     header = "| k | N | joint states | objective | lower | upper | width | blocks | time (s) " \
              "| peak MiB |"
@@ -93,7 +97,7 @@ def main(argv: list[str] | None = None) -> int:
     print("|" + "---|" * (header.count("|") - 1))
     team_bounds(*fence(4), "strong_avg", method="bounds")  # compile and warm the kernels
     for k in sizes:
-        model, policies = fence(k)
+        model, policies = fence(k, args.penetration_time)
         joint = math.prod(2 * d for d in model.territory_lengths)
         for objective in OBJECTIVES:
             bounds, seconds, peak = measure(model, policies, objective, args.repeats)
