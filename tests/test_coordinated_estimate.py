@@ -86,3 +86,27 @@ def test_bad_input_is_refused(kwargs: dict[str, object], parameter: str) -> None
     with pytest.raises(ParameterError) as info:
         coordinated_estimate(model, **call)  # type: ignore[arg-type]
     assert info.value.parameter == parameter
+
+
+def test_score_policy_estimates_lie_within_the_exact_bounds() -> None:
+    """fence_env.score_policy's own Monte Carlo (the engine with its intruders: an
+    implementation independent of this estimator) on the k = 8 fence under the shared draw:
+    within the exact bounds up to 5.5 of its standard errors (its 95% interval / 2 / 1.96)."""
+    from fence_env import fence_patrol_v0
+    from fence_env.scoring import Estimate, score_policy
+
+    env = fence_patrol_v0.parallel_env(num_segments=40, num_robots=8, overlap=1, tau=1,
+                                       coupling="coordinated", penetration_time=5,
+                                       p_detect=0.9, intruder="full_knowledge")
+
+    def policy(agent: str, observations: np.ndarray) -> np.ndarray:
+        return np.tile([0.6, 0.4], (observations.shape[0], 1))
+
+    score = score_policy(env, policy, draws="env", references=False, mc_fences=64,
+                         mc_steps=100, seed=2)
+    for objective in ("strong_avg", "weak"):
+        estimate = score.objectives[objective]
+        assert isinstance(estimate, Estimate)  # labelled as an estimate, not an exact value
+        bounds = team_bounds(score.model, list(score.tables or ()), objective)
+        se = (estimate.high - estimate.low) / (2 * 1.959963984540054)
+        assert bounds.covers(float(estimate), tol=Z * se), (objective, bounds, estimate)
