@@ -894,7 +894,8 @@ LOCK_IN_CURRICULUM_FRACTION = 1.0
 #: the restore: 99.4%)
 LOCK_IN_LATE_PATIENCE = 4
 LOCK_IN_LATE_FRACTION = 0.6
-#: the least turn cost that gets the third restart
+#: the least turn cost that gets the third restart (tau = 2: on (N 12, k 2, t 8, p_d 0.75) it
+#: left the median at 87.1%, on (8, 2, 6, 0.8) the first two were at 99.9% already)
 LOCK_IN_THIRD_TAU = 3
 
 
