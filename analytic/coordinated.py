@@ -34,6 +34,12 @@ then exact, and the whole fence's value is bounded by what those marginals allow
     term exact on ``B``'s chain. Where ``D`` cannot vary (disjoint territories) they meet.
 ``strong``, ``blind``
     exact by :func:`analytic.team.team_value` (segment by segment); returned as exact.
+Teams whose reachable joint chain is small (``method="auto"``)
+    the joint states reachable from the start under the shared draw, searched for up to
+    :data:`REACHABLE_STATES` (rows of states, not product codes, so any k): robots following
+    one table (a shared actor) move almost in lockstep even on territories of unequal length,
+    and their chain stays small (84 states at k = 8 .. 64 on the benchmark's fences) while its
+    product space has up to 1e73 states; the value on it is exact.
 Deterministic policies (every straight-probability 0 or 1)
     the joint chain is one path into one cycle under any coupling: the value is the average
     of the exact state values (:class:`TeamStateValues`) around the cycle, returned as exact.
@@ -50,7 +56,9 @@ from collections.abc import Sequence
 from dataclasses import dataclass
 
 import numpy as np
+import scipy.sparse as sp
 from numpy.typing import ArrayLike
+from scipy.sparse.csgraph import connected_components
 
 import analytic.team as team
 from analytic.errors import ParameterError
@@ -64,8 +72,8 @@ from analytic.objectives import (
     team_objective,
 )
 
-__all__ = ["BLOCK_STATES", "EXACT_STATES", "MAX_CYCLE", "PAIR_STATES", "TeamStateValues",
-           "ValueBounds", "bound_blocks", "team_bounds"]
+__all__ = ["BLOCK_STATES", "EXACT_STATES", "MAX_CYCLE", "PAIR_STATES", "REACHABLE_STATES",
+           "TeamStateValues", "ValueBounds", "bound_blocks", "team_bounds"]
 
 #: default most product-space states of one block chain (the robots sensing or occupying the
 #: block's segments); larger blocks give tighter bounds at more cost
@@ -74,6 +82,9 @@ BLOCK_STATES = 20_000
 PAIR_STATES = 60_000
 #: ``method="auto"``: teams whose whole product space is at most this get the exact value
 EXACT_STATES = 200_000
+#: ``method="auto"``: the whole team's chain is built when at most this many joint states are
+#: reachable from the start (found by a search that stops there)
+REACHABLE_STATES = 50_000
 #: deterministic policies: longest path to and around the joint cycle walked exactly
 MAX_CYCLE = 100_000
 #: two ends closer than this are reported as one exact value
@@ -305,8 +316,9 @@ def _weak_bounds(laws: Sequence[_BlockLaw], n_segments: int, k: int) -> tuple[fl
     counts, and ``D = k - C_B - C_rest`` (``C``: robots beyond the first on a segment, so
     ``D = k - C``) with ``C_rest`` between the sums of their least and largest collisions;
     both ranges hold, so their intersection does. The lower bound of each block is the larger
-    of that range's and the tangent bound of the convex ``1 / (N - k + C)`` (which needs only
-    ``E[C_rest]``, exact as a sum over the other blocks); it needs ``N > k``.
+    of that range's and the tangent bound of the convex ``1 / (N - k + C)``, the upper bound the
+    smaller of that range's and the chord bound over ``[C_B, C_B + max C_rest]`` (both need
+    only ``E[C_rest]``, exact as a sum over the other blocks); it needs ``N > k``.
     """
     occ_min = np.array([int(law.occupied.min()) for law in laws])
     occ_max = np.array([int(law.occupied.max()) for law in laws])
@@ -327,7 +339,17 @@ def _weak_bounds(laws: Sequence[_BlockLaw], n_segments: int, k: int) -> tuple[fl
                             k - law.shared - (col_min.sum() - col_min[b]))
         d_high = np.minimum(d_high, n_segments - 1)
         lower += max(tangent, float(law.weights @ (law.free_ppd / (n_segments - d_low))))
-        upper += float(law.weights @ (law.free_ppd / (n_segments - d_high)))
+        ranged = float(law.weights @ (law.free_ppd / (n_segments - d_high)))
+        # the chord of the convex f over [C_B, C_B + M], M the most C_rest can be:
+        # f(C_B + c) <= f(C_B) - c (f(C_B) - f(C_B + M)) / M, so E[X_B f(C)] <=
+        # E[X_B f(C_B)] - min(X_B (f(C_B) - f(C_B + M)) / M) E[C_rest]
+        most = int(col_max.sum() - col_max[b])
+        if most > 0:
+            slope = (1.0 / free - 1.0 / (free + most)) / most
+            chord = float(law.weights @ (law.free_ppd / free)) - float(
+                (law.free_ppd * slope).min()) * float(mean_shared.sum() - mean_shared[b])
+            ranged = min(ranged, chord)
+        upper += ranged
     return lower, upper
 
 
@@ -351,7 +373,8 @@ def team_bounds(model: FenceModel, policies: ArrayLike | Sequence[ArrayLike],
         The joint start (default every robot at ``(0, 0, 0)``).
     method : {"auto", "bounds"}
         ``"auto"``: the exact value where the team's product space has at most
-        :data:`EXACT_STATES` states (or the robots move in lockstep), else the bounds;
+        :data:`EXACT_STATES` states, the robots move in lockstep, or at most
+        :data:`REACHABLE_STATES` joint states are reachable; else the bounds;
         ``"bounds"``: always the block bounds (tests compare them with the exact value).
     block_states : int
         Most product-space states of one block chain (default :data:`BLOCK_STATES`).
@@ -401,6 +424,10 @@ def team_bounds(model: FenceModel, policies: ArrayLike | Sequence[ArrayLike],
     if cycle is not None:  # one periodic orbit: its average is the value, exactly
         value = float(TeamStateValues(model, pols).values(cycle)[name].mean())
         return ValueBounds(name, value, value, 0)
+    if method == "auto":
+        reached = _reachable_value(model, robots, pols, flat, name, REACHABLE_STATES)
+        if reached is not None:  # the whole team's chain is small after all: exact
+            return ValueBounds(name, reached, reached, 0)
     if name == "weak":
         if model.num_segments <= model.num_robots:
             raise ParameterError("num_segments", f"num_segments: the weak bounds need more "
@@ -456,6 +483,70 @@ def _deterministic_cycle(robots: list[team._Robot], flat: tuple[int, ...]) -> In
         state = tuple(int(robot.straight_next[s] if go[s] else robot.turn_next[s])
                       for robot, go, s in zip(robots, straight, state, strict=True))
     return np.asarray(path[seen[state]:], dtype=np.int64)
+
+
+def _rows_key(rows: IntArray) -> np.ndarray:
+    """Joint states (n, k) as one sortable void value per row (no product code: k may be 64)."""
+    packed = np.ascontiguousarray(rows, dtype=np.int16)
+    return packed.view(np.dtype((np.void, 2 * packed.shape[1]))).ravel()
+
+
+def _reachable_value(model: FenceModel, robots: list[team._Robot], pols: list[FloatArray],
+                     flat: tuple[int, ...], name: str, limit: int) -> float | None:
+    """The exact value on the whole team's chain, when the joint states reachable from the
+    start under the shared draw number at most ``limit`` (None otherwise, found early).
+
+    Robots that follow one policy (a shared actor) move almost in lockstep under one draw
+    even on territories of unequal length, so their reachable joint chain stays small at any k
+    (84 joint states for the benchmark's fences with one random table), while its product
+    space has up to 1e73 states. States are kept as rows, not product codes."""
+    k = len(robots)
+    start = np.asarray(flat, dtype=np.int64)[None, :]
+    seen = {bytes(_rows_key(start)[0]): 0}
+    found = [start]
+    frontier = start
+    chunk = max(1, 4096 // (k + 1))
+    while frontier.shape[0]:
+        fresh = []
+        for i in range(0, frontier.shape[0], chunk):
+            succ, prob = team._outcomes(robots, frontier[i:i + chunk], "coordinated")
+            nxt = succ[prob > 0.0]
+            keys = _rows_key(nxt)
+            _, first = np.unique(keys, return_index=True)
+            for j in first:
+                key = bytes(keys[j])
+                if key not in seen:
+                    seen[key] = len(seen)
+                    fresh.append(nxt[j])
+                    if len(seen) > limit:
+                        return None
+        frontier = np.array(fresh, dtype=np.int64).reshape(-1, k)
+        found.append(frontier)
+    states = np.concatenate(found)                       # row i has index i in ``seen``
+    order = np.argsort(_rows_key(states), kind="stable")
+    sorted_keys = _rows_key(states)[order]
+    rows, cols, weights = [], [], []
+    for i in range(0, states.shape[0], chunk):
+        succ, prob = team._outcomes(robots, states[i:i + chunk], "coordinated")
+        keep = prob > 0.0
+        target = order[np.searchsorted(sorted_keys, _rows_key(succ[keep]))]
+        rows.append(np.repeat(np.arange(i, i + succ.shape[0]), succ.shape[1])[keep.ravel()])
+        cols.append(target)
+        weights.append(prob[keep])
+    n = states.shape[0]
+    matrix = sp.csr_matrix((np.concatenate(weights), (np.concatenate(rows),
+                                                      np.concatenate(cols))), shape=(n, n))
+    matrix.sum_duplicates()
+    count, labels = connected_components(matrix, directed=True, connection="strong")
+    coo = matrix.tocoo()
+    leaves = labels[coo.row] != labels[coo.col]
+    is_open = np.zeros(count, dtype=bool)
+    is_open[labels[coo.row[leaves]]] = True
+    chain = team._Chain(robots, list(range(k)), np.arange(n, dtype=np.int64), matrix, 0)
+    chain.closed = [np.flatnonzero(labels == lab) for lab in range(count) if not is_open[lab]]
+    freq = _frequencies(chain)
+    values = TeamStateValues(model, pols).values(states)[name]
+    return float(freq @ values)
 
 
 def _disjoint(model: FenceModel) -> bool:

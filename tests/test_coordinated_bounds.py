@@ -7,6 +7,8 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
+import analytic.coordinated as coordinated
+import analytic.team as team
 from analytic import FenceModel
 from analytic.coordinated import TeamStateValues, ValueBounds, bound_blocks, team_bounds
 from analytic.errors import ParameterError
@@ -140,15 +142,60 @@ def test_large_team_gives_bounds_up_front() -> None:
     that contain the exact strong value below and are within [0, 1]."""
     model = FenceModel(num_segments=40, num_robots=8, tau=1, penetration_time=5, p_detect=0.9,
                        overlap=1, coupling="coordinated")
+    pols = _policies(model, 0)  # one table per robot: their joint chain is large
     with pytest.raises(ParameterError, match="joint chain of 8 robots"):
-        team_value(model, 0.6, "strong_avg")
-    bounds = team_bounds(model, 0.6, "strong_avg")
+        team_value(model, pols, "strong_avg")
+    bounds = team_bounds(model, pols, "strong_avg")
     assert not bounds.exact and bounds.blocks >= 2
-    assert team_value(model, 0.6, "strong") <= bounds.lower + TOL
+    assert team_value(model, pols, "strong") <= bounds.lower + TOL
     assert bounds.upper < 1.0
     text = bounds.describe()
     assert text.startswith("between ") and text.endswith("(exact bounds)")
     assert bounds.to_json()["kind"] == "exact bounds"
+
+
+@pytest.mark.parametrize("k,n", [(3, 12), (4, 16), (3, 9)])
+def test_reachable_chain_value_is_the_exact_value(k: int, n: int) -> None:
+    """The whole team's chain built from the reachable joint states (rows, no product codes)
+    gives team_value's numbers (one random table per robot: not lockstep)."""
+    model = _model(k, n, penetration_time=4)
+    pols = team.team_policies(model, _policies(model, k))
+    robots = team._robot_chains(model, pols)
+    for objective in ("strong_avg", "weak"):
+        value = coordinated._reachable_value(model, robots, pols, (0,) * k, objective, 10**6)
+        assert value == pytest.approx(team_value(model, pols, objective), abs=TOL)
+    assert coordinated._reachable_value(model, robots, pols, (0,) * k, "weak", 5) is None
+
+
+def _shared_table(model: FenceModel, seed: int) -> list[np.ndarray]:
+    """One random table for every robot (a shared actor), cut to each territory's length."""
+    table = np.random.default_rng(seed).uniform(0.1, 0.9, (max(model.territory_lengths), 2))
+    return [table[:d] for d in model.territory_lengths]
+
+
+def test_shared_table_is_exact_at_k8(monkeypatch: pytest.MonkeyPatch) -> None:
+    """One table on territories of unequal length under the shared draw: the reachable joint
+    chain is small although its product space has 1e9 states, so team_bounds is exact; the
+    enumeration oracle, its up-front size check lifted, agrees, and the block bounds hold it."""
+    model = _model(8, 40, penetration_time=10)
+    pols = _shared_table(model, 8)
+    found = {o: team_bounds(model, pols, o) for o in ("strong_avg", "weak")}
+    blocks = {o: team_bounds(model, pols, o, method="bounds") for o in ("strong_avg", "weak")}
+    monkeypatch.setattr(team, "_check_joint_size", lambda *args: 0)
+    for objective, bounds in found.items():
+        assert bounds.exact and bounds.blocks == 0
+        exact = team_value(model, pols, objective)
+        assert bounds.lower == pytest.approx(exact, abs=1e-10)
+        assert blocks[objective].covers(exact, tol=TOL)
+
+
+def test_shared_table_is_exact_at_k64() -> None:
+    model = _model(64, 320, penetration_time=10)
+    pols = _shared_table(model, 64)
+    for objective in ("strong_avg", "weak"):
+        bounds = team_bounds(model, pols, objective)
+        assert bounds.exact
+        assert team_bounds(model, pols, objective, method="bounds").covers(bounds.lower, TOL)
 
 
 def test_value_bounds_labels() -> None:

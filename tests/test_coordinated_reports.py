@@ -5,6 +5,9 @@ from __future__ import annotations
 
 import dataclasses
 
+import pytest
+
+import analytic.coordinated
 from analytic import FenceModel
 from fence_patrol.reports.partition import (
     LayoutResult,
@@ -22,7 +25,10 @@ def _fence(coupling: str = "coordinated") -> FenceModel:
                       coupling=coupling)  # type: ignore[arg-type]
 
 
-def test_reference_bounds_of_a_row_out_of_reach() -> None:
+def test_reference_bounds_of_a_row_out_of_reach(monkeypatch: pytest.MonkeyPatch) -> None:
+    # these FindP constants keep the reachable joint chain small (the value is then exact);
+    # without that search the row gets the block bounds and the estimate
+    monkeypatch.setattr(analytic.coordinated, "REACHABLE_STATES", 1)
     found = _reference_bounds(_fence(), "overlap 1", "strong_avg", (1,), None)
     assert found is not None
     assert found["kind"] == "exact bounds" and not found["exact"]
@@ -33,6 +39,12 @@ def test_reference_bounds_of_a_row_out_of_reach() -> None:
     tol = Z * estimate["standard_error"]
     assert found["lower"] - tol <= estimate["value"] <= found["upper"] + tol
     assert len(found["straight"]) == 8
+
+
+def test_reference_is_exact_where_its_chain_is_small() -> None:
+    found = _reference_bounds(_fence(), "overlap 1", "strong_avg", (1,), None)
+    assert found is not None and found["exact"] and "estimate" not in found
+    assert found["text"].endswith("(exact)")
 
 
 def test_deterministic_reference_is_exact() -> None:
