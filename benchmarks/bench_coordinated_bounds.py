@@ -13,12 +13,17 @@ Each row: the bounds and their width, the number of blocks, the least wall time 
 ``--repeats`` calls, and the peak memory traced by ``tracemalloc`` in one more call (numpy
 reports its buffers to it); the process's peak resident size at the end. A Monte Carlo estimate
 (agents.coordinated_estimate, 32 patrols x 400 steps) is shown beside each with ``--estimate``.
+The call is ``team_bounds(model, policies, objective)`` as a user makes it (``method="auto"``:
+first the search of the reachable joint chain, up to
+:data:`analytic.coordinated.REACHABLE_STATES` states; exact where it is that small, as with
+``--shared``, one table for every robot).
 
 Usage::
 
     .venv/bin/python benchmarks/bench_coordinated_bounds.py              # k = 8 .. 64
     .venv/bin/python benchmarks/bench_coordinated_bounds.py --quick      # k = 8, 16
     .venv/bin/python benchmarks/bench_coordinated_bounds.py --penetration-time 10 --estimate
+    .venv/bin/python benchmarks/bench_coordinated_bounds.py --penetration-time 10 --shared
 """
 
 from __future__ import annotations
@@ -50,10 +55,14 @@ OBJECTIVES = ("strong_avg", "weak")
 MIB = float(1 << 20)
 
 
-def fence(k: int, t: int = 5) -> tuple[FenceModel, list[np.ndarray]]:
-    """The benchmark's fence (N = 5 k, overlap 1, coordinated) and its random policies."""
+def fence(k: int, t: int = 5, shared: bool = False) -> tuple[FenceModel, list[np.ndarray]]:
+    """The benchmark's fence (N = 5 k, overlap 1, coordinated) and its random policies (one
+    table per robot, or with ``shared`` one table for all, cut to each territory)."""
     model = FenceModel(5 * k, k, 1, t, p_detect=0.9, overlap=1, coupling="coordinated")
     rng = np.random.default_rng(100 + k)
+    if shared:
+        table = rng.uniform(0.1, 0.9, (max(model.territory_lengths), 2))
+        return model, [table[:d] for d in model.territory_lengths]
     return model, [rng.uniform(0.1, 0.9, (b - a + 1, 2)) for a, b in model.territories]
 
 
@@ -81,13 +90,17 @@ def main(argv: list[str] | None = None) -> int:
     parser.add_argument("--repeats", type=int, default=2, help="calls timed per row")
     parser.add_argument("--penetration-time", type=int, default=5, metavar="T",
                         help="penetration time t (default 5)")
+    parser.add_argument("--shared", action="store_true",
+                        help="one random table for every robot (a shared actor) instead of "
+                             "one per robot")
     parser.add_argument("--estimate", action="store_true",
                         help="a Monte Carlo estimate beside each row")
     args = parser.parse_args(argv)
     sizes = (8, 16) if args.quick else (8, 16, 32, 64)
     print(f"python {platform.python_version()}, numpy {np.__version__}, "
           f"{platform.machine()}, one thread; block_states={BLOCK_STATES}, "
-          f"t={args.penetration_time}")
+          f"t={args.penetration_time}, "
+          + ("one shared table" if args.shared else "one table per robot"))
     print()
     header = "| k | N | joint states | objective | lower | upper | width | blocks | time (s) " \
              "| peak MiB |"
@@ -97,19 +110,21 @@ def main(argv: list[str] | None = None) -> int:
     print("|" + "---|" * (header.count("|") - 1))
     team_bounds(*fence(4), "strong_avg", method="bounds")  # compile and warm the kernels
     for k in sizes:
-        model, policies = fence(k, args.penetration_time)
+        model, policies = fence(k, args.penetration_time, args.shared)
         joint = math.prod(2 * d for d in model.territory_lengths)
         for objective in OBJECTIVES:
             bounds, seconds, peak = measure(model, policies, objective, args.repeats)
             row = (f"| {k} | {model.num_segments} | {joint:.2e} | {objective} | "
                    f"{bounds.lower:.4f} | {bounds.upper:.4f} | {bounds.width:.4f} | "
                    f"{bounds.blocks} | {seconds:.2f} | {peak:.0f} |")
-            if args.estimate:
+            if args.estimate and not bounds.exact:
                 from agents.coordinated_estimate import coordinated_estimate
 
                 estimate = coordinated_estimate(model, policies, objective, patrols=32,
                                                 steps=400, seed=k)
                 row += f" {estimate.value:.4f} ± {estimate.half_width:.4f} |"
+            elif args.estimate:
+                row += " (exact) |"
             print(row, flush=True)
     rss = resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024.0
     print()
