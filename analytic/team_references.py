@@ -22,6 +22,7 @@ row of ``fence-patrol partition`` (its default settings are these) is the same c
 
 from __future__ import annotations
 
+import dataclasses
 from dataclasses import dataclass, field
 from typing import Any
 
@@ -87,9 +88,7 @@ def team_references(model: FenceModel, objective: str,
                                           f"objective; choose strong, strong_avg, weak or blind")
 
     def coupled(coupling: str) -> FenceModel:
-        return FenceModel(model.num_segments, model.num_robots, model.tau,
-                          model.penetration_time, model.p_detect, territories=model.territories,
-                          sensing=model.sensing, coupling=coupling)  # type: ignore[arg-type]
+        return dataclasses.replace(model, coupling=coupling)  # type: ignore[arg-type]
 
     opts: dict[str, Any] = dict(settings or TEAM_OPTIMIZE)
     seeds: list[Any] = []
@@ -97,9 +96,8 @@ def team_references(model: FenceModel, objective: str,
     if model.num_segments % model.num_robots == 0:
         # the equal sections' optimum carried into the territories is a candidate (each robot
         # can keep to its section), as fence-patrol partition does
-        sections = FenceModel(model.num_segments, model.num_robots, model.tau,
-                              model.penetration_time, model.p_detect, sensing=model.sensing,
-                              coupling=model.coupling)
+        sections = dataclasses.replace(model, territories=None,  # type: ignore[arg-type]
+                                       overlap=0)
         best = optimize_team_policy(sections, objective, **opts)
         sections_value = float(best.value)
         try:

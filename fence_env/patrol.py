@@ -7,6 +7,7 @@ docstring of :class:`FencePatrolEnv`.
 
 from __future__ import annotations
 
+import dataclasses
 from typing import Any
 
 import numpy as np
@@ -102,7 +103,10 @@ def robot_action_masks(model: FenceModel) -> NDArray[np.int8]:
     width = max(model.tau, 1)
     out = np.ones((model.num_robots, 2 * max(lengths) * width, 2), dtype=np.int8)
     for r, d_r in enumerate(lengths):
-        section = FenceModel(d_r, 1, model.tau, topology=model.topology)
+        # the robot's moves as a fence of its own (every movement field carried)
+        section = dataclasses.replace(model, num_segments=d_r, num_robots=1,
+                                      territories=None, overlap=0,  # type: ignore[arg-type]
+                                      sensing=None, p_detect=1.0, coupling="coordinated")
         out[r, :2 * d_r * width] = action_mask_table(section)
     return out
 

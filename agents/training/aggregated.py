@@ -173,10 +173,10 @@ class AggregatedPPOConfig:
     member_fraction: tuple[float, ...] = ()
 
     def model(self) -> FenceModel:
+        from agents.fence_args import fence_from
         from analytic.model import check_topology
 
-        return FenceModel(self.num_segments, self.num_robots, self.tau, self.penetration_time,
-                          self.p_detect, topology=check_topology(self.topology))
+        return fence_from(self, topology=check_topology(self.topology))
 
 
 @dataclass(frozen=True)

@@ -230,22 +230,18 @@ def episode_kind(args: Args) -> str:
 def fence_of(args: Args) -> FenceModel:
     """The :class:`~analytic.model.FenceModel` of a run's fence settings (``ValueError`` /
     :class:`ParameterError` for settings that make no fence)."""
-    from analytic.model import FenceModel, check_topology
+    from agents.fence_args import fence_from
+    from analytic.model import check_topology
 
-    extra: dict[str, Any] = {}
-    p_detect = args.p_detect
-    if args.territories:
-        extra["territories"] = parse_territories(args.territories)
-    if args.overlap:
-        extra["overlap"] = args.overlap
-    if args.sensing:
-        profile = parse_sensing(args.sensing)
-        extra["sensing"] = profile
-        p_detect = dict(profile).get(0, 0.0)
-    if args.coupling != "coordinated":
-        extra["coupling"] = args.coupling
-    return FenceModel(args.num_segments, args.num_robots, args.tau, args.penetration_time,
-                      p_detect, topology=check_topology(args.topology), **extra)
+    # every fence field read by name (a field added to the model is carried); the flags'
+    # text forms parsed here
+    changes: dict[str, Any] = {
+        "topology": check_topology(args.topology),
+        "territories": parse_territories(args.territories) if args.territories else None,
+        "sensing": parse_sensing(args.sensing) if args.sensing else None}
+    if changes["sensing"] is not None:
+        changes["p_detect"] = dict(changes["sensing"]).get(0, 0.0)
+    return fence_from(args, **changes)
 
 
 @dataclass
