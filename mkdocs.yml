@@ -106,6 +106,7 @@ nav:
       - Aggregated PPO's settings: results/aggregated.md
       - Sweeps: results/sweeps.md
       - The timed intruder: results/timed.md
+      - "The timed intruder, expensive turns": results/timed-turns.md
       - Teams: results/teams.md
       - The intruder as an agent: results/adversary.md
       - The game value and partition: results/game.md
