@@ -876,11 +876,31 @@ MAX_JOINT_STATES = 200_000
 
 
 def team_scores(model: FenceModel, tables: Sequence[FloatArray]) -> dict[str, float]:
-    """Exact value of per-robot tables against every intruder (:func:`analytic.team_value`)."""
+    """Exact value of per-robot tables against every intruder (:func:`analytic.team_value`).
+
+    Under the shared draw a team too large for the joint chain is still exact where the
+    chain reachable from the start is small (robots following nearly one table:
+    :func:`analytic.coordinated.team_bounds`); where only bounds exist the run is refused
+    with them (a curve of exact values holds no bounds)."""
     from analytic.team import team_value
 
-    return {name: float(team_value(model, list(tables), objective))
-            for name, objective in TEAM_INTRUDERS.items()}
+    def value(objective: str) -> float:
+        try:
+            return float(team_value(model, list(tables), objective))
+        except ParameterError as err:
+            if model.coupling != "coordinated":
+                raise
+            from analytic.coordinated import team_bounds
+
+            bounds = team_bounds(model, list(tables), objective)
+            if not bounds.exact:
+                raise ParameterError("num_robots", (
+                    f"{err}; under the shared draw only exact bounds exist for this "
+                    f"policy ({bounds.describe()}): train with --coupling independent "
+                    f"(exact by structure at any size) or a smaller team")) from None
+            return float(bounds.lower)
+
+    return {name: value(objective) for name, objective in TEAM_INTRUDERS.items()}
 
 
 def joint_scores(model: FenceModel, joint_table: FloatArray) -> dict[str, float]:
