@@ -12,6 +12,7 @@ of every allowed move and joint policies on it (:mod:`analytic.joint`) and the o
 :func:`team_value` uses for teams of any size.
 """
 
+from analytic.coordinated import ValueBounds, team_bounds
 from analytic.game import GameBound, GameValue, game_value, game_value_bound
 from analytic.model import (
     HEADINGS,
@@ -98,6 +99,7 @@ __all__ = [
     "TeamFindP",
     "TeamPolicyResult",
     "TeamStructure",
+    "ValueBounds",
     "as_policy",
     "average_ppd",
     "embed_policies",
@@ -136,6 +138,7 @@ __all__ = [
     "stopping_values",
     "successor_indices",
     "team_average_ppd",
+    "team_bounds",
     "team_coverage",
     "team_find_p",
     "team_patient_bounds",

@@ -646,12 +646,16 @@ def _score_own(view: EnvView, asker: _Asker, objective: str, patience: int | Non
         except ParameterError as err:
             if not _is_size_refusal(err):
                 raise
+            exact, bounds = _shared_draw_value(valued, tables, name)
+            if exact is not None:
+                values[name] = exact
+                continue
             if not estimate:
-                raise ParameterError("num_robots", f"{err} (pass estimate=True for a Monte "
-                                                   f"Carlo estimate)") from None
+                raise ParameterError("num_robots", f"{err}{bounds} (pass estimate=True for a "
+                                                   f"Monte Carlo estimate)") from None
             values[name] = None
             out_of_reach.append(name)
-            notes.append(f"{name}: exact value out of reach ({err})")
+            notes.append(f"{name}: exact value out of reach ({err}){bounds}")
     if patience is not None:
         from analytic.objectives import PolicyChain
 
@@ -665,6 +669,24 @@ def _score_own(view: EnvView, asker: _Asker, objective: str, patience: int | Non
     else:
         score.fence_ppd = _fence_ppd(valued, tables, None)
     return score
+
+
+def _shared_draw_value(model: FenceModel, tables: Sequence[FloatArray],
+                       objective: str) -> tuple[float | None, str]:
+    """Under the shared draw, beyond the joint chain: the exact value where the chain reachable
+    from the start is small, else ``(None, "; exact bounds: ...")`` (""  when there are none;
+    :func:`analytic.coordinated.team_bounds`)."""
+    if model.coupling != "coordinated":
+        return None, ""
+    from analytic.coordinated import team_bounds
+
+    try:
+        bounds = team_bounds(model, list(tables), objective)
+    except ParameterError:  # the blocks themselves too large: no bounds either
+        return None, ""
+    if bounds.exact:
+        return float(bounds.lower), ""
+    return None, f"; {bounds.describe()}"
 
 
 def _score_team(view: EnvView, asker: _Asker, objective: str, patience: int | None,

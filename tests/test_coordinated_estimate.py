@@ -88,26 +88,51 @@ def test_bad_input_is_refused(kwargs: dict[str, object], parameter: str) -> None
     assert info.value.parameter == parameter
 
 
-def test_score_policy_estimates_lie_within_the_exact_bounds() -> None:
-    """fence_env.score_policy's own Monte Carlo (the engine with its intruders: an
-    implementation independent of this estimator) on the k = 8 fence under the shared draw,
-    where team_value refuses: within team_bounds (exact here: one policy keeps the reachable
-    joint chain small) up to 5.5 of its standard errors (its 95% interval / 2 / 1.96)."""
+def _k8_env() -> object:
     from fence_env import fence_patrol_v0
-    from fence_env.scoring import Estimate, score_policy
 
-    env = fence_patrol_v0.parallel_env(num_segments=40, num_robots=8, overlap=1, tau=1,
-                                       coupling="coordinated", penetration_time=5,
-                                       p_detect=0.9, intruder="full_knowledge")
+    return fence_patrol_v0.parallel_env(num_segments=40, num_robots=8, overlap=1, tau=1,
+                                        coupling="coordinated", penetration_time=5,
+                                        p_detect=0.9, intruder="full_knowledge")
+
+
+def test_score_policy_is_exact_where_the_reachable_chain_is_small() -> None:
+    """One policy for every robot on the k = 8 fence under the shared draw, where team_value
+    refuses: the reachable joint chain is small, so score_policy's values are exact (floats,
+    not estimates), team_bounds' exact value."""
+    from fence_env.scoring import score_policy
 
     def policy(agent: str, observations: np.ndarray) -> np.ndarray:
         return np.tile([0.6, 0.4], (observations.shape[0], 1))
 
-    score = score_policy(env, policy, draws="env", references=False, mc_fences=64,
-                         mc_steps=100, seed=2)
+    score = score_policy(_k8_env(), policy, draws="env", references=False)  # type: ignore[arg-type]
+    for objective in ("strong_avg", "weak"):
+        value = score.objectives[objective]
+        assert type(value) is float
+        bounds = team_bounds(score.model, list(score.tables or ()), objective)
+        assert bounds.exact and value == bounds.lower
+
+
+def test_score_policy_estimates_lie_within_the_exact_bounds() -> None:
+    """fence_env.score_policy's own Monte Carlo (the engine with its intruders: an
+    implementation independent of this estimator) on the k = 8 fence under the shared draw,
+    one policy per robot (its reachable joint chain is large): labelled estimates, within
+    team_bounds up to 5.5 of their standard errors (the 95% interval / 2 / 1.96), and the
+    bounds named in the notes."""
+    from fence_env.scoring import Estimate, score_policy
+
+    def policy(agent: str, observations: np.ndarray) -> np.ndarray:
+        p = 0.3 + 0.05 * int(agent.rsplit("_", 1)[-1])  # another table for every robot
+        return np.tile([p, 1.0 - p], (observations.shape[0], 1))
+
+    score = score_policy(_k8_env(), policy, draws="env", references=False,  # type: ignore[arg-type]
+                         mc_fences=64, mc_steps=100, seed=2)
     for objective in ("strong_avg", "weak"):
         estimate = score.objectives[objective]
         assert isinstance(estimate, Estimate)  # labelled as an estimate, not an exact value
         bounds = team_bounds(score.model, list(score.tables or ()), objective)
+        assert not bounds.exact
         se = (estimate.high - estimate.low) / (2 * 1.959963984540054)
         assert bounds.covers(float(estimate), tol=Z * se), (objective, bounds, estimate)
+        assert any(note.startswith(objective) and "(exact bounds)" in note
+                   for note in score.notes), score.notes
