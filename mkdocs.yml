@@ -74,6 +74,7 @@ nav:
   - Tutorial: tutorial.md
   - The model: model.md
   - "Teams: territories and sensing": teams.md
+  - "Large teams under the shared draw": coordinated-bounds.md
   - The analytic engine: analytic.md
   - The environment: environment.md
   - Monte Carlo validation: validation.md
