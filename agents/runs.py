@@ -811,6 +811,8 @@ class CheckpointSchedule:
     if so, moves the due points on (the step point by ``every_steps``, the time point to
     ``every_seconds`` from now).
 
+    Examples
+    --------
     >>> schedule = CheckpointSchedule(every_steps=100)
     >>> schedule.start(150)
     >>> [schedule.due(steps) for steps in (160, 200, 210, 300)]
