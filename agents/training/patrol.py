@@ -28,10 +28,15 @@ path, step by step:
    :data:`fence_patrol.reports.evaluation.REPORT_WRITER`) writes the report.
 
 Every trainer of ``--algorithm`` is a :class:`~agents.training.base.BaseTrainer` registered
-once in :mod:`agents.training.registry` (this module registers the built-in ones: ``sb3-ppo``,
-``aggregated-ppo``, ``ippo``, ``mappo``); the checks, the automatic settings (None, ``--flag
-auto``, resolved by the run's trainer and recorded), the plan and the training dispatch
-through it.
+once in :mod:`agents.training.registry` (this module registers the built-in ones, each in its
+own module: ``sb3-ppo`` :mod:`agents.training.sb3_ppo`, ``aggregated-ppo``
+:mod:`agents.training.aggregated_trainer`, ``ippo`` and ``mappo``
+:mod:`agents.training.marl_trainer`; what the single-policy ones share is
+:mod:`agents.training.single_policy`, what the automatic settings become
+:mod:`agents.training.automatic`); the checks, the automatic settings (None, ``--flag auto``,
+resolved by the run's trainer and recorded), the plan and the training dispatch through it.
+This module keeps the flags, their checks, the resume merge, ``--algorithm auto`` and the
+command line's loop (every name that moved is still importable from here).
 
 Python API: ``train(args, on_update=None, report=None) -> TrainResult``, ``main(argv,
 report=None) -> int`` and :data:`PATROL_PPO`, this trainer as a
@@ -150,7 +155,6 @@ from analytic.objectives import MAX_PATIENCE, check_patience_bound
 from fence_env.engine import REWARD_MODES
 
 if TYPE_CHECKING:
-
     from numpy.typing import NDArray
 
 __all__ = ["DEFAULT_BUDGET", "DEFAULT_TOTAL_TIMESTEPS", "MAX_SEEDS", "PATROL_PPO", "Args",
@@ -722,7 +726,9 @@ def _prepare(args: Args) -> Plan:
     return trainer.plan(trainer.resolve(args, _fence(args)))
 
 
-#: the built-in trainers of ``--algorithm``, one line each (a new trainer: its module, with a
+#: the built-in trainers of ``--algorithm``, each in its own module
+#: (:mod:`~agents.training.sb3_ppo`, :mod:`~agents.training.aggregated_trainer`,
+#: :mod:`~agents.training.marl_trainer`), one line each (a new trainer: its module, with a
 #: :class:`~agents.training.base.BaseTrainer` subclass, and one line here)
 register(SB3PPO())
 register(AggregatedPPO())
@@ -910,8 +916,9 @@ def seeds_summary_name(args: Args) -> str:
 
 # ----------------------------------------------------------------------------- command line
 #: the numba kernels (``cache=True``: compiled on a first call, then loaded from numba's
-#: cache) that runs call before their first step shows: the exact ppd, aggregated PPO's fused
-#: update on CPU, the section report's Monte Carlo
+#: cache) that runs call before their first step shows: the exact ppd, and each run's trainer's
+#: own (:meth:`BaseTrainer.kernels`: aggregated PPO's fused update on CPU, the section
+#: report's Monte Carlo)
 _PPD_KERNELS = ("analytic.ppd._ppd_steps",)
 #: seconds one of them takes to compile (with the kernels it calls): a cold default run
 #: (``NUMBA_CACHE_DIR`` a new folder) took 93 s against 69 s warm on the 2 shared cores, 23 s
