@@ -118,7 +118,7 @@ class FenceVecEnv(VecEnv):
         itself. Where the patrol decides how often intruders come (the timed intruder waits for
         a weak state), the plain per-step reward pays the patrol for making intruders rare;
         the centred one has, at the current mean, the gradient of the detected *share*, the
-        objective (docs/training.md). Where arrivals do not depend on the patrol it only
+        objective (docs/results/timed.md). Where arrivals do not depend on the patrol it only
         subtracts a baseline. The statistics and episode returns stay uncentred.
     centering_window : int
         Intruders over which the running mean is taken (an exponential average).

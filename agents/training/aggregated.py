@@ -15,7 +15,8 @@ groups, computed with one network call on the distinct observations:
   ``ss_s`` the squared deviations of the returns around their mean at ``s`` (a constant);
 * entropy: ``n_s`` times the entropy at ``s``.
 
-Everything else is Stable-Baselines3's PPO (the reference trainer of ``train.py``): the same
+Everything else is Stable-Baselines3's PPO (``train.py``'s ``sb3-ppo``, the formula the tests
+check this one against): the same
 network class (:func:`agents.learned.build_policy`, so :class:`agents.learned.LearnedPolicy`,
 :func:`agents.learned.extract_straight_table` and the ``.safetensors`` files work on its weights
 unchanged), the same rollouts (:class:`agents.vec_env.FenceVecEnv`, the engine SB3 trains on),
@@ -86,7 +87,7 @@ class AggregatedPPOConfig:
 
     The fence, intruder, environment and PPO fields mean what ``train.py``'s do, and default
     to its values except three, tuned for time to quality on the default fence against the
-    full-knowledge intruder (docs/benchmarks.md, Time to quality): ``num_fences`` 64 (192
+    full-knowledge intruder (docs/results/trainer-speed.md, Time to quality): ``num_fences`` 64 (192
     sub-environments: the engine's per-step cost is mostly fixed, so twice the robots per step
     halve its cost per sample), ``batch_size`` 3072 (the same 4 minibatches x 10 epochs per
     update of twice the samples: with aggregation a minibatch costs the same at any size) and
@@ -912,7 +913,7 @@ def lock_in_settings(episodes: str, patience: int, tau: int, section_length: int
     * the first trains on patient strikes at ``H = d`` (``curriculum_patience``, for
       :data:`LOCK_IN_CURRICULUM_FRACTION` of its budget): that objective is a mean over arrival
       states, so PPO's noisy gradient points somewhere, where the minimum over recurrent states
-      locks each seed into its first pattern of certain choices (docs/training.md); its
+      locks each seed into its first pattern of certain choices (docs/results/timed.md); its
       iterates pass through tables of high ``strong`` value, which keeping catches;
     * the second trains as before, on strikes at infinite patience (``plain_members`` 1): on
       some fences (``short_t``) that is the better learner;

@@ -52,7 +52,7 @@ AGGREGATED_SUB_ENVIRONMENTS = 192
 #: ... with at most this many fences (so at most 64 x n_steps intruder outcomes per update)
 AGGREGATED_MAX_FENCES = 64
 #: ... except with one robot (more, smaller updates per budget: ``figure4``, ``k1``, ``d16``
-#: ended higher with 32 fences than with 64, docs/training.md) ...
+#: ended higher with 32 fences than with 64, docs/results/aggregated.md) ...
 AGGREGATED_ONE_ROBOT_FENCES = 32
 #: ... and with four robots or more, which aim at this many sub-environments (``k8``: 16
 #: fences ended higher than 24, 32 or 48)
@@ -64,8 +64,8 @@ class AggregatedPPO(SinglePolicyTrainer):
     (:mod:`agents.training.aggregated`, :func:`_train_aggregated`); its settings are an
     :class:`~agents.training.aggregated.AggregatedPPOConfig` (:func:`aggregated_config`).
 
-    Its learning rate and minibatch size were tuned on the default fence (docs/training.md,
-    The aggregated trainer).
+    Its learning rate and minibatch size were tuned on the default fence
+    (docs/results/aggregated.md).
     """
 
     name = "aggregated-ppo"

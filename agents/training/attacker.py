@@ -3,7 +3,7 @@
 Two trainers (:attr:`AttackerConfig.trainer`) train the same nets on the same per-attack
 returns: ``"maskable_ppo"`` (the default), sb3-contrib's ``MaskablePPO`` on a VecEnv over the
 core (:mod:`agents.training.attacker_sb3`), and ``"handwritten"``, the PPO loop of this module,
-kept for comparison (docs/adversary.md has the measurement of both).
+kept for comparison (docs/results/adversary.md has the measurement of both).
 
 The attacker is trained on the intruder-agent env's batched core (:class:`AttackCore`, the
 code :class:`~fence_env.adversary.AdversarialFenceEnv` runs with one fence) over many fences,

@@ -27,12 +27,12 @@ DEFAULT_GAMMA, DEFAULT_GAE_LAMBDA = 0.99, 0.95
 #: ``--init-straight 0``); strike episodes use no bonus and SB3's initialisation
 DEFAULT_ENT_COEF, DEFAULT_INIT_STRAIGHT = 0.01, 0.95
 #: intruders that ``--algorithm auto`` trains with aggregated PPO in arrival episodes (where
-#: docs/benchmarks.md measured it to the same final share in less time)
+#: docs/results/trainer-speed.md measured it to the same final share in less time)
 AGGREGATED_INTRUDERS: tuple[str, ...] = ("random", "full_knowledge")
 #: aggregated PPO's GAE trace in arrival episodes decays by 1/e over this many penetration
 #: times (``--gae-lambda 0``): a detection is credited to the moves of the t steps before it,
 #: so the fences with long t (``d16``) need a longer trace and short ones (``figure4``) a
-#: shorter one than SB3's fixed 0.95 (docs/training.md)
+#: shorter one than SB3's fixed 0.95 (docs/results/aggregated.md)
 AGGREGATED_TRACE_PENETRATION_TIMES = 2.0
 
 
@@ -45,14 +45,15 @@ def algorithm_of(args: Args) -> str:
       the joint-state bound of :func:`agents.training.marl.observe_of`, own observations
       beyond it; on the coupled suite team-observing MAPPO reached 99-123% of the best
       independent optimum, own-observation MAPPO 72-100%, SB3's shared table 51% on a fence
-      outside it, docs/training.md);
+      outside it, docs/results/teams.md);
     * a coupled fence on the ring (sensing only; the MARL trainers train on the line):
       ``sb3-ppo``, the shared table scored on the team;
     * ``--observe team`` or ``--policy-sharing per-robot`` on the line (settings only the
       MARL trainers have): ``mappo``;
     * the paper's layout: aggregated PPO in arrival episodes against
       :data:`AGGREGATED_INTRUDERS` and in strike episodes (the timed intruder), where it
-      reached SB3's final shares in less time (docs/benchmarks.md), and SB3's PPO otherwise.
+      reached SB3's final shares in less time (docs/results/trainer-speed.md), and SB3's PPO
+      otherwise.
     """
     if args.algorithm != "auto":
         return args.algorithm

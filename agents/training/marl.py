@@ -955,7 +955,7 @@ def marl_args(args: Any, model: FenceModel) -> MarlArgs:
     observations); minibatches are ``fences x rollout / batch``;
     ``--anneal-lr`` as for SB3 (the default: the rate falls linearly to 0), advantages
     normalised per minibatch. Measured on ``c_overlap1`` (seed 0, 1,000,000 steps): 82.0% of the
-    best independent optimum without both, 92.0% with them (docs/training.md).
+    best independent optimum without both, 92.0% with them (docs/results/teams.md).
     """
     from agents.training.base import DEFAULT_TOTAL_TIMESTEPS, SB3_STEP_SETTINGS, policy_head_of
 
@@ -1000,7 +1000,7 @@ def observe_of(args: Any, model: FenceModel) -> str:
     ``auto`` is ``team`` for k >= 2 robots whose joint chain has at most
     :data:`AUTO_TEAM_JOINT_STATES` states (the product of their state counts) against an
     intruder of :data:`AUTO_TEAM_INTRUDERS`. Why: on the coupled suite (median of 5 seeds,
-    docs/training.md) team observations beat the best independent optimum on every k = 2
+    docs/results/teams.md) team observations beat the best independent optimum on every k = 2
     scenario and on ``c_overlap1_k4`` (103-123% against 72-95% with own observations); a joint
     policy can also ignore the others, so it loses nothing where coordination does not pay.
     """
@@ -1017,7 +1017,7 @@ def policy_sharing_of(args: Any, model: FenceModel) -> str:
     Why: under independent draws nothing keeps two robots with one table in step, and the best
     independent tables differ between robots (mirror images); one actor per robot reached
     75.0% of the best independent optimum on ``c_overlap1_ind`` against 66.0% shared (median
-    of 5 seeds, docs/training.md). Under the shared draw identical tables keep the robots in
+    of 5 seeds, docs/results/teams.md). Under the shared draw identical tables keep the robots in
     lockstep, which the shared actor uses (``c_overlap1``: 92.0% shared, 72.3% with the index).
     """
     if args.policy_sharing != "auto":

@@ -171,7 +171,8 @@ RESUME_FLAGS = frozenset({"resume", "total_timesteps", "progress_bar", "evaluate
 # default. Against full_knowledge on the default fence the policy reaches the sweep within
 # about 80,000 steps (98.5% of the optimum) and leaves it for the optimum's turns after 100,000
 # to 400,000 more, in 4 of 5 seeds of 1,000,000-step runs (with 500,000, whose learning rate
-# anneals twice as fast, seeds 0 and 1 stayed below FindP, docs/training.md, Budget); against
+# anneals twice as fast, seeds 0 and 1 stayed below FindP, docs/results/training.md, Budget);
+# against
 # full_knowledge_timed (strike episodes) the value keeps rising until the learning rate has
 # annealed, since the strong objective rewards small turn probabilities at a few states only.
 
@@ -208,7 +209,8 @@ def default_num_fences(num_robots: int, episodes: str = "arrivals",
     the default attack rate) whatever k, so a robot's sample carries 1/k of an intruder
     outcome, and with one robot 192 fences made updates of three times the default fence's
     outcomes and a third of its updates per budget; the three one-robot scenarios of the suite
-    ended lower than with SB3 (docs/sweeps.md), higher with 64 fences and higher still with 32;
+    ended lower than with SB3 (docs/results/aggregated.md), higher with 64 fences and higher
+    still with 32;
     ``k8`` ended higher with 16 fences than with 24.
 
     The budget counts robot-steps over all sub-environments, so a fixed number of fences would
@@ -220,7 +222,7 @@ def default_num_fences(num_robots: int, episodes: str = "arrivals",
     FindP). Strike episodes keep the cap of 32 fences they were measured with, with either
     trainer: with aggregated PPO's 192 sub-environments one robot's section (``d16``, ``k1``)
     got a sixth of the updates, and 3 of 5 ``d16`` seeds stopped at 77-83% of the optimum
-    (with 32 fences both tried seeds reached 99.9%, docs/training.md).
+    (with 32 fences both tried seeds reached 99.9%, docs/results/timed.md).
     """
     return trainer_of(algorithm).num_fences(num_robots, episodes)
 
@@ -610,7 +612,7 @@ def auto_choices(given: Args, resolved: Args) -> tuple[str, ...]:
     if given.algorithm == "auto":
         if marl and coupled:
             why = ("a coupled fence (territories, overlap or sensing beyond the segment): "
-                   "MAPPO, the learner measured best on coupled fences, docs/training.md")
+                   "MAPPO, the learner measured best on coupled fences, docs/results/teams.md")
         elif marl:
             why = "--observe team or --policy-sharing per-robot: settings of the MARL trainers"
         elif coupled:
@@ -618,7 +620,7 @@ def auto_choices(given: Args, resolved: Args) -> tuple[str, ...]:
                    "table, intruders on the whole fence, team rewards")
         elif resolved.algorithm == "aggregated-ppo":
             why = (f"the paper's layout against {intruder}: aggregated PPO reaches SB3's final "
-                   f"share in less time, docs/benchmarks.md")
+                   f"share in less time, docs/results/trainer-speed.md")
         else:
             why = (f"the paper's layout against {intruder}: aggregated PPO is the default "
                    f"against {', '.join(AGGREGATED_INTRUDERS)} and full_knowledge_timed only")

@@ -1,4 +1,4 @@
-"""``train.py --algorithm sb3-ppo``: Stable-Baselines3's PPO (the reference), one policy
+"""``train.py --algorithm sb3-ppo``: Stable-Baselines3's PPO, one policy
 shared by every robot, each robot a sub-environment of :class:`agents.vec_env.FenceVecEnv`.
 
 :class:`SB3PPO` is the trainer registered as ``sb3-ppo`` (by :mod:`agents.training.patrol`,
@@ -60,7 +60,7 @@ def _sb3_team_settings(args: Args) -> Args:
 
 
 class SB3PPO(SinglePolicyTrainer):
-    """Stable-Baselines3's PPO (the reference): one shared policy, each robot a
+    """Stable-Baselines3's PPO: one shared policy, each robot a
     sub-environment (:func:`_train`)."""
 
     name = "sb3-ppo"

@@ -98,7 +98,7 @@ class Args:
                 "values (temperature --strike-temperature, annealed to 0 over the run); the "
                 "return is its outcome. arrivals: the intruder waits for the weakest state in "
                 "long episodes (the per-step reward then pays for making that state rare, "
-                "docs/training.md)"})
+                "docs/results/timed.md)"})
     strike_temperature: float = field(default=0.05, metadata={
         "help": "initial temperature of the strike starts (strong values are probabilities; "
                 "0: only the weakest states, as the timed intruder)"})
@@ -124,7 +124,7 @@ class Args:
                 "a coupled fence (territories, overlap, sensing beyond the segment) on the "
                 "line; on the paper's layout aggregated-ppo against the random, full_knowledge "
                 "and full_knowledge_timed intruders, sb3-ppo against the others; sb3-ppo: "
-                "Stable-Baselines3's PPO (the reference), one shared policy, each robot a "
+                "Stable-Baselines3's PPO, one shared policy, each robot a "
                 "sub-environment; aggregated-ppo: the same PPO with the network evaluated once "
                 "per distinct observation (agents.training.aggregated, docs/training.md); ippo "
                 "/ mappo: TorchRL multi-agent PPO (mappo: a centralised critic), "
