@@ -162,7 +162,9 @@ def markdown_report(summary: dict[str, Any]) -> str:
         f"{100 * summary['statistics']['confidence']:.0f}% percentile bootstrap "
         f"({summary['statistics']['resamples']} resamples) of the IQM, stratified by "
         "scenario in the overall rows. P(improve) = P(learned > best paper baseline) + "
-        "P(tie)/2 over seeds. The value is the final policy's (no checkpoint selection).", "",
+        "P(tie)/2 over seeds. The value is the policy the run returned: its final one, except "
+        "against the timed intruder at infinite patience, where train.py keeps the best policy "
+        "seen by its exact value.", "",
     ]
     if settings.get("patience"):
         lines += [f"Patience `{settings['patience']}`: the timed intruder waits at most H "
