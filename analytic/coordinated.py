@@ -73,7 +73,7 @@ from analytic.objectives import (
 )
 
 __all__ = ["BLOCK_STATES", "EXACT_STATES", "MAX_CYCLE", "PAIR_STATES", "REACHABLE_STATES",
-           "TeamStateValues", "ValueBounds", "bound_blocks", "team_bounds"]
+           "TeamStateValues", "ValueBounds", "beyond_joint_chain", "bound_blocks", "team_bounds"]
 
 #: default most product-space states of one block chain (the robots sensing or occupying the
 #: block's segments); larger blocks give tighter bounds at more cost
@@ -452,6 +452,21 @@ def team_bounds(model: FenceModel, policies: ArrayLike | Sequence[ArrayLike],
         assert lower - upper < 1e-9, (lower, upper)
         lower = upper = 0.5 * (lower + upper)
     return ValueBounds(name, lower, upper, len(blocks))
+
+
+def beyond_joint_chain(model: FenceModel, policies: ArrayLike | Sequence[ArrayLike],
+                       objective: Objective | str) -> float | ValueBounds | None:
+    """What is known of a value :func:`analytic.team.team_value` refused for its joint chain's
+    size: under the shared draw the exact value where the chain reachable from the start is
+    small, else the exact bounds (:func:`team_bounds`); None with independent draws or where
+    the blocks themselves are too large (then nothing is known beyond the refusal)."""
+    if model.coupling != "coordinated":
+        return None
+    try:
+        bounds = team_bounds(model, policies, objective)
+    except ParameterError:
+        return None
+    return float(bounds.lower) if bounds.exact else bounds
 
 
 def _strong_avg_cut(model: FenceModel, robots: list[team._Robot], flat: tuple[int, ...],

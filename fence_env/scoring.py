@@ -627,6 +627,7 @@ def _lockstep(model: FenceModel, tables: Sequence[FloatArray], draws: str) -> bo
 
 def _score_own(view: EnvView, asker: _Asker, objective: str, patience: int | None,
                draws: str, estimate: bool, fences: int, steps: int, seed: int) -> PolicyScore:
+    from analytic.coordinated import beyond_joint_chain
     from analytic.team import team_value
 
     model = view.model
@@ -646,10 +647,11 @@ def _score_own(view: EnvView, asker: _Asker, objective: str, patience: int | Non
         except ParameterError as err:
             if not _is_size_refusal(err):
                 raise
-            exact, bounds = _shared_draw_value(valued, tables, name)
-            if exact is not None:
-                values[name] = exact
+            known = beyond_joint_chain(valued, list(tables), name)
+            if isinstance(known, float):
+                values[name] = known
                 continue
+            bounds = "" if known is None else f"; {known.describe()}"
             if not estimate:
                 raise ParameterError("num_robots", f"{err}{bounds} (pass estimate=True for a "
                                                    f"Monte Carlo estimate)") from None
@@ -669,24 +671,6 @@ def _score_own(view: EnvView, asker: _Asker, objective: str, patience: int | Non
     else:
         score.fence_ppd = _fence_ppd(valued, tables, None)
     return score
-
-
-def _shared_draw_value(model: FenceModel, tables: Sequence[FloatArray],
-                       objective: str) -> tuple[float | None, str]:
-    """Under the shared draw, beyond the joint chain: the exact value where the chain reachable
-    from the start is small, else ``(None, "; exact bounds: ...")`` (""  when there are none;
-    :func:`analytic.coordinated.team_bounds`)."""
-    if model.coupling != "coordinated":
-        return None, ""
-    from analytic.coordinated import team_bounds
-
-    try:
-        bounds = team_bounds(model, list(tables), objective)
-    except ParameterError:  # the blocks themselves too large: no bounds either
-        return None, ""
-    if bounds.exact:
-        return float(bounds.lower), ""
-    return None, f"; {bounds.describe()}"
 
 
 def _score_team(view: EnvView, asker: _Asker, objective: str, patience: int | None,

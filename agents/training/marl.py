@@ -888,17 +888,17 @@ def team_scores(model: FenceModel, tables: Sequence[FloatArray]) -> dict[str, fl
         try:
             return float(team_value(model, list(tables), objective))
         except ParameterError as err:
-            if model.coupling != "coordinated":
-                raise
-            from analytic.coordinated import team_bounds
+            from analytic.coordinated import beyond_joint_chain
 
-            bounds = team_bounds(model, list(tables), objective)
-            if not bounds.exact:
+            known = beyond_joint_chain(model, list(tables), objective)
+            if known is None:
+                raise
+            if not isinstance(known, float):
                 raise ParameterError("num_robots", (
                     f"{err}; under the shared draw only exact bounds exist for this "
-                    f"policy ({bounds.describe()}): train with --coupling independent "
+                    f"policy ({known.describe()}): train with --coupling independent "
                     f"(exact by structure at any size) or a smaller team")) from None
-            return float(bounds.lower)
+            return known
 
     return {name: value(objective) for name, objective in TEAM_INTRUDERS.items()}
 
