@@ -56,6 +56,7 @@ from agents.training.settings import (
     DEFAULT_OPTIMIZE_ITERATIONS,
     DEFAULT_OPTIMIZE_RESTARTS,
     DEFAULT_REPORT_WORKERS,  # noqa: F401 (re-exported: fence-patrol evaluate reads it here)
+    Args,
 )
 from analytic.errors import ParameterError
 from analytic.model import FenceModel, FloatArray, SectionModel, forced_turns, state_parts
@@ -222,14 +223,36 @@ def load_run(run_dir: str | os.PathLike[str]) -> tuple[Path, dict[str, Any], Fen
     if not (path / MODEL).is_file():
         raise ParameterError("run_dir", f"run_dir {str(run_dir)!r} has no {MODEL} (training not "
                                         f"finished? resume it with train.py --resume)")
-    a = config["args"]
     try:
-        model = FenceModel(a["num_segments"], a["num_robots"], a["tau"], a["penetration_time"],
-                           a["p_detect"], topology=a.get("topology", "line"))
+        model = run_fence(config["args"])
     except (KeyError, TypeError, ValueError) as err:
         raise ParameterError("run_dir", f"{path / 'config.json'}: bad fence settings "
                                         f"({str(err).splitlines()[0]})") from None
     return path, config, model
+
+
+def run_fence(saved: Mapping[str, Any]) -> FenceModel:
+    """The fence a run trained on, from its ``config.json``'s ``args``.
+
+    Read as the trainers read a saved run (:meth:`Args.from_saved`) and built as they built
+    it (:func:`agents.training.base.fence_of`: every fence field by name through
+    :func:`agents.fence_args.fence_from`), so territories, overlap, sensing and coupling are
+    kept, not dropped; a run of a version before a field existed gets that field's default.
+
+    Raises
+    ------
+    KeyError, TypeError, ValueError
+        Settings missing, unknown or of the wrong type, or that make no fence
+        (``ParameterError`` is a ``ValueError``).
+    """
+    from agents.training.base import fence_of
+
+    if not isinstance(saved, Mapping):
+        raise TypeError(f"args must be a mapping of settings, got {type(saved).__name__}")
+    for name in ("num_segments", "num_robots", "tau", "penetration_time", "p_detect"):
+        if name not in saved:  # every run saved these; a record without them is no run's
+            raise KeyError(name)
+    return fence_of(Args.from_saved(saved))
 
 
 #: baseline tables computed in this process (``train.py --intruder all`` evaluates 4 runs)
