@@ -1,5 +1,5 @@
-"""Attacker training (masked PPO, both trainers) and fictitious self-play: fast smoke tests, and the
-training-quality checks behind ``slow``."""
+"""Attacker training (sb3-contrib's masked PPO) and fictitious self-play: fast smoke tests, and
+the training-quality checks behind ``slow``."""
 
 from __future__ import annotations
 
@@ -15,11 +15,9 @@ from analytic.model import DEFAULT_FENCE, FenceModel
 TINY = FenceModel(num_segments=6, num_robots=2, tau=1, penetration_time=4, p_detect=0.9)
 
 
-@pytest.mark.parametrize("trainer", ["maskable_ppo", "handwritten"])
 @pytest.mark.parametrize("view", ["full", "blind"])
-def test_train_attacker_runs_and_acts_within_masks(view: str, trainer: str) -> None:
-    cfg = AttackerConfig(updates=2, num_envs=8, rollout=16, epochs=1, minibatches=1,
-                         trainer=trainer)
+def test_train_attacker_runs_and_acts_within_masks(view: str) -> None:
+    cfg = AttackerConfig(updates=2, num_envs=8, rollout=16, epochs=1, minibatches=1)
     trained = train_attacker(TINY, 0.5, view, cfg)
     assert len(trained.history.success) == 2
     # measure_attacker's core raises on a masked action, so this checks the masks are obeyed
@@ -92,6 +90,24 @@ def test_cli_adversary_writes_the_report(tmp_path: object) -> None:
     result = ExploitabilityResult.from_json(json.loads((out / "exploitability.json").read_text()))
     assert result.fences[0].rows[0].patrol == "sweep"
     assert "Learned attacker vs exact best response" in (out / "report.md").read_text()
+
+
+def test_cli_adversary_trainer_flag(capsys: pytest.CaptureFixture[str]) -> None:
+    """--trainer maskable_ppo (command lines of earlier versions) still parses; the removed
+    hand-written trainer is refused in one line that says where it still is."""
+    import argparse
+
+    from fence_patrol.cli import main
+    from fence_patrol.commands.adversary import add_arguments
+
+    parser = argparse.ArgumentParser()
+    add_arguments(parser)
+    assert parser.parse_args(["--out", "x", "--trainer", "maskable_ppo"]).trainer == "maskable_ppo"
+    assert parser.parse_args(["--out", "x"]).trainer == "maskable_ppo"
+    assert main(["adversary", "--out", "x", "--trainer", "handwritten"]) == 2
+    err = capsys.readouterr().err
+    assert err.startswith("fence-patrol: error: argument --trainer: "), err
+    assert "removed" in err and "91b7afb" in err and len(err.strip().splitlines()) == 1
 
 
 def test_cli_adversary_rejects_bad_lists(capsys: pytest.CaptureFixture[str]) -> None:

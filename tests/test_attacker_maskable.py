@@ -1,4 +1,4 @@
-"""The attacker trained by sb3-contrib's MaskablePPO (``AttackerConfig(trainer="maskable_ppo")``):
+"""The attacker trained by sb3-contrib's MaskablePPO (``AttackerConfig``'s one trainer):
 its VecEnv's masks and per-attack returns, seeding, and an exact check that a short run learns.
 
 The exact oracle (:func:`first_attack_value`) is independent of the env: the success probability
@@ -232,3 +232,9 @@ def test_maskable_ppo_writes_nothing_to_the_temp_folder(
 def test_unknown_trainer_is_a_parameter_error() -> None:
     with pytest.raises(ParameterError, match="trainer"):
         train_attacker(TINY, TABLE, "full", AttackerConfig(trainer="cleanrl"))
+
+
+def test_the_removed_trainer_is_refused_with_where_it_is() -> None:
+    with pytest.raises(ParameterError, match=r"trainer='handwritten'.*removed.*91b7afb") as err:
+        train_attacker(TINY, TABLE, "full", AttackerConfig(trainer="handwritten"))
+    assert err.value.parameter == "trainer"

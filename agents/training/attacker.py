@@ -1,9 +1,9 @@
-"""Train the intruder agent against a fixed patrol: masked PPO, by sb3-contrib or by hand.
+"""Train the intruder agent against a fixed patrol: sb3-contrib's masked PPO.
 
-Two trainers (:attr:`AttackerConfig.trainer`) train the same nets on the same per-attack
-returns: ``"maskable_ppo"`` (the default), sb3-contrib's ``MaskablePPO`` on a VecEnv over the
-core (:mod:`agents.training.attacker_sb3`), and ``"handwritten"``, the PPO loop of this module,
-kept for comparison (docs/results/adversary.md has the measurement of both).
+The trainer is sb3-contrib's ``MaskablePPO`` on a VecEnv over the core
+(:mod:`agents.training.attacker_sb3`). A hand-written masked PPO loop was kept beside it for
+comparison until the MaskablePPO path had been measured to match it; it is removed (the
+comparison stays on docs/results/adversary.md, :data:`REMOVED_TRAINERS` says where to find it).
 
 The attacker is trained on the intruder-agent env's batched core (:class:`AttackCore`, the
 code :class:`~fence_env.adversary.AdversarialFenceEnv` runs with one fence) over many fences,
@@ -20,9 +20,9 @@ when its attack is resolved, with no discount inside it, so waiting costs nothin
 is a small network whose logits of masked actions are set to a large negative number (the
 masked-logits policy), trained by PPO with GAE (gamma = 1 inside an attack's episode). For the
 full view the network is shared by the sections (:func:`make_section_network`), for the blind
-view it is a plain MLP (:func:`make_network`). The hand-written loop trains only on the
-decisions that had a choice; MaskablePPO trains on every decision (one with a single allowed
-action has a zero policy gradient and adds only to the value loss and the batch statistics).
+view it is a plain MLP (:func:`make_network`). MaskablePPO trains on every decision (one with
+a single allowed action has a zero policy gradient and adds only to the value loss and the
+batch statistics).
 """
 
 from __future__ import annotations
@@ -33,16 +33,21 @@ from typing import Any
 import numpy as np
 from numpy.typing import ArrayLike, NDArray
 
-from agents.training.base import MAX_GRAD_NORM  # SB3's, as every PPO here
 from analytic.errors import ParameterError
 from analytic.model import FenceModel, IntArray, as_policy, check_int
-from fence_env.adversary import AttackCore, check_view, observation_length, stationary_starts
+from fence_env.adversary import check_view, observation_length
 from fence_env.engine import FenceEngine
 
 #: logit given to masked actions
 MASKED_LOGIT = -1e9
-#: the attacker's trainers (:attr:`AttackerConfig.trainer`)
-ATTACKER_TRAINERS: tuple[str, ...] = ("handwritten", "maskable_ppo")
+#: the attacker's trainers (:attr:`AttackerConfig.trainer`): one, MaskablePPO
+ATTACKER_TRAINERS: tuple[str, ...] = ("maskable_ppo",)
+#: trainers that were removed, and where the last version with each one is
+REMOVED_TRAINERS: dict[str, str] = {
+    "handwritten": "the hand-written masked PPO loop was removed (commit 91b7afb of main still "
+                   "has it; its comparison with MaskablePPO is on docs/results/adversary.md); "
+                   "use trainer='maskable_ppo'",
+}
 
 
 @dataclass
@@ -62,8 +67,9 @@ class AttackerConfig:
     value_coef: float = 0.5
     hidden: int = 64
     seed: int = 0
-    #: "handwritten" (the PPO loop below) or "maskable_ppo" (sb3-contrib's MaskablePPO on
-    #: :class:`~agents.training.attacker_sb3.AttackVecEnv`); see docs/adversary.md
+    #: "maskable_ppo", the one trainer (sb3-contrib's MaskablePPO on
+    #: :class:`~agents.training.attacker_sb3.AttackVecEnv`); kept as a field so that configs
+    #: and exploitability.json files that name it still read; see docs/adversary.md
     trainer: str = "maskable_ppo"
 
     def to_json(self) -> dict[str, Any]:
@@ -182,8 +188,7 @@ def train_attacker(model: FenceModel, straight: ArrayLike, view: str,
                    config: AttackerConfig | None = None) -> TrainedAttacker:
     """Train an attacker with ``view`` against robots following the table ``straight``.
 
-    ``config.trainer`` picks the PPO: the hand-written loop of this module or sb3-contrib's
-    ``MaskablePPO`` (:mod:`agents.training.attacker_sb3`); both train the same net on the same
+    The PPO is sb3-contrib's ``MaskablePPO`` (:mod:`agents.training.attacker_sb3`) on the
     per-attack returns.
 
     Parameters
@@ -196,14 +201,17 @@ def train_attacker(model: FenceModel, straight: ArrayLike, view: str,
     Returns
     -------
     TrainedAttacker
+
+    Raises
+    ------
+    ParameterError
+        ``trainer``: not ``"maskable_ppo"`` (``"handwritten"`` names the version that had it).
     """
     import torch
 
     view = check_view(view)
     cfg = config or AttackerConfig()
-    if cfg.trainer not in ATTACKER_TRAINERS:
-        raise ParameterError("trainer", f"trainer must be one of {ATTACKER_TRAINERS}, "
-                                        f"got {cfg.trainer!r}")
+    check_trainer(cfg.trainer)
     # The nets are tiny: one thread is faster, and on a busy machine several threads that
     # spin-wait for each other are many times slower.
     torch.set_num_threads(1)
@@ -221,110 +229,20 @@ def train_attacker(model: FenceModel, straight: ArrayLike, view: str,
         return make_network(observation_length(view, model.num_robots, robot_obs,
                                                model.penetration_time), n_act, cfg.hidden)
 
-    if cfg.trainer == "maskable_ppo":
-        from agents.training.attacker_sb3 import train_maskable
+    from agents.training.attacker_sb3 import train_maskable
 
-        net, success, attacks, entropy = train_maskable(model, policy, view, cfg, make_net)
-        history = AttackerHistory(success, attacks, entropy)
-    else:
-        net, history = _train_handwritten(model, policy, view, cfg, make_net())
+    net, success, attacks, entropy = train_maskable(model, policy, view, cfg, make_net)
     net.eval()
-    return TrainedAttacker(LearnedAttacker(net, view), history, cfg)
+    return TrainedAttacker(LearnedAttacker(net, view), AttackerHistory(success, attacks, entropy),
+                           cfg)
 
 
-def _train_handwritten(model: FenceModel, policy: NDArray[np.float64], view: str,
-                       cfg: AttackerConfig, net: Any) -> tuple[Any, AttackerHistory]:
-    """The hand-written masked-logits PPO loop (``trainer="handwritten"``)."""
-    import torch
-
-    rng = np.random.default_rng(cfg.seed)
-    b, steps = cfg.num_envs, cfg.rollout
-    engine = FenceEngine(model, num_envs=b, attack_rate=0.0, defender_policy=policy)
-    core = AttackCore(engine, view, None)
-    engine.reset(rng, start=stationary_starts(engine, rng, b))
-    core.reset()
-    n_act = model.num_segments + 1
-    optim = torch.optim.Adam(net.parameters(), lr=cfg.learning_rate)
-    history = AttackerHistory()
-
-    obs_buf = np.zeros((steps, b, core.observation_size), dtype=np.float32)
-    mask_buf = np.zeros((steps, b, n_act), dtype=bool)
-    act_buf = np.zeros((steps, b), dtype=np.int64)
-    logp_buf = np.zeros((steps, b), dtype=np.float32)
-    val_buf = np.zeros((steps, b), dtype=np.float32)
-    rew_buf = np.zeros((steps, b), dtype=np.float32)
-    done_buf = np.zeros((steps, b), dtype=bool)
-
-    for update in range(cfg.updates):
-        frac = update / max(cfg.updates - 1, 1)
-        entropy_coef = cfg.entropy_start + frac * (cfg.entropy_end - cfg.entropy_start)
-        # ---- rollout
-        for i in range(steps):
-            obs = core.observations()
-            mask = core.masks()
-            with torch.no_grad():
-                logits, value = net(torch.as_tensor(obs))
-                logits = logits.masked_fill(~torch.as_tensor(mask), MASKED_LOGIT)
-                dist = torch.distributions.Categorical(logits=logits)
-                action = dist.sample()
-                logp = dist.log_prob(action)
-            act = action.numpy().astype(np.int64)
-            first = core.begin(act, rng)
-            engine.step(engine.policy_turns(rng), rng)
-            second = core.advance(rng)
-            pen = first.penetrated | second.penetrated
-            det = first.detected | second.detected
-            obs_buf[i], mask_buf[i], act_buf[i] = obs, mask, act
-            logp_buf[i], val_buf[i] = logp.numpy(), value.numpy()
-            rew_buf[i] = pen
-            done_buf[i] = pen | det
-        with torch.no_grad():
-            _, last_value = net(torch.as_tensor(core.observations()))
-        resolved = int(done_buf.sum())
-        history.attacks.append(resolved)
-        history.success.append(float(rew_buf.sum() / resolved) if resolved else float("nan"))
-        # ---- GAE, gamma = 1 inside an attack's episode
-        adv = np.zeros((steps, b), dtype=np.float32)
-        running = np.zeros(b, dtype=np.float32)
-        next_value = last_value.numpy()
-        for i in reversed(range(steps)):
-            nonterminal = ~done_buf[i]
-            delta = rew_buf[i] + nonterminal * next_value - val_buf[i]
-            running = delta + cfg.gae_lambda * nonterminal * running
-            adv[i] = running
-            next_value = val_buf[i]
-        returns = adv + val_buf
-        # ---- PPO on the decisions that had a choice
-        choice = mask_buf.sum(axis=2) > 1
-        idx = np.flatnonzero(choice.reshape(-1))
-        if idx.size < 2:
-            history.entropy.append(float("nan"))
-            continue
-        flat_obs = torch.as_tensor(obs_buf.reshape(-1, core.observation_size)[idx])
-        flat_mask = torch.as_tensor(mask_buf.reshape(-1, n_act)[idx])
-        flat_act = torch.as_tensor(act_buf.reshape(-1)[idx])
-        flat_logp = torch.as_tensor(logp_buf.reshape(-1)[idx])
-        flat_adv = torch.as_tensor(adv.reshape(-1)[idx])
-        flat_ret = torch.as_tensor(returns.reshape(-1)[idx])
-        entropies = []
-        for _ in range(cfg.epochs):
-            perm = torch.as_tensor(rng.permutation(idx.size))
-            for chunk in torch.chunk(perm, cfg.minibatches):
-                logits, value = net(flat_obs[chunk])
-                logits = logits.masked_fill(~flat_mask[chunk], MASKED_LOGIT)
-                dist = torch.distributions.Categorical(logits=logits)
-                logp = dist.log_prob(flat_act[chunk])
-                a = flat_adv[chunk]
-                a = (a - a.mean()) / (a.std() + 1e-8)
-                ratio = torch.exp(logp - flat_logp[chunk])
-                loss_pi = -torch.min(ratio * a, ratio.clamp(1 - cfg.clip, 1 + cfg.clip) * a).mean()
-                loss_v = ((value - flat_ret[chunk]) ** 2).mean()
-                entropy = dist.entropy().mean()
-                loss = loss_pi + cfg.value_coef * loss_v - entropy_coef * entropy
-                optim.zero_grad()
-                loss.backward()
-                torch.nn.utils.clip_grad_norm_(net.parameters(), MAX_GRAD_NORM)
-                optim.step()
-                entropies.append(float(entropy.detach()))
-        history.entropy.append(float(np.mean(entropies)))
-    return net, history
+def check_trainer(trainer: object) -> str:
+    """``trainer`` if it is one of :data:`ATTACKER_TRAINERS`, else a ParameterError naming it
+    (a removed trainer with the version that had it, :data:`REMOVED_TRAINERS`)."""
+    if isinstance(trainer, str) and trainer in ATTACKER_TRAINERS:
+        return trainer
+    if isinstance(trainer, str) and trainer in REMOVED_TRAINERS:
+        raise ParameterError("trainer", f"trainer={trainer!r}: {REMOVED_TRAINERS[trainer]}")
+    raise ParameterError("trainer", f"trainer must be one of {ATTACKER_TRAINERS}, "
+                                    f"got {trainer!r}")

@@ -1,7 +1,7 @@
 """The attacker trained by sb3-contrib's ``MaskablePPO`` (``trainer="maskable_ppo"``).
 
-Two pieces make the maintained PPO train the same problem as the hand-written one of
-:mod:`agents.training.attacker`:
+Two pieces make the maintained PPO train the attacker's problem of
+:mod:`agents.training.attacker` (per-attack returns, masked actions, its nets):
 
 * :class:`AttackVecEnv`, an SB3 ``VecEnv`` over the intruder agent's batched core
   (:class:`~fence_env.adversary.AttackCore`) on B fences, the robots sampling the patrol's table
@@ -9,13 +9,13 @@ Two pieces make the maintained PPO train the same problem as the hand-written on
   fence's attack completed its penetration at that step, and the episode ends (terminated, not
   truncated) when that attack is resolved, by a penetration or a detection. Every decision since
   the previous attack ended then gets the return of the attack it leads to (gamma = 1), exactly
-  the per-attack return of the hand-written trainer. The fence does not restart at the end of
+  the per-attack return. The fence does not restart at the end of
   an episode: the next attacker episode begins in the state the last one left. Its
   ``action_masks()`` are the core's masks, and a masked action raises (``strict``), so a
   training run that ends is one in which no masked action was taken.
 * :class:`SharedNetPolicy`, a ``MaskableActorCriticPolicy`` whose whole actor-critic is one of
-  the hand-written trainer's nets (the full view's net shared by the sections, or the blind
-  view's MLP), so both trainers train the same function class.
+  the nets of :mod:`agents.training.attacker` (the full view's net shared by the sections, or
+  the blind view's MLP).
 """
 
 from __future__ import annotations
@@ -35,6 +35,7 @@ from stable_baselines3.common.vec_env import VecEnv
 from stable_baselines3.common.vec_env.base_vec_env import VecEnvIndices, VecEnvStepReturn
 from torch import nn
 
+from agents.training.base import MAX_GRAD_NORM  # SB3's own default, as every PPO here
 from analytic.model import FenceModel, FloatArray
 from fence_env.adversary import AttackCore, stationary_starts
 from fence_env.engine import FenceEngine
@@ -185,7 +186,7 @@ class SharedNetPolicy(MaskableActorCriticPolicy):
 
 class _History(BaseCallback):
     """Per update: the success rate of its rollout's attacks, their number, the entropy; and
-    the entropy coefficient of the hand-written trainer's linear schedule."""
+    the entropy coefficient's linear schedule from ``entropy_start`` to ``entropy_end``."""
 
     def __init__(self, venv: AttackVecEnv, updates: int, entropy_start: float,
                  entropy_end: float) -> None:
@@ -232,8 +233,9 @@ def make_maskable_ppo(model: FenceModel, policy: FloatArray, view: str, cfg: Any
     The settings ``cfg`` (an :class:`~agents.training.attacker.AttackerConfig`) map one to one
     onto MaskablePPO's: ``rollout`` steps of ``num_envs`` fences per update, ``epochs``,
     ``minibatches`` (batch size rounded up), gamma 1, ``gae_lambda``, ``clip``, ``value_coef``,
-    gradient norm 0.5, advantages normalised per minibatch, ``entropy_start`` (the schedule
-    down to ``entropy_end`` is :func:`train_maskable`'s callback), ``seed``.
+    gradient norm :data:`~agents.training.base.MAX_GRAD_NORM`, advantages normalised per
+    minibatch, ``entropy_start`` (the schedule down to ``entropy_end`` is
+    :func:`train_maskable`'s callback), ``seed``.
     """
     venv = AttackVecEnv(model, policy, view, cfg.num_envs, seed=cfg.seed)
     batch = cfg.num_envs * cfg.rollout
@@ -241,7 +243,7 @@ def make_maskable_ppo(model: FenceModel, policy: FloatArray, view: str, cfg: Any
         SharedNetPolicy, venv, learning_rate=cfg.learning_rate, n_steps=cfg.rollout,
         batch_size=-(-batch // cfg.minibatches), n_epochs=cfg.epochs, gamma=1.0,
         gae_lambda=cfg.gae_lambda, clip_range=cfg.clip, ent_coef=cfg.entropy_start,
-        vf_coef=cfg.value_coef, max_grad_norm=0.5, normalize_advantage=True,
+        vf_coef=cfg.value_coef, max_grad_norm=MAX_GRAD_NORM, normalize_advantage=True,
         policy_kwargs={"make_net": make_net}, seed=cfg.seed, device="cpu", verbose=0)
     # without a logger of its own SB3 makes an empty folder /tmp/SB3-<date> on every learn()
     algo.set_logger(Logger(folder=None, output_formats=[]))

@@ -197,7 +197,7 @@ DEFAULT_TOTAL_TIMESTEPS = 1_000_000
 
 
 #: SB3's PPO constants that train.py does not change (aggregated PPO's fused update, the
-#: attacker's hand-written loop): the gradient norm clip, Adam's epsilon, the advantages'
+#: attacker's MaskablePPO): the gradient norm clip, Adam's epsilon, the advantages'
 #: normalisation epsilon, and log 0 of the certain head (a finite value keeps the categorical
 #: defined)
 MAX_GRAD_NORM = 0.5

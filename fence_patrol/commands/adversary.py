@@ -34,6 +34,17 @@ def _choices(allowed: tuple[str, ...], flag: str) -> Callable[[str], tuple[str, 
     return parse
 
 
+def _trainer(text: str) -> str:
+    """``--trainer``: an attacker trainer; a removed one is refused with where it still is."""
+    from agents.training.attacker import check_trainer
+    from analytic.errors import ParameterError
+
+    try:
+        return check_trainer(text.strip())
+    except ParameterError as err:
+        raise argparse.ArgumentTypeError(str(err)) from None
+
+
 def add_arguments(parser: argparse.ArgumentParser) -> None:
     """Options of ``fence-patrol adversary``."""
     from agents.training.attacker import ATTACKER_TRAINERS, AttackerConfig
@@ -49,9 +60,11 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
                         help=f"comma-separated, of {VIEWS} (default: {','.join(VIEWS)})")
     parser.add_argument("--updates", type=_positive_int, default=40,
                         help="PPO updates per attacker (default: %(default)s)")
-    parser.add_argument("--trainer", choices=ATTACKER_TRAINERS, default=AttackerConfig.trainer,
-                        help="the attacker's PPO: sb3-contrib's MaskablePPO or the hand-written "
-                             "loop (default: %(default)s)")
+    parser.add_argument("--trainer", type=_trainer, default=AttackerConfig.trainer,
+                        metavar="{" + ",".join(ATTACKER_TRAINERS) + "}",
+                        help="the attacker's PPO, sb3-contrib's MaskablePPO (the only one; the "
+                             "flag is kept for command lines of earlier versions, whose "
+                             "'handwritten' was removed) (default: %(default)s)")
     parser.add_argument("--rounds", type=_positive_int, default=14,
                         help="fictitious self-play rounds (default: %(default)s)")
     parser.add_argument("--mc-fences", type=_positive_int, default=256,
