@@ -23,6 +23,7 @@ the partial-knowledge and blind ones use the team's long-run average ppd.
 
 from __future__ import annotations
 
+from dataclasses import dataclass
 from typing import TYPE_CHECKING
 
 import numpy as np
@@ -63,11 +64,13 @@ __all__ = [
     "IntruderRegistry",
     "IntruderSpec",
     "IntruderTraits",
+    "JointKnowledge",
     "PartialKnowledgeIntruder",
     "RandomIntruder",
     "TeamValuesIntruder",
     "WatchingIntruder",
     "intruder_traits",
+    "joint_knowledge",
     "make_intruder",
     "partial_knowledge_share",
     "register_intruder",
@@ -185,6 +188,27 @@ class FullKnowledgeIntruder(IntruderBase):
             self._team_cache[tuple(joint)] = row.copy()
         self._given = self._given_lookup(model)
 
+    def set_joint_policy(self, states: IntArray, straight: ArrayLike) -> JointKnowledge:
+        """Know a joint policy exactly: its ppd in every joint state it is defined on
+        (:func:`joint_knowledge`, given as by :meth:`set_team_values`); the next :meth:`bind`
+        forgets it.
+
+        Parameters
+        ----------
+        states : ndarray, int, shape (n, k, 3)
+            The joint states of the policy (:func:`analytic.joint.joint_states`, every robot
+            starting at ``(0, 0, 0)``).
+        straight : array_like, shape (n, k)
+            Each robot's straight-probability in each of them.
+
+        Returns
+        -------
+        JointKnowledge
+        """
+        knowledge = _told_joint_policy(self, states, straight, None, average=False)
+        self.set_team_values(knowledge.states, knowledge.ppd)
+        return knowledge
+
     def _given_lookup(self, model: FenceModel) -> tuple[IntArray, IntArray, FloatArray] | None:
         """The given joint states as sorted codes (a joint state's flat states in base
         ``max_r 2 d_r width``), their rows and values, for vectorised lookups; None where the
@@ -292,6 +316,149 @@ class _TeamPpd:
         return out
 
 
+@dataclass(frozen=True)
+class JointKnowledge:
+    """What the knowledge-based intruders know of a joint policy, exactly (docs/model.md).
+
+    A joint policy gives each robot a straight-probability per joint state (the robots see
+    each other), drawn independently given it; no per-robot table describes its ppd. These
+    are its exact values on the joint chain (:mod:`analytic.joint`), the chain built once.
+
+    Attributes
+    ----------
+    states : ndarray, int64, shape (n, k, 3)
+        The joint states the policy is defined on (:func:`analytic.joint.joint_states`).
+    ppd : ndarray, float64, shape (n, N)
+        The team's ppd of every segment in every joint state (occupied ones included).
+    recurrent : ndarray, bool, shape (n,)
+        The joint states of the closed classes reachable from the start.
+    strong : float
+        The ``strong`` value: the least strong value over the recurrent joint states
+        (:func:`analytic.joint.joint_policy_value` with ``"strong"``).
+    average_ppd : ndarray, float64, shape (N,), or None
+        ``sum_S pi(S) ppd_j(S)`` over the long-run frequencies (its minimum is the ``blind``
+        value); None unless asked for (it needs the chain's stationary law, the costly part).
+    """
+
+    states: IntArray
+    ppd: FloatArray
+    recurrent: NDArray[np.bool_]
+    strong: float
+    average_ppd: FloatArray | None = None
+
+
+def joint_knowledge(model: FenceModel, straight: ArrayLike, start: object = None,
+                    average: bool = False) -> JointKnowledge:
+    """The exact :class:`JointKnowledge` of a joint policy.
+
+    Parameters
+    ----------
+    model : FenceModel
+    straight : array_like, shape (n, k)
+        Each robot's straight-probability in each joint state of
+        :func:`analytic.joint.joint_states` for ``start`` (1 where it has no choice).
+    start : sequence of k triples, optional
+        The joint start (default every robot at ``(0, 0, 0)``).
+    average : bool
+        Also the long-run average ppd of every segment (the blind intruder's knowledge).
+
+    Raises
+    ------
+    ParameterError
+        Naming ``joint_policy`` for a table of another shape or not probabilities, or
+        ``num_robots`` for a joint chain too large (:mod:`analytic.joint`).
+    """
+    # analytic.joint's chain, built once for all of these (its public functions each build
+    # and solve it again)
+    from analytic.joint import (
+        _closed_frequencies,
+        _joint_policy_chain,
+        _joint_state_triples,
+        _ppd,
+    )
+
+    joint, prob = _joint_policy_chain(model, straight, start)
+    ppd = _ppd(joint, prob)
+    if average:
+        reachable, closed, freq = _closed_frequencies(joint, prob)
+        mean: FloatArray | None = freq @ ppd[reachable]
+        recurrent = np.zeros(joint.n, dtype=bool)
+        recurrent[reachable[closed]] = True
+    else:
+        recurrent, mean = _recurrent_rows(joint.succ, prob, joint.start), None
+    strong_rows = np.where(joint.unoccupied, ppd, np.inf).min(axis=1)
+    # every segment occupied: nothing to enter (analytic.joint counts such a state as 1)
+    strong_rows = np.where(np.isfinite(strong_rows), strong_rows, 1.0)
+    return JointKnowledge(_joint_state_triples(joint), ppd, recurrent,
+                          float(strong_rows[recurrent].min()), mean)
+
+
+def _recurrent_rows(succ: IntArray, prob: FloatArray, start: int) -> NDArray[np.bool_]:
+    """The states of the closed classes reachable from ``start`` of the chain whose state i
+    moves to ``succ[i, g]`` with probability ``prob[i, g]`` (no stationary law needed)."""
+    import scipy.sparse as sp
+    from scipy.sparse.csgraph import breadth_first_order, connected_components
+
+    n = succ.shape[0]
+    keep = prob.ravel() > 0
+    rows = np.repeat(np.arange(n), succ.shape[1])[keep]
+    graph = sp.csr_matrix((np.ones(rows.size), (rows, succ.ravel()[keep])), shape=(n, n))
+    reachable = np.sort(breadth_first_order(graph, start, directed=True,
+                                            return_predecessors=False))
+    sub = graph[reachable][:, reachable].tocoo()
+    _, label = connected_components(sub, directed=True, connection="strong")
+    leaving = np.unique(label[sub.row[label[sub.row] != label[sub.col]]])
+    out = np.zeros(n, dtype=bool)
+    out[reachable[~np.isin(label, leaving)]] = True
+    return out
+
+
+def _told_joint_policy(intruder: IntruderBase, states: IntArray, straight: ArrayLike,
+                       start: object, average: bool) -> JointKnowledge:
+    """The :func:`joint_knowledge` an intruder is told by ``set_joint_policy``, checked: a
+    team model (territories, sensing or a table per robot) and ``states`` the policy's joint
+    states from ``start``."""
+    model = intruder._require_model()
+    if not intruder.team:
+        raise ParameterError("states", f"set_joint_policy is for territories, sensing or a "
+                                       f"table per robot (team models); {intruder!r} is bound "
+                                       f"on the paper's layout with one table")
+    knowledge = joint_knowledge(model, straight, start, average=average)
+    given = np.asarray(states, dtype=np.int64)
+    if given.shape != knowledge.states.shape or not np.array_equal(given, knowledge.states):
+        raise ParameterError("states", f"states must be the joint policy's joint states "
+                                       f"(analytic.joint.joint_states from the start "
+                                       f"{start or 'of every robot at (0, 0, 0)'}), shape "
+                                       f"{knowledge.states.shape}; got shape {given.shape}")
+    return knowledge
+
+
+class _JointRows:
+    """Membership of joint states ``(m, k, 3)`` in a set of them, vectorised (codes over the
+    product of the robots' flat state counts, a set of tuples where those would overflow)."""
+
+    def __init__(self, model: FenceModel, states: IntArray) -> None:
+        self.tau = model.tau
+        self.sizes = tuple(2 * d * turn_axis(model.tau) for d in model.territory_lengths)
+        self.wide = float(np.prod(np.array(self.sizes, dtype=np.float64))) >= 2.0 ** 62
+        flat = flat_states(states, model.tau)
+        if self.wide:
+            self.rows = {tuple(row) for row in flat.tolist()}
+        else:
+            self.codes = np.sort(np.ravel_multi_index(tuple(flat.T), self.sizes))
+
+    def member(self, states: IntArray) -> NDArray[np.bool_]:
+        """Which of ``states`` ``(m, k, 3)`` are in the set."""
+        flat = flat_states(np.asarray(states, dtype=np.int64), self.tau)
+        if self.wide:
+            return np.array([tuple(row) in self.rows for row in flat.tolist()], dtype=bool)
+        if not self.codes.size:
+            return np.zeros(flat.shape[0], dtype=bool)
+        code = np.ravel_multi_index(tuple(flat.T), self.sizes)
+        where = np.minimum(np.searchsorted(self.codes, code), self.codes.size - 1)
+        return np.asarray(self.codes[where] == code)
+
+
 def recurrent_strong_values(section: SectionModel, policy: FloatArray, table: FloatArray,
                             start: tuple[int, int, int] = (0, 0, 0)
                             ) -> tuple[FloatArray, NDArray[np.bool_]]:
@@ -397,9 +564,12 @@ class FullKnowledgeTimedIntruder(FullKnowledgeIntruder):
         self.gave_up = 0
         self._section = np.zeros((0, 0), dtype=np.int64)  # [fence, slot]: section, -1 = none
         self._arrival = np.zeros((0, 0), dtype=np.int64)  # [fence, slot]: arrival time
+        #: a joint policy's weakest recurrent joint states (:meth:`set_joint_policy`), or None
+        self._strike_rows: _JointRows | None = None
 
     def _on_bind(self) -> None:
         super()._on_bind()
+        self._strike_rows = None  # a new policy: what set_joint_policy told is forgotten
         if self.team:
             self._bind_team()
             return
@@ -452,11 +622,49 @@ class FullKnowledgeTimedIntruder(FullKnowledgeIntruder):
                                           start=list(start)))
         self.weak_states = np.zeros((0, 3), dtype=np.int64)
 
+    def set_joint_policy(self, states: IntArray, straight: ArrayLike) -> JointKnowledge:
+        """Know a joint policy exactly and strike at its weakest moments (team models).
+
+        The intruder is told the joint policy's ppd in every joint state (as the
+        full-knowledge one, :meth:`FullKnowledgeIntruder.set_joint_policy`); its threshold
+        becomes the policy's exact ``strong`` value (:attr:`JointKnowledge.strong`, the
+        least strong value over the recurrent joint states) and it strikes only in the
+        recurrent joint states whose strong value is within :attr:`tolerance` of it, so every
+        strike meets the ``strong`` value: the detected share of its strikes is the exact
+        ``strong`` objective of the joint policy. The next :meth:`bind` forgets it.
+
+        Parameters
+        ----------
+        states : ndarray, int, shape (n, k, 3)
+            The joint states of the policy (:func:`analytic.joint.joint_states` from this
+            intruder's start).
+        straight : array_like, shape (n, k)
+            Each robot's straight-probability in each of them.
+
+        Returns
+        -------
+        JointKnowledge
+        """
+        model = self._require_model()
+        start = (self.joint_start if self.joint_start is not None
+                 else (self.start,) * model.num_robots)
+        knowledge = _told_joint_policy(self, states, straight, list(start), average=False)
+        self.set_team_values(knowledge.states, knowledge.ppd)
+        self.threshold = knowledge.strong
+        free = ~self._occupied(knowledge.states)
+        strong = np.where(free, knowledge.ppd, np.inf).min(axis=1)
+        weak = knowledge.recurrent & (strong <= self.threshold + self.tolerance)
+        self._strike_rows = _JointRows(model, knowledge.states[weak])
+        return knowledge
+
     def choose(self, states: IntArray, rng: np.random.Generator) -> IntArray:
         values = self.fence_values(states)
         choice = argmin_uniform(values, rng)
         strong = values.min(axis=1) if values.shape[1] else np.full(values.shape[0], np.inf)
-        choice[~(strong <= self.threshold + self.tolerance)] = -1
+        strikes = strong <= self.threshold + self.tolerance
+        if self._strike_rows is not None:  # a joint policy: its weakest recurrent states only
+            strikes &= self._strike_rows.member(states)
+        choice[~strikes] = -1
         return choice
 
     # ------------------------------------------------------------------ finite patience
@@ -549,6 +757,16 @@ def _team_average(model: FenceModel, policies: tuple[FloatArray, ...],
                       dtype=np.float64)
 
 
+def _tell_average(intruder: PartialKnowledgeIntruder | BlindIntruder, states: IntArray,
+                  straight: ArrayLike) -> JointKnowledge:
+    """``set_joint_policy`` of the intruders that choose by the long-run average ppd."""
+    start = [intruder.start] * intruder._require_model().num_robots
+    knowledge = _told_joint_policy(intruder, states, straight, start, average=True)
+    assert knowledge.average_ppd is not None
+    intruder.average_ppd = knowledge.average_ppd.copy()
+    return knowledge
+
+
 class PartialKnowledgeIntruder(IntruderBase):
     """Knows the policy but not the state: the unoccupied segment of minimal long-run average ppd.
 
@@ -575,6 +793,23 @@ class PartialKnowledgeIntruder(IntruderBase):
         sec = self.model.section
         freq = long_run_frequencies(sec.d, sec.tau, self.policy, sec.topology, self.start)
         self.average_ppd = average_ppd(freq, self.table)
+
+    def set_joint_policy(self, states: IntArray, straight: ArrayLike) -> JointKnowledge:
+        """Know a joint policy exactly: its long-run average ppd of every segment on the
+        joint chain (:attr:`JointKnowledge.average_ppd`, every robot at :attr:`start`), in
+        place of the per-robot tables' (team models); the next :meth:`bind` forgets it.
+
+        Parameters
+        ----------
+        states : ndarray, int, shape (n, k, 3)
+            The joint states of the policy (:func:`analytic.joint.joint_states`).
+        straight : array_like, shape (n, k)
+
+        Returns
+        -------
+        JointKnowledge
+        """
+        return _tell_average(self, states, straight)
 
     def choose(self, states: IntArray, rng: np.random.Generator) -> IntArray:
         model = self._require_model()
@@ -645,6 +880,24 @@ class BlindIntruder(IntruderBase):
             return
         freq = long_run_frequencies(sec.d, sec.tau, self.policy, sec.topology, self.start)
         self.average_ppd = average_ppd(freq, self.table)
+
+    def set_joint_policy(self, states: IntArray, straight: ArrayLike) -> JointKnowledge:
+        """Know a joint policy exactly: its long-run average ppd of every segment on the
+        joint chain (:attr:`JointKnowledge.average_ppd`, every robot at :attr:`start`), in
+        place of the per-robot tables' (team models); its least entry is the joint policy's
+        exact ``blind`` value. The next :meth:`bind` forgets it.
+
+        Parameters
+        ----------
+        states : ndarray, int, shape (n, k, 3)
+            The joint states of the policy (:func:`analytic.joint.joint_states`).
+        straight : array_like, shape (n, k)
+
+        Returns
+        -------
+        JointKnowledge
+        """
+        return _tell_average(self, states, straight)
 
     def choose(self, states: IntArray, rng: np.random.Generator) -> IntArray:
         model = self._require_model()
