@@ -824,9 +824,11 @@ def _bind_intruder(engine: FenceEngine, actor: Any, observe: TeamObservations,
     tables they were told.
 
     Own observations: the exact tables. Team observations: the :func:`_mean_tables` of the
-    joint table, and a full-knowledge intruder is given the joint policy's exact ppd in every
-    joint state besides (:func:`analytic.team_optimize.joint_policy_ppd`). ``policy``: the
-    rollout's lookup table of the same network, read instead of another network pass.
+    joint table (for the engine's per-robot bookkeeping), then an intruder with
+    ``set_joint_policy`` (full-knowledge, timed, partial, blind) is told the joint policy
+    itself and uses its exact joint values (:func:`fence_env.intruders.joint_knowledge`).
+    ``policy``: the rollout's lookup table of the same network, read instead of another
+    network pass.
     """
     if joint is None:
         tables = policy.tables() if isinstance(policy, _OwnPolicy) \
@@ -838,13 +840,9 @@ def _bind_intruder(engine: FenceEngine, actor: Any, observe: TeamObservations,
     tables = _mean_tables(observe, joint.flat, probs)
     _bind_policy(engine, tables)
     intruder = engine.intruder
-    set_values = getattr(intruder, "set_team_values", None)
-    # the timed intruder (a subclass) picks its moments from the per-robot tables: not here
-    if set_values is not None and getattr(intruder, "name", "") == "full_knowledge" \
-            and getattr(intruder, "team", False):
-        from analytic.team_optimize import joint_policy_ppd
-
-        set_values(joint.triples, joint_policy_ppd(observe.model, probs))
+    tell = getattr(intruder, "set_joint_policy", None)
+    if tell is not None and getattr(intruder, "team", False):
+        tell(joint.triples, probs)
     return tables
 
 
