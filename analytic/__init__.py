@@ -9,7 +9,10 @@ watch: territories, sensing profiles and their values (:mod:`analytic.team`), th
 of every allowed move and joint policies on it (:mod:`analytic.joint`) and the optimisers
 (:mod:`analytic.team_optimize`); for independent robots, exact values by structure
 (phase laws and transfer matrices along the fence, :mod:`analytic.structured`), which
-:func:`team_value` uses for teams of any size.
+:func:`team_value` uses for teams of any size. A team's value is :func:`team_value` /
+:func:`team_values`, its long-run average ppd :func:`team_average_ppd`: one public evaluator
+each (``joint_chain_value`` and ``team_coverage`` are deprecated aliases of them, still
+importable here but no longer exported).
 """
 
 from analytic.coordinated import ValueBounds, team_bounds
@@ -73,11 +76,15 @@ from analytic.team_optimize import (
     TeamFindP,
     TeamPolicyResult,
     embed_policies,
-    joint_chain_value,
     optimize_joint_policy,
     optimize_team_policy,
-    team_coverage,
     team_find_p,
+)
+from analytic.team_optimize import (  # deprecated aliases, not exported (see their docstrings)
+    joint_chain_value as joint_chain_value,
+)
+from analytic.team_optimize import (
+    team_coverage as team_coverage,
 )
 
 __all__ = [
@@ -110,7 +117,6 @@ __all__ = [
     "forced_turns",
     "game_value",
     "game_value_bound",
-    "joint_chain_value",
     "joint_policy_ppd",
     "joint_policy_value",
     "long_run_frequencies",
@@ -139,7 +145,6 @@ __all__ = [
     "successor_indices",
     "team_average_ppd",
     "team_bounds",
-    "team_coverage",
     "team_find_p",
     "team_patient_bounds",
     "team_ppd",

@@ -25,17 +25,19 @@ the start, so policies under which parts of the joint space become unreachable (
 the coordinated coupling, whose draws keep robots in step) need no special case. Minima are
 soft (annealed temperature), the minimum over states weighted by those frequencies, so states
 the policy does not reach fade out. Every candidate is then evaluated *exactly* (recurrent class
-reachable from the start, exact long-run frequencies) by :func:`joint_chain_value`. The joint
-chain, its exact values and the joint policies live in :mod:`analytic.joint` (this module
-re-exports them); :func:`joint_chain_value` is the same quantity as
-:func:`analytic.team.team_value` (the evaluator of record, which decomposes the team and goes
-by structure), computed on the optimisers' own chain of every allowed move.
+reachable from the start, exact long-run frequencies) on the same chain. The joint chain, its
+exact values and the joint policies live in :mod:`analytic.joint` (this module re-exports
+them). A team's value is :func:`analytic.team.team_value` (one public evaluator, which
+decomposes the team and goes by structure); the optimisers' exact values on their own chain of
+every allowed move are the same quantity, a private second computation that the tests check
+against it (``joint_chain_value`` and ``team_coverage``, once public here, are deprecated
+aliases of :func:`analytic.team.team_value` and :func:`analytic.team.team_average_ppd`).
 
 Large teams of independent robots. When the draws are independent and the joint chain is over
-this module's limit (:data:`MAX_JOINT_WORK`), :func:`team_find_p`, :func:`optimize_team_policy`,
-:func:`joint_chain_value`, :func:`team_coverage` and :func:`team_fence_ppd` work by structure
-instead (:mod:`analytic.structured`: each robot's phase laws and transfer matrices along the
-fence; k = 64 robots as well as 2). The gradient stage then differentiates a relaxation of the
+this module's limit (:data:`MAX_JOINT_WORK`), :func:`team_find_p`, :func:`optimize_team_policy`
+and :func:`team_fence_ppd` work by structure instead (:mod:`analytic.structured`: each
+robot's phase laws and transfer matrices along the fence; k = 64 robots as well as 2). The
+gradient stage then differentiates a relaxation of the
 structured values (autograd through each robot's ppd recursion, its stationary law and the
 transfer matrices; :class:`_StructuredRelaxation`: ``weak`` exact, ``strong_avg`` a softened
 layer-cake integral, ``strong`` and ``blind`` soft minima), and every candidate is evaluated
@@ -108,14 +110,12 @@ __all__ = [
     "TeamPolicyResult",
     "brute_force_grid",
     "embed_policies",
-    "joint_chain_value",
     "joint_policy_ppd",
     "joint_policy_value",
     "joint_policy_values",
     "joint_states",
     "optimize_joint_policy",
     "optimize_team_policy",
-    "team_coverage",
     "team_fence_ppd",
     "team_find_p",
     "team_layout",
@@ -147,9 +147,15 @@ def joint_work(model: FenceModel, start: object = None) -> tuple[int, int]:
     return joint.n, joint.n * 2 ** layout.num_robots * layout.num_segments * layout.t
 
 
-def joint_chain_value(model: FenceModel, policies: object, objective: str,
-                      start: object = None) -> float:
-    """Exact team value of per-robot policies on the joint chain (this module's evaluator).
+def _joint_chain_value(model: FenceModel, policies: object, objective: str,
+                       start: object = None) -> float:
+    """Exact team value of per-robot policies on this module's joint chain (every allowed move).
+
+    The optimisers' own computation, kept private: the team's value is
+    :func:`analytic.team.team_value` (sub-teams, lockstep, by structure), and this is a second,
+    independent computation of the same quantity on the chain the optimisers differentiate
+    (tests check the two agree). It never hands over to :func:`~analytic.team.team_value`, so
+    where the joint chain is over this module's limit it refuses.
 
     Parameters
     ----------
@@ -161,42 +167,69 @@ def joint_chain_value(model: FenceModel, policies: object, objective: str,
     Returns
     -------
     float
-        Over the recurrent class(es) reachable from the start, as docs/model.md defines it
-        (the same quantity as :func:`analytic.team.team_value`).
+        Over the recurrent class(es) reachable from the start, as docs/model.md defines it.
+
+    Raises
+    ------
+    ParameterError
+        ``num_robots`` where the joint chain is over this module's limit (independent robots
+        over it are refused up front: :func:`analytic.team.team_value` computes their value
+        by structure); ``start``, ``policies`` or ``objective`` for bad input.
     """
     layout = team_layout(model)
     objective = team_objective(objective, "joint_chain_value")
     state = _check_start(layout, start)
     if _needs_structure(layout):
-        from analytic.team import team_value
-
-        return float(team_value(model, list(_policies(layout, policies)), objective,
-                                list(state)))
+        raise ParameterError(
+            "num_robots", f"num_robots: the joint chain of k={layout.num_robots} independent "
+                          f"robots on territories {list(layout.territories)} is over this "
+                          f"module's limit (about {2 * MAX_JOINT_WORK:.0e} float64 entries); "
+                          f"analytic.team.team_value computes their value by structure")
     joint = _joint(layout, state)
     q = _straight_of(joint, _policies(layout, policies))
     return _objective_value(joint, _outcome_probabilities(q, joint.in_g, layout.coupling),
                             objective)
 
 
-def team_coverage(model: FenceModel, policies: object, start: object = None) -> FloatArray:
-    """Long-run average ppd of every global segment (what the blind intruder faces).
+def joint_chain_value(model: FenceModel, policies: object, objective: str,
+                      start: object = None) -> float:
+    """Deprecated: the team's value is :func:`analytic.team.team_value`.
 
-    Returns
-    -------
-    ndarray, float64, shape (N,)
-        ``sum_S pi(S) ppd_j(S)`` over the joint chain from the start.
+    A thin alias kept for code written against earlier versions: it warns
+    (``DeprecationWarning``) and returns ``team_value(model, policies, objective, start)``,
+    reading ``policies`` (one (d_r, 2) array per robot, or one array or number for all) and
+    ``start`` as it always did. Earlier it computed the value on the optimisers' joint chain,
+    the same quantity (to rounding); that chain now only serves the optimisers.
     """
+    import warnings
+
+    from analytic.team import team_value
+
+    warnings.warn("joint_chain_value is deprecated: use analytic.team_value (the same value)",
+                  DeprecationWarning, stacklevel=2)
     layout = team_layout(model)
     state = _check_start(layout, start)
-    if _needs_structure(layout):
-        from analytic.team import team_average_ppd
+    return float(team_value(model, list(_policies(layout, policies)), objective, list(state)))
 
-        return team_average_ppd(model, list(_policies(layout, policies)), list(state))
-    joint = _joint(layout, state)
-    q = _straight_of(joint, _policies(layout, policies))
-    prob = _outcome_probabilities(q, joint.in_g, layout.coupling)
-    reachable, _, freq = _closed_frequencies(joint, prob)
-    return np.asarray(freq @ _ppd(joint, prob, reachable), dtype=np.float64)
+
+def team_coverage(model: FenceModel, policies: object, start: object = None) -> FloatArray:
+    """Deprecated: the long-run average ppd of every segment is
+    :func:`analytic.team.team_average_ppd` (or :func:`team_fence_ppd`'s ``"average"``).
+
+    A thin alias kept for code written against earlier versions: it warns
+    (``DeprecationWarning``) and returns ``team_average_ppd(model, policies, start)``, reading
+    ``policies`` and ``start`` as it always did. Earlier it computed the same vector (to
+    rounding) on the optimisers' joint chain.
+    """
+    import warnings
+
+    from analytic.team import team_average_ppd
+
+    warnings.warn("team_coverage is deprecated: use analytic.team_average_ppd (the same "
+                  "vector)", DeprecationWarning, stacklevel=2)
+    layout = team_layout(model)
+    state = _check_start(layout, start)
+    return team_average_ppd(model, list(_policies(layout, policies)), list(state))
 
 
 # ----------------------------------------------------------------------------- relaxation

@@ -11,7 +11,6 @@ import pytest
 from analytic import (
     FenceModel,
     find_p,
-    joint_chain_value,
     policy_value,
     ppd_table,
     recurrent_states,
@@ -31,7 +30,7 @@ from analytic.objective_registry import (
     unregister_objective,
 )
 from analytic.objectives import ALL_OBJECTIVES
-from analytic.team_optimize import joint_states
+from analytic.team_optimize import _joint_chain_value, joint_states
 
 TOY = "weak_worst"
 
@@ -98,7 +97,7 @@ def test_toy_objective_on_a_team_is_exact(toy: ObjectiveSpec) -> None:
     expected = min(weak)
     assert team_value(model, policies, TOY) == pytest.approx(expected, abs=1e-14)
     # the other team evaluator (its own joint chain) and the several-objective call agree
-    assert joint_chain_value(model, policies, TOY) == pytest.approx(expected, abs=1e-14)
+    assert _joint_chain_value(model, policies, TOY) == pytest.approx(expected, abs=1e-14)
     assert team_values(model, policies, [TOY, "weak"])[TOY] == team_value(model, policies, TOY)
 
 

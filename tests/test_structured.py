@@ -433,15 +433,21 @@ def test_relaxation_is_the_exact_value_with_its_gradient() -> None:
 
 
 def test_joint_chain_value_and_coverage_go_by_structure() -> None:
+    # the deprecated aliases are team_value / team_average_ppd, which go by structure; the
+    # optimisers' own joint-chain computation refuses this size rather than hand over
     from analytic import team_optimize as to
 
     model = _large_fence()
     policies = [np.full((b - a + 1, 2), 0.6) for a, b in model.territories]
     for objective in OBJECTIVES:
-        assert to.joint_chain_value(model, policies, objective) == \
-            team_value(model, policies, objective)
-    np.testing.assert_array_equal(to.team_coverage(model, policies),
-                                  team_average_ppd(model, policies))
+        with pytest.warns(DeprecationWarning):
+            assert to.joint_chain_value(model, policies, objective) == \
+                team_value(model, policies, objective)
+    with pytest.warns(DeprecationWarning):
+        np.testing.assert_array_equal(to.team_coverage(model, policies),
+                                      team_average_ppd(model, policies))
+    with pytest.raises(ParameterError, match="by structure"):
+        to._joint_chain_value(model, policies, "strong")
 
 
 @pytest.mark.slow

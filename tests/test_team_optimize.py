@@ -1,7 +1,8 @@
 """Tests of analytic.team_optimize: FindP per robot, per-robot and joint-policy optimisers.
 
 Oracles: today's one-robot optimisers on the paper's layout; analytic.team.team_value (an
-independent implementation of the joint chain) for every value reported; brute-force grids
+independent implementation of the joint chain; the optimisers' own exact values,
+``_joint_chain_value``, are checked against it) for every value reported; brute-force grids
 over deterministic / gridded policies on tiny fences; finite differences for the gradients.
 """
 
@@ -36,7 +37,7 @@ def test_default_layout_agrees_with_the_one_robot_optimisers() -> None:
         best_p = find_p(4, 5, 1, 0.9, objective)[0]
         assert to.team_find_p(model, objective).straight == (best_p, best_p)
         # the general joint-chain evaluator gives the same number for that policy
-        assert to.joint_chain_value(model, list(team.policies), objective) == pytest.approx(
+        assert to._joint_chain_value(model, list(team.policies), objective) == pytest.approx(
             policy_value(4, 5, 1, 0.9, one.straight, objective), abs=1e-12)
 
 
@@ -51,7 +52,7 @@ def test_evaluator_matches_team_value(coupling: str) -> None:
         for objective in OBJECTIVES:
             pols = [rng.uniform(0.1, 0.9, (d, 2)) for d in model.territory_lengths]
             for policies in (pols, [np.round(p) for p in pols]):
-                assert to.joint_chain_value(model, policies, objective) == pytest.approx(
+                assert to._joint_chain_value(model, policies, objective) == pytest.approx(
                     team_value(model, policies, objective), abs=1e-12)
 
 
@@ -67,7 +68,7 @@ def test_optimiser_beats_findp_constants_and_a_deterministic_brute_force(
     assert result.value >= result.find_p.value - 1e-12
     # FindP per robot is at least every constant pair of a grid of step 1/10
     grid = np.linspace(0.0, 1.0, 11)
-    best_constant = max(to.joint_chain_value(model, [float(a), float(b)], objective)
+    best_constant = max(to._joint_chain_value(model, [float(a), float(b)], objective)
                         for a, b in itertools.product(grid, grid))
     assert result.find_p.value >= best_constant - 1e-12
     # and the per-state optimum at least every deterministic policy (2^8 of them)
@@ -168,17 +169,36 @@ def test_embedding_the_sections_keeps_their_strong_value() -> None:
         to.embed_policies(whole, list(embedded), sections)
 
 
+def test_deprecated_aliases_warn_and_are_the_team_evaluators() -> None:
+    model = FenceModel(**TINY)
+    policies = [np.full((3, 2), 0.3), np.full((3, 2), 0.7)]
+    for objective in OBJECTIVES:
+        with pytest.warns(DeprecationWarning, match="team_value"):
+            value = to.joint_chain_value(model, policies, objective)
+        assert value == team_value(model, policies, objective)
+        # and the optimisers' own computation is the same quantity
+        assert to._joint_chain_value(model, policies, objective) == pytest.approx(value,
+                                                                                  abs=1e-12)
+    from analytic.team import team_average_ppd
+
+    with pytest.warns(DeprecationWarning, match="team_average_ppd"):
+        coverage = to.team_coverage(model, 0.5, start=[(1, 0, 0), (0, 1, 0)])
+    np.testing.assert_array_equal(coverage, team_average_ppd(model, 0.5, [(1, 0, 0), (0, 1, 0)]))
+    np.testing.assert_allclose(coverage, to.team_fence_ppd(
+        model, 0.5, start=[(1, 0, 0), (0, 1, 0)])["average"], atol=1e-12)
+
+
 def test_refusals() -> None:
     big = FenceModel(24, 3, 1, 12, 0.9, territories=((0, 23),) * 3)
     with pytest.raises(ParameterError, match="num_robots"):
         to.optimize_team_policy(big, "strong")
     huge = FenceModel(32, 4, 1, 12, 0.9, territories=((0, 31),) * 4)
     with pytest.raises(ParameterError, match="num_robots"):  # refused while enumerating
-        to.joint_chain_value(huge, 0.5, "blind")
+        to._joint_chain_value(huge, 0.5, "blind")
     states, work = to.joint_work(huge)  # a lower bound, for estimates
     assert work > 4 * to.MAX_JOINT_WORK and states > 0
     with pytest.raises(ParameterError, match="start"):
-        to.joint_chain_value(FenceModel(**TINY), 0.5, "strong", start=[(0, 0, 0)])
+        to._joint_chain_value(FenceModel(**TINY), 0.5, "strong", start=[(0, 0, 0)])
     with pytest.raises(ParameterError, match="objective"):
         to.team_find_p(FenceModel(**TINY), "nope")
 
