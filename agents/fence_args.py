@@ -11,13 +11,15 @@ back and :meth:`FenceArgs.to_model` turns them into the :class:`~analytic.model.
 
 Two dialects share the table:
 
-* the *fence* dialect (``fence-patrol partition``, ``train.py``): the fence's own flags; an old
-  spelling works and writes one note to stderr naming the new flag;
+* the *fence* dialect (``fence-patrol partition``, ``train.py``): the fence's own flags;
 * the *section* dialect (``ppd``, ``findp``, ``optimize``, ``game``, ``report``,
   ``validate``): commands about one robot's section ``d = N / K``. They take the same flags,
-  and ``--d D`` (segments per section: ``N = K * D``), ``--t``, ``--p-d`` as the spellings
-  their examples, tests and error lines use; those stay silent for now (see
-  :data:`SECTION_NOTES`).
+  and the deprecated ``--d D`` (segments per section: ``N = K * D``).
+
+In both, an old spelling (``--t``, ``--p-d``, ``--d``) is the second option string of its flag
+(or, ``--d``, a flag of its own listed after ``--num-segments``), works, says in the help that
+it is deprecated, and writes one note to stderr naming the exact replacement
+(``PROG: note: --t is deprecated, use --penetration-time (the same setting)``).
 
 This module sits below the command layer (``agents``), so that ``train.py``'s parser, which
 :mod:`agents.training.patrol` builds, can use it too; it imports nothing heavy.
@@ -42,7 +44,6 @@ __all__ = [
     "FENCE_FLAGS",
     "OLD_SPELLINGS",
     "SECTION_LENGTH",
-    "SECTION_NOTES",
     "DeprecatedAliasStore",
     "FenceArgs",
     "FenceFlag",
@@ -234,11 +235,13 @@ SECTION_LENGTH = FenceFlag("section_length", "--d", "D", "segments per section (
 #: old spelling -> the flag to use instead
 OLD_SPELLINGS: dict[str, str] = {
     **{f.old: f.flag for f in FENCE_FLAGS.values() if f.old}, "--d": "--num-segments"}
-#: whether the section dialect's old spellings (``--d``, ``--t``, ``--p-d``) write the
-#: deprecation note (read when a parser is built): not yet, because the docs' executed
-#: examples (stdout and stderr compared) and the tests of one-line errors still spell them so;
-#: those move to the new names first
-SECTION_NOTES = False
+#: what the note of ``--d D`` advises, ``{value}`` the D given: ``--num-segments`` counts the
+#: whole fence, so on K robots it is K * D
+SECTION_LENGTH_ADVICE = ("--num-segments {value} on one robot, or --num-segments K*{value} "
+                         "--num-robots K (the same setting)")
+#: what the help of ``--d`` says about it
+SECTION_LENGTH_HELP = "deprecated: use --num-segments D on one robot, or --num-segments K*D " \
+                      "--num-robots K"
 #: the defaults of the fence dialect: the project's default fence
 FENCE_DEFAULTS: dict[str, Any] = {
     "num_segments": DEFAULT_FENCE.num_segments, "num_robots": DEFAULT_FENCE.num_robots,
@@ -253,20 +256,27 @@ SECTION_DEFAULTS: dict[str, Any] = {**FENCE_DEFAULTS, "num_segments": None, "num
 
 class DeprecatedAliasStore(argparse.Action):
     """``store`` that writes one deprecation note to stderr when the flag is spelt by one of
-    its ``deprecated`` option strings (the value is taken all the same)."""
+    its ``deprecated`` option strings (the value is taken all the same).
+
+    The note is ``PROG: note: OLD is deprecated, use ADVICE``; ``advice`` (a format string of
+    the parsed ``{value}``) defaults to ``PREFERRED (the same setting)``, ``preferred`` to the
+    first option string that is not deprecated. A value that does not parse is argparse's
+    error before the action runs, so it gets the error line alone, without a note.
+    """
 
     def __init__(self, option_strings: list[str], dest: str, *,
                  deprecated: tuple[str, ...] = (), preferred: str | None = None,
-                 **kwargs: Any) -> None:
+                 advice: str | None = None, **kwargs: Any) -> None:
         super().__init__(option_strings, dest, **kwargs)
         self.deprecated = deprecated
         self.preferred = preferred or next(o for o in option_strings if o not in deprecated)
+        self.advice = advice or f"{self.preferred} (the same setting)"
 
     def __call__(self, parser: argparse.ArgumentParser, namespace: argparse.Namespace,
                  values: object, option_string: str | None = None) -> None:
         if option_string in self.deprecated:
             sys.stderr.write(f"{parser.prog}: note: {option_string} is deprecated, use "
-                             f"{self.preferred} (the same setting)\n")
+                             f"{self.advice.format(value=values)}\n")
         setattr(namespace, self.dest, values)
 
 
@@ -310,9 +320,9 @@ def add_fence_arguments(parser: argparse.ArgumentParser, fields: Iterable[str] |
         dialect
     group : the argument group to add the flags to (default ``parser``)
     defaults : the command's defaults, by field
-    section : the section dialect (``--d``; old spellings first and silent while
-        :data:`SECTION_NOTES` is off), else the fence dialect (old spellings second, with a
-        deprecation note)
+    section : the section dialect (the deprecated ``--d`` besides), else the fence dialect;
+        in both an old spelling is the second option string of its flag, says in the help that
+        it is deprecated and writes a deprecation note when used
     help_text : the command's own help of a field, where its meaning there is narrower
     parsers, choices : a field's stricter parser or choices on this command
     """
@@ -334,24 +344,28 @@ def add_fence_arguments(parser: argparse.ArgumentParser, fields: Iterable[str] |
         entry = table[name]
         default = merged.get(name)
         text = (help_text or {}).get(name, entry.help)
-        if default is not None and "(default" not in text:
-            text += f" (default {_default_text(default)})"
+        # the default and, for an old spelling, that it is deprecated, in one parenthesis
+        notes = [f"default {_default_text(default)}"] \
+            if default is not None and "(default" not in text else []
+        if name == "section_length":
+            notes.append(SECTION_LENGTH_HELP)
+        elif entry.old is not None and entry.old not in text:
+            notes.append(f"{entry.old}: its deprecated name")
+        if notes:
+            text += f" ({'; '.join(notes)})"
         kwargs: dict[str, Any] = {"dest": name, "default": None, "help": text}
         if name in (choices or {}) or entry.choices is not None:
             kwargs["choices"] = (choices or {}).get(name, entry.choices)
         else:
             kwargs["type"] = (parsers or {}).get(name, entry.parse)
             kwargs["metavar"] = entry.metavar
-        if name == "section_length":
+        if name == "section_length":  # --d D: no canonical twin (N = K * D), a flag of its own
             where.add_argument(entry.flag, action=DeprecatedAliasStore,
-                               deprecated=(entry.flag,) if SECTION_NOTES else (),
-                               preferred=OLD_SPELLINGS[entry.flag], **kwargs)
+                               deprecated=(entry.flag,), preferred=OLD_SPELLINGS[entry.flag],
+                               advice=SECTION_LENGTH_ADVICE, **kwargs)
         elif entry.old is None:
             where.add_argument(entry.flag, **kwargs)
-        elif section:  # the old spelling first: the error lines of these commands name it so
-            where.add_argument(entry.old, entry.flag, action=DeprecatedAliasStore,
-                               deprecated=(entry.old,) if SECTION_NOTES else (), **kwargs)
-        else:
+        else:  # the canonical name first: usage and the help show it
             where.add_argument(entry.flag, entry.old, action=DeprecatedAliasStore,
                                deprecated=(entry.old,), **kwargs)
 

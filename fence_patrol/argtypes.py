@@ -2,10 +2,10 @@
 
 Each parser takes the argument's text and returns the value, or raises
 ``argparse.ArgumentTypeError`` with a message that ends in the offending text; argparse puts
-the flag in front, e.g. ``argument --d: must be an integer >= 1, got '0'``. The parsers of the
-fence's values (and ``int_at_least``, ``probability``) live with the fence's flags in
-:mod:`agents.fence_args`, below the command layer, so that ``train.py`` shares them; they are
-re-exported here.
+the flag in front, e.g. ``argument --num-segments: must be an integer >= 1, got '0'``. The
+parsers of the fence's values (and ``int_at_least``, ``probability``) live with the fence's
+flags in :mod:`agents.fence_args`, below the command layer, so that ``train.py`` shares them;
+they are re-exported here.
 """
 
 from __future__ import annotations
@@ -134,21 +134,17 @@ def state_triple(text: str) -> tuple[int, int, int]:
 FENCE_FLAGS: dict[str, str] = {f.flag: f.old for f in _TABLE.values() if f.old}
 
 
-def add_fence_flag(group: argparse._ActionsContainer, name: str, *, deprecate: bool = True,
+def add_fence_flag(group: argparse._ActionsContainer, name: str,
                    **kwargs: Any) -> argparse.Action:
     """Add one fence flag ``name`` (a key of :data:`FENCE_FLAGS`) with its short spelling as
-    an alias (the commands use :func:`agents.fence_args.add_fence_arguments`, which declares
-    every fence flag from one table; this one flag at a time is kept for callers of before);
-    ``kwargs`` as for ``add_argument`` (``dest`` defaults to the short spelling's, ``t`` or
-    ``p_d``).
+    a deprecated alias (the commands use :func:`agents.fence_args.add_fence_arguments`, which
+    declares every fence flag from one table; this one flag at a time is kept for callers of
+    before); ``kwargs`` as for ``add_argument`` (``dest`` defaults to the short spelling's,
+    ``t`` or ``p_d``).
 
-    ``deprecate``: the short spelling prints a deprecation note (the fence commands). Without
-    it (the one-section commands, whose examples and error lines still use ``--t`` /
-    ``--p-d``) the short spelling stays first and silent, the long one an equal alias.
+    The name comes first; the short spelling works and writes a deprecation note.
     """
     old = FENCE_FLAGS[name]
     kwargs.setdefault("dest", old.lstrip("-").replace("-", "_"))
-    if not deprecate:
-        return group.add_argument(old, name, **kwargs)
     return group.add_argument(name, old, action=DeprecatedAliasStore, deprecated=(old,),
                               **kwargs)

@@ -85,10 +85,11 @@ COMMANDS: dict[str, Subcommand] = {
 
 #: Python parameter name (``ParameterError.parameter``) -> the flag it comes from
 FLAG_OF_PARAMETER: dict[str, str] = {
-    "d": "--d",
-    "t": "--t",
+    # the section's parameters (SectionModel's d = N / K, t, p_d) by their canonical flags
+    "d": "--num-segments",
+    "t": "--penetration-time",
     "tau": "--tau",
-    "p_d": "--p-d",
+    "p_d": "--p-detect",
     "straight": "--p",
     "objective": "--objective",
     "patience": "--patience",

@@ -26,9 +26,9 @@ from fence_patrol import cli
 
 D, T, TAU, P_D = 4, 6, 1, 0.8
 DEFAULT_P_D = cli.DEFAULT_P_D
-SMALL = ["--d", str(D), "--t", str(T), "--p-d", str(P_D)]
+SMALL = ["--num-segments", str(D), "--penetration-time", str(T), "--p-detect", str(P_D)]
 #: an even smaller model for the report, which runs three optimisations
-TINY = ["--d", "2", "--t", "3"]
+TINY = ["--num-segments", "2", "--penetration-time", "3"]
 MODEL_KEYS = {"d", "t", "tau", "p_d", "topology"}
 
 
@@ -198,40 +198,43 @@ def cli_report_figures() -> list[str]:
 
 def test_free_turns_and_one_row(capsys: pytest.CaptureFixture[str]) -> None:
     """``--tau 0`` (free turns) and ``ppd --start`` (one row, no table)."""
-    code, out, _ = run_cli(capsys, "ppd", "--d", "4", "--t", "3", "--tau", "0", "--p-d", "1",
-                           "--p", "1", "--start", "1,0,0", "--json")
+    code, out, _ = run_cli(capsys, "ppd", "--num-segments", "4", "--penetration-time", "3",
+                           "--tau", "0", "--p-detect", "1", "--p", "1", "--start", "1,0,0",
+                           "--json")
     assert code == 0
     doc = json.loads(out)
     assert doc["ppd"] == [[0.0, 1.0, 1.0, 1.0]] and doc["strong"] == [0.0]
-    code, out, _ = run_cli(capsys, "findp", "--d", "8", "--t", "5", "--tau", "0", "--p-d", "1",
-                           "--objective", "blind", "--json")
+    code, out, _ = run_cli(capsys, "findp", "--num-segments", "8", "--penetration-time", "5",
+                           "--tau", "0", "--p-detect", "1", "--objective", "blind", "--json")
     assert code == 0
     assert json.loads(out)["value"] == pytest.approx(5 / 14, abs=1e-12)
 
 
 # ----------------------------------------------------------------------------- bad input
 BAD_INPUTS: list[tuple[list[str], str]] = [
-    (["ppd", "--d", "0"], "--d"),
+    (["ppd", "--num-segments", "0"], "--num-segments"),
+    (["ppd", "--num-segments", "two"], "--num-segments"),
+    (["ppd", "--d", "0"], "--d"),  # a value that does not parse: argparse's line, no note
     (["ppd", "--d", "two"], "--d"),
-    (["findp", "--t", "0"], "--t/--penetration-time"),  # the alias named with it
-    (["findp", "--penetration-time", "1.5"], "--t/--penetration-time"),
+    (["findp", "--t", "0"], "--penetration-time/--t"),  # the alias named with it
+    (["findp", "--penetration-time", "1.5"], "--penetration-time/--t"),
     (["optimize", "--tau", "-1"], "--tau"),
-    (["ppd", "--d", "1", "--tau", "0"], "--tau"),  # free turns need d >= 2
+    (["ppd", "--num-segments", "1", "--tau", "0"], "--tau"),  # free turns need d >= 2
     (["ppd", "--tau", "0", "--start", "0,0,1"], "--start"),
-    (["ppd", "--p-d", "0"], "--p-d/--p-detect"),
-    (["ppd", "--p-d", "1.5"], "--p-d/--p-detect"),
-    (["findp", "--p-detect", "nan"], "--p-d/--p-detect"),
+    (["ppd", "--p-detect", "0"], "--p-detect/--p-d"),
+    (["ppd", "--p-d", "1.5"], "--p-detect/--p-d"),
+    (["findp", "--p-detect", "nan"], "--p-detect/--p-d"),
     (["ppd", "--p", "-0.1"], "--p"),
     (["ppd", "--p", "1.01"], "--p"),
     (["ppd", "--p", "nan"], "--p"),
     (["ppd", "--p", "inf"], "--p"),
-    (["ppd", "--d", "3", "--p", "0.1,0.2,0.3"], "--p"),
+    (["ppd", "--num-segments", "3", "--p", "0.1,0.2,0.3"], "--p"),
     (["ppd", "--p", "0.5,,0.5"], "--p"),
     (["ppd", "--start", "1,2,0"], "--start"),
     (["ppd", "--start", "1;0;0"], "--start"),
     (["ppd", "--start", "1,0,0,0"], "--start"),
     (["ppd", "--start", "-1,0,0"], "--start"),
-    (["findp", "--d", "4", "--start", "4,0,0"], "--start"),
+    (["findp", "--num-segments", "4", "--start", "4,0,0"], "--start"),
     (["optimize", "--tau", "2", "--start", "0,0,2"], "--start"),
     (["findp", "--objective", "average"], "--objective"),
     (["ppd", "--topology", "circle"], "--topology"),
@@ -251,6 +254,47 @@ def test_bad_input_one_line_exit_2(capsys: pytest.CaptureFixture[str], argv: lis
     assert err.startswith(f"fence-patrol: error: argument {argument}: "), err
 
 
+#: command lines whose old spellings parse and whose error comes after parsing, the flag the
+#: error names (the canonical one: the notes already gave it), and the notes before it
+OLD_SPELLING_ERRORS: list[tuple[list[str], str, list[str]]] = [
+    (["ppd", "--d", "1", "--tau", "0"], "--tau", ["--d 1"]),
+    (["ppd", "--d", "1000000"], "--num-segments", ["--d 1000000"]),
+    (["findp", "--d", "4", "--t", "5", "--start", "4,0,0"], "--start", ["--d 4", "--t"]),
+    (["optimize", "--p-d", "0.5", "--start", "0,0,2"], "--start", ["--p-d"]),
+    (["game", "--t", "1000000000000000000"], "--penetration-time", ["--t"]),
+    (["report", "--d", "3", "--num-segments", "7", "--num-robots", "2", "--quiet"], "--d",
+     ["--d 3"]),
+    (["validate", "--d", "3", "--p-d", "0.5", "--p", "0.1,0.2"], "--p", ["--d 3", "--p-d"]),
+]
+
+
+def _note(old: str, prog: str) -> str:
+    """The deprecation note of ``old`` (``--d D`` with its value) on ``fence-patrol PROG``."""
+    flag, _, value = old.partition(" ")
+    advice = {"--t": "--penetration-time (the same setting)",
+              "--p-d": "--p-detect (the same setting)",
+              "--d": f"--num-segments {value} on one robot, or --num-segments K*{value} "
+                     f"--num-robots K (the same setting)"}[flag]
+    return f"fence-patrol {prog}: note: {flag} is deprecated, use {advice}"
+
+
+@pytest.mark.parametrize(("argv", "argument", "old"), OLD_SPELLING_ERRORS,
+                         ids=[" ".join(argv) for argv, _, _ in OLD_SPELLING_ERRORS])
+def test_old_spellings_note_then_one_error_line(capsys: pytest.CaptureFixture[str],
+                                                argv: list[str], argument: str,
+                                                old: list[str], tmp_path: Path) -> None:
+    """The contract of an error with old spellings: each old spelling's note as it is parsed,
+    then the one error line, last, exit status 2, nothing on stdout."""
+    if argv[0] == "report":
+        argv = [*argv, "--out", str(tmp_path / "rep")]
+    code, out, err = run_cli(capsys, *argv)
+    assert code == 2 and out == ""
+    *notes, error = err.splitlines()
+    assert notes == [_note(o, argv[0]) for o in old]
+    assert error.startswith(f"fence-patrol: error: argument {argument}: "), err
+    assert not (tmp_path / "rep").exists()
+
+
 def test_missing_command_and_unknown_flag(capsys: pytest.CaptureFixture[str]) -> None:
     for argv in ([], ["ppd", "--bogus"], ["frobnicate"]):
         code, _, err = run_cli(capsys, *argv)
@@ -267,7 +311,8 @@ def test_library_value_error_is_one_line(capsys: pytest.CaptureFixture[str],
     monkeypatch.setattr(analytic.optimize, "find_p", failing_find_p)
     code, out, err = run_cli(capsys, "findp", *SMALL)
     assert code == 2 and out == ""
-    assert err == "fence-patrol: error: argument --p-d: p_d must be in (0, 1], got something odd\n"
+    assert err == ("fence-patrol: error: argument --p-detect: p_d must be in (0, 1], got "
+                   "something odd\n")
 
 
 @pytest.mark.usefixtures("quick_optimizer")
@@ -354,7 +399,7 @@ def test_report_in_a_subprocess_relative_out(tmp_path: Path) -> None:
 
 
 def test_console_script_bad_input_no_traceback() -> None:
-    result = run_process("findp", "--d", "4", "--start", "9,0,0")
+    result = run_process("findp", "--num-segments", "4", "--start", "9,0,0")
     assert result.returncode == 2
     assert result.stdout == ""
     assert result.stderr.splitlines() == [

@@ -50,8 +50,13 @@ def run(argv: list[str]) -> tuple[int, str, str]:
     return code, out.getvalue(), err.getvalue()
 
 
+#: a deprecation note of an old spelling (--d, --t, --p-d), written as the flag is parsed
+NOTE = re.compile(r"fence-patrol \w+: note: --(d|t|p-d) is deprecated, use --\S+")
+
+
 def check(argv: list[str]) -> tuple[int, str, str]:
-    """Success (status 0; with --json one JSON object without NaN), or a one-line error, 2."""
+    """Success (status 0; with --json one JSON object without NaN), or a one-line error, 2;
+    before the error line only the deprecation notes of old spellings in ``argv``."""
     code, out, err = run(argv)
     if code == 0:
         if "--json" in argv:
@@ -59,7 +64,10 @@ def check(argv: list[str]) -> tuple[int, str, str]:
         return code, out, err
     assert code == 2, (argv, code, err)
     assert out == "", (argv, out)
-    assert err.count("\n") == 1 and err.startswith("fence-patrol: error: "), (argv, err)
+    *notes, last = err.splitlines() or [""]
+    assert last.startswith("fence-patrol: error: ") and err.endswith("\n"), (argv, err)
+    old = sum(arg in ("--d", "--t", "--p-d") for arg in argv)
+    assert len(notes) <= old and all(NOTE.match(note) for note in notes), (argv, err)
     assert "Traceback" not in err
     return code, out, err
 
@@ -92,12 +100,16 @@ def start_state() -> st.SearchStrategy[str]:
 
 
 MODEL_FLAGS: dict[str, st.SearchStrategy[str]] = {
-    "--d": value(integers(-1, 6)),
-    "--t": value(integers(-1, 8)),
+    "--num-segments": value(integers(-1, 6)),
+    "--penetration-time": value(integers(-1, 8)),
     "--tau": value(integers(-1, 2)),
-    "--p-d": value(st.floats(0, 1).map(repr)),
+    "--p-detect": value(st.floats(0, 1).map(repr)),
     "--topology": value(st.sampled_from(["line", "ring"])),
 }
+#: the deprecated spellings, drawn besides the canonical ones in one property test
+OLD_MODEL_FLAGS: dict[str, st.SearchStrategy[str]] = {
+    "--d": MODEL_FLAGS["--num-segments"], "--t": MODEL_FLAGS["--penetration-time"],
+    "--p-d": MODEL_FLAGS["--p-detect"], "--num-robots": value(integers(-1, 3))}
 
 
 def argv_for(command: str, flags: dict[str, st.SearchStrategy[str]],
@@ -140,7 +152,7 @@ def _small_model(argv: list[str]) -> bool:
         text = values[-1] if values else str(default)
         return int(text) if text.strip().lstrip("+-").isdigit() else 0
 
-    return get("--d", 8) <= 4 and get("--t", 12) <= 6
+    return get("--num-segments", 8) <= 4 and get("--penetration-time", 12) <= 6
 
 
 # ----------------------------------------------------------------------------- properties
@@ -160,7 +172,8 @@ def test_findp_any_arguments(argv: list[str]) -> None:
 @given(OPTIMIZE)
 def test_optimize_any_arguments(argv: list[str]) -> None:
     if not _small_model(argv):
-        argv = [*argv, "--d", "3", "--t", "4"]  # a later flag wins: keep the optimiser quick
+        argv = [*argv, "--num-segments", "3", "--penetration-time", "4"]  # a later flag wins:
+        # keep the optimiser quick
     with quick_optimizer():
         check(argv)
 
@@ -168,6 +181,15 @@ def test_optimize_any_arguments(argv: list[str]) -> None:
 @FAST
 @given(VALIDATE)
 def test_validate_any_arguments(argv: list[str]) -> None:
+    check(argv)
+
+
+@FAST
+@given(argv_for("ppd", {**MODEL_FLAGS, **OLD_MODEL_FLAGS, "--start": value(start_state())},
+                ("--json",)))
+def test_old_and_canonical_spellings_mixed(argv: list[str]) -> None:
+    """Old spellings drawn with the canonical ones (``--d`` against ``--num-segments`` too):
+    a result or the one error line, after their notes only."""
     check(argv)
 
 
@@ -200,11 +222,12 @@ def test_any_command_line(argv: list[str]) -> None:
 @pytest.mark.parametrize(("command", "flag"), [
     ("ppd", "--p-d"), ("ppd", "--p"), ("findp", "--p-d"), ("validate", "--p-d"),
     ("validate", "--p"), ("validate", "--confidence"), ("ppd", "--d"), ("findp", "--t"),
-    ("validate", "--n")])
+    ("validate", "--n"), ("ppd", "--p-detect"), ("ppd", "--num-segments"),
+    ("findp", "--penetration-time"), ("validate", "--p-detect")])
 @pytest.mark.parametrize("bad", ["nan", "inf", "-inf", "NaN", "1e400"])
 def test_non_finite_numbers_are_refused(command: str, flag: str, bad: str) -> None:
     code, _, err = check([command, flag, bad])
-    # argparse names every spelling of the option: "--p-d/--p-detect"
+    # argparse names every spelling of the option: "--p-detect/--p-d"
     assert code == 2 and re.search(rf"argument (?:\S+/)?{re.escape(flag)}(?:/\S+)?: ", err), err
 
 
@@ -219,7 +242,7 @@ def test_report_bad_values(argv: list[str], tmp_path: Path) -> None:
 
 def test_json_output_has_no_nan(tmp_path: Path) -> None:
     # d = 1: no unoccupied segment, values that could be NaN come out as null or numbers
-    code, out, _ = check(["ppd", "--d", "1", "--t", "2", "--json"])
+    code, out, _ = check(["ppd", "--num-segments", "1", "--penetration-time", "2", "--json"])
     assert code == 0
     json.loads(out, parse_constant=_no_constant)
 
@@ -237,12 +260,12 @@ def test_many_command_lines(argv: list[str]) -> None:
 @given(OPTIMIZE)
 def test_many_optimize_command_lines(argv: list[str]) -> None:
     if not _small_model(argv):
-        argv = [*argv, "--d", "3", "--t", "4"]
+        argv = [*argv, "--num-segments", "3", "--penetration-time", "4"]
     with quick_optimizer():
         check(argv)
 
 
 def test_too_large_a_table_is_refused_up_front() -> None:
     # the analytic core refuses a table over its memory budget before allocating it
-    code, _, err = check(["ppd", "--d", "1000000"])
-    assert code == 2 and err.startswith("fence-patrol: error: argument --d: ")
+    code, _, err = check(["ppd", "--num-segments", "1000000"])
+    assert code == 2 and err.startswith("fence-patrol: error: argument --num-segments: ")

@@ -335,7 +335,7 @@ def test_envs_are_refused_before_their_territories(call: Callable[[], object],
     # before: tried to allocate 389 TiB
     ["--num-robots", "12", "--num-segments", "48", "--overlap", "1", "--n", "1"],
     # before: grew past 2.6 GB enumerating 2^24 outcomes a state
-    ["--num-robots", "24", "--d", "2", "--coupling", "independent", "--n", "1"],
+    ["--num-robots", "24", "--num-segments", "48", "--coupling", "independent", "--n", "1"],
 ])
 def test_team_validation_is_sized_before_it_allocates(
         argv: list[str], capsys: pytest.CaptureFixture[str],

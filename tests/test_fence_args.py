@@ -1,6 +1,6 @@
 """One fence, one set of flags (issue 36): agents.fence_args declares the fence's flags once;
 train.py and every fence-patrol subcommand that describes a fence take them, and the old
-spellings (--d, --t, --p-d) still work."""
+spellings (--d, --t, --p-d) still work, each with a deprecation note naming its replacement."""
 
 from __future__ import annotations
 
@@ -9,6 +9,7 @@ import contextlib
 import dataclasses
 import io
 import json
+from pathlib import Path
 from typing import Any
 
 import pytest
@@ -83,11 +84,13 @@ def test_the_table_has_a_flag_for_every_model_field() -> None:
 
 def test_errors_of_every_fence_parameter_name_its_flag() -> None:
     """A library error about a fence field (ParameterError.parameter) names the field's flag;
-    the section's own parameters keep the spellings their commands list first."""
+    the section's own parameters (SectionModel's d = N / K, t, p_d) name the canonical flags,
+    and only an error about --d itself (it disagrees with --num-segments) names --d."""
     for name in FENCE_FIELDS:
         assert cli.FLAG_OF_PARAMETER[name] == FENCE_FLAGS[name].flag
     assert {p: cli.FLAG_OF_PARAMETER[p] for p in ("d", "t", "p_d", "section_length")} == {
-        "d": "--d", "t": "--t", "p_d": "--p-d", "section_length": "--d"}
+        "d": "--num-segments", "t": "--penetration-time", "p_d": "--p-detect",
+        "section_length": "--d"}
 
 
 def test_every_fence_subcommand_takes_the_canonical_flags() -> None:
@@ -138,17 +141,59 @@ def test_an_old_spelling_of_the_fence_dialect_works_and_says_so_once(old: str,
                    "setting)\n"
 
 
-def test_the_section_dialect_notes_are_one_switch(monkeypatch: pytest.MonkeyPatch) -> None:
-    """Off today (the docs' examples and the one-line-error tests use --d/--t/--p-d); on, each
-    old spelling names the flag that replaces it."""
-    silent, err = _parse(_parser(common.SECTION_FIELDS, section=True), ["--d", "4", "--t", "5"])
-    assert err == "" and silent.section_length == 4 and silent.penetration_time == 5
-    monkeypatch.setattr(fence_args, "SECTION_NOTES", True)
-    _, err = _parse(_parser(common.SECTION_FIELDS, section=True, prog="fence-patrol ppd"),
-                    ["--d", "4", "--t", "5", "--p-d", "0.5"])
-    assert err.splitlines() == [
-        f"fence-patrol ppd: note: {old} is deprecated, use {OLD_SPELLINGS[old]} (the same "
-        "setting)" for old in ("--d", "--t", "--p-d")]
+#: the notes of the section dialect's old spellings, ``--d 4 --t 5 --p-d 0.5`` (format with
+#: the command's prog)
+SECTION_NOTES = (
+    "{prog}: note: --d is deprecated, use --num-segments 4 on one robot, or --num-segments K*4 "
+    "--num-robots K (the same setting)",
+    "{prog}: note: --t is deprecated, use --penetration-time (the same setting)",
+    "{prog}: note: --p-d is deprecated, use --p-detect (the same setting)")
+
+
+def test_the_section_dialect_notes_name_the_replacement() -> None:
+    """Each old spelling of the section commands works and writes one note naming the exact
+    flag that replaces it (--d D: --num-segments D on one robot, K*D on K robots); the
+    canonical flags parse to the same values without a word."""
+    parser = _parser(common.SECTION_FIELDS, section=True, prog="fence-patrol ppd")
+    by_old, notes = _parse(parser, ["--d", "4", "--t", "5", "--p-d", "0.5"])
+    by_new, quiet = _parse(parser, ["--num-segments", "4", "--penetration-time", "5",
+                                    "--p-detect", "0.5"])
+    assert notes.splitlines() == [n.format(prog="fence-patrol ppd") for n in SECTION_NOTES]
+    assert quiet == ""
+    old, new = FenceArgs.from_namespace(by_old), FenceArgs.from_namespace(by_new)
+    assert old.section() == new.section() == SectionModel(4, 5, 1, 0.5, "line")
+    # on K robots the note's K*D is the N of the canonical spelling
+    on_two, _ = _parse(parser, ["--num-robots", "2", "--d", "4"])
+    assert FenceArgs.from_namespace(on_two).segments == 2 * 4
+    # the canonical name comes first: usage and the help show it, and the help says which
+    # spelling is deprecated
+    assert OLD_SPELLINGS == {"--t": "--penetration-time", "--p-d": "--p-detect",
+                             "--d": "--num-segments"}
+    for action in parser._actions:
+        old_names = [o for o in action.option_strings if o in OLD_SPELLINGS]
+        if old_names and action.dest != "section_length":
+            assert action.option_strings == [OLD_SPELLINGS[old_names[0]], old_names[0]]
+            assert f"{old_names[0]}: its deprecated name" in (action.help or "")
+        elif old_names:
+            assert "deprecated: use --num-segments D on one robot" in (action.help or "")
+
+
+@pytest.mark.parametrize("name", ["ppd", "findp", "optimize", "game", "report", "validate"])
+def test_help_of_a_section_command_lists_canonical_names_first(name: str) -> None:
+    """In a section command's usage line and help, each canonical flag comes before the old
+    spelling it replaces, and the help calls each old spelling deprecated."""
+    text = _subparsers()[name].format_help()
+    usage = " ".join(text.split("\n\n")[0].split())
+    assert "[--penetration-time T]" in usage and "[--p-detect P_D]" in usage
+    assert "--t " not in usage and "--p-d " not in usage  # second option strings: help only
+    assert usage.index("[--num-segments N]") < usage.index("[--d D]")
+    flat = " ".join(text.split())
+    for phrase in ("--penetration-time T, --t T", "--p-detect P_D, --p-d P_D",
+                   "--t: its deprecated name", "--p-d: its deprecated name",
+                   "deprecated: use --num-segments D on one robot, or --num-segments K*D "
+                   "--num-robots K"):
+        assert phrase in flat, (name, phrase)
+    assert flat.index("--num-segments N ") < flat.index("--d D ")
 
 
 def test_old_spellings_are_not_train_py_s() -> None:
@@ -241,9 +286,27 @@ def test_flags_that_disagree_are_refused_naming_flags_and_values() -> None:
      "--territories")])
 def test_the_command_line_names_the_flag(argv: list[str], flag: str,
                                          capsys: pytest.CaptureFixture[str]) -> None:
+    """One error line naming the flag, the last line of stderr; before it only the notes of
+    the old spellings given (written as they are parsed)."""
     assert cli.main(argv) == 2
-    err = capsys.readouterr().err
-    assert err.startswith(f"fence-patrol: error: argument {flag}: ") and err.count("\n") == 1, err
+    *notes, error = capsys.readouterr().err.splitlines()
+    assert error.startswith(f"fence-patrol: error: argument {flag}: "), error
+    assert notes == expected_notes(argv)
+
+
+def expected_notes(argv: list[str]) -> list[str]:
+    """The deprecation notes of the old spellings in ``argv`` (a fence-patrol command line),
+    in order."""
+    prog = f"fence-patrol {argv[0]}"
+    notes = []
+    for flag, value in zip(argv, [*argv[1:], ""], strict=True):
+        if flag == "--d":
+            notes.append(f"{prog}: note: --d is deprecated, use --num-segments {value} on one "
+                         f"robot, or --num-segments K*{value} --num-robots K (the same setting)")
+        elif flag in OLD_SPELLINGS:
+            notes.append(f"{prog}: note: {flag} is deprecated, use {OLD_SPELLINGS[flag]} (the "
+                         "same setting)")
+    return notes
 
 
 def test_a_namespace_of_another_parser_is_refused() -> None:
@@ -293,8 +356,15 @@ SAME_OUTPUT: list[tuple[list[str], list[str]]] = [
       "--tau", "0", "--json"]),
     (["game", "--d", "3", "--t", "3", "--no-optimize", "--json"],
      ["game", "--num-segments", "3", "--penetration-time", "3", "--no-optimize", "--json"]),
-    (["validate", "--d", "3", "--t", "3", *_VALIDATE],
-     ["validate", "--num-segments", "3", "--penetration-time", "3", *_VALIDATE]),
+    (["validate", "--d", "3", "--t", "3", "--p-d", "0.7", *_VALIDATE],
+     ["validate", "--num-segments", "3", "--penetration-time", "3", "--p-detect", "0.7",
+      *_VALIDATE]),
+    (["optimize", "--d", "3", "--t", "4", "--p-d", "0.8", "--seed", "1", "--json"],
+     ["optimize", "--num-segments", "3", "--penetration-time", "4", "--p-detect", "0.8",
+      "--seed", "1", "--json"]),
+    (["report", "--d", "2", "--t", "3", "--p-d", "0.8", "--quiet", "--json", "--out"],
+     ["report", "--num-segments", "2", "--penetration-time", "3", "--p-detect", "0.8",
+      "--quiet", "--json", "--out"]),
     (["partition", "--num-segments", "6", "--num-robots", "2", "--t", "4", "--p-d", "0.8",
       *_PARTITION],
      ["partition", "--num-segments", "6", "--num-robots", "2", "--penetration-time", "4",
@@ -311,17 +381,32 @@ def _untimed(document: Any) -> Any:
     return document
 
 
+def _run(argv: list[str], out: Path, capsys: pytest.CaptureFixture[str]) -> tuple[Any, str]:
+    """The JSON document a command prints (a report's files read back, its folder ``out``
+    left out) and its stderr."""
+    assert cli.main([*argv, str(out)] if argv[-1] == "--out" else argv) == 0
+    captured = capsys.readouterr()
+    document = json.loads(captured.out)
+    if argv[0] == "report":
+        assert document.pop("out_dir") == str(out)
+        document["files"] = {Path(f).name: Path(f).read_bytes() if f.endswith(".md") else None
+                             for f in document["files"]}
+    return _untimed(document), captured.err
+
+
+@pytest.mark.usefixtures("quick_optimizer")  # optimize and report: a small search budget
 @pytest.mark.parametrize(("old", "new"), [
     # partition optimises (17 s on the shared cores): the slow suite; its parse is tested above
     pytest.param(o, n, marks=pytest.mark.slow) if o[0] == "partition" else (o, n)
     for o, n in SAME_OUTPUT], ids=[o[0] for o, _ in SAME_OUTPUT])
 def test_a_command_prints_the_same_by_old_and_canonical_flags(
-        old: list[str], new: list[str], capsys: pytest.CaptureFixture[str]) -> None:
-    assert cli.main(old) == 0
-    by_old = capsys.readouterr()
-    assert cli.main(new) == 0
-    by_new = capsys.readouterr()
-    assert _untimed(json.loads(by_old.out)) == _untimed(json.loads(by_new.out))
-    assert by_new.err == ""
-    notes = [line for line in by_old.err.splitlines() if "is deprecated" in line]
-    assert len(notes) == (2 if old[0] == "partition" else 0)  # the section commands: silent
+        old: list[str], new: list[str], capsys: pytest.CaptureFixture[str],
+        tmp_path: Path) -> None:
+    """stdout the same (a report's Markdown too, byte for byte; its reproduction line is in
+    the canonical flags either way); stderr exactly the notes of the old spellings, and
+    nothing with the canonical flags."""
+    by_old, notes = _run(old, tmp_path / "rep", capsys)
+    by_new, quiet = _run(new, tmp_path / "rep", capsys)
+    assert by_old == by_new
+    assert quiet == ""
+    assert notes.splitlines() == expected_notes(old) and len(expected_notes(old)) >= 2

@@ -10,8 +10,8 @@ from fence_patrol.cli import main
 
 
 def test_game_free_turns_memory_pays(capsys: pytest.CaptureFixture[str]) -> None:
-    assert main(["game", "--d", "8", "--t", "5", "--tau", "0", "--p-d", "1", "--json",
-                 "--no-optimize"]) == 0
+    assert main(["game", "--num-segments", "8", "--penetration-time", "5", "--tau", "0",
+                 "--p-detect", "1", "--json", "--no-optimize"]) == 0
     out = json.loads(capsys.readouterr().out)
     assert out["command"] == "game" and out["game"]["exact"] is True
     assert out["game"]["value"] == pytest.approx(5 / 12, abs=1e-9)
@@ -30,8 +30,8 @@ def test_game_default_model_sweep_is_optimal(capsys: pytest.CaptureFixture[str])
 
 
 def test_game_bounds_beyond_the_exact_lp(capsys: pytest.CaptureFixture[str]) -> None:
-    assert main(["game", "--d", "6", "--t", "9", "--tau", "1", "--window", "4", "--json",
-                 "--no-optimize"]) == 0
+    assert main(["game", "--num-segments", "6", "--penetration-time", "9", "--tau", "1",
+                 "--window", "4", "--json", "--no-optimize"]) == 0
     out = json.loads(capsys.readouterr().out)
     assert out["game"]["exact"] is False and out["game"]["window"] == 4
     from analytic.game import game_value
@@ -43,6 +43,12 @@ def test_game_bad_input(capsys: pytest.CaptureFixture[str]) -> None:
     assert main(["game", "--tau", "-1"]) == 2
     err = capsys.readouterr().err
     assert err.count("\n") == 1 and "--tau" in err
-    assert main(["game", "--d", "1", "--tau", "0"]) == 2
+    assert main(["game", "--num-segments", "1", "--tau", "0"]) == 2
     err = capsys.readouterr().err
     assert err.count("\n") == 1 and "--tau" in err
+    # the old spelling: its deprecation note, then the same one error line
+    assert main(["game", "--d", "1", "--tau", "0"]) == 2
+    note, error = capsys.readouterr().err.splitlines()
+    assert note == ("fence-patrol game: note: --d is deprecated, use --num-segments 1 on one "
+                    "robot, or --num-segments K*1 --num-robots K (the same setting)")
+    assert error == err.rstrip("\n")

@@ -126,13 +126,13 @@ def _cli(capsys: pytest.CaptureFixture[str], *argv: str) -> tuple[int, str]:
 @pytest.mark.parametrize(("argv", "flag", "needle"), [
     # before: hung counting windows / minutes of work / GBs of memory / "array is too big"
     (["validate", "--n", "1000000000"], "--n", "robot-steps"),
-    (["game", "--t", "1000000000000000000"], "--t", "limit"),
-    (["game", "--d", "5000"], "--d", "states"),
-    (["game", "--d", "1000000000000000000"], "--d", "states"),
+    (["game", "--penetration-time", "1000000000000000000"], "--penetration-time", "limit"),
+    (["game", "--num-segments", "5000"], "--num-segments", "states"),
+    (["game", "--num-segments", "1000000000000000000"], "--num-segments", "states"),
     (["game", "--max-windows", "1000000000000000000"], "--max-windows", "limit"),
-    (["findp", "--t", "1000000000"], "--t", "FindP's search"),
-    (["findp", "--d", "11000"], "--d", "GiB"),
-    (["ppd", "--d", "1000000000000000000"], "--d", "GiB"),
+    (["findp", "--penetration-time", "1000000000"], "--penetration-time", "FindP's search"),
+    (["findp", "--num-segments", "11000"], "--num-segments", "GiB"),
+    (["ppd", "--num-segments", "1000000000000000000"], "--num-segments", "GiB"),
     (["ppd", "--tau", "100000000", "--start", "0,0,0"], "--tau", "GiB"),
 ])
 def test_huge_requests_are_refused_up_front_naming_the_flag(
@@ -271,11 +271,12 @@ def _interrupt_cli(argv: list[str], wait: float) -> tuple[float, int, str]:
 @pytest.mark.parametrize(("argv", "wait"), [
     # before: SIGINT ignored for 15 s and more (one compiled call per start state)
     (["validate", "--n", "30000000", "--no-progress"], 3.0),
-    (["findp", "--t", "100000"], 3.0),
-    (["optimize", "--d", "40", "--t", "60"], 3.0),
+    (["findp", "--penetration-time", "100000"], 3.0),
+    (["optimize", "--num-segments", "40", "--penetration-time", "60"], 3.0),
     # inside HiGHS' simplex (about 40 s of LP): before, SIGINT waited for the whole solve, and
     # an interrupted solver left for shutdown aborted the process (status -6)
-    (["game", "--d", "40", "--t", "45", "--tau", "2", "--window", "16", "--no-optimize"], 8.0),
+    (["game", "--num-segments", "40", "--penetration-time", "45", "--tau", "2", "--window",
+      "16", "--no-optimize"], 8.0),
 ])
 def test_ctrl_c_stops_a_long_command_within_a_second_in_one_line(argv: list[str],
                                                                  wait: float) -> None:

@@ -91,6 +91,7 @@ def test_cli_team_validation(capsys: pytest.CaptureFixture[str]) -> None:
 def test_cli_team_bad_input_is_one_line_exit_2(capsys: pytest.CaptureFixture[str]) -> None:
     from fence_patrol import cli
 
-    status = cli.main(["validate", "--num-robots", "2", "--d", "3", "--territories", "0-2,3-9"])
+    status = cli.main(["validate", "--num-robots", "2", "--num-segments", "6", "--territories",
+                       "0-2,3-9"])
     err = capsys.readouterr().err.strip()
     assert status == 2 and "territories" in err and len(err.splitlines()) == 1

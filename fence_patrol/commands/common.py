@@ -67,11 +67,10 @@ SECTION_FIELDS: tuple[str, ...] = ("num_segments", "num_robots", "section_length
 #: their help, where the section narrows the fence flag's meaning
 SECTION_HELP: dict[str, str] = {
     "num_segments": "N, segments of the fence; the section has d = N / K of them (default: "
-                    "K * D)",
+                    f"K * {DEFAULT_D})",
     "num_robots": "K, robots on equal sections of the fence (default 1: the section is the "
                   "fence)",
-    "section_length": f"d, segments per section (default {DEFAULT_D}; the same as "
-                      f"--num-segments K*D)",
+    "section_length": "d, segments per section",
     "penetration_time": "penetration time in steps",
     "tau": "steps a turn-around costs; 0: free turns, needs d >= 2",
     "p_detect": "detection probability per step, in (0, 1]",
@@ -80,7 +79,7 @@ SECTION_HELP: dict[str, str] = {
 }
 positive_int = int_at_least(1)
 non_negative_int = int_at_least(0)
-detection_probability = probability(low_open=True)  # --p-d: (0, 1]
+detection_probability = probability(low_open=True)  # --p-detect: (0, 1]
 
 
 class CliError(Exception):
@@ -96,8 +95,9 @@ class CliError(Exception):
 def add_model_arguments(parser: argparse.ArgumentParser, **overrides: Any) -> None:
     """The section's fence flags (:func:`agents.fence_args.add_fence_arguments`, the section
     dialect): ``--num-segments``, ``--num-robots`` (the section is one of K equal sections,
-    d = N / K), ``--d`` (d itself), ``--t``/``--penetration-time``, ``--tau``,
-    ``--p-d``/``--p-detect``, ``--topology``; ``overrides`` go to ``add_fence_arguments``.
+    d = N / K), ``--penetration-time``, ``--tau``, ``--p-detect``, ``--topology``, and the
+    deprecated ``--d`` (d itself), ``--t``, ``--p-d``; ``overrides`` go to
+    ``add_fence_arguments``.
     """
     group = parser.add_argument_group(
         "model (default: one section of the fence N=24, k=3: d=8, t=12, tau=1, p_d=0.9)")
@@ -221,8 +221,9 @@ def policy_from_values(values: Sequence[float], d: int) -> np.ndarray:
     from analytic.ppd import TABLE_BYTES_LIMIT
 
     if 16 * d > TABLE_BYTES_LIMIT:  # from the number, before np.full tries to allocate it
-        raise CliError("--d", f"d={d}: its policy alone would take {16 * d / 2**30:.3g} GiB, "
-                              f"over the limit of {TABLE_BYTES_LIMIT / 2**30:.3g} GiB")
+        raise CliError("--num-segments", f"d={d}: its policy alone would take "
+                                         f"{16 * d / 2**30:.3g} GiB, over the limit of "
+                                         f"{TABLE_BYTES_LIMIT / 2**30:.3g} GiB")
     if len(values) == 1:
         return np.full((d, 2), float(values[0]))
     if len(values) != 2 * d:

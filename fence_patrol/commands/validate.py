@@ -48,12 +48,15 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     """Options of ``fence-patrol validate``."""
     model = parser.add_argument_group("model (default: d=8, t=12, tau=1, p_d=0.9, line)")
     add_fence_arguments(
-        parser, ("section_length", "penetration_time", "tau", "p_detect", "topology"),
+        parser, ("num_segments", "section_length", "penetration_time", "tau", "p_detect",
+                 "topology"),
         group=model, section=True, defaults={"section_length": DEFAULT_D,
                                              "penetration_time": DEFAULT_T, "tau": DEFAULT_TAU,
                                              "p_detect": DEFAULT_P_D},
         parsers={"tau": _positive_int},  # the batch simulator's turns take a step at least
-        help_text={"section_length": f"segments per section, >= 2 (default {DEFAULT_D})",
+        help_text={"num_segments": f"N, segments of the fence; without --num-robots the one "
+                                   f"section validated, d = N >= 2 (default: K * {DEFAULT_D})",
+                   "section_length": "segments per section, >= 2",
                    "penetration_time": "penetration time in steps",
                    "tau": "steps a turn-around costs",
                    "p_detect": "detection probability per step, in (0, 1]"})
@@ -95,10 +98,9 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
         "engine), with scores in standard errors; --n, --seed, --chains, --chain-steps and "
         "--burn-in as above (--chains >= 10)")
     add_fence_arguments(
-        parser, ("num_robots", "num_segments", "territories", "overlap", "sensing", "coupling"),
+        parser, ("num_robots", "territories", "overlap", "sensing", "coupling"),
         group=team, section=True,
         help_text={"num_robots": "K, robots; switches to the team validation",
-                   "num_segments": "N, segments of the fence (default K * D)",
                    "territories": "FIRST-LAST per robot, comma-separated (default: equal "
                                   "sections)",
                    "overlap": "extend the equal sections by this many segments at inner ends",

@@ -523,7 +523,8 @@ def render_markdown(data: ReportData, figure_files: Mapping[str, str] = FIGURE_F
     s = data.section
     obj = data.objective
     sweep = data.profiles["sweep"]
-    command = (f"fence-patrol report --d {s.d} --t {s.t} --tau {s.tau} --p-d {s.p_d:g} "
+    command = (f"fence-patrol report --num-segments {s.d} --penetration-time {s.t} "
+               f"--tau {s.tau} --p-detect {s.p_d:g} "
                f"--topology {s.topology} --objective {obj} --seed {data.seed}")
     if data.patience:
         command += " --patience " + ",".join(str(h) for h in data.patience)
