@@ -418,17 +418,9 @@ def _closed_frequencies(joint: _Joint, prob: FloatArray
     cols = joint.succ.ravel()
     keep = prob.ravel() > 0
     matrix = sp.csr_matrix((prob.ravel()[keep], (rows[keep], cols[keep])), shape=(n, n))
-    # reachable from the start
-    reach = np.zeros(n, dtype=bool)
-    reach[joint.start] = True
-    frontier = np.array([joint.start])
+    # reachable from the start along the moves of positive probability (the one search)
     pattern = (matrix > 0).astype(np.int8).tocsr()
-    while frontier.size:
-        nxt = np.unique(pattern[frontier].indices)
-        nxt = nxt[~reach[nxt]]
-        reach[nxt] = True
-        frontier = nxt
-    reachable = np.flatnonzero(reach)
+    reachable = reachable_codes(joint.start, lambda frontier: pattern[frontier].indices)
     sub = matrix[reachable][:, reachable].tocsr()
     _, label = connected_components(sub, directed=True, connection="strong")
     coo = sub.tocoo()
