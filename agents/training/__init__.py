@@ -23,9 +23,9 @@
   what the automatic settings become (the trainer ``--algorithm auto`` picks, PPO's
   discounting, exploration and step settings);
 * :mod:`agents.training.attacker`: the intruder agent's masked PPO against a fixed patrol
-  (settings :class:`~agents.training.attacker.AttackerConfig`; by default sb3-contrib's
-  MaskablePPO through :mod:`agents.training.attacker_sb3`, or the hand-written loop the
-  adversary results were measured with); not a ``train.py`` trainer (it trains the other side);
+  (settings :class:`~agents.training.attacker.AttackerConfig`; sb3-contrib's MaskablePPO
+  through :mod:`agents.training.attacker_sb3`); not a ``train.py`` trainer (it trains the other
+  side);
 * :mod:`agents.training.self_play`: fictitious self-play of patrol and attacker
   (:class:`~agents.training.self_play.SelfPlayConfig`);
 * :mod:`agents.training.rllib`: RLlib's PPO for the robots and the two-sided game (its own
