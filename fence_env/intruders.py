@@ -338,6 +338,9 @@ class JointKnowledge:
     average_ppd : ndarray, float64, shape (N,), or None
         ``sum_S pi(S) ppd_j(S)`` over the long-run frequencies (its minimum is the ``blind``
         value); None unless asked for (it needs the chain's stationary law, the costly part).
+    frequencies : ndarray, float64, shape (n,), or None
+        The long-run frequency ``pi(S)`` of every joint state from the start (0 at transient
+        ones); None unless the average was asked for.
     """
 
     states: IntArray
@@ -345,6 +348,7 @@ class JointKnowledge:
     recurrent: NDArray[np.bool_]
     strong: float
     average_ppd: FloatArray | None = None
+    frequencies: FloatArray | None = None
 
 
 def joint_knowledge(model: FenceModel, straight: ArrayLike, start: object = None,
@@ -360,7 +364,8 @@ def joint_knowledge(model: FenceModel, straight: ArrayLike, start: object = None
     start : sequence of k triples, optional
         The joint start (default every robot at ``(0, 0, 0)``).
     average : bool
-        Also the long-run average ppd of every segment (the blind intruder's knowledge).
+        Also the long-run frequencies and the average ppd of every segment (the blind
+        intruder's knowledge).
 
     Raises
     ------
@@ -379,18 +384,22 @@ def joint_knowledge(model: FenceModel, straight: ArrayLike, start: object = None
 
     joint, prob = _joint_policy_chain(model, straight, start)
     ppd = _ppd(joint, prob)
+    mean: FloatArray | None = None
+    law: FloatArray | None = None
     if average:
         reachable, closed, freq = _closed_frequencies(joint, prob)
-        mean: FloatArray | None = freq @ ppd[reachable]
+        mean = freq @ ppd[reachable]
+        law = np.zeros(joint.n)
+        law[reachable] = freq
         recurrent = np.zeros(joint.n, dtype=bool)
         recurrent[reachable[closed]] = True
     else:
-        recurrent, mean = _recurrent_rows(joint.succ, prob, joint.start), None
+        recurrent = _recurrent_rows(joint.succ, prob, joint.start)
     strong_rows = np.where(joint.unoccupied, ppd, np.inf).min(axis=1)
     # every segment occupied: nothing to enter (analytic.joint counts such a state as 1)
     strong_rows = np.where(np.isfinite(strong_rows), strong_rows, 1.0)
     return JointKnowledge(_joint_state_triples(joint), ppd, recurrent,
-                          float(strong_rows[recurrent].min()), mean)
+                          float(strong_rows[recurrent].min()), mean, law)
 
 
 def _recurrent_rows(succ: IntArray, prob: FloatArray, start: int) -> NDArray[np.bool_]:

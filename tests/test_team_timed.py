@@ -51,6 +51,14 @@ def _bound(model: FenceModel, intruder: str, num_envs: int = 1) -> FenceEngine:
     return engine
 
 
+def _free(model: FenceModel, states: np.ndarray) -> np.ndarray:
+    """(n, N): the segments no robot stands on in each joint state."""
+    first = np.array([a for a, _ in model.territories])
+    free = np.ones((states.shape[0], model.num_segments), dtype=bool)
+    free[np.arange(states.shape[0])[:, None], first[None, :] + states[:, :, 0]] = False
+    return free
+
+
 def _timed(engine: FenceEngine) -> FullKnowledgeTimedIntruder:
     assert isinstance(engine.intruder, FullKnowledgeTimedIntruder)
     return engine.intruder
@@ -70,6 +78,14 @@ def test_joint_knowledge_is_the_exact_joint_evaluator(model: FenceModel, seed: i
     assert fast.strong == pytest.approx(joint_policy_value(model, q, "strong"), abs=1e-12)
     assert full.average_ppd.min() == pytest.approx(joint_policy_value(model, q, "blind"),
                                                    abs=1e-12)
+    assert full.frequencies is not None and fast.frequencies is None
+    assert full.frequencies.sum() == pytest.approx(1.0, abs=1e-12)
+    assert (full.frequencies[~full.recurrent] == 0).all()  # transient: never in the long run
+    # strong_avg is the long-run average of the strong value: the same law
+    strong_rows = np.where(_free(model, full.states), full.ppd, np.inf).min(axis=1)
+    strong_rows = np.where(np.isfinite(strong_rows), strong_rows, 1.0)
+    assert full.frequencies @ strong_rows == pytest.approx(
+        joint_policy_value(model, q, "strong_avg"), abs=1e-12)
 
 
 def test_some_joint_policies_leave_transient_states() -> None:
@@ -98,9 +114,7 @@ def test_timed_intruder_strikes_only_at_the_joint_policys_weakest_recurrent_stat
     met = knowledge.ppd[np.flatnonzero(struck), choice[struck]]
     np.testing.assert_allclose(met, exact, rtol=0, atol=intruder.tolerance + 1e-12)
     # and every recurrent state at the strong value is struck
-    first = np.array([a for a, _ in model.territories])
-    free = np.ones_like(knowledge.ppd, dtype=bool)
-    free[np.arange(len(states))[:, None], first[None, :] + states[:, :, 0]] = False
+    free = _free(model, states)
     weakest = np.where(free, knowledge.ppd, np.inf).min(axis=1) <= exact + intruder.tolerance
     np.testing.assert_array_equal(struck, weakest & knowledge.recurrent)
 
