@@ -18,7 +18,16 @@ robot stands on it. The random intruder picks uniformly among the unoccupied seg
 whole fence; the full-knowledge intruder picks by the team's exact ppd
 (:func:`analytic.team_ppd` of the joint state, computed once per joint state it meets); the
 timed one strikes where that ppd is at the team's ``strong`` value (infinite patience only);
-the partial-knowledge and blind ones use the team's long-run average ppd.
+the partial-knowledge and blind ones use the team's long-run average ppd. Under independent
+draws these values come by structure (:mod:`analytic.structured`), exact for any team size.
+
+A *joint policy* (robots that see each other: each robot's straight-probability read from the
+whole joint state) has no per-robot table. ``set_joint_policy(states, straight)`` tells the
+full-knowledge, timed, partial-knowledge and blind intruders the policy itself, and they use its
+exact values on the joint chain (:func:`joint_knowledge`, the chain built once): the ppd of every
+joint state, the ``strong`` value and the weakest recurrent joint states the timed intruder
+strikes in, the long-run average ppd. The MARL trainer tells them after every update of a
+team-observing run.
 """
 
 from __future__ import annotations
