@@ -11,10 +11,12 @@ hooks besides, declared here once:
 | ``team_models`` | False | True: it handles the engine's team code paths |
 | ``watches`` | False | True: ``watch`` every step, ``forget`` at resets |
 | ``set_team_values`` | (absent) | the MARL trainer gives a joint policy's ppd |
+| ``set_joint_policy`` | (absent) | the MARL trainer gives a joint policy (exact joint values) |
 
 The team code paths are territories, sensing and a table per robot; a watching intruder is a
 :class:`WatchingIntruder` (asked every step instead of ``choose``), one with
-``set_team_values`` a :class:`TeamValuesIntruder`.
+``set_team_values`` a :class:`TeamValuesIntruder` (``set_joint_policy``: the built-in
+knowledge-based models of :mod:`fence_env.intruders`, told a joint policy itself).
 
 :class:`IntruderHooks` declares the first four and :func:`intruder_traits` reads them with
 these defaults (the one place that does); :class:`IntruderBase` is a base class with the
