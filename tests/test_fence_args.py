@@ -394,17 +394,18 @@ def _run(argv: list[str], out: Path, capsys: pytest.CaptureFixture[str]) -> tupl
     return _untimed(document), captured.err
 
 
-@pytest.mark.usefixtures("quick_optimizer")  # optimize and report: a small search budget
 @pytest.mark.parametrize(("old", "new"), [
     # partition optimises (17 s on the shared cores): the slow suite; its parse is tested above
     pytest.param(o, n, marks=pytest.mark.slow) if o[0] == "partition" else (o, n)
     for o, n in SAME_OUTPUT], ids=[o[0] for o, _ in SAME_OUTPUT])
 def test_a_command_prints_the_same_by_old_and_canonical_flags(
         old: list[str], new: list[str], capsys: pytest.CaptureFixture[str],
-        tmp_path: Path) -> None:
+        tmp_path: Path, request: pytest.FixtureRequest) -> None:
     """stdout the same (a report's Markdown too, byte for byte; its reproduction line is in
     the canonical flags either way); stderr exactly the notes of the old spellings, and
     nothing with the canonical flags."""
+    if old[0] in ("optimize", "report"):
+        request.getfixturevalue("quick_optimizer")  # a small search budget (partition: its own)
     by_old, notes = _run(old, tmp_path / "rep", capsys)
     by_new, quiet = _run(new, tmp_path / "rep", capsys)
     assert by_old == by_new
