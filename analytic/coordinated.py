@@ -58,11 +58,11 @@ from dataclasses import dataclass
 import numpy as np
 import scipy.sparse as sp
 from numpy.typing import ArrayLike
-from scipy.sparse.csgraph import connected_components
 
 import analytic.team as team
 from analytic.errors import ParameterError
 from analytic.joint import _strides as joint_strides
+from analytic.joint import closed_classes
 from analytic.model import FenceModel, FloatArray, IntArray
 from analytic.objective_registry import objective_spec
 from analytic.objectives import (
@@ -552,13 +552,8 @@ def _reachable_value(model: FenceModel, robots: list[team._Robot], pols: list[Fl
     matrix = sp.csr_matrix((np.concatenate(weights), (np.concatenate(rows),
                                                       np.concatenate(cols))), shape=(n, n))
     matrix.sum_duplicates()
-    count, labels = connected_components(matrix, directed=True, connection="strong")
-    coo = matrix.tocoo()
-    leaves = labels[coo.row] != labels[coo.col]
-    is_open = np.zeros(count, dtype=bool)
-    is_open[labels[coo.row[leaves]]] = True
     chain = team._Chain(robots, list(range(k)), np.arange(n, dtype=np.int64), matrix, 0)
-    chain.closed = [np.flatnonzero(labels == lab) for lab in range(count) if not is_open[lab]]
+    chain.closed = closed_classes(matrix)
     freq = _frequencies(chain)
     values = TeamStateValues(model, pols).values(states)[name]
     return float(freq @ values)

@@ -41,9 +41,9 @@ from analytic.model import (
 from analytic.objective_registry import LongRun, objective_spec
 from analytic.objectives import Objective, team_objective
 
-__all__ = ["MAX_JOINT_WORK", "JointPolicyResult", "TeamLayout", "joint_policy_ppd",
-           "joint_policy_ppd_at", "joint_policy_value", "joint_policy_values", "joint_states",
-           "joint_table", "reachable_codes", "team_layout"]
+__all__ = ["MAX_JOINT_WORK", "JointPolicyResult", "TeamLayout", "closed_classes",
+           "joint_policy_ppd", "joint_policy_ppd_at", "joint_policy_value", "joint_policy_values",
+           "joint_states", "joint_table", "reachable_codes", "team_layout"]
 
 
 def reachable_codes(start: int, successors: Callable[[IntArray], IntArray],
@@ -73,6 +73,19 @@ def reachable_codes(start: int, successors: Callable[[IntArray], IntArray],
         if stop is not None and stop(seen):
             break
     return seen
+
+
+def closed_classes(matrix: sp.spmatrix) -> list[IntArray]:
+    """The closed classes of a chain: the strongly connected components that no edge of
+    ``matrix`` (its transitions of positive probability) leaves, each as sorted state indices,
+    in the order of scipy's component labels. The one computation of every joint chain's
+    recurrent classes (:mod:`analytic.team`, :mod:`analytic.coordinated` and this module)."""
+    count, labels = connected_components(matrix, directed=True, connection="strong")
+    coo = matrix.tocoo()
+    leaves = labels[coo.row] != labels[coo.col]
+    is_open = np.zeros(count, dtype=bool)
+    is_open[labels[coo.row[leaves]]] = True
+    return [np.flatnonzero(labels == lab) for lab in range(count) if not is_open[lab]]
 
 
 def product_sizes(model: FenceModel) -> tuple[int, ...]:
@@ -422,30 +435,29 @@ def _closed_frequencies(joint: _Joint, prob: FloatArray
     pattern = (matrix > 0).astype(np.int8).tocsr()
     reachable = reachable_codes(joint.start, lambda frontier: pattern[frontier].indices)
     sub = matrix[reachable][:, reachable].tocsr()
-    _, label = connected_components(sub, directed=True, connection="strong")
-    coo = sub.tocoo()
-    leaves = np.unique(label[coo.row[label[coo.row] != label[coo.col]]])
-    closed = ~np.isin(label, leaves)
+    comps = closed_classes(sub)
+    owner = np.full(reachable.size, -1)
+    for index, comp in enumerate(comps):
+        owner[comp] = index
+    closed = owner >= 0
     # long-run frequencies: each closed class's stationary law times its absorption probability
     freq = np.zeros(reachable.size)
     start_local = int(np.searchsorted(reachable, joint.start))
     transient = np.flatnonzero(~closed)
-    classes = np.unique(label[closed])
     absorb: dict[int, float] = {}
     if closed[start_local]:
-        absorb[int(label[start_local])] = 1.0
+        absorb[int(owner[start_local])] = 1.0
     else:
         t_index = np.full(reachable.size, -1)
         t_index[transient] = np.arange(transient.size)
         q_tt = sub[transient][:, transient]
         system = (sp.identity(transient.size, format="csc") - q_tt).tocsc()
         lu = splu(system)
-        for c in classes:
-            members = label == c
-            rhs = np.asarray(sub[transient][:, np.flatnonzero(members)].sum(axis=1)).ravel()
-            absorb[int(c)] = float(lu.solve(rhs)[t_index[start_local]])
-    for c, weight in absorb.items():
-        members = np.flatnonzero(label == c)
+        for index, comp in enumerate(comps):
+            rhs = np.asarray(sub[transient][:, comp].sum(axis=1)).ravel()
+            absorb[index] = float(lu.solve(rhs)[t_index[start_local]])
+    for index, weight in absorb.items():
+        members = comps[index]
         if weight <= 0:
             continue
         block = sub[members][:, members]

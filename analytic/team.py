@@ -55,13 +55,19 @@ import numba
 import numpy as np
 import scipy.sparse as sp
 from numpy.typing import ArrayLike, NDArray
-from scipy.sparse.csgraph import connected_components
 from scipy.sparse.linalg import spsolve
 
 import analytic.joint as joint_chain
 import analytic.structured as structured
 from analytic.errors import ParameterError
-from analytic.joint import JointPolicyResult, _Robot, _strides, joint_policy_ppd_at, reachable_codes
+from analytic.joint import (
+    JointPolicyResult,
+    _Robot,
+    _strides,
+    closed_classes,
+    joint_policy_ppd_at,
+    reachable_codes,
+)
 from analytic.model import (
     FenceModel,
     FloatArray,
@@ -569,12 +575,7 @@ def _explore(robots: list[_Robot], members: list[int], start: tuple[int, ...],
                            shape=(n, n))
     matrix.sum_duplicates()
     chain = _Chain(robots, members, seen, matrix, int(np.searchsorted(seen, start_code)))
-    count, labels = connected_components(matrix, directed=True, connection="strong")
-    coo = matrix.tocoo()
-    leaves = labels[coo.row] != labels[coo.col]
-    open_labels = np.zeros(count, dtype=bool)
-    open_labels[labels[coo.row[leaves]]] = True
-    chain.closed = [np.flatnonzero(labels == lab) for lab in range(count) if not open_labels[lab]]
+    chain.closed = closed_classes(matrix)
     return chain
 
 
