@@ -71,14 +71,19 @@ def _load(path: str) -> ModuleType:
 def time_case(marl: ModuleType, flags: list[str], algorithm: str, observe: str,
               iterations: int, seed: int) -> dict[str, Any]:
     """Steady-state robot-steps per second of one training run (module doc)."""
+    from agents.training import marl as current
     from agents.training.patrol import _fence, parse_args
 
     args = parse_args([*flags, "--algorithm", algorithm, "--observe", observe,
                        "--policy-sharing", "shared", "--seed", str(seed)])
     model = _fence(args)
-    settings = marl.marl_args(args, model)
-    per = settings.num_fences * settings.rollout_steps * model.num_robots
-    settings = dataclasses.replace(settings, total_steps=per * (iterations + 1))
+    # today's resolution of train.py's settings for both copies (an older copy's marl_args
+    # may not read today's command line), given as the timed copy's own MarlArgs
+    resolved = current.marl_args(args, model)
+    per = resolved.num_fences * resolved.rollout_steps * model.num_robots
+    resolved = dataclasses.replace(resolved, total_steps=per * (iterations + 1))
+    settings = marl.MarlArgs(**{field.name: getattr(resolved, field.name)
+                                for field in dataclasses.fields(marl.MarlArgs)})
     stamps: list[tuple[float, float]] = []
     marl.train_marl(settings, model, on_update=lambda update: stamps.append(
         (time.perf_counter(), time.process_time())))

@@ -89,16 +89,19 @@ def test_periodic_checkpoints_are_written_while_a_marl_run_trains(tmp_path: Path
     assert iterations == {1: None, 2: "2", 3: "2", 4: "4"}
 
 
+@pytest.mark.parametrize("fused", [False, True])
 def test_ctrl_c_mid_iteration_saves_the_last_finished_iteration(
-        tmp_path: Path, monkeypatch: pytest.MonkeyPatch) -> None:
+        tmp_path: Path, monkeypatch: pytest.MonkeyPatch, fused: bool) -> None:
     """A Ctrl-C inside the third iteration's PPO epochs (the networks half-updated) saves the
     state after the second: the checkpoint's actor is the one update 2 reported, not the
-    live one."""
+    live one. Both update paths: torch's minibatch loop (interrupted at the third iteration's
+    second minibatch) and the compiled one (interrupted right after it moved the networks)."""
     import agents.training.marl as marl
 
     after: dict[int, dict[str, Any]] = {}  # the actor's tensors after each update
     live: list[Any] = []
     real_loss, real_train = marl.ppo_loss_parts, marl.train_marl
+    real_fused = marl._FusedUpdate.update
     calls = {"n": 0}
 
     def loss_parts(*args: Any, **kwargs: Any) -> Any:
@@ -106,6 +109,12 @@ def test_ctrl_c_mid_iteration_saves_the_last_finished_iteration(
         if calls["n"] == 2 * 2 + 2:  # 2 minibatches an iteration: the third's second one
             raise KeyboardInterrupt
         return real_loss(*args, **kwargs)
+
+    def fused_update(*args: Any, **kwargs: Any) -> None:
+        real_fused(*args, **kwargs)
+        calls["n"] += 1
+        if calls["n"] == 3:  # the third iteration's update
+            raise KeyboardInterrupt
 
     def train_marl(settings: Any, model: Any, on_update: Any = None, **kwargs: Any) -> Any:
         def keep(update: Any) -> None:
@@ -116,11 +125,14 @@ def test_ctrl_c_mid_iteration_saves_the_last_finished_iteration(
 
         return real_train(settings, model, on_update=keep, **kwargs)
 
+    monkeypatch.setattr(marl, "FUSED_UPDATE", fused)
     monkeypatch.setattr(marl, "ppo_loss_parts", loss_parts)
+    monkeypatch.setattr(marl._FusedUpdate, "update", fused_update)
     monkeypatch.setattr(marl, "train_marl", train_marl)
     args = patrol.parse_args(_flags(tmp_path, "m", "--checkpoint-every", "100000"))
     with pytest.raises(TrainingInterrupted) as stop:
         patrol.train(args)
+    assert calls["n"] == (3 if fused else 2 * 2 + 2)  # the path asked for ran
     assert stop.value.checkpointed and sorted(after) == [1, 2]
     tensors, meta = read_safetensors(tmp_path / "m" / MARL_CHECKPOINT, MARL_CHECKPOINT_FORMAT)
     assert meta["iterations"] == "2"
@@ -134,14 +146,17 @@ def test_ctrl_c_mid_iteration_saves_the_last_finished_iteration(
     assert moved
 
 
+@pytest.mark.parametrize("fused", [False, True])
 def test_ctrl_c_before_the_first_iteration_leaves_no_marl_folder(
-        tmp_path: Path, monkeypatch: pytest.MonkeyPatch) -> None:
+        tmp_path: Path, monkeypatch: pytest.MonkeyPatch, fused: bool) -> None:
     import agents.training.marl as marl
 
     def interrupted(*args: Any, **kwargs: Any) -> Any:
         raise KeyboardInterrupt
 
-    monkeypatch.setattr(marl, "ppo_loss_parts", interrupted)
+    monkeypatch.setattr(marl, "FUSED_UPDATE", fused)
+    monkeypatch.setattr(marl, "ppo_loss_parts", interrupted)  # torch's update path
+    monkeypatch.setattr(marl._FusedUpdate, "update", interrupted)  # the compiled one
     args = patrol.parse_args(_flags(tmp_path / "runs", "x", "--checkpoint-every", "64"))
     with pytest.raises(TrainingInterrupted) as stop:
         patrol.train(args)

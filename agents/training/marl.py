@@ -45,6 +45,7 @@ from agents.runs import (
     run_metrics,
 )
 from agents.training.base import DEFAULT_SUB_ENVIRONMENTS, TrainResult, fence_of
+from agents.training.settings import Args
 from analytic.errors import ParameterError
 from analytic.model import FenceModel, FloatArray, IntArray, flat_state, state_parts, turn_axis
 from fence_env.engine import FenceEngine
@@ -55,6 +56,9 @@ ALGORITHMS: tuple[str, ...] = ("ippo", "mappo")
 POLICY_SHARING: tuple[str, ...] = ("shared", "per-robot")
 OBSERVE: tuple[str, ...] = ("own", "team")
 GROUP = "robot"
+#: train.py's defaults (agents.training.settings.Args), where MarlArgs shares a setting with it
+_TRAIN_DEFAULTS: dict[str, Any] = {field.name: field.default
+                                   for field in dataclasses.fields(Args)}
 
 
 @dataclass(frozen=True)
@@ -81,7 +85,8 @@ class MarlArgs:
     #: the actor's head: "softmax" (never exactly 0 or 1) or "certain" (the softmax
     #: straight-probability stretched by agents.learned.certain_straight, reaching 0 and 1)
     policy_head: str = "softmax"
-    certainty: float = 0.01
+    #: the certain head's threshold: train.py's default (``--certainty``, the one settings home)
+    certainty: float = _TRAIN_DEFAULTS["certainty"]
     #: advantages normalised per minibatch (as SB3's PPO does)
     normalize_advantage: bool = True
     #: the learning rate falls linearly to 0 over the run's iterations (as train.py's SB3 runs)
@@ -420,6 +425,8 @@ def _train(args: MarlArgs, model: FenceModel, on_update: Callable[[MarlUpdate], 
     policy: _OwnPolicy | _JointPolicy = _OwnPolicy(actor_net, observe) if joint is None \
         else _JointPolicy(actor_net, observe, joint)
     tables = _bind_intruder(engine, actor, observe, joint, policy)
+    fused = _FusedUpdate.of(args, observe, actor, critic, list(loss.parameters()), optimiser,
+                            loss)
     for iteration in range(done_before, iterations):
         states = np.zeros((b, horizon, k), dtype=np.int64)
         next_states = np.zeros_like(states)
@@ -452,39 +459,48 @@ def _train(args: MarlArgs, model: FenceModel, on_update: Callable[[MarlUpdate], 
         t = torch.as_tensor
         done_agents = np.broadcast_to(done[..., None], (b, horizon, k, 1)).copy()
         data = TensorDict({
-            (GROUP, "observation"): t(observe(states.reshape(-1, k)).reshape(
-                b, horizon, k, observe.size)),
             (GROUP, "action"): t(actions),
             (GROUP, "action_log_prob"): t(log_probs),
-            ("next", GROUP, "observation"): t(observe(next_states.reshape(-1, k)).reshape(
-                b, horizon, k, observe.size)),
             ("next", GROUP, "reward"): t(rewards),
             ("next", GROUP, "done"): t(done_agents),
             ("next", GROUP, "terminated"): torch.zeros(b, horizon, k, 1, dtype=torch.bool),
             ("next", "done"): t(done.copy()),
             ("next", "terminated"): torch.zeros(b, horizon, 1, dtype=torch.bool),
         }, batch_size=[b, horizon])
-        with torch.no_grad():
-            loss.value_estimator(data, params=loss.critic_network_params,
-                                 target_params=loss.target_critic_network_params)
+        if fused is not None:  # the critic once per distinct joint state, then the same GAE
+            fused.estimate(data, states, next_states)
+        else:
+            data.set((GROUP, "observation"), t(observe(states.reshape(-1, k)).reshape(
+                b, horizon, k, observe.size)))
+            data.set(("next", GROUP, "observation"), t(observe(
+                next_states.reshape(-1, k)).reshape(b, horizon, k, observe.size)))
+            with torch.no_grad():
+                loss.value_estimator(data, params=loss.critic_network_params,
+                                     target_params=loss.target_critic_network_params)
         if args.anneal_lr:  # from the full rate at the first iteration towards 0 at the end
             for group in optimiser.param_groups:
                 group["lr"] = args.learning_rate * (1.0 - iteration / iterations)
-        rollout = _Rollout.of(args, observe, states.reshape(-1, k), data)
-        size = rollout.size
+        size = b * horizon
         minibatch = max(1, size // args.minibatches)
         generator = torch.Generator().manual_seed(args.seed * 100_003 + iteration)
-        params = list(loss.parameters())
-        for _ in range(args.epochs):
-            order = torch.randperm(size, generator=generator)
-            for first in range(0, size, minibatch):
-                parts = ppo_loss_parts(args, actor_net, critic_net,
-                                       rollout.select(order[first:first + minibatch]))
-                total = parts["loss_objective"] + parts["loss_critic"] + parts["loss_entropy"]
-                optimiser.zero_grad()
-                total.backward()
-                torch.nn.utils.clip_grad_norm_(params, 0.5, foreach=True)
-                optimiser.step()
+        if fused is not None:  # the same epochs and minibatches in one compiled call
+            orders = [torch.randperm(size, generator=generator) for _ in range(args.epochs)]
+            fused.update(states.reshape(-1, k), actions.reshape(-1, k),
+                         log_probs.reshape(-1, k), data, orders, minibatch)
+        else:
+            rollout = _Rollout.of(args, observe, states.reshape(-1, k), data)
+            params = list(loss.parameters())
+            for _ in range(args.epochs):
+                order = torch.randperm(size, generator=generator)
+                for first in range(0, size, minibatch):
+                    parts = ppo_loss_parts(args, actor_net, critic_net,
+                                           rollout.select(order[first:first + minibatch]))
+                    total = parts["loss_objective"] + parts["loss_critic"] \
+                        + parts["loss_entropy"]
+                    optimiser.zero_grad()
+                    total.backward()
+                    torch.nn.utils.clip_grad_norm_(params, 0.5, foreach=True)
+                    optimiser.step()
         policy.refresh()
         tables = _bind_intruder(engine, actor, observe, joint, policy)
         update = MarlUpdate(iteration=iteration + 1,
@@ -765,6 +781,186 @@ def ppo_loss_parts(args: MarlArgs, actor_net: Any, critic_net: Any,
     value = _gather(critic_net(batch.critic_rows), batch.critic_index)  # (m, k, 1)
     critic = torch.nn.functional.smooth_l1_loss(batch.value_target, value)
     return {"loss_objective": objective, "loss_critic": critic, "loss_entropy": entropy}
+
+
+def _key_tuple(key: Any) -> tuple[str, ...]:
+    return (key,) if isinstance(key, str) else tuple(key)
+
+
+#: run a PPO update's epochs in the compiled kernel where it applies (:class:`_FusedUpdate`);
+#: False: always the torch path (the tests compare the two)
+FUSED_UPDATE = True
+
+
+@dataclass
+class _FusedUpdate:
+    """A PPO update's epochs and minibatches in one compiled call
+    (:func:`agents.training._marl_fused.update`) instead of torch's per-minibatch loss,
+    backward, ``clip_grad_norm_`` and Adam step: the same steps, float32, on the same
+    parameters and Adam moments (written back into the torch tensors and the optimiser's
+    state after the call, so read-offs, checkpoints and resuming see them as before).
+
+    It applies to one shared actor with the softmax head, Linear / Tanh networks (as
+    :func:`build_modules` makes them) and a plain Adam; :meth:`of` returns None elsewhere
+    (the torch path then runs).
+    """
+
+    args: MarlArgs
+    observe: TeamObservations
+    params: list[Any]
+    optimiser: Any
+    actor_layout: IntArray
+    critic_layout: IntArray
+    centralized: bool
+    #: own observations: the actor's inputs (every own state of every robot), built once
+    own_rows: tuple[IntArray, IntArray, FloatArray] | None
+    #: the critic on its parameter tensors (:func:`direct_network`) and TorchRL's GAE of the
+    #: loss's settings, told the values instead of calling the critic on every sample
+    critic_net: Any
+    estimator: Any
+
+    @classmethod
+    def of(cls, args: MarlArgs, observe: TeamObservations, actor: Any, critic: Any,
+           params: list[Any], optimiser: Any, loss: Any) -> _FusedUpdate | None:
+        import torch
+        from torchrl.modules import MultiAgentMLP
+
+        if not FUSED_UPDATE or args.policy_sharing != "shared" or args.policy_head != "softmax":
+            return None
+        groups = optimiser.param_groups
+        if not isinstance(optimiser, torch.optim.Adam) or len(groups) != 1 or any(
+                groups[0].get(key) for key in ("amsgrad", "maximize", "weight_decay",
+                                               "capturable", "differentiable")):
+            return None
+        if any(p.dtype != torch.float32 or not p.is_contiguous() for p in params):
+            return None
+        offsets, position = {}, 0
+        for p in params:
+            offsets[p.data_ptr()] = position
+            position += p.numel()
+
+        def layout(network: Any) -> IntArray | None:
+            if not isinstance(network, MultiAgentMLP) or not network.share_params:
+                return None
+            kinds = [type(m) for _, m in network._empty_net.named_children()]
+            expected = [torch.nn.Linear, torch.nn.Tanh] * (len(kinds) // 2) + [torch.nn.Linear]
+            if kinds != expected:
+                return None
+            rows = []
+            for name, module in network._empty_net.named_children():
+                if isinstance(module, torch.nn.Linear):
+                    weight, bias = network.params[name, "weight"], network.params[name, "bias"]
+                    if weight.data_ptr() not in offsets or bias.data_ptr() not in offsets:
+                        return None
+                    rows.append((offsets[weight.data_ptr()], offsets[bias.data_ptr()],
+                                 weight.shape[-1], weight.shape[-2]))
+            return np.asarray(rows, dtype=np.int64)
+
+        actor_net, critic_net = actor.module[0].module, critic.module
+        actor_layout, critic_layout = layout(actor_net), layout(critic_net)
+        if actor_layout is None or critic_layout is None or actor_net.centralized:
+            return None
+        from agents.training._marl_fused import csr
+
+        own_rows = None
+        if observe.observe == "own":
+            basis = own_basis(observe)
+            own_rows = csr(basis.reshape(-1, observe.size))
+        from torchrl.objectives.value import GAE
+
+        estimator = loss.value_estimator
+        if type(estimator) is not GAE:
+            return None
+        told = GAE(gamma=args.gamma, lmbda=args.gae_lambda, value_network=None,
+                   differentiable=estimator.differentiable)
+        told.set_keys(**{name: getattr(estimator.tensor_keys, name) for name in (
+            "advantage", "value", "value_target", "reward", "done", "terminated")})
+        return cls(args, observe, params, optimiser, actor_layout, critic_layout,
+                   bool(critic_net.centralized), own_rows, direct_network(critic_net), told)
+
+    def estimate(self, data: Any, states: IntArray, next_states: IntArray) -> None:
+        """GAE's advantages and value targets into ``data`` (a rollout's rewards and dones,
+        ``states`` and ``next_states`` ``(b, T, k)``): the critic runs once per distinct joint
+        state of the two, and TorchRL's GAE (the loss's estimator's settings) is given the
+        values."""
+        import torch
+
+        b, horizon, k = states.shape
+        both = np.concatenate([states.reshape(-1, k), next_states.reshape(-1, k)])
+        unique, inverse = np.unique(both, axis=0, return_inverse=True)
+        with torch.no_grad():
+            values = self.critic_net(torch.as_tensor(self.observe(unique)))  # (U, k, 1)
+        rows = torch.as_tensor(inverse.reshape(-1))
+        gathered = values[rows].reshape(2, b, horizon, k, 1)
+        data.set(self.estimator.tensor_keys.value, gathered[0])
+        data.set(("next", *_key_tuple(self.estimator.tensor_keys.value)), gathered[1])
+        with torch.no_grad():
+            self.estimator(data)
+
+    def update(self, states: IntArray, actions: IntArray, log_probs: np.ndarray, data: Any,
+               orders: Sequence[Any], minibatch: int) -> None:
+        """Run the update on a rollout's samples (``(n, k)`` each; ``data`` holds GAE's
+        advantages and value targets) with each epoch's permutation ``orders``."""
+        import torch
+
+        from agents.training._marl_fused import csr, update
+
+        k = states.shape[1]
+        unique, inverse = np.unique(states, axis=0, return_inverse=True)
+        inverse = inverse.reshape(-1)
+        robots = np.arange(k)[None, :]
+        joint_rows = self.observe(unique)  # (U, k, size)
+        if self.own_rows is not None:
+            actor_rows, actor_entry = self.own_rows, states * k + robots
+        else:
+            actor_rows = csr(joint_rows.reshape(-1, self.observe.size))
+            actor_entry = inverse[:, None] * k + robots
+        if self.centralized:
+            critic_rows = csr(joint_rows.reshape(unique.shape[0], -1))
+            critic_entry = np.repeat(inverse[:, None], k, axis=1)
+        else:
+            critic_rows, critic_entry = actor_rows, actor_entry
+        flat = data.reshape(-1)
+        advantage = flat.get("advantage").reshape(-1, k).numpy().astype(np.float32)
+        target = flat.get("value_target").reshape(-1, k).numpy().astype(np.float32)
+        group = self.optimiser.param_groups[0]
+        state = [self.optimiser.state.get(p, {}) for p in self.params]
+        steps = {float(s["step"]) for s in state if "step" in s}
+        if len(steps) > 1 or (steps and not all("exp_avg" in s for s in state)):
+            raise RuntimeError("the fused MARL update needs one Adam step count for every "
+                               "parameter")
+        with torch.no_grad():
+            theta = torch.cat([p.detach().reshape(-1) for p in self.params]).numpy().copy()
+
+            def moments(key: str) -> np.ndarray:
+                if not steps:
+                    return np.zeros_like(theta)
+                return torch.cat([s[key].reshape(-1) for s in state]).numpy().copy()
+
+            adam_m, adam_v = moments("exp_avg"), moments("exp_avg_sq")
+        beta1, beta2 = group["betas"]
+        done = update(
+            theta, adam_m, adam_v, steps.pop() if steps else 0.0, float(group["lr"]),
+            float(beta1), float(beta2), float(group["eps"]), 0.5, self.actor_layout,
+            *actor_rows, self.critic_layout, *critic_rows,
+            np.ascontiguousarray(actor_entry, dtype=np.int64),
+            np.ascontiguousarray(critic_entry, dtype=np.int64),
+            np.ascontiguousarray(actions, dtype=np.int64),
+            np.ascontiguousarray(log_probs, dtype=np.float32), advantage, target,
+            torch.stack(list(orders)).numpy().astype(np.int64), minibatch,
+            float(self.args.clip_epsilon), float(self.args.ent_coef),
+            bool(self.args.normalize_advantage))
+        position = 0
+        with torch.no_grad():
+            for p in self.params:
+                size = p.numel()
+                part = slice(position, position + size)
+                p.copy_(torch.from_numpy(theta[part]).reshape(p.shape))
+                self.optimiser.state[p] = {
+                    "step": torch.tensor(done, dtype=torch.float32),
+                    "exp_avg": torch.from_numpy(adam_m[part].copy()).reshape(p.shape),
+                    "exp_avg_sq": torch.from_numpy(adam_v[part].copy()).reshape(p.shape)}
+                position += size
 
 
 def joint_flat_states(model: FenceModel, triples: IntArray | None = None) -> IntArray:
@@ -1441,7 +1637,6 @@ def load_actor(run_dir: str | Path) -> tuple[Any, TeamObservations, FenceModel]:
     """
     from agents.learned import read_safetensors
     from agents.runs import read_config
-    from agents.training.settings import Args
 
     folder = Path(run_dir)
     config = read_config(folder)
