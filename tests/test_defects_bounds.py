@@ -367,7 +367,8 @@ def test_evaluate_caps_its_workers(tmp_path: Path, capsys: pytest.CaptureFixture
 @pytest.mark.parametrize("value", ["nan", "-1", "0", "inf"])
 def test_validate_refuses_a_z_limit_that_passes_or_fails_everything(
         value: str, capsys: pytest.CaptureFixture[str]) -> None:
-    code, err = _cli(capsys, "validate", "--num-robots", "2", "--d", "3", "--z-limit", value)
+    code, err = _cli(capsys, "validate", "--num-robots", "2", "--num-segments", "6",
+                     "--z-limit", value)
     assert code == 2 and "argument --z-limit: must be a finite number > 0" in err, err
 
 

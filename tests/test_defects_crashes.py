@@ -332,7 +332,8 @@ def test_cli_team_validation_on_equal_sections(capsys: pytest.CaptureFixture[str
 
     from fence_patrol import cli
 
-    status = cli.main(["validate", "--num-robots", "3", "--num-segments", "12", "--t", "4",
+    status = cli.main(["validate", "--num-robots", "3", "--num-segments", "12",
+                       "--penetration-time", "4",
                        "--samples", "2", "--n", "2000", "--engine-n", "200", "--chains", "10",
                        "--chain-steps", "300", "--json"])
     out = json.loads(capsys.readouterr().out)

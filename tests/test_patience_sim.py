@@ -130,8 +130,8 @@ def test_validate_reports_patient_rows() -> None:
 
 
 def test_cli_patience(capsys: pytest.CaptureFixture[str]) -> None:
-    assert main(["findp", "--d", "4", "--t", "5", "--objective", "patient", "--patience", "2",
-                 "--json"]) == 0
+    assert main(["findp", "--num-segments", "4", "--penetration-time", "5", "--objective",
+                 "patient", "--patience", "2", "--json"]) == 0
     payload = json.loads(capsys.readouterr().out)
     _, value = analytic.find_p(4, 5, 1, 0.9, "patient", patience=2)
     assert payload["patience"] == 2 and payload["value"] == pytest.approx(value)

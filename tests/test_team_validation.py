@@ -78,7 +78,8 @@ def test_a_wrong_exact_value_is_caught(result: TeamValidation) -> None:
 def test_cli_team_validation(capsys: pytest.CaptureFixture[str]) -> None:
     from fence_patrol import cli
 
-    status = cli.main(["validate", "--num-robots", "2", "--d", "3", "--t", "3", "--overlap",
+    status = cli.main(["validate", "--num-robots", "2", "--num-segments", "6",
+                       "--penetration-time", "3", "--overlap",
                        "1", "--sensing=-1:0.4,0:0.9", "--coupling", "independent",
                        "--samples", "2", "--n", "3000", "--engine-n", "300", "--chains", "12",
                        "--chain-steps", "400", "--json"])

@@ -171,8 +171,8 @@ def _parse(argv: list[str]) -> argparse.Namespace:
 def test_run_prints_table_and_saves_plot(tmp_path: Path, capsys: pytest.CaptureFixture[str]
                                          ) -> None:
     plot = tmp_path / "sub" / "v.png"
-    args = _parse(["--d", "4", "--t", "5", "--n", "2000", "--chains", "4", "--chain-steps",
-                   "2000", "--plot", str(plot), "--no-progress"])
+    args = _parse(["--num-segments", "4", "--penetration-time", "5", "--n", "2000", "--chains",
+                   "4", "--chain-steps", "2000", "--plot", str(plot), "--no-progress"])
     assert run(args) == 0
     out = capsys.readouterr().out
     assert "covered by their 95% interval" in out and "largest |z|" in out
@@ -182,8 +182,8 @@ def test_run_prints_table_and_saves_plot(tmp_path: Path, capsys: pytest.CaptureF
 
 def test_run_json_per_state_policy(capsys: pytest.CaptureFixture[str]) -> None:
     values = ",".join(["0.3", "0.7"] * 4)
-    args = _parse(["--d", "4", "--t", "5", "--p", values, "--n", "1000", "--chains", "3",
-                   "--chain-steps", "500", "--json", "--seed", "3"])
+    args = _parse(["--num-segments", "4", "--penetration-time", "5", "--p", values, "--n",
+                   "1000", "--chains", "3", "--chain-steps", "500", "--json", "--seed", "3"])
     assert run(args) == 0
     data = json.loads(capsys.readouterr().out)
     assert data["policy"] == [[0.3, 0.7]] * 4
@@ -191,14 +191,14 @@ def test_run_json_per_state_policy(capsys: pytest.CaptureFixture[str]) -> None:
 
 
 def test_run_rejects_wrong_policy_length() -> None:
-    args = _parse(["--d", "4", "--p", "0.2,0.3,0.4"])
+    args = _parse(["--num-segments", "4", "--p", "0.2,0.3,0.4"])
     with pytest.raises(ValueError, match="straight"):
         run(args)
 
 
 def test_fence_patrol_cli_validate(capsys: pytest.CaptureFixture[str]) -> None:
     cli = pytest.importorskip("fence_patrol.cli")
-    status = cli.main(["validate", "--d", "4", "--t", "5", "--n", "500", "--chains", "2",
-                       "--chain-steps", "200", "--json"])
+    status = cli.main(["validate", "--num-segments", "4", "--penetration-time", "5", "--n", "500",
+                       "--chains", "2", "--chain-steps", "200", "--json"])
     assert status == 0
     assert json.loads(capsys.readouterr().out)["model"]["d"] == 4

@@ -34,8 +34,9 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     add_model_arguments(parser)
     parser.add_argument("--p", type=probability_list, default=(DEFAULT_P,), metavar="P",
                         help=f"straight-probability: one number (constant policy, default "
-                             f"{DEFAULT_P}) or 2*D comma-separated numbers, the per-state "
-                             "policy p[pos, h] in the order p[0,+1], p[0,-1], p[1,+1], ...")
+                             f"{DEFAULT_P}) or 2*d comma-separated numbers (d: the section's "
+                             "segments), the per-state policy p[pos, h] in the order p[0,+1], "
+                             "p[0,-1], p[1,+1], ...")
     add_start_argument(parser, "show only this start state (default: every free state).")
     parser.add_argument("--all-states", action="store_true",
                         help="with tau > 1, also show the mid-turn start states (c > 0)")

@@ -61,9 +61,9 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
                    "tau": "steps a turn-around costs",
                    "p_detect": "detection probability per step, in (0, 1]"})
     parser.add_argument("--p", type=probability_list, default=(DEFAULT_P,), metavar="P",
-                        help=f"straight-probability: one number (default {DEFAULT_P}) or 2*D "
-                             "comma-separated numbers p[pos, h] in the order p[0,+1], p[0,-1], "
-                             "p[1,+1], ...")
+                        help=f"straight-probability: one number (default {DEFAULT_P}) or 2*d "
+                             "(d: the section's segments) comma-separated numbers p[pos, h] in "
+                             "the order p[0,+1], p[0,-1], p[1,+1], ...")
     sim = parser.add_argument_group("simulation")
     sim.add_argument("--n", type=_positive_int, default=DEFAULT_N,
                      help=f"patrols per start state (default {DEFAULT_N:,})")
