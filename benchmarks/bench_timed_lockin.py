@@ -67,7 +67,7 @@ def train_fence(fence: tuple[int, int, int, int, float], seeds: str,
     """train.py --seeds on ``fence`` (defaults otherwise); each seed's :func:`run_record` and
     the wall seconds of the whole call."""
     n, k, tau, t, p_d = fence
-    runs = tempfile.mkdtemp(prefix="G_lockin_")
+    runs = tempfile.mkdtemp(prefix="timed_lockin_")
     command = [sys.executable, str(ROOT / "train.py"), "--num-segments", str(n),
                "--num-robots", str(k), "--tau", str(tau), "--penetration-time", str(t),
                "--p-detect", str(p_d), "--intruder", "full_knowledge_timed",
@@ -89,7 +89,9 @@ def run_record(run: dict[str, Any]) -> dict[str, Any]:
     best: dict[int, float] = {}
     for entry in metrics["training"]["history"]:
         member = int(entry.get("member", 0))
-        best[member] = max(best.get(member, 0.0), float(entry["exact_full_knowledge_timed"]))
+        # (a run at a finite patience is scored by the patient value at its H)
+        value = entry.get("exact_patient", entry["exact_full_knowledge_timed"])
+        best[member] = max(best.get(member, 0.0), float(value))
     return {"value": float(run["value"]), "members": [best[m] for m in sorted(best)],
             "seconds": metrics["training"].get("wall_seconds_this_session")}
 
@@ -101,7 +103,13 @@ def main() -> None:
     parser.add_argument("--refs", type=Path, required=True)
     parser.add_argument("--opt-seeds", default="0,1")
     parser.add_argument("--seeds", default="0,1,2,3,4")
+    parser.add_argument("--before", type=int, default=2,
+                        help="restarts of the previous defaults (their best is printed too)")
     parser.add_argument("--extra", default="", help="more train.py flags, space-separated")
+    parser.add_argument("--ref", type=float, default=0.0,
+                        help="the reference value the shares divide by, in place of the cached "
+                             "strong optimum (e.g. the patient reference with --extra "
+                             "'--patience H')")
     ns = parser.parse_args()
     fences = [parse_fence(f) for f in ns.fences]
     refs = load_refs(ns.refs)
@@ -118,17 +126,17 @@ def main() -> None:
     n_seeds = len(ns.seeds.split(","))
     for fence in fences:
         records, wall = train_fence(fence, ns.seeds, ns.extra.split())
-        best = refs[fence_key(fence)]["value"]
+        best = ns.ref or refs[fence_key(fence)]["value"]
         shares = [100.0 * r["value"] / best for r in records]
-        # the first two restarts alone: what train.py returned before a third was added (the
-        # restarts are trained one after another, each exactly as on its own)
-        two = [100.0 * max(r["members"][:2]) / best for r in records]
+        # the first restarts alone: what train.py returned before the later ones were added
+        # (the restarts are trained one after another, each exactly as on its own)
+        two = [100.0 * max(r["members"][:ns.before]) / best for r in records]
         members = "; ".join("[" + ", ".join(f"{100.0 * v / best:.1f}" for v in r["members"])
                             + "]" for r in records)
         seconds = [r["seconds"] for r in records if r["seconds"] is not None]
         print(f"{fence_key(fence)} d={fence[0] // fence[1]} optimum {best:.4f} | returned "
               f"{' '.join(f'{s:.1f}' for s in shares)} median {statistics.median(shares):.1f}"
-              f" | first two restarts {' '.join(f'{s:.1f}' for s in two)} median "
+              f" | first {ns.before} restarts {' '.join(f'{s:.1f}' for s in two)} median "
               f"{statistics.median(two):.1f} | per restart {members} | "
               f"{wall / n_seeds:.0f} s/run wall, training "
               f"{statistics.median(seconds) if seconds else float('nan'):.0f} s median",

@@ -187,11 +187,20 @@ def test_restarts_train_fresh_networks_and_return_the_best_of_all(monkeypatch):
 
 
 def test_lock_in_settings_follow_the_turn_cost():
-    assert lock_in_settings("strike", -1, 2, 6) == {
-        "keep_best": True, "curriculum_patience": 6, "curriculum_fraction": 1.0, "members": 2,
-        "plain_members": 1}
+    # tau 2: the two restarts of before (patient H = d, then strikes; the same two as the
+    # curriculum_patience / plain_members form, tests/test_timed_restarts.py), then the
+    # patience ladders (tests/test_timed_ladder.py)
+    settings = lock_in_settings("strike", -1, 2, 6)
+    ladders = len(aggregated.LOCK_IN_LADDER_INITS)
+    assert settings["keep_best"] is True and settings["members"] == 2 + ladders
+    assert settings["member_patience"][:2] == (6, -1)
+    assert settings["member_fraction"][:2] == (1.0, 1.0)
+    assert settings["member_ladder"] == (1, 1) + (aggregated.LOCK_IN_LADDER_RUNGS,) * ladders
     assert lock_in_settings("strike", -1, 1, 8) == {"keep_best": True}
-    assert lock_in_settings("strike", 8, 3, 8) == {}
+    # a finite patience: the plain run and a ladder up to its H, the best kept
+    assert lock_in_settings("strike", 8, 3, 8) == {
+        "keep_best": True, "members": 2, "member_patience": (8, 2),
+        "member_fraction": (1.0, 1.0), "member_ladder": (1, 3)}
     assert lock_in_settings("arrivals", -1, 3, 8) == {}
 
 
@@ -200,20 +209,20 @@ def test_train_py_defaults_use_and_record_the_lock_in_settings(tmp_path):
     with tau = 2 train with the curriculum and keep the best policy, and config.json says so."""
     from agents.training.patrol import Args, prepare, train
 
-    # the default budget is per restart: twice 3,000,000 steps where turns cost 2 or more
+    # the default budget is per restart: 3,000,000 steps each (four where turns cost 2)
     timed: dict[str, Any] = {"intruder": "full_knowledge_timed", "evaluate": False,
                              "runs_dir": str(tmp_path)}
-    assert prepare(Args(**FENCE, **timed), dry_run=True).args.total_timesteps == 6_000_000
+    assert prepare(Args(**FENCE, **timed), dry_run=True).args.total_timesteps == 12_000_000
     assert prepare(Args(**{**FENCE, "tau": 1}, **timed),
                    dry_run=True).args.total_timesteps == 3_000_000
     args = Args(**FENCE, **timed, total_timesteps=8 * 2 * 32 * 64, run_name="lockin", seed=1)
     result = train(args)
     config = json.loads((result.run_dir / "config.json").read_text())
-    assert config["lock_in"]["keep_best"] is True and config["lock_in"]["members"] == 2
-    assert config["lock_in"]["curriculum_patience"] == 4  # H = d
+    assert config["lock_in"]["keep_best"] is True and config["lock_in"]["members"] == 4
+    assert config["lock_in"]["member_patience"][:2] == [4, -1]  # H = d, then strikes
     metrics = json.loads((result.run_dir / "metrics.json").read_text())
     history = metrics["training"]["history"]
-    assert {h["strike_patience"] for h in history} == {4, -1}
-    assert {h["member"] for h in history} == {0, 1}
+    assert {4, -1} <= {h["strike_patience"] for h in history}
+    assert {h["member"] for h in history} == {0, 1, 2, 3}
     assert result.exact_value == pytest.approx(max(h["exact_full_knowledge_timed"]
                                                    for h in history), abs=1e-15)

@@ -109,7 +109,6 @@ def test_restore_starts_the_strike_phase_from_the_members_own_best(monkeypatch):
     ({"members": 2, "member_patience": (4, True)}, "member_patience"),
     ({"members": 2, "member_patience": (4, -1), "curriculum_patience": 4}, "member_patience"),
     ({"members": 2, "member_patience": (4, -1), "plain_members": 1}, "member_patience"),
-    ({"members": 2, "member_patience": (4, -1), "patience": 3}, "member_patience"),
     ({"members": 2, "member_patience": (4, -1), "episodes": "arrivals"}, "member_patience"),
     ({"members": 2, "member_fraction": (1.0, 0.5)}, "member_fraction"),
     ({"members": 2, "member_patience": (4, -1), "member_fraction": (1.0,)}, "member_fraction"),
@@ -130,17 +129,23 @@ def test_bad_member_settings_are_refused_by_name(bad: dict[str, Any], field: str
 def test_lock_in_settings_add_the_late_patient_restart():
     d = 6
     settings = lock_in_settings("strike", -1, 3, d)
-    assert settings["members"] == 3 == lock_in_members("strike", -1, 3)
+    ladders = len(aggregated.LOCK_IN_LADDER_INITS)
+    assert settings["members"] == 3 + ladders == lock_in_members("strike", -1, 3)
     late = aggregated.LOCK_IN_LATE_PATIENCE * d
-    assert settings["member_patience"] == (d, -1, late)
-    assert settings["member_fraction"] == (aggregated.LOCK_IN_CURRICULUM_FRACTION, 1.0,
-                                           aggregated.LOCK_IN_LATE_FRACTION)
+    # the first three restarts as before; the patience ladders (tests/test_timed_ladder.py)
+    # follow them
+    assert settings["member_patience"][:3] == (d, -1, late)
+    assert settings["member_fraction"][:3] == (aggregated.LOCK_IN_CURRICULUM_FRACTION, 1.0,
+                                               aggregated.LOCK_IN_LATE_FRACTION)
+    assert settings["member_ladder"][:3] == (1, 1, 1)
+    assert settings["member_init"][:3] == (0.0, 0.0, 0.0)
     assert settings["curriculum_restore"] is True and settings["keep_best"] is True
     # a valid configuration as train.py builds it
-    check_config(AggregatedPPOConfig(**{**STRIKE, **settings, "total_timesteps": 3 * SHARE}))
-    # tau 1, finite patience and arrival episodes: no restarts
+    check_config(AggregatedPPOConfig(**{**STRIKE, **settings,
+                                        "total_timesteps": (3 + ladders) * SHARE}))
+    # tau 1 and arrival episodes: no restarts; a finite patience: the plain run and a ladder
     assert lock_in_members("strike", -1, 1) == 1
-    assert lock_in_members("strike", 8, 3) == 1
+    assert lock_in_members("strike", 8, 3) == 2
     assert lock_in_members("arrivals", -1, 3) == 1
 
 

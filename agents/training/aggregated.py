@@ -172,6 +172,9 @@ class AggregatedPPOConfig:
     refresh_every: int = 1
     member_patience: tuple[int, ...] = ()
     member_fraction: tuple[float, ...] = ()
+    member_ladder: tuple[int, ...] = ()
+    member_init: tuple[float, ...] = ()
+    member_revert: tuple[float, ...] = ()
 
     def model(self) -> FenceModel:
         from agents.fence_args import fence_from
@@ -819,7 +822,29 @@ def check_member_patience(config: AggregatedPPOConfig) -> None:
     if not isinstance(spec, tuple | list):
         raise ParameterError("member_patience", f"member_patience must be a tuple of integers, "
                                                 f"got {spec!r}")
+    inits = config.member_init
+    if not isinstance(inits, tuple | list) or (inits and (
+            len(inits) != config.members or any(
+                isinstance(p, bool) or not isinstance(p, int | float)
+                or not (p in (0.0, -1.0) or 0.0 < p < 1.0) for p in inits))):
+        raise ParameterError("member_init", f"member_init must be empty or hold one number in "
+                                            f"(0, 1) (or 0: SB3's initialisation) per member "
+                                            f"(members = {config.members}), got {inits!r}")
+    reverts = config.member_revert
+    if not isinstance(reverts, tuple | list) or (reverts and (
+            len(reverts) != config.members or any(
+                isinstance(r, bool) or not isinstance(r, int | float) or not 0.0 <= r < 1.0
+                for r in reverts))):
+        raise ParameterError("member_revert", f"member_revert must be empty or hold one number "
+                                              f"in [0, 1) per member (members = "
+                                              f"{config.members}), got {reverts!r}")
+    if reverts and any(reverts) and not config.keep_best:
+        raise ParameterError("member_revert", f"member_revert={tuple(reverts)!r} needs "
+                                              f"keep_best")
     if not spec:
+        if config.member_ladder:
+            raise ParameterError("member_ladder", f"member_ladder={config.member_ladder!r} "
+                                                  f"needs member_patience")
         if config.member_fraction:
             raise ParameterError("member_fraction", f"member_fraction="
                                                     f"{config.member_fraction!r} needs "
@@ -831,12 +856,11 @@ def check_member_patience(config: AggregatedPPOConfig) -> None:
         raise ParameterError("member_patience", f"member_patience must hold one integer in "
                                                 f"[-1, 1000000] per member (members = "
                                                 f"{config.members}), got {tuple(spec)!r}")
-    if config.episodes != "strike" or config.patience >= 0:
+    if config.episodes != "strike":
         raise ParameterError("member_patience", f"member_patience={tuple(spec)!r} gives patient "
-                                                f"phases before strikes at infinite patience: "
-                                                f"it needs episodes='strike' and patience=-1, "
-                                                f"got episodes={config.episodes!r}, patience="
-                                                f"{config.patience!r}")
+                                                f"phases before the run's own strikes: it needs "
+                                                f"episodes='strike', got episodes="
+                                                f"{config.episodes!r}")
     fractions = config.member_fraction
     if not isinstance(fractions, tuple | list) or (fractions and (
             len(fractions) != config.members or any(
@@ -845,6 +869,14 @@ def check_member_patience(config: AggregatedPPOConfig) -> None:
         raise ParameterError("member_fraction", f"member_fraction must be empty or hold one "
                                                 f"number in [0, 1] per member (members = "
                                                 f"{config.members}), got {fractions!r}")
+    ladder = config.member_ladder
+    if not isinstance(ladder, tuple | list) or (ladder and (
+            len(ladder) != config.members or any(
+                isinstance(n, bool) or not isinstance(n, int) or not 1 <= n <= 16
+                for n in ladder))):
+        raise ParameterError("member_ladder", f"member_ladder must be empty or hold one integer "
+                                              f"in [1, 16] per member (members = "
+                                              f"{config.members}), got {ladder!r}")
     if config.curriculum_patience >= 0 or config.plain_members:
         raise ParameterError("member_patience", f"member_patience={tuple(spec)!r} replaces "
                                                 f"curriculum_patience and plain_members: leave "
@@ -900,61 +932,102 @@ LOCK_IN_LATE_FRACTION = 0.6
 LOCK_IN_THIRD_TAU = 3
 
 
-def lock_in_settings(episodes: str, patience: int, tau: int, section_length: int
-                     ) -> dict[str, Any]:
+#: the patience ladders of train.py's defaults (issue 34), restarts after the earlier ones:
+#: patient strikes at H = d, 2d, 4d, ... (LOCK_IN_LADDER_RUNGS rungs in equal parts of
+#: LOCK_IN_LADDER_FRACTION of the share), then strikes at infinite patience from the restart's
+#: best policy where that has a positive value; one ladder per initial straight-probability
+#: of LOCK_IN_LADDER_INITS (0: SB3's near-uniform start). The d = 6, tau = 2 fence (N 12,
+#: t 8, p_d 0.75), seeds 0-2, one ladder alone: 99.9, 84.0, 84.2% from p = 0.95, 94.1, 95.2%
+#: (seeds 0, 1) from SB3's start, against 87.1-87.3% of every strike restart
+LOCK_IN_LADDER_RUNGS = 5
+LOCK_IN_LADDER_FRACTION = 0.8
+LOCK_IN_LADDER_INITS: tuple[float, ...] = (0.95, 0.0)
+#: at a finite patience H: a second restart on the ladder H / LOCK_IN_FINITE_DIVISOR, ...,
+#: H (LOCK_IN_FINITE_RUNGS rungs over its whole share) after the plain run (d16 at H = 64,
+#: seeds 0-2: the plain run's best 98.4, 95.6, 96.4%, the ladder's 99.7, 99.4, 99.0%)
+LOCK_IN_FINITE_RUNGS = 3
+LOCK_IN_FINITE_DIVISOR = 4
+
+
+def lock_in_settings(episodes: str, patience: int, tau: int, section_length: int,
+                     init_straight: float = 0.0) -> dict[str, Any]:
     """train.py's settings against certainty lock-in (the timed intruder, issue 34).
 
-    In strike episodes at infinite patience the best policy seen is kept (``keep_best``: the
-    exact ``strong`` value of every update's table is computed anyway, so keeping costs a copy
-    of the weights). Where turns cost 2 steps or more the run trains two restarts of equal
-    budgets (``members`` 2), and returns the best policy of both by its exact ``strong``
-    value:
+    In strike episodes the best policy seen is kept (``keep_best``: the exact value of every
+    update's table, ``strong`` or at a finite patience ``patient``, is computed anyway, so
+    keeping costs a copy of the weights). Restarts (``members``) train one after another,
+    each exactly the run of its budget and seed on its own, so a restart added at the end
+    leaves the earlier ones as they were and the run is never below them, seed by seed.
 
-    * the first trains on patient strikes at ``H = d`` (``curriculum_patience``, for
-      :data:`LOCK_IN_CURRICULUM_FRACTION` of its budget): that objective is a mean over arrival
-      states, so PPO's noisy gradient points somewhere, where the minimum over recurrent states
-      locks each seed into its first pattern of certain choices (docs/results/timed.md); its
-      iterates pass through tables of high ``strong`` value, which keeping catches;
-    * the second trains as before, on strikes at infinite patience (``plain_members`` 1): on
-      some fences (``short_t``) that is the better learner;
-    * where ``tau >= LOCK_IN_THIRD_TAU`` a third (``member_patience``, the first two
-      unchanged) trains on patient strikes at ``H = LOCK_IN_LATE_PATIENCE * d`` for
-      ``LOCK_IN_LATE_FRACTION`` of its budget, then on strikes at infinite patience from its
-      own best policy (``curriculum_restore``). The ``strong`` optima there need several
-      choices exactly certain at once (no turn near either end: one such entry at 0.99 and
-      the value is 0), and only a patient intruder pays for making the states those turns
-      lead to rarer: the longer it waits, the more (at ``H = d`` too little on some seeds).
-      The strike phase then tunes the other choices (the restart's best is kept either way).
+    At infinite patience where turns cost 2 steps or more:
 
-    With ``tau = 1`` the training itself is unchanged (its sweep is at 98-100% of the optimum).
-    Empty (the fields' defaults) for arrival episodes and finite patience.
+    * the first trains on patient strikes at ``H = d`` for its whole budget: that objective
+      is a mean over arrival states, so PPO's noisy gradient points somewhere, where the
+      minimum over recurrent states locks each seed into its first pattern of certain choices
+      (docs/results/timed.md); its iterates pass through tables of high ``strong`` value,
+      which keeping catches;
+    * the second trains on strikes at infinite patience: on some fences (``short_t``) that is
+      the better learner;
+    * where ``tau >= LOCK_IN_THIRD_TAU`` a third trains on patient strikes at
+      ``H = LOCK_IN_LATE_PATIENCE * d`` for ``LOCK_IN_LATE_FRACTION`` of its budget, then on
+      strikes at infinite patience from its own best policy (``curriculum_restore``): the
+      ``strong`` optima there need several choices exactly certain at once (no turn near
+      either end: one such entry at 0.99 and the value is 0), and only a patient intruder
+      pays for making the states those turns lead to rarer, the longer it waits the more;
+    * then one **patience ladder** per entry of :data:`LOCK_IN_LADDER_INITS`: patient strikes
+      at ``H = d, 2d, 4d, ...`` (:data:`LOCK_IN_LADDER_RUNGS` rungs over
+      :data:`LOCK_IN_LADDER_FRACTION` of its budget), then strikes from its best. A short
+      patience gives a dense signal (many detections per update) but pays little for making
+      rare states unreachable; each doubling pays more for it, from where the last rung left
+      the table.
+
+    At a finite patience H: the plain run, then a ladder from ``H / LOCK_IN_FINITE_DIVISOR``
+    up to H (:data:`LOCK_IN_FINITE_RUNGS` rungs over its whole budget): shorter episodes
+    first, whose one outcome credits fewer steps.
+
+    With ``tau = 1`` at infinite patience the training itself is unchanged (its sweep is at
+    98-100% of the optimum). Empty (the fields' defaults) for arrival episodes.
+    ``init_straight`` is the run's own start (0: SB3's), the restarts' before the ladders.
     """
-    if episodes != "strike" or patience >= 0:
+    if episodes != "strike":
         return {}
     settings: dict[str, Any] = {"keep_best": True}
     members = lock_in_members(episodes, patience, tau)
-    if members == 3:
-        # the first two restarts exactly as with two (so never below them, seed by seed)
-        settings.update(members=3, curriculum_restore=True,
-                        member_patience=(section_length, -1,
-                                         LOCK_IN_LATE_PATIENCE * section_length),
-                        member_fraction=(LOCK_IN_CURRICULUM_FRACTION, 1.0,
-                                         LOCK_IN_LATE_FRACTION))
-    elif members == 2:
-        settings.update(curriculum_patience=section_length,
-                        curriculum_fraction=LOCK_IN_CURRICULUM_FRACTION,
-                        members=members, plain_members=1)
+    if patience >= 0:
+        first = max(1, patience // LOCK_IN_FINITE_DIVISOR)
+        settings.update(members=members, member_patience=(patience, first),
+                        member_fraction=(1.0, 1.0), member_ladder=(1, LOCK_IN_FINITE_RUNGS))
+        return settings
+    if members == 1:
+        return settings
+    # the restarts of the previous defaults first, exactly as they trained (so never below
+    # them, seed by seed)
+    early_h: tuple[int, ...] = (section_length, -1)
+    early_f: tuple[float, ...] = (LOCK_IN_CURRICULUM_FRACTION, 1.0)
+    if tau >= LOCK_IN_THIRD_TAU:
+        early_h += (LOCK_IN_LATE_PATIENCE * section_length,)
+        early_f += (LOCK_IN_LATE_FRACTION,)
+    ladders = len(LOCK_IN_LADDER_INITS)
+    settings.update(members=members, curriculum_restore=True,
+                    member_patience=early_h + (section_length,) * ladders,
+                    member_fraction=early_f + (LOCK_IN_LADDER_FRACTION,) * ladders,
+                    member_ladder=(1,) * len(early_h) + (LOCK_IN_LADDER_RUNGS,) * ladders,
+                    member_init=(init_straight,) * len(early_h) + LOCK_IN_LADDER_INITS)
     return settings
 
 
 def lock_in_members(episodes: str, patience: int, tau: int) -> int:
-    """The restarts of :func:`lock_in_settings` against the timed intruder at infinite
-    patience: 3 where ``tau >= LOCK_IN_THIRD_TAU``, 2 where turns cost 2 steps or more (one
-    with the curriculum, one without: each wins on some fences), else 1. train.py's default
-    budget is per restart."""
-    if episodes != "strike" or patience >= 0 or tau < 2:
+    """The restarts of :func:`lock_in_settings` against the timed intruder: at infinite
+    patience 3 + the ladders where ``tau >= LOCK_IN_THIRD_TAU``, 2 + the ladders where turns
+    cost 2 steps, else 1; at a finite patience 2 (the plain run and its ladder). train.py's
+    default budget is per restart."""
+    if episodes != "strike":
         return 1
-    return 3 if tau >= LOCK_IN_THIRD_TAU else 2
+    if patience >= 0:
+        return 2
+    if tau < 2:
+        return 1
+    return (3 if tau >= LOCK_IN_THIRD_TAU else 2) + len(LOCK_IN_LADDER_INITS)
 
 
 def lock_in_record(config: AggregatedPPOConfig) -> dict[str, Any]:
@@ -966,7 +1039,8 @@ def lock_in_record(config: AggregatedPPOConfig) -> dict[str, Any]:
 LOCK_IN_FIELDS: tuple[str, ...] = ("keep_best", "members", "plain_members",
                                    "curriculum_patience", "curriculum_fraction",
                                    "curriculum_restore", "explore_floor", "explore_fraction",
-                                   "member_patience", "member_fraction")
+                                   "member_patience", "member_fraction", "member_ladder",
+                                   "member_init", "member_revert")
 
 
 def behaviour_table(straight: FloatArray, floor: float) -> tuple[FloatArray, FloatArray]:
@@ -1080,9 +1154,10 @@ def _train(config: AggregatedPPOConfig, model: FenceModel,
         [None if h < 0 else int(h) for h in config.member_patience] if config.member_patience
         else [config.curriculum_patience if m < config.members - config.plain_members
               and config.curriculum_patience >= 0 else None for m in range(config.members)])
-    curriculum = ((config.curriculum_patience >= 0 or any(h >= 0 for h in
-                                                          config.member_patience))
-                  and patience is None and config.episodes == "strike")
+    # (member_patience also ladders up to a finite patience: its last phase is the run's H)
+    curriculum = config.episodes == "strike" and (
+        (config.curriculum_patience >= 0 and patience is None)
+        or any(h >= 0 for h in config.member_patience))
 
     def phase_patience(at: int) -> int | None:
         """The strikes' patience: a curriculum member's first phase waits at most its
@@ -1093,8 +1168,13 @@ def _train(config: AggregatedPPOConfig, model: FenceModel,
         fraction = (config.member_fraction[member] if config.member_fraction
                     else config.curriculum_fraction)
         if curriculum and h is not None and progress(at) < fraction:
-            return h
+            # a ladder of L rungs: equal parts of the patient phase at H, 2H, 4H, ...
+            rungs = ladder_of(member)
+            return h * 2 ** min(rungs - 1, int(progress(at) * rungs / fraction))
         return patience
+
+    def ladder_of(member: int) -> int:
+        return config.member_ladder[member] if config.member_ladder else 1
 
     def make_venv(strike_patience: int | None, seed: int, defender: Any = 0.5
                   ) -> FenceVecEnv:
@@ -1109,11 +1189,12 @@ def _train(config: AggregatedPPOConfig, model: FenceModel,
         venv.reset()
         return venv
 
-    def new_policy() -> ActorCriticPolicy:
+    def new_policy(member: int) -> ActorCriticPolicy:
         policy = build_policy(section, config.hidden_size, config.num_layers,
                               config.policy_head, config.certainty)
-        if config.init_straight:  # 0: SB3's initialisation (about 0.5 everywhere)
-            set_initial_straight(policy, config.init_straight)
+        init = config.member_init[member] if config.member_init else config.init_straight
+        if init > 0:  # 0: SB3's initialisation (about 0.5 everywhere); < 0: the elite's
+            set_initial_straight(policy, init)
         return policy
 
     def new_engine(policy: ActorCriticPolicy) -> _NumbaEngine | _NumpyEngine | _TorchEngine:
@@ -1129,7 +1210,7 @@ def _train(config: AggregatedPPOConfig, model: FenceModel,
     member = member_of(timesteps)
     venv_patience = phase_patience(timesteps)
     venv = make_venv(venv_patience, seed)
-    policy = start.policy if start is not None else new_policy()
+    policy = start.policy if start is not None else new_policy(member)
     index = _ObservationIndex(section, venv)
     engine = new_engine(policy)
     num_states = index.table.shape[0]
@@ -1153,6 +1234,42 @@ def _train(config: AggregatedPPOConfig, model: FenceModel,
     # the best policy of the current member (curriculum_restore starts a member's strike phase
     # from it: each member stays the run of its budget and seed on its own)
     own: dict[str, Any] = {"value": -math.inf}
+    # the best policy of the current phase by the exact value of what the phase trains on
+    # (member_revert undoes an update that falls far below it)
+    phase_best: dict[str, Any] = {"value": -math.inf}
+
+    def revert_of(member: int) -> float:
+        return config.member_revert[member] if config.member_revert else 0.0
+
+    def phase_fitness(info: UpdateInfo) -> float:
+        """The exact value of what the current phase trains on: ``patient`` at its H in a
+        patient phase (graded where ``strong`` is 0 on every table near), else the run's."""
+        if venv_patience == patience:
+            return info.exact_value
+        from analytic.model import as_policy
+        from analytic.objectives import PolicyChain
+
+        chain = PolicyChain(section, as_policy(info.straight_table, section.d))
+        return float(chain.value("patient", patience=venv_patience))
+
+    def revert_bad_update(info: UpdateInfo) -> UpdateInfo:
+        """member_revert: keep the phase's best policy by its exact fitness, and go back to
+        it when an update falls below ``ratio`` times its fitness (selection by the exact
+        value, the project's fitness; the updates themselves are learned from samples)."""
+        ratio = revert_of(member)
+        if not ratio:
+            return info
+        fitness = phase_fitness(info)
+        if fitness > phase_best["value"]:
+            phase_best.update(value=fitness, info=info,
+                              weights={k: v.detach().clone() for k, v in
+                                       policy.state_dict().items()})
+        elif fitness < ratio * phase_best["value"]:
+            policy.load_state_dict(phase_best["weights"])
+            engine.reload()
+            info = phase_best["info"]
+            venv.set_defender_policy(info.straight_table)
+        return info
 
     def floor_now() -> float:
         """The exploration floor at this point of the run: ``explore_floor`` annealed linearly
@@ -1207,14 +1324,22 @@ def _train(config: AggregatedPPOConfig, model: FenceModel,
             if member_of(timesteps) != member:
                 # the next restart: what a fresh run of the run's seed does at its start
                 member = member_of(timesteps)
-                seed = config.seed % 2**32
+                elite = bool(config.member_init) and config.member_init[member] < 0
+                # (an elite restart draws its own streams: from the same policy, the run's
+                # seed would repeat the last elite restart where that kept no better one)
+                seed = (config.seed + (member if elite else 0)) % 2**32
                 th.manual_seed(seed)
                 rng = np.random.default_rng(seed)
                 venv_patience = phase_patience(timesteps)
                 venv = make_venv(venv_patience, seed)
-                policy = new_policy()
+                policy = new_policy(member)
+                if elite and "weights" in best:
+                    # an elite restart: from the run's best policy so far (by exact value)
+                    policy.load_state_dict(best["weights"])
                 own.clear()
                 own["value"] = -math.inf
+                phase_best.clear()
+                phase_best["value"] = -math.inf
                 index.venv = venv
                 engine = new_engine(policy)
                 last_states = index.states()
@@ -1223,7 +1348,14 @@ def _train(config: AggregatedPPOConfig, model: FenceModel,
                 info = point(refresh=True)
             elif phase_patience(timesteps) != venv_patience:  # the curriculum's next phase
                 venv_patience = phase_patience(timesteps)
-                if config.curriculum_restore and "weights" in own:
+                phase_best.clear()
+                phase_best["value"] = -math.inf
+                # a ladder's next rung continues where the last ended; its strike phase
+                # restarts from the member's best only where that is positive (a best of 0
+                # is the member's first table)
+                restore = venv_patience == patience and (ladder_of(member) == 1
+                                                         or own["value"] > 0.0)
+                if config.curriculum_restore and "weights" in own and restore:
                     # the next phase starts from the member's best policy (by exact value)
                     policy.load_state_dict(own["weights"])
                     engine.reload()
@@ -1288,6 +1420,7 @@ def _train(config: AggregatedPPOConfig, model: FenceModel,
             last_update = timesteps >= end_all
             warm_certainty()
             info = point(refresh=last_update or updates % config.refresh_every == 0)
+            info = revert_bad_update(info)
             if save is not None and next_save is not None and timesteps >= next_save:
                 engine.sync()
                 save(policy, timesteps, updates, history)
@@ -1338,7 +1471,8 @@ def _parser() -> argparse.ArgumentParser:
             parser.add_argument(name, dest=f.name, action=argparse.BooleanOptionalAction,
                                 default=f.default, help=f"(default: {f.default!r})")
         elif isinstance(f.default, tuple):  # comma-separated numbers
-            numbers = _float_tuple if f.name == "member_fraction" else _int_tuple
+            floats = ("member_fraction", "member_init", "member_revert")
+            numbers = _float_tuple if f.name in floats else _int_tuple
             parser.add_argument(name, dest=f.name, type=numbers, default=f.default,
                                 metavar=f.name.upper(), help=f"comma-separated numbers "
                                                              f"(default: {f.default!r})")

@@ -136,7 +136,7 @@ def aggregated_config(args: Args) -> Any:
                   ent_coef=ent_coef, init_straight=init_straight or 0.0)  # 0: SB3's init
     # issue 34: the timed intruder's curriculum over patience and best-policy keeping
     shared.update(lock_in_settings(episode_kind(args), args.patience, args.tau,
-                                   fence_of(args).section.d))
+                                   fence_of(args).section.d, shared["init_straight"]))
     return AggregatedPPOConfig(**shared)
 
 
