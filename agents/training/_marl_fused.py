@@ -16,7 +16,10 @@ trainer's torch generator):
   clipped objective, entropy bonus, smooth L1 critic loss), the gradient its analytic one,
   including torch's rules at ties (``torch.minimum`` splits the gradient in half, ``clamp``
   passes it at the bounds);
-* ``clip_grad_norm_(0.5)`` over every parameter, then Adam with torch's foreach formula.
+* ``clip_grad_norm_(0.5)`` over every parameter, then Adam with torch's foreach formula;
+* tanh is computed without a library call (:func:`_tanh`) and the layers' sums may be
+  reordered by the compiler (``fastmath={"reassoc"}``), so that the loops vectorise: the
+  results differ from torch's as float32 sums in another order do (the tests bound it).
 
 The parameters are one flat float32 vector in ``loss.parameters()`` order (the actor's layers,
 then the critic's); a network's layout holds one int64 row ``(weight offset, bias offset,
@@ -39,18 +42,41 @@ from numba import njit
 from analytic.model import FloatArray, IntArray
 
 
-@njit(cache=True)
+@njit(cache=True, error_model="numpy", inline="always")
 def _tanh(x: float) -> float:
-    """tanh from one float64 exp: correctly rounded to float32 on these inputs (libm's tanh
-    is slower, and torch's own vectorised tanh differs from the exact value by one ulp at
-    times either way)."""
-    v = float(x)
-    e = math.exp(-2.0 * abs(v))
-    r = (1.0 - e) / (1.0 + e)
-    return r if v >= 0.0 else -r
+    """tanh in float64 arithmetic without a library call, so that loops over it vectorise.
+
+    ``tanh|x| = -u / (2 + u)`` with ``u = expm1(-2|x|)``, found as ``expm1(z)``, ``z = -2|x| /
+    32``, by Taylor's series to z^12 (|z| <= 0.625: truncation below 1e-12 relative) and
+    five doublings ``expm1(2z) = expm1(z) (expm1(z) + 2)``: relative error about 1e-11, so the
+    float32 result is the correctly rounded tanh (torch's own vectorised tanh is one ulp off
+    at times). |x| is clamped to 10, past which float32's tanh is 1; NaN stays NaN. Written
+    out (no loops) so that the compiler vectorises the loops calling it.
+    """
+    v = np.float64(x)
+    z = min(abs(v), 10.0) * (-2.0 / 32.0)
+    p = 1.0 / 479001600.0
+    p = p * z + 1.0 / 39916800.0
+    p = p * z + 1.0 / 3628800.0
+    p = p * z + 1.0 / 362880.0
+    p = p * z + 1.0 / 40320.0
+    p = p * z + 1.0 / 5040.0
+    p = p * z + 1.0 / 720.0
+    p = p * z + 1.0 / 120.0
+    p = p * z + 1.0 / 24.0
+    p = p * z + 1.0 / 6.0
+    p = p * z + 0.5
+    p = p * z + 1.0
+    u = p * z
+    u = u * (u + 2.0)
+    u = u * (u + 2.0)
+    u = u * (u + 2.0)
+    u = u * (u + 2.0)
+    u = u * (u + 2.0)
+    return math.copysign(-u / (2.0 + u), v)
 
 
-@njit(cache=True)
+@njit(cache=True, error_model="numpy")
 def _widest(layout: IntArray) -> int:
     width = 1
     for layer in range(layout.shape[0]):
@@ -58,7 +84,7 @@ def _widest(layout: IntArray) -> int:
     return width
 
 
-@njit(cache=True)
+@njit(cache=True, error_model="numpy", fastmath={"reassoc"})
 def _forward(theta: np.ndarray, layout: IntArray, first_t: np.ndarray, ptr: IntArray,
              col: IntArray, val: np.ndarray, active: IntArray, count: int,
              acts: np.ndarray) -> None:
@@ -89,7 +115,7 @@ def _forward(theta: np.ndarray, layout: IntArray, first_t: np.ndarray, ptr: IntA
                 acts[layer, j, o] = _tanh(z) if layer < n_layers - 1 else z
 
 
-@njit(cache=True)
+@njit(cache=True, error_model="numpy", fastmath={"reassoc"})
 def _backward(theta: np.ndarray, layout: IntArray, ptr: IntArray, col: IntArray,
               val: np.ndarray, active: IntArray, count: int, acts: np.ndarray,
               grad_out: np.ndarray, grad: np.ndarray, first_grad_t: np.ndarray,
@@ -129,7 +155,7 @@ def _backward(theta: np.ndarray, layout: IntArray, ptr: IntArray, col: IntArray,
                 first_grad_t[c, o] += x * buffers[cur, o]
 
 
-@njit(cache=True)
+@njit(cache=True, error_model="numpy")
 def _transpose_in(theta: np.ndarray, layout: IntArray, out: np.ndarray) -> None:
     w, n_in, n_out = layout[0, 0], layout[0, 2], layout[0, 3]
     for o in range(n_out):
@@ -137,7 +163,7 @@ def _transpose_in(theta: np.ndarray, layout: IntArray, out: np.ndarray) -> None:
             out[i, o] = theta[w + o * n_in + i]
 
 
-@njit(cache=True)
+@njit(cache=True, error_model="numpy")
 def _transpose_add(first_grad_t: np.ndarray, layout: IntArray, grad: np.ndarray) -> None:
     w, n_in, n_out = layout[0, 0], layout[0, 2], layout[0, 3]
     for o in range(n_out):
@@ -145,7 +171,7 @@ def _transpose_add(first_grad_t: np.ndarray, layout: IntArray, grad: np.ndarray)
             grad[w + o * n_in + i] += first_grad_t[i, o]
 
 
-@njit(cache=True)
+@njit(cache=True, error_model="numpy")
 def _mark(entries: IntArray, order: IntArray, begin: int, end: int, stamp: IntArray,
           tag: int, local: IntArray, active: IntArray) -> int:
     """Number the distinct entries of the minibatch's samples (``local[e]``, ``active``)."""
@@ -162,7 +188,7 @@ def _mark(entries: IntArray, order: IntArray, begin: int, end: int, stamp: IntAr
     return count
 
 
-@njit(cache=True)
+@njit(cache=True, error_model="numpy")
 def update(theta: np.ndarray, adam_m: np.ndarray, adam_v: np.ndarray, steps: float,
            lr: float, beta1: float, beta2: float, adam_eps: float, max_grad_norm: float,
            actor_layout: IntArray, actor_ptr: IntArray, actor_col: IntArray,

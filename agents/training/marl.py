@@ -467,8 +467,9 @@ def _train(args: MarlArgs, model: FenceModel, on_update: Callable[[MarlUpdate], 
             ("next", "done"): t(done.copy()),
             ("next", "terminated"): torch.zeros(b, horizon, 1, dtype=torch.bool),
         }, batch_size=[b, horizon])
+        distinct = fused.distinct(states, next_states) if fused is not None else None
         if fused is not None:  # the critic once per distinct joint state, then the same GAE
-            fused.estimate(data, states, next_states)
+            fused.estimate(data, states, next_states, distinct)
         else:
             data.set((GROUP, "observation"), t(observe(states.reshape(-1, k)).reshape(
                 b, horizon, k, observe.size)))
@@ -486,7 +487,7 @@ def _train(args: MarlArgs, model: FenceModel, on_update: Callable[[MarlUpdate], 
         if fused is not None:  # the same epochs and minibatches in one compiled call
             orders = [torch.randperm(size, generator=generator) for _ in range(args.epochs)]
             fused.update(states.reshape(-1, k), actions.reshape(-1, k),
-                         log_probs.reshape(-1, k), data, orders, minibatch)
+                         log_probs.reshape(-1, k), data, orders, minibatch, distinct)
         else:
             rollout = _Rollout.of(args, observe, states.reshape(-1, k), data)
             params = list(loss.parameters())
@@ -787,6 +788,29 @@ def _key_tuple(key: Any) -> tuple[str, ...]:
     return (key,) if isinstance(key, str) else tuple(key)
 
 
+@dataclass(frozen=True)
+class _DistinctStates:
+    """Distinct joint states ``(U, k)``, the rows of them each part of the states given reads
+    (``inverse``), and their observations ``(U, k, size)``."""
+
+    unique: IntArray
+    inverse: list[IntArray]
+    inputs: np.ndarray
+
+
+def _distinct_rows(states: IntArray, base: int) -> tuple[IntArray, IntArray]:
+    """``np.unique(states, axis=0, return_inverse=True)`` of flat joint states ``(n, k)``
+    (each below ``base``), by one integer code per row where it fits in int64 (the rows then
+    come in code order, not lexicographic: only the pairing matters)."""
+    k = states.shape[1]
+    if k * math.log2(max(base, 2)) < 62:
+        codes = states @ (base ** np.arange(k, dtype=np.int64))
+        _, first, inverse = np.unique(codes, return_index=True, return_inverse=True)
+        return states[first], inverse.reshape(-1)
+    unique, inverse = np.unique(states, axis=0, return_inverse=True)
+    return unique, inverse.reshape(-1)
+
+
 #: run a PPO update's epochs in the compiled kernel where it applies (:class:`_FusedUpdate`);
 #: False: always the torch path (the tests compare the two)
 FUSED_UPDATE = True
@@ -878,38 +902,49 @@ class _FusedUpdate:
         return cls(args, observe, params, optimiser, actor_layout, critic_layout,
                    bool(critic_net.centralized), own_rows, direct_network(critic_net), told)
 
-    def estimate(self, data: Any, states: IntArray, next_states: IntArray) -> None:
+    def distinct(self, *states: IntArray) -> _DistinctStates:
+        """The distinct joint states of ``states`` (arrays ``(..., k)``) and their inputs."""
+        k = self.observe.model.num_robots
+        flat = np.concatenate([part.reshape(-1, k) for part in states])
+        unique, inverse = _distinct_rows(flat, self.observe.longest * 2 * self.observe.width)
+        ends = np.cumsum([part.size // k for part in states])
+        return _DistinctStates(unique, np.split(inverse, ends[:-1]), self.observe(unique))
+
+    def estimate(self, data: Any, states: IntArray, next_states: IntArray,
+                 distinct: _DistinctStates | None = None) -> None:
         """GAE's advantages and value targets into ``data`` (a rollout's rewards and dones,
         ``states`` and ``next_states`` ``(b, T, k)``): the critic runs once per distinct joint
-        state of the two, and TorchRL's GAE (the loss's estimator's settings) is given the
-        values."""
+        state of the two (``distinct``: :meth:`distinct` of the two, when at hand), and
+        TorchRL's GAE (the loss's estimator's settings) is given the values."""
         import torch
 
         b, horizon, k = states.shape
-        both = np.concatenate([states.reshape(-1, k), next_states.reshape(-1, k)])
-        unique, inverse = np.unique(both, axis=0, return_inverse=True)
+        if distinct is None:
+            distinct = self.distinct(states, next_states)
         with torch.no_grad():
-            values = self.critic_net(torch.as_tensor(self.observe(unique)))  # (U, k, 1)
-        rows = torch.as_tensor(inverse.reshape(-1))
-        gathered = values[rows].reshape(2, b, horizon, k, 1)
-        data.set(self.estimator.tensor_keys.value, gathered[0])
-        data.set(("next", *_key_tuple(self.estimator.tensor_keys.value)), gathered[1])
+            values = self.critic_net(torch.as_tensor(distinct.inputs))  # (U, k, 1)
+        for key, rows in ((self.estimator.tensor_keys.value, distinct.inverse[0]),
+                          (("next", *_key_tuple(self.estimator.tensor_keys.value)),
+                           distinct.inverse[1])):
+            data.set(key, values[torch.as_tensor(rows)].reshape(b, horizon, k, 1))
         with torch.no_grad():
             self.estimator(data)
 
     def update(self, states: IntArray, actions: IntArray, log_probs: np.ndarray, data: Any,
-               orders: Sequence[Any], minibatch: int) -> None:
+               orders: Sequence[Any], minibatch: int,
+               distinct: _DistinctStates | None = None) -> None:
         """Run the update on a rollout's samples (``(n, k)`` each; ``data`` holds GAE's
-        advantages and value targets) with each epoch's permutation ``orders``."""
+        advantages and value targets) with each epoch's permutation ``orders``; ``distinct``:
+        distinct joint states whose first ``inverse`` are the samples' (:meth:`distinct`)."""
         import torch
 
         from agents.training._marl_fused import csr, update
 
         k = states.shape[1]
-        unique, inverse = np.unique(states, axis=0, return_inverse=True)
-        inverse = inverse.reshape(-1)
+        if distinct is None:
+            distinct = self.distinct(states)
+        unique, inverse, joint_rows = distinct.unique, distinct.inverse[0], distinct.inputs
         robots = np.arange(k)[None, :]
-        joint_rows = self.observe(unique)  # (U, k, size)
         if self.own_rows is not None:
             actor_rows, actor_entry = self.own_rows, states * k + robots
         else:
