@@ -338,6 +338,5 @@ def csr(rows: np.ndarray) -> tuple[IntArray, IntArray, FloatArray]:
     """Sparse rows ``(ptr, col, val)`` of a dense ``(E, D)`` input matrix (float32 values)."""
     entries, columns = np.nonzero(rows)
     ptr = np.zeros(rows.shape[0] + 1, dtype=np.int64)
-    np.add.at(ptr, entries + 1, 1)
-    return (np.cumsum(ptr), columns.astype(np.int64),
-            rows[entries, columns].astype(np.float32))
+    ptr[1:] = np.cumsum(np.bincount(entries, minlength=rows.shape[0]))
+    return ptr, columns.astype(np.int64), rows[entries, columns].astype(np.float32)

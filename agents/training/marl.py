@@ -434,6 +434,7 @@ def _train(args: MarlArgs, model: FenceModel, on_update: Callable[[MarlUpdate], 
         log_probs = np.zeros((b, horizon, k), dtype=np.float32)
         rewards = np.zeros((b, horizon, k, 1), dtype=np.float32)
         done = np.zeros((b, horizon, 1), dtype=bool)
+        chosen = np.zeros((b, horizon, k))  # the probability of each action taken
         current = engine.state.copy()
         for step in range(horizon):
             states[:, step] = current
@@ -445,8 +446,7 @@ def _train(args: MarlArgs, model: FenceModel, on_update: Callable[[MarlUpdate], 
             shape = (b, 1) if coordinated else (b, k)
             action = (rng.random(shape) >= probs[..., 0]).astype(np.int64)
             actions[:, step] = action
-            chosen = np.take_along_axis(probs, action[..., None], axis=-1)[..., 0]
-            log_probs[:, step] = np.log(np.maximum(chosen, 1e-30))
+            chosen[:, step] = np.where(action == 0, probs[..., 0], probs[..., 1])
             result = engine.step(action == TURN, rng)
             rewards[:, step, :, 0] = np.asarray(result.rewards, dtype=np.float32)
             elapsed += 1
@@ -456,6 +456,7 @@ def _train(args: MarlArgs, model: FenceModel, on_update: Callable[[MarlUpdate], 
                 engine.reset(rng)
                 elapsed = 0
             current = engine.state.copy()
+        log_probs[:] = np.log(np.maximum(chosen, 1e-30))
         t = torch.as_tensor
         done_agents = np.broadcast_to(done[..., None], (b, horizon, k, 1)).copy()
         data = TensorDict({
