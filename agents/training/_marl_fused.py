@@ -93,26 +93,29 @@ def _forward(theta: np.ndarray, layout: IntArray, first_t: np.ndarray, ptr: IntA
     transposed ``(inputs, outputs)``."""
     n_layers = layout.shape[0]
     b0, n_out0 = layout[0, 1], layout[0, 3]
-    for j in range(count):
+    bias0 = theta[b0:b0 + n_out0]
+    for j in range(count):  # row views: the compiler vectorises the loops over them
         e = active[j]
+        out = acts[0, j]
         for o in range(n_out0):
-            acts[0, j, o] = theta[b0 + o]
+            out[o] = bias0[o]
         for q in range(ptr[e], ptr[e + 1]):
-            c, x = col[q], val[q]
+            row, x = first_t[col[q]], val[q]
             for o in range(n_out0):
-                acts[0, j, o] += x * first_t[c, o]
+                out[o] += x * row[o]
         if n_layers > 1:
             for o in range(n_out0):
-                acts[0, j, o] = _tanh(acts[0, j, o])
+                out[o] = _tanh(out[o])
         for layer in range(1, n_layers):
             w, b, n_in, n_out = layout[layer, 0], layout[layer, 1], layout[layer, 2], \
                 layout[layer, 3]
+            below, here = acts[layer - 1, j], acts[layer, j]
             for o in range(n_out):
+                weights = theta[w + o * n_in:w + (o + 1) * n_in]
                 z = theta[b + o]
-                base = w + o * n_in
                 for i in range(n_in):
-                    z += theta[base + i] * acts[layer - 1, j, i]
-                acts[layer, j, o] = _tanh(z) if layer < n_layers - 1 else z
+                    z += weights[i] * below[i]
+                here[o] = _tanh(z) if layer < n_layers - 1 else z
 
 
 @njit(cache=True, error_model="numpy", fastmath={"reassoc"})
@@ -123,7 +126,7 @@ def _backward(theta: np.ndarray, layout: IntArray, ptr: IntArray, col: IntArray,
     """Add to ``grad`` the parameter gradient of ``sum(grad_out * output)`` over the active
     entries (the first layer's weight gradient goes to ``first_grad_t``, transposed)."""
     n_layers = layout.shape[0]
-    for j in range(count):
+    for j in range(count):  # row views, as in _forward
         cur = 0
         n_last = layout[n_layers - 1, 3]
         for o in range(n_last):
@@ -132,27 +135,31 @@ def _backward(theta: np.ndarray, layout: IntArray, ptr: IntArray, col: IntArray,
             w, b, n_in, n_out = layout[layer, 0], layout[layer, 1], layout[layer, 2], \
                 layout[layer, 3]
             nxt = 1 - cur
+            below, into, grad_in = acts[layer - 1, j], buffers[cur], buffers[nxt]
             for i in range(n_in):
-                buffers[nxt, i] = 0.0
+                grad_in[i] = 0.0
             for o in range(n_out):
-                g = buffers[cur, o]
+                g = into[o]
                 grad[b + o] += g
-                base = w + o * n_in
+                weights = theta[w + o * n_in:w + (o + 1) * n_in]
+                grad_w = grad[w + o * n_in:w + (o + 1) * n_in]
                 for i in range(n_in):
-                    grad[base + i] += g * acts[layer - 1, j, i]
-                    buffers[nxt, i] += g * theta[base + i]
+                    grad_w[i] += g * below[i]
+                    grad_in[i] += g * weights[i]
             for i in range(n_in):  # through the tanh of the layer below
-                a = acts[layer - 1, j, i]
-                buffers[nxt, i] = buffers[nxt, i] * (1.0 - a * a)
+                a = below[i]
+                grad_in[i] = grad_in[i] * (1.0 - a * a)
             cur = nxt
         b0, n_out0 = layout[0, 1], layout[0, 3]
         e = active[j]
+        top = buffers[cur]
+        grad_b = grad[b0:b0 + n_out0]
         for o in range(n_out0):
-            grad[b0 + o] += buffers[cur, o]
+            grad_b[o] += top[o]
         for q in range(ptr[e], ptr[e + 1]):
-            c, x = col[q], val[q]
+            row, x = first_grad_t[col[q]], val[q]
             for o in range(n_out0):
-                first_grad_t[c, o] += x * buffers[cur, o]
+                row[o] += x * top[o]
 
 
 @njit(cache=True, error_model="numpy")
