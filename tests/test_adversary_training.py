@@ -47,6 +47,12 @@ OTHER_FENCES = [
 ]
 
 
+#: PPO updates where the report's 40 do not reach the bar: against FindP's table the full-view
+#: attacker must learn to wait for the patrol's weakest state, which on these fences takes more
+#: updates (measured, docs/results/adversary.md: 160 on d5_t8, 300 on d6_t10_tau2)
+UPDATES = {("findp", "full", 10): 160, ("findp", "full", 12): 300}
+
+
 @pytest.mark.slow
 @pytest.mark.parametrize("model", [DEFAULT_FENCE, *OTHER_FENCES],
                          ids=["default", "d5_t8", "d6_t10_tau2"])
@@ -57,8 +63,9 @@ def test_learned_attacker_reaches_95_percent_of_best_response(model: FenceModel,
     # Issue 9's bar: the learned attacker's Monte Carlo success rate >= 95% of the exact best
     # response's, point estimates (seeded runs; the interval is in the message).
     table = 1.0 if patrol == "sweep" else findp_policy(model.section, "strong").table
-    # the computation of `fence-patrol adversary` (seed 0) for these rows
-    trained = train_attacker(model, table, view, AttackerConfig(seed=0))
+    # the computation of `fence-patrol adversary` (seed 0) for these rows, with UPDATES' budgets
+    updates = UPDATES.get((patrol, view, model.num_segments), AttackerConfig().updates)
+    trained = train_attacker(model, table, view, AttackerConfig(seed=0, updates=updates))
     stats = measure_attacker(model, table, view, trained.attacker, num_envs=256, steps=600,
                              seed=1)
     assert stats.success_rate >= 0.95 * stats.exact_best, stats
