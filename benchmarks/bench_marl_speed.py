@@ -16,11 +16,15 @@ time of each is reported.
 in the same process, case by case, so that both see the same machine load;
 ``--per-state-intruder`` gives the compared copy the full-knowledge intruder's per-joint-state
 ``analytic.team_ppd`` path of before the vectorised one (``fence_env.intruders._TeamPpd``).
+``--tables N`` checks instead that the two copies learn the same: both train N iterations from
+the same seed and the largest differences of their read-off tables (the joint table with team
+observations) and of those tables' exact values are printed.
 
 Usage::
 
     .venv/bin/python benchmarks/bench_marl_speed.py --cases c_overlap1,c_overlap2_k3,c_overlap1_k4
     .venv/bin/python benchmarks/bench_marl_speed.py --cases k16,k32 --observe own
+    .venv/bin/python benchmarks/bench_marl_speed.py --compare /tmp/marl_old.py --tables 5
 """
 
 from __future__ import annotations
@@ -71,19 +75,7 @@ def _load(path: str) -> ModuleType:
 def time_case(marl: ModuleType, flags: list[str], algorithm: str, observe: str,
               iterations: int, seed: int) -> dict[str, Any]:
     """Steady-state robot-steps per second of one training run (module doc)."""
-    from agents.training import marl as current
-    from agents.training.patrol import _fence, parse_args
-
-    args = parse_args([*flags, "--algorithm", algorithm, "--observe", observe,
-                       "--policy-sharing", "shared", "--seed", str(seed)])
-    model = _fence(args)
-    # today's resolution of train.py's settings for both copies (an older copy's marl_args
-    # may not read today's command line), given as the timed copy's own MarlArgs
-    resolved = current.marl_args(args, model)
-    per = resolved.num_fences * resolved.rollout_steps * model.num_robots
-    resolved = dataclasses.replace(resolved, total_steps=per * (iterations + 1))
-    settings = marl.MarlArgs(**{field.name: getattr(resolved, field.name)
-                                for field in dataclasses.fields(marl.MarlArgs)})
+    settings, model, per = _settings(marl, flags, algorithm, observe, iterations + 1, seed)
     stamps: list[tuple[float, float]] = []
     marl.train_marl(settings, model, on_update=lambda update: stamps.append(
         (time.perf_counter(), time.process_time())))
@@ -93,6 +85,43 @@ def time_case(marl: ModuleType, flags: list[str], algorithm: str, observe: str,
     return {"robot_steps_per_iteration": per, "iterations_timed": len(stamps) - 1,
             "seconds": seconds, "cpu_seconds": cpu, "robot_steps_per_s": steps / seconds,
             "robot_steps_per_cpu_s": steps / cpu}
+
+
+def _settings(marl: ModuleType, flags: list[str], algorithm: str, observe: str,
+              iterations: int, seed: int) -> tuple[Any, Any, int]:
+    """A copy's MarlArgs for ``iterations`` iterations (today's resolution of train.py's
+    settings), the fence and the robot-steps of one iteration."""
+    from agents.training import marl as current
+    from agents.training.patrol import _fence, parse_args
+
+    args = parse_args([*flags, "--algorithm", algorithm, "--observe", observe,
+                       "--policy-sharing", "shared", "--seed", str(seed)])
+    model = _fence(args)
+    # today's resolution of train.py's settings for both copies (an older copy's marl_args
+    # may not read today's command line), given as the copy's own MarlArgs
+    resolved = current.marl_args(args, model)
+    per = resolved.num_fences * resolved.rollout_steps * model.num_robots
+    resolved = dataclasses.replace(resolved, total_steps=per * iterations)
+    settings = marl.MarlArgs(**{field.name: getattr(resolved, field.name)
+                                for field in dataclasses.fields(marl.MarlArgs)})
+    return settings, model, per
+
+
+def learned(marl: ModuleType, flags: list[str], algorithm: str, observe: str,
+            iterations: int, seed: int) -> tuple[Any, dict[str, float]]:
+    """The read-off tables (flattened) of a copy's run and their exact values."""
+    import numpy as np
+
+    from agents.training import marl as current
+
+    settings, model, _ = _settings(marl, flags, algorithm, observe, iterations, seed)
+    result = marl.train_marl(settings, model)
+    if observe == "team":
+        table = current.read_joint_table(result.actor, result.observations,
+                                         current.joint_flat_states(model))
+        return table.ravel(), current.joint_scores(model, table)
+    tables = current.read_tables(result.actor, result.observations)
+    return np.concatenate([t.ravel() for t in tables]), current.team_scores(model, tables)
 
 
 def _per_state(model: Any, policies: Any) -> None:
@@ -111,11 +140,14 @@ def main(argv: Sequence[str] | None = None) -> int:
     parser.add_argument("--repeats", type=int, default=3)
     parser.add_argument("--compare", default="")
     parser.add_argument("--per-state-intruder", action="store_true")
+    parser.add_argument("--tables", type=int, default=0)
     parser.add_argument("--out", default="")
     opts = parser.parse_args(argv)
-    if opts.iterations < 1 or opts.repeats < 1:
-        parser.error(f"--iterations and --repeats must be >= 1, got {opts.iterations} and "
-                     f"{opts.repeats}")
+    if opts.iterations < 1 or opts.repeats < 1 or opts.tables < 0:
+        parser.error(f"--iterations and --repeats must be >= 1 and --tables >= 0, got "
+                     f"{opts.iterations}, {opts.repeats} and {opts.tables}")
+    if opts.tables and not opts.compare:
+        parser.error("--tables compares two copies: give --compare FILE")
     import tensordict  # noqa: F401  (imports outside every clock)
     import torchrl.objectives  # noqa: F401
 
@@ -132,6 +164,19 @@ def main(argv: Sequence[str] | None = None) -> int:
         for observe in opts.observe.split(","):
             if observe == "team" and case.startswith("k") and case[1:].isdigit():
                 continue  # no joint chain to read a team-observing policy off
+            if opts.tables:
+                runs = [learned(module, flags, opts.algorithm, observe, opts.tables, opts.seed)
+                        for _, module, _ in variants]
+                (table_a, values_a), (table_b, values_b) = runs
+                row = {"case": case, "observe": observe, "iterations": opts.tables,
+                       "table_difference": float(abs(table_a - table_b).max()),
+                       "value_difference": max(abs(values_a[name] - values_b[name])
+                                               for name in values_b)}
+                rows.append(row)
+                print(f"{case:16s} {observe:5s} after {opts.tables} iterations: tables differ "
+                      f"by {row['table_difference']:.2e} at most, exact values by "
+                      f"{row['value_difference']:.2e}", flush=True)
+                continue
             best: dict[str, dict[str, Any]] = {}
             for _ in range(opts.repeats):  # the variants alternate: both see the same load
                 for label, module, per_state in variants:
