@@ -79,18 +79,19 @@ def _samples(model: FenceModel, observe: TeamObservations, n: int, seed: int) ->
     return states, data
 
 
-@pytest.mark.parametrize(("algorithm", "observe", "epochs", "minibatches"), [
-    ("mappo", "team", 1, 1), ("mappo", "own", 1, 1), ("ippo", "own", 1, 1),
-    ("ippo", "team", 1, 1), ("mappo", "team", 2, 3), ("ippo", "own", 2, 3)])
+@pytest.mark.parametrize(("algorithm", "observe", "epochs", "minibatches", "normalize"), [
+    ("mappo", "team", 1, 1, True), ("mappo", "own", 1, 1, True), ("ippo", "own", 1, 1, True),
+    ("ippo", "team", 1, 1, True), ("mappo", "team", 2, 3, True), ("ippo", "own", 2, 3, True),
+    ("mappo", "team", 2, 4, False)])  # 90 samples in 4: a last minibatch of 2
 def test_fused_update_takes_the_torch_paths_steps(algorithm: str, observe: str, epochs: int,
-                                                  minibatches: int) -> None:
+                                                  minibatches: int, normalize: bool) -> None:
     """Per minibatch the kernel's gradient (Adam's first moment after one step is 0.1 x the
     clipped gradient), Adam's moments and the parameters after several steps are the torch
     path's (ppo_loss_parts, backward, clip_grad_norm_, Adam) to float32 rounding."""
     import torch
 
     args = MarlArgs(algorithm=algorithm, observe=observe, ent_coef=0.05, hidden_size=16,
-                    learning_rate=1e-2)
+                    learning_rate=1e-2, normalize_advantage=normalize)
     obs = TeamObservations(UNEQUAL, observe)
     n = 90
     states, data = _samples(UNEQUAL, obs, n, seed=2)
@@ -122,7 +123,8 @@ def test_fused_update_takes_the_torch_paths_steps(algorithm: str, observe: str, 
     got = optimiser2.state_dict()["state"]
     assert sorted(got) == sorted(want)
     for index in want:
-        assert float(got[index]["step"]) == float(want[index]["step"]) == epochs * minibatches
+        steps = epochs * -(-n // minibatch)
+        assert float(got[index]["step"]) == float(want[index]["step"]) == steps
         for key in ("exp_avg", "exp_avg_sq"):
             # float32 sums in another order: relative 1e-4 as for ppo_loss_parts' gradients,
             # and absolute 1e-5 of the tensor's largest (a component that nearly cancels
