@@ -53,6 +53,29 @@ def test_ladder_doubles_the_patience_rung_by_rung_then_strikes():
     assert trained_patience(result.history) == expected
 
 
+def test_ladders_follow_the_restarts_of_the_previous_defaults_unchanged():
+    """train.py's tau = 2 defaults: the two restarts of before, then two ladders; the first
+    two train exactly as the two-restart run did (so the run is never below it, seed by
+    seed), and the run returns the best of all four."""
+    four: list[Any] = []
+    two: list[Any] = []
+    result = train_aggregated(AggregatedPPOConfig(
+        **STRIKE, total_timesteps=4 * SHARE, members=4, member_patience=(4, -1, 4, 4),
+        member_fraction=(1.0, 1.0, 0.8, 0.8), member_ladder=(1, 1, 5, 5),
+        member_init=(0.0, 0.0, 0.95, 0.0), curriculum_restore=True), four.append)
+    train_aggregated(AggregatedPPOConfig(**STRIKE, total_timesteps=2 * SHARE, members=2,
+                                         plain_members=1, curriculum_patience=4,
+                                         curriculum_fraction=1.0), two.append)
+    assert [i.straight_table for i in four[:len(two)]] == [i.straight_table for i in two]
+    assert [i.exact_value for i in four[:len(two)]] == [i.exact_value for i in two]
+    assert result.exact_value == max(info.exact_value for info in four)
+    assert result.exact_value >= max(info.exact_value for info in two)
+    # the ladders trained on H = 4, 8, 16, 32, 64 (a fifth of 80% of the share each)
+    ladder = {entry["strike_patience"] for entry in result.history[1:]
+              if entry["member"] >= 2}
+    assert ladder == {4, 8, 16, 32, 64, -1}
+
+
 def test_member_init_starts_each_restart_where_it_says():
     seen: list[Any] = []
     config = AggregatedPPOConfig(**STRIKE, total_timesteps=2 * SHARE, members=2,
@@ -84,7 +107,28 @@ def test_elite_restart_starts_from_the_runs_best_policy():
     assert result.exact_value == max(info.exact_value for info in seen)
 
 
-def test_restarts_at_a_finite_patience_keep_the_best_patient_policy():
+def test_finite_patience_defaults_train_both_starts_and_keep_the_best():
+    """train.py at a finite patience: the plain run (from p = 0.95) exactly as before, then the
+    same from SB3's start; the run returns the best of both by the exact patient value."""
+    from agents.training.aggregated import lock_in_settings
+
+    patient = {**STRIKE, "patience": 4, "init_straight": 0.95}
+    settings = lock_in_settings("strike", 4, 2, 4, 0.95)
+    seen: list[Any] = []
+    result = train_aggregated(AggregatedPPOConfig(**{**patient, **settings},
+                                                  total_timesteps=2 * SHARE), seen.append)
+    before: list[Any] = []
+    train_aggregated(AggregatedPPOConfig(**patient, total_timesteps=SHARE), before.append)
+    after: list[Any] = []
+    train_aggregated(AggregatedPPOConfig(**{**patient, "init_straight": 0.0},
+                                         total_timesteps=SHARE), after.append)
+    assert [i.straight_table for i in seen[:9]] == [i.straight_table for i in before]
+    assert [i.straight_table for i in seen[9:]] == [i.straight_table for i in after]
+    assert result.exact_value == max(info.exact_value for info in seen)
+    assert result.exact_value == pytest.approx(result.exact["patient"], abs=1e-15)
+
+
+def test_a_ladder_may_climb_to_a_finite_patience():
     seen: list[Any] = []
     config = AggregatedPPOConfig(**{**STRIKE, "patience": 4}, total_timesteps=2 * SHARE,
                                  members=2, member_patience=(4, 1), member_ladder=(1, 3),
@@ -122,3 +166,24 @@ def test_bad_ladder_and_init_settings_are_refused_by_name(bad: dict[str, Any], f
         check_config(AggregatedPPOConfig(**settings))
     assert err.value.parameter == field
     assert field in str(err.value)
+
+
+@pytest.mark.slow
+def test_ladder_escapes_the_symmetric_table_of_the_strike_restarts():
+    """The d = 6, tau = 2 fence (N 12, k 2, t 8, p_d 0.75): every strike restart ends at the
+    same symmetric table, 87.1-87.3% of the `strong` optimum 0.1209 (measured, five seeds),
+    whose optimum is asymmetric; the ladder from SB3's start alone reached 94.1-95.2% on
+    seeds 0-3 (docs/results/timed-turns.md). Seed 1 here (95.2% measured): above 90%, so past
+    every strike restart, is the smoke check of the mechanism."""
+    from agents.training import patrol
+
+    args = patrol.Args(num_segments=12, num_robots=2, tau=2, penetration_time=8, p_detect=0.75,
+                       intruder="full_knowledge_timed", seed=1, evaluate=False)
+    config = patrol.aggregated_config(patrol.prepare(args, dry_run=True).args)
+    assert config.member_ladder[-1] == 5 and config.member_init[-1] == 0.0
+    ladder = AggregatedPPOConfig(**{
+        **{f: getattr(config, f) for f in config.__dataclass_fields__},
+        "members": 1, "member_patience": (6,), "member_fraction": (0.8,),
+        "member_ladder": (5,), "member_init": (0.0,), "total_timesteps": 3_000_000})
+    result = train_aggregated(ladder)
+    assert result.exact_value >= 0.90 * 0.12091507065146101

@@ -197,10 +197,9 @@ def test_lock_in_settings_follow_the_turn_cost():
     assert settings["member_fraction"][:2] == (1.0, 1.0)
     assert settings["member_ladder"] == (1, 1) + (aggregated.LOCK_IN_LADDER_RUNGS,) * ladders
     assert lock_in_settings("strike", -1, 1, 8) == {"keep_best": True}
-    # a finite patience: the plain run and a ladder up to its H, the best kept
-    assert lock_in_settings("strike", 8, 3, 8) == {
-        "keep_best": True, "members": 2, "member_patience": (8, 2),
-        "member_fraction": (1.0, 1.0), "member_ladder": (1, 3)}
+    # a finite patience: the plain run and the same from SB3's start, the best kept
+    assert lock_in_settings("strike", 8, 3, 8, 0.95) == {
+        "keep_best": True, "members": 2, "member_init": (0.95, 0.0)}
     assert lock_in_settings("arrivals", -1, 3, 8) == {}
 
 

@@ -942,11 +942,10 @@ LOCK_IN_THIRD_TAU = 3
 LOCK_IN_LADDER_RUNGS = 5
 LOCK_IN_LADDER_FRACTION = 0.8
 LOCK_IN_LADDER_INITS: tuple[float, ...] = (0.95, 0.0)
-#: at a finite patience H: a second restart on the ladder H / LOCK_IN_FINITE_DIVISOR, ...,
-#: H (LOCK_IN_FINITE_RUNGS rungs over its whole share) after the plain run (d16 at H = 64,
-#: seeds 0-2: the plain run's best 98.4, 95.6, 96.4%, the ladder's 99.7, 99.4, 99.0%)
-LOCK_IN_FINITE_RUNGS = 3
-LOCK_IN_FINITE_DIVISOR = 4
+#: at a finite patience H: a second restart from SB3's near-uniform start after the plain run
+#: (from p = 0.95): each start wins on some scenario (medians of 5 seeds, the better of the
+#: two per seed: short_t at H = d 96.7%, at 4d 95.3%; d16 at 4d 98.4%; docs/results/timed.md)
+LOCK_IN_FINITE_INIT = 0.0
 
 
 def lock_in_settings(episodes: str, patience: int, tau: int, section_length: int,
@@ -981,22 +980,22 @@ def lock_in_settings(episodes: str, patience: int, tau: int, section_length: int
       rare states unreachable; each doubling pays more for it, from where the last rung left
       the table.
 
-    At a finite patience H: the plain run, then a ladder from ``H / LOCK_IN_FINITE_DIVISOR``
-    up to H (:data:`LOCK_IN_FINITE_RUNGS` rungs over its whole budget): shorter episodes
-    first, whose one outcome credits fewer steps.
+    At a finite patience H: the plain run (patient strikes at H from ``init_straight``,
+    p = 0.95 in train.py), then the same from SB3's near-uniform start
+    (:data:`LOCK_IN_FINITE_INIT`): on a long section the near-uniform start locks some seeds
+    at 0 (``d16``), where turns are expensive it is the better start on most (``short_t``).
 
     With ``tau = 1`` at infinite patience the training itself is unchanged (its sweep is at
     98-100% of the optimum). Empty (the fields' defaults) for arrival episodes.
-    ``init_straight`` is the run's own start (0: SB3's), the restarts' before the ladders.
+    ``init_straight`` is the run's own start (0: SB3's), the restarts' before the ladders and
+    the first at a finite patience.
     """
     if episodes != "strike":
         return {}
     settings: dict[str, Any] = {"keep_best": True}
     members = lock_in_members(episodes, patience, tau)
     if patience >= 0:
-        first = max(1, patience // LOCK_IN_FINITE_DIVISOR)
-        settings.update(members=members, member_patience=(patience, first),
-                        member_fraction=(1.0, 1.0), member_ladder=(1, LOCK_IN_FINITE_RUNGS))
+        settings.update(members=members, member_init=(init_straight, LOCK_IN_FINITE_INIT))
         return settings
     if members == 1:
         return settings
@@ -1019,8 +1018,8 @@ def lock_in_settings(episodes: str, patience: int, tau: int, section_length: int
 def lock_in_members(episodes: str, patience: int, tau: int) -> int:
     """The restarts of :func:`lock_in_settings` against the timed intruder: at infinite
     patience 3 + the ladders where ``tau >= LOCK_IN_THIRD_TAU``, 2 + the ladders where turns
-    cost 2 steps, else 1; at a finite patience 2 (the plain run and its ladder). train.py's
-    default budget is per restart."""
+    cost 2 steps, else 1; at a finite patience 2 (two starts). train.py's default budget is
+    per restart."""
     if episodes != "strike":
         return 1
     if patience >= 0:
