@@ -302,7 +302,7 @@ def test_policy_sharing_auto_is_resolved_and_recorded(flags: list[str], sharing:
     ([], "team"),  # k = 2, 12 x 12 joint states, full_knowledge
     (["--intruder", "random"], "team"),
     (["--intruder", "full_knowledge_timed", "--timed-episodes", "arrivals"], "own"),
-    (["--intruder", "blind"], "own"),  # told mean tables only: own observations
+    (["--intruder", "blind"], "team"),  # told the exact joint values; measured better
     (["--num-robots", "1"], "own"),
     # 4 robots on 24 segments, overlap 2: 16 x 20 x 20 x 16 = 102,400 joint states > 20,000
     (["--num-segments", "24", "--num-robots", "4", "--overlap", "2"], "own"),

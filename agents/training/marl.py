@@ -1217,15 +1217,20 @@ def marl_args(args: Any, model: FenceModel) -> MarlArgs:
 #: update; ``c_overlap1_k4``, a bound of 14,400 and 1,800 reachable, took about 4 min per
 #: 3,000,000 steps, measured before the exact scores shared one solve of the chain)
 AUTO_TEAM_JOINT_STATES = 20_000
-#: intruders whose training signal is exact for a joint policy (the full-knowledge intruder is
-#: told the joint policy's ppd in every joint state; the random one needs no policy). The timed
-#: and blind intruders are told per-robot mean tables, an approximation a joint policy exploits.
-AUTO_TEAM_INTRUDERS: tuple[str, ...] = ("full_knowledge", "random")
+#: intruders against which team observations were measured better than own ones on the coupled
+#: suite (docs/results/teams.md). Every knowledge-based intruder is told a joint policy's exact
+#: values (fence_env.intruders.joint_knowledge); the blind one joined when it was (median of 3
+#: seeds, 94.8-104.5% of the best independent optimum against 80.0-99.5% with own
+#: observations). Not the timed one: both observations end at 0 on three scenarios and own
+#: observations score more on the fourth (93.3% against 87.7%): the arrival episodes' traps
+#: (docs/training-teams.md, the timed intruder on shared fences).
+AUTO_TEAM_INTRUDERS: tuple[str, ...] = ("full_knowledge", "random", "blind")
 
 
 def observe_of(args: Any, model: FenceModel) -> str:
     """The observations of a run: ``args.observe``, or for ``auto`` the team's states where a
-    joint policy is small enough and trained against an exact intruder, else the robot's own.
+    joint policy is small enough and was measured better against the intruder, else the
+    robot's own.
 
     ``auto`` is ``team`` for k >= 2 robots whose joint chain has at most
     :data:`AUTO_TEAM_JOINT_STATES` states (the product of their state counts) against an

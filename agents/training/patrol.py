@@ -640,7 +640,8 @@ def auto_choices(given: Args, resolved: Args) -> tuple[str, ...]:
                 why = (f"up to {bound:,} joint states, beyond the {AUTO_TEAM_JOINT_STATES:,} "
                        f"a joint policy is trained on")
             else:
-                why = f"{intruder} is told per-robot tables only, not a joint policy"
+                why = (f"against {intruder} team observations were not measured better "
+                       f"(docs/results/teams.md)")
             lines.append(f"observe: auto -> {resolved.observe} ({why})")
         if given.policy_sharing == "auto":
             why = ("own observations under independent draws: one actor per robot"
