@@ -180,7 +180,8 @@ def test_ladder_escapes_the_symmetric_table_of_the_strike_restarts():
     args = patrol.Args(num_segments=12, num_robots=2, tau=2, penetration_time=8, p_detect=0.75,
                        intruder="full_knowledge_timed", seed=1, evaluate=False)
     config = patrol.aggregated_config(patrol.prepare(args, dry_run=True).args)
-    assert config.member_ladder[-1] == 5 and config.member_init[-1] == 0.0
+    # (one of train.py's ladders: from SB3's start)
+    assert (5, 0.0) in zip(config.member_ladder, config.member_init, strict=True)
     ladder = AggregatedPPOConfig(**{
         **{f: getattr(config, f) for f in config.__dataclass_fields__},
         "members": 1, "member_patience": (6,), "member_fraction": (0.8,),

@@ -208,20 +208,24 @@ def test_train_py_defaults_use_and_record_the_lock_in_settings(tmp_path):
     with tau = 2 train with the curriculum and keep the best policy, and config.json says so."""
     from agents.training.patrol import Args, prepare, train
 
-    # the default budget is per restart: 3,000,000 steps each (four where turns cost 2)
+    # the default budget is per restart: 3,000,000 steps each (2 + the ladders where turns
+    # cost 2)
     timed: dict[str, Any] = {"intruder": "full_knowledge_timed", "evaluate": False,
                              "runs_dir": str(tmp_path)}
-    assert prepare(Args(**FENCE, **timed), dry_run=True).args.total_timesteps == 12_000_000
+    restarts = 2 + len(aggregated.LOCK_IN_LADDER_INITS)
+    assert prepare(Args(**FENCE, **timed),
+                   dry_run=True).args.total_timesteps == 3_000_000 * restarts
     assert prepare(Args(**{**FENCE, "tau": 1}, **timed),
                    dry_run=True).args.total_timesteps == 3_000_000
     args = Args(**FENCE, **timed, total_timesteps=8 * 2 * 32 * 64, run_name="lockin", seed=1)
     result = train(args)
     config = json.loads((result.run_dir / "config.json").read_text())
-    assert config["lock_in"]["keep_best"] is True and config["lock_in"]["members"] == 4
+    assert config["lock_in"]["keep_best"] is True
+    assert config["lock_in"]["members"] == restarts
     assert config["lock_in"]["member_patience"][:2] == [4, -1]  # H = d, then strikes
     metrics = json.loads((result.run_dir / "metrics.json").read_text())
     history = metrics["training"]["history"]
     assert {4, -1} <= {h["strike_patience"] for h in history}
-    assert {h["member"] for h in history} == {0, 1, 2, 3}
+    assert {h["member"] for h in history} == set(range(restarts))
     assert result.exact_value == pytest.approx(max(h["exact_full_knowledge_timed"]
                                                    for h in history), abs=1e-15)

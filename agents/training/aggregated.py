@@ -101,9 +101,11 @@ class AggregatedPPOConfig:
     * ``members``: restarts, one after another, each with an equal share of
       ``total_timesteps`` and the run's seed, its own network and its own schedules (learning
       rate, strike temperature, curriculum): each is exactly the run of that budget and seed
-      on its own (so a plain restart reproduces the run without restarts, seed by seed). They
-      need ``keep_best``: the run returns the best of all by exact value. The last
-      ``plain_members`` of them train without the curriculum;
+      on its own up to its first change of phase (so a restart without phases reproduces the
+      run without restarts, seed by seed; a phase's environment is seeded from the run's
+      step count, so after a phase change a later member draws other episodes than it would
+      alone). They need ``keep_best``: the run returns the best of all by exact value. The
+      last ``plain_members`` of them train without the curriculum;
     * ``curriculum_patience`` H >= 0 (strike episodes at infinite patience only; -1: none):
       the first ``curriculum_fraction`` of each (curriculum) member's share trains on patient
       strikes at H, the rest on the run's strikes at infinite patience; ``curriculum_restore``
@@ -119,7 +121,19 @@ class AggregatedPPOConfig:
       ``curriculum_patience`` and ``plain_members`` (which it needs at their defaults, -1 and
       0); empty: that rule. It lets a patient restart follow a plain one, so adding a restart
       at the end leaves the earlier ones exactly as they were. ``member_fraction`` (empty:
-      ``curriculum_fraction`` for every member) gives each member's patient share.
+      ``curriculum_fraction`` for every member) gives each member's patient share. With a
+      finite ``patience`` the patient phase ladders up to it (the member's last phase is the
+      run's own H);
+    * ``member_ladder`` L (one per member, empty: 1): the patient phase in L equal rungs at
+      H, 2H, 4H, ... (a patience ladder), each from where the last left the table; a ladder's
+      strike phase restarts from the member's best (``curriculum_restore``) only where that
+      has a positive value (a best of 0 is the member's first table);
+    * ``member_init`` (one per member, empty: ``init_straight`` for all): each restart's
+      initial straight-probability (0: SB3's start), or -1: the run's best policy so far (an
+      elite restart, with its own random streams);
+    * ``member_revert`` r (one per member in [0, 1), empty or 0: off): an update whose exact
+      value (``patient`` at the phase's H in a patient phase) falls below r times the phase's
+      best goes back to that best policy (with fresh Adam moments).
 
     A resumed run continues the member and phase its step count is in; the best policy of the
     parts before the resume is not in the checkpoint (keeping starts again at the resume).
@@ -935,13 +949,13 @@ LOCK_IN_THIRD_TAU = 3
 #: the patience ladders of train.py's defaults (issue 34), restarts after the earlier ones:
 #: patient strikes at H = d, 2d, 4d, ... (LOCK_IN_LADDER_RUNGS rungs in equal parts of
 #: LOCK_IN_LADDER_FRACTION of the share), then strikes at infinite patience from the restart's
-#: best policy where that has a positive value; one ladder per initial straight-probability
-#: of LOCK_IN_LADDER_INITS (0: SB3's near-uniform start). The d = 6, tau = 2 fence (N 12,
-#: t 8, p_d 0.75), seeds 0-2, one ladder alone: 99.9, 84.0, 84.2% from p = 0.95, 94.1, 95.2%
-#: (seeds 0, 1) from SB3's start, against 87.1-87.3% of every strike restart
+#: best policy where that has a positive value; one ladder per start of LOCK_IN_LADDER_INITS:
+#: p = 0.95, SB3's near-uniform start (0) and the run's best policy so far (-1, an elite
+#: restart). The d = 6, tau = 2 fence (N 12, t 8, p_d 0.75), train.py, seeds 0-4: 87.1% ->
+#: 94.4% median with the first two ladders, 95.3% with the third (docs/results/timed-turns.md)
 LOCK_IN_LADDER_RUNGS = 5
 LOCK_IN_LADDER_FRACTION = 0.8
-LOCK_IN_LADDER_INITS: tuple[float, ...] = (0.95, 0.0)
+LOCK_IN_LADDER_INITS: tuple[float, ...] = (0.95, 0.0, -1.0)
 #: at a finite patience H: a second restart from SB3's near-uniform start after the plain run
 #: (from p = 0.95): each start wins on some scenario (medians of 5 seeds, the better of the
 #: two per seed: short_t at H = d 96.7%, at 4d 95.3%; d16 at 4d 98.4%; docs/results/timed.md)
@@ -978,7 +992,9 @@ def lock_in_settings(episodes: str, patience: int, tau: int, section_length: int
       :data:`LOCK_IN_LADDER_FRACTION` of its budget), then strikes from its best. A short
       patience gives a dense signal (many detections per update) but pays little for making
       rare states unreachable; each doubling pays more for it, from where the last rung left
-      the table.
+      the table. The ladders start from p = 0.95, from SB3's start and (the last) from the
+      run's best policy so far: which pattern of certain choices a ladder ends in is settled
+      by noise, so the population of starts, selected by the exact value, is the search.
 
     At a finite patience H: the plain run (patient strikes at H from ``init_straight``,
     p = 0.95 in train.py), then the same from SB3's near-uniform start
