@@ -1523,6 +1523,42 @@ class _RunWatch:
             self.bar.close()
 
 
+def keeps_best(intruder: str) -> bool:
+    """Whether a run against ``intruder`` returns the best actor seen by its exact value.
+
+    Against the timed intruder (objective ``strong``): its value is the least over the
+    policy's weakest joint states, so one update can drop it to 0 from a good policy, and the
+    exact score of every update is at hand (as the single-robot trainer keeps its best,
+    :mod:`agents.training.aggregated`). Elsewhere the final actor is returned.
+    """
+    return TEAM_INTRUDERS.get(intruder) == "strong"
+
+
+class _BestActor:
+    """The actor of the best exact value seen in this session (copied tensors)."""
+
+    def __init__(self) -> None:
+        self.value = -math.inf
+        self.update = 0
+        self.tensors: dict[str, Any] | None = None
+
+    def offer(self, update: int, exact: dict[str, float], intruder: str, actor: Any) -> None:
+        """Keep ``actor`` if its exact value against ``intruder`` beats the best so far."""
+        value = float(exact[intruder])
+        if value > self.value:
+            self.value, self.update = value, update
+            self.tensors = {key: tensor.detach().clone()
+                            for key, tensor in actor.state_dict().items()}
+
+    def restore(self, actor: Any, final_value: float) -> int | None:
+        """Load the best actor into ``actor`` where it beats ``final_value``; its update
+        (None: the final actor is kept)."""
+        if self.tensors is None or not self.value > final_value:
+            return None
+        actor.load_state_dict(self.tensors)
+        return self.update
+
+
 def train_marl_plan(plan: Any, on_update: Callable[[Any], None] | None = None,
                     report: Any = None) -> TrainResult:
     """Train (or resume) an IPPO / MAPPO run into its run folder; the patrol TrainResult.
@@ -1570,6 +1606,8 @@ def train_marl_plan(plan: Any, on_update: Callable[[Any], None] | None = None,
         run_dir = run.run_dir
         last: list[_Snapshot] = []  # the state after the latest iteration of this session
         observations: list[TeamObservations] = []
+        keep = keeps_best(args.intruder)
+        best = _BestActor()
 
         def write_checkpoint(snapshot: _Snapshot) -> None:
             meta = _network_metadata(args, observations[0], snapshot.iterations,
@@ -1584,6 +1622,8 @@ def train_marl_plan(plan: Any, on_update: Callable[[Any], None] | None = None,
                      "mean_reward": update.mean_reward, "exact_value": exact[args.intruder],
                      **{f"exact_{name}": value for name, value in exact.items()}}
             history.append(point)
+            if keep:
+                best.offer(update.iteration, exact, args.intruder, update.actor)
             watch.point(update.steps, exact, exact[args.intruder], update.mean_reward)
             observations[:] = [update.observations]
             last[:] = [_snapshot(update.actor, update.critic, update.optimiser,
@@ -1626,6 +1666,13 @@ def train_marl_plan(plan: Any, on_update: Callable[[Any], None] | None = None,
                           len(history))
         final_joint_table = joint_table_of(result.actor, result.observations)
         exact = score(result.tables, final_joint_table)
+        final_exact = dict(exact)
+        kept = best.restore(result.actor, exact[args.intruder])
+        if kept is not None:  # the saved actor is the best one seen (the checkpoint: the last)
+            if result.tables is not None:
+                result.tables = read_tables(result.actor, result.observations)
+            final_joint_table = joint_table_of(result.actor, result.observations)
+            exact = score(result.tables, final_joint_table)
 
         def write_networks() -> None:
             from agents.learned import safetensors_bytes
@@ -1644,7 +1691,10 @@ def train_marl_plan(plan: Any, on_update: Callable[[Any], None] | None = None,
             "algorithm": args.algorithm, "exact": dict(exact), "timesteps": steps,
             "resumed_from": done_before * per_iteration, "updates": result.iterations,
             "wall_seconds_this_session": time.time() - began,
-            "num_envs": settings.num_fences * model.num_robots, "history": history},
+            "num_envs": settings.num_fences * model.num_robots, "history": history,
+            **({"keep_best": {"final_exact": final_exact, "kept_update": (
+                result.iterations if kept is None else kept),
+                "kept_exact_value": exact[args.intruder]}} if keep else {})},
             model=_model_json(model), team_scores={
                 "exact": exact, "intruder": args.intruder,
                 "tables": [t.tolist() for t in tables]})
