@@ -29,7 +29,7 @@ import warnings
 from collections.abc import Callable, Sequence
 from dataclasses import dataclass
 from pathlib import Path
-from typing import Any, Literal
+from typing import Any, Literal, cast
 
 import numpy as np
 
@@ -49,12 +49,13 @@ from agents.training.settings import Args
 from analytic.errors import ParameterError
 from analytic.model import FenceModel, FloatArray, IntArray, flat_state, state_parts, turn_axis
 from fence_env.engine import FenceEngine
-from fence_env.intruders import INTRUDER_REGISTRY
+from fence_env.intruders import INTRUDER_REGISTRY, JointKnowledge
 
 Algorithm = Literal["ippo", "mappo"]
 ALGORITHMS: tuple[str, ...] = ("ippo", "mappo")
 POLICY_SHARING: tuple[str, ...] = ("shared", "per-robot")
 OBSERVE: tuple[str, ...] = ("own", "team")
+EPISODES: tuple[str, ...] = ("arrivals", "strike")
 GROUP = "robot"
 #: train.py's defaults (agents.training.settings.Args), where MarlArgs shares a setting with it
 _TRAIN_DEFAULTS: dict[str, Any] = {field.name: field.default
@@ -94,8 +95,25 @@ class MarlArgs:
     attack_rate: float = 0.5
     max_cycles: int = 512
     seed: int = 0
+    #: "arrivals" (continuing episodes, intruders arriving at ``attack_rate``) or "strike"
+    #: (:class:`_Strikes`: team observations against the timed intruder only)
+    episodes: str = "arrivals"
+    #: the strike starts' softmin temperature over the joint states' strong values
+    strike_temperature: float = 0.05
 
     def __post_init__(self) -> None:
+        if self.episodes not in EPISODES:
+            raise ParameterError("episodes", f"episodes must be one of {EPISODES}, "
+                                             f"got {self.episodes!r}")
+        if self.episodes == "strike" and (self.observe != "team"
+                                          or TEAM_INTRUDERS.get(self.intruder) != "strong"):
+            raise ParameterError("episodes", (
+                f"strike episodes need team observations against the timed intruder, got "
+                f"observe={self.observe!r}, intruder={self.intruder!r}"))
+        if not math.isfinite(self.strike_temperature) or self.strike_temperature < 0:
+            raise ParameterError("strike_temperature", f"strike_temperature must be a finite "
+                                                       f"number >= 0, got "
+                                                       f"{self.strike_temperature!r}")
         for name, allowed in (("algorithm", ALGORITHMS), ("policy_sharing", POLICY_SHARING),
                               ("observe", OBSERVE)):
             if getattr(self, name) not in allowed:
@@ -413,7 +431,8 @@ def _train(args: MarlArgs, model: FenceModel, on_update: Callable[[MarlUpdate], 
     # team-observing (joint) policy draws independently given the joint state (docs/model.md).
     coordinated = args.observe == "own" and model.coupling == "coordinated"
     make = engine_factory or _default_engine
-    engine = make(model, b, args.intruder, args.attack_rate)
+    striking = args.episodes == "strike"
+    engine = make(model, b, args.intruder, 0.0 if striking else args.attack_rate)
     engine.reset(rng)
     elapsed = 0
     iterations = max(1, args.total_steps // (b * k * horizon))
@@ -424,7 +443,14 @@ def _train(args: MarlArgs, model: FenceModel, on_update: Callable[[MarlUpdate], 
     # probabilities for the whole rollout are one table (k, S, 2) read off once per update.
     policy: _OwnPolicy | _JointPolicy = _OwnPolicy(actor_net, observe) if joint is None \
         else _JointPolicy(actor_net, observe, joint)
-    tables = _bind_intruder(engine, actor, observe, joint, policy)
+    strikes = _Strikes(engine, joint, args.strike_temperature) \
+        if striking and joint is not None else None
+    tables = _bind_intruder(engine, actor, observe, joint, policy, strikes)
+    if strikes is not None:
+        if model.penetration_time < 2:
+            raise ParameterError("episodes", "strike episodes need a penetration time >= 2 "
+                                             "(a decision between two checks)")
+        strikes.start(np.arange(b), rng)
     fused = _FusedUpdate.of(args, observe, actor, critic, list(loss.parameters()), optimiser,
                             loss)
     for iteration in range(done_before, iterations):
@@ -434,6 +460,7 @@ def _train(args: MarlArgs, model: FenceModel, on_update: Callable[[MarlUpdate], 
         log_probs = np.zeros((b, horizon, k), dtype=np.float32)
         rewards = np.zeros((b, horizon, k, 1), dtype=np.float32)
         done = np.zeros((b, horizon, 1), dtype=bool)
+        terminated = np.zeros((b, horizon, 1), dtype=bool)
         chosen = np.zeros((b, horizon, k))  # the probability of each action taken
         current = engine.state.copy()
         for step in range(horizon):
@@ -448,6 +475,15 @@ def _train(args: MarlArgs, model: FenceModel, on_update: Callable[[MarlUpdate], 
             actions[:, step] = action
             chosen[:, step] = np.where(action == 0, probs[..., 0], probs[..., 1])
             result = engine.step(action == TURN, rng)
+            if strikes is not None:  # the strike's outcome ends the episode
+                next_states[:, step] = engine.state
+                detected, over = strikes.after_move(rng)
+                rewards[:, step, :, 0] = detected[:, None]
+                done[:, step, 0] = terminated[:, step, 0] = over
+                if over.any():
+                    strikes.start(np.flatnonzero(over), rng)
+                current = engine.state.copy()
+                continue
             rewards[:, step, :, 0] = np.asarray(result.rewards, dtype=np.float32)
             elapsed += 1
             next_states[:, step] = engine.state
@@ -464,9 +500,10 @@ def _train(args: MarlArgs, model: FenceModel, on_update: Callable[[MarlUpdate], 
             (GROUP, "action_log_prob"): t(log_probs),
             ("next", GROUP, "reward"): t(rewards),
             ("next", GROUP, "done"): t(done_agents),
-            ("next", GROUP, "terminated"): torch.zeros(b, horizon, k, 1, dtype=torch.bool),
+            ("next", GROUP, "terminated"): t(np.broadcast_to(
+                terminated[..., None], (b, horizon, k, 1)).copy()),
             ("next", "done"): t(done.copy()),
-            ("next", "terminated"): torch.zeros(b, horizon, 1, dtype=torch.bool),
+            ("next", "terminated"): t(terminated),
         }, batch_size=[b, horizon])
         distinct = fused.distinct(states, next_states) if fused is not None else None
         if fused is not None:  # the critic once per distinct joint state, then the same GAE
@@ -504,7 +541,7 @@ def _train(args: MarlArgs, model: FenceModel, on_update: Callable[[MarlUpdate], 
                     torch.nn.utils.clip_grad_norm_(params, 0.5, foreach=True)
                     optimiser.step()
         policy.refresh()
-        tables = _bind_intruder(engine, actor, observe, joint, policy)
+        tables = _bind_intruder(engine, actor, observe, joint, policy, strikes)
         update = MarlUpdate(iteration=iteration + 1,
                             steps=(iteration + 1) * b * k * horizon,
                             mean_reward=float(rewards.mean()),
@@ -1051,7 +1088,8 @@ def _mean_tables(observe: TeamObservations, joint: IntArray, probs: FloatArray
 
 def _bind_intruder(engine: FenceEngine, actor: Any, observe: TeamObservations,
                    joint: _JointStates | None,
-                   policy: _OwnPolicy | _JointPolicy | None = None) -> list[FloatArray]:
+                   policy: _OwnPolicy | _JointPolicy | None = None,
+                   strikes: _Strikes | None = None) -> list[FloatArray]:
     """Tell the knowledge-based intruders the team's current policy; return the per-robot
     tables they were told.
 
@@ -1060,7 +1098,7 @@ def _bind_intruder(engine: FenceEngine, actor: Any, observe: TeamObservations,
     ``set_joint_policy`` (full-knowledge, timed, partial, blind) is told the joint policy
     itself and uses its exact joint values (:func:`fence_env.intruders.joint_knowledge`).
     ``policy``: the rollout's lookup table of the same network, read instead of another
-    network pass.
+    network pass. ``strikes``: strike episodes, told the policy's strike starts.
     """
     if joint is None:
         tables = policy.tables() if isinstance(policy, _OwnPolicy) \
@@ -1069,13 +1107,100 @@ def _bind_intruder(engine: FenceEngine, actor: Any, observe: TeamObservations,
         return tables
     probs = policy.straight() if isinstance(policy, _JointPolicy) \
         else read_joint_table(actor, observe, joint.flat)
+    tables, knowledge = _bind_joint(engine, observe, joint, probs)
+    if strikes is not None:
+        assert knowledge is not None  # MarlArgs admits strike episodes against timed only
+        strikes.plan(knowledge, cast(Any, engine.intruder).fence_values(joint.triples))
+    return tables
+
+
+def _bind_joint(engine: FenceEngine, observe: TeamObservations, joint: _JointStates,
+                probs: FloatArray) -> tuple[list[FloatArray], JointKnowledge | None]:
+    """Tell the engine a joint table ``probs`` ``(n, k)``: the per-robot mean tables, then an
+    intruder with ``set_joint_policy`` the joint policy; the mean tables and what the
+    intruder was told (None where it has no such hook)."""
     tables = _mean_tables(observe, joint.flat, probs)
     _bind_policy(engine, tables)
     intruder = engine.intruder
     tell = getattr(intruder, "set_joint_policy", None)
+    knowledge = None
     if tell is not None and getattr(intruder, "team", False):
-        tell(joint.triples, probs)
-    return tables
+        knowledge = tell(joint.triples, probs)
+    return tables, knowledge
+
+
+class _Strikes:
+    """Strike episodes of a team-observing run against the timed intruder.
+
+    Each episode starts at a strike: a recurrent joint state drawn with weight
+    ``exp(-(v(S) - v_min) / temperature)`` (``v(S)`` its strong value, the least ppd over its
+    free segments, ``v_min`` the policy's ``strong`` value; temperature 0: the weakest states
+    alone, uniformly), the intruder at that state's weakest free segment. The strike is
+    checked in the start state and after each of the next ``t - 1`` moves (the ``t`` checks
+    of the ppd's miss product, :func:`analytic.joint`); the episode ends at a detection
+    (reward 1 to every robot) or after the last check (0). The first check, in the start
+    state before any move, is credited to the first move, so that every episode has at
+    least one decision and its undiscounted return is 1 exactly when the strike is detected.
+    The engine itself has no arrivals (attack rate 0).
+
+    Parameters
+    ----------
+    engine : FenceEngine
+        The run's engine (``num_envs`` fences, attack rate 0).
+    joint : _JointStates
+        The joint states the policy is read off on (the rows of :meth:`plan`'s values).
+    temperature : float
+        The softmin's temperature, >= 0.
+    """
+
+    def __init__(self, engine: FenceEngine, joint: _JointStates, temperature: float) -> None:
+        b = engine.num_envs
+        self.engine, self.joint, self.temperature = engine, joint, temperature
+        self.checks = engine.model.penetration_time
+        self.segment = np.zeros(b, dtype=np.int64)
+        self.done_checks = np.zeros(b, dtype=np.int64)
+        self.pending = np.zeros(b, dtype=bool)
+        self.start_rows = np.zeros(b, dtype=np.int64)  # the joint state each episode began at
+        self.rows = np.zeros(0, dtype=np.int64)
+        self.weights = np.zeros(0)
+        self.best = np.zeros(0, dtype=np.int64)
+
+    def plan(self, knowledge: JointKnowledge, values: FloatArray) -> None:
+        """The strike starts of a policy: ``values`` ``(n, N)`` its ppd, inf at occupied
+        segments (the timed intruder's ``fence_values``)."""
+        strong = values.min(axis=1)
+        usable = knowledge.recurrent & np.isfinite(strong)
+        rows = np.flatnonzero(usable)
+        if rows.size == 0:
+            raise ParameterError("episodes", "strike episodes need a recurrent joint state "
+                                             "with a free segment")
+        gap = strong[rows] - strong[rows].min()
+        weights = np.exp(-gap / self.temperature) if self.temperature > 0 \
+            else (gap <= 1e-12).astype(np.float64)
+        self.rows, self.weights = rows, weights / weights.sum()
+        self.best = np.argmin(values, axis=1).astype(np.int64)
+
+    def start(self, fences: IntArray, rng: np.random.Generator,
+              rows: IntArray | None = None) -> None:
+        """New episodes on ``fences``: start states drawn (or the joint-state ``rows``
+        given), the robots put there and the first check made."""
+        if rows is None:
+            rows = self.rows[rng.choice(self.rows.size, size=fences.size, p=self.weights)]
+        self.engine.reset(rng, start=self.joint.triples[rows], envs=fences)
+        self.start_rows[fences] = rows
+        self.segment[fences] = self.best[rows]
+        self.done_checks[fences] = 1
+        mask = np.zeros(self.engine.num_envs, dtype=bool)
+        mask[fences] = True
+        self.pending[fences] = self.engine.detect(self.segment, mask, rng)[fences]
+
+    def after_move(self, rng: np.random.Generator) -> tuple[np.ndarray, np.ndarray]:
+        """Check every strike after the robots moved: (detected, episode over) per fence."""
+        every = np.ones(self.engine.num_envs, dtype=bool)
+        detected = self.engine.detect(self.segment, every, rng) | self.pending
+        self.pending[:] = False
+        self.done_checks += 1
+        return detected, detected | (self.done_checks >= self.checks)
 
 
 def _default_engine(model: FenceModel, num_fences: int, intruder: str,
@@ -1195,6 +1320,9 @@ def marl_args(args: Any, model: FenceModel) -> MarlArgs:
     sb3_learning_rate, sb3_batch_size = SB3_STEP_SETTINGS
     batch_size = args.batch_size or sb3_batch_size
     observe = observe_of(args, model)
+    # strike episodes (team observations against the timed intruder): the return is the
+    # strike's outcome, undiscounted (gamma 1, lambda 1), as the single-robot trainer's
+    striking = marl_episodes(args, observe) == "strike"
     return MarlArgs(
         algorithm=args.algorithm, policy_sharing=policy_sharing_of(args, model),
         observe=observe,
@@ -1203,13 +1331,26 @@ def marl_args(args: Any, model: FenceModel) -> MarlArgs:
         num_fences=fences, anneal_lr=args.anneal_lr,
         rollout_steps=args.n_steps, epochs=args.n_epochs,
         minibatches=max(1, (fences * args.n_steps * k) // batch_size),
-        learning_rate=args.learning_rate or sb3_learning_rate, gamma=args.gamma or 0.99,
-        gae_lambda=args.gae_lambda or 0.95, clip_epsilon=min(args.clip_range, 1.0),
+        learning_rate=args.learning_rate or sb3_learning_rate,
+        gamma=1.0 if striking else args.gamma or 0.99,
+        gae_lambda=1.0 if striking else args.gae_lambda or 0.95,
+        clip_epsilon=min(args.clip_range, 1.0),
         ent_coef=0.01 if args.ent_coef is None or args.ent_coef < 0 else args.ent_coef,
         hidden_size=args.hidden_size, num_layers=max(args.num_layers, 1),
         init_straight=args.init_straight or 0.95, attack_rate=args.attack_rate,
         policy_head=policy_head_of(args), certainty=args.certainty,
-        max_cycles=args.max_cycles, seed=args.seed)
+        max_cycles=args.max_cycles, seed=args.seed,
+        episodes="strike" if striking else "arrivals",
+        strike_temperature=args.strike_temperature)
+
+
+def marl_episodes(args: Any, observe: str) -> str:
+    """The episodes of a MARL run: ``"strike"`` for team observations against the timed
+    intruder with ``--timed-episodes strike``, else ``"arrivals"``."""
+    if args.intruder == "full_knowledge_timed" and observe == "team" \
+            and getattr(args, "timed_episodes", "arrivals") == "strike":
+        return "strike"
+    return "arrivals"
 
 
 #: ``--observe auto`` observes the team where the product of the robots' state counts is at
