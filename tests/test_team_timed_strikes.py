@@ -12,6 +12,7 @@ import pytest
 
 from analytic.errors import ParameterError
 from analytic.model import FenceModel
+from fence_env.intruders import JointKnowledge
 
 pytest.importorskip("torchrl", minversion="0.15")
 
@@ -29,7 +30,7 @@ AHEAD = FenceModel(8, 2, 1, 6, 0.9, sensing={0: 0.9, 1: 0.5})
 
 
 def _strikes(model: FenceModel, fences: int, temperature: float, seed: int
-             ) -> tuple[_Strikes, np.ndarray, dict[tuple[int, ...], int], object]:
+             ) -> tuple[_Strikes, np.ndarray, dict[tuple[int, ...], int], JointKnowledge]:
     """A bound engine of ``fences`` fences told a random joint policy, its strike episodes,
     the policy and the lookup of a joint state's row by its flat codes."""
     joint = _JointStates.of(model)
