@@ -173,11 +173,12 @@ def test_third_restart_learns_the_certain_face_where_the_first_two_do_not():
     args = patrol.Args(num_segments=12, num_robots=3, tau=3, penetration_time=8, p_detect=1.0,
                        intruder="full_knowledge_timed", seed=0, evaluate=False)
     config = patrol.aggregated_config(patrol.prepare(args, dry_run=True).args)
-    assert config.members == 3 and config.member_patience == (4, -1, 16)
+    # (the patience ladders follow the three: tests/test_timed_ladder.py)
+    assert config.members >= 3 and config.member_patience[:3] == (4, -1, 16)
     third = AggregatedPPOConfig(**{
         **{f: getattr(config, f) for f in config.__dataclass_fields__},
         "members": 1, "member_patience": (16,), "member_fraction": (0.6,),
-        "total_timesteps": config.total_timesteps // 3})
+        "member_ladder": (), "member_init": (), "total_timesteps": 3_000_000})
     result = train_aggregated(third)
     assert result.exact_value >= 0.95 * 0.25
     # the face: the four choices the optimum needs certain are exactly 1 in the returned table
