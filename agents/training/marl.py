@@ -1716,6 +1716,11 @@ def train_marl_plan(plan: Any, on_update: Callable[[Any], None] | None = None,
     evaluation (references and the value of coordination, :func:`agents.evaluation.
     evaluate_team`) is added to it and the report a :class:`agents.evaluation.
     TeamReportWriter` ``report`` writes (``report.md``, ``report.html``). No pickles.
+
+    Against the timed intruder (:func:`keeps_best`) the actor saved and scored is the best
+    one of this session by its exact value (``metrics.json``'s ``training.keep_best``: the
+    kept update and value, ``final_exact`` the last actor's exact values); the checkpoint
+    holds the last state, which ``--resume`` continues.
     """
     from agents.runs import METRICS, write_json
     from agents.training.base import UpdateInfo
