@@ -133,3 +133,20 @@ def test_train_py_runs_strike_episodes_undiscounted(tmp_path: object) -> None:
     rewards = [point["mean_reward"] for point in metrics["training"]["history"]]
     assert all(0.0 <= r <= 1.0 for r in rewards) and max(rewards) > 0.0
     assert "keep_best" in metrics["training"]
+
+
+@pytest.mark.parametrize(("episodes", "observe"), [("strike", "team"), ("arrivals", "own")])
+def test_observe_auto_observes_the_team_against_the_timed_intruder_with_strikes(
+        episodes: str, observe: str) -> None:
+    """Measured better (docs/results/teams.md): team observations with strike episodes; with
+    arrival episodes own ones stay."""
+    from agents.training import patrol
+    from agents.training.marl import marl_args
+
+    args = patrol.parse_args(["--num-segments", "8", "--num-robots", "2", "--overlap", "1",
+                              "--algorithm", "mappo", "--intruder", "full_knowledge_timed",
+                              "--timed-episodes", episodes])
+    plan = patrol.prepare(args)
+    assert plan.args.observe == observe
+    settings = marl_args(plan.args, patrol._fence(plan.args))
+    assert settings.episodes == ("strike" if observe == "team" else "arrivals")

@@ -1362,10 +1362,15 @@ AUTO_TEAM_JOINT_STATES = 20_000
 #: suite (docs/results/teams.md). Every knowledge-based intruder is told a joint policy's exact
 #: values (fence_env.intruders.joint_knowledge); the blind one joined when it was (median of 3
 #: seeds, 94.8-104.5% of the best independent optimum against 80.0-99.5% with own
-#: observations). Not the timed one: both observations end at 0 on three scenarios and own
-#: observations score more on the fourth (93.3% against 87.7%): the arrival episodes' traps
-#: (docs/training-teams.md, the timed intruder on shared fences).
+#: observations). Not the timed one with arrival episodes: both observations end at 0 on three
+#: scenarios and own observations score more on the fourth (93.3% against 87.7%): the arrival
+#: episodes' traps (docs/training-teams.md, the timed intruder on shared fences).
 AUTO_TEAM_INTRUDERS: tuple[str, ...] = ("full_knowledge", "random", "blind")
+#: the timed intruder too, where the run has strike episodes (``--timed-episodes strike``,
+#: the default) and keeps its best actor: median of 3 seeds 92.1%, 94.8%, 0.0% and 57.6% of the
+#: best independent optimum on c_ahead, c_behind_k3, c_overlap2_k3, c_overlap1_k4 against
+#: 57.7%, 93.6%, 0.0%, 24.4% for own observations' best (arrival episodes; docs/results/teams.md)
+AUTO_TEAM_TIMED_EPISODES = "strike"
 
 
 def observe_of(args: Any, model: FenceModel) -> str:
@@ -1375,7 +1380,8 @@ def observe_of(args: Any, model: FenceModel) -> str:
 
     ``auto`` is ``team`` for k >= 2 robots whose joint chain has at most
     :data:`AUTO_TEAM_JOINT_STATES` states (the product of their state counts) against an
-    intruder of :data:`AUTO_TEAM_INTRUDERS`. Why: on the coupled suite (median of 5 seeds,
+    intruder of :data:`AUTO_TEAM_INTRUDERS`, or against the timed one with strike episodes
+    (:data:`AUTO_TEAM_TIMED_EPISODES`). Why: on the coupled suite (median of 5 seeds,
     docs/results/teams.md) team observations beat the best independent optimum on every k = 2
     scenario and on ``c_overlap1_k4`` (103-123% against 72-95% with own observations); a joint
     policy can also ignore the others, so it loses nothing where coordination does not pay.
@@ -1383,7 +1389,10 @@ def observe_of(args: Any, model: FenceModel) -> str:
     if args.observe != "auto":
         return str(args.observe)
     small = model.num_robots > 1 and joint_state_bound(model) <= AUTO_TEAM_JOINT_STATES
-    return "team" if small and args.intruder in AUTO_TEAM_INTRUDERS else "own"
+    measured = args.intruder in AUTO_TEAM_INTRUDERS or (
+        args.intruder == "full_knowledge_timed"
+        and getattr(args, "timed_episodes", "arrivals") == AUTO_TEAM_TIMED_EPISODES)
+    return "team" if small and measured else "own"
 
 
 def policy_sharing_of(args: Any, model: FenceModel) -> str:
