@@ -1367,7 +1367,7 @@ AUTO_TEAM_JOINT_STATES = 20_000
 #: episodes' traps (docs/training-teams.md, the timed intruder on shared fences).
 AUTO_TEAM_INTRUDERS: tuple[str, ...] = ("full_knowledge", "random", "blind")
 #: the timed intruder too, where the run has strike episodes (``--timed-episodes strike``,
-#: the default) and keeps its best actor: median of 3 seeds 92.1%, 94.8%, 0.0% and 57.6% of the
+#: the default) and keeps its best actor: median of 3 seeds 92.1%, 94.8%, 0.0% and 59.3% of the
 #: best independent optimum on c_ahead, c_behind_k3, c_overlap2_k3, c_overlap1_k4 against
 #: 57.7%, 93.6%, 0.0%, 24.4% for own observations' best (arrival episodes; docs/results/teams.md)
 AUTO_TEAM_TIMED_EPISODES = "strike"
