@@ -130,10 +130,7 @@ class AggregatedPPOConfig:
       has a positive value (a best of 0 is the member's first table);
     * ``member_init`` (one per member, empty: ``init_straight`` for all): each restart's
       initial straight-probability (0: SB3's start), or -1: the run's best policy so far (an
-      elite restart, with its own random streams);
-    * ``member_revert`` r (one per member in [0, 1), empty or 0: off): an update whose exact
-      value (``patient`` at the phase's H in a patient phase) falls below r times the phase's
-      best goes back to that best policy (with fresh Adam moments).
+      elite restart, with its own random streams).
 
     A resumed run continues the member and phase its step count is in; the best policy of the
     parts before the resume is not in the checkpoint (keeping starts again at the resume).
@@ -188,7 +185,6 @@ class AggregatedPPOConfig:
     member_fraction: tuple[float, ...] = ()
     member_ladder: tuple[int, ...] = ()
     member_init: tuple[float, ...] = ()
-    member_revert: tuple[float, ...] = ()
 
     def model(self) -> FenceModel:
         from agents.fence_args import fence_from
@@ -844,17 +840,6 @@ def check_member_patience(config: AggregatedPPOConfig) -> None:
         raise ParameterError("member_init", f"member_init must be empty or hold one number in "
                                             f"(0, 1) (or 0: SB3's initialisation) per member "
                                             f"(members = {config.members}), got {inits!r}")
-    reverts = config.member_revert
-    if not isinstance(reverts, tuple | list) or (reverts and (
-            len(reverts) != config.members or any(
-                isinstance(r, bool) or not isinstance(r, int | float) or not 0.0 <= r < 1.0
-                for r in reverts))):
-        raise ParameterError("member_revert", f"member_revert must be empty or hold one number "
-                                              f"in [0, 1) per member (members = "
-                                              f"{config.members}), got {reverts!r}")
-    if reverts and any(reverts) and not config.keep_best:
-        raise ParameterError("member_revert", f"member_revert={tuple(reverts)!r} needs "
-                                              f"keep_best")
     if not spec:
         if config.member_ladder:
             raise ParameterError("member_ladder", f"member_ladder={config.member_ladder!r} "
@@ -1055,7 +1040,7 @@ LOCK_IN_FIELDS: tuple[str, ...] = ("keep_best", "members", "plain_members",
                                    "curriculum_patience", "curriculum_fraction",
                                    "curriculum_restore", "explore_floor", "explore_fraction",
                                    "member_patience", "member_fraction", "member_ladder",
-                                   "member_init", "member_revert")
+                                   "member_init")
 
 
 def behaviour_table(straight: FloatArray, floor: float) -> tuple[FloatArray, FloatArray]:
@@ -1249,43 +1234,6 @@ def _train(config: AggregatedPPOConfig, model: FenceModel,
     # the best policy of the current member (curriculum_restore starts a member's strike phase
     # from it: each member stays the run of its budget and seed on its own)
     own: dict[str, Any] = {"value": -math.inf}
-    # the best policy of the current phase by the exact value of what the phase trains on
-    # (member_revert undoes an update that falls far below it)
-    phase_best: dict[str, Any] = {"value": -math.inf}
-
-    def revert_of(member: int) -> float:
-        return config.member_revert[member] if config.member_revert else 0.0
-
-    def phase_fitness(info: UpdateInfo) -> float:
-        """The exact value of what the current phase trains on: ``patient`` at its H in a
-        patient phase (graded where ``strong`` is 0 on every table near), else the run's."""
-        if venv_patience == patience:
-            return info.exact_value
-        from analytic.model import as_policy
-        from analytic.objectives import PolicyChain
-
-        chain = PolicyChain(section, as_policy(info.straight_table, section.d))
-        return float(chain.value("patient", patience=venv_patience))
-
-    def revert_bad_update(info: UpdateInfo) -> UpdateInfo:
-        """member_revert: keep the phase's best policy by its exact fitness, and go back to
-        it when an update falls below ``ratio`` times its fitness (selection by the exact
-        value, the project's fitness; the updates themselves are learned from samples)."""
-        ratio = revert_of(member)
-        if not ratio:
-            return info
-        fitness = phase_fitness(info)
-        if fitness > phase_best["value"]:
-            phase_best.update(value=fitness, info=info,
-                              weights={k: v.detach().clone() for k, v in
-                                       policy.state_dict().items()})
-        elif fitness < ratio * phase_best["value"]:
-            policy.load_state_dict(phase_best["weights"])
-            engine.reload()
-            info = phase_best["info"]
-            venv.set_defender_policy(info.straight_table)
-        return info
-
     def floor_now() -> float:
         """The exploration floor at this point of the run: ``explore_floor`` annealed linearly
         to 0 over the first ``explore_fraction`` of the budget."""
@@ -1353,8 +1301,6 @@ def _train(config: AggregatedPPOConfig, model: FenceModel,
                     policy.load_state_dict(best["weights"])
                 own.clear()
                 own["value"] = -math.inf
-                phase_best.clear()
-                phase_best["value"] = -math.inf
                 index.venv = venv
                 engine = new_engine(policy)
                 last_states = index.states()
@@ -1363,8 +1309,6 @@ def _train(config: AggregatedPPOConfig, model: FenceModel,
                 info = point(refresh=True)
             elif phase_patience(timesteps) != venv_patience:  # the curriculum's next phase
                 venv_patience = phase_patience(timesteps)
-                phase_best.clear()
-                phase_best["value"] = -math.inf
                 # a ladder's next rung continues where the last ended; its strike phase
                 # restarts from the member's best only where that is positive (a best of 0
                 # is the member's first table)
@@ -1435,7 +1379,6 @@ def _train(config: AggregatedPPOConfig, model: FenceModel,
             last_update = timesteps >= end_all
             warm_certainty()
             info = point(refresh=last_update or updates % config.refresh_every == 0)
-            info = revert_bad_update(info)
             if save is not None and next_save is not None and timesteps >= next_save:
                 engine.sync()
                 save(policy, timesteps, updates, history)
@@ -1486,7 +1429,7 @@ def _parser() -> argparse.ArgumentParser:
             parser.add_argument(name, dest=f.name, action=argparse.BooleanOptionalAction,
                                 default=f.default, help=f"(default: {f.default!r})")
         elif isinstance(f.default, tuple):  # comma-separated numbers
-            floats = ("member_fraction", "member_init", "member_revert")
+            floats = ("member_fraction", "member_init")
             numbers = _float_tuple if f.name in floats else _int_tuple
             parser.add_argument(name, dest=f.name, type=numbers, default=f.default,
                                 metavar=f.name.upper(), help=f"comma-separated numbers "
