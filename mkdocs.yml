@@ -109,6 +109,7 @@ nav:
       - The timed intruder: results/timed.md
       - "The timed intruder, expensive turns": results/timed-turns.md
       - Teams: results/teams.md
+      - "Teams against the timed intruder": results/teams-timed.md
       - The intruder as an agent: results/adversary.md
       - The game value and partition: results/game.md
       - "Benchmarks: engine and simulator": results/benchmarks.md

@@ -79,7 +79,8 @@ class Args:
         "help": "ippo / mappo: own: each robot sees its own state; team: every robot's state "
                 "(a joint policy, read off and scored on the joint chain; small teams); auto: "
                 "team for k >= 2 robots with at most 20,000 joint states against the "
-                "full_knowledge or random intruder, else own (sb3-ppo and aggregated-ppo: own)"})
+                "full_knowledge, random or blind intruder, or full_knowledge_timed with strike "
+                "episodes, else own (sb3-ppo and aggregated-ppo: own)"})
     policy_sharing: str = field(default="auto", metadata={
         "help": "ippo / mappo: shared: one actor for all robots (with the robot's index where "
                 "territories differ); per-robot: one actor per robot; auto: per-robot for own "
