@@ -1,7 +1,5 @@
 """Issue 34: the timed intruder's mechanisms against certainty lock-in in aggregated PPO.
 
-* the exploration floor: every action sampled with probability >= the floor while it lasts,
-  and PPO's ratio is each sample's importance weight pi / mu;
 * best-policy keeping: the run returns the policy of the best exact value seen, and keeping
   changes nothing of the training itself;
 * the curriculum over patience: the first phase trains on patient strikes, the rest on strikes
@@ -24,7 +22,6 @@ from agents.learned import extract_straight_table  # noqa: E402
 from agents.training import aggregated  # noqa: E402
 from agents.training.aggregated import (  # noqa: E402
     AggregatedPPOConfig,
-    behaviour_table,
     check_config,
     lock_in_settings,
     train_aggregated,
@@ -41,60 +38,6 @@ STRIKE: dict[str, Any] = {**FENCE, "intruder": "full_knowledge_timed", "episodes
                           "policy_head": "certain", "certainty": 0.05, "num_fences": 8,
                           "n_steps": 32, "batch_size": 256, "n_epochs": 2,
                           "total_timesteps": 8 * 2 * 32 * 8}
-
-
-def test_floor_bounds_every_probability_and_ratios_are_importance_weights():
-    pi = np.array([0.0, 1.0, 0.3, 0.97, 0.5])
-    floor = 0.1
-    mu, log_mu = behaviour_table(pi, floor)
-    assert mu.min() >= floor and mu.max() <= 1.0 - floor  # both actions of every state
-    np.testing.assert_allclose(np.exp(log_mu).sum(axis=1), 1.0, atol=1e-12)
-    np.testing.assert_allclose(np.exp(log_mu[:, 0]), mu, atol=1e-12)
-    # PPO's ratio exp(log pi - log mu) at the rollout policy: pi / mu, an importance weight
-    pi_table = np.stack([pi, 1.0 - pi], axis=1)
-    mu_table = np.exp(log_mu)
-    with np.errstate(divide="ignore"):
-        ratio = np.exp(np.log(pi_table) - log_mu)
-    np.testing.assert_allclose(ratio, pi_table / mu_table, atol=1e-12)
-    # weighted by it, samples of mu estimate expectations under pi: a certain state (pi = 1)
-    # samples its other action about floor of the time and weights those samples 0
-    rng = np.random.default_rng(7)
-    n = 200_000
-    turn = rng.random(n) >= mu[1]
-    assert abs(turn.mean() - floor) < 5 * np.sqrt(floor * (1 - floor) / n)  # 5 standard errors
-    weights = ratio[1, turn.astype(int)]
-    assert np.all(weights[turn] == 0.0) and np.all(weights[~turn] == pytest.approx(1 / 0.9))
-    # weighted means of any function of the action are unbiased for its mean under pi (within
-    # 5 standard errors of the weighted samples)
-    for state, expected_pi in ((1, 1.0), (2, 0.3)):
-        turn = rng.random(n) >= mu[state]
-        estimate = ratio[state, turn.astype(int)] * np.where(turn, 3.0, -1.0)
-        expected = expected_pi * -1.0 + (1.0 - expected_pi) * 3.0
-        assert abs(estimate.mean() - expected) < 5 * estimate.std() / np.sqrt(n)
-    with pytest.raises(ParameterError) as err:
-        behaviour_table(pi, 0.5)
-    assert err.value.parameter == "explore_floor"
-
-
-def test_floor_is_annealed_and_holds_during_training(monkeypatch):
-    """Every rollout of a run with the floor samples from a table bounded by the floor of that
-    point of the run, ``explore_floor`` falling linearly to 0 over ``explore_fraction``."""
-    calls: list[tuple[float, float, float]] = []
-    original = aggregated.behaviour_table
-
-    def spy(straight: Any, floor: float) -> Any:
-        mu, log_mu = original(straight, floor)
-        calls.append((floor, float(mu.min()), float(mu.max())))
-        return mu, log_mu
-
-    monkeypatch.setattr(aggregated, "behaviour_table", spy)
-    config = AggregatedPPOConfig(**STRIKE, explore_floor=0.2, explore_fraction=1.0)
-    result = train_aggregated(config)
-    floors = [c[0] for c in calls]
-    per_update = 8 * 2 * 32
-    assert floors == pytest.approx([0.2 * (1 - u * per_update / config.total_timesteps)
-                                    for u in range(result.updates)])
-    assert all(low >= floor - 1e-15 and high <= 1 - floor + 1e-15 for floor, low, high in calls)
 
 
 def test_keep_best_returns_the_best_exact_value_seen_and_trains_the_same():

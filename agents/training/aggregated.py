@@ -111,11 +111,6 @@ class AggregatedPPOConfig:
       strikes at H, the rest on the run's strikes at infinite patience; ``curriculum_restore``
       starts the second phase from the best policy the member has seen (with fresh Adam
       moments). The run's value is ``strong`` throughout;
-    * ``explore_floor`` e: the rollouts sample from ``e + (1 - 2 e) pi`` (every action with
-      probability at least e, a certain choice's other one too), e annealed linearly to 0
-      over the first ``explore_fraction`` of each member's share, with the rollout policy's
-      log-probabilities as PPO's old ones, so each ratio is the importance weight pi / mu
-      (:func:`behaviour_table`);
     * ``member_patience``: the patience of each restart's patient phase, one entry per member
       (-1: that member trains on strikes at infinite patience only), in place of the rule of
       ``curriculum_patience`` and ``plain_members`` (which it needs at their defaults, -1 and
@@ -166,8 +161,6 @@ class AggregatedPPOConfig:
     certainty: float = 0.01
     certainty_warmup: float = 0.0
     patience: int = -1
-    explore_floor: float = 0.0
-    explore_fraction: float = 0.5
     curriculum_patience: int = -1
     curriculum_fraction: float = 0.5
     curriculum_restore: bool = False
@@ -740,7 +733,6 @@ def check_config(config: AggregatedPPOConfig) -> FenceModel:
                                       ("attack_rate", 0.0, 1.0, True),
                                       ("strike_temperature", 0.0, 1e3, False),
                                       ("certainty_warmup", 0.0, 1.0, False),
-                                      ("explore_fraction", 0.0, 1.0, True),
                                       ("curriculum_fraction", 0.0, 1.0, False))
     for name, low, high, open_low in bounds:
         number = getattr(config, name)
@@ -787,11 +779,6 @@ def check_config(config: AggregatedPPOConfig) -> FenceModel:
                                          f"episodes against full_knowledge_timed only, got "
                                          f"episodes={config.episodes!r}, intruder="
                                          f"{config.intruder!r}")
-    floor = config.explore_floor
-    if isinstance(floor, bool) or not isinstance(floor, int | float) \
-            or not 0.0 <= floor < 0.5:
-        raise ParameterError("explore_floor", f"explore_floor must be a number in [0, 0.5), "
-                                              f"got {floor!r}")
     for name in ("keep_best", "curriculum_restore"):
         if not isinstance(getattr(config, name), bool):
             raise ParameterError(name, f"{name} must be a bool, got {getattr(config, name)!r}")
@@ -1038,42 +1025,8 @@ def lock_in_record(config: AggregatedPPOConfig) -> dict[str, Any]:
 #: the fields of the mechanisms against certainty lock-in (measured in issue 34)
 LOCK_IN_FIELDS: tuple[str, ...] = ("keep_best", "members", "plain_members",
                                    "curriculum_patience", "curriculum_fraction",
-                                   "curriculum_restore", "explore_floor", "explore_fraction",
-                                   "member_patience", "member_fraction", "member_ladder",
-                                   "member_init")
-
-
-def behaviour_table(straight: FloatArray, floor: float) -> tuple[FloatArray, FloatArray]:
-    """The rollout policy ``mu`` of an exploration floor, and its log-probabilities.
-
-    ``mu(straight) = floor + (1 - 2 floor) pi(straight)``, so every action of every state is
-    sampled with probability at least ``floor``, a certain choice's other action included.
-    PPO's ratio of a sample is ``pi(a | s) / old(a | s)``: with ``log mu`` as the old
-    log-probability it is the sample's importance weight ``pi / mu`` (0 for an action that the
-    certain head rules out, whatever was sampled).
-
-    Parameters
-    ----------
-    straight : ndarray, shape (S,)
-        The policy's straight-probabilities ``pi(straight | s)``.
-    floor : float
-        In [0, 0.5).
-
-    Returns
-    -------
-    mu_straight : ndarray, shape (S,)
-    log_mu : ndarray, shape (S, 2)
-        Columns in action order (``agents.base.STRAIGHT`` and the turn).
-    """
-    if not 0.0 <= floor < 0.5:
-        raise ParameterError("explore_floor", f"explore_floor must be in [0, 0.5), got {floor!r}")
-    mu = floor + (1.0 - 2.0 * floor) * np.asarray(straight, dtype=np.float64)
-    log_mu = np.empty((mu.shape[0], 2))
-    with np.errstate(divide="ignore"):  # (floor 0 and a certain choice: log 0 as the head's)
-        log_mu[:, STRAIGHT] = np.where(mu > 0.0, np.log(np.maximum(mu, 1e-300)), LOG_ZERO)
-        log_mu[:, 1 - STRAIGHT] = np.where(mu < 1.0, np.log1p(-np.minimum(mu, 1.0 - 1e-16)),
-                                           LOG_ZERO)
-    return mu, log_mu
+                                   "curriculum_restore", "member_patience", "member_fraction",
+                                   "member_ladder", "member_init")
 
 
 def train_aggregated(config: AggregatedPPOConfig,
@@ -1234,13 +1187,6 @@ def _train(config: AggregatedPPOConfig, model: FenceModel,
     # the best policy of the current member (curriculum_restore starts a member's strike phase
     # from it: each member stays the run of its budget and seed on its own)
     own: dict[str, Any] = {"value": -math.inf}
-    def floor_now() -> float:
-        """The exploration floor at this point of the run: ``explore_floor`` annealed linearly
-        to 0 over the first ``explore_fraction`` of the budget."""
-        if not config.explore_floor:
-            return 0.0
-        return config.explore_floor * max(0.0, 1.0 - progress(timesteps)
-                                          / config.explore_fraction)
 
     def point(refresh: bool) -> UpdateInfo:
         engine.sync()
@@ -1329,9 +1275,6 @@ def _train(config: AggregatedPPOConfig, model: FenceModel,
                     0.0, 1.0 - progress(timesteps))
             log_prob_table, value_table = engine.tables()
             straight = np.exp(log_prob_table[:, 0])
-            floor = floor_now()
-            if floor > 0.0:  # PPO's ratios are then pi / mu: each sample's importance weight
-                straight, log_prob_table = behaviour_table(straight, floor)
             states = np.zeros((n_steps, n_envs), dtype=np.int64)
             actions = np.zeros((n_steps, n_envs), dtype=np.int64)
             rewards = np.zeros((n_steps, n_envs), dtype=np.float32)
