@@ -775,17 +775,37 @@ def _team_average(model: FenceModel, policies: tuple[FloatArray, ...],
                       dtype=np.float64)
 
 
-def _tell_average(intruder: PartialKnowledgeIntruder | BlindIntruder, states: IntArray,
-                  straight: ArrayLike) -> JointKnowledge:
-    """``set_joint_policy`` of the intruders that choose by the long-run average ppd."""
-    start = [intruder.start] * intruder._require_model().num_robots
-    knowledge = _told_joint_policy(intruder, states, straight, start, average=True)
-    assert knowledge.average_ppd is not None
-    intruder.average_ppd = knowledge.average_ppd.copy()
-    return knowledge
+class _AverageKnowledgeIntruder(IntruderBase):
+    """The intruders that choose by the long-run average ppd of every segment (partial
+    knowledge, blind): how they are told a joint policy."""
+
+    start: tuple[int, int, int]
+    average_ppd: FloatArray
+
+    def set_joint_policy(self, states: IntArray, straight: ArrayLike) -> JointKnowledge:
+        """Know a joint policy exactly: its long-run average ppd of every segment on the
+        joint chain (:attr:`JointKnowledge.average_ppd`, every robot at :attr:`start`), in
+        place of the per-robot tables' (team models); its least entry is the joint policy's
+        exact ``blind`` value. The next :meth:`bind` forgets it.
+
+        Parameters
+        ----------
+        states : ndarray, int, shape (n, k, 3)
+            The joint states of the policy (:func:`analytic.joint.joint_states`).
+        straight : array_like, shape (n, k)
+
+        Returns
+        -------
+        JointKnowledge
+        """
+        start = [self.start] * self._require_model().num_robots
+        knowledge = _told_joint_policy(self, states, straight, start, average=True)
+        assert knowledge.average_ppd is not None
+        self.average_ppd = knowledge.average_ppd.copy()
+        return knowledge
 
 
-class PartialKnowledgeIntruder(IntruderBase):
+class PartialKnowledgeIntruder(_AverageKnowledgeIntruder):
     """Knows the policy but not the state: the unoccupied segment of minimal long-run average ppd.
 
     The average is over the long-run state frequencies of the patrol from ``start``
@@ -812,23 +832,6 @@ class PartialKnowledgeIntruder(IntruderBase):
         freq = long_run_frequencies(sec.d, sec.tau, self.policy, sec.topology, self.start)
         self.average_ppd = average_ppd(freq, self.table)
 
-    def set_joint_policy(self, states: IntArray, straight: ArrayLike) -> JointKnowledge:
-        """Know a joint policy exactly: its long-run average ppd of every segment on the
-        joint chain (:attr:`JointKnowledge.average_ppd`, every robot at :attr:`start`), in
-        place of the per-robot tables' (team models); the next :meth:`bind` forgets it.
-
-        Parameters
-        ----------
-        states : ndarray, int, shape (n, k, 3)
-            The joint states of the policy (:func:`analytic.joint.joint_states`).
-        straight : array_like, shape (n, k)
-
-        Returns
-        -------
-        JointKnowledge
-        """
-        return _tell_average(self, states, straight)
-
     def choose(self, states: IntArray, rng: np.random.Generator) -> IntArray:
         model = self._require_model()
         if self.team:
@@ -846,7 +849,7 @@ class PartialKnowledgeIntruder(IntruderBase):
         return f"{type(self).__name__}(start={self.start!r})"
 
 
-class BlindIntruder(IntruderBase):
+class BlindIntruder(_AverageKnowledgeIntruder):
     """The game-theoretic attacker: knows the patrol's strategy, never sees the robots.
 
     It picks a segment of least long-run average ppd over *all* segments, occupied or not
@@ -898,24 +901,6 @@ class BlindIntruder(IntruderBase):
             return
         freq = long_run_frequencies(sec.d, sec.tau, self.policy, sec.topology, self.start)
         self.average_ppd = average_ppd(freq, self.table)
-
-    def set_joint_policy(self, states: IntArray, straight: ArrayLike) -> JointKnowledge:
-        """Know a joint policy exactly: its long-run average ppd of every segment on the
-        joint chain (:attr:`JointKnowledge.average_ppd`, every robot at :attr:`start`), in
-        place of the per-robot tables' (team models); its least entry is the joint policy's
-        exact ``blind`` value. The next :meth:`bind` forgets it.
-
-        Parameters
-        ----------
-        states : ndarray, int, shape (n, k, 3)
-            The joint states of the policy (:func:`analytic.joint.joint_states`).
-        straight : array_like, shape (n, k)
-
-        Returns
-        -------
-        JointKnowledge
-        """
-        return _tell_average(self, states, straight)
 
     def choose(self, states: IntArray, rng: np.random.Generator) -> IntArray:
         model = self._require_model()
