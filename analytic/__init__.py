@@ -52,7 +52,13 @@ from analytic.objectives import (
     stationary_distribution,
     stopping_values,
 )
-from analytic.optimize import OptimizedPolicy, find_p, opp_table, optimize_policy
+from analytic.optimize import (
+    OptimizedPolicy,
+    best_optimized_policy,
+    find_p,
+    opp_table,
+    optimize_policy,
+)
 from analytic.polynomial import (
     polynomial_ppd_table,
     ppd_from_visits,
@@ -109,6 +115,7 @@ __all__ = [
     "ValueBounds",
     "as_policy",
     "average_ppd",
+    "best_optimized_policy",
     "embed_policies",
     "fence_ppd",
     "find_p",

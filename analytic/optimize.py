@@ -18,6 +18,7 @@
 
 from __future__ import annotations
 
+from collections.abc import Sequence
 from dataclasses import dataclass
 
 import numpy as np
@@ -34,8 +35,9 @@ from analytic.model import (
 )
 from analytic.objectives import model_value
 
-__all__ = ["P_TOLERANCE", "RELAXATION_ENTRIES", "OptimizedPolicy", "check_restarts", "find_p",
-           "opp_table", "optimize_policy"]
+__all__ = ["P_TOLERANCE", "RELAXATION_ENTRIES", "SEARCH_SEEDS", "SEARCH_SETTINGS",
+           "OptimizedPolicy", "best_optimized_policy", "check_restarts", "find_p", "opp_table",
+           "optimize_policy"]
 
 #: most float64 entries the gradient stage may hold (restarts x states x d x t; 400 MB):
 #: torch's autograd keeps the ppd of every step of the recursion
@@ -272,6 +274,60 @@ def optimize_policy(d: int, t: int, tau: int = 1, p_d: float = 1.0, objective: s
     return OptimizedPolicy(straight=straight, value=exact, objective=problem.objective,
                            find_p=best_p, find_p_value=best_p_value, source=source,
                            evaluations=evaluations, patience=problem.patience)
+
+
+#: the seeds and (restarts, iterations) settings of :func:`best_optimized_policy`: one run of
+#: :func:`optimize_policy` per pair. On (d 12, t 20, tau 3, p_d 0.9) one run alone returned
+#: 0.2457 to 0.3155 ``strong`` by seed and setting, on (8, 12, 2, 0.9) 0.2274 to 0.2473, and
+#: the run with more restarts was not always the better (its random starts are others)
+SEARCH_SEEDS: tuple[int, ...] = (0, 1, 2, 3)
+SEARCH_SETTINGS: tuple[tuple[int, int], ...] = ((8, 150), (16, 300))
+
+
+def best_optimized_policy(d: int, t: int, tau: int = 1, p_d: float = 1.0,
+                          objective: str = "strong", topology: str = "line",
+                          start: tuple[int, int, int] | None = None, *,
+                          seeds: Sequence[int] = SEARCH_SEEDS,
+                          settings: Sequence[tuple[int, int]] = SEARCH_SETTINGS,
+                          patience: int | None = None) -> OptimizedPolicy:
+    """The best of :func:`optimize_policy` over ``seeds`` x ``settings``.
+
+    :func:`optimize_policy` is a heuristic whose result depends on its seed and on how many
+    random starts it draws, most where turns are expensive and sections long; a reference
+    that others are measured against should not hang on one draw. The runs are independent,
+    so the best value is never below that of any of them.
+
+    Parameters
+    ----------
+    d, t, tau, p_d, objective, topology, start, patience
+        As in :func:`optimize_policy`.
+    seeds : sequence of int
+        The seeds, each run with every setting (non-empty).
+    settings : sequence of (int, int)
+        ``(restarts, iterations)`` pairs (non-empty).
+
+    Returns
+    -------
+    OptimizedPolicy
+        The best run's result (the first of equal values, in the order seeds x settings).
+    """
+    seeds = [check_int("seeds", s, 0) for s in seeds]
+    pairs = [tuple(pair) for pair in settings]
+    if not seeds:
+        raise ParameterError("seeds", "seeds must hold at least one seed, got none")
+    if not pairs or any(len(pair) != 2 for pair in pairs):
+        raise ParameterError("settings", f"settings must be a non-empty sequence of "
+                                         f"(restarts, iterations) pairs, got {settings!r}")
+    best: OptimizedPolicy | None = None
+    for seed in seeds:
+        for restarts, iterations in pairs:
+            result = optimize_policy(d, t, tau, p_d, objective, topology, start, seed=seed,
+                                     restarts=restarts, iterations=iterations,
+                                     patience=patience)
+            if best is None or result.value > best.value:
+                best = result
+    assert best is not None  # seeds and settings are non-empty
+    return best
 
 
 def check_restarts(model: SectionModel, restarts: int, patience: int | None = None,

@@ -2,7 +2,9 @@
 
 ``python benchmarks/bench_timed_lockin.py optimum FENCE [FENCE ...] --refs FILE`` computes each
 fence's ``strong`` optimum (the best of :func:`analytic.optimize.optimize_policy` over the seeds
-of ``--opt-seeds``, 16 restarts of 300 iterations each) and caches it in the JSON file ``FILE``.
+of ``--opt-seeds`` and the settings of ``--opt-settings``, by default seeds 0-3 with 8 restarts of
+150 iterations and with 16 of 300: on a d = 12, tau = 3 fence one setting alone returned 0.2457
+to 0.3155 by seed and setting) and caches it in the JSON file ``FILE``.
 
 ``python benchmarks/bench_timed_lockin.py train FENCE [FENCE ...] --refs FILE --seeds 0,1,2,3,4``
 runs ``train.py --seeds ... --no-evaluate`` on each fence exactly as a user would (a subprocess,
@@ -44,22 +46,42 @@ def load_refs(path: Path) -> dict[str, Any]:
     return json.loads(path.read_text()) if path.exists() else {}
 
 
-def optimum(fence: tuple[int, int, int, int, float], seeds: list[int]) -> dict[str, Any]:
-    """The best ``strong`` value found by the optimiser over ``seeds``, with its seed."""
+def optimum(fence: tuple[int, int, int, int, float], seeds: list[int],
+            settings: list[tuple[int, int]]) -> dict[str, Any]:
+    """The best ``strong`` value found by the optimiser over ``seeds`` x ``settings``
+    (restarts, iterations), with the seed and setting that found it and every value found."""
     from analytic.optimize import optimize_policy
 
     n, k, tau, t, p_d = fence
     d = n // k
     best: dict[str, Any] = {"value": -1.0}
+    found: list[list[float]] = []
     started = time.perf_counter()
     for seed in seeds:
-        result = optimize_policy(d, t, tau, p_d, "strong", seed=seed)
-        if result.value > best["value"]:
-            best = {"value": float(result.value), "seed": seed, "source": result.source,
-                    "straight": result.straight.tolist()}
+        for restarts, iterations in settings:
+            result = optimize_policy(d, t, tau, p_d, "strong", seed=seed, restarts=restarts,
+                                     iterations=iterations)
+            found.append([seed, restarts, iterations, float(result.value)])
+            if result.value > best["value"]:
+                best = {"value": float(result.value), "seed": seed, "restarts": restarts,
+                        "iterations": iterations, "source": result.source,
+                        "straight": result.straight.tolist()}
     best["seconds"] = round(time.perf_counter() - started, 1)
     best["opt_seeds"] = seeds
+    best["found"] = found
     return best
+
+
+def parse_settings(text: str) -> list[tuple[int, int]]:
+    """``R:I,R:I`` (restarts:iterations) as pairs; ValueError naming the text otherwise."""
+    pairs: list[tuple[int, int]] = []
+    for part in text.split(","):
+        bits = part.split(":")
+        if len(bits) != 2 or not all(b.strip().isdigit() for b in bits):
+            raise ValueError(f"--opt-settings {text!r}: expected restarts:iterations pairs, "
+                             f"e.g. 8:150,16:300")
+        pairs.append((int(bits[0]), int(bits[1])))
+    return pairs
 
 
 def train_fence(fence: tuple[int, int, int, int, float], seeds: str,
@@ -101,7 +123,9 @@ def main() -> None:
     parser.add_argument("what", choices=("optimum", "train"))
     parser.add_argument("fences", nargs="+")
     parser.add_argument("--refs", type=Path, required=True)
-    parser.add_argument("--opt-seeds", default="0,1")
+    parser.add_argument("--opt-seeds", default="0,1,2,3")
+    parser.add_argument("--opt-settings", default="8:150,16:300",
+                        help="the optimiser's restarts:iterations pairs, each run per seed")
     parser.add_argument("--seeds", default="0,1,2,3,4")
     parser.add_argument("--before", type=int, default=2,
                         help="restarts of the previous defaults (their best is printed too)")
@@ -117,7 +141,8 @@ def main() -> None:
         for fence in fences:
             if fence_key(fence) not in refs:
                 refs[fence_key(fence)] = optimum(fence, [int(s) for s in
-                                                         ns.opt_seeds.split(",")])
+                                                         ns.opt_seeds.split(",")],
+                                                 parse_settings(ns.opt_settings))
                 ns.refs.write_text(json.dumps(refs, indent=1))
             entry = refs[fence_key(fence)]
             print(f"{fence_key(fence)} d={fence[0] // fence[1]} optimum {entry['value']:.4f} "

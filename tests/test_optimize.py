@@ -17,7 +17,8 @@ from analytic._batched import _batched_ppd, _chain, _constant_frequencies, _lips
 from analytic._exact_batch import _exact_values
 from analytic.model import transition_matrix
 from analytic.objectives import OBJECTIVES, long_run_frequencies, policy_value
-from analytic.optimize import find_p, opp_table, optimize_policy
+from analytic.errors import ParameterError
+from analytic.optimize import best_optimized_policy, find_p, opp_table, optimize_policy
 from analytic.ppd import ppd_table
 
 EXACT = 1e-12
@@ -366,3 +367,25 @@ def test_flat_zero_certificate_agrees_with_values() -> None:
         assert flat == bool(np.all(values == 0.0)), (d, t, tau, topology, start)
     assert _interior_strong_is_zero(_problem(500, 12, 1, 0.9, "strong", "line", None),
                                     _chain(500, 1, "line"))
+
+
+def test_best_optimized_policy_is_the_best_of_its_runs() -> None:
+    # (d 6, t 8, tau 2, p_d 0.75): seeds 0 and 1 of (8, 150) found 0.1063, seed 2 0.1209
+    # (issue 34's reference search), so the best of several runs is above one of them
+    d, t, tau, p_d = 6, 8, 2, 0.75
+    runs = [optimize_policy(d, t, tau, p_d, "strong", seed=s, restarts=8, iterations=150)
+            for s in (0, 1, 2)]
+    best = best_optimized_policy(d, t, tau, p_d, "strong", seeds=(0, 1, 2), settings=((8, 150),))
+    assert best.value == pytest.approx(max(r.value for r in runs), abs=1e-12)
+    assert best.value > min(r.value for r in runs) + 1e-3
+    assert policy_value(d, t, tau, p_d, best.straight, "strong") == pytest.approx(best.value,
+                                                                                 abs=1e-12)
+
+
+@pytest.mark.parametrize(("kwargs", "parameter"), [
+    ({"seeds": ()}, "seeds"), ({"seeds": (-1,)}, "seeds"), ({"settings": ()}, "settings"),
+    ({"settings": ((8,),)}, "settings")])
+def test_best_optimized_policy_refuses_bad_search(kwargs: dict, parameter: str) -> None:
+    with pytest.raises(ParameterError) as err:
+        best_optimized_policy(4, 6, 1, 0.9, "strong", **kwargs)
+    assert err.value.parameter == parameter

@@ -922,12 +922,14 @@ LOCK_IN_THIRD_TAU = 3
 #: patient strikes at H = d, 2d, 4d, ... (LOCK_IN_LADDER_RUNGS rungs in equal parts of
 #: LOCK_IN_LADDER_FRACTION of the share), then strikes at infinite patience from the restart's
 #: best policy where that has a positive value; one ladder per start of LOCK_IN_LADDER_INITS:
-#: p = 0.95, SB3's near-uniform start (0) and the run's best policy so far (-1, an elite
-#: restart). The d = 6, tau = 2 fence (N 12, t 8, p_d 0.75), train.py, seeds 0-4: 87.1% ->
-#: 94.4% median with the first two ladders, 95.3% with the third (docs/results/timed-turns.md)
+#: p = 0.95, SB3's near-uniform start (0) and three times the run's best policy so far (-1,
+#: elite restarts, each from the best of all before it). The d = 6, tau = 2 fence (N 12, t 8,
+#: p_d 0.75), train.py, seeds 0-4: 87.1% -> 94.4% median with the first two ladders, 95.3%
+#: with one elite; the d = 12, tau = 3 fence (N 36, t 15): 71.3% with one elite, 83.8% with
+#: three (seed 3: 54.5, 66.6, 68.0% after one, two, three; docs/results/timed-turns.md)
 LOCK_IN_LADDER_RUNGS = 5
 LOCK_IN_LADDER_FRACTION = 0.8
-LOCK_IN_LADDER_INITS: tuple[float, ...] = (0.95, 0.0, -1.0)
+LOCK_IN_LADDER_INITS: tuple[float, ...] = (0.95, 0.0, -1.0, -1.0, -1.0)
 #: at a finite patience H: a second restart from SB3's near-uniform start after the plain run
 #: (from p = 0.95): each start wins on some scenario (medians of 5 seeds, the better of the
 #: two per seed: short_t at H = d 96.7%, at 4d 95.3%; d16 at 4d 98.4%; docs/results/timed.md)
@@ -964,9 +966,10 @@ def lock_in_settings(episodes: str, patience: int, tau: int, section_length: int
       :data:`LOCK_IN_LADDER_FRACTION` of its budget), then strikes from its best. A short
       patience gives a dense signal (many detections per update) but pays little for making
       rare states unreachable; each doubling pays more for it, from where the last rung left
-      the table. The ladders start from p = 0.95, from SB3's start and (the last) from the
-      run's best policy so far: which pattern of certain choices a ladder ends in is settled
-      by noise, so the population of starts, selected by the exact value, is the search.
+      the table. The ladders start from p = 0.95, from SB3's start and (the last three) from
+      the run's best policy so far: which pattern of certain choices a ladder ends in is
+      settled by noise, so the population of starts, selected by the exact value, is the
+      search, and each elite ladder is a step of a hill climb on the exact value.
 
     At a finite patience H: the plain run (patient strikes at H from ``init_straight``,
     p = 0.95 in train.py), then the same from SB3's near-uniform start
