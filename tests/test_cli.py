@@ -165,6 +165,30 @@ def test_optimize_json_matches_library(capsys: pytest.CaptureFixture[str]) -> No
     assert doc["value"] >= value - 1e-12
 
 
+def test_optimize_search_reports_the_best_of_its_runs(capsys: pytest.CaptureFixture[str],
+                                                      monkeypatch: pytest.MonkeyPatch) -> None:
+    import analytic.optimize as optimize_module
+
+    calls: list[tuple[int, int, int]] = []
+
+    def small(*args: Any, seed: int = 0, restarts: int = 16, iterations: int = 300,
+              **kwargs: Any) -> Any:
+        calls.append((seed, restarts, iterations))  # the search's grid, at a small budget
+        return quick_optimize_policy(*args, seed=seed, **kwargs)
+
+    monkeypatch.setattr(optimize_module, "optimize_policy", small)
+    doc = run_json(capsys, "optimize", *SMALL, "--objective", "strong", "--seed", "2",
+                   "--search")
+    seeds = [2, 3, 4, 5]
+    assert doc["search"] == {"seeds": seeds,
+                             "settings": [list(p) for p in optimize_module.SEARCH_SETTINGS]}
+    assert calls == [(s, r, i) for s in seeds for r, i in optimize_module.SEARCH_SETTINGS]
+    best = max(quick_optimize_policy(D, T, TAU, P_D, "strong", seed=s).value for s in seeds)
+    assert doc["value"] == pytest.approx(float(best), abs=1e-12)
+    assert doc["value"] == pytest.approx(
+        policy_value(D, T, TAU, P_D, np.array(doc["straight"]), "strong"), abs=1e-9)
+
+
 @pytest.mark.usefixtures("quick_optimizer")
 def test_optimize_text_table(capsys: pytest.CaptureFixture[str]) -> None:
     code, out, _ = run_cli(capsys, "optimize", *SMALL, "--objective", "weak")

@@ -37,6 +37,14 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
                                "objective.")
     parser.add_argument("--seed", type=non_negative_int, default=0,
                         help="seed of the optimiser's restarts (default 0)")
+    runs = len(optimize.SEARCH_SEEDS) * len(optimize.SEARCH_SETTINGS)
+    settings = " and ".join(f"{r} x {i}" for r, i in optimize.SEARCH_SETTINGS)
+    parser.add_argument("--search", action="store_true",
+                        help=f"the best of {runs} optimiser runs (seeds SEED.."
+                             f"SEED+{len(optimize.SEARCH_SEEDS) - 1}, each with {settings} "
+                             f"restarts x iterations; analytic.best_optimized_policy): about "
+                             f"{runs} times slower, and where turns are expensive it can find "
+                             f"a much better policy than one run")
     add_output_arguments(parser)
 
 
@@ -46,7 +54,13 @@ def run(args: argparse.Namespace) -> int:
     start = checked_start(args, model)
     patience = checked_patience(args)
     # Looked up on the module at call time, so that a caller may substitute a cheaper search.
-    if patience is None:  # the call of every objective without a parameter, as before
+    search = bool(getattr(args, "search", False))
+    if search:
+        seeds = [args.seed + i for i in range(len(optimize.SEARCH_SEEDS))]
+        result = optimize.best_optimized_policy(model.d, model.t, model.tau, model.p_d,
+                                                args.objective, model.topology, start,
+                                                seeds=seeds, patience=patience)
+    elif patience is None:  # the call of every objective without a parameter, as before
         result = optimize.optimize_policy(model.d, model.t, model.tau, model.p_d,
                                           args.objective, model.topology, start, seed=args.seed)
     else:
@@ -57,7 +71,10 @@ def run(args: argparse.Namespace) -> int:
     p, findp_value = optimize.find_p(model.d, model.t, model.tau, model.p_d, args.objective,
                                      model.topology, start, patience=patience)
     value = float(result.value)
-    extra = {} if patience is None else {"patience": patience}
+    extra: dict[str, object] = {} if patience is None else {"patience": patience}
+    if search:
+        extra["search"] = {"seeds": seeds,
+                           "settings": [list(pair) for pair in optimize.SEARCH_SETTINGS]}
     payload = {"model": model_json(model), "objective": args.objective, **extra,
                "start": list(start) if start is not None else None, "seed": args.seed,
                "straight": straight.tolist(), "value": value,
@@ -67,7 +84,8 @@ def run(args: argparse.Namespace) -> int:
         [["optimised per-state", f"{value:.6f}"],
          [f"FindP constant p={p:.6f}", f"{findp_value:.6f}"],
          ["gain", f"{value - findp_value:+.6f}"]], left_columns=1)
-    text = (f"Optimised per-state policy, objective {args.objective} ({where(start)})\n"
+    how = f", best of {len(seeds) * len(optimize.SEARCH_SETTINGS)} runs" if search else ""
+    text = (f"Optimised per-state policy, objective {args.objective} ({where(start)}{how})\n"
             f"{model_line(model)}; p(h) = straight-probability in free state (pos, heading h)\n\n"
             f"{policy_table_text(straight, model.topology)}\n\n{summary}")
     emit(args, payload, text)
