@@ -10,7 +10,7 @@ import pytest
 from analytic.errors import ParameterError
 from analytic.model import DEFAULT_FENCE
 from analytic.objectives import policy_value
-from analytic.optimize import find_p, optimize_policy
+from analytic.optimize import best_optimized_policy, find_p
 from fence_patrol.experiments import scenarios as sc
 
 # Stored values are recomputed by the same deterministic code: equal to rounding (1e-9).
@@ -104,9 +104,11 @@ def test_stored_optimized_values_recompute(name: str) -> None:
     scenario = sc.get_scenario(name)
     s = scenario.section
     values = sc.reference_values(scenario)
+    search = sc.OPTIMIZER_SETTINGS
     for objective in sc.OBJECTIVES:
-        result = optimize_policy(s.d, s.t, s.tau, s.p_d, objective, s.topology, None,
-                                 **sc.OPTIMIZER_SETTINGS)  # type: ignore[arg-type]
+        result = best_optimized_policy(s.d, s.t, s.tau, s.p_d, objective, s.topology, None,
+                                       seeds=search["seeds"],
+                                       settings=[tuple(p) for p in search["settings"]])
         assert values["optimized"][objective] == pytest.approx(result.value, abs=TOL)
 
 

@@ -8,8 +8,8 @@ intruder on the paper's Figure 4 section, where some state always leaves a segme
 Reference values: for every scenario and objective (``weak``, ``strong_avg``, ``strong``) the
 exact long-run value (:func:`analytic.objectives.policy_value`) of the deterministic sweep, of
 FindP's best constant p, of the paper's per-location table OpP and of the best per-state policy
-:func:`analytic.optimize.optimize_policy` finds (seeded, so reproducible). The optimiser takes
-seconds to minutes per scenario, so the values are computed once and stored in
+:func:`analytic.optimize.best_optimized_policy` finds (seeded, so reproducible). The optimiser
+takes seconds to minutes per scenario, so the values are computed once and stored in
 ``scenario_references.json`` next to this module (``python -m fence_patrol.experiments.scenarios
 --regenerate`` rewrites it); :func:`reference_values` uses the stored entry when its section
 matches and computes on demand otherwise. A test recomputes some of them.
@@ -62,8 +62,11 @@ INTRUDER_OBJECTIVE: dict[str, str] = {
 REFERENCE_POLICIES: tuple[str, ...] = ("sweep", "findp", "optimized")
 #: Stored as well (for "the best paper baseline"): the paper's per-location table.
 PAPER_POLICIES: tuple[str, ...] = ("sweep", "findp", "opp")
-#: How the ``optimized`` references are computed (fixed so that they are reproducible).
-OPTIMIZER_SETTINGS: dict[str, int] = {"seed": 0, "restarts": 16, "iterations": 300}
+#: How the ``optimized`` references are computed (fixed so that they are reproducible): the
+#: best of :func:`analytic.optimize.optimize_policy` over these seeds x (restarts, iterations)
+#: (:func:`analytic.optimize.best_optimized_policy`). One run (seed 0, 16 x 300) left the
+#: ``strong`` optima of ``tau2`` and ``short_t`` 5% and 9% below what the others found.
+OPTIMIZER_SETTINGS: dict[str, Any] = {"seeds": [0, 1, 2, 3], "settings": [[8, 150], [16, 300]]}
 
 REFERENCE_FILE = Path(__file__).with_name("scenario_references.json")
 _ALL_INTRUDERS = ("random", "full_knowledge", "full_knowledge_timed")
@@ -223,7 +226,7 @@ def compute_reference(section: SectionModel, objectives: Sequence[str] = OBJECTI
         table for ``strong_avg`` (the paper's strong adversary), as the evaluation report does.
     """
     from analytic.objectives import policy_value
-    from analytic.optimize import find_p, opp_table, optimize_policy
+    from analytic.optimize import best_optimized_policy, find_p, opp_table
 
     s = section
     reference: dict[str, dict[str, float]] = {p: {} for p in ("sweep", "findp", "opp",
@@ -244,10 +247,10 @@ def compute_reference(section: SectionModel, objectives: Sequence[str] = OBJECTI
         reference["opp"][objective] = policy_value(s.d, s.t, s.tau, s.p_d,
                                                    opp_cache[per_location], objective,
                                                    s.topology)
-        result = optimize_policy(s.d, s.t, s.tau, s.p_d, objective, s.topology, None,
-                                 seed=OPTIMIZER_SETTINGS["seed"],
-                                 restarts=OPTIMIZER_SETTINGS["restarts"],
-                                 iterations=OPTIMIZER_SETTINGS["iterations"])
+        result = best_optimized_policy(
+            s.d, s.t, s.tau, s.p_d, objective, s.topology, None,
+            seeds=OPTIMIZER_SETTINGS["seeds"],
+            settings=[tuple(pair) for pair in OPTIMIZER_SETTINGS["settings"]])
         reference["optimized"][objective] = result.value
         tables[objective] = result.straight.tolist()
     return {"section": _section_key(s), "reference": reference, "findp_p": findp_p,
