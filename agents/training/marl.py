@@ -1499,11 +1499,7 @@ TEAM_OBSERVING_STEPS = 3_000_000
 
 
 #: strike episodes of train.py's MARL runs: the share of the run that trains on patient
-#: strikes first (:func:`patient_schedule`; 0: none), in this many rungs from H = N // k.
-#: Off: measured (MAPPO, team observations, seeds 0-2) with the ladder 0.5 / 4 rungs, the
-#: kept team stayed at 0 on c_overlap2_k3 (the patient value rose, but no zero-value joint
-#: state became transient) and fell on c_overlap1_k4 (kept 0.2531, 0.2351, 0.2266 against
-#: 0.2635, 0.2793, 0.2822 without the phase); H = N // k alone did no better on seed 0
+#: strikes first (:func:`patient_schedule`; 0: none), in this many rungs from H = N // k
 TEAM_PATIENT_SHARE = 0.0
 TEAM_PATIENT_RUNGS = 1
 
