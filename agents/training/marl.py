@@ -32,7 +32,6 @@ from pathlib import Path
 from typing import Any, Literal, cast
 
 import numpy as np
-from numpy.typing import NDArray
 
 from agents.base import TURN
 from agents.runs import (
@@ -101,14 +100,6 @@ class MarlArgs:
     episodes: str = "arrivals"
     #: the strike starts' softmin temperature over the joint states' strong values
     strike_temperature: float = 0.05
-    #: strike episodes: the share of the run's iterations (its first ones) that trains on
-    #: patient strikes (:class:`_Strikes`, :func:`patient_schedule`) before the strikes at
-    #: infinite patience; 0: none
-    patient_share: float = 0.0
-    #: the patience H of the first patient rung; -1: the section length ``N // k`` (at least 1)
-    patient_patience: int = -1
-    #: the patient phase in this many equal rungs at H, 2H, 4H, ... (a patience ladder)
-    patient_rungs: int = 1
 
     def __post_init__(self) -> None:
         if self.episodes not in EPISODES:
@@ -123,7 +114,6 @@ class MarlArgs:
             raise ParameterError("strike_temperature", f"strike_temperature must be a finite "
                                                        f"number >= 0, got "
                                                        f"{self.strike_temperature!r}")
-        self._check_patient()
         for name, allowed in (("algorithm", ALGORITHMS), ("policy_sharing", POLICY_SHARING),
                               ("observe", OBSERVE)):
             if getattr(self, name) not in allowed:
@@ -149,55 +139,6 @@ class MarlArgs:
                                                   f"got {self.init_straight!r}")
         if not math.isfinite(self.ent_coef) or self.ent_coef < 0:
             raise ParameterError("ent_coef", f"ent_coef must be >= 0, got {self.ent_coef!r}")
-
-
-    def _check_patient(self) -> None:
-        """The patient phase's settings: a share in [0, 1] (above 0 in strike episodes only),
-        a first patience in [-1, MAX_PATIENCE] and rungs >= 1 whose last patience is in
-        bounds."""
-        from analytic.objectives import MAX_PATIENCE
-
-        share = self.patient_share
-        if isinstance(share, bool) or not isinstance(share, int | float) \
-                or not math.isfinite(share) or not 0.0 <= share <= 1.0:
-            raise ParameterError("patient_share", f"patient_share must be a number in [0, 1], "
-                                                  f"got {share!r}")
-        if share > 0 and self.episodes != "strike":
-            raise ParameterError("patient_share", f"patient_share={share!r}: patient strikes "
-                                                  f"are a phase of strike episodes, got "
-                                                  f"episodes={self.episodes!r}")
-        for name, low in (("patient_patience", -1), ("patient_rungs", 1)):
-            value = getattr(self, name)
-            if isinstance(value, bool) or not isinstance(value, int) \
-                    or not low <= value <= MAX_PATIENCE:
-                raise ParameterError(name, f"{name} must be an integer in [{low}, "
-                                           f"{MAX_PATIENCE}], got {value!r}")
-        last = max(self.patient_patience, 1) * 2 ** (self.patient_rungs - 1)
-        if share > 0 and last > MAX_PATIENCE:
-            raise ParameterError("patient_rungs", f"patient_rungs={self.patient_rungs}: the "
-                                                  f"last rung's patience {last} is above "
-                                                  f"{MAX_PATIENCE}")
-
-
-def patient_schedule(args: MarlArgs, model: FenceModel, iterations: int
-                     ) -> Callable[[int], int | None]:
-    """The strikes' patience at each iteration (0-based) of a run of ``iterations``.
-
-    The first ``round(patient_share x iterations)`` iterations are the patient phase, in
-    ``patient_rungs`` equal rungs at patience H, 2H, 4H, ... (H: ``patient_patience``, or the
-    section length ``N // k``); the rest return None (strikes at infinite patience).
-    """
-    patient = round(args.patient_share * iterations)
-    rungs = args.patient_rungs
-    first = args.patient_patience if args.patient_patience >= 0 \
-        else max(1, model.num_segments // model.num_robots)
-
-    def patience(iteration: int) -> int | None:
-        if iteration >= patient:
-            return None
-        return first * 2 ** min(rungs - 1, iteration * rungs // patient)
-
-    return patience
 
 
 # ----------------------------------------------------------------------------- observations
@@ -504,9 +445,6 @@ def _train(args: MarlArgs, model: FenceModel, on_update: Callable[[MarlUpdate], 
         else _JointPolicy(actor_net, observe, joint)
     strikes = _Strikes(engine, joint, args.strike_temperature) \
         if striking and joint is not None else None
-    patience = patient_schedule(args, model, iterations)
-    if strikes is not None:  # the phase the run (or its resumed part) begins in
-        strikes.patience = patience(done_before)
     tables = _bind_intruder(engine, actor, observe, joint, policy, strikes)
     if strikes is not None:
         if model.penetration_time < 2:
@@ -516,8 +454,6 @@ def _train(args: MarlArgs, model: FenceModel, on_update: Callable[[MarlUpdate], 
     fused = _FusedUpdate.of(args, observe, actor, critic, list(loss.parameters()), optimiser,
                             loss)
     for iteration in range(done_before, iterations):
-        if strikes is not None and patience(iteration) != strikes.patience:
-            strikes.set_patience(patience(iteration), rng)  # the next rung or phase
         states = np.zeros((b, horizon, k), dtype=np.int64)
         next_states = np.zeros_like(states)
         actions = np.zeros((b, horizon, k), dtype=np.int64)
@@ -1174,7 +1110,7 @@ def _bind_intruder(engine: FenceEngine, actor: Any, observe: TeamObservations,
     tables, knowledge = _bind_joint(engine, observe, joint, probs)
     if strikes is not None:
         assert knowledge is not None  # MarlArgs admits strike episodes against timed only
-        strikes.plan(knowledge, cast(Any, engine.intruder).fence_values(joint.triples), probs)
+        strikes.plan(knowledge, cast(Any, engine.intruder).fence_values(joint.triples))
     return tables
 
 
@@ -1207,16 +1143,6 @@ class _Strikes:
     least one decision and its undiscounted return is 1 exactly when the strike is detected.
     The engine itself has no arrivals (attack rate 0).
 
-    With a finite :attr:`patience` H (patient strikes, the objective ``patient`` on the joint
-    chain) an episode starts instead at a joint state drawn from the policy's long-run
-    frequencies, where the intruder arrives and watches: with h steps of patience left in
-    joint state S it strikes when the strong value of S is at most the expected ``W_{h-1}``
-    of the next joint state (:func:`joint_stopping_values`), and always once h = 0; else the
-    robots move (reward 0) and it decides again. Its strike then runs as above, from the
-    state it struck in, so the episode's undiscounted return is 1 exactly when the strike is
-    detected and its mean is ``sum_S pi(S) W_H(S)``: the moves before the strike are paid
-    for steering away from the states a watching intruder waits for.
-
     Parameters
     ----------
     engine : FenceEngine
@@ -1238,29 +1164,10 @@ class _Strikes:
         self.rows = np.zeros(0, dtype=np.int64)
         self.weights = np.zeros(0)
         self.best = np.zeros(0, dtype=np.int64)
-        #: the patient intruder's patience H; None: it strikes at once (infinite patience)
-        self.patience: int | None = None
-        #: per fence: the watching steps its intruder has left, -1 once it strikes
-        self.left = np.full(b, -1, dtype=np.int64)
-        #: the joint states (rows) a patient intruder arrives at and their long-run frequency
-        self.arrivals = np.zeros(0, dtype=np.int64)
-        self.arrival_weights = np.zeros(0)
-        #: ``[h, row]``: a patient intruder with h steps left strikes in that joint state
-        self.strike_now = np.zeros((0, 0), dtype=bool)
-        self._free = np.zeros(0, dtype=bool)  # rows with a free segment
-        self._told: tuple[JointKnowledge, FloatArray, FloatArray | None] | None = None
-        # a joint state's row by the code of its flat states (as _JointPolicy looks them up)
-        base = 2 * max(engine.model.territory_lengths) * turn_axis(engine.model.tau)
-        self._radix = base ** np.arange(joint.flat.shape[1], dtype=np.int64)
-        codes = joint.flat @ self._radix
-        self._order = np.argsort(codes, kind="stable")
-        self._codes = codes[self._order]
 
-    def plan(self, knowledge: JointKnowledge, values: FloatArray,
-             straight: FloatArray | None = None) -> None:
+    def plan(self, knowledge: JointKnowledge, values: FloatArray) -> None:
         """The strike starts of a policy: ``values`` ``(n, N)`` its ppd, inf at occupied
-        segments (the timed intruder's ``fence_values``); ``straight`` ``(n, k)``: the joint
-        policy itself (needed at a finite :attr:`patience`, for its joint chain)."""
+        segments (the timed intruder's ``fence_values``)."""
         strong = values.min(axis=1)
         usable = knowledge.recurrent & np.isfinite(strong)
         rows = np.flatnonzero(usable)
@@ -1272,132 +1179,28 @@ class _Strikes:
             else (gap <= 1e-12).astype(np.float64)
         self.rows, self.weights = rows, weights / weights.sum()
         self.best = np.argmin(values, axis=1).astype(np.int64)
-        self._told = (knowledge, values, straight)
-        if self.patience is not None:
-            self._plan_patient(strong, straight)
-
-    def _plan_patient(self, strong: FloatArray, straight: FloatArray | None) -> None:
-        """The patient intruder's arrivals and strike table for the told joint policy."""
-        from analytic.joint import _closed_frequencies, _joint_policy_chain
-
-        if straight is None:
-            raise ValueError("patient strikes need the joint policy (plan's straight)")
-        assert self.patience is not None
-        chain, prob = _joint_policy_chain(self.engine.model, straight, None)
-        reachable, _, freq = _closed_frequencies(chain, prob)
-        law = np.zeros(chain.n)
-        law[reachable] = freq
-        self.arrivals = np.flatnonzero(law > 0)
-        self.arrival_weights = law[self.arrivals] / law[self.arrivals].sum()
-        self._free = np.isfinite(strong)
-        # every segment occupied: nothing to enter, valued 1 (analytic.joint's convention)
-        _, self.strike_now = joint_stopping_values(np.where(self._free, strong, 1.0),
-                                                   chain.succ, prob, self.patience)
-
-    def set_patience(self, patience: int | None, rng: np.random.Generator) -> None:
-        """Switch to another patience (None: infinite) for the told policy and start every
-        fence's episode afresh under it (a phase of the run begins)."""
-        self.patience = patience
-        assert self._told is not None, "plan comes first"
-        self.plan(*self._told)
-        self.start(np.arange(self.engine.num_envs), rng)
-
-    def row_of(self, states: IntArray) -> IntArray:
-        """The joint-state rows of flat joint states ``(m, k)`` (each one of the run's)."""
-        codes = states @ self._radix
-        where = np.minimum(np.searchsorted(self._codes, codes), self._codes.size - 1)
-        if not np.array_equal(self._codes[where], codes):
-            raise ValueError("a joint state outside the run's joint states")
-        return np.asarray(self._order[where], dtype=np.int64)
 
     def start(self, fences: IntArray, rng: np.random.Generator,
               rows: IntArray | None = None) -> None:
         """New episodes on ``fences``: start states drawn (or the joint-state ``rows``
-        given), the robots put there and the first check made (at a finite patience: the
-        intruder arrives there and strikes now or watches)."""
-        patient = self.patience is not None
+        given), the robots put there and the first check made."""
         if rows is None:
-            rows = self.arrivals[rng.choice(self.arrivals.size, size=fences.size,
-                                            p=self.arrival_weights)] if patient \
-                else self.rows[rng.choice(self.rows.size, size=fences.size, p=self.weights)]
+            rows = self.rows[rng.choice(self.rows.size, size=fences.size, p=self.weights)]
         self.engine.reset(rng, start=self.joint.triples[rows], envs=fences)
         self.start_rows[fences] = rows
-        if not patient:
-            self._strike(fences, rows, rng)
-            return
-        assert self.patience is not None
-        self.left[fences] = self.patience
-        self.pending[fences] = False
-        self._decide(fences, rows, rng)
-
-    def _strike(self, fences: IntArray, rows: IntArray, rng: np.random.Generator) -> None:
-        """The intruders of ``fences`` strike now, in joint states ``rows``: the first check."""
         self.segment[fences] = self.best[rows]
         self.done_checks[fences] = 1
-        self.left[fences] = -1
         mask = np.zeros(self.engine.num_envs, dtype=bool)
         mask[fences] = True
         self.pending[fences] = self.engine.detect(self.segment, mask, rng)[fences]
-        if self.patience is not None:  # no free segment: nothing to enter, detected
-            self.pending[fences] |= ~self._free[rows]
-
-    def _decide(self, fences: IntArray, rows: IntArray, rng: np.random.Generator) -> None:
-        """The watching intruders of ``fences`` (in joint states ``rows``) strike where
-        their stopping rule says so; the others watch one more move."""
-        now = self.strike_now[self.left[fences], rows]
-        if now.any():
-            self._strike(fences[now], rows[now], rng)
 
     def after_move(self, rng: np.random.Generator) -> tuple[np.ndarray, np.ndarray]:
-        """Check every strike after the robots moved: (detected, episode over) per fence;
-        then the watching intruders decide whether to strike in the new state."""
-        striking = self.left < 0
-        detected = (self.engine.detect(self.segment, striking, rng) & striking) | self.pending
+        """Check every strike after the robots moved: (detected, episode over) per fence."""
+        every = np.ones(self.engine.num_envs, dtype=bool)
+        detected = self.engine.detect(self.segment, every, rng) | self.pending
         self.pending[:] = False
         self.done_checks += 1
-        over = detected | (striking & (self.done_checks >= self.checks))
-        watching = np.flatnonzero(~striking)
-        if watching.size:
-            self.left[watching] -= 1
-            self._decide(watching, self.row_of(self.engine.state[watching]), rng)
-        return detected, over
-
-
-def joint_stopping_values(strong: FloatArray, succ: IntArray, prob: FloatArray,
-                          patience: int) -> tuple[FloatArray, NDArray[np.bool_]]:
-    """Optimal-stopping values of a patient intruder on a joint chain, and its strike rule.
-
-    ``W_0 = m`` and ``W_h(S) = min(m(S), sum_g prob[S, g] W_{h-1}(succ[S, g]))`` (m the strong
-    value of each joint state): with h steps of patience left, strike now or watch one more
-    move (as :func:`analytic.objectives.stopping_values` on one section's chain).
-
-    Parameters
-    ----------
-    strong : ndarray, shape (n,)
-        The strong value m of every joint state.
-    succ, prob : ndarray, shape (n, G)
-        The joint chain: joint state S moves to ``succ[S, g]`` with probability
-        ``prob[S, g]`` (:func:`analytic.joint._joint_policy_chain`).
-    patience : int
-        H >= 0.
-
-    Returns
-    -------
-    values : ndarray, float64, shape (H + 1, n)
-        ``W_h`` for h = 0..H.
-    strike : ndarray, bool, shape (H + 1, n)
-        ``strike[h, S]``: with h steps left the intruder strikes in S (``m(S) <= `` the
-        expected ``W_{h-1}`` of the next state, ties strike; always at h = 0).
-    """
-    m = np.asarray(strong, dtype=np.float64)
-    values = np.empty((patience + 1, m.size))
-    strike = np.ones((patience + 1, m.size), dtype=bool)
-    values[0] = m
-    for h in range(1, patience + 1):
-        watch = (prob * values[h - 1][succ]).sum(axis=1)
-        strike[h] = m <= watch
-        values[h] = np.minimum(m, watch)
-    return values, strike
+        return detected, detected | (self.done_checks >= self.checks)
 
 
 def _default_engine(model: FenceModel, num_fences: int, intruder: str,
@@ -1498,12 +1301,6 @@ MARL_CHECKPOINT_FORMAT = "fence-patrol-marl-checkpoint/1"
 TEAM_OBSERVING_STEPS = 3_000_000
 
 
-#: strike episodes of train.py's MARL runs: the share of the run that trains on patient
-#: strikes first (:func:`patient_schedule`; 0: none), in this many rungs from H = N // k
-TEAM_PATIENT_SHARE = 0.0
-TEAM_PATIENT_RUNGS = 1
-
-
 def marl_args(args: Any, model: FenceModel) -> MarlArgs:
     """The :class:`MarlArgs` of a command line's settings (``agents.training.patrol.Args``).
 
@@ -1544,9 +1341,7 @@ def marl_args(args: Any, model: FenceModel) -> MarlArgs:
         policy_head=policy_head_of(args), certainty=args.certainty,
         max_cycles=args.max_cycles, seed=args.seed,
         episodes="strike" if striking else "arrivals",
-        strike_temperature=args.strike_temperature,
-        patient_share=TEAM_PATIENT_SHARE if striking else 0.0,
-        patient_rungs=TEAM_PATIENT_RUNGS)
+        strike_temperature=args.strike_temperature)
 
 
 def marl_episodes(args: Any, observe: str) -> str:
