@@ -108,6 +108,7 @@ nav:
       - Sweeps: results/sweeps.md
       - The timed intruder: results/timed.md
       - "The timed intruder, expensive turns": results/timed-turns.md
+      - "The timed intruder, finite patience": results/timed-patience.md
       - Teams: results/teams.md
       - "Teams against the timed intruder": results/teams-timed.md
       - The intruder as an agent: results/adversary.md

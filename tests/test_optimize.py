@@ -15,9 +15,9 @@ import pytest
 
 from analytic._batched import _batched_ppd, _chain, _constant_frequencies, _lipschitz, _problem
 from analytic._exact_batch import _exact_values
+from analytic.errors import ParameterError
 from analytic.model import transition_matrix
 from analytic.objectives import OBJECTIVES, long_run_frequencies, policy_value
-from analytic.errors import ParameterError
 from analytic.optimize import best_optimized_policy, find_p, opp_table, optimize_policy
 from analytic.ppd import ppd_table
 
