@@ -58,6 +58,7 @@ from analytic.optimize import (
     find_p,
     opp_table,
     optimize_policy,
+    optimize_policy_runs,
 )
 from analytic.polynomial import (
     polynomial_ppd_table,
@@ -132,6 +133,7 @@ __all__ = [
     "opp_table",
     "optimize_joint_policy",
     "optimize_policy",
+    "optimize_policy_runs",
     "optimize_team_policy",
     "phase_laws",
     "policy_value",

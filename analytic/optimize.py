@@ -37,7 +37,7 @@ from analytic.objectives import model_value
 
 __all__ = ["P_TOLERANCE", "RELAXATION_ENTRIES", "SEARCH_SEEDS", "SEARCH_SETTINGS",
            "OptimizedPolicy", "best_optimized_policy", "check_restarts", "find_p", "opp_table",
-           "optimize_policy"]
+           "optimize_policy", "optimize_policy_runs"]
 
 #: most float64 entries the gradient stage may hold (restarts x states x d x t; 400 MB):
 #: torch's autograd keeps the ppd of every step of the recursion
@@ -284,18 +284,14 @@ SEARCH_SEEDS: tuple[int, ...] = (0, 1, 2, 3)
 SEARCH_SETTINGS: tuple[tuple[int, int], ...] = ((8, 150), (16, 300))
 
 
-def best_optimized_policy(d: int, t: int, tau: int = 1, p_d: float = 1.0,
-                          objective: str = "strong", topology: str = "line",
-                          start: tuple[int, int, int] | None = None, *,
-                          seeds: Sequence[int] = SEARCH_SEEDS,
-                          settings: Sequence[tuple[int, int]] = SEARCH_SETTINGS,
-                          patience: int | None = None) -> OptimizedPolicy:
-    """The best of :func:`optimize_policy` over ``seeds`` x ``settings``.
-
-    :func:`optimize_policy` is a heuristic whose result depends on its seed and on how many
-    random starts it draws, most where turns are expensive and sections long; a reference
-    that others are measured against should not hang on one draw. The runs are independent,
-    so the best value is never below that of any of them.
+def optimize_policy_runs(d: int, t: int, tau: int = 1, p_d: float = 1.0,
+                         objective: str = "strong", topology: str = "line",
+                         start: tuple[int, int, int] | None = None, *,
+                         seeds: Sequence[int] = SEARCH_SEEDS,
+                         settings: Sequence[Sequence[int]] = SEARCH_SETTINGS,
+                         patience: int | None = None
+                         ) -> list[tuple[int, int, int, OptimizedPolicy]]:
+    """:func:`optimize_policy` once per seed and ``(restarts, iterations)`` setting.
 
     Parameters
     ----------
@@ -308,26 +304,45 @@ def best_optimized_policy(d: int, t: int, tau: int = 1, p_d: float = 1.0,
 
     Returns
     -------
-    OptimizedPolicy
-        The best run's result (the first of equal values, in the order seeds x settings).
+    list of (seed, restarts, iterations, OptimizedPolicy)
+        In the order seeds x settings.
     """
-    seeds = [check_int("seeds", s, 0) for s in seeds]
+    checked = [check_int("seeds", s, 0) for s in seeds]
     pairs = [tuple(pair) for pair in settings]
-    if not seeds:
+    if not checked:
         raise ParameterError("seeds", "seeds must hold at least one seed, got none")
     if not pairs or any(len(pair) != 2 for pair in pairs):
         raise ParameterError("settings", f"settings must be a non-empty sequence of "
                                          f"(restarts, iterations) pairs, got {settings!r}")
-    best: OptimizedPolicy | None = None
-    for seed in seeds:
-        for restarts, iterations in pairs:
-            result = optimize_policy(d, t, tau, p_d, objective, topology, start, seed=seed,
-                                     restarts=restarts, iterations=iterations,
-                                     patience=patience)
-            if best is None or result.value > best.value:
-                best = result
-    assert best is not None  # seeds and settings are non-empty
-    return best
+    return [(seed, restarts, iterations,
+             optimize_policy(d, t, tau, p_d, objective, topology, start, seed=seed,
+                             restarts=restarts, iterations=iterations, patience=patience))
+            for seed in checked for restarts, iterations in pairs]
+
+
+def best_optimized_policy(d: int, t: int, tau: int = 1, p_d: float = 1.0,
+                          objective: str = "strong", topology: str = "line",
+                          start: tuple[int, int, int] | None = None, *,
+                          seeds: Sequence[int] = SEARCH_SEEDS,
+                          settings: Sequence[Sequence[int]] = SEARCH_SETTINGS,
+                          patience: int | None = None) -> OptimizedPolicy:
+    """The best of :func:`optimize_policy` over ``seeds`` x ``settings``
+    (:func:`optimize_policy_runs`).
+
+    :func:`optimize_policy` is a heuristic whose result depends on its seed and on how many
+    random starts it draws, most where turns are expensive and sections long; a reference
+    that others are measured against should not hang on one draw. The runs are independent,
+    so the best value is never below that of any of them.
+
+    Returns
+    -------
+    OptimizedPolicy
+        The best run's result (the first of equal values, in the order seeds x settings).
+    """
+    runs = optimize_policy_runs(d, t, tau, p_d, objective, topology, start, seeds=seeds,
+                                settings=settings, patience=patience)
+    # max keeps the first of equal values
+    return max((run[3] for run in runs), key=lambda result: result.value)
 
 
 def check_restarts(model: SectionModel, restarts: int, patience: int | None = None,

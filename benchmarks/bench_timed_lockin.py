@@ -50,22 +50,16 @@ def optimum(fence: tuple[int, int, int, int, float], seeds: list[int],
             settings: list[tuple[int, int]]) -> dict[str, Any]:
     """The best ``strong`` value found by the optimiser over ``seeds`` x ``settings``
     (restarts, iterations), with the seed and setting that found it and every value found."""
-    from analytic.optimize import optimize_policy
+    from analytic.optimize import optimize_policy_runs
 
     n, k, tau, t, p_d = fence
-    d = n // k
-    best: dict[str, Any] = {"value": -1.0}
-    found: list[list[float]] = []
     started = time.perf_counter()
-    for seed in seeds:
-        for restarts, iterations in settings:
-            result = optimize_policy(d, t, tau, p_d, "strong", seed=seed, restarts=restarts,
-                                     iterations=iterations)
-            found.append([seed, restarts, iterations, float(result.value)])
-            if result.value > best["value"]:
-                best = {"value": float(result.value), "seed": seed, "restarts": restarts,
-                        "iterations": iterations, "source": result.source,
-                        "straight": result.straight.tolist()}
+    runs = optimize_policy_runs(n // k, t, tau, p_d, "strong", seeds=seeds, settings=settings)
+    seed, restarts, iterations, result = max(runs, key=lambda run: run[3].value)
+    best: dict[str, Any] = {"value": float(result.value), "seed": seed, "restarts": restarts,
+                            "iterations": iterations, "source": result.source,
+                            "straight": result.straight.tolist()}
+    found = [[s, r, i, float(run.value)] for s, r, i, run in runs]
     best["seconds"] = round(time.perf_counter() - started, 1)
     best["opt_seeds"] = seeds
     best["found"] = found

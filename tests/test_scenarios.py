@@ -107,8 +107,7 @@ def test_stored_optimized_values_recompute(name: str) -> None:
     search = sc.OPTIMIZER_SETTINGS
     for objective in sc.OBJECTIVES:
         result = best_optimized_policy(s.d, s.t, s.tau, s.p_d, objective, s.topology, None,
-                                       seeds=search["seeds"],
-                                       settings=[tuple(p) for p in search["settings"]])
+                                       seeds=search["seeds"], settings=search["settings"])
         assert values["optimized"][objective] == pytest.approx(result.value, abs=TOL)
 
 

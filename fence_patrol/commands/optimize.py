@@ -41,7 +41,7 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     settings = " and ".join(f"{r} x {i}" for r, i in optimize.SEARCH_SETTINGS)
     parser.add_argument("--search", action="store_true",
                         help=f"the best of {runs} optimiser runs (seeds SEED.."
-                             f"SEED+{len(optimize.SEARCH_SEEDS) - 1}, each with {settings} "
+                             f"SEED+{max(optimize.SEARCH_SEEDS)}, each with {settings} "
                              f"restarts x iterations; analytic.best_optimized_policy): about "
                              f"{runs} times slower, and where turns are expensive it can find "
                              f"a much better policy than one run")
@@ -56,7 +56,7 @@ def run(args: argparse.Namespace) -> int:
     # Looked up on the module at call time, so that a caller may substitute a cheaper search.
     search = bool(getattr(args, "search", False))
     if search:
-        seeds = [args.seed + i for i in range(len(optimize.SEARCH_SEEDS))]
+        seeds = [args.seed + offset for offset in optimize.SEARCH_SEEDS]
         result = optimize.best_optimized_policy(model.d, model.t, model.tau, model.p_d,
                                                 args.objective, model.topology, start,
                                                 seeds=seeds, patience=patience)

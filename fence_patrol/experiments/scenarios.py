@@ -249,8 +249,7 @@ def compute_reference(section: SectionModel, objectives: Sequence[str] = OBJECTI
                                                    s.topology)
         result = best_optimized_policy(
             s.d, s.t, s.tau, s.p_d, objective, s.topology, None,
-            seeds=OPTIMIZER_SETTINGS["seeds"],
-            settings=[tuple(pair) for pair in OPTIMIZER_SETTINGS["settings"]])
+            seeds=OPTIMIZER_SETTINGS["seeds"], settings=OPTIMIZER_SETTINGS["settings"])
         reference["optimized"][objective] = result.value
         tables[objective] = result.straight.tolist()
     return {"section": _section_key(s), "reference": reference, "findp_p": findp_p,
