@@ -804,6 +804,18 @@ class _AverageKnowledgeIntruder(IntruderBase):
         self.average_ppd = knowledge.average_ppd.copy()
         return knowledge
 
+    def _policy_average(self) -> FloatArray:
+        """The long-run average ppd of the bound policy from :attr:`start`: of every segment
+        of the fence for a team (:func:`_team_average`), of the section's otherwise."""
+        from analytic.objectives import average_ppd, long_run_frequencies
+
+        if self.team:
+            return _team_average(self._require_model(), self.policies, self.start)
+        assert self.model is not None and self.policy is not None and self.table is not None
+        sec = self.model.section
+        freq = long_run_frequencies(sec.d, sec.tau, self.policy, sec.topology, self.start)
+        return average_ppd(freq, self.table)
+
 
 class PartialKnowledgeIntruder(_AverageKnowledgeIntruder):
     """Knows the policy but not the state: the unoccupied segment of minimal long-run average ppd.
@@ -822,15 +834,8 @@ class PartialKnowledgeIntruder(_AverageKnowledgeIntruder):
         self.average_ppd: FloatArray = np.zeros(0)
 
     def _on_bind(self) -> None:
-        from analytic.objectives import average_ppd, long_run_frequencies
-
-        if self.team:  # (N,): every segment of the fence, every robot at start
-            self.average_ppd = _team_average(self._require_model(), self.policies, self.start)
-            return
-        assert self.model is not None and self.policy is not None and self.table is not None
-        sec = self.model.section
-        freq = long_run_frequencies(sec.d, sec.tau, self.policy, sec.topology, self.start)
-        self.average_ppd = average_ppd(freq, self.table)
+        # a team: (N,), every segment of the fence, every robot at start
+        self.average_ppd = self._policy_average()
 
     def choose(self, states: IntArray, rng: np.random.Generator) -> IntArray:
         model = self._require_model()
@@ -883,24 +888,18 @@ class BlindIntruder(_AverageKnowledgeIntruder):
         self.average_ppd: FloatArray = np.zeros(0)
 
     def _on_bind(self) -> None:
-        from analytic.objectives import average_ppd, long_run_frequencies
-
-        if self.team:
-            model = self._require_model()
-            if self.values is not None:
+        if self.values is not None:
+            if self.team:
+                self._require_model()
                 raise ParameterError("values", "values (a section's long-run detection "
                                                "probabilities) need the paper's layout")
-            self.average_ppd = _team_average(model, self.policies, self.start)
-            return
-        assert self.model is not None and self.policy is not None and self.table is not None
-        sec = self.model.section
-        if self.values is not None:
-            if self.values.shape != (sec.d,):
-                raise ValueError(f"values must have shape ({sec.d},), got {self.values.shape}")
+            assert self.model is not None
+            d = self.model.section.d
+            if self.values.shape != (d,):
+                raise ValueError(f"values must have shape ({d},), got {self.values.shape}")
             self.average_ppd = self.values.copy()
             return
-        freq = long_run_frequencies(sec.d, sec.tau, self.policy, sec.topology, self.start)
-        self.average_ppd = average_ppd(freq, self.table)
+        self.average_ppd = self._policy_average()
 
     def choose(self, states: IntArray, rng: np.random.Generator) -> IntArray:
         model = self._require_model()
